@@ -1,0 +1,34 @@
+# Ariadne: `make demo` runs a mission in the simulator, `make test` runs the tests.
+# Both set everything up first (virtual environment, packages, libusb-1.0-0 for Open3D).
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+JOBS ?= 2
+
+.PHONY: setup demo test check lint types bench clean
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	@VENV=$(VENV) scripts/setup.sh
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/ariadne sim drive --world office --seed 1 --commands "0.4,0,20;0,0.5,3;0.4,0,20"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -n $(JOBS) --dist loadgroup -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+types: $(STAMP)
+	$(BIN)/mypy
+
+check: lint types test
+
+bench: $(STAMP)
+	$(BIN)/python -m pytest tests/benchmarks --benchmark-enable --benchmark-only -p no:xdist -q
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,75 @@
+"""The ``ariadne`` command line.
+
+Start-up must stay instant (``ariadne --help`` under a second): this module and the command
+modules import only typer and the standard library at module level; everything heavy is
+imported inside the command functions.
+
+Known errors (`AriadneError`) print as one line on stderr and exit with code 2 for bad input
+(`InputError`) or 1 for a failed mission; anything else is a bug and shows a traceback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Annotated
+
+import typer
+
+from mission import __version__
+
+app = typer.Typer(
+    name="ariadne",
+    help="Ariadne: a behaviour-tree mission executive for robots that must always come home.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+# Each module defines `register(app: typer.Typer) -> None`. Keep the imports light.
+COMMAND_MODULES = [
+    "mission.commands.config_cmd",
+]
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"ariadne {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = False,
+) -> None:
+    """Explore, keep checking the map on the way home, and come home by map or by rewind."""
+
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(_name).register(app)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    from perception.errors import AriadneError, InputError
+
+    try:
+        app(args=argv, standalone_mode=True)
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    except AriadneError as exc:
+        typer.echo(f"ariadne: error: {exc}", err=True)
+        return 2 if isinstance(exc, InputError) else 1
+    except KeyboardInterrupt:
+        typer.echo("ariadne: interrupted", err=True)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

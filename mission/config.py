@@ -1,0 +1,313 @@
+"""Typed configuration: one pydantic model per concern under one root (`AriadneConfig`).
+
+Sources, lowest priority first: the defaults below, a YAML file (``--config``), then
+environment variables ``ARIADNE_<SECTION>__<KEY>=value`` (values parsed as YAML, so
+``ARIADNE_CONSISTENCY__ALPHA=0.05`` or ``ARIADNE_SIMULATOR__FAULTS='[...]'``). Unknown keys
+and invalid values raise `ConfigError` naming the file, line, key path and reason.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import Field, ValidationError
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+from mission.errors import ConfigError
+from perception.config import (
+    ConsistencyConfig,
+    LocalizationConfig,
+    MappingConfig,
+    RegistrationConfig,
+    SlamConfig,
+    StrictModel,
+)
+from planning.config import ControllerConfig, PlanningConfig, RewindConfig
+
+ENV_PREFIX = "ARIADNE_"
+
+
+class RobotConfig(StrictModel):
+    """The tracked robot's body and limits."""
+
+    radius_m: float = Field(0.3, gt=0, description="circular footprint")
+    max_linear_mps: float = Field(0.5, gt=0)
+    max_angular_radps: float = Field(1.2, gt=0)
+    max_linear_accel_mps2: float = Field(1.0, gt=0)
+    max_angular_accel_radps2: float = Field(3.0, gt=0)
+    drive: Literal["tracked", "synchro"] = "tracked"
+
+
+class DepthCameraConfig(StrictModel):
+    """One forward depth camera (homing paper IV: two Asus Xtions)."""
+
+    yaw_rad: float = Field(0.0, description="camera yaw relative to the base x axis")
+    height_m: float = Field(0.4, gt=0, description="optical centre above the floor")
+    pitch_rad: float = Field(0.0, description="positive looks down")
+    hfov_rad: float = Field(math.radians(58.0), gt=0, lt=math.pi)
+    vfov_rad: float = Field(math.radians(45.0), gt=0, lt=math.pi)
+    width_px: int = Field(160, ge=2)
+    height_px: int = Field(120, ge=2)
+    min_range_m: float = Field(0.5, ge=0)
+    max_range_m: float = Field(4.5, gt=0)
+    noise_z2_coeff: float = Field(0.0012, ge=0, description="depth sigma = coeff * z^2, m")
+
+
+def _default_cameras() -> list[DepthCameraConfig]:
+    # Yawed +-16 deg so the two 58 deg frusta cover about [-pi/4, pi/4] with a small overlap.
+    return [
+        DepthCameraConfig(yaw_rad=math.radians(16.0)),
+        DepthCameraConfig(yaw_rad=math.radians(-16.0)),
+    ]
+
+
+class LidarConfig(StrictModel):
+    enabled: bool = True
+    beams: int = Field(360, ge=4)
+    fov_rad: float = Field(2 * math.pi, gt=0, le=2 * math.pi)
+    min_range_m: float = Field(0.1, ge=0)
+    max_range_m: float = Field(8.0, gt=0)
+    height_m: float = Field(0.3, gt=0)
+    noise_sigma_m: float = Field(0.01, ge=0)
+    rate_hz: float = Field(10.0, gt=0)
+
+
+class SonarConfig(StrictModel):
+    """Sonar ring (sonar mapping paper): first echo within each transducer's cone."""
+
+    enabled: bool = False
+    transducers: int = Field(24, ge=1)
+    cone_rad: float = Field(math.radians(15.0), gt=0)
+    max_range_m: float = Field(5.0, gt=0)
+    min_range_m: float = Field(0.15, ge=0)
+    specular_incidence_rad: float = Field(math.radians(60.0), gt=0, description="miss above this")
+    noise_sigma_m: float = Field(0.02, ge=0)
+    rate_hz: float = Field(5.0, gt=0)
+
+
+class SensorsConfig(StrictModel):
+    depth_cameras: list[DepthCameraConfig] = Field(default_factory=_default_cameras)
+    depth_rate_hz: float = Field(2.0, gt=0)
+    lidar: LidarConfig = Field(default_factory=LidarConfig)
+    sonar: SonarConfig = Field(default_factory=SonarConfig)
+
+
+class NoiseConfig(StrictModel):
+    """Odometry error model of the tracked robot on dusty, uneven ground."""
+
+    slip_linear_sigma: float = Field(0.02, ge=0, description="fraction of distance, per sqrt(m)")
+    slip_angular_sigma: float = Field(0.03, ge=0, description="fraction of rotation")
+    curvature_bias_per_m: float = Field(0.004, description="systematic heading drift rad/m")
+    scale_bias: float = Field(0.01, description="odometry over-reports distance by this fraction")
+
+
+class SimulatorConfig(StrictModel):
+    world: str = Field("office", description="generator name or map_server YAML path")
+    seed: int = 1
+    dt_s: float = Field(0.05, gt=0, description="physics step")
+    wall_height_m: float = Field(2.0, gt=0)
+    noise: NoiseConfig = Field(default_factory=NoiseConfig)
+    faults: list[str] = Field(default_factory=list, description="e.g. false-loop-closure@150:1.0")
+    dynamic_obstacles: list[tuple[float, float, float]] = Field(
+        default_factory=list, description="(x, y, appear_time_s) boxes placed at run time"
+    )
+
+
+class ExecutiveConfig(StrictModel):
+    tick_hz: float = Field(10.0, gt=0)
+    explore_time_s: float = Field(300.0, gt=0, description="exploration budget")
+    mission_time_limit_s: float = Field(1800.0, gt=0)
+    home_tolerance_m: float = Field(0.3, gt=0)
+    battery_capacity_s: float = Field(3600.0, gt=0, description="simulated battery life")
+    tree: str = "default"
+
+
+class Ros2Config(StrictModel):
+    odom_topic: str = "/odom"
+    cloud_topic: str = "/points"
+    scan_topic: str = "/scan"
+    cmd_vel_topic: str = "/cmd_vel"
+    estop_topic: str = "/ariadne/estop"
+    status_topic: str = "/ariadne/status"
+    base_frame: str = "base_link"
+    odom_frame: str = "odom"
+    use_scan: bool = False
+    watchdog_timeout_s: float = Field(0.5, gt=0)
+    stale_data_timeout_s: float = Field(1.0, gt=0)
+    domain_id: int = Field(0, ge=0, le=232)
+
+
+class AriadneConfig(BaseSettings):
+    """The whole configuration. Dump with ``ariadne config dump``."""
+
+    model_config = SettingsConfigDict(
+        extra="forbid",
+        validate_assignment=True,
+        env_prefix=ENV_PREFIX,
+        env_nested_delimiter="__",
+    )
+
+    robot: RobotConfig = Field(default_factory=RobotConfig)
+    sensors: SensorsConfig = Field(default_factory=SensorsConfig)
+    simulator: SimulatorConfig = Field(default_factory=SimulatorConfig)
+    mapping: MappingConfig = Field(default_factory=MappingConfig)
+    slam: SlamConfig = Field(default_factory=SlamConfig)
+    consistency: ConsistencyConfig = Field(default_factory=ConsistencyConfig)
+    registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
+    localization: LocalizationConfig = Field(default_factory=LocalizationConfig)
+    planning: PlanningConfig = Field(default_factory=PlanningConfig)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    rewind: RewindConfig = Field(default_factory=RewindConfig)
+    executive: ExecutiveConfig = Field(default_factory=ExecutiveConfig)
+    ros2: Ros2Config = Field(default_factory=Ros2Config)
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        # Environment is merged explicitly in `load_config` (so unknown ARIADNE_ variables
+        # are errors and values parse as YAML); only the init values count here.
+        return (init_settings,)
+
+
+def _deep_merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _deep_merge(dict(out[key]), value)
+        else:
+            out[key] = value
+    return out
+
+
+def _env_overrides(environ: Mapping[str, str]) -> tuple[dict[str, Any], dict[str, str]]:
+    """Nested dict from ``ARIADNE_A__B=v`` variables, and the variable name of each path."""
+    tree: dict[str, Any] = {}
+    origin: dict[str, str] = {}
+    for name, raw in environ.items():
+        if not name.startswith(ENV_PREFIX):
+            continue
+        path = [p.lower() for p in name[len(ENV_PREFIX) :].split("__") if p]
+        if not path:
+            continue
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else raw
+        except yaml.YAMLError:
+            value = raw
+        node = tree
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"environment: {name}: conflicts with another variable")
+        node[path[-1]] = value
+        origin[".".join(path)] = name
+    return tree, origin
+
+
+def _yaml_line(node: yaml.Node | None, path: tuple[str | int, ...]) -> int | None:
+    """1-based line of the YAML node at ``path`` (or of its deepest existing parent)."""
+    line = None
+    for key in path:
+        if isinstance(node, yaml.MappingNode):
+            nxt = None
+            for k, v in node.value:
+                if isinstance(k, yaml.ScalarNode) and k.value == str(key):
+                    line, nxt = k.start_mark.line + 1, v
+                    break
+            node = nxt
+        elif isinstance(node, yaml.SequenceNode) and isinstance(key, int) and key < len(node.value):
+            node = node.value[key]
+            line = node.start_mark.line + 1
+        else:
+            break
+        if node is None:
+            break
+    return line
+
+
+def format_validation_error(
+    exc: ValidationError,
+    source: str,
+    yaml_root: yaml.Node | None = None,
+    env_origin: Mapping[str, str] | None = None,
+) -> str:
+    """One line per problem: ``source:line: key.path: reason``."""
+    lines = []
+    for err in exc.errors():
+        loc = tuple(err["loc"])
+        dotted = ".".join(str(p) for p in loc)
+        reason = err["msg"]
+        if err["type"] == "extra_forbidden":
+            reason = "unknown key"
+        env_name = None
+        if env_origin:
+            for k, v in env_origin.items():
+                if dotted == k or dotted.startswith(k + "."):
+                    env_name = v
+        if env_name:
+            lines.append(f"environment {env_name}: {dotted}: {reason}")
+            continue
+        line = _yaml_line(yaml_root, loc) if yaml_root is not None else None
+        where = f"{source}:{line}" if line else source
+        lines.append(f"{where}: {dotted}: {reason}")
+    return "; ".join(lines)
+
+
+def load_config(
+    path: str | Path | None = None,
+    environ: Mapping[str, str] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> AriadneConfig:
+    """Build the effective configuration.
+
+    :param path: optional YAML file; an empty file means "all defaults".
+    :param environ: environment to read ``ARIADNE_*`` from (default ``os.environ``).
+    :param overrides: nested values applied last (e.g. from CLI flags).
+    :raises ConfigError: unreadable file, bad YAML, unknown key or invalid value.
+    """
+    data: dict[str, Any] = {}
+    yaml_root = None
+    source = "<defaults>"
+    if path is not None:
+        p = Path(path)
+        source = str(p)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read configuration: {exc.strerror or exc}") from None
+        try:
+            yaml_root = yaml.compose(text, Loader=yaml.SafeLoader)
+            loaded = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f"{p}:{mark.line + 1}:{mark.column + 1}" if mark else str(p)
+            problem = getattr(exc, "problem", None) or str(exc)
+            raise ConfigError(f"{where}: invalid YAML: {problem}") from None
+        if loaded is None:
+            loaded = {}
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{p}:1: the configuration must be a mapping of sections")
+        data = loaded
+    env_tree, env_origin = _env_overrides(os.environ if environ is None else environ)
+    data = _deep_merge(data, env_tree)
+    if overrides:
+        data = _deep_merge(data, overrides)
+    try:
+        return AriadneConfig(**data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, source, yaml_root, env_origin)) from None
+
+
+def dump_config(config: AriadneConfig) -> str:
+    """YAML text of the configuration that `load_config` reloads to an equal object."""
+    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)

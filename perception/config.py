@@ -1,0 +1,102 @@
+"""Parameter models of the perception algorithms.
+
+Each model is one concern; `mission.config.AriadneConfig` composes them under one root.
+They live here (not in `mission`) so a researcher can call the algorithms with typed
+parameters without the executive. Every model forbids unknown keys.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class StrictModel(BaseModel):
+    """Base for all configuration models: unknown keys are errors, assignment is validated."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+
+class MappingConfig(StrictModel):
+    """Keyframes, virtual scans and occupancy maps (homing paper III-B; depth-camera III-A/B)."""
+
+    keyframe_distance_m: float = Field(0.25, gt=0, description="new keyframe after this travel")
+    keyframe_angle_rad: float = Field(math.radians(10.0), gt=0, description="or this rotation")
+    grid_resolution_m: float = Field(0.05, gt=0, description="2D occupancy cell size")
+    log_odds_hit: float = Field(0.85, gt=0)
+    log_odds_miss: float = Field(-0.4, lt=0)
+    log_odds_min: float = Field(-2.0, lt=0)
+    log_odds_max: float = Field(3.5, gt=0)
+    scan_height_m: float = Field(
+        0.30, description="height of the virtual scan line above the floor"
+    )
+    scan_band_m: float = Field(0.05, gt=0, description="half-width of the virtual scan band")
+    virtual_scan_bins: int = Field(180, ge=8, description="bearing bins of a virtual scan")
+    octomap_resolution_m: float = Field(0.05, gt=0)
+    robot_height_m: float = Field(
+        0.5, gt=0, description="obstacles below this height block the robot"
+    )
+    floor_normal_min_z: float = Field(0.85, ge=0, le=1, description="|n_z| above this is floor")
+    floor_height_max_m: float = Field(0.08, description="floor points lie below this height")
+    use_octomap: bool = True
+
+
+class SlamConfig(StrictModel):
+    """Pose-graph SLAM with GTSAM (homing paper IV)."""
+
+    frontend: Literal["graph_slam", "map_matching", "odometry"] = "graph_slam"
+    scan_matching: bool = True
+    loop_closure_radius_m: float = Field(2.0, gt=0)
+    loop_closure_min_separation: int = Field(30, ge=1, description="keyframes to skip back")
+    loop_closure_min_fitness: float = Field(0.5, ge=0, le=1)
+    loop_closure_max_rmse_m: float = Field(0.08, gt=0)
+    odometry_sigma_xy_m: float = Field(0.05, gt=0)
+    odometry_sigma_theta_rad: float = Field(0.02, gt=0)
+    optimizer: Literal["lm", "isam2"] = "isam2"
+
+
+class ConsistencyConfig(StrictModel):
+    """Mazuran et al. 2014 consistency test; defaults are those of the authors' "Consist" code."""
+
+    alpha: float = Field(0.01, gt=0, lt=1, description="pairwise test significance")
+    binomial_p: float = Field(0.015, gt=0, lt=1, description="Bernoulli rate of the cascade")
+    alpha_prime: float = Field(0.01, gt=0, lt=1, description="cascaded test significance")
+    min_occluding_points: int = Field(10, ge=1)
+    outliers_dropped: int = Field(10, ge=0)
+    noise_window: int = Field(20, ge=1, description="+-neighbours of the incremental map")
+    max_range_m: float = Field(4.5, gt=0, description="ranges clamped here")
+    path_margin_factor: float = Field(
+        2.0, gt=0, description="scans within factor*max_range of path"
+    )
+    subsample_distance_m: float = Field(0.5, gt=0)
+    subsample_angle_rad: float = Field(math.radians(10.0), gt=0)
+    check_period_s: float = Field(20.0, gt=0, description="period of the path-local check")
+
+
+class RegistrationConfig(StrictModel):
+    """Open3D ICP used by the rewind and loop-closure verification (homing paper III-C)."""
+
+    method: Literal["point_to_plane", "gicp", "point_to_point"] = "point_to_plane"
+    voxel_size_m: float = Field(0.05, gt=0)
+    max_correspondence_m: float = Field(0.25, gt=0)
+    max_iterations: int = Field(30, ge=1)
+    robust_kernel: Literal["tukey", "huber", "cauchy", "none"] = "tukey"
+    kernel_scale_m: float = Field(0.1, gt=0)
+    min_fitness: float = Field(0.3, ge=0, le=1)
+    max_rmse_m: float = Field(0.08, gt=0)
+    min_information_eigenvalue: float = Field(50.0, ge=0)
+    max_correction_m: float = Field(0.5, gt=0, description="reject larger corrections")
+    max_correction_rad: float = Field(math.radians(15.0), gt=0)
+
+
+class LocalizationConfig(StrictModel):
+    """Monte Carlo localization (depth-camera paper III-C)."""
+
+    particles: int = Field(500, ge=10)
+    beams: int = Field(100, ge=4)
+    sigma_hit_m: float = Field(0.1, gt=0)
+    alpha_motion: tuple[float, float, float, float] = (0.05, 0.05, 0.05, 0.05)
+    resample_ess_fraction: float = Field(0.5, gt=0, le=1)
+    enabled: bool = True

@@ -1,0 +1,173 @@
+"""Planar and spatial rigid transforms.
+
+Conventions (DESIGN.md): SI units, angles normalised to (-pi, pi]. A transform is named
+with both frames, ``T_odom_base`` maps points from the base frame into the odometry frame;
+compose with ``@`` (``T_a_c = T_a_b @ T_b_c``) and invert with ``.inverse()``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def normalize_angle(theta_rad: float) -> float:
+    """Wrap an angle to (-pi, pi] (radians)."""
+    wrapped = math.remainder(theta_rad, 2.0 * math.pi)  # in [-pi, pi]
+    if wrapped <= -math.pi:
+        wrapped += 2.0 * math.pi
+    return wrapped
+
+
+def normalize_angles(theta_rad: ArrayLike) -> FloatArray:
+    """Vectorised :func:`normalize_angle`; returns a float64 array in (-pi, pi]."""
+    a = np.asarray(theta_rad, dtype=np.float64)
+    wrapped = np.remainder(a + np.pi, 2.0 * np.pi) - np.pi  # in [-pi, pi)
+    return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
+
+
+@dataclass(frozen=True, slots=True)
+class Pose2:
+    """A planar pose / SE(2) transform: position (x, y) in metres, heading theta in radians.
+
+    As a transform ``T_a_b`` it maps a point expressed in frame b into frame a:
+    ``p_a = R(theta) @ p_b + (x, y)``.
+    """
+
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.x) and math.isfinite(self.y) and math.isfinite(self.theta)):
+            raise ValueError(f"Pose2 must be finite, got ({self.x}, {self.y}, {self.theta})")
+        object.__setattr__(self, "x", float(self.x))
+        object.__setattr__(self, "y", float(self.y))
+        object.__setattr__(self, "theta", normalize_angle(float(self.theta)))
+
+    # --- construction -------------------------------------------------------------------
+    @staticmethod
+    def identity() -> Pose2:
+        return Pose2(0.0, 0.0, 0.0)
+
+    @staticmethod
+    def from_array(xyt: ArrayLike) -> Pose2:
+        """From ``[x, y, theta]``."""
+        a = np.asarray(xyt, dtype=np.float64).reshape(3)
+        return Pose2(float(a[0]), float(a[1]), float(a[2]))
+
+    @staticmethod
+    def from_matrix(T: ArrayLike) -> Pose2:
+        """From a 3x3 homogeneous matrix (the rotation part is re-orthogonalised via atan2)."""
+        m = np.asarray(T, dtype=np.float64)
+        if m.shape != (3, 3):
+            raise ValueError(f"expected a 3x3 matrix, got shape {m.shape}")
+        return Pose2(float(m[0, 2]), float(m[1, 2]), math.atan2(m[1, 0], m[0, 0]))
+
+    # --- conversion ---------------------------------------------------------------------
+    def as_array(self) -> FloatArray:
+        """``[x, y, theta]`` as float64, shape (3,)."""
+        return np.array([self.x, self.y, self.theta], dtype=np.float64)
+
+    def as_matrix(self) -> FloatArray:
+        """The 3x3 homogeneous matrix (paper eq. 2 of the homing paper, ``T_j``)."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return np.array([[c, -s, self.x], [s, c, self.y], [0.0, 0.0, 1.0]])
+
+    def as_matrix3d(self, z_m: float = 0.0) -> FloatArray:
+        """The 4x4 SE(3) matrix of this planar pose, at height ``z_m``."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        T = np.eye(4)
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[0, 3], T[1, 3], T[2, 3] = self.x, self.y, z_m
+        return T
+
+    @property
+    def translation(self) -> FloatArray:
+        return np.array([self.x, self.y])
+
+    # --- group operations ---------------------------------------------------------------
+    def __matmul__(self, other: Pose2) -> Pose2:
+        if not isinstance(other, Pose2):
+            return NotImplemented
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return Pose2(
+            self.x + c * other.x - s * other.y,
+            self.y + s * other.x + c * other.y,
+            self.theta + other.theta,
+        )
+
+    def inverse(self) -> Pose2:
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return Pose2(-c * self.x - s * self.y, s * self.x - c * self.y, -self.theta)
+
+    def between(self, other: Pose2) -> Pose2:
+        """The relative transform ``self^-1 @ other`` (g2o / GTSAM ``between``)."""
+        return self.inverse() @ other
+
+    def transform_points(self, points: ArrayLike) -> FloatArray:
+        """Map points from this transform's source frame into its target frame.
+
+        :param points: (N, 2) or (N, 3) array; for (N, 3) the z column is unchanged.
+        :returns: float64 array of the same shape.
+        """
+        p = np.asarray(points, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] not in (2, 3):
+            raise ValueError(f"points must have shape (N, 2) or (N, 3), got {p.shape}")
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        out = p.copy()
+        out[:, 0] = c * p[:, 0] - s * p[:, 1] + self.x
+        out[:, 1] = s * p[:, 0] + c * p[:, 1] + self.y
+        return out
+
+    def distance_to(self, other: Pose2) -> float:
+        """Euclidean distance between the positions, metres."""
+        return math.hypot(self.x - other.x, self.y - other.y)
+
+    def interpolate(self, other: Pose2, fraction: float) -> Pose2:
+        """Linear in position, shortest-arc in heading; ``fraction`` in [0, 1]."""
+        dtheta = normalize_angle(other.theta - self.theta)
+        return Pose2(
+            self.x + fraction * (other.x - self.x),
+            self.y + fraction * (other.y - self.y),
+            self.theta + fraction * dtheta,
+        )
+
+    def is_close(self, other: Pose2, tol_m: float = 1e-9, tol_rad: float = 1e-9) -> bool:
+        return (
+            self.distance_to(other) <= tol_m
+            and abs(normalize_angle(self.theta - other.theta)) <= tol_rad
+        )
+
+    def __repr__(self) -> str:
+        return f"Pose2(x={self.x:.4f}, y={self.y:.4f}, theta={self.theta:.4f})"
+
+
+def se3_to_se2(T: ArrayLike) -> Pose2:
+    """Project a 4x4 SE(3) transform onto the plane: keep (x, y) and the yaw.
+
+    The yaw is taken from the rotated x axis (``atan2(R[1,0], R[0,0])``), which is the
+    right projection for a planar robot whose roll and pitch are small (homing paper III-C:
+    the 3D alignment is projected to a 2D pose correction).
+    """
+    m = np.asarray(T, dtype=np.float64)
+    if m.shape != (4, 4):
+        raise ValueError(f"expected a 4x4 matrix, got shape {m.shape}")
+    return Pose2(float(m[0, 3]), float(m[1, 3]), math.atan2(m[1, 0], m[0, 0]))
+
+
+def se2_to_se3(pose: Pose2, z_m: float = 0.0) -> FloatArray:
+    """Lift a planar pose to a 4x4 SE(3) matrix at height ``z_m``."""
+    return pose.as_matrix3d(z_m)
+
+
+def poses_to_array(poses: list[Pose2]) -> FloatArray:
+    """Stack poses into an (N, 3) array of ``[x, y, theta]``."""
+    if not poses:
+        return np.zeros((0, 3))
+    return np.array([[p.x, p.y, p.theta] for p in poses], dtype=np.float64)

@@ -1,0 +1,23 @@
+"""Shared fixtures: the location of the shared robot data, seeded generators."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    """``../shared/data``; tests needing it skip with a reason when it is absent."""
+    if not DATA_DIR.is_dir():
+        pytest.skip(f"shared robot data not found at {DATA_DIR}")
+    return DATA_DIR
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

@@ -1,0 +1,107 @@
+"""Pose2 and SE(3)<->SE(2) invariants, with hypothesis."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from perception.geometry import (
+    Pose2,
+    normalize_angle,
+    normalize_angles,
+    se2_to_se3,
+    se3_to_se2,
+)
+
+coord = st.floats(min_value=-100, max_value=100, allow_nan=False)
+angle = st.floats(min_value=-10, max_value=10, allow_nan=False)
+poses = st.builds(Pose2, coord, coord, angle)
+
+
+@given(poses)
+def test_inverse_composes_to_identity(p: Pose2) -> None:
+    assert (p @ p.inverse()).is_close(Pose2.identity(), 1e-9, 1e-9)
+    assert (p.inverse() @ p).is_close(Pose2.identity(), 1e-9, 1e-9)
+    assert np.allclose(p.inverse().as_matrix() @ p.as_matrix(), np.eye(3), atol=1e-9)
+
+
+@given(poses, poses, poses)
+def test_composition_is_associative(a: Pose2, b: Pose2, c: Pose2) -> None:
+    assert ((a @ b) @ c).is_close(a @ (b @ c), 1e-7, 1e-9)
+
+
+@given(poses, poses)
+def test_compose_matches_matrix_product(a: Pose2, b: Pose2) -> None:
+    assert np.allclose((a @ b).as_matrix(), a.as_matrix() @ b.as_matrix(), atol=1e-7)
+
+
+@given(poses, st.floats(min_value=-5, max_value=5, allow_nan=False))
+def test_se2_se3_round_trip(p: Pose2, z: float) -> None:
+    assert se3_to_se2(se2_to_se3(p, z)).is_close(p, 1e-9, 1e-9)
+    assert se2_to_se3(p, z)[2, 3] == pytest.approx(z)
+
+
+@given(poses)
+def test_matrix_round_trip(p: Pose2) -> None:
+    assert Pose2.from_matrix(p.as_matrix()).is_close(p, 1e-9, 1e-9)
+    assert Pose2.from_array(p.as_array()).is_close(p, 0, 0)
+
+
+@given(poses, poses)
+def test_between_recovers_relative(a: Pose2, b: Pose2) -> None:
+    assert (a @ a.between(b)).is_close(b, 1e-7, 1e-9)
+
+
+@given(poses)
+def test_transform_points_matches_matrix(p: Pose2) -> None:
+    pts = np.array([[1.0, 2.0, 0.5], [-3.0, 0.25, -1.0], [0.0, 0.0, 0.0]])
+    homog = np.column_stack([pts[:, :2], np.ones(3)])
+    expected = (p.as_matrix() @ homog.T).T[:, :2]
+    out = p.transform_points(pts)
+    assert np.allclose(out[:, :2], expected, atol=1e-9)
+    assert np.array_equal(out[:, 2], pts[:, 2])
+
+
+def test_known_composition() -> None:
+    # A quarter turn then one metre forward ends at (0, 1) facing +y.
+    p = Pose2(0, 0, math.pi / 2) @ Pose2(1, 0, 0)
+    assert p.is_close(Pose2(0, 1, math.pi / 2), 1e-12, 1e-12)
+
+
+@given(angle)
+def test_normalize_angle_range(a: float) -> None:
+    w = normalize_angle(a)
+    assert -math.pi < w <= math.pi
+    assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+    assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
+    assert float(normalize_angles(np.array([a]))[0]) == pytest.approx(w, abs=1e-9)
+
+
+def test_pi_maps_to_pi() -> None:
+    assert normalize_angle(-math.pi) == pytest.approx(math.pi)
+    assert normalize_angle(math.pi) == pytest.approx(math.pi)
+    assert float(normalize_angles(np.array([-math.pi]))[0]) == pytest.approx(math.pi)
+
+
+def test_non_finite_pose_rejected() -> None:
+    with pytest.raises(ValueError, match="finite"):
+        Pose2(float("nan"), 0, 0)
+
+
+def test_se3_projection_of_tilted_transform() -> None:
+    # Small roll must not disturb the yaw recovered from the rotated x axis.
+    yaw, roll = 0.3, 0.05
+    Rz = np.array(
+        [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+    )
+    Rx = np.array(
+        [[1, 0, 0], [0, math.cos(roll), -math.sin(roll)], [0, math.sin(roll), math.cos(roll)]]
+    )
+    T = np.eye(4)
+    T[:3, :3] = Rz @ Rx
+    T[:3, 3] = [1.0, 2.0, 0.1]
+    assert se3_to_se2(T).is_close(Pose2(1.0, 2.0, yaw), 1e-12, 1e-12)

@@ -1,0 +1,1 @@
+"""Behaviour trees shipped with Ariadne (YAML data, found with importlib.resources)."""
