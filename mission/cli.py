@@ -30,6 +30,7 @@ app = typer.Typer(
 # Each module defines `register(app: typer.Typer) -> None`. Keep the imports light.
 COMMAND_MODULES = [
     "mission.commands.config_cmd",
+    "mission.commands.campaign_cmd",
 ]
 
 

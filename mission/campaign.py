@@ -1,0 +1,363 @@
+"""Campaigns: the cross product trees x worlds x seeds x faults, one process per mission.
+
+Each mission runs as ``python -m mission.cli run ... --json`` in its own process, so a
+mission that crashes, hangs or leaks cannot take the campaign with it; a per-mission time
+limit turns a hang into a recorded ``timeout``. Missions run on a local thread pool that
+waits on those processes (``jobs`` at a time) or, with ``scheduler``, as tasks on a Dask
+distributed cluster whose workers start the same processes. Results stream to
+``DIR/results.jsonl`` as they arrive (one line per mission, flushed), so a campaign that
+is interrupted and started again with the same ``DIR`` runs only the missing missions.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from perception.errors import InputError
+
+log = logging.getLogger(__name__)
+
+# Per-mission fields kept in results.jsonl that depend on the machine, not on the mission.
+NONDETERMINISTIC_FIELDS = ("wall_time_s", "recording", "campaign_wall_time_s", "host")
+
+
+@dataclass(frozen=True, slots=True)
+class MissionSpec:
+    """One mission of a campaign; ``fault`` is ``"none"`` or a fault spec string."""
+
+    tree: str
+    world: str
+    seed: int
+    fault: str = "none"
+
+    @property
+    def key(self) -> str:
+        """Stable identifier, used to resume and to name the recording folder."""
+        safe = lambda s: "".join(c if c.isalnum() or c in "-_.@" else "_" for c in s)  # noqa: E731
+        return f"{safe(Path(self.tree).stem)}__{safe(Path(self.world).stem)}__s{self.seed}__{safe(self.fault)}"
+
+
+@dataclass(slots=True)
+class CampaignSettings:
+    """How each mission runs.
+
+    :param explore_time_s: exploration budget passed to ``ariadne run --explore-time``.
+    :param timeout_s: wall-clock limit per mission; exceeded -> outcome ``timeout``.
+    :param config: optional configuration file passed to every mission.
+    :param keep_recordings: keep each mission's recording under ``DIR/missions/<key>``.
+    """
+
+    explore_time_s: float | None = None
+    timeout_s: float = 900.0
+    config: Path | None = None
+    keep_recordings: bool = True
+    extra_args: list[str] = field(default_factory=list)
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"1-5,8,10-12"`` -> ``[1, 2, 3, 4, 5, 8, 10, 11, 12]``."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                lo, hi = (int(v) for v in part.split("-", 1))
+                if hi < lo or lo < 0:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise InputError(f"--seeds: cannot parse {part!r} (use e.g. 1-50 or 1,2,7)") from None
+    if not seeds:
+        raise InputError("--seeds: no seeds given")
+    return list(dict.fromkeys(seeds))
+
+
+def parse_list(text: str, option: str) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise InputError(f"{option}: empty list")
+    return items
+
+
+def expand(
+    trees: Sequence[str], worlds: Sequence[str], seeds: Sequence[int], faults: Sequence[str]
+) -> list[MissionSpec]:
+    """The cross product, in a stable order (tree, world, fault, seed)."""
+    return [
+        MissionSpec(t, w, s, f) for t, w, f, s in itertools.product(trees, worlds, faults, seeds)
+    ]
+
+
+def mission_command(
+    spec: MissionSpec, settings: CampaignSettings, record_dir: Path | None
+) -> list[str]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "mission.cli",
+        "run",
+        "--world",
+        spec.world,
+        "--seed",
+        str(spec.seed),
+        "--tree",
+        spec.tree,
+        "--json",
+    ]
+    if spec.fault != "none":
+        cmd += ["--fault", spec.fault]
+    if settings.explore_time_s is not None:
+        cmd += ["--explore-time", f"{settings.explore_time_s:g}"]
+    if settings.config is not None:
+        cmd += ["--config", str(settings.config)]
+    if record_dir is not None:
+        cmd += ["--record", str(record_dir)]
+    return cmd + list(settings.extra_args)
+
+
+def run_mission(
+    spec: MissionSpec, settings: CampaignSettings, out_dir: str | None
+) -> dict[str, Any]:
+    """Run one mission in its own process and return its result row (never raises).
+
+    The row is the mission's ``--json`` object plus ``key``, ``tree``, ``world``, ``seed``,
+    ``fault`` and ``status`` (``ok``, ``crashed`` or ``timeout``).
+    """
+    record_dir = None
+    if out_dir is not None and settings.keep_recordings:
+        record_dir = Path(out_dir) / "missions" / spec.key
+        record_dir.parent.mkdir(parents=True, exist_ok=True)
+    row: dict[str, Any] = {"key": spec.key, **asdict(spec)}
+    env = dict(os.environ)
+    # One mission per process, one core per mission: stop BLAS/numba/Open3D from
+    # oversubscribing the cores the pool already shares out.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        env.setdefault(var, "1")
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(
+            mission_command(spec, settings, record_dir),
+            capture_output=True,
+            text=True,
+            timeout=settings.timeout_s,
+            env=env,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        row.update(status="timeout", outcome="failed", error=f"exceeded {settings.timeout_s:g} s")
+        row["campaign_wall_time_s"] = time.perf_counter() - t0
+        return row
+    row["campaign_wall_time_s"] = time.perf_counter() - t0
+    result = _last_json_object(proc.stdout)
+    if result is None:
+        tail = (proc.stderr or "").strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
+        row.update(
+            status="crashed", outcome="failed", error=tail[0][:500], exit_code=proc.returncode
+        )
+        return row
+    row.update(result)
+    row["status"] = "ok"
+    row["exit_code"] = proc.returncode
+    return row
+
+
+def _last_json_object(stdout: str) -> dict[str, Any] | None:
+    text = stdout.strip()
+    if not text:
+        return None
+    try:
+        obj = json.loads(text)
+        return obj if isinstance(obj, dict) else None
+    except json.JSONDecodeError:
+        start = text.rfind("\n{")
+        try:
+            obj = json.loads(text[start + 1 :] if start >= 0 else text)
+            return obj if isinstance(obj, dict) else None
+        except json.JSONDecodeError:
+            return None
+
+
+def load_results(path: Path) -> list[dict[str, Any]]:
+    """Rows of a results.jsonl; a truncated last line (killed campaign) is ignored."""
+    rows: list[dict[str, Any]] = []
+    if not path.is_file():
+        return rows
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            log.warning("%s:%d: ignoring an incomplete result line", path, n)
+    return rows
+
+
+def _executor_local(
+    specs: Sequence[MissionSpec], settings: CampaignSettings, out_dir: str, jobs: int
+) -> Iterator[dict[str, Any]]:
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        futures = [pool.submit(run_mission, s, settings, out_dir) for s in specs]
+        try:
+            for fut in as_completed(futures):
+                yield fut.result()
+        finally:
+            for fut in futures:
+                fut.cancel()
+
+
+def _executor_dask(
+    specs: Sequence[MissionSpec], settings: CampaignSettings, out_dir: str, scheduler: Any
+) -> Iterator[dict[str, Any]]:
+    from dask.distributed import Client, as_completed
+
+    client = scheduler if isinstance(scheduler, Client) else Client(scheduler, timeout="20s")
+    try:
+        futures = [
+            client.submit(run_mission, s, settings, out_dir, key=f"ariadne-{s.key}", pure=False)
+            for s in specs
+        ]
+        for fut in as_completed(futures):
+            yield fut.result()
+    finally:
+        if client is not scheduler:
+            client.close()
+
+
+def run_campaign(
+    specs: Sequence[MissionSpec],
+    settings: CampaignSettings,
+    out_dir: Path,
+    jobs: int = 1,
+    scheduler: Any = None,
+    on_result: Callable[[dict[str, Any], int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run the missions not yet in ``out_dir/results.jsonl``; return all rows of the campaign.
+
+    :param scheduler: ``None`` for the local pool, a ``tcp://host:port`` address or a
+        ``dask.distributed.Client``.
+    :param on_result: called as ``on_result(row, done, total)`` after each mission.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results_path = out_dir / "results.jsonl"
+    wanted = {s.key for s in specs}
+    previous = [r for r in load_results(results_path) if r.get("key") in wanted]
+    done_keys = {r["key"] for r in previous}
+    todo = [s for s in specs if s.key not in done_keys]
+    rows = list(previous)
+    total = len(specs)
+    if todo:
+        source: Iterable[dict[str, Any]]
+        if scheduler is None:
+            source = _executor_local(todo, settings, str(out_dir), jobs)
+        else:
+            source = _executor_dask(todo, settings, str(out_dir), scheduler)
+        with results_path.open("a") as fh:
+            for row in source:
+                fh.write(json.dumps(row) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+                rows.append(row)
+                if on_result is not None:
+                    on_result(row, len(rows), total)
+    order = {s.key: i for i, s in enumerate(specs)}
+    rows.sort(key=lambda r: order.get(r["key"], len(order)))
+    return rows
+
+
+# --- statistics -------------------------------------------------------------------------
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion (better than normal near 0 or 1)."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    vals = sorted(v for v in values if v is not None and math.isfinite(v))
+    if not vals:
+        return None
+    pos = (len(vals) - 1) * q / 100.0
+    lo, hi = math.floor(pos), math.ceil(pos)
+    return vals[lo] + (vals[hi] - vals[lo]) * (pos - lo)
+
+
+def fault_detected(row: dict[str, Any]) -> bool:
+    """A mission "detected" the map as broken when any path-local check said inconsistent."""
+    checks = row.get("consistency_checks") or []
+    return any(c.get("consistent") is False for c in checks)
+
+
+def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Per-tree statistics of a campaign (the table the CLI prints)."""
+    by_tree: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_tree.setdefault(r["tree"], []).append(r)
+    trees = {}
+    for tree, rs in by_tree.items():
+        n = len(rs)
+        home = sum(1 for r in rs if r.get("outcome") == "home")
+        lo, hi = wilson_interval(home, n)
+        faulty = [r for r in rs if r.get("fault", "none") != "none"]
+        clean = [r for r in rs if r.get("fault", "none") == "none"]
+        modes: dict[str, int] = {}
+        for r in rs:
+            mode = r.get("homing_mode") or "none"
+            modes[mode] = modes.get(mode, 0) + 1
+        deviations = [
+            r["rewind"]["mean_deviation_m"]
+            for r in rs
+            if isinstance(r.get("rewind"), dict) and r["rewind"].get("mean_deviation_m") is not None
+        ]
+        trees[tree] = {
+            "missions": n,
+            "home": home,
+            "home_rate": home / n if n else None,
+            "home_rate_ci95": [lo, hi],
+            "homing_modes": modes,
+            "fault_missions": len(faulty),
+            "fault_detection_rate": (sum(map(fault_detected, faulty)) / len(faulty))
+            if faulty
+            else None,
+            "false_alarm_rate": (sum(map(fault_detected, clean)) / len(clean)) if clean else None,
+            "collisions": sum(int(r.get("collisions") or 0) for r in rs),
+            "crashed": sum(1 for r in rs if r.get("status") == "crashed"),
+            "timeouts": sum(1 for r in rs if r.get("status") == "timeout"),
+            "final_distance_median_m": _percentile(
+                [r.get("final_distance_to_start_m") for r in rs], 50
+            ),
+            "rewind_deviation_median_m": _percentile(deviations, 50),
+            "rewind_deviation_p95_m": _percentile(deviations, 95),
+            "mission_time_mean_s": _mean([r.get("mission_time_s") for r in rs]),
+            "wall_time_mean_s": _mean(
+                [r.get("campaign_wall_time_s") or r.get("wall_time_s") for r in rs]
+            ),
+        }
+    return {"missions": len(rows), "trees": trees}
+
+
+def _mean(values: Iterable[Any]) -> float | None:
+    vals = [float(v) for v in values if isinstance(v, int | float) and math.isfinite(v)]
+    return sum(vals) / len(vals) if vals else None
