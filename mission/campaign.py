@@ -207,13 +207,20 @@ def load_results(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
+Runner = Callable[[MissionSpec, CampaignSettings, "str | None"], dict[str, Any]]
+
+
 def _executor_local(
-    specs: Sequence[MissionSpec], settings: CampaignSettings, out_dir: str, jobs: int
+    specs: Sequence[MissionSpec],
+    settings: CampaignSettings,
+    out_dir: str,
+    jobs: int,
+    runner: Runner,
 ) -> Iterator[dict[str, Any]]:
     from concurrent.futures import ThreadPoolExecutor, as_completed
 
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [pool.submit(run_mission, s, settings, out_dir) for s in specs]
+        futures = [pool.submit(runner, s, settings, out_dir) for s in specs]
         try:
             for fut in as_completed(futures):
                 yield fut.result()
@@ -223,14 +230,18 @@ def _executor_local(
 
 
 def _executor_dask(
-    specs: Sequence[MissionSpec], settings: CampaignSettings, out_dir: str, scheduler: Any
+    specs: Sequence[MissionSpec],
+    settings: CampaignSettings,
+    out_dir: str,
+    scheduler: Any,
+    runner: Runner,
 ) -> Iterator[dict[str, Any]]:
     from dask.distributed import Client, as_completed
 
     client = scheduler if isinstance(scheduler, Client) else Client(scheduler, timeout="20s")
     try:
         futures = [
-            client.submit(run_mission, s, settings, out_dir, key=f"ariadne-{s.key}", pure=False)
+            client.submit(runner, s, settings, out_dir, key=f"ariadne-{s.key}", pure=False)
             for s in specs
         ]
         for fut in as_completed(futures):
@@ -247,12 +258,14 @@ def run_campaign(
     jobs: int = 1,
     scheduler: Any = None,
     on_result: Callable[[dict[str, Any], int, int], None] | None = None,
+    runner: Runner = run_mission,
 ) -> list[dict[str, Any]]:
     """Run the missions not yet in ``out_dir/results.jsonl``; return all rows of the campaign.
 
     :param scheduler: ``None`` for the local pool, a ``tcp://host:port`` address or a
         ``dask.distributed.Client``.
     :param on_result: called as ``on_result(row, done, total)`` after each mission.
+    :param runner: runs one mission; the default, `run_mission`, starts a separate process.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / "results.jsonl"
@@ -265,9 +278,9 @@ def run_campaign(
     if todo:
         source: Iterable[dict[str, Any]]
         if scheduler is None:
-            source = _executor_local(todo, settings, str(out_dir), jobs)
+            source = _executor_local(todo, settings, str(out_dir), jobs, runner)
         else:
-            source = _executor_dask(todo, settings, str(out_dir), scheduler)
+            source = _executor_dask(todo, settings, str(out_dir), scheduler, runner)
         with results_path.open("a") as fh:
             for row in source:
                 fh.write(json.dumps(row) + "\n")
