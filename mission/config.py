@@ -128,18 +128,57 @@ class ExecutiveConfig(StrictModel):
 
 
 class Ros2Config(StrictModel):
+    """ROS 2 backend (`--robot ros2`) and the simulator node (`ariadne sim serve --ros2`).
+
+    Topic names are resolved in ``namespace``; remap by editing them here (or with
+    ``ARIADNE_ROS2__ODOM_TOPIC=/robot/odom``). Sensor frames other than ``base_frame`` need a
+    static mount transform in ``sensor_frames``.
+    """
+
+    node_name: str = "ariadne"
+    namespace: str = ""
     odom_topic: str = "/odom"
     cloud_topic: str = "/points"
     scan_topic: str = "/scan"
     cmd_vel_topic: str = "/cmd_vel"
-    estop_topic: str = "/ariadne/estop"
-    status_topic: str = "/ariadne/status"
+    estop_topic: str = Field("/ariadne/estop", description="std_msgs/Bool; true latches a stop")
+    status_topic: str = Field("/ariadne/status", description="std_msgs/String JSON, monitoring")
+    tree_topic: str = Field("/ariadne/tree", description="std_msgs/String JSON tree snapshot")
+    ground_truth_topic: str = Field(
+        "/ariadne/sim/ground_truth", description="nav_msgs/Odometry, published by the sim node"
+    )
     base_frame: str = "base_link"
     odom_frame: str = "odom"
-    use_scan: bool = False
-    watchdog_timeout_s: float = Field(0.5, gt=0)
-    stale_data_timeout_s: float = Field(1.0, gt=0)
-    domain_id: int = Field(0, ge=0, le=232)
+    use_cloud: bool = Field(True, description="subscribe sensor_msgs/PointCloud2")
+    use_scan: bool = Field(True, description="subscribe sensor_msgs/LaserScan")
+    sensor_frames: dict[str, list[float]] = Field(
+        default_factory=dict,
+        description="frame_id -> [x, y, z, roll, pitch, yaw] of that sensor in the base frame",
+    )
+    sensor_qos: Literal["sensor_data", "reliable"] = Field(
+        "sensor_data", description="best-effort keep-last-5 (sensor data) or reliable"
+    )
+    qos_depth: int = Field(10, ge=1)
+    watchdog_timeout_s: float = Field(
+        1.0, gt=0, description="zero velocity when the executive has not ticked for this long"
+    )
+    stale_data_timeout_s: float = Field(
+        1.0, gt=0, description="zero velocity when odometry/sensors are older than this"
+    )
+    watchdog_rate_hz: float = Field(20.0, gt=0, description="watchdog and cmd_vel repeat rate")
+    status_rate_hz: float = Field(2.0, gt=0)
+    startup_timeout_s: float = Field(
+        15.0, gt=0, description="wait this long for the first odometry and sensor messages"
+    )
+    cmd_timeout_s: float = Field(
+        0.5, gt=0, description="sim node: stop the robot when /cmd_vel is silent this long"
+    )
+    domain_id: int | None = Field(
+        None, ge=0, le=232, description="ROS_DOMAIN_ID; None = environment or 0"
+    )
+    localhost_only: bool = Field(False, description="discovery on loopback only")
+    use_sim_time: bool = Field(False, description="follow /clock (the sim node publishes it)")
+    rmw_implementation: str = "rmw_fastrtps_cpp"
 
 
 class AriadneConfig(BaseSettings):
