@@ -1,0 +1,389 @@
+"""Readers for 2D laser logs: CARMEN logs (FLASER, ODOM, ROBOTLASER1) and g2o files with scans.
+
+CARMEN line formats (see ../shared/data/README.md)::
+
+    FLASER n r1 ... rn  x y theta  odom_x odom_y odom_theta  ipc_timestamp host logger_timestamp
+    ODOM x y theta tv rv accel  ipc_timestamp host logger_timestamp
+    ROBOTLASER1 type start_angle fov resolution max_range accuracy remission_mode
+        n r1 ... rn  m rem1 ... remm  laser_x laser_y laser_theta  robot_x robot_y robot_theta
+        tv rv forward_safety side_safety turn_axis  ipc_timestamp host logger_timestamp
+
+Beam ``i`` of an ``n``-beam FLASER scan points at ``-90 deg + i * 180 deg / n`` (this fits the
+corrected ACES/FR079 poses better than spacing the beams evenly over [-90, +90] deg).
+
+"No return" readings stay recognisable: CARMEN writes them as ~81.9 m (SICK LMS), as the
+saturation value of the scanner (e.g. exactly 50.00 m for the PLS in the ACES log), or as 0.
+The reader sets each scan's ``range_max_m`` at or below that marker and ``range_min_m`` above
+0, so ``LaserScan.valid_mask()`` is False for them; NaN/inf readings are stored as NaN
+(invalid). Consumers that need "real long reading" vs "no return" (the consistency test)
+treat valid readings beyond their own maximum range as long readings and invalid ones as no
+return.
+
+Timestamps: ``stamp_s`` is the logger timestamp (the last field) when present, otherwise the
+IPC timestamp; corrected logs carry the raw log's logger timestamps, rounded.
+
+Files may be plain text, gzip or bzip2 (detected from the magic bytes, not the name).
+Unreadable lines are skipped and counted by reason; a log without any laser line raises
+:class:`~perception.errors.DataError` with a one-line message naming the file.
+"""
+
+from __future__ import annotations
+
+import bz2
+import gzip
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from perception.errors import DataError
+from perception.geometry import FloatArray, Pose2
+from perception.observation import LaserScan
+
+log = logging.getLogger(__name__)
+
+#: CARMEN's "no return" marker for SICK LMS scanners is 81.91 m; anything at or above this is
+#: treated as no return.
+CARMEN_NO_RETURN_M = 81.0
+#: Readings at or below this are "no return" (CARMEN writes 0).
+CARMEN_RANGE_MIN_M = 1e-3
+#: A log's largest reading is taken as the scanner's saturation marker ("no return") when at
+#: least this fraction of all beams carry exactly that value (ACES: 50.00 m on 0.8 % of beams).
+_SATURATION_FRACTION = 0.002
+_SATURATION_MIN_COUNT = 20
+
+
+@dataclass(slots=True)
+class LaserRecord:
+    """One laser scan of a log.
+
+    :param stamp_s: timestamp in seconds (logger timestamp when the log has one).
+    :param pose: the laser pose as written in the log (raw odometry in a raw CARMEN log,
+        SLAM-corrected in a corrected one; for g2o: vertex pose composed with the laser offset).
+    :param odom_pose: the robot's odometry pose as written in the log (FLASER odom fields;
+        ROBOTLASER1 robot pose). In corrected CARMEN logs these fields equal ``pose``.
+    :param scan: the scan in the laser frame.
+    :param laser_offset: robot-to-laser transform when the line states it (ROBOTLASER1),
+        identity otherwise.
+    :param vertex_id: the g2o vertex the scan is attached to (g2o files only).
+    :param line: 1-based line number in the file.
+    """
+
+    stamp_s: float
+    pose: Pose2
+    odom_pose: Pose2
+    scan: LaserScan
+    laser_offset: Pose2 = field(default_factory=Pose2.identity)
+    vertex_id: int | None = None
+    line: int = 0
+
+
+@dataclass(slots=True)
+class CarmenLog:
+    """The parsed content of a laser log.
+
+    :param path: the file read.
+    :param scans: laser records in file order.
+    :param odometry: ODOM messages as ``(stamp_s, pose)`` in file order.
+    :param skipped_lines: number of malformed lines skipped.
+    :param skip_reasons: counts of skipped lines per reason (``truncated``, ``garbled``,
+        ``nonfinite_pose``, ``no_vertex``).
+    :param nonfinite_ranges: number of NaN/inf range readings (stored as NaN, invalid).
+    """
+
+    path: Path
+    scans: list[LaserRecord]
+    odometry: list[tuple[float, Pose2]]
+    skipped_lines: int = 0
+    skip_reasons: dict[str, int] = field(default_factory=dict)
+    nonfinite_ranges: int = 0
+
+    def poses_array(self) -> FloatArray:
+        """Laser poses as (N, 3) ``[x, y, theta]``."""
+        return np.array([r.pose.as_array() for r in self.scans], dtype=np.float64).reshape(-1, 3)
+
+    def odom_poses_array(self) -> FloatArray:
+        """Odometry poses of the laser records (FLASER odom fields) as (N, 3)."""
+        return np.array([r.odom_pose.as_array() for r in self.scans], dtype=np.float64).reshape(
+            -1, 3
+        )
+
+    def stamps(self) -> FloatArray:
+        """Scan timestamps (N,), seconds."""
+        return np.array([r.stamp_s for r in self.scans], dtype=np.float64)
+
+    def odometry_array(self) -> FloatArray:
+        """ODOM messages as (M, 4) ``[stamp_s, x, y, theta]``."""
+        return np.array(
+            [[t, p.x, p.y, p.theta] for t, p in self.odometry], dtype=np.float64
+        ).reshape(-1, 4)
+
+
+def interpolate_poses(stamps_s: FloatArray, track: FloatArray, query_s: FloatArray) -> FloatArray:
+    """Linearly interpolate a pose track at ``query_s`` (clamped at both ends).
+
+    :param stamps_s: (M,) track timestamps (sorted internally; duplicates keep the first).
+    :param track: (M, 3) poses ``[x, y, theta]`` at ``stamps_s``.
+    :param query_s: (N,) query times.
+    :returns: (N, 3) poses; headings interpolated on the unwrapped angle, then wrapped.
+    """
+    order = np.argsort(stamps_s, kind="stable")
+    t, p = stamps_s[order], track[order]
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, p = t[keep], p[keep]
+    if len(t) == 0:
+        raise ValueError("cannot interpolate an empty pose track")
+    theta = np.unwrap(p[:, 2])
+    out = np.column_stack(
+        [
+            np.interp(query_s, t, p[:, 0]),
+            np.interp(query_s, t, p[:, 1]),
+            np.interp(query_s, t, theta),
+        ]
+    )
+    out[:, 2] = np.remainder(out[:, 2] + np.pi, 2 * np.pi) - np.pi
+    out[:, 2] = np.where(out[:, 2] <= -np.pi, out[:, 2] + 2 * np.pi, out[:, 2])
+    return out
+
+
+def _open_text(path: Path) -> str:
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(3)
+        if magic[:2] == b"\x1f\x8b":
+            raw = gzip.decompress(path.read_bytes())
+        elif magic == b"BZh":
+            raw = bz2.decompress(path.read_bytes())
+        else:
+            raw = path.read_bytes()
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except (OSError, EOFError, ValueError) as exc:
+        raise DataError(f"{path}: cannot read or decompress ({exc})") from None
+    return raw.decode("ascii", errors="replace")
+
+
+class _Skip(Exception):
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+
+def _floats(tokens: list[str]) -> list[float]:
+    try:
+        return [float(t) for t in tokens]
+    except ValueError:
+        raise _Skip("garbled") from None
+
+
+def _pose(values: list[float]) -> Pose2:
+    if not all(math.isfinite(v) for v in values):
+        raise _Skip("nonfinite_pose")
+    return Pose2(values[0], values[1], values[2])
+
+
+def _stamp(tokens: list[str], ipc_index: int) -> float:
+    """Logger timestamp (ipc_index + 2) when present, else the IPC one."""
+    idx = ipc_index + 2 if len(tokens) > ipc_index + 2 else ipc_index
+    try:
+        t = float(tokens[idx])
+    except ValueError:
+        raise _Skip("garbled") from None
+    if not math.isfinite(t):
+        raise _Skip("garbled")
+    return t
+
+
+def _count(tokens: list[str], index: int) -> int:
+    try:
+        n = int(tokens[index])
+    except (ValueError, IndexError):
+        raise _Skip("garbled") from None
+    if n <= 0 or n > 100_000:
+        raise _Skip("garbled")
+    return n
+
+
+@dataclass(slots=True)
+class _RawLaser:
+    stamp_s: float
+    pose: Pose2
+    odom_pose: Pose2
+    ranges: FloatArray
+    angles: FloatArray | None  # None: FLASER rule
+    range_max_m: float | None  # from ROBOTLASER1
+    laser_offset: Pose2
+    line: int
+
+
+def _parse_flaser(tokens: list[str], lineno: int) -> _RawLaser:
+    n = _count(tokens, 1)
+    if len(tokens) < n + 9:
+        raise _Skip("truncated")
+    ranges = np.array(_floats(tokens[2 : 2 + n]), dtype=np.float64)
+    vals = _floats(tokens[2 + n : 8 + n])
+    pose, odom = _pose(vals[0:3]), _pose(vals[3:6])
+    stamp = _stamp(tokens, 8 + n)
+    return _RawLaser(stamp, pose, odom, ranges, None, None, Pose2.identity(), lineno)
+
+
+def _parse_robotlaser1(tokens: list[str], lineno: int) -> _RawLaser:
+    if len(tokens) < 10:
+        raise _Skip("truncated")
+    params = _floats(tokens[2:7])
+    start_angle, _fov, resolution, max_range = params[0], params[1], params[2], params[3]
+    n = _count(tokens, 8)
+    if len(tokens) < 9 + n + 1:
+        raise _Skip("truncated")
+    ranges = np.array(_floats(tokens[9 : 9 + n]), dtype=np.float64)
+    try:
+        m = int(tokens[9 + n])
+    except ValueError:
+        raise _Skip("garbled") from None
+    if m < 0:
+        raise _Skip("garbled")
+    base = 10 + n + m
+    if len(tokens) < base + 12:  # poses + tv rv fsd ssd turn_axis + ipc timestamp
+        raise _Skip("truncated")
+    vals = _floats(tokens[base : base + 6])
+    laser, robot = _pose(vals[0:3]), _pose(vals[3:6])
+    if not (math.isfinite(start_angle) and math.isfinite(resolution)):
+        raise _Skip("garbled")
+    angles = start_angle + resolution * np.arange(n, dtype=np.float64)
+    stamp = _stamp(tokens, base + 11)
+    offset = robot.inverse() @ laser
+    rmax = max_range if math.isfinite(max_range) and max_range > 0 else None
+    return _RawLaser(stamp, laser, robot, ranges, angles, rmax, offset, lineno)
+
+
+def _parse_odom(tokens: list[str]) -> tuple[float, Pose2]:
+    if len(tokens) < 8:
+        raise _Skip("truncated")
+    vals = _floats(tokens[1:4])
+    pose = _pose(vals)
+    return _stamp(tokens, 7), pose
+
+
+def _saturation_marker(raws: list[_RawLaser]) -> float:
+    """The "no return" threshold for FLASER scans of one log (see module docstring)."""
+    all_r = np.concatenate([r.ranges for r in raws])
+    all_r = all_r[np.isfinite(all_r) & (all_r < CARMEN_NO_RETURN_M) & (all_r > 0)]
+    if len(all_r) == 0:
+        return CARMEN_NO_RETURN_M
+    top = float(all_r.max())
+    n_top = np.count_nonzero(all_r == top)
+    if n_top >= max(_SATURATION_MIN_COUNT, _SATURATION_FRACTION * len(all_r)):
+        return top  # readings exactly at `top` are the scanner's saturation value
+    return CARMEN_NO_RETURN_M
+
+
+def _to_records(raws: list[_RawLaser]) -> tuple[list[LaserRecord], int]:
+    flaser = [r for r in raws if r.angles is None]
+    marker = _saturation_marker(flaser) if flaser else CARMEN_NO_RETURN_M
+    records: list[LaserRecord] = []
+    nonfinite = 0
+    for r in raws:
+        ranges = r.ranges
+        bad = ~np.isfinite(ranges)
+        if bad.any():
+            nonfinite += int(bad.sum())
+            ranges = ranges.copy()
+            ranges[bad] = np.nan
+        n = len(ranges)
+        if r.angles is None:
+            # issue 10 notes: beam i of n at -90 deg + i * 180 deg / n
+            angles = np.deg2rad(-90.0 + np.arange(n, dtype=np.float64) * (180.0 / n))
+            rmax = marker
+        else:
+            angles = r.angles
+            rmax = min(r.range_max_m or CARMEN_NO_RETURN_M, CARMEN_NO_RETURN_M)
+        scan = LaserScan(angles, ranges, CARMEN_RANGE_MIN_M, rmax)
+        records.append(
+            LaserRecord(r.stamp_s, r.pose, r.odom_pose, scan, r.laser_offset, None, r.line)
+        )
+    return records, nonfinite
+
+
+def read_carmen(path: str | Path) -> CarmenLog:
+    """Read a CARMEN log (plain, .gz or .bz2).
+
+    :param path: the log file.
+    :returns: the scans (FLASER and ROBOTLASER1 lines, file order), the ODOM messages and the
+        counts of skipped lines by reason.
+    :raises DataError: unreadable file, or no laser line at all.
+    """
+    p = Path(path)
+    text = _open_text(p)
+    raws: list[_RawLaser] = []
+    odometry: list[tuple[float, Pose2]] = []
+    reasons: Counter[str] = Counter()
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        tokens = line.split()
+        if not tokens:
+            continue
+        kind = tokens[0]
+        try:
+            if kind == "FLASER":
+                raws.append(_parse_flaser(tokens, lineno))
+            elif kind == "ROBOTLASER1":
+                raws.append(_parse_robotlaser1(tokens, lineno))
+            elif kind == "ODOM":
+                odometry.append(_parse_odom(tokens))
+        except _Skip as skip:
+            reasons[skip.reason] += 1
+    if not raws:
+        what = "empty log" if not text.strip() else "no FLASER/ROBOTLASER1 line"
+        raise DataError(f"{p}: {what} ({sum(reasons.values())} malformed lines skipped)")
+    records, nonfinite = _to_records(raws)
+    if reasons:
+        log.warning("%s: skipped %d malformed lines %s", p, sum(reasons.values()), dict(reasons))
+    return CarmenLog(p, records, odometry, sum(reasons.values()), dict(reasons), nonfinite)
+
+
+def read_g2o_scans(path: str | Path) -> CarmenLog:
+    """Read a g2o file whose ``VERTEX_SE2`` lines are followed by ``ROBOTLASER1`` data lines.
+
+    As in g2o's loader, a data line belongs to the vertex read last. Each record's ``pose`` is
+    the laser pose in the graph frame (vertex pose composed with the laser offset of the
+    line), ``odom_pose`` the robot odometry pose of the line, ``vertex_id`` the vertex.
+    Edges and other lines are ignored.
+
+    :raises DataError: unreadable file or no scan attached to a vertex.
+    """
+    p = Path(path)
+    text = _open_text(p)
+    reasons: Counter[str] = Counter()
+    raws: list[_RawLaser] = []
+    vertex_of: list[int] = []
+    current: tuple[int, Pose2] | None = None
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        tokens = line.split()
+        if not tokens:
+            continue
+        try:
+            if tokens[0] == "VERTEX_SE2":
+                if len(tokens) < 5:
+                    raise _Skip("truncated")
+                try:
+                    vid = int(tokens[1])
+                except ValueError:
+                    raise _Skip("garbled") from None
+                current = (vid, _pose(_floats(tokens[2:5])))
+            elif tokens[0] == "ROBOTLASER1":
+                raw = _parse_robotlaser1(tokens, lineno)
+                if current is None:
+                    raise _Skip("no_vertex")
+                raw.pose = current[1] @ raw.laser_offset
+                raws.append(raw)
+                vertex_of.append(current[0])
+        except _Skip as skip:
+            reasons[skip.reason] += 1
+    if not raws:
+        what = "empty file" if not text.strip() else "no ROBOTLASER1 line after a VERTEX_SE2"
+        raise DataError(f"{p}: {what} ({sum(reasons.values())} malformed lines skipped)")
+    records, nonfinite = _to_records(raws)
+    for rec, vid in zip(records, vertex_of, strict=True):
+        rec.vertex_id = vid
+    return CarmenLog(p, records, [], sum(reasons.values()), dict(reasons), nonfinite)
