@@ -76,17 +76,31 @@ class ConsistencyConfig(StrictModel):
 
 
 class RegistrationConfig(StrictModel):
-    """Open3D ICP used by the rewind and loop-closure verification (homing paper III-C)."""
+    """Open3D ICP used by the rewind and loop-closure verification (homing paper III-C).
+
+    An alignment is accepted only if every guard passes: fitness, inlier RMSE, the smallest
+    eigenvalue of the point-to-plane information in the planar DOFs (x, y, yaw; a
+    featureless corridor leaves one of them unconstrained) and the size of the correction
+    relative to the initial (odometry) guess.
+    """
 
     method: Literal["point_to_plane", "gicp", "point_to_point"] = "point_to_plane"
-    voxel_size_m: float = Field(0.05, gt=0)
+    voxel_size_m: float = Field(0.05, ge=0, description="voxel downsampling; 0 = keep all")
+    normal_radius_m: float = Field(0.15, gt=0, description="normal / covariance search radius")
+    normal_max_nn: int = Field(20, ge=3, description="at most this many neighbours per normal")
     max_correspondence_m: float = Field(0.25, gt=0)
     max_iterations: int = Field(30, ge=1)
+    relative_fitness: float = Field(1e-6, ge=0, description="ICP convergence criterion")
+    relative_rmse: float = Field(1e-6, ge=0, description="ICP convergence criterion")
+    gicp_epsilon: float = Field(1e-3, gt=0, description="GICP covariance regulariser")
     robust_kernel: Literal["tukey", "huber", "cauchy", "none"] = "tukey"
     kernel_scale_m: float = Field(0.1, gt=0)
+    min_points: int = Field(30, ge=3, description="fewer valid points: not attempted")
     min_fitness: float = Field(0.3, ge=0, le=1)
     max_rmse_m: float = Field(0.08, gt=0)
-    min_information_eigenvalue: float = Field(50.0, ge=0)
+    min_information_eigenvalue: float = Field(
+        50.0, ge=0, description="smallest planar eigenvalue of the point-to-plane information"
+    )
     max_correction_m: float = Field(0.5, gt=0, description="reject larger corrections")
     max_correction_rad: float = Field(math.radians(15.0), gt=0)
 

@@ -1,0 +1,346 @@
+"""Guarded point-cloud registration with Open3D (homing paper III-C).
+
+`register` aligns a *source* cloud onto a *target* cloud, starting from an initial guess
+(odometry, in the rewind), with point-to-plane ICP, Generalized ICP or point-to-point ICP
+and a robust kernel, and returns the SE(3) transform together with its projection onto the
+plane and the evidence needed to trust it: fitness, inlier RMSE and the information matrix.
+
+The paper uses NICP; Open3D's point-to-plane ICP / GICP with a robust kernel is the closest
+available variant (GICP is the method NICP extends). An alignment is accepted only if all
+guards pass (`RegistrationConfig`): enough valid points, fitness, inlier RMSE, the
+smallest planar eigenvalue of the point-to-plane information (a featureless corridor leaves
+the along-corridor translation unconstrained) and the size of the correction relative to
+the initial guess. A rejected alignment is still returned, with ``accepted=False`` and the
+reason, so the caller can report it and keep its own estimate.
+
+Frames: the returned ``T_target_source`` maps source points into the target frame. For the
+rewind, source = the current cloud c_t (base frame now), target = the stored cloud c_j (base
+frame at waypoint j), so ``T_target_source`` is the pose of the robot now in the frame of
+waypoint j, i.e. ``Δp`` of paper eq. 2 once projected to SE(2).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from perception.config import RegistrationConfig
+from perception.errors import DataError
+from perception.geometry import FloatArray, Pose2, normalize_angle, se3_to_se2
+
+logger = logging.getLogger(__name__)
+
+# Open3D orders 6-DOF information / twist as (rx, ry, rz, tx, ty, tz). The planar DOFs of a
+# base-frame cloud (z up) are x, y and yaw.
+PLANAR_DOFS: tuple[int, int, int] = (3, 4, 2)
+
+
+@dataclass(slots=True)
+class PreparedCloud:
+    """A cloud downsampled and with normals estimated as configured (reusable as a target).
+
+    :param points: (N, 3) float64 points after downsampling, in the cloud's own frame.
+    :param pcd: the Open3D legacy point cloud with normals.
+    :param dropped_points: non-finite input points removed before downsampling.
+    :param input_points: number of input points (before filtering and downsampling).
+    """
+
+    points: FloatArray
+    pcd: Any
+    dropped_points: int = 0
+    input_points: int = 0
+
+
+@dataclass(slots=True)
+class RegistrationResult:
+    """The outcome of one alignment.
+
+    :param T_target_source: (4, 4) SE(3) transform mapping source points into the target
+        frame (the initial guess when the alignment was not attempted).
+    :param delta: its projection onto the plane (x, y, yaw); paper eq. 2's ``Δp``.
+    :param fitness: fraction of source points with a correspondence within
+        ``max_correspondence_m`` (Open3D's fitness), in [0, 1].
+    :param inlier_rmse_m: RMSE of those correspondences, metres.
+    :param information: (6, 6) point-to-plane information ``Σ JᵀJ`` at the result, ordered
+        (rx, ry, rz, tx, ty, tz) like Open3D, per unit residual variance.
+    :param min_eigenvalue: smallest eigenvalue of the planar block (x, y, yaw) of
+        ``information``; small means a degenerate (e.g. corridor) alignment.
+    :param accepted: every guard passed.
+    :param reason: ``"ok"`` or the first guard that failed, as a readable sentence.
+    :param time_s: wall time of the whole call, seconds.
+    :param correction: ``delta`` relative to the planar initial guess (``init⁻¹ ∘ delta``).
+    :param correspondences: number of inlier correspondences.
+    :param information_point_to_point: (6, 6) Open3D
+        ``get_information_matrix_from_point_clouds`` at the result (point-to-point form; its
+        translation block is ``N·I`` and so cannot reveal a corridor — kept for reference).
+    :param source_points: source points after downsampling.
+    :param target_points: target points after downsampling.
+    """
+
+    T_target_source: FloatArray
+    delta: Pose2
+    fitness: float
+    inlier_rmse_m: float
+    information: FloatArray
+    min_eigenvalue: float
+    accepted: bool
+    reason: str
+    time_s: float
+    correction: Pose2 = field(default_factory=Pose2)
+    correspondences: int = 0
+    information_point_to_point: FloatArray = field(default_factory=lambda: np.zeros((6, 6)))
+    source_points: int = 0
+    target_points: int = 0
+
+
+def _as_points(points: ArrayLike, name: str) -> tuple[FloatArray, int]:
+    a = np.asarray(points, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise DataError(f"registration: {name} must have shape (N, 3), got {a.shape}")
+    finite = np.isfinite(a).all(axis=1)
+    dropped = int(a.shape[0] - np.count_nonzero(finite))
+    if dropped:
+        a = a[finite]
+    return np.ascontiguousarray(a), dropped
+
+
+def prepare_cloud(points: ArrayLike | PreparedCloud, config: RegistrationConfig) -> PreparedCloud:
+    """Drop non-finite points, voxel-downsample and estimate normals as configured.
+
+    :param points: (N, 3) points in any frame (metres), or an already prepared cloud
+        (returned unchanged).
+    :raises DataError: when ``points`` does not have shape (N, 3).
+    """
+    if isinstance(points, PreparedCloud):
+        return points
+    import open3d as o3d
+
+    raw = np.asarray(points)
+    a, dropped = _as_points(raw, "points")
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a))
+    if config.voxel_size_m > 0 and len(a):
+        pcd = pcd.voxel_down_sample(config.voxel_size_m)
+    if len(pcd.points) >= 3:
+        pcd.estimate_normals(
+            o3d.geometry.KDTreeSearchParamHybrid(
+                radius=config.normal_radius_m, max_nn=config.normal_max_nn
+            )
+        )
+    if dropped:
+        logger.debug("registration: dropped %d non-finite points", dropped)
+    return PreparedCloud(
+        points=np.asarray(pcd.points),
+        pcd=pcd,
+        dropped_points=dropped,
+        input_points=int(raw.shape[0]) if raw.ndim == 2 else 0,
+    )
+
+
+def _robust_kernel(config: RegistrationConfig) -> Any:
+    from open3d.pipelines import registration as reg
+
+    k = config.kernel_scale_m
+    if config.robust_kernel == "tukey":
+        return reg.TukeyLoss(k=k)
+    if config.robust_kernel == "huber":
+        return reg.HuberLoss(k=k)
+    if config.robust_kernel == "cauchy":
+        return reg.CauchyLoss(k=k)
+    return reg.L2Loss()
+
+
+def point_to_plane_information(
+    source_in_target: FloatArray, target_normals: FloatArray
+) -> FloatArray:
+    """``Σ JᵀJ`` of the point-to-plane residual ``nᵀ(R p + t − q)`` at the solution.
+
+    :param source_in_target: (K, 3) matched source points already in the target frame.
+    :param target_normals: (K, 3) unit normals of their target correspondences.
+    :returns: (6, 6) information ordered (rx, ry, rz, tx, ty, tz) like Open3D; the row of
+        one correspondence is ``[p × n, n]``.
+    """
+    J = np.hstack([np.cross(source_in_target, target_normals), target_normals])
+    return J.T @ J
+
+
+def planar_min_eigenvalue(information: FloatArray) -> float:
+    """Smallest eigenvalue of the (x, y, yaw) block of a (6, 6) Open3D-ordered information."""
+    idx = np.array(PLANAR_DOFS)
+    block = information[np.ix_(idx, idx)]
+    return float(np.linalg.eigvalsh(0.5 * (block + block.T))[0])
+
+
+def _correction(init: Pose2, delta: Pose2) -> Pose2:
+    return init.inverse() @ delta
+
+
+def register(
+    source_points: ArrayLike | PreparedCloud,
+    target_points: ArrayLike | PreparedCloud,
+    T_init: ArrayLike,
+    config: RegistrationConfig,
+) -> RegistrationResult:
+    """Align ``source_points`` onto ``target_points`` starting from ``T_init`` (guarded).
+
+    :param source_points: (N, 3) source cloud in its own frame, metres (non-finite points
+        are dropped and counted), or a `PreparedCloud`.
+    :param target_points: (M, 3) target cloud in its own frame, or a `PreparedCloud` (cache
+        stored clouds this way: downsampling and normals are then done once).
+    :param T_init: (4, 4) initial guess of ``T_target_source`` (odometry in the rewind).
+    :param config: method, kernel, downsampling and the acceptance guards.
+    :returns: a `RegistrationResult`; never raises for a poor alignment (``accepted=False``).
+    :raises DataError: malformed input shapes or a non-finite ``T_init``.
+    """
+    from open3d.pipelines import registration as reg
+
+    t0 = time.perf_counter()
+    T0 = np.asarray(T_init, dtype=np.float64)
+    if T0.shape != (4, 4) or not np.isfinite(T0).all():
+        raise DataError(f"registration: T_init must be a finite 4x4 matrix, got {T0.shape}")
+    init2 = se3_to_se2(T0)
+    src = prepare_cloud(source_points, config)
+    tgt = prepare_cloud(target_points, config)
+
+    def rejected(reason: str) -> RegistrationResult:
+        return RegistrationResult(
+            T_target_source=T0.copy(),
+            delta=init2,
+            fitness=0.0,
+            inlier_rmse_m=math.inf,
+            information=np.zeros((6, 6)),
+            min_eigenvalue=0.0,
+            accepted=False,
+            reason=reason,
+            time_s=time.perf_counter() - t0,
+            source_points=len(src.points),
+            target_points=len(tgt.points),
+        )
+
+    if len(src.points) < config.min_points or len(tgt.points) < config.min_points:
+        return rejected(
+            f"too few points (source {len(src.points)}, target {len(tgt.points)}"
+            f" < {config.min_points})"
+        )
+
+    criteria = reg.ICPConvergenceCriteria(
+        relative_fitness=config.relative_fitness,
+        relative_rmse=config.relative_rmse,
+        max_iteration=config.max_iterations,
+    )
+    kernel = _robust_kernel(config)
+    if config.method == "gicp":
+        # Generalized ICP (Segal et al.), the plane-to-plane model NICP builds on.
+        result = reg.registration_generalized_icp(
+            src.pcd,
+            tgt.pcd,
+            config.max_correspondence_m,
+            T0,
+            reg.TransformationEstimationForGeneralizedICP(
+                epsilon=config.gicp_epsilon, kernel=kernel
+            ),
+            criteria,
+        )
+    elif config.method == "point_to_plane":
+        result = reg.registration_icp(
+            src.pcd,
+            tgt.pcd,
+            config.max_correspondence_m,
+            T0,
+            reg.TransformationEstimationPointToPlane(kernel),
+            criteria,
+        )
+    else:
+        # Open3D's point-to-point estimation has no robust kernel (closed-form SVD).
+        result = reg.registration_icp(
+            src.pcd,
+            tgt.pcd,
+            config.max_correspondence_m,
+            T0,
+            reg.TransformationEstimationPointToPoint(),
+            criteria,
+        )
+
+    T = np.array(result.transformation, dtype=np.float64)
+    delta = se3_to_se2(T)
+    correction = _correction(init2, delta)
+    corr = np.asarray(result.correspondence_set, dtype=np.int64).reshape(-1, 2)
+    if len(corr):
+        p = src.points[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+        n = np.asarray(tgt.pcd.normals)[corr[:, 1]]
+        information = point_to_plane_information(p, n)
+    else:
+        information = np.zeros((6, 6))
+    min_eig = planar_min_eigenvalue(information)
+    info_p2p = np.asarray(
+        reg.get_information_matrix_from_point_clouds(
+            src.pcd, tgt.pcd, config.max_correspondence_m, T
+        ),
+        dtype=np.float64,
+    )
+
+    fitness = float(result.fitness)
+    rmse = float(result.inlier_rmse) if len(corr) else math.inf
+    corr_m = math.hypot(correction.x, correction.y)
+    corr_rad = abs(normalize_angle(correction.theta))
+    # Guards, in order of how fundamental the failure is.
+    if not np.isfinite(T).all():
+        reason = "non-finite transform"
+    elif fitness < config.min_fitness:
+        reason = f"low fitness {fitness:.3f} < {config.min_fitness:.3f}"
+    elif rmse > config.max_rmse_m:
+        reason = f"high inlier RMSE {rmse:.3f} m > {config.max_rmse_m:.3f} m"
+    elif min_eig < config.min_information_eigenvalue:
+        reason = (
+            f"degenerate: planar information eigenvalue {min_eig:.1f}"
+            f" < {config.min_information_eigenvalue:.1f}"
+        )
+    elif corr_m > config.max_correction_m:
+        reason = f"correction {corr_m:.3f} m > {config.max_correction_m:.3f} m"
+    elif corr_rad > config.max_correction_rad:
+        reason = (
+            f"correction {math.degrees(corr_rad):.1f} deg"
+            f" > {math.degrees(config.max_correction_rad):.1f} deg"
+        )
+    else:
+        reason = "ok"
+    return RegistrationResult(
+        T_target_source=T,
+        delta=delta,
+        fitness=fitness,
+        inlier_rmse_m=rmse,
+        information=information,
+        min_eigenvalue=min_eig,
+        accepted=reason == "ok",
+        reason=reason,
+        time_s=time.perf_counter() - t0,
+        correction=correction,
+        correspondences=len(corr),
+        information_point_to_point=info_p2p,
+        source_points=len(src.points),
+        target_points=len(tgt.points),
+    )
+
+
+def read_point_cloud(path: str | os.PathLike[str]) -> FloatArray:
+    """Read a PCD/PLY file into an (N, 3) float64 array (non-finite points kept).
+
+    :raises DataError: when the file is missing, unreadable or holds no points.
+    """
+    import open3d as o3d
+
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{p}: no such point cloud file")
+    pcd = o3d.io.read_point_cloud(p, remove_nan_points=False)
+    pts = np.asarray(pcd.points, dtype=np.float64)
+    if pts.size == 0:
+        raise DataError(f"{p}: point cloud is empty or unreadable")
+    return pts
