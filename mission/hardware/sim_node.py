@@ -1,0 +1,307 @@
+"""The simulator served as a ROS 2 node (`ariadne sim serve --ros2`).
+
+Publishes (all stamped with ROS time; with ``ros2.use_sim_time`` the simulated time, which
+is then also published on ``/clock``):
+- ``odom_topic`` nav_msgs/Odometry: raw (drifting) odometry, ``odom_frame`` -> ``base_frame``,
+  twist from consecutive odometry poses; every physics step;
+- ``cloud_topic`` sensor_msgs/PointCloud2: depth points in ``base_frame``, at the depth rate;
+- ``scan_topic`` sensor_msgs/LaserScan in ``base_frame``, at the lidar rate;
+- ``ground_truth_topic`` nav_msgs/Odometry: the true pose in the start frame (evaluation only);
+- ``/ariadne/sim/status`` std_msgs/String JSON: sim time, command age, safety stops.
+Subscribes ``cmd_vel_topic`` geometry_msgs/Twist. When no Twist arrived for
+``ros2.cmd_timeout_s`` (wall time) the node itself commands zero velocity: that is what makes
+"killing the executive stops the robot" hold, since a killed process publishes nothing.
+
+Physics runs at ``real_time_factor`` x wall time in steps of ``simulator.dt_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from mission.config import AriadneConfig
+from mission.hardware.ros2_convert import (
+    make_odometry_msg,
+    scan_to_laserscan_msg,
+    twist_to_velocity,
+    xyz_to_pointcloud2,
+)
+from mission.hardware.ros2_session import Ros2Session
+from perception.geometry import Pose2
+
+log = logging.getLogger(__name__)
+
+SIM_STATUS_TOPIC = "/ariadne/sim/status"
+START_FRAME = "start"
+
+
+@dataclass
+class SimServeResult:
+    """What a `serve` run did (returned when it ends)."""
+
+    sim_time_s: float
+    wall_time_s: float
+    steps: int
+    published: dict[str, int]
+    commands_received: int
+    cmd_timeouts: int
+    safety_stops: list[dict[str, float]] = field(default_factory=list)
+    collisions: int = 0
+    domain_id: int = 0
+
+
+class SimNode:
+    """Wraps a lock-step robot (a `SimRobot`) as a real-time ROS 2 node.
+
+    :param robot: the simulated robot (needs ``read/command/step/stop``; ``ground_truth()``
+        is published when present).
+    :param config: the whole configuration (``ros2`` topics/frames/timeouts, ``simulator.dt_s``).
+    :param real_time_factor: simulated seconds per wall second (1 = real time).
+    """
+
+    def __init__(self, robot: Any, config: AriadneConfig, real_time_factor: float = 1.0) -> None:
+        if not (real_time_factor > 0 and math.isfinite(real_time_factor)):
+            raise ValueError(f"real-time factor must be > 0, got {real_time_factor}")
+        self.robot = robot
+        self.config = config
+        self.rtf = float(real_time_factor)
+        rc = config.ros2
+        self._rc = rc
+        self.dt_s = float(config.simulator.dt_s)
+        self._session = Ros2Session(rc, "ariadne_sim")
+        node = self._session.node
+        from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import LaserScan, PointCloud2
+        from std_msgs.msg import String
+
+        # Reliable publishers match both reliable and best-effort (sensor-data) subscribers.
+        pub_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        self._pub_odom = node.create_publisher(Odometry, rc.odom_topic, pub_qos)
+        self._pub_cloud = node.create_publisher(PointCloud2, rc.cloud_topic, pub_qos)
+        self._pub_scan = node.create_publisher(LaserScan, rc.scan_topic, pub_qos)
+        self._pub_gt = node.create_publisher(Odometry, rc.ground_truth_topic, pub_qos)
+        self._pub_status = node.create_publisher(
+            String,
+            SIM_STATUS_TOPIC,
+            QoSProfile(
+                depth=1,
+                reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            ),
+        )
+        self._pub_clock = node.create_publisher(Clock, "/clock", 10) if rc.use_sim_time else None
+        self._String = String
+        self._Clock = Clock
+        node.create_subscription(
+            Twist,
+            rc.cmd_vel_topic,
+            self._on_cmd_vel,
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        self._lock = threading.Lock()
+        self._cmd = (0.0, 0.0)
+        self._cmd_wall: float | None = None  # monotonic time of the last Twist
+        self._cmd_received = 0
+        self._timed_out = True  # no command yet: stand still
+        self._cmd_timeouts = 0
+        self._safety_stops: list[dict[str, float]] = []
+        self._published = {"odom": 0, "cloud": 0, "scan": 0, "ground_truth": 0}
+        self._stop_event = threading.Event()
+        self.sim_time_s = 0.0
+        self.steps = 0
+        self._prev_odom: Pose2 | None = None
+        self._prev_true: Pose2 | None = None
+        self._ros_t0 = self._session.now_s()
+
+    @property
+    def domain_id(self) -> int:
+        return self._session.domain_id
+
+    def _on_cmd_vel(self, msg: Any) -> None:
+        v, w = twist_to_velocity(msg)
+        with self._lock:
+            self._cmd = (v, w)
+            self._cmd_wall = time.monotonic()
+            self._cmd_received += 1
+
+    def request_stop(self) -> None:
+        """Make `serve` return after the current step (thread-safe)."""
+        self._stop_event.set()
+
+    # --- one physics step -------------------------------------------------------------------
+    def _apply_command(self, now_mono: float) -> None:
+        with self._lock:
+            cmd, last = self._cmd, self._cmd_wall
+        silent = None if last is None else now_mono - last
+        if last is not None and silent is not None and silent <= self._rc.cmd_timeout_s:
+            if self._timed_out:
+                log.info("cmd_vel resumed")
+            self._timed_out = False
+            self.robot.command(*cmd)
+            return
+        if not self._timed_out:
+            # The safety stop (module docstring): the commander went silent.
+            self._timed_out = True
+            self._cmd_timeouts += 1
+            event = {
+                "sim_time_s": self.sim_time_s,
+                "wall_mono_s": now_mono,
+                "cmd_silent_s": float(silent if silent is not None else math.inf),
+            }
+            self._safety_stops.append(event)
+            log.warning("cmd_vel silent for %.2f s: stopping the robot", event["cmd_silent_s"])
+        self.robot.stop()
+
+    def _stamp(self) -> float:
+        if self._rc.use_sim_time:
+            return self.sim_time_s
+        return self._ros_t0 + self.sim_time_s / self.rtf
+
+    def _publish(self) -> None:
+        rc = self._rc
+        obs = self.robot.read()
+        stamp = self._stamp()
+        dt = self.dt_s
+        pose = obs.T_odom_base
+        v = w = 0.0
+        if self._prev_odom is not None:
+            d = self._prev_odom.between(pose)
+            v, w = d.x / dt, d.theta / dt
+        self._prev_odom = pose
+        self._pub_odom.publish(make_odometry_msg(pose, v, w, rc.odom_frame, rc.base_frame, stamp))
+        self._published["odom"] += 1
+        if obs.cloud_base is not None:
+            self._pub_cloud.publish(xyz_to_pointcloud2(obs.cloud_base, rc.base_frame, stamp))
+            self._published["cloud"] += 1
+        if obs.scan is not None:
+            self._pub_scan.publish(scan_to_laserscan_msg(obs.scan, rc.base_frame, stamp))
+            self._published["scan"] += 1
+        gt_fn = getattr(self.robot, "ground_truth", None)
+        if gt_fn is not None:
+            true = gt_fn()
+            if true is not None:
+                tv = tw = 0.0
+                if self._prev_true is not None:
+                    d = self._prev_true.between(true)
+                    tv, tw = d.x / dt, d.theta / dt
+                self._prev_true = true
+                self._pub_gt.publish(
+                    make_odometry_msg(true, tv, tw, START_FRAME, rc.base_frame, stamp)
+                )
+                self._published["ground_truth"] += 1
+        if self._pub_clock is not None:
+            from mission.hardware.ros2_convert import s_to_sec_nanosec
+
+            msg = self._Clock()
+            msg.clock.sec, msg.clock.nanosec = s_to_sec_nanosec(self.sim_time_s)
+            self._pub_clock.publish(msg)
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            last = self._cmd_wall
+            cmd = self._cmd
+            received = self._cmd_received
+        true = getattr(self.robot, "ground_truth", lambda: None)()
+        return {
+            "sim_time_s": self.sim_time_s,
+            "steps": self.steps,
+            "cmd": list(cmd),
+            "cmd_age_s": None if last is None else time.monotonic() - last,
+            "commands_received": received,
+            "stopped_by_timeout": self._timed_out,
+            "cmd_timeouts": self._cmd_timeouts,
+            "safety_stops": list(self._safety_stops),
+            "published": dict(self._published),
+            "true_pose": None if true is None else [true.x, true.y, true.theta],
+            "collisions": int(getattr(self.robot, "collisions", 0)),
+        }
+
+    def _publish_status(self) -> None:
+        msg = self._String()
+        msg.data = json.dumps(self.status())
+        self._pub_status.publish(msg)
+
+    # --- main loop -------------------------------------------------------------------------------
+    def serve(
+        self, duration_s: float | None = None, status_period_s: float = 0.5
+    ) -> SimServeResult:
+        """Run the physics in real time (x rtf) until `request_stop`, KeyboardInterrupt or
+        ``duration_s`` simulated seconds; returns what happened."""
+        dt = self.dt_s
+        wall0 = time.monotonic()
+        next_status = 0.0
+        self._publish()  # the first odometry/ground truth before any motion
+        try:
+            while not self._stop_event.is_set():
+                if duration_s is not None and self.sim_time_s >= duration_s - 1e-9:
+                    break
+                now = time.monotonic()
+                target = self.rtf * (now - wall0)
+                if target - self.sim_time_s > 1.0:
+                    # Far behind real time (slow machine): drop the backlog instead of
+                    # racing, so the world does not jump ahead of the commands.
+                    log.warning(
+                        "simulation %.2f s behind real time; skipping", target - self.sim_time_s
+                    )
+                    wall0 = now - self.sim_time_s / self.rtf
+                    target = self.sim_time_s
+                while self.sim_time_s + dt <= target + 1e-9 and not self._stop_event.is_set():
+                    self._apply_command(time.monotonic())
+                    self.robot.step(dt)
+                    self.sim_time_s += dt
+                    self.steps += 1
+                    self._publish()
+                if self.sim_time_s >= next_status:
+                    self._publish_status()
+                    next_status = self.sim_time_s + status_period_s
+                wake = wall0 + (self.sim_time_s + dt) / self.rtf
+                time.sleep(max(0.0, min(0.05, wake - time.monotonic())))
+        except KeyboardInterrupt:
+            log.info("interrupted")
+        finally:
+            self.robot.stop()
+        self._publish_status()
+        return SimServeResult(
+            sim_time_s=self.sim_time_s,
+            wall_time_s=time.monotonic() - wall0,
+            steps=self.steps,
+            published=dict(self._published),
+            commands_received=self._cmd_received,
+            cmd_timeouts=self._cmd_timeouts,
+            safety_stops=list(self._safety_stops),
+            collisions=int(getattr(self.robot, "collisions", 0)),
+            domain_id=self.domain_id,
+        )
+
+    def close(self) -> None:
+        self._session.close()
+
+
+def serve_simulator(
+    config: AriadneConfig,
+    real_time_factor: float = 1.0,
+    duration_s: float | None = None,
+    robot: Any | None = None,
+) -> SimServeResult:
+    """Build the `SimRobot` from ``config.simulator`` and serve it until interrupted."""
+    if robot is None:
+        from mission.hardware.sim.robot import SimRobot
+
+        robot = SimRobot(config)
+    node = SimNode(robot, config, real_time_factor)
+    try:
+        return node.serve(duration_s=duration_s)
+    finally:
+        node.close()
+        close = getattr(robot, "close", None)
+        if close is not None:
+            close()
