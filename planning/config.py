@@ -21,6 +21,23 @@ class PlanningConfig(StrictModel):
     frontier_size_weight: float = Field(0.5, ge=0)
     frontier_progress_timeout_s: float = Field(20.0, gt=0)
     replan_period_s: float = Field(1.0, gt=0)
+    occupied_threshold: int = Field(50, ge=1, le=100, description="cells >= this % are obstacles")
+    unknown_cost_factor: float = Field(
+        1.0, ge=1, description="step-cost multiplier in unknown cells (when traversable)"
+    )
+    snap_radius_m: float = Field(
+        0.5, ge=0, description="start/goal move to the nearest free cell within this"
+    )
+    frontier_progress_min_m: float = Field(
+        0.25, gt=0, description="approach that counts as progress towards a frontier goal"
+    )
+    frontier_blacklist_radius_m: float = Field(
+        0.5, ge=0, description="frontiers near a blacklisted goal are skipped"
+    )
+    frontier_goal_reached_m: float = Field(0.5, gt=0, description="goal reached within this")
+    replan_off_path_m: float = Field(
+        1.0, gt=0, description="replan when the robot is farther than this from its path"
+    )
 
 
 class ControllerConfig(StrictModel):
@@ -32,10 +49,16 @@ class ControllerConfig(StrictModel):
     turn_in_place_rad: float = Field(math.radians(45.0), gt=0)
     goal_tolerance_m: float = Field(0.15, gt=0)
     goal_tolerance_rad: float = Field(math.radians(15.0), gt=0)
+    max_linear_accel_mps2: float = Field(0.8, gt=0)
+    max_angular_accel_radps2: float = Field(3.0, gt=0)
+    heading_gain: float = Field(2.0, gt=0, description="w = gain * heading error when turning")
+    turn_in_place_exit_rad: float = Field(
+        math.radians(20.0), gt=0, description="leave turn-in-place below this heading error"
+    )
 
 
 class RewindConfig(StrictModel):
-    """Trajectory rewind (homing paper III-C)."""
+    """Trajectory rewind (homing paper III-C): waypoints, arrival, guards, termination."""
 
     waypoint_distance_m: float = Field(1.0, gt=0, description="subsample every this distance")
     waypoint_angle_rad: float = Field(math.radians(10.0), gt=0, description="or this rotation")
@@ -43,3 +66,19 @@ class RewindConfig(StrictModel):
     use_icp: bool = True
     drive_backwards: bool = True
     waypoint_tolerance_m: float = Field(0.1, gt=0)
+    rotation_tolerance_rad: float = Field(
+        math.radians(3.0), gt=0, description="an in-place rotation waypoint is reached within this"
+    )
+    rotation_only_m: float = Field(
+        0.05, ge=0, description="waypoints closer than this to the previous one: rotate in place"
+    )
+    rotation_gain: float = Field(2.0, gt=0, description="w = gain * heading error in place")
+    max_waypoint_offset_m: float = Field(
+        1.0, gt=0, description="consistency gate: corrected pose within this of the waypoint"
+    )
+    max_waypoint_offset_rad: float = Field(math.radians(30.0), gt=0)
+    home_cloud_wait_s: float = Field(
+        2.0, ge=0, description="at p0, wait this long for a cloud to verify the arrival"
+    )
+    home_attempts: int = Field(3, ge=1, description="re-approaches of p0 after a correction")
+    max_duration_s: float = Field(1800.0, gt=0, description="give up (failed) after this")

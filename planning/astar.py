@@ -1,0 +1,205 @@
+"""A* on a costmap: 8-connected, octile heuristic, clearance-preferring cost.
+
+Depth-camera paper III-D: "To compute a collision-free path to the goal location, our
+system uses the A* algorithm." The search runs in the compiled kernel
+`planning._astar_kernel`; this module validates and snaps the request, converts between
+metres and cells, and returns a `PlanResult`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from perception.grid import GridMap
+from planning import _astar_kernel as kernel
+from planning.config import PlanningConfig
+from planning.costmap import Costmap
+from planning.errors import PlanningError, PlanningInputError
+
+__all__ = ["PlanResult", "plan", "plan_on_grid", "snap_to_free", "warmup"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(slots=True)
+class PlanResult:
+    """A planned path in the map frame.
+
+    :param path_xy: (N, 2) waypoints, m; cell centres from the start cell to the goal cell,
+        with the exact start/goal points substituted when they were free (N >= 1).
+    :param length_m: Euclidean length of ``path_xy``, m.
+    :param cost_m: accumulated weighted cost (length times clearance multipliers), m.
+    :param expanded_cells: cells taken off the open list.
+    :param time_s: wall time of the search (snapping + A*), s.
+    :param start_xy: the start actually used (after snapping), m.
+    :param goal_xy: the goal actually used (after snapping), m.
+    :param start_snapped: the requested start was not free and was moved.
+    :param goal_snapped: the requested goal was not free and was moved.
+    """
+
+    path_xy: NDArray[np.float64]
+    length_m: float
+    cost_m: float
+    expanded_cells: int
+    time_s: float
+    start_xy: tuple[float, float]
+    goal_xy: tuple[float, float]
+    start_snapped: bool = False
+    goal_snapped: bool = False
+
+
+_warm = False
+
+
+def warmup() -> None:
+    """Load/compile the numba kernels on a tiny grid (so timed calls exclude JIT)."""
+    global _warm
+    if _warm:
+        return
+    c = np.ones((5, 5))
+    c[0, :] = c[-1, :] = c[:, 0] = c[:, -1] = np.inf
+    kernel.astar_padded(c.ravel(), 5, 6, 18, 1.0)
+    kernel.dijkstra_padded(c.ravel(), 5, 6, np.inf)
+    _warm = True
+
+
+def _xy(value: ArrayLike, what: str) -> tuple[float, float]:
+    try:
+        a = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise PlanningInputError(f"{what} must be (x, y) numbers, got {value!r}") from None
+    if a.shape[0] < 2:
+        raise PlanningInputError(f"{what} must be (x, y), got {value!r}")
+    x, y = float(a[0]), float(a[1])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise PlanningInputError(f"{what} must be finite, got ({x}, {y})")
+    return x, y
+
+
+def snap_to_free(
+    costmap: Costmap, xy: ArrayLike, radius_m: float | None = None, what: str = "point"
+) -> tuple[tuple[int, int], bool]:
+    """The traversable cell nearest to ``xy`` within ``radius_m`` (default snap radius).
+
+    :returns: ((row, col), snapped?) — snapped is False when ``xy``'s own cell is free.
+    :raises PlanningInputError: ``xy`` non-finite, outside the map, or no free cell near.
+    """
+    x, y = _xy(xy, what)
+    g = costmap.grid
+    rc = g.world_to_cell(np.array([[x, y]]))[0]
+    r, c = int(rc[0]), int(rc[1])
+    h, w = g.shape
+    if not (0 <= r < h and 0 <= c < w):
+        x0, y0 = g.origin_xy
+        raise PlanningInputError(
+            f"{what} ({x:.3f}, {y:.3f}) is outside the map "
+            f"(x in [{x0:.2f}, {x0 + g.width_m:.2f}], y in [{y0:.2f}, {y0 + g.height_m:.2f}])"
+        )
+    if costmap.traversable[r, c]:
+        return (r, c), False
+    rad = costmap.config.snap_radius_m if radius_m is None else radius_m
+    k = math.ceil(rad / g.resolution_m)
+    r0, r1, c0, c1 = max(r - k, 0), min(r + k + 1, h), max(c - k, 0), min(c + k + 1, w)
+    window = costmap.traversable[r0:r1, c0:c1]
+    cand = np.argwhere(window)
+    if len(cand):
+        centres = g.cell_to_world(cand + np.array([r0, c0]))
+        d = np.hypot(centres[:, 0] - x, centres[:, 1] - y)
+        best = int(np.argmin(d))
+        if d[best] <= rad + 1e-9:
+            rr, cc = cand[best] + np.array([r0, c0])
+            return (int(rr), int(cc)), True
+    why = (
+        "an obstacle"
+        if costmap.obstacle[r, c]
+        else (
+            "unknown space"
+            if g.data[r, c] < 0 and not costmap.config.unknown_traversable
+            else f"too close to an obstacle (clearance {costmap.distance_m[r, c]:.2f} m "
+            f"< {costmap.inflated_radius_m:.2f} m)"
+        )
+    )
+    raise PlanningInputError(
+        f"{what} ({x:.3f}, {y:.3f}) is in {why} and no free cell lies within {rad:.2f} m"
+    )
+
+
+def plan(
+    costmap: Costmap,
+    start_xy: ArrayLike,
+    goal_xy: ArrayLike,
+    heuristic_weight: float = 1.0,
+) -> PlanResult:
+    """Shortest clearance-weighted path from ``start_xy`` to ``goal_xy`` (map frame, m).
+
+    Start and goal are snapped to the nearest traversable cell within
+    ``costmap.config.snap_radius_m``. With ``clearance_weight = 0`` the path length is the
+    optimal 8-connected (octile) length between the two cells. Every cell of the path is
+    traversable, i.e. at least ``robot_radius + safety_margin`` from any obstacle.
+
+    :param heuristic_weight: 1 for optimal A*; > 1 trades optimality for speed.
+    :raises PlanningInputError: start/goal non-finite, outside the map, or blocked with no
+        free cell within the snap radius.
+    :raises PlanningError: the goal is not reachable from the start.
+    """
+    if not (math.isfinite(heuristic_weight) and heuristic_weight >= 1.0):
+        raise PlanningInputError(f"heuristic_weight must be >= 1, got {heuristic_weight}")
+    warmup()
+    t0 = time.perf_counter()
+    sx, sy = _xy(start_xy, "start")
+    gx, gy = _xy(goal_xy, "goal")
+    (sr, sc), s_snap = snap_to_free(costmap, (sx, sy), what="start")
+    (gr, gc), g_snap = snap_to_free(costmap, (gx, gy), what="goal")
+    wp = costmap.shape[1] + 2
+    cost = costmap.padded_cost().ravel()
+    s_idx = (sr + 1) * wp + (sc + 1)
+    g_idx = (gr + 1) * wp + (gc + 1)
+    path_idx, g_cells, expanded = kernel.astar_padded(
+        cost, wp, s_idx, g_idx, float(heuristic_weight)
+    )
+    elapsed = time.perf_counter() - t0
+    if len(path_idx) == 0:
+        raise PlanningError(
+            f"goal ({gx:.3f}, {gy:.3f}) is unreachable from start ({sx:.3f}, {sy:.3f}) "
+            f"for a {costmap.robot_radius_m:.2f} m robot ({expanded} cells searched)"
+        )
+    rows = path_idx // wp - 1
+    cols = path_idx % wp - 1
+    path_xy = costmap.grid.cell_to_world(np.column_stack([rows, cols]))
+    if not s_snap:
+        path_xy[0] = (sx, sy)
+    if not g_snap:
+        path_xy[-1] = (gx, gy)
+    from planning.paths import path_length
+
+    res = costmap.resolution_m
+    result = PlanResult(
+        path_xy=path_xy,
+        length_m=path_length(path_xy),
+        cost_m=float(g_cells) * res,
+        expanded_cells=int(expanded),
+        time_s=elapsed,
+        start_xy=(float(path_xy[0, 0]), float(path_xy[0, 1])),
+        goal_xy=(float(path_xy[-1, 0]), float(path_xy[-1, 1])),
+        start_snapped=s_snap,
+        goal_snapped=g_snap,
+    )
+    log.debug("A*: %.2f m, %d cells expanded in %.1f ms", result.length_m, expanded, elapsed * 1e3)
+    return result
+
+
+def plan_on_grid(
+    grid: GridMap,
+    start_xy: ArrayLike,
+    goal_xy: ArrayLike,
+    robot_radius_m: float,
+    config: PlanningConfig | None = None,
+) -> PlanResult:
+    """Convenience: build the costmap of ``grid`` and plan on it (see :func:`plan`)."""
+    return plan(Costmap.from_grid(grid, robot_radius_m, config), start_xy, goal_xy)

@@ -1,0 +1,244 @@
+"""Costmap of a circular robot: obstacles, Euclidean distance transform, clearance cost.
+
+Depth-camera paper III-D: "For collision checks in the projected map, we assume a circular
+robot model [...] collision checks in constant time, once a distance transform of the 2D
+obstacle map is computed." ``distance_m`` is that distance transform; a cell is traversable
+when the robot's disc centred there touches no obstacle (plus a safety margin), and unknown
+space is traversable only when the configuration says so.
+
+Cells follow `perception.grid.GridMap`: ``[row, col]`` with row 0 at the lowest y.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from perception.grid import GridMap
+from planning.config import PlanningConfig
+from planning.errors import PlanningInputError
+
+__all__ = ["Costmap", "validate_grid"]
+
+
+def validate_grid(grid: GridMap, what: str = "map") -> None:
+    """Reject maps a planner cannot use, with one-line messages.
+
+    :raises PlanningInputError: empty map, non-finite origin/resolution, values outside
+        {-1} U [0, 100] (e.g. a NaN cast to int8).
+    """
+    h, w = grid.data.shape
+    if h == 0 or w == 0:
+        raise PlanningInputError(f"{what} is empty ({h} x {w} cells)")
+    ox, oy = grid.origin_xy
+    if not (math.isfinite(ox) and math.isfinite(oy)):
+        raise PlanningInputError(f"{what} origin is not finite: ({ox}, {oy})")
+    if not (math.isfinite(grid.resolution_m) and grid.resolution_m > 0):
+        raise PlanningInputError(f"{what} resolution must be positive, got {grid.resolution_m}")
+    bad = (grid.data < -1) | (grid.data > 100)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise PlanningInputError(
+            f"{what} has {int(bad.sum())} cells outside -1/0..100 "
+            f"(first at row {r}, col {c}: {int(grid.data[r, c])})"
+        )
+
+
+def _grid_from_values(
+    values: ArrayLike, resolution_m: float, origin_xy: tuple[float, float], what: str
+) -> GridMap:
+    a = np.asarray(values)
+    if a.ndim != 2:
+        raise PlanningInputError(f"{what} must be 2-D, got shape {a.shape}")
+    if a.size == 0:
+        raise PlanningInputError(f"{what} is empty ({a.shape[0]} x {a.shape[1]} cells)")
+    if np.issubdtype(a.dtype, np.floating):
+        nan = ~np.isfinite(a)
+        if nan.any():
+            r, c = np.argwhere(nan)[0]
+            raise PlanningInputError(
+                f"{what} has {int(nan.sum())} non-finite cells (first at row {r}, col {c})"
+            )
+    if not (math.isfinite(resolution_m) and resolution_m > 0):
+        raise PlanningInputError(f"{what} resolution must be positive, got {resolution_m}")
+    if ((a < -1) | (a > 100)).any():
+        raise PlanningInputError(f"{what} values must be -1 (unknown) or 0..100")
+    return GridMap(np.round(a).astype(np.int8), float(resolution_m), origin_xy)
+
+
+@dataclass(eq=False)
+class Costmap:
+    """Obstacles, distance transform and step costs of one map for one robot radius.
+
+    :param grid: the source occupancy grid (map frame).
+    :param robot_radius_m: radius of the circular footprint, m.
+    :param config: planning parameters (unknown space, safety margin, clearance cost).
+    :param obstacle: (H, W) bool, occupied cells (occupancy >= ``config.occupied_threshold``,
+        plus any extra obstacle map).
+    :param distance_m: (H, W) float64, Euclidean distance from each cell centre to the
+        nearest obstacle cell centre, m (``inf`` when the map has no obstacle).
+    :param traversable: (H, W) bool, the robot centred here is at least
+        ``robot_radius_m + safety_margin_m`` from every obstacle, and the cell is known free
+        (or unknown with ``config.unknown_traversable``).
+    :param cost: (H, W) float64 step-cost multiplier >= 1 (``inf`` where not traversable):
+        ``1 + clearance_weight * max(0, 1 - (d - r_inflated) / clearance_distance_m)``,
+        times ``unknown_cost_factor`` in unknown cells. Multipliers >= 1 keep the octile
+        heuristic admissible.
+    """
+
+    grid: GridMap
+    robot_radius_m: float
+    config: PlanningConfig
+    obstacle: NDArray[np.bool_]
+    distance_m: NDArray[np.float64]
+    traversable: NDArray[np.bool_]
+    cost: NDArray[np.float64]
+    _padded_cost: NDArray[np.float64] | None = field(default=None, repr=False)
+
+    # --- construction -------------------------------------------------------------------
+    @classmethod
+    def from_grid(
+        cls,
+        grid: GridMap,
+        robot_radius_m: float,
+        config: PlanningConfig | None = None,
+        extra_obstacles: GridMap | NDArray[np.bool_] | None = None,
+    ) -> Costmap:
+        """Build the costmap of ``grid`` for a disc robot of ``robot_radius_m``.
+
+        :param extra_obstacles: optional second obstacle source, e.g. the projection of the
+            3D map (depth-camera paper III-A): a GridMap (its occupied cells are added,
+            resampled by cell centre if its geometry differs) or an (H, W) bool mask.
+        :raises PlanningInputError: empty map, bad values, bad radius, mismatched mask.
+        """
+        from scipy.ndimage import distance_transform_edt
+
+        cfg = config if config is not None else PlanningConfig.model_validate({})
+        validate_grid(grid)
+        if not (math.isfinite(robot_radius_m) and robot_radius_m >= 0):
+            raise PlanningInputError(f"robot radius must be >= 0 m, got {robot_radius_m}")
+        obstacle = grid.data >= cfg.occupied_threshold
+        if extra_obstacles is not None:
+            obstacle = obstacle | _extra_mask(grid, extra_obstacles, cfg.occupied_threshold)
+        res = grid.resolution_m
+        if obstacle.any():
+            # Depth-camera paper III-D: the distance transform makes the disc check O(1).
+            distance_m = distance_transform_edt(~obstacle) * res
+        else:
+            distance_m = np.full(obstacle.shape, np.inf)
+        r_inflated = robot_radius_m + cfg.safety_margin_m
+        known_free = (grid.data >= 0) & ~obstacle
+        space = known_free | (grid.unknown() & ~obstacle) if cfg.unknown_traversable else known_free
+        traversable = space & (distance_m >= r_inflated)
+        cost = np.full(obstacle.shape, np.inf)
+        if cfg.clearance_distance_m > 0 and cfg.clearance_weight > 0:
+            excess = np.clip(distance_m - r_inflated, 0.0, None)
+            penalty = np.clip(1.0 - excess / cfg.clearance_distance_m, 0.0, 1.0)
+            base = 1.0 + cfg.clearance_weight * penalty
+        else:
+            base = np.ones(obstacle.shape)
+        if cfg.unknown_traversable and cfg.unknown_cost_factor != 1.0:
+            base = np.where(grid.unknown(), base * cfg.unknown_cost_factor, base)
+        cost[traversable] = base[traversable]
+        return cls(grid, float(robot_radius_m), cfg, obstacle, distance_m, traversable, cost)
+
+    @classmethod
+    def from_array(
+        cls,
+        values: ArrayLike,
+        resolution_m: float,
+        robot_radius_m: float,
+        origin_xy: tuple[float, float] = (0.0, 0.0),
+        config: PlanningConfig | None = None,
+    ) -> Costmap:
+        """Costmap from a raw (H, W) array (-1 unknown, 0..100 occupancy %).
+
+        :raises PlanningInputError: NaN/inf cells, empty or non-2-D array, values out of range.
+        """
+        grid = _grid_from_values(values, resolution_m, origin_xy, "map")
+        return cls.from_grid(grid, robot_radius_m, config)
+
+    # --- queries ------------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.grid.shape
+
+    @property
+    def resolution_m(self) -> float:
+        return self.grid.resolution_m
+
+    @property
+    def inflated_radius_m(self) -> float:
+        """Robot radius plus safety margin: the clearance every traversable cell has, m."""
+        return self.robot_radius_m + self.config.safety_margin_m
+
+    def cells_of(self, xy: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """(N, 2) world points -> ((N, 2) ``(row, col)``, (N,) in-bounds mask)."""
+        p = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+        rc = self.grid.world_to_cell(p)
+        inside = self.grid.in_bounds(rc) & np.isfinite(p).all(axis=1)
+        return rc, inside
+
+    def is_free_xy(self, xy: ArrayLike) -> NDArray[np.bool_]:
+        """(N,) bool: the robot centred at each (N, 2) map-frame point is collision-free.
+
+        Points outside the map are not free.
+        """
+        rc, inside = self.cells_of(xy)
+        out = np.zeros(len(rc), dtype=bool)
+        out[inside] = self.traversable[rc[inside, 0], rc[inside, 1]]
+        return out
+
+    def clearance_xy(self, xy: ArrayLike) -> NDArray[np.float64]:
+        """(N,) distance from each point's cell centre to the nearest obstacle, m (0 outside)."""
+        rc, inside = self.cells_of(xy)
+        out = np.zeros(len(rc))
+        out[inside] = self.distance_m[rc[inside, 0], rc[inside, 1]]
+        return out
+
+    def padded_cost(self) -> NDArray[np.float64]:
+        """``cost`` with a one-cell border of ``inf`` (so the search needs no bounds checks)."""
+        if self._padded_cost is None:
+            h, w = self.cost.shape
+            p = np.full((h + 2, w + 2), np.inf)
+            p[1:-1, 1:-1] = self.cost
+            self._padded_cost = p
+        return self._padded_cost
+
+
+def _extra_mask(
+    grid: GridMap, extra: GridMap | NDArray[np.bool_], threshold: int
+) -> NDArray[np.bool_]:
+    if isinstance(extra, GridMap):
+        validate_grid(extra, "extra obstacle map")
+        occ = extra.data >= threshold
+        same = (
+            extra.shape == grid.shape
+            and math.isclose(extra.resolution_m, grid.resolution_m)
+            and np.allclose(extra.origin_xy, grid.origin_xy)
+        )
+        if same:
+            return occ
+        # Sample the other map at our cell centres (axis-aligned grids: separable in x, y).
+        h, w = grid.shape
+        xs = grid.origin_xy[0] + (np.arange(w) + 0.5) * grid.resolution_m
+        ys = grid.origin_xy[1] + (np.arange(h) + 0.5) * grid.resolution_m
+        ec = np.floor((xs - extra.origin_xy[0]) / extra.resolution_m).astype(np.int64)
+        er = np.floor((ys - extra.origin_xy[1]) / extra.resolution_m).astype(np.int64)
+        eh, ew = extra.shape
+        okc, okr = (ec >= 0) & (ec < ew), (er >= 0) & (er < eh)
+        mask = np.zeros(grid.shape, dtype=bool)
+        sub = occ[np.ix_(er[okr], ec[okc])]
+        mask[np.ix_(np.flatnonzero(okr), np.flatnonzero(okc))] = sub
+        return mask
+    m = np.asarray(extra)
+    if m.shape != grid.shape:
+        raise PlanningInputError(
+            f"extra obstacle mask has shape {m.shape}, the map has {grid.shape}"
+        )
+    if np.issubdtype(m.dtype, np.floating) and not np.isfinite(m).all():
+        raise PlanningInputError("extra obstacle mask contains NaN/inf")
+    return m.astype(bool)
