@@ -130,9 +130,11 @@ class PathFollower:
         goal = p[-1]
         d_goal = float(np.hypot(*(goal - xy)))
         self.remaining_m = max(float(self._s[-1]) - s_proj, 0.0)
-        at_end = d_goal <= c.goal_tolerance_m or (
-            self.remaining_m <= 1e-6 and d_goal <= 2 * c.goal_tolerance_m
-        )
+        # Done inside the tolerance once the ramp has slowed the robot to creep speed (or
+        # it is well inside / past the end), so the final stop is a small velocity step.
+        slow = abs(self._v) <= 2.0 * _MIN_SPEED_MPS
+        at_end = (d_goal <= c.goal_tolerance_m and slow) or d_goal <= 0.5 * c.goal_tolerance_m
+        at_end = at_end or (self.remaining_m <= 1e-6 and d_goal <= 2 * c.goal_tolerance_m)
         if at_end:
             if self.final_heading_rad is None:
                 return self._finish()
@@ -159,7 +161,7 @@ class PathFollower:
         if abs(kappa) > 1e-9:
             u = min(u, self.w_max / abs(kappa))
         # ramp down to stop at the goal: v^2 = 2 a d
-        u = min(u, math.sqrt(2.0 * self.a_max * max(d_goal - 0.5 * c.goal_tolerance_m, 0.0)))
+        u = min(u, math.sqrt(2.0 * self.a_max * max(d_goal - 0.75 * c.goal_tolerance_m, 0.0)))
         u = max(u, _MIN_SPEED_MPS)
         self.feedback = "driving backwards" if self.backwards else "driving"
         v = -u if self.backwards else u

@@ -1,0 +1,92 @@
+"""PathFollower: pure pursuit + turn in place, forwards and backwards, limits, tolerance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from perception.geometry import Pose2, normalize_angle
+from planning.config import ControllerConfig
+from planning.controller import PathFollower
+
+
+def drive(follower: PathFollower, pose: Pose2, dt: float = 0.05, t_max: float = 120.0):
+    """Integrate a unicycle under the follower; returns the final pose and the commands."""
+    cmds = []
+    t = 0.0
+    while not follower.done and t < t_max:
+        v, w = follower.compute(pose, dt)
+        cmds.append((v, w))
+        th = pose.theta + 0.5 * w * dt
+        pose = Pose2(pose.x + v * dt * math.cos(th), pose.y + v * dt * math.sin(th), pose.theta + w * dt)
+        t += dt
+    return pose, np.array(cmds)
+
+
+def l_path() -> np.ndarray:
+    a = np.column_stack([np.linspace(0, 4, 41), np.zeros(41)])
+    b = np.column_stack([np.full(30, 4.0), np.linspace(0.1, 3.0, 30)])
+    return np.vstack([a, b])
+
+
+def test_forward_follow_reaches_goal_within_tolerance_and_limits() -> None:
+    cfg = ControllerConfig()
+    f = PathFollower(cfg)
+    f.set_path(l_path())
+    end, cmds = drive(f, Pose2(0.0, 0.0, 0.0))
+    assert f.done
+    assert math.hypot(end.x - 4.0, end.y - 3.0) <= cfg.goal_tolerance_m
+    assert np.abs(cmds[:, 0]).max() <= cfg.max_linear_mps + 1e-9
+    assert np.abs(cmds[:, 1]).max() <= cfg.max_angular_radps + 1e-9
+    assert (cmds[:, 0] >= 0).all()
+    # acceleration limits hold up to the final stop, which comes from creep speed
+    assert abs(cmds[-2, 0]) <= 0.1 and cmds[-1, 0] == 0.0
+    dv = np.abs(np.diff(cmds[:-1, 0])) / 0.05
+    assert dv.max() <= cfg.max_linear_accel_mps2 + 1e-6
+    dw = np.abs(np.diff(cmds[:-1, 1])) / 0.05
+    assert dw.max() <= cfg.max_angular_accel_radps2 + 1e-6
+
+
+def test_turns_in_place_when_heading_error_is_large() -> None:
+    f = PathFollower(ControllerConfig())
+    f.set_path(np.array([[0.0, 0.0], [-3.0, 0.0]]))  # the path goes behind the robot
+    _, cmds = drive(f, Pose2(0.0, 0.0, 0.0), t_max=1.0)
+    assert np.abs(cmds[:, 0]).max() == 0.0  # rotating on the spot, no translation
+    assert np.abs(cmds[:, 1]).max() > 0.5
+
+
+def test_backwards_follows_path_tail_first() -> None:
+    cfg = ControllerConfig()
+    f = PathFollower(cfg)
+    f.set_path(l_path()[::-1], backwards=True)
+    # robot at the path start (4, 3) facing +y: backwards along the path means driving -y
+    end, cmds = drive(f, Pose2(4.0, 3.0, math.pi / 2))
+    assert f.done
+    assert math.hypot(end.x, end.y) <= cfg.goal_tolerance_m
+    moving = np.abs(cmds[:, 0]) > 1e-6
+    assert (cmds[moving, 0] < 0).all()  # never drove forwards
+    # tail first: the heading at the end is opposite to the path tangent (-x)
+    assert abs(normalize_angle(end.theta - 0.0)) < math.radians(30)
+
+
+def test_limits_from_robot_and_final_heading() -> None:
+    class Limits:
+        max_linear_mps = 0.2
+        max_angular_radps = 0.5
+
+    f = PathFollower(ControllerConfig(), Limits())
+    f.set_path(np.array([[0.0, 0.0], [2.0, 0.0]]), final_heading_rad=math.pi / 2)
+    end, cmds = drive(f, Pose2(0.0, 0.0, 0.0))
+    assert f.done
+    assert np.abs(cmds[:, 0]).max() <= 0.2 + 1e-9
+    assert np.abs(cmds[:, 1]).max() <= 0.5 + 1e-9
+    assert abs(normalize_angle(end.theta - math.pi / 2)) <= ControllerConfig().goal_tolerance_rad
+
+
+def test_no_path_and_bad_path() -> None:
+    f = PathFollower()
+    assert f.compute(Pose2(), 0.1) == (0.0, 0.0)
+    with pytest.raises(Exception, match="shape"):
+        f.set_path(np.zeros((0, 2)))
