@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -74,7 +75,7 @@ def test_subsample_every_metre_or_ten_degrees() -> None:
     # 10 degrees = 4 steps of 2.5 deg (30 + 4 = 34, 38, 42 = last)
     assert turn == [34, 38, 42]
     kept = [poses[i] for i in idx]
-    for a, b in zip(kept[:-2], kept[1:-1], strict=True):
+    for a, b in itertools.pairwise(kept[:-1]):
         assert a.distance_to(b) >= 1.0 - 1e-9 or abs(b.theta - a.theta) >= math.radians(10) - 1e-9
     assert subsample_poses([]) == []
     assert subsample_poses([Pose2()]) == [0]
