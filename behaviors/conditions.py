@@ -1,0 +1,162 @@
+"""Condition leaves: instantaneous checks that return SUCCESS or FAILURE, never RUNNING."""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from py_trees.common import Status
+from pydantic import Field
+
+from behaviors.base import AriadneBehaviour
+from behaviors.params import BehaviourParams, NoParams
+from behaviors.registry import register
+
+
+class Condition(AriadneBehaviour):
+    """Base of the condition leaves (``IS_CONDITION``: never RUNNING, no motion)."""
+
+    IS_CONDITION = True
+
+
+class IsHomeParams(BehaviourParams):
+    tolerance_m: float | None = Field(
+        None, gt=0, description="distance to the start, m (default executive.home_tolerance_m)"
+    )
+
+
+@register
+class IsHome(Condition):
+    """Is the robot at its start pose?
+
+    Reads ``world`` (SLAM pose), ``mission`` (start pose; the rewinder's corrected pose
+    while rewinding), ``config`` (``executive.home_tolerance_m``).
+    SUCCESS when the estimated position is within ``tolerance_m`` of the start; FAILURE
+    otherwise.
+    """
+
+    kind = "IsHome"
+    Params = IsHomeParams
+    READS = ("world", "mission", "config")
+
+    def update(self) -> Status:
+        p: IsHomeParams = self.params  # type: ignore[assignment]
+        tol = p.tolerance_m or self.config.executive.home_tolerance_m
+        d = self.mission.distance_home_m(self.world)
+        if d <= tol:
+            return self.succeed(f"home: {d:.2f} m from the start (<= {tol:.2f} m)")
+        return self.fail(f"not home: {d:.2f} m from the start")
+
+
+class MissionTimeExceededParams(BehaviourParams):
+    budget: Literal["explore", "mission"] = Field(
+        "explore",
+        description="which budget: executive.explore_time_s or executive.mission_time_limit_s",
+    )
+    limit_s: float | None = Field(None, gt=0, description="explicit limit, s (overrides budget)")
+
+
+@register
+class MissionTimeExceeded(Condition):
+    """Has the mission clock passed a time budget?
+
+    Reads ``mission`` (clock, start time) and ``config`` (``executive.explore_time_s`` /
+    ``executive.mission_time_limit_s``). SUCCESS when the time since the mission started
+    is at least the limit; FAILURE before.
+    """
+
+    kind = "MissionTimeExceeded"
+    Params = MissionTimeExceededParams
+    READS = ("mission", "config")
+
+    def update(self) -> Status:
+        p: MissionTimeExceededParams = self.params  # type: ignore[assignment]
+        ex = self.config.executive
+        limit = p.limit_s or (ex.explore_time_s if p.budget == "explore" else ex.mission_time_limit_s)
+        t = self.mission.elapsed_s()
+        if t >= limit:
+            return self.succeed(f"{p.budget} budget spent: {t:.1f} s >= {limit:.1f} s")
+        return self.fail(f"{limit - t:.1f} s of the {p.budget} budget left")
+
+
+class BatteryBelowParams(BehaviourParams):
+    fraction: float = Field(0.3, ge=0, le=1, description="threshold, fraction of full charge")
+
+
+@register
+class BatteryBelow(Condition):
+    """Is the battery below a threshold?
+
+    Reads ``mission.observation.extras["battery_fraction"]`` (the robot's last reading).
+    SUCCESS when the charge is below ``fraction``; FAILURE when above or when the robot
+    reports no battery level.
+    """
+
+    kind = "BatteryBelow"
+    Params = BatteryBelowParams
+    READS = ("mission",)
+
+    def update(self) -> Status:
+        p: BatteryBelowParams = self.params  # type: ignore[assignment]
+        obs = self.mission.observation
+        level = None if obs is None else obs.extras.get("battery_fraction")
+        if level is None or not math.isfinite(float(level)):
+            return self.fail("no battery reading")
+        if float(level) < p.fraction:
+            return self.succeed(f"battery low: {float(level):.0%} < {p.fraction:.0%}")
+        return self.fail(f"battery {float(level):.0%}")
+
+
+@register
+class ExplorationComplete(Condition):
+    """Is there nothing left to explore?
+
+    Reads ``mission.exploration_complete`` (set by `Explore` when no reachable frontier is
+    left) and ``mission.exploration_ended`` (set by the executive for a resumed mission,
+    whose exploration ended before the process died). SUCCESS if either is set; FAILURE
+    otherwise.
+    """
+
+    kind = "ExplorationComplete"
+    Params = NoParams
+    READS = ("mission",)
+
+    def update(self) -> Status:
+        m = self.mission
+        if m.exploration_ended:
+            return self.succeed("exploration ended earlier (resumed mission)")
+        if m.exploration_complete:
+            return self.succeed("no reachable frontier left")
+        return self.fail("frontiers left to explore")
+
+
+class PathHomeConsistentParams(BehaviourParams):
+    max_age_s: float | None = Field(
+        None, gt=0, description="FAILURE if the last check is older than this, s"
+    )
+
+
+@register
+class PathHomeConsistent(Condition):
+    """Did the last path-local consistency check find the way home consistent?
+
+    Reads ``mission.consistency_checks`` (written by `CheckPathConsistency`).
+    SUCCESS when the latest check exists, is consistent and (with ``max_age_s``) recent
+    enough; FAILURE otherwise (no check yet counts as not known to be consistent).
+    """
+
+    kind = "PathHomeConsistent"
+    Params = PathHomeConsistentParams
+    READS = ("mission",)
+
+    def update(self) -> Status:
+        p: PathHomeConsistentParams = self.params  # type: ignore[assignment]
+        last = self.mission.last_consistency
+        if last is None:
+            return self.fail("no consistency check yet")
+        age = self.mission.now() - last.t
+        if p.max_age_s is not None and age > p.max_age_s:
+            return self.fail(f"last check is {age:.1f} s old (> {p.max_age_s:.1f} s)")
+        if last.consistent:
+            return self.succeed(f"path home consistent ({last.scans} scans, {age:.1f} s ago)")
+        return self.fail(f"path home INCONSISTENT ({last.scans} scans, {age:.1f} s ago)")

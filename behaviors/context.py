@@ -1,0 +1,162 @@
+"""The mission context: what behaviours share besides the robot and the world model.
+
+Lives under the blackboard key ``/mission`` (interfaces.md, "Executive"). It belongs to the
+behaviours layer (the executive in `mission` creates and fills it) because behaviours read
+and write it and dependencies point ``behaviors <- mission``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from perception.geometry import Pose2
+from perception.observation import Observation
+
+HomingMode = Literal["map", "rewind"]
+Phase = Literal["explore", "homing", "done"]
+
+
+class ClockLike(Protocol):
+    def now(self) -> float: ...
+
+
+EventSink = Callable[[str, dict[str, Any]], None]
+
+
+@dataclass(slots=True)
+class ConsistencyRecord:
+    """One path-local consistency check (homing paper III-B) as the mission saw it.
+
+    :param t: mission time of the check, s.
+    :param consistent: the test's verdict on the scans along the planned path home.
+    :param scans: number of scans tested (those near the path).
+    :param time_s: CPU time of the test, s.
+    """
+
+    t: float
+    consistent: bool
+    scans: int
+    time_s: float
+    pairs_tested: int = 0
+    pairs_failed: int = 0
+    inconsistent_scans: list[int] = field(default_factory=list)
+    path_length_m: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "t": self.t,
+            "consistent": self.consistent,
+            "scans": self.scans,
+            "time_s": self.time_s,
+            "pairs_tested": self.pairs_tested,
+            "pairs_failed": self.pairs_failed,
+            "inconsistent_scans": list(self.inconsistent_scans),
+            "path_length_m": self.path_length_m,
+        }
+
+
+@dataclass(slots=True)
+class PlanHome:
+    """The latest A* plan home on the current map (map frame).
+
+    :param path_xy: (N, 2) waypoints from the robot to home, metres, map frame.
+    :param length_m: path length, metres.
+    :param t: mission time of planning, s.
+    :param map_version: `WorldModel.map_version` the plan was made on.
+    """
+
+    path_xy: np.ndarray
+    length_m: float
+    t: float
+    map_version: int
+
+
+class _NullClock:
+    def now(self) -> float:
+        return 0.0
+
+
+@dataclass(slots=True)
+class MissionContext:
+    """Shared mission state under ``/mission``.
+
+    :param clock: mission clock (the simulator's clock in lock-step; wall clock on a robot).
+    :param dt_s: period of one executive tick, s (what controllers integrate over).
+    :param start_pose: home, ``Pose2(0, 0, 0)`` in the start (map == odom at start) frame.
+    :param start_time_s: mission time at which the mission started, s.
+    :param events: sink of event-log entries ``(type, fields)``; the recorder in a mission.
+    :param rng: seeded generator for stochastic behaviours (e.g. Monte Carlo localization).
+    """
+
+    clock: ClockLike = field(default_factory=_NullClock)
+    dt_s: float = 0.1
+    start_pose: Pose2 = field(default_factory=Pose2)
+    start_time_s: float = 0.0
+    events: EventSink | None = None
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    observation: Observation | None = None
+    phase: Phase = "explore"
+    homing_mode: HomingMode | None = None
+    homing_started_s: float | None = None
+    plan_home: PlanHome | None = None
+    consistency_checks: list[ConsistencyRecord] = field(default_factory=list)
+    exploration_complete: bool = False
+    exploration_ended: bool = False
+    rewind_summary: dict[str, Any] | None = None
+    rewind_pose: Pose2 | None = None
+    rewind_state: dict[str, Any] = field(default_factory=dict)
+    resumed: bool = False
+    notes: dict[str, Any] = field(default_factory=dict)
+    #: per-mission caches of behaviours (costmap per map version...); never recorded
+    cache: dict[str, Any] = field(default_factory=dict)
+
+    # --- time -------------------------------------------------------------------------
+    def now(self) -> float:
+        """Mission clock, s."""
+        return float(self.clock.now())
+
+    def elapsed_s(self) -> float:
+        """Time since the mission started, s."""
+        return self.now() - self.start_time_s
+
+    # --- events -----------------------------------------------------------------------
+    def log(self, event: str, **fields: Any) -> None:
+        """Append a decision or result to the event log (no-op without a sink)."""
+        if self.events is not None:
+            self.events(event, fields)
+
+    # --- consistency ------------------------------------------------------------------
+    @property
+    def last_consistency(self) -> ConsistencyRecord | None:
+        return self.consistency_checks[-1] if self.consistency_checks else None
+
+    # --- homing -----------------------------------------------------------------------
+    def start_homing(self, mode: HomingMode, reason: str) -> None:
+        """Record the homing decision (event ``homing_decision``)."""
+        first = self.phase != "homing"
+        self.phase = "homing"
+        if self.homing_started_s is None:
+            self.homing_started_s = self.now()
+        if self.homing_mode != mode or first:
+            self.homing_mode = mode
+            self.log("homing_decision", mode=mode, reason=reason)
+
+    def pose_estimate(self, world: Any) -> Pose2:
+        """Best estimate of the robot pose in the start frame.
+
+        While rewinding, the rewinder's ICP-corrected pose (odometry frame == start frame)
+        replaces the SLAM pose, which is not trusted then (homing paper III-C).
+        """
+        if self.homing_mode == "rewind" and self.rewind_pose is not None:
+            return self.rewind_pose
+        pose: Pose2 = world.pose()
+        return pose
+
+    def distance_home_m(self, world: Any) -> float:
+        p = self.pose_estimate(world)
+        return math.hypot(p.x - self.start_pose.x, p.y - self.start_pose.y)

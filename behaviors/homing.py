@@ -1,0 +1,253 @@
+"""Map-based homing leaves: plan home, check the map along the plan, follow it home.
+
+Homing paper III: plan A* home assuming the map is consistent (`PlanPathHome`), test the
+consistency of the scans along that path only (`CheckPathConsistency`, III-B), and if it
+holds execute the plan with a standard navigation stack (`FollowPath`: pure pursuit,
+replanning only when a map update invalidates the path, depth-camera paper III-D, and
+optionally Monte Carlo localization in the map, depth-camera paper III-C).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import numpy as np
+from py_trees.common import Status
+from pydantic import Field
+
+from behaviors.base import AriadneBehaviour
+from behaviors.context import ConsistencyRecord, PlanHome
+from behaviors.maps import costmap_for, plan_xy
+from behaviors.params import BehaviourParams, NoParams
+from behaviors.registry import register
+from perception.geometry import Pose2
+from planning.errors import PlanningError
+
+
+@register
+class PlanPathHome(AriadneBehaviour):
+    """Plan the shortest path home on the current map (A*, homing paper III).
+
+    Reads ``world`` (``obstacle_grid()``, ``pose()``, ``map_version``), ``config``
+    (robot radius, planning); writes ``mission.plan_home`` (a `PlanHome`).
+    SUCCESS with a plan; FAILURE when A* finds no path (the reason in the feedback).
+    Never RUNNING (one A* call per tick).
+    """
+
+    kind = "PlanPathHome"
+    Params = NoParams
+    READS = ("world", "config")
+    WRITES = ("mission",)
+    IS_CONDITION = True
+
+    def update(self) -> Status:
+        mission = self.mission
+        world = self.world
+        pose = world.pose()
+        home = mission.start_pose
+        try:
+            costmap = costmap_for(world, self.config, mission)
+            result = plan_xy(costmap, (pose.x, pose.y), (home.x, home.y))
+        except PlanningError as exc:
+            return self.fail(f"no path home: {exc}")
+        mission.plan_home = PlanHome(
+            path_xy=np.asarray(result.path_xy, dtype=float),
+            length_m=float(result.length_m),
+            t=mission.now(),
+            map_version=int(world.map_version),
+        )
+        return self.succeed(f"path home planned: {result.length_m:.1f} m")
+
+
+@register
+class CheckPathConsistency(AriadneBehaviour):
+    """Test the map consistency along the planned path home (homing paper III-B).
+
+    Reads ``mission.plan_home`` (from `PlanPathHome`), ``world.scans_for_consistency()``,
+    ``config.consistency``; appends a `ConsistencyRecord` to
+    ``mission.consistency_checks`` and logs a ``consistency_check`` event.
+    SUCCESS when the scans near the path are consistent; FAILURE when they are not, or
+    when there is no plan to check. Never RUNNING.
+    """
+
+    kind = "CheckPathConsistency"
+    Params = NoParams
+    READS = ("world", "config")
+    WRITES = ("mission",)
+    IS_CONDITION = True
+
+    def update(self) -> Status:
+        from perception.consistency import check_consistency
+
+        mission = self.mission
+        plan = mission.plan_home
+        if plan is None:
+            return self.fail("no path home to check (run PlanPathHome first)")
+        poses_map, scans, poses_odom, ids = self.world.scans_for_consistency()
+        # homing paper III-B: only scans within path_margin_factor * max range of the path
+        result = check_consistency(
+            poses_map, scans, poses_odom, self.config.consistency, path_xy=plan.path_xy, ids=ids
+        )
+        record = ConsistencyRecord(
+            t=mission.now(),
+            consistent=bool(result.consistent),
+            scans=int(result.scans),
+            time_s=float(result.time_s),
+            pairs_tested=int(result.pairs_tested),
+            pairs_failed=int(result.pairs_failed),
+            inconsistent_scans=[int(i) for i in result.inconsistent_scans],
+            path_length_m=plan.length_m,
+        )
+        mission.consistency_checks.append(record)
+        mission.log("consistency_check", **record.to_dict())
+        verdict = "consistent" if record.consistent else "INCONSISTENT"
+        message = (
+            f"path home {verdict}: {record.scans} scans, {record.pairs_failed}/"
+            f"{record.pairs_tested} pairs failed, {record.time_s * 1e3:.0f} ms"
+        )
+        return self.succeed(message) if record.consistent else self.fail(message)
+
+
+class FollowPathParams(BehaviourParams):
+    localization: Literal["slam", "mcl"] = Field(
+        "slam", description="pose source: the SLAM pose or Monte Carlo localization in the map"
+    )
+    tolerance_m: float | None = Field(
+        None, gt=0, description="home within this, m (executive.home_tolerance_m)"
+    )
+    replan_period_s: float | None = Field(
+        None, gt=0, description="check the path against map updates this often (planning)"
+    )
+    stuck_timeout_s: float = Field(
+        40.0, gt=0, description="FAILURE without 0.2 m of progress for this long, s"
+    )
+    max_plan_failures: int = Field(5, ge=1, description="FAILURE after this many failed replans")
+
+
+@register
+class FollowPath(AriadneBehaviour):
+    """Drive home along ``mission.plan_home`` on the map, replanning when needed.
+
+    Reads ``world`` (pose, maps, ``map_version``), ``config`` (controller, robot,
+    planning, localization, executive), ``mission`` (plan, observation, clock); writes
+    ``mission`` (homing decision ``map``, new plans); commands ``robot``.
+    The path is re-planned from the current pose when a map update invalidates it or
+    when the follower ends short of home. With ``localization: mcl`` the pose comes from
+    Monte Carlo localization in the map built so far (depth-camera paper III-C).
+    RUNNING while driving; SUCCESS within ``tolerance_m`` of home; FAILURE when no path
+    can be planned ``max_plan_failures`` times in a row or no progress is made for
+    ``stuck_timeout_s``. ``terminate()`` stops the robot.
+    """
+
+    kind = "FollowPath"
+    Params = FollowPathParams
+    READS = ("robot", "world", "config")
+    WRITES = ("mission",)
+
+    def initialise(self) -> None:
+        from planning.controller import PathFollower
+
+        p: FollowPathParams = self.params  # type: ignore[assignment]
+        cfg = self.config
+        mission = self.mission
+        mission.start_homing("map", reason="following the path home on the map")
+        self._follower = PathFollower(cfg.controller, cfg.robot)
+        self._path: np.ndarray | None = None
+        self._plan_failures = 0
+        self._last_check_s = -math.inf
+        self._checked_version = -1
+        self._best_d = math.inf
+        self._best_t = mission.now()
+        self._localizer: Any = None
+        self._last_odom: Pose2 | None = None
+        if mission.plan_home is not None:
+            self._set_path(mission.plan_home.path_xy)
+        if p.localization == "mcl" and cfg.localization.enabled:
+            from perception.localization import MonteCarloLocalizer
+
+            self._localizer = MonteCarloLocalizer(cfg.localization, mission.rng)
+            self._localizer.reset(self.world.grid(), self.world.pose(), 0.1)
+            obs = mission.observation
+            self._last_odom = None if obs is None else obs.T_odom_base
+
+    def _set_path(self, path_xy: np.ndarray) -> None:
+        self._path = np.asarray(path_xy, dtype=float)
+        self._follower.set_path(self._path)
+
+    def _pose(self) -> Pose2:
+        if self._localizer is None:
+            pose: Pose2 = self.world.pose()
+            return pose
+        obs = self.mission.observation
+        if obs is not None:
+            if self._last_odom is not None:
+                self._localizer.predict(self._last_odom.between(obs.T_odom_base))
+            self._localizer.correct(obs)
+            self._last_odom = obs.T_odom_base
+        est: Pose2 = self._localizer.estimate()
+        return est
+
+    def _replan(self, pose: Pose2) -> bool:
+        mission = self.mission
+        home = mission.start_pose
+        try:
+            costmap = costmap_for(self.world, self.config, mission)
+            result = plan_xy(costmap, (pose.x, pose.y), (home.x, home.y))
+        except PlanningError as exc:
+            self._plan_failures += 1
+            mission.log("replan_failed", reason=str(exc), failures=self._plan_failures)
+            return False
+        self._plan_failures = 0
+        mission.plan_home = PlanHome(
+            np.asarray(result.path_xy, dtype=float),
+            float(result.length_m),
+            mission.now(),
+            int(self.world.map_version),
+        )
+        self._set_path(mission.plan_home.path_xy)
+        return True
+
+    def update(self) -> Status:
+        from planning.paths import path_is_valid
+
+        p: FollowPathParams = self.params  # type: ignore[assignment]
+        cfg = self.config
+        mission = self.mission
+        now = mission.now()
+        pose = self._pose()
+        home = mission.start_pose
+        d = math.hypot(pose.x - home.x, pose.y - home.y)
+        tol = p.tolerance_m or cfg.executive.home_tolerance_m
+        if d <= tol:
+            self.robot.stop()
+            return self.succeed(f"home by map: {d:.2f} m from the start")
+        if d < self._best_d - 0.2:
+            self._best_d, self._best_t = d, now
+        elif now - self._best_t > p.stuck_timeout_s:
+            self.robot.stop()
+            return self.fail(f"no progress for {p.stuck_timeout_s:.0f} s ({d:.1f} m from home)")
+        # replan only when the map changed and invalidated the path (depth-camera III-D),
+        # or when there is no path / the follower stopped short of home
+        period = p.replan_period_s or cfg.planning.replan_period_s
+        need = self._path is None or self._follower.done
+        version = int(self.world.map_version)
+        if not need and version != self._checked_version and now - self._last_check_s >= period:
+            self._last_check_s = now
+            self._checked_version = version
+            costmap = costmap_for(self.world, cfg, mission)
+            need = not path_is_valid(self._path, costmap)
+            if need:
+                mission.log("path_invalidated", map_version=version)
+        if need and not self._replan(pose):
+            self.robot.stop()
+            if self._plan_failures >= p.max_plan_failures:
+                return self.fail(f"no path home after {self._plan_failures} attempts")
+            return self.running(f"replanning ({self._plan_failures} failed)")
+        v, w = self._follower.compute(pose, mission.dt_s)
+        self.robot.command(v, w)
+        return self.running(f"homing by map: {d:.1f} m to go")
+
+    def terminate(self, new_status: Status) -> None:
+        self.stop_robot()
+

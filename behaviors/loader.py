@@ -1,0 +1,693 @@
+"""YAML behaviour trees: validate the whole file, then build py_trees nodes.
+
+Format (DESIGN.md, "Behaviours and trees"): every node is a mapping with ONE key naming
+its kind.
+
+- composites: ``sequence`` / ``selector`` ``{name, memory, children: [...]}`` (memory
+  defaults: sequence true, selector false — a reactive priority selector), ``parallel``
+  ``{name, policy: success_on_all|success_on_one|success_on_selected, synchronise,
+  selected: [child names], children}``;
+- decorators ``{name, child: NODE, ...}``: py_trees' ``inverter``, ``success_is_failure``,
+  ``failure_is_success``, ``failure_is_running``, ``success_is_running``,
+  ``running_is_failure``, ``running_is_success``, ``pass_through``, ``retry``
+  ``{num_failures}``, ``repeat`` ``{num_success}``, ``oneshot`` ``{policy}``; on the mission
+  clock: ``timeout`` ``{duration_s}`` and ``rate_limit`` ``{period_s | hz, when_skipped}``;
+- ``include: FILE`` or ``include: {file, name, remap}``: another tree file (relative to
+  the including file, or a shipped tree name); include cycles are errors;
+- a registered behaviour: ``Explore: {name, remap: {key: /location}, <parameters>}`` or
+  just ``Stop`` / ``Stop: {}``.
+
+Every problem is reported, as ``file:line:column: message``, before anything is built.
+YAML is composed with the safe loader; only registered behaviours are instantiated.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import py_trees
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from behaviors import registry
+from behaviors.base import BLACKBOARD_KEYS, AriadneBehaviour
+from behaviors.decorators import MissionTimeout, RateLimit, RateLimitParams, TimeoutParams
+from perception.errors import InputError
+
+# --- problems ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class TreeProblem:
+    """One problem of a tree file, 1-based line and column."""
+
+    file: str
+    line: int
+    column: int
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.file}:{self.line}:{self.column}: {self.message}"
+
+
+class TreeError(InputError):
+    """A tree file is invalid; ``problems`` lists every problem found (CLI exit code 2)."""
+
+    def __init__(self, problems: Sequence[TreeProblem]) -> None:
+        self.problems = list(problems)
+        super().__init__("\n".join(str(p) for p in self.problems))
+
+
+# --- node kinds -------------------------------------------------------------------------
+
+
+class _Fields(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: str | None = None
+
+
+class SequenceFields(_Fields):
+    memory: bool = Field(True, description="resume at the running child (true) or restart")
+
+
+class SelectorFields(_Fields):
+    memory: bool = Field(False, description="false: re-check higher priorities every tick")
+
+
+class ParallelFields(_Fields):
+    policy: Literal["success_on_all", "success_on_one", "success_on_selected"] = "success_on_all"
+    synchronise: bool = Field(True, description="skip children that already succeeded")
+    selected: list[str] | None = Field(None, description="child names for success_on_selected")
+
+
+class DecoratorFields(_Fields):
+    pass
+
+
+class RetryFields(_Fields):
+    num_failures: int = Field(..., ge=1)
+
+
+class RepeatFields(_Fields):
+    num_success: int = Field(..., ge=-1, description="-1: forever")
+
+
+class OneShotFields(_Fields):
+    policy: Literal["on_completion", "on_successful_completion"] = "on_successful_completion"
+
+
+class TimeoutFields(_Fields, TimeoutParams):
+    pass
+
+
+class RateLimitFields(_Fields, RateLimitParams):
+    pass
+
+
+class IncludeFields(_Fields):
+    file: str
+    remap: dict[str, str] | None = None
+
+
+COMPOSITES: dict[str, type[_Fields]] = {
+    "sequence": SequenceFields,
+    "selector": SelectorFields,
+    "parallel": ParallelFields,
+}
+
+_SIMPLE_DECORATORS: dict[str, type[py_trees.decorators.Decorator]] = {
+    "inverter": py_trees.decorators.Inverter,
+    "success_is_failure": py_trees.decorators.SuccessIsFailure,
+    "failure_is_success": py_trees.decorators.FailureIsSuccess,
+    "failure_is_running": py_trees.decorators.FailureIsRunning,
+    "success_is_running": py_trees.decorators.SuccessIsRunning,
+    "running_is_failure": py_trees.decorators.RunningIsFailure,
+    "running_is_success": py_trees.decorators.RunningIsSuccess,
+    "pass_through": py_trees.decorators.PassThrough,
+}
+
+DECORATORS: dict[str, type[_Fields]] = {
+    **{k: DecoratorFields for k in _SIMPLE_DECORATORS},
+    "retry": RetryFields,
+    "repeat": RepeatFields,
+    "oneshot": OneShotFields,
+    "timeout": TimeoutFields,
+    "rate_limit": RateLimitFields,
+}
+
+INCLUDE = "include"
+RESERVED_BEHAVIOUR_KEYS = ("name", "remap")
+
+
+def node_kinds() -> list[str]:
+    """Every name a node's key may take: structural kinds, then registered behaviours."""
+    return [*COMPOSITES, *DECORATORS, INCLUDE, *registry.behaviours()]
+
+
+# --- the validated tree -----------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class NodeSpec:
+    """A validated node. ``category`` is composite / decorator / behaviour."""
+
+    kind: str
+    category: Literal["composite", "decorator", "behaviour"]
+    name: str
+    fields: BaseModel
+    children: list[NodeSpec] = field(default_factory=list)
+    remap: dict[str, str] = field(default_factory=dict)
+    source: str = ""
+
+    def to_data(self) -> dict[str, Any]:
+        """Plain data of this subtree in the YAML format, includes expanded."""
+        body: dict[str, Any] = {"name": self.name}
+        values = self.fields.model_dump(mode="json", exclude_unset=True, exclude={"name"})
+        body.update(values)
+        if self.category == "behaviour" and self.remap:
+            body["remap"] = dict(self.remap)
+        if self.category == "composite":
+            body["children"] = [c.to_data() for c in self.children]
+        elif self.category == "decorator":
+            body["child"] = self.children[0].to_data()
+        return {self.kind: body}
+
+    def walk(self) -> list[NodeSpec]:
+        out = [self]
+        for c in self.children:
+            out.extend(c.walk())
+        return out
+
+
+def shipped_trees() -> dict[str, Path]:
+    """Trees shipped in the ``trees`` package: name -> file."""
+    root = resources.files("trees")
+    out = {}
+    for entry in root.iterdir():
+        if entry.name.endswith(".yaml"):
+            out[entry.name[: -len(".yaml")]] = Path(str(entry))
+    return dict(sorted(out.items()))
+
+
+def resolve_tree(name_or_path: str | Path, relative_to: Path | None = None) -> Path:
+    """A tree file from a shipped tree name (``default``) or a path.
+
+    :raises InputError: neither a readable file nor a shipped tree name.
+    """
+    text = str(name_or_path)
+    candidate = Path(text)
+    if relative_to is not None and not candidate.is_absolute():
+        candidate = relative_to / candidate
+    if candidate.is_file():
+        return candidate
+    shipped = shipped_trees()
+    if text in shipped:
+        return shipped[text]
+    if text.endswith(".yaml") and Path(text).stem in shipped and "/" not in text:
+        return shipped[Path(text).stem]
+    hint = difflib.get_close_matches(text, list(shipped), n=1)
+    more = f" (did you mean {hint[0]!r}?)" if hint else f" (shipped: {', '.join(shipped)})"
+    raise InputError(f"{text}: no such tree file or shipped tree{more}")
+
+
+# --- parsing ----------------------------------------------------------------------------
+
+
+class _Constructor(yaml.constructor.SafeConstructor):
+    pass
+
+
+def _python(node: yaml.Node) -> Any:
+    c = _Constructor()
+    return c.construct_document(node)
+
+
+class _Parser:
+    def __init__(self) -> None:
+        self.problems: list[TreeProblem] = []
+
+    # marks
+    def error(self, source: str, node: yaml.Node | yaml.Mark | None, message: str) -> None:
+        mark = node.start_mark if isinstance(node, yaml.Node) else node
+        line = mark.line + 1 if mark is not None else 1
+        col = mark.column + 1 if mark is not None else 1
+        self.problems.append(TreeProblem(source, line, col, message))
+
+    # files
+    def parse_file(self, path: Path, stack: tuple[Path, ...]) -> NodeSpec | None:
+        source = str(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            self.error(source, None, f"cannot read tree file: {exc.strerror or exc}")
+            return None
+        try:
+            root = yaml.compose(text, Loader=yaml.SafeLoader)
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            problem = getattr(exc, "problem", None) or str(exc)
+            self.error(source, mark, f"invalid YAML: {problem}")
+            return None
+        if root is None:
+            self.error(source, None, "empty tree file (expected one root node)")
+            return None
+        return self.parse_node(root, source, path.parent, (*stack, path.resolve()), {})
+
+    # nodes
+    def _single_key(self, node: yaml.Node, source: str) -> tuple[str, yaml.Node, yaml.Node] | None:
+        if isinstance(node, yaml.ScalarNode) and isinstance(node.value, str) and node.value:
+            if node.tag != "tag:yaml.org,2002:str":
+                self.error(source, node, f"expected a node, got the value {node.value!r}")
+                return None
+            # bare behaviour name without parameters: `- Stop`
+            null = yaml.ScalarNode("tag:yaml.org,2002:null", "", node.start_mark, node.end_mark)
+            return node.value, node, null
+        if not isinstance(node, yaml.MappingNode):
+            self.error(source, node, "expected a node: a mapping with one key naming its kind")
+            return None
+        if len(node.value) != 1:
+            keys = ", ".join(str(getattr(k, "value", "?")) for k, _ in node.value) or "none"
+            self.error(
+                source,
+                node,
+                f"a node is a mapping with exactly one key naming its kind; got keys: {keys}"
+                " (check the indentation)",
+            )
+            return None
+        key, value = node.value[0]
+        if not isinstance(key, yaml.ScalarNode) or not isinstance(key.value, str):
+            self.error(source, key, "the key of a node must be its kind (a name)")
+            return None
+        return key.value, key, value
+
+    def _mapping(
+        self, body: yaml.Node, source: str, kind: str, key: yaml.Node
+    ) -> dict[str, tuple[yaml.Node, yaml.Node]] | None:
+        """Body mapping as name -> (key node, value node); reports duplicates."""
+        if isinstance(body, yaml.ScalarNode) and body.tag == "tag:yaml.org,2002:null":
+            return {}
+        if not isinstance(body, yaml.MappingNode):
+            self.error(source, body, f"{kind}: expected a mapping of fields")
+            return None
+        out: dict[str, tuple[yaml.Node, yaml.Node]] = {}
+        for k, v in body.value:
+            if not isinstance(k, yaml.ScalarNode):
+                self.error(source, k, f"{kind}: field names must be plain names")
+                continue
+            if k.value in out:
+                self.error(source, k, f"{kind}: duplicate field {k.value!r}")
+                continue
+            out[k.value] = (k, v)
+        return out
+
+    def _validate_fields(
+        self,
+        model: type[BaseModel],
+        items: Mapping[str, tuple[yaml.Node, yaml.Node]],
+        source: str,
+        kind: str,
+        key: yaml.Node,
+        what: str = "field",
+    ) -> BaseModel | None:
+        data = {}
+        for name, (_k, v) in items.items():
+            try:
+                data[name] = _python(v)
+            except yaml.YAMLError as exc:
+                self.error(source, v, f"{kind}: {name}: {exc}")
+                return None
+        try:
+            return model.model_validate(data)
+        except ValidationError as exc:
+            for err in exc.errors():
+                loc = err["loc"]
+                first = str(loc[0]) if loc else ""
+                sub = ".".join(str(p) for p in loc)
+                if err["type"] == "extra_forbidden":
+                    allowed = [n for n in model.model_fields if n != "name"]
+                    hint = difflib.get_close_matches(first, allowed, n=1)
+                    did = f" (did you mean {hint[0]!r}?)" if hint else ""
+                    where = items[first][0] if first in items else key
+                    valid = ", ".join(allowed) if allowed else "none"
+                    self.error(
+                        source, where, f"{kind}: unknown {what} {first!r}{did}; valid: {valid}"
+                    )
+                elif err["type"] == "missing":
+                    self.error(source, key, f"{kind}: missing required {what} {first!r}")
+                else:
+                    where = items[first][1] if first in items else key
+                    label = f"{what} {sub!r}: " if sub else ""
+                    self.error(source, where, f"{kind}: {label}{err['msg']}")
+            return None
+
+    def _remap(
+        self, v: yaml.Node, source: str, kind: str, allowed: Sequence[str] | None
+    ) -> dict[str, str] | None:
+        if not isinstance(v, yaml.MappingNode):
+            self.error(source, v, f"{kind}: remap must be a mapping key -> blackboard location")
+            return None
+        out = {}
+        ok = True
+        for k, t in v.value:
+            if not (isinstance(k, yaml.ScalarNode) and isinstance(t, yaml.ScalarNode)):
+                self.error(source, k, f"{kind}: remap entries must be key: /location")
+                ok = False
+                continue
+            if allowed is not None and k.value not in allowed:
+                self.error(
+                    source,
+                    k,
+                    f"{kind}: cannot remap {k.value!r}; it uses: {', '.join(allowed) or 'none'}",
+                )
+                ok = False
+                continue
+            out[str(k.value)] = str(t.value)
+        return out if ok else None
+
+    def parse_node(
+        self,
+        node: yaml.Node,
+        source: str,
+        base_dir: Path,
+        stack: tuple[Path, ...],
+        inherited_remap: Mapping[str, str],
+    ) -> NodeSpec | None:
+        single = self._single_key(node, source)
+        if single is None:
+            return None
+        kind, key, body = single
+        if kind in COMPOSITES:
+            return self._composite(kind, key, body, source, base_dir, stack, inherited_remap)
+        if kind in DECORATORS:
+            return self._decorator(kind, key, body, source, base_dir, stack, inherited_remap)
+        if kind == INCLUDE:
+            return self._include(key, body, source, base_dir, stack, inherited_remap)
+        known = registry.behaviours()
+        if kind not in known:
+            hint = difflib.get_close_matches(kind, node_kinds(), n=1, cutoff=0.6)
+            if not hint:
+                lower = {k.lower(): k for k in node_kinds()}
+                hint = [lower[kind.lower()]] if kind.lower() in lower else []
+            did = f" (did you mean {hint[0]!r}?)" if hint else ""
+            self.error(source, key, f"unknown node kind or behaviour {kind!r}{did}")
+            # still look into the body for nested problems of an obvious typo'd composite
+            return None
+        return self._behaviour(kind, known[kind], key, body, source, inherited_remap)
+
+    def _children(
+        self,
+        kind: str,
+        key: yaml.Node,
+        v: yaml.Node | None,
+        source: str,
+        base_dir: Path,
+        stack: tuple[Path, ...],
+        remap: Mapping[str, str],
+    ) -> list[NodeSpec] | None:
+        if v is None:
+            self.error(source, key, f"{kind}: missing 'children' (a list of at least one node)")
+            return None
+        if not isinstance(v, yaml.SequenceNode):
+            self.error(source, v, f"{kind}: 'children' must be a list of nodes")
+            return None
+        if not v.value:
+            self.error(source, v, f"{kind}: needs at least one child, got 0")
+            return None
+        out = []
+        ok = True
+        for c in v.value:
+            spec = self.parse_node(c, source, base_dir, stack, remap)
+            if spec is None:
+                ok = False
+            else:
+                out.append(spec)
+        return out if ok else None
+
+    def _composite(self, kind, key, body, source, base_dir, stack, remap) -> NodeSpec | None:
+        items = self._mapping(body, source, kind, key)
+        if items is None:
+            return None
+        if "child" in items and "children" not in items:
+            self.error(source, items["child"][0], f"{kind}: a composite takes 'children' (a list)")
+            items.pop("child")
+        children_node = items.pop("children", (None, None))[1]
+        fields = self._validate_fields(COMPOSITES[kind], items, source, kind, key)
+        children = self._children(kind, key, children_node, source, base_dir, stack, remap)
+        if fields is None or children is None:
+            return None
+        if isinstance(fields, ParallelFields):
+            names = [c.name for c in children]
+            if fields.policy == "success_on_selected":
+                if not fields.selected:
+                    self.error(source, key, f"{kind}: success_on_selected needs 'selected' names")
+                    return None
+                missing = [n for n in fields.selected if n not in names]
+                if missing:
+                    where = items.get("selected", (key, key))[1]
+                    self.error(
+                        source, where, f"{kind}: selected {missing} are not children ({names})"
+                    )
+                    return None
+            elif fields.selected:
+                self.error(source, items["selected"][0], f"{kind}: 'selected' needs policy success_on_selected")
+                return None
+        name = getattr(fields, "name", None) or kind
+        return NodeSpec(kind, "composite", name, fields, children, source=source)
+
+    def _decorator(self, kind, key, body, source, base_dir, stack, remap) -> NodeSpec | None:
+        items = self._mapping(body, source, kind, key)
+        if items is None:
+            return None
+        child_node = items.pop("child", (None, None))[1]
+        if "children" in items:
+            k, v = items.pop("children")
+            n = len(v.value) if isinstance(v, yaml.SequenceNode) else 1
+            self.error(
+                source, k, f"{kind}: a decorator takes exactly one child ('child:'), got {n}"
+            )
+            return None
+        fields = self._validate_fields(DECORATORS[kind], items, source, kind, key)
+        if child_node is None:
+            self.error(source, key, f"{kind}: a decorator takes exactly one child ('child:'), got 0")
+            return None
+        if isinstance(child_node, yaml.SequenceNode):
+            self.error(
+                source,
+                child_node,
+                f"{kind}: a decorator takes exactly one child, got a list of {len(child_node.value)}",
+            )
+            return None
+        child = self.parse_node(child_node, source, base_dir, stack, remap)
+        if fields is None or child is None:
+            return None
+        name = getattr(fields, "name", None) or kind
+        return NodeSpec(kind, "decorator", name, fields, [child], source=source)
+
+    def _include(self, key, body, source, base_dir, stack, remap) -> NodeSpec | None:
+        if isinstance(body, yaml.ScalarNode) and body.tag == "tag:yaml.org,2002:str":
+            fields = IncludeFields(file=body.value)
+            file_node: yaml.Node = body
+        else:
+            items = self._mapping(body, source, INCLUDE, key)
+            if items is None:
+                return None
+            remap_node = items.pop("remap", (None, None))[1]
+            validated = self._validate_fields(IncludeFields, items, source, INCLUDE, key)
+            if validated is None:
+                return None
+            fields = validated  # type: ignore[assignment]
+            file_node = items["file"][1]
+            if remap_node is not None:
+                extra = self._remap(remap_node, source, INCLUDE, list(BLACKBOARD_KEYS))
+                if extra is None:
+                    return None
+                fields = IncludeFields(name=fields.name, file=fields.file, remap=extra)
+        try:
+            path = resolve_tree(fields.file, relative_to=base_dir)
+        except InputError as exc:
+            self.error(source, file_node, f"include: {exc}")
+            return None
+        if path.resolve() in stack:
+            chain = " -> ".join(p.name for p in (*stack, path.resolve()))
+            self.error(source, file_node, f"include cycle: {chain}")
+            return None
+        merged = {**remap, **(fields.remap or {})}
+        before = len(self.problems)
+        spec = self._parse_included(path, stack, merged)
+        if spec is None:
+            if len(self.problems) == before:
+                self.error(source, file_node, f"include: {path} is invalid")
+            return None
+        if fields.name:
+            spec.name = fields.name
+            if hasattr(spec.fields, "name"):
+                spec.fields = spec.fields.model_copy(update={"name": fields.name})
+        return spec
+
+    def _parse_included(
+        self, path: Path, stack: tuple[Path, ...], remap: Mapping[str, str]
+    ) -> NodeSpec | None:
+        source = str(path)
+        try:
+            root = yaml.compose(path.read_text(), Loader=yaml.SafeLoader)
+        except OSError as exc:
+            self.error(source, None, f"cannot read tree file: {exc.strerror or exc}")
+            return None
+        except yaml.YAMLError as exc:
+            self.error(source, getattr(exc, "problem_mark", None), f"invalid YAML: {exc}")
+            return None
+        if root is None:
+            self.error(source, None, "empty tree file (expected one root node)")
+            return None
+        return self.parse_node(root, source, path.parent, (*stack, path.resolve()), remap)
+
+    def _behaviour(
+        self,
+        kind: str,
+        cls: type[AriadneBehaviour],
+        key: yaml.Node,
+        body: yaml.Node,
+        source: str,
+        inherited_remap: Mapping[str, str],
+    ) -> NodeSpec | None:
+        items = self._mapping(body, source, kind, key)
+        if items is None:
+            return None
+        name = kind
+        ok = True
+        if "name" in items:
+            k, v = items.pop("name")
+            if not (isinstance(v, yaml.ScalarNode) and v.tag == "tag:yaml.org,2002:str" and v.value):
+                self.error(source, v, f"{kind}: name must be a non-empty string")
+                ok = False
+            else:
+                name = v.value
+        uses = sorted(set(cls.READS) | set(cls.WRITES))
+        remap = {k: v for k, v in inherited_remap.items() if k in uses}
+        if "remap" in items:
+            own = self._remap(items.pop("remap")[1], source, kind, uses)
+            if own is None:
+                ok = False
+            else:
+                remap.update(own)
+        params = self._validate_fields(cls.Params, items, source, kind, key, what="parameter")
+        if params is None or not ok:
+            return None
+        return NodeSpec(kind, "behaviour", name, params, [], remap, source=source)
+
+
+def validate_tree(name_or_path: str | Path) -> tuple[NodeSpec | None, list[TreeProblem]]:
+    """Parse and validate a tree file; returns the spec (None if invalid) and all problems."""
+    parser = _Parser()
+    try:
+        path = resolve_tree(name_or_path)
+    except InputError as exc:
+        return None, [TreeProblem(str(name_or_path), 1, 1, str(exc))]
+    spec = parser.parse_file(path, ())
+    if parser.problems:
+        return None, parser.problems
+    return spec, []
+
+
+def load_tree_spec(name_or_path: str | Path) -> NodeSpec:
+    """The validated tree. :raises TreeError: listing every problem of the file(s)."""
+    spec, problems = validate_tree(name_or_path)
+    if spec is None:
+        raise TreeError(problems)
+    return spec
+
+
+def tree_from_text(text: str, source: str = "<tree>") -> NodeSpec:
+    """Validate a tree given as YAML text (includes resolve against shipped trees and cwd)."""
+    parser = _Parser()
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError as exc:
+        parser.error(source, getattr(exc, "problem_mark", None), f"invalid YAML: {exc}")
+        raise TreeError(parser.problems) from None
+    if root is None:
+        raise TreeError([TreeProblem(source, 1, 1, "empty tree (expected one root node)")])
+    spec = parser.parse_node(root, source, Path.cwd(), (), {})
+    if parser.problems or spec is None:
+        raise TreeError(parser.problems)
+    return spec
+
+
+def expanded_yaml(spec: NodeSpec) -> str:
+    """The tree as one self-contained YAML document (includes inlined); reloads equal."""
+    return yaml.safe_dump(spec.to_data(), sort_keys=False)
+
+
+# --- building ---------------------------------------------------------------------------
+
+BehaviourFactory = Callable[[NodeSpec], py_trees.behaviour.Behaviour]
+
+
+def build(
+    spec: NodeSpec, leaf_factory: BehaviourFactory | None = None
+) -> py_trees.behaviour.Behaviour:
+    """py_trees nodes from a validated spec.
+
+    :param leaf_factory: builds the behaviour leaves instead of the registered classes
+        (structural tests substitute stub leaves this way).
+    """
+    if spec.category == "behaviour":
+        if leaf_factory is not None:
+            return leaf_factory(spec)
+        cls = registry.get(spec.kind)
+        return cls(name=spec.name, params=spec.fields, remap=spec.remap)  # type: ignore[arg-type]
+    children = [build(c, leaf_factory) for c in spec.children]
+    f = spec.fields
+    if spec.category == "composite":
+        if spec.kind == "sequence":
+            return py_trees.composites.Sequence(spec.name, memory=f.memory, children=children)  # type: ignore[attr-defined]
+        if spec.kind == "selector":
+            return py_trees.composites.Selector(spec.name, memory=f.memory, children=children)  # type: ignore[attr-defined]
+        assert isinstance(f, ParallelFields)
+        policy: py_trees.common.ParallelPolicy.Base
+        if f.policy == "success_on_all":
+            policy = py_trees.common.ParallelPolicy.SuccessOnAll(synchronise=f.synchronise)
+        elif f.policy == "success_on_one":
+            policy = py_trees.common.ParallelPolicy.SuccessOnOne()
+        else:
+            chosen = [c for c in children if c.name in (f.selected or [])]
+            policy = py_trees.common.ParallelPolicy.SuccessOnSelected(
+                children=chosen, synchronise=f.synchronise
+            )
+        return py_trees.composites.Parallel(spec.name, policy=policy, children=children)
+    (child,) = children
+    if spec.kind in _SIMPLE_DECORATORS:
+        return _SIMPLE_DECORATORS[spec.kind](name=spec.name, child=child)
+    if spec.kind == "retry":
+        return py_trees.decorators.Retry(spec.name, child, f.num_failures)  # type: ignore[attr-defined]
+    if spec.kind == "repeat":
+        return py_trees.decorators.Repeat(spec.name, child, f.num_success)  # type: ignore[attr-defined]
+    if spec.kind == "oneshot":
+        pol = (
+            py_trees.common.OneShotPolicy.ON_COMPLETION
+            if f.policy == "on_completion"  # type: ignore[attr-defined]
+            else py_trees.common.OneShotPolicy.ON_SUCCESSFUL_COMPLETION
+        )
+        return py_trees.decorators.OneShot(spec.name, child, pol)
+    if spec.kind == "timeout":
+        return MissionTimeout(spec.name, child, TimeoutParams(duration_s=f.duration_s))  # type: ignore[attr-defined]
+    if spec.kind == "rate_limit":
+        params = RateLimitParams(
+            period_s=f.period_s,  # type: ignore[attr-defined]
+            hz=f.hz,  # type: ignore[attr-defined]
+            when_skipped=f.when_skipped,  # type: ignore[attr-defined]
+        )
+        return RateLimit(spec.name, child, params)
+    raise AssertionError(f"unhandled decorator {spec.kind}")  # validated before
+
+
+def load_tree(
+    name_or_path: str | Path, leaf_factory: BehaviourFactory | None = None
+) -> py_trees.behaviour.Behaviour:
+    """Validate then build a tree file (or shipped tree name). :raises TreeError:"""
+    return build(load_tree_spec(name_or_path), leaf_factory)

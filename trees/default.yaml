@@ -1,0 +1,57 @@
+# Ariadne's default mission (homing paper, Fig. 1 and III).
+# Explore while a rate-limited path-local consistency check watches the way home; when the
+# exploration budget is spent, exploration is complete, or the check finds the map
+# inconsistent along the way home, go home: by map if a fresh check finds the path
+# consistent, otherwise by rewinding the trajectory. The rewind is also the fallback when
+# the map-based return fails.
+sequence:
+  name: mission
+  memory: true
+  children:
+    - failure_is_success:
+        # exploration ends on: budget spent, nothing left, battery low, Explore failing,
+        # or the monitor finding the map inconsistent (the parallel fails then)
+        name: exploration_phase
+        child:
+          parallel:
+            name: explore_and_monitor
+            policy: success_on_one
+            children:
+              - selector:
+                  name: explore_until_done
+                  memory: false
+                  children:
+                    - MissionTimeExceeded: {name: exploration_budget_spent, budget: explore}
+                    - ExplorationComplete: {}
+                    - BatteryBelow: {name: battery_low, fraction: 0.4}
+                    - Explore: {}
+              - success_is_running:
+                  name: monitor_map
+                  child:
+                    rate_limit:
+                      name: every_20s
+                      period_s: 20.0
+                      child:
+                        selector:
+                          name: check_path_if_planned
+                          memory: false
+                          children:
+                            # no path home on the map yet: nothing to check this time
+                            - inverter:
+                                name: no_path_home_yet
+                                child: {PlanPathHome: {name: plan_home_periodic}}
+                            - CheckPathConsistency: {name: check_path_periodic}
+    - selector:
+        name: go_home
+        memory: true
+        children:
+          - IsHome: {name: already_home}
+          - sequence:
+              name: home_by_map
+              memory: true
+              children:
+                - PlanPathHome: {}
+                - CheckPathConsistency: {}
+                - FollowPath: {}
+          - RewindTrajectory: {}
+    - Stop: {}
