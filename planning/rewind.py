@@ -1,0 +1,514 @@
+"""Homing without a map: rewind the recorded trajectory with ICP corrections.
+
+Homing paper III-C. The forward trajectory P = {p_0 .. p_n} (the keyframes' raw odometry
+poses) is subsampled to a pose every ``waypoint_distance_m`` or ``waypoint_angle_rad``
+(`planning.paths.subsample_poses`). The robot drives from p_n back to p_0 — backwards, so
+its forward cameras see what they recorded — on odometry between waypoints, following the
+dense recorded positions with the `PathFollower`. After arriving at waypoint j, the first
+cloud c_t is aligned with the stored cloud c_j (initial guess from odometry); the SE(3)
+result is projected to Δp and the corrected pose is ``p_t = T_j Δp`` with
+``θ_t = θ_j + Δθ`` normalised (eq. 2). The rewinder keeps an odometry correction
+``T_est_odom`` so that every later command is generated from the corrected pose, and stops
+within ``d_max_m`` of p_0.
+
+Every correction is guarded: the registration guards (fitness, RMSE, planar information,
+correction size; `perception.registration`) and a consistency gate against the expected
+pose (the corrected pose must lie within ``max_waypoint_offset_*`` of p_j). A rejected
+alignment keeps the odometry estimate for that step and is counted; a waypoint that gets
+no cloud before the next one is reached (sensor dropout) is reported and skipped. Each
+waypoint yields one `RewindStep` in ``report``.
+
+All poses here are in the *odometry frame* of the forward run (the start frame); ground
+truth is never used.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from perception.config import RegistrationConfig
+from perception.geometry import FloatArray, Pose2, normalize_angle, se2_to_se3
+from perception.observation import Observation
+from perception.registration import PreparedCloud, RegistrationResult, prepare_cloud, register
+from planning.config import ControllerConfig, RewindConfig
+from planning.errors import PlanningInputError
+from planning.paths import subsample_poses
+
+logger = logging.getLogger(__name__)
+
+
+class KeyframeLike(Protocol):
+    """What the rewinder needs of a `perception.keyframes.Keyframe`."""
+
+    @property
+    def id(self) -> int: ...
+
+    @property
+    def T_odom_base(self) -> Pose2: ...
+
+    def load_cloud(self) -> FloatArray: ...
+
+
+class FollowerLike(Protocol):
+    """The `planning.controller.PathFollower` surface the rewinder drives."""
+
+    def set_path(self, path_xy: FloatArray, backwards: bool = False) -> None: ...
+
+    def compute(self, pose: Pose2, dt_s: float) -> tuple[float, float]: ...
+
+    @property
+    def done(self) -> bool: ...
+
+    def reset(self) -> None: ...
+
+
+@dataclass(slots=True)
+class RewindStep:
+    """One waypoint of the rewind (one row of the step report).
+
+    :param waypoint: position in the rewind sequence (0 = p_n, the first one driven to).
+    :param keyframe_id: id of the keyframe whose pose / cloud is the waypoint p_j.
+    :param stamp_s: time of the observation used (or of the decision to skip), s.
+    :param expected: p_j, the recorded odometry pose the robot was sent to.
+    :param odometry: raw odometry pose at ``stamp_s``.
+    :param predicted: the estimate before this step's correction (corrected odometry).
+    :param corrected: the estimate after this step (== ``predicted`` when not accepted).
+    :param fitness: ICP fitness in [0, 1] (0 when not attempted).
+    :param rmse_m: ICP inlier RMSE, m (inf when not attempted).
+    :param min_eigenvalue: smallest planar eigenvalue of the alignment's information.
+    :param accepted: the correction was applied.
+    :param reason: ``"ok"``, the guard that rejected it, ``"no cloud (sensor dropout)"``,
+        or ``"icp disabled"``.
+    :param correction: ``predicted⁻¹ ∘ corrected`` (identity when not accepted).
+    :param icp_time_s: wall time of the alignment, s.
+    :param kind: ``"drive"`` or ``"rotate"`` (an in-place rotation waypoint).
+    """
+
+    waypoint: int
+    keyframe_id: int
+    stamp_s: float
+    expected: Pose2
+    odometry: Pose2
+    predicted: Pose2
+    corrected: Pose2
+    fitness: float
+    rmse_m: float
+    min_eigenvalue: float
+    accepted: bool
+    reason: str
+    correction: Pose2 = field(default_factory=Pose2)
+    icp_time_s: float = 0.0
+    kind: str = "drive"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        for k in ("expected", "odometry", "predicted", "corrected", "correction"):
+            p: Pose2 = getattr(self, k)
+            d[k] = [p.x, p.y, p.theta]
+        return d
+
+
+@dataclass(slots=True)
+class _Waypoint:
+    keyframe_index: int  # index into the keyframe sequence
+    pose: Pose2
+    kind: Literal["drive", "rotate"]
+    leg: int
+    arc_m: float = 0.0  # arc length along its leg's path
+
+
+@dataclass(slots=True)
+class _Leg:
+    kind: Literal["drive", "rotate"]
+    path_xy: FloatArray  # (K, 2) positions from the leg start to its end (drive legs)
+    cum_m: FloatArray  # (K,) arc length at each vertex
+    waypoints: list[int]  # indices into the waypoint list, in order
+
+
+def _cumulative(path_xy: FloatArray) -> FloatArray:
+    if len(path_xy) < 2:
+        return np.zeros(len(path_xy))
+    seg = np.hypot(*np.diff(path_xy, axis=0).T)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def _project(path_xy: FloatArray, cum_m: FloatArray, xy: FloatArray, lo: int, hi: int) -> float:
+    """Arc length of the projection of ``xy`` onto segments lo..hi of the path."""
+    best_d, best_s = math.inf, cum_m[lo] if len(cum_m) else 0.0
+    for k in range(max(lo, 0), min(hi, len(path_xy) - 1)):
+        a, b = path_xy[k], path_xy[k + 1]
+        ab = b - a
+        L2 = float(ab @ ab)
+        t = 0.0 if L2 == 0.0 else float(np.clip((xy - a) @ ab / L2, 0.0, 1.0))
+        d = float(np.hypot(*(a + t * ab - xy)))
+        if d < best_d:
+            best_d, best_s = d, float(cum_m[k] + t * math.sqrt(L2))
+    return best_s
+
+
+class TrajectoryRewinder:
+    """Drive the recorded trajectory back to its start, correcting odometry with ICP.
+
+    :param keyframes: the forward run's keyframes in recording order (``T_odom_base``,
+        ``load_cloud()`` in the base frame); keyframe 0 is p_0 (home).
+    :param rewind: waypoint spacing, arrival tolerances, gates, ``d_max_m``, ``use_icp``.
+    :param registration: ICP method and acceptance guards.
+    :param controller: path-follower parameters.
+    :param robot_limits: the robot's limits (``RobotConfig``-like), given to the follower.
+    :param follower_factory: builds the path follower (default: `PathFollower`); tests may
+        pass a fake.
+    :raises PlanningInputError: fewer than one keyframe.
+    """
+
+    def __init__(
+        self,
+        keyframes: Sequence[KeyframeLike],
+        rewind: RewindConfig,
+        registration: RegistrationConfig,
+        controller: ControllerConfig,
+        robot_limits: Any,
+        follower_factory: Callable[[], FollowerLike] | None = None,
+    ) -> None:
+        if len(keyframes) == 0:
+            raise PlanningInputError("rewind: no keyframes recorded, nothing to rewind")
+        self.config = rewind
+        self.registration = registration
+        self._keyframes = list(keyframes)
+        if follower_factory is None:
+            from planning.controller import PathFollower
+
+            def follower_factory() -> FollowerLike:
+                return PathFollower(controller, robot_limits)  # type: ignore[return-value]
+
+        self._follower = follower_factory()
+        self._max_w = float(
+            min(controller.max_angular_radps, getattr(robot_limits, "max_angular_radps", math.inf))
+        )
+        self._cloud_cache: dict[int, PreparedCloud] = {}
+        self.report: list[RewindStep] = []
+        self.done = False
+        self.failed: str | None = None
+        self._T_est_odom = Pose2()  # correction: estimate = T_est_odom ∘ odometry
+        self._odom = self._keyframes[-1].T_odom_base
+        self._t0: float | None = None
+        self._now = 0.0
+        self._build_plan()
+        self._wp = 0  # next waypoint to arrive at
+        self._leg = -1
+        self._leg_progress_idx = 0
+        self._pending: int | None = None  # arrived, waiting for a cloud
+        self._pending_since = 0.0
+        self._home_attempts = 0
+        self._home_path = False
+
+    # --- plan ---------------------------------------------------------------------------
+    def _build_plan(self) -> None:
+        """Waypoints p_n..p_0 (III-C subsampling) split into drive and rotate legs."""
+        poses = [kf.T_odom_base for kf in self._keyframes]
+        kept = subsample_poses(
+            poses, self.config.waypoint_distance_m, self.config.waypoint_angle_rad
+        )
+        order = list(reversed(kept))  # p_n first
+        self.waypoints: list[_Waypoint] = []
+        self.legs: list[_Leg] = []
+        prev_i: int | None = None
+        for i in order:
+            p = poses[i]
+            is_rotation = prev_i is not None and (
+                poses[prev_i].distance_to(p) < self.config.rotation_only_m
+            )
+            kind: Literal["drive", "rotate"] = "rotate" if is_rotation else "drive"
+            if kind == "rotate":
+                leg = _Leg("rotate", np.array([[p.x, p.y]]), np.zeros(1), [])
+                self.legs.append(leg)
+            else:
+                if not self.legs or self.legs[-1].kind != "drive":
+                    start = poses[prev_i] if prev_i is not None else p
+                    self.legs.append(_Leg("drive", np.array([[start.x, start.y]]), np.zeros(1), []))
+                leg = self.legs[-1]
+                if prev_i is not None:
+                    # dense recorded positions between the previous waypoint and this one
+                    dense = [poses[k] for k in range(prev_i - 1, i - 1, -1)]
+                    pts = np.array([[q.x, q.y] for q in dense]).reshape(-1, 2)
+                    leg.path_xy = np.vstack([leg.path_xy, pts])
+            self.waypoints.append(_Waypoint(i, p, kind, len(self.legs) - 1))
+            leg.waypoints.append(len(self.waypoints) - 1)
+            prev_i = i
+        for leg in self.legs:
+            if leg.kind == "drive":
+                # drop repeated vertices (keyframes taken without moving)
+                keep = np.ones(len(leg.path_xy), bool)
+                keep[1:] = np.hypot(*np.diff(leg.path_xy, axis=0).T) > 1e-6
+                leg.path_xy = leg.path_xy[keep]
+                leg.cum_m = _cumulative(leg.path_xy)
+                for w in leg.waypoints:
+                    wp = self.waypoints[w]
+                    d = np.hypot(*(leg.path_xy - wp.pose.translation).T)
+                    wp.arc_m = float(leg.cum_m[int(np.argmin(d))])
+
+    @property
+    def waypoint_poses(self) -> list[Pose2]:
+        """The rewind's waypoints p_n..p_0 in driving order (odometry frame)."""
+        return [w.pose for w in self.waypoints]
+
+    # --- estimate -----------------------------------------------------------------------
+    def estimate(self) -> Pose2:
+        """The corrected pose now (odometry frame of the forward run)."""
+        return self._T_est_odom @ self._odom
+
+    @property
+    def correction(self) -> Pose2:
+        """``T_est_odom``: maps the raw odometry pose to the corrected estimate."""
+        return self._T_est_odom
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for the mission log: steps, accepted, rejected (+ dropouts, state)."""
+        accepted = sum(1 for s in self.report if s.accepted)
+        dropouts = sum(1 for s in self.report if s.reason.startswith("no cloud"))
+        disabled = sum(1 for s in self.report if s.reason == "icp disabled")
+        return {
+            "steps": len(self.report),
+            "accepted": accepted,
+            "rejected": len(self.report) - accepted - dropouts - disabled,
+            "dropouts": dropouts,
+            "waypoints": len(self.waypoints),
+            "done": self.done,
+            "failed": self.failed,
+            "distance_to_home_m": self.estimate().distance_to(self._keyframes[0].T_odom_base),
+        }
+
+    # --- control loop -------------------------------------------------------------------
+    def step(self, obs: Observation, dt_s: float) -> tuple[float, float]:
+        """One tick: update the estimate, align when due, return ``(v m/s, w rad/s)``."""
+        if self._t0 is None:
+            self._t0 = obs.stamp_s
+        self._now = obs.stamp_s
+        self._odom = obs.T_odom_base
+        if self.done or self.failed:
+            return 0.0, 0.0
+        if obs.stamp_s - self._t0 > self.config.max_duration_s:
+            self.failed = f"rewind timed out after {self.config.max_duration_s:.0f} s"
+            logger.warning(self.failed)
+            return 0.0, 0.0
+        est = self.estimate()
+        self._update_arrivals(est)
+        if self._pending is not None and obs.cloud_base is not None:
+            self._align(self._pending, obs)
+            self._pending = None
+            est = self.estimate()
+            if self._wp >= len(self.waypoints):
+                self._check_home(est)
+                if self.done:
+                    return 0.0, 0.0
+        return self._command(est, dt_s)
+
+    def _arrive(self, w: int) -> None:
+        """Waypoint w reached: it now waits for the first cloud (a still-pending one lapses)."""
+        if self._pending is not None:
+            self._skip(self._pending, "no cloud (sensor dropout)")
+        self._pending = w
+        self._pending_since = self._now
+        self._wp = w + 1
+        if not self.config.use_icp:
+            self._skip(w, "icp disabled")
+            self._pending = None
+
+    def _skip(self, w: int, reason: str) -> None:
+        wp = self.waypoints[w]
+        est = self.estimate()
+        self.report.append(
+            RewindStep(
+                waypoint=w,
+                keyframe_id=int(self._keyframes[wp.keyframe_index].id),
+                stamp_s=self._now,
+                expected=wp.pose,
+                odometry=self._odom,
+                predicted=est,
+                corrected=est,
+                fitness=0.0,
+                rmse_m=math.inf,
+                min_eigenvalue=0.0,
+                accepted=False,
+                reason=reason,
+                kind=wp.kind,
+            )
+        )
+        if reason.startswith("no cloud"):
+            logger.info("rewind: waypoint %d had no cloud; continuing on odometry", w)
+
+    def _update_arrivals(self, est: Pose2) -> None:
+        cfg = self.config
+        while self._wp < len(self.waypoints):
+            wp = self.waypoints[self._wp]
+            if wp.leg != self._leg:
+                self._enter_leg(wp.leg, est)
+            leg = self.legs[wp.leg]
+            if wp.kind == "rotate":
+                err = normalize_angle(wp.pose.theta - est.theta)
+                if abs(err) > cfg.rotation_tolerance_rad:
+                    return
+            else:
+                near = est.distance_to(wp.pose) <= cfg.waypoint_tolerance_m
+                s = self._progress(leg, est)
+                last = wp is self.waypoints[leg.waypoints[-1]]
+                # passed it along the path (not for the last of a leg: the follower ends it)
+                passed = s >= wp.arc_m - cfg.waypoint_tolerance_m and not last
+                if not (near or passed or (last and self._follower.done)):
+                    return
+            self._arrive(self._wp)
+
+    def _progress(self, leg: _Leg, est: Pose2) -> float:
+        """Arc length along ``leg`` of the estimate, searched forward from the last progress."""
+        lo = max(self._leg_progress_idx - 1, 0)
+        hi = min(lo + 40, len(leg.path_xy) - 1)
+        s = _project(leg.path_xy, leg.cum_m, est.translation, lo, hi)
+        self._leg_progress_idx = int(np.searchsorted(leg.cum_m, s, side="right") - 1)
+        return s
+
+    def _enter_leg(self, leg_index: int, est: Pose2) -> None:
+        self._leg = leg_index
+        self._leg_progress_idx = 0
+        leg = self.legs[leg_index]
+        if leg.kind == "drive":
+            path = leg.path_xy
+            if len(path) < 2 or np.hypot(*(path[0] - est.translation)) > 1e-3:
+                # start the leg from where the robot is
+                path = np.vstack([est.translation[None, :], path])
+                leg.path_xy = path
+                leg.cum_m = _cumulative(path)
+                for w in leg.waypoints:
+                    wp = self.waypoints[w]
+                    d = np.hypot(*(path - wp.pose.translation).T)
+                    wp.arc_m = float(leg.cum_m[int(np.argmin(d[1:]) + 1)]) if len(d) > 1 else 0.0
+            self._follower.reset()
+            self._follower.set_path(path, backwards=self.config.drive_backwards)
+
+    def _command(self, est: Pose2, dt_s: float) -> tuple[float, float]:
+        if self._wp >= len(self.waypoints):
+            return self._home_command(est, dt_s)
+        wp = self.waypoints[self._wp]
+        if wp.kind == "rotate":
+            err = normalize_angle(wp.pose.theta - est.theta)
+            w = float(np.clip(self.config.rotation_gain * err, -self._max_w, self._max_w))
+            return 0.0, w
+        v, w = self._follower.compute(est, dt_s)
+        return float(v), float(w)
+
+    def _home_command(self, est: Pose2, dt_s: float) -> tuple[float, float]:
+        """After p_0: wait for the verifying cloud, then stop or re-approach."""
+        if self._pending is not None:
+            if self._now - self._pending_since <= self.config.home_cloud_wait_s:
+                return 0.0, 0.0
+            self._skip(self._pending, "no cloud (sensor dropout)")
+            self._pending = None
+        self._check_home(est)
+        if self.done or self.failed:
+            return 0.0, 0.0
+        if self._home_path:
+            if self._follower.done or est.distance_to(self._home_target()) <= (
+                self.config.waypoint_tolerance_m
+            ):
+                self._home_path = False
+                self._pending = len(self.waypoints) - 1
+                self._pending_since = self._now
+                if not self.config.use_icp:
+                    self._pending = None
+                return 0.0, 0.0
+            v, w = self._follower.compute(est, dt_s)
+            return float(v), float(w)
+        return 0.0, 0.0
+
+    def _home_target(self) -> Pose2:
+        return self._keyframes[0].T_odom_base
+
+    def _check_home(self, est: Pose2) -> None:
+        """Done within d_max of p_0; otherwise re-approach p_0 a bounded number of times."""
+        if self._pending is not None:
+            return
+        home = self._home_target()
+        if est.distance_to(home) <= self.config.d_max_m:
+            self.done = True
+            logger.info("rewind: home, %.3f m from p0", est.distance_to(home))
+            return
+        if self._home_path:
+            return
+        if self._home_attempts >= self.config.home_attempts:
+            self.failed = (
+                f"rewind: still {est.distance_to(home):.2f} m from p0 after"
+                f" {self._home_attempts} re-approaches"
+            )
+            return
+        self._home_attempts += 1
+        path = np.array([[est.x, est.y], [home.x, home.y]])
+        self._follower.reset()
+        self._follower.set_path(path, backwards=self.config.drive_backwards)
+        self._home_path = True
+
+    # --- correction (paper eq. 2) -------------------------------------------------------
+    def _stored_cloud(self, keyframe_index: int) -> PreparedCloud | None:
+        if keyframe_index not in self._cloud_cache:
+            kf = self._keyframes[keyframe_index]
+            try:
+                pts = kf.load_cloud()
+            except Exception as exc:  # a missing PCD must not stop the homing
+                logger.warning("rewind: keyframe %s cloud unavailable: %s", kf.id, exc)
+                return None
+            self._cloud_cache[keyframe_index] = prepare_cloud(pts, self.registration)
+        return self._cloud_cache[keyframe_index]
+
+    def _align(self, w: int, obs: Observation) -> None:
+        wp = self.waypoints[w]
+        p_j = wp.pose
+        predicted = self.estimate()
+        target = self._stored_cloud(wp.keyframe_index)
+        step = RewindStep(
+            waypoint=w,
+            keyframe_id=int(self._keyframes[wp.keyframe_index].id),
+            stamp_s=obs.stamp_s,
+            expected=p_j,
+            odometry=obs.T_odom_base,
+            predicted=predicted,
+            corrected=predicted,
+            fitness=0.0,
+            rmse_m=math.inf,
+            min_eigenvalue=0.0,
+            accepted=False,
+            reason="no stored cloud",
+            kind=wp.kind,
+        )
+        if target is not None and obs.cloud_base is not None:
+            # initial guess: where odometry says c_t was taken, in the frame of p_j
+            guess = p_j.inverse() @ predicted
+            res: RegistrationResult = register(
+                obs.cloud_base, target, se2_to_se3(guess), self.registration
+            )
+            step.fitness, step.rmse_m = res.fitness, res.inlier_rmse_m
+            step.min_eigenvalue, step.icp_time_s = res.min_eigenvalue, res.time_s
+            step.reason = res.reason
+            if res.accepted:
+                # homing paper III-C, eq. 2: [x_t, y_t, 1]^T = T_j [Δx, Δy, 1]^T and
+                # θ_t = θ_j + Δθ normalised (both done by the SE(2) composition).
+                corrected = p_j @ res.delta
+                off_m = corrected.distance_to(p_j)
+                off_rad = abs(normalize_angle(corrected.theta - p_j.theta))
+                if off_m > self.config.max_waypoint_offset_m:
+                    step.reason = f"inconsistent: {off_m:.2f} m from the expected pose"
+                elif off_rad > self.config.max_waypoint_offset_rad:
+                    step.reason = (
+                        f"inconsistent: {math.degrees(off_rad):.1f} deg from the expected pose"
+                    )
+                else:
+                    step.accepted = True
+                    step.corrected = corrected
+                    step.correction = predicted.inverse() @ corrected
+                    # keep the correction so later commands start from the corrected pose
+                    self._T_est_odom = corrected @ obs.T_odom_base.inverse()
+        if not step.accepted:
+            logger.info("rewind: waypoint %d alignment rejected: %s", w, step.reason)
+        self.report.append(step)

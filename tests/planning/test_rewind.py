@@ -1,0 +1,302 @@
+"""TrajectoryRewinder (homing paper III-C) with small fakes: a kinematic robot with biased
+odometry in a world of wall points, keyframes in memory and the real PathFollower.
+
+The simulator-based acceptance runs are in tests/system/test_rewind_sim.py.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from perception.config import RegistrationConfig
+from perception.geometry import Pose2
+from perception.observation import Observation
+from planning.config import ControllerConfig, RewindConfig
+from planning.errors import PlanningInputError
+from planning.rewind import TrajectoryRewinder
+
+
+# --- fakes ----------------------------------------------------------------------------------
+def _wall_points(rng: np.random.Generator, a, b, spacing=0.04, h=1.2) -> np.ndarray:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(int(np.hypot(*(b - a)) / spacing), 2)
+    t = np.linspace(0, 1, n)
+    xy = a + t[:, None] * (b - a)
+    zs = np.arange(0.05, h, 0.1)
+    pts = np.array([[x, y, z] for x, y in xy for z in zs])
+    return pts + rng.normal(0, 0.003, pts.shape)
+
+
+def _boxes(rng, centres, half=0.15) -> list[np.ndarray]:
+    out = []
+    for cx, cy in centres:
+        c = [
+            (cx - half, cy - half),
+            (cx + half, cy - half),
+            (cx + half, cy + half),
+            (cx - half, cy + half),
+        ]
+        out += [_wall_points(rng, c[i], c[(i + 1) % 4], h=0.8) for i in range(4)]
+    return out
+
+
+def l_world(
+    rng: np.random.Generator, featureless_x: tuple[float, float] | None = None
+) -> np.ndarray:
+    """An L-shaped corridor 1.6 m wide: along +x to x=8, then along +y to y=6.
+
+    Pillars along the walls give features; ``featureless_x`` leaves a stretch without them.
+    """
+    walls = [
+        _wall_points(rng, (-1.0, -0.8), (8.8, -0.8)),
+        _wall_points(rng, (-1.0, 0.8), (7.2, 0.8)),
+        _wall_points(rng, (7.2, 0.8), (7.2, 7.0)),
+        _wall_points(rng, (8.8, -0.8), (8.8, 7.0)),
+        _wall_points(rng, (-1.0, -0.8), (-1.0, 0.8)),
+        _wall_points(rng, (7.2, 7.0), (8.8, 7.0)),
+    ]
+    pillars = []
+    for x in np.arange(0.5, 7.0, 1.1):
+        if featureless_x and featureless_x[0] <= x <= featureless_x[1]:
+            continue
+        pillars.append((x, 0.62 if int(x * 10) % 2 else -0.62))
+    for y in np.arange(1.5, 6.5, 1.1):
+        pillars.append((7.38 if int(y * 10) % 2 else 8.62, y))
+    return np.vstack(walls + _boxes(rng, pillars))
+
+
+def l_route() -> list[Pose2]:
+    """Forward keyframe poses every 0.25 m along the L (with a 90 deg arc at the corner)."""
+    poses = [Pose2(x, 0.0, 0.0) for x in np.arange(0.0, 7.0, 0.25)]
+    for a in np.linspace(0, math.pi / 2, 8)[1:]:
+        poses.append(Pose2(7.0 + math.sin(a) * 1.0, 1.0 - math.cos(a) * 1.0, a))
+    poses += [Pose2(8.0, y, math.pi / 2) for y in np.arange(1.25, 5.6, 0.25)]
+    return poses
+
+
+class FakeRobot:
+    """Unicycle with biased odometry; clouds of the visible world points at 2 Hz."""
+
+    def __init__(
+        self,
+        world: np.ndarray,
+        start: Pose2,
+        rng: np.random.Generator,
+        scale_bias=0.03,
+        curvature_bias=0.02,
+        dt=0.05,
+    ) -> None:
+        self.world, self.rng, self.dt = world, rng, dt
+        self.true = start
+        self.odom = start
+        self.t = 0.0
+        self.scale_bias, self.curvature_bias = scale_bias, curvature_bias
+        self.v = self.w = 0.0
+        self.dropout: tuple[float, float] | None = None
+        self.slip: tuple[float, float] | None = None
+        self.next_cloud = 0.0
+
+    def cloud(self, pose: Pose2) -> np.ndarray:
+        p = pose.inverse().transform_points(self.world)
+        r = np.hypot(p[:, 0], p[:, 1])
+        bearing = np.arctan2(p[:, 1], p[:, 0])
+        m = (r > 0.5) & (r < 4.5) & (np.abs(bearing) < math.pi / 4)
+        return p[m] + self.rng.normal(0, 0.005, (int(m.sum()), 3))
+
+    def read(self) -> Observation:
+        cloud = None
+        if self.t >= self.next_cloud - 1e-9:
+            self.next_cloud += 0.5
+            if not (self.dropout and self.dropout[0] <= self.t < self.dropout[1]):
+                cloud = self.cloud(self.true)
+        return Observation(self.t, self.odom, cloud)
+
+    def step(self, v: float, w: float) -> None:
+        dt = self.dt
+        slipping = self.slip and self.slip[0] <= self.t < self.slip[1]
+        true_v = 0.0 if slipping else v  # tracks spin: odometry moves, the robot does not
+        self.true = self.true @ Pose2(true_v * dt, 0.0, w * dt)
+        ov = v * (1 + self.scale_bias)
+        self.odom = self.odom @ Pose2(ov * dt, 0.0, (w + self.curvature_bias * abs(v)) * dt)
+        self.t += dt
+
+
+@dataclass
+class Keyframe:
+    id: int
+    T_odom_base: Pose2
+    cloud: np.ndarray
+
+    def load_cloud(self) -> np.ndarray:
+        return self.cloud
+
+
+def record(world: np.ndarray, route: list[Pose2], rng) -> list[Keyframe]:
+    """Keyframes as if driven forward with odometry == truth (drift enters on the way back)."""
+    robot = FakeRobot(world, route[0], rng)
+    return [Keyframe(i, p, robot.cloud(p)) for i, p in enumerate(route)]
+
+
+def run(rewinder: TrajectoryRewinder, robot: FakeRobot, max_s: float = 300.0) -> list[Pose2]:
+    truth = []
+    while not (rewinder.done or rewinder.failed) and robot.t < max_s:
+        v, w = rewinder.step(robot.read(), robot.dt)
+        robot.step(v, w)
+        truth.append(robot.true)
+    return truth
+
+
+def make(keyframes, use_icp=True, reg: RegistrationConfig | None = None) -> TrajectoryRewinder:
+    return TrajectoryRewinder(
+        keyframes,
+        RewindConfig(use_icp=use_icp),
+        reg or RegistrationConfig(),
+        ControllerConfig(),
+        None,
+    )
+
+
+def deviation(truth: list[Pose2], route: list[Pose2]) -> float:
+    """Mean distance of the rewound true positions to the forward polyline."""
+    P = np.array([[p.x, p.y] for p in route])
+    a, b = P[:-1], P[1:]
+    ab = b - a
+    out = []
+    for q in truth:
+        xy = np.array([q.x, q.y])
+        t = np.clip(((xy - a) * ab).sum(1) / np.maximum((ab**2).sum(1), 1e-12), 0, 1)
+        out.append(np.min(np.hypot(*(a + t[:, None] * ab - xy).T)))
+    return float(np.mean(out))
+
+
+# --- tests ----------------------------------------------------------------------------------
+def test_waypoints_are_the_subsampled_trajectory_in_reverse() -> None:
+    route = l_route()
+    kfs = [Keyframe(i, p, np.zeros((0, 3))) for i, p in enumerate(route)]
+    rw = make(kfs)
+    wps = rw.waypoint_poses
+    assert wps[0] == route[-1] and wps[-1] == route[0]
+    fwd = list(reversed(wps))
+    for k, (a, b) in enumerate(itertools.pairwise(fwd)):
+        # III-C: 1 m or 10 deg from the previous kept pose (the last pose is always kept)
+        assert a.distance_to(b) <= 1.0 + 0.5  # + one keyframe spacing
+        if k < len(fwd) - 2:
+            assert a.distance_to(b) >= 1.0 - 1e-9 or abs(a.theta - b.theta) >= math.radians(10)
+    assert all(w.kind == "drive" for w in rw.waypoints)
+
+
+def test_rotation_in_place_becomes_rotate_waypoints() -> None:
+    poses = [Pose2(x, 0, 0) for x in np.arange(0, 2.01, 0.25)]
+    poses += [Pose2(2.0, 0.0, a) for a in np.radians([15, 30, 45, 60, 75, 90])]
+    poses += [Pose2(2.0, y, math.pi / 2) for y in np.arange(0.25, 2.01, 0.25)]
+    kfs = [Keyframe(i, p, np.zeros((0, 3))) for i, p in enumerate(poses)]
+    rw = make(kfs)
+    kinds = [w.kind for w in rw.waypoints]
+    assert kinds.count("rotate") >= 5
+    assert rw.legs[0].kind == "drive" and rw.legs[-1].kind == "drive"
+
+
+def test_no_keyframes_is_an_input_error() -> None:
+    with pytest.raises(PlanningInputError, match="no keyframes"):
+        make([])
+
+
+def test_rewind_with_icp_comes_home_and_beats_odometry() -> None:
+    rng = np.random.default_rng(7)
+    world = l_world(rng)
+    route = l_route()
+    kfs = record(world, route, rng)
+    results = {}
+    for use_icp in (True, False):
+        robot = FakeRobot(world, route[-1], np.random.default_rng(8))
+        robot.odom = route[-1]
+        rw = make(kfs, use_icp=use_icp)
+        truth = run(rw, robot)
+        results[use_icp] = (rw, truth, robot)
+    rw, truth, robot = results[True]
+    assert rw.done and rw.failed is None
+    assert robot.true.distance_to(route[0]) <= rw.config.d_max_m
+    s = rw.summary()
+    assert s["accepted"] >= 0.8 * s["steps"] and s["steps"] == len(rw.waypoints)
+    dev_icp = deviation(truth, route)
+    assert dev_icp <= 0.07
+    # every report row carries the numbers the issue asks for
+    row = rw.report[3]
+    assert row.accepted and row.reason == "ok" and 0 < row.fitness <= 1 and row.rmse_m < 0.05
+    assert row.expected == rw.waypoint_poses[row.waypoint]
+    # odometry only: same drive, clearly worse (the biases accumulate)
+    rw0, truth0, robot0 = results[False]
+    assert all(r.reason == "icp disabled" for r in rw0.report)
+    assert robot0.true.distance_to(route[0]) > 3 * robot.true.distance_to(route[0])
+    assert deviation(truth0, route) > 2 * dev_icp
+
+
+def test_sensor_dropout_continues_on_odometry_and_is_reported() -> None:
+    rng = np.random.default_rng(9)
+    world = l_world(rng)
+    route = l_route()
+    kfs = record(world, route, rng)
+    robot = FakeRobot(world, route[-1], np.random.default_rng(10))
+    robot.dropout = (8.0, 13.0)  # a few waypoints without any cloud
+    rw = make(kfs)
+    run(rw, robot)
+    assert rw.done
+    drops = [r for r in rw.report if r.reason.startswith("no cloud")]
+    assert 2 <= len(drops) <= 6
+    assert all(not r.accepted and r.corrected == r.predicted for r in drops)
+    assert rw.summary()["dropouts"] == len(drops)
+    assert robot.true.distance_to(route[0]) <= rw.config.d_max_m
+
+
+def test_featureless_stretch_is_rejected_by_information_check() -> None:
+    rng = np.random.default_rng(11)
+    world = l_world(rng, featureless_x=(-1.0, 7.0))  # no pillars anywhere along x
+    route = l_route()
+    kfs = record(world, route, rng)
+    robot = FakeRobot(world, route[-1], np.random.default_rng(12))
+    rw = make(kfs)
+    run(rw, robot)
+    degenerate = [r for r in rw.report if r.reason.startswith("degenerate")]
+    assert len(degenerate) >= 3
+    assert all(not r.accepted and r.corrected == r.predicted for r in degenerate)
+    # the corridor's along-x uncertainty is bounded by odometry; the robot still gets home
+    assert rw.done
+    assert robot.true.distance_to(route[0]) <= 0.5
+
+
+def test_slip_burst_is_corrected_by_next_accepted_alignment() -> None:
+    rng = np.random.default_rng(13)
+    world = l_world(rng)
+    route = l_route()
+    kfs = record(world, route, rng)
+    robot = FakeRobot(world, route[-1], np.random.default_rng(14))
+    robot.slip = (10.0, 11.0)  # tracks spin for 1 s: odometry runs ahead of the robot
+    rw = make(kfs)
+    run(rw, robot)
+    assert rw.done
+    after = [r for r in rw.report if r.stamp_s > 11.0 and r.accepted]
+    assert after, "an alignment after the slip"
+    first = after[0]
+    assert math.hypot(first.correction.x, first.correction.y) > 0.1  # the slip shows
+    assert robot.true.distance_to(route[0]) <= rw.config.d_max_m
+
+
+def test_one_bad_alignment_does_not_throw_the_robot_off() -> None:
+    rng = np.random.default_rng(15)
+    world = l_world(rng)
+    route = l_route()
+    kfs = record(world, route, rng)
+    # keyframe clouds of two waypoints replaced by a view from somewhere else entirely
+    rw = make(kfs)
+    for w in rw.waypoints[3:5]:
+        kfs[w.keyframe_index].cloud = FakeRobot(world, route[0], rng).cloud(Pose2(8.0, 5.0, -2.0))
+    robot = FakeRobot(world, route[-1], np.random.default_rng(16))
+    run(rw, robot)
+    bad = [r for r in rw.report if r.waypoint in (3, 4)]
+    assert all(not r.accepted for r in bad)
+    assert rw.done and robot.true.distance_to(route[0]) <= rw.config.d_max_m
