@@ -1,0 +1,279 @@
+"""Frontier-based exploration (Yamauchi 1997), scored and blacklisted as in explore_lite.
+
+A *frontier cell* is a known-free cell with a 4-neighbour in unknown space (outside the map
+counts as unknown); frontier cells are grouped by 8-connectivity, groups smaller than
+``frontier_min_size_m`` are dropped. Each group gets a goal: the reachable traversable
+cell, within a short radius of the group, nearest to the group's middle cell. The cost is
+explore_lite's ``distance_weight * path_distance - size_weight * size`` (the path distance
+comes from one Dijkstra pass from the robot over the costmap, so "reachable" is exact).
+`FrontierExplorer` picks the cheapest goal, blacklists goals that make no progress within
+``frontier_progress_timeout_s``, that the caller reports unreachable, or that were reached
+while their frontier persisted; exploration is *complete* when no reachable,
+non-blacklisted frontier remains.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from perception.grid import GridMap
+from planning import _astar_kernel as kernel
+from planning.astar import snap_to_free, warmup
+from planning.config import PlanningConfig
+from planning.costmap import Costmap
+from planning.errors import PlanningError, PlanningInputError
+
+__all__ = ["Frontier", "FrontierExplorer", "distance_field", "find_frontiers"]
+
+log = logging.getLogger(__name__)
+
+_GOAL_SEARCH_EXTRA_M = 0.6  # goals may lie this far (beyond the inflated radius) from a frontier
+
+
+@dataclass(slots=True)
+class Frontier:
+    """One connected frontier.
+
+    :param cells: (K, 2) ``(row, col)`` of its cells.
+    :param size_m: ``K * resolution``, m (explore_lite's size).
+    :param centroid_xy: mean of the cell centres, m.
+    :param middle_xy: the frontier cell nearest to the centroid, m.
+    :param goal_xy: reachable traversable point to drive to, or None when unreachable.
+    :param distance_m: path distance (clearance-weighted) from the robot to the goal, m.
+    :param cost: ``distance_weight * distance_m - size_weight * size_m`` (inf if unreachable).
+    """
+
+    cells: NDArray[np.int64]
+    size_m: float
+    centroid_xy: tuple[float, float]
+    middle_xy: tuple[float, float]
+    goal_xy: tuple[float, float] | None
+    distance_m: float
+    cost: float
+
+    @property
+    def reachable(self) -> bool:
+        return self.goal_xy is not None
+
+
+def distance_field(
+    costmap: Costmap, start_xy: ArrayLike, max_distance_m: float = math.inf
+) -> NDArray[np.float64]:
+    """(H, W) clearance-weighted path distance from ``start_xy`` (snapped), m; inf = unreachable.
+
+    :raises PlanningInputError: start outside the map or not near free space.
+    """
+    warmup()
+    (sr, sc), _ = snap_to_free(costmap, start_xy, what="robot")
+    h, w = costmap.shape
+    wp = w + 2
+    g = kernel.dijkstra_padded(
+        costmap.padded_cost().ravel(),
+        wp,
+        (sr + 1) * wp + sc + 1,
+        max_distance_m / costmap.resolution_m,
+    )
+    return g.reshape(h + 2, wp)[1:-1, 1:-1] * costmap.resolution_m
+
+
+def frontier_mask(grid: GridMap, occupied_threshold: int = 50) -> NDArray[np.bool_]:
+    """(H, W) bool: known-free cells with a 4-neighbour in unknown space (or off the map)."""
+    free = grid.free(occupied_threshold)
+    unk = np.pad(grid.unknown(), 1, constant_values=True)
+    near_unknown = unk[:-2, 1:-1] | unk[2:, 1:-1] | unk[1:-1, :-2] | unk[1:-1, 2:]
+    return free & near_unknown
+
+
+def find_frontiers(
+    grid: GridMap,
+    costmap: Costmap,
+    robot_xy: ArrayLike,
+    config: PlanningConfig | None = None,
+    distance_m: NDArray[np.float64] | None = None,
+) -> list[Frontier]:
+    """Frontiers of ``grid`` with goals and costs for a robot at ``robot_xy``, cheapest first.
+
+    Unreachable frontiers come last (``goal_xy`` None, ``cost`` inf).
+
+    :param costmap: costmap of the same grid geometry (used for reachability and goals).
+    :param distance_m: optional precomputed :func:`distance_field` from ``robot_xy``.
+    :raises PlanningInputError: mismatched grids, robot outside the map / not in free space.
+    """
+    from scipy import ndimage
+
+    cfg = config if config is not None else costmap.config
+    if grid.shape != costmap.shape:
+        raise PlanningInputError(
+            f"frontier grid {grid.shape} and costmap {costmap.shape} differ in shape"
+        )
+    mask = frontier_mask(grid, cfg.occupied_threshold)
+    if not mask.any():
+        return []
+    labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
+    dist = distance_m if distance_m is not None else distance_field(costmap, robot_xy)
+    res = grid.resolution_m
+    # For every cell, the nearest frontier cell (and how far it is): goal candidates are
+    # reachable cells close to a frontier, assigned to that frontier's label.
+    d_front, (ir, ic) = ndimage.distance_transform_edt(~mask, return_indices=True)
+    radius_cells = (costmap.inflated_radius_m + _GOAL_SEARCH_EXTRA_M) / res
+    cand = np.isfinite(dist) & (d_front * 1.0 <= radius_cells)
+    cand_rc = np.argwhere(cand)
+    cand_label = labels[ir[cand], ic[cand]]
+    cand_g = dist[cand]
+    frontiers: list[Frontier] = []
+    objects = ndimage.find_objects(labels)
+    for lab in range(1, n + 1):
+        sl = objects[lab - 1]
+        if sl is None:
+            continue
+        local = np.argwhere(labels[sl] == lab) + np.array([sl[0].start, sl[1].start])
+        size_m = len(local) * res
+        if size_m < cfg.frontier_min_size_m:
+            continue
+        centres = grid.cell_to_world(local)
+        centroid = centres.mean(axis=0)
+        mid = centres[int(np.argmin(np.hypot(*(centres - centroid).T)))]
+        sel = cand_label == lab
+        goal: tuple[float, float] | None = None
+        d_goal = math.inf
+        cost = math.inf
+        if sel.any():
+            pts = grid.cell_to_world(cand_rc[sel])
+            k = int(np.argmin(np.hypot(*(pts - mid).T)))
+            goal = (float(pts[k, 0]), float(pts[k, 1]))
+            d_goal = float(cand_g[sel][k])
+            # explore_lite: cost = potential_scale * distance - gain_scale * size
+            cost = cfg.frontier_distance_weight * d_goal - cfg.frontier_size_weight * size_m
+        frontiers.append(
+            Frontier(
+                cells=local,
+                size_m=size_m,
+                centroid_xy=(float(centroid[0]), float(centroid[1])),
+                middle_xy=(float(mid[0]), float(mid[1])),
+                goal_xy=goal,
+                distance_m=d_goal,
+                cost=cost,
+            )
+        )
+    frontiers.sort(key=lambda f: f.cost)
+    return frontiers
+
+
+@dataclass(slots=True)
+class _Goal:
+    xy: tuple[float, float]
+    set_s: float
+    best_distance_m: float
+    last_progress_s: float
+
+
+@dataclass
+class FrontierExplorer:
+    """Choose frontier goals until no reachable frontier remains.
+
+    Call :meth:`next_goal` periodically (e.g. every ``replan_period_s``) with the current
+    map; it returns the goal to drive to, or None. ``complete`` becomes True when no
+    reachable, non-blacklisted frontier is left.
+    """
+
+    config: PlanningConfig = field(default_factory=lambda: PlanningConfig.model_validate({}))
+    blacklist: list[tuple[float, float]] = field(default_factory=list)
+    complete: bool = False
+    feedback: str = "not started"
+    frontiers: list[Frontier] = field(default_factory=list)
+    goals_chosen: int = 0
+    _goal: _Goal | None = None
+
+    @property
+    def goal_xy(self) -> tuple[float, float] | None:
+        return None if self._goal is None else self._goal.xy
+
+    def mark_unreachable(self, goal_xy: ArrayLike | None = None) -> None:
+        """Blacklist ``goal_xy`` (default: the current goal), e.g. when planning to it failed."""
+        xy = self.goal_xy if goal_xy is None else tuple(np.asarray(goal_xy, float).reshape(2))
+        if xy is not None:
+            self._blacklist((float(xy[0]), float(xy[1])), "unreachable")
+
+    def _blacklist(self, xy: tuple[float, float], why: str) -> None:
+        self.blacklist.append(xy)
+        log.info("frontier goal (%.2f, %.2f) blacklisted: %s", xy[0], xy[1], why)
+        if self._goal is not None and self._goal.xy == xy:
+            self._goal = None
+
+    def _is_blacklisted(self, f: Frontier) -> bool:
+        if not self.blacklist or f.goal_xy is None:
+            return False
+        bl = np.asarray(self.blacklist)
+        r = self.config.frontier_blacklist_radius_m
+        for p in (f.goal_xy, f.middle_xy):
+            if (np.hypot(bl[:, 0] - p[0], bl[:, 1] - p[1]) <= r).any():
+                return True
+        return False
+
+    def next_goal(
+        self, grid: GridMap, costmap: Costmap, robot_xy: ArrayLike, now_s: float
+    ) -> tuple[float, float] | None:
+        """The frontier goal to pursue now (map frame, m), or None.
+
+        Blacklists the current goal when it was reached (its frontier survived) or when the
+        robot got no closer by ``frontier_progress_min_m`` within
+        ``frontier_progress_timeout_s``.
+        """
+        cfg = self.config
+        xy = np.asarray(robot_xy, dtype=np.float64).reshape(2)
+        if self._goal is not None:
+            d = float(np.hypot(*(np.asarray(self._goal.xy) - xy)))
+            if d <= cfg.frontier_goal_reached_m:
+                self._blacklist(self._goal.xy, "reached")
+            elif d < self._goal.best_distance_m - cfg.frontier_progress_min_m:
+                self._goal.best_distance_m = d
+                self._goal.last_progress_s = now_s
+            elif now_s - self._goal.last_progress_s > cfg.frontier_progress_timeout_s:
+                self._blacklist(self._goal.xy, "no progress")
+        try:
+            frontiers = find_frontiers(grid, costmap, xy, cfg)
+        except (PlanningInputError, PlanningError) as exc:
+            self.feedback = f"cannot search frontiers: {exc}"
+            return self.goal_xy
+        self.frontiers = frontiers
+        usable = [f for f in frontiers if f.reachable and not self._is_blacklisted(f)]
+        if not usable:
+            self.complete = True
+            self._goal = None
+            self.feedback = (
+                f"exploration complete ({len(frontiers)} frontiers left, "
+                f"{sum(not f.reachable for f in frontiers)} unreachable, "
+                f"{len(self.blacklist)} blacklisted)"
+            )
+            return None
+        self.complete = False
+        best = usable[0]
+        assert best.goal_xy is not None
+        if self._goal is not None:
+            # keep pursuing the current frontier while it exists (no dithering), following
+            # its goal point as the frontier shrinks; the progress clock keeps running
+            same = [
+                f
+                for f in usable
+                if f.goal_xy is not None
+                and math.dist(f.goal_xy, self._goal.xy) <= max(cfg.frontier_blacklist_radius_m, 1.0)
+            ]
+            if same:
+                g = same[0].goal_xy
+                assert g is not None
+                self._goal.xy = g
+                self.feedback = f"exploring frontier at ({g[0]:.1f}, {g[1]:.1f})"
+                return g
+        d0 = float(np.hypot(*(np.asarray(best.goal_xy) - xy)))
+        self._goal = _Goal(best.goal_xy, now_s, d0, now_s)
+        self.goals_chosen += 1
+        self.feedback = (
+            f"new frontier goal ({best.goal_xy[0]:.1f}, {best.goal_xy[1]:.1f}): "
+            f"size {best.size_m:.1f} m, {best.distance_m:.1f} m away"
+        )
+        return best.goal_xy

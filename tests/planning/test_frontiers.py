@@ -1,0 +1,97 @@
+"""Frontier detection, grouping, scoring, blacklisting and completion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.grid import GridMap
+from planning.config import PlanningConfig
+from planning.costmap import Costmap
+from planning.frontiers import FrontierExplorer, find_frontiers, frontier_mask
+
+RES = 0.05
+
+
+def two_rooms(unknown_right: bool = True) -> GridMap:
+    """6 m x 3 m: a known left room, a door, an unknown right room; a small unknown nook."""
+    data = np.zeros((60, 120), dtype=np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = 100
+    data[:, 58:62] = 100
+    data[20:40, 58:62] = 0  # 1 m door
+    if unknown_right:
+        data[1:-1, 62:-1] = -1
+    data[1:3, 10:12] = -1  # 2 x 2 cell nook: 0.3 m of frontier, below min size 0.5 m
+    return GridMap(data, RES)
+
+
+def test_frontier_cells_groups_and_min_size() -> None:
+    grid = two_rooms()
+    mask = frontier_mask(grid)
+    assert mask[20:40, 61].all()  # the door's free cells touching the unknown room
+    assert not mask[30, 30]
+    cm = Costmap.from_grid(grid, 0.2, PlanningConfig())
+    fr = find_frontiers(grid, cm, (1.0, 1.5), PlanningConfig(frontier_min_size_m=0.5))
+    assert len(fr) == 1  # the nook frontier is too small
+    f = fr[0]
+    assert f.reachable
+    assert f.size_m == pytest.approx(20 * RES)
+    assert f.middle_xy[0] == pytest.approx(61.5 * RES)
+    assert cm.is_free_xy(np.array([f.goal_xy])).all()
+    assert f.distance_m == pytest.approx(np.hypot(f.goal_xy[0] - 1.0, f.goal_xy[1] - 1.5), rel=0.3)
+    small = find_frontiers(grid, cm, (1.0, 1.5), PlanningConfig(frontier_min_size_m=0.1))
+    assert len(small) == 2
+
+
+def test_cost_prefers_near_large_frontiers() -> None:
+    grid = two_rooms()
+    data = grid.data.copy()
+    data[1:-1, 1:10] = -1  # a big unknown strip on the far left as well
+    grid = GridMap(data, RES)
+    cm = Costmap.from_grid(grid, 0.2, PlanningConfig())
+    near_left = find_frontiers(grid, cm, (0.9, 1.5), PlanningConfig())
+    assert near_left[0].middle_xy[0] < 1.0  # closest wins with the default weights
+    size_heavy = PlanningConfig(frontier_distance_weight=0.1, frontier_size_weight=5.0)
+    fr = find_frontiers(grid, cm, (2.9, 1.5), size_heavy)
+    assert fr[0].size_m == max(f.size_m for f in fr)
+
+
+def test_unreachable_frontier_is_not_a_goal_and_completion() -> None:
+    grid = two_rooms()
+    data = grid.data.copy()
+    data[20:40, 58:62] = 100  # close the door: the unknown room is behind a wall
+    data[1:3, 10:12] = 0
+    grid = GridMap(data, RES)
+    cm = Costmap.from_grid(grid, 0.2, PlanningConfig())
+    ex = FrontierExplorer(PlanningConfig())
+    assert ex.next_goal(grid, cm, (1.0, 1.5), 0.0) is None
+    assert ex.complete
+
+
+def test_blacklisting_after_no_progress_and_unreachable() -> None:
+    grid = two_rooms()
+    data = grid.data.copy()
+    data[1:-1, 1:10] = -1
+    grid = GridMap(data, RES)
+    cfg = PlanningConfig(frontier_progress_timeout_s=5.0)
+    cm = Costmap.from_grid(grid, 0.2, cfg)
+    ex = FrontierExplorer(cfg)
+    g1 = ex.next_goal(grid, cm, (1.5, 1.5), 0.0)
+    assert g1 is not None and not ex.complete
+    assert ex.next_goal(grid, cm, (1.5, 1.5), 3.0) == g1  # still within the timeout
+    g2 = ex.next_goal(grid, cm, (1.5, 1.5), 6.0)  # no progress for 6 s: blacklisted
+    assert g2 is not None and g2 != g1 and g1 in ex.blacklist
+    ex.mark_unreachable()
+    assert ex.next_goal(grid, cm, (1.5, 1.5), 7.0) is None
+    assert ex.complete
+
+
+def test_reached_goal_with_surviving_frontier_is_blacklisted() -> None:
+    grid = two_rooms()
+    cfg = PlanningConfig()
+    cm = Costmap.from_grid(grid, 0.2, cfg)
+    ex = FrontierExplorer(cfg)
+    g = ex.next_goal(grid, cm, (1.0, 1.5), 0.0)
+    assert g is not None
+    assert ex.next_goal(grid, cm, g, 1.0) is None  # arrived, map unchanged: nothing left
+    assert ex.complete
