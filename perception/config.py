@@ -152,7 +152,7 @@ class MapMatchingConfig(StrictModel):
     feature_blur_cells: float = Field(1.0, ge=0, description="Gaussian sigma on static edges")
     min_features: int = Field(40, ge=1, description="edge cells needed in each map")
     min_overlap_fraction: float = Field(
-        0.5, gt=0, le=1, description="temporary edges on known static cells"
+        0.3, gt=0, le=1, description="temporary edges on known static cells"
     )
     min_match_fraction: float = Field(
         0.3, ge=0, le=1, description="peak score / temporary edge count"
