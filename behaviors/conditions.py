@@ -72,7 +72,9 @@ class MissionTimeExceeded(Condition):
     def update(self) -> Status:
         p: MissionTimeExceededParams = self.params  # type: ignore[assignment]
         ex = self.config.executive
-        limit = p.limit_s or (ex.explore_time_s if p.budget == "explore" else ex.mission_time_limit_s)
+        limit = p.limit_s or (
+            ex.explore_time_s if p.budget == "explore" else ex.mission_time_limit_s
+        )
         t = self.mission.elapsed_s()
         if t >= limit:
             return self.succeed(f"{p.budget} budget spent: {t:.1f} s >= {limit:.1f} s")

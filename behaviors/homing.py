@@ -250,4 +250,3 @@ class FollowPath(AriadneBehaviour):
 
     def terminate(self, new_status: Status) -> None:
         self.stop_robot()
-

@@ -454,7 +454,11 @@ class _Parser:
                     )
                     return None
             elif fields.selected:
-                self.error(source, items["selected"][0], f"{kind}: 'selected' needs policy success_on_selected")
+                self.error(
+                    source,
+                    items["selected"][0],
+                    f"{kind}: 'selected' needs policy success_on_selected",
+                )
                 return None
         name = getattr(fields, "name", None) or kind
         return NodeSpec(kind, "composite", name, fields, children, source=source)
@@ -473,7 +477,9 @@ class _Parser:
             return None
         fields = self._validate_fields(DECORATORS[kind], items, source, kind, key)
         if child_node is None:
-            self.error(source, key, f"{kind}: a decorator takes exactly one child ('child:'), got 0")
+            self.error(
+                source, key, f"{kind}: a decorator takes exactly one child ('child:'), got 0"
+            )
             return None
         if isinstance(child_node, yaml.SequenceNode):
             self.error(
@@ -561,8 +567,10 @@ class _Parser:
         name = kind
         ok = True
         if "name" in items:
-            k, v = items.pop("name")
-            if not (isinstance(v, yaml.ScalarNode) and v.tag == "tag:yaml.org,2002:str" and v.value):
+            _k, v = items.pop("name")
+            if not (
+                isinstance(v, yaml.ScalarNode) and v.tag == "tag:yaml.org,2002:str" and v.value
+            ):
                 self.error(source, v, f"{kind}: name must be a non-empty string")
                 ok = False
             else:
