@@ -300,3 +300,34 @@ def test_one_bad_alignment_does_not_throw_the_robot_off() -> None:
     bad = [r for r in rw.report if r.waypoint in (3, 4)]
     assert all(not r.accepted for r in bad)
     assert rw.done and robot.true.distance_to(route[0]) <= rw.config.d_max_m
+
+
+def test_figure_4_style_plot_is_written(tmp_path) -> None:
+    from perception.geometry import poses_to_array
+    from perception.grid import GridMap
+    from planning.rewind_plot import plot_rewind
+
+    rng = np.random.default_rng(17)
+    world = l_world(rng)
+    route = l_route()
+    kfs = record(world, route, rng)
+    robot = FakeRobot(world, route[-1], np.random.default_rng(18))
+    rw = make(kfs)
+    odom = []
+    while not rw.done and robot.t < 200:
+        obs = robot.read()
+        odom.append(obs.T_odom_base)
+        robot.step(*rw.step(obs, robot.dt))
+    grid = GridMap(np.zeros((200, 240), np.int8), 0.05, (-1.5, -1.5))
+    out = plot_rewind(
+        tmp_path / "rewind.png",
+        forward_odom=poses_to_array(route),
+        rewind_odom=poses_to_array(odom),
+        waypoints=poses_to_array(rw.waypoint_poses),
+        corrected=poses_to_array([s.corrected for s in rw.report]),
+        grid=grid,
+        accepted=[s.accepted for s in rw.report],
+        title="fake L corridor",
+    )
+    assert out.is_file() and out.stat().st_size > 10_000
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
