@@ -373,3 +373,142 @@ def calibrate_robot(
     if out is not None:
         result.out = str(fit.write(out))
     return result
+
+
+def _open_spot(world: Any) -> tuple[float, float, float]:
+    """World-frame (x, y) of the free cell farthest from any wall and that clearance (m)."""
+    clearance = world.clearance_m()
+    r, c = np.unravel_index(int(np.argmax(clearance)), clearance.shape)
+    xy = world.grid.cell_to_world(np.array([[r, c]]))[0]
+    return float(xy[0]), float(xy[1]), float(clearance[r, c])
+
+
+def _hall_world(length_m: float, heading_rad: float, seed: int) -> Any:
+    """An empty walled hall with room for a ``length_m`` straight drive (world frame).
+
+    The robot starts with heading ``heading_rad`` so that after turning to the drift test's
+    drive direction it points along the hall (+x).
+    """
+    from mission.hardware.sim.world import World
+    from perception.grid import GridMap
+
+    res = 0.1
+    h, w = round(8.0 / res), round((length_m + 10.0) / res)
+    data = np.zeros((h, w), dtype=np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = 100
+    return World("calibration-hall", GridMap(data, res), 2.0, Pose2(3.0, 4.0, heading_rad), seed)
+
+
+def simulator_synchro_available() -> bool:
+    """True when the simulator robot and its synchro-drive parameters exist."""
+    try:
+        from mission.config import RobotConfig
+        from mission.hardware.sim import robot as _robot  # noqa: F401
+    except ImportError:
+        return False
+    fields = RobotConfig.model_fields
+    return "synchro_curvature_amplitude_per_m" in fields and "synchro_curvature_phase_rad" in fields
+
+
+def calibrate_in_simulator(
+    world: str,
+    seed: int,
+    method: str,
+    config: Any = None,
+    out: str | Path | None = None,
+    drift_length_m: float = 50.0,
+    drift: bool = True,
+) -> CalibrateResult:
+    """`ariadne calibrate --world W --seed N`: the paper 3.1 pattern on the synchro robot.
+
+    The robot is placed at the most open spot of the world (the paper needs "a reasonably
+    large area"); legs are shortened to fit its clearance. The 50 m drift test runs in an
+    empty hall. Without the simulator's synchro drive, the reference `SynchroArcRobot` (with
+    seeded A, B and the configured constant curvature bias) stands in, and a note says so.
+
+    :param config: an `AriadneConfig` (default: defaults); its ``odometry_calibration``
+        section (when present) sets the pattern.
+    """
+    from mission.config import AriadneConfig
+
+    cfg = (config or AriadneConfig()).model_copy(deep=True)
+    cal_cfg: OdometryCalibrationConfig = getattr(
+        cfg, "odometry_calibration", OdometryCalibrationConfig()
+    ).model_copy()
+    cal_cfg.method = method  # type: ignore[assignment]
+    notes: list[str] = []
+    if simulator_synchro_available():
+        from mission.hardware.sim.robot import SimRobot
+        from mission.hardware.sim.world import World, load_world
+
+        cfg.robot.drive = "synchro"
+        cfg.simulator.world = world
+        cfg.simulator.seed = seed
+        cfg.sensors.depth_cameras = []
+        cfg.sensors.lidar.enabled = False
+        cfg.sensors.sonar.enabled = False
+        w = load_world(world, seed)
+        x, y, clearance = _open_spot(w)
+        leg = min(cal_cfg.drive_length_m, clearance - cfg.robot.radius_m - 0.3)
+        if leg < 0.5:
+            from mission.errors import WorldError
+
+            raise WorldError(
+                f"world {world!r}: no open spot for calibration (clearance {clearance:.2f} m)"
+            )
+        spot = World(w.name, w.grid, w.wall_height_m, Pose2(x, y, w.start.theta), seed)
+        notes.append(f"calibrated at world ({x:.2f}, {y:.2f}), legs {leg:.2f} m")
+        A = float(cfg.robot.synchro_curvature_amplitude_per_m)  # type: ignore[union-attr,attr-defined]
+        B = float(cfg.robot.synchro_curvature_phase_rad)  # type: ignore[union-attr,attr-defined]
+        true = {
+            "amplitude_per_m": A,
+            "phase_rad": B,
+            "offset_per_m": float(cfg.simulator.noise.curvature_bias_per_m),
+        }
+        direction = normalize_angle(math.pi / 2 - B)
+
+        def make() -> CalibrationRobot:
+            return SimRobot(cfg, spot)
+
+        def make_drift() -> CalibrationRobot:
+            return SimRobot(cfg, _hall_world(drift_length_m, -direction, seed))
+
+        source = f"simulator:{world}:{seed}"
+    else:
+        rng = np.random.default_rng(seed)
+        A = float(0.01 * (1.0 + rng.uniform()))
+        B = float(rng.uniform(-math.pi, math.pi))
+        C = float(cfg.simulator.noise.curvature_bias_per_m)
+        true = {"amplitude_per_m": A, "phase_rad": B, "offset_per_m": C}
+        leg = cal_cfg.drive_length_m
+        notes.append(
+            "the simulator's synchro drive is not available: used the reference "
+            "SynchroArcRobot (seeded A, B; configured curvature bias as C)"
+        )
+
+        def make() -> CalibrationRobot:
+            return SynchroArcRobot(
+                A, B, C, np.random.default_rng(seed + 1), distance_noise=0.01,
+                heading_noise_radps=0.002,
+            )  # fmt: skip
+
+        def make_drift() -> CalibrationRobot:
+            return SynchroArcRobot(
+                A, B, C, np.random.default_rng(seed + 2), distance_noise=0.01,
+                heading_noise_radps=0.002,
+            )  # fmt: skip
+
+        source = f"reference-arc-robot:{seed}"
+    result = calibrate_robot(
+        make,
+        cal_cfg,
+        true_parameters=true,
+        drift_robot=make_drift if drift else None,
+        drift_length_m=drift_length_m,
+        dt_s=float(cfg.simulator.dt_s),
+        drive_length_m=leg,
+        out=out,
+        source=source,
+    )
+    result.notes += notes
+    return result

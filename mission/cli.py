@@ -31,6 +31,7 @@ app = typer.Typer(
 COMMAND_MODULES = [
     "mission.commands.config_cmd",
     "mission.commands.campaign_cmd",
+    "mission.commands.calibrate_cmd",
 ]
 
 

@@ -123,50 +123,68 @@ class OdometryCalibrationConfig(StrictModel):
     ``1/r = A sin(phi + B) + C`` of the drive direction ``phi`` relative to the chassis.
     """
 
-    enabled: bool = Field(False, description="apply the calibration to the odometry")
-    calibration_file: str | None = Field(None, description="YAML written by ariadne calibrate")
-    amplitude_per_m: float = Field(0.0, description="A of 1/r = A sin(phi + B) + C, 1/m")
-    phase_rad: float = Field(0.0, description="B, radians")
-    offset_per_m: float = Field(0.0, description="C, constant curvature, 1/m")
-    fit_offset: bool = Field(True, description="fit C as well as A, B")
+    enabled: bool = Field(default=False, description="apply the calibration to the odometry")
+    calibration_file: str | None = Field(
+        default=None, description="YAML written by ariadne calibrate"
+    )
+    amplitude_per_m: float = Field(default=0.0, description="A of 1/r = A sin(phi + B) + C, 1/m")
+    phase_rad: float = Field(default=0.0, description="B, radians")
+    offset_per_m: float = Field(default=0.0, description="C, constant curvature, 1/m")
+    fit_offset: bool = Field(default=True, description="fit C as well as A, B")
     method: Literal["endpoint", "heading"] = "heading"
-    directions: int = Field(12, ge=3, description="drive directions of the calibration pattern")
-    repetitions: int = Field(2, ge=1, description="straight drives per direction")
-    drive_length_m: float = Field(3.0, gt=0, description="length of one calibration drive")
-    drive_speed_mps: float = Field(0.3, gt=0)
-    turn_speed_radps: float = Field(0.6, gt=0)
+    directions: int = Field(
+        default=12, ge=3, description="drive directions of the calibration pattern"
+    )
+    repetitions: int = Field(default=2, ge=1, description="straight drives per direction")
+    drive_length_m: float = Field(default=3.0, gt=0, description="length of one calibration drive")
+    drive_speed_mps: float = Field(default=0.3, gt=0)
+    turn_speed_radps: float = Field(default=0.6, gt=0)
 
 
 class MapMatchingConfig(StrictModel):
     """Temporary-vs-static map matching (sonar mapping paper 3.2)."""
 
-    resolution_m: float = Field(0.1, gt=0, description="cell size of both maps")
-    window_m: float = Field(4.0, gt=0, description="travel window of the temporary map")
-    match_interval_m: float = Field(0.5, gt=0, description="try a correction after this travel")
-    scan_min_travel_m: float = Field(0.1, ge=0, description="queue a scan after this travel")
-    scan_min_rotation_rad: float = Field(math.radians(5.0), ge=0, description="or rotation")
-    max_range_m: float = Field(8.0, gt=0, description="ranges beyond this are free-space only")
-    search_xy_m: float = Field(0.6, gt=0, description="cross-correlation bound on dx, dy")
-    search_theta_rad: float = Field(math.radians(4.0), ge=0, description="bound on dtheta")
-    theta_step_rad: float = Field(math.radians(1.0), gt=0)
-    feature_blur_cells: float = Field(1.0, ge=0, description="Gaussian sigma on static edges")
-    min_features: int = Field(40, ge=1, description="edge cells needed in each map")
+    resolution_m: float = Field(default=0.1, gt=0, description="cell size of both maps")
+    window_m: float = Field(default=4.0, gt=0, description="travel window of the temporary map")
+    match_interval_m: float = Field(
+        default=0.5, gt=0, description="try a correction after this travel"
+    )
+    scan_min_travel_m: float = Field(
+        default=0.1, ge=0, description="queue a scan after this travel"
+    )
+    scan_min_rotation_rad: float = Field(default=math.radians(5.0), ge=0, description="or rotation")
+    max_range_m: float = Field(
+        default=8.0, gt=0, description="ranges beyond this are free-space only"
+    )
+    search_xy_m: float = Field(default=0.6, gt=0, description="cross-correlation bound on dx, dy")
+    search_theta_rad: float = Field(default=math.radians(4.0), ge=0, description="bound on dtheta")
+    theta_step_rad: float = Field(default=math.radians(1.0), gt=0)
+    feature_blur_cells: float = Field(
+        default=1.0, ge=0, description="Gaussian sigma on static edges"
+    )
+    min_features: int = Field(default=40, ge=1, description="edge cells needed in each map")
     min_overlap_fraction: float = Field(
-        0.3, gt=0, le=1, description="temporary edges on known static cells"
+        default=0.3, gt=0, le=1, description="temporary edges on known static cells"
     )
     min_match_fraction: float = Field(
-        0.3, ge=0, le=1, description="peak score / temporary edge count"
+        default=0.3, ge=0, le=1, description="peak score / temporary edge count"
     )
     peak_fraction: float = Field(
-        0.8, gt=0, lt=1, description="correlation cells >= this * peak form the peak"
+        default=0.8, gt=0, lt=1, description="correlation cells >= this * peak form the peak"
     )
     max_spread_m: float = Field(
-        0.15, gt=0, description="peak std-dev along an eigenvector above this: defer that axis"
+        default=0.15,
+        gt=0,
+        description="peak std-dev along an eigenvector above this: defer that axis",
     )
-    correction_gain: float = Field(1.0, gt=0, le=1, description="fraction of the offset applied")
+    correction_gain: float = Field(
+        default=1.0, gt=0, le=1, description="fraction of the offset applied"
+    )
     queue_falloff_m: float = Field(
-        8.0, gt=0, description="queued scans get factor 1 - distance/falloff of the correction"
+        default=8.0,
+        gt=0,
+        description="queued scans get factor 1 - distance/falloff of the correction",
     )
-    log_odds_hit: float = Field(0.9, gt=0)
-    log_odds_miss: float = Field(-0.4, lt=0)
-    log_odds_clamp: float = Field(4.0, gt=0)
+    log_odds_hit: float = Field(default=0.9, gt=0)
+    log_odds_miss: float = Field(default=-0.4, lt=0)
+    log_odds_clamp: float = Field(default=4.0, gt=0)

@@ -239,7 +239,7 @@ def match_maps(
         return _done(result, t0)
 
     # peak position, refined by a parabola through the neighbours in each axis
-    i0, j0 = np.unravel_index(int(np.argmax(C)), C.shape)
+    i0, j0 = (int(v) for v in np.unravel_index(int(np.argmax(C)), C.shape))
     di = _parabola(C, i0, j0, axis=0)
     dj = _parabola(C, i0, j0, axis=1)
     dy = (i0 - S + di) * res
