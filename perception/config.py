@@ -24,7 +24,16 @@ class MappingConfig(StrictModel):
 
     keyframe_distance_m: float = Field(0.25, gt=0, description="new keyframe after this travel")
     keyframe_angle_rad: float = Field(math.radians(10.0), gt=0, description="or this rotation")
+    keyframe_cloud_wait_s: float = Field(
+        1.0, ge=0, description="wait up to this long for a depth frame once a keyframe is due"
+    )
     grid_resolution_m: float = Field(0.05, gt=0, description="2D occupancy cell size")
+    grid_max_range_m: float = Field(
+        8.0, gt=0, description="ranges beyond this only trace free space up to it"
+    )
+    grid_rebuild_threshold_m: float = Field(
+        0.03, ge=0, description="rebuild the grid when a keyframe moved more than this"
+    )
     log_odds_hit: float = Field(0.85, gt=0)
     log_odds_miss: float = Field(-0.4, lt=0)
     log_odds_min: float = Field(-2.0, lt=0)
@@ -34,12 +43,22 @@ class MappingConfig(StrictModel):
     )
     scan_band_m: float = Field(0.05, gt=0, description="half-width of the virtual scan band")
     virtual_scan_bins: int = Field(180, ge=8, description="bearing bins of a virtual scan")
+    virtual_scan_fov_rad: float = Field(
+        math.pi / 2, gt=0, le=2 * math.pi, description="bins span [-fov/2, fov/2] (III-B)"
+    )
+    virtual_scan_max_range_m: float = Field(4.5, gt=0)
     octomap_resolution_m: float = Field(0.05, gt=0)
+    octomap_max_range_m: float = Field(4.5, gt=0, description="rays longer than this are cut")
+    octomap_prob_hit: float = Field(0.7, gt=0.5, lt=1, description="P(n|z) of an endpoint")
+    octomap_prob_miss: float = Field(0.4, gt=0, lt=0.5, description="P(n|z) along a beam")
+    octomap_clamp_min: float = Field(0.12, gt=0, lt=0.5, description="clamping probability")
+    octomap_clamp_max: float = Field(0.97, gt=0.5, lt=1, description="clamping probability")
     robot_height_m: float = Field(
         0.5, gt=0, description="obstacles below this height block the robot"
     )
     floor_normal_min_z: float = Field(0.85, ge=0, le=1, description="|n_z| above this is floor")
     floor_height_max_m: float = Field(0.08, description="floor points lie below this height")
+    normal_radius_m: float = Field(0.15, gt=0, description="neighbourhood of normal estimation")
     use_octomap: bool = True
 
 
@@ -47,14 +66,46 @@ class SlamConfig(StrictModel):
     """Pose-graph SLAM with GTSAM (homing paper IV)."""
 
     frontend: Literal["graph_slam", "map_matching", "odometry"] = "graph_slam"
+    scan_source: Literal["auto", "lidar", "virtual"] = Field(
+        "auto", description="scan for matching: auto = lidar when present, else virtual scan"
+    )
     scan_matching: bool = True
+    scan_voxel_m: float = Field(0.05, gt=0, description="scan points thinned to this grid")
+    scan_match_max_correspondence_m: float = Field(0.3, gt=0)
+    scan_match_iterations: int = Field(30, ge=1)
+    scan_match_min_fitness: float = Field(0.5, ge=0, le=1)
+    scan_match_max_rmse_m: float = Field(0.08, gt=0)
+    scan_match_inlier_m: float = Field(0.1, gt=0, description="fitness counts points this close")
+    scan_match_point_sigma_m: float = Field(
+        0.05, gt=0, description="per-point noise of the information matrix"
+    )
+    scan_match_max_correction_m: float = Field(0.5, gt=0, description="vs odometry, per edge")
+    scan_match_max_correction_rad: float = Field(math.radians(15.0), gt=0)
+    local_map_keyframes: int = Field(8, ge=1, description="scans matched against, odometry edges")
+    loop_closure: bool = True
+    loop_closure_every: int = Field(2, ge=1, description="try loop closures every n keyframes")
+    loop_closure_max_candidates: int = Field(2, ge=1)
     loop_closure_radius_m: float = Field(2.0, gt=0)
     loop_closure_min_separation: int = Field(30, ge=1, description="keyframes to skip back")
     loop_closure_min_fitness: float = Field(0.5, ge=0, le=1)
     loop_closure_max_rmse_m: float = Field(0.08, gt=0)
+    loop_closure_min_eigenvalue: float = Field(
+        200.0, ge=0, description="smallest eigenvalue of the translational information, 1/m^2"
+    )
+    loop_closure_search_xy_m: float = Field(1.0, ge=0, description="correlative search window")
+    loop_closure_search_theta_rad: float = Field(math.radians(20.0), ge=0)
+    loop_closure_sigma_xy_m: float = Field(0.05, gt=0)
+    loop_closure_sigma_theta_rad: float = Field(0.02, gt=0)
+    loop_closure_window: int = Field(5, ge=0, description="+-neighbours in a loop local map")
+    robust_kernel: Literal["cauchy", "huber", "none"] = "cauchy"
+    robust_kernel_scale: float = Field(1.0, gt=0, description="in units of sigma")
     odometry_sigma_xy_m: float = Field(0.05, gt=0)
     odometry_sigma_theta_rad: float = Field(0.02, gt=0)
+    false_loop_closure_sigma_m: float = Field(
+        0.005, gt=0, description="noise of an injected wrong constraint (strong on purpose)"
+    )
     optimizer: Literal["lm", "isam2"] = "isam2"
+    isam2_relinearize_threshold: float = Field(0.01, gt=0)
 
 
 class ConsistencyConfig(StrictModel):
@@ -66,6 +117,12 @@ class ConsistencyConfig(StrictModel):
     min_occluding_points: int = Field(10, ge=1)
     outliers_dropped: int = Field(10, ge=0)
     noise_window: int = Field(20, ge=1, description="+-neighbours of the incremental map")
+    noise_alpha: float = Field(
+        0.05, gt=0, lt=1, description="significance of the incremental-map mean estimate"
+    )
+    prior_variance_m2: float = Field(
+        0.03, gt=0, description="half-normal prior s^2 flooring the per-scan noise (Consist)"
+    )
     max_range_m: float = Field(4.5, gt=0, description="ranges clamped here")
     path_margin_factor: float = Field(
         2.0, gt=0, description="scans within factor*max_range of path"
@@ -109,10 +166,22 @@ class LocalizationConfig(StrictModel):
     """Monte Carlo localization (depth-camera paper III-C)."""
 
     particles: int = Field(500, ge=10)
-    beams: int = Field(100, ge=4)
+    beams: int = Field(100, ge=4, description="depth beams per update, half ground (III-C)")
+    lidar_beams: int = Field(60, ge=0, description="lidar beams per update when a scan exists")
     sigma_hit_m: float = Field(0.1, gt=0)
+    z_hit: float = Field(0.9, gt=0, le=1, description="weight of the Gaussian hit model")
+    z_rand: float = Field(0.1, ge=0, le=1, description="weight of the uniform random model")
+    likelihood_exponent: float = Field(
+        1.0, gt=0, le=1, description="<1 flattens the product of correlated beam likelihoods"
+    )
+    model: Literal["raycast", "likelihood_field"] = "raycast"
     alpha_motion: tuple[float, float, float, float] = (0.05, 0.05, 0.05, 0.05)
     resample_ess_fraction: float = Field(0.5, gt=0, le=1)
+    ground_height_m: float = Field(0.06, description="depth points below this are floor")
+    max_point_height_m: float = Field(1.8, gt=0, description="ignore depth points above this")
+    update_min_distance_m: float = Field(0.1, ge=0, description="correct after this travel")
+    update_min_angle_rad: float = Field(math.radians(6.0), ge=0, description="or this turn")
+    occupied_threshold: int = Field(50, ge=1, le=100)
     enabled: bool = True
 
 

@@ -1,0 +1,311 @@
+"""Keyframes: the nodes of the pose graph, with their clouds on disk (homing paper IV).
+
+"Each node in the graph corresponds to a pose of the robot at time t ... each node stores
+the original odometry pose p_t and the corresponding 3D point cloud c_t ... the pose graph
+itself is kept in memory but the corresponding point clouds are stored on disk and are
+loaded on demand" (homing paper IV). A :class:`Keyframe` keeps the small things (poses,
+the 2D scans) in memory and only the path of its PCD file.
+
+On-disk layout (TEAM.md recording layout)::
+
+    DIR/keyframes/000000.pcd       cloud in the base frame (float32 binary PCD)
+    DIR/keyframes/index.jsonl      one JSON object per keyframe (see :func:`_record`)
+
+``index.jsonl`` is appended as keyframes are created, so a recording is readable if the
+process dies; :meth:`KeyframeStore.flush` rewrites it atomically with the current SLAM
+poses. Readers take the last line of each id.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import tempfile
+import weakref
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from perception.errors import DataError
+from perception.geometry import FloatArray, Pose2
+from perception.observation import LaserScan
+
+log = logging.getLogger(__name__)
+
+INDEX_NAME = "index.jsonl"
+
+
+def finite_points(points: FloatArray | None) -> FloatArray:
+    """Drop rows with NaN/inf; ``None`` -> empty (0, 3). Returns float64 (N, 3)."""
+    if points is None:
+        return np.zeros((0, 3))
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise DataError(f"a point cloud must have shape (N, 3), got {p.shape}")
+    return p[np.isfinite(p).all(axis=1)]
+
+
+def virtual_scan(
+    cloud_base: FloatArray,
+    height_m: float,
+    band_m: float,
+    bins: int,
+    max_range_m: float,
+    fov_rad: float = math.pi / 2,
+    min_range_m: float = 0.05,
+) -> LaserScan:
+    """A 2D range scan from a 3D cloud (homing paper III-B).
+
+    Every point within ``band_m`` of the scan line height ``height_m`` gets the bearing
+    ``alpha = atan2(y, x)`` and the virtual range ``hypot(x, y)`` from the robot centre;
+    points are binned by bearing over ``[-fov/2, fov/2)`` and each bin keeps its nearest
+    point (the first surface along that bearing). Bins without a point read ``inf``
+    (no return). NaN/inf points are dropped.
+
+    :param cloud_base: (N, 3) points in the base frame (z = height above the floor), m.
+    :param fov_rad: angular span of the bins; the paper's two cameras give about pi/2.
+    :returns: a :class:`LaserScan` with ``bins`` beams at the bin centres.
+    """
+    if bins < 1:
+        raise ValueError(f"bins must be >= 1, got {bins}")
+    p = finite_points(cloud_base)
+    half = fov_rad / 2.0
+    width = fov_rad / bins
+    angles = -half + (np.arange(bins) + 0.5) * width
+    ranges = np.full(bins, np.inf)
+    if p.shape[0]:
+        band = np.abs(p[:, 2] - height_m) <= band_m
+        q = p[band]
+        r = np.hypot(q[:, 0], q[:, 1])
+        a = np.arctan2(q[:, 1], q[:, 0])
+        k = np.floor((a + half) / width).astype(np.int64)
+        ok = (k >= 0) & (k < bins) & (r >= min_range_m) & (r < max_range_m)
+        np.minimum.at(ranges, k[ok], r[ok])
+    return LaserScan(angles, ranges, float(min_range_m), float(max_range_m))
+
+
+@dataclass(slots=True)
+class Keyframe:
+    """One pose-graph node.
+
+    :param id: dense index, 0..N-1, equal to the graph key.
+    :param stamp_s: observation time, s.
+    :param T_odom_base: raw odometry pose at ``stamp_s``.
+    :param T_map_base: current SLAM estimate (updated by :meth:`KeyframeStore.set_map_poses`).
+    :param scan: the 2D scan used for mapping/SLAM (lidar, or the virtual scan), base frame.
+    :param virtual_scan: the virtual scan of the depth cloud (homing III-B), or ``None``.
+    :param cloud_path: PCD of the base-frame cloud, or ``None`` when the keyframe has none.
+    """
+
+    id: int
+    stamp_s: float
+    T_odom_base: Pose2
+    T_map_base: Pose2
+    scan: LaserScan
+    virtual_scan: LaserScan | None = None
+    cloud_path: Path | None = None
+
+    def load_cloud(self) -> FloatArray:
+        """The keyframe's cloud, (N, 3) float64 in the base frame; (0, 3) if it has none."""
+        if self.cloud_path is None:
+            return np.zeros((0, 3))
+        return read_pcd(self.cloud_path)
+
+
+def write_pcd(path: Path, points: FloatArray) -> None:
+    """Write (N, 3) points as a float32 binary PCD through Open3D."""
+    import open3d as o3d
+
+    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(points, np.float32)))
+    if not o3d.t.io.write_point_cloud(str(path), pc):
+        raise DataError(f"{path}: cannot write point cloud")
+
+
+def read_pcd(path: Path) -> FloatArray:
+    """Read a PCD (or any Open3D cloud format) as (N, 3) float64; NaN/inf rows dropped."""
+    import open3d as o3d
+
+    if not Path(path).is_file():
+        raise DataError(f"{path}: keyframe cloud not found")
+    pc = o3d.t.io.read_point_cloud(str(path))
+    if "positions" not in pc.point:
+        return np.zeros((0, 3))
+    return finite_points(pc.point.positions.numpy().astype(np.float64))
+
+
+def _scan_to_json(scan: LaserScan) -> dict[str, Any]:
+    r = np.round(np.asarray(scan.ranges_m, dtype=np.float64), 4)
+    return {
+        "angles_rad": np.round(np.asarray(scan.angles_rad, dtype=np.float64), 6).tolist(),
+        # JSON has no inf/NaN: a missing return is null
+        "ranges_m": [float(v) if math.isfinite(v) else None for v in r.tolist()],
+        "range_min_m": float(scan.range_min_m),
+        "range_max_m": float(scan.range_max_m),
+    }
+
+
+def _scan_from_json(d: Mapping[str, Any], where: str) -> LaserScan:
+    try:
+        angles = np.asarray(d["angles_rad"], dtype=np.float64)
+        ranges = np.array(
+            [np.inf if v is None else float(v) for v in d["ranges_m"]], dtype=np.float64
+        )
+        scan = LaserScan(angles, ranges, float(d["range_min_m"]), float(d["range_max_m"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{where}: malformed scan ({exc})") from None
+    if angles.shape != ranges.shape:
+        raise DataError(f"{where}: scan has {angles.size} angles but {ranges.size} ranges")
+    return scan
+
+
+def _record(kf: Keyframe, base: Path) -> dict[str, Any]:
+    rec: dict[str, Any] = {
+        "id": kf.id,
+        "stamp_s": kf.stamp_s,
+        "odom": [kf.T_odom_base.x, kf.T_odom_base.y, kf.T_odom_base.theta],
+        "slam": [kf.T_map_base.x, kf.T_map_base.y, kf.T_map_base.theta],
+        "scan": _scan_to_json(kf.scan),
+        "cloud": None if kf.cloud_path is None else os.path.relpath(kf.cloud_path, base),
+    }
+    if kf.virtual_scan is not None:
+        rec["virtual_scan"] = _scan_to_json(kf.virtual_scan)
+    return rec
+
+
+class KeyframeStore:
+    """All keyframes of a mission; clouds on disk, everything else in memory.
+
+    :param directory: the ``keyframes/`` directory (created); ``None`` uses a private
+        temporary directory removed when the store is garbage-collected, so memory stays
+        bounded by the graph either way.
+    """
+
+    def __init__(self, directory: Path | str | None = None) -> None:
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        if directory is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="ariadne-keyframes-")
+            self.directory = Path(self._tmp.name)
+            weakref.finalize(self, self._tmp.cleanup)
+        else:
+            self.directory = Path(directory)
+            self.directory.mkdir(parents=True, exist_ok=True)
+        self._frames: list[Keyframe] = []
+        self._index = self.directory / INDEX_NAME
+
+    # --- sequence protocol ----------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def __getitem__(self, i: int) -> Keyframe:
+        return self._frames[i]
+
+    def __iter__(self) -> Iterator[Keyframe]:
+        return iter(self._frames)
+
+    @property
+    def last(self) -> Keyframe | None:
+        return self._frames[-1] if self._frames else None
+
+    # --- mutation -------------------------------------------------------------------
+    def add(
+        self,
+        stamp_s: float,
+        T_odom_base: Pose2,
+        T_map_base: Pose2,
+        scan: LaserScan,
+        cloud_base: FloatArray | None = None,
+        virtual_scan: LaserScan | None = None,
+    ) -> Keyframe:
+        """Append a keyframe; its cloud (NaN/inf rows dropped) goes to ``<id:06d>.pcd``."""
+        kid = len(self._frames)
+        path: Path | None = None
+        if cloud_base is not None:
+            pts = finite_points(cloud_base)
+            path = self.directory / f"{kid:06d}.pcd"
+            write_pcd(path, pts)
+        kf = Keyframe(kid, float(stamp_s), T_odom_base, T_map_base, scan, virtual_scan, path)
+        self._frames.append(kf)
+        with self._index.open("a") as fh:
+            fh.write(json.dumps(_record(kf, self.directory), allow_nan=False) + "\n")
+        return kf
+
+    def set_map_poses(self, poses: Mapping[int, Pose2]) -> None:
+        """Update the SLAM poses (after an optimisation); ids not in the store are errors."""
+        for kid, pose in poses.items():
+            self._frames[kid].T_map_base = pose
+
+    def map_poses(self) -> FloatArray:
+        """(N, 3) current SLAM poses."""
+        return np.array([[k.T_map_base.x, k.T_map_base.y, k.T_map_base.theta] for k in self])
+
+    def odom_poses(self) -> FloatArray:
+        """(N, 3) raw odometry poses."""
+        return np.array([[k.T_odom_base.x, k.T_odom_base.y, k.T_odom_base.theta] for k in self])
+
+    def flush(self) -> Path:
+        """Rewrite ``index.jsonl`` atomically with the current SLAM poses."""
+        tmp = self._index.with_suffix(".jsonl.tmp")
+        with tmp.open("w") as fh:
+            for kf in self._frames:
+                fh.write(json.dumps(_record(kf, self.directory), allow_nan=False) + "\n")
+        os.replace(tmp, self._index)
+        return self._index
+
+    # --- reading a recording ----------------------------------------------------------
+    @classmethod
+    def open(cls, directory: Path | str) -> KeyframeStore:
+        """Read a recording's keyframes: ``directory`` is ``DIR/keyframes`` or ``DIR``.
+
+        Later lines of the same id replace earlier ones; a truncated last line (process
+        killed mid-write) is skipped with a warning.
+
+        :raises DataError: no index, malformed line (``file:line``), ids not dense.
+        """
+        d = Path(directory)
+        if not (d / INDEX_NAME).is_file() and (d / "keyframes" / INDEX_NAME).is_file():
+            d = d / "keyframes"
+        index = d / INDEX_NAME
+        if not index.is_file():
+            raise DataError(f"{index}: keyframe index not found")
+        store = cls(d)
+        by_id: dict[int, Keyframe] = {}
+        lines = index.read_text().splitlines()
+        for lineno, line in enumerate(lines, start=1):
+            if not line.strip():
+                continue
+            where = f"{index}:{lineno}"
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                if lineno == len(lines):
+                    log.warning("%s: truncated last line skipped", where)
+                    continue
+                raise DataError(f"{where}: invalid JSON") from None
+            try:
+                kid = int(rec["id"])
+                kf = Keyframe(
+                    id=kid,
+                    stamp_s=float(rec["stamp_s"]),
+                    T_odom_base=Pose2.from_array(rec["odom"]),
+                    T_map_base=Pose2.from_array(rec["slam"]),
+                    scan=_scan_from_json(rec["scan"], where),
+                    virtual_scan=(
+                        _scan_from_json(rec["virtual_scan"], where)
+                        if rec.get("virtual_scan")
+                        else None
+                    ),
+                    cloud_path=(d / rec["cloud"]) if rec.get("cloud") else None,
+                )
+            except (KeyError, TypeError, ValueError) as exc:
+                raise DataError(f"{where}: malformed keyframe record ({exc})") from None
+            by_id[kid] = kf
+        ids = sorted(by_id)
+        if ids != list(range(len(ids))):
+            raise DataError(f"{index}: keyframe ids are not 0..{len(ids) - 1}")
+        store._frames = [by_id[i] for i in ids]
+        return store

@@ -1,0 +1,208 @@
+"""3D occupancy map (OctoMap via ``pyoctomap``) and its projection to a 2D obstacle map.
+
+Depth-camera paper III-A/B:
+
+- the map is an OctoMap; each voxel's occupancy is updated in log-odds with the beam-based
+  inverse sensor model (end voxel hit, voxels along the beam free; eq. 1 in log-odds form),
+  with clamping thresholds so the map can change again ("bounded occupancy values");
+- "we filter out points corresponding to the floor, prior to map updates. Therefore, we
+  consider a point's normal from its local neighborhood": points whose normal is (nearly)
+  vertical and which lie at floor height are removed (Open3D normal estimation);
+- "only obstacles within the vertical extent of the robot are hereby projected into the 2D
+  obstacle map": occupied voxels with ``z`` in ``[floor_height_max_m, robot_height_m]``
+  mark their column; an underpass above the robot stays free, a low beam is an obstacle.
+
+The projection is maintained incrementally: after each insertion the voxels hit by in-band
+points, and the previously occupied in-band voxels within sensor range, are re-queried.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from perception.geometry import FloatArray, Pose2
+from perception.grid import FREE, OCCUPIED, UNKNOWN, GridMap
+from perception.keyframes import finite_points
+
+
+def remove_floor(
+    points: FloatArray,
+    normal_min_z: float,
+    floor_height_max_m: float,
+    radius_m: float,
+    voxel_m: float | None = None,
+) -> FloatArray:
+    """Drop floor points: normal with ``|n_z| >= normal_min_z`` and ``z <= floor_height_max_m``.
+
+    :param points: (N, 3) base or map frame with z up (z = height above the floor), m.
+    :param voxel_m: downsample to this voxel size first (faster normals); ``None`` = no.
+    :returns: (M, 3) remaining points (downsampled if ``voxel_m``).
+    """
+    import open3d as o3d
+
+    p = finite_points(points)
+    if p.shape[0] == 0:
+        return p
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    if voxel_m:
+        pc = pc.voxel_down_sample(voxel_m)
+    if len(pc.points) < 3:
+        return np.asarray(pc.points)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=16))
+    q = np.asarray(pc.points)
+    nz = np.abs(np.asarray(pc.normals)[:, 2])
+    floor = (nz >= normal_min_z) & (q[:, 2] <= floor_height_max_m)
+    return q[~floor]
+
+
+class OctoMap3D:
+    """An OctoMap in the map frame with a 2D projection of the robot's height band.
+
+    :param resolution_m: voxel size.
+    :param prob_hit, prob_miss: inverse sensor model, ``P(n | z_t)`` for end / passed voxels.
+    :param clamp_min, clamp_max: clamping probabilities.
+    :param max_range_m: beams are cut at this length.
+    :param z_min_m, z_max_m: the robot's height band (obstacles projected to 2D).
+    """
+
+    def __init__(
+        self,
+        resolution_m: float = 0.1,
+        prob_hit: float = 0.7,
+        prob_miss: float = 0.4,
+        clamp_min: float = 0.12,
+        clamp_max: float = 0.97,
+        max_range_m: float = 4.5,
+        z_min_m: float = 0.08,
+        z_max_m: float = 0.5,
+        floor_normal_min_z: float = 0.85,
+        normal_radius_m: float = 0.15,
+    ) -> None:
+        import pyoctomap
+
+        self.resolution_m = float(resolution_m)
+        self.tree = pyoctomap.OcTree(self.resolution_m)
+        self.tree.setProbHit(prob_hit)
+        self.tree.setProbMiss(prob_miss)
+        self.tree.setClampingThresMin(clamp_min)
+        self.tree.setClampingThresMax(clamp_max)
+        self.max_range_m = float(max_range_m)
+        self.z_min_m, self.z_max_m = float(z_min_m), float(z_max_m)
+        self.floor_normal_min_z = float(floor_normal_min_z)
+        self.normal_radius_m = float(normal_radius_m)
+        # in-band voxels believed occupied: voxel index (i, j, k) -> True
+        self._band: set[tuple[int, int, int]] = set()
+        self.clouds_inserted = 0
+
+    @classmethod
+    def from_config(cls, mapping) -> OctoMap3D:  # MappingConfig
+        return cls(
+            mapping.octomap_resolution_m,
+            mapping.octomap_prob_hit,
+            mapping.octomap_prob_miss,
+            mapping.octomap_clamp_min,
+            mapping.octomap_clamp_max,
+            mapping.octomap_max_range_m,
+            mapping.floor_height_max_m,
+            mapping.robot_height_m,
+            mapping.floor_normal_min_z,
+            mapping.normal_radius_m,
+        )
+
+    def _voxel(self, p: FloatArray) -> np.ndarray:
+        return np.floor(p / self.resolution_m).astype(np.int64)
+
+    def insert_cloud(
+        self, T_map_base: Pose2, cloud_base: FloatArray, sensor_height_m: float = 0.4
+    ) -> int:
+        """Integrate one depth cloud (base frame) taken at ``T_map_base``.
+
+        :param sensor_height_m: height of the beams' origin above the floor.
+        :returns: the number of points inserted (after floor removal and downsampling).
+        """
+        pts = remove_floor(
+            cloud_base,
+            self.floor_normal_min_z,
+            self.floor_height_max_m,
+            self.normal_radius_m,
+            voxel_m=self.resolution_m / 2,
+        )
+        if pts.shape[0] == 0:
+            return 0
+        r = np.hypot(pts[:, 0], pts[:, 1])
+        pts = pts[r <= self.max_range_m]
+        pm = np.ascontiguousarray(T_map_base.transform_points(pts))
+        origin = np.array([T_map_base.x, T_map_base.y, sensor_height_m])
+        self.tree.insertPointCloud(pm, origin, max_range=self.max_range_m + self.resolution_m)
+        self.clouds_inserted += 1
+        self._update_projection(pm, origin)
+        return int(pm.shape[0])
+
+    @property
+    def floor_height_max_m(self) -> float:
+        return self.z_min_m
+
+    def _update_projection(self, points_map: FloatArray, origin: FloatArray) -> None:
+        res = self.resolution_m
+        band = (points_map[:, 2] >= self.z_min_m) & (points_map[:, 2] <= self.z_max_m)
+        cand = {tuple(v) for v in self._voxel(points_map[band]).tolist()}
+        reach = self.max_range_m + res
+        for v in self._band:  # previously occupied voxels the rays may have cleared
+            if math.hypot((v[0] + 0.5) * res - origin[0], (v[1] + 0.5) * res - origin[1]) <= reach:
+                cand.add(v)
+        if not cand:
+            return
+        keys = list(cand)
+        centres = (np.array(keys, dtype=np.float64) + 0.5) * res
+        labels = self.tree.getLabels(np.ascontiguousarray(centres))
+        for key, lab in zip(keys, labels.tolist(), strict=True):
+            if lab == 1:
+                self._band.add(key)
+            else:
+                self._band.discard(key)
+
+    def obstacle_cells_xy(self) -> FloatArray:
+        """(M, 2) centres of the 2D columns holding an occupied in-band voxel, map frame."""
+        if not self._band:
+            return np.zeros((0, 2))
+        cols = np.unique(np.array([(v[0], v[1]) for v in self._band], dtype=np.int64), axis=0)
+        return (cols + 0.5) * self.resolution_m
+
+    def project(self, resolution_m: float | None = None) -> GridMap:
+        """The 2D obstacle map: 100 where an in-band voxel is occupied, else 0 (free) inside
+        the obstacles' bounding box; -1 if nothing has been seen."""
+        res = resolution_m or self.resolution_m
+        xy = self.obstacle_cells_xy()
+        if xy.shape[0] == 0:
+            return GridMap(np.full((1, 1), UNKNOWN, dtype=np.int8), res, (0.0, 0.0))
+        lo = np.floor(xy.min(axis=0) / res) * res - res
+        cells = np.floor((xy - lo) / res).astype(np.int64)
+        shape = (int(cells[:, 1].max()) + 2, int(cells[:, 0].max()) + 2)
+        data = np.full(shape, FREE, dtype=np.int8)
+        data[cells[:, 1], cells[:, 0]] = OCCUPIED
+        return GridMap(data, res, (float(lo[0]), float(lo[1])))
+
+    def is_occupied(self, xyz: FloatArray) -> np.ndarray:
+        """(N,) int labels of the voxels at (N, 3) map points: 1 occupied, 0 free, -1 unknown."""
+        return self.tree.getLabels(np.ascontiguousarray(np.atleast_2d(xyz), dtype=np.float64))
+
+    def overlay(self, grid: GridMap) -> GridMap:
+        """``grid`` with the projected 3D obstacles marked occupied (same extent)."""
+        data = grid.data.copy()
+        xy = self.obstacle_cells_xy()
+        if xy.shape[0]:
+            # every fine cell covered by an obstacle column (columns may be coarser)
+            step = grid.resolution_m
+            half = self.resolution_m / 2
+            offs = np.arange(-half + step / 2, half, step)
+            ox, oy = np.meshgrid(offs, offs)
+            pts = (xy[:, None, :] + np.stack([ox.ravel(), oy.ravel()], axis=1)[None]).reshape(-1, 2)
+            rc = grid.world_to_cell(pts)
+            ok = grid.in_bounds(rc)
+            data[rc[ok, 0], rc[ok, 1]] = OCCUPIED
+        return GridMap(data, grid.resolution_m, grid.origin_xy)
+
+    def memory_bytes(self) -> int:
+        return int(self.tree.memoryUsage())

@@ -1,0 +1,236 @@
+"""2D scan matching for the SLAM front end: point-to-line ICP and a correlative search.
+
+- :func:`icp_2d` aligns 2D points to a target with surface normals by Gauss-Newton on the
+  point-to-line error (Censi's PL-ICP metric; the 2D case of point-to-plane ICP), with
+  Huber weights and an optional Gaussian prior on the pose (odometry), which keeps the
+  estimate where the geometry is degenerate (a featureless corridor constrains only the
+  cross-corridor direction). It returns fitness, RMSE and the information matrix
+  ``H = sum J^T J / sigma^2`` (so a caller can verify a match by covariance, as loop-closure
+  verification in the issue requires).
+- :func:`correlative_search` brute-forces ``(dx, dy, dtheta)`` in a window on a likelihood
+  field of the target (Olson 2009, "Real-time correlative scan matching") to give ICP a
+  start point when the current estimate is off by more than its convergence basin.
+
+Poses: ``T_target_source`` maps source points into the target frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from perception.geometry import FloatArray, Pose2
+from perception.observation import LaserScan
+
+
+def scan_points(scan: LaserScan, max_range_m: float | None = None) -> FloatArray:
+    """Valid endpoints of ``scan`` as (M, 2) in the sensor frame; NaN/inf dropped."""
+    m = scan.valid_mask()
+    if max_range_m is not None:
+        m &= scan.ranges_m <= max_range_m
+    a, r = scan.angles_rad[m], scan.ranges_m[m]
+    return np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+
+def voxel_thin(points: FloatArray, voxel_m: float) -> FloatArray:
+    """Keep one point (the mean) per ``voxel_m`` cell; (N, 2) -> (M, 2)."""
+    if points.shape[0] == 0:
+        return points.reshape(0, 2)
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    out = np.zeros((counts.size, 2))
+    np.add.at(out, inv, points)
+    return out / counts[:, None]
+
+
+@dataclass(slots=True)
+class MatchTarget:
+    """Target points (N, 2) with unit normals (N, 2), a KD-tree and normal quality."""
+
+    points: FloatArray
+    normals: FloatArray
+    tree: cKDTree
+
+    @classmethod
+    def build(cls, points: FloatArray, k: int = 6) -> MatchTarget:
+        """Normals by PCA of the ``k`` nearest neighbours (smallest eigenvector)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        tree = cKDTree(pts)
+        n = pts.shape[0]
+        if n < 3:
+            return cls(pts, np.tile([1.0, 0.0], (n, 1)), tree)
+        kk = min(k, n)
+        _, idx = tree.query(pts, k=kk)
+        nb = pts[idx]  # (N, k, 2)
+        d = nb - nb.mean(axis=1, keepdims=True)
+        cxx = (d[..., 0] ** 2).sum(1)
+        cyy = (d[..., 1] ** 2).sum(1)
+        cxy = (d[..., 0] * d[..., 1]).sum(1)
+        # angle of the principal axis; the normal is perpendicular to it
+        phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
+        normals = np.column_stack([-np.sin(phi), np.cos(phi)])
+        return cls(pts, normals, tree)
+
+
+@dataclass(slots=True)
+class MatchResult:
+    """Outcome of a 2D registration.
+
+    :param T_target_source: the estimated transform.
+    :param fitness: fraction of source points with a target neighbour within the inlier
+        distance after alignment, in [0, 1].
+    :param rmse_m: RMS point-to-line residual of those inliers, metres.
+    :param information: (3, 3) information of ``(x, y, theta)`` from the point-to-line
+        Hessian, ``sum J^T J / sigma^2`` (the prior excluded).
+    :param min_eigenvalue: smallest eigenvalue of the translational 2x2 block, 1/m^2.
+    """
+
+    T_target_source: Pose2
+    fitness: float
+    rmse_m: float
+    information: FloatArray
+    min_eigenvalue: float
+    iterations: int
+    inliers: int
+
+
+def icp_2d(
+    source: FloatArray,
+    target: MatchTarget,
+    init: Pose2,
+    max_correspondence_m: float = 0.3,
+    iterations: int = 30,
+    inlier_m: float = 0.1,
+    point_sigma_m: float = 0.05,
+    prior: tuple[Pose2, FloatArray] | None = None,
+    huber_m: float = 0.05,
+) -> MatchResult:
+    """Point-to-line ICP of ``source`` (M, 2) onto ``target`` from ``init``.
+
+    :param prior: ``(pose, information (3, 3))``: a Gaussian prior on ``(x, y, theta)``
+        (e.g. odometry), added to the normal equations.
+    :param huber_m: Huber threshold on the point-to-line residual.
+    """
+    src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
+    x = init.as_array().copy()
+    zero_info = np.zeros((3, 3))
+    if src.shape[0] < 3 or target.points.shape[0] < 3:
+        return MatchResult(init, 0.0, math.inf, zero_info, 0.0, 0, 0)
+    # shrink the correspondence gate from max_correspondence_m to 2*inlier_m
+    gates = np.geomspace(
+        max_correspondence_m, max(2 * inlier_m, 1e-3), num=max(min(iterations, 8), 2)
+    )
+    it = 0
+    for it in range(1, iterations + 1):
+        gate = float(gates[min(it - 1, gates.size - 1)])
+        c, s = math.cos(x[2]), math.sin(x[2])
+        p = src @ np.array([[c, s], [-s, c]]) + x[:2]
+        d, j = target.tree.query(p, k=1, distance_upper_bound=gate)
+        ok = np.isfinite(d)
+        if ok.sum() < 3:
+            break
+        q, n, pp = target.points[j[ok]], target.normals[j[ok]], p[ok]
+        r = ((pp - q) * n).sum(axis=1)
+        # d(Rp)/dtheta = perp(Rp - t); Jacobian row [nx, ny, n . perp]
+        rp = pp - x[:2]
+        jt = n[:, 0] * -rp[:, 1] + n[:, 1] * rp[:, 0]
+        J = np.column_stack([n[:, 0], n[:, 1], jt])
+        w = np.where(np.abs(r) <= huber_m, 1.0, huber_m / np.maximum(np.abs(r), 1e-12))
+        H = (J * w[:, None]).T @ J
+        g = (J * w[:, None]).T @ r
+        if prior is not None:
+            # prior weight in the same units: H/sigma^2 vs info -> scale info by sigma^2
+            p0, info = prior
+            e = x - p0.as_array()
+            e[2] = math.remainder(e[2], 2 * math.pi)
+            Hp = info * point_sigma_m**2
+            H = H + Hp
+            g = g + Hp @ e
+        try:
+            dx = -np.linalg.solve(H + 1e-9 * np.eye(3), g)
+        except np.linalg.LinAlgError:
+            break
+        x += dx
+        if np.hypot(dx[0], dx[1]) < 1e-5 and abs(dx[2]) < 1e-6 and gate <= 2 * inlier_m + 1e-9:
+            break
+    T = Pose2.from_array(x)
+    # final statistics at the solution
+    c, s = math.cos(x[2]), math.sin(x[2])
+    p = src @ np.array([[c, s], [-s, c]]) + x[:2]
+    d, j = target.tree.query(p, k=1, distance_upper_bound=inlier_m)
+    ok = np.isfinite(d)
+    n_in = int(ok.sum())
+    if n_in < 3:
+        return MatchResult(T, n_in / src.shape[0], math.inf, zero_info, 0.0, it, n_in)
+    q, n, pp = target.points[j[ok]], target.normals[j[ok]], p[ok]
+    r = ((pp - q) * n).sum(axis=1)
+    rp = pp - x[:2]
+    J = np.column_stack([n[:, 0], n[:, 1], n[:, 0] * -rp[:, 1] + n[:, 1] * rp[:, 0]])
+    info = J.T @ J / point_sigma_m**2
+    min_eig = float(np.linalg.eigvalsh(info[:2, :2])[0])
+    return MatchResult(
+        T_target_source=T,
+        fitness=n_in / src.shape[0],
+        rmse_m=float(np.sqrt(np.mean(r * r))),
+        information=info,
+        min_eigenvalue=min_eig,
+        iterations=it,
+        inliers=n_in,
+    )
+
+
+def correlative_search(
+    source: FloatArray,
+    target_points: FloatArray,
+    init: Pose2,
+    search_xy_m: float,
+    search_theta_rad: float,
+    resolution_m: float = 0.1,
+    theta_step_rad: float = math.radians(2.0),
+    sigma_m: float = 0.1,
+) -> tuple[Pose2, float]:
+    """Best ``T_target_source`` within ``init`` +- the window, by likelihood-field score.
+
+    :returns: the pose and its mean score in [0, 1] (1 = every point on a target point).
+    """
+    src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
+    tgt = np.asarray(target_points, dtype=np.float64).reshape(-1, 2)
+    if src.shape[0] == 0 or tgt.shape[0] == 0:
+        return init, 0.0
+    reach = float(np.max(np.hypot(src[:, 0], src[:, 1]), initial=0.0)) + search_xy_m + 1.0
+    lo = np.array([init.x, init.y]) - reach
+    hi = np.array([init.x, init.y]) + reach
+    tgt = tgt[((tgt >= lo) & (tgt <= hi)).all(axis=1)]
+    if tgt.shape[0] == 0:
+        return init, 0.0
+    shape = np.ceil((hi - lo) / resolution_m).astype(int) + 1
+    occ = np.ones(tuple(shape), dtype=bool)
+    cells = np.floor((tgt - lo) / resolution_m).astype(int)
+    occ[cells[:, 0], cells[:, 1]] = False
+    dist = ndimage.distance_transform_edt(occ) * resolution_m
+    field = np.exp(-0.5 * (dist / sigma_m) ** 2).astype(np.float32)
+    n_xy = round(search_xy_m / resolution_m)
+    offs = np.arange(-n_xy, n_xy + 1)
+    ox, oy = np.meshgrid(offs, offs, indexing="ij")
+    ox, oy = ox.ravel(), oy.ravel()
+    n_th = round(search_theta_rad / theta_step_rad)
+    best = (-1.0, 0, 0.0)
+    for k in range(-n_th, n_th + 1):
+        th = init.theta + k * theta_step_rad
+        c, s = math.cos(th), math.sin(th)
+        p = src @ np.array([[c, s], [-s, c]]) + [init.x, init.y]
+        pc = np.floor((p - lo) / resolution_m).astype(np.int64)
+        ix = np.clip(pc[None, :, 0] + ox[:, None], 0, shape[0] - 1)
+        iy = np.clip(pc[None, :, 1] + oy[:, None], 0, shape[1] - 1)
+        score = field[ix, iy].sum(axis=1)
+        b = int(np.argmax(score))
+        if score[b] > best[0]:
+            best = (float(score[b]), b, th)
+    sc, b, th = best
+    pose = Pose2(init.x + ox[b] * resolution_m, init.y + oy[b] * resolution_m, th)
+    return pose, sc / src.shape[0]

@@ -1,0 +1,440 @@
+"""Pose-graph SLAM over keyframes with GTSAM (homing paper IV).
+
+"Its SLAM system is a pose graph-based system that aligns the depth images ... loop
+closure hypotheses are generated based on the similarity of local maps stored in the nodes
+of the graph" (homing paper IV). Here, per keyframe k:
+
+1. **Odometry edge, refined by scan matching**: the scan of k is aligned (point-to-line ICP,
+   :mod:`perception.scan_matching`) to the local map of the last few keyframes, starting at
+   the odometry prediction and with the odometry as a Gaussian prior, so degenerate
+   geometry falls back to odometry. Accepted on fitness / RMSE / bounded correction; the
+   edge's information is the ICP Hessian plus the odometry prior. Otherwise plain odometry.
+2. **Loop-closure candidates** by proximity in the current estimate, excluding the last
+   ``loop_closure_min_separation`` keyframes; each is **verified** by registration (ICP from
+   the estimate, a correlative search when that fails) of local maps around both nodes and
+   accepted only on fitness, RMSE and the smallest eigenvalue of its information
+   (covariance check) before it enters the graph, with a robust (Cauchy) noise model.
+3. **Optimisation**: iSAM2 incrementally (or batch Levenberg-Marquardt on loop closures).
+
+:meth:`PoseGraphSlam.inject_false_loop_closure` adds a wrong constraint on purpose, as the
+paper's experiments did ("after we manually introduced a fault in the SLAM system (by
+adding incorrect constraints)", homing paper IV).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from perception.config import SlamConfig
+from perception.errors import PerceptionError
+from perception.g2o_io import GraphEdge, write_g2o
+from perception.geometry import FloatArray, Pose2
+from perception.scan_matching import (
+    MatchResult,
+    MatchTarget,
+    correlative_search,
+    icp_2d,
+    voxel_thin,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(slots=True)
+class SlamStats:
+    keyframes: int = 0
+    scan_matches_accepted: int = 0
+    scan_matches_rejected: int = 0
+    loop_closures_tried: int = 0
+    loop_closures_accepted: int = 0
+    loop_closures_rejected: int = 0
+    false_loop_closures: int = 0
+    optimisation_time_s: float = 0.0
+    front_end_time_s: float = 0.0
+    rejection_reasons: dict[str, int] = field(default_factory=dict)
+
+
+def _rotate_information(info: FloatArray, theta: float) -> FloatArray:
+    """Information of ``(x, y, theta)`` in the map frame -> in a frame rotated by ``theta``.
+
+    A perturbation ``d_local`` of the relative pose moves the map pose by
+    ``A d_local`` with ``A = blockdiag(R(theta), 1)``, so ``I_local = A^T I_map A``.
+    """
+    c, s = math.cos(theta), math.sin(theta)
+    A = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return A.T @ info @ A
+
+
+def _sym(m: FloatArray) -> FloatArray:
+    return 0.5 * (m + m.T)
+
+
+class PoseGraphSlam:
+    """A 2D pose graph with a scan-matching front end and GTSAM back end.
+
+    Node ``k`` is keyframe ``k``. Node 0 is anchored at ``T_map_start`` (the map frame is the
+    odometry frame at mission start, interfaces.md).
+
+    :param config: :class:`~perception.config.SlamConfig`.
+    """
+
+    def __init__(self, config: SlamConfig, T_map_start: Pose2 | None = None) -> None:
+        import gtsam
+
+        self._gtsam = gtsam
+        self.config = config
+        self.T_map_start = T_map_start or Pose2.identity()
+        self.stats = SlamStats()
+        self.edges: list[GraphEdge] = []
+        self._odom: list[Pose2] = []
+        self._points: list[np.ndarray] = []  # per node, (M, 2) float32, base frame
+        self._poses = np.zeros((0, 3))  # current estimate, (N, 3)
+        self._graph_all = gtsam.NonlinearFactorGraph()
+        self._values_all = gtsam.Values()
+        self._new_graph = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self._isam: gtsam.ISAM2 | None = None
+        if config.optimizer == "isam2":
+            params = gtsam.ISAM2Params()
+            params.setRelinearizeThreshold(config.isam2_relinearize_threshold)
+            params.relinearizeSkip = 1
+            self._isam = gtsam.ISAM2(params)
+        self.version = 0
+        self._last_lc_node = -(10**9)
+
+    # --- read access --------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._poses.shape[0]
+
+    def poses(self) -> FloatArray:
+        """(N, 3) current estimate, map frame (a copy)."""
+        return self._poses.copy()
+
+    def pose(self, k: int) -> Pose2:
+        return Pose2.from_array(self._poses[k])
+
+    def points(self, k: int) -> np.ndarray:
+        """Thinned scan points of node ``k``, (M, 2) base frame."""
+        return self._points[k].astype(np.float64)
+
+    # --- noise models -------------------------------------------------------------------
+    def _odom_information(self) -> FloatArray:
+        c = self.config
+        return np.diag(
+            [c.odometry_sigma_xy_m**-2, c.odometry_sigma_xy_m**-2, c.odometry_sigma_theta_rad**-2]
+        )
+
+    def _noise(self, info: FloatArray, robust: bool):
+        gtsam = self._gtsam
+        base = gtsam.noiseModel.Gaussian.Information(_sym(info))
+        if not robust or self.config.robust_kernel == "none":
+            return base
+        k = self.config.robust_kernel_scale
+        est = (
+            gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+            if self.config.robust_kernel == "cauchy"
+            else gtsam.noiseModel.mEstimator.Huber.Create(k)
+        )
+        return gtsam.noiseModel.Robust.Create(est, base)
+
+    def _add_edge(self, edge: GraphEdge) -> None:
+        gtsam = self._gtsam
+        d = edge.delta
+        f = gtsam.BetweenFactorPose2(
+            edge.i,
+            edge.j,
+            gtsam.Pose2(d.x, d.y, d.theta),
+            self._noise(edge.information, edge.robust),
+        )
+        self._new_graph.add(f)
+        self._graph_all.add(f)
+        self.edges.append(edge)
+
+    # --- local maps ---------------------------------------------------------------------
+    def _local_points(self, nodes: Sequence[int], frame: Pose2) -> FloatArray:
+        """Points of ``nodes`` at their current estimates, expressed in ``frame`` (map->frame)."""
+        inv = frame.inverse()
+        chunks = []
+        for n in nodes:
+            T = inv @ self.pose(n)
+            chunks.append(T.transform_points(self.points(n)))
+        if not chunks:
+            return np.zeros((0, 2))
+        return voxel_thin(np.concatenate(chunks), self.config.scan_voxel_m)
+
+    # --- main entry ---------------------------------------------------------------------
+    def add_keyframe(self, T_odom_base: Pose2, points_base: FloatArray) -> int:
+        """Add a node for a keyframe with raw odometry ``T_odom_base`` and 2D scan points.
+
+        :param points_base: (M, 2) scan endpoints in the base frame (NaN rows dropped).
+        :returns: the node id.
+        """
+        t0 = time.perf_counter()
+        gtsam = self._gtsam
+        cfg = self.config
+        pts = np.asarray(points_base, dtype=np.float64).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        pts = voxel_thin(pts, cfg.scan_voxel_m)
+        k = len(self._odom)
+        self._odom.append(T_odom_base)
+        self._points.append(pts.astype(np.float32))
+        if k == 0:
+            pose = self.T_map_start
+            prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))
+            f = gtsam.PriorFactorPose2(0, gtsam.Pose2(pose.x, pose.y, pose.theta), prior)
+            self._new_graph.add(f)
+            self._graph_all.add(f)
+        else:
+            prev = self.pose(k - 1)
+            d_odom = self._odom[k - 1].between(T_odom_base)
+            pred = prev @ d_odom
+            pose, edge = self._odometry_edge(k, prev, pred, d_odom, pts)
+            self._add_edge(edge)
+        self._new_values.insert(k, gtsam.Pose2(pose.x, pose.y, pose.theta))
+        self._values_all.insert(k, gtsam.Pose2(pose.x, pose.y, pose.theta))
+        self._poses = np.vstack([self._poses, pose.as_array()[None]])
+        self.stats.keyframes = k + 1
+        self.stats.front_end_time_s += time.perf_counter() - t0
+        closed = False
+        if cfg.loop_closure and cfg.frontend == "graph_slam" and k % cfg.loop_closure_every == 0:
+            closed = self._try_loop_closures(k)
+        self._optimize(extra_iterations=2 if closed else 0)
+        return k
+
+    def _odometry_edge(
+        self, k: int, prev: Pose2, pred: Pose2, d_odom: Pose2, pts: FloatArray
+    ) -> tuple[Pose2, GraphEdge]:
+        cfg = self.config
+        odom_info = self._odom_information()
+        if cfg.scan_matching and cfg.frontend == "graph_slam" and pts.shape[0] >= 10:
+            nodes = list(range(max(0, k - cfg.local_map_keyframes), k))
+            tgt_pts = self._local_points(nodes, Pose2.identity())  # map frame
+            if tgt_pts.shape[0] >= 10:
+                target = MatchTarget.build(tgt_pts)
+                # the odometry prior is on the relative motion: rotate it into the map frame
+                prior_info = _rotate_information(odom_info, -prev.theta)
+                res = icp_2d(
+                    pts,
+                    target,
+                    pred,
+                    cfg.scan_match_max_correspondence_m,
+                    cfg.scan_match_iterations,
+                    cfg.scan_match_inlier_m,
+                    cfg.scan_match_point_sigma_m,
+                    prior=(pred, prior_info),
+                )
+                corr = pred.between(res.T_target_source)
+                ok = (
+                    res.fitness >= cfg.scan_match_min_fitness
+                    and res.rmse_m <= cfg.scan_match_max_rmse_m
+                    and math.hypot(corr.x, corr.y) <= cfg.scan_match_max_correction_m
+                    and abs(corr.theta) <= cfg.scan_match_max_correction_rad
+                )
+                if ok:
+                    self.stats.scan_matches_accepted += 1
+                    pose = res.T_target_source
+                    # ICP information is of the map-frame pose of k; express it in k's frame
+                    info = _rotate_information(res.information, pose.theta) + odom_info
+                    return pose, GraphEdge(k - 1, k, prev.between(pose), info, "scan_match")
+                self.stats.scan_matches_rejected += 1
+        return pred, GraphEdge(k - 1, k, d_odom, odom_info, "odometry")
+
+    # --- loop closures ------------------------------------------------------------------
+    def _window(self, k: int, back_only: bool = False) -> list[int]:
+        w = self.config.loop_closure_window
+        hi = k if back_only else min(len(self) - 1, k + w)
+        return list(range(max(0, k - w), hi + 1))
+
+    def _try_loop_closures(self, k: int) -> bool:
+        cfg = self.config
+        last = k - cfg.loop_closure_min_separation
+        if last < 0:
+            return False
+        P = self._poses
+        d = np.hypot(P[: last + 1, 0] - P[k, 0], P[: last + 1, 1] - P[k, 1])
+        cand = np.flatnonzero(d <= cfg.loop_closure_radius_m)
+        if cand.size == 0:
+            return False
+        cand = cand[np.argsort(d[cand])]
+        chosen: list[int] = []
+        for c in cand.tolist():  # spread the candidates out along the trajectory
+            if all(abs(c - o) > cfg.loop_closure_window for o in chosen):
+                chosen.append(c)
+            if len(chosen) >= cfg.loop_closure_max_candidates:
+                break
+        Tk = self.pose(k)
+        src = self._local_points(self._window(k, back_only=True), Tk)
+        accepted = False
+        for j in chosen:
+            self.stats.loop_closures_tried += 1
+            Tj = self.pose(j)
+            tgt = self._local_points(self._window(j), Tj)
+            res, reason = self._verify(src, tgt, Tj.between(Tk))
+            if reason:
+                self.stats.loop_closures_rejected += 1
+                self.stats.rejection_reasons[reason] = (
+                    self.stats.rejection_reasons.get(reason, 0) + 1
+                )
+                continue
+            assert res is not None
+            cov = np.linalg.inv(res.information + 1e-9 * np.eye(3))
+            cov += np.diag(
+                [cfg.loop_closure_sigma_xy_m**2] * 2 + [cfg.loop_closure_sigma_theta_rad**2]
+            )
+            info = np.linalg.inv(cov)
+            self._add_edge(GraphEdge(j, k, res.T_target_source, info, "loop_closure", robust=True))
+            self.stats.loop_closures_accepted += 1
+            accepted = True
+        return accepted
+
+    def _verify(
+        self, src: FloatArray, tgt: FloatArray, init: Pose2
+    ) -> tuple[MatchResult | None, str]:
+        """Register ``src`` (frame k) to ``tgt`` (frame j) from ``init``; '' if accepted."""
+        cfg = self.config
+        if src.shape[0] < 20 or tgt.shape[0] < 20:
+            return None, "too_few_points"
+        target = MatchTarget.build(tgt)
+
+        def run(start: Pose2) -> MatchResult:
+            return icp_2d(
+                src,
+                target,
+                start,
+                cfg.scan_match_max_correspondence_m,
+                cfg.scan_match_iterations,
+                cfg.scan_match_inlier_m,
+                cfg.scan_match_point_sigma_m,
+            )
+
+        res = run(init)
+        good = (
+            res.fitness >= cfg.loop_closure_min_fitness
+            and res.rmse_m <= cfg.loop_closure_max_rmse_m
+        )
+        if not good and (cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0):
+            start, _ = correlative_search(
+                src,
+                tgt,
+                init,
+                cfg.loop_closure_search_xy_m,
+                cfg.loop_closure_search_theta_rad,
+            )
+            res = run(start)
+        corr = init.between(res.T_target_source)
+        if res.fitness < cfg.loop_closure_min_fitness:
+            return res, "fitness"
+        if res.rmse_m > cfg.loop_closure_max_rmse_m:
+            return res, "rmse"
+        if res.min_eigenvalue < cfg.loop_closure_min_eigenvalue:
+            return res, "degenerate"
+        if (
+            math.hypot(corr.x, corr.y) > cfg.loop_closure_search_xy_m + 0.3
+            or abs(corr.theta) > cfg.loop_closure_search_theta_rad + 0.1
+        ):
+            return res, "too_far"
+        return res, ""
+
+    # --- fault injection ----------------------------------------------------------------
+    def inject_false_loop_closure(self, offset_m: float) -> GraphEdge:
+        """Add a wrong loop closure on purpose (homing paper IV's fault).
+
+        Between the newest node k and the nearest older node j (excluding the last
+        ``loop_closure_min_separation``; the oldest available node when none is near), the
+        constraint claims k is ``offset_m`` to the left of where the estimate has it (in
+        j's frame), with a strong, non-robust noise model, so the optimised map is bent.
+
+        :raises PerceptionError: fewer than two keyframes.
+        """
+        n = len(self)
+        if n < 2:
+            raise PerceptionError("cannot inject a false loop closure with fewer than 2 keyframes")
+        k = n - 1
+        last = max(0, k - self.config.loop_closure_min_separation)
+        P = self._poses
+        d = np.hypot(P[: last + 1, 0] - P[k, 0], P[: last + 1, 1] - P[k, 1])
+        j = int(np.argmin(d)) if last > 0 else 0
+        true_rel = self.pose(j).between(self.pose(k))
+        wrong = Pose2(0.0, float(offset_m), 0.0) @ true_rel
+        s = self.config.false_loop_closure_sigma_m
+        info = np.diag([s**-2, s**-2, (s / 2.0) ** -2])
+        edge = GraphEdge(j, k, wrong, info, "false_loop_closure", robust=False)
+        self._add_edge(edge)
+        self.stats.false_loop_closures += 1
+        log.warning("injected a false loop closure %d->%d, offset %.2f m", j, k, offset_m)
+        self._optimize(extra_iterations=3)
+        return edge
+
+    # --- back end -----------------------------------------------------------------------
+    def _optimize(self, extra_iterations: int = 0) -> None:
+        gtsam = self._gtsam
+        t0 = time.perf_counter()
+        changed = False
+        if self._isam is not None:
+            if self._new_graph.size() or self._new_values.size():
+                self._isam.update(self._new_graph, self._new_values)
+                for _ in range(extra_iterations):
+                    self._isam.update()
+                est = self._isam.calculateEstimate()
+                self._poses = gtsam.utilities.extractPose2(est).reshape(-1, 3)
+                changed = True
+        elif extra_iterations > 0:
+            self._batch(self._values_from_poses())
+            changed = True
+        self._new_graph = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        if changed:
+            self.version += 1
+        self.stats.optimisation_time_s += time.perf_counter() - t0
+
+    def _values_from_poses(self):
+        gtsam = self._gtsam
+        v = gtsam.Values()
+        for i, (x, y, th) in enumerate(self._poses.tolist()):
+            v.insert(i, gtsam.Pose2(x, y, th))
+        return v
+
+    def _batch(self, initial) -> None:
+        gtsam = self._gtsam
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(50)
+        params.setRelativeErrorTol(1e-6)
+        opt = gtsam.LevenbergMarquardtOptimizer(self._graph_all, initial, params)
+        est = opt.optimize()
+        self._poses = gtsam.utilities.extractPose2(est).reshape(-1, 3)
+
+    def optimize_batch(self) -> float:
+        """Full Levenberg-Marquardt from the current estimate; returns the time, s."""
+        t0 = time.perf_counter()
+        if len(self):
+            self._batch(self._values_from_poses())
+            if self._isam is not None:
+                # restart iSAM2 from the batch solution so later increments agree with it
+                params = gtsam_params(self._gtsam, self.config)
+                self._isam = self._gtsam.ISAM2(params)
+                self._isam.update(self._graph_all, self._values_from_poses())
+            self.version += 1
+        dt = time.perf_counter() - t0
+        self.stats.optimisation_time_s += dt
+        return dt
+
+    def vertices(self) -> dict[int, Pose2]:
+        return {i: self.pose(i) for i in range(len(self))}
+
+    def export_g2o(self, path: str | Path) -> Path:
+        """Write the current estimate and all constraints as a g2o file."""
+        return write_g2o(path, self.vertices(), self.edges)
+
+
+def gtsam_params(gtsam, config: SlamConfig):
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(config.isam2_relinearize_threshold)
+    params.relinearizeSkip = 1
+    return params

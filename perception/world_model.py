@@ -1,0 +1,454 @@
+"""The world model the executive updates every tick: keyframes, SLAM and maps.
+
+One tick (DESIGN.md "One tick"): ``world.update(obs)`` decides whether the observation makes
+a new keyframe (every ``keyframe_distance_m`` / ``keyframe_angle_rad`` of odometry, homing
+paper III-C / DESIGN "Keyframes"); only then does it do real work — virtual scan (homing
+III-B), cloud to disk, pose-graph update (:mod:`perception.slam`), 2D occupancy and 3D
+OctoMap insertion. Ticks without a keyframe cost a few comparisons.
+
+Maps follow the SLAM estimate: :meth:`WorldModel.grid` re-renders the 2D occupancy grid
+from all keyframe scans when the optimiser has moved any keyframe by more than
+``grid_rebuild_threshold_m`` (e.g. after a loop closure), otherwise it is updated
+incrementally. The OctoMap (a local obstacle map, depth-camera paper III-A) is re-built from
+the most recent keyframe clouds after such a correction.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from perception.config import MappingConfig, RegistrationConfig, SlamConfig
+from perception.errors import DataError
+from perception.geometry import FloatArray, Pose2, poses_to_array
+from perception.grid import GridMap, write_map_server
+from perception.keyframes import Keyframe, KeyframeStore, finite_points, virtual_scan
+from perception.observation import LaserScan, Observation
+from perception.occupancy import OccupancyGrid2D
+from perception.scan_matching import scan_points
+from perception.slam import PoseGraphSlam
+
+log = logging.getLogger(__name__)
+
+#: keyframes whose clouds re-seed the OctoMap after a SLAM correction
+OCTOMAP_REBUILD_KEYFRAMES = 10
+
+
+@dataclass(slots=True)
+class WorldStats:
+    updates: int = 0
+    keyframes: int = 0
+    grid_rebuilds: int = 0
+    octomap_rebuilds: int = 0
+    keyframe_time_s: float = 0.0
+    grid_time_s: float = 0.0
+    dropped_points: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class WorldModel:
+    """Keyframes + pose-graph SLAM + 2D occupancy + 3D OctoMap for the executive.
+
+    :param config: an object with ``mapping``, ``slam`` (and optionally ``registration``,
+        ``sensors``) sections, e.g. :class:`mission.config.AriadneConfig`; or pass the
+        sections as keywords.
+    :param storage_dir: recording directory; keyframes go to ``storage_dir/keyframes``.
+        ``None``: a private temporary directory (clouds still on disk).
+    :param rng: reserved for randomised components (none yet); kept for the agreed API.
+    :param sensor_height_m: height of the depth cameras' optical centres (beam origin in
+        the OctoMap); from ``config.sensors`` when available, else 0.4 m.
+    """
+
+    def __init__(
+        self,
+        config: Any = None,
+        *,
+        mapping: MappingConfig | None = None,
+        slam: SlamConfig | None = None,
+        registration: RegistrationConfig | None = None,
+        storage_dir: Path | str | None = None,
+        rng: np.random.Generator | None = None,
+        sensor_height_m: float | None = None,
+    ) -> None:
+        self.mapping = mapping or getattr(config, "mapping", None) or MappingConfig()
+        self.slam_config = slam or getattr(config, "slam", None) or SlamConfig()
+        self.registration = (
+            registration or getattr(config, "registration", None) or RegistrationConfig()
+        )
+        if sensor_height_m is None:
+            cams = getattr(getattr(config, "sensors", None), "depth_cameras", None)
+            sensor_height_m = float(cams[0].height_m) if cams else 0.4
+        self.sensor_height_m = sensor_height_m
+        self.rng = rng
+        self.storage_dir = Path(storage_dir) if storage_dir is not None else None
+        self._store = KeyframeStore(
+            self.storage_dir / "keyframes" if self.storage_dir is not None else None
+        )
+        self.slam = PoseGraphSlam(self.slam_config)
+        self.occupancy = OccupancyGrid2D.from_config(self.mapping)
+        self.octomap = None
+        if self.mapping.use_octomap:
+            from perception.octomap3d import OctoMap3D
+
+            self.octomap = OctoMap3D.from_config(self.mapping)
+        self.stats = WorldStats()
+        self.map_version = 0
+        self._odom: Pose2 | None = None
+        self._stamp = 0.0
+        self._seen_cloud = False
+        self._due_since: float | None = None
+        self._grid_poses = np.zeros((0, 3))  # poses the occupancy grid was rendered with
+        self._grid_cache: tuple[int, GridMap] | None = None
+        self._obstacle_cache: tuple[int, GridMap] | None = None
+        self._synced_version = -1
+
+    # --- accessors ----------------------------------------------------------------------
+    @property
+    def keyframes(self) -> KeyframeStore:
+        """The keyframes, with ``T_map_base`` at the current SLAM estimate."""
+        self._sync_keyframe_poses()
+        return self._store
+
+    @property
+    def T_map_odom(self) -> Pose2:
+        """Correction from the odometry frame to the map frame (identity before SLAM acts)."""
+        last = self._store.last
+        if last is None:
+            return Pose2.identity()
+        return self.slam.pose(last.id) @ last.T_odom_base.inverse()
+
+    def pose(self) -> Pose2:
+        """``T_map_base`` now: the last odometry reading corrected by SLAM."""
+        if self._odom is None:
+            return Pose2.identity()
+        return self.T_map_odom @ self._odom
+
+    # --- the tick -----------------------------------------------------------------------
+    def _scan_for(self, obs: Observation, vscan: LaserScan | None) -> LaserScan | None:
+        src = self.slam_config.scan_source
+        if src == "lidar":
+            return obs.scan
+        if src == "virtual":
+            return vscan
+        return obs.scan if obs.scan is not None else vscan
+
+    def _keyframe_due(self, odom: Pose2) -> bool:
+        last = self._store.last
+        if last is None:
+            return True
+        d = last.T_odom_base.between(odom)
+        return (
+            math.hypot(d.x, d.y) >= self.mapping.keyframe_distance_m
+            or abs(d.theta) >= self.mapping.keyframe_angle_rad
+        )
+
+    def update(self, obs: Observation) -> Keyframe | None:
+        """Integrate one observation; returns the new keyframe, or ``None`` (most ticks)."""
+        self.stats.updates += 1
+        self._odom = obs.T_odom_base
+        self._stamp = obs.stamp_s
+        if obs.cloud_base is not None:
+            self._seen_cloud = True
+        if not self._keyframe_due(obs.T_odom_base):
+            self._due_since = None
+            return None
+        if self._due_since is None:
+            self._due_since = obs.stamp_s
+        if (
+            obs.cloud_base is None
+            and self._seen_cloud
+            and obs.stamp_s - self._due_since < self.mapping.keyframe_cloud_wait_s
+        ):
+            return None  # a depth frame is coming: make the keyframe with it
+        if obs.scan is None and obs.cloud_base is None:
+            return None
+        return self._make_keyframe(obs)
+
+    def _make_keyframe(self, obs: Observation) -> Keyframe | None:
+        t0 = time.perf_counter()
+        m = self.mapping
+        cloud = None
+        vscan = None
+        if obs.cloud_base is not None:
+            raw = np.asarray(obs.cloud_base, dtype=np.float64)
+            cloud = finite_points(raw)
+            self.stats.dropped_points += int(raw.shape[0] - cloud.shape[0])
+            vscan = virtual_scan(
+                cloud,
+                m.scan_height_m,
+                m.scan_band_m,
+                m.virtual_scan_bins,
+                m.virtual_scan_max_range_m,
+                m.virtual_scan_fov_rad,
+            )
+        scan = self._scan_for(obs, vscan)
+        if scan is None:
+            return None
+        self._due_since = None
+        kid = self.slam.add_keyframe(obs.T_odom_base, scan_points(scan))
+        kf = self._store.add(obs.stamp_s, obs.T_odom_base, self.slam.pose(kid), scan, cloud, vscan)
+        assert kf.id == kid
+        # incremental map update at the fresh estimate
+        self.occupancy.insert_scan(kf.T_map_base, scan)
+        self._grid_poses = np.vstack([self._grid_poses, kf.T_map_base.as_array()[None]])
+        if self.octomap is not None and cloud is not None and cloud.shape[0]:
+            self.octomap.insert_cloud(kf.T_map_base, cloud, self.sensor_height_m)
+        self.map_version += 1
+        self.stats.keyframes += 1
+        self.stats.keyframe_time_s += time.perf_counter() - t0
+        return kf
+
+    # --- maps ---------------------------------------------------------------------------
+    def _sync_keyframe_poses(self) -> None:
+        if self._synced_version == self.slam.version or not len(self._store):
+            return
+        P = self.slam.poses()
+        old = self._store.map_poses()
+        moved = np.flatnonzero((np.abs(P - old) > 1e-9).any(axis=1))
+        self._store.set_map_poses({int(i): Pose2.from_array(P[i]) for i in moved})
+        self._synced_version = self.slam.version
+
+    def _needs_rebuild(self) -> bool:
+        n = self._grid_poses.shape[0]
+        if n == 0:
+            return False
+        P = self.slam.poses()[:n]
+        d = np.hypot(P[:, 0] - self._grid_poses[:, 0], P[:, 1] - self._grid_poses[:, 1])
+        # a heading change moves far beam endpoints: count it at 4 m lever arm
+        dth = np.abs(np.remainder(P[:, 2] - self._grid_poses[:, 2] + np.pi, 2 * np.pi) - np.pi)
+        return bool(np.max(d + 4.0 * dth) > self.mapping.grid_rebuild_threshold_m)
+
+    def rebuild_maps(self) -> None:
+        """Re-render the occupancy grid (and re-seed the OctoMap) at the current estimate."""
+        t0 = time.perf_counter()
+        self._sync_keyframe_poses()
+        kfs = list(self._store)
+        self.occupancy.clear()
+        self.occupancy.insert_scans([k.T_map_base for k in kfs], [k.scan for k in kfs])
+        self._grid_poses = self._store.map_poses().reshape(-1, 3)
+        self.stats.grid_rebuilds += 1
+        if self.octomap is not None and self.octomap.clouds_inserted:
+            from perception.octomap3d import OctoMap3D
+
+            self.octomap = OctoMap3D.from_config(self.mapping)
+            recent = [k for k in kfs if k.cloud_path is not None][-OCTOMAP_REBUILD_KEYFRAMES:]
+            for k in recent:
+                self.octomap.insert_cloud(k.T_map_base, k.load_cloud(), self.sensor_height_m)
+            self.stats.octomap_rebuilds += 1
+        self.map_version += 1
+        self.stats.grid_time_s += time.perf_counter() - t0
+
+    def grid(self) -> GridMap:
+        """2D occupancy at the current SLAM poses (cached per :attr:`map_version`)."""
+        if self._needs_rebuild():
+            self.rebuild_maps()
+        if self._grid_cache is None or self._grid_cache[0] != self.map_version:
+            t0 = time.perf_counter()
+            self._grid_cache = (self.map_version, self.occupancy.to_gridmap())
+            self.stats.grid_time_s += time.perf_counter() - t0
+        return self._grid_cache[1]
+
+    def obstacle_grid(self) -> GridMap:
+        """:meth:`grid` with the 3D obstacles of the robot's height band marked occupied."""
+        g = self.grid()
+        if self.octomap is None or not self.octomap.clouds_inserted:
+            return g
+        if self._obstacle_cache is None or self._obstacle_cache[0] != self.map_version:
+            self._obstacle_cache = (self.map_version, self.octomap.overlay(g))
+        return self._obstacle_cache[1]
+
+    # --- SLAM passthroughs ----------------------------------------------------------------
+    def inject_false_loop_closure(self, offset_m: float) -> None:
+        """Add a wrong loop closure on purpose (homing paper IV); the maps follow it."""
+        self.slam.inject_false_loop_closure(offset_m)
+        self.map_version += 1
+
+    def export_g2o(self, path: str | Path) -> Path:
+        return self.slam.export_g2o(path)
+
+    def scans_for_consistency(
+        self, source: Literal["auto", "virtual", "scan"] = "auto"
+    ) -> tuple[FloatArray, list[LaserScan], FloatArray, list[int]]:
+        """Inputs of the consistency test (homing paper III-B).
+
+        :param source: ``virtual`` = the depth clouds' virtual scans (the paper's choice;
+            keyframes without one are left out), ``scan`` = the scan SLAM used, ``auto`` =
+            virtual when at least 90 % of the keyframes have one.
+        :returns: ``(poses_map (N, 3), scans, poses_odom (N, 3), ids)``.
+        """
+        kfs = list(self.keyframes)
+        n_virtual = sum(k.virtual_scan is not None for k in kfs)
+        use_virtual = source == "virtual" or (
+            source == "auto" and kfs and n_virtual >= 0.9 * len(kfs)
+        )
+        sel = [k for k in kfs if k.virtual_scan is not None] if use_virtual else kfs
+        scans = [k.virtual_scan if use_virtual else k.scan for k in sel]
+        return (
+            poses_to_array([k.T_map_base for k in sel]).reshape(-1, 3),
+            [s for s in scans if s is not None],
+            poses_to_array([k.T_odom_base for k in sel]).reshape(-1, 3),
+            [k.id for k in sel],
+        )
+
+    def flush(self, directory: Path | str | None = None) -> Path:
+        """Write ``keyframes/index.jsonl`` (current poses), ``graph.g2o``, ``map.pgm/yaml``.
+
+        :param directory: defaults to ``storage_dir``.
+        """
+        d = Path(directory) if directory is not None else self.storage_dir
+        if d is None:
+            raise DataError("flush needs a directory: the world model has no storage_dir")
+        d.mkdir(parents=True, exist_ok=True)
+        self._sync_keyframe_poses()
+        self._store.flush()
+        self.export_g2o(d / "graph.g2o")
+        write_map_server(self.grid(), d / "map.yaml")
+        return d
+
+
+# --- offline map building from a laser log ----------------------------------------------
+
+
+@dataclass(slots=True)
+class MapBuildResult:
+    """Summary of :func:`build_map_from_log` (the ``ariadne map build --json`` object)."""
+
+    dataset: str
+    out_dir: str
+    scans_total: int
+    scans_used: int
+    keyframes: int
+    skipped_lines: int
+    skip_reasons: dict[str, int]
+    scan_matches_accepted: int
+    scan_matches_rejected: int
+    loop_closures_accepted: int
+    loop_closures_rejected: int
+    loop_closure_rejection_reasons: dict[str, int]
+    optimisation_time_s: float
+    total_time_s: float
+    stamps: str
+    files: dict[str, str]
+
+
+def ipc_stamps(path: Path, lines: list[int]) -> FloatArray | None:
+    """IPC timestamps of the laser lines ``lines`` (1-based) of a CARMEN log, or ``None``.
+
+    ``perception.logs`` reports the logger timestamp; ``.relations`` files refer to the IPC
+    one (``FLASER n r1..rn x y theta ox oy otheta ipc host logger``), so it is re-read here.
+    """
+    from perception.logs import _open_text
+
+    text = _open_text(path).splitlines()
+    out = np.empty(len(lines))
+    for i, ln in enumerate(lines):
+        t = text[ln - 1].split()
+        try:
+            if t[0] == "FLASER":
+                out[i] = float(t[int(t[1]) + 8])
+            elif t[0] == "ROBOTLASER1":
+                n = int(t[8])
+                m = int(t[9 + n])
+                out[i] = float(t[10 + n + m + 11])
+            else:
+                return None
+        except (IndexError, ValueError):
+            return None
+    return out if np.isfinite(out).all() else None
+
+
+def build_map_from_log(
+    dataset: Path | str,
+    out_dir: Path | str,
+    mapping: MappingConfig | None = None,
+    slam: SlamConfig | None = None,
+    final_batch: bool = True,
+) -> MapBuildResult:
+    """Run the SLAM system over a CARMEN log (raw odometry in, corrected trajectory out).
+
+    Writes into ``out_dir``: ``map.pgm`` + ``map.yaml``, ``odometry.tum`` (the raw laser
+    poses), ``trajectory.tum`` (every scan at its corrected pose: its keyframe's SLAM pose
+    composed with the odometry since that keyframe), ``graph.g2o`` and ``keyframes/``.
+    TUM stamps are the log's IPC timestamps (what ``.relations`` refer to) when every laser
+    line has one, else the reader's stamps.
+
+    :raises DataError: unreadable/empty log or no laser lines (CLI exit 2).
+    """
+    from perception.logs import read_carmen
+    from perception.trajectory_io import write_tum
+
+    t0 = time.perf_counter()
+    ds, out = Path(dataset), Path(out_dir)
+    carmen = read_carmen(ds)
+    mapping = mapping or MappingConfig(use_octomap=False)
+    if mapping.use_octomap:
+        mapping = mapping.model_copy(update={"use_octomap": False})  # 2D logs: no clouds
+    out.mkdir(parents=True, exist_ok=True)
+    wm = WorldModel(mapping=mapping, slam=slam or SlamConfig(), storage_dir=out)
+    recs = carmen.scans
+    kf_of = np.full(len(recs), -1, dtype=np.int64)  # latest keyframe at or before each scan
+    used = 0
+    for i, r in enumerate(recs):
+        if not r.scan.valid_mask().any():
+            continue
+        kf = wm.update(Observation(r.stamp_s, r.pose, scan=r.scan))
+        used += 1
+        if kf is not None:
+            kf_of[i] = kf.id
+        elif i > 0:
+            kf_of[i] = kf_of[i - 1]
+    if len(wm.slam) == 0:
+        raise DataError(f"{ds}: no laser scan with a valid range")
+    if final_batch:
+        wm.slam.optimize_batch()
+    kfs = wm.keyframes
+    P = wm.slam.poses()
+    odom = np.array([r.pose.as_array() for r in recs])
+    corrected = np.empty_like(odom)
+    for i, r in enumerate(recs):
+        k = max(int(kf_of[i]), 0)
+        # the nearer of the keyframes before and after this scan
+        if k + 1 < len(kfs):
+            nxt = kfs[k + 1]
+            if abs(nxt.stamp_s - r.stamp_s) < abs(kfs[k].stamp_s - r.stamp_s):
+                k += 1
+        T = Pose2.from_array(P[k]) @ kfs[k].T_odom_base.between(r.pose)
+        corrected[i] = T.as_array()
+    stamps = ipc_stamps(ds, [r.line for r in recs])
+    stamp_kind = "ipc"
+    if stamps is None:
+        stamps, stamp_kind = np.array([r.stamp_s for r in recs]), "reader"
+    order = np.argsort(stamps, kind="stable")
+    files = {
+        "odometry": str(write_tum(out / "odometry.tum", stamps[order], odom[order])),
+        "trajectory": str(write_tum(out / "trajectory.tum", stamps[order], corrected[order])),
+    }
+    wm.flush(out)
+    files.update(
+        graph=str(out / "graph.g2o"), map=str(out / "map.yaml"), keyframes=str(out / "keyframes")
+    )
+    st = wm.slam.stats
+    return MapBuildResult(
+        dataset=str(ds),
+        out_dir=str(out),
+        scans_total=len(recs),
+        scans_used=used,
+        keyframes=len(kfs),
+        skipped_lines=carmen.skipped_lines,
+        skip_reasons=dict(carmen.skip_reasons),
+        scan_matches_accepted=st.scan_matches_accepted,
+        scan_matches_rejected=st.scan_matches_rejected,
+        loop_closures_accepted=st.loop_closures_accepted,
+        loop_closures_rejected=st.loop_closures_rejected,
+        loop_closure_rejection_reasons=dict(st.rejection_reasons),
+        optimisation_time_s=st.optimisation_time_s,
+        total_time_s=time.perf_counter() - t0,
+        stamps=stamp_kind,
+        files=files,
+    )
