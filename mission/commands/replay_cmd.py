@@ -1,0 +1,65 @@
+"""``ariadne replay BAG``: map a recorded bag offline, test its consistency, write a recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("replay")
+    def replay(
+        bag: Annotated[Path, typer.Argument(help="ROS 2 bag directory/.db3/.mcap or ROS 1 .bag.")],
+        topics: Annotated[
+            str | None,
+            typer.Option(
+                help="Role=topic list, e.g. odom=/odom,scan=/scan (roles: odom, scan, cloud)."
+            ),
+        ] = None,
+        out: Annotated[
+            Path | None, typer.Option(help="Recording directory (default: replay_<bag name>).")
+        ] = None,
+        reference: Annotated[
+            Path | None,
+            typer.Option(help="map_server YAML to compare the map with (overlap after alignment)."),
+        ] = None,
+        config: Annotated[
+            Path | None, typer.Option("--config", help="YAML configuration file.")
+        ] = None,
+        json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    ) -> None:
+        """Build the map of BAG, run the map consistency test and write a recording."""
+        from mission.commands.common import load_config_option, print_json
+        from mission.hardware.bag import parse_topics
+        from mission.replay import replay_bag
+
+        cfg = load_config_option(config)
+        out_dir = out if out is not None else Path(f"replay_{bag.resolve().name.split('.')[0]}")
+        result = replay_bag(
+            bag, out_dir, cfg, topics=parse_topics(topics), reference_yaml=reference
+        )
+        if json_out:
+            print_json(result)
+            return
+        verdict = {True: "CONSISTENT", False: "INCONSISTENT", None: "not tested"}[result.consistent]
+        typer.echo(
+            f"{result.bag}: {result.observations} observations over {result.duration_s:.1f} s, "
+            f"{result.keyframes} keyframes, {result.odometry_length_m:.1f} m travelled"
+        )
+        typer.echo(
+            f"map {result.map_shape[1]}x{result.map_shape[0]} cells at {result.map_resolution_m} m: "
+            f"{result.occupied_cells} occupied, {result.free_cells} free"
+        )
+        typer.echo(
+            f"consistency: {verdict} ({result.scans_tested} scans, {result.pairs_tested} pairs, "
+            f"{result.pairs_failed} failed, {len(result.inconsistent_scans)} inconsistent scans)"
+        )
+        if result.comparison is not None:
+            c = result.comparison
+            typer.echo(
+                f"reference overlap: {100 * c['overlap']:.1f}% of occupied cells within "
+                f"{c['tolerance_m']} m (runner-up alignment {100 * c['runner_up_overlap']:.1f}%)"
+            )
+        typer.echo(f"recording: {result.out_dir}")

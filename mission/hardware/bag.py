@@ -1,0 +1,460 @@
+"""Bag replay: a recorded ROS 1 / ROS 2 bag as a read-only robot (``rosbags``).
+
+Roles and their message types: ``odom`` nav_msgs/Odometry (required), ``scan``
+sensor_msgs/LaserScan and/or ``cloud`` sensor_msgs/PointCloud2 (at least one). ROS 2 bags
+without embedded message definitions (e.g. the TurtleBot 4 bag) are decoded with the ROS 2
+Humble typestore; ROS 1 bags carry their definitions.
+
+Sensor data is re-expressed in the base frame (the odometry message's ``child_frame_id``)
+through ``/tf_static`` of the bag, or ``ros2.sensor_frames`` from the configuration, which
+wins. Each scan (or cloud, when there is no scan) becomes one `Observation` whose
+``T_odom_base`` is the odometry interpolated at the sensor's stamp.
+
+Errors are one line naming the bag and topic (`DataError`, CLI exit 2): a missing required
+topic, a topic of the wrong type, an empty bag or a required topic without messages.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mission.hardware.ros2_convert import (
+    laserscan_msg_to_scan,
+    odometry_to_pose2,
+    pointcloud2_to_xyz,
+    reexpress_scan,
+    stamp_to_s,
+    transform_msg_to_matrix,
+    transform_points,
+    xyzrpy_to_matrix,
+)
+from perception.errors import DataError
+from perception.geometry import FloatArray, Pose2, poses_to_array
+from perception.observation import LaserScan, Observation
+
+log = logging.getLogger(__name__)
+
+ROLE_TYPES: dict[str, str] = {
+    "odom": "nav_msgs/msg/Odometry",
+    "scan": "sensor_msgs/msg/LaserScan",
+    "cloud": "sensor_msgs/msg/PointCloud2",
+}
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+_MAX_ODOM_GAP_S = 0.5  # a sensor stamp farther than this from any odometry is skipped
+
+
+def parse_topics(spec: str | None) -> dict[str, str]:
+    """``"odom=/odom,scan=/scan"`` -> ``{"odom": "/odom", "scan": "/scan"}``.
+
+    :raises DataError: unknown role or malformed item.
+    """
+    out: dict[str, str] = {}
+    if not spec:
+        return out
+    for item in spec.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        role, sep, topic = item.partition("=")
+        role, topic = role.strip(), topic.strip()
+        if not sep or not topic:
+            raise DataError(f"--topics: {item!r}: expected ROLE=/topic")
+        if role not in ROLE_TYPES:
+            raise DataError(f"--topics: unknown role {role!r} (roles: {', '.join(ROLE_TYPES)})")
+        out[role] = topic if topic.startswith("/") else "/" + topic
+    return out
+
+
+@dataclass
+class BagInfo:
+    """What was found in the bag."""
+
+    path: Path
+    topics: dict[str, str]  # role -> topic used
+    counts: dict[str, int]  # role -> messages
+    base_frame: str
+    sensor_frames: dict[str, list[float]]  # frame -> [x, y, z, roll, pitch, yaw] used
+    duration_s: float
+    start_stamp_s: float
+    skipped: dict[str, int] = field(default_factory=dict)
+
+
+def _open_reader(path: Path) -> Any:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    try:
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader.open()
+    except Exception as exc:  # rosbags raises its own ReaderError/AnyReaderError
+        raise DataError(f"{path}: cannot open bag: {exc}") from None
+    return reader
+
+
+class BagRobot:
+    """A read-only `Robot` that replays a bag.
+
+    :param path: bag directory / ``.db3`` / ``.mcap`` (ROS 2) or ``.bag`` file (ROS 1).
+    :param topics: role -> topic overrides (see `parse_topics`); defaults come from
+        ``ros2`` in ``config`` when given (``/odom``, ``/scan``, ``/points``).
+    :param config: optional `AriadneConfig` (``ros2`` topics, base frame, sensor_frames).
+    :raises DataError: see the module docstring.
+
+    As a `Robot`: ``clock.now()`` is bag time since the first message; ``step(dt)``
+    advances it; ``read()`` returns the newest odometry with the newest scan/cloud that
+    arrived since the previous read; ``command``/``stop`` are ignored (counted in
+    ``ignored_commands``). For offline processing iterate `observations()` instead.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        topics: Mapping[str, str] | None = None,
+        config: Any | None = None,
+    ) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise DataError(f"{self.path}: no such bag")
+        rc = getattr(config, "ros2", None)
+        explicit = dict(topics or {})
+        self._reader = _open_reader(self.path)
+        try:
+            self.info = self._inspect(explicit, rc)
+            self._odom_t, self._odom_p = self._load_odometry()
+        except BaseException:
+            self._reader.close()
+            raise
+        self._T_base_sensor: dict[str, FloatArray] = {
+            f: xyzrpy_to_matrix(v) for f, v in self.info.sensor_frames.items()
+        }
+        self.clock = _BagClock(self)
+        self._t_rel = 0.0
+        self._iter: Iterator[Observation] | None = None
+        self._pending: Observation | None = None
+        self._latest: Observation | None = None
+        self.ignored_commands = 0
+
+    # --- inspection -------------------------------------------------------------------------
+    def _inspect(self, explicit: dict[str, str], rc: Any) -> BagInfo:
+        reader = self._reader
+        by_topic: dict[str, list[Any]] = {}
+        for c in reader.connections:
+            by_topic.setdefault(c.topic, []).append(c)
+        name = self.path
+        total = sum(c.msgcount for c in reader.connections)
+        if not reader.connections or total == 0:
+            raise DataError(f"{name}: the bag is empty (no messages)")
+        defaults = {
+            "odom": getattr(rc, "odom_topic", "/odom"),
+            "scan": getattr(rc, "scan_topic", "/scan"),
+            "cloud": getattr(rc, "cloud_topic", "/points"),
+        }
+        chosen: dict[str, str] = {}
+        for role in ("odom", "scan", "cloud"):
+            topic = explicit.get(role)
+            required = role == "odom" or topic is not None
+            if topic is None:
+                topic = defaults[role]
+                if topic not in by_topic and role != "odom":
+                    continue  # an optional sensor under its default name is not there
+            if topic not in by_topic:
+                if required:
+                    available = ", ".join(
+                        f"{t} ({cs[0].msgtype})" for t, cs in sorted(by_topic.items())
+                    )
+                    raise DataError(
+                        f"{name}: required {role} topic {topic} ({ROLE_TYPES[role]}) is not in the bag "
+                        f"(topics: {available})"
+                    )
+                continue
+            msgtype = by_topic[topic][0].msgtype
+            if msgtype != ROLE_TYPES[role]:
+                raise DataError(
+                    f"{name}: topic {topic} has type {msgtype}, expected {ROLE_TYPES[role]} for {role}"
+                )
+            count = sum(c.msgcount for c in by_topic[topic])
+            if count == 0:
+                raise DataError(f"{name}: topic {topic} ({msgtype}) has no messages")
+            chosen[role] = topic
+        if "scan" not in chosen and "cloud" not in chosen:
+            raise DataError(
+                f"{name}: no sensor topic: expected {defaults['scan']} ({ROLE_TYPES['scan']}) or "
+                f"{defaults['cloud']} ({ROLE_TYPES['cloud']}); choose with --topics scan=/topic"
+            )
+        counts = {r: sum(c.msgcount for c in by_topic[t]) for r, t in chosen.items()}
+        start = reader.start_time * 1e-9
+        duration = (reader.end_time - reader.start_time) * 1e-9
+        base_frame = self._base_frame(chosen["odom"], rc)
+        frames = self._sensor_frames(by_topic, base_frame, chosen, rc)
+        return BagInfo(
+            path=self.path,
+            topics=chosen,
+            counts=counts,
+            base_frame=base_frame,
+            sensor_frames=frames,
+            duration_s=duration,
+            start_stamp_s=start,
+        )
+
+    def _connections(self, topic: str) -> list[Any]:
+        return [c for c in self._reader.connections if c.topic == topic]
+
+    def _messages(self, topics: Sequence[str]) -> Iterator[tuple[str, int, Any]]:
+        conns = [c for c in self._reader.connections if c.topic in topics]
+        for conn, t_ns, raw in self._reader.messages(connections=conns):
+            try:
+                msg = self._reader.deserialize(raw, conn.msgtype)
+            except Exception as exc:
+                raise DataError(
+                    f"{self.path}: cannot decode a {conn.msgtype} message on {conn.topic}: {exc}"
+                ) from None
+            yield conn.topic, t_ns, msg
+
+    def _base_frame(self, odom_topic: str, rc: Any) -> str:
+        for _, _, msg in self._messages([odom_topic]):
+            if msg.child_frame_id:
+                return str(msg.child_frame_id).lstrip("/")
+            break
+        return str(getattr(rc, "base_frame", "base_link"))
+
+    def _sensor_frames(
+        self, by_topic: dict[str, list[Any]], base: str, chosen: dict[str, str], rc: Any
+    ) -> dict[str, list[float]]:
+        """Mount transforms (base <- sensor) of the sensor frames, from /tf_static."""
+        configured: dict[str, list[float]] = dict(getattr(rc, "sensor_frames", {}) or {})
+        sensor_frames: set[str] = set()
+        for role in ("scan", "cloud"):
+            if role in chosen:
+                for _, _, msg in self._messages([chosen[role]]):
+                    sensor_frames.add(str(msg.header.frame_id).lstrip("/"))
+                    break
+        parent: dict[str, tuple[str, FloatArray]] = {}
+        tf_topics = [
+            t for t, cs in by_topic.items() if cs[0].msgtype == TF_TYPE and t.endswith("tf_static")
+        ]
+        if tf_topics:
+            for _, _, msg in self._messages(tf_topics):
+                for tr in msg.transforms:
+                    child = str(tr.child_frame_id).lstrip("/")
+                    parent[child] = (
+                        str(tr.header.frame_id).lstrip("/"),
+                        transform_msg_to_matrix(tr.transform),
+                    )
+        out: dict[str, list[float]] = {}
+        for frame in sensor_frames:
+            if frame in ("", base):
+                continue
+            if frame in configured:
+                out[frame] = list(configured[frame])
+                continue
+            T = np.eye(4)
+            node = frame
+            seen = set()
+            while node != base:
+                if node not in parent or node in seen:
+                    raise DataError(
+                        f"{self.path}: no static transform from sensor frame {frame!r} to base frame "
+                        f"{base!r} in /tf_static; set ros2.sensor_frames.{frame}"
+                    )
+                seen.add(node)
+                p, T_p_node = parent[node]
+                T = T_p_node @ T
+                node = p
+            out[frame] = _matrix_to_xyzrpy(T)
+        return out
+
+    def _load_odometry(self) -> tuple[np.ndarray, list[Pose2]]:
+        stamps: list[float] = []
+        poses: list[Pose2] = []
+        bad = 0
+        for _, t_ns, msg in self._messages([self.info.topics["odom"]]):
+            try:
+                pose = odometry_to_pose2(msg)
+            except ValueError:
+                bad += 1
+                continue
+            stamps.append(_header_stamp(msg, t_ns))
+            poses.append(pose)
+        if not poses:
+            raise DataError(f"{self.path}: topic {self.info.topics['odom']} has no usable odometry")
+        if bad:
+            self.info.skipped["bad odometry"] = bad
+        order = np.argsort(np.asarray(stamps), kind="stable")
+        return np.asarray(stamps)[order], [poses[i] for i in order]
+
+    # --- data -------------------------------------------------------------------------------
+    @property
+    def odometry(self) -> tuple[np.ndarray, FloatArray]:
+        """All odometry: absolute stamps (N,) s and poses (N, 3) [x, y, theta] in the odom frame."""
+        return self._odom_t.copy(), poses_to_array(self._odom_p)
+
+    def pose_at(self, stamp_s: float) -> Pose2 | None:
+        """Odometry interpolated at an absolute stamp; None farther than 0.5 s from any."""
+        t = self._odom_t
+        if stamp_s < t[0] - _MAX_ODOM_GAP_S or stamp_s > t[-1] + _MAX_ODOM_GAP_S:
+            return None
+        i = int(np.searchsorted(t, stamp_s, side="right"))
+        if i <= 0:
+            return self._odom_p[0]
+        if i >= t.size:
+            return self._odom_p[-1]
+        t0, t1 = t[i - 1], t[i]
+        if min(stamp_s - t0, t1 - stamp_s) > _MAX_ODOM_GAP_S:
+            return None
+        f = 0.0 if t1 <= t0 else (stamp_s - t0) / (t1 - t0)
+        return self._odom_p[i - 1].interpolate(self._odom_p[i], f)
+
+    def _to_base(self, frame: str) -> FloatArray | None:
+        frame = frame.lstrip("/")
+        if frame in ("", self.info.base_frame):
+            return None
+        T = self._T_base_sensor.get(frame)
+        if T is None:
+            raise DataError(f"{self.path}: no transform from {frame!r} to {self.info.base_frame!r}")
+        return T
+
+    def observations(self) -> Iterator[Observation]:
+        """One `Observation` per primary sensor message (scan if present, else cloud), in
+        stamp order; ``stamp_s`` is bag time since the first message. The other sensor, if
+        any, is attached when it arrived since the previous observation."""
+        topics = self.info.topics
+        primary = "scan" if "scan" in topics else "cloud"
+        wanted = [topics[r] for r in ("scan", "cloud") if r in topics]
+        t0 = self.info.start_stamp_s
+        pending_cloud: tuple[float, FloatArray] | None = None
+        pending_scan: tuple[float, LaserScan] | None = None
+        skipped = self.info.skipped
+        for topic, t_ns, msg in self._messages(wanted):
+            stamp = _header_stamp(msg, t_ns)
+            if topic == topics.get("cloud"):
+                try:
+                    pts = pointcloud2_to_xyz(msg)
+                except ValueError as exc:
+                    skipped[f"bad cloud: {exc}"] = skipped.get(f"bad cloud: {exc}", 0) + 1
+                    continue
+                T = self._to_base(msg.header.frame_id)
+                if T is not None:
+                    pts = transform_points(T, pts)
+                pending_cloud = (stamp, pts)
+            else:
+                scan = laserscan_msg_to_scan(msg)
+                T = self._to_base(msg.header.frame_id)
+                if T is not None:
+                    scan = reexpress_scan(scan, T)
+                pending_scan = (stamp, scan)
+            is_primary = topic == topics[primary]
+            if not is_primary:
+                continue
+            pose = self.pose_at(stamp)
+            if pose is None:
+                skipped["no odometry at sensor stamp"] = (
+                    skipped.get("no odometry at sensor stamp", 0) + 1
+                )
+                pending_cloud = pending_scan = None
+                continue
+            T_now_inv = pose.inverse()
+            cloud_base = None
+            if pending_cloud is not None:
+                pc = self.pose_at(pending_cloud[0])
+                cloud_base = pending_cloud[1]
+                if pc is not None and len(cloud_base):
+                    d = T_now_inv @ pc
+                    cloud_base = cloud_base.copy()
+                    cloud_base[:, :2] = d.transform_points(cloud_base[:, :2])
+            scan_base = None
+            if pending_scan is not None:
+                ps = self.pose_at(pending_scan[0])
+                scan_base = pending_scan[1]
+                if ps is not None and pending_scan[0] != stamp:
+                    scan_base = reexpress_scan(scan_base, (T_now_inv @ ps).as_matrix())
+            pending_cloud = pending_scan = None
+            yield Observation(
+                stamp_s=stamp - t0,
+                T_odom_base=pose,
+                cloud_base=cloud_base,
+                scan=scan_base,
+                sonar=None,
+                extras={"ros_stamp_s": stamp, "source": "bag"},
+            )
+
+    # --- Robot protocol ---------------------------------------------------------------------
+    def read(self) -> Observation:
+        """The newest observation at the current bag time (see the class docstring)."""
+        if self._iter is None:
+            self._iter = self.observations()
+        newest: Observation | None = None
+        while True:
+            if self._pending is None:
+                self._pending = next(self._iter, None)
+                if self._pending is None:
+                    break
+            if self._pending.stamp_s > self._t_rel + 1e-9 and (
+                newest is not None or self._latest is not None
+            ):
+                break
+            newest, self._pending = self._pending, None
+        if newest is not None:
+            self._latest = newest
+            return newest
+        if self._latest is None:
+            raise DataError(f"{self.path}: no observations in the bag")
+        # Nothing new: the odometry pose at the current time, without sensor data.
+        abs_t = self.info.start_stamp_s + self._t_rel
+        pose = self.pose_at(abs_t) or self._latest.T_odom_base
+        return Observation(self._t_rel, pose, None, None, None, {"source": "bag"})
+
+    def step(self, dt_s: float) -> None:
+        self._t_rel += float(dt_s)
+
+    def command(self, linear_mps: float, angular_radps: float) -> None:
+        if linear_mps or angular_radps:
+            self.ignored_commands += 1
+
+    def stop(self) -> None:
+        return None
+
+    @property
+    def finished(self) -> bool:
+        return self._t_rel >= self.info.duration_s
+
+    def close(self) -> None:
+        self._reader.close()
+
+    def __enter__(self) -> BagRobot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _BagClock:
+    def __init__(self, robot: BagRobot) -> None:
+        self._robot = robot
+
+    def now(self) -> float:
+        return self._robot._t_rel
+
+
+def _header_stamp(msg: Any, t_ns: int) -> float:
+    """The header stamp, or the bag's receive time when the header is zero."""
+    header = getattr(msg, "header", None)
+    if header is not None:
+        s = stamp_to_s(header.stamp)
+        if s > 0:
+            return s
+    return t_ns * 1e-9
+
+
+def _matrix_to_xyzrpy(T: FloatArray) -> list[float]:
+    R = T[:3, :3]
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return [float(T[0, 3]), float(T[1, 3]), float(T[2, 3]), roll, pitch, yaw]

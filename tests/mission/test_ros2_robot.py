@@ -1,0 +1,313 @@
+"""Ros2Robot and the sim node over real DDS on loopback (unique domain per test)."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from mission.config import AriadneConfig, load_config  # noqa: E402
+from mission.errors import RobotError  # noqa: E402
+from mission.hardware.ros2 import Ros2Robot  # noqa: E402
+from mission.hardware.ros2_convert import (  # noqa: E402
+    make_odometry_msg,
+    make_twist_msg,
+    scan_to_laserscan_msg,
+    xyz_to_pointcloud2,
+)
+from mission.hardware.ros2_session import Ros2Session  # noqa: E402
+from mission.hardware.sim_node import SimNode  # noqa: E402
+from perception.geometry import Pose2  # noqa: E402
+from perception.observation import LaserScan  # noqa: E402
+from tests.mission.test_ros2_support import FakeSim, ros_domain  # noqa: E402, F401
+
+pytestmark = pytest.mark.ros2
+
+
+def make_config(domain: int, **ros2: object) -> AriadneConfig:
+    values: dict[str, object] = {
+        "domain_id": domain,
+        "localhost_only": True,
+        "watchdog_timeout_s": 0.3,
+        "stale_data_timeout_s": 0.5,
+        "cmd_timeout_s": 0.3,
+        "startup_timeout_s": 10.0,
+    }
+    values.update(ros2)
+    return load_config(None, environ={}, overrides={"ros2": values})
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+class Probe:
+    """A test-side node: records /cmd_vel and the status topic, publishes e-stops and twists."""
+
+    def __init__(self, config: AriadneConfig) -> None:
+        from geometry_msgs.msg import Twist
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Bool, String
+
+        self.session = Ros2Session(config.ros2, "probe")
+        node = self.session.node
+        rel = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.twists: list[tuple[float, float, float]] = []
+        self.status: list[dict] = []
+        self.trees: list[object] = []
+        node.create_subscription(Twist, config.ros2.cmd_vel_topic, self._on_twist, rel)
+        node.create_subscription(
+            String,
+            config.ros2.status_topic,
+            lambda m: self.status.append(json.loads(m.data)),
+            latched,
+        )
+        node.create_subscription(
+            String, config.ros2.tree_topic, lambda m: self.trees.append(json.loads(m.data)), latched
+        )
+        self.estop_pub = node.create_publisher(Bool, config.ros2.estop_topic, rel)
+        self.twist_pub = node.create_publisher(Twist, config.ros2.cmd_vel_topic, rel)
+        self.Bool = Bool
+
+    def _on_twist(self, msg) -> None:
+        self.twists.append((time.monotonic(), msg.linear.x, msg.angular.z))
+
+    def estop(self, value: bool) -> None:
+        self.estop_pub.publish(self.Bool(data=value))
+
+    def last_twist(self) -> tuple[float, float] | None:
+        return None if not self.twists else self.twists[-1][1:]
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def start_sim(
+    config: AriadneConfig, sim: FakeSim | None = None
+) -> tuple[SimNode, threading.Thread]:
+    node = SimNode(sim or FakeSim(), config)
+    thread = threading.Thread(target=node.serve, daemon=True)
+    thread.start()
+    return node, thread
+
+
+def drive(robot: Ros2Robot, v: float, w: float, seconds: float, dt: float = 0.05) -> None:
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        robot.read()
+        robot.command(v, w)
+        robot.step(dt)
+
+
+def moving(robot: Ros2Robot, window_s: float = 0.3) -> bool:
+    a = robot.ground_truth()
+    time.sleep(window_s)
+    b = robot.ground_truth()
+    assert a is not None and b is not None
+    return a.distance_to(b) > 1e-3 or abs(a.theta - b.theta) > 1e-3
+
+
+def test_robot_over_dds_watchdog_and_estop(ros_domain: int) -> None:
+    cfg = make_config(ros_domain)
+    sim, thread = start_sim(cfg)
+    probe = Probe(cfg)
+    robot = Ros2Robot(cfg)
+    try:
+        # Data flows both ways; frames and shapes as the Robot protocol promises.
+        drive(robot, 0.4, 0.0, 1.0)
+        obs = robot.read()
+        gt = robot.ground_truth()
+        assert gt is not None and gt.x > 0.2
+        # Odometry arrives over DDS: within one publish period + latency of the truth.
+        assert obs.T_odom_base.distance_to(gt) < 0.1
+        assert robot.counts["scan"] > 3 and robot.counts["cloud"] >= 1 and robot.counts["odom"] > 10
+        assert 0.0 <= obs.stamp_s <= robot.clock.now() + 0.2
+        got_cloud = got_scan = None
+        for _ in range(100):
+            o = robot.read()
+            got_cloud = got_cloud if o.cloud_base is None else o.cloud_base
+            got_scan = got_scan if o.scan is None else o.scan
+            if got_cloud is not None and got_scan is not None:
+                break
+            time.sleep(0.02)
+        assert got_scan is not None and got_scan.ranges_m.shape == (360,)
+        np.testing.assert_allclose(got_scan.ranges_m, 3.0, atol=1e-5)  # robot stands still
+        assert got_cloud is not None and got_cloud.shape == (50, 3)
+        np.testing.assert_allclose(got_cloud[:, 2], 0.4, atol=1e-6)
+        np.testing.assert_allclose(np.hypot(got_cloud[:, 0], got_cloud[:, 1]), 3.0, atol=1e-4)
+
+        # Monitoring: the status topic carries JSON with the robot state and mission fields.
+        robot.set_mission_status({"phase": "explore"})
+        robot.publish_tree({"root": "RUNNING"})
+        assert wait_until(
+            lambda: any(s.get("mission", {}).get("phase") == "explore" for s in probe.status)
+        )
+        assert wait_until(lambda: {"root": "RUNNING"} in probe.trees)
+
+        # Watchdog: the executive stops ticking -> zero velocity, the robot stops.
+        robot.command(0.4, 0.0)
+        assert wait_until(lambda: (robot.status()["inhibit"] or "").startswith("executive silent"))
+        assert wait_until(lambda: probe.last_twist() == (0.0, 0.0))
+        time.sleep(0.1)
+        assert not moving(robot)
+        # Ticking again resumes motion.
+        drive(robot, 0.4, 0.0, 0.5)
+        assert robot.status()["inhibit"] is None
+        assert probe.last_twist() == pytest.approx((0.4, 0.0))
+
+        # E-stop latches: commands become zero, a 'false' does not release it.
+        probe.estop(True)
+        assert wait_until(lambda: robot.estopped)
+        drive(robot, 0.4, 0.0, 0.4)
+        assert probe.last_twist() == (0.0, 0.0)
+        assert robot.read().extras["estop"] is True
+        probe.estop(False)
+        time.sleep(0.2)
+        drive(robot, 0.4, 0.0, 0.3)
+        assert robot.estopped and probe.last_twist() == (0.0, 0.0)
+        assert not moving(robot)
+        robot.reset_estop()
+        drive(robot, 0.4, 0.0, 0.4)
+        assert probe.last_twist() == pytest.approx((0.4, 0.0))
+
+        # Stale data: the simulator dies -> zero velocity although the executive ticks.
+        sim.request_stop()
+        thread.join(timeout=5)
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            robot.command(0.4, 0.0)
+            robot.step(0.05)
+        assert (robot.status()["inhibit"] or "").startswith("stale data on /odom")
+        assert probe.last_twist() == (0.0, 0.0)
+    finally:
+        robot.close()
+        probe.close()
+        sim.request_stop()
+        thread.join(timeout=5)
+        sim.close()
+    # close() published a final zero velocity.
+    assert probe.twists[-1][1:] == (0.0, 0.0)
+
+
+def test_sim_node_stops_robot_when_cmd_vel_goes_silent(ros_domain: int) -> None:
+    cfg = make_config(ros_domain)
+    sim, thread = start_sim(cfg)
+    probe = Probe(cfg)
+    try:
+        # A commander that publishes 0.5 m/s and then dies without a final zero.
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            probe.twist_pub.publish(make_twist_msg(0.5, 0.0))
+            time.sleep(0.05)
+        assert sim.robot.v == pytest.approx(0.5)
+        t_silent = time.monotonic()
+        assert wait_until(lambda: sim.robot.v == 0.0, timeout_s=3.0)
+        x_stop = sim.robot.pose.x
+        time.sleep(0.3)
+        assert sim.robot.pose.x == x_stop  # and stays stopped
+        stops = sim.status()["safety_stops"]
+        assert len(stops) == 1
+        # The stop fires within one physics step of the configured timeout (sim: 0.05 s steps).
+        assert cfg.ros2.cmd_timeout_s <= stops[0]["cmd_silent_s"] <= cfg.ros2.cmd_timeout_s + 0.15
+        assert stops[0]["wall_mono_s"] - t_silent < cfg.ros2.cmd_timeout_s + 0.5
+    finally:
+        probe.close()
+        sim.request_stop()
+        thread.join(timeout=5)
+        sim.close()
+
+
+def test_missing_topics_are_named(ros_domain: int) -> None:
+    cfg = make_config(ros_domain, startup_timeout_s=1.0)
+    with pytest.raises(RobotError) as err:
+        Ros2Robot(cfg)
+    msg = str(err.value)
+    assert "/odom (nav_msgs/Odometry)" in msg and "/points" in msg and "/scan" in msg
+    assert "\n" not in msg
+
+
+def test_sensor_frames_transform_and_unknown_frames(ros_domain: int) -> None:
+    """A cloud/scan in a mounted sensor frame arrives in the base frame; unknown frames drop."""
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import LaserScan as LaserScanMsg
+    from sensor_msgs.msg import PointCloud2
+
+    # Camera 0.2 m ahead, 0.5 m up, yawed +90 deg; lidar upside-down-free, yawed -90 deg.
+    cfg = make_config(
+        ros_domain,
+        sensor_frames={
+            "cam": [0.2, 0.0, 0.5, 0.0, 0.0, math.pi / 2],
+            "laser": [0, 0, 0.3, 0, 0, -math.pi / 2],
+        },
+        stale_data_timeout_s=5.0,
+        watchdog_timeout_s=5.0,
+    )
+    pub = Ros2Session(cfg.ros2, "fake_driver")
+    node = pub.node
+    p_odom = node.create_publisher(Odometry, "/odom", qos_profile_sensor_data)
+    p_cloud = node.create_publisher(PointCloud2, "/points", qos_profile_sensor_data)
+    p_scan = node.create_publisher(LaserScanMsg, "/scan", qos_profile_sensor_data)
+    stop = threading.Event()
+    frame = {"cloud": "cam"}
+
+    def publish_loop() -> None:
+        angles = np.linspace(-math.pi / 2, math.pi / 2, 3)
+        scan = LaserScan(angles, np.array([1.0, 2.0, np.inf]), 0.1, 8.0)
+        while not stop.is_set():
+            now = pub.now_s()
+            p_odom.publish(make_odometry_msg(Pose2(1.0, 2.0, 0.0), 0, 0, "odom", "base_link", now))
+            p_cloud.publish(xyz_to_pointcloud2(np.array([[1.0, 0.0, 0.0]]), frame["cloud"], now))
+            p_scan.publish(scan_to_laserscan_msg(scan, "laser", now))
+            time.sleep(0.05)
+
+    th = threading.Thread(target=publish_loop, daemon=True)
+    th.start()
+    robot = Ros2Robot(cfg)
+    try:
+        cloud = scan = None
+        for _ in range(200):
+            o = robot.read()
+            cloud = o.cloud_base if o.cloud_base is not None else cloud
+            scan = o.scan if o.scan is not None else scan
+            if cloud is not None and scan is not None:
+                break
+            time.sleep(0.01)
+        assert o.T_odom_base.is_close(Pose2(1.0, 2.0, 0.0), 1e-6, 1e-6)
+        # cam x axis = base y axis: (1, 0, 0)_cam -> (0.2, 1.0, 0.5)_base.
+        np.testing.assert_allclose(cloud, [[0.2, 1.0, 0.5]], atol=1e-6)
+        # laser bearing b -> base bearing b - 90 deg; ranges kept (sensor on the base origin).
+        valid = scan.valid_mask()
+        np.testing.assert_allclose(np.sort(scan.ranges_m[valid]), [1.0, 2.0], atol=1e-6)
+        pts = scan.points()
+        # laser beam at -90 deg, range 1 -> laser (0, -1) -> base (-1, 0).
+        assert np.min(np.linalg.norm(pts - [-1.0, 0.0], axis=1)) < 1e-6
+        # Clouds in an unknown frame are dropped (and reported), never used untransformed.
+        frame["cloud"] = "mystery"
+        time.sleep(0.3)
+        robot.read()
+        time.sleep(0.2)
+        assert robot.read().cloud_base is None
+        assert "mystery" in robot.status()["unknown_frames"]
+    finally:
+        stop.set()
+        th.join(timeout=2)
+        robot.close()
+        pub.close()
