@@ -6,29 +6,34 @@ import json
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
 
-from mission.config import AriadneConfig, load_config  # noqa: E402
-from mission.errors import RobotError  # noqa: E402
-from mission.hardware.ros2 import Ros2Robot  # noqa: E402
-from mission.hardware.ros2_convert import (  # noqa: E402
+from mission.config import AriadneConfig, load_config
+from mission.errors import RobotError
+from mission.hardware.ros2 import Ros2Robot
+from mission.hardware.ros2_convert import (
     make_odometry_msg,
     make_twist_msg,
     scan_to_laserscan_msg,
     xyz_to_pointcloud2,
 )
-from mission.hardware.ros2_session import Ros2Session  # noqa: E402
-from mission.hardware.sim_node import SimNode  # noqa: E402
-from perception.geometry import Pose2  # noqa: E402
-from perception.observation import LaserScan  # noqa: E402
-from tests.mission.test_ros2_support import FakeSim, ros_domain  # noqa: E402, F401
+from mission.hardware.ros2_session import Ros2Session
+from mission.hardware.sim_node import SimNode
+from perception.geometry import Pose2
+from perception.observation import LaserScan
+from tests.mission.test_ros2_support import FakeSim, ros_domain
 
 pytestmark = pytest.mark.ros2
+
+
+@pytest.fixture
+def ros_domain() -> Iterator[int]:
+    yield from domain_lock()
 
 
 def make_config(domain: int, **ros2: object) -> AriadneConfig:

@@ -46,8 +46,8 @@ def release_domain(fd: int) -> None:
     os.close(fd)
 
 
-@pytest.fixture
-def ros_domain() -> Iterator[int]:
+def domain_lock() -> Iterator[int]:
+    """Generator for a fixture: ``yield from domain_lock()`` (see the module docstring)."""
     pytest.importorskip("rclpy")
     d, fd = acquire_domain()
     try:
