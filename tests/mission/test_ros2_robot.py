@@ -26,7 +26,7 @@ from mission.hardware.ros2_session import Ros2Session
 from mission.hardware.sim_node import SimNode
 from perception.geometry import Pose2
 from perception.observation import LaserScan
-from tests.mission.test_ros2_support import FakeSim, ros_domain
+from tests.mission.test_ros2_support import FakeSim, domain_lock
 
 pytestmark = pytest.mark.ros2
 
