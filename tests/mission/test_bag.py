@@ -1,0 +1,312 @@
+"""BagRobot: synthetic ROS 1 / ROS 2 bags written with rosbags, bad bags, the TurtleBot 4 bag."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.typesys import Stores, get_typestore
+
+from mission.cli import main
+from mission.hardware.bag import BagRobot, parse_topics
+from perception.errors import DataError
+from perception.geometry import Pose2
+
+TS2 = get_typestore(Stores.ROS2_HUMBLE)
+TS1 = get_typestore(Stores.ROS1_NOETIC)
+if "tf2_msgs/msg/TFMessage" not in TS1.types:  # not in rosbags' Noetic store
+    from rosbags.typesys import get_types_from_msg
+
+    TS1.register(
+        get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+    )
+ROOM_HALF_M = 3.0  # square room, walls at x, y = +-3 m
+SPEED_MPS = 0.5
+
+
+def _time(ts, t_s: float):
+    sec = math.floor(t_s)
+    return ts.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t_s - sec) * 1e9))
+
+
+def _header(ts, t_s: float, frame: str):
+    H = ts.types["std_msgs/msg/Header"]
+    if "seq" in H.__dataclass_fields__:
+        return H(seq=0, stamp=_time(ts, t_s), frame_id=frame)
+    return H(stamp=_time(ts, t_s), frame_id=frame)
+
+
+def odom_msg(ts, t_s: float, pose: Pose2):
+    T = ts.types
+    q = T["geometry_msgs/msg/Quaternion"](
+        x=0.0, y=0.0, z=math.sin(pose.theta / 2), w=math.cos(pose.theta / 2)
+    )
+    p = T["geometry_msgs/msg/Point"](x=pose.x, y=pose.y, z=0.0)
+    v0 = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    return T["nav_msgs/msg/Odometry"](
+        header=_header(ts, t_s, "odom"),
+        child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=T["geometry_msgs/msg/Pose"](position=p, orientation=q), covariance=np.zeros(36)
+        ),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=v0, angular=v0), covariance=np.zeros(36)
+        ),
+    )
+
+
+def room_ranges(pose: Pose2, bearings_world: np.ndarray) -> np.ndarray:
+    """Ranges from pose.xy to the square room's walls along world bearings."""
+    c, s = np.cos(bearings_world), np.sin(bearings_world)
+    with np.errstate(divide="ignore"):
+        tx = np.where(
+            c > 0, (ROOM_HALF_M - pose.x) / c, np.where(c < 0, (-ROOM_HALF_M - pose.x) / c, np.inf)
+        )
+        ty = np.where(
+            s > 0, (ROOM_HALF_M - pose.y) / s, np.where(s < 0, (-ROOM_HALF_M - pose.y) / s, np.inf)
+        )
+    return np.minimum(tx, ty)
+
+
+def scan_msg(ts, t_s: float, pose: Pose2, mount_yaw: float, frame: str = "laser"):
+    n = 360
+    angles = -math.pi + 2 * math.pi * np.arange(n) / n
+    ranges = room_ranges(pose, angles + pose.theta + mount_yaw).astype(np.float32)
+    return ts.types["sensor_msgs/msg/LaserScan"](
+        header=_header(ts, t_s, frame),
+        angle_min=-math.pi,
+        angle_max=float(angles[-1]),
+        angle_increment=2 * math.pi / n,
+        time_increment=0.0,
+        scan_time=0.1,
+        range_min=0.1,
+        range_max=12.0,
+        ranges=ranges,
+        intensities=np.zeros(0, dtype=np.float32),
+    )
+
+
+def tf_static_msg(ts, yaw: float):
+    T = ts.types
+    tr = T["geometry_msgs/msg/TransformStamped"](
+        header=_header(ts, 0.0, "base_link"),
+        child_frame_id="laser",
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.2),
+            rotation=T["geometry_msgs/msg/Quaternion"](
+                x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+            ),
+        ),
+    )
+    return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
+
+
+def true_pose(t_s: float) -> Pose2:
+    return Pose2(-1.0 + SPEED_MPS * t_s, 0.5, 0.3)
+
+
+def write_bag(
+    path: Path,
+    ros1: bool = False,
+    duration_s: float = 2.0,
+    odom_topic: str = "/odom",
+    odom_type: str = "nav_msgs/msg/Odometry",
+    scan_topic: str | None = "/scan",
+    mount_yaw: float = math.pi / 2,
+    with_messages: bool = True,
+) -> Path:
+    """A robot driving through a square room: odom at 50 Hz, scans at 10 Hz (laser yawed)."""
+    ts = TS1 if ros1 else TS2
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import Writer
+
+        writer = Writer(path, version=8)
+
+    def ser(msg, msgtype: str) -> bytes:
+        return ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
+
+    with writer:
+        c_tf = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+        c_odom = writer.add_connection(odom_topic, odom_type, typestore=ts)
+        c_scan = (
+            writer.add_connection(scan_topic, "sensor_msgs/msg/LaserScan", typestore=ts)
+            if scan_topic
+            else None
+        )
+        if not with_messages:
+            return path
+        t0 = 1_700_000_000.0
+        writer.write(
+            c_tf, int(t0 * 1e9), ser(tf_static_msg(ts, mount_yaw), "tf2_msgs/msg/TFMessage")
+        )
+        for k in range(int(duration_s * 50) + 1):
+            t = k / 50
+            stamp = t0 + t
+            if odom_type == "nav_msgs/msg/Odometry":
+                writer.write(
+                    c_odom, int(stamp * 1e9), ser(odom_msg(ts, stamp, true_pose(t)), odom_type)
+                )
+            else:
+                writer.write(
+                    c_odom, int(stamp * 1e9), ser(scan_msg(ts, stamp, true_pose(t), 0.0), odom_type)
+                )
+            if c_scan is not None and k % 5 == 2:
+                # Scans stamped between odometry messages: the pose must be interpolated.
+                ts_scan = stamp + 0.007
+                writer.write(
+                    c_scan,
+                    int(ts_scan * 1e9),
+                    ser(
+                        scan_msg(ts, ts_scan, true_pose(t + 0.007), mount_yaw),
+                        "sensor_msgs/msg/LaserScan",
+                    ),
+                )
+    return path
+
+
+def check_geometry(robot: BagRobot) -> int:
+    n = 0
+    for obs in robot.observations():
+        n += 1
+        t = obs.stamp_s
+        assert obs.T_odom_base.is_close(true_pose(t), tol_m=1e-6, tol_rad=1e-6)
+        scan = obs.scan
+        assert scan is not None
+        assert np.all(np.diff(scan.angles_rad) >= 0)
+        # Base-frame bearing b sees the wall the room model predicts at world bearing b + theta.
+        expected = room_ranges(obs.T_odom_base, scan.angles_rad + obs.T_odom_base.theta)
+        np.testing.assert_allclose(scan.ranges_m, expected, rtol=1e-5, atol=1e-5)
+    return n
+
+
+def test_ros2_bag_scans_in_base_frame(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "room")
+    with BagRobot(bag) as robot:
+        assert robot.info.topics == {"odom": "/odom", "scan": "/scan"}
+        assert robot.info.counts == {"odom": 101, "scan": 20}
+        assert robot.info.base_frame == "base_link"
+        x, y, z, roll, pitch, yaw = robot.info.sensor_frames["laser"]
+        assert (x, y, z) == pytest.approx((0, 0, 0.2)) and yaw == pytest.approx(math.pi / 2)
+        assert check_geometry(robot) == 20
+
+
+def test_ros1_bag(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "room.bag", ros1=True, mount_yaw=-0.4)
+    with BagRobot(bag) as robot:
+        assert robot.info.counts == {"odom": 101, "scan": 20}
+        assert check_geometry(robot) == 20
+
+
+def test_configured_mount_overrides_tf_static(tmp_path: Path) -> None:
+    from mission.config import load_config
+
+    bag = write_bag(tmp_path / "room", mount_yaw=0.0)
+    cfg = load_config(
+        None, environ={}, overrides={"ros2": {"sensor_frames": {"laser": [0, 0, 0, 0, 0, 0.0]}}}
+    )
+    with BagRobot(bag, config=cfg) as robot:
+        assert robot.info.sensor_frames["laser"] == [0, 0, 0, 0, 0, 0.0]
+        assert check_geometry(robot) == 20
+
+
+def test_robot_protocol_replays_in_time(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "room")
+    with BagRobot(bag) as robot:
+        first = robot.read()
+        assert first.scan is not None and robot.clock.now() == 0.0
+        assert robot.read().scan is None  # nothing new until time advances
+        robot.step(0.5)
+        obs = robot.read()
+        assert obs.scan is not None and obs.stamp_s <= 0.5 + 1e-9
+        assert obs.T_odom_base.is_close(true_pose(obs.stamp_s), 1e-6, 1e-6)
+        robot.command(0.3, 0.0)
+        robot.stop()
+        assert robot.ignored_commands == 1
+
+
+def one_line_error(capsys, argv: list[str]) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("ariadne: error: ") and "Traceback" not in err
+    return err
+
+
+def test_missing_odom_topic(tmp_path: Path, capsys) -> None:
+    bag = write_bag(tmp_path / "b", odom_topic="/wheel_odom")
+    with pytest.raises(
+        DataError, match=r"required odom topic /odom \(nav_msgs/msg/Odometry\) is not in the bag"
+    ):
+        BagRobot(bag)
+    err = one_line_error(capsys, ["replay", str(bag), "--out", str(tmp_path / "out")])
+    assert "/odom" in err and "/wheel_odom" in err  # names what is missing and what is there
+    assert not (tmp_path / "out").exists()  # nothing written for a bad bag
+    # Remapping fixes it.
+    with BagRobot(bag, topics=parse_topics("odom=/wheel_odom")) as robot:
+        assert robot.info.topics["odom"] == "/wheel_odom"
+
+
+def test_wrong_type(tmp_path: Path, capsys) -> None:
+    bag = write_bag(tmp_path / "b", odom_type="sensor_msgs/msg/LaserScan")
+    err = one_line_error(capsys, ["replay", str(bag), "--out", str(tmp_path / "out")])
+    assert "topic /odom has type sensor_msgs/msg/LaserScan, expected nav_msgs/msg/Odometry" in err
+
+
+def test_explicit_sensor_topic_missing(tmp_path: Path, capsys) -> None:
+    bag = write_bag(tmp_path / "b")
+    err = one_line_error(
+        capsys, ["replay", str(bag), "--topics", "scan=/front_scan", "--out", str(tmp_path / "o")]
+    )
+    assert "scan topic /front_scan" in err
+
+
+def test_no_sensor_topic(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "b", scan_topic=None)
+    with pytest.raises(DataError, match="no sensor topic"):
+        BagRobot(bag)
+
+
+def test_empty_bag(tmp_path: Path, capsys) -> None:
+    bag = write_bag(tmp_path / "b", with_messages=False)
+    err = one_line_error(capsys, ["replay", str(bag), "--out", str(tmp_path / "o")])
+    assert "empty" in err and str(bag) in err
+
+
+def test_not_a_bag(tmp_path: Path, capsys) -> None:
+    f = tmp_path / "x.bag"
+    f.write_bytes(b"not a bag at all")
+    one_line_error(capsys, ["replay", str(f)])
+    one_line_error(capsys, ["replay", str(tmp_path / "missing")])
+
+
+def test_parse_topics() -> None:
+    assert parse_topics("odom=/odom, scan=front/scan") == {"odom": "/odom", "scan": "/front/scan"}
+    assert parse_topics(None) == {}
+    with pytest.raises(DataError, match="unknown role 'imu'"):
+        parse_topics("imu=/imu")
+    with pytest.raises(DataError, match="expected ROLE=/topic"):
+        parse_topics("odom")
+
+
+@pytest.mark.data
+def test_turtlebot_bag(data_dir: Path) -> None:
+    with BagRobot(data_dir / "ros2" / "macfirst_floor_take_2") as robot:
+        info = robot.info
+        assert info.counts == {"odom": 920, "scan": 357}
+        assert info.base_frame == "base_link"
+        # RPLidar mounted 0.14 m up, yawed +90 deg (the bag's /tf_static).
+        x, y, z, _, _, yaw = info.sensor_frames["rplidar_link"]
+        assert z == pytest.approx(0.1395, abs=1e-3) and yaw == pytest.approx(math.pi / 2, abs=1e-6)
+        assert info.duration_s == pytest.approx(46.2, abs=0.1)
+        obs = list(robot.observations())
+        assert len(obs) == 357 and not info.skipped
+        valid = np.array([o.scan.valid_mask().sum() for o in obs])
+        assert valid.min() > 300  # 720 beams, most with returns indoors
+        stamps, poses = robot.odometry
+        travelled = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1).sum()
+        assert travelled == pytest.approx(8.35, abs=0.05)
