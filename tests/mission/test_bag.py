@@ -191,7 +191,7 @@ def test_ros2_bag_scans_in_base_frame(tmp_path: Path) -> None:
         assert robot.info.topics == {"odom": "/odom", "scan": "/scan"}
         assert robot.info.counts == {"odom": 101, "scan": 20}
         assert robot.info.base_frame == "base_link"
-        x, y, z, roll, pitch, yaw = robot.info.sensor_frames["laser"]
+        x, y, z, _roll, _pitch, yaw = robot.info.sensor_frames["laser"]
         assert (x, y, z) == pytest.approx((0, 0, 0.2)) and yaw == pytest.approx(math.pi / 2)
         assert check_geometry(robot) == 20
 
@@ -300,13 +300,13 @@ def test_turtlebot_bag(data_dir: Path) -> None:
         assert info.counts == {"odom": 920, "scan": 357}
         assert info.base_frame == "base_link"
         # RPLidar mounted 0.14 m up, yawed +90 deg (the bag's /tf_static).
-        x, y, z, _, _, yaw = info.sensor_frames["rplidar_link"]
+        _x, _y, z, _, _, yaw = info.sensor_frames["rplidar_link"]
         assert z == pytest.approx(0.1395, abs=1e-3) and yaw == pytest.approx(math.pi / 2, abs=1e-6)
         assert info.duration_s == pytest.approx(46.2, abs=0.1)
         obs = list(robot.observations())
         assert len(obs) == 357 and not info.skipped
         valid = np.array([o.scan.valid_mask().sum() for o in obs])
         assert valid.min() > 300  # 720 beams, most with returns indoors
-        stamps, poses = robot.odometry
+        _stamps, poses = robot.odometry
         travelled = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1).sum()
         assert travelled == pytest.approx(8.35, abs=0.05)
