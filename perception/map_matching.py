@@ -12,7 +12,8 @@ Matching (paper 3.2, Fig. 8):
    varies smoothly with the shift;
 2. cross-correlation: the temporary edge cells are rotated about the robot by each
    ``dtheta`` within the bounds and the scalar product with the static edge image is taken
-   for every ``(dx, dy)`` shift within the bounds (FFT correlation) — a 3-D fit matrix;
+   for every ``(dx, dy)`` shift within the bounds (vectorised gather over the sparse
+   temporary edges) — a 3-D fit matrix;
 3. the best rotation is picked, then the 2-D correlation matrix at that rotation is analysed:
    the cells around the peak (>= ``peak_fraction`` of it, connected to it) give a weighted
    second-moment matrix whose eigenvectors/eigenvalues describe the peak's shape; if the
@@ -204,26 +205,24 @@ def match_maps(
     F = _blur(edges_s, config.feature_blur_cells)
 
     # 3-D fit matrix over (dtheta, dy, dx): scalar product of the shifted/rotated features
-    from scipy.signal import fftconvolve
-
     n_th = math.floor(config.search_theta_rad / config.theta_step_rad + 1e-9)
     thetas = np.arange(-n_th, n_th + 1) * config.theta_step_rad
     best: tuple[float, int, FloatArray] | None = None
     rel = pts_t - np.asarray(pivot_xy)
+    Wf = F.shape[1]
+    flat = F.ravel()
+    shifts = np.arange(-S, S + 1)
+    # flat offsets of every (dy, dx) shift: (2S+1)^2, row-major so reshape gives [i, j]
+    shift_off = (shifts[:, None] * Wf + shifts[None, :]).ravel()
     for k, th in enumerate(thetas):
         c, s = math.cos(th), math.sin(th)
         p = np.column_stack([c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1]])
         p += np.asarray(pivot_xy)
         cells = np.floor(p[:, ::-1] / res).astype(np.int64) - lo
-        r_lo, c_lo = cells.min(axis=0)
-        r_hi, c_hi = cells.max(axis=0)
-        T = np.zeros((int(r_hi - r_lo + 1), int(c_hi - c_lo + 1)))
-        np.add.at(T, (cells[:, 0] - r_lo, cells[:, 1] - c_lo), 1.0)
-        # scores[i, j] = sum_k F[cell_k + (i - S, j - S)]  (a 'valid' correlation)
-        Fw = F[r_lo - S : r_hi + S + 1, c_lo - S : c_hi + S + 1]
-        if Fw.shape[0] < T.shape[0] + 2 * S or Fw.shape[1] < T.shape[1] + 2 * S:
-            continue  # rotated beyond the window (cannot happen with the margins)
-        scores = fftconvolve(Fw, T[::-1, ::-1], mode="valid")
+        # the temporary edges are sparse: the scalar product with the static edge image for
+        # every shift is a sum of gathered values, scores[i, j] = sum_k F[cell_k + (i-S, j-S)]
+        base = cells[:, 0] * Wf + cells[:, 1]
+        scores = flat[base[:, None] + shift_off[None, :]].sum(axis=0).reshape(2 * S + 1, -1)
         peak = float(scores.max())
         if best is None or peak > best[0]:
             best = (peak, k, scores)
