@@ -68,12 +68,14 @@ class PlanHome:
     :param length_m: path length, metres.
     :param t: mission time of planning, s.
     :param map_version: `WorldModel.map_version` the plan was made on.
+    :param result: the planner's `planning.astar.PlanResult` (what `FollowPath` executes).
     """
 
     path_xy: np.ndarray
     length_m: float
     t: float
     map_version: int
+    result: Any = None  # the `planning.astar.PlanResult`
 
 
 class _NullClock:

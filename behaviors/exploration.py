@@ -66,7 +66,9 @@ class Explore(AriadneBehaviour):
             return None
         try:
             result = plan_xy(costmap, xy, goal)
-        except PlanningError:
+        except PlanningError as exc:
+            self._explorer.mark_unreachable(goal)
+            self.mission.log("explore_goal_unreachable", x=goal[0], y=goal[1], reason=str(exc))
             return None
         self._follower.set_path(result.path_xy)
         return (float(goal[0]), float(goal[1]))

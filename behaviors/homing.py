@@ -56,6 +56,7 @@ class PlanPathHome(AriadneBehaviour):
             length_m=float(result.length_m),
             t=mission.now(),
             map_version=int(world.map_version),
+            result=result,
         )
         return self.succeed(f"path home planned: {result.length_m:.1f} m")
 
@@ -116,13 +117,12 @@ class FollowPathParams(BehaviourParams):
     tolerance_m: float | None = Field(
         None, gt=0, description="home within this, m (executive.home_tolerance_m)"
     )
-    replan_period_s: float | None = Field(
-        None, gt=0, description="check the path against map updates this often (planning)"
-    )
     stuck_timeout_s: float = Field(
         40.0, gt=0, description="FAILURE without 0.2 m of progress for this long, s"
     )
-    max_plan_failures: int = Field(5, ge=1, description="FAILURE after this many failed replans")
+    max_plan_failures: int = Field(
+        20, ge=1, description="FAILURE after this many failed (re)plans in a row"
+    )
 
 
 @register
@@ -132,11 +132,13 @@ class FollowPath(AriadneBehaviour):
     Reads ``world`` (pose, maps, ``map_version``), ``config`` (controller, robot,
     planning, localization, executive), ``mission`` (plan, observation, clock); writes
     ``mission`` (homing decision ``map``, new plans); commands ``robot``.
-    The path is re-planned from the current pose when a map update invalidates it or
-    when the follower ends short of home. With ``localization: mcl`` the pose comes from
-    Monte Carlo localization in the map built so far (depth-camera paper III-C).
-    RUNNING while driving; SUCCESS within ``tolerance_m`` of home; FAILURE when no path
-    can be planned ``max_plan_failures`` times in a row or no progress is made for
+    Starts with the plan that was checked (``mission.plan_home``); a
+    `planning.replanning.Replanner` re-plans only when a map update blocks the rest of
+    the path or the robot left it (depth-camera paper III-D). With
+    ``localization: mcl`` the pose comes from Monte Carlo localization in the map built so
+    far (depth-camera paper III-C) instead of the SLAM pose.
+    RUNNING while driving; SUCCESS within ``tolerance_m`` of home; FAILURE after
+    ``max_plan_failures`` failed plans in a row or without progress for
     ``stuck_timeout_s``. ``terminate()`` stops the robot.
     """
 
@@ -147,22 +149,25 @@ class FollowPath(AriadneBehaviour):
 
     def initialise(self) -> None:
         from planning.controller import PathFollower
+        from planning.replanning import Replanner
 
         p: FollowPathParams = self.params  # type: ignore[assignment]
         cfg = self.config
         mission = self.mission
-        mission.start_homing("map", reason="following the path home on the map")
+        mission.start_homing("map", reason="path home consistent: following it on the map")
         self._follower = PathFollower(cfg.controller, cfg.robot)
-        self._path: np.ndarray | None = None
+        self._replanner = Replanner(cfg.planning)
+        home = mission.start_pose
+        self._replanner.set_goal((home.x, home.y))
+        plan = mission.plan_home
+        if plan is not None and plan.result is not None:
+            self._replanner.plan = plan.result  # execute the path that was checked
+            self._follower.set_path(plan.result.path_xy)
         self._plan_failures = 0
-        self._last_check_s = -math.inf
-        self._checked_version = -1
         self._best_d = math.inf
         self._best_t = mission.now()
         self._localizer: Any = None
         self._last_odom: Pose2 | None = None
-        if mission.plan_home is not None:
-            self._set_path(mission.plan_home.path_xy)
         if p.localization == "mcl" and cfg.localization.enabled:
             from perception.localization import MonteCarloLocalizer
 
@@ -170,10 +175,6 @@ class FollowPath(AriadneBehaviour):
             self._localizer.reset(self.world.grid(), self.world.pose(), 0.1)
             obs = mission.observation
             self._last_odom = None if obs is None else obs.T_odom_base
-
-    def _set_path(self, path_xy: np.ndarray) -> None:
-        self._path = np.asarray(path_xy, dtype=float)
-        self._follower.set_path(self._path)
 
     def _pose(self) -> Pose2:
         if self._localizer is None:
@@ -188,37 +189,42 @@ class FollowPath(AriadneBehaviour):
         est: Pose2 = self._localizer.estimate()
         return est
 
-    def _replan(self, pose: Pose2) -> bool:
+    def _keep_plan_valid(self, pose: Pose2) -> bool:
+        """Replan if the map invalidated the path; False when no plan is available."""
         mission = self.mission
-        home = mission.start_pose
+        version = int(self.world.map_version)
         try:
             costmap = costmap_for(self.world, self.config, mission)
-            result = plan_xy(costmap, (pose.x, pose.y), (home.x, home.y))
+            force = self._follower.done  # stopped short of home: plan again from here
+            changed = self._replanner.update(costmap, (pose.x, pose.y), version, force=force)
         except PlanningError as exc:
             self._plan_failures += 1
             mission.log("replan_failed", reason=str(exc), failures=self._plan_failures)
             return False
         self._plan_failures = 0
-        mission.plan_home = PlanHome(
-            np.asarray(result.path_xy, dtype=float),
-            float(result.length_m),
-            mission.now(),
-            int(self.world.map_version),
-        )
-        self._set_path(mission.plan_home.path_xy)
+        result = self._replanner.plan
+        if changed and result is not None:
+            mission.plan_home = PlanHome(
+                np.asarray(result.path_xy, dtype=float),
+                float(result.length_m),
+                mission.now(),
+                version,
+                result,
+            )
+            self._follower.set_path(result.path_xy)
+            mission.log(
+                "replanned", reason=self._replanner.last_reason, length_m=float(result.length_m)
+            )
         return True
 
     def update(self) -> Status:
-        from planning.paths import path_is_valid
-
         p: FollowPathParams = self.params  # type: ignore[assignment]
-        cfg = self.config
         mission = self.mission
         now = mission.now()
         pose = self._pose()
         home = mission.start_pose
         d = math.hypot(pose.x - home.x, pose.y - home.y)
-        tol = p.tolerance_m or cfg.executive.home_tolerance_m
+        tol = p.tolerance_m or self.config.executive.home_tolerance_m
         if d <= tol:
             self.robot.stop()
             return self.succeed(f"home by map: {d:.2f} m from the start")
@@ -227,19 +233,7 @@ class FollowPath(AriadneBehaviour):
         elif now - self._best_t > p.stuck_timeout_s:
             self.robot.stop()
             return self.fail(f"no progress for {p.stuck_timeout_s:.0f} s ({d:.1f} m from home)")
-        # replan only when the map changed and invalidated the path (depth-camera III-D),
-        # or when there is no path / the follower stopped short of home
-        period = p.replan_period_s or cfg.planning.replan_period_s
-        need = self._path is None or self._follower.done
-        version = int(self.world.map_version)
-        if not need and version != self._checked_version and now - self._last_check_s >= period:
-            self._last_check_s = now
-            self._checked_version = version
-            costmap = costmap_for(self.world, cfg, mission)
-            need = not path_is_valid(self._path, costmap)
-            if need:
-                mission.log("path_invalidated", map_version=version)
-        if need and not self._replan(pose):
+        if not self._keep_plan_valid(pose):
             self.robot.stop()
             if self._plan_failures >= p.max_plan_failures:
                 return self.fail(f"no path home after {self._plan_failures} attempts")

@@ -10,6 +10,7 @@ from pydantic import Field
 from behaviors.base import AriadneBehaviour
 from behaviors.params import BehaviourParams
 from behaviors.registry import register
+from perception.geometry import Pose2
 
 
 class RewindParams(BehaviourParams):
@@ -61,8 +62,13 @@ class RewindTrajectory(AriadneBehaviour):
         self._rewinder = TrajectoryRewinder(
             keyframes, rewind_cfg, cfg.registration, cfg.controller, cfg.robot
         )
-        mission.rewind_state["started_s"] = mission.now()
-        mission.log("rewind_started", keyframes=len(keyframes))
+        correction = mission.rewind_state.get("correction")
+        if correction is not None and hasattr(self._rewinder, "_T_est_odom"):
+            # resumed mission: keep the odometry correction the rewinder had reached
+            # (TrajectoryRewinder has no public setter; see the executive's report)
+            self._rewinder._T_est_odom = Pose2(*correction)
+        mission.rewind_state.setdefault("started_s", mission.now())
+        mission.log("rewind_started", keyframes=len(keyframes), resumed=mission.resumed)
 
     def update(self) -> Status:
         mission = self.mission
@@ -72,6 +78,11 @@ class RewindTrajectory(AriadneBehaviour):
         v, w = self._rewinder.step(obs, mission.dt_s)
         mission.rewind_pose = self._rewinder.estimate()
         mission.rewind_summary = dict(self._rewinder.summary())
+        report = self._rewinder.report
+        if report:
+            mission.rewind_state["last_keyframe_id"] = int(report[-1].keyframe_id)
+        c = self._rewinder.correction
+        mission.rewind_state["correction"] = [c.x, c.y, c.theta]
         if self._rewinder.failed:
             self.robot.stop()
             mission.log("rewind_failed", reason=str(self._rewinder.failed))

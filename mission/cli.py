@@ -32,6 +32,7 @@ COMMAND_MODULES = [
     "mission.commands.config_cmd",
     "mission.commands.campaign_cmd",
     "mission.commands.calibrate_cmd",
+    "mission.commands.plan_cmd",
 ]
 
 

@@ -66,7 +66,9 @@ def test_malformed_tree_reports_every_problem_with_line_and_column(tmp_path: Pat
     with pytest.raises(TreeError) as exc:
         load_tree(f)
     assert len(exc.value.problems) == len(EXPECTED)
-    assert all(re.match(rf"{re.escape(str(f))}:\d+:\d+: ", line) for line in str(exc.value).splitlines())
+    assert all(
+        re.match(rf"{re.escape(str(f))}:\d+:\d+: ", line) for line in str(exc.value).splitlines()
+    )
 
 
 def test_yaml_syntax_error_has_position(tmp_path: Path) -> None:
@@ -119,8 +121,7 @@ def test_include_relative_and_cycle(tmp_path: Path) -> None:
 def test_missing_include_and_bad_remap(tmp_path: Path) -> None:
     f = tmp_path / "t.yaml"
     f.write_text(
-        "sequence:\n  children:\n    - include: nowhere.yaml\n"
-        "    - Stop: {remap: {world: /w}}\n"
+        "sequence:\n  children:\n    - include: nowhere.yaml\n    - Stop: {remap: {world: /w}}\n"
     )
     _, problems = validate_tree(f)
     msgs = [p.message for p in problems]

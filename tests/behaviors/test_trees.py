@@ -11,7 +11,7 @@ from py_trees.common import Status
 from behaviors.loader import build, load_tree_spec
 from behaviors.testing import FakeRobot, FakeWorld, install_blackboard, statuses, stub_factory
 
-S, F, R, I = Status.SUCCESS, Status.FAILURE, Status.RUNNING, Status.INVALID
+S, F, R, I = Status.SUCCESS, Status.FAILURE, Status.RUNNING, Status.INVALID  # noqa: E741
 
 EXPLORE_LEAVES = ("exploration_budget_spent", "ExplorationComplete", "battery_low", "Explore")
 
@@ -202,8 +202,13 @@ def test_default_rewind_is_the_fallback_when_the_map_return_fails() -> None:
 def test_default_already_home_skips_homing() -> None:
     root, _, robot, _ = _tree(
         "default",
-        {"ExplorationComplete": [S], "plan_home_periodic": [S], "check_path_periodic": [S],
-         "already_home": [S], "Stop": [S]},
+        {
+            "ExplorationComplete": [S],
+            "plan_home_periodic": [S],
+            "check_path_periodic": [S],
+            "already_home": [S],
+            "Stop": [S],
+        },
     )
     got = _tick(root, robot)
     assert got["mission"] == S and got["go_home"] == S and got["already_home"] == S
@@ -279,9 +284,7 @@ def test_paper_has_no_fallback_after_a_consistent_check() -> None:
     )
     _expect(
         _tick(root, robot),
-        _paper_expected(
-            home_by_map=R, PlanPathHome=S, CheckPathConsistency=S, FollowPath=R
-        ),
+        _paper_expected(home_by_map=R, PlanPathHome=S, CheckPathConsistency=S, FollowPath=R),
     )
     got = _tick(root, robot)
     _expect(
@@ -304,10 +307,15 @@ def test_paper_has_no_fallback_after_a_consistent_check() -> None:
 
 
 def test_map_only_never_checks_nor_rewinds() -> None:
-    root, stubs, robot, _ = _tree(
+    root, _, robot, _ = _tree(
         "map_only",
-        {"Explore": [R, S], "already_home": [F], "PlanPathHome": [S], "FollowPath": [S],
-         "Stop": [S]},
+        {
+            "Explore": [R, S],
+            "already_home": [F],
+            "PlanPathHome": [S],
+            "FollowPath": [S],
+            "Stop": [S],
+        },
     )
     got = _tick(root, robot)
     assert got["Explore"] == R and got["go_home"] == I

@@ -1,0 +1,267 @@
+"""Set up and run a mission (``ariadne run``) or continue one (``ariadne resume``).
+
+`run_mission` builds the effective configuration from the options, validates the tree
+before anything moves, creates the recording, the robot and the world model, and hands
+them to the `Executive`. `resume_mission` rebuilds the same from a recording after the
+process died: configuration and (expanded) tree from the directory, the simulator's
+physical state from ``state.json`` (true pose, odometry, noise generator), the world model
+by replaying the recorded keyframes (re-applying an injected fault at the same keyframe),
+and the mission context (consistency results, rewind progress and odometry correction);
+then homing continues — exploration is over for a resumed mission.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from behaviors.context import ConsistencyRecord, MissionContext
+from behaviors.loader import NodeSpec, expanded_yaml, load_tree_spec, tree_from_text
+from mission.config import AriadneConfig, dump_config, load_config
+from mission.errors import MissionError
+from mission.executive import Executive, MissionResult, Progress, default_record_dir
+from mission.recording import Recorder, pose_from, read_state
+from perception.errors import InputError
+from perception.observation import Observation
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunOptions:
+    """``ariadne run`` options; ``None`` keeps the configuration's value."""
+
+    world: str | None = None
+    seed: int | None = None
+    tree: str | None = None
+    faults: list[str] = field(default_factory=list)
+    explore_time_s: float | None = None
+    config_path: Path | None = None
+    record_dir: Path | None = None
+    robot: str = "sim"
+    crash_at_s: float | None = None
+    progress: Callable[[Progress], None] | None = None
+
+
+def effective_config(options: RunOptions) -> AriadneConfig:
+    """Configuration file + environment, then the command-line options on top."""
+    overrides: dict[str, Any] = {}
+    sim: dict[str, Any] = {}
+    if options.world is not None:
+        sim["world"] = options.world
+    if options.seed is not None:
+        sim["seed"] = int(options.seed)
+    ex: dict[str, Any] = {}
+    if options.tree is not None:
+        ex["tree"] = options.tree
+    if options.explore_time_s is not None:
+        ex["explore_time_s"] = float(options.explore_time_s)
+    base = load_config(options.config_path)
+    if options.faults:
+        sim["faults"] = [*base.simulator.faults, *options.faults]
+    if sim:
+        overrides["simulator"] = sim
+    if ex:
+        overrides["executive"] = ex
+    return load_config(options.config_path, overrides=overrides) if overrides else base
+
+
+def parse_faults(config: AriadneConfig) -> list[Any]:
+    from mission.faults import parse_fault
+
+    return [parse_fault(s) for s in config.simulator.faults]
+
+
+def _world_model(config: AriadneConfig, storage_dir: Path) -> Any:
+    from perception.world_model import WorldModel
+
+    return WorldModel(
+        config, storage_dir=storage_dir, rng=np.random.default_rng(config.simulator.seed)
+    )
+
+
+def run_mission(options: RunOptions) -> MissionResult:
+    """Run one mission to its end; see `MissionResult`.
+
+    :raises InputError: bad configuration, tree, world or fault (before anything moves).
+    """
+    from mission.hardware.factory import make_robot
+
+    config = effective_config(options)
+    spec = load_tree_spec(config.executive.tree)  # every tree problem, before anything moves
+    faults = parse_faults(config)
+    record_dir = options.record_dir or default_record_dir(
+        config.simulator.world, config.simulator.seed
+    )
+    if record_dir.exists() and any(record_dir.iterdir()):
+        raise InputError(f"--record {record_dir}: directory exists and is not empty")
+    robot = make_robot(options.robot, config)
+    try:
+        recorder = Recorder(record_dir)
+        recorder.write_text("config.yaml", dump_config(config))
+        recorder.write_text("tree.yaml", expanded_yaml(spec))
+        world = _world_model(config, record_dir)
+        executive = Executive(
+            config,
+            spec,
+            robot,
+            world,
+            recorder,
+            faults=faults,
+            progress=options.progress,
+            crash_at_s=options.crash_at_s,
+            robot_kind=options.robot,
+            meta={
+                "tree": config.executive.tree,
+                "world": config.simulator.world,
+                "seed": config.simulator.seed,
+            },
+        )
+        return executive.run()
+    finally:
+        robot.stop()
+        robot.close()
+
+
+# --- resume -----------------------------------------------------------------------------
+
+
+def _replay_world(
+    config: AriadneConfig, directory: Path, storage: Path, faults: list[dict[str, Any]]
+) -> tuple[Any, list[Any]]:
+    """A world model rebuilt by feeding the recorded keyframes again (same SLAM inputs)."""
+    from perception.keyframes import KeyframeStore
+
+    recorded = list(KeyframeStore.open(directory / "keyframes"))
+    world = _world_model(config, storage)
+    pending = sorted(
+        (f for f in faults if f.get("applied_at_s") is not None),
+        key=lambda f: int(f.get("keyframes_at") or 0),
+    )
+    for i, kf in enumerate(recorded):
+        while pending and int(pending[0].get("keyframes_at") or 0) <= i:
+            world.inject_false_loop_closure(float(pending.pop(0)["value"]))
+        cloud = kf.load_cloud() if kf.cloud_path is not None else None
+        world.update(Observation(kf.stamp_s, kf.T_odom_base, cloud_base=cloud, scan=kf.scan))
+    for f in pending:
+        world.inject_false_loop_closure(float(f["value"]))
+    return world, recorded
+
+
+def _forward_ground_truth(directory: Path, until_s: float | None) -> np.ndarray | None:
+    path = directory / "ground_truth.tum"
+    if until_s is None or not path.is_file():
+        return None
+    rows = []
+    with path.open() as fh:
+        for line in fh:
+            parts = line.split()
+            if len(parts) < 3:
+                continue
+            try:
+                t, x, y = float(parts[0]), float(parts[1]), float(parts[2])
+            except ValueError:
+                continue
+            if t < until_s:
+                rows.append((x, y))
+    return np.asarray(rows, dtype=float).reshape(-1, 2)
+
+
+def resume_mission(
+    directory: Path | str,
+    robot_kind: str | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    force: bool = False,
+) -> MissionResult:
+    """Continue homing from a recording whose process died.
+
+    :raises InputError: not a recording, or the mission already ended (unless ``force``).
+    """
+    from mission.hardware.factory import make_robot
+
+    directory = Path(directory)
+    state = read_state(directory)
+    if state.get("outcome") and not force:
+        raise InputError(
+            f"{directory}: the mission already ended ({state['outcome']}); nothing to resume"
+        )
+    config = load_config(directory / "config.yaml")
+    tree_path = directory / "tree.yaml"
+    try:
+        spec: NodeSpec = tree_from_text(tree_path.read_text(), source=str(tree_path))
+    except OSError as exc:
+        raise InputError(f"{tree_path}: cannot read the tree: {exc.strerror or exc}") from None
+    kind = robot_kind or str(state.get("robot", "sim"))
+    robot = make_robot(kind, config)
+    try:
+        if "sim" in state and hasattr(robot, "set_state"):
+            robot.set_state(state["sim"])
+        n = 1
+        while (directory / f"resume-{n}").exists():
+            n += 1
+        storage = directory / f"resume-{n}"
+        faults_state = list(state.get("faults", []))
+        world, recorded = _replay_world(config, directory, storage, faults_state)
+        mission = MissionContext(
+            clock=robot.clock,
+            start_time_s=float(state["start_time_s"]),
+            rng=np.random.default_rng(int(config.simulator.seed) + 7919 + n),
+        )
+        mission.resumed = True
+        mission.exploration_ended = True
+        mission.exploration_complete = bool(state.get("exploration_complete", False))
+        mission.consistency_checks = [
+            ConsistencyRecord(**{k: v for k, v in c.items()})
+            for c in state.get("consistency_checks", [])
+        ]
+        rs = dict(state.get("rewind_state") or {})
+        if state.get("homing_mode") == "rewind" and rs.get("keyframe_ids"):
+            ids = [int(i) for i in rs["keyframe_ids"]]
+            last = rs.get("last_keyframe_id")
+            if last is not None:
+                ids = [i for i in ids if i <= int(last)]
+            by_id = {k.id: k for k in recorded}
+            rs["keyframes"] = [by_id[i] for i in ids if i in by_id]
+            fwd = _forward_ground_truth(directory, rs.get("started_s"))
+            if fwd is not None and len(fwd):
+                rs["forward_xy"] = fwd.tolist()
+            mission.rewind_pose = pose_from(state.get("rewind_pose"))
+            mission.homing_mode = "rewind"
+            mission.phase = "homing"
+            mission.homing_started_s = state.get("homing_started_s")
+        mission.rewind_state = rs
+        mission.rewind_summary = state.get("rewind_summary")
+        recorder = Recorder(directory)
+        fault_specs = []
+        for f in faults_state:
+            from mission.faults import FaultSpec
+
+            fault_specs.append(FaultSpec(f["kind"], float(f["time_s"]), float(f["value"])))
+        meta = dict(state.get("meta") or {})
+        meta["resumed_from_tick"] = state.get("tick")
+        executive = Executive(
+            config,
+            spec,
+            robot,
+            world,
+            recorder,
+            faults=fault_specs,
+            mission=mission,
+            progress=progress,
+            robot_kind=kind,
+            meta=meta,
+        )
+        for rec, f in zip(executive.faults, faults_state, strict=False):
+            rec.applied_at_s = f.get("applied_at_s")  # already in the replayed graph
+            rec.keyframes_at = f.get("keyframes_at")
+        return executive.run()
+    except KeyError as exc:
+        raise MissionError(f"{directory}/state.json: missing {exc}") from None
+    finally:
+        robot.stop()
+        robot.close()
