@@ -31,8 +31,11 @@ app = typer.Typer(
 COMMAND_MODULES = [
     "mission.commands.config_cmd",
     "mission.commands.campaign_cmd",
+    "mission.commands.replay_cmd",
     "mission.commands.calibrate_cmd",
     "mission.commands.plan_cmd",
+    "mission.commands.run_cmd",
+    "mission.commands.tree_cmd",
 ]
 
 

@@ -125,6 +125,16 @@ class ExecutiveConfig(StrictModel):
     home_tolerance_m: float = Field(0.3, gt=0)
     battery_capacity_s: float = Field(3600.0, gt=0, description="simulated battery life")
     tree: str = "default"
+    state_period_s: float = Field(
+        2.0, gt=0, description="rewrite state.json (resume point) this often, mission time"
+    )
+    map_flush_period_s: float = Field(
+        30.0, gt=0, description="rewrite graph.g2o, map.pgm/yaml, keyframe index this often"
+    )
+    verify_home_m: float = Field(
+        1.0, gt=0, description="sim: 'home' only if truly within this of the start (paper d_max)"
+    )
+    progress_period_s: float = Field(1.0, gt=0, description="live progress update period")
 
 
 class Ros2Config(StrictModel):
