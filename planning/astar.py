@@ -41,6 +41,7 @@ class PlanResult:
     :param goal_xy: the goal actually used (after snapping), m.
     :param start_snapped: the requested start was not free and was moved.
     :param goal_snapped: the requested goal was not free and was moved.
+    :param costmap_time_s: time to build the costmap when `plan_on_grid` built it, s.
     """
 
     path_xy: NDArray[np.float64]
@@ -52,6 +53,7 @@ class PlanResult:
     goal_xy: tuple[float, float]
     start_snapped: bool = False
     goal_snapped: bool = False
+    costmap_time_s: float = 0.0
 
 
 _warm = False
@@ -201,5 +203,16 @@ def plan_on_grid(
     robot_radius_m: float,
     config: PlanningConfig | None = None,
 ) -> PlanResult:
-    """Convenience: build the costmap of ``grid`` and plan on it (see :func:`plan`)."""
-    return plan(Costmap.from_grid(grid, robot_radius_m, config), start_xy, goal_xy)
+    """Build the costmap of ``grid`` and plan on it (see :func:`plan`).
+
+    ``costmap_time_s`` of the result is the costmap (distance transform) time.
+    """
+    import scipy.ndimage  # noqa: F401  (import cost is not planning time)
+
+    warmup()
+    t0 = time.perf_counter()
+    costmap = Costmap.from_grid(grid, robot_radius_m, config)
+    t_costmap = time.perf_counter() - t0
+    result = plan(costmap, start_xy, goal_xy)
+    result.costmap_time_s = t_costmap
+    return result

@@ -20,7 +20,9 @@ def drive(follower: PathFollower, pose: Pose2, dt: float = 0.05, t_max: float = 
         v, w = follower.compute(pose, dt)
         cmds.append((v, w))
         th = pose.theta + 0.5 * w * dt
-        pose = Pose2(pose.x + v * dt * math.cos(th), pose.y + v * dt * math.sin(th), pose.theta + w * dt)
+        pose = Pose2(
+            pose.x + v * dt * math.cos(th), pose.y + v * dt * math.sin(th), pose.theta + w * dt
+        )
         t += dt
     return pose, np.array(cmds)
 
