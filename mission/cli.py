@@ -36,6 +36,7 @@ COMMAND_MODULES = [
     "mission.commands.plan_cmd",
     "mission.commands.run_cmd",
     "mission.commands.tree_cmd",
+    "mission.commands.map_cmd",
 ]
 
 

@@ -1,0 +1,82 @@
+"""``ariadne map build`` and ``ariadne map evaluate`` (offline SLAM on recorded laser logs).
+
+Thin adapters: each command calls one library function (`perception.world_model.
+build_map_from_log`, `perception.evaluation.relative_pose_error`) and prints its result.
+Only typer and the standard library are imported at module level.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mission.commands.common import load_config_option, print_json
+
+map_app = typer.Typer(
+    name="map",
+    help="Build maps from recorded laser logs and evaluate trajectories.",
+    no_args_is_help=True,
+)
+
+
+@map_app.command("build")
+def build(
+    dataset: Annotated[Path, typer.Argument(help="CARMEN log (plain, .gz or .bz2).")],
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    config: Annotated[
+        Path | None, typer.Option("--config", help="Ariadne configuration YAML (mapping, slam).")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+) -> None:
+    """SLAM over a log: raw odometry in; map, trajectories (TUM) and graph (g2o) out."""
+    from perception.errors import InputError
+    from perception.world_model import build_map_from_log
+
+    if not dataset.is_file():
+        raise InputError(f"{dataset}: no such file")
+    cfg = load_config_option(config)
+    result = build_map_from_log(dataset, out, mapping=cfg.mapping, slam=cfg.slam)
+    if as_json:
+        print_json(result)
+        return
+    typer.echo(
+        f"{result.dataset}: {result.scans_used}/{result.scans_total} scans, "
+        f"{result.keyframes} keyframes, loop closures {result.loop_closures_accepted} accepted / "
+        f"{result.loop_closures_rejected} rejected, skipped lines {result.skipped_lines}, "
+        f"optimisation {result.optimisation_time_s:.2f} s, total {result.total_time_s:.1f} s"
+    )
+    typer.echo(f"wrote {result.out_dir}: map.pgm map.yaml odometry.tum trajectory.tum graph.g2o")
+
+
+@map_app.command("evaluate")
+def evaluate(
+    trajectory: Annotated[Path, typer.Argument(help="TUM trajectory file.")],
+    relations: Annotated[Path, typer.Argument(help="Kümmerle et al. .relations file.")],
+    tolerance: Annotated[
+        float, typer.Option("--tolerance", help="Stamp matching tolerance, seconds.")
+    ] = 0.01,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+) -> None:
+    """Relative pose error of a trajectory against ground-truth relations (Kümmerle 2009)."""
+    from perception.errors import InputError
+    from perception.evaluation import relative_pose_error
+    from perception.trajectory_io import read_relations, read_tum
+
+    if not tolerance > 0:
+        raise InputError(f"--tolerance must be positive, got {tolerance}")
+    result = relative_pose_error(read_tum(trajectory), read_relations(relations), tolerance)
+    if as_json:
+        print_json(result)
+        return
+    typer.echo(
+        f"translational error {result.translational_error_mean_m:.4f} "
+        f"+- {result.translational_error_std_m:.4f} m, rotational error "
+        f"{result.rotational_error_mean_rad:.4f} +- {result.rotational_error_std_rad:.4f} rad "
+        f"({result.relations_used}/{result.relations_total} relations)"
+    )
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(map_app, name="map")
