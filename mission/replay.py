@@ -59,6 +59,7 @@ class ReplayResult:
 def _make_world_model(config: AriadneConfig, storage_dir: Path, seed: int) -> Any:
     from perception.world_model import WorldModel
 
+    # Keyframe clouds go to storage_dir/keyframes (TEAM.md recording layout).
     return WorldModel(config, storage_dir=storage_dir, rng=np.random.default_rng(seed))
 
 
@@ -97,8 +98,7 @@ def _replay(
     t_start: float,
 ) -> ReplayResult:
     from perception.consistency import check_consistency
-
-    from perception.grid import read_map_server, write_map_server
+    from perception.grid import read_map_server
     from perception.trajectory_io import write_tum
 
     def event(kind: str, **data: Any) -> None:
@@ -118,7 +118,7 @@ def _replay(
         sensor_frames=info.sensor_frames,
         duration_s=info.duration_s,
     )
-    world = _make_world_model(config, out / "keyframes", seed)
+    world = _make_world_model(config, out, seed)
     stamps: list[float] = []
     odom: list[Pose2] = []
     slam: list[Pose2] = []
@@ -139,12 +139,8 @@ def _replay(
     write_tum(out / "odometry.tum", stamps, poses_to_array(odom))
     write_tum(out / "slam.tum", stamps, poses_to_array(slam))
     keyframes = world.keyframes
-    flush = getattr(keyframes, "flush", None)
-    if flush is not None:
-        flush()
-    world.export_g2o(out / "graph.g2o")
+    world.flush(out)  # keyframes/index.jsonl, graph.g2o, map.pgm + map.yaml
     grid = world.grid()
-    write_map_server(grid, out / "map.yaml")
     event("map", shape=list(grid.data.shape), occupied=int(grid.occupied().sum()))
 
     poses_map, scans, poses_odom, ids = world.scans_for_consistency()
