@@ -90,7 +90,7 @@ class RateLimit(_MissionClockDecorator):
         due = (
             self._last_done_s is None
             or self.decorated.status == Status.RUNNING
-            or now - self._last_done_s >= self.period_s
+            or now - self._last_done_s >= self.period_s - 1e-9  # float clock sums
         )
         if due:
             yield from self.decorated.tick()

@@ -128,14 +128,14 @@ class Wait(AriadneBehaviour):
 
     def update(self) -> Status:
         left = self._until - self.mission.now()
-        if left <= 0:
+        if left <= 1e-9:  # float clock: 10 x 0.1 s is 0.9999999 s
             return self.succeed("waited")
         return self.running(f"waiting {left:.1f} s")
 
 
 @register
 class Stop(AriadneBehaviour):
-    """Command zero velocity. Reads ``robot``. Always SUCCESS."""
+    """Command zero velocity. Reads ``robot``. Always SUCCESS (never FAILURE or RUNNING)."""
 
     kind = "Stop"
     Params = NoParams

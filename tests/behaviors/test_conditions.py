@@ -1,0 +1,117 @@
+"""Condition leaves alone on a fake blackboard: SUCCESS/FAILURE, never RUNNING."""
+
+from __future__ import annotations
+
+import pytest
+from py_trees.common import Status
+
+from behaviors.conditions import (
+    BatteryBelow,
+    ExplorationComplete,
+    IsHome,
+    MissionTimeExceeded,
+    PathHomeConsistent,
+)
+from behaviors.context import ConsistencyRecord
+from behaviors.registry import behaviours
+from behaviors.testing import FakeRobot, FakeWorld, install_blackboard
+from perception.geometry import Pose2
+
+
+@pytest.fixture
+def setup():
+    robot = FakeRobot()
+    world = FakeWorld(robot)
+    mission = install_blackboard(robot, world)
+    return robot, world, mission
+
+
+def _tick(node) -> Status:
+    node.tick_once()
+    assert node.status != Status.RUNNING
+    assert node.feedback_message
+    return node.status
+
+
+def test_is_home_uses_tolerance_and_rewind_pose(setup) -> None:
+    robot, _, mission = setup
+    leaf = IsHome(tolerance_m=0.5)
+    robot.pose = Pose2(0.3, 0.3, 1.0)
+    assert _tick(leaf) == Status.SUCCESS  # 0.42 m
+    robot.pose = Pose2(0.5, 0.3, 0.0)
+    assert _tick(leaf) == Status.FAILURE  # 0.58 m
+    # while rewinding the ICP-corrected pose counts, not the (broken) SLAM pose
+    mission.homing_mode = "rewind"
+    mission.rewind_pose = Pose2(0.1, 0.0, 0.0)
+    assert _tick(leaf) == Status.SUCCESS
+    assert _tick(IsHome()) == Status.SUCCESS  # default executive.home_tolerance_m = 0.3
+
+
+def test_mission_time_budgets(setup) -> None:
+    robot, _, mission = setup
+    mission.start_time_s = 10.0
+    robot.clock.t = 10.0 + 299.9
+    explore = MissionTimeExceeded(budget="explore")  # executive.explore_time_s = 300
+    total = MissionTimeExceeded(budget="mission")
+    explicit = MissionTimeExceeded(limit_s=100.0)
+    assert _tick(explore) == Status.FAILURE
+    assert _tick(total) == Status.FAILURE
+    assert _tick(explicit) == Status.SUCCESS
+    robot.clock.t = 10.0 + 300.0
+    assert _tick(explore) == Status.SUCCESS
+
+
+def test_battery_below(setup) -> None:
+    robot, _, mission = setup
+    leaf = BatteryBelow(fraction=0.25)
+    robot.battery_fraction = 0.2
+    mission.observation = robot.read()
+    assert _tick(leaf) == Status.SUCCESS
+    robot.battery_fraction = 0.3
+    mission.observation = robot.read()
+    assert _tick(leaf) == Status.FAILURE
+    robot.battery_fraction = None
+    mission.observation = robot.read()
+    assert _tick(leaf) == Status.FAILURE and "no battery" in leaf.feedback_message
+
+
+def test_exploration_complete_and_resumed(setup) -> None:
+    _, _, mission = setup
+    leaf = ExplorationComplete()
+    assert _tick(leaf) == Status.FAILURE
+    mission.exploration_complete = True
+    assert _tick(leaf) == Status.SUCCESS
+    mission.exploration_complete = False
+    mission.exploration_ended = True
+    assert _tick(leaf) == Status.SUCCESS
+
+
+def test_path_home_consistent(setup) -> None:
+    robot, _, mission = setup
+    leaf = PathHomeConsistent(max_age_s=5.0)
+    assert _tick(leaf) == Status.FAILURE  # no check yet
+    mission.consistency_checks.append(
+        ConsistencyRecord(t=0.0, consistent=True, scans=12, time_s=0.01)
+    )
+    assert _tick(leaf) == Status.SUCCESS
+    robot.clock.t = 6.0
+    assert _tick(leaf) == Status.FAILURE and "old" in leaf.feedback_message
+    mission.consistency_checks.append(
+        ConsistencyRecord(t=6.0, consistent=False, scans=30, time_s=0.02)
+    )
+    assert _tick(leaf) == Status.FAILURE and "INCONSISTENT" in leaf.feedback_message
+
+
+def test_every_behaviour_documents_its_contract() -> None:
+    for name, cls in behaviours().items():
+        doc = cls.__doc__ or ""
+        assert "SUCCESS" in doc and "FAILURE" in doc, name
+        assert "Reads" in doc or "reads" in doc, name
+        assert cls.Params.model_config.get("extra") == "forbid", name
+        # nothing heavy in __init__: constructing with defaults needs no blackboard entries
+        cls()
+
+
+def test_unknown_parameter_rejected_by_constructor() -> None:
+    with pytest.raises(ValueError):
+        IsHome(tolerance=1.0)
