@@ -149,7 +149,7 @@ def test_explore_until_no_frontier_is_left() -> None:
     data[30:90, 30:90] = 0
     data[30, 30:90] = data[89, 30:90] = data[30:90, 30] = 100
     grid = GridMap(data, res, (-3.0, -3.0))
-    robot, world, mission = _setup(Pose2(0.0, 0.0, 0.0), grid)
+    robot, _world, mission = _setup(Pose2(0.0, 0.0, 0.0), grid)
     leaf = Explore()
     leaf.setup()
     tick_until(leaf, robot, mission, max_ticks=1500)
@@ -189,7 +189,7 @@ def test_rewind_without_icp_retraces_the_keyframes() -> None:
 def test_rewind_fails_without_keyframes() -> None:
     from planning.errors import PlanningInputError
 
-    robot, _, mission = _setup(Pose2())
+    robot, _, _mission = _setup(Pose2())
     leaf = RewindTrajectory()
     with pytest.raises(PlanningInputError):
         leaf.tick_once()
