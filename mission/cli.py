@@ -30,6 +30,8 @@ app = typer.Typer(
 # Each module defines `register(app: typer.Typer) -> None`. Keep the imports light.
 COMMAND_MODULES = [
     "mission.commands.config_cmd",
+    "mission.commands.world_cmd",
+    "mission.commands.sim_cmd",
     "mission.commands.campaign_cmd",
     "mission.commands.replay_cmd",
     "mission.commands.calibrate_cmd",

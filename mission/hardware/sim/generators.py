@@ -1,0 +1,295 @@
+"""Seeded world generators: ``office``, ``catacomb`` and ``cave`` (DESIGN.md, simulator).
+
+Each generator starts from solid rock/wall and carves free space (rectangles, and
+polylines of a given width via a distance transform), at 0.1 m cells. Every generator is
+deterministic for its seed and sized for the default robot (radius 0.3 m): corridors and
+tunnels are at least 1.2 m wide, doors 1.2 m, so everything carved (except the deliberately
+narrow niches of the catacomb, 0.9 m) is drivable. Worlds are 30-60 m across, and the start
+pose is free and faces along a corridor.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.hardware.sim.world import DEFAULT_WALL_HEIGHT_M, World
+from perception.geometry import Pose2
+from perception.grid import FREE, OCCUPIED, GridMap
+
+RESOLUTION_M = 0.1
+
+
+class Carver:
+    """Free space carved into a solid block; world frame with the grid origin at (0, 0).
+
+    :param width_m, height_m: extent of the world, metres.
+    """
+
+    def __init__(self, width_m: float, height_m: float, resolution_m: float = RESOLUTION_M):
+        self.res = resolution_m
+        self.w = round(width_m / resolution_m)
+        self.h = round(height_m / resolution_m)
+        self.free = np.zeros((self.h, self.w), dtype=bool)
+        # Pending polylines: width (cm) -> centreline mask, carved together in `finish`.
+        self._lines: dict[int, NDArray[np.bool_]] = {}
+
+    def rect(self, x0: float, y0: float, x1: float, y1: float, value: bool = True) -> None:
+        """Set the axis-aligned rectangle [x0, x1] x [y0, y1] (metres) free (or wall)."""
+        c0, c1 = sorted((round(x0 / self.res), round(x1 / self.res)))
+        r0, r1 = sorted((round(y0 / self.res), round(y1 / self.res)))
+        self.free[max(r0, 1) : min(r1, self.h - 1), max(c0, 1) : min(c1, self.w - 1)] = value
+
+    def disk(self, x: float, y: float, radius_m: float) -> None:
+        self.polyline([(x, y), (x, y)], 2.0 * radius_m)
+
+    def polyline(self, points: Sequence[tuple[float, float]], width_m: float) -> None:
+        """Carve a corridor of ``width_m`` along the polyline (metres)."""
+        key = round(width_m * 100)
+        mask = self._lines.setdefault(key, np.zeros((self.h, self.w), dtype=bool))
+        pts = np.asarray(points, dtype=np.float64)
+        for a, b in itertools.pairwise(pts):
+            n = max(2, int(np.ceil(np.linalg.norm(b - a) / (0.5 * self.res))) + 1)
+            s = np.linspace(0.0, 1.0, n)[:, None]
+            p = a + s * (b - a)
+            cols = np.clip(np.floor(p[:, 0] / self.res).astype(int), 0, self.w - 1)
+            rows = np.clip(np.floor(p[:, 1] / self.res).astype(int), 0, self.h - 1)
+            mask[rows, cols] = True
+
+    def finish(self) -> NDArray[np.int8]:
+        """Grid data (H, W) int8: 0 free, 100 wall, with a solid one-cell border."""
+        from scipy import ndimage
+
+        free = self.free.copy()
+        for key, mask in self._lines.items():
+            d = ndimage.distance_transform_edt(~mask) * self.res
+            free |= d <= key / 200.0
+        free[0, :] = free[-1, :] = False
+        free[:, 0] = free[:, -1] = False
+        return np.where(free, FREE, OCCUPIED).astype(np.int8)
+
+    def world(self, name: str, seed: int, start: Pose2) -> World:
+        grid = GridMap(self.finish(), self.res, (0.0, 0.0))
+        return World(name, grid, DEFAULT_WALL_HEIGHT_M, start, seed, f"generator:{name}")
+
+
+# ---------------------------------------------------------------------------------------
+# office: rooms with doors off long, featureless corridors, two corridors joined in a loop
+
+
+def office(seed: int) -> World:
+    """Office: rooms with 1.2 m doors off two long featureless corridors joined in a loop.
+
+    Two long parallel corridors (2.2 m) joined by two cross corridors (2.4 m) in a loop,
+    rooms (3.5-6.5 m wide, 4-5 m deep) with 1.2 m doors on both sides, some rooms joined.
+
+    The start is at the west end of the south corridor facing east (+x); the first cross
+    corridor opens to the north 8.3 m ahead (so "8 m, turn left, 8 m" stays in corridors).
+    """
+    rng = np.random.default_rng([seed, 101])
+    width = float(rng.uniform(44.0, 52.0))
+    height = 34.0
+    c = Carver(width, height)
+    wall = 0.2
+    a_lo, a_hi = 13.0, 15.2  # south corridor y range
+    b_lo, b_hi = 25.6, 27.8  # north corridor
+    x_start = 2.5
+    x_west, x_east = 1.5, width - 1.5
+    c.rect(x_west, a_lo, x_east, a_hi)
+    c.rect(x_west, b_lo, x_east, b_hi)
+    cross1 = x_start + 8.3
+    cross2 = float(rng.uniform(0.6, 0.9)) * width
+    crosses = [cross1, cross2]
+    for xc in crosses:
+        c.rect(xc - 1.2, a_hi - 0.1, xc + 1.2, b_lo + 0.1)
+
+    def room_row(y_corr: float, depth: float, north: bool, skip: Sequence[float]) -> None:
+        x = x_west
+        prev: tuple[float, float] | None = None
+        while x < x_east - 3.5:
+            w = float(rng.uniform(3.5, 6.5))
+            x1 = min(x + w, x_east)
+            hit = [s for s in skip if x - 1.3 < s < x1 + 1.3]
+            if hit:  # leave room for the cross corridor (half width 1.2 m) and its wall
+                x = max(hit) + 1.2 + wall + 0.05
+                prev = None
+                continue
+            if x1 - x < 3.0:
+                break
+            y0 = y_corr + wall if north else y_corr - wall - depth
+            y1 = y0 + depth
+            c.rect(x + wall, y0, x1, y1)
+            door = float(rng.uniform(x + wall + 0.3, x1 - 1.5))
+            ydoor0, ydoor1 = (y_corr - 0.05, y0 + 0.1) if north else (y1 - 0.1, y_corr + 0.05)
+            c.rect(door, ydoor0, door + 1.2, ydoor1)
+            if prev is not None and rng.random() < 0.3:  # inner door to the previous room
+                yd = float(rng.uniform(y0 + 0.3, y1 - 1.5))
+                c.rect(x - 0.1, yd, x + wall + 0.1, yd + 1.2)
+            prev = (x, x1)
+            x = x1
+
+    room_row(a_lo, float(rng.uniform(4.0, 5.0)), north=False, skip=[])
+    room_row(a_hi, 4.8, north=True, skip=crosses)  # between the corridors: facing A ...
+    room_row(b_lo, 4.6, north=False, skip=crosses)  # ... and facing B
+    room_row(b_hi, float(rng.uniform(4.0, 5.0)), north=True, skip=[])
+    start = Pose2(x_start, 0.5 * (a_lo + a_hi), 0.0)
+    return c.world("office", seed, start)
+
+
+# ---------------------------------------------------------------------------------------
+# catacomb: a jittered lattice maze with loops; narrow winding corridors, dead ends, niches
+
+
+def catacomb(seed: int) -> World:
+    """Catacomb: narrow winding corridors (1.3-1.5 m) with loops, dead ends and niches.
+
+    A maze on a jittered 4 m lattice (randomised depth-first search, ~20 % extra edges for
+    loops), corridors 1.3-1.5 m wide bent at a perpendicularly displaced midpoint, leaves as
+    dead ends, and 0.9 m wide niches off some corridors. Start: lattice node (0, 0) facing
+    along its first corridor.
+    """
+    rng = np.random.default_rng([seed, 202])
+    nx, ny, spacing, margin = 9, 8, 4.2, 3.0
+    width = margin * 2 + spacing * (nx - 1)
+    height = margin * 2 + spacing * (ny - 1)
+    c = Carver(width, height)
+    jitter = rng.uniform(-0.7, 0.7, size=(nx, ny, 2))
+    jitter[0, 0] = 0.0
+
+    def node(i: int, j: int) -> tuple[float, float]:
+        return (margin + i * spacing + jitter[i, j, 0], margin + j * spacing + jitter[i, j, 1])
+
+    # Randomised DFS spanning tree (a perfect maze), then extra edges to make loops.
+    visited = np.zeros((nx, ny), dtype=bool)
+    edges: list[tuple[tuple[int, int], tuple[int, int]]] = []
+    stack = [(0, 0)]
+    visited[0, 0] = True
+    while stack:
+        i, j = stack[-1]
+        nbrs = [
+            (i + di, j + dj)
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= i + di < nx and 0 <= j + dj < ny and not visited[i + di, j + dj]
+        ]
+        if not nbrs:
+            stack.pop()
+            continue
+        k = nbrs[int(rng.integers(len(nbrs)))]
+        visited[k] = True
+        edges.append(((i, j), k))
+        stack.append(k)
+    tree = {frozenset(e) for e in edges}
+    for i in range(nx):
+        for j in range(ny):
+            for k in ((i + 1, j), (i, j + 1)):
+                if k[0] < nx and k[1] < ny and frozenset(((i, j), k)) not in tree:
+                    if rng.random() < 0.2:
+                        edges.append(((i, j), k))
+    for a, b in edges:
+        pa, pb = np.array(node(*a)), np.array(node(*b))
+        mid = 0.5 * (pa + pb)
+        d = pb - pa
+        perp = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+        first_from_start = a == (0, 0) and b == edges[0][1]
+        off = 0.0 if first_from_start else float(rng.uniform(-0.8, 0.8))
+        m = mid + off * perp
+        w = float(rng.choice([1.3, 1.4, 1.5]))
+        c.polyline([tuple(pa), tuple(m), tuple(pb)], w)
+        if rng.random() < 0.25:  # a niche off the corridor
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            base = pa + 0.3 * d + 0.0 * perp
+            c.polyline([tuple(base), tuple(base + side * perp * (w / 2 + 0.7))], 0.9)
+    for i in range(nx):
+        for j in range(ny):
+            c.disk(*node(i, j), 0.75)
+    first = np.array(node(*edges[0][1])) - np.array(node(0, 0))
+    start = Pose2(*node(0, 0), math.atan2(first[1], first[0]))
+    return c.world("catacomb", seed, start)
+
+
+# ---------------------------------------------------------------------------------------
+# cave: small irregular rooms joined by long winding tunnels of varying width
+
+
+def cave(seed: int) -> World:
+    """Cave: long winding tunnels (1.4-2.4 m) between small irregular rooms.
+
+    6-8 small rooms (unions of 3-4 disks, radius 1.3-2.4 m) at least 11 m apart, joined by
+    a minimum spanning tree plus one or two extra tunnels; tunnels wind (two sinusoids
+    tapered at the ends, amplitude up to 2 m) and vary in width along their length
+    (1.4-2.4 m). Start: the centre of room 0, facing along its first tunnel.
+    """
+    rng = np.random.default_rng([seed, 303])
+    width, height = 56.0, 42.0
+    c = Carver(width, height)
+    n_rooms = int(rng.integers(6, 9))
+    centres: list[NDArray[np.float64]] = []
+    tries = 0
+    while len(centres) < n_rooms and tries < 5000:
+        tries += 1
+        p = rng.uniform([5.0, 5.0], [width - 5.0, height - 5.0])
+        if all(np.linalg.norm(p - q) >= 11.0 for q in centres):
+            centres.append(p)
+    pts = np.array(centres)
+    for p in pts:
+        c.disk(p[0], p[1], float(rng.uniform(1.8, 2.4)))
+        for _ in range(int(rng.integers(2, 4))):
+            q = p + rng.uniform(-1.6, 1.6, size=2)
+            c.disk(q[0], q[1], float(rng.uniform(1.3, 2.0)))
+    # Prim's minimum spanning tree on the room centres, then extra short non-tree links.
+    n = len(pts)
+    dist = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    in_tree = [0]
+    links: list[tuple[int, int]] = []
+    while len(in_tree) < n:
+        best = min(
+            ((i, j) for i in in_tree for j in range(n) if j not in in_tree),
+            key=lambda e: dist[e],
+        )
+        links.append(best)
+        in_tree.append(best[1])
+    others = sorted(
+        (
+            (i, j)
+            for i in range(n)
+            for j in range(i + 1, n)
+            if (i, j) not in links and (j, i) not in links
+        ),
+        key=lambda e: dist[e],
+    )
+    links.extend(others[: int(rng.integers(1, 3))])
+    first_dir = 0.0
+    for k, (i, j) in enumerate(links):
+        a, b = pts[i], pts[j]
+        d = b - a
+        length = float(np.linalg.norm(d))
+        perp = np.array([-d[1], d[0]]) / length
+        s = np.linspace(0.0, 1.0, max(8, int(length / 0.5)))
+        amp1, amp2 = rng.uniform(-2.0, 2.0, size=2)
+        ph = rng.uniform(0, 2 * np.pi)
+        taper = np.sin(np.pi * s)
+        off = taper * (amp1 * np.sin(np.pi * s) + amp2 * np.sin(3 * np.pi * s + ph) * 0.5)
+        path = a + s[:, None] * d + off[:, None] * perp
+        # Width changes every few metres: cut the tunnel into pieces of random width.
+        cuts = np.sort(rng.choice(np.arange(1, len(s) - 1), size=min(3, len(s) - 2), replace=False))
+        bounds = [0, *cuts.tolist(), len(s) - 1]
+        for lo, hi in itertools.pairwise(bounds):
+            w = float(rng.choice([1.4, 1.6, 1.8, 2.0, 2.4]))
+            c.polyline([tuple(p) for p in path[lo : hi + 1]], w)
+        if k == 0:
+            # Face along the first tunnel: towards a point ~3 m down it.
+            m = min(len(path) - 1, 6)
+            first_dir = math.atan2(path[m, 1] - a[1], path[m, 0] - a[0])
+    start = Pose2(float(pts[0][0]), float(pts[0][1]), first_dir)
+    return c.world("cave", seed, start)
+
+
+GENERATORS: dict[str, Callable[[int], World]] = {
+    "office": office,
+    "catacomb": catacomb,
+    "cave": cave,
+}
