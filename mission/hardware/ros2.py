@@ -150,6 +150,7 @@ class Ros2Robot:
         self._unknown_frames: set[str] = set()
         self._bad_messages = 0
         self._mission_status: dict[str, Any] = {}
+        self._last_tree = ""
         self._next_tick_mono: float | None = None
         self._closed = False
         self.counts: dict[str, int] = {
@@ -366,7 +367,16 @@ class Ros2Robot:
             }
 
     def _on_status_timer(self) -> None:
+        mission, tree = _executive_snapshot(self)
+        if mission:
+            with self._lock:
+                self._mission_status.update(mission)
         self._publish_json(self._status_pub, self.status())
+        if tree is not None:
+            text = json.dumps(tree, default=_json_default, sort_keys=True)
+            if text != self._last_tree:
+                self._last_tree = text
+                self._publish_json(self._tree_pub, tree)
 
     def _publish_json(self, pub: Any, obj: Any) -> None:
         if self._closed:
@@ -541,6 +551,48 @@ class Ros2Robot:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _executive_snapshot(robot: Ros2Robot) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """Mission status and tree snapshot of the executive driving ``robot``, if any.
+
+    Reads the agreed blackboard keys (interfaces.md: "/robot", "/mission"); the tree is
+    reached through the mission's event sink (the executive's bound method). Runs in the
+    node's thread while the executive ticks: values may be one tick old, which is fine for
+    monitoring. Returns ``({}, None)`` when no executive drives this robot.
+    """
+    import sys
+
+    if "py_trees" not in sys.modules:
+        return {}, None
+    try:
+        storage = sys.modules["py_trees"].blackboard.Blackboard.storage
+        if storage.get("/robot") is not robot:
+            return {}, None
+        m = storage.get("/mission")
+        if m is None:
+            return {}, None
+        last = m.consistency_checks[-1] if m.consistency_checks else None
+        status: dict[str, Any] = {
+            "phase": m.phase,
+            "homing_mode": m.homing_mode,
+            "elapsed_s": float(m.elapsed_s()),
+            "exploration_complete": bool(m.exploration_complete),
+            "consistency_checks": len(m.consistency_checks),
+            "last_consistent": None if last is None else bool(last.consistent),
+        }
+        root = getattr(getattr(m.events, "__self__", None), "root", None)
+        if root is None:
+            return status, None
+        tip = root.tip()
+        nodes = [
+            {"name": n.name, "status": n.status.value, "feedback": n.feedback_message}
+            for n in root.iterate()
+        ]
+        return status, {"tip": None if tip is None else tip.name, "nodes": nodes}
+    except Exception:  # monitoring must never disturb the robot
+        log.debug("executive snapshot failed", exc_info=True)
+        return {}, None
 
 
 def _reason_kind(reason: str | None) -> str | None:
