@@ -167,26 +167,26 @@ class FollowPath(AriadneBehaviour):
         self._best_d = math.inf
         self._best_t = mission.now()
         self._localizer: Any = None
-        self._last_odom: Pose2 | None = None
         if p.localization == "mcl" and cfg.localization.enabled:
             from perception.localization import MonteCarloLocalizer
 
             self._localizer = MonteCarloLocalizer(cfg.localization, mission.rng)
-            self._localizer.reset(self.world.grid(), self.world.pose(), 0.1)
-            obs = mission.observation
-            self._last_odom = None if obs is None else obs.T_odom_base
+            self._localizer.reset(self.world.grid(), self.world.pose())
+            self._mcl_version = int(self.world.map_version)
+            self._mcl_map_s = mission.now()
 
     def _pose(self) -> Pose2:
         if self._localizer is None:
             pose: Pose2 = self.world.pose()
             return pose
-        obs = self.mission.observation
-        if obs is not None:
-            if self._last_odom is not None:
-                self._localizer.predict(self._last_odom.between(obs.T_odom_base))
-            self._localizer.correct(obs)
-            self._last_odom = obs.T_odom_base
-        est: Pose2 = self._localizer.estimate()
+        mission = self.mission
+        version = int(self.world.map_version)
+        if version != self._mcl_version and mission.now() - self._mcl_map_s >= 5.0:
+            # the map grows while driving home: localize in the newest one (particles kept)
+            self._localizer.set_map(self.world.grid())
+            self._mcl_version, self._mcl_map_s = version, mission.now()
+        obs = mission.observation
+        est: Pose2 = self._localizer.step(obs) if obs is not None else self._localizer.estimate()
         return est
 
     def _keep_plan_valid(self, pose: Pose2) -> bool:

@@ -194,3 +194,10 @@ def test_rewind_fails_without_keyframes() -> None:
     with pytest.raises(PlanningInputError):
         leaf.tick_once()
     robot.stop()
+
+
+def test_follow_path_with_monte_carlo_localization() -> None:
+    robot, world, mission = _setup(Pose2(2.0, 1.5, math.pi))
+    leaf, _ = _plan_then_follow(robot, world, mission, localization="mcl")
+    assert leaf.status == Status.SUCCESS
+    assert math.hypot(robot.pose.x, robot.pose.y) <= 0.45  # MCL estimate within ~0.15 m
