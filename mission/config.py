@@ -41,6 +41,15 @@ class RobotConfig(StrictModel):
     max_linear_accel_mps2: float = Field(1.0, gt=0)
     max_angular_accel_radps2: float = Field(3.0, gt=0)
     drive: Literal["tracked", "synchro"] = "tracked"
+    # Synchro drive (sonar mapping paper 3.1): commanded straight lines are arcs of curvature
+    # 1/r = A sin(phi + B), phi = drive (wheel) direction relative to the chassis, which keeps
+    # its initial orientation; odometry does not see the arc. Used only when drive == "synchro".
+    synchro_curvature_amplitude_per_m: float = Field(
+        0.004, description="A in 1/r = A sin(phi + B), 1/m (synchro drive only)"
+    )
+    synchro_curvature_phase_rad: float = Field(
+        0.6, description="B in 1/r = A sin(phi + B), rad (synchro drive only)"
+    )
 
 
 class DepthCameraConfig(StrictModel):
@@ -88,6 +97,8 @@ class SonarConfig(StrictModel):
     specular_incidence_rad: float = Field(math.radians(60.0), gt=0, description="miss above this")
     noise_sigma_m: float = Field(0.02, ge=0)
     rate_hz: float = Field(5.0, gt=0)
+    rays_per_cone: int = Field(5, ge=1, description="rays cast across each cone; first echo wins")
+    height_m: float = Field(0.3, gt=0, description="transducer height above the floor")
 
 
 class SensorsConfig(StrictModel):
@@ -98,12 +109,20 @@ class SensorsConfig(StrictModel):
 
 
 class NoiseConfig(StrictModel):
-    """Odometry error model of the tracked robot on dusty, uneven ground."""
+    """Odometry error model of the tracked robot on dusty, uneven ground.
 
-    slip_linear_sigma: float = Field(0.02, ge=0, description="fraction of distance, per sqrt(m)")
-    slip_angular_sigma: float = Field(0.03, ge=0, description="fraction of rotation")
-    curvature_bias_per_m: float = Field(0.004, description="systematic heading drift rad/m")
+    Per physics step with commanded (track) motion d (m) and dtheta (rad), the true motion is
+    d + N(0, slip_linear_sigma^2 |d|) and dtheta + N(0, slip_angular_sigma^2 |dtheta|)
+    + N(0, heading_sigma^2 |d|) + curvature_bias_per_m * d; odometry reports
+    d * (1 + scale_bias) and dtheta. Random parts grow like random walks (sqrt of distance).
+    """
+
+    slip_linear_sigma: float = Field(0.02, ge=0, description="m per sqrt(m) driven")
+    slip_angular_sigma: float = Field(0.1, ge=0, description="rad per sqrt(rad) turned")
+    heading_sigma: float = Field(0.006, ge=0, description="heading random walk, rad per sqrt(m)")
+    curvature_bias_per_m: float = Field(0.0012, description="systematic heading drift rad/m")
     scale_bias: float = Field(0.01, description="odometry over-reports distance by this fraction")
+    slip_burst_factor: float = Field(10.0, ge=1, description="noise multiplier during slip-burst")
 
 
 class SimulatorConfig(StrictModel):
@@ -114,8 +133,10 @@ class SimulatorConfig(StrictModel):
     noise: NoiseConfig = Field(default_factory=NoiseConfig)
     faults: list[str] = Field(default_factory=list, description="e.g. false-loop-closure@150:1.0")
     dynamic_obstacles: list[tuple[float, float, float]] = Field(
-        default_factory=list, description="(x, y, appear_time_s) boxes placed at run time"
+        default_factory=list,
+        description="(x, y, appear_time_s) boxes placed at run time, world frame",
     )
+    obstacle_half_size_m: float = Field(0.3, gt=0, description="half side of dynamic obstacles")
 
 
 class ExecutiveConfig(StrictModel):
