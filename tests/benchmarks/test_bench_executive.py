@@ -1,0 +1,82 @@
+"""Executive speed: tick overhead of the default tree; a 10-minute simulated mission.
+
+Run with ``make bench``. In the normal suite (``--benchmark-disable``) each benchmark runs
+once, shortened, so the suite stays fast; the figures are asserted only when benchmarking.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from py_trees.common import Status
+
+from behaviors.loader import load_tree_spec
+from behaviors.testing import FakeRobot, FakeWorld, stub_factory
+from mission.config import AriadneConfig
+from mission.executive import Executive
+
+
+def test_bench_default_tree_tick_overhead(benchmark, tmp_path: Path) -> None:
+    """One executive cycle (read, world update, tick, status diff, recording) of the
+    default tree whose leaves do no work: Explore RUNNING, the rate-limited monitor idle."""
+    robot = FakeRobot()
+    world = FakeWorld(robot)
+    factory, _ = stub_factory(
+        {
+            "Explore": [Status.RUNNING],
+            "plan_home_periodic": [Status.SUCCESS],
+            "check_path_periodic": [Status.SUCCESS],
+        },
+        default=Status.FAILURE,
+    )
+    from mission.recording import Recorder
+
+    ex = Executive(
+        AriadneConfig(),
+        load_tree_spec("default"),
+        robot,
+        world,
+        Recorder(tmp_path / "r"),
+        leaf_factory=factory,
+    )
+    ex.root.setup_with_descendants()
+
+    def cycle() -> None:
+        ex.tick()
+        robot.clock.t += 0.1
+
+    benchmark.pedantic(cycle, rounds=200 if not benchmark.disabled else 1, iterations=10)
+    assert ex.root.status == Status.RUNNING
+    if not benchmark.disabled:
+        assert benchmark.stats.stats.mean <= 1e-3  # issue 6: within 1 ms
+
+
+@pytest.mark.slow
+def test_bench_ten_minute_simulated_mission(benchmark, tmp_path: Path) -> None:
+    """A 10-minute (mission time) simulated mission in the office: <= 60 s of wall time."""
+    pytest.importorskip("mission.hardware.sim.robot")
+    from mission.runner import RunOptions, run_mission
+
+    full = not benchmark.disabled
+    cfg = tmp_path / "c.yaml"
+    limit = 600.0 if full else 60.0
+    cfg.write_text(f"executive:\n  mission_time_limit_s: {limit}\n  explore_time_s: {limit}\n")
+    results = []
+
+    def mission() -> None:
+        rec = tmp_path / f"rec{len(results)}"
+        results.append(
+            run_mission(
+                RunOptions(
+                    world="office", seed=1, config_path=cfg, record_dir=rec, tree="explore_only"
+                )
+            )
+        )
+
+    benchmark.pedantic(mission, rounds=1, iterations=1)
+    r = results[-1]
+    assert r.mission_time_s == pytest.approx(limit, abs=1.0) or r.outcome == "home"
+    assert r.collisions == 0
+    if full:
+        assert r.wall_time_s <= 60.0
