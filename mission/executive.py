@@ -236,7 +236,9 @@ class Executive:
     def state(self) -> dict[str, Any]:
         """What `ariadne resume` needs, JSON-serialisable."""
         m = self.mission
-        rewind_state = {k: v for k, v in m.rewind_state.items() if k != "keyframes"}
+        rewind_state = {
+            k: v for k, v in m.rewind_state.items() if k not in ("keyframes", "forward_xy")
+        }
         state: dict[str, Any] = {
             "version": STATE_VERSION,
             "robot": self.robot_kind,
