@@ -1,0 +1,123 @@
+"""End-to-end missions in the simulator: map homing, fault -> rewind, kill + resume.
+
+Short exploration budgets keep the suite fast; the 20-seed acceptance sweep is
+``scripts/mission_sweep.py`` (numbers in the executive's report).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("mission.hardware.sim.robot")
+
+from mission.cli import main
+from mission.recording import read_events, read_state
+from mission.runner import RunOptions, resume_mission, run_mission
+
+pytestmark = [pytest.mark.slow]
+
+EXPLORE_S = 90.0
+FAULT = "false-loop-closure@75:1.0"
+
+
+def _check_recording(rec: Path) -> None:
+    for name in (
+        "config.yaml",
+        "tree.yaml",
+        "events.jsonl",
+        "odometry.tum",
+        "slam.tum",
+        "ground_truth.tum",
+        "graph.g2o",
+        "map.pgm",
+        "map.yaml",
+        "state.json",
+        "keyframes/index.jsonl",
+    ):
+        assert (rec / name).is_file(), name
+    assert list((rec / "keyframes").glob("*.pcd"))
+    kinds = {e["event"] for e in read_events(rec)}
+    assert {"mission_started", "status", "consistency_check", "homing_decision"} <= kinds
+    assert "sim" in read_state(rec)
+
+
+def test_office_seed1_goes_home_by_map(capsys, tmp_path: Path) -> None:
+    rec = tmp_path / "rec"
+    code = main(
+        [
+            "run",
+            "--world",
+            "office",
+            "--seed",
+            "1",
+            "--explore-time",
+            f"{EXPLORE_S:g}",
+            "--record",
+            str(rec),
+            "--json",
+        ]
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0, out
+    assert out["outcome"] == "home" and out["homing_mode"] == "map"
+    assert out["final_distance_to_start_m"] <= 0.5  # ground truth; home tolerance 0.3 m
+    assert out["collisions"] == 0
+    assert out["consistency_checks"] and all(c["consistent"] for c in out["consistency_checks"])
+    assert out["rewind"] is None and out["keyframes"] > 20
+    assert out["mission_time_s"] > EXPLORE_S
+    _check_recording(rec)
+
+
+def test_office_false_loop_closure_is_detected_and_rewound(tmp_path: Path) -> None:
+    rec = tmp_path / "rec"
+    r = run_mission(
+        RunOptions(world="office", seed=1, faults=[FAULT], explore_time_s=EXPLORE_S, record_dir=rec)
+    )
+    assert r.fault_detected, r.consistency_checks
+    assert r.homing_mode == "rewind" and r.outcome == "home", r.reason
+    assert r.final_distance_to_start_m is not None and r.final_distance_to_start_m <= 1.0
+    assert r.collisions == 0
+    assert r.rewind is not None and r.rewind["steps"] > 0
+    assert r.rewind["mean_deviation_m"] is not None and r.rewind["mean_deviation_m"] < 0.5
+    decisions = [e for e in read_events(rec) if e["event"] == "homing_decision"]
+    assert decisions[-1]["mode"] == "rewind"
+
+
+def test_killed_during_homing_then_resumed_gets_home(tmp_path: Path) -> None:
+    rec = tmp_path / "rec"
+    cmd = [
+        sys.executable,
+        "-m",
+        "mission.cli",
+        "run",
+        "--world",
+        "office",
+        "--seed",
+        "2",
+        "--tree",
+        "rewind_only",
+        "--explore-time",
+        "60",
+        "--record",
+        str(rec),
+        "--json",
+        "--crash-at",
+        "85",  # 25 s into the rewind
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 137, proc.stderr[-2000:]
+    state = read_state(rec)
+    assert state["outcome"] is None and state["homing_mode"] == "rewind"
+    assert state["rewind_state"].get("last_keyframe_id") is not None
+    r = resume_mission(rec)
+    assert r.resumed and r.outcome == "home", r.reason
+    assert r.homing_mode == "rewind"
+    assert r.final_distance_to_start_m is not None and r.final_distance_to_start_m <= 1.0
+    assert r.collisions == 0
+    kinds = [e["event"] for e in read_events(rec)]
+    assert "mission_resumed" in kinds and kinds[-1] == "mission_ended"
