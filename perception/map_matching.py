@@ -448,7 +448,8 @@ class MapMatcher:
     def _apply(self, result: MatchResult) -> None:
         # pose belief: the full correction (paper 3.2)
         self.T_map_odom = result.correction() @ self.T_map_odom
-        # queued scans: a factor decreasing with their distance from the current position
+        # queued scans: a factor decreasing with their distance to the current position,
+        # measured along the travelled path (Euclidean distance did worse on ACES)
         for q in self._queue:
             f = max(0.0, 1.0 - (self.travel_m - q.travel_m) / self.config.queue_falloff_m)
             C = correction_transform(
