@@ -12,6 +12,7 @@ from behaviors.base import AriadneBehaviour
 from behaviors.maps import costmap_for, plan_xy
 from behaviors.params import BehaviourParams
 from behaviors.registry import register
+from perception.errors import PerceptionError
 from planning.errors import PlanningError
 
 
@@ -21,6 +22,9 @@ class ExploreParams(BehaviourParams):
     )
     no_goal_timeout_s: float = Field(
         15.0, gt=0, description="FAILURE after this long without a reachable frontier, s"
+    )
+    min_time_s: float = Field(
+        10.0, ge=0, description="'no frontier' means complete only after exploring this long, s"
     )
 
 
@@ -43,6 +47,7 @@ class Explore(AriadneBehaviour):
 
     def setup(self, **kwargs: Any) -> None:
         self._explorer: Any = None
+        self._started_s: float | None = None
 
     def initialise(self) -> None:
         from planning.controller import PathFollower
@@ -56,11 +61,16 @@ class Explore(AriadneBehaviour):
         self._last_plan_s = -math.inf
         self._no_goal_since: float | None = None
         self._goals = 0
+        if getattr(self, "_started_s", None) is None:
+            self._started_s = self.mission.now()
 
     def _select_goal(self, now: float, xy: tuple[float, float]) -> tuple[float, float] | None:
         cfg = self.config
-        costmap = costmap_for(self.world, cfg, self.mission)
-        grid = self.world.grid()
+        try:
+            costmap = costmap_for(self.world, cfg, self.mission)
+            grid = self.world.grid()
+        except (PlanningError, PerceptionError):  # no map yet (first ticks)
+            return None
         goal = self._explorer.next_goal(grid, costmap, xy, now)
         if goal is None:
             return None
@@ -89,7 +99,8 @@ class Explore(AriadneBehaviour):
             self._goal = goal
         if self._goal is None:
             self.robot.stop()
-            if self._explorer.complete:
+            explored_s = now - self._started_s
+            if self._explorer.complete and explored_s >= p.min_time_s:
                 mission.exploration_complete = True
                 return self.succeed("exploration complete: no frontier left")
             if self._no_goal_since is None:

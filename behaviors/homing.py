@@ -21,6 +21,7 @@ from behaviors.context import ConsistencyRecord, PlanHome
 from behaviors.maps import costmap_for, plan_xy
 from behaviors.params import BehaviourParams, NoParams
 from behaviors.registry import register
+from perception.errors import PerceptionError
 from perception.geometry import Pose2
 from planning.errors import PlanningError
 
@@ -49,7 +50,7 @@ class PlanPathHome(AriadneBehaviour):
         try:
             costmap = costmap_for(world, self.config, mission)
             result = plan_xy(costmap, (pose.x, pose.y), (home.x, home.y))
-        except PlanningError as exc:
+        except (PlanningError, PerceptionError) as exc:
             return self.fail(f"no path home: {exc}")
         mission.plan_home = PlanHome(
             path_xy=np.asarray(result.path_xy, dtype=float),
@@ -86,10 +87,15 @@ class CheckPathConsistency(AriadneBehaviour):
         if plan is None:
             return self.fail("no path home to check (run PlanPathHome first)")
         poses_map, scans, poses_odom, ids = self.world.scans_for_consistency()
-        # homing paper III-B: only scans within path_margin_factor * max range of the path
-        result = check_consistency(
-            poses_map, scans, poses_odom, self.config.consistency, path_xy=plan.path_xy, ids=ids
-        )
+        try:
+            # homing paper III-B: only scans within path_margin_factor * max range of the path
+            result = check_consistency(
+                poses_map, scans, poses_odom, self.config.consistency, path_xy=plan.path_xy, ids=ids
+            )
+        except PerceptionError as exc:
+            # not known to be consistent: the conservative answer (rewind) is FAILURE
+            mission.log("consistency_check_error", reason=str(exc))
+            return self.fail(f"consistency check could not run: {exc}")
         record = ConsistencyRecord(
             t=mission.now(),
             consistent=bool(result.consistent),
@@ -197,7 +203,7 @@ class FollowPath(AriadneBehaviour):
             costmap = costmap_for(self.world, self.config, mission)
             force = self._follower.done  # stopped short of home: plan again from here
             changed = self._replanner.update(costmap, (pose.x, pose.y), version, force=force)
-        except PlanningError as exc:
+        except (PlanningError, PerceptionError) as exc:
             self._plan_failures += 1
             mission.log("replan_failed", reason=str(exc), failures=self._plan_failures)
             return False
