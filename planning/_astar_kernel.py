@@ -75,12 +75,27 @@ def astar_padded(cost, width, start, goal, heuristic_weight):  # type: ignore[no
         in cells, number of expanded cells).
     """
     n_cells = cost.shape[0]
-    state = np.zeros(n_cells, dtype=np.uint8)
+    pos = np.full(n_cells, -1, dtype=np.int32)
     g = np.empty(n_cells, dtype=np.float64)
-    parent = np.empty(n_cells, dtype=np.int64)
-    pos = np.empty(n_cells, dtype=np.int64)
+    parent = np.empty(n_cells, dtype=np.int32)  # int32: half the memory traffic
+    return astar_workspace(cost, width, start, goal, heuristic_weight, pos, g, parent)
+
+
+@njit(cache=True)
+def astar_workspace(  # type: ignore[no-untyped-def]
+    cost, width, start, goal, heuristic_weight, pos, g, parent
+):
+    """:func:`astar_padded` with caller-provided work arrays.
+
+    ``pos`` must be all -1 on entry: it is both the cell state (-1 unseen, -2 closed) and,
+    for open cells, the index in the heap. Reusing the arrays between searches on the same
+    grid size avoids page faults on fresh memory, a large part of a search on big grids.
+    """
+    n_cells = cost.shape[0]
+    if n_cells >= 2**31 - 1:
+        raise ValueError("grid too large for int32 indices")
     cap = 1 << 14
-    hn = np.empty(cap, dtype=np.int64)
+    hn = np.empty(cap, dtype=np.int32)
     hf = np.empty(cap, dtype=np.float64)
     hh = np.empty(cap, dtype=np.float64)
 
@@ -91,10 +106,10 @@ def astar_padded(cost, width, start, goal, heuristic_weight):  # type: ignore[no
     )
     drs = np.array([0, 0, 1, -1, 1, 1, -1, -1], dtype=np.int64)
     dcs = np.array([1, -1, 0, 0, 1, -1, 1, -1], dtype=np.int64)
+    inf = np.inf
 
     g[start] = 0.0
     parent[start] = -1
-    state[start] = _OPEN
     sr = start // width
     sc = start - sr * width
     ady, adx = abs(sr - gr), abs(sc - gc)
@@ -105,13 +120,13 @@ def astar_padded(cost, width, start, goal, heuristic_weight):  # type: ignore[no
     expanded = 0
     found = False
     while n > 0:
-        u = hn[0]
+        u = np.int64(hn[0])
         n -= 1
         if n > 0:
             hn[0], hf[0], hh[0] = hn[n], hf[n], hh[n]
             pos[hn[0]] = 0
             _sift_down(hn, hf, hh, pos, 0, n)
-        state[u] = _CLOSED
+        pos[u] = -2
         expanded += 1
         if u == goal:
             found = True
@@ -123,24 +138,26 @@ def astar_padded(cost, width, start, goal, heuristic_weight):  # type: ignore[no
         for k in range(8):
             v = u + offsets[k]
             cv = cost[v]
-            if cv == np.inf or state[v] == _CLOSED:
+            if cv == inf:
+                continue
+            pv = pos[v]
+            if pv == -2:
                 continue
             if k >= 4:
                 # no corner cutting: both orthogonal neighbours must be traversable
-                if cost[u + drs[k] * width] == np.inf or cost[u + dcs[k]] == np.inf:
+                if cost[u + drs[k] * width] == inf or cost[u + dcs[k]] == inf:
                     continue
                 step = SQRT2
             else:
                 step = 1.0
             gv = gu + step * 0.5 * (cu + cv)
-            if state[v] == _OPEN:
+            if pv >= 0:
                 if gv >= g[v]:
                     continue
                 g[v] = gv
                 parent[v] = u
-                i = pos[v]
-                hf[i] = gv + hh[i]
-                _sift_up(hn, hf, hh, pos, i)
+                hf[pv] = gv + hh[pv]
+                _sift_up(hn, hf, hh, pos, pv)
             else:
                 vr = ur + drs[k]
                 vc = uc + dcs[k]
@@ -149,10 +166,9 @@ def astar_padded(cost, width, start, goal, heuristic_weight):  # type: ignore[no
                 hv = heuristic_weight * (adx + ady + (SQRT2 - 2.0) * min(adx, ady))
                 g[v] = gv
                 parent[v] = u
-                state[v] = _OPEN
                 if n == cap:
                     cap *= 2
-                    hn2 = np.empty(cap, dtype=np.int64)
+                    hn2 = np.empty(cap, dtype=np.int32)
                     hf2 = np.empty(cap, dtype=np.float64)
                     hh2 = np.empty(cap, dtype=np.float64)
                     hn2[:n] = hn[:n]
@@ -166,15 +182,15 @@ def astar_padded(cost, width, start, goal, heuristic_weight):  # type: ignore[no
     if not found:
         return np.empty(0, dtype=np.int64), np.inf, expanded
     length = 1
-    v = goal
-    while parent[v] != -1:
-        v = parent[v]
+    w = goal
+    while parent[w] != -1:
+        w = np.int64(parent[w])
         length += 1
     path = np.empty(length, dtype=np.int64)
-    v = goal
+    w = goal
     for i in range(length - 1, -1, -1):
-        path[i] = v
-        v = parent[v]
+        path[i] = w
+        w = np.int64(parent[w])
     return path, g[goal], expanded
 
 
@@ -188,9 +204,9 @@ def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-de
     n_cells = cost.shape[0]
     state = np.zeros(n_cells, dtype=np.uint8)
     g = np.full(n_cells, np.inf)
-    pos = np.empty(n_cells, dtype=np.int64)
+    pos = np.empty(n_cells, dtype=np.int32)
     cap = 1 << 14
-    hn = np.empty(cap, dtype=np.int64)
+    hn = np.empty(cap, dtype=np.int32)
     hf = np.empty(cap, dtype=np.float64)
     hh = np.zeros(cap, dtype=np.float64)
     offsets = np.array(
@@ -239,7 +255,7 @@ def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-de
                 state[v] = _OPEN
                 if n == cap:
                     cap *= 2
-                    hn2 = np.empty(cap, dtype=np.int64)
+                    hn2 = np.empty(cap, dtype=np.int32)
                     hf2 = np.empty(cap, dtype=np.float64)
                     hh2 = np.zeros(cap, dtype=np.float64)
                     hn2[:n] = hn[:n]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass
 
@@ -64,11 +65,37 @@ def warmup() -> None:
     global _warm
     if _warm:
         return
-    c = np.ones((5, 5))
+    c = np.ones((5, 5), dtype=np.float32)
     c[0, :] = c[-1, :] = c[:, 0] = c[:, -1] = np.inf
     kernel.astar_padded(c.ravel(), 5, 6, 18, 1.0)
     kernel.dijkstra_padded(c.ravel(), 5, 6, np.inf)
     _warm = True
+
+
+_work: dict[int, tuple[NDArray, ...]] = {}
+_work_lock = threading.Lock()
+
+
+def _workspace(n_cells: int) -> tuple[NDArray, ...]:
+    """Reusable search arrays for a grid of ``n_cells`` (taken under a lock, so two
+    threads never share them; ``pos`` reset to -1)."""
+    with _work_lock:
+        arrays = _work.pop(n_cells, None)
+        if arrays is None:
+            _work.clear()  # keep one grid size only: bounded memory
+            arrays = (
+                np.full(n_cells, -1, dtype=np.int32),  # pos / state
+                np.empty(n_cells, dtype=np.float64),  # g
+                np.empty(n_cells, dtype=np.int32),  # parent
+            )
+        else:
+            arrays[0].fill(-1)
+    return arrays
+
+
+def _release(arrays: tuple[NDArray, ...]) -> None:
+    with _work_lock:
+        _work[len(arrays[0])] = arrays
 
 
 def _xy(value: ArrayLike, what: str) -> tuple[float, float]:
@@ -162,9 +189,11 @@ def plan(
     cost = costmap.padded_cost().ravel()
     s_idx = (sr + 1) * wp + (sc + 1)
     g_idx = (gr + 1) * wp + (gc + 1)
-    path_idx, g_cells, expanded = kernel.astar_padded(
-        cost, wp, s_idx, g_idx, float(heuristic_weight)
+    work = _workspace(cost.shape[0])
+    path_idx, g_cells, expanded = kernel.astar_workspace(
+        cost, wp, s_idx, g_idx, float(heuristic_weight), *work
     )
+    _release(work)
     elapsed = time.perf_counter() - t0
     if len(path_idx) == 0:
         raise PlanningError(

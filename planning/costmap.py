@@ -96,7 +96,7 @@ class Costmap:
     distance_m: NDArray[np.float64]
     traversable: NDArray[np.bool_]
     cost: NDArray[np.float64]
-    _padded_cost: NDArray[np.float64] | None = field(default=None, repr=False)
+    _padded_cost: NDArray[np.float32] | None = field(default=None, repr=False)
 
     # --- construction -------------------------------------------------------------------
     @classmethod
@@ -199,11 +199,12 @@ class Costmap:
         out[inside] = self.distance_m[rc[inside, 0], rc[inside, 1]]
         return out
 
-    def padded_cost(self) -> NDArray[np.float64]:
-        """``cost`` with a one-cell border of ``inf`` (so the search needs no bounds checks)."""
+    def padded_cost(self) -> NDArray[np.float32]:
+        """``cost`` as float32 with a one-cell border of ``inf`` (so the search needs no
+        bounds checks; float32 halves the memory traffic of the hot loop)."""
         if self._padded_cost is None:
             h, w = self.cost.shape
-            p = np.full((h + 2, w + 2), np.inf)
+            p = np.full((h + 2, w + 2), np.inf, dtype=np.float32)
             p[1:-1, 1:-1] = self.cost
             self._padded_cost = p
         return self._padded_cost
