@@ -1,0 +1,331 @@
+"""Compiled inner loops of the map consistency test (perception/consistency.py).
+
+Geometry is passed as flat arrays (one block of rows per scan):
+
+- ``V`` (nv, 9): polygon vertices of scan ``j`` at rows ``voff[j]:voff[j+1]``, in bearing
+  order around the viewpoint; columns ``V_*``: world position, pseudo-angle (monotone in
+  the bearing, measured from the scan's first beam, see :func:`pseudo_angle`), unit bearing
+  and range from the viewpoint, vector to the next vertex and its inverse squared length;
+- ``S`` (ns, 10): per scan (columns ``S_*``): viewpoint, cosine/sine of the reference
+  bearing, lookup-table scale, bounding box, and whether the scan spans more than pi;
+- ``lut`` / ``loff``: per-scan wedge lookup tables over the pseudo-angle;
+- ``P`` (np, 2) / ``poff``: occluding endpoints of each scan.
+
+The free-space polygon of a scan is star-shaped around its viewpoint, so "is p inside" is a
+polar lookup: the bearing of p picks one wedge (lookup table + short walk) and one cross
+product against that wedge's edge decides. The distance from an inside point to the boundary
+starts from that edge and the two viewpoint rays, then walks outwards wedge by wedge while the
+next wedge's bounding ray is still closer than the best distance so far, so a point costs a
+few edges, not all of them.
+
+All functions are ``numba.njit(cache=True)``: the first call in a fresh checkout compiles them
+(a few seconds) and later processes load the cache.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def pseudo_angle(x: float, y: float) -> float:
+    """A monotone stand-in for ``atan2(y, x)`` mapped to [0, 4) (0 along +x, counter-clockwise).
+
+    Cheaper than atan2 and exact enough for ordering bearings.
+    """
+    if y >= 0.0:
+        if x >= 0.0:
+            s = x + y
+            return y / s if s > 0.0 else 0.0
+        return 1.0 - x / (y - x)
+    if x < 0.0:
+        return 2.0 - y / (-x - y)
+    return 3.0 + x / (x - y)
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def _seg_dist2(wx, wy, ex, ey, il2):  # type: ignore[no-untyped-def]
+    """Squared distance from w (relative to the segment start) to the segment e (1/|e|^2=il2)."""
+    u = (wx * ex + wy * ey) * il2
+    if u < 0.0:
+        u = 0.0
+    elif u > 1.0:
+        u = 1.0
+    dx = wx - u * ex
+    dy = wy - u * ey
+    return dx * dx + dy * dy
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def _ray_seg_dist2(wx, wy, r2, ux, uy, rho):  # type: ignore[no-untyped-def]
+    """Squared distance from p (w = p - c) to the segment c -> c + rho * u (|u| = 1)."""
+    s = wx * ux + wy * uy
+    if s <= 0.0:
+        return r2
+    if s >= rho:
+        dx = wx - rho * ux
+        dy = wy - rho * uy
+        return dx * dx + dy * dy
+    c = ux * wy - uy * wx
+    return c * c
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def _ray_dist2(wx, wy, r2, ux, uy):  # type: ignore[no-untyped-def]
+    """Squared distance from p (w = p - c) to the half-line from c along the unit u."""
+    if wx * ux + wy * uy <= 0.0:
+        return r2
+    c = ux * wy - uy * wx
+    return c * c
+
+
+# Scan-level columns of S and vertex-level columns of V (see module docstring).
+S_CX, S_CY, S_CREF, S_SREF, S_LSCALE, S_XMIN, S_YMIN, S_XMAX, S_YMAX, S_SEAM = range(10)
+V_X, V_Y, V_PA, V_UX, V_UY, V_RHO, V_EX, V_EY, V_IL2 = range(9)
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def locate(px, py, j, V, S, voff, loff, lut):  # type: ignore[no-untyped-def]
+    """Wedge index (local to scan j) of p if p is strictly inside polygon j, else -1.
+
+    The wedge comes from a per-scan lookup table over the pseudo-angle (``lut[loff[j]:]``,
+    ``S[j, S_LSCALE]`` bins per unit from the first vertex), then a short forward walk.
+    (:func:`pair_statistics` repeats this inline: calls passing arrays are slow in numba.)
+    """
+    s = voff[j]
+    e = voff[j + 1]
+    dx = px - S[j, S_CX]
+    dy = py - S[j, S_CY]
+    a = pseudo_angle(S[j, S_CREF] * dx + S[j, S_SREF] * dy, S[j, S_CREF] * dy - S[j, S_SREF] * dx)
+    if a <= V[s, V_PA] or a >= V[e - 1, V_PA]:
+        return -1
+    k = s + lut[loff[j] + int((a - V[s, V_PA]) * S[j, S_LSCALE])]
+    while V[k + 1, V_PA] <= a:
+        k += 1
+    # inside = same side of the wedge's edge as the viewpoint (vertices are counter-clockwise)
+    if V[k, V_EX] * (py - V[k, V_Y]) - V[k, V_EY] * (px - V[k, V_X]) > 0.0:
+        return k - s
+    return -1
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def boundary_distance(px, py, j, k, V, S, voff):  # type: ignore[no-untyped-def]
+    """Distance (m) from p, inside polygon j in wedge k, to the polygon's boundary.
+
+    The boundary is the viewpoint ray to the first vertex, the chain of vertices and the ray
+    back from the last vertex (DESIGN.md "Map consistency test"). The walk starts at wedge k
+    and stops in each direction at the first wedge whose bounding ray on p's side is farther
+    than the best distance so far (that wedge, and all beyond it, cannot hold a closer edge).
+    (:func:`pair_statistics` repeats this inline.)
+    """
+    s = voff[j]
+    last = voff[j + 1] - 1
+    wx = px - S[j, S_CX]
+    wy = py - S[j, S_CY]
+    r2 = wx * wx + wy * wy
+    t = s + k
+    best = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+    best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
+    best = min(best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]))
+    if best >= r2:  # the disc of radius best holds the viewpoint: no angular pruning
+        for t in range(s, last):
+            d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+            best = min(best, d)
+        return math.sqrt(best)
+    lo = s + k - 1  # next wedge clockwise, bounded on p's side by ray lo + 1
+    hi = s + k + 1  # next wedge counter-clockwise, bounded on p's side by ray hi
+    while hi < last and _ray_dist2(wx, wy, r2, V[hi, V_UX], V[hi, V_UY]) < best:
+        d = _seg_dist2(px - V[hi, V_X], py - V[hi, V_Y], V[hi, V_EX], V[hi, V_EY], V[hi, V_IL2])
+        best = min(best, d)
+        hi += 1
+    while lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best:
+        d = _seg_dist2(px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2])
+        best = min(best, d)
+        lo -= 1
+    if S[j, S_SEAM] > 0.0:  # wide scans: the last wedges may be close across the gap
+        t = last - 1
+        while t > hi - 1 and _ray_dist2(wx, wy, r2, V[t + 1, V_UX], V[t + 1, V_UY]) < best:
+            d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+            best = min(best, d)
+            t -= 1
+        t = s
+        while t < lo + 1 and _ray_dist2(wx, wy, r2, V[t, V_UX], V[t, V_UY]) < best:
+            d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+            best = min(best, d)
+            t += 1
+    return math.sqrt(best)
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def boundary_distance_brute(px, py, j, V, S, voff):  # type: ignore[no-untyped-def]
+    """Reference for :func:`boundary_distance`: minimum over all edges (for tests)."""
+    s = voff[j]
+    last = voff[j + 1] - 1
+    wx = px - S[j, S_CX]
+    wy = py - S[j, S_CY]
+    r2 = wx * wx + wy * wy
+    best = _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO])
+    best = min(best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]))
+    for t in range(s, last):
+        d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+        best = min(best, d)
+    return math.sqrt(best)
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, min_count, drop):  # type: ignore[no-untyped-def]
+    """Inconsistency distances pooled both ways for each candidate pair (Mazuran et al. 2014).
+
+    :param pi, pj: (P,) scan indices of the candidate pairs.
+    :param P: (np, 2) occluding endpoints, scan i's at ``poff[i]:poff[i+1]``.
+    :param min_count: a pair is tested only with at least this many occluding points.
+    :param drop: the ``drop`` largest distances are discarded as outliers for ``mean_drop``.
+    :returns: ``count`` (P,) occluding points (before the drop), ``mean_drop`` (P,) mean of
+        the remaining distances, ``n_drop`` (P,) how many remain, ``mean_all`` and
+        ``var_all`` (P,) mean and sample variance (n - 1) of all distances (for the noise
+        estimate, no drop). Entries of untested pairs (count < min_count) are 0.
+    """
+    npairs = pi.shape[0]
+    count = np.zeros(npairs, dtype=np.int64)
+    mean_drop = np.zeros(npairs)
+    n_drop = np.zeros(npairs, dtype=np.int64)
+    mean_all = np.zeros(npairs)
+    var_all = np.zeros(npairs)
+    maxp = 0
+    for s in range(poff.shape[0] - 1):
+        maxp = max(maxp, poff[s + 1] - poff[s])
+    cap = 2 * maxp + 1
+    bq = np.empty(cap, dtype=np.int64)  # occluding point
+    bk = np.empty(cap, dtype=np.int64)  # its wedge (global vertex index)
+    bs = np.empty(cap, dtype=np.int64)  # the polygon's scan
+    top = np.empty(max(drop, 1))
+    for p in range(npairs):
+        n = 0
+        for side in range(2):
+            i = pi[p] if side == 0 else pj[p]  # points of i ...
+            j = pj[p] if side == 0 else pi[p]  # ... inside the polygon of j
+            xmin = S[j, S_XMIN]
+            ymin = S[j, S_YMIN]
+            xmax = S[j, S_XMAX]
+            ymax = S[j, S_YMAX]
+            cxj = S[j, S_CX]
+            cyj = S[j, S_CY]
+            cr = S[j, S_CREF]
+            sr = S[j, S_SREF]
+            sc = S[j, S_LSCALE]
+            s = voff[j]
+            pa0 = V[s, V_PA]
+            pa1 = V[voff[j + 1] - 1, V_PA]
+            l0 = loff[j]
+            for q in range(poff[i], poff[i + 1]):
+                x = P[q, 0]
+                y = P[q, 1]
+                if x <= xmin or x >= xmax or y <= ymin or y >= ymax:
+                    continue
+                # polar lookup (same as `locate`)
+                dx = x - cxj
+                dy = y - cyj
+                a = pseudo_angle(cr * dx + sr * dy, cr * dy - sr * dx)
+                if a <= pa0 or a >= pa1:
+                    continue
+                k = s + lut[l0 + int((a - pa0) * sc)]
+                while V[k + 1, V_PA] <= a:
+                    k += 1
+                if V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0:
+                    bq[n] = q
+                    bk[n] = k
+                    bs[n] = j
+                    n += 1
+        count[p] = n
+        if n < min_count or n == 0:
+            continue
+        total = 0.0
+        total2 = 0.0
+        ntop = 0
+        for u in range(n):
+            # boundary distance (same as `boundary_distance`)
+            q = bq[u]
+            j = bs[u]
+            px = P[q, 0]
+            py = P[q, 1]
+            s = voff[j]
+            last = voff[j + 1] - 1
+            wx = px - S[j, S_CX]
+            wy = py - S[j, S_CY]
+            r2 = wx * wx + wy * wy
+            t = bk[u]
+            best = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+            best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
+            best = min(
+                best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO])
+            )
+            if best >= r2:
+                for t in range(s, last):
+                    d = _seg_dist2(
+                        px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                    )
+                    best = min(best, d)
+            else:
+                lo = bk[u] - 1
+                hi = bk[u] + 1
+                while hi < last and _ray_dist2(wx, wy, r2, V[hi, V_UX], V[hi, V_UY]) < best:
+                    d = _seg_dist2(
+                        px - V[hi, V_X], py - V[hi, V_Y], V[hi, V_EX], V[hi, V_EY], V[hi, V_IL2]
+                    )
+                    best = min(best, d)
+                    hi += 1
+                while lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best:
+                    d = _seg_dist2(
+                        px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2]
+                    )
+                    best = min(best, d)
+                    lo -= 1
+                if S[j, S_SEAM] > 0.0:
+                    t = last - 1
+                    while (
+                        t > hi - 1 and _ray_dist2(wx, wy, r2, V[t + 1, V_UX], V[t + 1, V_UY]) < best
+                    ):
+                        d = _seg_dist2(
+                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                        )
+                        best = min(best, d)
+                        t -= 1
+                    t = s
+                    while t < lo + 1 and _ray_dist2(wx, wy, r2, V[t, V_UX], V[t, V_UY]) < best:
+                        d = _seg_dist2(
+                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                        )
+                        best = min(best, d)
+                        t += 1
+            d = math.sqrt(best)
+            total += d
+            total2 += d * d
+            if drop > 0:  # keep the `drop` largest in `top`, ascending
+                if ntop < drop:
+                    v = ntop
+                    ntop += 1
+                    while v > 0 and top[v - 1] > d:
+                        top[v] = top[v - 1]
+                        v -= 1
+                    top[v] = d
+                elif d > top[0]:
+                    v = 0
+                    while v + 1 < drop and top[v + 1] < d:
+                        top[v] = top[v + 1]
+                        v += 1
+                    top[v] = d
+        mean = total / n
+        mean_all[p] = mean
+        if n > 1:
+            var_all[p] = max(0.0, (total2 - n * mean * mean) / (n - 1))
+        kept = n - ntop
+        n_drop[p] = kept
+        if kept > 0:
+            dropped = 0.0
+            for v in range(ntop):
+                dropped += top[v]
+            mean_drop[p] = (total - dropped) / kept
+    return count, mean_drop, n_drop, mean_all, var_all

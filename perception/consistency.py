@@ -1,0 +1,609 @@
+"""Statistical map consistency test (Mazuran et al. 2014, "Consist"), full and path-local.
+
+Homing paper III-A (the test) and III-B (restricted to the scans along the way home);
+DESIGN.md "Map consistency test". Steps, each citing where it comes from:
+
+1. Free-space polygon per scan (Consist's rule): viewpoint + beam endpoints in bearing order;
+   beams without a return (invalid in ``LaserScan.valid_mask()``: CARMEN's 81.9 m / saturation
+   marker / 0 / NaN) are skipped so the polygon cuts straight across them; real readings
+   longer than ``max_range_m`` are clamped to it (and then do not count as occluding points).
+2. Inconsistency distance d(p) of an endpoint p of scan A inside B's polygon: distance from p
+   to B's boundary (the two viewpoint rays count as edges); pooled over A-in-B and B-in-A.
+3. Pairs: bounding boxes overlap and >= ``min_occluding_points`` occluding points; the
+   ``outliers_dropped`` largest d are dropped; the pair statistic is the mean of the rest.
+4. Per-scan noise (mu, sigma^2) from the "incremental" map (scans at their odometry poses),
+   over the neighbours in the window [i - W, i + W): sigma^2 = max of the pairs' sample
+   variances, mu = max over pairs of (mean - z_{1-noise_alpha} * sqrt(sigma^2 / n)), both
+   floored by the half-normal prior with s^2 = ``prior_variance_m2`` (Consist's
+   HypothesisTester, incremental parameters).
+5. Pairwise z-test (homing III-A): z = (mean d - mu) / sqrt(sigma^2 / n) with (mu, sigma^2)
+   of whichever scan of the pair has the larger mu + 3 sigma; the pair fails if
+   z > Phi^-1(1 - alpha).
+6. Cascaded binomial test per scan (homing paper eq. 1): r tested pairs, k failed; the scan
+   is inconsistent if k > xi_hat(r), xi_hat = min{xi : P(Binom(r, p) > xi) <= alpha'}.
+
+Scans are first subsampled (``subsample_distance_m`` / ``subsample_angle_rad`` on the map
+poses). With ``path_xy`` only the scans whose viewpoint lies within
+``path_margin_factor * max_range_m`` of the path are tested (homing paper III-B); their noise
+parameters still come from their trajectory neighbours.
+
+The heavy loops are numba kernels in :mod:`perception._consistency_kernels`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from statistics import NormalDist
+from typing import Any
+
+import numpy as np
+
+from perception.config import ConsistencyConfig
+from perception.errors import InputError
+from perception.geometry import FloatArray
+from perception.observation import LaserScan
+
+log = logging.getLogger(__name__)
+
+#: Occluding points must lie this much inside max range (Consist: maxRange - 1e-5).
+_RANGE_EPS_M = 1e-5
+#: Consecutive kept beams further apart than this get two virtual vertices next to the
+#: viewpoint so every wedge stays convex (the polygon has no free space in such a gap).
+_MAX_WEDGE_RAD = math.pi / 2
+
+
+# --------------------------------------------------------------------------------------------
+# Statistical pieces (each unit-tested against hand-computed values)
+# --------------------------------------------------------------------------------------------
+def half_normal_moments(s2: float) -> tuple[float, float]:
+    """Mean and variance of |X|, X ~ N(0, s2): (sqrt(2 s2 / pi), s2 (1 - 2 / pi))."""
+    return math.sqrt(2.0 * s2 / math.pi), s2 * (1.0 - 2.0 / math.pi)
+
+
+def z_threshold(alpha: float) -> float:
+    """One-sided critical value Phi^-1(1 - alpha) of the pairwise test."""
+    return NormalDist().inv_cdf(1.0 - alpha)
+
+
+def z_statistic(mean_d: float, n: int, mu: float, var: float) -> float:
+    """z = (mean d - mu) / sqrt(var / n) (homing paper III-A; -inf for n = 0)."""
+    if n <= 0:
+        return -math.inf
+    return (mean_d - mu) / math.sqrt(var / n)
+
+
+def binomial_cutoff(r: int, p: float, alpha_prime: float) -> int:
+    """Homing paper eq. 1: the smallest xi in [0, r] with P(Binom(r, p) > xi) <= alpha'.
+
+    A scan with r tested pairs of which k failed is inconsistent if k > xi.
+    """
+    if r <= 0:
+        return 0
+    log_p, log_q = math.log(p), math.log1p(-p)
+    lg_r = math.lgamma(r + 1)
+    tail = 0.0  # P(X > xi), accumulated from the top
+    for xi in range(r, -1, -1):
+        # tail currently holds P(X > xi); if it already exceeds alpha', xi + 1 is the answer
+        if tail > alpha_prime:
+            return xi + 1
+        pmf = math.exp(
+            lg_r - math.lgamma(xi + 1) - math.lgamma(r - xi + 1) + xi * log_p + (r - xi) * log_q
+        )
+        tail += pmf
+    return 0
+
+
+def binomial_cutoffs(r: np.ndarray, p: float, alpha_prime: float) -> np.ndarray:
+    """Vectorised :func:`binomial_cutoff` (via scipy's ``binom.isf``, the same definition)."""
+    from scipy.stats import binom
+
+    r = np.asarray(r, dtype=np.int64)
+    out = np.zeros(r.shape, dtype=np.int64)
+    pos = r > 0
+    if pos.any():
+        out[pos] = np.asarray(binom.isf(alpha_prime, r[pos], p), dtype=np.int64)
+    return out
+
+
+def subsample_indices(poses: FloatArray, distance_m: float, angle_rad: float) -> list[int]:
+    """Indices of poses kept when each is >= distance_m or >= angle_rad from the last kept.
+
+    The first pose is always kept. :param poses: (N, 3) ``[x, y, theta]``.
+    """
+    n = len(poses)
+    if n == 0:
+        return []
+    keep = [0]
+    lx, ly, lt = poses[0]
+    for i in range(1, n):
+        x, y, t = poses[i]
+        dt = abs(math.remainder(t - lt, 2.0 * math.pi))
+        if math.hypot(x - lx, y - ly) >= distance_m or dt >= angle_rad:
+            keep.append(i)
+            lx, ly, lt = x, y, t
+    return keep
+
+
+def distance_to_path(xy: FloatArray, path_xy: FloatArray) -> FloatArray:
+    """Euclidean distance (m) of each point (N, 2) to the polyline ``path_xy`` (M, 2)."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    path = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+    if len(path) == 0:
+        return np.full(len(xy), np.inf)
+    if len(path) == 1:
+        return np.hypot(*(xy - path[0]).T)
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    l2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    best = np.full(len(xy), np.inf)
+    chunk = max(1, 2_000_000 // max(1, len(a)))
+    for s in range(0, len(xy), chunk):
+        p = xy[s : s + chunk, None, :]
+        t = np.clip(np.einsum("nmk,mk->nm", p - a[None], ab) / l2, 0.0, 1.0)
+        d = p - (a[None] + t[..., None] * ab[None])
+        best[s : s + chunk] = np.sqrt(np.einsum("nmk,nmk->nm", d, d).min(axis=1))
+    return best
+
+
+# --------------------------------------------------------------------------------------------
+# Polygons
+# --------------------------------------------------------------------------------------------
+def _pseudo_angles(x: FloatArray, y: FloatArray) -> FloatArray:
+    """Numpy twin of ``_consistency_kernels.pseudo_angle`` (monotone bearing in [0, 4))."""
+    out = np.empty_like(x)
+    q0 = (y >= 0) & (x >= 0)
+    q1 = (y >= 0) & (x < 0)
+    q2 = (y < 0) & (x < 0)
+    q3 = (y < 0) & (x >= 0)
+    s0 = x[q0] + y[q0]
+    out[q0] = np.where(s0 > 0, y[q0] / np.where(s0 > 0, s0, 1.0), 0.0)
+    out[q1] = 1.0 - x[q1] / (y[q1] - x[q1])
+    out[q2] = 2.0 - y[q2] / (-x[q2] - y[q2])
+    out[q3] = 3.0 + x[q3] / (x[q3] - y[q3])
+    return out
+
+
+@dataclass(slots=True)
+class LocalPolygon:
+    """Free-space polygon of one scan in its sensor frame.
+
+    :param x, y: (m,) vertices in bearing order (m >= 2), metres.
+    :param pa: (m,) pseudo-angles of the vertices measured from ``ref_rad``.
+    :param occluding: (m,) True for real endpoints within max range (the points tested).
+    :param ref_rad: reference bearing (just before the first vertex), radians.
+    :param seam: the polygon spans more than pi.
+    :param ux, uy, rho: (m,) unit bearing and range of each vertex.
+    :param il2: (m,) 1 / squared length of the edge to the next vertex (0 for the last).
+    :param lut: wedge lookup table over the pseudo-angle, ``lscale`` bins per unit from pa[0].
+    """
+
+    x: FloatArray
+    y: FloatArray
+    pa: FloatArray
+    occluding: np.ndarray
+    ref_rad: float
+    seam: bool
+    ux: FloatArray
+    uy: FloatArray
+    rho: FloatArray
+    il2: FloatArray
+    lut: np.ndarray
+    lscale: float
+
+
+def scan_polygon(scan: LaserScan, max_range_m: float) -> LocalPolygon | None:
+    """Consist's polygon rule (module docstring, step 1); None if fewer than 2 valid beams."""
+    a = np.asarray(scan.angles_rad, dtype=np.float64)
+    r = np.asarray(scan.ranges_m, dtype=np.float64)
+    if a.shape != r.shape:
+        raise InputError(f"scan has {len(a)} angles but {len(r)} ranges")
+    with np.errstate(invalid="ignore"):
+        valid = scan.valid_mask() & np.isfinite(a)
+    a, r = a[valid], r[valid]
+    if len(a) < 2:
+        return None
+    if np.any(np.diff(a) < 0):
+        order = np.argsort(a, kind="stable")
+        a, r = a[order], r[order]
+    # a full turn at most: beams repeating the first bearing would break the polar lookup
+    keep = (a - a[0]) < 2.0 * math.pi - 1e-6
+    a, r = a[keep], r[keep]
+    if len(a) < 2:
+        return None
+    occluding = r <= max_range_m - _RANGE_EPS_M
+    rc = np.minimum(r, max_range_m)
+    gaps = np.flatnonzero(np.diff(a) > _MAX_WEDGE_RAD)
+    if len(gaps):
+        eps = 1e-6
+        ins_a = np.concatenate([a[gaps] + eps, a[gaps + 1] - eps])
+        ins_at = np.concatenate([gaps + 1, gaps + 1])
+        a = np.insert(a, ins_at, ins_a)
+        rc = np.insert(rc, ins_at, 1e-3)
+        occluding = np.insert(occluding, ins_at, False)
+        o = np.argsort(a, kind="stable")
+        a, rc, occluding = a[o], rc[o], occluding[o]
+    ref = float(a[0]) - 1e-7
+    rel = a - ref
+    pa = _pseudo_angles(np.cos(rel), np.sin(rel))
+    ux, uy = np.cos(a), np.sin(a)
+    x, y = rc * ux, rc * uy
+    l2 = np.diff(x) ** 2 + np.diff(y) ** 2
+    il2 = np.zeros(len(a))
+    il2[:-1] = np.where(l2 > 0, 1.0 / np.where(l2 > 0, l2, 1.0), 0.0)
+    # lookup table: bin b (pseudo-angle pa[0] + b / lscale) -> last vertex at or before it
+    bins = max(4, 2 * len(a))
+    span = float(pa[-1] - pa[0])
+    lscale = bins / span if span > 0 else 0.0
+    starts = pa[0] + np.arange(bins + 1) / lscale if span > 0 else np.full(bins + 1, pa[0])
+    lut = np.clip(np.searchsorted(pa, starts, side="right") - 1, 0, len(a) - 2).astype(np.int64)
+    return LocalPolygon(
+        x, y, pa, occluding, ref, bool(a[-1] - a[0] > math.pi), ux, uy, rc, il2, lut, lscale
+    )
+
+
+@dataclass(slots=True)
+class PlacedPolygons:
+    """Polygons of a set of scans placed in one frame: the kernels' flat arrays.
+
+    See :mod:`perception._consistency_kernels` for the layout of ``V``, ``S``, ``lut``, ``P``.
+    """
+
+    V: FloatArray
+    S: FloatArray
+    voff: np.ndarray
+    loff: np.ndarray
+    lut: np.ndarray
+    P: FloatArray
+    poff: np.ndarray
+
+    @property
+    def bbox(self) -> FloatArray:
+        """(n, 4) xmin, ymin, xmax, ymax."""
+        return self.S[:, 5:9]
+
+    def kernel_args(self) -> tuple[Any, ...]:
+        return (self.P, self.poff, self.V, self.S, self.voff, self.loff, self.lut)
+
+
+def place_polygons(polys: Sequence[LocalPolygon], poses: FloatArray) -> PlacedPolygons:
+    """Transform local polygons to the frame of ``poses`` (n, 3) (laser poses)."""
+    n = len(polys)
+    lens = np.array([len(p.x) for p in polys], dtype=np.int64)
+    voff = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(lens, out=voff[1:])
+    cat = np.concatenate
+    lx, ly = cat([p.x for p in polys]), cat([p.y for p in polys])
+    lux, luy = cat([p.ux for p in polys]), cat([p.uy for p in polys])
+    occ = cat([p.occluding for p in polys])
+    luts = [p.lut for p in polys]
+    loff = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum([len(t) for t in luts], out=loff[1:])
+    poses = np.asarray(poses, dtype=np.float64).reshape(n, 3)
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    cr, sr = np.repeat(c, lens), np.repeat(s, lens)
+    V = np.zeros((len(lx), 9))
+    V[:, 0] = cr * lx - sr * ly + np.repeat(poses[:, 0], lens)
+    V[:, 1] = sr * lx + cr * ly + np.repeat(poses[:, 1], lens)
+    V[:, 2] = cat([p.pa for p in polys])
+    V[:, 3] = cr * lux - sr * luy
+    V[:, 4] = sr * lux + cr * luy
+    V[:, 5] = cat([p.rho for p in polys])
+    V[:-1, 6] = np.diff(V[:, 0])  # across two scans the inverse length (col 8) is 0
+    V[:-1, 7] = np.diff(V[:, 1])
+    V[:, 8] = cat([p.il2 for p in polys])
+    ref = poses[:, 2] + np.array([p.ref_rad for p in polys])
+    starts = voff[:-1]
+    S = np.empty((n, 10))
+    S[:, 0], S[:, 1] = poses[:, 0], poses[:, 1]
+    S[:, 2], S[:, 3] = np.cos(ref), np.sin(ref)
+    S[:, 4] = [p.lscale for p in polys]
+    S[:, 5] = np.minimum(np.minimum.reduceat(V[:, 0], starts), poses[:, 0])
+    S[:, 6] = np.minimum(np.minimum.reduceat(V[:, 1], starts), poses[:, 1])
+    S[:, 7] = np.maximum(np.maximum.reduceat(V[:, 0], starts), poses[:, 0])
+    S[:, 8] = np.maximum(np.maximum.reduceat(V[:, 1], starts), poses[:, 1])
+    S[:, 9] = [1.0 if p.seam else 0.0 for p in polys]
+    counts = np.add.reduceat(occ.astype(np.int64), starts)
+    poff = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(counts, out=poff[1:])
+    return PlacedPolygons(V, S, voff, loff, cat(luts), np.ascontiguousarray(V[occ, :2]), poff)
+
+
+def bbox_overlap_pairs(bbox: FloatArray) -> tuple[np.ndarray, np.ndarray]:
+    """All pairs i < j whose bounding boxes overlap (closed intervals, as Consist)."""
+    n = len(bbox)
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    ii, jj = [], []
+    chunk = max(1, 4_000_000 // n)
+    for s in range(0, n, chunk):
+        b = bbox[s : s + chunk]
+        ok = (
+            (b[:, None, 0] <= bbox[None, :, 2])
+            & (bbox[None, :, 0] <= b[:, None, 2])
+            & (b[:, None, 1] <= bbox[None, :, 3])
+            & (bbox[None, :, 1] <= b[:, None, 3])
+        )
+        ok &= np.arange(s, s + len(b))[:, None] < np.arange(n)[None, :]
+        a, c = np.nonzero(ok)
+        ii.append(a + s)
+        jj.append(c)
+    return np.concatenate(ii).astype(np.int64), np.concatenate(jj).astype(np.int64)
+
+
+def pair_statistics(
+    placed: PlacedPolygons, pi: np.ndarray, pj: np.ndarray, min_count: int, drop: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(count, mean_drop, n_drop, mean_all, var_all) per pair; see the kernel's docstring."""
+    from perception import _consistency_kernels as kern
+
+    return kern.pair_statistics(  # type: ignore[no-any-return, call-arg]
+        np.ascontiguousarray(pi, dtype=np.int64),
+        np.ascontiguousarray(pj, dtype=np.int64),
+        *placed.kernel_args(),
+        int(min_count),
+        int(drop),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Result
+# --------------------------------------------------------------------------------------------
+@dataclass(slots=True)
+class ScanStatistics:
+    """Per tested scan: id, noise (mu m, sigma^2 m^2), pairs tested r, failed k, cut-off xi."""
+
+    ids: list[int]
+    noise_mean_m: FloatArray
+    noise_var_m2: FloatArray
+    pairs: np.ndarray
+    failed: np.ndarray
+    cutoff: np.ndarray
+
+
+@dataclass(slots=True)
+class ConsistencyResult:
+    """Outcome of :func:`check_consistency`.
+
+    :param consistent: no tested scan failed the cascaded test.
+    :param scans: number of scans tested (after subsampling and path selection).
+    :param pairs_tested: pairs with enough occluding points.
+    :param pairs_failed: of those, pairs failing the z-test.
+    :param inconsistent_scans: ids of the scans failing the cascaded test.
+    :param path_xy: (M, 2) the path the test was restricted to, or None (full test).
+    :param time_s: wall time of the test itself (polygons, noise estimate, pairwise stage,
+        cascade), excluding parsing and subsampling.
+    :param tested_ids: ids of the tested scans.
+    :param unusable_scans: ids of scans skipped as unusable (non-finite pose, fewer than two
+        valid beams: all no-return, all NaN ...).
+    :param candidate_pairs: pairs whose bounding boxes overlap.
+    :param failed_pairs: (F, 2) ids of the failed pairs.
+    :param scan_stats: per-scan statistics of the tested scans.
+    """
+
+    consistent: bool
+    scans: int
+    pairs_tested: int
+    pairs_failed: int
+    inconsistent_scans: list[int]
+    path_xy: FloatArray | None
+    time_s: float
+    tested_ids: list[int] = field(default_factory=list)
+    unusable_scans: list[int] = field(default_factory=list)
+    candidate_pairs: int = 0
+    failed_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    scan_stats: ScanStatistics | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-friendly summary (no per-pair arrays)."""
+        return {
+            "consistent": self.consistent,
+            "scans": self.scans,
+            "pairs_tested": self.pairs_tested,
+            "pairs_failed": self.pairs_failed,
+            "inconsistent_scans": list(self.inconsistent_scans),
+            "time_s": self.time_s,
+            "candidate_pairs": self.candidate_pairs,
+            "unusable_scans": list(self.unusable_scans),
+            "path_xy": None if self.path_xy is None else np.asarray(self.path_xy).tolist(),
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# The test
+# --------------------------------------------------------------------------------------------
+def _window_pairs(targets: np.ndarray, n: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unordered pairs (a < b) of sequence positions inside the targets' windows [i-w, i+w)."""
+    off = np.r_[np.arange(-w, 0), np.arange(1, w)]
+    ti = np.repeat(targets, len(off))
+    tj = ti + np.tile(off, len(targets))
+    ok = (tj >= 0) & (tj < n)
+    a, b = np.minimum(ti[ok], tj[ok]), np.maximum(ti[ok], tj[ok])
+    key = np.unique(a * n + b)
+    return key // n, key % n
+
+
+def estimate_noise(
+    polys: _PolygonCache,
+    poses_odom: FloatArray,
+    targets: np.ndarray,
+    config: ConsistencyConfig,
+) -> tuple[FloatArray, FloatArray]:
+    """Per-scan (mu, sigma^2) from the incremental map (module docstring, step 4).
+
+    :param polys: local polygons of the whole (subsampled) sequence, in trajectory order.
+    :param poses_odom: (n, 3) their odometry poses.
+    :param targets: positions in the sequence to estimate for.
+    :returns: (mu (T,), sigma^2 (T,)) for ``targets``.
+    """
+    n, w = len(poses_odom), config.noise_window
+    prior_mu, prior_var = half_normal_moments(config.prior_variance_m2)
+    mu = np.full(len(targets), prior_mu)
+    var = np.full(len(targets), prior_var)
+    if n < 2 or len(targets) == 0:
+        return mu, var
+    ua, ub = _window_pairs(targets, n, w)
+    idx = np.unique(np.concatenate([ua, ub, targets]))
+    placed = place_polygons([polys[int(i)] for i in idx], poses_odom[idx])
+    pos = np.full(n, -1, dtype=np.int64)
+    pos[idx] = np.arange(len(idx))
+    pa_, pb_ = pos[ua], pos[ub]
+    bb = placed.bbox
+    overlap = (
+        (bb[pa_, 0] <= bb[pb_, 2])
+        & (bb[pb_, 0] <= bb[pa_, 2])
+        & (bb[pa_, 1] <= bb[pb_, 3])
+        & (bb[pb_, 1] <= bb[pa_, 3])
+    )
+    sel = np.flatnonzero(overlap)
+    c, _, _, m_all, v_all = pair_statistics(
+        placed, pa_[sel], pb_[sel], config.min_occluding_points, 0
+    )
+    good = c >= config.min_occluding_points
+    ua, ub, c, m_all, v_all = ua[sel][good], ub[sel][good], c[good], m_all[good], v_all[good]
+    # pair (a, b) serves target i if the other scan is in i's window [i - w, i + w)
+    tpos = np.full(n, -1, dtype=np.int64)
+    tpos[targets] = np.arange(len(targets))
+    rows_t, rows_p = [], []
+    for me, other in ((ua, ub), (ub, ua)):
+        d = other - me
+        ok = (tpos[me] >= 0) & (d >= -w) & (d < w)
+        rows_t.append(tpos[me][ok])
+        rows_p.append(np.flatnonzero(ok))
+    rt = np.concatenate(rows_t)
+    rp = np.concatenate(rows_p)
+    if len(rt) == 0:
+        return mu, var
+    np.maximum.at(var, rt, v_all[rp])  # sigma^2: the largest sample variance, >= prior
+    zq = z_threshold(config.noise_alpha)
+    np.maximum.at(mu, rt, m_all[rp] - np.sqrt(var[rt] / c[rp]) * zq)  # mu, >= prior
+    return mu, var
+
+
+class _PolygonCache:
+    """Builds the local polygons of the sequence lazily (path-local tests need few)."""
+
+    def __init__(self, scans: Sequence[LaserScan], seq: np.ndarray, max_range_m: float) -> None:
+        self._scans, self._seq, self._r = scans, seq, max_range_m
+        self._cache: dict[int, LocalPolygon] = {}
+
+    def __getitem__(self, k: int) -> LocalPolygon:
+        p = self._cache.get(k)
+        if p is None:
+            built = scan_polygon(self._scans[int(self._seq[k])], self._r)
+            if built is None:  # cannot happen for usable scans; keep a valid degenerate one
+                raise InputError(f"scan {int(self._seq[k])} has fewer than 2 valid beams")
+            p = self._cache[k] = built
+        return p
+
+
+def check_consistency(
+    poses_map: FloatArray,
+    scans: Sequence[LaserScan],
+    poses_odom: FloatArray | None,
+    config: ConsistencyConfig,
+    path_xy: FloatArray | None = None,
+    ids: Sequence[int] | None = None,
+) -> ConsistencyResult:
+    """Test the map made of ``scans`` at ``poses_map`` for consistency (module docstring).
+
+    :param poses_map: (N, 3) laser poses ``[x, y, theta]`` in the map frame, trajectory order.
+    :param scans: N scans in the laser frame.
+    :param poses_odom: (N, 3) the same scans' laser poses by odometry alone (the incremental
+        map for the noise estimate); None uses ``poses_map`` (weaker: the noise estimate
+        then absorbs map errors).
+    :param config: parameters (defaults are Consist's).
+    :param path_xy: (M, 2) path in the map frame; only scans within
+        ``path_margin_factor * max_range_m`` of it are tested (homing paper III-B).
+    :param ids: N ids reported in the result (default: indices 0..N-1).
+    :raises InputError: inconsistent lengths or shapes.
+    """
+    n = len(scans)
+    pm = np.asarray(poses_map, dtype=np.float64)
+    if pm.shape != (n, 3):
+        raise InputError(f"poses_map has shape {pm.shape}, expected ({n}, 3) for {n} scans")
+    po = pm if poses_odom is None else np.asarray(poses_odom, dtype=np.float64)
+    if po.shape != (n, 3):
+        raise InputError(f"poses_odom has shape {po.shape}, expected ({n}, 3) for {n} scans")
+    id_list = list(range(n)) if ids is None else [int(i) for i in ids]
+    if len(id_list) != n:
+        raise InputError(f"{len(id_list)} ids for {n} scans")
+    path = None if path_xy is None else np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+
+    # usable scans (finite poses, >= 2 valid beams), then the subsampled sequence
+    finite = np.asarray(np.isfinite(pm).all(axis=1) & np.isfinite(po).all(axis=1))
+    usable = [
+        k
+        for k in range(n)
+        if finite[k]
+        and np.count_nonzero(scans[k].valid_mask() & np.isfinite(scans[k].angles_rad)) >= 2
+    ]
+    usable_set = set(usable)
+    unusable = [id_list[k] for k in range(n) if k not in usable_set]
+    if unusable:
+        log.warning("consistency: %d unusable scans skipped", len(unusable))
+    if usable:
+        keep = subsample_indices(
+            pm[usable], config.subsample_distance_m, config.subsample_angle_rad
+        )
+        seq = np.asarray(usable, dtype=np.int64)[keep]
+    else:
+        seq = np.zeros(0, dtype=np.int64)
+
+    t1 = time.perf_counter()
+    if path is not None and len(seq):
+        margin = config.path_margin_factor * config.max_range_m
+        targets = np.flatnonzero(distance_to_path(pm[seq, :2], path) <= margin)
+    else:
+        targets = np.arange(len(seq))
+    tested_ids = [id_list[int(seq[t])] for t in targets]
+    if len(targets) == 0:
+        return ConsistencyResult(
+            True, 0, 0, 0, [], path, time.perf_counter() - t1, tested_ids, unusable
+        )
+    polys = _PolygonCache(scans, seq, config.max_range_m)
+
+    mu, var = estimate_noise(polys, po[seq], targets, config)
+
+    placed = place_polygons([polys[int(t)] for t in targets], pm[seq[targets]])
+    pi, pj = bbox_overlap_pairs(placed.bbox)
+    count, mean_drop, n_drop, _, _ = pair_statistics(
+        placed, pi, pj, config.min_occluding_points, config.outliers_dropped
+    )
+    tested = count >= config.min_occluding_points
+    pi, pj, mean_drop, n_drop = pi[tested], pj[tested], mean_drop[tested], n_drop[tested]
+    # the scan with the larger mu + 3 sigma sets the pair's null distribution (Consist)
+    score = mu + 3.0 * np.sqrt(var)
+    use_j = score[pj] > score[pi]
+    mu_p = np.where(use_j, mu[pj], mu[pi])
+    var_p = np.where(use_j, var[pj], var[pi])
+    z = np.full(len(pi), -np.inf)
+    has = n_drop > 0
+    z[has] = (mean_drop[has] - mu_p[has]) / np.sqrt(var_p[has] / n_drop[has])  # homing III-A
+    failed = z > z_threshold(config.alpha)
+    m = len(targets)
+    r = np.bincount(pi, minlength=m) + np.bincount(pj, minlength=m)
+    k = np.bincount(pi[failed], minlength=m) + np.bincount(pj[failed], minlength=m)
+    xi = binomial_cutoffs(r, config.binomial_p, config.alpha_prime)
+    bad = (r > 0) & (k > xi)  # homing paper eq. 1: more failures than xi_hat
+    elapsed = time.perf_counter() - t1
+    bad_ids = [tested_ids[t] for t in np.flatnonzero(bad)]
+    tid = np.asarray(tested_ids, dtype=np.int64)
+    fp = np.column_stack([tid[pi[failed]], tid[pj[failed]]]).reshape(-1, 2)
+    return ConsistencyResult(
+        consistent=not bad_ids,
+        scans=m,
+        pairs_tested=int(tested.sum()),
+        pairs_failed=int(failed.sum()),
+        inconsistent_scans=bad_ids,
+        path_xy=path,
+        time_s=elapsed,
+        tested_ids=tested_ids,
+        unusable_scans=unusable,
+        candidate_pairs=len(count),
+        failed_pairs=fp,
+        scan_stats=ScanStatistics(tested_ids, mu, var, r, k, xi),
+    )
