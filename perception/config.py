@@ -72,7 +72,7 @@ class SlamConfig(StrictModel):
     scan_matching: bool = True
     scan_voxel_m: float = Field(0.05, gt=0, description="scan points thinned to this grid")
     scan_match_max_correspondence_m: float = Field(0.3, gt=0)
-    scan_match_iterations: int = Field(30, ge=1)
+    scan_match_iterations: int = Field(20, ge=1)
     scan_match_min_fitness: float = Field(0.5, ge=0, le=1)
     scan_match_max_rmse_m: float = Field(0.08, gt=0)
     scan_match_inlier_m: float = Field(0.1, gt=0, description="fitness counts points this close")
@@ -86,6 +86,10 @@ class SlamConfig(StrictModel):
     loop_closure_every: int = Field(2, ge=1, description="try loop closures every n keyframes")
     loop_closure_max_candidates: int = Field(2, ge=1)
     loop_closure_radius_m: float = Field(2.0, gt=0)
+    loop_closure_drift_fraction: float = Field(
+        0.03, ge=0, description="candidate radius grows by this fraction of the path between"
+    )
+    loop_closure_max_radius_m: float = Field(6.0, gt=0, description="cap of the grown radius")
     loop_closure_min_separation: int = Field(30, ge=1, description="keyframes to skip back")
     loop_closure_min_fitness: float = Field(0.5, ge=0, le=1)
     loop_closure_max_rmse_m: float = Field(0.08, gt=0)

@@ -41,8 +41,11 @@ def voxel_thin(points: FloatArray, voxel_m: float) -> FloatArray:
     if points.shape[0] == 0:
         return points.reshape(0, 2)
     keys = np.floor(points / voxel_m).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
+    # one int64 key per cell (1D unique is much faster than unique over rows)
+    flat = (keys[:, 0] - keys[:, 0].min()) * (int(keys[:, 1].max() - keys[:, 1].min()) + 1) + (
+        keys[:, 1] - keys[:, 1].min()
+    )
+    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
     out = np.zeros((counts.size, 2))
     np.add.at(out, inv, points)
     return out / counts[:, None]
@@ -156,7 +159,7 @@ def icp_2d(
         except np.linalg.LinAlgError:
             break
         x += dx
-        if np.hypot(dx[0], dx[1]) < 1e-5 and abs(dx[2]) < 1e-6 and gate <= 2 * inlier_m + 1e-9:
+        if np.hypot(dx[0], dx[1]) < 1e-4 and abs(dx[2]) < 1e-4 and gate <= 2 * inlier_m + 1e-9:
             break
     T = Pose2.from_array(x)
     # final statistics at the solution
@@ -234,3 +237,40 @@ def correlative_search(
     sc, b, th = best
     pose = Pose2(init.x + ox[b] * resolution_m, init.y + oy[b] * resolution_m, th)
     return pose, sc / src.shape[0]
+
+
+def correlative_search_multires(
+    source: FloatArray,
+    target_points: FloatArray,
+    init: Pose2,
+    search_xy_m: float,
+    search_theta_rad: float,
+    max_points: int = 300,
+) -> Pose2:
+    """Coarse-to-fine :func:`correlative_search`: a coarse grid over the whole window (cell
+    ~ window/15, at least 0.1 m), then a 0.05 m / 0.5 degree search around its best."""
+    src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
+    if src.shape[0] > max_points:  # evenly thinned: the score is a mean anyway
+        src = src[np.linspace(0, src.shape[0] - 1, max_points).astype(np.int64)]
+    coarse = max(0.1, search_xy_m / 15.0)
+    pose, _ = correlative_search(
+        src,
+        target_points,
+        init,
+        search_xy_m,
+        search_theta_rad,
+        resolution_m=coarse,
+        theta_step_rad=math.radians(2.0),
+        sigma_m=coarse,
+    )
+    pose, _ = correlative_search(
+        src,
+        target_points,
+        pose,
+        2 * coarse,
+        math.radians(2.0),
+        resolution_m=0.05,
+        theta_step_rad=math.radians(0.5),
+        sigma_m=0.05,
+    )
+    return pose

@@ -39,7 +39,7 @@ from perception.geometry import FloatArray, Pose2
 from perception.scan_matching import (
     MatchResult,
     MatchTarget,
-    correlative_search,
+    correlative_search_multires,
     icp_2d,
     voxel_thin,
 )
@@ -90,12 +90,13 @@ class PoseGraphSlam:
 
         self._gtsam = gtsam
         self.config = config
-        self.T_map_start = T_map_start or Pose2.identity()
+        self.T_map_start = T_map_start
         self.stats = SlamStats()
         self.edges: list[GraphEdge] = []
         self._odom: list[Pose2] = []
         self._points: list[np.ndarray] = []  # per node, (M, 2) float32, base frame
         self._poses = np.zeros((0, 3))  # current estimate, (N, 3)
+        self._path_length = np.zeros(0)  # odometry path length at each node, m
         self._graph_all = gtsam.NonlinearFactorGraph()
         self._values_all = gtsam.Values()
         self._new_graph = gtsam.NonlinearFactorGraph()
@@ -185,8 +186,12 @@ class PoseGraphSlam:
         k = len(self._odom)
         self._odom.append(T_odom_base)
         self._points.append(pts.astype(np.float32))
+        step = 0.0 if k == 0 else self._odom[k - 1].distance_to(T_odom_base)
+        prev_len = self._path_length[-1] if k else 0.0
+        self._path_length = np.append(self._path_length, prev_len + step)
         if k == 0:
-            pose = self.T_map_start
+            # the map frame is the odometry frame at mission start (interfaces.md)
+            pose = self.T_map_start if self.T_map_start is not None else T_odom_base
             prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))
             f = gtsam.PriorFactorPose2(0, gtsam.Pose2(pose.x, pose.y, pose.theta), prior)
             self._new_graph.add(f)
@@ -259,7 +264,13 @@ class PoseGraphSlam:
             return False
         P = self._poses
         d = np.hypot(P[: last + 1, 0] - P[k, 0], P[: last + 1, 1] - P[k, 1])
-        cand = np.flatnonzero(d <= cfg.loop_closure_radius_m)
+        # drift grows with the path travelled since node j: so does the search radius
+        travelled = self._path_length[k] - self._path_length[: last + 1]
+        radius = np.minimum(
+            cfg.loop_closure_radius_m + cfg.loop_closure_drift_fraction * travelled,
+            cfg.loop_closure_max_radius_m,
+        )
+        cand = np.flatnonzero(d <= radius)
         if cand.size == 0:
             return False
         cand = cand[np.argsort(d[cand])]
@@ -276,7 +287,8 @@ class PoseGraphSlam:
             self.stats.loop_closures_tried += 1
             Tj = self.pose(j)
             tgt = self._local_points(self._window(j), Tj)
-            res, reason = self._verify(src, tgt, Tj.between(Tk))
+            window = max(cfg.loop_closure_search_xy_m, float(radius[j]) - cfg.loop_closure_radius_m)
+            res, reason = self._verify(src, tgt, Tj.between(Tk), window)
             if reason:
                 self.stats.loop_closures_rejected += 1
                 self.stats.rejection_reasons[reason] = (
@@ -295,7 +307,7 @@ class PoseGraphSlam:
         return accepted
 
     def _verify(
-        self, src: FloatArray, tgt: FloatArray, init: Pose2
+        self, src: FloatArray, tgt: FloatArray, init: Pose2, window_m: float
     ) -> tuple[MatchResult | None, str]:
         """Register ``src`` (frame k) to ``tgt`` (frame j) from ``init``; '' if accepted."""
         cfg = self.config
@@ -320,12 +332,8 @@ class PoseGraphSlam:
             and res.rmse_m <= cfg.loop_closure_max_rmse_m
         )
         if not good and (cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0):
-            start, _ = correlative_search(
-                src,
-                tgt,
-                init,
-                cfg.loop_closure_search_xy_m,
-                cfg.loop_closure_search_theta_rad,
+            start = correlative_search_multires(
+                src, tgt, init, window_m, cfg.loop_closure_search_theta_rad
             )
             res = run(start)
         corr = init.between(res.T_target_source)
@@ -438,3 +446,48 @@ def gtsam_params(gtsam, config: SlamConfig):
     params.setRelinearizeThreshold(config.isam2_relinearize_threshold)
     params.relinearizeSkip = 1
     return params
+
+
+def optimize_pose_graph(
+    graph, max_iterations: int = 100, fix: int | None = None
+) -> tuple[dict[int, Pose2], float, float]:
+    """Batch Levenberg-Marquardt on a :class:`~perception.g2o_io.PoseGraph2D`.
+
+    :param fix: vertex anchored with a tight prior (default: the smallest id).
+    :returns: ``(optimised vertices, initial error, final error)`` (GTSAM's 0.5 * chi^2).
+    """
+    import gtsam
+
+    g = gtsam.NonlinearFactorGraph()
+    v = gtsam.Values()
+    for vid, p in graph.vertices.items():
+        v.insert(vid, gtsam.Pose2(p.x, p.y, p.theta))
+    anchor = min(graph.vertices) if fix is None else fix
+    p0 = graph.vertices[anchor]
+    g.add(
+        gtsam.PriorFactorPose2(
+            anchor,
+            gtsam.Pose2(p0.x, p0.y, p0.theta),
+            gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5])),
+        )
+    )
+    for e in graph.edges:
+        d = e.delta
+        g.add(
+            gtsam.BetweenFactorPose2(
+                e.i,
+                e.j,
+                gtsam.Pose2(d.x, d.y, d.theta),
+                gtsam.noiseModel.Gaussian.Information(_sym(np.asarray(e.information))),
+            )
+        )
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    opt = gtsam.LevenbergMarquardtOptimizer(g, v, params)
+    e0 = g.error(v)
+    est = opt.optimize()
+    out = {
+        int(k): Pose2(est.atPose2(k).x(), est.atPose2(k).y(), est.atPose2(k).theta())
+        for k in graph.vertices
+    }
+    return out, float(e0), float(g.error(est))

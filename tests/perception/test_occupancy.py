@@ -1,0 +1,107 @@
+"""2D log-odds occupancy grid: ray tracing, clamping, growing bounds, map_server export."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from perception.geometry import Pose2
+from perception.grid import read_map_server, write_map_server
+from perception.observation import LaserScan
+from perception.occupancy import OccupancyGrid2D
+
+
+def _room_scan(half_m: float = 2.0, beams: int = 720) -> LaserScan:
+    """Scan from the centre of a square room of side 2*half_m."""
+    a = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+    r = np.minimum(
+        half_m / np.maximum(np.abs(np.cos(a)), 1e-12), half_m / np.maximum(np.abs(np.sin(a)), 1e-12)
+    )
+    return LaserScan(a, r, 0.05, 8.0)
+
+
+def _cell(g, x, y):
+    rc = g.world_to_cell(np.array([[x, y]]))[0]
+    return int(g.data[rc[0], rc[1]])
+
+
+def test_room_walls_occupied_inside_free_outside_unknown() -> None:
+    occ = OccupancyGrid2D(resolution_m=0.05)
+    occ.insert_scan(Pose2(0.0, 0.0, 0.0), _room_scan())
+    g = occ.to_gridmap()
+    assert _cell(g, 2.01, 0.3) == 100 and _cell(g, -0.7, -1.98) == 100
+    assert _cell(g, 0.5, 0.5) == 0 and _cell(g, -1.5, 1.2) == 0
+    assert g.origin_xy[0] < -2.0 and g.origin_xy[0] + g.width_m > 2.0
+    # a cell beyond the wall was never observed
+    assert g.unknown().sum() > 0
+    occ_cells = g.occupied().sum()
+    assert 4 * 80 * 0.8 < occ_cells < 4 * 80 * 2.0  # one-cell-thick walls, ~80 cells per side
+
+
+def test_rotated_pose_gives_the_same_room() -> None:
+    occ = OccupancyGrid2D(0.05)
+    scan = _room_scan()
+    # the same room seen from a rotated base: rotate the beams the other way
+    shifted = LaserScan(scan.angles_rad - 0.3, scan.ranges_m, 0.05, 8.0)
+    occ.insert_scan(Pose2(0.0, 0.0, 0.3), shifted)
+    g = occ.to_gridmap()
+    assert _cell(g, 2.01, 0.0) == 100 and _cell(g, 0.0, 0.0) == 0
+
+
+def test_log_odds_are_clamped() -> None:
+    occ = OccupancyGrid2D(
+        0.05, log_odds_hit=0.85, log_odds_miss=-0.4, log_odds_min=-2.0, log_odds_max=3.5
+    )
+    for _ in range(30):
+        occ.insert_scan(Pose2(), _room_scan())
+    assert occ.logodds.max() == np.float32(3.5)
+    assert occ.logodds.min() == np.float32(-2.0)
+    # one cell per scan: the centre cell is passed by all 720 beams but updated once per scan
+    occ2 = OccupancyGrid2D(0.05)
+    occ2.insert_scan(Pose2(), _room_scan())
+    assert occ2.logodds.min() == np.float32(-0.4)
+
+
+def test_bounds_grow_and_old_content_is_kept() -> None:
+    occ = OccupancyGrid2D(0.05)
+    occ.insert_scan(Pose2(), _room_scan())
+    occ.insert_scan(Pose2(30.0, -20.0, 0.0), _room_scan())
+    g = occ.to_gridmap()
+    assert _cell(g, 2.01, 0.3) == 100 and _cell(g, 32.01, -19.7) == 100
+    assert _cell(g, 30.5, -19.5) == 0 and _cell(g, 0.5, 0.5) == 0
+    assert _cell(g, 15.0, -10.0) == -1
+
+
+def test_nan_dropped_and_no_return_clears_to_max_range() -> None:
+    a = np.array([0.0, math.pi / 2, math.pi])
+    scan = LaserScan(a, np.array([np.nan, np.inf, 9.0]), 0.05, 8.0)  # 9 >= range max: no return
+    occ = OccupancyGrid2D(0.05, max_range_m=3.0)
+    occ.insert_scan(Pose2(), scan)
+    g = occ.to_gridmap()
+    assert _cell(g, 0.0, 2.9) == 0 and _cell(g, -2.9, 0.0) == 0
+    assert g.occupied().sum() == 0
+    assert np.all(g.data[g.world_to_cell(np.array([[1.0, 0.0]]))[:, 0]] != 100)
+
+
+def test_export_map_server_round_trip(tmp_path: Path) -> None:
+    occ = OccupancyGrid2D(0.05)
+    occ.insert_scan(Pose2(), _room_scan())
+    g = occ.to_gridmap()
+    write_map_server(g, tmp_path / "map.yaml")
+    back, meta = read_map_server(tmp_path / "map.yaml")
+    assert back.shape == g.shape and meta["resolution"] == 0.05
+    assert np.array_equal(back.data, g.data)
+    assert np.allclose(back.origin_xy, g.origin_xy)
+
+
+def test_batched_insertion_equals_sequential() -> None:
+    poses = [Pose2(0.1 * i, 0.05 * i, 0.02 * i) for i in range(5)]
+    scans = [_room_scan() for _ in poses]
+    a, b = OccupancyGrid2D(0.05), OccupancyGrid2D(0.05)
+    for p, s in zip(poses, scans, strict=True):
+        a.insert_scan(p, s)
+    b.insert_scans(poses, scans)
+    ga, gb = a.to_gridmap(), b.to_gridmap()
+    assert ga.shape == gb.shape and np.array_equal(ga.data, gb.data)

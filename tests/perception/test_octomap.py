@@ -1,0 +1,88 @@
+"""3D OctoMap: floor removal by normals, log-odds clamping, height-band projection (depth III-A/B)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.geometry import Pose2
+from perception.grid import GridMap
+from perception.octomap3d import OctoMap3D, remove_floor
+
+
+def _grid_pts(x0, x1, y0, y1, z0, z1, step=0.02) -> np.ndarray:
+    xs = np.arange(x0, x1 + 1e-9, step) if x1 > x0 else np.array([x0])
+    ys = np.arange(y0, y1 + 1e-9, step) if y1 > y0 else np.array([y0])
+    zs = np.arange(z0, z1 + 1e-9, step) if z1 > z0 else np.array([z0])
+    X, Y, Z = np.meshgrid(xs, ys, zs, indexing="ij")
+    return np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+
+
+def _floor() -> np.ndarray:
+    return _grid_pts(0.5, 4.0, -1.0, 1.0, 0.0, 0.0, step=0.04)
+
+
+def _underpass_and_low_beam() -> np.ndarray:
+    # a slab at 0.8-1.0 m (robot height 0.5 m fits below) and a low beam at 0.2-0.4 m;
+    # each as its camera-facing side and bottom face
+    slab = np.vstack([_grid_pts(2.0, 2.0, -1, 1, 0.8, 1.0), _grid_pts(2.0, 2.3, -1, 1, 0.8, 0.8)])
+    beam = np.vstack([_grid_pts(3.0, 3.0, -1, 1, 0.2, 0.4), _grid_pts(3.0, 3.3, -1, 1, 0.2, 0.2)])
+    return np.vstack([_floor(), slab, beam])
+
+
+def _occupied(g: GridMap, x: float, y: float, tol_cells: int = 1) -> bool:
+    rc = g.world_to_cell(np.array([[x, y]]))[0]
+    r0, c0 = max(rc[0] - tol_cells, 0), max(rc[1] - tol_cells, 0)
+    return bool((g.data[r0 : rc[0] + tol_cells + 1, c0 : rc[1] + tol_cells + 1] == 100).any())
+
+
+def test_floor_points_are_removed_by_normal() -> None:
+    wall = _grid_pts(3.0, 3.0, -1, 1, 0.0, 1.0, step=0.04)
+    pts = np.vstack([_floor(), wall])
+    kept = remove_floor(pts, normal_min_z=0.85, floor_height_max_m=0.08, radius_m=0.15)
+    assert np.all(kept[:, 0] > 2.9)  # only the wall remains
+    assert kept.shape[0] > 0.9 * wall.shape[0]
+
+
+def test_underpass_is_free_and_low_beam_is_an_obstacle() -> None:
+    om = OctoMap3D(resolution_m=0.1, z_min_m=0.08, z_max_m=0.5, max_range_m=4.5)
+    cloud = _underpass_and_low_beam()
+    om.insert_cloud(Pose2(), cloud, sensor_height_m=0.4)
+    g = om.project(resolution_m=0.05)
+    assert _occupied(g, 3.05, 0.0)  # the low beam blocks the robot
+    assert _occupied(g, 3.05, 0.9)
+    assert not _occupied(g, 2.1, 0.0, tol_cells=0)  # the robot fits under the slab
+    xy = om.obstacle_cells_xy()
+    assert np.all((xy[:, 0] > 2.9) & (xy[:, 0] < 3.4))
+    # the 3D map itself knows the slab: occupied voxel at its face
+    assert om.is_occupied(np.array([[2.05, 0.0, 0.9]]))[0] == 1
+
+
+def test_overlay_marks_obstacles_in_the_2d_grid() -> None:
+    om = OctoMap3D(resolution_m=0.1)
+    om.insert_cloud(Pose2(1.0, 0.0, 0.0), _underpass_and_low_beam(), 0.4)
+    base = GridMap(np.zeros((100, 140), dtype=np.int8), 0.05, (0.0, -2.5))
+    g = om.overlay(base)
+    assert _occupied(g, 4.05, 0.0) and not _occupied(g, 3.1, 0.0, tol_cells=0)
+
+
+def test_log_odds_are_clamped() -> None:
+    om = OctoMap3D(resolution_m=0.1, prob_hit=0.7, clamp_max=0.97)
+    wall = _grid_pts(2.0, 2.0, -0.5, 0.5, 0.1, 0.4, step=0.02)
+    for _ in range(25):
+        om.insert_cloud(Pose2(), wall, 0.4)
+    node = om.tree.search(np.array([2.05, 0.0, 0.25]))
+    assert node is not None
+    assert node.getOccupancy() == pytest.approx(0.97, abs=1e-3)
+
+
+def test_ray_clears_a_removed_obstacle() -> None:
+    om = OctoMap3D(resolution_m=0.1)
+    box = _grid_pts(2.0, 2.0, -0.3, 0.3, 0.25, 0.45, step=0.02)
+    om.insert_cloud(Pose2(), box, 0.4)
+    assert om.obstacle_cells_xy().shape[0] > 0
+    wall = _grid_pts(4.0, 4.0, -0.5, 0.5, 0.1, 0.45, step=0.02)
+    for _ in range(10):  # the box is gone: beams pass to a wall behind it
+        om.insert_cloud(Pose2(), wall, 0.4)
+    xy = om.obstacle_cells_xy()
+    assert np.all(xy[:, 0] > 3.9)

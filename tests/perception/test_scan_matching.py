@@ -1,0 +1,76 @@
+"""2D scan matching: point-to-line ICP and correlative search against known transforms."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from perception.geometry import Pose2
+from perception.scan_matching import (
+    MatchTarget,
+    correlative_search_multires,
+    icp_2d,
+    scan_points,
+    voxel_thin,
+)
+from tests.perception.synthetic_world import make_scan, ring_world
+
+
+@pytest.fixture
+def scans(rng):
+    segs = ring_world()
+    a, b = Pose2(-1.0, 2.0, 1.5), Pose2(-0.9, 2.3, 1.62)
+    sa = voxel_thin(scan_points(make_scan(segs, a, rng)), 0.05)
+    sb = voxel_thin(scan_points(make_scan(segs, b, rng)), 0.05)
+    return sa, sb, a.between(b)
+
+
+def test_icp_recovers_a_known_transform(scans) -> None:
+    sa, sb, truth = scans
+    res = icp_2d(sb, MatchTarget.build(sa), Pose2(), max_correspondence_m=0.5, iterations=30)
+    T = res.T_target_source
+    assert math.hypot(T.x - truth.x, T.y - truth.y) < 0.01  # 1 cm
+    assert abs(T.theta - truth.theta) < math.radians(0.3)
+    assert res.fitness > 0.9 and res.rmse_m < 0.02
+    assert res.information.shape == (3, 3) and res.min_eigenvalue > 1e4
+
+
+def test_correlative_search_then_icp_recovers_a_large_offset(scans) -> None:
+    sa, sb, truth = scans
+    init = truth @ Pose2(0.6, -0.5, math.radians(12))  # far outside ICP's basin
+    start = correlative_search_multires(sb, sa, init, 1.0, math.radians(20))
+    res = icp_2d(sb, MatchTarget.build(sa), start, 0.3, 30)
+    T = res.T_target_source
+    assert math.hypot(T.x - truth.x, T.y - truth.y) < 0.02
+    assert abs(T.theta - truth.theta) < math.radians(0.5)
+
+
+def test_degenerate_corridor_has_a_small_eigenvalue(rng) -> None:
+    # two parallel walls along x: translation along x is unconstrained
+    x = np.linspace(-4, 4, 400)
+    pts = np.vstack(
+        [np.column_stack([x, np.full_like(x, 1.0)]), np.column_stack([x, np.full_like(x, -1.0)])]
+    )
+    pts = pts + rng.normal(0, 0.005, pts.shape)
+    res = icp_2d(pts[::3], MatchTarget.build(pts), Pose2(0.0, 0.05, 0.0), 0.3, 20)
+    assert res.min_eigenvalue < 1e-2 * res.information[1, 1]
+    assert abs(res.T_target_source.y) < 0.01
+
+
+def test_prior_holds_the_unconstrained_direction(rng) -> None:
+    x = np.linspace(-4, 4, 400)
+    pts = np.vstack(
+        [np.column_stack([x, np.full_like(x, 1.0)]), np.column_stack([x, np.full_like(x, -1.0)])]
+    )
+    prior = (Pose2(0.3, 0.0, 0.0), np.diag([1e4, 1e4, 1e4]))
+    res = icp_2d(pts[::3], MatchTarget.build(pts), Pose2(0.3, 0.05, 0.0), 0.3, 20, prior=prior)
+    assert res.T_target_source.x == pytest.approx(0.3, abs=0.01)  # kept by the prior
+    assert abs(res.T_target_source.y) < 0.01  # fixed by the walls
+
+
+def test_voxel_thin_keeps_one_point_per_cell(rng) -> None:
+    p = rng.uniform(0, 1, (5000, 2))
+    q = voxel_thin(p, 0.1)
+    assert q.shape[0] <= 100 and q.shape[0] > 90

@@ -1,0 +1,103 @@
+"""Pose-graph SLAM: scan-matched odometry, verified loop closures, fault injection, g2o."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perception.config import MappingConfig, SlamConfig
+from perception.evaluation import absolute_trajectory_error
+from perception.g2o_io import PoseGraph2D, read_g2o
+from perception.geometry import poses_to_array
+from perception.slam import PoseGraphSlam, optimize_pose_graph
+from perception.world_model import WorldModel
+from tests.perception.synthetic_world import drive
+
+
+@pytest.fixture(scope="module")
+def ring_run():
+    """One noisy lap and a bit around the ring world (seed 3), through the world model."""
+    rng = np.random.default_rng(3)
+    truth, obs = drive(rng, laps=1.15)
+    wm = WorldModel(mapping=MappingConfig(use_octomap=False), slam=SlamConfig())
+    est = []
+    for o in obs:
+        wm.update(o)
+        est.append(wm.pose())
+    return truth, obs, wm, est
+
+
+def test_slam_error_is_small_where_odometry_drifts(ring_run) -> None:
+    truth, obs, wm, est = ring_run
+    gt = poses_to_array(truth)
+    slam = absolute_trajectory_error(poses_to_array(est), gt)
+    odom = absolute_trajectory_error(poses_to_array([o.T_odom_base for o in obs]), gt)
+    assert odom.final_m > 1.0  # the drive drifts (curvature bias)
+    assert slam.mean_m < 0.05 and slam.max_m < 0.15
+    st = wm.slam.stats
+    assert st.loop_closures_accepted >= 1
+    assert st.scan_matches_accepted >= 0.95 * (st.keyframes - 1)
+
+
+def test_keyframes_every_quarter_metre(ring_run) -> None:
+    _, _, wm, _ = ring_run
+    P = wm.keyframes.odom_poses()
+    steps = np.hypot(np.diff(P[:, 0]), np.diff(P[:, 1]))
+    turns = np.abs(np.angle(np.exp(1j * np.diff(P[:, 2]))))
+    assert np.all((steps >= 0.25 - 1e-9) | (turns >= np.radians(10) - 1e-9))
+    assert np.median(steps) < 0.35  # 0.1 m odometry steps: the first one past 0.25 m
+    assert len(wm.keyframes) == len(wm.slam)
+
+
+def test_false_loop_closure_makes_the_error_jump(ring_run, tmp_path: Path) -> None:
+    truth, _, wm, _ = ring_run
+    # a private copy of the graph: replay the same edges into a new SLAM
+    slam = PoseGraphSlam(SlamConfig(loop_closure=False))
+    for kf in wm.keyframes:
+        slam.add_keyframe(kf.T_odom_base, wm.slam.points(kf.id))
+    kf_truth = [truth[round(kf.stamp_s / 0.1)] for kf in wm.keyframes]
+    before = absolute_trajectory_error(slam.poses()[-1:], poses_to_array(kf_truth[-1:])).mean_m
+    edge = slam.inject_false_loop_closure(1.0)
+    after = absolute_trajectory_error(slam.poses()[-1:], poses_to_array(kf_truth[-1:])).mean_m
+    assert edge.kind == "false_loop_closure" and edge.j == len(slam) - 1
+    assert after > before + 0.7  # most of the 1 m offset ends up in the estimate
+    # the fault is in the exported graph
+    slam.export_g2o(tmp_path / "g.g2o")
+    g = read_g2o(tmp_path / "g.g2o")
+    assert len(g.vertices) == len(slam) and len(g.edges) == len(slam.edges)
+
+
+def test_g2o_round_trip_and_reoptimisation(ring_run, tmp_path: Path) -> None:
+    _, _, wm, _ = ring_run
+    path = wm.export_g2o(tmp_path / "graph.g2o")
+    g = read_g2o(path)
+    assert sorted(g.vertices) == list(range(len(wm.slam)))
+    kinds = {e.kind for e in wm.slam.edges}
+    assert "loop_closure" in kinds
+    # re-optimising the exported graph from its own solution barely moves it
+    opt, e0, e1 = optimize_pose_graph(g)
+    P = wm.slam.poses()
+    moved = max(np.hypot(opt[i].x - P[i, 0], opt[i].y - P[i, 1]) for i in g.vertices)
+    assert moved < 0.05 and e1 <= e0 + 1e-6
+
+
+def test_odometry_frontend_reproduces_odometry(ring_run) -> None:
+    _, _, wm, _ = ring_run
+    slam = PoseGraphSlam(SlamConfig(frontend="odometry"))
+    kfs = list(wm.keyframes)[:40]
+    for kf in kfs:
+        slam.add_keyframe(kf.T_odom_base, wm.slam.points(kf.id))
+    assert np.allclose(slam.poses(), poses_to_array([k.T_odom_base for k in kfs]), atol=1e-6)
+
+
+def test_killian_court_graph_optimises(data_dir: Path) -> None:
+    g = read_g2o(data_dir / "posegraphs" / "input_MITb_g2o.g2o")
+    assert len(g.vertices) == 808 and len(g.edges) == 827
+    sub = PoseGraph2D(
+        {k: v for k, v in g.vertices.items()},
+        list(g.edges),
+    )
+    _, e0, e1 = optimize_pose_graph(sub)
+    assert e1 < 0.01 * e0
