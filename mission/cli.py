@@ -39,6 +39,7 @@ COMMAND_MODULES = [
     "mission.commands.run_cmd",
     "mission.commands.tree_cmd",
     "mission.commands.map_cmd",
+    "mission.commands.check_cmd",
 ]
 
 

@@ -100,6 +100,7 @@ class CarmenLog:
     skipped_lines: int = 0
     skip_reasons: dict[str, int] = field(default_factory=dict)
     nonfinite_ranges: int = 0
+    odometry_lines: list[int] = field(default_factory=list)
 
     def poses_array(self) -> FloatArray:
         """Laser poses as (N, 3) ``[x, y, theta]``."""
@@ -318,6 +319,7 @@ def read_carmen(path: str | Path) -> CarmenLog:
     text = _open_text(p)
     raws: list[_RawLaser] = []
     odometry: list[tuple[float, Pose2]] = []
+    odom_lines: list[int] = []
     reasons: Counter[str] = Counter()
     for lineno, line in enumerate(text.splitlines(), start=1):
         tokens = line.split()
@@ -331,6 +333,7 @@ def read_carmen(path: str | Path) -> CarmenLog:
                 raws.append(_parse_robotlaser1(tokens, lineno))
             elif kind == "ODOM":
                 odometry.append(_parse_odom(tokens))
+                odom_lines.append(lineno)
         except _Skip as skip:
             reasons[skip.reason] += 1
     if not raws:
@@ -339,7 +342,9 @@ def read_carmen(path: str | Path) -> CarmenLog:
     records, nonfinite = _to_records(raws)
     if reasons:
         log.warning("%s: skipped %d malformed lines %s", p, sum(reasons.values()), dict(reasons))
-    return CarmenLog(p, records, odometry, sum(reasons.values()), dict(reasons), nonfinite)
+    return CarmenLog(
+        p, records, odometry, sum(reasons.values()), dict(reasons), nonfinite, odom_lines
+    )
 
 
 def read_g2o_scans(path: str | Path) -> CarmenLog:
@@ -387,3 +392,182 @@ def read_g2o_scans(path: str | Path) -> CarmenLog:
     for rec, vid in zip(records, vertex_of, strict=True):
         rec.vertex_id = vid
     return CarmenLog(p, records, [], sum(reasons.values()), dict(reasons), nonfinite)
+
+
+# --------------------------------------------------------------------------------------------
+# Odometry of the scans (for the consistency test's incremental map)
+# --------------------------------------------------------------------------------------------
+def is_corrected_log(log: CarmenLog) -> bool:
+    """True when the FLASER odometry fields repeat the laser pose (SLAM-corrected logs).
+
+    In a raw log the laser pose is the odometry composed with the laser offset, so the two
+    differ; the corrected ACES/FR079 logs write the corrected pose into both.
+    """
+    return bool(log.scans) and all(r.pose == r.odom_pose for r in log.scans)
+
+
+def odometry_at_scans(log: CarmenLog) -> tuple[FloatArray, str]:
+    """Laser poses by odometry alone at each scan, (N, 3), and a word on their source.
+
+    - raw log (laser pose != odom fields): the laser poses themselves are raw odometry;
+    - corrected log with ODOM lines: the raw odometry chain rebuilt from them. Corrected
+      CARMEN logs re-anchor the odometry at each scan: an ODOM line with timestamp 0 carries
+      the corrected pose and the following ODOM lines continue from it with the raw
+      increments, so chaining the increments and skipping the jumps at the re-anchoring
+      lines recovers the raw odometry (checked on ACES against the raw log: < 0.2 mm). The
+      pose at a scan is interpolated in time between the ODOM lines before and after it in
+      file order (timestamps in corrected logs are rounded, so file order is kept);
+    - otherwise the logged poses (the noise estimate then comes from the map itself).
+    """
+    poses = log.poses_array()
+    if not is_corrected_log(log):
+        return poses, "raw laser poses"
+    if len(log.odometry) < 2:
+        return poses, "corrected poses (no odometry in the log)"
+    stamps = np.array([t for t, _ in log.odometry], dtype=np.float64)
+    anchor = stamps <= 0.0
+    if anchor.all():
+        return poses, "corrected poses (no odometry in the log)"
+    chain = np.zeros((len(stamps), 3))
+    cur = Pose2.identity()
+    prev: Pose2 | None = None
+    for k, (_, pose) in enumerate(log.odometry):
+        if anchor[k]:
+            prev = pose  # re-anchored here: increments continue from this pose
+            chain[k] = cur.as_array()
+            continue
+        if prev is not None:
+            cur = cur @ prev.between(pose)
+        chain[k] = cur.as_array()
+        prev = pose
+    lines = np.asarray(log.odometry_lines, dtype=np.int64)
+    real = np.flatnonzero(~anchor)
+    out = np.empty((len(log.scans), 3))
+    for i, rec in enumerate(log.scans):
+        after = int(np.searchsorted(lines[real], rec.line))
+        b = real[min(after, len(real) - 1)]
+        a = real[max(after - 1, 0)]
+        ta, tb = stamps[a], stamps[b]
+        w = 0.0 if tb <= ta else float(np.clip((rec.stamp_s - ta) / (tb - ta), 0.0, 1.0))
+        out[i] = Pose2.from_array(chain[a]).interpolate(Pose2.from_array(chain[b]), w).as_array()
+    return out, "odometry rebuilt from the corrected log's ODOM lines"
+
+
+def match_scans(target: CarmenLog, source: CarmenLog, tolerance_s: float = 0.06) -> np.ndarray:
+    """For each scan of ``target``, the index of the scan of ``source`` with identical ranges
+    within ``tolerance_s`` (nearest in time among those), or -1.
+
+    Matching by nearest timestamp alone picks the wrong scan in parts of the shared logs
+    (out-of-order stamps, near-duplicate scans); identical ranges do not.
+    """
+    by_ranges: dict[bytes, list[int]] = {}
+    for j, rec in enumerate(source.scans):
+        by_ranges.setdefault(np.nan_to_num(rec.scan.ranges_m, nan=-1.0).tobytes(), []).append(j)
+    src_t = source.stamps()
+    out = np.full(len(target.scans), -1, dtype=np.int64)
+    for i, rec in enumerate(target.scans):
+        cands = by_ranges.get(np.nan_to_num(rec.scan.ranges_m, nan=-1.0).tobytes(), [])
+        best = tolerance_s
+        for j in cands:
+            dt = abs(src_t[j] - rec.stamp_s)
+            if dt <= best:
+                best, out[i] = dt, j
+    return out
+
+
+@dataclass(slots=True)
+class ScanDataset:
+    """Scans with map and odometry poses, ready for the consistency test.
+
+    :param path: the dataset read.
+    :param kind: ``carmen-raw``, ``carmen-corrected``, ``g2o`` or ``recording``.
+    :param poses_map: (N, 3) laser poses in the map frame.
+    :param poses_odom: (N, 3) laser poses by odometry alone (incremental map).
+    :param scans: N scans in the laser frame.
+    :param ids: N ids (scan index in the log, g2o vertex id, keyframe id).
+    :param odometry_source: how ``poses_odom`` was obtained.
+    :param skipped_lines, skip_reasons, nonfinite_ranges: from the reader.
+    """
+
+    path: Path
+    kind: str
+    poses_map: FloatArray
+    poses_odom: FloatArray
+    scans: list[LaserScan]
+    ids: list[int]
+    odometry_source: str
+    skipped_lines: int = 0
+    skip_reasons: dict[str, int] = field(default_factory=dict)
+    nonfinite_ranges: int = 0
+
+
+def load_scan_dataset(
+    path: str | Path, odometry_log: str | Path | None = None, source: str = "auto"
+) -> ScanDataset:
+    """Load a CARMEN log, a g2o file with ROBOTLASER1 scans or an Ariadne recording.
+
+    :param path: ``*.g2o`` file, a recording directory (``keyframes/index.jsonl``) or a CARMEN
+        log (any other file; plain/.gz/.bz2).
+    :param odometry_log: for a corrected CARMEN log, the raw log to take the odometry from
+        (scans matched by identical ranges within 0.06 s); by default the odometry is rebuilt
+        from the corrected log's own ODOM lines (:func:`odometry_at_scans`).
+    :param source: recordings only: ``virtual`` (depth virtual scans, homing paper III-B),
+        ``scan`` (the lidar scans) or ``auto`` (virtual when >= 90 % of keyframes have one).
+    :raises DataError: unreadable or empty dataset, or unmatched scans.
+    """
+    p = Path(path)
+    if p.is_dir():
+        return _load_recording(p, source)
+    if not p.exists():
+        raise DataError(f"{p}: no such file or directory")
+    if p.suffix == ".g2o":
+        g = read_g2o_scans(p)
+        odom = np.array([(r.odom_pose @ r.laser_offset).as_array() for r in g.scans])
+        return ScanDataset(
+            p, "g2o", g.poses_array(), odom.reshape(-1, 3), [r.scan for r in g.scans],
+            [int(r.vertex_id or 0) for r in g.scans], "ROBOTLASER1 odometry poses",
+            g.skipped_lines, g.skip_reasons, g.nonfinite_ranges,
+        )  # fmt: skip
+    log_ = read_carmen(p)
+    corrected = is_corrected_log(log_)
+    if odometry_log is not None:
+        raw = read_carmen(odometry_log)
+        idx = match_scans(log_, raw)
+        missing = np.flatnonzero(idx < 0)
+        if len(missing):
+            raise DataError(
+                f"{odometry_log}: {len(missing)} of {len(idx)} scans of {p} have no identical "
+                f"scan within 0.06 s (first: line {log_.scans[int(missing[0])].line})"
+            )
+        odom = raw.poses_array()[idx]
+        how = f"raw laser poses of {Path(odometry_log).name} (scans matched by ranges)"
+    else:
+        odom, how = odometry_at_scans(log_)
+    return ScanDataset(
+        p, "carmen-corrected" if corrected else "carmen-raw", log_.poses_array(), odom,
+        [r.scan for r in log_.scans], list(range(len(log_.scans))), how,
+        log_.skipped_lines, log_.skip_reasons, log_.nonfinite_ranges,
+    )  # fmt: skip
+
+
+def _load_recording(directory: Path, source: str) -> ScanDataset:
+    from perception.keyframes import KeyframeStore
+
+    if source not in ("auto", "virtual", "scan"):
+        raise DataError(f"source must be auto, virtual or scan, got {source!r}")
+    kfs = list(KeyframeStore.open(directory))
+    if not kfs:
+        raise DataError(f"{directory}: the recording has no keyframes")
+    n_virtual = sum(k.virtual_scan is not None for k in kfs)
+    use_virtual = source == "virtual" or (source == "auto" and n_virtual >= 0.9 * len(kfs))
+    sel = [k for k in kfs if k.virtual_scan is not None] if use_virtual else kfs
+    if not sel:
+        raise DataError(f"{directory}: no keyframe has a virtual scan")
+    scans = [k.virtual_scan if use_virtual else k.scan for k in sel]
+    return ScanDataset(
+        directory, "recording",
+        np.array([k.T_map_base.as_array() for k in sel]).reshape(-1, 3),
+        np.array([k.T_odom_base.as_array() for k in sel]).reshape(-1, 3),
+        [s for s in scans if s is not None], [k.id for k in sel],
+        "keyframe odometry poses" + (" (virtual scans)" if use_virtual else " (lidar scans)"),
+    )  # fmt: skip

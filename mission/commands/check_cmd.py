@@ -1,0 +1,251 @@
+"""``ariadne check``: the statistical map consistency test on a dataset (homing paper III-A/B).
+
+DATASET is a CARMEN log (raw ``.clf`` or corrected ``.log``, plain/.gz/.bz2), a g2o file
+with ROBOTLASER1 scans, or an Ariadne recording directory. With ``--from``/``--to`` the test
+is path-local: A* on the occupancy map built from the scans, then only the scans near that
+path are tested (homing paper III-B).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+#: Consist's default maximum range for laser logs (HypothesisTesterOptions.maxRange).
+LASER_LOG_MAX_RANGE_M = 8.0
+#: Occupancy resolution of the map the path is planned on.
+PLAN_RESOLUTION_M = 0.1
+
+
+@dataclass
+class CheckReport:
+    """What ``ariadne check`` computed: the dataset, the path (if any) and the result."""
+
+    dataset: str
+    kind: str
+    odometry_source: str
+    scans_in_dataset: int
+    max_range_m: float
+    result: Any  # perception.consistency.ConsistencyResult
+    path_length_m: float | None = None
+    skipped_lines: int = 0
+    skip_reasons: dict[str, int] = field(default_factory=dict)
+    nonfinite_ranges: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        out = self.result.summary()
+        out.update(
+            dataset=self.dataset,
+            kind=self.kind,
+            odometry_source=self.odometry_source,
+            scans_in_dataset=self.scans_in_dataset,
+            max_range_m=self.max_range_m,
+            path_length_m=self.path_length_m,
+            skipped_lines=self.skipped_lines,
+            skip_reasons=self.skip_reasons,
+            nonfinite_ranges=self.nonfinite_ranges,
+        )
+        return out
+
+
+def _parse_xy(text: str | None, option: str) -> tuple[float, float] | None:
+    from perception.errors import InputError
+
+    if text is None:
+        return None
+    parts = text.replace(" ", "").split(",")
+    try:
+        x, y = (float(v) for v in parts)
+    except ValueError:
+        raise InputError(f"{option} expects X,Y in metres, got {text!r}") from None
+    return x, y
+
+
+def plan_path(
+    poses_map: Any, scans: Any, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+    max_range_m: float, robot_radius_m: float, planning: Any,
+) -> Any:  # fmt: skip
+    """A* path (M, 2) on the occupancy map of ``scans`` at ``poses_map`` (homing paper III-B).
+
+    Unknown cells are traversable here: the map of a log is what the robot knew, and the
+    path only selects which scans to test.
+    """
+    from perception.geometry import Pose2
+    from perception.occupancy import OccupancyGrid2D
+    from planning.astar import plan
+    from planning.costmap import Costmap
+
+    grid = OccupancyGrid2D(resolution_m=PLAN_RESOLUTION_M, max_range_m=max_range_m)
+    grid.insert_scans([Pose2.from_array(p) for p in poses_map], scans)
+    cfg = planning.model_copy(update={"unknown_traversable": True})
+    costmap = Costmap.from_grid(grid.to_gridmap(), robot_radius_m, cfg)
+    return plan(costmap, start_xy, goal_xy)
+
+
+def run_check(
+    dataset: Path,
+    config: Any,
+    from_xy: tuple[float, float] | None = None,
+    to_xy: tuple[float, float] | None = None,
+    max_range_m: float | None = None,
+    odometry_log: Path | None = None,
+    source: str = "auto",
+) -> CheckReport:
+    """Load ``dataset``, optionally plan the path, run the consistency test.
+
+    Path-local when ``from_xy`` or ``to_xy`` is given; the missing end defaults to the last
+    pose (the robot now) or the first pose (home) of the dataset.
+    """
+    from perception.consistency import check_consistency
+    from perception.logs import load_scan_dataset
+
+    data = load_scan_dataset(dataset, odometry_log=odometry_log, source=source)
+    if max_range_m is None:
+        max_range_m = (
+            config.consistency.max_range_m if data.kind == "recording" else LASER_LOG_MAX_RANGE_M
+        )
+    cfg = config.consistency.model_copy(update={"max_range_m": float(max_range_m)})
+    path_xy = None
+    length = None
+    if from_xy is not None or to_xy is not None:
+        start = from_xy or (float(data.poses_map[-1, 0]), float(data.poses_map[-1, 1]))
+        goal = to_xy or (float(data.poses_map[0, 0]), float(data.poses_map[0, 1]))
+        planned = plan_path(
+            data.poses_map, data.scans, start, goal, cfg.max_range_m,
+            config.robot.radius_m, config.planning,
+        )  # fmt: skip
+        path_xy, length = planned.path_xy, float(planned.length_m)
+    result = check_consistency(
+        data.poses_map, data.scans, data.poses_odom, cfg, path_xy=path_xy, ids=data.ids
+    )
+    return CheckReport(
+        str(dataset), data.kind, data.odometry_source, len(data.scans), cfg.max_range_m, result,
+        length, data.skipped_lines, data.skip_reasons, data.nonfinite_ranges,
+    )  # fmt: skip
+
+
+def plot_report(report: CheckReport, poses_map: Any, scans: Any, ids: Any, out: Path) -> None:
+    """Map points grey, inconsistent scans red, tested path blue (homing paper Fig. 2)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    res = report.result
+    bad = set(res.inconsistent_scans)
+    tested = set(res.tested_ids)
+    grey: list[Any] = []
+    red: list[Any] = []
+    for pose, scan, sid in zip(poses_map, scans, ids, strict=True):
+        pts = scan.points()
+        if len(pts) == 0:
+            continue
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        world = pts @ np.array([[c, s], [-s, c]]) + pose[:2]
+        (red if sid in bad else grey).append(world if sid in bad else world[::2])
+    fig, ax = plt.subplots(figsize=(9, 9))
+    if grey:
+        g = np.concatenate(grey)
+        ax.scatter(g[:, 0], g[:, 1], s=0.2, c="0.6", linewidths=0, label="map")
+    if red:
+        r = np.concatenate(red)
+        ax.scatter(r[:, 0], r[:, 1], s=0.6, c="red", linewidths=0, label="inconsistent scans")
+    vp = np.array([p[:2] for p, sid in zip(poses_map, ids, strict=True) if sid in tested])
+    if len(vp):
+        ax.plot(vp[:, 0], vp[:, 1], ".", ms=1.5, c="0.3", label="tested viewpoints")
+    if res.path_xy is not None:
+        ax.plot(res.path_xy[:, 0], res.path_xy[:, 1], "-", c="tab:blue", lw=2, label="path")
+    verdict = "consistent" if res.consistent else "INCONSISTENT"
+    ax.set_title(
+        f"{Path(report.dataset).name}: {verdict} ({len(bad)}/{res.scans} scans, "
+        f"{res.pairs_failed}/{res.pairs_tested} pairs failed)"
+    )
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="upper right", markerscale=8, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("check")
+    def check(
+        dataset: Annotated[
+            Path, typer.Argument(help="CARMEN log, g2o file with scans, or recording directory.")
+        ],
+        from_: Annotated[
+            str | None, typer.Option("--from", help="Path start X,Y (m); default: last pose.")
+        ] = None,
+        to: Annotated[
+            str | None, typer.Option("--to", help="Path goal X,Y (m); default: first pose.")
+        ] = None,
+        plot: Annotated[
+            Path | None, typer.Option("--plot", help="Write a PNG like homing paper Fig. 2.")
+        ] = None,
+        json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+        config: Annotated[
+            Path | None, typer.Option("--config", help="YAML configuration file.")
+        ] = None,
+        max_range: Annotated[
+            float | None,
+            typer.Option(
+                "--max-range",
+                help="Max range, m (default: 8 for laser logs, consistency.max_range_m for "
+                "recordings).",
+            ),
+        ] = None,
+        odometry_log: Annotated[
+            Path | None,
+            typer.Option(
+                "--odometry-log",
+                help="Raw CARMEN log giving the odometry of a corrected log (default: rebuilt "
+                "from its ODOM lines).",
+            ),
+        ] = None,
+        source: Annotated[
+            str, typer.Option("--source", help="Recordings: auto, virtual or scan.")
+        ] = "auto",
+    ) -> None:
+        """Test a map for consistency (Mazuran et al. 2014); path-local with --from/--to."""
+        from mission.commands.common import load_config_option, print_json
+        from perception.errors import InputError
+
+        if max_range is not None and not max_range > 0:
+            raise InputError(f"--max-range must be > 0, got {max_range}")
+        cfg = load_config_option(config)
+        report = run_check(
+            dataset, cfg, _parse_xy(from_, "--from"), _parse_xy(to, "--to"), max_range,
+            odometry_log, source,
+        )  # fmt: skip
+        if plot is not None:
+            from perception.logs import load_scan_dataset
+
+            data = load_scan_dataset(dataset, odometry_log=odometry_log, source=source)
+            plot_report(report, data.poses_map, data.scans, data.ids, plot)
+        if json_out:
+            print_json(report.to_dict())
+            return
+        res = report.result
+        verdict = "CONSISTENT" if res.consistent else "INCONSISTENT"
+        typer.echo(
+            f"{verdict}: {len(res.inconsistent_scans)} of {res.scans} scans inconsistent, "
+            f"{res.pairs_failed} of {res.pairs_tested} pairs failed, {res.time_s:.3f} s"
+        )
+        typer.echo(
+            f"dataset: {report.dataset} ({report.kind}, {report.scans_in_dataset} scans, "
+            f"odometry: {report.odometry_source}, max range {report.max_range_m:g} m)"
+        )
+        if report.path_length_m is not None:
+            typer.echo(f"path: {report.path_length_m:.1f} m")
+        if res.unusable_scans:
+            typer.echo(f"unusable scans skipped: {len(res.unusable_scans)}")
+        if report.skipped_lines:
+            typer.echo(f"malformed lines skipped: {report.skip_reasons}")
+        if plot is not None:
+            typer.echo(f"plot: {plot}")
