@@ -308,7 +308,7 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def _percentile(values: list[float], q: float) -> float | None:
+def _percentile(values: Sequence[float | None], q: float) -> float | None:
     vals = sorted(v for v in values if v is not None and math.isfinite(v))
     if not vals:
         return None

@@ -211,7 +211,8 @@ def write_map_server(
     img[known] = np.clip(np.round(255.0 - grid.data[known] * 2.55), 0, 254).astype(np.uint8)
     img[grid.data >= OCCUPIED] = 0
     img = np.flipud(img)
-    header = f"P5\n{img.shape[1]} {img.shape[0]}\n255\n".encode()
+    height, width = grid.shape
+    header = f"P5\n{width} {height}\n255\n".encode()
     pgm.write_bytes(header + img.tobytes())
     meta = {
         "image": pgm.name,
