@@ -118,7 +118,7 @@ class NoiseConfig(StrictModel):
     """
 
     slip_linear_sigma: float = Field(0.02, ge=0, description="m per sqrt(m) driven")
-    slip_angular_sigma: float = Field(0.1, ge=0, description="rad per sqrt(rad) turned")
+    slip_angular_sigma: float = Field(0.05, ge=0, description="rad per sqrt(rad) turned")
     heading_sigma: float = Field(0.006, ge=0, description="heading random walk, rad per sqrt(m)")
     curvature_bias_per_m: float = Field(0.0012, description="systematic heading drift rad/m")
     scale_bias: float = Field(0.01, description="odometry over-reports distance by this fraction")

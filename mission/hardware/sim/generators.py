@@ -84,11 +84,11 @@ class Carver:
 def office(seed: int) -> World:
     """Office: rooms with 1.2 m doors off two long featureless corridors joined in a loop.
 
-    Two long parallel corridors (2.2 m) joined by two cross corridors (2.4 m) in a loop,
+    Two long parallel corridors (2.2 m) joined by two cross corridors (3 m) in a loop,
     rooms (3.5-6.5 m wide, 4-5 m deep) with 1.2 m doors on both sides, some rooms joined.
 
     The start is at the west end of the south corridor facing east (+x); the first cross
-    corridor opens to the north 8.3 m ahead (so "8 m, turn left, 8 m" stays in corridors).
+    corridor (3 m wide) opens to the north 8.6 m ahead (so "8 m, turn left, 8 m" stays in corridors).
     """
     rng = np.random.default_rng([seed, 101])
     width = float(rng.uniform(44.0, 52.0))
@@ -101,11 +101,12 @@ def office(seed: int) -> World:
     x_west, x_east = 1.5, width - 1.5
     c.rect(x_west, a_lo, x_east, a_hi)
     c.rect(x_west, b_lo, x_east, b_hi)
-    cross1 = x_start + 8.3
+    cross1 = x_start + 8.6
+    half = 1.5  # cross corridor half width
     cross2 = float(rng.uniform(0.6, 0.9)) * width
     crosses = [cross1, cross2]
     for xc in crosses:
-        c.rect(xc - 1.2, a_hi - 0.1, xc + 1.2, b_lo + 0.1)
+        c.rect(xc - half, a_hi - 0.1, xc + half, b_lo + 0.1)
 
     def room_row(y_corr: float, depth: float, north: bool, skip: Sequence[float]) -> None:
         x = x_west
@@ -113,9 +114,9 @@ def office(seed: int) -> World:
         while x < x_east - 3.5:
             w = float(rng.uniform(3.5, 6.5))
             x1 = min(x + w, x_east)
-            hit = [s for s in skip if x - 1.3 < s < x1 + 1.3]
-            if hit:  # leave room for the cross corridor (half width 1.2 m) and its wall
-                x = max(hit) + 1.2 + wall + 0.05
+            hit = [s for s in skip if x - half - 0.1 < s < x1 + half + 0.1]
+            if hit:  # leave room for the cross corridor and its wall
+                x = max(hit) + half + wall + 0.05
                 prev = None
                 continue
             if x1 - x < 3.0:

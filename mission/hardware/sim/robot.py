@@ -1,0 +1,412 @@
+"""The kinematic simulator robot (`SimRobot`), the embedded default `Robot` backend.
+
+Motion (per physics step of ``config.simulator.dt_s``):
+- the commanded body velocity is clipped to the velocity limits and approached within the
+  acceleration limits (the tracks' speed, which the encoders measure);
+- tracked drive: the true motion adds track slip and a systematic curvature bias
+  (``NoiseConfig``); odometry integrates the track motion scaled by ``1 + scale_bias``;
+- synchro drive (sonar mapping paper 3.1): commanded straight lines are arcs of curvature
+  ``1/r = A sin(phi + B)`` where phi is the drive (wheel) direction relative to the chassis
+  (the chassis keeps its initial orientation, so phi is the commanded rotation since the
+  start); odometry does not see the arc;
+- a circular footprint is checked against the ground-truth grid (clearance map); a step that
+  would overlap a wall is refused, the robot stops, and a new contact counts as a collision.
+
+Ground truth stays inside (``true_pose_world``, ``ground_truth()`` in the start frame) and is
+never put in an `Observation`. Sensors are cast lazily in `read()` when due at their rates,
+all rays of a tick in one ``RaycastingScene.cast_rays`` call. Two random generators (motion
+and sensors, both from the seed) keep the trajectory independent of how often one reads.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mission.config import AriadneConfig
+from mission.errors import RobotError
+from mission.faults import FaultSpec, parse_faults
+from mission.hardware.sim.sensors import DepthCameraRig, Lidar, SonarRing, rays_in_world
+from mission.hardware.sim.world import World, boxes_to_triangles, load_world, wall_clearance_m
+from perception.geometry import Pose2, normalize_angle
+from perception.grid import OCCUPIED, GridMap
+from perception.observation import Observation
+
+_EPS_S = 1e-9
+# A contact ends once the robot is this far clear of the wall (hysteresis, so creeping along
+# or pushing against a wall counts as one collision, not one per physics step).
+_CONTACT_RELEASE_M = 0.15  # > one cell of clearance-map quantisation
+
+
+class SimClock:
+    """Simulated mission time; advances only in `SimRobot.step`."""
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def now(self) -> float:
+        return self.t_s
+
+
+class _Rate:
+    """A sensor due every ``period_s``; the first reading at t = 0."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_s = 1.0 / rate_hz
+        self.next_s = 0.0
+
+    def due(self, t_s: float) -> bool:
+        return t_s >= self.next_s - _EPS_S
+
+    def fire(self, t_s: float) -> None:
+        self.next_s = (math.floor(t_s / self.period_s + 1e-6) + 1) * self.period_s
+
+
+def _approach(current: float, target: float, max_delta: float) -> float:
+    return current + max(-max_delta, min(max_delta, target - current))
+
+
+class SimRobot:
+    """Simulated tracked (or synchro-drive) robot in a `World`; implements `Robot`.
+
+    :param config: the whole configuration (robot, sensors, simulator, executive sections).
+    :param world: the world; loaded from ``config.simulator.world``/``seed`` when ``None``.
+    """
+
+    def __init__(self, config: AriadneConfig, world: World | None = None) -> None:
+        self.config = config
+        sim = config.simulator
+        if world is None:
+            world = load_world(sim.world, sim.seed)
+            if sim.world in ("office", "catacomb", "cave"):
+                world.wall_height_m = sim.wall_height_m
+        self.world = world
+        self.seed = int(sim.seed)
+        self.clock = SimClock()
+        self._rng_motion = np.random.default_rng([self.seed, 11])
+        self._rng_sensor = np.random.default_rng([self.seed, 22])
+        self.faults: list[FaultSpec] = parse_faults(sim.faults)
+        # Ground truth (world frame) and odometry (odom frame == start frame, starts at 0).
+        s = world.start
+        self._true = [s.x, s.y, s.theta]
+        self._odom = [0.0, 0.0, 0.0]
+        self._synchro_phi = 0.0  # drive direction relative to the chassis (synchro only)
+        self._cmd = (0.0, 0.0)
+        self._v = 0.0
+        self._w = 0.0
+        self.collisions = 0
+        self._in_contact = False
+        self.distance_travelled_m = 0.0
+        self._closed = False
+        # Static world + dynamic obstacles: private grid, clearance and scene once one appears.
+        self._grid = world.grid
+        self._clearance = world.clearance_m()
+        self._scene: Any = None
+        self.obstacles: list[tuple[float, float, float]] = []
+        self._pending_obstacles = sorted(
+            range(len(sim.dynamic_obstacles)), key=lambda i: sim.dynamic_obstacles[i][2]
+        )
+        # Sensors and their schedules.
+        sensors = config.sensors
+        self._depth = DepthCameraRig(sensors.depth_cameras)
+        self._lidar = Lidar(sensors.lidar) if sensors.lidar.enabled else None
+        self._sonar = SonarRing(sensors.sonar) if sensors.sonar.enabled else None
+        self._depth_rate = _Rate(sensors.depth_rate_hz)
+        self._lidar_rate = _Rate(sensors.lidar.rate_hz)
+        self._sonar_rate = _Rate(sensors.sonar.rate_hz)
+        n_max = (
+            self._depth.n_rays
+            + (self._lidar.n_rays if self._lidar else 0)
+            + (self._sonar.n_rays if self._sonar else 0)
+        )
+        self._ray_buf = np.zeros((n_max, 6), dtype=np.float32)
+        self._apply_obstacles_due()
+
+    # --- Robot protocol -----------------------------------------------------------------
+    def command(self, linear_mps: float, angular_radps: float) -> None:
+        """Set the body velocity target (forward m/s, counter-clockwise rad/s)."""
+        if not (math.isfinite(linear_mps) and math.isfinite(angular_radps)):
+            raise RobotError(f"non-finite velocity command ({linear_mps}, {angular_radps})")
+        r = self.config.robot
+        self._cmd = (
+            max(-r.max_linear_mps, min(r.max_linear_mps, float(linear_mps))),
+            max(-r.max_angular_radps, min(r.max_angular_radps, float(angular_radps))),
+        )
+
+    def stop(self) -> None:
+        self._cmd = (0.0, 0.0)
+
+    def close(self) -> None:
+        self.stop()
+        self._closed = True
+
+    def step(self, dt_s: float) -> None:
+        """Advance ``dt_s`` seconds in physics steps of at most ``config.simulator.dt_s``."""
+        if dt_s <= 0:
+            return
+        n = max(1, math.ceil(dt_s / self.config.simulator.dt_s - 1e-9))
+        h = dt_s / n
+        t0 = self.clock.t_s
+        for i in range(n):
+            self._physics(h, t0 + i * h)
+            self.clock.t_s = t0 + (i + 1) * h
+            if self._pending_obstacles:
+                self._apply_obstacles_due()
+
+    def read(self) -> Observation:
+        """Odometry now; a cloud/scan/sonar reading when that sensor is due (and not dropped)."""
+        t = self.clock.t_s
+        want_depth = self._depth.n_rays > 0 and self._depth_rate.due(t)
+        want_lidar = self._lidar is not None and self._lidar_rate.due(t)
+        want_sonar = self._sonar is not None and self._sonar_rate.due(t)
+        for rate, want in (
+            (self._depth_rate, want_depth),
+            (self._lidar_rate, want_lidar),
+            (self._sonar_rate, want_sonar),
+        ):
+            if want:
+                rate.fire(t)
+        if any(f.kind == "sensor-dropout" and f.active(t) for f in self.faults):
+            want_depth = want_lidar = want_sonar = False
+        cloud, scan, sonar = self._cast(want_depth, want_lidar, want_sonar)
+        return Observation(
+            stamp_s=t,
+            T_odom_base=Pose2(*self._odom),
+            cloud_base=cloud,
+            scan=scan,
+            sonar=sonar,
+            extras={"battery_fraction": self.battery_fraction(), "bumper": self._in_contact},
+        )
+
+    # --- ground truth and bookkeeping ----------------------------------------------------
+    @property
+    def true_pose_world(self) -> Pose2:
+        return Pose2(*self._true)
+
+    def ground_truth(self) -> Pose2:
+        """True pose in the start frame (== the map/odometry frame at mission start)."""
+        return self.world.start.inverse() @ Pose2(*self._true)
+
+    def odometry(self) -> Pose2:
+        return Pose2(*self._odom)
+
+    @property
+    def grid(self) -> GridMap:
+        """Ground-truth grid including the dynamic obstacles placed so far (world frame)."""
+        return self._grid
+
+    def battery_fraction(self) -> float:
+        cap = self.config.executive.battery_capacity_s
+        return max(0.0, 1.0 - self.clock.t_s / cap)
+
+    # --- motion ----------------------------------------------------------------------------
+    def _physics(self, h: float, t_s: float) -> None:
+        r = self.config.robot
+        noise = self.config.simulator.noise
+        v0, w0 = self._v, self._w
+        self._v = _approach(v0, self._cmd[0], r.max_linear_accel_mps2 * h)
+        self._w = _approach(w0, self._cmd[1], r.max_angular_accel_radps2 * h)
+        # Always draw the same number of normals per step: the noise stream is then a
+        # function of the step count only (bit-identical replays, resumable).
+        z = self._rng_motion.standard_normal(3)
+        # Trapezoid: exact for the constant-acceleration ramps.
+        d = 0.5 * (v0 + self._v) * h
+        dth = 0.5 * (w0 + self._w) * h
+        if d == 0.0 and dth == 0.0:
+            return
+        k = noise.slip_burst_factor if self._slip_burst(t_s) else 1.0
+        ad, ath = abs(d), abs(dth)
+        d_true = d + z[0] * k * noise.slip_linear_sigma * math.sqrt(ad)
+        dth_true = dth + z[1] * k * noise.slip_angular_sigma * math.sqrt(ath)
+        dth_true += z[2] * k * noise.heading_sigma * math.sqrt(ad)
+        if r.drive == "synchro":
+            # sonar mapping paper 3.1: straight drives are arcs, 1/r = A sin(phi + B).
+            a, b = r.synchro_curvature_amplitude_per_m, r.synchro_curvature_phase_rad
+            dth_true += a * math.sin(self._synchro_phi + b) * d_true
+        else:
+            dth_true += noise.curvature_bias_per_m * ad
+        x, y, th = self._true
+        mid = th + 0.5 * dth_true
+        nx, ny = x + d_true * math.cos(mid), y + d_true * math.sin(mid)
+        if not self._footprint_free(nx, ny, x, y):
+            # A collision stops the robot: no motion, no odometry, tracks at rest.
+            if not self._in_contact:
+                self.collisions += 1
+            self._in_contact = True
+            self._v = self._w = 0.0
+            return
+        if self._in_contact and self._clearance_at(nx, ny) >= r.radius_m + _CONTACT_RELEASE_M:
+            self._in_contact = False  # moved clear: the next contact is a new collision
+        self._true = [nx, ny, normalize_angle(th + dth_true)]
+        self.distance_travelled_m += abs(d_true)
+        d_odo = d * (1.0 + noise.scale_bias)
+        ox, oy, oth = self._odom
+        omid = oth + 0.5 * dth
+        self._odom = [
+            ox + d_odo * math.cos(omid),
+            oy + d_odo * math.sin(omid),
+            normalize_angle(oth + dth),
+        ]
+        self._synchro_phi = normalize_angle(self._synchro_phi + dth)
+
+    def _slip_burst(self, t_s: float) -> bool:
+        return any(f.kind == "slip-burst" and f.active(t_s) for f in self.faults)
+
+    def _clearance_at(self, x: float, y: float) -> float:
+        g = self._grid
+        col = math.floor((x - g.origin_xy[0]) / g.resolution_m)
+        row = math.floor((y - g.origin_xy[1]) / g.resolution_m)
+        h, w = self._clearance.shape
+        if not (0 <= row < h and 0 <= col < w):
+            return -math.inf
+        return float(self._clearance[row, col])
+
+    def _footprint_free(self, nx: float, ny: float, x: float, y: float) -> bool:
+        c_new = self._clearance_at(nx, ny)
+        if c_new >= self.config.robot.radius_m:
+            return True
+        # Already touching (e.g. an obstacle appeared on the robot): allow moving away.
+        return c_new > self._clearance_at(x, y)
+
+    # --- dynamic obstacles -----------------------------------------------------------------
+    def add_obstacle(self, x: float, y: float, half_size_m: float) -> None:
+        """Place a square box obstacle (world frame, metres) seen by collisions and sensors."""
+        if not (math.isfinite(x) and math.isfinite(y) and half_size_m > 0):
+            raise RobotError(f"invalid obstacle ({x}, {y}, {half_size_m})")
+        self.obstacles.append((float(x), float(y), float(half_size_m)))
+        self._rebuild_obstacles()
+
+    def _apply_obstacles_due(self) -> None:
+        obs = self.config.simulator.dynamic_obstacles
+        half = self.config.simulator.obstacle_half_size_m
+        while (
+            self._pending_obstacles
+            and obs[self._pending_obstacles[0]][2] <= self.clock.t_s + _EPS_S
+        ):
+            i = self._pending_obstacles.pop(0)
+            self.add_obstacle(obs[i][0], obs[i][1], half)
+
+    def _rebuild_obstacles(self) -> None:
+        import open3d as o3d
+
+        g = self.world.grid
+        data = g.data.copy()
+        res = g.resolution_m
+        lo = np.array([[x - h, y - h, 0.0] for x, y, h in self.obstacles])
+        hi = np.array([[x + h, y + h, self.world.wall_height_m] for x, y, h in self.obstacles])
+        for (x0, y0, _), (x1, y1, _) in zip(lo, hi, strict=True):
+            c0 = max(0, math.floor((x0 - g.origin_xy[0]) / res))
+            c1 = min(data.shape[1], math.ceil((x1 - g.origin_xy[0]) / res))
+            r0 = max(0, math.floor((y0 - g.origin_xy[1]) / res))
+            r1 = min(data.shape[0], math.ceil((y1 - g.origin_xy[1]) / res))
+            data[r0:r1, c0:c1] = OCCUPIED
+        self._grid = GridMap(data, res, g.origin_xy)
+        self._clearance = wall_clearance_m(data != 0, res)
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(self.world.mesh())
+        v, t = boxes_to_triangles(lo, hi)
+        scene.add_triangles(
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(v)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(t.astype(np.uint32))),
+        )
+        self._scene = scene
+
+    # --- sensors ---------------------------------------------------------------------------
+    def _cast(self, want_depth: bool, want_lidar: bool, want_sonar: bool) -> tuple[Any, Any, Any]:
+        if not (want_depth or want_lidar or want_sonar):
+            return None, None, None
+        import open3d as o3d
+
+        pose = Pose2(*self._true)
+        parts: list[tuple[str, Any]] = []
+        if want_depth:
+            parts.append(("depth", self._depth))
+        if want_lidar and self._lidar is not None:
+            parts.append(("lidar", self._lidar))
+        if want_sonar and self._sonar is not None:
+            parts.append(("sonar", self._sonar))
+        spans = {}
+        n = 0
+        for key, sensor in parts:
+            m = sensor.n_rays
+            rays_in_world(sensor.origins_base, sensor.dirs_base, pose, self._ray_buf[n : n + m])
+            spans[key] = (n, n + m)
+            n += m
+        rays = self._ray_buf[:n]
+        scene = self._scene if self._scene is not None else self.world.raycasting_scene()
+        ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        t_hit = ans["t_hit"].numpy()
+        cloud = scan = sonar = None
+        if "depth" in spans:
+            a, b = spans["depth"]
+            cloud = self._depth.cloud_base(t_hit[a:b], self._rng_sensor)
+        if "lidar" in spans and self._lidar is not None:
+            a, b = spans["lidar"]
+            scan = self._lidar.scan(t_hit[a:b], self._rng_sensor)
+        if "sonar" in spans and self._sonar is not None:
+            a, b = spans["sonar"]
+            normals = ans["primitive_normals"].numpy()[a:b]
+            sonar = self._sonar.scan(t_hit[a:b], normals, rays[a:b, 3:6], self._rng_sensor)
+        return cloud, scan, sonar
+
+    # --- resume ----------------------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """JSON-serialisable snapshot: time, poses, velocities, rng states, counters."""
+        return {
+            "version": 1,
+            "world": self.world.name,
+            "seed": self.seed,
+            "time_s": self.clock.t_s,
+            "true_pose_world": list(self._true),
+            "odom_pose": list(self._odom),
+            "synchro_phi": self._synchro_phi,
+            "command": list(self._cmd),
+            "velocity": [self._v, self._w],
+            "collisions": self.collisions,
+            "in_contact": self._in_contact,
+            "distance_travelled_m": self.distance_travelled_m,
+            "rng_motion": self._rng_motion.bit_generator.state,
+            "rng_sensor": self._rng_sensor.bit_generator.state,
+            "next_due_s": [
+                self._depth_rate.next_s,
+                self._lidar_rate.next_s,
+                self._sonar_rate.next_s,
+            ],
+            "obstacles": [list(o) for o in self.obstacles],
+            "pending_obstacles": list(self._pending_obstacles),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Continue exactly from a `get_state` snapshot (same world and configuration)."""
+        try:
+            self.clock.t_s = float(state["time_s"])
+            self._true = [float(v) for v in state["true_pose_world"]]
+            self._odom = [float(v) for v in state["odom_pose"]]
+            self._synchro_phi = float(state.get("synchro_phi", 0.0))
+            cmd = state["command"]
+            self._cmd = (float(cmd[0]), float(cmd[1]))
+            self._v, self._w = (float(v) for v in state["velocity"])
+            self.collisions = int(state["collisions"])
+            self._in_contact = bool(state["in_contact"])
+            self.distance_travelled_m = float(state["distance_travelled_m"])
+            self._rng_motion.bit_generator.state = state["rng_motion"]
+            self._rng_sensor.bit_generator.state = state["rng_sensor"]
+            nd = state["next_due_s"]
+            self._depth_rate.next_s, self._lidar_rate.next_s, self._sonar_rate.next_s = (
+                float(nd[0]),
+                float(nd[1]),
+                float(nd[2]),
+            )
+            obstacles = [(float(o[0]), float(o[1]), float(o[2])) for o in state["obstacles"]]
+            self._pending_obstacles = [int(i) for i in state["pending_obstacles"]]
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise RobotError(f"simulator state: missing or invalid field ({exc})") from None
+        self.obstacles = obstacles
+        if obstacles:
+            self._rebuild_obstacles()
+        else:
+            self._grid = self.world.grid
+            self._clearance = self.world.clearance_m()
+            self._scene = None

@@ -1,0 +1,161 @@
+"""Ray-cast sensors of the simulated robot: two depth cameras, a 2D lidar, a sonar ring.
+
+Every sensor precomputes its rays in the base frame once (origin, direction); a frame only
+rotates them by the robot's yaw, shifts them to its position, and the robot casts the rays of
+all sensors due at a tick in ONE ``RaycastingScene.cast_rays`` call. Each sensor then turns
+its slice of hit distances into a measurement in the base frame (origin on the floor under
+the robot centre, x forward, z up, so z is the height above the floor).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.config import DepthCameraConfig, LidarConfig, SonarConfig
+from perception.geometry import FloatArray, Pose2
+from perception.observation import LaserScan
+
+
+class RaySensor:
+    """Rays fixed in the base frame: ``origins_base`` (N, 3) and ``dirs_base`` (N, 3)."""
+
+    origins_base: FloatArray
+    dirs_base: FloatArray
+
+    @property
+    def n_rays(self) -> int:
+        return int(self.dirs_base.shape[0])
+
+
+def rays_in_world(
+    origins_base: FloatArray, dirs_base: FloatArray, pose_world: Pose2, out: NDArray[np.float32]
+) -> NDArray[np.float32]:
+    """Fill ``out`` (N, 6) float32 with world-frame rays ``[ox, oy, oz, dx, dy, dz]``.
+
+    Direction lengths are kept (Open3D reports ``t_hit`` in units of the direction length).
+    """
+    c, s = math.cos(pose_world.theta), math.sin(pose_world.theta)
+    ox, oy = origins_base[:, 0], origins_base[:, 1]
+    dx, dy = dirs_base[:, 0], dirs_base[:, 1]
+    out[:, 0] = c * ox - s * oy + pose_world.x
+    out[:, 1] = s * ox + c * oy + pose_world.y
+    out[:, 2] = origins_base[:, 2]
+    out[:, 3] = c * dx - s * dy
+    out[:, 4] = s * dx + c * dy
+    out[:, 5] = dirs_base[:, 2]
+    return out
+
+
+class DepthCameraRig(RaySensor):
+    """Forward depth cameras (homing paper IV: two Xtions yawed +-16 deg, 58 x 45 deg FOV).
+
+    Pinhole model: pixel (u, v) has camera-frame direction ``(1, -(u - cx)/fx, -(v - cy)/fy)``
+    (x optical axis, y left, z up), rotated by the camera pitch (positive looks down) and yaw.
+    The optical-axis component is 1, so ``t_hit`` *is* the depth z; depth noise is
+    ``N(0, (noise_z2_coeff z^2)^2)`` along the ray; readings outside
+    ``[min_range_m, max_range_m]`` (or no hit) are dropped.
+    """
+
+    def __init__(self, cameras: Sequence[DepthCameraConfig]):
+        origins, dirs, zmin, zmax, coeff = [], [], [], [], []
+        for cam in cameras:
+            w, h = cam.width_px, cam.height_px
+            fx = (w / 2.0) / math.tan(cam.hfov_rad / 2.0)
+            fy = (h / 2.0) / math.tan(cam.vfov_rad / 2.0)
+            u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+            d_cam = np.column_stack(
+                [np.ones(w * h), -(u.ravel() - w / 2.0) / fx, -(v.ravel() - h / 2.0) / fy]
+            )
+            cp, sp = math.cos(cam.pitch_rad), math.sin(cam.pitch_rad)
+            cy, sy = math.cos(cam.yaw_rad), math.sin(cam.yaw_rad)
+            r_pitch = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+            r_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+            dirs.append(d_cam @ (r_yaw @ r_pitch).T)
+            origins.append(np.tile([0.0, 0.0, cam.height_m], (w * h, 1)))
+            zmin.append(np.full(w * h, cam.min_range_m))
+            zmax.append(np.full(w * h, cam.max_range_m))
+            coeff.append(np.full(w * h, cam.noise_z2_coeff))
+        self.origins_base = np.vstack(origins) if origins else np.zeros((0, 3))
+        self.dirs_base = np.vstack(dirs) if dirs else np.zeros((0, 3))
+        self.min_z = np.concatenate(zmin) if zmin else np.zeros(0)
+        self.max_z = np.concatenate(zmax) if zmax else np.zeros(0)
+        self.noise_coeff = np.concatenate(coeff) if coeff else np.zeros(0)
+
+    def cloud_base(self, t_hit: NDArray[np.float32], rng: np.random.Generator) -> FloatArray:
+        """(M, 3) float64 points in the base frame from the hit depths of this rig's rays."""
+        z = t_hit.astype(np.float64)
+        valid = np.isfinite(z) & (z >= self.min_z) & (z <= self.max_z)
+        idx = np.flatnonzero(valid)
+        zv = z[idx]
+        zv = zv + rng.standard_normal(idx.size) * (self.noise_coeff[idx] * zv * zv)
+        return self.origins_base[idx] + zv[:, None] * self.dirs_base[idx]
+
+
+class Lidar(RaySensor):
+    """A planar lidar at ``height_m``: ``beams`` unit rays across ``fov_rad`` centred on +x."""
+
+    def __init__(self, cfg: LidarConfig):
+        self.cfg = cfg
+        n = cfg.beams
+        if cfg.fov_rad >= 2 * math.pi - 1e-9:
+            # Full circle: beams at the centres of n equal sectors, symmetric about +x.
+            angles = -math.pi + (np.arange(n) + 0.5) * (2 * math.pi / n)
+        else:
+            angles = np.linspace(-cfg.fov_rad / 2, cfg.fov_rad / 2, n)
+        self.angles_rad: FloatArray = np.asarray(angles, dtype=np.float64)
+        self.dirs_base = np.column_stack(
+            [np.cos(self.angles_rad), np.sin(self.angles_rad), np.zeros(n)]
+        )
+        self.origins_base = np.tile([0.0, 0.0, cfg.height_m], (n, 1))
+
+    def scan(self, t_hit: NDArray[np.float32], rng: np.random.Generator) -> LaserScan:
+        r = t_hit.astype(np.float64)
+        r = r + rng.standard_normal(r.size) * self.cfg.noise_sigma_m
+        r[~np.isfinite(r) | (r >= self.cfg.max_range_m) | (r < self.cfg.min_range_m)] = np.inf
+        return LaserScan(self.angles_rad.copy(), r, self.cfg.min_range_m, self.cfg.max_range_m)
+
+
+class SonarRing(RaySensor):
+    """A ring of sonar transducers (sonar mapping paper, section 2: 24 Polaroid sensors).
+
+    Each transducer's cone is sampled by ``rays_per_cone`` horizontal rays; the echo is the
+    nearest hit among the rays whose incidence angle at the wall (angle between the ray and
+    the surface normal) is at most ``specular_incidence_rad`` — steeper rays are reflected
+    away (specular miss). No echo within ``max_range_m`` gives ``inf``.
+    """
+
+    def __init__(self, cfg: SonarConfig):
+        self.cfg = cfg
+        n, k = cfg.transducers, cfg.rays_per_cone
+        self.angles_rad: FloatArray = normalize(np.arange(n, dtype=np.float64) * (2 * math.pi / n))
+        offsets = np.linspace(-cfg.cone_rad / 2, cfg.cone_rad / 2, k) if k > 1 else np.zeros(1)
+        a = (self.angles_rad[:, None] + offsets[None, :]).ravel()
+        self.dirs_base = np.column_stack([np.cos(a), np.sin(a), np.zeros(a.size)])
+        self.origins_base = np.tile([0.0, 0.0, cfg.height_m], (a.size, 1))
+
+    def scan(
+        self,
+        t_hit: NDArray[np.float32],
+        normals_world: NDArray[np.float32],
+        dirs_world: NDArray[np.float32],
+        rng: np.random.Generator,
+    ) -> LaserScan:
+        cfg = self.cfg
+        r = t_hit.astype(np.float64)
+        cos_inc = np.abs(np.einsum("ij,ij->i", normals_world, dirs_world))
+        incidence = np.arccos(np.clip(cos_inc, 0.0, 1.0))
+        ok = np.isfinite(r) & (incidence <= cfg.specular_incidence_rad) & (r <= cfg.max_range_m)
+        r = np.where(ok, r, np.inf).reshape(cfg.transducers, -1).min(axis=1)
+        r = r + rng.standard_normal(r.size) * cfg.noise_sigma_m
+        r[~np.isfinite(r) | (r < cfg.min_range_m) | (r >= cfg.max_range_m)] = np.inf
+        return LaserScan(self.angles_rad.copy(), r, cfg.min_range_m, cfg.max_range_m)
+
+
+def normalize(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    from perception.geometry import normalize_angles
+
+    return normalize_angles(a)
