@@ -397,37 +397,38 @@ def read_g2o_scans(path: str | Path) -> CarmenLog:
 # --------------------------------------------------------------------------------------------
 # Odometry of the scans (for the consistency test's incremental map)
 # --------------------------------------------------------------------------------------------
-def is_corrected_log(log: CarmenLog) -> bool:
-    """True when the FLASER odometry fields repeat the laser pose (SLAM-corrected logs).
+def _relative_motions(poses: FloatArray) -> FloatArray:
+    """(N-1, 3) motions between consecutive poses, in the frame of the first of each pair."""
+    d = poses[1:, :2] - poses[:-1, :2]
+    c, s = np.cos(poses[:-1, 2]), np.sin(poses[:-1, 2])
+    dth = np.remainder(poses[1:, 2] - poses[:-1, 2] + np.pi, 2 * np.pi) - np.pi
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dth])
 
-    In a raw log the laser pose is the odometry composed with the laser offset, so the two
-    differ; the corrected ACES/FR079 logs write the corrected pose into both.
-    """
-    return bool(log.scans) and all(r.pose == r.odom_pose for r in log.scans)
 
+def odometry_at_scans(log: CarmenLog) -> tuple[FloatArray, str, bool]:
+    """Laser poses by odometry alone at each scan (N, 3), their source, and whether the
+    log's laser poses are corrected (not odometry).
 
-def odometry_at_scans(log: CarmenLog) -> tuple[FloatArray, str]:
-    """Laser poses by odometry alone at each scan, (N, 3), and a word on their source.
-
-    - raw log (laser pose != odom fields): the laser poses themselves are raw odometry;
-    - corrected log with ODOM lines: the raw odometry chain rebuilt from them. Corrected
-      CARMEN logs re-anchor the odometry at each scan: an ODOM line with timestamp 0 carries
-      the corrected pose and the following ODOM lines continue from it with the raw
-      increments, so chaining the increments and skipping the jumps at the re-anchoring
-      lines recovers the raw odometry (checked on ACES against the raw log: < 0.2 mm). The
-      pose at a scan is interpolated in time between the ODOM lines before and after it in
-      file order (timestamps in corrected logs are rounded, so file order is kept);
-    - otherwise the logged poses (the noise estimate then comes from the map itself).
+    - FLASER odometry fields differ from the laser pose: a raw log (laser pose = odometry
+      composed with the laser offset); the laser poses are the odometry;
+    - the fields repeat the laser pose (corrected logs, and raw logs without laser offset
+      such as ACES): the odometry chain is rebuilt from the ODOM lines. Corrected CARMEN
+      logs re-anchor it at each scan: an ODOM line with timestamp 0 carries the corrected
+      pose and the following ODOM lines continue from it with the raw increments, so
+      chaining the increments and skipping the jumps at the re-anchoring lines recovers the
+      raw odometry (checked on ACES against the raw log: < 0.2 mm between scans). The pose at
+      a scan is interpolated in time between the ODOM lines before and after it in file
+      order (timestamps of corrected logs are rounded). Without re-anchoring lines, if the
+      chain moves like the laser poses the log is raw;
+    - no ODOM lines: the logged poses (the noise estimate then comes from the map itself).
     """
     poses = log.poses_array()
-    if not is_corrected_log(log):
-        return poses, "raw laser poses"
-    if len(log.odometry) < 2:
-        return poses, "corrected poses (no odometry in the log)"
+    if not all(r.pose == r.odom_pose for r in log.scans):
+        return poses, "raw laser poses", False
     stamps = np.array([t for t, _ in log.odometry], dtype=np.float64)
     anchor = stamps <= 0.0
-    if anchor.all():
-        return poses, "corrected poses (no odometry in the log)"
+    if len(stamps) < 2 or anchor.all():
+        return poses, "logged poses (no odometry in the log)", False
     chain = np.zeros((len(stamps), 3))
     cur = Pose2.identity()
     prev: Pose2 | None = None
@@ -450,7 +451,14 @@ def odometry_at_scans(log: CarmenLog) -> tuple[FloatArray, str]:
         ta, tb = stamps[a], stamps[b]
         w = 0.0 if tb <= ta else float(np.clip((rec.stamp_s - ta) / (tb - ta), 0.0, 1.0))
         out[i] = Pose2.from_array(chain[a]).interpolate(Pose2.from_array(chain[b]), w).as_array()
-    return out, "odometry rebuilt from the corrected log's ODOM lines"
+    reanchored = int(anchor.sum()) >= max(1, len(log.scans) // 2)  # one per scan
+    if not reanchored and len(out) > 1:
+        # no re-anchoring lines: a raw log if its laser poses move like the ODOM chain (ACES
+        # raw: median 3 mm / 2 mrad between scans from the ODOM timing; corrected: 3 cm)
+        diff = np.abs(_relative_motions(out) - _relative_motions(poses))
+        if float(np.median(diff[:, :2])) < 0.01 and float(np.median(diff[:, 2])) < 0.005:
+            return poses, "raw laser poses (= ODOM)", False
+    return out, "odometry rebuilt from the corrected log's ODOM lines", True
 
 
 def match_scans(target: CarmenLog, source: CarmenLog, tolerance_s: float = 0.06) -> np.ndarray:
@@ -529,7 +537,7 @@ def load_scan_dataset(
             g.skipped_lines, g.skip_reasons, g.nonfinite_ranges,
         )  # fmt: skip
     log_ = read_carmen(p)
-    corrected = is_corrected_log(log_)
+    odom, how, corrected = odometry_at_scans(log_)
     if odometry_log is not None:
         raw = read_carmen(odometry_log)
         idx = match_scans(log_, raw)
@@ -541,8 +549,6 @@ def load_scan_dataset(
             )
         odom = raw.poses_array()[idx]
         how = f"raw laser poses of {Path(odometry_log).name} (scans matched by ranges)"
-    else:
-        odom, how = odometry_at_scans(log_)
     return ScanDataset(
         p, "carmen-corrected" if corrected else "carmen-raw", log_.poses_array(), odom,
         [r.scan for r in log_.scans], list(range(len(log_.scans))), how,
