@@ -134,35 +134,57 @@ class SynchroArcRobot:
 
 
 # --- the pattern ----------------------------------------------------------------------------
-def _turn_to(robot: CalibrationRobot, heading_rad: float, rate: float, dt_s: float) -> None:
-    """Rotate in place until the ODOMETRY heading is ``heading_rad`` (open loop on odometry)."""
+def _settle(robot: CalibrationRobot, dt_s: float, max_steps: int = 400) -> None:
+    """Stop and step until the odometry no longer moves (the robot has decelerated)."""
+    robot.stop()
+    prev = robot.read().T_odom_base
+    for _ in range(max_steps):
+        robot.step(dt_s)
+        cur = robot.read().T_odom_base
+        if prev.is_close(cur, 1e-6, 1e-7):
+            break
+        prev = cur
+
+
+def _turn_to(
+    robot: CalibrationRobot, heading_rad: float, rate: float, dt_s: float, accel: float = 2.0
+) -> None:
+    """Rotate in place until the ODOMETRY heading is ``heading_rad`` (open loop on odometry).
+
+    The speed follows a braking profile ``sqrt(2 accel |err|)`` so a robot with acceleration
+    limits does not overshoot.
+    """
     for _ in range(100000):
         err = normalize_angle(heading_rad - robot.read().T_odom_base.theta)
-        if abs(err) < 1e-4:
+        if abs(err) < 2e-4:
             break
-        w = math.copysign(min(rate, abs(err) / dt_s), err)
-        robot.command(0.0, w)
+        w = min(rate, math.sqrt(2.0 * accel * abs(err)), abs(err) / dt_s)
+        robot.command(0.0, math.copysign(w, err))
         robot.step(dt_s)
-    robot.stop()
+    _settle(robot, dt_s)
 
 
-def _drive(robot: CalibrationRobot, length_m: float, speed: float, dt_s: float) -> float:
-    """Drive straight by odometry (negative length = backwards); returns the odometry length."""
+def _drive(
+    robot: CalibrationRobot, length_m: float, speed: float, dt_s: float, accel: float = 0.8
+) -> float:
+    """Drive straight by odometry (negative length = backwards); returns the odometry length.
+
+    The length includes the braking distance once the robot has come to rest.
+    """
     travelled = 0.0
     prev = robot.read().T_odom_base
     for _ in range(1000000):
         remaining = abs(length_m) - travelled
         if remaining < 1e-4:
             break
-        v = min(speed, remaining / dt_s)
+        v = min(speed, math.sqrt(2.0 * accel * remaining), remaining / dt_s)
         robot.command(math.copysign(v, length_m), 0.0)
         robot.step(dt_s)
         cur = robot.read().T_odom_base
         travelled += prev.distance_to(cur)
         prev = cur
-    robot.stop()
-    robot.step(dt_s)
-    return travelled
+    _settle(robot, dt_s)
+    return travelled + prev.distance_to(robot.read().T_odom_base)
 
 
 def _measure(
@@ -384,19 +406,22 @@ def _open_spot(world: Any) -> tuple[float, float, float]:
 
 
 def _hall_world(length_m: float, heading_rad: float, seed: int) -> Any:
-    """An empty walled hall with room for a ``length_m`` straight drive (world frame).
+    """An empty walled square field with room for a ``length_m`` drive (world frame).
 
-    The robot starts with heading ``heading_rad`` so that after turning to the drift test's
-    drive direction it points along the hall (+x).
+    Square, so that an arc of radius down to ~``length_m / 2`` still fits. The robot starts
+    at the middle of the left side with heading ``heading_rad``, so that after turning to
+    the drift test's drive direction it points along +x.
     """
     from mission.hardware.sim.world import World
     from perception.grid import GridMap
 
     res = 0.1
-    h, w = round(8.0 / res), round((length_m + 10.0) / res)
-    data = np.zeros((h, w), dtype=np.int8)
+    n = round((length_m + 10.0) / res)
+    data = np.zeros((n, n), dtype=np.int8)
     data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = 100
-    return World("calibration-hall", GridMap(data, res), 2.0, Pose2(3.0, 4.0, heading_rad), seed)
+    return World(
+        "calibration-field", GridMap(data, res), 2.0, Pose2(3.0, n * res / 2, heading_rad), seed
+    )
 
 
 def simulator_synchro_available() -> bool:
@@ -457,14 +482,18 @@ def calibrate_in_simulator(
                 f"world {world!r}: no open spot for calibration (clearance {clearance:.2f} m)"
             )
         spot = World(w.name, w.grid, w.wall_height_m, Pose2(x, y, w.start.theta), seed)
-        notes.append(f"calibrated at world ({x:.2f}, {y:.2f}), legs {leg:.2f} m")
+        # shorter legs measure 1/r less well: keep the total driven length of the pattern
+        reps = max(
+            cal_cfg.repetitions, math.ceil(cal_cfg.repetitions * cal_cfg.drive_length_m / leg)
+        )
+        cal_cfg.repetitions = reps
+        notes.append(
+            f"calibrated at world ({x:.2f}, {y:.2f}), legs {leg:.2f} m, {reps} repetitions"
+        )
         A = float(cfg.robot.synchro_curvature_amplitude_per_m)  # type: ignore[union-attr,attr-defined]
         B = float(cfg.robot.synchro_curvature_phase_rad)  # type: ignore[union-attr,attr-defined]
-        true = {
-            "amplitude_per_m": A,
-            "phase_rad": B,
-            "offset_per_m": float(cfg.simulator.noise.curvature_bias_per_m),
-        }
+        # the simulator's synchro arcs have no constant term (its curvature bias is tracked-only)
+        true = {"amplitude_per_m": A, "phase_rad": B, "offset_per_m": 0.0}
         direction = normalize_angle(math.pi / 2 - B)
 
         def make() -> CalibrationRobot:

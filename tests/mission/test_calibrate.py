@@ -58,20 +58,78 @@ def test_calibration_recovers_sine_and_cuts_drift_5x(method: str) -> None:
     assert result.drift["reduction"] >= 5.0
 
 
-def test_cli_simulator_calibration(capsys, tmp_path: Path) -> None:
+# A synchro robot as in the paper: the heading error is dominated by the arcs (radius 100 m
+# at worst), not by the random walk. At the simulator's tracked-robot default heading noise
+# (0.006 rad/sqrt(m)) a 50 m drive wanders ~0.04 rad at random, a fifth of the default arcs'
+# 0.2 rad, so neither the 10 % fit nor the 5x reduction is measurable there.
+SYNCHRO_PROFILE = """\
+robot:
+  synchro_curvature_amplitude_per_m: 0.01
+  synchro_curvature_phase_rad: 0.6
+simulator:
+  noise:
+    heading_sigma: 0.001
+"""
+
+
+@pytest.mark.skipif(not simulator_synchro_available(), reason="simulator synchro drive missing")
+@pytest.mark.parametrize("method", ["heading", "endpoint"])
+def test_cli_simulator_calibration(method: str, capsys, tmp_path: Path) -> None:
+    cfg = tmp_path / "synchro.yaml"
+    cfg.write_text(SYNCHRO_PROFILE)
     out = tmp_path / "calib.yaml"
-    code = main(["calibrate", "--world", "office", "--seed", "3", "--method", "heading",
-                 "--out", str(out), "--json"])  # fmt: skip
+    code = main(["calibrate", "--world", "office", "--seed", "3", "--method", method,
+                 "--config", str(cfg), "--out", str(out), "--json"])  # fmt: skip
     assert code == 0
     res = json.loads(capsys.readouterr().out)
+    assert res["source"] == "simulator:office:3"
+    assert res["true_parameters"]["amplitude_per_m"] == 0.01
+    # acceptance: the simulator's true sine parameters within 10 %, drift cut >= 5x
     assert res["relative_errors"]["amplitude"] < 0.10
     assert res["relative_errors"]["phase"] < 0.10
+    assert res["drift"]["length_m"] == 50.0
+    assert abs(res["drift"]["raw_heading_error_rad"]) > 0.4
     assert res["drift"]["reduction"] >= 5.0
-    if not simulator_synchro_available():
-        assert "reference" in res["source"] and res["notes"]
     cal = load_calibration(out)
     assert cal.amplitude_per_m == pytest.approx(res["calibration"]["amplitude_per_m"])
-    assert abs(normalize_angle(cal.phase_rad - res["true_parameters"]["phase_rad"])) < 0.16
+    assert abs(normalize_angle(cal.phase_rad - 0.6)) < 0.1 * math.pi / 2
+
+
+@pytest.mark.skipif(not simulator_synchro_available(), reason="simulator synchro drive missing")
+def test_calibration_file_corrects_the_simulated_odometry(tmp_path: Path) -> None:
+    """The written file, loaded through the config, is what the corrected odometry uses."""
+    from mission.calibration import _hall_world, heading_drift
+    from mission.config import load_config
+    from mission.hardware.sim.robot import SimRobot
+    from perception.odometry import OdometryCalibration, calibration_from_config
+
+    (tmp_path / "synchro.yaml").write_text(SYNCHRO_PROFILE + "  seed: 7\n")
+    cfg = load_config(tmp_path / "synchro.yaml")
+    cfg.robot.drive = "synchro"
+    cfg.sensors.depth_cameras = []
+    cfg.sensors.lidar.enabled = False
+    OdometryCalibration(0.0098, 0.61, 0.0).write(tmp_path / "c.yaml")
+    cal = calibration_from_config(
+        OdometryCalibrationConfig(enabled=True, calibration_file=str(tmp_path / "c.yaml"))
+    )
+    assert cal is not None
+    direction = math.pi / 2 - 0.6  # where the arcs are tightest
+    robot = SimRobot(cfg, _hall_world(50.0, -direction, 7))
+    drift = heading_drift(robot, cal, 50.0, direction)
+    assert abs(drift.raw_heading_error_rad) > 0.4
+    assert drift.reduction >= 5.0
+    assert drift.corrected_position_error_m < 0.2 * drift.raw_position_error_m
+
+
+def test_cli_reference_robot_fallback(monkeypatch, capsys) -> None:
+    import mission.calibration as calib
+
+    monkeypatch.setattr(calib, "simulator_synchro_available", lambda: False)
+    assert main(["calibrate", "--seed", "3", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert "reference" in res["source"] and res["notes"]
+    assert res["relative_errors"]["amplitude"] < 0.10
+    assert res["drift"]["reduction"] >= 5.0
 
 
 def test_cli_csv(capsys, tmp_path: Path) -> None:
