@@ -1,0 +1,116 @@
+"""``ariadne map build`` / ``ariadne map evaluate`` on a synthetic CARMEN log, and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mission.cli import main
+from tests.perception.synthetic_world import noisy_odometry, raycast, ring_route, ring_world
+
+
+@pytest.fixture(scope="module")
+def synthetic_log(tmp_path_factory) -> tuple[Path, Path]:
+    """A FLASER log (180 beams, raw odometry with drift) and ground-truth relations."""
+    rng = np.random.default_rng(7)
+    d = tmp_path_factory.mktemp("carmen")
+    segs = ring_world()
+    truth = ring_route(0.1, laps=0.5)
+    odom = noisy_odometry(truth, rng)
+    angles = np.deg2rad(-90.0 + np.arange(180))
+    lines = ["# synthetic log", "PARAM robot_use_laser on nohost 0"]
+    for i, (t, o) in enumerate(zip(truth, odom, strict=True)):
+        r = raycast(segs, t, angles, 20.0) + rng.normal(0, 0.01, 180)
+        r = np.where(np.isfinite(r), r, 50.0)
+        stamp = 100.0 + 0.2 * i
+        lines.append(f"ODOM {o.x:.4f} {o.y:.4f} {o.theta:.5f} 0.3 0 0 {stamp - 0.1:.6f} nohost 0.0")
+        lines.append(
+            "FLASER 180 "
+            + " ".join(f"{v:.3f}" for v in r)
+            + f" {o.x:.4f} {o.y:.4f} {o.theta:.5f} {o.x:.4f} {o.y:.4f} {o.theta:.5f}"
+            + f" {stamp:.6f} nohost {stamp - 90:.6f}"
+        )
+    lines.insert(40, "FLASER 180 1.0 2.0 garbage")  # truncated / garbled lines are skipped
+    lines.insert(60, "FLASER 180 " + "x " * 189)
+    log = d / "ring.clf"
+    log.write_text("\n".join(lines) + "\n")
+    rel = []
+    for i in range(0, len(truth) - 3, 2):
+        dlt = truth[i].between(truth[i + 3])
+        rel.append(
+            f"{100 + 0.2 * i:.6f} {100 + 0.2 * (i + 3):.6f} {dlt.x:.6f} {dlt.y:.6f} 0 0 0 {dlt.theta:.6f}"
+        )
+    relations = d / "ring.relations"
+    relations.write_text("\n".join(rel) + "\n")
+    return log, relations
+
+
+def test_build_then_evaluate(synthetic_log, tmp_path: Path, capsys) -> None:
+    log, relations = synthetic_log
+    out = tmp_path / "out"
+    assert main(["map", "build", str(log), "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["scans_used"] == res["scans_total"] == 140
+    assert res["skipped_lines"] == 2 and res["stamps"] == "ipc"
+    for key in (
+        "loop_closures_accepted",
+        "loop_closures_rejected",
+        "optimisation_time_s",
+        "total_time_s",
+    ):
+        assert key in res
+    for name in ("map.pgm", "map.yaml", "odometry.tum", "trajectory.tum", "graph.g2o"):
+        assert (out / name).is_file(), name
+    first = (out / "trajectory.tum").read_text().split()[0]
+    assert float(first) == pytest.approx(100.0)  # IPC stamps, not logger stamps
+    assert main(["map", "evaluate", str(out / "trajectory.tum"), str(relations), "--json"]) == 0
+    slam = json.loads(capsys.readouterr().out)
+    assert set(slam) >= {
+        "translational_error_mean_m",
+        "translational_error_std_m",
+        "rotational_error_mean_rad",
+        "rotational_error_std_rad",
+        "relations_used",
+        "relations_total",
+    }
+    assert slam["relations_used"] == slam["relations_total"]
+    assert main(["map", "evaluate", str(out / "odometry.tum"), str(relations), "--json"]) == 0
+    odom = json.loads(capsys.readouterr().out)
+    assert slam["translational_error_mean_m"] < 0.02
+    assert slam["rotational_error_mean_rad"] < math.radians(0.5)
+    assert slam["translational_error_mean_m"] < odom["translational_error_mean_m"]
+
+
+def test_human_summary(synthetic_log, tmp_path: Path, capsys) -> None:
+    log, relations = synthetic_log
+    assert main(["map", "build", str(log), "--out", str(tmp_path)]) == 0
+    assert "loop closures" in capsys.readouterr().out
+    assert main(["map", "evaluate", str(tmp_path / "trajectory.tum"), str(relations)]) == 0
+    assert "translational error" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [("", "empty log"), ("ODOM 0 0 0 0 0 0 1.0 nohost 1.0\n# nothing else\n", "no FLASER")],
+)
+def test_logs_without_laser_lines_exit_2(
+    tmp_path: Path, capsys, content: str, message: str
+) -> None:
+    f = tmp_path / "bad.clf"
+    f.write_text(content)
+    assert main(["map", "build", str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ariadne: error:") and message in err and "bad.clf" in err
+
+
+def test_missing_files_exit_2(tmp_path: Path, capsys) -> None:
+    assert main(["map", "build", str(tmp_path / "nope.clf"), "--out", str(tmp_path)]) == 2
+    assert "no such file" in capsys.readouterr().err
+    t = tmp_path / "t.tum"
+    t.write_text("1 0 0 0 0 0 0 1\n")
+    assert main(["map", "evaluate", str(t), str(tmp_path / "missing.relations")]) == 2
+    assert "missing.relations" in capsys.readouterr().err
