@@ -87,57 +87,60 @@ def _cast(occ, res, ox, oy, x, y, ang, limit):  # type: ignore[no-untyped-def]
             return t * res
 
 
-@njit(cache=True)
-def _march(dist, res, ox, oy, x, y, ang, limit):  # type: ignore[no-untyped-def]
+@njit(cache=True, inline="always")
+def _march(dist_cells, gx, gy, dx, dy, limit_cells):  # type: ignore[no-untyped-def]
     """Like :func:`_cast`, by sphere tracing on the distance transform of the map.
 
-    From a cell whose centre is d from the nearest obstacle centre, the ray can advance
-    d - 0.75 res without entering an obstacle cell (so open space is crossed in a few
-    steps); the first occupied cell reached is the hit (accuracy ~ res/4).
+    Everything in cell units: ``dist_cells`` (H, W) distance of each cell centre to the
+    nearest obstacle centre, ray origin (gx, gy) = (x - ox, y - oy) / res, unit direction.
+    From a cell at distance d the ray can advance d - 0.75 without entering an obstacle
+    cell, so open space is crossed in a few steps; the first occupied cell (d == 0)
+    reached is the hit (accuracy ~ 1/4 cell). Returns cells, or inf beyond ``limit_cells``.
     """
-    h, w = dist.shape
-    dx = math.cos(ang)
-    dy = math.sin(ang)
+    h, w = dist_cells.shape
     t = 0.0
-    min_step = 0.25 * res
-    slack = 0.75 * res
-    while t <= limit:
-        px = x + t * dx
-        py = y + t * dy
-        c = math.floor((px - ox) / res)
-        r = math.floor((py - oy) / res)
+    while t <= limit_cells:
+        c = math.floor(gx + t * dx)
+        r = math.floor(gy + t * dy)
         if r < 0 or r >= h or c < 0 or c >= w:
             return np.inf
-        d = dist[r, c]
+        d = dist_cells[r, c]
         if d == 0.0:
             return t
-        step = d - slack
-        t += step if step > min_step else min_step
+        t += d - 0.75 if d > 1.0 else 0.25
     return np.inf
 
 
 @njit(cache=True)
 def _raycast_loglik(  # type: ignore[no-untyped-def]
-    dist, res, ox, oy, particles, b_ang, b_rng, b_kind, sigma, z_hit, z_rand_density, cutoff
+    dist_cells, res, ox, oy, particles, b_ang, b_rng, b_kind, sigma, z_hit, z_rand_density, cutoff
 ):
     n = particles.shape[0]
     nb = b_ang.shape[0]
     out = np.zeros(n)
     norm = z_hit / (sigma * math.sqrt(2.0 * math.pi))
     inv2s2 = 0.5 / (sigma * sigma)
+    inv_res = 1.0 / res
+    b_cells = b_rng * inv_res
+    cut_cells = cutoff * inv_res
     for i in range(n):
-        x, y, th = particles[i, 0], particles[i, 1], particles[i, 2]
+        gx = (particles[i, 0] - ox) * inv_res
+        gy = (particles[i, 1] - oy) * inv_res
+        th = particles[i, 2]
         acc = 0.0
         for b in range(nb):
-            r = b_rng[b]
+            rc = b_cells[b]
+            a = th + b_ang[b]
+            dx = math.cos(a)
+            dy = math.sin(a)
             if b_kind[b] == 0:
                 # hit beam: expected range by ray casting, no need to look past r + cutoff
-                rh = _march(dist, res, ox, oy, x, y, th + b_ang[b], r + cutoff)
-                e = r - rh if rh != np.inf else cutoff
+                rh = _march(dist_cells, gx, gy, dx, dy, rc + cut_cells)
+                e = (rc - rh) * res if rh != np.inf else cutoff
             else:
                 # floor beam: the map must be free up to r
-                rh = _march(dist, res, ox, oy, x, y, th + b_ang[b], r)
-                e = r - rh if rh != np.inf else 0.0
+                rh = _march(dist_cells, gx, gy, dx, dy, rc)
+                e = (rc - rh) * res if rh != np.inf else 0.0
             acc += math.log(norm * math.exp(-e * e * inv2s2) + z_rand_density)
         out[i] = acc
     return out
@@ -145,10 +148,10 @@ def _raycast_loglik(  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _field_loglik(  # type: ignore[no-untyped-def]
-    dist, res, ox, oy, particles, b_ang, b_rng, b_kind, sigma, z_hit, z_rand_density, cutoff
+    dist_cells, res, ox, oy, particles, b_ang, b_rng, b_kind, sigma, z_hit, z_rand_density, cutoff
 ):
     """Likelihood field: the error of a hit beam is its endpoint's distance to an obstacle."""
-    h, w = dist.shape
+    h, w = dist_cells.shape
     n = particles.shape[0]
     nb = b_ang.shape[0]
     out = np.zeros(n)
@@ -167,7 +170,7 @@ def _field_loglik(  # type: ignore[no-untyped-def]
             r = math.floor((py - oy) / res)
             e = cutoff
             if 0 <= r < h and 0 <= c < w:
-                e = min(dist[r, c], cutoff)
+                e = min(dist_cells[r, c] * res, cutoff)
             acc += math.log(norm * math.exp(-e * e * inv2s2) + z_rand_density)
         out[i] = acc
     return out
@@ -327,10 +330,10 @@ class MonteCarloLocalizer:
             np.uint8
         )
         if self._occ.any():
-            dist = distance_transform_edt(self._occ == 0) * grid.resolution_m
+            dist = distance_transform_edt(self._occ == 0)
         else:
-            dist = np.full(self._occ.shape, np.inf)
-        # float32: half the memory traffic of the per-beam lookups
+            dist = np.full(self._occ.shape, 1e9)
+        # distance to the nearest obstacle in *cells*, float32 (half the memory traffic)
         self._dist = np.ascontiguousarray(dist, dtype=np.float32)
 
     def reset(
