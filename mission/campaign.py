@@ -318,7 +318,18 @@ def _percentile(values: Sequence[float | None], q: float) -> float | None:
 
 
 def fault_detected(row: dict[str, Any]) -> bool:
-    """A mission "detected" the map as broken when any path-local check said inconsistent."""
+    """Did a fault mission find its map broken? The executive's own verdict when it gave
+    one (a check after the fault said inconsistent), else any inconsistent check."""
+    if isinstance(row.get("fault_detected"), bool):
+        return bool(row["fault_detected"])
+    checks = row.get("consistency_checks") or []
+    return any(c.get("consistent") is False for c in checks)
+
+
+def false_alarm(row: dict[str, Any]) -> bool:
+    """Did a mission call its map inconsistent before any fault was applied?"""
+    if isinstance(row.get("false_alarm"), bool):
+        return bool(row["false_alarm"])
     checks = row.get("consistency_checks") or []
     return any(c.get("consistent") is False for c in checks)
 
@@ -354,7 +365,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "fault_detection_rate": (sum(map(fault_detected, faulty)) / len(faulty))
             if faulty
             else None,
-            "false_alarm_rate": (sum(map(fault_detected, clean)) / len(clean)) if clean else None,
+            "false_alarm_rate": (sum(map(false_alarm, clean)) / len(clean)) if clean else None,
             "collisions": sum(int(r.get("collisions") or 0) for r in rs),
             "crashed": sum(1 for r in rs if r.get("status") == "crashed"),
             "timeouts": sum(1 for r in rs if r.get("status") == "timeout"),
