@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml scripts/setup.sh
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/ariadne sim drive --world office --seed 1 --commands "0.4,0,20;0,0.5,3;0.4,0,20"
+	$(BIN)/ariadne run --world office --seed 1
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n $(JOBS) --dist loadgroup -q

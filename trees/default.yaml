@@ -24,7 +24,7 @@ sequence:
                     - MissionTimeExceeded: {name: exploration_budget_spent, budget: explore}
                     - ExplorationComplete: {}
                     - BatteryBelow: {name: battery_low, fraction: 0.4}
-                    - Explore: {}
+                    - Explore: {replan_period_s: 2.0}
               - success_is_running:
                   name: monitor_map
                   child:

@@ -8,4 +8,4 @@ selector:
     - MissionTimeExceeded: {name: exploration_budget_spent, budget: explore}
     - ExplorationComplete: {}
     - BatteryBelow: {name: battery_low, fraction: 0.4}
-    - Explore: {}
+    - Explore: {replan_period_s: 2.0}
