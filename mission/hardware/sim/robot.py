@@ -170,7 +170,7 @@ class SimRobot:
                 rate.fire(t)
         if any(f.kind == "sensor-dropout" and f.active(t) for f in self.faults):
             want_depth = want_lidar = want_sonar = False
-        cloud, scan, sonar = self._cast(want_depth, want_lidar, want_sonar)
+        cloud, scan, sonar = self.cast_sensors(want_depth, want_lidar, want_sonar)
         return Observation(
             stamp_s=t,
             T_odom_base=Pose2(*self._odom),
@@ -314,7 +314,12 @@ class SimRobot:
         self._scene = scene
 
     # --- sensors ---------------------------------------------------------------------------
-    def _cast(self, want_depth: bool, want_lidar: bool, want_sonar: bool) -> tuple[Any, Any, Any]:
+    def cast_sensors(
+        self, want_depth: bool, want_lidar: bool, want_sonar: bool
+    ) -> tuple[Any, Any, Any]:
+        """(cloud_base | None, scan | None, sonar | None) at the true pose now, ignoring the
+        sensor schedules (`read` decides what is due). One ray cast for all requested sensors.
+        """
         if not (want_depth or want_lidar or want_sonar):
             return None, None, None
         import open3d as o3d

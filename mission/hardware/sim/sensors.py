@@ -84,15 +84,24 @@ class DepthCameraRig(RaySensor):
         self.min_z = np.concatenate(zmin) if zmin else np.zeros(0)
         self.max_z = np.concatenate(zmax) if zmax else np.zeros(0)
         self.noise_coeff = np.concatenate(coeff) if coeff else np.zeros(0)
+        # Float32 range gates (t_hit is float32; inf and nan fail both comparisons).
+        self._min_z32 = self.min_z.astype(np.float32)
+        self._max_z32 = self.max_z.astype(np.float32)
+        same = len(origins) > 0 and bool(np.all(self.origins_base == self.origins_base[0]))
+        self._common_origin = self.origins_base[0].copy() if same else None
 
     def cloud_base(self, t_hit: NDArray[np.float32], rng: np.random.Generator) -> FloatArray:
         """(M, 3) float64 points in the base frame from the hit depths of this rig's rays."""
-        z = t_hit.astype(np.float64)
-        valid = np.isfinite(z) & (z >= self.min_z) & (z <= self.max_z)
-        idx = np.flatnonzero(valid)
-        zv = z[idx]
-        zv = zv + rng.standard_normal(idx.size) * (self.noise_coeff[idx] * zv * zv)
-        return self.origins_base[idx] + zv[:, None] * self.dirs_base[idx]
+        idx = np.flatnonzero((t_hit >= self._min_z32) & (t_hit <= self._max_z32))
+        zv = t_hit[idx].astype(np.float64)
+        zv += rng.standard_normal(idx.size) * (self.noise_coeff[idx] * zv * zv)
+        pts = self.dirs_base[idx]
+        pts *= zv[:, None]
+        if self._common_origin is not None:
+            pts += self._common_origin
+        else:
+            pts += self.origins_base[idx]
+        return pts
 
 
 class Lidar(RaySensor):
