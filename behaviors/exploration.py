@@ -99,7 +99,7 @@ class Explore(AriadneBehaviour):
             self._goal = goal
         if self._goal is None:
             self.robot.stop()
-            explored_s = now - self._started_s
+            explored_s = now - (self._started_s if self._started_s is not None else now)
             if self._explorer.complete and explored_s >= p.min_time_s:
                 mission.exploration_complete = True
                 return self.succeed("exploration complete: no frontier left")

@@ -95,8 +95,10 @@ def run_mission(options: RunOptions) -> MissionResult:
     config = effective_config(options)
     spec = load_tree_spec(config.executive.tree)  # every tree problem, before anything moves
     faults = parse_faults(config)
-    record_dir = Path(options.record_dir) if options.record_dir else default_record_dir(
-        config.simulator.world, config.simulator.seed
+    record_dir = (
+        Path(options.record_dir)
+        if options.record_dir
+        else default_record_dir(config.simulator.world, config.simulator.seed)
     )
     if record_dir.exists() and any(record_dir.iterdir()):
         raise InputError(f"--record {record_dir}: directory exists and is not empty")
