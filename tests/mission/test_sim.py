@@ -159,7 +159,9 @@ def test_sensor_dropout_and_slip_burst() -> None:
 
     def heading_err(faults: list[str], seed: int) -> float:
         rr = SimRobot(cfg(seed=seed, faults=faults), world)
-        run(rr, [(0.5, 0.0, 20.0)])
+        rr.command(0.5, 0.0)
+        for _ in range(200):
+            rr.step(0.1)  # no reads: the motion noise does not depend on the sensors
         return abs(rr.ground_truth().theta - rr.odometry().theta)
 
     calm = [heading_err([], s) for s in range(4)]
