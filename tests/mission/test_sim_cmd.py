@@ -67,3 +67,11 @@ def test_drive_bad_input(capsys, args: list[str], needle: str) -> None:
     assert main(["sim", "drive", *args]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and needle in err and "Traceback" not in err
+
+
+def test_drive_unknown_config_key(capsys, tmp_path: Path) -> None:
+    f = tmp_path / "c.yaml"
+    f.write_text("simulator:\n  gravity: 9.8\n")
+    assert main(["sim", "drive", "--config", str(f), "--commands", "0.1,0,1"]) == 2
+    err = capsys.readouterr().err
+    assert "simulator.gravity" in err and err.count("\n") == 1

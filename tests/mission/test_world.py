@@ -120,3 +120,19 @@ def test_unknown_world_name() -> None:
     assert set(WORLD_GENERATORS) == {"office", "catacomb", "cave"}
     with pytest.raises(WorldError, match="unknown world 'moon'"):
         load_world("moon", 1)
+
+
+def test_png_map_server_world(tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    img = np.zeros((20, 30), dtype=np.uint8)  # black = occupied
+    img[2:18, 2:28] = 254  # free (row 0 of the image is the top, highest y)
+    mpimg.imsave(tmp_path / "m.png", img, cmap="gray", vmin=0, vmax=255)
+    (tmp_path / "m.yaml").write_text(
+        "image: m.png\nresolution: 0.2\norigin: [0, 0, 0]\noccupied_thresh: 0.65\n"
+        "wall_height_m: 2.5\nstart: [3.0, 2.0, 0.0]\n"
+    )
+    w = load_world(str(tmp_path / "m.yaml"), 0)
+    assert w.grid.shape == (20, 30) and w.grid.resolution_m == 0.2
+    assert w.free_mask().sum() == 16 * 26
+    assert w.start_clearance_m() > 1.0
