@@ -47,7 +47,7 @@ class MappingConfig(StrictModel):
         math.pi / 2, gt=0, le=2 * math.pi, description="bins span [-fov/2, fov/2] (III-B)"
     )
     virtual_scan_max_range_m: float = Field(4.5, gt=0)
-    octomap_resolution_m: float = Field(0.05, gt=0)
+    octomap_resolution_m: float = Field(0.1, gt=0, description="voxel size (cost ~ 1/res)")
     octomap_max_range_m: float = Field(4.5, gt=0, description="rays longer than this are cut")
     octomap_prob_hit: float = Field(0.7, gt=0.5, lt=1, description="P(n|z) of an endpoint")
     octomap_prob_miss: float = Field(0.4, gt=0, lt=0.5, description="P(n|z) along a beam")

@@ -18,8 +18,6 @@ points, and the previously occupied in-band voxels within sensor range, are re-q
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from perception.geometry import FloatArray, Pose2
@@ -36,8 +34,12 @@ def remove_floor(
 ) -> FloatArray:
     """Drop floor points: normal with ``|n_z| >= normal_min_z`` and ``z <= floor_height_max_m``.
 
+    Only points at floor height can be floor, so normals (Open3D, PCA of the neighbourhood)
+    are estimated on those alone: the floor's come out vertical, the foot of a wall's
+    horizontal (its points spread along the wall and a few cm up, not across it).
+
     :param points: (N, 3) base or map frame with z up (z = height above the floor), m.
-    :param voxel_m: downsample to this voxel size first (faster normals); ``None`` = no.
+    :param voxel_m: downsample to this voxel size first (faster); ``None`` = no.
     :returns: (M, 3) remaining points (downsampled if ``voxel_m``).
     """
     import open3d as o3d
@@ -45,16 +47,19 @@ def remove_floor(
     p = finite_points(points)
     if p.shape[0] == 0:
         return p
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
     if voxel_m:
-        pc = pc.voxel_down_sample(voxel_m)
-    if len(pc.points) < 3:
-        return np.asarray(pc.points)
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=16))
-    q = np.asarray(pc.points)
-    nz = np.abs(np.asarray(pc.normals)[:, 2])
-    floor = (nz >= normal_min_z) & (q[:, 2] <= floor_height_max_m)
-    return q[~floor]
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+        p = np.asarray(pc.voxel_down_sample(voxel_m).points)
+    low = p[:, 2] <= floor_height_max_m
+    if low.sum() < 3:
+        return p
+    pl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p[low]))
+    radius = max(radius_m, 2.5 * voxel_m) if voxel_m else radius_m
+    pl.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=16))
+    nz = np.abs(np.asarray(pl.normals)[:, 2])
+    keep = ~low
+    keep[np.flatnonzero(low)[nz < normal_min_z]] = True
+    return p[keep]
 
 
 class OctoMap3D:
@@ -92,8 +97,9 @@ class OctoMap3D:
         self.z_min_m, self.z_max_m = float(z_min_m), float(z_max_m)
         self.floor_normal_min_z = float(floor_normal_min_z)
         self.normal_radius_m = float(normal_radius_m)
-        # in-band voxels believed occupied: voxel index (i, j, k) -> True
-        self._band: set[tuple[int, int, int]] = set()
+        # in-band voxels believed occupied, (M, 3) voxel indices
+        self._band = np.zeros((0, 3), dtype=np.int64)
+        self._dirty_inner = False
         self.clouds_inserted = 0
 
     @classmethod
@@ -127,7 +133,7 @@ class OctoMap3D:
             self.floor_normal_min_z,
             self.floor_height_max_m,
             self.normal_radius_m,
-            voxel_m=self.resolution_m / 2,
+            voxel_m=self.resolution_m,  # one point per voxel: the map cannot hold more
         )
         if pts.shape[0] == 0:
             return 0
@@ -135,7 +141,11 @@ class OctoMap3D:
         pts = pts[r <= self.max_range_m]
         pm = np.ascontiguousarray(T_map_base.transform_points(pts))
         origin = np.array([T_map_base.x, T_map_base.y, sensor_height_m])
-        self.tree.insertPointCloud(pm, origin, max_range=self.max_range_m + self.resolution_m)
+        # lazy: inner nodes are refreshed in :meth:`update_inner` (leaf queries do not need them)
+        self.tree.insertPointCloud(
+            pm, origin, max_range=self.max_range_m + self.resolution_m, lazy_eval=True
+        )
+        self._dirty_inner = True
         self.clouds_inserted += 1
         self._update_projection(pm, origin)
         return int(pm.shape[0])
@@ -147,27 +157,31 @@ class OctoMap3D:
     def _update_projection(self, points_map: FloatArray, origin: FloatArray) -> None:
         res = self.resolution_m
         band = (points_map[:, 2] >= self.z_min_m) & (points_map[:, 2] <= self.z_max_m)
-        cand = {tuple(v) for v in self._voxel(points_map[band]).tolist()}
-        reach = self.max_range_m + res
-        for v in self._band:  # previously occupied voxels the rays may have cleared
-            if math.hypot((v[0] + 0.5) * res - origin[0], (v[1] + 0.5) * res - origin[1]) <= reach:
-                cand.add(v)
-        if not cand:
+        cur = self._voxel(points_map[band])
+        old = self._band
+        # beams only pass inside the box spanned by the origin and the points: in-band voxels
+        # believed occupied there are re-queried (a beam may have cleared them)
+        lo = np.minimum(points_map[:, :2].min(axis=0), origin[:2]) - res
+        hi = np.maximum(points_map[:, :2].max(axis=0), origin[:2]) + res
+        centres_xy = (old[:, :2] + 0.5) * res
+        inside = np.all((centres_xy >= lo) & (centres_xy <= hi), axis=1)
+        cand = np.unique(np.vstack([cur, old[inside]]), axis=0)
+        if cand.shape[0] == 0:
             return
-        keys = list(cand)
-        centres = (np.array(keys, dtype=np.float64) + 0.5) * res
-        labels = self.tree.getLabels(np.ascontiguousarray(centres))
-        for key, lab in zip(keys, labels.tolist(), strict=True):
-            if lab == 1:
-                self._band.add(key)
-            else:
-                self._band.discard(key)
+        labels = self.tree.getLabels(np.ascontiguousarray((cand + 0.5) * res))
+        self._band = np.vstack([old[~inside], cand[np.asarray(labels) == 1]])
+
+    def update_inner(self) -> None:
+        """Refresh the inner nodes after lazy insertions (before writing or pruning)."""
+        if self._dirty_inner:
+            self.tree.updateInnerOccupancy()
+            self._dirty_inner = False
 
     def obstacle_cells_xy(self) -> FloatArray:
         """(M, 2) centres of the 2D columns holding an occupied in-band voxel, map frame."""
-        if not self._band:
+        if self._band.shape[0] == 0:
             return np.zeros((0, 2))
-        cols = np.unique(np.array([(v[0], v[1]) for v in self._band], dtype=np.int64), axis=0)
+        cols = np.unique(self._band[:, :2], axis=0)
         return (cols + 0.5) * self.resolution_m
 
     def project(self, resolution_m: float | None = None) -> GridMap:
@@ -206,3 +220,8 @@ class OctoMap3D:
 
     def memory_bytes(self) -> int:
         return int(self.tree.memoryUsage())
+
+    def write(self, path) -> None:
+        """Write the tree as an OctoMap binary ``.bt`` file."""
+        self.update_inner()
+        self.tree.writeBinary(str(path).encode())

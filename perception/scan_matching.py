@@ -196,41 +196,48 @@ def correlative_search(
     resolution_m: float = 0.1,
     theta_step_rad: float = math.radians(2.0),
     sigma_m: float = 0.1,
+    max_range_m: float = 10.0,
 ) -> tuple[Pose2, float]:
     """Best ``T_target_source`` within ``init`` +- the window, by likelihood-field score.
 
+    :param max_range_m: source points farther than this from the source origin are ignored
+        (far points are sparse and their rotation lever is long).
     :returns: the pose and its mean score in [0, 1] (1 = every point on a target point).
     """
     src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
+    src = src[np.hypot(src[:, 0], src[:, 1]) <= max_range_m]
     tgt = np.asarray(target_points, dtype=np.float64).reshape(-1, 2)
     if src.shape[0] == 0 or tgt.shape[0] == 0:
         return init, 0.0
-    reach = float(np.max(np.hypot(src[:, 0], src[:, 1]), initial=0.0)) + search_xy_m + 1.0
-    lo = np.array([init.x, init.y]) - reach
-    hi = np.array([init.x, init.y]) + reach
-    tgt = tgt[((tgt >= lo) & (tgt <= hi)).all(axis=1)]
-    if tgt.shape[0] == 0:
-        return init, 0.0
+    n_th = round(search_theta_rad / theta_step_rad)
+    thetas = init.theta + theta_step_rad * np.arange(-n_th, n_th + 1)
+    rotated = []
+    for th in thetas:
+        c, s = math.cos(th), math.sin(th)
+        rotated.append(src @ np.array([[c, s], [-s, c]]) + [init.x, init.y])
+    allp = np.concatenate(rotated)
+    # the field covers every rotated point shifted anywhere in the window (no index clipping)
+    margin = search_xy_m + 2 * resolution_m
+    lo = allp.min(axis=0) - margin
+    hi = allp.max(axis=0) + margin
     shape = np.ceil((hi - lo) / resolution_m).astype(int) + 1
+    inside = np.all((tgt >= lo - 3 * sigma_m) & (tgt <= hi + 3 * sigma_m), axis=1)
+    cells = np.floor((tgt[inside] - lo) / resolution_m).astype(int)
+    ok = np.all((cells >= 0) & (cells < shape), axis=1)
+    if not ok.any():
+        return init, 0.0
     occ = np.ones(tuple(shape), dtype=bool)
-    cells = np.floor((tgt - lo) / resolution_m).astype(int)
-    occ[cells[:, 0], cells[:, 1]] = False
+    occ[cells[ok, 0], cells[ok, 1]] = False
     dist = ndimage.distance_transform_edt(occ) * resolution_m
     field = np.exp(-0.5 * (dist / sigma_m) ** 2).astype(np.float32)
     n_xy = round(search_xy_m / resolution_m)
     offs = np.arange(-n_xy, n_xy + 1)
     ox, oy = np.meshgrid(offs, offs, indexing="ij")
     ox, oy = ox.ravel(), oy.ravel()
-    n_th = round(search_theta_rad / theta_step_rad)
-    best = (-1.0, 0, 0.0)
-    for k in range(-n_th, n_th + 1):
-        th = init.theta + k * theta_step_rad
-        c, s = math.cos(th), math.sin(th)
-        p = src @ np.array([[c, s], [-s, c]]) + [init.x, init.y]
+    best = (-1.0, 0, init.theta)
+    for th, p in zip(thetas.tolist(), rotated, strict=True):
         pc = np.floor((p - lo) / resolution_m).astype(np.int64)
-        ix = np.clip(pc[None, :, 0] + ox[:, None], 0, shape[0] - 1)
-        iy = np.clip(pc[None, :, 1] + oy[:, None], 0, shape[1] - 1)
-        score = field[ix, iy].sum(axis=1)
+        score = field[pc[None, :, 0] + ox[:, None], pc[None, :, 1] + oy[:, None]].sum(axis=1)
         b = int(np.argmax(score))
         if score[b] > best[0]:
             best = (float(score[b]), b, th)

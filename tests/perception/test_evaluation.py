@@ -71,7 +71,7 @@ def test_stamp_matching_tolerance() -> None:
     st = np.array([0.0, 1.0, 2.0])
     assert match_stamps(st, np.array([0.004, 1.5, 2.009, -0.02]), 0.01).tolist() == [0, -1, 2, -1]
     tr = _traj(10)
-    rel = [Relation(100.0, 101.0, Pose2())] + _relations(tr)
+    rel = [Relation(100.0, 101.0, Pose2()), *_relations(tr)]
     e = relative_pose_error(tr, rel, tolerance_s=0.01)
     assert e.relations_used == e.relations_total - 1
     with pytest.raises(DataError, match="none of the 1 relations"):
