@@ -32,6 +32,7 @@ COMMAND_MODULES = [
     "mission.commands.config_cmd",
     "mission.commands.world_cmd",
     "mission.commands.sim_cmd",
+    "mission.commands.ros2_cmd",
     "mission.commands.campaign_cmd",
     "mission.commands.replay_cmd",
     "mission.commands.calibrate_cmd",
