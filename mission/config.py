@@ -178,6 +178,9 @@ class Ros2Config(StrictModel):
     ground_truth_topic: str = Field(
         "/ariadne/sim/ground_truth", description="nav_msgs/Odometry, published by the sim node"
     )
+    battery_topic: str = Field(
+        "/battery_state", description="sensor_msgs/BatteryState -> extras['battery_fraction']"
+    )
     base_frame: str = "base_link"
     odom_frame: str = "odom"
     use_cloud: bool = Field(True, description="subscribe sensor_msgs/PointCloud2")

@@ -140,6 +140,7 @@ class Ros2Robot:
         self._last_cloud_mono: float | None = None
         self._last_scan_mono: float | None = None
         self._ground_truth: Pose2 | None = None
+        self._battery: float | None = None
         self._estop = False
         self._estop_reason = ""
         self._desired = (0.0, 0.0)
@@ -169,8 +170,8 @@ class Ros2Robot:
             ReliabilityPolicy,
             qos_profile_sensor_data,
         )
+        from sensor_msgs.msg import BatteryState, PointCloud2
         from sensor_msgs.msg import LaserScan as LaserScanMsg
-        from sensor_msgs.msg import PointCloud2
         from std_msgs.msg import Bool, String
 
         sensor_qos = (
@@ -192,6 +193,7 @@ class Ros2Robot:
             node.create_subscription(LaserScanMsg, rc.scan_topic, self._on_scan, sensor_qos)
         node.create_subscription(Odometry, rc.ground_truth_topic, self._on_ground_truth, sensor_qos)
         node.create_subscription(Bool, rc.estop_topic, self._on_estop, reliable)
+        node.create_subscription(BatteryState, rc.battery_topic, self._on_battery, sensor_qos)
         self._cmd_pub = node.create_publisher(Twist, rc.cmd_vel_topic, reliable)
         self._status_pub = node.create_publisher(String, rc.status_topic, latched)
         self._tree_pub = node.create_publisher(String, rc.tree_topic, latched)
@@ -279,6 +281,11 @@ class Ros2Robot:
         with self._lock:
             self._ground_truth = pose
             self.counts["ground_truth"] += 1
+
+    def _on_battery(self, msg: Any) -> None:
+        p = float(msg.percentage)  # 0..1; NaN = unknown (sensor_msgs/BatteryState)
+        with self._lock:
+            self._battery = p if math.isfinite(p) else None
 
     def _on_estop(self, msg: Any) -> None:
         with self._lock:
@@ -465,6 +472,8 @@ class Ros2Robot:
                 "estop": self._estop,
                 "inhibit": self._inhibit,
             }
+            if self._battery is not None:
+                extras["battery_fraction"] = self._battery
             if cloud is not None:
                 extras["cloud_stamp_s"] = cloud.stamp_s - self.clock.origin_s
             if scan is not None:

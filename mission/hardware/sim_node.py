@@ -7,6 +7,7 @@ is then also published on ``/clock``):
 - ``cloud_topic`` sensor_msgs/PointCloud2: depth points in ``base_frame``, at the depth rate;
 - ``scan_topic`` sensor_msgs/LaserScan in ``base_frame``, at the lidar rate;
 - ``ground_truth_topic`` nav_msgs/Odometry: the true pose in the start frame (evaluation only);
+- ``battery_topic`` sensor_msgs/BatteryState: the simulated charge (``percentage``, 1 Hz);
 - ``/ariadne/sim/status`` std_msgs/String JSON: sim time, command age, safety stops.
 Subscribes ``cmd_vel_topic`` geometry_msgs/Twist. When no Twist arrived for
 ``ros2.cmd_timeout_s`` (wall time) the node itself commands zero velocity: that is what makes
@@ -28,7 +29,9 @@ from typing import Any
 from mission.config import AriadneConfig
 from mission.hardware.ros2_convert import (
     make_odometry_msg,
+    s_to_sec_nanosec,
     scan_to_laserscan_msg,
+    set_header,
     twist_to_velocity,
     xyz_to_pointcloud2,
 )
@@ -80,7 +83,7 @@ class SimNode:
         from nav_msgs.msg import Odometry
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import LaserScan, PointCloud2
+        from sensor_msgs.msg import BatteryState, LaserScan, PointCloud2
         from std_msgs.msg import String
 
         # Reliable publishers match both reliable and best-effort (sensor-data) subscribers.
@@ -89,6 +92,8 @@ class SimNode:
         self._pub_cloud = node.create_publisher(PointCloud2, rc.cloud_topic, pub_qos)
         self._pub_scan = node.create_publisher(LaserScan, rc.scan_topic, pub_qos)
         self._pub_gt = node.create_publisher(Odometry, rc.ground_truth_topic, pub_qos)
+        self._pub_battery = node.create_publisher(BatteryState, rc.battery_topic, pub_qos)
+        self._BatteryState = BatteryState
         self._pub_status = node.create_publisher(
             String,
             SIM_STATUS_TOPIC,
@@ -114,7 +119,7 @@ class SimNode:
         self._timed_out = True  # no command yet: stand still
         self._cmd_timeouts = 0
         self._safety_stops: list[dict[str, float]] = []
-        self._published = {"odom": 0, "cloud": 0, "scan": 0, "ground_truth": 0}
+        self._published = {"odom": 0, "cloud": 0, "scan": 0, "ground_truth": 0, "battery": 0}
         self._stop_event = threading.Event()
         self.sim_time_s = 0.0
         self.steps = 0
@@ -198,9 +203,15 @@ class SimNode:
                     make_odometry_msg(true, tv, tw, START_FRAME, rc.base_frame, stamp)
                 )
                 self._published["ground_truth"] += 1
+        battery = obs.extras.get("battery_fraction")
+        if battery is not None and self.steps % 20 == 0:
+            msg = self._BatteryState()
+            set_header(msg.header, rc.base_frame, stamp)
+            msg.percentage = float(battery)  # 0..1 (sensor_msgs/BatteryState)
+            msg.present = True
+            self._pub_battery.publish(msg)
+            self._published["battery"] += 1
         if self._pub_clock is not None:
-            from mission.hardware.ros2_convert import s_to_sec_nanosec
-
             msg = self._Clock()
             msg.clock.sec, msg.clock.nanosec = s_to_sec_nanosec(self.sim_time_s)
             self._pub_clock.publish(msg)
@@ -237,9 +248,9 @@ class SimNode:
         """Run the physics in real time (x rtf) until `request_stop`, KeyboardInterrupt or
         ``duration_s`` simulated seconds; returns what happened."""
         dt = self.dt_s
+        self._publish()  # the first odometry/ground truth (also warms up the ray caster)
         wall0 = time.monotonic()
         next_status = 0.0
-        self._publish()  # the first odometry/ground truth before any motion
         try:
             while not self._stop_event.is_set():
                 if duration_s is not None and self.sim_time_s >= duration_s - 1e-9:
