@@ -479,8 +479,7 @@ def build_map_matching(
     log_: CarmenLog,
     config: MapMatchingConfig | None = None,
     mapping: MappingConfig | None = None,
-    return_run: bool = False,
-) -> tuple[FloatArray, GridMap] | tuple[FloatArray, GridMap, MapMatchingRun]:
+) -> tuple[FloatArray, GridMap]:
     """Offline map-matching front-end over a CARMEN log (paper 3.2).
 
     The log's laser poses (``LaserRecord.pose``, raw odometry in a raw log) are the odometry;
@@ -488,9 +487,19 @@ def build_map_matching(
 
     :param mapping: when given, the output grid uses its ``grid_resolution_m`` / log-odds;
         otherwise the map-matching resolution.
-    :returns: ``(poses (N, 3) corrected laser poses [x, y, theta] for every record,
-        grid)`` (plus a `MapMatchingRun` summary when ``return_run``).
+    :returns: ``(poses, grid)``: (N, 3) corrected laser poses ``[x, y, theta]`` of every
+        record (same order as ``log_.scans``) and the occupancy grid at those poses.
     """
+    poses, grid, _ = map_matching_run(log_, config, mapping)
+    return poses, grid
+
+
+def map_matching_run(
+    log_: CarmenLog,
+    config: MapMatchingConfig | None = None,
+    mapping: MappingConfig | None = None,
+) -> tuple[FloatArray, GridMap, MapMatchingRun]:
+    """:func:`build_map_matching` plus a `MapMatchingRun` summary (counts, timing)."""
     t0 = time.perf_counter()
     cfg = config or MapMatchingConfig()
     matcher = MapMatcher(cfg)
@@ -503,8 +512,6 @@ def build_map_matching(
     )
     grid_builder.insert_scans([p for _, p, _ in kept], [log_.scans[i].scan for i, _, _ in kept])
     grid = grid_builder.to_gridmap()
-    if not return_run:
-        return poses, grid
     applied = [r for r in matcher.results if r.applied]
     reasons: dict[str, int] = {}
     for r in matcher.results:

@@ -154,8 +154,8 @@ def loop_run(rng: np.random.Generator, laps: int = 2) -> tuple[list[Pose2], list
     th = np.append(th, th[-1])
     true = [Pose2(x, y, t) for (x, y), t in zip(xy, th, strict=True)]
     odom = [true[0]]
-    for a, b in itertools.pairwise(true):
-        d = a.between(b)
+    for p0, p1 in itertools.pairwise(true):
+        d = p0.between(p1)
         dist = math.hypot(d.x, d.y)
         odom.append(
             odom[-1]
