@@ -28,7 +28,7 @@ import numpy as np
 from mission.config import AriadneConfig
 from mission.errors import RobotError
 from mission.faults import FaultSpec, parse_faults
-from mission.hardware.sim.sensors import DepthCameraRig, Lidar, SonarRing, rays_in_world
+from mission.hardware.sim.sensors import DepthCameraRig, Lidar, SonarRing
 from mission.hardware.sim.world import World, boxes_to_triangles, load_world, wall_clearance_m
 from perception.geometry import Pose2, normalize_angle
 from perception.grid import OCCUPIED, GridMap
@@ -336,7 +336,7 @@ class SimRobot:
         n = 0
         for key, sensor in parts:
             m = sensor.n_rays
-            rays_in_world(sensor.origins_base, sensor.dirs_base, pose, self._ray_buf[n : n + m])
+            sensor.fill_rays(pose, self._ray_buf[n : n + m])
             spans[key] = (n, n + m)
             n += m
         rays = self._ray_buf[:n]

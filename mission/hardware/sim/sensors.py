@@ -25,10 +25,33 @@ class RaySensor:
 
     origins_base: FloatArray
     dirs_base: FloatArray
+    _dx32: NDArray[np.float32] | None = None
 
     @property
     def n_rays(self) -> int:
         return int(self.dirs_base.shape[0])
+
+    def fill_rays(self, pose_world: Pose2, out: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Fill ``out`` (N, 6) float32 with this sensor's world-frame rays at ``pose_world``."""
+        if self._dx32 is None:
+            # float32 copies once: a frame then only touches half the memory.
+            self._dx32 = np.ascontiguousarray(self.dirs_base[:, 0], dtype=np.float32)
+            self._dy32 = np.ascontiguousarray(self.dirs_base[:, 1], dtype=np.float32)
+            self._dz32 = np.ascontiguousarray(self.dirs_base[:, 2], dtype=np.float32)
+            o = self.origins_base
+            self._origin_common = bool(len(o)) and bool(np.all(o == o[0]))
+        if self._origin_common:
+            c, s = math.cos(pose_world.theta), math.sin(pose_world.theta)
+            o = self.origins_base[0]
+            out[:, 0] = c * o[0] - s * o[1] + pose_world.x
+            out[:, 1] = s * o[0] + c * o[1] + pose_world.y
+            out[:, 2] = o[2]
+            c32, s32 = np.float32(c), np.float32(s)
+            np.subtract(c32 * self._dx32, s32 * self._dy32, out=out[:, 3])
+            np.add(s32 * self._dx32, c32 * self._dy32, out=out[:, 4])
+            out[:, 5] = self._dz32
+            return out
+        return rays_in_world(self.origins_base, self.dirs_base, pose_world, out)
 
 
 def rays_in_world(
