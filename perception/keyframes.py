@@ -47,7 +47,9 @@ def finite_points(points: FloatArray | None) -> FloatArray:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise DataError(f"a point cloud must have shape (N, 3), got {p.shape}")
-    return p[np.isfinite(p).all(axis=1)]
+    # a row sum is non-finite iff some entry is (NaN/inf propagate): one pass, not three
+    ok = np.isfinite(p.sum(axis=1))
+    return p if ok.all() else p[ok]
 
 
 def virtual_scan(

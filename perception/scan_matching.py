@@ -196,7 +196,7 @@ def correlative_search(
     resolution_m: float = 0.1,
     theta_step_rad: float = math.radians(2.0),
     sigma_m: float = 0.1,
-    max_range_m: float = 10.0,
+    max_range_m: float = 30.0,
 ) -> tuple[Pose2, float]:
     """Best ``T_target_source`` within ``init`` +- the window, by likelihood-field score.
 
@@ -255,7 +255,8 @@ def correlative_search_multires(
     max_points: int = 300,
 ) -> Pose2:
     """Coarse-to-fine :func:`correlative_search`: a coarse grid over the whole window (cell
-    ~ window/15, at least 0.1 m), then a 0.05 m / 0.5 degree search around its best."""
+    ~ window/15, at least 0.1 m), then a 0.1 m / 0.5 degree search around its best (ICP
+    refines from there)."""
     src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
     if src.shape[0] > max_points:  # evenly thinned: the score is a mean anyway
         src = src[np.linspace(0, src.shape[0] - 1, max_points).astype(np.int64)]
@@ -276,8 +277,8 @@ def correlative_search_multires(
         pose,
         2 * coarse,
         math.radians(2.0),
-        resolution_m=0.05,
+        resolution_m=0.1,
         theta_step_rad=math.radians(0.5),
-        sigma_m=0.05,
+        sigma_m=0.1,
     )
     return pose

@@ -101,3 +101,18 @@ def test_killian_court_graph_optimises(data_dir: Path) -> None:
     )
     _, e0, e1 = optimize_pose_graph(sub)
     assert e1 < 0.01 * e0
+
+
+@pytest.mark.slow
+def test_catacomb_exploration_keeps_slam_error_low_until_a_false_loop_closure() -> None:
+    """Suite version of the acceptance run (the 10-minute one is scripts/slam_sim_eval.py)."""
+    from tests.perception.sim_slam_harness import run_slam_exploration
+
+    run = run_slam_exploration("catacomb", 1, duration_s=60.0, fault_at_s=45.0, fault_offset_m=1.0)
+    before = run.error(t1=45.0)
+    after = run.error(t0=46.0)
+    odom = absolute_trajectory_error(run.odometry, run.truth)
+    assert run.keyframes > 30 and run.collisions == 0
+    assert before.mean_m < 0.10 and before.max_m < 0.25
+    assert odom.max_m > 3 * before.max_m  # the simulator's odometry drifts
+    assert after.mean_m > before.mean_m + 0.4  # the wrong constraint bends the estimate

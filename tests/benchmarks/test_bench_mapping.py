@@ -1,0 +1,134 @@
+"""Mapping/SLAM speed and memory (run with ``--benchmark-enable`` for figures).
+
+- one keyframe insertion (2D occupancy + OctoMap + projection) at the default camera
+  resolution (two 160 x 120 depth images), target <= 20 ms;
+- optimising a 1,000-keyframe pose graph (the first 1,000 poses of manhattanOlson3500 and
+  the constraints among them), target <= 100 ms;
+- peak Python memory of a 5,000-keyframe store: clouds live on disk, so the peak is bounded
+  by the graph (scans, poses), not by the clouds.
+"""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perception.config import MappingConfig
+from perception.g2o_io import PoseGraph2D, read_g2o
+from perception.geometry import Pose2
+from perception.keyframes import KeyframeStore
+from perception.observation import LaserScan
+from perception.occupancy import OccupancyGrid2D
+from perception.octomap3d import OctoMap3D
+from perception.slam import optimize_pose_graph
+
+
+def _camera_cloud(rng: np.random.Generator, width: int = 160, height: int = 120) -> np.ndarray:
+    """Two forward depth images (58 x 45 deg, yawed +-16 deg, 0.4 m high) of a room: floor,
+    walls 2-4 m away, a low box; (2 * width * height, 3) base frame."""
+    pts = []
+    for yaw in (math.radians(16), math.radians(-16)):
+        az = np.linspace(-math.radians(29), math.radians(29), width)
+        el = np.linspace(-math.radians(22.5), math.radians(22.5), height)
+        A, E = np.meshgrid(az + yaw, el)
+        d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(
+            -1, 3
+        )
+        o = np.array([0.0, 0.0, 0.4])
+        t_wall = np.where(d[:, 0] > 1e-6, 3.0 / np.maximum(d[:, 0], 1e-6), np.inf)
+        t_side = np.where(np.abs(d[:, 1]) > 1e-6, 2.0 / np.maximum(np.abs(d[:, 1]), 1e-6), np.inf)
+        t_floor = np.where(d[:, 2] < -1e-6, 0.4 / np.maximum(-d[:, 2], 1e-6), np.inf)
+        t = np.minimum(np.minimum(t_wall, t_side), t_floor)
+        t = np.where(t <= 4.5, t + rng.normal(0, 0.0012 * t**2), np.nan)
+        pts.append(o + d * t[:, None])
+    return np.vstack(pts)
+
+
+def _lidar_scan(beams: int = 360) -> LaserScan:
+    a = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+    r = np.minimum(
+        3.0 / np.maximum(np.abs(np.cos(a)), 1e-9), 2.0 / np.maximum(np.abs(np.sin(a)), 1e-9)
+    )
+    return LaserScan(a, r, 0.1, 8.0)
+
+
+def test_bench_keyframe_insertion(benchmark, rng) -> None:
+    cfg = MappingConfig()
+    cloud = _camera_cloud(rng)
+    assert cloud.shape == (2 * 160 * 120, 3)
+    scan = _lidar_scan()
+    occ = OccupancyGrid2D.from_config(cfg)
+    om = OctoMap3D.from_config(cfg)
+    occ.insert_scan(Pose2(), scan)  # warm-up: numba, Open3D
+    om.insert_cloud(Pose2(), cloud)
+    k = iter(range(10**6))
+
+    def insert() -> None:
+        i = next(k)
+        pose = Pose2(0.05 * (i % 40), 0.0, 0.01 * (i % 40))
+        occ.insert_scan(pose, scan)
+        om.insert_cloud(pose, cloud)
+
+    benchmark.pedantic(insert, rounds=20, iterations=1, warmup_rounds=2)
+    assert om.obstacle_cells_xy().shape[0] > 0
+
+
+def _first_vertices(g: PoseGraph2D, n: int) -> PoseGraph2D:
+    keep = set(sorted(g.vertices)[:n])
+    return PoseGraph2D(
+        {k: g.vertices[k] for k in keep}, [e for e in g.edges if e.i in keep and e.j in keep]
+    )
+
+
+def test_bench_optimise_1000_keyframe_graph(benchmark, data_dir: Path) -> None:
+    g = _first_vertices(read_g2o(data_dir / "posegraphs" / "manhattanOlson3500.g2o"), 1000)
+    assert len(g.vertices) == 1000 and len(g.edges) > 1000  # loop closures included
+    result = benchmark.pedantic(
+        lambda: optimize_pose_graph(g, max_iterations=20), rounds=3, iterations=1
+    )
+    _, e0, e1 = result
+    assert e1 < 0.05 * e0
+
+
+def test_bench_memory_of_5000_keyframes(benchmark, tmp_path: Path, rng) -> None:
+    cloud = rng.normal(size=(2000, 3))
+    scan = _lidar_scan(360)
+
+    def run() -> tuple[int, int]:
+        tracemalloc.start()
+        store = KeyframeStore(tmp_path / f"kf{rng.integers(1 << 30)}")
+        for i in range(5000):
+            p = Pose2(0.25 * i, 0.0, 0.0)
+            store.add(0.1 * i, p, p, scan, cloud, None)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        return peak, len(store)
+
+    peak, n = benchmark.pedantic(run, rounds=1, iterations=1)
+    assert n == 5000
+    cloud_bytes = 5000 * cloud.nbytes
+    # scans (5000 x 360 x 2 float64 = 29 MB) dominate; clouds (80 MB as float64) are on disk
+    assert peak < 60e6, f"peak {peak / 1e6:.1f} MB"
+    assert peak < cloud_bytes
+    benchmark.extra_info["peak_mb"] = peak / 1e6
+
+
+@pytest.mark.parametrize("n", [1000])
+def test_bench_isam2_increment_at_1000_keyframes(benchmark, n: int) -> None:
+    """One incremental SLAM update on a 1,000-node graph (odometry + scan-matching edges)."""
+    from perception.config import SlamConfig
+    from perception.slam import PoseGraphSlam
+
+    slam = PoseGraphSlam(SlamConfig(scan_matching=False, loop_closure=False))
+    for i in range(n):
+        slam.add_keyframe(Pose2(0.25 * i, 0.0, 0.0), np.zeros((0, 2)))
+    k = iter(range(n, 10**6))
+    benchmark.pedantic(
+        lambda: slam.add_keyframe(Pose2(0.25 * next(k), 0, 0), np.zeros((0, 2))),
+        rounds=20,
+        iterations=1,
+    )
