@@ -6,10 +6,15 @@ Geometry is passed as flat arrays (one block of rows per scan):
   order around the viewpoint; columns ``V_*``: world position, pseudo-angle (monotone in
   the bearing, measured from the scan's first beam, see :func:`pseudo_angle`), unit bearing
   and range from the viewpoint, vector to the next vertex and its inverse squared length;
-- ``S`` (ns, 10): per scan (columns ``S_*``): viewpoint, cosine/sine of the reference
-  bearing, lookup-table scale, bounding box, and whether the scan spans more than pi;
+- ``S`` (ns, 11): per scan (columns ``S_*``): viewpoint, cosine/sine of the reference
+  bearing, lookup-table scale, bounding box, whether the scan spans more than pi, and the
+  squared range of its farthest vertex;
 - ``lut`` / ``loff``: per-scan wedge lookup tables over the pseudo-angle;
-- ``P`` (np, 2) / ``poff``: occluding endpoints of each scan.
+- ``P`` (np, 2) / ``poff``: occluding endpoints of each scan, sorted by x within a scan;
+- ``R`` / ``roff`` / ``rdim`` / ``rcell``: per scan a coarse raster over its bounding box,
+  1 where a cell may hold points inside the polygon (its centre is inside, or an edge
+  passes through it or a neighbour); points in 0 cells are rejected without the lookup
+  (about 90 % of the points inside a bounding box lie outside the polygon).
 
 The free-space polygon of a scan is star-shaped around its viewpoint, so "is p inside" is a
 polar lookup: the bearing of p picks one wedge (lookup table + short walk) and one cross
@@ -83,7 +88,8 @@ def _ray_dist2(wx, wy, r2, ux, uy):  # type: ignore[no-untyped-def]
 
 
 # Scan-level columns of S and vertex-level columns of V (see module docstring).
-S_CX, S_CY, S_CREF, S_SREF, S_LSCALE, S_XMIN, S_YMIN, S_XMAX, S_YMAX, S_SEAM = range(10)
+S_CX, S_CY, S_CREF, S_SREF, S_LSCALE, S_XMIN, S_YMIN, S_XMAX, S_YMAX, S_SEAM, S_RMAX2 = range(11)
+S_COLUMNS = 11
 V_X, V_Y, V_PA, V_UX, V_UY, V_RHO, V_EX, V_EY, V_IL2 = range(9)
 
 
@@ -175,8 +181,97 @@ def boundary_distance_brute(px, py, j, V, S, voff):  # type: ignore[no-untyped-d
     return math.sqrt(best)
 
 
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def _first_above(P, lo, hi, x):  # type: ignore[no-untyped-def]
+    """First row in [lo, hi) of the x-sorted points with P[row, 0] > x."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if P[mid, 0] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def _count_in_x_range(P, lo, hi, xmin, xmax):  # type: ignore[no-untyped-def]
+    """Points of rows [lo, hi) (sorted by x) with xmin < x < xmax (upper bound: x <= xmax)."""
+    return _first_above(P, lo, hi, xmax) - _first_above(P, lo, hi, xmin)
+
+
 @njit(cache=True, error_model="numpy", fastmath=True)
-def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, min_count, drop):  # type: ignore[no-untyped-def]
+def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-def]
+    """Per-scan candidate rasters (see module docstring); cell side >= 0.2 m, at most
+    ``max_cells`` cells per scan. Returns ``(R uint8, roff (n+1,), rdim (n, 2) [nx, ny],
+    rcell (n,) cell side m)``."""
+    n = S.shape[0]
+    rdim = np.empty((n, 2), dtype=np.int64)
+    rcell = np.empty(n)
+    roff = np.zeros(n + 1, dtype=np.int64)
+    for j in range(n):
+        w = S[j, S_XMAX] - S[j, S_XMIN]
+        hgt = S[j, S_YMAX] - S[j, S_YMIN]
+        h = max(0.2, math.sqrt(max(w * hgt, 1e-12) / max_cells))
+        nx = int(w / h) + 1
+        ny = int(hgt / h) + 1
+        rdim[j, 0] = nx
+        rdim[j, 1] = ny
+        rcell[j] = h
+        roff[j + 1] = roff[j] + nx * ny
+    R = np.zeros(roff[n], dtype=np.uint8)
+    for j in range(n):
+        nx = rdim[j, 0]
+        ny = rdim[j, 1]
+        h = rcell[j]
+        base = roff[j]
+        x0 = S[j, S_XMIN]
+        y0 = S[j, S_YMIN]
+        cxj = S[j, S_CX]
+        cyj = S[j, S_CY]
+        cr = S[j, S_CREF]
+        sr = S[j, S_SREF]
+        sc = S[j, S_LSCALE]
+        s = voff[j]
+        last = voff[j + 1] - 1
+        pa0 = V[s, V_PA]
+        pa1 = V[last, V_PA]
+        l0 = loff[j]
+        for iy in range(ny):  # cells whose centre is inside (polar lookup as in `locate`)
+            y = y0 + (iy + 0.5) * h
+            for ix in range(nx):
+                x = x0 + (ix + 0.5) * h
+                dx = x - cxj
+                dy = y - cyj
+                a = pseudo_angle(cr * dx + sr * dy, cr * dy - sr * dx)
+                if a <= pa0 or a >= pa1:
+                    continue
+                k = s + lut[l0 + int((a - pa0) * sc)]
+                while V[k + 1, V_PA] <= a:
+                    k += 1
+                if V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0:
+                    R[base + iy * nx + ix] = 1
+        # cells along the boundary and their 8 neighbours (edges sampled every h / 2)
+        for e in range(last - s + 2):
+            if e == 0:
+                ax, ay, bx, by = cxj, cyj, V[s, V_X], V[s, V_Y]
+            elif e == last - s + 1:
+                ax, ay, bx, by = V[last, V_X], V[last, V_Y], cxj, cyj
+            else:
+                t = s + e - 1
+                ax, ay, bx, by = V[t, V_X], V[t, V_Y], V[t + 1, V_X], V[t + 1, V_Y]
+            steps = int(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) / (0.5 * h)) + 1
+            for u in range(steps + 1):
+                f = u / steps
+                ix = int((ax + f * (bx - ax) - x0) / h)
+                iy = int((ay + f * (by - ay) - y0) / h)
+                for yy in range(max(iy - 1, 0), min(iy + 2, ny)):
+                    for xx in range(max(ix - 1, 0), min(ix + 2, nx)):
+                        R[base + yy * nx + xx] = 1
+    return R, roff, rdim, rcell
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell, min_count, drop):  # type: ignore[no-untyped-def]
     """Inconsistency distances pooled both ways for each candidate pair (Mazuran et al. 2014).
 
     :param pi, pj: (P,) scan indices of the candidate pairs.
@@ -203,6 +298,16 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, min_count, drop):  #
     bs = np.empty(cap, dtype=np.int64)  # the polygon's scan
     top = np.empty(max(drop, 1))
     for p in range(npairs):
+        # tight pre-filter: points of i in j's x-range (and vice versa) bound the occluding
+        # count from above; two bisections per side on the x-sorted points
+        bound = 0
+        for side in range(2):
+            i = pi[p] if side == 0 else pj[p]
+            j = pj[p] if side == 0 else pi[p]
+            bound += _count_in_x_range(P, poff[i], poff[i + 1], S[j, S_XMIN], S[j, S_XMAX])
+        if bound < min_count or bound == 0:
+            count[p] = bound
+            continue
         n = 0
         for side in range(2):
             i = pi[p] if side == 0 else pj[p]  # points of i ...
@@ -220,14 +325,36 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, min_count, drop):  #
             pa0 = V[s, V_PA]
             pa1 = V[voff[j + 1] - 1, V_PA]
             l0 = loff[j]
-            for q in range(poff[i], poff[i + 1]):
+            rmax2 = S[j, S_RMAX2]
+            rb = roff[j]
+            rnx = rdim[j, 0]
+            rh = rcell[j]
+            # scan i's points are sorted by x: only the slice inside j's x-range is visited
+            lo = poff[i]
+            hi = poff[i + 1]
+            while lo < hi:  # first point with x > xmin
+                mid = (lo + hi) >> 1
+                if P[mid, 0] <= xmin:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            q = lo
+            end = poff[i + 1]
+            while q < end:
                 x = P[q, 0]
+                if x >= xmax:
+                    break
                 y = P[q, 1]
-                if x <= xmin or x >= xmax or y <= ymin or y >= ymax:
+                q += 1
+                if y <= ymin or y >= ymax:
                     continue
+                if R[rb + int((y - ymin) / rh) * rnx + int((x - xmin) / rh)] == 0:
+                    continue  # the coarse raster says: no part of the polygon here
                 # polar lookup (same as `locate`)
                 dx = x - cxj
                 dy = y - cyj
+                if dx * dx + dy * dy >= rmax2:  # beyond the farthest vertex: outside
+                    continue
                 a = pseudo_angle(cr * dx + sr * dy, cr * dy - sr * dx)
                 if a <= pa0 or a >= pa1:
                     continue
@@ -235,7 +362,7 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, min_count, drop):  #
                 while V[k + 1, V_PA] <= a:
                     k += 1
                 if V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0:
-                    bq[n] = q
+                    bq[n] = q - 1
                     bk[n] = k
                     bs[n] = j
                     n += 1

@@ -54,6 +54,8 @@ _RANGE_EPS_M = 1e-5
 #: Consecutive kept beams further apart than this get two virtual vertices next to the
 #: viewpoint so every wedge stays convex (the polygon has no free space in such a gap).
 _MAX_WEDGE_RAD = math.pi / 2
+#: Cells of the per-scan candidate raster (see perception/_consistency_kernels.py).
+_RASTER_CELLS = 2048
 
 
 # --------------------------------------------------------------------------------------------
@@ -259,6 +261,10 @@ class PlacedPolygons:
     lut: np.ndarray
     P: FloatArray
     poff: np.ndarray
+    R: np.ndarray
+    roff: np.ndarray
+    rdim: np.ndarray
+    rcell: FloatArray
 
     @property
     def bbox(self) -> FloatArray:
@@ -266,7 +272,10 @@ class PlacedPolygons:
         return self.S[:, 5:9]
 
     def kernel_args(self) -> tuple[Any, ...]:
-        return (self.P, self.poff, self.V, self.S, self.voff, self.loff, self.lut)
+        return (
+            self.P, self.poff, self.V, self.S, self.voff, self.loff, self.lut,
+            self.R, self.roff, self.rdim, self.rcell,
+        )  # fmt: skip
 
 
 def place_polygons(polys: Sequence[LocalPolygon], poses: FloatArray) -> PlacedPolygons:
@@ -297,7 +306,7 @@ def place_polygons(polys: Sequence[LocalPolygon], poses: FloatArray) -> PlacedPo
     V[:, 8] = cat([p.il2 for p in polys])
     ref = poses[:, 2] + np.array([p.ref_rad for p in polys])
     starts = voff[:-1]
-    S = np.empty((n, 10))
+    S = np.empty((n, 11))
     S[:, 0], S[:, 1] = poses[:, 0], poses[:, 1]
     S[:, 2], S[:, 3] = np.cos(ref), np.sin(ref)
     S[:, 4] = [p.lscale for p in polys]
@@ -306,10 +315,20 @@ def place_polygons(polys: Sequence[LocalPolygon], poses: FloatArray) -> PlacedPo
     S[:, 7] = np.maximum(np.maximum.reduceat(V[:, 0], starts), poses[:, 0])
     S[:, 8] = np.maximum(np.maximum.reduceat(V[:, 1], starts), poses[:, 1])
     S[:, 9] = [1.0 if p.seam else 0.0 for p in polys]
+    S[:, 10] = np.maximum.reduceat(V[:, 5], starts) ** 2
     counts = np.add.reduceat(occ.astype(np.int64), starts)
     poff = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=poff[1:])
-    return PlacedPolygons(V, S, voff, loff, cat(luts), np.ascontiguousarray(V[occ, :2]), poff)
+    pts = V[occ, :2]
+    owner = np.repeat(np.arange(n), counts)
+    order = np.lexsort((pts[:, 0], owner))  # by scan, then x (the kernel bisects on x)
+    lut = cat(luts)
+    from perception import _consistency_kernels as kern
+
+    R, roff, rdim, rcell = kern.build_rasters(V, S, voff, loff, lut, _RASTER_CELLS)
+    return PlacedPolygons(
+        V, S, voff, loff, lut, np.ascontiguousarray(pts[order]), poff, R, roff, rdim, rcell
+    )
 
 
 def bbox_overlap_pairs(bbox: FloatArray) -> tuple[np.ndarray, np.ndarray]:
