@@ -15,7 +15,9 @@ class PlanningConfig(StrictModel):
     unknown_traversable: bool = False
     clearance_weight: float = Field(1.0, ge=0, description="extra cost near obstacles")
     clearance_distance_m: float = Field(0.5, ge=0, description="no extra cost beyond this")
-    safety_margin_m: float = Field(0.05, ge=0, description="added to the robot radius")
+    safety_margin_m: float = Field(
+        0.1, ge=0, description="added to the robot radius (covers path-following error)"
+    )
     frontier_min_size_m: float = Field(0.5, ge=0)
     frontier_distance_weight: float = Field(1.0, ge=0)
     frontier_size_weight: float = Field(0.5, ge=0)
@@ -37,6 +39,12 @@ class PlanningConfig(StrictModel):
     frontier_goal_reached_m: float = Field(0.5, gt=0, description="goal reached within this")
     replan_off_path_m: float = Field(
         1.0, gt=0, description="replan when the robot is farther than this from its path"
+    )
+    extra_clearance_weight: float = Field(
+        3.0, ge=0, description="extra cost near obstacles of an extra (live) obstacle map"
+    )
+    extra_clearance_distance_m: float = Field(
+        1.0, ge=0, description="...up to this distance: detours keep away from unseen depth"
     )
 
 
@@ -79,6 +87,9 @@ class RewindConfig(StrictModel):
     max_waypoint_offset_rad: float = Field(math.radians(30.0), gt=0)
     home_cloud_wait_s: float = Field(
         2.0, ge=0, description="at p0, wait this long for a cloud to verify the arrival"
+    )
+    max_attempts: int = Field(
+        4, ge=1, description="clouds tried per waypoint while its alignment is rejected"
     )
     home_attempts: int = Field(3, ge=1, description="re-approaches of p0 after a correction")
     max_duration_s: float = Field(1800.0, gt=0, description="give up (failed) after this")

@@ -78,8 +78,9 @@ class Costmap:
     :param config: planning parameters (unknown space, safety margin, clearance cost).
     :param obstacle: (H, W) bool, occupied cells (occupancy >= ``config.occupied_threshold``,
         plus any extra obstacle map).
-    :param distance_m: (H, W) float64, Euclidean distance from each cell centre to the
-        nearest obstacle cell centre, m (``inf`` when the map has no obstacle).
+    :param distance_m: (H, W) float64, clearance of each cell centre: the Euclidean
+        distance to the nearest obstacle cell centre minus half a cell (the obstacle's face),
+        m; 0 in obstacles, ``inf`` when the map has no obstacle.
     :param traversable: (H, W) bool, the robot centred here is at least
         ``robot_radius_m + safety_margin_m`` from every obstacle, and the cell is known free
         (or unknown with ``config.unknown_traversable``).
@@ -110,8 +111,10 @@ class Costmap:
         """Build the costmap of ``grid`` for a disc robot of ``robot_radius_m``.
 
         :param extra_obstacles: optional second obstacle source, e.g. the projection of the
-            3D map (depth-camera paper III-A): a GridMap (its occupied cells are added,
-            resampled by cell centre if its geometry differs) or an (H, W) bool mask.
+            3D map or a live obstacle layer (depth-camera paper III-A): a GridMap (its
+            occupied cells are added, resampled by cell centre if its geometry differs) or
+            an (H, W) bool mask. Obstacles only it knows get an extra clearance cost
+            (``extra_clearance_weight`` within ``extra_clearance_distance_m``).
         :raises PlanningInputError: empty map, bad values, bad radius, mismatched mask.
         """
         from scipy.ndimage import distance_transform_edt
@@ -121,12 +124,16 @@ class Costmap:
         if not (math.isfinite(robot_radius_m) and robot_radius_m >= 0):
             raise PlanningInputError(f"robot radius must be >= 0 m, got {robot_radius_m}")
         obstacle = grid.data >= cfg.occupied_threshold
+        extra = None
         if extra_obstacles is not None:
-            obstacle = obstacle | _extra_mask(grid, extra_obstacles, cfg.occupied_threshold)
+            extra = _extra_mask(grid, extra_obstacles, cfg.occupied_threshold) & ~obstacle
+            obstacle = obstacle | extra
         res = grid.resolution_m
         if obstacle.any():
             # Depth-camera paper III-D: the distance transform makes the disc check O(1).
-            distance_m = distance_transform_edt(~obstacle) * res
+            # Obstacles are cells, not points: their face is half a cell nearer than their
+            # centre, so the clearance of a cell centre is the centre distance - res/2.
+            distance_m = np.maximum(distance_transform_edt(~obstacle) * res - 0.5 * res, 0.0)
         else:
             distance_m = np.full(obstacle.shape, np.inf)
         r_inflated = robot_radius_m + cfg.safety_margin_m
@@ -140,6 +147,13 @@ class Costmap:
             base = 1.0 + cfg.clearance_weight * penalty
         else:
             base = np.ones(obstacle.shape)
+        if extra is not None and extra.any() and cfg.extra_clearance_weight > 0:
+            # Obstacles only the extra (live) map knows, e.g. a person on the path: a detour
+            # keeps well away, since only their near side has been seen (depth-camera IV-C).
+            d_extra = distance_transform_edt(~extra) * res - 0.5 * res
+            excess = np.clip(d_extra - r_inflated, 0.0, None)
+            scale = max(cfg.extra_clearance_distance_m, 1e-9)
+            base = base + cfg.extra_clearance_weight * np.clip(1.0 - excess / scale, 0.0, 1.0)
         if cfg.unknown_traversable and cfg.unknown_cost_factor != 1.0:
             base = np.where(grid.unknown(), base * cfg.unknown_cost_factor, base)
         cost[traversable] = base[traversable]
@@ -190,6 +204,16 @@ class Costmap:
         rc, inside = self.cells_of(xy)
         out = np.zeros(len(rc), dtype=bool)
         out[inside] = self.traversable[rc[inside, 0], rc[inside, 1]]
+        return out
+
+    def is_safe_xy(self, xy: ArrayLike, clearance_m: float) -> NDArray[np.bool_]:
+        """(N,) bool: like :meth:`is_free_xy` but with ``clearance_m`` instead of the inflated
+        radius (e.g. the bare robot radius, for a hysteresis between planning and checking)."""
+        rc, inside = self.cells_of(xy)
+        out = np.zeros(len(rc), dtype=bool)
+        r, c = rc[inside, 0], rc[inside, 1]
+        known_ok = self.grid.data[r, c] >= 0 if not self.config.unknown_traversable else True
+        out[inside] = (~self.obstacle[r, c]) & (self.distance_m[r, c] >= clearance_m) & known_ok
         return out
 
     def clearance_xy(self, xy: ArrayLike) -> NDArray[np.float64]:

@@ -63,17 +63,25 @@ def segment_is_free(costmap: Costmap, a: ArrayLike, b: ArrayLike) -> bool:
     return bool(costmap.is_free_xy(densify(seg, costmap.resolution_m * 0.25)).all())
 
 
-def path_is_valid(path_xy: ArrayLike, costmap: Costmap, start_index: int = 0) -> bool:
+def path_is_valid(
+    path_xy: ArrayLike, costmap: Costmap, start_index: int = 0, clearance_m: float | None = None
+) -> bool:
     """The path from vertex ``start_index`` on is collision-free on ``costmap``.
 
     Used after a map update to decide whether a replan is needed (depth-camera paper III-D:
     "it checks whether the previous plan is still valid and replans the path only if
     necessary"). Segments are sampled at a quarter cell.
+
+    :param clearance_m: required distance to obstacles; default the costmap's inflated
+        radius (robot radius + safety margin, what the planner guarantees).
     """
     p = _as_path(path_xy)[max(0, start_index) :]
     if len(p) == 0:
         return False
-    return bool(costmap.is_free_xy(densify(p, costmap.resolution_m * 0.25)).all())
+    pts = densify(p, costmap.resolution_m * 0.25)
+    if clearance_m is None:
+        return bool(costmap.is_free_xy(pts).all())
+    return bool(costmap.is_safe_xy(pts, clearance_m).all())
 
 
 def smooth_path(path_xy: ArrayLike, costmap: Costmap, max_segment_m: float = 2.0) -> NDArray:

@@ -3,8 +3,10 @@
 "In case of a map update, it checks whether the previous plan is still valid and replans
 the path only if necessary." `Replanner` holds the current plan to one goal and, on every
 `update`, checks the *remaining* part of the path (from the vertex nearest the robot) on
-the new costmap; it replans when that part is blocked, when the robot has left the path,
-or when there is no plan yet. Each replan is counted with its reason.
+the new costmap; it replans when that part is blocked (an obstacle within the bare robot
+radius: plans are made with radius + ``safety_margin_m``, so the margin is a hysteresis
+against replanning on sensor noise), when the robot has left the path, or when there is
+no plan yet. Each replan is counted with its reason.
 """
 
 from __future__ import annotations
@@ -103,8 +105,12 @@ class Replanner:
                 reason = "off path"
             elif map_version is None or map_version != self._map_version:
                 self.checks += 1
-                # depth-camera paper III-D: is the previous plan still valid?
-                if not path_is_valid(path, costmap, start_index=i):
+                # depth-camera paper III-D: is the previous plan still valid? Valid means
+                # the bare robot radius is clear; new plans keep radius + safety margin, so
+                # a plan is not dropped for obstacle cells that merely shift by noise.
+                if not path_is_valid(
+                    path, costmap, start_index=i, clearance_m=costmap.robot_radius_m
+                ):
                     reason = "path blocked"
         self._map_version = map_version
         if reason is None:

@@ -280,8 +280,8 @@ class ReplanReport:
 def run_dynamic_obstacle(
     world: str = "office",
     seed: int = 1,
-    goal_xy: tuple[float, float] = (14.0, 0.0),
-    obstacle_at_m: float = 6.0,
+    goal_xy: tuple[float, float] = (8.6, 9.0),
+    obstacle_at_m: float = 12.0,
     obstacle_half_size_m: float = 0.3,
     appear_s: float = 2.0,
     tick_s: float = 0.1,

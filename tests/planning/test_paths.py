@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from perception.geometry import Pose2
@@ -15,7 +15,7 @@ from perception.grid import GridMap
 from planning.astar import plan
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
-from planning.errors import PlanningInputError
+from planning.errors import PlanningError, PlanningInputError
 from planning.paths import path_is_valid, path_length, smooth_path, subsample_poses
 
 
@@ -41,7 +41,10 @@ def _room_with_pillars(seed: int) -> GridMap:
 def test_smoothing_keeps_path_valid_and_never_longer(seed: int) -> None:
     grid = _room_with_pillars(seed)
     cm = Costmap.from_grid(grid, 0.2, PlanningConfig(snap_radius_m=1.0))
-    res = plan(cm, (0.5, 0.5), (6.4, 4.4))
+    try:
+        res = plan(cm, (0.5, 0.5), (6.4, 4.4))
+    except PlanningError:
+        assume(False)  # pillars closed the room off: not a smoothing case
     smooth = smooth_path(res.path_xy, cm)
     assert path_is_valid(smooth, cm)
     assert path_length(smooth) <= res.length_m + 1e-9

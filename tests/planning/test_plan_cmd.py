@@ -16,7 +16,7 @@ from perception.grid import GridMap, write_map_server
 def corridor_map(tmp_path: Path) -> Path:
     data = np.zeros((40, 200), dtype=np.int8)  # 10 m x 2 m at 5 cm
     data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = 100
-    data[:30, 100:102] = 100  # a wall with a gap at the top
+    data[:26, 100:102] = 100  # a wall with a 0.65 m gap at the top
     yaml_path, _ = write_map_server(GridMap(data, 0.05, (-1.0, -1.0)), tmp_path / "m.yaml")
     return yaml_path
 
@@ -34,8 +34,8 @@ def test_plan_json(corridor_map: Path, capsys: pytest.CaptureFixture[str], tmp_p
     assert {"length_m", "time_s", "expanded_cells", "path"} <= set(out)
     path = np.array(out["path"])
     assert path[0] == pytest.approx([0.0, -0.5]) and path[-1] == pytest.approx([8.0, -0.5])
-    # has to go up through the gap (y > 0.5 m) and back: longer than 8 m
-    assert path[:, 1].max() > 0.5 and out["length_m"] > 9.0
+    # has to go up through the gap (y > 0.3 m) and back: longer than 8 m
+    assert path[:, 1].max() > 0.3 and out["length_m"] > 8.5
     assert out["time_s"] >= out["search_time_s"] > 0
     assert png.stat().st_size > 1000
 
@@ -46,7 +46,7 @@ def test_plan_human_summary_and_errors(
     ok = ["plan", str(corridor_map), "--from", "0,-0.5", "--to", "8,-0.5", "--robot-radius", "0.15"]
     assert main(ok) == 0
     assert "path" in capsys.readouterr().out
-    assert main(ok[:-2]) == 1  # the default 0.3 m robot does not fit through the 0.45 m gap
+    assert main(ok[:-2]) == 1  # the default 0.3 m robot does not fit through the 0.65 m gap
     assert "unreachable" in capsys.readouterr().err
     assert main(["plan", str(corridor_map), "--from", "0,-0.5", "--to", "80,0"]) == 2
     assert "outside the map" in capsys.readouterr().err
