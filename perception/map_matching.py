@@ -50,6 +50,7 @@ from perception.occupancy import OccupancyGrid2D
 if TYPE_CHECKING:
     from perception.config import MappingConfig
     from perception.logs import CarmenLog
+    from perception.odometry import OdometryCalibration
 
 log = logging.getLogger(__name__)
 
@@ -528,6 +529,34 @@ def map_matching_run(
         reasons=reasons,
     )
     return poses, grid, run
+
+
+def match_sequence(
+    odometry: Sequence[Pose2],
+    scans: Sequence[LaserScan | None],
+    config: MapMatchingConfig | None = None,
+    calibration: OdometryCalibration | None = None,
+) -> tuple[FloatArray, MapMatcher]:
+    """Calibrated odometry (paper 3.1) + map matching (paper 3.2) over a recorded sequence.
+
+    :param odometry: raw ``T_odom_base`` of every step, in order.
+    :param scans: the scan of every step (``None`` where no scan arrived), base frame.
+    :param calibration: arc model applied to the odometry first (None: raw odometry).
+    :returns: ``(poses (N, 3), matcher)``: the final ``T_map_base`` of every step (queued
+        scans with the corrections they received while in the queue; steps in between
+        chained by odometry) and the matcher (results, grids).
+    """
+    if len(odometry) != len(scans):
+        raise ValueError(f"{len(odometry)} odometry poses but {len(scans)} scans")
+    odo = [*odometry]
+    if calibration is not None:
+        from perception.odometry import CorrectedOdometry
+
+        odo = CorrectedOdometry(calibration).correct_trajectory(odo)
+    matcher = MapMatcher(config)
+    for i, (o, scan) in enumerate(zip(odo, scans, strict=True)):
+        matcher.update(o, scan, key=i)
+    return _poses_for_records(odo, matcher.scan_poses()), matcher
 
 
 def _poses_for_records(

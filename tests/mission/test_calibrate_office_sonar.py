@@ -1,0 +1,138 @@
+"""Issue 7 acceptance: in `office` with the sonar ring only, the map built with calibrated
+odometry + map matching tests consistent where the raw-odometry map does not.
+
+The robot (synchro drive, sonar ring only) is driven around the office loop and back into
+the known bottom corridor by a path follower fed with the ground truth (like the paper's
+human-steered robot); estimation sees only odometry and sonar. Keyframe scans (every 0.5 m)
+merge the sonar rings of +-6 readings around them by raw odometry (single 24-beam rings are
+too sparse for the consistency test; the paper, too, does not trust single sonar scans), so
+all variants test the same scans at different poses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mission.calibration import simulator_synchro_available
+from perception.config import ConsistencyConfig, MapMatchingConfig
+from perception.consistency import check_consistency
+from perception.geometry import Pose2, poses_to_array
+from perception.map_matching import match_sequence
+from perception.observation import LaserScan
+from perception.odometry import CorrectedOdometry, OdometryCalibration
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not simulator_synchro_available(), reason="no simulator synchro drive"),
+]
+
+A, B = 0.01, 0.6
+# world-frame waypoints: bottom corridor east, up, top corridor west, down, bottom corridor
+# east again (re-entering the mapped area), up again
+WAYPOINTS = [(37.0, 14.0), (37.0, 27.0), (11.0, 27.0), (11.0, 14.0), (37.0, 14.0), (37.0, 27.0)]
+SONAR_MATCHING = MapMatchingConfig(max_range_m=5.0, min_features=20, min_match_fraction=0.4)
+
+
+def drive_office_loop(seed: int) -> tuple[list[Pose2], list[LaserScan | None], list[Pose2]]:
+    from mission.config import AriadneConfig
+    from mission.hardware.sim.robot import SimRobot
+    from mission.hardware.sim.world import load_world
+    from planning.astar import plan_on_grid
+    from planning.controller import PathFollower
+
+    cfg = AriadneConfig()
+    cfg.robot.drive = "synchro"
+    cfg.robot.synchro_curvature_amplitude_per_m = A
+    cfg.robot.synchro_curvature_phase_rad = B
+    # a synchro drive as in the paper: rotation is measured well, the arcs dominate
+    cfg.simulator.noise.heading_sigma = 0.001
+    cfg.simulator.noise.slip_angular_sigma = 0.01
+    cfg.simulator.seed = seed
+    cfg.sensors.depth_cameras = []
+    cfg.sensors.lidar.enabled = False
+    cfg.sensors.sonar.enabled = True
+    world = load_world("office", 1)
+    robot = SimRobot(cfg, world)
+    T_start_world = world.start.inverse()
+    follower = PathFollower(cfg.controller, cfg.robot)
+    odom: list[Pose2] = []
+    sonar: list[LaserScan | None] = []
+    truth: list[Pose2] = []
+    dt = cfg.simulator.dt_s
+    for gx, gy in WAYPOINTS:
+        here = robot.true_pose_world
+        path = plan_on_grid(world.grid, (here.x, here.y), (gx, gy), cfg.robot.radius_m + 0.1)
+        follower.set_path(T_start_world.transform_points(path.path_xy))
+        for _ in range(20000):
+            v, w = follower.compute(robot.ground_truth(), dt)
+            if follower.done:
+                break
+            robot.command(v, w)
+            robot.step(dt)
+            obs = robot.read()
+            odom.append(obs.T_odom_base)
+            sonar.append(obs.sonar)
+            truth.append(robot.ground_truth())
+    assert robot.collisions == 0
+    return odom, sonar, truth
+
+
+def keyframe_scans(
+    odom: list[Pose2], sonar: list[LaserScan | None], step_m: float = 0.5, span: int = 6
+) -> tuple[list[int], list[LaserScan]]:
+    """Keyframe step indices and their merged sonar scans (keyframe frame, 4-degree bins)."""
+    ring_steps = [i for i, s in enumerate(sonar) if s is not None]
+    keys = [0]
+    for k in range(1, len(ring_steps)):
+        if odom[ring_steps[k]].distance_to(odom[ring_steps[keys[-1]]]) >= step_m:
+            keys.append(k)
+    edges = np.linspace(-math.pi, math.pi, 91)
+    out = []
+    for k in keys:
+        base = odom[ring_steps[k]]
+        pts = []
+        for j in range(max(0, k - span), min(len(ring_steps), k + span + 1)):
+            scan = sonar[ring_steps[j]]
+            assert scan is not None
+            p = scan.points()
+            if len(p):
+                pts.append(base.between(odom[ring_steps[j]]).transform_points(p))
+        P = np.concatenate(pts) if pts else np.zeros((0, 2))
+        b = np.clip(np.digitize(np.arctan2(P[:, 1], P[:, 0]), edges) - 1, 0, 89)
+        r = np.full(90, np.inf)
+        np.minimum.at(r, b, np.hypot(P[:, 0], P[:, 1]))
+        out.append(LaserScan(0.5 * (edges[:-1] + edges[1:]), r, 0.15, 5.0))
+    return [ring_steps[k] for k in keys], out
+
+
+def test_office_sonar_map_is_consistent_with_calibration_and_map_matching() -> None:
+    odom, sonar, truth = drive_office_loop(seed=1)
+    steps, scans = keyframe_scans(odom, sonar)
+    assert len(scans) > 150
+    calibration = OdometryCalibration(0.98 * A, B + 0.02)  # as `ariadne calibrate` fits it (~2 %)
+    calibrated = CorrectedOdometry(calibration).correct_trajectory(odom)
+    matched, matcher = match_sequence(odom, sonar, SONAR_MATCHING, calibration)
+    raw_k = poses_to_array([odom[i] for i in steps])
+    cal_k = poses_to_array([calibrated[i] for i in steps])
+    cc = ConsistencyConfig()
+
+    def check(poses_map: np.ndarray, poses_odom: np.ndarray):
+        return check_consistency(poses_map, scans, poses_odom, cc)
+
+    truth_r = check(poses_to_array([truth[i] for i in steps]), cal_k)
+    raw_r = check(raw_k, raw_k)
+    cal_r = check(cal_k, cal_k)
+    mm_r = check(matched[steps], cal_k)
+    # measured (seed 1): truth 0 / raw 62 / calibrated 109 / calibrated + matching 0
+    # inconsistent scans; seeds 2 and 3 give the same verdicts
+    assert truth_r.consistent
+    assert not raw_r.consistent and len(raw_r.inconsistent_scans) > 20
+    assert not cal_r.consistent  # calibration alone leaves ~0.5 m of drift: not enough
+    assert mm_r.consistent, mm_r.inconsistent_scans
+    assert mm_r.pairs_tested > 1000
+    assert sum(r.applied for r in matcher.results) > 20
+    final_err = math.hypot(*(matched[-1, :2] - truth[-1].translation))
+    assert final_err < 1.0 < odom[-1].distance_to(truth[-1])
