@@ -146,11 +146,16 @@ class RegistrationConfig(StrictModel):
     """
 
     method: Literal["point_to_plane", "gicp", "point_to_point"] = "point_to_plane"
-    voxel_size_m: float = Field(0.05, ge=0, description="voxel downsampling; 0 = keep all")
-    normal_radius_m: float = Field(0.15, gt=0, description="normal / covariance search radius")
-    normal_max_nn: int = Field(20, ge=3, description="at most this many neighbours per normal")
+    voxel_size_m: float = Field(0.1, ge=0, description="voxel downsampling; 0 = keep all")
+    normal_radius_m: float = Field(0.25, gt=0, description="normal / covariance search radius")
+    normal_max_nn: int = Field(15, ge=3, description="at most this many neighbours per normal")
     max_correspondence_m: float = Field(0.25, gt=0)
-    max_iterations: int = Field(30, ge=1)
+    max_iterations: int = Field(20, ge=1)
+    coarse_voxel_m: float = Field(
+        0.25, ge=0, description="coarse point-to-plane pass at this voxel first; 0 = off"
+    )
+    coarse_max_correspondence_m: float = Field(0.6, gt=0)
+    coarse_iterations: int = Field(10, ge=1)
     relative_fitness: float = Field(1e-6, ge=0, description="ICP convergence criterion")
     relative_rmse: float = Field(1e-6, ge=0, description="ICP convergence criterion")
     gicp_epsilon: float = Field(1e-3, gt=0, description="GICP covariance regulariser")
@@ -160,10 +165,15 @@ class RegistrationConfig(StrictModel):
     min_fitness: float = Field(0.3, ge=0, le=1)
     max_rmse_m: float = Field(0.08, gt=0)
     min_information_eigenvalue: float = Field(
-        50.0, ge=0, description="smallest planar eigenvalue of the point-to-plane information"
+        0.005,
+        ge=0,
+        description="smallest planar (x, y, yaw) eigenvalue of the point-to-plane information"
+        " per correspondence (scale-free; a corridor gives ~0.001, a room > 0.02)",
     )
-    max_correction_m: float = Field(0.5, gt=0, description="reject larger corrections")
-    max_correction_rad: float = Field(math.radians(15.0), gt=0)
+    max_correction_m: float = Field(
+        1.0, gt=0, description="reject larger corrections of the initial guess"
+    )
+    max_correction_rad: float = Field(math.radians(30.0), gt=0)
 
 
 class LocalizationConfig(StrictModel):

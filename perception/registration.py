@@ -51,12 +51,14 @@ class PreparedCloud:
     :param pcd: the Open3D legacy point cloud with normals.
     :param dropped_points: non-finite input points removed before downsampling.
     :param input_points: number of input points (before filtering and downsampling).
+    :param coarse_pcd: the cloud at ``coarse_voxel_m`` with normals (coarse pass), or None.
     """
 
     points: FloatArray
     pcd: Any
     dropped_points: int = 0
     input_points: int = 0
+    coarse_pcd: Any = None
 
 
 @dataclass(slots=True)
@@ -72,7 +74,9 @@ class RegistrationResult:
     :param information: (6, 6) point-to-plane information ``Σ JᵀJ`` at the result, ordered
         (rx, ry, rz, tx, ty, tz) like Open3D, per unit residual variance.
     :param min_eigenvalue: smallest eigenvalue of the planar block (x, y, yaw) of
-        ``information``; small means a degenerate (e.g. corridor) alignment.
+        ``information`` divided by the number of correspondences (so it does not depend on
+        the voxel size or cloud density): the share of a unit normal that constrains the
+        weakest planar direction; small means a degenerate (e.g. corridor) alignment.
     :param accepted: every guard passed.
     :param reason: ``"ok"`` or the first guard that failed, as a readable sentence.
     :param time_s: wall time of the whole call, seconds.
@@ -134,6 +138,14 @@ def prepare_cloud(points: ArrayLike | PreparedCloud, config: RegistrationConfig)
                 radius=config.normal_radius_m, max_nn=config.normal_max_nn
             )
         )
+    coarse = None
+    if config.coarse_voxel_m > 0 and len(pcd.points) >= 3:
+        coarse = pcd.voxel_down_sample(config.coarse_voxel_m)
+        coarse.estimate_normals(
+            o3d.geometry.KDTreeSearchParamHybrid(
+                radius=2.0 * config.coarse_voxel_m, max_nn=config.normal_max_nn
+            )
+        )
     if dropped:
         logger.debug("registration: dropped %d non-finite points", dropped)
     return PreparedCloud(
@@ -141,6 +153,7 @@ def prepare_cloud(points: ArrayLike | PreparedCloud, config: RegistrationConfig)
         pcd=pcd,
         dropped_points=dropped,
         input_points=int(raw.shape[0]) if raw.ndim == 2 else 0,
+        coarse_pcd=coarse,
     )
 
 
@@ -171,11 +184,13 @@ def point_to_plane_information(
     return J.T @ J
 
 
-def planar_min_eigenvalue(information: FloatArray) -> float:
-    """Smallest eigenvalue of the (x, y, yaw) block of a (6, 6) Open3D-ordered information."""
+def planar_min_eigenvalue(information: FloatArray, correspondences: int = 1) -> float:
+    """Smallest eigenvalue of the (x, y, yaw) block of a (6, 6) Open3D-ordered information,
+    divided by ``correspondences`` (the mean information one correspondence contributes)."""
     idx = np.array(PLANAR_DOFS)
     block = information[np.ix_(idx, idx)]
-    return float(np.linalg.eigvalsh(0.5 * (block + block.T))[0])
+    lam = float(np.linalg.eigvalsh(0.5 * (block + block.T))[0])
+    return lam / max(int(correspondences), 1)
 
 
 def _correction(init: Pose2, delta: Pose2) -> Pose2:
@@ -236,13 +251,38 @@ def register(
         max_iteration=config.max_iterations,
     )
     kernel = _robust_kernel(config)
+    T_start = T0
+    if (
+        src.coarse_pcd is not None
+        and tgt.coarse_pcd is not None
+        and len(src.coarse_pcd.points) >= config.min_points
+        and len(tgt.coarse_pcd.points) >= config.min_points
+    ):
+        # Coarse pass: wider correspondences on sparser clouds widen the basin of
+        # convergence (slip bursts leave larger odometry errors than the fine pass reaches).
+        coarse = reg.registration_icp(
+            src.coarse_pcd,
+            tgt.coarse_pcd,
+            config.coarse_max_correspondence_m,
+            T0,
+            reg.TransformationEstimationPointToPlane(
+                reg.TukeyLoss(k=config.coarse_max_correspondence_m / 2.0)
+            ),
+            reg.ICPConvergenceCriteria(
+                relative_fitness=config.relative_fitness,
+                relative_rmse=config.relative_rmse,
+                max_iteration=config.coarse_iterations,
+            ),
+        )
+        if np.isfinite(coarse.transformation).all() and len(coarse.correspondence_set):
+            T_start = np.array(coarse.transformation, dtype=np.float64)
     if config.method == "gicp":
         # Generalized ICP (Segal et al.), the plane-to-plane model NICP builds on.
         result = reg.registration_generalized_icp(
             src.pcd,
             tgt.pcd,
             config.max_correspondence_m,
-            T0,
+            T_start,
             reg.TransformationEstimationForGeneralizedICP(
                 epsilon=config.gicp_epsilon, kernel=kernel
             ),
@@ -253,7 +293,7 @@ def register(
             src.pcd,
             tgt.pcd,
             config.max_correspondence_m,
-            T0,
+            T_start,
             reg.TransformationEstimationPointToPlane(kernel),
             criteria,
         )
@@ -263,7 +303,7 @@ def register(
             src.pcd,
             tgt.pcd,
             config.max_correspondence_m,
-            T0,
+            T_start,
             reg.TransformationEstimationPointToPoint(),
             criteria,
         )
@@ -278,7 +318,7 @@ def register(
         information = point_to_plane_information(p, n)
     else:
         information = np.zeros((6, 6))
-    min_eig = planar_min_eigenvalue(information)
+    min_eig = planar_min_eigenvalue(information, len(corr))
     info_p2p = np.asarray(
         reg.get_information_matrix_from_point_clouds(
             src.pcd, tgt.pcd, config.max_correspondence_m, T
@@ -299,8 +339,8 @@ def register(
         reason = f"high inlier RMSE {rmse:.3f} m > {config.max_rmse_m:.3f} m"
     elif min_eig < config.min_information_eigenvalue:
         reason = (
-            f"degenerate: planar information eigenvalue {min_eig:.1f}"
-            f" < {config.min_information_eigenvalue:.1f}"
+            f"degenerate: planar information eigenvalue {min_eig:.4f}"
+            f" < {config.min_information_eigenvalue:.4f} per correspondence"
         )
     elif corr_m > config.max_correction_m:
         reason = f"correction {corr_m:.3f} m > {config.max_correction_m:.3f} m"

@@ -83,11 +83,14 @@ class RewindStep:
     :param rmse_m: ICP inlier RMSE, m (inf when not attempted).
     :param min_eigenvalue: smallest planar eigenvalue of the alignment's information.
     :param accepted: the correction was applied.
-    :param reason: ``"ok"``, the guard that rejected it, ``"no cloud (sensor dropout)"``,
+    :param reason: ``"ok"``, the guard that rejected it, ``"no cloud before the next
+        waypoint"`` / ``"no cloud at p0"`` (sensor dropout, or clouds slower than waypoints),
         or ``"icp disabled"``.
     :param correction: ``predicted⁻¹ ∘ corrected`` (identity when not accepted).
     :param icp_time_s: wall time of the alignment, s.
     :param kind: ``"drive"`` or ``"rotate"`` (an in-place rotation waypoint).
+    :param attempts: clouds tried for this waypoint (a rejected alignment is retried with
+        the next cloud, up to ``RewindConfig.max_attempts``, until the next waypoint).
     """
 
     waypoint: int
@@ -105,6 +108,7 @@ class RewindStep:
     correction: Pose2 = field(default_factory=Pose2)
     icp_time_s: float = 0.0
     kind: str = "drive"
+    attempts: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -202,8 +206,9 @@ class TrajectoryRewinder:
         self._wp = 0  # next waypoint to arrive at
         self._leg = -1
         self._leg_progress_idx = 0
-        self._pending: int | None = None  # arrived, waiting for a cloud
+        self._pending: int | None = None  # arrived, waiting for an accepted alignment
         self._pending_since = 0.0
+        self._last_attempt: RewindStep | None = None  # last rejected try of the pending one
         self._home_attempts = 0
         self._home_path = False
 
@@ -299,8 +304,7 @@ class TrajectoryRewinder:
         est = self.estimate()
         self._update_arrivals(est)
         if self._pending is not None and obs.cloud_base is not None:
-            self._align(self._pending, obs)
-            self._pending = None
+            self._try_align(self._pending, obs)
             est = self.estimate()
             if self._wp >= len(self.waypoints):
                 self._check_home(est)
@@ -311,7 +315,7 @@ class TrajectoryRewinder:
     def _arrive(self, w: int) -> None:
         """Waypoint w reached: it now waits for the first cloud (a still-pending one lapses)."""
         if self._pending is not None:
-            self._skip(self._pending, "no cloud (sensor dropout)")
+            self._lapse("no cloud before the next waypoint")
         self._pending = w
         self._pending_since = self._now
         self._wp = w + 1
@@ -405,8 +409,7 @@ class TrajectoryRewinder:
         if self._pending is not None:
             if self._now - self._pending_since <= self.config.home_cloud_wait_s:
                 return 0.0, 0.0
-            self._skip(self._pending, "no cloud (sensor dropout)")
-            self._pending = None
+            self._lapse("no cloud at p0")
         self._check_home(est)
         if self.done or self.failed:
             return 0.0, 0.0
@@ -462,7 +465,33 @@ class TrajectoryRewinder:
             self._cloud_cache[keyframe_index] = prepare_cloud(pts, self.registration)
         return self._cloud_cache[keyframe_index]
 
-    def _align(self, w: int, obs: Observation) -> None:
+    def _try_align(self, w: int, obs: Observation) -> None:
+        """Align the cloud of ``obs`` for pending waypoint ``w``; retry later if rejected."""
+        attempts = 1 + (self._last_attempt.attempts if self._last_attempt is not None else 0)
+        step = self._attempt(w, obs)
+        step.attempts = attempts
+        if (
+            step.accepted
+            or attempts >= self.config.max_attempts
+            or step.reason == "no stored cloud"
+        ):
+            self.report.append(step)
+            self._pending = None
+            self._last_attempt = None
+        else:
+            self._last_attempt = step
+
+    def _lapse(self, reason_if_no_cloud: str) -> None:
+        """The pending waypoint is given up: report its last rejected try, or no cloud."""
+        assert self._pending is not None
+        if self._last_attempt is not None:
+            self.report.append(self._last_attempt)
+        else:
+            self._skip(self._pending, reason_if_no_cloud)
+        self._pending = None
+        self._last_attempt = None
+
+    def _attempt(self, w: int, obs: Observation) -> RewindStep:
         wp = self.waypoints[w]
         p_j = wp.pose
         predicted = self.estimate()
@@ -511,4 +540,4 @@ class TrajectoryRewinder:
                     self._T_est_odom = corrected @ obs.T_odom_base.inverse()
         if not step.accepted:
             logger.info("rewind: waypoint %d alignment rejected: %s", w, step.reason)
-        self.report.append(step)
+        return step

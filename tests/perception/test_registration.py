@@ -62,14 +62,14 @@ def test_recovers_known_planar_offset_from_odometry_guess(method: str) -> None:
     true_pose = Pose2(0.12, -0.07, math.radians(4.0))  # where the robot really is
     target = _view(world, target_pose, rng)
     source = _view(world, true_pose, rng)
-    cfg = RegistrationConfig(method=method)
+    cfg = RegistrationConfig(method=method, max_iterations=50)  # GICP converges slower
     guess = Pose2(0.0, 0.0, 0.0)  # odometry thinks it arrived exactly
     res = register(source, target, se2_to_se3(guess), cfg)
     assert res.accepted, res.reason
     # within 1 cm and 0.3 deg of the true planar offset
     assert res.delta.distance_to(true_pose) < 0.01
     assert abs(res.delta.theta - true_pose.theta) < math.radians(0.3)
-    assert res.fitness > 0.9 and res.inlier_rmse_m < 0.02
+    assert res.fitness > 0.9 and res.inlier_rmse_m < 0.04  # 10 cm voxels: centroid offsets
     assert res.min_eigenvalue > cfg.min_information_eigenvalue
     assert res.correction.is_close(res.delta, 1e-9, 1e-9)  # guess was identity
     assert res.T_target_source.shape == (4, 4) and res.information.shape == (6, 6)

@@ -1,0 +1,463 @@
+#!/usr/bin/env python
+"""Rewind acceptance sweep in the simulator (issue 5; homing paper III-C / IV).
+
+For each world and seed: plan a forward route of ``--min-length``..``--max-length`` metres
+through the world's free space (A* on the ground-truth map between the start and a random
+distant free cell), drive it forwards — steered on ground truth, as the paper's operator
+steered the robot — while recording keyframes (KeyframeStore: raw odometry pose + depth
+cloud every 0.25 m / 10 deg), then rewind it with `TrajectoryRewinder`, once with ICP and
+once odometry-only (``use_icp=False``) from the same simulator state. The rewind sees only
+observations (odometry and clouds); ground truth is used for the forward route and for the
+evaluation, never for the rewind's estimation.
+
+Metrics per run: success (rewinder done, true position within ``d_max`` of the start, no
+collision during the rewind), final true distance to the start, mean deviation of the
+rewind's true positions from the forward true polyline, accepted/rejected alignments, mean
+ICP time.
+
+    .venv/bin/python scripts/rewind_sweep.py --seeds 20 --worlds office catacomb cave \\
+        --out sweep.jsonl --plots plots/
+
+Prints a table with ICP and odometry-only side by side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from mission.config import AriadneConfig  # noqa: E402
+from mission.faults import parse_fault  # noqa: E402
+from mission.hardware.sim.robot import SimRobot  # noqa: E402
+from mission.hardware.sim.world import World, load_world  # noqa: E402
+from perception.geometry import Pose2, poses_to_array  # noqa: E402
+from perception.keyframes import KeyframeStore  # noqa: E402
+from perception.observation import LaserScan, Observation  # noqa: E402
+from planning.astar import plan  # noqa: E402
+from planning.controller import PathFollower  # noqa: E402
+from planning.costmap import Costmap  # noqa: E402
+from planning.errors import PlanningError, PlanningInputError  # noqa: E402
+from planning.rewind import TrajectoryRewinder  # noqa: E402
+
+log = logging.getLogger("rewind_sweep")
+
+WORLDS = ("office", "catacomb", "cave")
+
+
+@dataclass
+class Forward:
+    """A recorded forward run: keyframes, trajectories and the simulator state at its end."""
+
+    world: World
+    config: AriadneConfig
+    route_world_xy: np.ndarray  # (N, 2) planned route, world frame
+    keyframes: KeyframeStore
+    odom: list[Pose2]
+    truth: list[Pose2]  # start frame
+    state: dict[str, Any]
+    collisions: int
+    length_m: float
+    time_s: float
+
+
+@dataclass
+class TrialResult:
+    world: str
+    seed: int
+    use_icp: bool
+    success: bool
+    done: bool
+    failed: str | None
+    final_error_m: float
+    deviation_m: float
+    max_deviation_m: float
+    collisions: int
+    forward_collisions: int
+    route_length_m: float
+    keyframes: int
+    waypoints: int
+    steps: int
+    accepted: int
+    rejected: int
+    dropouts: int
+    icp_mean_ms: float
+    rewind_time_s: float
+    wall_time_s: float
+    faults: list[str] = field(default_factory=list)
+    reasons: dict[str, int] = field(default_factory=dict)
+    report: list[dict[str, Any]] = field(default_factory=list)
+    rewind_truth: list[list[float]] = field(default_factory=list)
+    rewind_odom: list[list[float]] = field(default_factory=list)
+
+
+# --- forward route ------------------------------------------------------------------------
+def choose_route(
+    world: World,
+    config: AriadneConfig,
+    rng: np.random.Generator,
+    min_length_m: float,
+    max_length_m: float,
+    tries: int = 200,
+) -> np.ndarray:
+    """A* route (world frame) from the start to a random free cell, length in the bounds.
+
+    Ground truth is allowed here: it only picks where the operator drives.
+    """
+    costmap = Costmap.from_grid(
+        world.grid, config.robot.radius_m + 0.1, config.planning.model_copy()
+    )
+    cells = np.argwhere(costmap.traversable & (costmap.distance_m >= config.robot.radius_m + 0.25))
+    if len(cells) == 0:
+        raise PlanningError(f"{world.name}: no free cells")
+    start = (world.start.x, world.start.y)
+    best: np.ndarray | None = None
+    for _ in range(tries):
+        rc = cells[rng.integers(len(cells))]
+        goal = world.grid.cell_to_world(rc[None, :])[0]
+        if math.hypot(goal[0] - start[0], goal[1] - start[1]) < 0.3 * min_length_m:
+            continue
+        try:
+            res = plan(costmap, start, goal)
+        except (PlanningError, PlanningInputError):
+            continue
+        if min_length_m <= res.length_m <= max_length_m:
+            return res.path_xy
+        if res.length_m > max_length_m and best is None:
+            best = res.path_xy
+    if best is not None:  # cut a too-long route at max_length_m
+        seg = np.hypot(*np.diff(best, axis=0).T)
+        k = int(np.searchsorted(np.cumsum(seg), max_length_m)) + 1
+        return best[: k + 1]
+    raise PlanningError(f"{world.name}: no route of {min_length_m}-{max_length_m} m found")
+
+
+def _scan_or_empty(obs: Observation) -> LaserScan:
+    if obs.scan is not None:
+        return obs.scan
+    return LaserScan(np.zeros(0), np.zeros(0), 0.0, 1.0)
+
+
+def drive_forward(
+    world_name: str,
+    seed: int,
+    config: AriadneConfig | None = None,
+    min_length_m: float = 30.0,
+    max_length_m: float = 60.0,
+    keyframe_dir: Path | None = None,
+) -> Forward:
+    """Plan and drive the forward route, recording keyframes (raw odometry + clouds)."""
+    cfg = (config or AriadneConfig()).model_copy(deep=True)
+    cfg.simulator.world = world_name
+    cfg.simulator.seed = seed
+    world = load_world(world_name, seed)
+    rng = np.random.default_rng([seed, 5])
+    route = choose_route(world, cfg, rng, min_length_m, max_length_m)
+    robot = SimRobot(cfg, world)
+    T_start_world = world.start.inverse()
+    route_start = T_start_world.transform_points(route)
+    follower = PathFollower(cfg.controller, cfg.robot)
+    follower.set_path(route_start, backwards=False)
+    store = KeyframeStore(keyframe_dir)
+    dt = 1.0 / cfg.executive.tick_hz
+    mcfg = cfg.mapping
+    odom: list[Pose2] = []
+    truth: list[Pose2] = []
+    last_kf: Pose2 | None = None
+    length = float(np.hypot(*np.diff(route, axis=0).T).sum())
+    t_limit = 4.0 * length / cfg.controller.max_linear_mps + 60.0
+    final_wait = 0.0
+    while robot.clock.now() < t_limit:
+        obs = robot.read()
+        odom.append(obs.T_odom_base)
+        truth.append(robot.ground_truth())
+        due = last_kf is None or (
+            obs.T_odom_base.distance_to(last_kf) >= mcfg.keyframe_distance_m
+            or abs(obs.T_odom_base.theta - last_kf.theta) >= mcfg.keyframe_angle_rad
+        )
+        if follower.done:
+            # a last keyframe where the robot stopped (p_n), then hand over to the rewind
+            if obs.cloud_base is not None and (
+                last_kf is None or not obs.T_odom_base.is_close(last_kf, 1e-3, 1e-3)
+            ):
+                store.add(
+                    obs.stamp_s,
+                    obs.T_odom_base,
+                    obs.T_odom_base,
+                    _scan_or_empty(obs),
+                    obs.cloud_base,
+                )
+                last_kf = obs.T_odom_base
+                break
+            final_wait += dt
+            if final_wait > 2.0:
+                break
+        elif due and obs.cloud_base is not None:
+            store.add(
+                obs.stamp_s, obs.T_odom_base, obs.T_odom_base, _scan_or_empty(obs), obs.cloud_base
+            )
+            last_kf = obs.T_odom_base
+        # the operator steers on the true pose (never seen by the rewind)
+        v, w = follower.compute(robot.ground_truth(), dt)
+        robot.command(v, w)
+        robot.step(dt)
+    robot.stop()
+    return Forward(
+        world=world,
+        config=cfg,
+        route_world_xy=route,
+        keyframes=store,
+        odom=odom,
+        truth=truth,
+        state=robot.get_state(),
+        collisions=robot.collisions,
+        length_m=length,
+        time_s=robot.clock.now(),
+    )
+
+
+# --- rewind -------------------------------------------------------------------------------
+def polyline_distance(points_xy: np.ndarray, polyline_xy: np.ndarray) -> np.ndarray:
+    """Distance of each point (K, 2) to the polyline (N, 2), metres."""
+    a, b = polyline_xy[:-1], polyline_xy[1:]
+    ab = b - a
+    L2 = np.maximum((ab**2).sum(axis=1), 1e-12)
+    out = np.empty(len(points_xy))
+    for i, q in enumerate(points_xy):
+        t = np.clip(((q - a) * ab).sum(axis=1) / L2, 0.0, 1.0)
+        out[i] = np.min(np.hypot(*(a + t[:, None] * ab - q).T))
+    return out
+
+
+def rewind(
+    fwd: Forward,
+    use_icp: bool = True,
+    faults: Sequence[str] = (),
+    config: AriadneConfig | None = None,
+    plot_path: Path | None = None,
+    keep_trajectories: bool = False,
+) -> TrialResult:
+    """Rewind a recorded forward run from its end state; ``faults`` times are relative to
+    the start of the rewind (e.g. ``"slip-burst@10:3"``)."""
+    t_wall = time.perf_counter()
+    cfg = (config or fwd.config).model_copy(deep=True)
+    cfg.rewind.use_icp = use_icp
+    robot = SimRobot(cfg, fwd.world)
+    robot.set_state(fwd.state)
+    t0 = robot.clock.now()
+    for spec in faults:
+        f = parse_fault(spec)
+        robot.faults.append(type(f)(f.kind, t0 + f.time_s, f.value))
+    rw = TrajectoryRewinder(
+        list(fwd.keyframes), cfg.rewind, cfg.registration, cfg.controller, cfg.robot
+    )
+    dt = 1.0 / cfg.executive.tick_hz
+    truth: list[Pose2] = []
+    odom: list[Pose2] = []
+    c0 = robot.collisions
+    t_limit = t0 + 4.0 * fwd.length_m / cfg.controller.max_linear_mps + 120.0
+    contact_s = 0.0
+    while not (rw.done or rw.failed) and robot.clock.now() < t_limit:
+        obs = robot.read()
+        contact_s = contact_s + dt if obs.extras.get("bumper") else 0.0
+        if contact_s > 10.0:  # pinned against a wall: this run is lost
+            rw.failed = "stuck against a wall for 10 s"
+            break
+        v, w = rw.step(obs, dt)
+        robot.command(v, w)
+        robot.step(dt)
+        truth.append(robot.ground_truth())
+        odom.append(obs.T_odom_base)
+    robot.stop()
+    if not (rw.done or rw.failed):
+        rw.failed = "sweep time limit"
+    fwd_xy = poses_to_array(fwd.truth)[:, :2]
+    rw_xy = poses_to_array(truth)[:, :2] if truth else np.zeros((0, 2))
+    dev = polyline_distance(rw_xy, fwd_xy) if len(rw_xy) else np.zeros(1)
+    final = robot.ground_truth()
+    final_err = math.hypot(final.x, final.y)
+    collisions = robot.collisions - c0
+    s = rw.summary()
+    reasons: dict[str, int] = {}
+    for st in rw.report:
+        key = st.reason.split(":")[0].split(" (")[0]
+        reasons[key] = reasons.get(key, 0) + 1
+    icp_ms = [st.icp_time_s * 1e3 for st in rw.report if st.icp_time_s > 0]
+    result = TrialResult(
+        world=fwd.world.name,
+        seed=fwd.config.simulator.seed,
+        use_icp=use_icp,
+        success=bool(rw.done and final_err <= cfg.rewind.d_max_m and collisions == 0),
+        done=rw.done,
+        failed=rw.failed,
+        final_error_m=final_err,
+        deviation_m=float(np.mean(dev)),
+        max_deviation_m=float(np.max(dev)),
+        collisions=collisions,
+        forward_collisions=fwd.collisions,
+        route_length_m=fwd.length_m,
+        keyframes=len(fwd.keyframes),
+        waypoints=s["waypoints"],
+        steps=s["steps"],
+        accepted=s["accepted"],
+        rejected=s["rejected"],
+        dropouts=s["dropouts"],
+        icp_mean_ms=float(np.mean(icp_ms)) if icp_ms else 0.0,
+        rewind_time_s=robot.clock.now() - t0,
+        wall_time_s=time.perf_counter() - t_wall,
+        faults=list(faults),
+        reasons=reasons,
+        report=[st.to_dict() for st in rw.report],
+    )
+    if keep_trajectories:
+        result.rewind_truth = rw_xy.tolist()
+        result.rewind_odom = poses_to_array(odom).tolist()
+    if plot_path is not None:
+        from planning.rewind_plot import plot_rewind
+
+        plot_rewind(
+            plot_path,
+            forward_odom=poses_to_array(fwd.odom),
+            rewind_odom=poses_to_array(odom),
+            waypoints=poses_to_array(rw.waypoint_poses),
+            corrected=poses_to_array([st.corrected for st in rw.report]),
+            grid=fwd.world.grid,
+            T_map_odom=fwd.world.start,
+            forward_truth=fwd_xy,
+            rewind_truth=rw_xy,
+            accepted=[st.accepted for st in rw.report],
+            title=(
+                f"{fwd.world.name} seed {result.seed} {'ICP' if use_icp else 'odometry only'}:"
+                f" final {final_err:.2f} m, deviation {result.deviation_m * 100:.1f} cm"
+            ),
+        )
+    return result
+
+
+def run_trial(
+    world_name: str, seed: int, use_icp: bool = True, faults: Sequence[str] = (), **kw: Any
+) -> TrialResult:
+    """Forward run + one rewind (convenience for tests)."""
+    fwd = drive_forward(world_name, seed, **kw)
+    return rewind(fwd, use_icp=use_icp, faults=faults)
+
+
+# --- table --------------------------------------------------------------------------------
+def summarise(results: Sequence[TrialResult]) -> list[dict[str, Any]]:
+    rows = []
+    for world in sorted({r.world for r in results}):
+        for use_icp in (True, False):
+            rs = [r for r in results if r.world == world and r.use_icp == use_icp]
+            if not rs:
+                continue
+            rows.append(
+                {
+                    "world": world,
+                    "icp": use_icp,
+                    "runs": len(rs),
+                    "success_pct": 100.0 * sum(r.success for r in rs) / len(rs),
+                    "final_err_mean_m": float(np.mean([r.final_error_m for r in rs])),
+                    "final_err_max_m": float(np.max([r.final_error_m for r in rs])),
+                    "deviation_mean_m": float(np.mean([r.deviation_m for r in rs])),
+                    "deviation_max_m": float(np.max([r.deviation_m for r in rs])),
+                    "collision_runs": sum(r.collisions > 0 for r in rs),
+                    "accepted_pct": 100.0
+                    * sum(r.accepted for r in rs)
+                    / max(sum(r.steps for r in rs), 1),
+                    "icp_ms": float(
+                        np.mean([r.icp_mean_ms for r in rs if r.icp_mean_ms > 0] or [0])
+                    ),
+                    "route_m": float(np.mean([r.route_length_m for r in rs])),
+                }
+            )
+    return rows
+
+
+def format_table(rows: Sequence[dict[str, Any]]) -> str:
+    head = (
+        "| world | ICP | runs | success % | final err mean / max (m) | deviation mean / max (m)"
+        " | runs w/ collision | accepted % | ICP ms | route m |"
+    )
+    lines = [head, "|" + "---|" * 10]
+    for r in rows:
+        lines.append(
+            f"| {r['world']} | {'yes' if r['icp'] else 'no'} | {r['runs']} | {r['success_pct']:.0f}"
+            f" | {r['final_err_mean_m']:.3f} / {r['final_err_max_m']:.3f}"
+            f" | {r['deviation_mean_m']:.3f} / {r['deviation_max_m']:.3f}"
+            f" | {r['collision_runs']} | {r['accepted_pct']:.0f} | {r['icp_ms']:.1f}"
+            f" | {r['route_m']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--worlds", nargs="+", default=list(WORLDS))
+    ap.add_argument("--seeds", type=int, default=20, help="seeds 1..N")
+    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--min-length", type=float, default=30.0)
+    ap.add_argument("--max-length", type=float, default=60.0)
+    ap.add_argument("--no-baseline", action="store_true", help="skip the odometry-only runs")
+    ap.add_argument("--out", type=Path, default=None, help="JSON lines of every run")
+    ap.add_argument("--plots", type=Path, default=None, help="directory for Fig.-4 PNGs")
+    ap.add_argument(
+        "--fault", action="append", default=[], help="e.g. slip-burst@10:3 (rewind time)"
+    )
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    results: list[TrialResult] = []
+    done: set[tuple[str, int, bool]] = set()
+    if args.out and args.out.exists():  # resume
+        for line in args.out.read_text().splitlines():
+            if line.strip():
+                d = json.loads(line)
+                d.setdefault("rewind_truth", [])
+                d.setdefault("rewind_odom", [])
+                results.append(TrialResult(**d))
+                done.add((d["world"], d["seed"], d["use_icp"]))
+    for world in args.worlds:
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            modes = [True] if args.no_baseline else [True, False]
+            if all((world, seed, m) in done for m in modes):
+                continue
+            t = time.perf_counter()
+            fwd = drive_forward(
+                world, seed, min_length_m=args.min_length, max_length_m=args.max_length
+            )
+            for use_icp in modes:
+                if (world, seed, use_icp) in done:
+                    continue
+                plot = None
+                if args.plots is not None:
+                    plot = args.plots / f"{world}_{seed:02d}_{'icp' if use_icp else 'odom'}.png"
+                r = rewind(fwd, use_icp=use_icp, faults=args.fault, plot_path=plot)
+                results.append(r)
+                if args.out:
+                    with args.out.open("a") as fh:
+                        fh.write(json.dumps(asdict(r)) + "\n")
+                print(
+                    f"{world} seed {seed:2d} icp={use_icp!s:5} success={r.success!s:5}"
+                    f" final={r.final_error_m:.3f} m dev={r.deviation_m * 100:.1f} cm"
+                    f" coll={r.collisions} acc={r.accepted}/{r.steps} route={r.route_length_m:.0f} m"
+                    f" {r.failed or ''} ({time.perf_counter() - t:.0f} s)",
+                    flush=True,
+                )
+    print(format_table(summarise(results)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

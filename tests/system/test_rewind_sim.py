@@ -1,0 +1,114 @@
+"""Rewind acceptance in the simulator (issue 5), a small deterministic subset of
+scripts/rewind_sweep.py: one seed per world with and without ICP, and the faults.
+
+Thresholds are the issue's: home within d_max (0.3 m) without a collision; mean deviation
+of the rewind's true path from the forward true path <= 0.07 m; odometry-only clearly
+worse. The forward route is steered on ground truth (the operator); the rewind only sees
+observations.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[2]
+ROUTE = {"min_length_m": 25.0, "max_length_m": 35.0}  # short routes keep the suite fast
+
+
+def _sweep() -> ModuleType:
+    name = "rewind_sweep"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / "rewind_sweep.py")
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+_FORWARD: dict[tuple[str, int], Any] = {}
+
+
+_REWIND: dict[tuple[str, int, bool, tuple[str, ...]], Any] = {}
+
+
+def forward(world: str, seed: int) -> Any:
+    """The forward run of (world, seed), driven once per test session."""
+    if (world, seed) not in _FORWARD:
+        _FORWARD[world, seed] = _sweep().drive_forward(world, seed, **ROUTE)
+    return _FORWARD[world, seed]
+
+
+def rewind(world: str, seed: int, use_icp: bool, faults: tuple[str, ...] = (), **kw: Any) -> Any:
+    """The rewind of that forward run (cached: tests share runs to stay within budget)."""
+    key = (world, seed, use_icp, faults)
+    if key not in _REWIND:
+        _REWIND[key] = _sweep().rewind(forward(world, seed), use_icp=use_icp, faults=faults, **kw)
+    return _REWIND[key]
+
+
+@pytest.mark.parametrize("world", ["office", "catacomb", "cave"])
+def test_rewind_comes_home_and_odometry_alone_does_not(world: str, tmp_path: Path) -> None:
+    fwd = forward(world, 1)
+    assert fwd.collisions == 0 and len(fwd.keyframes) > 40
+    icp = rewind(world, 1, True, plot_path=tmp_path / f"{world}.png")
+    assert icp.success, (icp.failed, icp.final_error_m, icp.collisions)
+    assert icp.final_error_m <= 0.3
+    assert icp.collisions == 0
+    assert icp.deviation_m <= 0.07
+    assert icp.accepted >= 0.5 * icp.steps
+    assert (tmp_path / f"{world}.png").stat().st_size > 10_000
+    odo = rewind(world, 1, False)
+    # clearly worse: not home (or pinned against a wall), much farther off the path
+    assert not odo.success
+    assert odo.final_error_m > 3 * icp.final_error_m
+    assert odo.deviation_m > 3 * icp.deviation_m
+
+
+def test_office_corridor_alignments_are_rejected_as_degenerate() -> None:
+    res = rewind("office", 1, True)
+    degenerate = [s for s in res.report if s["reason"].startswith("degenerate")]
+    assert degenerate, res.reasons
+    assert all(not s["accepted"] and s["corrected"] == s["predicted"] for s in degenerate)
+    assert res.success
+
+
+def test_sensor_dropout_during_rewind_is_survived_and_reported() -> None:
+    fwd = forward("catacomb", 1)
+    res = rewind("catacomb", 1, True, ("sensor-dropout@10:10",))
+    assert res.success, (res.failed, res.final_error_m)
+    assert res.deviation_m <= 0.07
+    t0 = fwd.time_s
+    missed = [s for s in res.report if s["reason"].startswith("no cloud")]
+    in_window = [s for s in missed if t0 + 10 <= s["stamp_s"] <= t0 + 21]
+    assert len(in_window) >= 2, [(s["stamp_s"] - t0, s["reason"]) for s in missed]
+    # after the dropout the alignments resume
+    assert any(s["accepted"] and s["stamp_s"] > t0 + 20 for s in res.report)
+
+
+def test_slip_burst_during_rewind_is_corrected_by_next_alignment() -> None:
+    fwd = forward("cave", 1)
+    quiet = rewind("cave", 1, True)
+    res = rewind("cave", 1, True, ("slip-burst@8:4",))
+    assert res.success, (res.failed, res.final_error_m)
+    assert res.deviation_m <= 0.07
+    t0 = fwd.time_s
+
+    def corr(s: dict[str, Any]) -> float:
+        return float((s["correction"][0] ** 2 + s["correction"][1] ** 2) ** 0.5)
+
+    after = [s for s in res.report if s["accepted"] and s["stamp_s"] > t0 + 8]
+    assert after
+    # the first corrections after the burst are larger than the same run without it
+    burst_max = max(corr(s) for s in after[:4])
+    quiet_after = [s for s in quiet.report if s["accepted"] and s["stamp_s"] > t0 + 8]
+    assert burst_max > max(corr(s) for s in quiet_after[:4])
