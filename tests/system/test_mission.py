@@ -21,8 +21,9 @@ from mission.runner import RunOptions, resume_mission, run_mission
 
 pytestmark = [pytest.mark.slow]
 
-EXPLORE_S = 90.0
-FAULT = "false-loop-closure@75:1.0"
+EXPLORE_S = 60.0
+# late in the exploration: the map around the robot, where the way home starts, is bent
+FAULT = "false-loop-closure@50:1.0"
 
 
 def _check_recording(rec: Path) -> None:
@@ -98,26 +99,30 @@ def test_killed_during_homing_then_resumed_gets_home(tmp_path: Path) -> None:
         "--world",
         "office",
         "--seed",
-        "2",
-        "--tree",
-        "rewind_only",
+        "1",
+        "--fault",
+        FAULT,
         "--explore-time",
-        "60",
+        f"{EXPLORE_S:g}",
         "--record",
         str(rec),
         "--json",
         "--crash-at",
-        "85",  # 25 s into the rewind
+        f"{EXPLORE_S + 25:g}",  # 25 s into the rewind: os._exit, no cleanup (like SIGKILL)
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 137, proc.stderr[-2000:]
     state = read_state(rec)
     assert state["outcome"] is None and state["homing_mode"] == "rewind"
     assert state["rewind_state"].get("last_keyframe_id") is not None
+    assert state["sim"]["time_s"] >= EXPLORE_S + 20
     r = resume_mission(rec)
     assert r.resumed and r.outcome == "home", r.reason
     assert r.homing_mode == "rewind"
+    # it continued from where the robot really was: no second exploration, home soon
+    assert r.mission_time_s < EXPLORE_S + 200
     assert r.final_distance_to_start_m is not None and r.final_distance_to_start_m <= 1.0
     assert r.collisions == 0
     kinds = [e["event"] for e in read_events(rec)]
     assert "mission_resumed" in kinds and kinds[-1] == "mission_ended"
+    assert main(["resume", str(rec)]) == 2  # the mission has ended: nothing to resume
