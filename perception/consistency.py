@@ -502,6 +502,28 @@ def estimate_noise(
     return mu, var
 
 
+class NoiseCache:
+    """Per-scan noise parameters (mu, sigma^2) kept between checks of a growing map.
+
+    They come from the incremental map (odometry poses and scans of the window), which SLAM
+    re-optimisation does not change, so a mission re-uses them (homing paper IV: "most of
+    the computations can be cached"). Keyed by the scan id, the ids of its window and the
+    parameters that matter; a scan whose window changed (new keyframes) is recomputed.
+    """
+
+    def __init__(self) -> None:
+        self._values: dict[tuple[int, int, tuple[float, ...]], tuple[float, float]] = {}
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def get(self, key: tuple[int, int, tuple[float, ...]]) -> tuple[float, float] | None:
+        return self._values.get(key)
+
+    def put(self, key: tuple[int, int, tuple[float, ...]], value: tuple[float, float]) -> None:
+        self._values[key] = value
+
+
 class _PolygonCache:
     """Builds the local polygons of the sequence lazily (path-local tests need few)."""
 
@@ -519,6 +541,42 @@ class _PolygonCache:
         return p
 
 
+def _cached_noise(
+    cache: NoiseCache,
+    polys: _PolygonCache,
+    poses_odom: FloatArray,
+    seq: np.ndarray,
+    targets: np.ndarray,
+    id_list: list[int],
+    config: ConsistencyConfig,
+) -> tuple[FloatArray, FloatArray]:
+    n, w = len(seq), config.noise_window
+    params = (
+        config.max_range_m, float(w), config.noise_alpha, config.prior_variance_m2,
+        float(config.min_occluding_points),
+    )  # fmt: skip
+    seq_ids = [id_list[int(k)] for k in seq]
+    keys = [
+        (seq_ids[int(t)], hash(tuple(seq_ids[max(0, int(t) - w) : min(n, int(t) + w)])), params)
+        for t in targets
+    ]
+    mu = np.empty(len(targets))
+    var = np.empty(len(targets))
+    missing = []
+    for u, key in enumerate(keys):
+        hit = cache.get(key)
+        if hit is None:
+            missing.append(u)
+        else:
+            mu[u], var[u] = hit
+    if missing:
+        m = np.asarray(missing)
+        mu[m], var[m] = estimate_noise(polys, poses_odom, targets[m], config)
+        for u in missing:
+            cache.put(keys[u], (float(mu[u]), float(var[u])))
+    return mu, var
+
+
 def check_consistency(
     poses_map: FloatArray,
     scans: Sequence[LaserScan],
@@ -526,6 +584,7 @@ def check_consistency(
     config: ConsistencyConfig,
     path_xy: FloatArray | None = None,
     ids: Sequence[int] | None = None,
+    noise_cache: NoiseCache | None = None,
 ) -> ConsistencyResult:
     """Test the map made of ``scans`` at ``poses_map`` for consistency (module docstring).
 
@@ -538,6 +597,8 @@ def check_consistency(
     :param path_xy: (M, 2) path in the map frame; only scans within
         ``path_margin_factor * max_range_m`` of it are tested (homing paper III-B).
     :param ids: N ids reported in the result (default: indices 0..N-1).
+    :param noise_cache: re-use per-scan noise parameters between calls (ids must then
+        identify scans for good, e.g. keyframe ids).
     :raises InputError: inconsistent lengths or shapes.
     """
     n = len(scans)
@@ -585,7 +646,10 @@ def check_consistency(
         )
     polys = _PolygonCache(scans, seq, config.max_range_m)
 
-    mu, var = estimate_noise(polys, po[seq], targets, config)
+    if noise_cache is None:
+        mu, var = estimate_noise(polys, po[seq], targets, config)
+    else:
+        mu, var = _cached_noise(noise_cache, polys, po[seq], seq, targets, id_list, config)
 
     placed = place_polygons([polys[int(t)] for t in targets], pm[seq[targets]])
     pi, pj = bbox_overlap_pairs(placed.bbox)
