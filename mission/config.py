@@ -22,7 +22,9 @@ from mission.errors import ConfigError
 from perception.config import (
     ConsistencyConfig,
     LocalizationConfig,
+    MapMatchingConfig,
     MappingConfig,
+    OdometryCalibrationConfig,
     RegistrationConfig,
     SlamConfig,
     StrictModel,
@@ -233,6 +235,10 @@ class AriadneConfig(BaseSettings):
     consistency: ConsistencyConfig = Field(default_factory=ConsistencyConfig)
     registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
     localization: LocalizationConfig = Field(default_factory=LocalizationConfig)
+    odometry_calibration: OdometryCalibrationConfig = Field(
+        default_factory=OdometryCalibrationConfig
+    )
+    map_matching: MapMatchingConfig = Field(default_factory=MapMatchingConfig)
     planning: PlanningConfig = Field(default_factory=PlanningConfig)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     rewind: RewindConfig = Field(default_factory=RewindConfig)
