@@ -16,6 +16,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -28,8 +29,26 @@ from perception.errors import InputError
 
 log = logging.getLogger(__name__)
 
-# Per-mission fields kept in results.jsonl that depend on the machine, not on the mission.
-NONDETERMINISTIC_FIELDS = ("wall_time_s", "recording", "campaign_wall_time_s", "host")
+# Fields of a result row that depend on the machine or the folder, not on the mission:
+# wall-clock and compute times (``time_s`` of a consistency check is its compute time,
+# while ``mission_time_s`` is simulated time and stays) and paths.
+NONDETERMINISTIC_FIELDS = frozenset(
+    {"wall_time_s", "campaign_wall_time_s", "recording", "time_s", "host", "exit_code"}
+)
+
+
+def deterministic_view(value: Any) -> Any:
+    """A result row without its machine-dependent fields (any ``*_ms`` timing included),
+    so that two runs of the same mission compare equal."""
+    if isinstance(value, dict):
+        return {
+            k: deterministic_view(v)
+            for k, v in value.items()
+            if k not in NONDETERMINISTIC_FIELDS and not k.endswith("_ms")
+        }
+    if isinstance(value, list):
+        return [deterministic_view(v) for v in value]
+    return value
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,6 +161,10 @@ def run_mission(
     if out_dir is not None and settings.keep_recordings:
         record_dir = Path(out_dir) / "missions" / spec.key
         record_dir.parent.mkdir(parents=True, exist_ok=True)
+        if record_dir.exists():
+            # Left by a campaign killed mid-mission: that mission is not in results.jsonl
+            # and runs again from the start.
+            shutil.rmtree(record_dir)
     row: dict[str, Any] = {"key": spec.key, **asdict(spec)}
     env = dict(os.environ)
     # One mission per process, one core per mission: stop BLAS/numba/Open3D from
