@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from py_trees.common import Status
@@ -10,12 +11,15 @@ from pydantic import Field
 from behaviors.base import AriadneBehaviour
 from behaviors.params import BehaviourParams
 from behaviors.registry import register
-from perception.geometry import Pose2
+from perception.geometry import Pose2, normalize_angle
 
 
 class RewindParams(BehaviourParams):
     use_icp: bool | None = Field(
         None, description="correct each step by ICP (default rewind.use_icp); off = odometry only"
+    )
+    stuck_timeout_s: float = Field(
+        30.0, gt=0, description="FAILURE when commanded to move but odometry moved < 5 cm, s"
     )
 
 
@@ -52,10 +56,16 @@ class RewindTrajectory(AriadneBehaviour):
         elif mission.last_consistency is None:
             reason = "no map check (rewind tree or fallback)"
         mission.start_homing("rewind", reason=reason)
-        keyframes: Any = mission.rewind_state.get("keyframes")
+        state = mission.rewind_state
+        keyframes: Any = state.get("keyframes")  # a resumed mission's recorded keyframes
         if keyframes is None:
             keyframes = list(self.world.keyframes)
-            mission.rewind_state["keyframe_ids"] = [int(k.id) for k in keyframes]
+            if "keyframe_ids" in state:  # re-entered: the forward trajectory of the first try
+                ids = {int(i) for i in state["keyframe_ids"]}
+                keyframes = [k for k in keyframes if k.id in ids]
+            else:
+                state["keyframe_ids"] = [int(k.id) for k in keyframes]
+        keyframes = self._remaining(list(keyframes))
         rewind_cfg = cfg.rewind
         if p.use_icp is not None and p.use_icp != rewind_cfg.use_icp:
             rewind_cfg = rewind_cfg.model_copy(update={"use_icp": p.use_icp})
@@ -68,6 +78,8 @@ class RewindTrajectory(AriadneBehaviour):
             # (TrajectoryRewinder has no public setter; see the executive's report)
             self._rewinder._T_est_odom = Pose2(*correction)
         mission.rewind_state.setdefault("started_s", mission.now())
+        self._moving_since: float | None = None
+        self._still_odom = None if mission.observation is None else mission.observation.T_odom_base
         mission.log("rewind_started", keyframes=len(keyframes), resumed=mission.resumed)
 
     def update(self) -> Status:
@@ -91,11 +103,55 @@ class RewindTrajectory(AriadneBehaviour):
             self.robot.stop()
             mission.log("rewind_done", **mission.rewind_summary)
             return self.succeed("home by rewind")
+        if self._stuck(obs.T_odom_base, v, w):
+            self.robot.stop()
+            p: RewindParams = self.params  # type: ignore[assignment]
+            mission.log("rewind_stuck", timeout_s=p.stuck_timeout_s)
+            return self.fail(f"rewind stuck: no motion for {p.stuck_timeout_s:.0f} s")
         self.robot.command(v, w)
         s = mission.rewind_summary
         return self.running(
             f"rewinding: {s.get('steps', 0)} steps, {s.get('accepted', 0)} ICP corrections"
         )
+
+    def _remaining(self, keyframes: list[Any]) -> list[Any]:
+        """The part of the trajectory still to rewind after an interruption.
+
+        A resumed or re-entered rewind continues from the keyframe nearest to the robot
+        among those not yet passed (ids up to the last waypoint reached), so the rewinder's
+        p_n is where the robot is instead of back where the first attempt started.
+        """
+        mission = self.mission
+        last = mission.rewind_state.get("last_keyframe_id")
+        if last is None or not keyframes:
+            return keyframes
+        ahead = [k for k in keyframes if k.id <= int(last)] or keyframes[:1]
+        pose = mission.rewind_pose
+        if pose is None and mission.observation is not None:
+            c = mission.rewind_state.get("correction") or (0.0, 0.0, 0.0)
+            pose = Pose2(*c) @ mission.observation.T_odom_base
+        if pose is None:
+            return ahead
+        d = [math.hypot(k.T_odom_base.x - pose.x, k.T_odom_base.y - pose.y) for k in ahead]
+        j = int(min(range(len(d)), key=d.__getitem__))
+        mission.log("rewind_continues", from_keyframe=int(ahead[j].id), distance_m=d[j])
+        return ahead[: j + 1]
+
+    def _stuck(self, odom: Pose2, v: float, w: float) -> bool:
+        """Commanded to move, but odometry moved < 5 cm / 3 deg for ``stuck_timeout_s``."""
+        now = self.mission.now()
+        still = self._still_odom
+        if (
+            still is None
+            or still.distance_to(odom) > 0.05
+            or abs(normalize_angle(odom.theta - still.theta)) > 0.05
+            or (abs(v) < 1e-3 and abs(w) < 1e-3)
+        ):
+            self._still_odom, self._moving_since = odom, None
+            return False
+        if self._moving_since is None:
+            self._moving_since = now
+        return now - self._moving_since > self.params.stuck_timeout_s  # type: ignore[attr-defined]
 
     def terminate(self, new_status: Status) -> None:
         self.stop_robot()

@@ -223,11 +223,8 @@ def resume_mission(
         ]
         rs = dict(state.get("rewind_state") or {})
         if state.get("homing_mode") == "rewind" and rs.get("keyframe_ids"):
-            ids = [int(i) for i in rs["keyframe_ids"]]
-            last = rs.get("last_keyframe_id")
-            if last is not None:
-                ids = [i for i in ids if i <= int(last)]
-            by_id = {k.id: k for k in recorded}
+            ids = [int(i) for i in rs["keyframe_ids"]]  # RewindTrajectory picks up from
+            by_id = {k.id: k for k in recorded}  # the keyframe nearest to the robot
             rs["keyframes"] = [by_id[i] for i in ids if i in by_id]
             fwd = _forward_ground_truth(directory, rs.get("started_s"))
             if fwd is not None and len(fwd):

@@ -201,3 +201,25 @@ def test_follow_path_with_monte_carlo_localization() -> None:
     leaf, _ = _plan_then_follow(robot, world, mission, localization="mcl")
     assert leaf.status == Status.SUCCESS
     assert math.hypot(robot.pose.x, robot.pose.y) <= 0.45  # MCL estimate within ~0.15 m
+
+
+def test_rewind_reports_stuck_and_continues_from_progress_when_re_entered() -> None:
+    robot, world, mission = _setup(Pose2(0.0, 0.0, 0.0))
+    poses = [Pose2(0.25 * i, 0.0, 0.0) for i in range(17)]  # 4 m east
+    world.keyframes = [FakeKeyframe(i, 0.1 * i, p, p) for i, p in enumerate(poses)]
+    robot.pose = poses[-1]
+    leaf = RewindTrajectory(use_icp=False, stuck_timeout_s=3.0)
+    tick_until(leaf, robot, mission, until=lambda: robot.pose.x < 2.2, max_ticks=600)
+    reached = mission.rewind_state["last_keyframe_id"]
+    assert reached < 16
+    free_step = robot.step
+    robot.step = lambda dt: setattr(robot.clock, "t", robot.clock.t + dt)  # blocked
+    tick_until(leaf, robot, mission, max_ticks=100)
+    assert leaf.status == Status.FAILURE and "stuck" in leaf.feedback_message
+    robot.step = free_step
+    # a retry rewinds only what is left, from the last waypoint reached
+    world.keyframes.append(FakeKeyframe(17, 9.9, robot.pose, robot.pose))  # new, not rewound
+    leaf2 = RewindTrajectory(use_icp=False)
+    tick_until(leaf2, robot, mission, max_ticks=1500)
+    assert leaf2.status == Status.SUCCESS
+    assert math.hypot(robot.pose.x, robot.pose.y) <= 0.35
