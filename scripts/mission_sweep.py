@@ -113,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     specs = expand(
         [args.tree], parse_list(args.worlds, "--worlds"), parse_seeds(args.seeds), faults
     )
+    # seed-major order: an interrupted sweep still has balanced cells
+    specs.sort(key=lambda s: (s.seed, s.world, s.fault))
     settings = CampaignSettings(
         explore_time_s=args.explore_time,
         timeout_s=args.timeout,
