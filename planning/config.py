@@ -37,6 +37,9 @@ class PlanningConfig(StrictModel):
         0.5, ge=0, description="frontiers near a blacklisted goal are skipped"
     )
     frontier_goal_reached_m: float = Field(0.5, gt=0, description="goal reached within this")
+    frontier_min_unknown_area_m2: float = Field(
+        0.5, ge=0, description="enclosed unknown pockets smaller than this are not frontiers"
+    )
     replan_off_path_m: float = Field(
         1.0, gt=0, description="replan when the robot is farther than this from its path"
     )

@@ -81,10 +81,27 @@ def distance_field(
     return g.reshape(h + 2, wp)[1:-1, 1:-1] * costmap.resolution_m
 
 
-def frontier_mask(grid: GridMap, occupied_threshold: int = 50) -> NDArray[np.bool_]:
-    """(H, W) bool: known-free cells with a 4-neighbour in unknown space (or off the map)."""
+def frontier_mask(
+    grid: GridMap, occupied_threshold: int = 50, min_unknown_area_m2: float = 0.0
+) -> NDArray[np.bool_]:
+    """(H, W) bool: known-free cells with a 4-neighbour in unknown space (or off the map).
+
+    :param min_unknown_area_m2: unknown pockets (4-connected) smaller than this, enclosed by
+        known cells, do not make frontiers: they are speckle between scan rays or cells by
+        a wall that no beam grazed, and nothing lies behind them to explore.
+    """
     free = grid.free(occupied_threshold)
-    unk = np.pad(grid.unknown(), 1, constant_values=True)
+    unk = np.pad(grid.unknown(), 1, constant_values=True)  # off the map is unknown
+    if min_unknown_area_m2 > 0 and unk.any():
+        from scipy import ndimage
+
+        labels, _ = ndimage.label(unk)  # 4-connected: walls with diagonal gaps still close
+        sizes = np.bincount(labels.ravel())
+        min_cells = min_unknown_area_m2 / grid.resolution_m**2
+        big = sizes >= min_cells
+        big[0] = False
+        big[labels[0, 0]] = True  # the outside of the map is always open unknown space
+        unk = big[labels]
     near_unknown = unk[:-2, 1:-1] | unk[2:, 1:-1] | unk[1:-1, :-2] | unk[1:-1, 2:]
     return free & near_unknown
 
@@ -111,7 +128,7 @@ def find_frontiers(
         raise PlanningInputError(
             f"frontier grid {grid.shape} and costmap {costmap.shape} differ in shape"
         )
-    mask = frontier_mask(grid, cfg.occupied_threshold)
+    mask = frontier_mask(grid, cfg.occupied_threshold, cfg.frontier_min_unknown_area_m2)
     if not mask.any():
         return []
     labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))

@@ -21,7 +21,7 @@ from perception.geometry import Pose2
 from perception.grid import GridMap
 from planning.astar import plan
 from planning.controller import PathFollower
-from planning.costmap import Costmap
+from planning.costmap import Costmap, _extra_mask
 from planning.errors import PlanningError
 from planning.frontiers import FrontierExplorer
 from planning.replanning import Replanner
@@ -101,8 +101,27 @@ class ExploreReport:
     wall_time_s: float = 0.0
 
 
+def mini_office() -> Any:
+    """A small office (16 x 10 m at 0.1 m): a corridor, three rooms with doors, one of them
+    through another, for exploration tests that must finish in seconds."""
+    from mission.hardware.sim.world import World
+
+    free = np.zeros((100, 160), dtype=bool)
+
+    def rect(x0: float, y0: float, x1: float, y1: float) -> None:
+        free[round(y0 * 10) : round(y1 * 10), round(x0 * 10) : round(x1 * 10)] = True
+
+    rect(1.0, 1.0, 15.0, 3.2)  # corridor
+    for x0 in (1.0, 5.7, 10.4):  # rooms north of the corridor, 0.2 m walls
+        rect(x0, 3.4, x0 + 4.5, 8.6)
+        rect(x0 + 1.5, 3.1, x0 + 2.7, 3.5)  # 1.2 m door
+    rect(5.4, 6.0, 5.8, 7.2)  # inner door between the first two rooms
+    data = np.where(free, 0, 100).astype(np.int8)
+    return World("mini_office", GridMap(data, 0.1), 2.0, Pose2(2.0, 2.1, 0.0), 0, "test")
+
+
 def run_exploration(
-    world: str = "office",
+    world: str | Any = "office",
     seed: int = 1,
     max_time_s: float = 1500.0,
     resolution_m: float = 0.1,
@@ -116,8 +135,12 @@ def run_exploration(
     from perception.occupancy import OccupancyGrid2D
 
     t_wall = time.perf_counter()
-    cfg = sim_config(world, seed, depth=depth)
-    robot = SimRobot(cfg)
+    if isinstance(world, str):
+        cfg = sim_config(world, seed, depth=depth)
+        robot = SimRobot(cfg)
+    else:
+        cfg = sim_config("office", seed, depth=depth)
+        robot = SimRobot(cfg, world)
     truth = grid_in_start_frame(robot.world.grid, robot.world.start)
     target = reachable_free(truth, (0.0, 0.0))
     occ = OccupancyGrid2D(resolution_m, max_range_m=cfg.sensors.lidar.max_range_m)
@@ -301,6 +324,7 @@ def run_dynamic_obstacle(
     replanner.set_goal(goal_xy)
     follower = PathFollower(cfg.controller, cfg.robot)
     cm = Costmap.from_grid(truth, cfg.robot.radius_m, cfg.planning)
+    away_from_walls = cm.distance_m > 1.0 * truth.resolution_m
     replanner.update(cm, (0.0, 0.0), 0)
     assert replanner.plan is not None
     initial_length = replanner.plan.length_m
@@ -325,13 +349,15 @@ def run_dynamic_obstacle(
             min_clear = min(min_clear, float(d) - obstacle_half_size_m)
         if obs.scan is not None:
             live.insert_scan(pose, obs.scan)
-            layer = live.to_gridmap()
-            occ_now = layer.data >= 50
-            if last_occ is None or occ_now.shape != last_occ.shape or (occ_now != last_occ).any():
+            # obstacles the static map does not have; hits within a cell of a static wall
+            # are that wall seen again (range noise), not a change of the world
+            seen = _extra_mask(truth, live.to_gridmap(), cfg.planning.occupied_threshold)
+            new_obstacles = seen & away_from_walls
+            if last_occ is None or (new_obstacles != last_occ).any():
                 version += 1  # the obstacle map changed: check the plan (III-D)
-                last_occ = occ_now
+                last_occ = new_obstacles
                 cm = Costmap.from_grid(
-                    truth, cfg.robot.radius_m, cfg.planning, extra_obstacles=layer
+                    truth, cfg.robot.radius_m, cfg.planning, extra_obstacles=new_obstacles
                 )
         if replanner.update(cm, (pose.x, pose.y), version):
             assert replanner.plan is not None

@@ -39,8 +39,11 @@ def test_frontier_cells_groups_and_min_size() -> None:
     assert f.middle_xy[0] == pytest.approx(61.5 * RES)
     assert cm.is_free_xy(np.array([f.goal_xy])).all()
     assert f.distance_m == pytest.approx(np.hypot(f.goal_xy[0] - 1.0, f.goal_xy[1] - 1.5), rel=0.3)
-    small = find_frontiers(grid, cm, (1.0, 1.5), PlanningConfig(frontier_min_size_m=0.1))
-    assert len(small) == 2
+    # the nook is an enclosed unknown pocket of 0.01 m^2: ignored unless asked for
+    small = PlanningConfig(frontier_min_size_m=0.1)
+    assert len(find_frontiers(grid, cm, (1.0, 1.5), small)) == 1
+    small.frontier_min_unknown_area_m2 = 0.0
+    assert len(find_frontiers(grid, cm, (1.0, 1.5), small)) == 2
 
 
 def test_cost_prefers_near_large_frontiers() -> None:
