@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("mission.hardware.sim.robot")
 
-from tests.planning.sim_harness import (  # noqa: E402
+from tests.planning.sim_harness import (
     mini_office,
     run_dynamic_obstacle,
     run_exploration,
