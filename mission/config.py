@@ -183,6 +183,9 @@ class Ros2Config(StrictModel):
     battery_topic: str = Field(
         "/battery_state", description="sensor_msgs/BatteryState -> extras['battery_fraction']"
     )
+    sim_status_topic: str = Field(
+        "/ariadne/sim/status", description="std_msgs/String JSON from the sim node (evaluation)"
+    )
     base_frame: str = "base_link"
     odom_frame: str = "odom"
     use_cloud: bool = Field(True, description="subscribe sensor_msgs/PointCloud2")

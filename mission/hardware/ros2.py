@@ -141,6 +141,7 @@ class Ros2Robot:
         self._last_scan_mono: float | None = None
         self._ground_truth: Pose2 | None = None
         self._battery: float | None = None
+        self._sim_status: dict[str, Any] | None = None
         self._estop = False
         self._estop_reason = ""
         self._desired = (0.0, 0.0)
@@ -194,6 +195,7 @@ class Ros2Robot:
         node.create_subscription(Odometry, rc.ground_truth_topic, self._on_ground_truth, sensor_qos)
         node.create_subscription(Bool, rc.estop_topic, self._on_estop, reliable)
         node.create_subscription(BatteryState, rc.battery_topic, self._on_battery, sensor_qos)
+        node.create_subscription(String, rc.sim_status_topic, self._on_sim_status, reliable)
         self._cmd_pub = node.create_publisher(Twist, rc.cmd_vel_topic, reliable)
         self._status_pub = node.create_publisher(String, rc.status_topic, latched)
         self._tree_pub = node.create_publisher(String, rc.tree_topic, latched)
@@ -281,6 +283,15 @@ class Ros2Robot:
         with self._lock:
             self._ground_truth = pose
             self.counts["ground_truth"] += 1
+
+    def _on_sim_status(self, msg: Any) -> None:
+        try:
+            status = json.loads(msg.data)
+        except ValueError:
+            return
+        if isinstance(status, dict):
+            with self._lock:
+                self._sim_status = status
 
     def _on_battery(self, msg: Any) -> None:
         p = float(msg.percentage)  # 0..1; NaN = unknown (sensor_msgs/BatteryState)
@@ -530,6 +541,10 @@ class Ros2Robot:
             return
         for _ in range(3):
             self._send(0.0, 0.0)
+        try:
+            self._on_status_timer()  # the final mission status and tree for monitors
+        except Exception:
+            log.debug("final status failed", exc_info=True)
         self._closed = True
         atexit.unregister(self.close)
         self._session.close()
@@ -539,6 +554,21 @@ class Ros2Robot:
         """True pose in the start frame when the sim node publishes it, else None."""
         with self._lock:
             return self._ground_truth
+
+    @property
+    def collisions(self) -> int | None:
+        """Collisions counted by the sim node (its status topic), None on a real robot."""
+        with self._lock:
+            st = self._sim_status
+        return None if st is None or st.get("collisions") is None else int(st["collisions"])
+
+    @property
+    def distance_travelled_m(self) -> float | None:
+        """True distance travelled from the sim node's status, None on a real robot."""
+        with self._lock:
+            st = self._sim_status
+        d = None if st is None else st.get("distance_travelled_m")
+        return None if d is None else float(d)
 
     @property
     def estopped(self) -> bool:

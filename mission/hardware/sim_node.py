@@ -8,7 +8,8 @@ is then also published on ``/clock``):
 - ``scan_topic`` sensor_msgs/LaserScan in ``base_frame``, at the lidar rate;
 - ``ground_truth_topic`` nav_msgs/Odometry: the true pose in the start frame (evaluation only);
 - ``battery_topic`` sensor_msgs/BatteryState: the simulated charge (``percentage``, 1 Hz);
-- ``/ariadne/sim/status`` std_msgs/String JSON: sim time, command age, safety stops.
+- ``sim_status_topic`` std_msgs/String JSON: sim time, command age, safety stops,
+  collisions and true distance travelled (evaluation only), twice a second.
 Subscribes ``cmd_vel_topic`` geometry_msgs/Twist. When no Twist arrived for
 ``ros2.cmd_timeout_s`` (wall time) the node itself commands zero velocity: that is what makes
 "killing the executive stops the robot" hold, since a killed process publishes nothing.
@@ -40,7 +41,6 @@ from perception.geometry import Pose2
 
 log = logging.getLogger(__name__)
 
-SIM_STATUS_TOPIC = "/ariadne/sim/status"
 START_FRAME = "start"
 
 
@@ -96,7 +96,7 @@ class SimNode:
         self._BatteryState = BatteryState
         self._pub_status = node.create_publisher(
             String,
-            SIM_STATUS_TOPIC,
+            rc.sim_status_topic,
             QoSProfile(
                 depth=1,
                 reliability=ReliabilityPolicy.RELIABLE,
@@ -115,6 +115,7 @@ class SimNode:
         self._lock = threading.Lock()
         self._cmd = (0.0, 0.0)
         self._cmd_wall: float | None = None  # monotonic time of the last Twist
+        self._cmd_sim_s: float | None = None  # simulated time of the last Twist
         self._cmd_received = 0
         self._timed_out = True  # no command yet: stand still
         self._cmd_timeouts = 0
@@ -136,6 +137,7 @@ class SimNode:
         with self._lock:
             self._cmd = (v, w)
             self._cmd_wall = time.monotonic()
+            self._cmd_sim_s = self.sim_time_s
             self._cmd_received += 1
 
     def request_stop(self) -> None:
@@ -161,6 +163,11 @@ class SimNode:
                 "sim_time_s": self.sim_time_s,
                 "wall_mono_s": now_mono,
                 "cmd_silent_s": float(silent if silent is not None else math.inf),
+                # simulated time the robot drove on the last command: what matters
+                # physically, also when this process was descheduled for a while
+                "sim_silent_s": (
+                    math.inf if self._cmd_sim_s is None else self.sim_time_s - self._cmd_sim_s
+                ),
             }
             self._safety_stops.append(event)
             log.warning("cmd_vel silent for %.2f s: stopping the robot", event["cmd_silent_s"])
@@ -234,6 +241,7 @@ class SimNode:
             "published": dict(self._published),
             "true_pose": None if true is None else [true.x, true.y, true.theta],
             "collisions": int(getattr(self.robot, "collisions", 0)),
+            "distance_travelled_m": float(getattr(self.robot, "distance_travelled_m", 0.0)),
         }
 
     def _publish_status(self) -> None:

@@ -240,6 +240,8 @@ def test_sim_node_stops_robot_when_cmd_vel_goes_silent(ros_domain: int) -> None:
         # The stop fires after the configured timeout; unloaded within one 0.05 s physics
         # step of it (measured), the bound allows a busy CI machine.
         assert cfg.ros2.cmd_timeout_s <= stops[-1]["cmd_silent_s"] <= cfg.ros2.cmd_timeout_s + 1.0
+        # In simulated time the robot drove on the dead command for timeout + <= 1 step.
+        assert stops[-1]["sim_silent_s"] <= cfg.ros2.cmd_timeout_s + cfg.simulator.dt_s + 1e-6
         assert stops[-1]["wall_mono_s"] - t_silent < cfg.ros2.cmd_timeout_s + 1.5
     finally:
         probe.close()

@@ -9,6 +9,7 @@ loopback-only in every test.
 from __future__ import annotations
 
 import fcntl
+import itertools
 import math
 import os
 import tempfile
@@ -92,3 +93,51 @@ class FakeSim:
 
     def close(self) -> None:
         pass
+
+
+class TopicMonitor:
+    """Counts messages (receive times) on topics; best-effort subscriptions match any publisher.
+
+    :param topics: topic -> message class.
+    """
+
+    def __init__(self, ros2_config: object, topics: dict[str, type], name: str = "monitor") -> None:
+        import threading
+        import time
+
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        from mission.hardware.ros2_session import Ros2Session
+
+        self._time = time.monotonic
+        self._lock = threading.Lock()
+        self.session = Ros2Session(ros2_config, name)  # type: ignore[arg-type]
+        self.times: dict[str, list[float]] = {t: [] for t in topics}
+        self.last: dict[str, object] = {}
+        qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT)
+        for topic, cls in topics.items():
+            self.session.node.create_subscription(cls, topic, self._callback(topic), qos)
+
+    def _callback(self, topic: str):
+        def on_msg(msg: object) -> None:
+            with self._lock:
+                self.times[topic].append(self._time())
+                self.last[topic] = msg
+
+        return on_msg
+
+    def counts(self) -> dict[str, int]:
+        with self._lock:
+            return {t: len(v) for t, v in self.times.items()}
+
+    def max_gap_s(self, topic: str, t0: float, t1: float) -> float:
+        """Longest interval without a message on ``topic`` within [t0, t1] (monotonic s)."""
+        with self._lock:
+            ts = [t for t in self.times[topic] if t0 <= t <= t1]
+        if not ts:
+            return t1 - t0
+        edges = [t0, *ts, t1]
+        return max(b - a for a, b in itertools.pairwise(edges))
+
+    def close(self) -> None:
+        self.session.close()

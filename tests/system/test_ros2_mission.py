@@ -1,0 +1,222 @@
+"""A whole mission across two processes over real DDS (loopback, private domain).
+
+`ariadne sim serve --ros2` in one process, `ariadne run --robot ros2` in another; this test
+process watches every topic. Then a second executive is killed (SIGKILL) mid-mission and
+the simulated robot must stop within the sim node's ``/cmd_vel`` timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from mission.config import load_config
+from tests.mission.test_ros2_support import TopicMonitor, domain_lock
+
+pytestmark = [pytest.mark.ros2, pytest.mark.slow]
+
+EXPLORE_S = 20.0  # short exploration budget keeps the real-time mission near a minute
+RUN_TIMEOUT_S = 240.0
+
+
+@pytest.fixture
+def ros_domain() -> Iterator[int]:
+    yield from domain_lock()
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ARIADNE_ROS2__DOMAIN_ID"] = str(domain)
+    env["ARIADNE_ROS2__LOCALHOST_ONLY"] = "true"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    return env
+
+
+def _ariadne(*args: str) -> list[str]:
+    return [sys.executable, "-m", "mission.cli", *args]
+
+
+def _monitor_topics() -> dict[str, type]:
+    from geometry_msgs.msg import Twist
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import BatteryState, LaserScan, PointCloud2
+    from std_msgs.msg import String
+
+    return {
+        "/odom": Odometry,
+        "/points": PointCloud2,
+        "/scan": LaserScan,
+        "/cmd_vel": Twist,
+        "/battery_state": BatteryState,
+        "/ariadne/sim/ground_truth": Odometry,
+        "/ariadne/sim/status": String,
+        "/ariadne/status": String,
+        "/ariadne/tree": String,
+    }
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+def _true_speed(monitor: TopicMonitor) -> float:
+    msg = monitor.last["/ariadne/sim/ground_truth"]
+    return abs(msg.twist.twist.linear.x) + 0.3 * abs(msg.twist.twist.angular.z)  # type: ignore[attr-defined]
+
+
+def test_mission_over_ros2_and_kill_stops_robot(ros_domain: int, tmp_path: Path) -> None:
+    env = _env(ros_domain)
+    cfg = load_config(None, environ=env)
+    cwd = Path(__file__).resolve().parents[2]
+    sim = subprocess.Popen(
+        _ariadne("sim", "serve", "--ros2", "--world", "office", "--seed", "1"),
+        env=env,
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    monitor = TopicMonitor(cfg.ros2, _monitor_topics())
+    try:
+        # --- 1. a whole mission over ROS 2 ---------------------------------------------------
+        t0 = time.monotonic()
+        run = subprocess.run(
+            _ariadne(
+                "run",
+                "--robot",
+                "ros2",
+                "--world",
+                "office",
+                "--seed",
+                "1",
+                "--explore-time",
+                str(EXPLORE_S),
+                "--record",
+                str(tmp_path / "mission"),
+                "--json",
+            ),
+            env=env,
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            timeout=RUN_TIMEOUT_S,
+        )
+        t1 = time.monotonic()
+        assert run.returncode == 0, run.stderr[-2000:]
+        result = json.loads(run.stdout)
+        assert result["outcome"] == "home", result["reason"]
+        # Ground truth over /ariadne/sim/ground_truth: truly home (executive.verify_home_m).
+        assert result["final_distance_to_start_m"] is not None
+        assert result["final_distance_to_start_m"] <= cfg.executive.verify_home_m
+        assert result["keyframes"] >= 10 and result["collisions"] == 0
+        assert result["mission_time_s"] >= EXPLORE_S
+
+        counts = monitor.counts()
+        silent = [t for t, n in counts.items() if n == 0]
+        assert not silent, f"silent topics: {silent} (counts {counts})"
+        # Streams kept flowing during the whole mission (no topic silent for long; unloaded
+        # the longest gap is ~0.4 s, the bound tolerates a heavily loaded machine). The
+        # executive's own watchdog thread keeps /cmd_vel alive even while a tick is slow.
+        gaps = {}
+        for topic in ("/odom", "/scan", "/cmd_vel", "/ariadne/sim/ground_truth"):
+            # from the executive's first command (start-up done) to the end of the mission
+            t_first_cmd = next(t for t in monitor.times["/cmd_vel"] if t >= t0)
+            gaps[topic] = monitor.max_gap_s(topic, t_first_cmd, t1 - 1.0)
+            assert gaps[topic] < 10.0, f"{topic} silent for {gaps[topic]:.2f} s"
+        status = json.loads(monitor.last["/ariadne/status"].data)  # type: ignore[attr-defined]
+        # The last mission status the robot published: homing on the map (as the result says).
+        assert status["mission"]["phase"] in ("homing", "done")
+        assert status["mission"]["homing_mode"] == result["homing_mode"]
+        assert status["mission"]["consistency_checks"] == len(result["consistency_checks"])
+        tree = json.loads(monitor.last["/ariadne/tree"].data)  # type: ignore[attr-defined]
+        assert tree["nodes"] and all({"name", "status"} <= set(n) for n in tree["nodes"])
+
+        # --- 2. kill the executive mid-mission: the robot stops --------------------------------
+        sim_status = json.loads(monitor.last["/ariadne/sim/status"].data)  # type: ignore[attr-defined]
+        stops_before = len(sim_status["safety_stops"])
+        victim = subprocess.Popen(
+            _ariadne(
+                "run",
+                "--robot",
+                "ros2",
+                "--world",
+                "office",
+                "--seed",
+                "1",
+                "--explore-time",
+                "120",
+                "--record",
+                str(tmp_path / "killed"),
+                "--json",
+            ),
+            env=env,
+            cwd=cwd,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            deadline = time.monotonic() + 90.0
+            moving_since = None
+            while time.monotonic() < deadline:
+                time.sleep(0.05)
+                if _true_speed(monitor) > 0.05:
+                    moving_since = moving_since or time.monotonic()
+                    if time.monotonic() - moving_since > 3.0:
+                        break
+                else:
+                    moving_since = None
+            assert moving_since is not None, "the second executive never drove"
+            victim.send_signal(signal.SIGKILL)
+            t_kill = time.monotonic()
+            victim.wait(timeout=10)
+        finally:
+            if victim.poll() is None:
+                victim.kill()
+        # The true speed drops to zero, and the sim node reports a cmd_vel-timeout stop.
+        t_stopped = None
+        while time.monotonic() < t_kill + 5.0:
+            if _true_speed(monitor) < 1e-6:
+                t_stopped = time.monotonic()
+                break
+            time.sleep(0.01)
+        assert t_stopped is not None, "robot still moving 5 s after the executive was killed"
+        time.sleep(1.0)
+        sim_status = json.loads(monitor.last["/ariadne/sim/status"].data)  # type: ignore[attr-defined]
+        stops = sim_status["safety_stops"][stops_before:]
+        assert stops, "no cmd_vel-timeout stop reported by the sim node"
+        timeout, dt = cfg.ros2.cmd_timeout_s, cfg.simulator.dt_s
+        stop = stops[-1]
+        # The robot drove on the dead executive's last command for at most the timeout plus
+        # one physics step of simulated time (holds however busy the machine is), then it
+        # decelerates at the robot's limit (0.5 m/s at 1 m/s^2: <= 0.5 s).
+        assert timeout - 1e-6 <= stop["cmd_silent_s"]
+        assert stop["sim_silent_s"] <= timeout + dt + 1e-6
+        # Wall clock (unloaded, measured: commanded ~0.05 s after the timeout, at rest
+        # ~0.8 s after the kill); the bound only guards against "never".
+        assert t_stopped - t_kill <= timeout + 5.0
+        assert _true_speed(monitor) < 1e-6  # and stays stopped
+        print(
+            f"ROS 2 mission: {result['mission_time_s']:.1f} s, home within "
+            f"{result['final_distance_to_start_m']:.2f} m; kill -> stop "
+            f"{t_stopped - t_kill:.2f} s (cmd_vel silent {stop['cmd_silent_s']:.2f} s wall, {stop['sim_silent_s']:.2f} s sim at the stop); "
+            f"max gaps {', '.join(f'{k} {v:.2f} s' for k, v in gaps.items())}; counts {counts}"
+        )
+    finally:
+        monitor.close()
+        _stop(sim)
