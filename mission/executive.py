@@ -495,12 +495,16 @@ class Executive:
 
 
 def default_record_dir(world: str, seed: int, root: Path | str = "runs") -> Path:
-    """``runs/<UTC timestamp>-<world>-<seed>`` (unique: a counter is added if taken)."""
+    """Create ``runs/<UTC timestamp>-<world>-<seed>`` (a counter is added if taken)."""
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     name = "".join(c if c.isalnum() or c in "-_." else "_" for c in Path(world).stem)
     base = Path(root) / f"{stamp}-{name}-{seed}"
+    base.parent.mkdir(parents=True, exist_ok=True)
     path, k = base, 1
-    while path.exists():
-        k += 1
-        path = base.with_name(f"{base.name}.{k}")
-    return path
+    while True:
+        try:
+            path.mkdir()  # atomic: parallel missions never share a directory
+            return path
+        except FileExistsError:
+            k += 1
+            path = base.with_name(f"{base.name}.{k}")
