@@ -60,7 +60,7 @@ def test_bench_ten_minute_simulated_mission(benchmark, tmp_path: Path) -> None:
 
     full = not benchmark.disabled
     cfg = tmp_path / "c.yaml"
-    limit = 600.0 if full else 60.0
+    limit = 600.0 if full else 20.0
     cfg.write_text(f"executive:\n  mission_time_limit_s: {limit}\n  explore_time_s: {limit}\n")
     results = []
 
