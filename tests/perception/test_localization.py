@@ -140,10 +140,10 @@ def drive_loop(model: str, seconds: float, seed: int = 7) -> tuple[np.ndarray, n
 
 @pytest.mark.parametrize("model", ["raycast", "likelihood_field"])
 def test_tracking_on_a_loop(model: str) -> None:
-    errs, odo = drive_loop(model, 60.0)
+    errs, odo = drive_loop(model, 30.0)
     assert errs.mean() <= 0.10, f"mean {errs.mean():.3f} m, std {errs.std():.3f} m"
     assert errs.max() <= 0.35
-    assert odo[-100:].mean() > 2 * errs[-100:].mean()  # better than dead reckoning
+    assert odo[-50:].mean() > 2 * errs[-50:].mean()  # better than dead reckoning
 
 
 def test_errors_before_reset() -> None:

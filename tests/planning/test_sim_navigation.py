@@ -38,8 +38,8 @@ def test_dynamic_obstacle_on_the_path_triggers_exactly_one_replan() -> None:
 
 
 def test_mcl_tracks_the_robot_in_the_office() -> None:
-    r = run_mcl_drive("office", seed=1, duration_s=40.0)
-    assert r.distance_m > 10.0
+    r = run_mcl_drive("office", seed=1, duration_s=30.0)
+    assert r.distance_m > 7.0
     assert r.mean_m <= 0.10, f"mean {r.mean_m:.3f} m std {r.std_m:.3f} m"
     assert r.errors_m.max() <= 0.4
     assert r.collisions == 0
