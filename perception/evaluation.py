@@ -80,7 +80,7 @@ def relative_pose_error(
         a = Pose2.from_array(trajectory.poses[i1[k]])
         b = Pose2.from_array(trajectory.poses[i2[k]])
         est = a.between(b)
-        err = relations[k].delta.between(est)  # e = delta* (-) delta, Kümmerle eq. 2
+        err = relations[int(k)].delta.between(est)  # e = delta* (-) delta, Kümmerle eq. 2
         trans.append(math.hypot(err.x, err.y))
         rot.append(abs(err.theta))
     tr, ro = np.array(trans), np.array(rot)

@@ -100,7 +100,7 @@ def read_g2o(path: str | Path) -> PoseGraph2D:
             raise DataError(f"{p}:{lineno}: malformed {t[0]} line") from None
     if not g.vertices:
         raise DataError(f"{p}: no VERTEX_SE2 in file")
-    for e in g.edges:
-        if e.i not in g.vertices or e.j not in g.vertices:
-            raise DataError(f"{p}: edge {e.i}->{e.j} refers to an unknown vertex")
+    for edge in g.edges:
+        if edge.i not in g.vertices or edge.j not in g.vertices:
+            raise DataError(f"{p}: edge {edge.i}->{edge.j} refers to an unknown vertex")
     return g

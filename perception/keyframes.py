@@ -88,7 +88,7 @@ def virtual_scan(
         k = np.floor((a + half) / width).astype(np.int64)
         ok = (k >= 0) & (k < bins) & (r >= min_range_m) & (r < max_range_m)
         np.minimum.at(ranges, k[ok], r[ok])
-    return LaserScan(angles, ranges, float(min_range_m), float(max_range_m))
+    return LaserScan(angles.astype(np.float64), ranges, float(min_range_m), float(max_range_m))
 
 
 @dataclass(slots=True)
@@ -123,8 +123,9 @@ def write_pcd(path: Path, points: FloatArray) -> None:
     """Write (N, 3) points as a float32 binary PCD through Open3D."""
     import open3d as o3d
 
-    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(points, np.float32)))
-    if not o3d.t.io.write_point_cloud(str(path), pc):
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor.from_numpy(pts))
+    if not o3d.t.io.write_point_cloud(str(path), pc):  # type: ignore[arg-type]
         raise DataError(f"{path}: cannot write point cloud")
 
 
@@ -134,7 +135,7 @@ def read_pcd(path: Path) -> FloatArray:
 
     if not Path(path).is_file():
         raise DataError(f"{path}: keyframe cloud not found")
-    pc = o3d.t.io.read_point_cloud(str(path))
+    pc = o3d.t.io.read_point_cloud(str(path))  # type: ignore[arg-type]
     if "positions" not in pc.point:
         return np.zeros((0, 3))
     return finite_points(pc.point.positions.numpy().astype(np.float64))

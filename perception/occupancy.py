@@ -170,7 +170,8 @@ class OccupancyGrid2D:
             off = self._cell0 - new_lo
             L[off[0] : off[0] + h, off[1] : off[1] + w] = self.logodds
             M[off[0] : off[0] + h, off[1] : off[1] + w] = self._mark
-        self.logodds, self._mark, self._cell0 = L, M, new_lo.astype(np.int64)
+        self.logodds, self._mark = L, M  # type: ignore[assignment]
+        self._cell0 = new_lo.astype(np.int64)
 
     # --- insertion ----------------------------------------------------------------------
     def _beams(self, T_map_base: Pose2, scan: LaserScan) -> tuple[FloatArray, np.ndarray]:

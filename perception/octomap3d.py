@@ -59,7 +59,7 @@ def remove_floor(
     nz = np.abs(np.asarray(pl.normals)[:, 2])
     keep = ~low
     keep[np.flatnonzero(low)[nz < normal_min_z]] = True
-    return p[keep]
+    return np.asarray(p[keep], dtype=np.float64)
 
 
 class OctoMap3D:
@@ -182,7 +182,7 @@ class OctoMap3D:
         if self._band.shape[0] == 0:
             return np.zeros((0, 2))
         cols = np.unique(self._band[:, :2], axis=0)
-        return (cols + 0.5) * self.resolution_m
+        return np.asarray((cols + 0.5) * self.resolution_m, dtype=np.float64)
 
     def project(self, resolution_m: float | None = None) -> GridMap:
         """The 2D obstacle map: 100 where an in-band voxel is occupied, else 0 (free) inside

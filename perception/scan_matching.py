@@ -112,12 +112,15 @@ def icp_2d(
     point_sigma_m: float = 0.05,
     prior: tuple[Pose2, FloatArray] | None = None,
     huber_m: float = 0.05,
+    gate_steps: int = 8,
 ) -> MatchResult:
     """Point-to-line ICP of ``source`` (M, 2) onto ``target`` from ``init``.
 
     :param prior: ``(pose, information (3, 3))``: a Gaussian prior on ``(x, y, theta)``
         (e.g. odometry), added to the normal equations.
     :param huber_m: Huber threshold on the point-to-line residual.
+    :param gate_steps: iterations over which the correspondence gate shrinks from
+        ``max_correspondence_m`` to ``2 * inlier_m`` (more = wider basin, slower).
     """
     src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
     x = init.as_array().copy()
@@ -126,7 +129,7 @@ def icp_2d(
         return MatchResult(init, 0.0, math.inf, zero_info, 0.0, 0, 0)
     # shrink the correspondence gate from max_correspondence_m to 2*inlier_m
     gates = np.geomspace(
-        max_correspondence_m, max(2 * inlier_m, 1e-3), num=max(min(iterations, 8), 2)
+        max_correspondence_m, max(2 * inlier_m, 1e-3), num=max(min(iterations, gate_steps), 2)
     )
     it = 0
     for it in range(1, iterations + 1):
@@ -232,8 +235,8 @@ def correlative_search(
     field = np.exp(-0.5 * (dist / sigma_m) ** 2).astype(np.float32)
     n_xy = round(search_xy_m / resolution_m)
     offs = np.arange(-n_xy, n_xy + 1)
-    ox, oy = np.meshgrid(offs, offs, indexing="ij")
-    ox, oy = ox.ravel(), oy.ravel()
+    gx, gy = np.meshgrid(offs, offs, indexing="ij")
+    ox, oy = gx.ravel(), gy.ravel()
     best = (-1.0, 0, init.theta)
     for th, p in zip(thetas.tolist(), rotated, strict=True):
         pc = np.floor((p - lo) / resolution_m).astype(np.int64)

@@ -97,6 +97,7 @@ class PoseGraphSlam:
         self._points: list[np.ndarray] = []  # per node, (M, 2) float32, base frame
         self._poses = np.zeros((0, 3))  # current estimate, (N, 3)
         self._path_length = np.zeros(0)  # odometry path length at each node, m
+        self._loop_pairs: list[tuple[int, int]] = []  # accepted loop closures (j, k)
         self._graph_all = gtsam.NonlinearFactorGraph()
         self._values_all = gtsam.Values()
         self._new_graph = gtsam.NonlinearFactorGraph()
@@ -257,7 +258,7 @@ class PoseGraphSlam:
         hi = k if back_only else min(len(self) - 1, k + w)
         return list(range(max(0, k - w), hi + 1))
 
-    def _try_loop_closures(self, k: int) -> bool:
+    def _try_loop_closures(self, k: int, grow_radius: bool = True) -> bool:
         cfg = self.config
         last = k - cfg.loop_closure_min_separation
         if last < 0:
@@ -267,13 +268,24 @@ class PoseGraphSlam:
         # drift grows with the path travelled since node j: so does the search radius
         travelled = self._path_length[k] - self._path_length[: last + 1]
         radius = np.minimum(
-            cfg.loop_closure_radius_m + cfg.loop_closure_drift_fraction * travelled,
+            cfg.loop_closure_radius_m
+            + (cfg.loop_closure_drift_fraction * travelled if grow_radius else 0.0),
             cfg.loop_closure_max_radius_m,
         )
         cand = np.flatnonzero(d <= radius)
+        # a pair already constrained (within the local-map window) is not tried again
+        w = cfg.loop_closure_window
+        near_k = [j for (j, kk) in self._loop_pairs if abs(kk - k) <= w]
+        if near_k:
+            done = np.zeros(last + 1, dtype=bool)
+            for j in near_k:
+                done[max(0, j - w) : j + w + 1] = True
+            cand = cand[~done[cand]]
         if cand.size == 0:
             return False
-        cand = cand[np.argsort(d[cand])]
+        # nearest relative to the expected drift first: an old node 3 m away after 100 m of
+        # travel is a better hypothesis than a recent one 1 m away
+        cand = cand[np.argsort(d[cand] / radius[cand])]
         chosen: list[int] = []
         for c in cand.tolist():  # spread the candidates out along the trajectory
             if all(abs(c - o) > cfg.loop_closure_window for o in chosen):
@@ -302,6 +314,7 @@ class PoseGraphSlam:
             )
             info = np.linalg.inv(cov)
             self._add_edge(GraphEdge(j, k, res.T_target_source, info, "loop_closure", robust=True))
+            self._loop_pairs.append((j, k))
             self.stats.loop_closures_accepted += 1
             accepted = True
         return accepted
@@ -316,14 +329,16 @@ class PoseGraphSlam:
         target = MatchTarget.build(tgt)
 
         def run(start: Pose2) -> MatchResult:
+            # a loop closure starts farther from the solution: a slower-shrinking gate
             return icp_2d(
                 src,
                 target,
                 start,
                 cfg.scan_match_max_correspondence_m,
-                cfg.scan_match_iterations,
+                max(cfg.scan_match_iterations, 30),
                 cfg.scan_match_inlier_m,
                 cfg.scan_match_point_sigma_m,
+                gate_steps=10,
             )
 
         res = run(init)
@@ -428,10 +443,29 @@ class PoseGraphSlam:
                 params = gtsam_params(self._gtsam, self.config)
                 self._isam = self._gtsam.ISAM2(params)
                 self._isam.update(self._graph_all, self._values_from_poses())
+            # everything pending is in _graph_all and now in the solution
+            self._new_graph = self._gtsam.NonlinearFactorGraph()
+            self._new_values = self._gtsam.Values()
             self.version += 1
         dt = time.perf_counter() - t0
         self.stats.optimisation_time_s += dt
         return dt
+
+    def close_loops_globally(self, every: int = 2) -> int:
+        """Offline pass: with the final estimate, try loop closures for every ``every``-th
+        node again (fixed radius, pairs already closed skipped), then re-optimise.
+
+        Online, a loop is found only if the drift at the time is inside the search
+        radius; afterwards the estimate is better, so missed closures become findable.
+        :returns: the number of loop closures added.
+        """
+        before = self.stats.loop_closures_accepted
+        for k in range(self.config.loop_closure_min_separation, len(self), every):
+            self._try_loop_closures(k, grow_radius=False)
+        added = self.stats.loop_closures_accepted - before
+        if added:
+            self.optimize_batch()
+        return added
 
     def vertices(self) -> dict[int, Pose2]:
         return {i: self.pose(i) for i in range(len(self))}

@@ -407,6 +407,10 @@ def build_map_from_log(
         raise DataError(f"{ds}: no laser scan with a valid range")
     if final_batch:
         wm.slam.optimize_batch()
+        if wm.slam_config.loop_closure and wm.slam_config.frontend == "graph_slam":
+            for _ in range(2):  # missed loops are findable at the improved estimate
+                if not wm.slam.close_loops_globally():
+                    break
     kfs = wm.keyframes
     P = wm.slam.poses()
     odom = np.array([r.pose.as_array() for r in recs])

@@ -4,14 +4,13 @@
   resolution (two 160 x 120 depth images), target <= 20 ms;
 - optimising a 1,000-keyframe pose graph (the first 1,000 poses of manhattanOlson3500 and
   the constraints among them), target <= 100 ms;
-- peak Python memory of a 5,000-keyframe store: clouds live on disk, so the peak is bounded
-  by the graph (scans, poses), not by the clouds.
+- memory of a 5,000-keyframe store (resident-set growth and peak growth): clouds live on
+  disk, so it is bounded by the graph (scans, poses), not by the clouds.
 """
 
 from __future__ import annotations
 
 import math
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -94,27 +93,41 @@ def test_bench_optimise_1000_keyframe_graph(benchmark, data_dir: Path) -> None:
     assert e1 < 0.05 * e0
 
 
-def test_bench_memory_of_5000_keyframes(benchmark, tmp_path: Path, rng) -> None:
-    cloud = rng.normal(size=(2000, 3))
-    scan = _lidar_scan(360)
+def _rss_bytes() -> int:
+    """Current resident set size of this process (Linux /proc), bytes."""
+    import os
 
-    def run() -> tuple[int, int]:
-        tracemalloc.start()
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def test_bench_memory_of_5000_keyframes(benchmark, tmp_path: Path, rng) -> None:
+    cloud = rng.normal(size=(1000, 3))
+    scan = _lidar_scan(90)  # small, so the single run stays short; memory scales linearly
+
+    def run() -> tuple[int, int, int]:
+        import resource
+
         store = KeyframeStore(tmp_path / f"kf{rng.integers(1 << 30)}")
-        for i in range(5000):
+        for i in range(50):  # warm-up: Open3D's first writes allocate its I/O machinery
+            store.add(0.0, Pose2(), Pose2(), scan, cloud, None)
+        rss0 = _rss_bytes()
+        peak0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        for i in range(4950):
             p = Pose2(0.25 * i, 0.0, 0.0)
             store.add(0.1 * i, p, p, scan, cloud, None)
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-        return peak, len(store)
+        grown = _rss_bytes() - rss0
+        peak_grown = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - peak0
+        return grown, peak_grown, len(store)
 
-    peak, n = benchmark.pedantic(run, rounds=1, iterations=1)
+    grown, peak_grown, n = benchmark.pedantic(run, rounds=1, iterations=1)
     assert n == 5000
-    cloud_bytes = 5000 * cloud.nbytes
-    # scans (5000 x 360 x 2 float64 = 29 MB) dominate; clouds (80 MB as float64) are on disk
-    assert peak < 60e6, f"peak {peak / 1e6:.1f} MB"
-    assert peak < cloud_bytes
-    benchmark.extra_info["peak_mb"] = peak / 1e6
+    cloud_bytes = 5000 * cloud.nbytes  # 120 MB if the clouds were kept
+    # the store keeps scans and poses (5000 x 90 x 2 float64 = 7 MB); clouds are on disk
+    assert grown < 40e6 and peak_grown < 40e6, f"RSS +{grown / 1e6:.1f} MB"
+    assert grown < 0.3 * cloud_bytes
+    benchmark.extra_info["rss_growth_mb"] = grown / 1e6
+    benchmark.extra_info["peak_rss_growth_mb"] = peak_grown / 1e6
 
 
 @pytest.mark.parametrize("n", [1000])
