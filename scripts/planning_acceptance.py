@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.planning.sim_harness import (  # noqa: E402
+from tests.planning.sim_harness import (
     run_dynamic_obstacle,
     run_exploration,
     run_mcl_drive,
@@ -34,6 +34,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--mcl-seconds", type=float, default=300.0)
     ap.add_argument("--mcl-model", default="raycast")
+    ap.add_argument("--mcl-lidar-beams", type=int, default=None, help="0 = depth beams only")
     args = ap.parse_args()
     todo = set(args.only.split(","))
     out: dict = {"world": args.world, "seed": args.seed}
@@ -45,9 +46,16 @@ def main() -> None:
         d["time_to_90_percent_s"] = first90
         out["explore"] = d
     if "mcl" in todo:
-        m = run_mcl_drive(args.world, args.seed, duration_s=args.mcl_seconds, model=args.mcl_model)
+        m = run_mcl_drive(
+            args.world,
+            args.seed,
+            duration_s=args.mcl_seconds,
+            model=args.mcl_model,
+            lidar_beams=args.mcl_lidar_beams,
+        )
         out["mcl"] = {
             "model": args.mcl_model,
+            "lidar_beams": args.mcl_lidar_beams,
             "duration_s": m.sim_time_s,
             "distance_m": m.distance_m,
             "mean_error_m": m.mean_m,

@@ -233,13 +233,19 @@ def run_mcl_drive(
     particles: int = 500,
     model: str = "raycast",
     goals_seed: int = 0,
+    lidar_beams: int | None = None,
 ) -> MclReport:
-    """Drive a random tour for ``duration_s`` controlled by the MCL estimate in the true map."""
+    """Drive a random tour for ``duration_s`` controlled by the MCL estimate in the true map.
+
+    ``lidar_beams=0`` localizes from the depth cameras alone (the paper's setting)."""
     from mission.hardware.sim.robot import SimRobot
     from perception.localization import MonteCarloLocalizer
 
     t_wall = time.perf_counter()
-    cfg = sim_config(world, seed, localization={"particles": particles, "model": model})
+    loc: dict[str, Any] = {"particles": particles, "model": model}
+    if lidar_beams is not None:
+        loc["lidar_beams"] = lidar_beams
+    cfg = sim_config(world, seed, localization=loc)
     robot = SimRobot(cfg)
     truth = grid_in_start_frame(robot.world.grid, robot.world.start)
     cm = Costmap.from_grid(truth, cfg.robot.radius_m, cfg.planning)
