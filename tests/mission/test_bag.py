@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -119,16 +120,17 @@ def write_bag(
 ) -> Path:
     """A robot driving through a square room: odom at 50 Hz, scans at 10 Hz (laser yawed)."""
     ts = TS1 if ros1 else TS2
+    writer: Any
     if ros1:
-        from rosbags.rosbag1 import Writer
+        from rosbags.rosbag1 import Writer as Writer1
 
-        writer = Writer(path)
+        writer = Writer1(path)
     else:
-        from rosbags.rosbag2 import Writer
+        from rosbags.rosbag2 import Writer as Writer2
 
-        writer = Writer(path, version=8)
+        writer = Writer2(path, version=8)
 
-    def ser(msg, msgtype: str) -> bytes:
+    def ser(msg: Any, msgtype: str) -> Any:
         return ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
 
     with writer:
@@ -305,7 +307,8 @@ def test_turtlebot_bag(data_dir: Path) -> None:
         assert info.duration_s == pytest.approx(46.2, abs=0.1)
         obs = list(robot.observations())
         assert len(obs) == 357 and not info.skipped
-        valid = np.array([o.scan.valid_mask().sum() for o in obs])
+        assert all(o.scan is not None for o in obs)
+        valid = np.array([o.scan.valid_mask().sum() for o in obs if o.scan is not None])
         assert valid.min() > 300  # 720 beams, most with returns indoors
         _stamps, poses = robot.odometry
         travelled = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1).sum()

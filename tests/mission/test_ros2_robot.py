@@ -307,11 +307,12 @@ def test_sensor_frames_transform_and_unknown_frames(ros_domain: int) -> None:
                 break
             time.sleep(0.01)
         assert o.T_odom_base.is_close(Pose2(1.0, 2.0, 0.0), 1e-6, 1e-6)
+        assert cloud is not None and scan is not None
         # cam x axis = base y axis: (1, 0, 0)_cam -> (0.2, 1.0, 0.5)_base.
-        np.testing.assert_allclose(cloud, [[0.2, 1.0, 0.5]], atol=1e-6)
+        np.testing.assert_allclose(cloud, np.array([[0.2, 1.0, 0.5]]), atol=1e-6)
         # laser bearing b -> base bearing b - 90 deg; ranges kept (sensor on the base origin).
         valid = scan.valid_mask()
-        np.testing.assert_allclose(np.sort(scan.ranges_m[valid]), [1.0, 2.0], atol=1e-6)
+        np.testing.assert_allclose(np.sort(scan.ranges_m[valid]), np.array([1.0, 2.0]), atol=1e-6)
         pts = scan.points()
         # laser beam at -90 deg, range 1 -> laser (0, -1) -> base (-1, 0).
         assert np.min(np.linalg.norm(pts - [-1.0, 0.0], axis=1)) < 1e-6
