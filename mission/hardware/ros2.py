@@ -154,6 +154,7 @@ class Ros2Robot:
         self._mission_status: dict[str, Any] = {}
         self._last_tree = ""
         self._next_tick_mono: float | None = None
+        self._started = False  # set by the first tick of the executive (read/command/step)
         self._closed = False
         self.counts: dict[str, int] = {
             "odom": 0,
@@ -346,10 +347,16 @@ class Ros2Robot:
                 self._watchdog_trips += 1
             v, w = (0.0, 0.0) if reason is not None else self._desired
         if changed:
+            # Before start-up completed (no data yet, executive not ticking) a zero
+            # velocity is expected, not worth a warning.
+            level = logging.WARNING if self._started else logging.DEBUG
             if reason is None:
-                log.info("watchdog: motion allowed again")
+                log.log(
+                    logging.INFO if self._started else logging.DEBUG,
+                    "watchdog: motion allowed again",
+                )
             else:
-                log.warning("watchdog: zero velocity (%s)", reason)
+                log.log(level, "watchdog: zero velocity (%s)", reason)
         self._send(v, w)
 
     def _send(self, v: float, w: float) -> None:
@@ -456,6 +463,7 @@ class Ros2Robot:
         """
         with self._lock:
             self._last_tick_mono = time.monotonic()
+            self._started = True
             odom = self._odom
             if odom is None:
                 raise RobotError(f"no odometry received on {self._rc.odom_topic}")
