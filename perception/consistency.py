@@ -508,11 +508,14 @@ class NoiseCache:
     They come from the incremental map (odometry poses and scans of the window), which SLAM
     re-optimisation does not change, so a mission re-uses them (homing paper IV: "most of
     the computations can be cached"). Keyed by the scan id, the ids of its window and the
-    parameters that matter; a scan whose window changed (new keyframes) is recomputed.
+    parameters that matter; a scan whose window changed (new keyframes) is recomputed. The
+    scans' local polygons are kept too.
     """
 
     def __init__(self) -> None:
         self._values: dict[tuple[int, int, tuple[float, ...]], tuple[float, float]] = {}
+        #: local free-space polygons by (scan id, max range), pose independent
+        self.polygons: dict[tuple[int, float], LocalPolygon] = {}
 
     def __len__(self) -> int:
         return len(self._values)
@@ -525,19 +528,36 @@ class NoiseCache:
 
 
 class _PolygonCache:
-    """Builds the local polygons of the sequence lazily (path-local tests need few)."""
+    """Builds the local polygons of the sequence lazily (path-local tests need few); with a
+    :class:`NoiseCache` they are kept across calls, keyed by scan id and max range."""
 
-    def __init__(self, scans: Sequence[LaserScan], seq: np.ndarray, max_range_m: float) -> None:
+    def __init__(
+        self,
+        scans: Sequence[LaserScan],
+        seq: np.ndarray,
+        max_range_m: float,
+        ids: list[int] | None = None,
+        keep: NoiseCache | None = None,
+    ) -> None:
         self._scans, self._seq, self._r = scans, seq, max_range_m
         self._cache: dict[int, LocalPolygon] = {}
+        self._ids, self._keep = ids, keep
 
     def __getitem__(self, k: int) -> LocalPolygon:
         p = self._cache.get(k)
+        if p is not None:
+            return p
+        key = None
+        if self._keep is not None and self._ids is not None:
+            key = (self._ids[int(self._seq[k])], self._r)
+            p = self._keep.polygons.get(key)
         if p is None:
-            built = scan_polygon(self._scans[int(self._seq[k])], self._r)
-            if built is None:  # cannot happen for usable scans; keep a valid degenerate one
+            p = scan_polygon(self._scans[int(self._seq[k])], self._r)
+            if p is None:  # cannot happen for usable scans
                 raise InputError(f"scan {int(self._seq[k])} has fewer than 2 valid beams")
-            p = self._cache[k] = built
+            if key is not None and self._keep is not None:
+                self._keep.polygons[key] = p
+        self._cache[k] = p
         return p
 
 
@@ -664,7 +684,7 @@ def check_consistency(
         return ConsistencyResult(
             True, 0, 0, 0, [], path, time.perf_counter() - t1, tested_ids, unusable
         )
-    polys = _PolygonCache(scans, seq, config.max_range_m)
+    polys = _PolygonCache(scans, seq, config.max_range_m, id_list, noise_cache)
 
     if noise_cache is None:
         mu, var = estimate_noise(polys, po[seq], targets, config)

@@ -132,3 +132,32 @@ def test_aces_corrected_json(capsys, data_dir: Path) -> None:
     assert out["consistent"] is True
     assert out["scans"] == 437 and out["inconsistent_scans"] == []
     assert out["max_range_m"] == 8.0 and out["kind"] == "carmen-corrected"
+
+
+@pytest.mark.slow
+def test_figure_2_from_a_simulated_mission(capsys, tmp_path: Path) -> None:
+    """Homing paper Fig. 2 from a simulated mission: office world, seed 1, a false loop
+    closure (1 m) injected at 70 s of a 90 s exploration bends the middle of the corridor;
+    the way back doubles its walls there. Path-local checks on the recording (virtual scans,
+    4.5 m, scans within 9 m of the A* path): A->B near the start is consistent, C->D through
+    the middle is not."""
+    pytest.importorskip("mission.hardware.sim.robot")
+    from mission.runner import RunOptions, run_mission
+
+    rec = tmp_path / "rec"
+    run_mission(
+        RunOptions(
+            world="office",
+            seed=1,
+            faults=["false-loop-closure@70:1.0"],
+            explore_time_s=90.0,
+            record_dir=rec,
+        )
+    )
+    full = _run_json(capsys, [str(rec)])
+    assert full["kind"] == "recording" and full["max_range_m"] == 4.5
+    assert full["consistent"] is False
+    a_b = _run_json(capsys, [str(rec), "--from", "0,0", "--to", "4,0"])
+    assert a_b["consistent"] is True and a_b["scans"] >= 20  # measured 32
+    c_d = _run_json(capsys, [str(rec), "--from", "12,0", "--to", "18,0"])
+    assert c_d["consistent"] is False and c_d["inconsistent_scans"]
