@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--verify-m", type=float, default=1.0, help="truly home within this, m")
     ap.add_argument("--out", type=Path, default=Path("runs/sweep"))
     ap.add_argument("--keep-recordings", action="store_true")
+    ap.add_argument("--config", type=Path, default=None, help="configuration for every mission")
     args = ap.parse_args(argv)
 
     t_fault = args.fault_at if args.fault_at is not None else 0.8 * args.explore_time
@@ -119,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         explore_time_s=args.explore_time,
         timeout_s=args.timeout,
         keep_recordings=args.keep_recordings,
+        config=args.config.resolve() if args.config else None,
     )
     t0 = time.perf_counter()
 
@@ -139,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     (args.out / "table.txt").write_text(text + "\n")
     (args.out / "settings.json").write_text(
-        json.dumps({**vars(args), "out": str(args.out), "fault": fault}, indent=1)
+        json.dumps({**vars(args), "out": str(args.out), "fault": fault}, indent=1, default=str)
     )
     return 0
 
