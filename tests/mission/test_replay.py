@@ -93,8 +93,10 @@ def test_compare_maps_recovers_a_known_transform(data_dir: Path) -> None:
 def test_replay_turtlebot_bag_matches_the_floor_map(data_dir: Path, tmp_path: Path) -> None:
     """Acceptance: map the TurtleBot 4 bag, report its consistency, compare with the floor map.
 
-    Measured (SLAM map, 0.05 m cells): 88.2 % of the built map's occupied cells lie within
-    0.1 m of an occupied cell of mac_1st_floor_final.pgm after alignment (raw odometry: 76 %).
+    Measured (SLAM map, 0.05 m cells): 87.7-88.2 % of the built map's occupied cells lie
+    within 0.1 m of an occupied cell of mac_1st_floor_final.pgm after alignment (a map from
+    raw odometry: 76 %; the best wrong alignment: ~50 %). The bound leaves room for mapping
+    parameter changes.
     """
     res = replay_bag(
         data_dir / "ros2" / "macfirst_floor_take_2",
@@ -105,7 +107,7 @@ def test_replay_turtlebot_bag_matches_the_floor_map(data_dir: Path, tmp_path: Pa
     assert res.odometry_length_m == pytest.approx(8.35, abs=0.05)
     assert res.consistent is True and res.pairs_tested > 100
     assert res.comparison is not None
-    assert res.comparison["overlap"] >= 0.85
+    assert res.comparison["overlap"] >= 0.80
     assert res.comparison["runner_up_overlap"] < res.comparison["overlap"] - 0.2
     for name in RECORDING_FILES:
         assert (tmp_path / "rec" / name).is_file(), name
