@@ -328,7 +328,8 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
             rmax2 = S[j, S_RMAX2]
             rb = roff[j]
             rnx = rdim[j, 0]
-            rh = rcell[j]
+            rny = rdim[j, 1]
+            rih = 1.0 / rcell[j]
             # scan i's points are sorted by x: only the slice inside j's x-range is visited
             lo = poff[i]
             hi = poff[i + 1]
@@ -348,7 +349,8 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
                 q += 1
                 if y <= ymin or y >= ymax:
                     continue
-                if R[rb + int((y - ymin) / rh) * rnx + int((x - xmin) / rh)] == 0:
+                iy = min(int((y - ymin) * rih), rny - 1)
+                if R[rb + iy * rnx + min(int((x - xmin) * rih), rnx - 1)] == 0:
                     continue  # the coarse raster says: no part of the polygon here
                 # polar lookup (same as `locate`)
                 dx = x - cxj

@@ -395,6 +395,7 @@ class ConsistencyResult:
     :param path_xy: (M, 2) the path the test was restricted to, or None (full test).
     :param time_s: wall time of the test itself (polygons, noise estimate, pairwise stage,
         cascade), excluding parsing and subsampling.
+    :param cpu_time_s: process CPU time of the same (robust to a loaded machine).
     :param tested_ids: ids of the tested scans.
     :param unusable_scans: ids of scans skipped as unusable (non-finite pose, fewer than two
         valid beams: all no-return, all NaN ...).
@@ -415,6 +416,7 @@ class ConsistencyResult:
     candidate_pairs: int = 0
     failed_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     scan_stats: ScanStatistics | None = None
+    cpu_time_s: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         """JSON-friendly summary (no per-pair arrays)."""
@@ -425,6 +427,7 @@ class ConsistencyResult:
             "pairs_failed": self.pairs_failed,
             "inconsistent_scans": list(self.inconsistent_scans),
             "time_s": self.time_s,
+            "cpu_time_s": self.cpu_time_s,
             "candidate_pairs": self.candidate_pairs,
             "unusable_scans": list(self.unusable_scans),
             "path_xy": None if self.path_xy is None else np.asarray(self.path_xy).tolist(),
@@ -674,6 +677,7 @@ def check_consistency(
         seq = np.zeros(0, dtype=np.int64)
 
     t1 = time.perf_counter()
+    c1 = time.process_time()
     if path is not None and len(seq):
         margin = config.path_margin_factor * config.max_range_m
         targets = np.flatnonzero(distance_to_path(pm[seq, :2], path) <= margin)
@@ -713,6 +717,7 @@ def check_consistency(
     xi = binomial_cutoffs(r, config.binomial_p, config.alpha_prime)
     bad = (r > 0) & (k > xi)  # homing paper eq. 1: more failures than xi_hat
     elapsed = time.perf_counter() - t1
+    cpu = time.process_time() - c1
     bad_ids = [tested_ids[t] for t in np.flatnonzero(bad)]
     tid = np.asarray(tested_ids, dtype=np.int64)
     fp = np.column_stack([tid[pi[failed]], tid[pj[failed]]]).reshape(-1, 2)
@@ -724,6 +729,7 @@ def check_consistency(
         inconsistent_scans=bad_ids,
         path_xy=path,
         time_s=elapsed,
+        cpu_time_s=cpu,
         tested_ids=tested_ids,
         unusable_scans=unusable,
         candidate_pairs=len(count),
