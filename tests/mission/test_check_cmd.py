@@ -161,3 +161,23 @@ def test_figure_2_from_a_simulated_mission(capsys, tmp_path: Path) -> None:
     assert a_b["consistent"] is True and a_b["scans"] >= 20  # measured 32
     c_d = _run_json(capsys, [str(rec), "--from", "12,0", "--to", "18,0"])
     assert c_d["consistent"] is False and c_d["inconsistent_scans"]
+
+
+def test_g2o_with_scans(capsys, tmp_path: Path) -> None:
+    """VERTEX_SE2 + ROBOTLASER1 data lines (g2o's format: the laser line follows its vertex)."""
+    poses, ranges = _room(16)
+    lines = []
+    for k, (p, r) in enumerate(zip(poses, ranges, strict=True)):
+        vals = " ".join(f"{v:.3f}" for v in r)
+        lines.append(f"VERTEX_SE2 {k} {p[0]} {p[1]} {p[2]}\n")
+        lines.append(
+            f"ROBOTLASER1 0 {-math.pi} {2 * math.pi} {math.radians(1)} 30 0.01 0 360 {vals} 0 "
+            f"{p[0]} {p[1]} {p[2]} {p[0]} {p[1]} {p[2]} 0 0 0 0 0 {k} host {k}\n"
+        )
+        if k:
+            lines.append(f"EDGE_SE2 {k - 1} {k} 0.67 0 0 1 0 0 1 0 1\n")
+    g2o = tmp_path / "room.g2o"
+    g2o.write_text("".join(lines))
+    out = _run_json(capsys, [str(g2o), "--max-range", "6"])
+    assert out["kind"] == "g2o" and out["scans_in_dataset"] == 16
+    assert out["consistent"] is True and out["pairs_tested"] > 20
