@@ -62,7 +62,8 @@ class Recorder:
 
     def write_state(self, state: dict[str, Any]) -> Path:
         """Atomically replace ``state.json``."""
-        return self.write_text(STATE_NAME, json.dumps(_jsonable(state), indent=1))
+        # compact: the C encoder (indent would switch to the slow pure-Python one)
+        return self.write_text(STATE_NAME, json.dumps(_jsonable(state), separators=(",", ":")))
 
     # --- streams ----------------------------------------------------------------------
     def event(self, t: float, event: str, fields: dict[str, Any] | None = None) -> None:
