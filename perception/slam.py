@@ -267,11 +267,8 @@ class PoseGraphSlam:
         d = np.hypot(P[: last + 1, 0] - P[k, 0], P[: last + 1, 1] - P[k, 1])
         # drift grows with the path travelled since node j: so does the search radius
         travelled = self._path_length[k] - self._path_length[: last + 1]
-        radius = np.minimum(
-            cfg.loop_closure_radius_m
-            + (cfg.loop_closure_drift_fraction * travelled if grow_radius else 0.0),
-            cfg.loop_closure_max_radius_m,
-        )
+        growth = cfg.loop_closure_drift_fraction * travelled if grow_radius else 0.0 * travelled
+        radius = np.minimum(cfg.loop_closure_radius_m + growth, cfg.loop_closure_max_radius_m)
         cand = np.flatnonzero(d <= radius)
         # a pair already constrained (within the local-map window) is not tried again
         w = cfg.loop_closure_window
