@@ -18,7 +18,7 @@ class PlanningConfig(StrictModel):
     safety_margin_m: float = Field(
         0.1, ge=0, description="added to the robot radius (covers path-following error)"
     )
-    frontier_min_size_m: float = Field(0.5, ge=0)
+    frontier_min_size_m: float = Field(0.75, ge=0, description="explore_lite's default")
     frontier_distance_weight: float = Field(1.0, ge=0)
     frontier_size_weight: float = Field(0.5, ge=0)
     frontier_progress_timeout_s: float = Field(20.0, gt=0)

@@ -40,6 +40,7 @@ class Frontier:
     """One connected frontier.
 
     :param cells: (K, 2) ``(row, col)`` of its cells.
+    :param cells_xy: (K, 2) their centres in the map frame, m.
     :param size_m: ``K * resolution``, m (explore_lite's size).
     :param centroid_xy: mean of the cell centres, m.
     :param middle_xy: the frontier cell nearest to the centroid, m.
@@ -49,6 +50,7 @@ class Frontier:
     """
 
     cells: NDArray[np.int64]
+    cells_xy: NDArray[np.float64]
     size_m: float
     centroid_xy: tuple[float, float]
     middle_xy: tuple[float, float]
@@ -169,6 +171,7 @@ def find_frontiers(
         frontiers.append(
             Frontier(
                 cells=local,
+                cells_xy=centres,
                 size_m=size_m,
                 centroid_xy=(float(centroid[0]), float(centroid[1])),
                 middle_xy=(float(mid[0]), float(mid[1])),
@@ -179,6 +182,17 @@ def find_frontiers(
         )
     frontiers.sort(key=lambda f: f.cost)
     return frontiers
+
+
+_SAME_FRONTIER_M = 1.0  # a frontier with a cell this close to the current goal is "the same"
+
+
+def _near(f: Frontier, xy: tuple[float, float], radius_m: float) -> bool:
+    if f.goal_xy is not None and math.dist(f.goal_xy, xy) <= radius_m:
+        return True
+    if len(f.cells_xy) == 0:
+        return False
+    return bool(np.min(np.hypot(f.cells_xy[:, 0] - xy[0], f.cells_xy[:, 1] - xy[1])) <= radius_m)
 
 
 @dataclass(slots=True)
@@ -272,14 +286,11 @@ class FrontierExplorer:
         best = usable[0]
         assert best.goal_xy is not None
         if self._goal is not None:
-            # keep pursuing the current frontier while it exists (no dithering), following
-            # its goal point as the frontier shrinks; the progress clock keeps running
-            same = [
-                f
-                for f in usable
-                if f.goal_xy is not None
-                and math.dist(f.goal_xy, self._goal.xy) <= max(cfg.frontier_blacklist_radius_m, 1.0)
-            ]
+            # Commit to the current frontier while any of it remains near the goal (no
+            # dithering between frontiers of similar cost), following its goal point as
+            # it shrinks; the progress clock keeps running, so a frontier that cannot be
+            # cleared is blacklisted after the timeout instead of being revisited forever.
+            same = [f for f in usable if _near(f, self._goal.xy, _SAME_FRONTIER_M)]
             if same:
                 g = same[0].goal_xy
                 assert g is not None
