@@ -9,9 +9,15 @@ modes, collisions, final distance to the start (ground truth), wall time.
     .venv/bin/python scripts/mission_sweep.py --seeds 1-20 --worlds office,catacomb \
         --explore-time 150 --out runs/sweep
 
-The false loop closure is injected at ``--fault-at`` (default 80 % of the exploration
-budget): it bends the map around the robot's position late in the exploration, so the
-way home starts through the corrupted part.
+Fault placement ("so that the way home crosses the corrupted part"): missions are
+deterministic for a seed, so each seed's fault-free mission runs first and its recorded
+ground truth gives the fault time: the latest moment in [0.5, 0.95] of the exploration
+budget at which the robot is back within ``--revisit-m`` of where it was at least
+``--revisit-gap-s`` earlier. A false loop closure there is the paper's wrong data
+association at a revisit (SLAM links the newest keyframe to the nearest old one); it bends
+the map where the robot is, which is where the way home starts. Without a revisit the fault
+goes to ``--fault-at`` (default 80 % of the budget) and the row is marked
+``fault_placement: fallback``.
 """
 
 from __future__ import annotations
@@ -28,11 +34,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mission.campaign import (
     CampaignSettings,
-    expand,
+    MissionSpec,
     fault_detected,
+    load_results,
     parse_list,
     parse_seeds,
-    run_campaign,
+    run_mission,
 )
 
 
@@ -91,58 +98,107 @@ def table(rows: list[dict[str, Any]], verify_m: float) -> str:
     return "\n".join(lines)
 
 
+def revisit_time(recording: Path, explore_s: float, radius_m: float, gap_s: float) -> float | None:
+    """Latest t in [0.5, 0.95] * explore_s where the true position is within ``radius_m``
+    of the true position at some time <= t - gap_s (from ``ground_truth.tum``)."""
+    import numpy as np
+
+    path = recording / "ground_truth.tum"
+    if not path.is_file():
+        return None
+    rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
+    data = np.array([[float(r[0]), float(r[1]), float(r[2])] for r in rows if len(r) >= 3])
+    if len(data) == 0:
+        return None
+    t, xy = data[:, 0] - data[0, 0], data[:, 1:3]
+    best = None
+    for i in np.flatnonzero((t >= 0.5 * explore_s) & (t <= 0.95 * explore_s)):
+        old = t <= t[i] - gap_s
+        if old.any() and np.min(np.hypot(*(xy[old] - xy[i]).T)) <= radius_m:
+            best = float(t[i])
+    return best
+
+
+def run_pair(
+    world: str, seed: int, args: argparse.Namespace, settings: CampaignSettings
+) -> list[dict[str, Any]]:
+    """The fault-free mission of (world, seed), then the fault mission placed from it."""
+    out = str(args.out)
+    clean = run_mission(MissionSpec(args.tree, world, seed, "none"), settings, out)
+    t_fault = revisit_time(
+        args.out / "missions" / MissionSpec(args.tree, world, seed, "none").key,
+        args.explore_time,
+        args.revisit_m,
+        args.revisit_gap_s,
+    )
+    placement = "revisit"
+    if t_fault is None:
+        placement = "fallback"
+        t_fault = args.fault_at if args.fault_at is not None else 0.8 * args.explore_time
+    fault = f"false-loop-closure@{t_fault:.1f}:{args.fault_offset:g}"
+    faulty = run_mission(MissionSpec(args.tree, world, seed, fault), settings, out)
+    faulty["fault_placement"] = placement
+    return [clean, faulty]
+
+
 def main(argv: list[str] | None = None) -> int:
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1-20")
     ap.add_argument("--worlds", default="office,catacomb")
     ap.add_argument("--tree", default="default")
-    ap.add_argument("--explore-time", type=float, default=150.0)
-    ap.add_argument("--fault-at", type=float, default=None, help="fault time, s")
+    ap.add_argument("--explore-time", type=float, default=60.0)
+    ap.add_argument("--fault-at", type=float, default=None, help="fallback fault time, s")
     ap.add_argument("--fault-offset", type=float, default=1.0, help="false loop closure, m")
-    ap.add_argument("--no-fault-runs", action="store_true", help="only the fault runs")
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--revisit-m", type=float, default=3.0)
+    ap.add_argument("--revisit-gap-s", type=float, default=20.0)
+    ap.add_argument("--jobs", type=int, default=2, help="missions in parallel")
     ap.add_argument("--timeout", type=float, default=900.0, help="per mission, wall s")
     ap.add_argument("--verify-m", type=float, default=1.0, help="truly home within this, m")
     ap.add_argument("--out", type=Path, default=Path("runs/sweep"))
-    ap.add_argument("--keep-recordings", action="store_true")
     ap.add_argument("--config", type=Path, default=None, help="configuration for every mission")
     args = ap.parse_args(argv)
 
-    t_fault = args.fault_at if args.fault_at is not None else 0.8 * args.explore_time
-    fault = f"false-loop-closure@{t_fault:g}:{args.fault_offset:g}"
-    faults = [fault] if args.no_fault_runs else ["none", fault]
-    specs = expand(
-        [args.tree], parse_list(args.worlds, "--worlds"), parse_seeds(args.seeds), faults
-    )
-    # seed-major order: an interrupted sweep still has balanced cells
-    specs.sort(key=lambda s: (s.seed, s.world, s.fault))
     settings = CampaignSettings(
         explore_time_s=args.explore_time,
         timeout_s=args.timeout,
-        keep_recordings=args.keep_recordings,
+        keep_recordings=True,  # the fault placement reads the clean mission's recording
         config=args.config.resolve() if args.config else None,
     )
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = args.out / "results.jsonl"
+    rows = load_results(results)
+    done = {(r["world"], int(r["seed"])) for r in rows if r.get("fault") != "none"}
+    pairs = [
+        (w, s)
+        for s in parse_seeds(args.seeds)
+        for w in parse_list(args.worlds, "--worlds")
+        if (w, s) not in done
+    ]
+    rows = [r for r in rows if (r["world"], int(r["seed"])) in done]
     t0 = time.perf_counter()
-
-    def progress(row: dict[str, Any], done: int, total: int) -> None:
-        print(
-            f"[{done}/{total}] {row['key']}: {row.get('outcome')} {row.get('homing_mode')} "
-            f"d={row.get('final_distance_to_start_m')} checks="
-            f"{[c['consistent'] for c in row.get('consistency_checks') or []]} "
-            f"wall={row.get('campaign_wall_time_s', 0):.0f}s {row.get('error', '')}",
-            flush=True,
-        )
-
-    rows = run_campaign(specs, settings, args.out, jobs=args.jobs, on_result=progress)
+    with ThreadPoolExecutor(max(1, args.jobs)) as pool, results.open("a") as fh:
+        futures = [pool.submit(run_pair, w, s, args, settings) for w, s in pairs]
+        for fut in as_completed(futures):
+            for row in fut.result():
+                fh.write(json.dumps(row) + "\n")
+                fh.flush()
+                rows.append(row)
+                print(
+                    f"[{len(rows)}/{2 * (len(pairs) + len(done))}] {row['key']}: "
+                    f"{row.get('outcome')} {row.get('homing_mode')} "
+                    f"d={row.get('final_distance_to_start_m')} checks="
+                    f"{[c['consistent'] for c in row.get('consistency_checks') or []]} "
+                    f"{row.get('fault_placement', '')} "
+                    f"wall={row.get('campaign_wall_time_s', 0):.0f}s {row.get('error', '')}",
+                    flush=True,
+                )
     text = table(rows, args.verify_m)
     print(text)
-    print(
-        f"sweep wall time: {time.perf_counter() - t0:.0f} s; rows in {args.out / 'results.jsonl'}"
-    )
+    print(f"sweep wall time: {time.perf_counter() - t0:.0f} s; rows in {results}")
     (args.out / "table.txt").write_text(text + "\n")
-    (args.out / "settings.json").write_text(
-        json.dumps({**vars(args), "out": str(args.out), "fault": fault}, indent=1, default=str)
-    )
+    (args.out / "settings.json").write_text(json.dumps(vars(args), indent=1, default=str))
     return 0
 
 
