@@ -151,6 +151,9 @@ class RegistrationConfig(StrictModel):
     normal_max_nn: int = Field(15, ge=3, description="at most this many neighbours per normal")
     max_correspondence_m: float = Field(0.25, gt=0)
     max_iterations: int = Field(20, ge=1)
+    max_source_points: int = Field(
+        0, ge=0, description="thin the downsampled source to this many points; 0 = all"
+    )
     coarse_voxel_m: float = Field(
         0.25, ge=0, description="coarse point-to-plane pass at this voxel first; 0 = off"
     )

@@ -75,8 +75,8 @@ class RegistrationResult:
         (rx, ry, rz, tx, ty, tz) like Open3D, per unit residual variance.
     :param min_eigenvalue: smallest eigenvalue of the planar block (x, y, yaw) of
         ``information`` divided by the number of correspondences (so it does not depend on
-        the voxel size or cloud density): the share of a unit normal that constrains the
-        weakest planar direction; small means a degenerate (e.g. corridor) alignment.
+        the voxel size or cloud density): the mean share of a unit normal that constrains
+        the weakest planar direction; small means a degenerate (e.g. corridor) alignment.
     :param accepted: every guard passed.
     :param reason: ``"ok"`` or the first guard that failed, as a readable sentence.
     :param time_s: wall time of the whole call, seconds.
@@ -116,11 +116,15 @@ def _as_points(points: ArrayLike, name: str) -> tuple[FloatArray, int]:
     return np.ascontiguousarray(a), dropped
 
 
-def prepare_cloud(points: ArrayLike | PreparedCloud, config: RegistrationConfig) -> PreparedCloud:
+def prepare_cloud(
+    points: ArrayLike | PreparedCloud, config: RegistrationConfig, normals: bool = True
+) -> PreparedCloud:
     """Drop non-finite points, voxel-downsample and estimate normals as configured.
 
     :param points: (N, 3) points in any frame (metres), or an already prepared cloud
         (returned unchanged).
+    :param normals: estimate normals (and the coarse cloud); a point-to-plane *source*
+        needs neither, a target always does.
     :raises DataError: when ``points`` does not have shape (N, 3).
     """
     if isinstance(points, PreparedCloud):
@@ -132,7 +136,7 @@ def prepare_cloud(points: ArrayLike | PreparedCloud, config: RegistrationConfig)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a))
     if config.voxel_size_m > 0 and len(a):
         pcd = pcd.voxel_down_sample(config.voxel_size_m)
-    if len(pcd.points) >= 3:
+    if normals and len(pcd.points) >= 3:
         pcd.estimate_normals(
             o3d.geometry.KDTreeSearchParamHybrid(
                 radius=config.normal_radius_m, max_nn=config.normal_max_nn
@@ -141,6 +145,7 @@ def prepare_cloud(points: ArrayLike | PreparedCloud, config: RegistrationConfig)
     coarse = None
     if config.coarse_voxel_m > 0 and len(pcd.points) >= 3:
         coarse = pcd.voxel_down_sample(config.coarse_voxel_m)
+    if coarse is not None and normals:
         coarse.estimate_normals(
             o3d.geometry.KDTreeSearchParamHybrid(
                 radius=2.0 * config.coarse_voxel_m, max_nn=config.normal_max_nn
@@ -221,8 +226,20 @@ def register(
     if T0.shape != (4, 4) or not np.isfinite(T0).all():
         raise DataError(f"registration: T_init must be a finite 4x4 matrix, got {T0.shape}")
     init2 = se3_to_se2(T0)
-    src = prepare_cloud(source_points, config)
+    src = prepare_cloud(source_points, config, normals=config.method == "gicp")
     tgt = prepare_cloud(target_points, config)
+    if 0 < config.max_source_points < len(src.points):
+        # an even, deterministic thinning: ICP cost is linear in the source points, the
+        # accuracy comes from the dense target
+        keep = np.linspace(0, len(src.points) - 1, config.max_source_points).astype(np.int64)
+        thinned = src.pcd.select_by_index(keep.tolist())
+        src = PreparedCloud(
+            points=np.asarray(thinned.points),
+            pcd=thinned,
+            dropped_points=src.dropped_points,
+            input_points=src.input_points,
+            coarse_pcd=src.coarse_pcd,
+        )
 
     def rejected(reason: str) -> RegistrationResult:
         return RegistrationResult(
