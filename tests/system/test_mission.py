@@ -126,3 +126,36 @@ def test_killed_during_homing_then_resumed_gets_home(tmp_path: Path) -> None:
     kinds = [e["event"] for e in read_events(rec)]
     assert "mission_resumed" in kinds and kinds[-1] == "mission_ended"
     assert main(["resume", str(rec)]) == 2  # the mission has ended: nothing to resume
+
+
+def test_ctrl_c_stops_the_robot_and_flushes_the_recording(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    rec = tmp_path / "rec"
+    cmd = [sys.executable, "-m", "mission.cli", "run", "--world", "catacomb", "--seed", "3"]
+    cmd += ["--explore-time", "300", "--record", str(rec), "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:  # wait until it is exploring (10 s mission time)
+            try:
+                if read_state(rec)["mission_time_s"] >= 10.0:
+                    break
+            except Exception:
+                pass
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, err[-2000:]
+    result = json.loads(out)
+    assert result["outcome"] == "aborted" and "Ctrl-C" in result["reason"]
+    state = read_state(rec)
+    assert state["outcome"] == "aborted"
+    assert state["sim"]["command"] == [0.0, 0.0]  # stopped
+    events = list(read_events(rec))
+    assert events[-1]["event"] == "mission_ended" and events[-1]["outcome"] == "aborted"
+    assert (rec / "map.pgm").is_file() and (rec / "graph.g2o").is_file()
