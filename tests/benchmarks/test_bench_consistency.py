@@ -42,7 +42,9 @@ def test_bench_full_fr079_1100_scans(benchmark, data_dir: Path) -> None:
         check_consistency, args=(pm, scans, po, cfg), rounds=1 if benchmark.disabled else 3
     )
     assert res.consistent and res.scans == n
-    benchmark.extra_info.update(scans=res.scans, pairs=res.pairs_tested, time_s=res.time_s)
+    benchmark.extra_info.update(
+        scans=res.scans, pairs=res.pairs_tested, time_s=res.time_s, cpu_s=res.cpu_time_s
+    )
 
 
 def test_bench_full_aces_raw(benchmark, data_dir: Path) -> None:
@@ -56,7 +58,9 @@ def test_bench_full_aces_raw(benchmark, data_dir: Path) -> None:
         check_consistency, args=(pm, scans, po, cfg), rounds=1 if benchmark.disabled else 3
     )
     assert res.scans == n
-    benchmark.extra_info.update(scans=res.scans, pairs=res.pairs_tested, time_s=res.time_s)
+    benchmark.extra_info.update(
+        scans=res.scans, pairs=res.pairs_tested, time_s=res.time_s, cpu_s=res.cpu_time_s
+    )
 
 
 @pytest.mark.parametrize("cached", [False, True], ids=["cold", "noise-cached"])
@@ -78,4 +82,6 @@ def test_bench_path_local_aces_150_scans(benchmark, data_dir: Path, cached: bool
         rounds=1 if benchmark.disabled else 5,
     )
     assert res.consistent and 120 <= res.scans <= 180
-    benchmark.extra_info.update(scans=res.scans, pairs=res.pairs_tested, time_s=res.time_s)
+    benchmark.extra_info.update(
+        scans=res.scans, pairs=res.pairs_tested, time_s=res.time_s, cpu_s=res.cpu_time_s
+    )
