@@ -55,6 +55,7 @@ class RewindTrajectory(AriadneBehaviour):
             reason = "map-based return failed"
         elif mission.last_consistency is None:
             reason = "no map check (rewind tree or fallback)"
+        after_map = mission.homing_mode == "map" and mission.homing_started_s is not None
         mission.start_homing("rewind", reason=reason)
         state = mission.rewind_state
         keyframes: Any = state.get("keyframes")  # a resumed mission's recorded keyframes
@@ -64,6 +65,13 @@ class RewindTrajectory(AriadneBehaviour):
                 ids = {int(i) for i in state["keyframe_ids"]}
                 keyframes = [k for k in keyframes if k.id in ids]
             else:
+                if after_map:
+                    # fallback after part of the way home by map: rewind the forward (outbound)
+                    # trajectory from its keyframe nearest to the robot, not the detour back
+                    t0 = float(mission.homing_started_s or 0.0)
+                    outbound = [k for k in keyframes if k.stamp_s <= t0] or keyframes
+                    keyframes = outbound
+                    state["last_keyframe_id"] = int(outbound[-1].id)
                 state["keyframe_ids"] = [int(k.id) for k in keyframes]
         keyframes = self._remaining(list(keyframes))
         rewind_cfg = cfg.rewind

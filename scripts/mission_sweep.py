@@ -10,14 +10,15 @@ modes, collisions, final distance to the start (ground truth), wall time.
         --explore-time 150 --out runs/sweep
 
 Fault placement ("so that the way home crosses the corrupted part"): missions are
-deterministic for a seed, so each seed's fault-free mission runs first and its recorded
-ground truth gives the fault time: the latest moment in [0.5, 0.95] of the exploration
-budget at which the robot is back within ``--revisit-m`` of where it was at least
-``--revisit-gap-s`` earlier. A false loop closure there is the paper's wrong data
-association at a revisit (SLAM links the newest keyframe to the nearest old one); it bends
-the map where the robot is, which is where the way home starts. Without a revisit the fault
-goes to ``--fault-at`` (default 80 % of the budget) and the row is marked
-``fault_placement: fallback``.
+deterministic for a seed, so each seed's fault-free mission runs first and its recording
+places the fault. A false loop closure links the newest keyframe to the nearest old one
+(perception.slam); it makes the map inconsistent only where the two places overlap, i.e.
+at a revisit. So: (1) "revisit": the latest moment in [0.5, 0.95] of the exploration budget
+at which the robot is back within ``--revisit-m`` of where it was ``--revisit-gap-s``
+earlier; else (2) "way-home": ``--homing-delay-s`` after the fault-free mission started
+homing by map (driving back along its outbound path is the revisit, and the corrupted part
+is exactly the rest of the way home); else (3) "fallback": ``--fault-at`` (default 80 % of
+the budget). The placement is in each row (``fault_placement``).
 """
 
 from __future__ import annotations
@@ -132,6 +133,17 @@ def run_pair(
         args.revisit_gap_s,
     )
     placement = "revisit"
+    homing_s = clean.get("homing_started_s")
+    if (
+        t_fault is None
+        and clean.get("homing_mode") == "map"
+        and homing_s is not None
+        and float(clean.get("mission_time_s") or 0.0) - float(homing_s) > args.homing_delay_s + 15
+    ):
+        # no revisit while exploring: the map-based way home is the revisit; the wrong loop
+        # closure then bends the map where the robot drives home
+        placement = "way-home"
+        t_fault = float(homing_s) + args.homing_delay_s
     if t_fault is None:
         placement = "fallback"
         t_fault = args.fault_at if args.fault_at is not None else 0.8 * args.explore_time
@@ -153,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fault-offset", type=float, default=1.0, help="false loop closure, m")
     ap.add_argument("--revisit-m", type=float, default=3.0)
     ap.add_argument("--revisit-gap-s", type=float, default=20.0)
+    ap.add_argument("--homing-delay-s", type=float, default=15.0, help="way-home placement")
     ap.add_argument("--jobs", type=int, default=2, help="missions in parallel")
     ap.add_argument("--timeout", type=float, default=900.0, help="per mission, wall s")
     ap.add_argument("--verify-m", type=float, default=1.0, help="truly home within this, m")

@@ -2,8 +2,8 @@
 # Explore while a rate-limited path-local consistency check watches the way home; when the
 # exploration budget is spent, exploration is complete, or the check finds the map
 # inconsistent along the way home, go home: by map if a fresh check finds the path
-# consistent, otherwise by rewinding the trajectory. The rewind is also the fallback when
-# the map-based return fails.
+# consistent (and keeps finding it so while driving home), otherwise by rewinding the
+# trajectory. The rewind is also the fallback when the map-based return fails.
 sequence:
   name: mission
   memory: true
@@ -52,6 +52,28 @@ sequence:
               children:
                 - PlanPathHome: {}
                 - CheckPathConsistency: {}
-                - FollowPath: {}
+                - parallel:
+                    # keep checking the way home while driving it: a map that turns
+                    # inconsistent on the way (SLAM fails during homing) hands over to the
+                    # rewind, like a failed map-based return
+                    name: follow_and_monitor
+                    policy: success_on_one
+                    children:
+                      - FollowPath: {}
+                      - success_is_running:
+                          name: monitor_way_home
+                          child:
+                            rate_limit:
+                              name: every_10s
+                              period_s: 10.0
+                              child:
+                                selector:
+                                  name: recheck_path_if_planned
+                                  memory: false
+                                  children:
+                                    - inverter:
+                                        name: no_path_home_now
+                                        child: {PlanPathHome: {name: plan_home_homing}}
+                                    - CheckPathConsistency: {name: check_path_homing}
           - RewindTrajectory: {}
     - Stop: {}

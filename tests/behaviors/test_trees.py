@@ -46,9 +46,24 @@ DEFAULT_INVALID = {
         "PlanPathHome",
         "CheckPathConsistency",
         "FollowPath",
+        "follow_and_monitor",
+        "monitor_way_home",
+        "every_10s",
+        "recheck_path_if_planned",
+        "no_path_home_now",
+        "plan_home_homing",
+        "check_path_homing",
         "RewindTrajectory",
         "Stop",
     )
+}
+HOMING_MONITOR_OK = {
+    "monitor_way_home": R,
+    "every_10s": S,
+    "recheck_path_if_planned": S,
+    "no_path_home_now": F,
+    "plan_home_homing": S,
+    "check_path_homing": S,
 }
 
 
@@ -90,6 +105,8 @@ def test_default_consistent_map_goes_home_by_map() -> None:
             "PlanPathHome": [S],
             "CheckPathConsistency": [S],
             "FollowPath": [R, S],
+            "plan_home_homing": [S],
+            "check_path_homing": [S],
             "Stop": [S],
         },
     )
@@ -117,6 +134,8 @@ def test_default_consistent_map_goes_home_by_map() -> None:
             "PlanPathHome": S,
             "CheckPathConsistency": S,
             "FollowPath": R,
+            "follow_and_monitor": R,
+            **HOMING_MONITOR_OK,
             "RewindTrajectory": I,
             "Stop": I,
         },
@@ -166,6 +185,8 @@ def test_default_monitor_detects_inconsistency_and_rewinds() -> None:
             "PlanPathHome": S,
             "CheckPathConsistency": F,
             "FollowPath": I,
+            "follow_and_monitor": I,
+            **{k: I for k in HOMING_MONITOR_OK},
             "RewindTrajectory": R,
             "Stop": I,
         },
@@ -197,6 +218,36 @@ def test_default_rewind_is_the_fallback_when_the_map_return_fails() -> None:
     assert got["FollowPath"] == F and got["home_by_map"] == F and got["RewindTrajectory"] == R
     got = _tick(root, robot)
     assert got["mission"] == S and got["go_home"] == S and got["Stop"] == S
+
+
+def test_default_map_turning_inconsistent_on_the_way_home_hands_over_to_rewind() -> None:
+    root, stubs, robot, _ = _tree(
+        "default",
+        {
+            "exploration_budget_spent": [S],
+            "already_home": [F],
+            "PlanPathHome": [S],
+            "CheckPathConsistency": [S],
+            "FollowPath": [R],
+            "plan_home_homing": [S],
+            "check_path_homing": [S, F],
+            "RewindTrajectory": [R, S],
+            "Stop": [S],
+        },
+    )
+    got = _tick(root, robot)
+    assert got["FollowPath"] == R and got["check_path_homing"] == S
+    for _ in range(99):  # 9.9 s: the homing monitor waits for its period
+        got = _tick(root, robot)
+        assert got["FollowPath"] == R and got["RewindTrajectory"] == I
+    assert stubs["check_path_homing"].ticks == 1
+    got = _tick(root, robot)  # 10 s: the re-check finds the way home inconsistent
+    assert got["check_path_homing"] == F and got["monitor_way_home"] == F
+    assert got["follow_and_monitor"] == F and got["home_by_map"] == F
+    assert got["FollowPath"] == I and stubs["FollowPath"].terminated[-1] == I  # preempted
+    assert got["RewindTrajectory"] == R
+    got = _tick(root, robot)
+    assert got["mission"] == S and got["RewindTrajectory"] == S
 
 
 def test_default_already_home_skips_homing() -> None:
