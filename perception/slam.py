@@ -284,8 +284,8 @@ class PoseGraphSlam:
         # travel is a better hypothesis than a recent one 1 m away
         cand = cand[np.argsort(d[cand] / radius[cand])]
         chosen: list[int] = []
-        for c in cand.tolist():  # spread the candidates out along the trajectory
-            if all(abs(c - o) > cfg.loop_closure_window for o in chosen):
+        for c in cand.tolist():  # one candidate per pass: spread out along the trajectory
+            if all(abs(c - o) > cfg.loop_closure_min_separation for o in chosen):
                 chosen.append(c)
             if len(chosen) >= cfg.loop_closure_max_candidates:
                 break
@@ -349,7 +349,9 @@ class PoseGraphSlam:
             )
             res = run(start)
         corr = init.between(res.T_target_source)
-        if res.fitness < cfg.loop_closure_min_fitness:
+        # a wide search finds more look-alikes: demand more overlap from its result
+        wide = window_m > cfg.loop_closure_search_xy_m + 1e-9
+        if res.fitness < cfg.loop_closure_min_fitness + (0.2 if wide else 0.0):
             return res, "fitness"
         if res.rmse_m > cfg.loop_closure_max_rmse_m:
             return res, "rmse"
@@ -448,7 +450,7 @@ class PoseGraphSlam:
         self.stats.optimisation_time_s += dt
         return dt
 
-    def close_loops_globally(self, every: int = 2) -> int:
+    def close_loops_globally(self, every: int = 2, grow_radius: bool = True) -> int:
         """Offline pass: with the final estimate, try loop closures for every ``every``-th
         node again (fixed radius, pairs already closed skipped), then re-optimise.
 
@@ -458,7 +460,7 @@ class PoseGraphSlam:
         """
         before = self.stats.loop_closures_accepted
         for k in range(self.config.loop_closure_min_separation, len(self), every):
-            self._try_loop_closures(k, grow_radius=False)
+            self._try_loop_closures(k, grow_radius=grow_radius)
         added = self.stats.loop_closures_accepted - before
         if added:
             self.optimize_batch()
