@@ -88,12 +88,26 @@ def frontier_mask(
 ) -> NDArray[np.bool_]:
     """(H, W) bool: known-free cells with a 4-neighbour in unknown space (or off the map).
 
+    Unknown cells 8-adjacent to an obstacle do not count (the uncertain fringe of walls).
+
     :param min_unknown_area_m2: unknown pockets (4-connected) smaller than this, enclosed by
         known cells, do not make frontiers: they are speckle between scan rays or cells by
         a wall that no beam grazed, and nothing lies behind them to explore.
     """
     free = grid.free(occupied_threshold)
-    unk = np.pad(grid.unknown(), 1, constant_values=True)  # off the map is unknown
+    unknown = grid.unknown()
+    occ = grid.occupied(occupied_threshold)
+    if occ.any():
+        # Unknown cells touching an obstacle are the wall's own uncertain fringe (cells hit
+        # and missed by beams flip between free, unknown and occupied), not a view into
+        # unexplored space: they make no frontier.
+        near_occ = occ.copy()
+        near_occ[1:, :] |= occ[:-1, :]
+        near_occ[:-1, :] |= occ[1:, :]
+        near_occ[:, 1:] |= near_occ[:, :-1].copy()
+        near_occ[:, :-1] |= near_occ[:, 1:].copy()
+        unknown = unknown & ~near_occ
+    unk = np.pad(unknown, 1, constant_values=True)  # off the map is unknown
     if min_unknown_area_m2 > 0 and unk.any():
         from scipy import ndimage
 

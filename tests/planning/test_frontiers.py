@@ -28,14 +28,14 @@ def two_rooms(unknown_right: bool = True) -> GridMap:
 def test_frontier_cells_groups_and_min_size() -> None:
     grid = two_rooms()
     mask = frontier_mask(grid)
-    assert mask[20:40, 61].all()  # the door's free cells touching the unknown room
+    assert mask[21:39, 61].all()  # the door cells touching the unknown room (not by the frame)
     assert not mask[30, 30]
     cm = Costmap.from_grid(grid, 0.2, PlanningConfig())
     fr = find_frontiers(grid, cm, (1.0, 1.5), PlanningConfig(frontier_min_size_m=0.5))
     assert len(fr) == 1  # the nook frontier is too small
     f = fr[0]
     assert f.reachable
-    assert f.size_m == pytest.approx(20 * RES)
+    assert f.size_m == pytest.approx(18 * RES)  # the door minus the cells by its frame
     assert f.middle_xy[0] == pytest.approx(61.5 * RES)
     assert cm.is_free_xy(np.array([f.goal_xy])).all()
     assert f.distance_m == pytest.approx(np.hypot(f.goal_xy[0] - 1.0, f.goal_xy[1] - 1.5), rel=0.3)
