@@ -75,5 +75,20 @@ sequence:
                                         name: no_path_home_now
                                         child: {PlanPathHome: {name: plan_home_homing}}
                                     - CheckPathConsistency: {name: check_path_homing}
-          - RewindTrajectory: {}
+          - sequence:
+              name: home_by_rewind
+              memory: true
+              children:
+                # why did the map return fail? A fresh check records it (event log, result);
+                # its verdict never keeps the rewind from running
+                - failure_is_success:
+                    name: diagnose_map
+                    child:
+                      sequence:
+                        name: recheck_map
+                        memory: true
+                        children:
+                          - PlanPathHome: {name: plan_home_diagnose}
+                          - CheckPathConsistency: {name: check_path_diagnose}
+                - RewindTrajectory: {}
     - Stop: {}

@@ -53,9 +53,21 @@ DEFAULT_INVALID = {
         "no_path_home_now",
         "plan_home_homing",
         "check_path_homing",
+        "home_by_rewind",
+        "diagnose_map",
+        "recheck_map",
+        "plan_home_diagnose",
+        "check_path_diagnose",
         "RewindTrajectory",
         "Stop",
     )
+}
+DIAGNOSED = {  # the map was re-checked before the rewind (here: the plan failed -> skipped)
+    "home_by_rewind": R,
+    "diagnose_map": S,
+    "recheck_map": F,
+    "plan_home_diagnose": F,
+    "check_path_diagnose": I,
 }
 HOMING_MONITOR_OK = {
     "monitor_way_home": R,
@@ -136,6 +148,7 @@ def test_default_consistent_map_goes_home_by_map() -> None:
             "FollowPath": R,
             "follow_and_monitor": R,
             **HOMING_MONITOR_OK,
+            **{k: I for k in DIAGNOSED},
             "RewindTrajectory": I,
             "Stop": I,
         },
@@ -187,6 +200,7 @@ def test_default_monitor_detects_inconsistency_and_rewinds() -> None:
             "FollowPath": I,
             "follow_and_monitor": I,
             **{k: I for k in HOMING_MONITOR_OK},
+            **DIAGNOSED,
             "RewindTrajectory": R,
             "Stop": I,
         },
