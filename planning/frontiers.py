@@ -2,11 +2,15 @@
 
 A *frontier cell* is a known-free cell with a 4-neighbour in unknown space (outside the map
 counts as unknown); frontier cells are grouped by 8-connectivity, groups smaller than
-``frontier_min_size_m`` are dropped. Each group gets a goal: the reachable traversable
+``frontier_min_size_m`` are dropped. Two filters keep the robot from chasing map noise:
+unknown cells touching an obstacle (the uncertain fringe of walls) and enclosed unknown
+pockets smaller than ``frontier_min_unknown_area_m2`` (speckle between rays) are not
+unknown space to explore. Each group gets a goal: the reachable traversable
 cell, within a short radius of the group, nearest to the group's middle cell. The cost is
 explore_lite's ``distance_weight * path_distance - size_weight * size`` (the path distance
 comes from one Dijkstra pass from the robot over the costmap, so "reachable" is exact).
-`FrontierExplorer` picks the cheapest goal, blacklists goals that make no progress within
+`FrontierExplorer` picks the cheapest goal and commits to its frontier while it exists,
+blacklists goals that make no progress within
 ``frontier_progress_timeout_s``, that the caller reports unreachable, or that were reached
 while their frontier persisted; exploration is *complete* when no reachable,
 non-blacklisted frontier remains.
