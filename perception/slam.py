@@ -258,7 +258,13 @@ class PoseGraphSlam:
         hi = k if back_only else min(len(self) - 1, k + w)
         return list(range(max(0, k - w), hi + 1))
 
-    def _try_loop_closures(self, k: int, grow_radius: bool = True) -> bool:
+    def _try_loop_closures(
+        self,
+        k: int,
+        grow_radius: bool = True,
+        spread: int | None = None,
+        max_candidates: int | None = None,
+    ) -> bool:
         cfg = self.config
         last = k - cfg.loop_closure_min_separation
         if last < 0:
@@ -284,11 +290,17 @@ class PoseGraphSlam:
         # travel is a better hypothesis than a recent one 1 m away
         cand = cand[np.argsort(d[cand] / radius[cand])]
         chosen: list[int] = []
-        for c in cand.tolist():  # one candidate per pass: spread out along the trajectory
-            if all(abs(c - o) > cfg.loop_closure_min_separation for o in chosen):
+        spread = cfg.loop_closure_window if spread is None else spread
+        n_max = cfg.loop_closure_max_candidates if max_candidates is None else max_candidates
+        for c in cand.tolist():  # spread the candidates out along the trajectory
+            if all(abs(c - o) > spread for o in chosen):
                 chosen.append(c)
-            if len(chosen) >= cfg.loop_closure_max_candidates:
+            if len(chosen) >= n_max:
                 break
+        # and always the oldest node in reach: closing the largest loop matters most
+        oldest = int(cand.min())
+        if all(abs(oldest - o) > cfg.loop_closure_window for o in chosen):
+            chosen.append(oldest)
         Tk = self.pose(k)
         src = self._local_points(self._window(k, back_only=True), Tk)
         accepted = False
@@ -351,7 +363,7 @@ class PoseGraphSlam:
         corr = init.between(res.T_target_source)
         # a wide search finds more look-alikes: demand more overlap from its result
         wide = window_m > cfg.loop_closure_search_xy_m + 1e-9
-        if res.fitness < cfg.loop_closure_min_fitness + (0.2 if wide else 0.0):
+        if res.fitness < cfg.loop_closure_min_fitness + (0.1 if wide else 0.0):
             return res, "fitness"
         if res.rmse_m > cfg.loop_closure_max_rmse_m:
             return res, "rmse"
@@ -460,7 +472,13 @@ class PoseGraphSlam:
         """
         before = self.stats.loop_closures_accepted
         for k in range(self.config.loop_closure_min_separation, len(self), every):
-            self._try_loop_closures(k, grow_radius=grow_radius)
+            # one candidate per earlier pass through the area
+            self._try_loop_closures(
+                k,
+                grow_radius=grow_radius,
+                spread=self.config.loop_closure_min_separation,
+                max_candidates=2 * self.config.loop_closure_max_candidates,
+            )
         added = self.stats.loop_closures_accepted - before
         if added:
             self.optimize_batch()

@@ -210,7 +210,8 @@ class WorldModel:
             return
         P = self.slam.poses()
         old = self._store.map_poses()
-        moved = np.flatnonzero((np.abs(P - old) > 1e-9).any(axis=1))
+        # iSAM2 nudges every pose a little each update: only real moves are copied (O(moved))
+        moved = np.flatnonzero((np.abs(P - old) > 1e-5).any(axis=1))
         self._store.set_map_poses({int(i): Pose2.from_array(P[i]) for i in moved})
         self._synced_version = self.slam.version
 
