@@ -458,3 +458,158 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
                 dropped += top[v]
             mean_drop[p] = (total - dropped) / kept
     return count, mean_drop, n_drop, mean_all, var_all
+
+
+@njit(cache=True, error_model="numpy")
+def local_polygon(a, r, max_range, range_eps, max_wedge):  # type: ignore[no-untyped-def]
+    """Local free-space polygon of one scan from its valid beams (Consist's rule, see
+    ``perception.consistency.scan_polygon``, whose numpy steps this repeats one for one).
+
+    :param a, r: bearings (rad) and ranges (m) of the valid beams.
+    :returns: ``(x, y, pa, occluding, ref, seam, ux, uy, rho, il2, lut, lscale)``, or a
+        polygon with fewer than 2 vertices (caller: unusable scan).
+    """
+    if a.shape[0] > 1:
+        unsorted = False
+        for t in range(a.shape[0] - 1):
+            if a[t + 1] < a[t]:
+                unsorted = True
+                break
+        if unsorted:
+            o = np.argsort(a, kind="mergesort")
+            a = a[o]
+            r = r[o]
+    # a full turn at most: beams repeating the first bearing would break the polar lookup
+    m0 = 0
+    while m0 < a.shape[0] and (a[m0] - a[0]) < 2.0 * math.pi - 1e-6:
+        m0 += 1
+    ng = 0
+    for t in range(m0 - 1):
+        if a[t + 1] - a[t] > max_wedge:
+            ng += 1
+    m = m0 + 2 * ng
+    aa = np.empty(m)
+    rc = np.empty(m)
+    occ = np.zeros(m, dtype=np.bool_)
+    v = 0
+    for t in range(m0):
+        aa[v] = a[t]
+        rc[v] = min(r[t], max_range)
+        occ[v] = r[t] <= max_range - range_eps
+        v += 1
+        if t + 1 < m0 and a[t + 1] - a[t] > max_wedge:
+            # two virtual vertices next to the viewpoint keep every wedge convex
+            aa[v] = a[t] + 1e-6
+            rc[v] = 1e-3
+            aa[v + 1] = a[t + 1] - 1e-6
+            rc[v + 1] = 1e-3
+            v += 2
+    ref = aa[0] - 1e-7 if m > 0 else 0.0
+    pa = np.empty(m)
+    ux = np.empty(m)
+    uy = np.empty(m)
+    x = np.empty(m)
+    y = np.empty(m)
+    for t in range(m):
+        rel = aa[t] - ref
+        pa[t] = pseudo_angle(math.cos(rel), math.sin(rel))
+        ux[t] = math.cos(aa[t])
+        uy[t] = math.sin(aa[t])
+        x[t] = rc[t] * ux[t]
+        y[t] = rc[t] * uy[t]
+    il2 = np.zeros(m)
+    for t in range(m - 1):
+        l2 = (x[t + 1] - x[t]) ** 2 + (y[t + 1] - y[t]) ** 2
+        il2[t] = 1.0 / l2 if l2 > 0 else 0.0
+    # lookup table: bin b (pseudo-angle pa[0] + b / lscale) -> last vertex at or before it
+    bins = max(4, 2 * m)
+    lut = np.zeros(bins + 1, dtype=np.int64)
+    lscale = 0.0
+    if m >= 2:
+        span = pa[m - 1] - pa[0]
+        lscale = bins / span if span > 0 else 0.0
+        k = 0
+        for b in range(bins + 1):
+            st = pa[0] + b / lscale if span > 0 else pa[0]
+            while k < m and pa[k] <= st:  # searchsorted(side="right")
+                k += 1
+            lut[b] = min(max(k - 1, 0), m - 2)
+    seam = m >= 2 and aa[m - 1] - aa[0] > math.pi
+    return x, y, pa, occ, ref, seam, ux, uy, rc, il2, lut, lscale
+
+
+@njit(cache=True, error_model="numpy")
+def place(L, occ, voff, ref, lscale, seam, poses):  # type: ignore[no-untyped-def]
+    """Local polygons (``L`` (nv, 7): x, y, pseudo-angle, unit bearing x/y, range, inverse
+    squared edge length; rows ``voff[j]:voff[j+1]``) placed at the laser ``poses`` (n, 3).
+
+    :returns: ``(V, S, P, poff)`` (module docstring); P holds each scan's occluding points
+        sorted by x (stable).
+    """
+    n = poses.shape[0]
+    nv = L.shape[0]
+    V = np.zeros((nv, 9))
+    S = np.empty((n, 11))
+    poff = np.zeros(n + 1, dtype=np.int64)
+    for j in range(n):
+        c = math.cos(poses[j, 2])
+        s = math.sin(poses[j, 2])
+        px = poses[j, 0]
+        py = poses[j, 1]
+        xmin = px
+        ymin = py
+        xmax = px
+        ymax = py
+        rmax = -math.inf
+        cnt = 0
+        for t in range(voff[j], voff[j + 1]):
+            lx = L[t, 0]
+            ly = L[t, 1]
+            x = c * lx - s * ly + px
+            y = s * lx + c * ly + py
+            V[t, V_X] = x
+            V[t, V_Y] = y
+            V[t, V_PA] = L[t, 2]
+            V[t, V_UX] = c * L[t, 3] - s * L[t, 4]
+            V[t, V_UY] = s * L[t, 3] + c * L[t, 4]
+            V[t, V_RHO] = L[t, 5]
+            V[t, V_IL2] = L[t, 6]
+            xmin = min(xmin, x)
+            ymin = min(ymin, y)
+            xmax = max(xmax, x)
+            ymax = max(ymax, y)
+            rmax = max(rmax, L[t, 5])
+            if occ[t]:
+                cnt += 1
+        r = poses[j, 2] + ref[j]
+        S[j, S_CX] = px
+        S[j, S_CY] = py
+        S[j, S_CREF] = math.cos(r)
+        S[j, S_SREF] = math.sin(r)
+        S[j, S_LSCALE] = lscale[j]
+        S[j, S_XMIN] = xmin
+        S[j, S_YMIN] = ymin
+        S[j, S_XMAX] = xmax
+        S[j, S_YMAX] = ymax
+        S[j, S_SEAM] = 1.0 if seam[j] else 0.0
+        S[j, S_RMAX2] = rmax**2
+        poff[j + 1] = poff[j] + cnt
+    for t in range(nv - 1):  # across two scans the inverse length (V_IL2) is 0
+        V[t, V_EX] = V[t + 1, V_X] - V[t, V_X]
+        V[t, V_EY] = V[t + 1, V_Y] - V[t, V_Y]
+    P = np.empty((poff[n], 2))
+    for j in range(n):
+        m = poff[j + 1] - poff[j]
+        xs = np.empty(m)
+        ys = np.empty(m)
+        u = 0
+        for t in range(voff[j], voff[j + 1]):
+            if occ[t]:
+                xs[u] = V[t, V_X]
+                ys[u] = V[t, V_Y]
+                u += 1
+        o = np.argsort(xs, kind="mergesort")  # by x within the scan (the kernel bisects)
+        for u in range(m):
+            P[poff[j] + u, 0] = xs[o[u]]
+            P[poff[j] + u, 1] = ys[o[u]]
+    return V, S, P, poff

@@ -208,43 +208,16 @@ def scan_polygon(scan: LaserScan, max_range_m: float) -> LocalPolygon | None:
     a, r = a[valid], r[valid]
     if len(a) < 2:
         return None
-    if np.any(np.diff(a) < 0):
-        order = np.argsort(a, kind="stable")
-        a, r = a[order], r[order]
-    # a full turn at most: beams repeating the first bearing would break the polar lookup
-    keep = (a - a[0]) < 2.0 * math.pi - 1e-6
-    a, r = a[keep], r[keep]
-    if len(a) < 2:
-        return None
-    occluding = r <= max_range_m - _RANGE_EPS_M
-    rc = np.minimum(r, max_range_m)
-    gaps = np.flatnonzero(np.diff(a) > _MAX_WEDGE_RAD)
-    if len(gaps):
-        eps = 1e-6
-        ins_a = np.concatenate([a[gaps] + eps, a[gaps + 1] - eps])
-        ins_at = np.concatenate([gaps + 1, gaps + 1])
-        a = np.insert(a, ins_at, ins_a)
-        rc = np.insert(rc, ins_at, 1e-3)
-        occluding = np.insert(occluding, ins_at, False)
-        o = np.argsort(a, kind="stable")
-        a, rc, occluding = a[o], rc[o], occluding[o]
-    ref = float(a[0]) - 1e-7
-    rel = a - ref
-    pa = _pseudo_angles(np.cos(rel), np.sin(rel))
-    ux, uy = np.cos(a), np.sin(a)
-    x, y = rc * ux, rc * uy
-    l2 = np.diff(x) ** 2 + np.diff(y) ** 2
-    il2 = np.zeros(len(a))
-    il2[:-1] = np.where(l2 > 0, 1.0 / np.where(l2 > 0, l2, 1.0), 0.0)
-    # lookup table: bin b (pseudo-angle pa[0] + b / lscale) -> last vertex at or before it
-    bins = max(4, 2 * len(a))
-    span = float(pa[-1] - pa[0])
-    lscale = bins / span if span > 0 else 0.0
-    starts = pa[0] + np.arange(bins + 1) / lscale if span > 0 else np.full(bins + 1, pa[0])
-    lut = np.clip(np.searchsorted(pa, starts, side="right") - 1, 0, len(a) - 2).astype(np.int64)
-    return LocalPolygon(
-        x, y, pa, occluding, ref, bool(a[-1] - a[0] > math.pi), ux, uy, rc, il2, lut, lscale
+    from perception import _consistency_kernels as kern
+
+    # one compiled call (sorting, clamping, virtual vertices next to the viewpoint across
+    # gaps wider than _MAX_WEDGE_RAD, pseudo-angles, the wedge lookup table)
+    x, y, pa, occ, ref, seam, ux, uy, rc, il2, lut, lscale = kern.local_polygon(
+        a, r, float(max_range_m), _RANGE_EPS_M, _MAX_WEDGE_RAD
     )
+    if len(x) < 2:
+        return None
+    return LocalPolygon(x, y, pa, occ, float(ref), bool(seam), ux, uy, rc, il2, lut, lscale)
 
 
 @dataclass(slots=True)
@@ -280,55 +253,26 @@ class PlacedPolygons:
 
 def place_polygons(polys: Sequence[LocalPolygon], poses: FloatArray) -> PlacedPolygons:
     """Transform local polygons to the frame of ``poses`` (n, 3) (laser poses)."""
-    n = len(polys)
-    lens = np.array([len(p.x) for p in polys], dtype=np.int64)
-    voff = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(lens, out=voff[1:])
-    cat = np.concatenate
-    lx, ly = cat([p.x for p in polys]), cat([p.y for p in polys])
-    lux, luy = cat([p.ux for p in polys]), cat([p.uy for p in polys])
-    occ = cat([p.occluding for p in polys])
-    luts = [p.lut for p in polys]
-    loff = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum([len(t) for t in luts], out=loff[1:])
-    poses = np.asarray(poses, dtype=np.float64).reshape(n, 3)
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    cr, sr = np.repeat(c, lens), np.repeat(s, lens)
-    V = np.zeros((len(lx), 9))
-    V[:, 0] = cr * lx - sr * ly + np.repeat(poses[:, 0], lens)
-    V[:, 1] = sr * lx + cr * ly + np.repeat(poses[:, 1], lens)
-    V[:, 2] = cat([p.pa for p in polys])
-    V[:, 3] = cr * lux - sr * luy
-    V[:, 4] = sr * lux + cr * luy
-    V[:, 5] = cat([p.rho for p in polys])
-    V[:-1, 6] = np.diff(V[:, 0])  # across two scans the inverse length (col 8) is 0
-    V[:-1, 7] = np.diff(V[:, 1])
-    V[:, 8] = cat([p.il2 for p in polys])
-    ref = poses[:, 2] + np.array([p.ref_rad for p in polys])
-    starts = voff[:-1]
-    S = np.empty((n, 11))
-    S[:, 0], S[:, 1] = poses[:, 0], poses[:, 1]
-    S[:, 2], S[:, 3] = np.cos(ref), np.sin(ref)
-    S[:, 4] = [p.lscale for p in polys]
-    S[:, 5] = np.minimum(np.minimum.reduceat(V[:, 0], starts), poses[:, 0])
-    S[:, 6] = np.minimum(np.minimum.reduceat(V[:, 1], starts), poses[:, 1])
-    S[:, 7] = np.maximum(np.maximum.reduceat(V[:, 0], starts), poses[:, 0])
-    S[:, 8] = np.maximum(np.maximum.reduceat(V[:, 1], starts), poses[:, 1])
-    S[:, 9] = [1.0 if p.seam else 0.0 for p in polys]
-    S[:, 10] = np.maximum.reduceat(V[:, 5], starts) ** 2
-    counts = np.add.reduceat(occ.astype(np.int64), starts)
-    poff = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(counts, out=poff[1:])
-    pts = V[occ, :2]
-    owner = np.repeat(np.arange(n), counts)
-    order = np.lexsort((pts[:, 0], owner))  # by scan, then x (the kernel bisects on x)
-    lut = cat(luts)
     from perception import _consistency_kernels as kern
 
+    n = len(polys)
+    voff = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum([len(p.x) for p in polys], out=voff[1:])
+    loff = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum([len(p.lut) for p in polys], out=loff[1:])
+    cat = np.concatenate
+    L = np.empty((int(voff[-1]), 7))
+    for c, name in enumerate(("x", "y", "pa", "ux", "uy", "rho", "il2")):
+        L[:, c] = cat([getattr(p, name) for p in polys])
+    occ = cat([p.occluding for p in polys])
+    lut = cat([p.lut for p in polys])
+    ref = np.array([p.ref_rad for p in polys])
+    lscale = np.array([p.lscale for p in polys])
+    seam = np.array([p.seam for p in polys], dtype=np.bool_)
+    poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(n, 3))
+    V, S, P, poff = kern.place(L, occ, voff, ref, lscale, seam, poses)
     R, roff, rdim, rcell = kern.build_rasters(V, S, voff, loff, lut, _RASTER_CELLS)
-    return PlacedPolygons(
-        V, S, voff, loff, lut, np.ascontiguousarray(pts[order]), poff, R, roff, rdim, rcell
-    )
+    return PlacedPolygons(V, S, voff, loff, lut, P, poff, R, roff, rdim, rcell)
 
 
 def bbox_overlap_pairs(bbox: FloatArray) -> tuple[np.ndarray, np.ndarray]:
