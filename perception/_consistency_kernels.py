@@ -134,8 +134,10 @@ def boundary_distance(px, py, j, k, V, S, voff):  # type: ignore[no-untyped-def]
     r2 = wx * wx + wy * wy
     t = s + k
     best = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
-    best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
-    best = min(best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]))
+    seam = S[j, S_SEAM] > 0.0
+    if seam or best >= r2:  # else the viewpoint rays are edges of the walk's last wedges
+        best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
+        best = min(best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]))
     if best >= r2:  # the disc of radius best holds the viewpoint: no angular pruning
         for t in range(s, last):
             d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
@@ -147,11 +149,15 @@ def boundary_distance(px, py, j, k, V, S, voff):  # type: ignore[no-untyped-def]
         d = _seg_dist2(px - V[hi, V_X], py - V[hi, V_Y], V[hi, V_EX], V[hi, V_EY], V[hi, V_IL2])
         best = min(best, d)
         hi += 1
+    if hi >= last and not seam:  # reached the ray back from the last vertex
+        best = min(best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]))
     while lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best:
         d = _seg_dist2(px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2])
         best = min(best, d)
         lo -= 1
-    if S[j, S_SEAM] > 0.0:  # wide scans: the last wedges may be close across the gap
+    if lo < s and not seam:  # reached the ray to the first vertex
+        best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
+    if seam:  # wide scans: the last wedges may be close across the gap
         t = last - 1
         while t > hi - 1 and _ray_dist2(wx, wy, r2, V[t + 1, V_UX], V[t + 1, V_UY]) < best:
             d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
@@ -296,6 +302,7 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
     bq = np.empty(cap, dtype=np.int64)  # occluding point
     bk = np.empty(cap, dtype=np.int64)  # its wedge (global vertex index)
     bs = np.empty(cap, dtype=np.int64)  # the polygon's scan
+    cand = np.empty(maxp + 1, dtype=np.int64)  # candidates of one side
     top = np.empty(max(drop, 1))
     for p in range(npairs):
         # tight pre-filter: points of i in j's x-range (and vice versa) bound the occluding
@@ -339,20 +346,21 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
                     lo = mid + 1
                 else:
                     hi = mid
-            q = lo
-            end = poff[i + 1]
-            while q < end:
+            end = _first_above(P, lo, poff[i + 1], xmax)
+            # pass 1 (branch-free): points in j's bounding box and in a marked raster cell
+            nc = 0
+            for q in range(lo, end):
                 x = P[q, 0]
-                if x >= xmax:
-                    break
                 y = P[q, 1]
-                q += 1
-                if y <= ymin or y >= ymax:
-                    continue
-                iy = min(int((y - ymin) * rih), rny - 1)
-                if R[rb + iy * rnx + min(int((x - xmin) * rih), rnx - 1)] == 0:
-                    continue  # the coarse raster says: no part of the polygon here
-                # polar lookup (same as `locate`)
+                ix = min(max(int((x - xmin) * rih), 0), rnx - 1)
+                iy = min(max(int((y - ymin) * rih), 0), rny - 1)
+                cand[nc] = q
+                nc += (x < xmax) & (y > ymin) & (y < ymax) & (R[rb + iy * rnx + ix] != 0)
+            # pass 2: polar lookup (same as `locate`)
+            for u in range(nc):
+                q = cand[u]
+                x = P[q, 0]
+                y = P[q, 1]
                 dx = x - cxj
                 dy = y - cyj
                 if dx * dx + dy * dy >= rmax2:  # beyond the farthest vertex: outside
@@ -363,11 +371,10 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
                 k = s + lut[l0 + int((a - pa0) * sc)]
                 while V[k + 1, V_PA] <= a:
                     k += 1
-                if V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0:
-                    bq[n] = q - 1
-                    bk[n] = k
-                    bs[n] = j
-                    n += 1
+                bq[n] = q
+                bk[n] = k
+                bs[n] = j
+                n += V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0
         count[p] = n
         if n < min_count or n == 0:
             continue
@@ -387,10 +394,12 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
             r2 = wx * wx + wy * wy
             t = bk[u]
             best = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
-            best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
-            best = min(
-                best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO])
-            )
+            seam = S[j, S_SEAM] > 0.0
+            if seam or best >= r2:
+                best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
+                best = min(
+                    best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO])
+                )
             if best >= r2:
                 for t in range(s, last):
                     d = _seg_dist2(
@@ -406,13 +415,22 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
                     )
                     best = min(best, d)
                     hi += 1
+                if hi >= last and not seam:
+                    best = min(
+                        best,
+                        _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]),
+                    )
                 while lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best:
                     d = _seg_dist2(
                         px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2]
                     )
                     best = min(best, d)
                     lo -= 1
-                if S[j, S_SEAM] > 0.0:
+                if lo < s and not seam:
+                    best = min(
+                        best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO])
+                    )
+                if seam:
                     t = last - 1
                     while (
                         t > hi - 1 and _ray_dist2(wx, wy, r2, V[t + 1, V_UX], V[t + 1, V_UY]) < best
