@@ -218,6 +218,7 @@ class FollowPath(AriadneBehaviour):
                 result,
             )
             self._follower.set_path(result.path_xy)
+            self._best_d = float(result.length_m)  # measured on the new path from here on
             mission.log(
                 "replanned", reason=self._replanner.last_reason, length_m=float(result.length_m)
             )
@@ -234,11 +235,16 @@ class FollowPath(AriadneBehaviour):
         if d <= tol:
             self.robot.stop()
             return self.succeed(f"home by map: {d:.2f} m from the start")
-        if d < self._best_d - 0.2:
-            self._best_d, self._best_t = d, now
+        # progress = the remaining path getting shorter (not the straight-line distance:
+        # the way home may lead away from the start first, around a loop)
+        remaining = float(getattr(self._follower, "remaining_m", d))
+        if remaining < self._best_d - 0.2:
+            self._best_d, self._best_t = remaining, now
         elif now - self._best_t > p.stuck_timeout_s:
             self.robot.stop()
-            return self.fail(f"no progress for {p.stuck_timeout_s:.0f} s ({d:.1f} m from home)")
+            return self.fail(
+                f"no progress for {p.stuck_timeout_s:.0f} s ({remaining:.1f} m of path left)"
+            )
         if not self._keep_plan_valid(pose):
             self.robot.stop()
             if self._plan_failures >= p.max_plan_failures:

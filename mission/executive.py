@@ -358,8 +358,9 @@ class Executive:
                         self.recorder.flush()
                     os._exit(137)  # simulated SIGKILL: no cleanup on purpose
                 self.robot.step(self.dt_s)
-        except KeyboardInterrupt:
-            self._finish("aborted", "interrupted (Ctrl-C)")
+        except KeyboardInterrupt as exc:
+            how = str(exc) if str(exc) not in ("", "SIGINT") else "Ctrl-C"
+            self._finish("aborted", f"interrupted ({how})")
         except BaseException as exc:
             self._finish("aborted", f"error: {type(exc).__name__}: {exc}")
             raise

@@ -67,6 +67,20 @@ def _summary(result: Any) -> str:
     return "\n".join(lines)
 
 
+def _stop_on_signals() -> None:
+    """Ctrl-C and SIGTERM end the mission cleanly (robot stopped, recording flushed).
+
+    Installed explicitly: a process started in the background inherits SIGINT ignored.
+    """
+    import signal
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def _finish(result: Any, json_mode: bool) -> None:
     from mission.commands.common import print_json
 
@@ -116,6 +130,7 @@ def register(app: typer.Typer) -> None:
         """Run a mission: explore, check the map, come home (by map or by rewind)."""
         from mission.runner import RunOptions, run_mission
 
+        _stop_on_signals()
         live, update = _live_progress(json_mode)
         options = RunOptions(
             world=world,
@@ -152,6 +167,7 @@ def register(app: typer.Typer) -> None:
         """Continue homing from a recording after the process died."""
         from mission.runner import resume_mission
 
+        _stop_on_signals()
         live, update = _live_progress(json_mode)
         if live is not None:
             with live:

@@ -223,3 +223,18 @@ def test_rewind_reports_stuck_and_continues_from_progress_when_re_entered() -> N
     tick_until(leaf2, robot, mission, max_ticks=1500)
     assert leaf2.status == Status.SUCCESS
     assert math.hypot(robot.pose.x, robot.pose.y) <= 0.35
+
+
+def test_follow_path_around_a_wall_is_progress_even_when_moving_away_from_home() -> None:
+    grid = room_grid()
+    data = grid.data.copy()
+    res, (ox, oy) = grid.resolution_m, grid.origin_xy
+    c = int((0.75 - ox) / res)
+    data[: int((1.5 - oy) / res), c : c + 3] = 100  # wall from the south side up to y = 1.5
+    robot, _, mission = _setup(Pose2(1.5, -2.0, math.pi / 2), GridMap(data, res, (ox, oy)))
+    PlanPathHome().tick_once()
+    assert mission.plan_home is not None and mission.plan_home.length_m > 5.0
+    # the first ~4 m lead away from the start: still progress along the path
+    leaf = FollowPath(stuck_timeout_s=3.0)
+    tick_until(leaf, robot, mission, max_ticks=1500)
+    assert leaf.status == Status.SUCCESS, leaf.feedback_message
