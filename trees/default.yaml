@@ -79,8 +79,9 @@ sequence:
               name: home_by_rewind
               memory: true
               children:
-                # why did the map return fail? A fresh check records it (event log, result);
-                # its verdict never keeps the rewind from running
+                # why did the map return fail? A fresh check along the way home (replanned,
+                # or the last plan if the map no longer allows one) records it in the event
+                # log and the result; its verdict never keeps the rewind from running
                 - failure_is_success:
                     name: diagnose_map
                     child:
@@ -88,7 +89,9 @@ sequence:
                         name: recheck_map
                         memory: true
                         children:
-                          - PlanPathHome: {name: plan_home_diagnose}
+                          - failure_is_success:
+                              name: replan_if_possible
+                              child: {PlanPathHome: {name: plan_home_diagnose}}
                           - CheckPathConsistency: {name: check_path_diagnose}
                 - RewindTrajectory: {}
     - Stop: {}

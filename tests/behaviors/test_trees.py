@@ -56,18 +56,20 @@ DEFAULT_INVALID = {
         "home_by_rewind",
         "diagnose_map",
         "recheck_map",
+        "replan_if_possible",
         "plan_home_diagnose",
         "check_path_diagnose",
         "RewindTrajectory",
         "Stop",
     )
 }
-DIAGNOSED = {  # the map was re-checked before the rewind (here: the plan failed -> skipped)
+DIAGNOSED = {  # the map is re-checked (along the last plan when no new one) before rewinding
     "home_by_rewind": R,
     "diagnose_map": S,
     "recheck_map": F,
+    "replan_if_possible": S,
     "plan_home_diagnose": F,
-    "check_path_diagnose": I,
+    "check_path_diagnose": F,
 }
 HOMING_MONITOR_OK = {
     "monitor_way_home": R,
