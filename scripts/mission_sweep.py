@@ -153,6 +153,42 @@ def run_pair(
     return [clean, faulty]
 
 
+def rerun_faults(args: argparse.Namespace) -> int:
+    from concurrent.futures import ThreadPoolExecutor
+
+    previous = load_results(args.faults_from)
+    clean = [r for r in previous if r.get("fault") == "none"]
+    faulty = [r for r in previous if r.get("fault") != "none"]
+    settings = CampaignSettings(
+        explore_time_s=args.explore_time,
+        timeout_s=args.timeout,
+        keep_recordings=True,
+        config=args.config.resolve() if args.config else None,
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def one(r: dict[str, Any]) -> dict[str, Any]:
+        row = run_mission(
+            MissionSpec(args.tree, r["world"], int(r["seed"]), r["fault"]), settings, str(args.out)
+        )
+        row["fault_placement"] = r.get("fault_placement", "")
+        print(
+            f"{row['key']}: {row.get('outcome')} {row.get('homing_mode')} detected={fault_detected(row)}",
+            flush=True,
+        )
+        return row
+
+    with ThreadPoolExecutor(max(1, args.jobs)) as pool:
+        rows = clean + list(pool.map(one, faulty))
+    with (args.out / "results.jsonl").open("w") as fh:
+        for row in rows:
+            fh.write(json.dumps(row) + "\n")
+    text = table(rows, args.verify_m)
+    print(text)
+    (args.out / "table.txt").write_text(text + "\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from concurrent.futures import ThreadPoolExecutor, as_completed
 
@@ -171,7 +207,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--verify-m", type=float, default=1.0, help="truly home within this, m")
     ap.add_argument("--out", type=Path, default=Path("runs/sweep"))
     ap.add_argument("--config", type=Path, default=None, help="configuration for every mission")
+    ap.add_argument(
+        "--faults-from",
+        type=Path,
+        default=None,
+        help="results.jsonl of an earlier sweep: re-run only its fault missions (same fault "
+        "times) and keep its fault-free rows (valid while they never fell back to a rewind)",
+    )
     args = ap.parse_args(argv)
+    if args.faults_from is not None:
+        return rerun_faults(args)
 
     settings = CampaignSettings(
         explore_time_s=args.explore_time,
