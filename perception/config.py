@@ -84,7 +84,7 @@ class SlamConfig(StrictModel):
     local_map_keyframes: int = Field(8, ge=1, description="scans matched against, odometry edges")
     loop_closure: bool = True
     loop_closure_every: int = Field(2, ge=1, description="try loop closures every n keyframes")
-    loop_closure_max_candidates: int = Field(2, ge=1)
+    loop_closure_max_candidates: int = Field(4, ge=1)
     loop_closure_radius_m: float = Field(2.0, gt=0)
     loop_closure_drift_fraction: float = Field(
         0.03, ge=0, description="candidate radius grows by this fraction of the path between"

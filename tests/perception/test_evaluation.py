@@ -98,20 +98,3 @@ def test_absolute_error() -> None:
     e = absolute_trajectory_error(est, gt)
     assert e.mean_m == pytest.approx((0 + 0.1 + 0.2 + 0.5) / 4)
     assert e.final_m == pytest.approx(0.5) and e.max_m == pytest.approx(0.5)
-
-
-def test_aces_raw_odometry_is_far_worse_than_the_published_slam(
-    data_dir: Path, tmp_path: Path
-) -> None:
-    """Raw ACES odometry against the ground-truth relations (Kümmerle et al. 2009)."""
-    from perception.logs import read_carmen
-    from perception.world_model import ipc_stamps
-
-    path = data_dir / "carmen" / "aces.clf.bz2"
-    log = read_carmen(path)
-    st = ipc_stamps(path, [r.line for r in log.scans])
-    assert st is not None
-    tr = Trajectory(st, log.poses_array())
-    e = relative_pose_error(tr, read_relations(data_dir / "carmen" / "aces.relations"))
-    assert e.relations_used == e.relations_total == 1279
-    assert e.translational_error_mean_m > 0.3  # vs ~0.04 m for graph SLAM
