@@ -21,6 +21,9 @@ class RewindParams(BehaviourParams):
     stuck_timeout_s: float = Field(
         30.0, gt=0, description="FAILURE when commanded to move but odometry moved < 5 cm, s"
     )
+    join_distance_m: float = Field(
+        0.5, gt=0, description="after a partial map return, join the outbound path this close"
+    )
 
 
 @register
@@ -67,11 +70,14 @@ class RewindTrajectory(AriadneBehaviour):
             else:
                 if after_map:
                     # fallback after part of the way home by map: rewind the forward (outbound)
-                    # trajectory from its keyframe nearest to the robot, not the detour back
+                    # trajectory from its keyframe nearest to the robot if the robot is on it;
+                    # otherwise the whole recorded trajectory, the way home included (driving
+                    # backwards straight across to a distant keyframe could hit a wall)
                     t0 = float(mission.homing_started_s or 0.0)
-                    outbound = [k for k in keyframes if k.stamp_s <= t0] or keyframes
-                    keyframes = outbound
-                    state["last_keyframe_id"] = int(outbound[-1].id)
+                    outbound = [k for k in keyframes if k.stamp_s <= t0]
+                    if outbound and self._nearest(outbound)[1] <= p.join_distance_m:
+                        keyframes = outbound
+                        state["last_keyframe_id"] = int(outbound[-1].id)
                 state["keyframe_ids"] = [int(k.id) for k in keyframes]
         keyframes = self._remaining(list(keyframes))
         rewind_cfg = cfg.rewind
@@ -134,16 +140,27 @@ class RewindTrajectory(AriadneBehaviour):
         if last is None or not keyframes:
             return keyframes
         ahead = [k for k in keyframes if k.id <= int(last)] or keyframes[:1]
-        pose = mission.rewind_pose
-        if pose is None and mission.observation is not None:
-            c = mission.rewind_state.get("correction") or (0.0, 0.0, 0.0)
-            pose = Pose2(*c) @ mission.observation.T_odom_base
-        if pose is None:
-            return ahead
-        d = [math.hypot(k.T_odom_base.x - pose.x, k.T_odom_base.y - pose.y) for k in ahead]
-        j = int(min(range(len(d)), key=d.__getitem__))
-        mission.log("rewind_continues", from_keyframe=int(ahead[j].id), distance_m=d[j])
+        j, d = self._nearest(ahead)
+        mission.log("rewind_continues", from_keyframe=int(ahead[j].id), distance_m=d)
         return ahead[: j + 1]
+
+    def _pose_odom(self) -> Pose2 | None:
+        """Best pose in the odometry frame: the rewinder's estimate, else corrected odometry."""
+        mission = self.mission
+        if mission.rewind_pose is not None:
+            return mission.rewind_pose
+        if mission.observation is None:
+            return None
+        c = mission.rewind_state.get("correction") or (0.0, 0.0, 0.0)
+        return Pose2(*c) @ mission.observation.T_odom_base
+
+    def _nearest(self, keyframes: list[Any]) -> tuple[int, float]:
+        pose = self._pose_odom()
+        if pose is None:
+            return len(keyframes) - 1, 0.0
+        d = [math.hypot(k.T_odom_base.x - pose.x, k.T_odom_base.y - pose.y) for k in keyframes]
+        j = int(min(range(len(d)), key=d.__getitem__))
+        return j, d[j]
 
     def _stuck(self, odom: Pose2, v: float, w: float) -> bool:
         """Commanded to move, but odometry moved < 5 cm / 3 deg for ``stuck_timeout_s``."""
