@@ -109,7 +109,7 @@ def test_bench_memory_of_5000_keyframes(benchmark, tmp_path: Path, rng) -> None:
         import resource
 
         store = KeyframeStore(tmp_path / f"kf{rng.integers(1 << 30)}")
-        for i in range(50):  # warm-up: Open3D's first writes allocate its I/O machinery
+        for _ in range(50):  # warm-up: Open3D's first writes allocate its I/O machinery
             store.add(0.0, Pose2(), Pose2(), scan, cloud, None)
         rss0 = _rss_bytes()
         peak0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
