@@ -23,6 +23,10 @@ starts from that edge and the two viewpoint rays, then walks outwards wedge by w
 next wedge's bounding ray is still closer than the best distance so far, so a point costs a
 few edges, not all of them.
 
+:func:`local_polygon` builds a scan's local polygon and :func:`place` places a set of them
+(both repeat the former numpy steps one for one: the arrays are bit-identical), so a test
+costs a few compiled calls rather than dozens of numpy calls per scan.
+
 All functions are ``numba.njit(cache=True)``: the first call in a fresh checkout compiles them
 (a few seconds) and later processes load the cache.
 """
