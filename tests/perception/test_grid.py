@@ -32,7 +32,7 @@ def test_cell_conventions() -> None:
 
 
 def test_shared_turtlebot_map(data_dir: Path) -> None:
-    g, meta = read_map_server(data_dir / "ros2" / "mac_1st_floor_final.yaml")
+    g, _meta = read_map_server(data_dir / "ros2" / "mac_1st_floor_final.yaml")
     assert g.data.shape[0] > 50 and g.data.shape[1] > 50
     assert g.occupied().sum() > 100 and g.free().sum() > 1000
 
