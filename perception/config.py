@@ -98,6 +98,9 @@ class SlamConfig(StrictModel):
     )
     loop_closure_search_xy_m: float = Field(1.0, ge=0, description="correlative search window")
     loop_closure_search_theta_rad: float = Field(math.radians(20.0), ge=0)
+    loop_closure_max_ambiguity: float = Field(
+        0.9, gt=0, le=1, description="wide searches: max second-best / best correlative peak"
+    )
     loop_closure_sigma_xy_m: float = Field(0.05, gt=0)
     loop_closure_sigma_theta_rad: float = Field(0.02, gt=0)
     loop_closure_window: int = Field(5, ge=0, description="+-neighbours in a loop local map")

@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -190,6 +191,24 @@ def icp_2d(
     )
 
 
+@njit(cache=True)
+def _correlative_scores(
+    field: np.ndarray, cells: np.ndarray, ox: np.ndarray, oy: np.ndarray
+) -> np.ndarray:
+    """``scores[t, o] = sum_i field[cells[t, i] + (ox[o], oy[o])]``: (T, N, 2) cells of the
+    rotated source points, (O,) offsets -> (T, O) (one pass, no (O, N) temporaries)."""
+    n_t, n_p = cells.shape[0], cells.shape[1]
+    out = np.zeros((n_t, ox.size))
+    for t in range(n_t):
+        for o in range(ox.size):
+            acc = 0.0
+            dx, dy = ox[o], oy[o]
+            for i in range(n_p):
+                acc += field[cells[t, i, 0] + dx, cells[t, i, 1] + dy]
+            out[t, o] = acc
+    return out
+
+
 def correlative_search(
     source: FloatArray,
     target_points: FloatArray,
@@ -200,8 +219,12 @@ def correlative_search(
     theta_step_rad: float = math.radians(2.0),
     sigma_m: float = 0.1,
     max_range_m: float = 30.0,
-) -> tuple[Pose2, float]:
+    second_peak_m: float | None = None,
+) -> tuple[Pose2, float] | tuple[Pose2, float, float]:
     """Best ``T_target_source`` within ``init`` +- the window, by likelihood-field score.
+
+    :param second_peak_m: when given, also return the best score of the poses at least
+        this far (in x, y) from the best one: ``(pose, score, second_score)``.
 
     :param max_range_m: source points farther than this from the source origin are ignored
         (far points are sparse and their rotation lever is long).
@@ -237,15 +260,17 @@ def correlative_search(
     offs = np.arange(-n_xy, n_xy + 1)
     gx, gy = np.meshgrid(offs, offs, indexing="ij")
     ox, oy = gx.ravel(), gy.ravel()
-    best = (-1.0, 0, init.theta)
-    for th, p in zip(thetas.tolist(), rotated, strict=True):
-        pc = np.floor((p - lo) / resolution_m).astype(np.int64)
-        score = field[pc[None, :, 0] + ox[:, None], pc[None, :, 1] + oy[:, None]].sum(axis=1)
-        b = int(np.argmax(score))
-        if score[b] > best[0]:
-            best = (float(score[b]), b, th)
-    sc, b, th = best
+    cells_src = np.stack([np.floor((p - lo) / resolution_m).astype(np.int64) for p in rotated])
+    scores = _correlative_scores(field, cells_src, ox.astype(np.int64), oy.astype(np.int64))
+    i_best, b = np.unravel_index(int(np.argmax(scores)), scores.shape)
+    sc, th = float(scores[i_best, b]), float(thetas[i_best])
     pose = Pose2(init.x + ox[b] * resolution_m, init.y + oy[b] * resolution_m, th)
+    if second_peak_m is not None:
+        # best score of a pose at least second_peak_m away from the best (any heading):
+        # a second peak nearly as high means the match is ambiguous (Olson 2009, sec. IV)
+        far = np.hypot(ox - ox[b], oy - oy[b]) * resolution_m >= second_peak_m
+        second = float(scores[:, far].max()) if far.any() else 0.0
+        return pose, sc / src.shape[0], second / src.shape[0]
     return pose, sc / src.shape[0]
 
 
@@ -260,11 +285,27 @@ def correlative_search_multires(
     """Coarse-to-fine :func:`correlative_search`: a coarse grid over the whole window (cell
     ~ window/15, at least 0.1 m), then a 0.1 m / 0.5 degree search around its best (ICP
     refines from there)."""
+    return correlative_search_peaks(
+        source, target_points, init, search_xy_m, search_theta_rad, max_points
+    )[0]
+
+
+def correlative_search_peaks(
+    source: FloatArray,
+    target_points: FloatArray,
+    init: Pose2,
+    search_xy_m: float,
+    search_theta_rad: float,
+    max_points: int = 300,
+) -> tuple[Pose2, float, float]:
+    """:func:`correlative_search_multires` that also returns the coarse best score and the
+    best score of a pose at least ``max(3 cells, 0.5 m)`` away from it: ``(pose, best,
+    second)``, for a best-vs-second-best peak test (Olson 2009)."""
     src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
     if src.shape[0] > max_points:  # evenly thinned: the score is a mean anyway
         src = src[np.linspace(0, src.shape[0] - 1, max_points).astype(np.int64)]
     coarse = max(0.1, search_xy_m / 15.0)
-    pose, _ = correlative_search(
+    res = correlative_search(
         src,
         target_points,
         init,
@@ -273,15 +314,17 @@ def correlative_search_multires(
         resolution_m=coarse,
         theta_step_rad=math.radians(2.0),
         sigma_m=coarse,
+        second_peak_m=max(3 * coarse, 0.5),
     )
-    pose, _ = correlative_search(
+    fine = correlative_search(
         src,
         target_points,
-        pose,
+        res[0],
         2 * coarse,
         math.radians(2.0),
         resolution_m=0.1,
         theta_step_rad=math.radians(0.5),
         sigma_m=0.1,
     )
-    return pose
+    second = res[2] if len(res) == 3 else 0.0
+    return fine[0], res[1], second

@@ -39,7 +39,7 @@ from perception.geometry import FloatArray, Pose2
 from perception.scan_matching import (
     MatchResult,
     MatchTarget,
-    correlative_search_multires,
+    correlative_search_peaks,
     icp_2d,
     voxel_thin,
 )
@@ -355,22 +355,30 @@ class PoseGraphSlam:
             res.fitness >= cfg.loop_closure_min_fitness
             and res.rmse_m <= cfg.loop_closure_max_rmse_m
         )
+        searched = False
+        best = second = 0.0
         if not good and (cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0):
-            start = correlative_search_multires(
+            start, best, second = correlative_search_peaks(
                 src, tgt, init, window_m, cfg.loop_closure_search_theta_rad
             )
             res = run(start)
+            searched = True
         corr = init.between(res.T_target_source)
         # a wide search finds more look-alikes: demand more overlap from its result
-        wide = window_m > cfg.loop_closure_search_xy_m + 1e-9
+        wide = searched and window_m > cfg.loop_closure_search_xy_m + 1e-9
         if res.fitness < cfg.loop_closure_min_fitness + (0.1 if wide else 0.0):
             return res, "fitness"
         if res.rmse_m > cfg.loop_closure_max_rmse_m:
             return res, "rmse"
         if res.min_eigenvalue < cfg.loop_closure_min_eigenvalue:
             return res, "degenerate"
+        # best vs second-best peak of the correlative search (Olson 2009): a wide window
+        # over repetitive structure has look-alike peaks; only a clear winner is trusted
+        if wide and best > 0 and second / best > cfg.loop_closure_max_ambiguity:
+            return res, "ambiguous"
+        reach = window_m if searched else cfg.loop_closure_search_xy_m
         if (
-            math.hypot(corr.x, corr.y) > cfg.loop_closure_search_xy_m + 0.3
+            math.hypot(corr.x, corr.y) > reach + 0.3
             or abs(corr.theta) > cfg.loop_closure_search_theta_rad + 0.1
         ):
             return res, "too_far"

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -65,15 +66,21 @@ def test_bench_keyframe_insertion(benchmark, rng) -> None:
     occ.insert_scan(Pose2(), scan)  # warm-up: numba, Open3D
     om.insert_cloud(Pose2(), cloud)
     k = iter(range(10**6))
+    cpu_s: list[float] = []
 
     def insert() -> None:
         i = next(k)
         pose = Pose2(0.05 * (i % 40), 0.0, 0.01 * (i % 40))
+        t0 = time.process_time()
         occ.insert_scan(pose, scan)
         om.insert_cloud(pose, cloud)
+        cpu_s.append(time.process_time() - t0)
 
     benchmark.pedantic(insert, rounds=20, iterations=1, warmup_rounds=2)
     assert om.obstacle_cells_xy().shape[0] > 0
+    # the machine is shared: CPU time (all threads of this process) is the fair figure
+    benchmark.extra_info["cpu_ms_min"] = 1e3 * min(cpu_s)
+    benchmark.extra_info["cpu_ms_median"] = 1e3 * float(np.median(cpu_s))
 
 
 def _first_vertices(g: PoseGraph2D, n: int) -> PoseGraph2D:
@@ -86,11 +93,17 @@ def _first_vertices(g: PoseGraph2D, n: int) -> PoseGraph2D:
 def test_bench_optimise_1000_keyframe_graph(benchmark, data_dir: Path) -> None:
     g = _first_vertices(read_g2o(data_dir / "posegraphs" / "manhattanOlson3500.g2o"), 1000)
     assert len(g.vertices) == 1000 and len(g.edges) > 1000  # loop closures included
-    result = benchmark.pedantic(
-        lambda: optimize_pose_graph(g, max_iterations=20), rounds=3, iterations=1
-    )
-    _, e0, e1 = result
+    cpu_s: list[float] = []
+
+    def run() -> tuple[dict[int, Pose2], float, float]:
+        t0 = time.process_time()
+        out = optimize_pose_graph(g, max_iterations=20)
+        cpu_s.append(time.process_time() - t0)
+        return out
+
+    _, e0, e1 = benchmark.pedantic(run, rounds=3, iterations=1)
     assert e1 < 0.05 * e0
+    benchmark.extra_info["cpu_ms_min"] = 1e3 * min(cpu_s)
 
 
 def _rss_bytes() -> int:

@@ -121,9 +121,9 @@ def test_aces_acceptance(data_dir: Path, tmp_path: Path, capsys) -> None:
     """ACES (Kümmerle et al. 2009 benchmark): raw odometry in, corrected trajectory out.
 
     The issue's target is a mean translational RPE <= 0.10 m (published graph SLAM ~0.04 m).
-    Measured: 0.127-0.131 m: the local relations are at graph-SLAM level (median ~0.036 m)
-    but one late loop back to the start (t ~ 890-940 s, ~4 m of drift) is not closed, and
-    its ~30 relations dominate the mean. This test pins what holds; raw odometry: 0.549 m."""
+    Measured 0.044 m (max 0.36 m): the late loop back to the start (t ~ 890-940 s, ~4 m of
+    drift) is closed by the grown-window correlative search with the best-vs-second-peak
+    test. Raw odometry: 0.549 m."""
     carmen = data_dir / "carmen"
     out = tmp_path / "aces"
     assert main(["map", "build", str(carmen / "aces.clf.bz2"), "--out", str(out), "--json"]) == 0
@@ -135,7 +135,7 @@ def test_aces_acceptance(data_dir: Path, tmp_path: Path, capsys) -> None:
     assert main(["map", "evaluate", str(out / "odometry.tum"), rel, "--json"]) == 0
     odom = json.loads(capsys.readouterr().out)
     assert slam["relations_used"] == slam["relations_total"] == 1279
-    assert slam["translational_error_mean_m"] <= 0.15  # target 0.10 not met, see docstring
+    assert slam["translational_error_mean_m"] <= 0.10
     assert slam["rotational_error_mean_rad"] <= 0.02
     assert odom["translational_error_mean_m"] > 3 * slam["translational_error_mean_m"]
     # the typical (median) relation is at graph-SLAM level
