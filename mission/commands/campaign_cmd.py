@@ -139,5 +139,8 @@ def register(app: typer.Typer) -> None:
                 num(s["mission_time_mean_s"], ".0f"),
                 num(s["wall_time_mean_s"], ".1f"),
             )
-        Console().print(table)
+        import shutil
+
+        # Wide enough for every column even when printing into a pipe or a CI log.
+        Console(width=max(shutil.get_terminal_size((150, 24)).columns, 150)).print(table)
         typer.echo(f"results: {summary['results']}")
