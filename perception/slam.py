@@ -14,6 +14,10 @@ of the graph" (homing paper IV). Here, per keyframe k:
    the estimate, a correlative search when that fails) of local maps around both nodes and
    accepted only on fitness, RMSE and the smallest eigenvalue of its information
    (covariance check) before it enters the graph, with a robust (Cauchy) noise model.
+   The candidate radius and the correlative window grow with the path travelled since the
+   candidate (``loop_closure_drift_fraction``, capped), so a late return to the start with
+   metres of drift is still found; a widened search must beat its best peak away from the
+   winner by a margin (``loop_closure_max_ambiguity``, Olson 2009) and demands more overlap.
 3. **Optimisation**: iSAM2 incrementally (or batch Levenberg-Marquardt on loop closures).
 
 :meth:`PoseGraphSlam.inject_false_loop_closure` adds a wrong constraint on purpose, as the
