@@ -88,18 +88,15 @@ def write_report(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     return written
 
 
-def _read_tum(path: Path) -> np.ndarray:
-    """(N, 2) x, y columns of a TUM trajectory file (``stamp x y z qx qy qz qw``)."""
-    data = np.loadtxt(path, comments="#", ndmin=2)
-    return data[:, 1:3] if data.size else np.zeros((0, 2))
-
-
 def plot_mission(row: dict[str, Any], out: Path) -> Path:
     """Trajectories of one mission (ground truth, SLAM, odometry) over its ground-truth world."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from perception.errors import DataError
+    from perception.trajectory_io import read_tum
 
     rec = Path(row["recording"])
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
@@ -124,7 +121,11 @@ def plot_mission(row: dict[str, Any], out: Path) -> Path:
         f = rec / f"{name}.tum"
         if not f.is_file():
             continue
-        xy = _read_tum(f)
+        try:
+            xy = read_tum(f).poses[:, :2]
+        except DataError as exc:  # a mission killed before its first pose
+            log.info("skipping %s: %s", f, exc)
+            continue
         if start is not None and len(xy):
             xy = start.transform_points(xy)
         ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=1.0, label=name.replace("_", " "))
