@@ -125,6 +125,34 @@ class NoiseConfig(StrictModel):
     curvature_bias_per_m: float = Field(0.0012, description="systematic heading drift rad/m")
     scale_bias: float = Field(0.01, description="odometry over-reports distance by this fraction")
     slip_burst_factor: float = Field(10.0, ge=1, description="noise multiplier during slip-burst")
+    # Synchro drive (robot.drive == "synchro", sonar mapping paper 3.1): all wheels are steered
+    # together and roll instead of skidding through turns, the rotation is read from the
+    # steering encoder, and "odometry information is highly accurate concerning the driven
+    # distance"; the heading error is dominated by the systematic arcs
+    # (RobotConfig.synchro_curvature_*, which replace curvature_bias_per_m). On the same ground
+    # its random errors are therefore a fraction of the tracks' above: heading_sigma and
+    # slip_angular_sigma scale by synchro_heading_factor (0.006 -> 0.001 rad/sqrt(m), i.e.
+    # ~0.007 rad over 50 m against ~0.2 rad of arc at the default A), slip_linear_sigma and
+    # scale_bias by synchro_distance_factor. Factors, not absolute values, so that a quieter
+    # or rougher ground (or a noise-free test) scales both drives alike.
+    synchro_heading_factor: float = Field(
+        1.0 / 6.0, ge=0, description="synchro: heading_sigma, slip_angular_sigma x this"
+    )
+    synchro_distance_factor: float = Field(
+        0.25, ge=0, description="synchro: slip_linear_sigma, scale_bias x this"
+    )
+
+    def drive_profile(self, drive: str) -> tuple[float, float, float, float]:
+        """(slip_linear_sigma, slip_angular_sigma, heading_sigma, scale_bias) of ``drive``."""
+        if drive == "synchro":
+            h, d = self.synchro_heading_factor, self.synchro_distance_factor
+            return (
+                d * self.slip_linear_sigma,
+                h * self.slip_angular_sigma,
+                h * self.heading_sigma,
+                d * self.scale_bias,
+            )
+        return self.slip_linear_sigma, self.slip_angular_sigma, self.heading_sigma, self.scale_bias
 
 
 class SimulatorConfig(StrictModel):

@@ -8,7 +8,8 @@ Motion (per physics step of ``config.simulator.dt_s``):
 - synchro drive (sonar mapping paper 3.1): commanded straight lines are arcs of curvature
   ``1/r = A sin(phi + B)`` where phi is the drive (wheel) direction relative to the chassis
   (the chassis keeps its initial orientation, so phi is the commanded rotation since the
-  start); odometry does not see the arc;
+  start); odometry does not see the arc; its random errors are the tracks' scaled down
+  (``NoiseConfig.synchro_*_factor``: its wheels roll instead of skidding);
 - a circular footprint is checked against the ground-truth grid (clearance map); a step that
   would overlap a wall is refused, the robot stops, and a new contact counts as a collision.
 
@@ -218,9 +219,11 @@ class SimRobot:
             return
         k = noise.slip_burst_factor if self._slip_burst(t_s) else 1.0
         ad, ath = abs(d), abs(dth)
-        d_true = d + z[0] * k * noise.slip_linear_sigma * math.sqrt(ad)
-        dth_true = dth + z[1] * k * noise.slip_angular_sigma * math.sqrt(ath)
-        dth_true += z[2] * k * noise.heading_sigma * math.sqrt(ad)
+        # the synchro drive's random errors are a fraction of the tracks' (NoiseConfig)
+        s_lin, s_ang, s_head, scale_bias = noise.drive_profile(r.drive)
+        d_true = d + z[0] * k * s_lin * math.sqrt(ad)
+        dth_true = dth + z[1] * k * s_ang * math.sqrt(ath)
+        dth_true += z[2] * k * s_head * math.sqrt(ad)
         if r.drive == "synchro":
             # sonar mapping paper 3.1: straight drives are arcs, 1/r = A sin(phi + B).
             a, b = r.synchro_curvature_amplitude_per_m, r.synchro_curvature_phase_rad
@@ -241,7 +244,7 @@ class SimRobot:
             self._in_contact = False  # moved clear: the next contact is a new collision
         self._true = [nx, ny, normalize_angle(th + dth_true)]
         self.distance_travelled_m += abs(d_true)
-        d_odo = d * (1.0 + noise.scale_bias)
+        d_odo = d * (1.0 + scale_bias)
         ox, oy, oth = self._odom
         omid = oth + 0.5 * dth
         self._odom = [
