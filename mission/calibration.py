@@ -25,6 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from perception.config import OdometryCalibrationConfig
+from perception.errors import DataError, InputError
 from perception.geometry import Pose2, normalize_angle
 from perception.observation import Observation
 from perception.odometry import (
@@ -204,16 +205,19 @@ def drive_calibration_pattern(
     dt_s: float = 0.05,
     initial_torsion_rad: float = 0.0,
     drive_length_m: float | None = None,
+    first_repetition: int = 0,
 ) -> list[CalibrationSample]:
     """Drive the pattern (forward and back at each direction) and measure every leg.
 
     :param initial_torsion_rad: drive direction relative to the chassis at odometry heading 0.
     :param drive_length_m: leg length (default ``config.drive_length_m``).
+    :param first_repetition: index of the first repetition (a continued pattern keeps the
+        interleaving of directions).
     :raises RuntimeError: the robot offers no ground truth to measure against.
     """
     length = config.drive_length_m if drive_length_m is None else drive_length_m
     samples: list[CalibrationSample] = []
-    for rep in range(config.repetitions):
+    for rep in range(first_repetition, first_repetition + config.repetitions):
         for k in range(config.directions):
             # interleave repetitions by half a step so more directions are sampled
             direction = 2.0 * math.pi * (k + 0.5 * (rep % 2)) / config.directions
@@ -304,6 +308,24 @@ class CalibrateResult:
     drift: dict[str, float] | None = None
     out: str | None = None
     notes: list[str] = field(default_factory=list)
+    rounds: int = 1
+
+
+# Adaptive repetition of the pattern (see `calibrate_robot`): 2 % standard error puts the
+# issue's 10 % acceptance at 5 sigma; 4 rounds bound the time for a robot without arcs.
+TARGET_REL_STDERR = 0.02
+MAX_ROUNDS = 4
+# The 50 m drift check runs on a robot seeded apart from the calibration robot (seed +
+# DRIFT_SEED_OFFSET), so its random walk is independent of the calibration drives' noise.
+DRIFT_SEED_OFFSET = 1_000_003
+
+
+def _precise(fit: OdometryCalibration, target_rel: float) -> bool:
+    """Both A and B known to ``target_rel`` (A relative, B as a fraction of pi/2)."""
+    return (
+        fit.amplitude_stderr_per_m <= target_rel * fit.amplitude_per_m
+        and fit.phase_stderr_rad <= target_rel * math.pi / 2.0
+    )
 
 
 def relative_parameter_errors(
@@ -321,7 +343,10 @@ def calibrate_from_csv(
 ) -> CalibrateResult:
     """Fit real measurements from a CSV (see `read_calibration_csv`) and write the file."""
     samples = read_calibration_csv(csv_path)
-    fit = fit_calibration(samples, fit_offset=config.fit_offset)
+    try:
+        fit = fit_calibration(samples, fit_offset=config.fit_offset)
+    except InputError as exc:  # too few drives / one direction only: name the file
+        raise DataError(f"{csv_path}: {exc}") from None
     written = str(fit.write(out)) if out is not None else None
     return CalibrateResult(
         calibration=fit.to_dict(),
@@ -343,22 +368,56 @@ def calibrate_robot(
     initial_torsion_rad: float = 0.0,
     out: str | Path | None = None,
     source: str = "robot",
+    target_rel_stderr: float | None = TARGET_REL_STDERR,
+    max_rounds: int = MAX_ROUNDS,
 ) -> CalibrateResult:
     """Drive the pattern on a fresh robot, fit, optionally measure the 50 m heading drift.
+
+    The measurement is repeated (paper 3.1 samples every direction several times, Fig. 4):
+    after the first round of ``config.repetitions`` the pattern is driven again, up to
+    ``max_rounds`` rounds in all, while the least-squares standard error of A exceeds
+    ``target_rel_stderr * A`` or that of B exceeds ``target_rel_stderr * pi / 2`` (None: one
+    round). A robot whose arcs are weak against its random walk thus measures longer
+    instead of returning a fit that is mostly noise; a note says when the target was missed.
 
     :param true_parameters: ``{"amplitude_per_m", "phase_rad"[, "offset_per_m"]}`` when known
         (simulation), to report the fit errors.
     :param drift_robot: factory of a robot with room for a ``drift_length_m`` straight drive;
-        the drive goes in the direction of the largest true (or fitted) curvature.
+        the drive goes in the direction of the largest true (or fitted) curvature. It should
+        have noise independent of the calibration robot's (the drift check is a test drive,
+        not one of the calibration drives).
     """
     robot = make_robot()
-    samples = drive_calibration_pattern(
-        robot, config, dt_s, initial_torsion_rad, drive_length_m=drive_length_m
-    )
-    fit = fit_calibration(samples, fit_offset=config.fit_offset)
+    samples: list[CalibrationSample] = []
+    rounds = 0
+    while True:
+        samples += drive_calibration_pattern(
+            robot,
+            config,
+            dt_s,
+            initial_torsion_rad,
+            drive_length_m=drive_length_m,
+            first_repetition=rounds * config.repetitions,
+        )
+        rounds += 1
+        fit = fit_calibration(samples, fit_offset=config.fit_offset)
+        precise = target_rel_stderr is None or _precise(fit, target_rel_stderr)
+        if precise or rounds >= max_rounds:
+            break
     result = CalibrateResult(
         calibration=fit.to_dict(), source=source, samples=len(samples), method=config.method
     )
+    result.rounds = rounds
+    if not precise:
+        result.notes.append(
+            f"standard errors A {fit.amplitude_stderr_per_m:.2e} 1/m, B "
+            f"{fit.phase_stderr_rad:.3f} rad after {rounds} rounds: above the target "
+            f"{target_rel_stderr:.0%} (arcs weak against the random heading walk)"
+        )
+    if fit.outlier_indices:
+        result.notes.append(
+            f"rejected {len(fit.outlier_indices)} outlier drive(s) by their residuals"
+        )
     ref = fit
     if true_parameters is not None:
         result.true_parameters = dict(true_parameters)
@@ -496,11 +555,15 @@ def calibrate_in_simulator(
         true = {"amplitude_per_m": A, "phase_rad": B, "offset_per_m": 0.0}
         direction = normalize_angle(math.pi / 2 - B)
 
+        # the drift robot: same configuration and noise, independent noise stream
+        drift_cfg = cfg.model_copy(deep=True)
+        drift_cfg.simulator.seed = seed + DRIFT_SEED_OFFSET
+
         def make() -> CalibrationRobot:
             return SimRobot(cfg, spot)
 
         def make_drift() -> CalibrationRobot:
-            return SimRobot(cfg, _hall_world(drift_length_m, -direction, seed))
+            return SimRobot(drift_cfg, _hall_world(drift_length_m, -direction, seed))
 
         source = f"simulator:{world}:{seed}"
     else:
@@ -517,13 +580,13 @@ def calibrate_in_simulator(
 
         def make() -> CalibrationRobot:
             return SynchroArcRobot(
-                A, B, C, np.random.default_rng(seed + 1), distance_noise=0.01,
+                A, B, C, np.random.default_rng([seed, 1]), distance_noise=0.01,
                 heading_noise_radps=0.002,
             )  # fmt: skip
 
         def make_drift() -> CalibrationRobot:
             return SynchroArcRobot(
-                A, B, C, np.random.default_rng(seed + 2), distance_noise=0.01,
+                A, B, C, np.random.default_rng([seed, 2]), distance_noise=0.01,
                 heading_noise_radps=0.002,
             )  # fmt: skip
 

@@ -38,6 +38,7 @@ curvatures in 1/m, distances in m.
 from __future__ import annotations
 
 import csv
+import io
 import logging
 import math
 from collections.abc import Sequence
@@ -132,7 +133,13 @@ class OdometryCalibration:
     :param amplitude_per_m: A >= 0, 1/m.
     :param phase_rad: B, radians in (-pi, pi].
     :param offset_per_m: C, 1/m (0 when not fitted).
-    :param residuals_per_m: (N,) measured minus fitted curvature of each sample, 1/m.
+    :param residual_rms_per_m: rms of the inliers' residuals, 1/m.
+    :param residuals_per_m: (N,) measured minus fitted curvature of each sample (outliers
+        included), 1/m.
+    :param amplitude_stderr_per_m: standard error of A from the least squares, 1/m.
+    :param phase_stderr_rad: standard error of B, rad.
+    :param offset_stderr_per_m: standard error of C, 1/m (0 when not fitted).
+    :param outlier_indices: samples rejected by the residual test (not in the fit).
     """
 
     amplitude_per_m: float = 0.0
@@ -142,6 +149,10 @@ class OdometryCalibration:
     samples: int = 0
     residual_rms_per_m: float = 0.0
     residuals_per_m: list[float] = field(default_factory=list)
+    amplitude_stderr_per_m: float = 0.0
+    phase_stderr_rad: float = 0.0
+    offset_stderr_per_m: float = 0.0
+    outlier_indices: list[int] = field(default_factory=list)
 
     def curvature_per_m(self, direction_rad: float | FloatArray) -> float | FloatArray:
         """``kappa(phi) = A sin(phi + B) + C`` for drive direction(s) relative to the chassis."""
@@ -158,6 +169,10 @@ class OdometryCalibration:
             "method": self.method,
             "samples": int(self.samples),
             "residual_rms_per_m": float(self.residual_rms_per_m),
+            "amplitude_stderr_per_m": float(self.amplitude_stderr_per_m),
+            "phase_stderr_rad": float(self.phase_stderr_rad),
+            "offset_stderr_per_m": float(self.offset_stderr_per_m),
+            "outlier_indices": [int(i) for i in self.outlier_indices],
             "residuals_per_m": [float(r) for r in self.residuals_per_m],
         }
 
@@ -191,15 +206,24 @@ def load_calibration(path: str | Path) -> OdometryCalibration:
         raise DataError(f"{p}: amplitude_per_m/phase_rad/offset_per_m must be numbers") from None
     if not all(math.isfinite(v) for v in [*values.values(), offset]):
         raise DataError(f"{p}: calibration parameters must be finite")
-    return OdometryCalibration(
-        amplitude_per_m=values["amplitude_per_m"],
-        phase_rad=normalize_angle(values["phase_rad"]),
-        offset_per_m=offset,
-        method=str(data.get("method", "file")),
-        samples=int(data.get("samples", 0)),
-        residual_rms_per_m=float(data.get("residual_rms_per_m", 0.0)),
-        residuals_per_m=[float(r) for r in data.get("residuals_per_m", []) or []],
-    )
+    try:  # fit statistics: informative only, optional in hand-written files
+        return OdometryCalibration(
+            amplitude_per_m=values["amplitude_per_m"],
+            phase_rad=normalize_angle(values["phase_rad"]),
+            offset_per_m=offset,
+            method=str(data.get("method", "file")),
+            samples=int(data.get("samples", 0)),
+            residual_rms_per_m=float(data.get("residual_rms_per_m", 0.0)),
+            residuals_per_m=[float(r) for r in data.get("residuals_per_m", []) or []],
+            amplitude_stderr_per_m=float(data.get("amplitude_stderr_per_m", 0.0)),
+            phase_stderr_rad=float(data.get("phase_stderr_rad", 0.0)),
+            offset_stderr_per_m=float(data.get("offset_stderr_per_m", 0.0)),
+            outlier_indices=[int(i) for i in data.get("outlier_indices", []) or []],
+        )
+    except (TypeError, ValueError):
+        raise DataError(
+            f"{p}: fit statistics (samples, residuals, stderr) must be numbers"
+        ) from None
 
 
 def calibration_from_config(config: object) -> OdometryCalibration | None:
@@ -218,10 +242,41 @@ def calibration_from_config(config: object) -> OdometryCalibration | None:
 
 
 # --- least-squares sine fit (paper 3.1, Fig. 4 "best match sine curve") --------------------
+def _drive_length_m(s: CalibrationSample) -> float:
+    """Length of a calibration drive: path length (heading) or chord (endpoint), m."""
+    return abs(s.a_m) if s.method == "heading" else math.hypot(s.a_m, s.b)
+
+
+def _weighted_fit(
+    M: FloatArray, kappa: FloatArray, w: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Weighted least squares: (coefficients, residuals of all rows, covariance)."""
+    sw = np.sqrt(w)
+    coef = np.asarray(np.linalg.lstsq(M * sw[:, None], kappa * sw, rcond=None)[0], np.float64)
+    residuals = kappa - M @ coef
+    dof = max(len(kappa) - M.shape[1], 1)
+    s2 = float(np.sum(w * residuals**2)) / dof
+    cov = s2 * np.linalg.pinv(M.T @ (M * w[:, None]))
+    return coef, residuals, cov
+
+
 def fit_calibration(
-    samples: Sequence[CalibrationSample], fit_offset: bool = True
+    samples: Sequence[CalibrationSample],
+    fit_offset: bool = True,
+    outlier_threshold: float | None = 3.5,
+    max_outlier_fraction: float = 0.2,
 ) -> OdometryCalibration:
-    """Least-squares fit of ``1/r = a sin(phi) + b cos(phi) [+ c]`` to the samples.
+    """Robust least-squares fit of ``1/r = a sin(phi) + b cos(phi) [+ c]`` to the samples.
+
+    Each drive is weighted by its length: the robot's own random heading walk makes the
+    curvature error of a drive of length d shrink like 1/sqrt(d) (paper 3.1: "with
+    increasing distance d the resulting error in the radius r is decreasing"; equal legs:
+    plain least squares). Gross errors (a mistyped measurement, a bump during a drive) are
+    rejected by their residuals: refit without samples whose weighted residual exceeds
+    ``outlier_threshold`` robust standard deviations (1.4826 MAD), at most
+    ``max_outlier_fraction`` of them (None disables). The standard errors of A, B, C come
+    from the least-squares covariance ``s^2 (M^T W M)^-1``, propagated through
+    ``A = hypot(a, b)``, ``B = atan2(b, a)``.
 
     :raises InputError: fewer samples than parameters, or all in (nearly) one direction.
     """
@@ -230,24 +285,60 @@ def fit_calibration(
         raise InputError(f"need at least {n_par + 1} calibration drives, got {len(samples)}")
     phi = np.array([s.direction_rad for s in samples], dtype=np.float64)
     kappa = np.array([s.curvature_per_m for s in samples], dtype=np.float64)
+    length = np.array([_drive_length_m(s) for s in samples], dtype=np.float64)
+    w = length / np.mean(length) if np.all(length > 0) else np.ones_like(length)
     cols = [np.sin(phi), np.cos(phi)] + ([np.ones_like(phi)] if fit_offset else [])
     M = np.column_stack(cols)
     if np.linalg.matrix_rank(M, tol=1e-6 * len(samples)) < n_par:
         raise InputError("calibration drives must span several directions to fit a sine")
-    coef, *_ = np.linalg.lstsq(M, kappa, rcond=None)
+    inlier = np.ones(len(samples), dtype=bool)
+    coef, residuals, cov = _weighted_fit(M, kappa, w)
+    max_out = int(max_outlier_fraction * len(samples))
+    for _ in range(10 if outlier_threshold is not None else 0):
+        assert outlier_threshold is not None
+        z = np.abs(residuals) * np.sqrt(w)
+        # robust scale of the inliers; floored so exact data does not reject round-off
+        scale = max(
+            1.4826 * float(np.median(z[inlier])), 1e-9 * float(np.sqrt(np.mean(kappa**2))), 1e-15
+        )
+        candidate = z <= outlier_threshold * scale
+        if np.array_equal(candidate, inlier):
+            break
+        if np.count_nonzero(~candidate) > max_out:
+            break  # not a sine with a few gross errors: keep the current set
+        keep = M[candidate]
+        if len(keep) < n_par + 1 or np.linalg.matrix_rank(keep, tol=1e-6 * len(keep)) < n_par:
+            break
+        inlier = candidate
+        c_in, _, cov = _weighted_fit(M[inlier], kappa[inlier], w[inlier])
+        coef, residuals = c_in, kappa - M @ c_in
+    if not np.all(inlier):
+        log.info("calibration fit: rejected %d outlier drive(s)", int(np.count_nonzero(~inlier)))
     a, b = float(coef[0]), float(coef[1])
     c = float(coef[2]) if fit_offset else 0.0
-    residuals = kappa - M @ coef
-    methods = {s.method for s in samples}
+    amp = math.hypot(a, b)
     # A sin(phi + B) = A cos(B) sin(phi) + A sin(B) cos(phi)  =>  a = A cos B, b = A sin B
+    cov_ab = cov[:2, :2]
+    if amp > 0.0:
+        j_amp = np.array([a, b]) / amp
+        j_phase = np.array([-b, a]) / amp**2
+        amp_se = math.sqrt(max(float(j_amp @ cov_ab @ j_amp), 0.0))
+        phase_se = math.sqrt(max(float(j_phase @ cov_ab @ j_phase), 0.0))
+    else:
+        amp_se, phase_se = math.sqrt(max(float(np.trace(cov_ab)) / 2.0, 0.0)), math.pi
+    methods = {s.method for s in samples}
     return OdometryCalibration(
-        amplitude_per_m=math.hypot(a, b),
+        amplitude_per_m=amp,
         phase_rad=normalize_angle(math.atan2(b, a)),
         offset_per_m=c,
         method=methods.pop() if len(methods) == 1 else "mixed",
         samples=len(samples),
-        residual_rms_per_m=float(np.sqrt(np.mean(residuals**2))),
+        residual_rms_per_m=float(np.sqrt(np.mean(residuals[inlier] ** 2))),
         residuals_per_m=[float(r) for r in residuals],
+        amplitude_stderr_per_m=amp_se,
+        phase_stderr_rad=min(phase_se, math.pi),
+        offset_stderr_per_m=math.sqrt(max(float(cov[2, 2]), 0.0)) if fit_offset else 0.0,
+        outlier_indices=[int(i) for i in np.flatnonzero(~inlier)],
     )
 
 
@@ -268,14 +359,20 @@ def read_calibration_csv(path: str | Path) -> list[CalibrationSample]:
     """
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8-sig")  # spreadsheets often write a BOM
     except OSError as exc:
         raise DataError(f"{p}: cannot read CSV: {exc.strerror or exc}") from None
-    rows = [
-        (i + 1, row)
-        for i, row in enumerate(csv.reader(text.splitlines()))
-        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
-    ]
+    except UnicodeDecodeError as exc:
+        line = _line_of_offset(p.read_bytes(), exc.start)
+        raise DataError(f"{p}:{line}: not UTF-8 text") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows = []
+    try:
+        for row in reader:  # reader.line_num: the physical line a row ends on
+            if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#"):
+                rows.append((reader.line_num, row))
+    except csv.Error as exc:
+        raise DataError(f"{p}:{reader.line_num}: malformed CSV: {exc}") from None
     if not rows:
         raise DataError(f"{p}: empty calibration CSV")
     header_line, header = rows[0]
@@ -306,7 +403,10 @@ def read_calibration_csv(path: str | Path) -> list[CalibrationSample]:
             a = float(row[ia])
             b = float(row[ib]) * b_scale
         except (IndexError, ValueError):
-            raise DataError(f"{p}:{line}: expected numbers in columns {header}") from None
+            raise DataError(
+                f"{p}:{line}: expected numbers in columns {', '.join(header)}, "
+                f"got {','.join(row)!r}"
+            ) from None
         if not all(math.isfinite(v) for v in (direction, a, b)):
             raise DataError(f"{p}:{line}: values must be finite")
         try:
@@ -319,6 +419,11 @@ def read_calibration_csv(path: str | Path) -> list[CalibrationSample]:
     if not samples:
         raise DataError(f"{p}: no measurements after the header")
     return samples
+
+
+def _line_of_offset(data: bytes, offset: int) -> int:
+    """1-based line number of byte ``offset`` in ``data``."""
+    return data.count(b"\n", 0, offset) + 1
 
 
 # --- corrected odometry update (paper 3.1, Fig. 2 left) -------------------------------------

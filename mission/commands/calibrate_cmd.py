@@ -63,9 +63,13 @@ def register(app: typer.Typer) -> None:
             return
         c = result.calibration
         typer.echo(
-            f"calibration ({result.source}, {result.samples} drives, {result.method}): "
-            f"A = {c['amplitude_per_m']:.5f} 1/m, B = {c['phase_rad']:.4f} rad, "
-            f"C = {c['offset_per_m']:.5f} 1/m, residual rms {c['residual_rms_per_m']:.2e} 1/m"
+            f"calibration ({result.source}, {result.samples} drives in {result.rounds} "
+            f"round(s), {result.method}): "
+            f"A = {c['amplitude_per_m']:.5f} +- {c['amplitude_stderr_per_m']:.5f} 1/m, "
+            f"B = {c['phase_rad']:.4f} +- {c['phase_stderr_rad']:.4f} rad, "
+            f"C = {c['offset_per_m']:.5f} +- {c['offset_stderr_per_m']:.5f} 1/m, "
+            f"residual rms {c['residual_rms_per_m']:.2e} 1/m, "
+            f"{len(c['outlier_indices'])} outlier(s)"
         )
         if result.relative_errors:
             e = result.relative_errors
