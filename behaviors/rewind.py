@@ -87,10 +87,9 @@ class RewindTrajectory(AriadneBehaviour):
             keyframes, rewind_cfg, cfg.registration, cfg.controller, cfg.robot
         )
         correction = mission.rewind_state.get("correction")
-        if correction is not None and hasattr(self._rewinder, "_T_est_odom"):
+        if correction is not None:
             # resumed mission: keep the odometry correction the rewinder had reached
-            # (TrajectoryRewinder has no public setter; see the executive's report)
-            self._rewinder._T_est_odom = Pose2(*correction)
+            self._rewinder.correction = Pose2(*correction)
         mission.rewind_state.setdefault("started_s", mission.now())
         self._moving_since: float | None = None
         self._still_odom = None if mission.observation is None else mission.observation.T_odom_base

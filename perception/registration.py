@@ -87,6 +87,15 @@ class RegistrationResult:
         translation block is ``N·I`` and so cannot reveal a corridor — kept for reference).
     :param source_points: source points after downsampling.
     :param target_points: target points after downsampling.
+    :param constrained_dofs: number of planar directions (eigenvectors of the per-
+        correspondence (x, y, yaw) information) at or above ``min_information_eigenvalue``:
+        3 for a room, 2 in a straight corridor (its axis is unconstrained), 0 when not run.
+    :param partial_delta: for an alignment rejected *only* as degenerate, ``delta`` with the
+        correction of the initial guess restricted to the constrained directions (the
+        unconstrained ones keep the initial guess), when that restricted correction passes
+        the size guards; None otherwise. In a corridor this corrects across the corridor
+        and the heading and leaves the along-corridor position to odometry, the
+        eigen-analysis of the sonar mapping paper 3.2 applied to ICP's information.
     """
 
     T_target_source: FloatArray
@@ -103,6 +112,8 @@ class RegistrationResult:
     information_point_to_point: FloatArray = field(default_factory=lambda: np.zeros((6, 6)))
     source_points: int = 0
     target_points: int = 0
+    constrained_dofs: int = 0
+    partial_delta: Pose2 | None = None
 
 
 def _as_points(points: ArrayLike, name: str) -> tuple[FloatArray, int]:
@@ -200,6 +211,34 @@ def planar_min_eigenvalue(information: FloatArray, correspondences: int = 1) -> 
 
 def _correction(init: Pose2, delta: Pose2) -> Pose2:
     return init.inverse() @ delta
+
+
+def constrained_correction(
+    init: Pose2, delta: Pose2, information: FloatArray, correspondences: int, min_eigenvalue: float
+) -> tuple[Pose2, int]:
+    """``delta`` with its correction of ``init`` kept only along well-constrained directions.
+
+    ICP linearises the alignment as a left perturbation in the target frame, ``T = exp(ξ)
+    T_init`` with the information ``H`` of ξ = (x, y, yaw). In the eigenbasis of ``H`` the
+    cost decouples, so the best correction restricted to the directions whose eigenvalue per
+    correspondence is at least ``min_eigenvalue`` is ``V_c V_cᵀ ξ`` (the others are left at
+    the initial guess).
+
+    :param init: the planar initial guess (pose of the source in the target frame).
+    :param delta: the ICP result (same frame).
+    :param information: (6, 6) Open3D-ordered information at the result.
+    :param correspondences: inlier correspondences (the information is divided by these).
+    :param min_eigenvalue: per-correspondence eigenvalue a direction needs to be corrected.
+    :returns: the restricted ``delta`` and the number of constrained directions (0-3).
+    """
+    idx = np.array(PLANAR_DOFS)
+    block = information[np.ix_(idx, idx)] / max(int(correspondences), 1)
+    lam, vec = np.linalg.eigh(0.5 * (block + block.T))
+    keep = vec[:, lam >= min_eigenvalue]
+    left = delta @ init.inverse()  # exp(ξ) of the linearisation, target frame
+    xi = np.array([left.x, left.y, left.theta])
+    xi_c = keep @ (keep.T @ xi)
+    return Pose2(float(xi_c[0]), float(xi_c[1]), float(xi_c[2])) @ init, int(keep.shape[1])
 
 
 def register(
@@ -368,6 +407,18 @@ def register(
         )
     else:
         reason = "ok"
+    constrained, partial = 0, None
+    if len(corr) and np.isfinite(T).all():
+        restricted, constrained = constrained_correction(
+            init2, delta, information, len(corr), config.min_information_eigenvalue
+        )
+        if reason.startswith("degenerate") and constrained > 0:
+            c = _correction(init2, restricted)
+            if (
+                math.hypot(c.x, c.y) <= config.max_correction_m
+                and abs(normalize_angle(c.theta)) <= config.max_correction_rad
+            ):
+                partial = restricted
     return RegistrationResult(
         T_target_source=T,
         delta=delta,
@@ -383,6 +434,8 @@ def register(
         information_point_to_point=info_p2p,
         source_points=len(src.points),
         target_points=len(tgt.points),
+        constrained_dofs=constrained,
+        partial_delta=partial,
     )
 
 

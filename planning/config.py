@@ -75,6 +75,11 @@ class RewindConfig(StrictModel):
     waypoint_angle_rad: float = Field(math.radians(10.0), gt=0, description="or this rotation")
     d_max_m: float = Field(0.3, gt=0, description="home when within this of p0 (paper: 1 m)")
     use_icp: bool = True
+    accept_partial: bool = Field(
+        True,
+        description="in a degenerate scene (a corridor) apply the ICP correction along the"
+        " constrained directions only (across the corridor, heading) instead of none",
+    )
     drive_backwards: bool = True
     waypoint_tolerance_m: float = Field(0.1, gt=0)
     rotation_tolerance_rad: float = Field(

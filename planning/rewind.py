@@ -91,6 +91,9 @@ class RewindStep:
     :param kind: ``"drive"`` or ``"rotate"`` (an in-place rotation waypoint).
     :param attempts: clouds tried for this waypoint (a rejected alignment is retried with
         the next cloud, up to ``RewindConfig.max_attempts``, until the next waypoint).
+    :param partial: the accepted correction was restricted to the well-constrained
+        directions (a degenerate scene such as a corridor; ``constrained_dofs`` of 3).
+    :param constrained_dofs: planar directions the alignment constrained (0-3).
     """
 
     waypoint: int
@@ -109,6 +112,8 @@ class RewindStep:
     icp_time_s: float = 0.0
     kind: str = "drive"
     attempts: int = 0
+    partial: bool = False
+    constrained_dofs: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -272,6 +277,11 @@ class TrajectoryRewinder:
         """``T_est_odom``: maps the raw odometry pose to the corrected estimate."""
         return self._T_est_odom
 
+    @correction.setter
+    def correction(self, T_est_odom: Pose2) -> None:
+        """Continue from a known correction (a resumed mission's last ``T_est_odom``)."""
+        self._T_est_odom = T_est_odom
+
     def summary(self) -> dict[str, Any]:
         """Counts for the mission log: steps, accepted, rejected (+ dropouts, state)."""
         accepted = sum(1 for s in self.report if s.accepted)
@@ -280,6 +290,7 @@ class TrajectoryRewinder:
         return {
             "steps": len(self.report),
             "accepted": accepted,
+            "partial": sum(1 for s in self.report if s.accepted and s.partial),
             "rejected": len(self.report) - accepted - dropouts - disabled,
             "dropouts": dropouts,
             "waypoints": len(self.waypoints),
@@ -520,10 +531,19 @@ class TrajectoryRewinder:
             step.fitness, step.rmse_m = res.fitness, res.inlier_rmse_m
             step.min_eigenvalue, step.icp_time_s = res.min_eigenvalue, res.time_s
             step.reason = res.reason
-            if res.accepted:
+            step.constrained_dofs = res.constrained_dofs
+            delta: Pose2 | None = res.delta if res.accepted else None
+            if delta is None and self.config.accept_partial and res.partial_delta is not None:
+                # A corridor constrains the lateral offset and the heading but not the
+                # position along its axis: correct what the clouds determine and keep
+                # odometry for the rest. Rejecting the whole alignment instead lets the
+                # lateral drift of a long corridor grow until the robot meets a wall.
+                delta = res.partial_delta
+                step.partial = True
+            if delta is not None:
                 # homing paper III-C, eq. 2: [x_t, y_t, 1]^T = T_j [Δx, Δy, 1]^T and
                 # θ_t = θ_j + Δθ normalised (both done by the SE(2) composition).
-                corrected = p_j @ res.delta
+                corrected = p_j @ delta
                 off_m = corrected.distance_to(p_j)
                 off_rad = abs(normalize_angle(corrected.theta - p_j.theta))
                 if off_m > self.config.max_waypoint_offset_m:
@@ -534,6 +554,8 @@ class TrajectoryRewinder:
                     )
                 else:
                     step.accepted = True
+                    if step.partial:
+                        step.reason = f"ok (partial: {res.constrained_dofs} of 3 DOF constrained)"
                     step.corrected = corrected
                     step.correction = predicted.inverse() @ corrected
                     # keep the correction so later commands start from the corrected pose

@@ -89,6 +89,39 @@ def test_featureless_corridor_is_rejected_by_information_check() -> None:
     assert res.information[3, 3] < 0.01 * res.information[4, 4]
 
 
+def test_corridor_partial_correction_fixes_lateral_and_heading_only() -> None:
+    rng = np.random.default_rng(5)
+    world = _corridor(rng)
+    true_pose = Pose2(0.0, 0.06, math.radians(3.0))  # off-centre and turned, in the corridor
+    target = _view(world, Pose2(), rng)
+    source = _view(world, true_pose, rng)
+    guess = Pose2(0.15, 0.0, 0.0)  # odometry: 15 cm further along, centred, straight
+    res = register(source, target, se2_to_se3(guess), RegistrationConfig())
+    assert res.reason.startswith("degenerate") and not res.accepted
+    assert res.constrained_dofs == 2 and res.partial_delta is not None
+    p = res.partial_delta
+    # across the corridor and the heading come from the clouds (within 1 cm / 0.3 deg) ...
+    assert p.y == pytest.approx(true_pose.y, abs=0.01)
+    assert p.theta == pytest.approx(true_pose.theta, abs=math.radians(0.3))
+    # ... the along-corridor position stays at the guess, whatever ICP slid to
+    assert p.x == pytest.approx(guess.x, abs=0.01)
+
+
+def test_partial_correction_is_the_full_one_in_a_room() -> None:
+    from perception.registration import constrained_correction
+
+    rng = np.random.default_rng(6)
+    world = _room(rng)
+    source = _view(world, Pose2(0.1, -0.05, 0.03), rng)
+    target = _view(world, Pose2(), rng)
+    res = register(source, target, np.eye(4), RegistrationConfig())
+    assert res.accepted and res.constrained_dofs == 3 and res.partial_delta is None
+    full, k = constrained_correction(
+        Pose2(), res.delta, res.information, res.correspondences, 0.005
+    )
+    assert k == 3 and full.is_close(res.delta, 1e-9, 1e-9)
+
+
 def test_large_correction_and_poor_overlap_are_rejected() -> None:
     rng = np.random.default_rng(5)
     world = _room(rng)

@@ -253,7 +253,13 @@ def test_sensor_dropout_continues_on_odometry_and_is_reported() -> None:
     assert robot.true.distance_to(route[0]) <= rw.config.d_max_m
 
 
-def test_featureless_stretch_is_rejected_by_information_check() -> None:
+def make_cfg(keyframes, **rewind: object) -> TrajectoryRewinder:
+    return TrajectoryRewinder(
+        keyframes, RewindConfig(**rewind), RegistrationConfig(), ControllerConfig(), None
+    )
+
+
+def test_featureless_stretch_is_corrected_across_the_corridor_only() -> None:
     rng = np.random.default_rng(11)
     world = l_world(rng, featureless_x=(-1.0, 7.0))  # no pillars anywhere along x
     route = l_route()
@@ -261,9 +267,33 @@ def test_featureless_stretch_is_rejected_by_information_check() -> None:
     robot = FakeRobot(world, route[-1], np.random.default_rng(12))
     rw = make(kfs)
     run(rw, robot)
+    partial = [r for r in rw.report if r.partial]
+    # the x-corridor has no features along x: its alignments constrain y and yaw only
+    assert len(partial) >= 3
+    for r in partial:
+        assert r.accepted and r.constrained_dofs == 2 and r.reason.startswith("ok (partial")
+        assert r.expected.theta == pytest.approx(0.0, abs=0.2)  # on the x leg
+        # no correction along the corridor axis (x); a rotation about p_j moves the robot
+        # by at most heading change x lever arm (a few cm) along x
+        assert abs(r.corrected.x - r.predicted.x) <= 0.02
+    assert any(abs(r.corrected.y - r.predicted.y) > 0.005 for r in partial)
+    assert rw.summary()["partial"] == len(partial)
+    assert rw.done
+    assert robot.true.distance_to(route[0]) <= 0.5
+
+
+def test_featureless_stretch_rejected_when_partial_corrections_are_off() -> None:
+    rng = np.random.default_rng(11)
+    world = l_world(rng, featureless_x=(-1.0, 7.0))
+    route = l_route()
+    kfs = record(world, route, rng)
+    robot = FakeRobot(world, route[-1], np.random.default_rng(12))
+    rw = make_cfg(kfs, accept_partial=False)
+    run(rw, robot)
     degenerate = [r for r in rw.report if r.reason.startswith("degenerate")]
     assert len(degenerate) >= 3
     assert all(not r.accepted and r.corrected == r.predicted for r in degenerate)
+    assert not any(r.partial for r in rw.report)
     # the corridor's along-x uncertainty is bounded by odometry; the robot still gets home
     assert rw.done
     assert robot.true.distance_to(route[0]) <= 0.5
