@@ -27,12 +27,21 @@ from numpy.typing import ArrayLike, NDArray
 
 from perception.grid import GridMap
 from planning import _astar_kernel as kernel
+from planning import _frontier_kernel as fkernel
 from planning.astar import snap_to_free, warmup
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.errors import PlanningError, PlanningInputError
 
-__all__ = ["Frontier", "FrontierExplorer", "distance_field", "find_frontiers"]
+__all__ = [
+    "Frontier",
+    "FrontierExplorer",
+    "distance_field",
+    "find_frontiers",
+    "frontier_goals",
+    "reachable_mask",
+    "score_frontiers",
+]
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +60,9 @@ class Frontier:
     :param goal_xy: reachable traversable point to drive to, or None when unreachable.
     :param distance_m: path distance (clearance-weighted) from the robot to the goal, m.
     :param cost: ``distance_weight * distance_m - size_weight * size_m`` (inf if unreachable).
+        ``distance_m`` and ``cost`` are NaN on a reachable frontier not scored yet
+        (:func:`frontier_goals` without :func:`score_frontiers`).
+    :param goal_cell: ``(row, col)`` of ``goal_xy``, or None when unreachable.
     """
 
     cells: NDArray[np.int64]
@@ -61,6 +73,7 @@ class Frontier:
     goal_xy: tuple[float, float] | None
     distance_m: float
     cost: float
+    goal_cell: tuple[int, int] | None = None
 
     @property
     def reachable(self) -> bool:
@@ -141,6 +154,28 @@ def find_frontiers(
     :param distance_m: optional precomputed :func:`distance_field` from ``robot_xy``.
     :raises PlanningInputError: mismatched grids, robot outside the map / not in free space.
     """
+    cfg = config if config is not None else costmap.config
+    frontiers = frontier_goals(grid, costmap, robot_xy, cfg, distance_m)
+    score_frontiers(frontiers, costmap, robot_xy, cfg, distance_m)
+    frontiers.sort(key=lambda f: f.cost)
+    return frontiers
+
+
+def frontier_goals(
+    grid: GridMap,
+    costmap: Costmap,
+    robot_xy: ArrayLike,
+    config: PlanningConfig | None = None,
+    distance_m: NDArray[np.float64] | None = None,
+) -> list[Frontier]:
+    """Frontiers of ``grid`` with their goals, in label order, *not yet scored*.
+
+    ``distance_m`` and ``cost`` are NaN until :func:`score_frontiers` fills them (the path
+    distances need a Dijkstra pass, the goals only reachability: a flood fill). Splitting
+    the two lets `FrontierExplorer` skip the Dijkstra pass while it follows its frontier.
+
+    :raises PlanningInputError: mismatched grids, robot outside the map / not in free space.
+    """
     from scipy import ndimage
 
     cfg = config if config is not None else costmap.config
@@ -152,16 +187,18 @@ def find_frontiers(
     if not mask.any():
         return []
     labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
-    dist = distance_m if distance_m is not None else distance_field(costmap, robot_xy)
+    if distance_m is not None:
+        reachable = np.isfinite(distance_m)
+    else:
+        reachable = reachable_mask(costmap, robot_xy)
     res = grid.resolution_m
     # For every cell, the nearest frontier cell (and how far it is): goal candidates are
     # reachable cells close to a frontier, assigned to that frontier's label.
     d_front, (ir, ic) = ndimage.distance_transform_edt(~mask, return_indices=True)
     radius_cells = (costmap.inflated_radius_m + _GOAL_SEARCH_EXTRA_M) / res
-    cand = np.isfinite(dist) & (d_front * 1.0 <= radius_cells)
+    cand = reachable & (d_front * 1.0 <= radius_cells)
     cand_rc = np.argwhere(cand)
     cand_label = labels[ir[cand], ic[cand]]
-    cand_g = dist[cand]
     frontiers: list[Frontier] = []
     objects = ndimage.find_objects(labels)
     for lab in range(1, n + 1):
@@ -177,15 +214,13 @@ def find_frontiers(
         mid = centres[int(np.argmin(np.hypot(*(centres - centroid).T)))]
         sel = cand_label == lab
         goal: tuple[float, float] | None = None
-        d_goal = math.inf
-        cost = math.inf
+        goal_cell: tuple[int, int] | None = None
         if sel.any():
-            pts = grid.cell_to_world(cand_rc[sel])
+            rc = cand_rc[sel]
+            pts = grid.cell_to_world(rc)
             k = int(np.argmin(np.hypot(*(pts - mid).T)))
             goal = (float(pts[k, 0]), float(pts[k, 1]))
-            d_goal = float(cand_g[sel][k])
-            # explore_lite: cost = potential_scale * distance - gain_scale * size
-            cost = cfg.frontier_distance_weight * d_goal - cfg.frontier_size_weight * size_m
+            goal_cell = (int(rc[k, 0]), int(rc[k, 1]))
         frontiers.append(
             Frontier(
                 cells=local,
@@ -194,12 +229,62 @@ def find_frontiers(
                 centroid_xy=(float(centroid[0]), float(centroid[1])),
                 middle_xy=(float(mid[0]), float(mid[1])),
                 goal_xy=goal,
-                distance_m=d_goal,
-                cost=cost,
+                distance_m=math.nan if goal is not None else math.inf,
+                cost=math.nan if goal is not None else math.inf,
+                goal_cell=goal_cell,
             )
         )
-    frontiers.sort(key=lambda f: f.cost)
     return frontiers
+
+
+def reachable_mask(costmap: Costmap, start_xy: ArrayLike) -> NDArray[np.bool_]:
+    """(H, W) bool: cells :func:`distance_field` reaches from ``start_xy`` (finite there).
+
+    :raises PlanningInputError: start outside the map or not near free space.
+    """
+    fkernel.warmup()
+    (sr, sc), _ = snap_to_free(costmap, start_xy, what="robot")
+    h, w = costmap.shape
+    wp = w + 2
+    seen = fkernel.reachable_padded(costmap.padded_cost().ravel(), wp, (sr + 1) * wp + sc + 1)
+    return np.asarray(seen.reshape(h + 2, wp)[1:-1, 1:-1])
+
+
+def score_frontiers(
+    frontiers: list[Frontier],
+    costmap: Costmap,
+    robot_xy: ArrayLike,
+    config: PlanningConfig | None = None,
+    distance_m: NDArray[np.float64] | None = None,
+) -> None:
+    """Fill ``distance_m`` and ``cost`` of the reachable ``frontiers`` in place.
+
+    The path distance to each goal comes from a Dijkstra pass from the robot that stops as
+    soon as every goal is settled (values identical to the full :func:`distance_field`).
+    """
+    cfg = config if config is not None else costmap.config
+    todo = [f for f in frontiers if f.goal_cell is not None and math.isnan(f.cost)]
+    if not todo:
+        return
+    w = costmap.shape[1]
+    wp = w + 2
+    if distance_m is None:
+        fkernel.warmup()
+        (sr, sc), _ = snap_to_free(costmap, robot_xy, what="robot")
+        targets = np.array(
+            [(f.goal_cell[0] + 1) * wp + f.goal_cell[1] + 1 for f in todo],  # type: ignore[index]
+            dtype=np.int64,
+        )
+        g = fkernel.dijkstra_to_targets(
+            costmap.padded_cost().ravel(), wp, (sr + 1) * wp + sc + 1, targets
+        )
+        dist = g[targets] * costmap.resolution_m
+    else:
+        dist = np.array([distance_m[f.goal_cell] for f in todo])  # type: ignore[index]
+    for f, d in zip(todo, dist, strict=True):
+        f.distance_m = float(d)
+        # explore_lite: cost = potential_scale * distance - gain_scale * size
+        f.cost = cfg.frontier_distance_weight * f.distance_m - cfg.frontier_size_weight * f.size_m
 
 
 _SAME_FRONTIER_M = 1.0  # a frontier with a cell this close to the current goal is "the same"
@@ -285,7 +370,8 @@ class FrontierExplorer:
             elif now_s - self._goal.last_progress_s > cfg.frontier_progress_timeout_s:
                 self._blacklist(self._goal.xy, "no progress")
         try:
-            frontiers = find_frontiers(grid, costmap, xy, cfg)
+            # Goals first, path distances only where a decision needs them (below).
+            frontiers = frontier_goals(grid, costmap, xy, cfg)
         except (PlanningInputError, PlanningError) as exc:
             self.feedback = f"cannot search frontiers: {exc}"
             return self.goal_xy
@@ -301,8 +387,6 @@ class FrontierExplorer:
             )
             return None
         self.complete = False
-        best = usable[0]
-        assert best.goal_xy is not None
         if self._goal is not None:
             # Commit to the current frontier while any of it remains near the goal (no
             # dithering between frontiers of similar cost), following its goal point as
@@ -310,11 +394,18 @@ class FrontierExplorer:
             # cleared is blacklisted after the timeout instead of being revisited forever.
             same = [f for f in usable if _near(f, self._goal.xy, _SAME_FRONTIER_M)]
             if same:
+                if len(same) > 1:  # the cheapest of them: only these need path distances
+                    score_frontiers(same, costmap, xy, cfg)
+                    same.sort(key=lambda f: f.cost)  # stable: label order on ties, as before
                 g = same[0].goal_xy
                 assert g is not None
                 self._goal.xy = g
                 self.feedback = f"exploring frontier at ({g[0]:.1f}, {g[1]:.1f})"
                 return g
+        score_frontiers(usable, costmap, xy, cfg)
+        usable.sort(key=lambda f: f.cost)
+        best = usable[0]
+        assert best.goal_xy is not None
         d0 = float(np.hypot(*(np.asarray(best.goal_xy) - xy)))
         self._goal = _Goal(best.goal_xy, now_s, d0, now_s)
         self.goals_chosen += 1
