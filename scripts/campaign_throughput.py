@@ -1,0 +1,81 @@
+#!/usr/bin/env python
+"""Issue 9 throughput report: missions per hour of ``ariadne campaign`` with N jobs vs 1.
+
+Runs the same small campaign twice into fresh output directories, once with ``--jobs 1``
+and once with ``--jobs N`` (default: the number of cores), and prints missions per hour of
+each and their ratio. Each mission is its own process pinned to one thread (the campaign
+sets ``OMP_NUM_THREADS`` etc. to 1), so the ratio shows how well the pool uses the cores.
+Run it on an otherwise idle machine: anything else running takes cores from the pool.
+
+    .venv/bin/python scripts/campaign_throughput.py --seeds 1-2 --explore-time 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(jobs: int, out: Path, args: argparse.Namespace) -> tuple[int, float, list[str]]:
+    """One campaign; returns (missions, wall seconds, outcomes)."""
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "mission.cli",
+        "campaign",
+        "--trees",
+        args.trees,
+        "--worlds",
+        args.worlds,
+        "--seeds",
+        args.seeds,
+        "--faults",
+        args.faults,
+        "--explore-time",
+        f"{args.explore_time:g}",
+        "--jobs",
+        str(jobs),
+        "--out",
+        str(out),
+        "--json",
+    ]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        sys.exit(f"campaign --jobs {jobs} failed ({proc.returncode}): {proc.stderr[-500:]}")
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    return len(rows), wall, [str(r.get("outcome")) for r in rows]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trees", default="default")
+    ap.add_argument("--worlds", default="office,catacomb")
+    ap.add_argument("--seeds", default="1-2")
+    ap.add_argument("--faults", default="none,false-loop-closure@40:1.0")
+    ap.add_argument("--explore-time", type=float, default=60.0)
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 2)
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "throughput")
+    args = ap.parse_args()
+    n1, wall1, out1 = run(1, args.out / "jobs1", args)
+    nN, wallN, outN = run(args.jobs, args.out / f"jobs{args.jobs}", args)
+    rate1, rateN = 3600.0 * n1 / wall1, 3600.0 * nN / wallN
+    load = os.getloadavg()[0]
+    print(f"--jobs 1: {n1} missions in {wall1:.1f} s = {rate1:.1f} missions/h")
+    print(f"--jobs {args.jobs}: {nN} missions in {wallN:.1f} s = {rateN:.1f} missions/h")
+    print(f"ratio {rateN / rate1:.2f}x (load average at the end {load:.2f})")
+    print(f"identical outcomes: {out1 == outN}")
+
+
+if __name__ == "__main__":
+    main()
