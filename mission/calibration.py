@@ -5,7 +5,10 @@ chassis) the robot turns in place, drives ``drive_length_m`` straight by odometr
 again. Each leg is one measurement: its end point in the leg's start frame (method 1) or its
 path length and heading change (method 2), taken from the robot's ground truth the way a
 person with a tape measure / protractor would take it on a real robot. The samples are fitted
-with `perception.odometry.fit_calibration`.
+with `perception.odometry.fit_calibration` (length-weighted, residual outlier rejection,
+standard errors), and the pattern is driven again until the standard errors of A and B are
+small (`calibrate_robot`). The 50 m heading-drift check is an independent test drive on a
+robot with its own noise stream, not one of the calibration drives.
 
 `SynchroArcRobot` is a minimal reference synchro-drive (Robot protocol + ``ground_truth``):
 commanded straight drives are arcs with ``1/r = A sin(phi + B) + C``, phi the drive direction

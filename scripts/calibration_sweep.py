@@ -1,7 +1,7 @@
 """Issue 7 acceptance sweep: `ariadne calibrate` out of the box over many seeds.
 
 Usage: .venv/bin/python scripts/calibration_sweep.py [--seeds 1-10] [--worlds office]
-       [--methods endpoint,heading] [--config synchro.yaml]
+       [--methods endpoint,heading] [--config synchro.yaml] [--set KEY=VALUE ...]
 
 Runs exactly what `ariadne calibrate --world W --seed N --method M --json` runs (the default
 configuration with the synchro drive selected, no noise overrides unless --config), and
@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -38,8 +39,26 @@ def main() -> None:
     ap.add_argument("--worlds", default="office")
     ap.add_argument("--methods", default="endpoint,heading")
     ap.add_argument("--config", default=None, help="YAML configuration (default: defaults)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. robot.synchro_curvature_amplitude_per_m=0.002",
+    )
     args = ap.parse_args()
-    cfg = load_config(args.config, environ={})
+    overrides: dict = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        *path, leaf = key.split(".")
+        node = overrides
+        for k in path:
+            node = node.setdefault(k, {})
+        node[leaf] = yaml.safe_load(value)
+    cfg = load_config(args.config, environ={}, overrides=overrides)
+    print(f"synchro A = {cfg.robot.synchro_curvature_amplitude_per_m} 1/m, "
+          f"B = {cfg.robot.synchro_curvature_phase_rad} rad, synchro noise (lin, ang, head, "
+          f"scale) = {cfg.simulator.noise.drive_profile('synchro')}")  # fmt: skip
     rows = []
     print(f"{'world':9s} {'seed':>4s} {'method':8s} {'A err %':>8s} {'B err %':>8s} "
           f"{'sA/A %':>7s} {'sB %':>6s} {'drives':>6s} {'out':>4s} {'raw rad':>8s} "

@@ -58,41 +58,89 @@ def test_calibration_recovers_sine_and_cuts_drift_5x(method: str) -> None:
     assert result.drift["reduction"] >= 5.0
 
 
-# A synchro robot as in the paper: the heading error is dominated by the arcs (radius 100 m
-# at worst), not by the random walk. At the simulator's tracked-robot default heading noise
-# (0.006 rad/sqrt(m)) a 50 m drive wanders ~0.04 rad at random, a fifth of the default arcs'
-# 0.2 rad, so neither the 10 % fit nor the 5x reduction is measurable there.
-SYNCHRO_PROFILE = """\
-robot:
-  synchro_curvature_amplitude_per_m: 0.01
-  synchro_curvature_phase_rad: 0.6
-simulator:
-  noise:
-    heading_sigma: 0.001
-"""
-
-
+# Out of the box: the default configuration with the synchro drive (A = 0.004 1/m,
+# B = 0.6 rad, NoiseConfig's synchro profile), exactly what a user runs. The seeds are the
+# weakest of scripts/calibration_sweep.py over seeds 1-10 (seed 2: lowest drift reduction,
+# 5: largest amplitude error); the sweep measured A <= 3.7 %, B <= 2.4 %, reduction >= 11x.
 @pytest.mark.skipif(not simulator_synchro_available(), reason="simulator synchro drive missing")
+@pytest.mark.parametrize("seed", [2, 5])
 @pytest.mark.parametrize("method", ["heading", "endpoint"])
-def test_cli_simulator_calibration(method: str, capsys, tmp_path: Path) -> None:
-    cfg = tmp_path / "synchro.yaml"
-    cfg.write_text(SYNCHRO_PROFILE)
+def test_cli_simulator_calibration_out_of_the_box(
+    method: str, seed: int, capsys, tmp_path: Path
+) -> None:
     out = tmp_path / "calib.yaml"
-    code = main(["calibrate", "--world", "office", "--seed", "3", "--method", method,
-                 "--config", str(cfg), "--out", str(out), "--json"])  # fmt: skip
+    code = main(["calibrate", "--world", "office", "--seed", str(seed), "--method", method,
+                 "--out", str(out), "--json"])  # fmt: skip
     assert code == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["source"] == "simulator:office:3"
-    assert res["true_parameters"]["amplitude_per_m"] == 0.01
+    assert res["source"] == f"simulator:office:{seed}"
+    assert res["true_parameters"] == {"amplitude_per_m": 0.004, "phase_rad": 0.6,
+                                      "offset_per_m": 0.0}  # fmt: skip
     # acceptance: the simulator's true sine parameters within 10 %, drift cut >= 5x
     assert res["relative_errors"]["amplitude"] < 0.10
     assert res["relative_errors"]["phase"] < 0.10
     assert res["drift"]["length_m"] == 50.0
-    assert abs(res["drift"]["raw_heading_error_rad"]) > 0.4
+    assert abs(res["drift"]["raw_heading_error_rad"]) > 0.15  # ~A * 50 m
     assert res["drift"]["reduction"] >= 5.0
+    # the least squares' own error estimate: repeated until A, B are known to 2 %
+    c = res["calibration"]
+    assert 0.0 < c["amplitude_stderr_per_m"] <= 0.02 * c["amplitude_per_m"]
+    assert 0.0 < c["phase_stderr_rad"] <= 0.02 * math.pi / 2
+    assert 1 <= res["rounds"] <= 4 and res["samples"] % 96 == 0
     cal = load_calibration(out)
-    assert cal.amplitude_per_m == pytest.approx(res["calibration"]["amplitude_per_m"])
+    assert cal.amplitude_per_m == pytest.approx(c["amplitude_per_m"])
+    assert cal.amplitude_stderr_per_m == pytest.approx(c["amplitude_stderr_per_m"])
     assert abs(normalize_angle(cal.phase_rad - 0.6)) < 0.1 * math.pi / 2
+
+
+def test_synchro_noise_profile_defaults() -> None:
+    """The synchro drive's random errors are a fraction of the tracks' (tracked unchanged)."""
+    from mission.config import NoiseConfig
+
+    n = NoiseConfig()
+    assert n.drive_profile("tracked") == (0.02, 0.05, 0.006, 0.01)
+    lin, ang, head, scale = n.drive_profile("synchro")
+    assert head == pytest.approx(0.001) and ang == pytest.approx(0.05 / 6)
+    assert lin == pytest.approx(0.005) and scale == pytest.approx(0.0025)
+    quiet = NoiseConfig(slip_linear_sigma=0, slip_angular_sigma=0, heading_sigma=0, scale_bias=0)
+    assert quiet.drive_profile("synchro") == (0.0, 0.0, 0.0, 0.0)
+    assert NoiseConfig(synchro_heading_factor=1.0).drive_profile("synchro")[2] == 0.006
+
+
+@pytest.mark.skipif(not simulator_synchro_available(), reason="simulator synchro drive missing")
+def test_drift_drive_is_independent_of_the_calibration_drives(monkeypatch) -> None:
+    import mission.hardware.sim.robot as sim_robot
+    from mission.calibration import DRIFT_SEED_OFFSET, calibrate_in_simulator
+
+    seeds: list[int] = []
+    real = sim_robot.SimRobot
+
+    def recording(config, world=None):
+        seeds.append(config.simulator.seed)
+        assert config.robot.drive == "synchro"
+        return real(config, world)
+
+    monkeypatch.setattr(sim_robot, "SimRobot", recording)
+    res = calibrate_in_simulator("office", 4, "heading")
+    assert seeds == [4, 4 + DRIFT_SEED_OFFSET]  # the same noise model, another stream
+    assert res.drift is not None and res.drift["reduction"] >= 5.0
+
+
+def test_pattern_is_repeated_until_the_fit_is_precise() -> None:
+    from mission.calibration import MAX_ROUNDS
+
+    cfg = OdometryCalibrationConfig(method="heading", directions=8, repetitions=1)
+
+    def weak() -> SynchroArcRobot:  # no arcs at all: A never becomes known to 2 %
+        return SynchroArcRobot(0.0, 0.0, 0.0, np.random.default_rng(3), 0.01, 0.002)
+
+    res = calibrate_robot(weak, cfg)
+    assert res.rounds == MAX_ROUNDS and res.samples == MAX_ROUNDS * 16
+    assert any("standard errors" in n for n in res.notes)
+    res = calibrate_robot(lambda: SynchroArcRobot(A, B, C), cfg)  # noise-free: one round
+    assert res.rounds == 1 and res.samples == 16 and not res.notes
+    res = calibrate_robot(weak, cfg, target_rel_stderr=None)
+    assert res.rounds == 1
 
 
 @pytest.mark.skipif(not simulator_synchro_available(), reason="simulator synchro drive missing")
@@ -103,12 +151,12 @@ def test_calibration_file_corrects_the_simulated_odometry(tmp_path: Path) -> Non
     from mission.hardware.sim.robot import SimRobot
     from perception.odometry import OdometryCalibration, calibration_from_config
 
-    (tmp_path / "synchro.yaml").write_text(SYNCHRO_PROFILE + "  seed: 7\n")
-    cfg = load_config(tmp_path / "synchro.yaml")
-    cfg.robot.drive = "synchro"
+    cfg = load_config(None, environ={})
+    cfg.robot.drive = "synchro"  # defaults: A = 0.004 1/m, B = 0.6 rad
+    cfg.simulator.seed = 7
     cfg.sensors.depth_cameras = []
     cfg.sensors.lidar.enabled = False
-    OdometryCalibration(0.0098, 0.61, 0.0).write(tmp_path / "c.yaml")
+    OdometryCalibration(0.0039, 0.61, 0.0).write(tmp_path / "c.yaml")
     cal = calibration_from_config(
         OdometryCalibrationConfig(enabled=True, calibration_file=str(tmp_path / "c.yaml"))
     )
@@ -116,7 +164,7 @@ def test_calibration_file_corrects_the_simulated_odometry(tmp_path: Path) -> Non
     direction = math.pi / 2 - 0.6  # where the arcs are tightest
     robot = SimRobot(cfg, _hall_world(50.0, -direction, 7))
     drift = heading_drift(robot, cal, 50.0, direction)
-    assert abs(drift.raw_heading_error_rad) > 0.4
+    assert abs(drift.raw_heading_error_rad) > 0.15
     assert drift.reduction >= 5.0
     assert drift.corrected_position_error_m < 0.2 * drift.raw_position_error_m
 
@@ -152,10 +200,28 @@ def test_cli_errors_exit_2(capsys, tmp_path: Path) -> None:
     assert main(["calibrate", "--method", "laser"]) == 2
     assert "--method" in capsys.readouterr().err
     f = tmp_path / "bad.csv"
-    f.write_text("direction,dx,dy\n0,1,x\n")
+    # real measurements with a bad row: one line naming file:line, exit 2
+    good = "".join(f"{d},3.0,0.01\n" for d in range(0, 360, 60))
+    cases = {
+        "0,1,x\n": 2,  # not a number
+        "0,1\n": 2,  # missing column
+        "0,1,nan\n": 2,  # not finite
+        "0,0,0\n": 2,  # end point == start point
+        good + '"7\n",1,0.1\n1,2,y\n': 10,  # quoted field over two lines: physical line
+    }
+    for body, line in cases.items():
+        f.write_text("direction,dx,dy\n" + body)
+        assert main(["calibrate", "--csv", str(f)]) == 2
+        err = capsys.readouterr().err
+        assert f"bad.csv:{line}:" in err and err.count("\n") == 1, err
+    f.write_bytes(b"direction,dx,dy\n0,1,0.01\n1,1,\xff\n")
     assert main(["calibrate", "--csv", str(f)]) == 2
     err = capsys.readouterr().err
-    assert "bad.csv:2" in err and err.count("\n") == 1
+    assert "bad.csv:3: not UTF-8" in err and err.count("\n") == 1
+    f.write_text("direction_deg,d,alpha\n0,3,0.01\n90,3,0.02\n")
+    assert main(["calibrate", "--csv", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.csv: need at least 4" in err and err.count("\n") == 1
 
 
 def test_fit_from_pattern_matches_cli_model() -> None:

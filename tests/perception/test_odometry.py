@@ -192,3 +192,110 @@ def test_csv_errors_name_file_and_line(tmp_path: Path) -> None:
     f.write_text("direction,dx,dy\n0.0,0.0,0.0\n")
     with pytest.raises(DataError, match=r"bad\.csv:2"):
         read_calibration_csv(f)
+
+
+def test_fit_rejects_gross_outliers(rng) -> None:
+    samples = _samples("heading", rng, n=36)
+    # two mistyped measurements (e.g. degrees entered as radians, a bump on the floor)
+    samples[5] = CalibrationSample.from_heading(samples[5].direction_rad, 3.0, 0.3)
+    samples[20] = CalibrationSample.from_heading(samples[20].direction_rad, 3.0, -0.2)
+    fit = fit_calibration(samples)
+    assert fit.outlier_indices == [5, 20]
+    assert fit.amplitude_per_m == pytest.approx(A_TRUE, rel=0.05)
+    assert abs(normalize_angle(fit.phase_rad - B_TRUE)) < 0.05
+    assert len(fit.residuals_per_m) == 36 and abs(fit.residuals_per_m[5]) > 0.05
+    assert fit.residual_rms_per_m < 0.2 * A_TRUE  # inliers only
+    plain = fit_calibration(samples, outlier_threshold=None)
+    assert plain.outlier_indices == [] and plain.residual_rms_per_m > 5 * fit.residual_rms_per_m
+    # clean data loses nothing (threshold 3.5 robust sigma)
+    assert fit_calibration(_samples("endpoint", rng, n=36)).outlier_indices == []
+
+
+def test_fit_standard_errors_match_the_scatter() -> None:
+    """The least-squares standard errors of A, B, C predict the spread of repeated fits."""
+    gen = np.random.default_rng(7)
+    phis = np.linspace(-math.pi, math.pi, 24, endpoint=False)
+    fits = []
+    for _ in range(300):
+        kappa = A_TRUE * np.sin(phis + B_TRUE) + 0.001 + gen.normal(0, 0.004, phis.size)
+        fits.append(
+            fit_calibration(
+                [
+                    CalibrationSample(p, k, "heading", 3.0, 3.0 * k)
+                    for p, k in zip(phis, kappa, strict=True)
+                ],
+                outlier_threshold=None,
+            )
+        )
+    amp = np.array([f.amplitude_per_m for f in fits])
+    phase = np.array([f.phase_rad for f in fits])
+    off = np.array([f.offset_per_m for f in fits])
+    for values, se in (
+        (amp, [f.amplitude_stderr_per_m for f in fits]),
+        (phase, [f.phase_stderr_rad for f in fits]),
+        (off, [f.offset_stderr_per_m for f in fits]),
+    ):
+        assert float(np.std(values)) == pytest.approx(float(np.mean(se)), rel=0.15)
+    # analytically: sigma sqrt(2 / N) for a, b (24 even directions) -> 0.004 / sqrt(12)
+    assert float(np.mean([f.amplitude_stderr_per_m for f in fits])) == pytest.approx(
+        0.004 / math.sqrt(12), rel=0.05
+    )
+
+
+def test_fit_weights_drives_by_length() -> None:
+    """A long drive's curvature counts more (its random error shrinks like 1/sqrt(d))."""
+    phis = np.linspace(0, 2 * math.pi, 12, endpoint=False)
+    kappa = A_TRUE * np.sin(phis + B_TRUE)
+    samples = [
+        CalibrationSample.from_heading(p, 4.0, 4.0 * k) for p, k in zip(phis, kappa, strict=True)
+    ]
+    # a short drive at phi = 0 with a curvature off by 0.004 1/m (1 cm of protractor error)
+    samples.append(CalibrationSample.from_heading(0.0, 0.4, 0.4 * (kappa[0] + 0.004)))
+    weighted = fit_calibration(samples, outlier_threshold=None)
+    samples[-1] = CalibrationSample.from_heading(0.0, 4.0, 4.0 * (kappa[0] + 0.004))
+    as_long = fit_calibration(samples, outlier_threshold=None)
+    err_w = abs(weighted.amplitude_per_m - A_TRUE) + abs(weighted.offset_per_m)
+    err_l = abs(as_long.amplitude_per_m - A_TRUE) + abs(as_long.offset_per_m)
+    assert err_w < 0.15 * err_l
+
+
+def test_fit_statistics_round_trip(tmp_path: Path, rng) -> None:
+    samples = _samples("endpoint", rng)
+    samples[3] = CalibrationSample.from_endpoint(samples[3].direction_rad, 3.0, 0.5)
+    fit = fit_calibration(samples)
+    assert fit.outlier_indices == [3] and fit.amplitude_stderr_per_m > 0
+    back = load_calibration(fit.write(tmp_path / "c.yaml"))
+    assert back.amplitude_stderr_per_m == pytest.approx(fit.amplitude_stderr_per_m)
+    assert back.phase_stderr_rad == pytest.approx(fit.phase_stderr_rad)
+    assert back.offset_stderr_per_m == pytest.approx(fit.offset_stderr_per_m)
+    assert back.outlier_indices == [3]
+    # hand-written files need only A and B
+    (tmp_path / "h.yaml").write_text("amplitude_per_m: 0.01\nphase_rad: 0.5\n")
+    assert load_calibration(tmp_path / "h.yaml").amplitude_stderr_per_m == 0.0
+    (tmp_path / "b.yaml").write_text("amplitude_per_m: 0.01\nphase_rad: 0.5\nsamples: many\n")
+    with pytest.raises(DataError, match=r"b\.yaml: fit statistics"):
+        load_calibration(tmp_path / "b.yaml")
+
+
+def test_csv_spreadsheet_quirks_and_bad_rows(tmp_path: Path) -> None:
+    f = tmp_path / "m.csv"
+    rows = "".join(f"{d},3.0,{0.03 * math.sin(math.radians(d)):.5f}\n" for d in range(0, 360, 45))
+    f.write_text("\ufeffdirection_deg,d,alpha\n" + rows)  # BOM from a spreadsheet export
+    assert len(read_calibration_csv(f)) == 8
+    bad = {
+        "0,3.0\n": (2, "expected numbers"),
+        "0,3.0,inf\n": (2, "finite"),
+        "0,0.0,0.01\n": (2, "non-zero"),
+        '# comment\n\n"0\n",3.0,0.01\n45,3,?\n': (6, "expected numbers"),
+    }
+    for body, (line, what) in bad.items():
+        f.write_text("direction_deg,d,alpha\n" + body)
+        with pytest.raises(DataError, match=rf"m\.csv:{line}: .*{what}") as exc:
+            read_calibration_csv(f)
+        assert "\n" not in str(exc.value)
+    f.write_bytes(b"direction,d,alpha\n0,3,0.01\n\xe9,3,0.0\n")
+    with pytest.raises(DataError, match=r"m\.csv:3: not UTF-8"):
+        read_calibration_csv(f)
+    f.write_text('direction,d,alpha\n0,3,"0.01\n')  # unterminated quote
+    with pytest.raises(DataError, match=r"m\.csv:\d+"):
+        read_calibration_csv(f)
