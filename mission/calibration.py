@@ -528,6 +528,11 @@ def calibrate_in_simulator(
         from mission.hardware.sim.robot import SimRobot
         from mission.hardware.sim.world import World, load_world
 
+        if cfg.robot.drive != "synchro":
+            notes.append(
+                f"robot.drive is {cfg.robot.drive!r}: calibrated the simulator's synchro drive "
+                "(the paper 3.1 arc model); set robot.drive: synchro to drive it in missions"
+            )
         cfg.robot.drive = "synchro"
         cfg.simulator.world = world
         cfg.simulator.seed = seed

@@ -69,11 +69,14 @@ def test_cli_simulator_calibration_out_of_the_box(
     method: str, seed: int, capsys, tmp_path: Path
 ) -> None:
     out = tmp_path / "calib.yaml"
+    config = tmp_path / "synchro.yaml"
+    config.write_text("robot:\n  drive: synchro\n")  # the drive only: no noise overrides
     code = main(["calibrate", "--world", "office", "--seed", str(seed), "--method", method,
-                 "--out", str(out), "--json"])  # fmt: skip
+                 "--config", str(config), "--out", str(out), "--json"])  # fmt: skip
     assert code == 0
     res = json.loads(capsys.readouterr().out)
     assert res["source"] == f"simulator:office:{seed}"
+    assert not any("robot.drive" in n or "standard errors" in n for n in res["notes"])
     assert res["true_parameters"] == {"amplitude_per_m": 0.004, "phase_rad": 0.6,
                                       "offset_per_m": 0.0}  # fmt: skip
     # acceptance: the simulator's true sine parameters within 10 %, drift cut >= 5x
@@ -121,8 +124,9 @@ def test_drift_drive_is_independent_of_the_calibration_drives(monkeypatch) -> No
         return real(config, world)
 
     monkeypatch.setattr(sim_robot, "SimRobot", recording)
-    res = calibrate_in_simulator("office", 4, "heading")
+    res = calibrate_in_simulator("office", 4, "heading")  # default config: drive tracked
     assert seeds == [4, 4 + DRIFT_SEED_OFFSET]  # the same noise model, another stream
+    assert any("robot.drive is 'tracked'" in n for n in res.notes)
     assert res.drift is not None and res.drift["reduction"] >= 5.0
 
 
