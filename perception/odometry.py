@@ -365,7 +365,7 @@ def read_calibration_csv(path: str | Path) -> list[CalibrationSample]:
     except UnicodeDecodeError as exc:
         line = _line_of_offset(p.read_bytes(), exc.start)
         raise DataError(f"{p}:{line}: not UTF-8 text") from None
-    reader = csv.reader(io.StringIO(text, newline=""))
+    reader = csv.reader(io.StringIO(text, newline=""), strict=True)
     rows = []
     try:
         for row in reader:  # reader.line_num: the physical line a row ends on
