@@ -280,18 +280,93 @@ def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-
     return R, roff, rdim, rcell
 
 
+#: Edges per block of :func:`block_boxes` (a power of two).
+BLOCK_SHIFT = 3
+BLOCK = 1 << BLOCK_SHIFT
+#: A block is skipped only when its box is this much (m^2) farther than the best distance
+#: so far: far above the rounding of squared distances of a few metres, so the minimum is the
+#: one the full walk finds, bit for bit.
+BLOCK_EPS_M2 = 1e-9
+#: Margin (m) on the bound decisions of :func:`pair_statistics` (modes 1 and 2).
+BOUND_EPS_M = 1e-6
+
+#: Modes of :func:`pair_statistics`.
+MODE_EXACT, MODE_TEST, MODE_NOISE = 0, 1, 2
+
+
+@njit(cache=True, error_model="numpy")
+def block_boxes(V):  # type: ignore[no-untyped-def]
+    """Bounding boxes (nb, 4) [xmin, ymin, xmax, ymax] of the vertices ``b * BLOCK`` to
+    ``(b + 1) * BLOCK`` (inclusive), i.e. of edges ``b * BLOCK ...``: a lower bound on the
+    distance to any of the block's edges lets the boundary walk skip it whole."""
+    nv = V.shape[0]
+    nb = (nv + BLOCK - 1) >> BLOCK_SHIFT
+    BB = np.empty((nb, 4))
+    for b in range(nb):
+        t0 = b << BLOCK_SHIFT
+        t1 = min(t0 + BLOCK, nv - 1)
+        xmin = V[t0, V_X]
+        xmax = xmin
+        ymin = V[t0, V_Y]
+        ymax = ymin
+        for t in range(t0 + 1, t1 + 1):
+            xmin = min(xmin, V[t, V_X])
+            xmax = max(xmax, V[t, V_X])
+            ymin = min(ymin, V[t, V_Y])
+            ymax = max(ymax, V[t, V_Y])
+        BB[b, 0] = xmin
+        BB[b, 1] = ymin
+        BB[b, 2] = xmax
+        BB[b, 3] = ymax
+    return BB
+
+
 @njit(cache=True, error_model="numpy", fastmath=True)
-def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell, min_count, drop):  # type: ignore[no-untyped-def]
+def pair_statistics(
+    pi,
+    pj,
+    P,
+    poff,
+    V,
+    S,
+    voff,
+    loff,
+    lut,
+    R,
+    roff,
+    rdim,
+    rcell,
+    BB,
+    min_count,
+    drop,
+    mode,
+    pa,
+    pb,
+    prm,
+):  # type: ignore[no-untyped-def]
     """Inconsistency distances pooled both ways for each candidate pair (Mazuran et al. 2014).
 
     :param pi, pj: (P,) scan indices of the candidate pairs.
     :param P: (np, 2) occluding endpoints, scan i's at ``poff[i]:poff[i+1]``.
+    :param BB: :func:`block_boxes` of ``V``.
     :param min_count: a pair is tested only with at least this many occluding points.
     :param drop: the ``drop`` largest distances are discarded as outliers for ``mean_drop``.
+    :param mode: ``MODE_EXACT``: every tested pair gets its exact statistics.
+        ``MODE_TEST``: a pair whose mean (after the drop) provably stays below the z-test's
+        cut-off ``pa[p] + prm[0] * sqrt(pb[p] / n_drop)`` (pa, pb: the pair's mu and sigma^2,
+        prm[0] = Phi^-1(1 - alpha)) is decided from upper bounds alone (``exact`` 0).
+        ``MODE_NOISE``: a pair whose sample variance provably stays below ``prm[1]`` and whose
+        mean minus ``prm[0] * sqrt(prm[1] / count)`` below ``prm[2]`` (the half-normal
+        prior's sigma^2 and mu, prm[0] = z_{1-noise_alpha} >= 0) cannot raise any scan's
+        noise parameters above the prior (``exact`` 0). The upper bound of d(p) is the
+        distance to the edge of p's wedge (the walk's first edge); undecided pairs get the
+        full walk, so their statistics are exactly those of ``MODE_EXACT``.
     :returns: ``count`` (P,) occluding points (before the drop), ``mean_drop`` (P,) mean of
         the remaining distances, ``n_drop`` (P,) how many remain, ``mean_all`` and
         ``var_all`` (P,) mean and sample variance (n - 1) of all distances (for the noise
-        estimate, no drop). Entries of untested pairs (count < min_count) are 0.
+        estimate, no drop), ``exact`` (P,) 1 where the means and variance are exact (0: the
+        pair was decided from bounds, the values are bounds). Entries of untested pairs
+        (count < min_count) are 0.
     """
     npairs = pi.shape[0]
     count = np.zeros(npairs, dtype=np.int64)
@@ -299,6 +374,7 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
     n_drop = np.zeros(npairs, dtype=np.int64)
     mean_all = np.zeros(npairs)
     var_all = np.zeros(npairs)
+    exact = np.zeros(npairs, dtype=np.uint8)
     maxp = 0
     for s in range(poff.shape[0] - 1):
         maxp = max(maxp, poff[s + 1] - poff[s])
@@ -306,6 +382,7 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
     bq = np.empty(cap, dtype=np.int64)  # occluding point
     bk = np.empty(cap, dtype=np.int64)  # its wedge (global vertex index)
     bs = np.empty(cap, dtype=np.int64)  # the polygon's scan
+    bu = np.empty(cap)  # squared distance to the edge of the point's wedge (upper bound)
     cand = np.empty(maxp + 1, dtype=np.int64)  # candidates of one side
     top = np.empty(max(drop, 1))
     for p in range(npairs):
@@ -382,6 +459,57 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
         count[p] = n
         if n < min_count or n == 0:
             continue
+        for u in range(n):  # the walk's first edge: an upper bound of d(p)
+            q = bq[u]
+            t = bk[u]
+            bu[u] = _seg_dist2(
+                P[q, 0] - V[t, V_X], P[q, 1] - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+            )
+        if mode != MODE_EXACT:
+            total = 0.0
+            total2 = 0.0
+            ntop = 0
+            for u in range(n):
+                d = math.sqrt(bu[u])
+                total += d
+                total2 += d * d
+                if drop > 0 and mode == MODE_TEST:
+                    if ntop < drop:
+                        v = ntop
+                        ntop += 1
+                        while v > 0 and top[v - 1] > d:
+                            top[v] = top[v - 1]
+                            v -= 1
+                        top[v] = d
+                    elif d > top[0]:
+                        v = 0
+                        while v + 1 < drop and top[v + 1] < d:
+                            top[v] = top[v + 1]
+                            v += 1
+                        top[v] = d
+            kept = n - ntop
+            if mode == MODE_TEST:
+                n_drop[p] = kept
+                if kept <= 0:  # no statistic: the pair cannot fail
+                    continue
+                dropped = 0.0
+                for v in range(ntop):
+                    dropped += top[v]
+                m = (total - dropped) / kept
+                mean_drop[p] = m
+                if m < pa[p] + prm[0] * math.sqrt(pb[p] / kept) - BOUND_EPS_M:
+                    continue
+            else:
+                m = total / n
+                vb = total2 / (n - 1) if n > 1 else 0.0
+                mean_all[p] = m
+                var_all[p] = vb
+                if (
+                    vb < prm[1] - BOUND_EPS_M**2
+                    and m - prm[0] * math.sqrt(prm[1] / n) < prm[2] - BOUND_EPS_M
+                ):
+                    continue
+        exact[p] = 1
         total = 0.0
         total2 = 0.0
         ntop = 0
@@ -397,7 +525,7 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
             wy = py - S[j, S_CY]
             r2 = wx * wx + wy * wy
             t = bk[u]
-            best = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+            best = bu[u]
             seam = S[j, S_SEAM] > 0.0
             if seam or best >= r2:
                 best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
@@ -411,9 +539,29 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
                     )
                     best = min(best, d)
             else:
-                lo = bk[u] - 1
-                hi = bk[u] + 1
+                # the neighbouring edges first, unconditionally (fewer mispredicted exits);
+                # then the walk, skipping whole blocks whose box is farther than the best
+                k = bk[u]
+                hi = min(k + 2, last)
+                for t in range(k + 1, hi):
+                    d = _seg_dist2(
+                        px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                    )
+                    best = min(best, d)
+                lo = max(k - 2, s - 1)
+                for t in range(lo + 1, k):
+                    d = _seg_dist2(
+                        px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                    )
+                    best = min(best, d)
                 while hi < last and _ray_dist2(wx, wy, r2, V[hi, V_UX], V[hi, V_UY]) < best:
+                    if (hi & (BLOCK - 1)) == 0 and hi + BLOCK <= last:
+                        b = hi >> BLOCK_SHIFT
+                        ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
+                        ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
+                        if ex * ex + ey * ey > best + BLOCK_EPS_M2:
+                            hi += BLOCK
+                            continue
                     d = _seg_dist2(
                         px - V[hi, V_X], py - V[hi, V_Y], V[hi, V_EX], V[hi, V_EY], V[hi, V_IL2]
                     )
@@ -425,6 +573,13 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
                         _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]),
                     )
                 while lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best:
+                    if ((lo + 1) & (BLOCK - 1)) == 0 and lo + 1 - BLOCK >= s:
+                        b = ((lo + 1) >> BLOCK_SHIFT) - 1
+                        ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
+                        ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
+                        if ex * ex + ey * ey > best + BLOCK_EPS_M2:
+                            lo -= BLOCK
+                            continue
                     d = _seg_dist2(
                         px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2]
                     )
@@ -479,7 +634,7 @@ def pair_statistics(pi, pj, P, poff, V, S, voff, loff, lut, R, roff, rdim, rcell
             for v in range(ntop):
                 dropped += top[v]
             mean_drop[p] = (total - dropped) / kept
-    return count, mean_drop, n_drop, mean_all, var_all
+    return count, mean_drop, n_drop, mean_all, var_all, exact
 
 
 @njit(cache=True, error_model="numpy")

@@ -238,6 +238,7 @@ class PlacedPolygons:
     roff: np.ndarray
     rdim: np.ndarray
     rcell: FloatArray
+    BB: FloatArray
 
     @property
     def bbox(self) -> FloatArray:
@@ -247,7 +248,7 @@ class PlacedPolygons:
     def kernel_args(self) -> tuple[Any, ...]:
         return (
             self.P, self.poff, self.V, self.S, self.voff, self.loff, self.lut,
-            self.R, self.roff, self.rdim, self.rcell,
+            self.R, self.roff, self.rdim, self.rcell, self.BB,
         )  # fmt: skip
 
 
@@ -272,7 +273,8 @@ def place_polygons(polys: Sequence[LocalPolygon], poses: FloatArray) -> PlacedPo
     poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(n, 3))
     V, S, P, poff = kern.place(L, occ, voff, ref, lscale, seam, poses)
     R, roff, rdim, rcell = kern.build_rasters(V, S, voff, loff, lut, _RASTER_CELLS)
-    return PlacedPolygons(V, S, voff, loff, lut, P, poff, R, roff, rdim, rcell)
+    BB = kern.block_boxes(V)
+    return PlacedPolygons(V, S, voff, loff, lut, P, poff, R, roff, rdim, rcell, BB)
 
 
 def bbox_overlap_pairs(bbox: FloatArray) -> tuple[np.ndarray, np.ndarray]:
@@ -300,15 +302,35 @@ def bbox_overlap_pairs(bbox: FloatArray) -> tuple[np.ndarray, np.ndarray]:
 def pair_statistics(
     placed: PlacedPolygons, pi: np.ndarray, pj: np.ndarray, min_count: int, drop: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(count, mean_drop, n_drop, mean_all, var_all) per pair; see the kernel's docstring."""
+    """(count, mean_drop, n_drop, mean_all, var_all) per pair, all exact; see the kernel."""
+    return _pair_kernel(placed, pi, pj, min_count, drop, 0, None, None, ())[:5]
+
+
+def _pair_kernel(
+    placed: PlacedPolygons,
+    pi: np.ndarray,
+    pj: np.ndarray,
+    min_count: int,
+    drop: int,
+    mode: int,
+    pa: np.ndarray | None,
+    pb: np.ndarray | None,
+    prm: Sequence[float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``_consistency_kernels.pair_statistics`` (modes and outputs: its docstring)."""
     from perception import _consistency_kernels as kern
 
+    empty = np.zeros(0)
     return kern.pair_statistics(  # type: ignore[no-any-return, call-arg]
         np.ascontiguousarray(pi, dtype=np.int64),
         np.ascontiguousarray(pj, dtype=np.int64),
         *placed.kernel_args(),
         int(min_count),
         int(drop),
+        int(mode),
+        empty if pa is None else np.ascontiguousarray(pa, dtype=np.float64),
+        empty if pb is None else np.ascontiguousarray(pb, dtype=np.float64),
+        np.array([*prm, 0.0, 0.0, 0.0][:3], dtype=np.float64),
     )
 
 
@@ -425,10 +447,15 @@ def estimate_noise(
         & (bb[pb_, 1] <= bb[pa_, 3])
     )
     sel = np.flatnonzero(overlap)
-    c, _, _, m_all, v_all = pair_statistics(
-        placed, pa_[sel], pb_[sel], config.min_occluding_points, 0
-    )
-    good = c >= config.min_occluding_points
+    zq = z_threshold(config.noise_alpha)
+    # pairs whose bounds keep them under the prior floor cannot change any (mu, sigma^2):
+    # only the others need exact statistics (MODE_NOISE; needs zq >= 0)
+    mode = 2 if zq >= 0.0 else 0
+    c, _, _, m_all, v_all, exact = _pair_kernel(
+        placed, pa_[sel], pb_[sel], config.min_occluding_points, 0, mode, None, None,
+        (zq, prior_var, prior_mu),
+    )  # fmt: skip
+    good = (c >= config.min_occluding_points) & (exact != 0)
     ua, ub, c, m_all, v_all = ua[sel][good], ub[sel][good], c[good], m_all[good], v_all[good]
     # pair (a, b) serves target i if the other scan is in i's window [i - w, i + w)
     tpos = np.full(n, -1, dtype=np.int64)
@@ -444,7 +471,6 @@ def estimate_noise(
     if len(rt) == 0:
         return mu, var
     np.maximum.at(var, rt, v_all[rp])  # sigma^2: the largest sample variance, >= prior
-    zq = z_threshold(config.noise_alpha)
     np.maximum.at(mu, rt, m_all[rp] - np.sqrt(var[rt] / c[rp]) * zq)  # mu, >= prior
     return mu, var
 
@@ -559,6 +585,7 @@ def warmup() -> None:
     assert poly is not None
     placed = place_polygons([poly, poly], np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))
     pair_statistics(placed, np.array([0]), np.array([1]), 1, 1)
+    _pair_kernel(placed, np.array([0]), np.array([1]), 1, 1, 1, np.ones(1), np.ones(1), (2.0,))
     binomial_cutoffs(np.array([3]), 0.015, 0.01)
     _WARM = True
 
@@ -641,20 +668,25 @@ def check_consistency(
 
     placed = place_polygons([polys[int(t)] for t in targets], pm[seq[targets]])
     pi, pj = bbox_overlap_pairs(placed.bbox)
-    count, mean_drop, n_drop, _, _ = pair_statistics(
-        placed, pi, pj, config.min_occluding_points, config.outliers_dropped
-    )
-    tested = count >= config.min_occluding_points
-    pi, pj, mean_drop, n_drop = pi[tested], pj[tested], mean_drop[tested], n_drop[tested]
     # the scan with the larger mu + 3 sigma sets the pair's null distribution (Consist)
     score = mu + 3.0 * np.sqrt(var)
     use_j = score[pj] > score[pi]
     mu_p = np.where(use_j, mu[pj], mu[pi])
     var_p = np.where(use_j, var[pj], var[pi])
+    zth = z_threshold(config.alpha)
+    # MODE_TEST: pairs whose upper-bound mean stays clearly under the cut-off pass without
+    # the exact distances; the others get them and the z-test below
+    count, mean_drop, n_drop, _, _, exact = _pair_kernel(
+        placed, pi, pj, config.min_occluding_points, config.outliers_dropped, 1, mu_p, var_p,
+        (zth,),
+    )  # fmt: skip
+    tested = count >= config.min_occluding_points
+    pi, pj, mean_drop, n_drop = pi[tested], pj[tested], mean_drop[tested], n_drop[tested]
+    mu_p, var_p, exact = mu_p[tested], var_p[tested], exact[tested]
     z = np.full(len(pi), -np.inf)
-    has = n_drop > 0
+    has = (n_drop > 0) & (exact != 0)
     z[has] = (mean_drop[has] - mu_p[has]) / np.sqrt(var_p[has] / n_drop[has])  # homing III-A
-    failed = z > z_threshold(config.alpha)
+    failed = z > zth
     m = len(targets)
     r = np.bincount(pi, minlength=m) + np.bincount(pj, minlength=m)
     k = np.bincount(pi[failed], minlength=m) + np.bincount(pj[failed], minlength=m)
