@@ -81,6 +81,10 @@ class SlamConfig(StrictModel):
     )
     scan_match_max_correction_m: float = Field(0.5, gt=0, description="vs odometry, per edge")
     scan_match_max_correction_rad: float = Field(math.radians(15.0), gt=0)
+    scan_match_search_xy_m: float = Field(
+        0.3, ge=0, description="correlative search window when ICP from odometry fails"
+    )
+    scan_match_search_theta_rad: float = Field(math.radians(15.0), ge=0)
     local_map_keyframes: int = Field(8, ge=1, description="scans matched against, odometry edges")
     loop_closure: bool = True
     loop_closure_every: int = Field(2, ge=1, description="try loop closures every n keyframes")
@@ -112,6 +116,10 @@ class SlamConfig(StrictModel):
         0.005, gt=0, description="noise of an injected wrong constraint (strong on purpose)"
     )
     optimizer: Literal["lm", "isam2"] = "isam2"
+    lm_max_iterations: int = Field(50, ge=1, description="batch Levenberg-Marquardt bound")
+    lm_relative_error_tol: float = Field(
+        1e-6, gt=0, description="LM stops when an iteration improves the error by less"
+    )
     isam2_relinearize_threshold: float = Field(0.01, gt=0)
 
 

@@ -8,7 +8,10 @@ of the graph" (homing paper IV). Here, per keyframe k:
    :mod:`perception.scan_matching`) to the local map of the last few keyframes, starting at
    the odometry prediction and with the odometry as a Gaussian prior, so degenerate
    geometry falls back to odometry. Accepted on fitness / RMSE / bounded correction; the
-   edge's information is the ICP Hessian plus the odometry prior. Otherwise plain odometry.
+   edge's information is the ICP Hessian plus the odometry prior. When ICP from the
+   prediction fails, a correlative search (Olson 2009) in a small window around it gives
+   ICP a second start: odometry can be ~10 degrees off in a turn on the spot (ACES), which
+   puts far points outside the ICP gate. Otherwise plain odometry.
 2. **Loop-closure candidates** by proximity in the current estimate, excluding the last
    ``loop_closure_min_separation`` keyframes; each is **verified** by registration (ICP from
    the estimate, a correlative search when that fails) of local maps around both nodes and
@@ -43,6 +46,7 @@ from perception.geometry import FloatArray, Pose2
 from perception.scan_matching import (
     MatchResult,
     MatchTarget,
+    correlative_search_multires,
     correlative_search_peaks,
     icp_2d,
     voxel_thin,
@@ -56,6 +60,7 @@ class SlamStats:
     keyframes: int = 0
     scan_matches_accepted: int = 0
     scan_matches_rejected: int = 0
+    scan_matches_searched: int = 0  # accepted after a correlative search
     loop_closures_tried: int = 0
     loop_closures_accepted: int = 0
     loop_closures_rejected: int = 0
@@ -230,23 +235,42 @@ class PoseGraphSlam:
                 target = MatchTarget.build(tgt_pts)
                 # the odometry prior is on the relative motion: rotate it into the map frame
                 prior_info = _rotate_information(odom_info, -prev.theta)
-                res = icp_2d(
-                    pts,
-                    target,
-                    pred,
-                    cfg.scan_match_max_correspondence_m,
-                    cfg.scan_match_iterations,
-                    cfg.scan_match_inlier_m,
-                    cfg.scan_match_point_sigma_m,
-                    prior=(pred, prior_info),
-                )
-                corr = pred.between(res.T_target_source)
-                ok = (
-                    res.fitness >= cfg.scan_match_min_fitness
-                    and res.rmse_m <= cfg.scan_match_max_rmse_m
-                    and math.hypot(corr.x, corr.y) <= cfg.scan_match_max_correction_m
-                    and abs(corr.theta) <= cfg.scan_match_max_correction_rad
-                )
+
+                def match(start: Pose2) -> tuple[MatchResult, bool]:
+                    res = icp_2d(
+                        pts,
+                        target,
+                        start,
+                        cfg.scan_match_max_correspondence_m,
+                        cfg.scan_match_iterations,
+                        cfg.scan_match_inlier_m,
+                        cfg.scan_match_point_sigma_m,
+                        prior=(pred, prior_info),
+                    )
+                    corr = pred.between(res.T_target_source)
+                    ok = (
+                        res.fitness >= cfg.scan_match_min_fitness
+                        and res.rmse_m <= cfg.scan_match_max_rmse_m
+                        and math.hypot(corr.x, corr.y) <= cfg.scan_match_max_correction_m
+                        and abs(corr.theta) <= cfg.scan_match_max_correction_rad
+                    )
+                    return res, ok
+
+                res, ok = match(pred)
+                if not ok and (
+                    cfg.scan_match_search_xy_m > 0 or cfg.scan_match_search_theta_rad > 0
+                ):
+                    # odometry can be off by ~10 degrees in a turn on the spot (ACES): far
+                    # points then miss the ICP gate and ICP settles in a local minimum.
+                    # A correlative search (Olson 2009) around the prediction gives ICP a
+                    # start inside its basin; the same acceptance checks apply.
+                    start = correlative_search_multires(
+                        pts, tgt_pts, pred, cfg.scan_match_search_xy_m,
+                        cfg.scan_match_search_theta_rad,
+                    )  # fmt: skip
+                    res, ok = match(start)
+                    if ok:
+                        self.stats.scan_matches_searched += 1
                 if ok:
                     self.stats.scan_matches_accepted += 1
                     pose = res.T_target_source
@@ -449,9 +473,9 @@ class PoseGraphSlam:
 
     def _batch(self, initial) -> None:
         gtsam = self._gtsam
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(50)
-        params.setRelativeErrorTol(1e-6)
+        params = lm_params(
+            self.config.lm_max_iterations, self.config.lm_relative_error_tol, gtsam=gtsam
+        )
         opt = gtsam.LevenbergMarquardtOptimizer(self._graph_all, initial, params)
         est = opt.optimize()
         self._poses = gtsam.utilities.extractPose2(est).reshape(-1, 3)
@@ -511,13 +535,32 @@ def gtsam_params(gtsam, config: SlamConfig):
     return params
 
 
-def optimize_pose_graph(
-    graph, max_iterations: int = 100, fix: int | None = None
-) -> tuple[dict[int, Pose2], float, float]:
-    """Batch Levenberg-Marquardt on a :class:`~perception.g2o_io.PoseGraph2D`.
+def lm_params(max_iterations: int = 50, relative_error_tol: float = 1e-6, gtsam=None):
+    """GTSAM Levenberg-Marquardt settings of the batch back end.
 
-    :param fix: vertex anchored with a tight prior (default: the smallest id).
-    :returns: ``(optimised vertices, initial error, final error)`` (GTSAM's 0.5 * chi^2).
+    Sparse Cholesky on the multifrontal (Bayes-tree) elimination with a COLAMD ordering:
+    the fastest of GTSAM's solvers on 2D pose graphs (a pose chain with loop closures; on
+    1,000 Manhattan poses METIS and QR are 10-100 % slower). The relative-decrease test
+    stops LM once an iteration improves the error by less than ``relative_error_tol`` (a
+    converged SLAM graph: 1-5 iterations); ``max_iterations`` bounds a bad start.
+    """
+    if gtsam is None:
+        import gtsam
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    params.setRelativeErrorTol(relative_error_tol)
+    params.setLinearSolverType("MULTIFRONTAL_CHOLESKY")
+    params.setOrderingType("COLAMD")
+    return params
+
+
+def pose_graph_factors(graph, fix: int | None = None):
+    """GTSAM factor graph and initial values of a :class:`~perception.g2o_io.PoseGraph2D`.
+
+    One ``BetweenFactorPose2`` per edge with its information as a Gaussian noise model, and
+    a tight prior anchoring vertex ``fix`` (default: the smallest id) at its initial pose.
+
+    :returns: ``(gtsam.NonlinearFactorGraph, gtsam.Values)``.
     """
     import gtsam
 
@@ -544,13 +587,33 @@ def optimize_pose_graph(
                 gtsam.noiseModel.Gaussian.Information(_sym(np.asarray(e.information))),
             )
         )
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(max_iterations)
-    opt = gtsam.LevenbergMarquardtOptimizer(g, v, params)
-    e0 = g.error(v)
+    return g, v
+
+
+def optimize_factors(factors, values, params=None):
+    """Batch LM on a GTSAM graph from ``values`` (:func:`lm_params` by default).
+
+    :returns: ``(gtsam.Values estimate, iterations)``.
+    """
+    import gtsam
+
+    opt = gtsam.LevenbergMarquardtOptimizer(factors, values, params or lm_params(gtsam=gtsam))
     est = opt.optimize()
-    out = {
-        int(k): Pose2(est.atPose2(k).x(), est.atPose2(k).y(), est.atPose2(k).theta())
-        for k in graph.vertices
-    }
-    return out, float(e0), float(g.error(est))
+    return est, int(opt.iterations())
+
+
+def optimize_pose_graph(
+    graph, max_iterations: int = 100, fix: int | None = None
+) -> tuple[dict[int, Pose2], float, float]:
+    """Batch Levenberg-Marquardt on a :class:`~perception.g2o_io.PoseGraph2D`.
+
+    :param fix: vertex anchored with a tight prior (default: the smallest id).
+    :returns: ``(optimised vertices, initial error, final error)`` (GTSAM's 0.5 * chi^2).
+    """
+    g, v = pose_graph_factors(graph, fix)
+    est, _ = optimize_factors(g, v, lm_params(max_iterations))
+    out = {}
+    for k in graph.vertices:
+        p = est.atPose2(k)
+        out[int(k)] = Pose2(p.x(), p.y(), p.theta())
+    return out, float(g.error(v)), float(g.error(est))

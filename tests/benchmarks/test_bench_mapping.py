@@ -24,7 +24,6 @@ from perception.keyframes import KeyframeStore
 from perception.observation import LaserScan
 from perception.occupancy import OccupancyGrid2D
 from perception.octomap3d import OctoMap3D
-from perception.slam import optimize_pose_graph
 
 
 def _camera_cloud(rng: np.random.Generator, width: int = 160, height: int = 120) -> np.ndarray:
@@ -91,19 +90,40 @@ def _first_vertices(g: PoseGraph2D, n: int) -> PoseGraph2D:
 
 
 def test_bench_optimise_1000_keyframe_graph(benchmark, data_dir: Path) -> None:
+    """Batch LM (the back end's :func:`~perception.slam.lm_params`) on 1,000 poses with 438
+    loop closures (0.44 per keyframe; the ACES build accepts 0.24), from the file's initial
+    estimate. Building the GTSAM graph is setup, not timed: only ``optimize()`` is."""
+    import gtsam
+
+    from perception.slam import lm_params, optimize_factors, pose_graph_factors
+
     g = _first_vertices(read_g2o(data_dir / "posegraphs" / "manhattanOlson3500.g2o"), 1000)
-    assert len(g.vertices) == 1000 and len(g.edges) > 1000  # loop closures included
+    loops = sum(abs(e.j - e.i) > 1 for e in g.edges)
+    assert len(g.vertices) == 1000 and loops > 400  # loop closures included
+    factors, values = pose_graph_factors(g)
+    params = lm_params(max_iterations=100)
     cpu_s: list[float] = []
+    out: list[tuple[gtsam.Values, int]] = []
 
-    def run() -> tuple[dict[int, Pose2], float, float]:
+    def setup() -> tuple[tuple, dict]:
+        # a fresh copy of the initial values per round (LM does not modify them, but the
+        # timed call must not depend on an earlier round)
+        return (factors, gtsam.Values(values), params), {}
+
+    def run(f, v, p) -> None:
         t0 = time.process_time()
-        out = optimize_pose_graph(g, max_iterations=20)
+        out.append(optimize_factors(f, v, p))
         cpu_s.append(time.process_time() - t0)
-        return out
 
-    _, e0, e1 = benchmark.pedantic(run, rounds=3, iterations=1)
-    assert e1 < 0.05 * e0
+    benchmark.pedantic(run, setup=setup, rounds=5, iterations=1, warmup_rounds=1)
+    est, iterations = out[-1]
+    e0, e1 = factors.error(values), factors.error(est)
+    assert e1 < 0.05 * e0 and iterations <= 10
+    # the machine is shared: CPU time of the optimisation alone is the fair figure
     benchmark.extra_info["cpu_ms_min"] = 1e3 * min(cpu_s)
+    benchmark.extra_info["cpu_ms_median"] = 1e3 * float(np.median(cpu_s))
+    benchmark.extra_info["lm_iterations"] = iterations
+    benchmark.extra_info["loop_closures"] = loops
 
 
 def _rss_bytes() -> int:
