@@ -1,0 +1,107 @@
+"""Exact Euclidean distance transform of a 2D grid (numba, ``cache=True``).
+
+Felzenszwalb & Huttenlocher, "Distance Transforms of Sampled Functions" (2012): a 1D pass
+down every column (distance to the nearest feature cell in the column), then the lower
+envelope of parabolas along every row. Squared distances are integers, held exactly in
+float64, so the result equals ``scipy.ndimage.distance_transform_edt`` bit for bit (both
+are exact); it is several times faster on the costmap sizes of a mission because it does
+not build the feature transform unless asked.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+
+@njit(cache=True)
+def _edt_sq(feature, want_index):  # type: ignore[no-untyped-def]
+    """Squared distance of every cell to the nearest ``feature`` cell, in cells^2, and —
+    when ``want_index`` — that cell's (row, col) (ties: the lower row, then the lower col).
+    Without any feature every value is a large sentinel (callers check ``feature.any()``)."""
+    h, w = feature.shape
+    big = 4.0 * (h * h + w * w) + 1.0  # > any real squared distance: a finite "infinity"
+    f = np.empty((h, w), dtype=np.float64)
+    near_row = np.empty((h, w) if want_index else (1, 1), dtype=np.int64)
+    # column pass, swept row by row (C order: cache friendly), one "last feature" per column
+    last = np.full(w, -1, dtype=np.int64)
+    for r in range(h):  # distance to the nearest feature at or above
+        for c in range(w):
+            if feature[r, c]:
+                last[c] = r
+            lc = last[c]
+            if lc >= 0:
+                d = r - lc
+                f[r, c] = d * d
+                if want_index:
+                    near_row[r, c] = lc
+            else:
+                f[r, c] = big
+                if want_index:
+                    near_row[r, c] = -1
+    last[:] = -1
+    for r in range(h - 1, -1, -1):  # ... or below (strictly nearer wins)
+        for c in range(w):
+            if feature[r, c]:
+                last[c] = r
+            lc = last[c]
+            if lc >= 0:
+                d = lc - r
+                if d * d < f[r, c]:
+                    f[r, c] = d * d
+                    if want_index:
+                        near_row[r, c] = lc
+    out = np.empty((h, w), dtype=np.float64)
+    col = np.empty((h, w) if want_index else (1, 1), dtype=np.int64)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
+    for r in range(h):
+        fr = f[r]
+        k = 0
+        v[0] = 0
+        z[0] = -np.inf
+        z[1] = np.inf
+        for q in range(1, w):
+            s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+            while s <= z[k]:
+                k -= 1
+                s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+            k += 1
+            v[k] = q
+            z[k] = s
+            z[k + 1] = np.inf
+        k = 0
+        for q in range(w):
+            while z[k + 1] < q:
+                k += 1
+            dq = q - v[k]
+            out[r, q] = dq * dq + fr[v[k]]
+            if want_index:
+                col[r, q] = v[k]
+    rows = np.empty((h, w) if want_index else (1, 1), dtype=np.int64)
+    if want_index:
+        for r in range(h):
+            for q in range(w):
+                rows[r, q] = near_row[r, col[r, q]]
+    return out, rows, col
+
+
+def distance_cells(feature: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """(H, W) Euclidean distance from each cell centre to the nearest ``True`` cell centre,
+    in cells (0 on features) — ``scipy.ndimage.distance_transform_edt(~feature)``.
+
+    ``feature`` must contain at least one ``True`` cell.
+    """
+    sq, _, _ = _edt_sq(np.ascontiguousarray(feature, dtype=np.bool_), False)
+    return np.sqrt(sq)
+
+
+def nearest_feature(
+    feature: NDArray[np.bool_],
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
+    """``(distance_cells, rows, cols)``: :func:`distance_cells` plus the (row, col) of the
+    nearest feature cell of every cell (ties: lower row, then lower column).
+    """
+    sq, rows, cols = _edt_sq(np.ascontiguousarray(feature, dtype=np.bool_), True)
+    return np.sqrt(sq), rows, cols

@@ -1,0 +1,58 @@
+"""The numba distance transform equals scipy's exactly; frontier kernels equal the full
+Dijkstra field (reachability and distances)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from perception.grid import GridMap
+from planning._edt import distance_cells, nearest_feature
+from planning.config import PlanningConfig
+from planning.costmap import Costmap
+from planning.frontiers import distance_field, find_frontiers, reachable_mask, score_frontiers
+
+
+@pytest.mark.parametrize(
+    ("shape", "p"),
+    [((1, 1), 1.0), ((1, 9), 0.3), ((9, 1), 0.3), ((60, 90), 0.01), ((200, 150), 0.001)],
+)
+def test_distance_transform_matches_scipy_bit_for_bit(shape: tuple[int, int], p: float) -> None:
+    rng = np.random.default_rng(3)
+    feature = rng.random(shape) < p
+    feature.flat[0] = True
+    ref = ndimage.distance_transform_edt(~feature)
+    assert np.array_equal(distance_cells(feature), ref)
+    d, rows, cols = nearest_feature(feature)
+    assert np.array_equal(d, ref)
+    assert feature[rows, cols].all()  # the reported nearest cells are features ...
+    r, c = np.indices(shape)
+    assert np.array_equal(np.sqrt((rows - r) ** 2 + (cols - c) ** 2), ref)  # ... that far
+
+
+def _rooms() -> GridMap:
+    data = np.zeros((60, 120), dtype=np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = 100
+    data[:, 58:62] = 100
+    data[20:40, 58:62] = 0
+    data[1:-1, 80:-1] = -1
+    data[5:15, 20:30] = 100
+    return GridMap(data, 0.05)
+
+
+def test_reachability_and_early_exit_distances_equal_the_full_field() -> None:
+    grid = _rooms()
+    cm = Costmap.from_grid(grid, 0.2, PlanningConfig())
+    full = distance_field(cm, (1.0, 1.5))
+    assert np.array_equal(reachable_mask(cm, (1.0, 1.5)), np.isfinite(full))
+    scored = find_frontiers(grid, cm, (1.0, 1.5), PlanningConfig(frontier_min_size_m=0.3))
+    assert scored and all(f.reachable for f in scored)
+    for f in scored:
+        assert f.goal_cell is not None
+        assert f.distance_m == full[f.goal_cell]  # bit-identical, not approximately
+    # scoring from a precomputed field gives the same numbers
+    again = find_frontiers(grid, cm, (1.0, 1.5), PlanningConfig(frontier_min_size_m=0.3), full)
+    assert [f.cost for f in again] == [f.cost for f in scored]
+    score_frontiers(again, cm, (1.0, 1.5))  # already scored: nothing to do
+    assert [f.cost for f in again] == [f.cost for f in scored]
