@@ -290,6 +290,9 @@ BLOCK_EPS_M2 = 1e-9
 #: Margin (m) on the bound decisions of :func:`pair_statistics` (modes 1 and 2).
 BOUND_EPS_M = 1e-6
 
+#: MODE_NOISE walks the points whose first-edge bound exceeds this (m) before deciding.
+NOISE_WALK_M = 0.1
+
 #: Modes of :func:`pair_statistics`.
 MODE_EXACT, MODE_TEST, MODE_NOISE = 0, 1, 2
 
@@ -382,7 +385,8 @@ def pair_statistics(
     bq = np.empty(cap, dtype=np.int64)  # occluding point
     bk = np.empty(cap, dtype=np.int64)  # its wedge (global vertex index)
     bs = np.empty(cap, dtype=np.int64)  # the polygon's scan
-    bu = np.empty(cap)  # squared distance to the edge of the point's wedge (upper bound)
+    bu = np.empty(cap)  # squared distance to the edge of the point's wedge, then exact
+    bw = np.empty(cap, dtype=np.uint8)  # bu holds the exact squared d(p)
     cand = np.empty(maxp + 1, dtype=np.int64)  # candidates of one side
     top = np.empty(max(drop, 1))
     for p in range(npairs):
@@ -465,147 +469,175 @@ def pair_statistics(
             bu[u] = _seg_dist2(
                 P[q, 0] - V[t, V_X], P[q, 1] - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
             )
-        if mode != MODE_EXACT:
-            total = 0.0
-            total2 = 0.0
-            ntop = 0
+            bw[u] = 0
+        # phase 0 (MODE_NOISE only): exact d(p) for the points whose bound is loose, so the
+        # variance bound stays tight; phase 1: the decision from the bounds, then (when
+        # undecided) exact d(p) for the remaining points
+        decided = False
+        for phase in range(2):
+            if phase == 0 and mode != MODE_NOISE:
+                continue
+            thr2 = NOISE_WALK_M * NOISE_WALK_M if phase == 0 else -1.0
+            if phase == 1 and mode != MODE_EXACT:
+                total = 0.0
+                total2 = 0.0
+                ntop = 0
+                for u in range(n):
+                    d = math.sqrt(bu[u])
+                    total += d
+                    total2 += d * d
+                    if drop > 0 and mode == MODE_TEST:
+                        if ntop < drop:
+                            v = ntop
+                            ntop += 1
+                            while v > 0 and top[v - 1] > d:
+                                top[v] = top[v - 1]
+                                v -= 1
+                            top[v] = d
+                        elif d > top[0]:
+                            v = 0
+                            while v + 1 < drop and top[v + 1] < d:
+                                top[v] = top[v + 1]
+                                v += 1
+                            top[v] = d
+                kept = n - ntop
+                if mode == MODE_TEST:
+                    n_drop[p] = kept
+                    if kept <= 0:  # no statistic: the pair cannot fail
+                        decided = True
+                        break
+                    dropped = 0.0
+                    for v in range(ntop):
+                        dropped += top[v]
+                    m = (total - dropped) / kept
+                    mean_drop[p] = m
+                    if m < pa[p] + prm[0] * math.sqrt(pb[p] / kept) - BOUND_EPS_M:
+                        decided = True
+                        break
+                else:
+                    m = total / n
+                    vb = total2 / (n - 1) if n > 1 else 0.0
+                    mean_all[p] = m
+                    var_all[p] = vb
+                    if (
+                        vb < prm[1] - BOUND_EPS_M**2
+                        and m - prm[0] * math.sqrt(prm[1] / n) < prm[2] - BOUND_EPS_M
+                    ):
+                        decided = True
+                        break
             for u in range(n):
-                d = math.sqrt(bu[u])
-                total += d
-                total2 += d * d
-                if drop > 0 and mode == MODE_TEST:
-                    if ntop < drop:
-                        v = ntop
-                        ntop += 1
-                        while v > 0 and top[v - 1] > d:
-                            top[v] = top[v - 1]
-                            v -= 1
-                        top[v] = d
-                    elif d > top[0]:
-                        v = 0
-                        while v + 1 < drop and top[v + 1] < d:
-                            top[v] = top[v + 1]
-                            v += 1
-                        top[v] = d
-            kept = n - ntop
-            if mode == MODE_TEST:
-                n_drop[p] = kept
-                if kept <= 0:  # no statistic: the pair cannot fail
+                if bw[u] != 0 or bu[u] <= thr2:
                     continue
-                dropped = 0.0
-                for v in range(ntop):
-                    dropped += top[v]
-                m = (total - dropped) / kept
-                mean_drop[p] = m
-                if m < pa[p] + prm[0] * math.sqrt(pb[p] / kept) - BOUND_EPS_M:
-                    continue
-            else:
-                m = total / n
-                vb = total2 / (n - 1) if n > 1 else 0.0
-                mean_all[p] = m
-                var_all[p] = vb
-                if (
-                    vb < prm[1] - BOUND_EPS_M**2
-                    and m - prm[0] * math.sqrt(prm[1] / n) < prm[2] - BOUND_EPS_M
-                ):
-                    continue
+                bw[u] = 1
+                # boundary distance (same as `boundary_distance`)
+                q = bq[u]
+                j = bs[u]
+                px = P[q, 0]
+                py = P[q, 1]
+                s = voff[j]
+                last = voff[j + 1] - 1
+                wx = px - S[j, S_CX]
+                wy = py - S[j, S_CY]
+                r2 = wx * wx + wy * wy
+                t = bk[u]
+                best = bu[u]
+                seam = S[j, S_SEAM] > 0.0
+                if seam or best >= r2:
+                    best = min(
+                        best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO])
+                    )
+                    best = min(
+                        best,
+                        _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]),
+                    )
+                if best >= r2:
+                    for t in range(s, last):
+                        d = _seg_dist2(
+                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                        )
+                        best = min(best, d)
+                else:
+                    # the neighbouring edges first, unconditionally (fewer mispredicted exits);
+                    # then the walk, skipping whole blocks whose box is farther than the best
+                    k = bk[u]
+                    hi = min(k + 2, last)
+                    for t in range(k + 1, hi):
+                        d = _seg_dist2(
+                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                        )
+                        best = min(best, d)
+                    lo = max(k - 2, s - 1)
+                    for t in range(lo + 1, k):
+                        d = _seg_dist2(
+                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                        )
+                        best = min(best, d)
+                    while hi < last and _ray_dist2(wx, wy, r2, V[hi, V_UX], V[hi, V_UY]) < best:
+                        if (hi & (BLOCK - 1)) == 0 and hi + BLOCK <= last:
+                            b = hi >> BLOCK_SHIFT
+                            ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
+                            ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
+                            if ex * ex + ey * ey > best + BLOCK_EPS_M2:
+                                hi += BLOCK
+                                continue
+                        d = _seg_dist2(
+                            px - V[hi, V_X], py - V[hi, V_Y], V[hi, V_EX], V[hi, V_EY], V[hi, V_IL2]
+                        )
+                        best = min(best, d)
+                        hi += 1
+                    if hi >= last and not seam:
+                        best = min(
+                            best,
+                            _ray_seg_dist2(
+                                wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]
+                            ),
+                        )
+                    while (
+                        lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best
+                    ):
+                        if ((lo + 1) & (BLOCK - 1)) == 0 and lo + 1 - BLOCK >= s:
+                            b = ((lo + 1) >> BLOCK_SHIFT) - 1
+                            ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
+                            ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
+                            if ex * ex + ey * ey > best + BLOCK_EPS_M2:
+                                lo -= BLOCK
+                                continue
+                        d = _seg_dist2(
+                            px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2]
+                        )
+                        best = min(best, d)
+                        lo -= 1
+                    if lo < s and not seam:
+                        best = min(
+                            best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO])
+                        )
+                    if seam:
+                        t = last - 1
+                        while (
+                            t > hi - 1
+                            and _ray_dist2(wx, wy, r2, V[t + 1, V_UX], V[t + 1, V_UY]) < best
+                        ):
+                            d = _seg_dist2(
+                                px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                            )
+                            best = min(best, d)
+                            t -= 1
+                        t = s
+                        while t < lo + 1 and _ray_dist2(wx, wy, r2, V[t, V_UX], V[t, V_UY]) < best:
+                            d = _seg_dist2(
+                                px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
+                            )
+                            best = min(best, d)
+                            t += 1
+                bu[u] = best
+        if decided:
+            continue
         exact[p] = 1
         total = 0.0
         total2 = 0.0
         ntop = 0
         for u in range(n):
-            # boundary distance (same as `boundary_distance`)
-            q = bq[u]
-            j = bs[u]
-            px = P[q, 0]
-            py = P[q, 1]
-            s = voff[j]
-            last = voff[j + 1] - 1
-            wx = px - S[j, S_CX]
-            wy = py - S[j, S_CY]
-            r2 = wx * wx + wy * wy
-            t = bk[u]
             best = bu[u]
-            seam = S[j, S_SEAM] > 0.0
-            if seam or best >= r2:
-                best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
-                best = min(
-                    best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO])
-                )
-            if best >= r2:
-                for t in range(s, last):
-                    d = _seg_dist2(
-                        px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                    )
-                    best = min(best, d)
-            else:
-                # the neighbouring edges first, unconditionally (fewer mispredicted exits);
-                # then the walk, skipping whole blocks whose box is farther than the best
-                k = bk[u]
-                hi = min(k + 2, last)
-                for t in range(k + 1, hi):
-                    d = _seg_dist2(
-                        px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                    )
-                    best = min(best, d)
-                lo = max(k - 2, s - 1)
-                for t in range(lo + 1, k):
-                    d = _seg_dist2(
-                        px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                    )
-                    best = min(best, d)
-                while hi < last and _ray_dist2(wx, wy, r2, V[hi, V_UX], V[hi, V_UY]) < best:
-                    if (hi & (BLOCK - 1)) == 0 and hi + BLOCK <= last:
-                        b = hi >> BLOCK_SHIFT
-                        ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
-                        ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
-                        if ex * ex + ey * ey > best + BLOCK_EPS_M2:
-                            hi += BLOCK
-                            continue
-                    d = _seg_dist2(
-                        px - V[hi, V_X], py - V[hi, V_Y], V[hi, V_EX], V[hi, V_EY], V[hi, V_IL2]
-                    )
-                    best = min(best, d)
-                    hi += 1
-                if hi >= last and not seam:
-                    best = min(
-                        best,
-                        _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]),
-                    )
-                while lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best:
-                    if ((lo + 1) & (BLOCK - 1)) == 0 and lo + 1 - BLOCK >= s:
-                        b = ((lo + 1) >> BLOCK_SHIFT) - 1
-                        ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
-                        ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
-                        if ex * ex + ey * ey > best + BLOCK_EPS_M2:
-                            lo -= BLOCK
-                            continue
-                    d = _seg_dist2(
-                        px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2]
-                    )
-                    best = min(best, d)
-                    lo -= 1
-                if lo < s and not seam:
-                    best = min(
-                        best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO])
-                    )
-                if seam:
-                    t = last - 1
-                    while (
-                        t > hi - 1 and _ray_dist2(wx, wy, r2, V[t + 1, V_UX], V[t + 1, V_UY]) < best
-                    ):
-                        d = _seg_dist2(
-                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                        )
-                        best = min(best, d)
-                        t -= 1
-                    t = s
-                    while t < lo + 1 and _ray_dist2(wx, wy, r2, V[t, V_UX], V[t, V_UY]) < best:
-                        d = _seg_dist2(
-                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                        )
-                        best = min(best, d)
-                        t += 1
             d = math.sqrt(best)
             total += d
             total2 += d * d
