@@ -116,3 +116,47 @@ def test_catacomb_exploration_keeps_slam_error_low_until_a_false_loop_closure() 
     assert before.mean_m < 0.10 and before.max_m < 0.25
     assert odom.max_m > 3 * before.max_m  # the simulator's odometry drifts
     assert after.mean_m > before.mean_m + 0.4  # the wrong constraint bends the estimate
+
+
+@pytest.mark.slow
+def test_aces_first_940_s_build_is_consistent(data_dir: Path, tmp_path: Path) -> None:
+    """ACES (Kümmerle et al. 2009 data), the first 9,500 log lines (~940 s, 880 keyframes).
+
+    They hold both turns on the spot where the odometry heading is ~10 degrees off, ICP from
+    the odometry prediction fell into a local minimum and the plain-odometry edge bent the
+    map (keyframes 421-422 and 804-806 were inconsistent before the correlative retry), and
+    the loop back to the start (~4 m of drift). The full log (scripts/map_build_eval.py, ~45 s
+    CPU) is left to the acceptance run; its one remaining inconsistent keyframe (1209) sees
+    two people standing in the hall at t = 1212-1218 s, and fails the same pairs at the
+    published corrected poses.
+    """
+    import bz2
+
+    from perception.config import ConsistencyConfig
+    from perception.consistency import check_consistency
+    from perception.evaluation import relative_pose_error
+    from perception.logs import load_scan_dataset
+    from perception.trajectory_io import read_relations, read_tum
+    from perception.world_model import build_map_from_log
+
+    carmen = data_dir / "carmen"
+    with bz2.open(carmen / "aces.clf.bz2", "rt") as fh:
+        lines = [next(fh) for _ in range(9500)]
+    part = tmp_path / "aces_part.clf"
+    part.write_text("".join(lines))
+    built = build_map_from_log(part, tmp_path / "map")
+    assert built.keyframes > 850 and built.scan_matches_rejected <= 3
+    # the map: keyframe scans at their SLAM poses; Consist's 8 m range for laser logs
+    d = load_scan_dataset(tmp_path / "map")
+    res = check_consistency(
+        d.poses_map, d.scans, d.poses_odom, ConsistencyConfig(max_range_m=8.0), ids=d.ids
+    )
+    assert res.scans > 450 and res.pairs_tested > 10_000
+    assert res.consistent, f"inconsistent keyframes {res.inconsistent_scans}"
+    assert res.pairs_failed <= 0.001 * res.pairs_tested  # measured 2 of 12,374
+    # and the trajectory is at graph-SLAM accuracy where relations fall inside the part
+    rpe = relative_pose_error(
+        read_tum(tmp_path / "map" / "trajectory.tum"), read_relations(carmen / "aces.relations")
+    )
+    assert rpe.relations_used > 500
+    assert rpe.translational_error_mean_m <= 0.06
