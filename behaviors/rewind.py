@@ -37,8 +37,8 @@ class RewindTrajectory(AriadneBehaviour):
     Reads ``world.keyframes`` (the trajectory and clouds recorded so far; or, for a
     resumed mission, ``mission.rewind_state["keyframes"]``), ``mission.observation``,
     ``config`` (rewind, registration, controller, robot); writes ``mission`` (homing
-    decision ``rewind``, ``rewind_pose``, ``rewind_summary``, ``rewind_state``); commands
-    ``robot``. RUNNING while rewinding; SUCCESS when the rewinder reports done; FAILURE
+    decision ``rewind``, ``rewind_pose``, ``rewind_summary``, ``rewind_state``, one
+    ``rewind_step`` event per waypoint); commands ``robot``. RUNNING while rewinding; SUCCESS when the rewinder reports done; FAILURE
     when it reports a failure (reason in the feedback). ``terminate()`` stops the robot.
     """
 
@@ -92,6 +92,7 @@ class RewindTrajectory(AriadneBehaviour):
             self._rewinder.correction = Pose2(*correction)
         mission.rewind_state.setdefault("started_s", mission.now())
         self._moving_since: float | None = None
+        self._logged = 0  # rewind report rows already in the event log
         self._still_odom = None if mission.observation is None else mission.observation.T_odom_base
         mission.log("rewind_started", keyframes=len(keyframes), resumed=mission.resumed)
 
@@ -104,6 +105,24 @@ class RewindTrajectory(AriadneBehaviour):
         mission.rewind_pose = self._rewinder.estimate()
         mission.rewind_summary = dict(self._rewinder.summary())
         report = self._rewinder.report
+        for row in report[self._logged :]:
+            # one event per waypoint: a field engineer reads where the ICP corrections held
+            mission.log(
+                "rewind_step",
+                waypoint=row.waypoint,
+                keyframe=row.keyframe_id,
+                accepted=row.accepted,
+                partial=row.partial,
+                reason=row.reason,
+                fitness=round(row.fitness, 3),
+                rmse_m=round(row.rmse_m, 4) if math.isfinite(row.rmse_m) else None,
+                correction=[
+                    round(row.correction.x, 3),
+                    round(row.correction.y, 3),
+                    round(row.correction.theta, 4),
+                ],
+            )
+        self._logged = len(report)
         if report:
             mission.rewind_state["last_keyframe_id"] = int(report[-1].keyframe_id)
         c = self._rewinder.correction

@@ -167,6 +167,8 @@ def test_rewind_without_icp_retraces_the_keyframes() -> None:
     world.keyframes = [FakeKeyframe(i, 0.1 * i, p, p) for i, p in enumerate(poses)]
     robot.pose = poses[-1]
     leaf = RewindTrajectory(use_icp=False)
+    events: list[tuple[str, dict]] = []
+    mission.events = lambda name, fields: events.append((name, fields))
     trail = []
     tick_until(
         leaf,
@@ -184,6 +186,11 @@ def test_rewind_without_icp_retraces_the_keyframes() -> None:
     assert max(d) < 0.3
     assert mission.rewind_summary is not None and mission.rewind_summary["steps"] >= 4
     assert robot.v == 0.0
+    # one event per waypoint, in order, with the reason of each
+    steps = [f for name, f in events if name == "rewind_step"]
+    assert len(steps) == mission.rewind_summary["steps"]
+    assert [f["waypoint"] for f in steps] == sorted(f["waypoint"] for f in steps)
+    assert all(f["reason"] == "icp disabled" and not f["accepted"] for f in steps)
 
 
 def test_rewind_fails_without_keyframes() -> None:
