@@ -13,11 +13,39 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from mission.config import DepthCameraConfig, LidarConfig, SonarConfig
 from perception.geometry import FloatArray, Pose2
 from perception.observation import LaserScan
+
+
+@njit(cache=True)
+def _fill_common_origin(out, dx, dy, dz, ox, oy, oz, c32, s32):  # type: ignore[no-untyped-def]
+    # One pass over the rays in float32 (the same operations as the numpy expression it
+    # replaced, so the rays are bit-identical); ~10x faster for 38 400 depth rays.
+    for i in range(out.shape[0]):
+        out[i, 0] = ox
+        out[i, 1] = oy
+        out[i, 2] = oz
+        out[i, 3] = c32 * dx[i] - s32 * dy[i]
+        out[i, 4] = s32 * dx[i] + c32 * dy[i]
+        out[i, 5] = dz[i]
+
+
+@njit(cache=True)
+def _depth_points(t_hit, idx, noise, coeff, dirs, origin):  # type: ignore[no-untyped-def]
+    # z + N(0, (coeff z^2)^2) along each valid ray, then ray * z + origin (base frame).
+    pts = np.empty((idx.shape[0], 3))
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        z = np.float64(t_hit[i])
+        z = z + noise[j] * (coeff[i] * z * z)
+        pts[j, 0] = dirs[i, 0] * z + origin[0]
+        pts[j, 1] = dirs[i, 1] * z + origin[1]
+        pts[j, 2] = dirs[i, 2] * z + origin[2]
+    return pts
 
 
 class RaySensor:
@@ -43,13 +71,17 @@ class RaySensor:
         if self._origin_common:
             c, s = math.cos(pose_world.theta), math.sin(pose_world.theta)
             o = self.origins_base[0]
-            out[:, 0] = c * o[0] - s * o[1] + pose_world.x
-            out[:, 1] = s * o[0] + c * o[1] + pose_world.y
-            out[:, 2] = o[2]
-            c32, s32 = np.float32(c), np.float32(s)
-            np.subtract(c32 * self._dx32, s32 * self._dy32, out=out[:, 3])
-            np.add(s32 * self._dx32, c32 * self._dy32, out=out[:, 4])
-            out[:, 5] = self._dz32
+            _fill_common_origin(
+                out,
+                self._dx32,
+                self._dy32,
+                self._dz32,
+                np.float32(c * o[0] - s * o[1] + pose_world.x),
+                np.float32(s * o[0] + c * o[1] + pose_world.y),
+                np.float32(o[2]),
+                np.float32(c),
+                np.float32(s),
+            )
             return out
         return rays_in_world(self.origins_base, self.dirs_base, pose_world, out)
 
@@ -116,14 +148,16 @@ class DepthCameraRig(RaySensor):
     def cloud_base(self, t_hit: NDArray[np.float32], rng: np.random.Generator) -> FloatArray:
         """(M, 3) float64 points in the base frame from the hit depths of this rig's rays."""
         idx = np.flatnonzero((t_hit >= self._min_z32) & (t_hit <= self._max_z32))
+        noise = rng.standard_normal(idx.size)  # the same draws as ever: same clouds per seed
+        if self._common_origin is not None:
+            return _depth_points(  # type: ignore[no-any-return]
+                t_hit, idx, noise, self.noise_coeff, self.dirs_base, self._common_origin
+            )
         zv = t_hit[idx].astype(np.float64)
-        zv += rng.standard_normal(idx.size) * (self.noise_coeff[idx] * zv * zv)
+        zv += noise * (self.noise_coeff[idx] * zv * zv)
         pts = self.dirs_base[idx]
         pts *= zv[:, None]
-        if self._common_origin is not None:
-            pts += self._common_origin
-        else:
-            pts += self.origins_base[idx]
+        pts += self.origins_base[idx]
         return pts
 
 
