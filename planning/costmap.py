@@ -117,7 +117,7 @@ class Costmap:
             (``extra_clearance_weight`` within ``extra_clearance_distance_m``).
         :raises PlanningInputError: empty map, bad values, bad radius, mismatched mask.
         """
-        from planning._edt import distance_cells
+        from planning._edt import clearance_and_cost, distance_cells
 
         cfg = config if config is not None else PlanningConfig.model_validate({})
         validate_grid(grid)
@@ -129,7 +129,23 @@ class Costmap:
             extra = _extra_mask(grid, extra_obstacles, cfg.occupied_threshold) & ~obstacle
             obstacle = obstacle | extra
         res = grid.resolution_m
-        if obstacle.any():
+        r_inflated = robot_radius_m + cfg.safety_margin_m
+        has_obstacle = bool(obstacle.any())
+        plain = not (extra is not None and extra.any() and cfg.extra_clearance_weight > 0) and not (
+            cfg.unknown_traversable and cfg.unknown_cost_factor != 1.0
+        )
+        if has_obstacle and plain:
+            # The common case (every mission replan) in one compiled pass: same numbers
+            # as the general expressions below, without their full-grid temporaries.
+            known_free = (grid.data >= 0) & ~obstacle
+            space = (
+                known_free | (grid.unknown() & ~obstacle) if cfg.unknown_traversable else known_free
+            )
+            distance_m, traversable, cost = clearance_and_cost(
+                obstacle, res, r_inflated, space, cfg.clearance_distance_m, cfg.clearance_weight
+            )
+            return cls(grid, float(robot_radius_m), cfg, obstacle, distance_m, traversable, cost)
+        if has_obstacle:
             # Depth-camera paper III-D: the distance transform makes the disc check O(1).
             # Obstacles are cells, not points: their face is half a cell nearer than their
             # centre, so the clearance of a cell centre is the centre distance - res/2.
@@ -137,7 +153,6 @@ class Costmap:
             distance_m = np.maximum(distance_cells(obstacle) * res - 0.5 * res, 0.0)
         else:
             distance_m = np.full(obstacle.shape, np.inf)
-        r_inflated = robot_radius_m + cfg.safety_margin_m
         known_free = (grid.data >= 0) & ~obstacle
         space = known_free | (grid.unknown() & ~obstacle) if cfg.unknown_traversable else known_free
         traversable = space & (distance_m >= r_inflated)
