@@ -62,6 +62,20 @@ def remove_floor(
     return np.asarray(p[keep], dtype=np.float64)
 
 
+def unique_rows(a: np.ndarray) -> np.ndarray:
+    """``np.unique(a, axis=0)`` of (N, D) integer rows (voxel indices) via one int64 key per
+    row: several times faster than numpy's structured-view sort, same lexicographic order."""
+    if a.shape[0] == 0:
+        return a
+    lo = a.min(axis=0)
+    span = a.max(axis=0) - lo + 1
+    key = np.zeros(a.shape[0], dtype=np.int64)
+    for j in range(a.shape[1]):  # row-major key == lexicographic order of the rows
+        key = key * span[j] + (a[:, j] - lo[j])
+    _, first = np.unique(key, return_index=True)
+    return a[first]
+
+
 class OctoMap3D:
     """An OctoMap in the map frame with a 2D projection of the robot's height band.
 
@@ -165,7 +179,7 @@ class OctoMap3D:
         hi = np.maximum(points_map[:, :2].max(axis=0), origin[:2]) + res
         centres_xy = (old[:, :2] + 0.5) * res
         inside = np.all((centres_xy >= lo) & (centres_xy <= hi), axis=1)
-        cand = np.unique(np.vstack([cur, old[inside]]), axis=0)
+        cand = unique_rows(np.vstack([cur, old[inside]]))
         if cand.shape[0] == 0:
             return
         labels = self.tree.getLabels(np.ascontiguousarray((cand + 0.5) * res))
@@ -181,7 +195,7 @@ class OctoMap3D:
         """(M, 2) centres of the 2D columns holding an occupied in-band voxel, map frame."""
         if self._band.shape[0] == 0:
             return np.zeros((0, 2))
-        cols = np.unique(self._band[:, :2], axis=0)
+        cols = unique_rows(self._band[:, :2])
         return np.asarray((cols + 0.5) * self.resolution_m, dtype=np.float64)
 
     def project(self, resolution_m: float | None = None) -> GridMap:
