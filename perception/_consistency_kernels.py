@@ -388,6 +388,9 @@ def pair_statistics(
     bu = np.empty(cap)  # squared distance to the edge of the point's wedge, then exact
     bw = np.empty(cap, dtype=np.uint8)  # bu holds the exact squared d(p)
     cand = np.empty(maxp + 1, dtype=np.int64)  # candidates of one side
+    cxs = np.empty(maxp + 1)
+    cys = np.empty(maxp + 1)
+    cas = np.empty(maxp + 1)
     top = np.empty(max(drop, 1))
     for p in range(npairs):
         # tight pre-filter: points of i in j's x-range (and vice versa) bound the occluding
@@ -440,8 +443,37 @@ def pair_statistics(
                 ix = min(max(int((x - xmin) * rih), 0), rnx - 1)
                 iy = min(max(int((y - ymin) * rih), 0), rny - 1)
                 cand[nc] = q
+                cxs[nc] = x
+                cys[nc] = y
                 nc += (x < xmax) & (y > ymin) & (y < ymax) & (R[rb + iy * rnx + ix] != 0)
             # pass 2: polar lookup (same as `locate`)
+            if pa0 < pa1 <= 2.0:
+                for u in range(nc):  # 2a: pseudo-angles, branch-free (vectorisable)
+                    dx = cxs[u] - cxj
+                    dy = cys[u] - cyj
+                    lx = cr * dx + sr * dy
+                    ly = cr * dy - sr * dx
+                    neg = lx < 0.0
+                    num = -lx if neg else ly
+                    den = ly - lx if neg else lx + ly
+                    den = den if den > 0.0 else 1.0
+                    a = (1.0 if neg else 0.0) + num / den
+                    ok = (ly >= 0.0) & (a > pa0) & (a < pa1) & (dx * dx + dy * dy < rmax2)
+                    cas[u] = a if ok else -1.0
+                for u in range(nc):  # 2b: wedge and edge test
+                    a = cas[u]
+                    if a < 0.0:
+                        continue
+                    x = cxs[u]
+                    y = cys[u]
+                    k = s + lut[l0 + int((a - pa0) * sc)]
+                    while V[k + 1, V_PA] <= a:
+                        k += 1
+                    bq[n] = cand[u]
+                    bk[n] = k
+                    bs[n] = j
+                    n += V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0
+                continue
             for u in range(nc):
                 q = cand[u]
                 x = P[q, 0]
