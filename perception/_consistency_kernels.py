@@ -203,12 +203,6 @@ def _first_above(P, lo, hi, x):  # type: ignore[no-untyped-def]
     return lo
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
-def _count_in_x_range(P, lo, hi, xmin, xmax):  # type: ignore[no-untyped-def]
-    """Points of rows [lo, hi) (sorted by x) with xmin < x < xmax (upper bound: x <= xmax)."""
-    return _first_above(P, lo, hi, xmax) - _first_above(P, lo, hi, xmin)
-
-
 @njit(cache=True, error_model="numpy", fastmath=True)
 def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-def]
     """Per-scan candidate rasters (see module docstring); cell side >= 0.2 m, at most
@@ -389,6 +383,8 @@ def pair_statistics(
     bw = np.empty(cap, dtype=np.uint8)  # bu holds the exact squared d(p)
     cand = np.empty(maxp + 1, dtype=np.int64)  # candidates of one side
     cxs = np.empty(maxp + 1)
+    xlo = np.empty(2, dtype=np.int64)  # x-range slice of each side
+    xhi = np.empty(2, dtype=np.int64)
     cys = np.empty(maxp + 1)
     cas = np.empty(maxp + 1)
     top = np.empty(max(drop, 1))
@@ -399,7 +395,9 @@ def pair_statistics(
         for side in range(2):
             i = pi[p] if side == 0 else pj[p]
             j = pj[p] if side == 0 else pi[p]
-            bound += _count_in_x_range(P, poff[i], poff[i + 1], S[j, S_XMIN], S[j, S_XMAX])
+            xlo[side] = _first_above(P, poff[i], poff[i + 1], S[j, S_XMIN])
+            xhi[side] = _first_above(P, xlo[side], poff[i + 1], S[j, S_XMAX])
+            bound += xhi[side] - xlo[side]
         if bound < min_count or bound == 0:
             count[p] = bound
             continue
@@ -426,15 +424,8 @@ def pair_statistics(
             rny = rdim[j, 1]
             rih = 1.0 / rcell[j]
             # scan i's points are sorted by x: only the slice inside j's x-range is visited
-            lo = poff[i]
-            hi = poff[i + 1]
-            while lo < hi:  # first point with x > xmin
-                mid = (lo + hi) >> 1
-                if P[mid, 0] <= xmin:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            end = _first_above(P, lo, poff[i + 1], xmax)
+            lo = xlo[side]
+            end = xhi[side]
             # pass 1 (branch-free): points in j's bounding box and in a marked raster cell
             nc = 0
             for q in range(lo, end):

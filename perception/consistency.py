@@ -252,10 +252,13 @@ class PlacedPolygons:
         )  # fmt: skip
 
 
-def place_polygons(polys: Sequence[LocalPolygon], poses: FloatArray) -> PlacedPolygons:
-    """Transform local polygons to the frame of ``poses`` (n, 3) (laser poses)."""
-    from perception import _consistency_kernels as kern
+LocalArrays = tuple[FloatArray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, FloatArray,
+                    FloatArray, np.ndarray]  # fmt: skip
 
+
+def local_arrays(polys: Sequence[LocalPolygon]) -> LocalArrays:
+    """The pose-independent flat arrays of a set of local polygons (for :func:`place_polygons`;
+    the noise and the pairwise stage of a full test place the same set twice)."""
     n = len(polys)
     voff = np.zeros(n + 1, dtype=np.int64)
     np.cumsum([len(p.x) for p in polys], out=voff[1:])
@@ -270,6 +273,20 @@ def place_polygons(polys: Sequence[LocalPolygon], poses: FloatArray) -> PlacedPo
     ref = np.array([p.ref_rad for p in polys])
     lscale = np.array([p.lscale for p in polys])
     seam = np.array([p.seam for p in polys], dtype=np.bool_)
+    return L, occ, voff, loff, lut, ref, lscale, seam
+
+
+def place_polygons(
+    polys: Sequence[LocalPolygon], poses: FloatArray, local: LocalArrays | None = None
+) -> PlacedPolygons:
+    """Transform local polygons to the frame of ``poses`` (n, 3) (laser poses).
+
+    :param local: ``local_arrays(polys)`` when already at hand.
+    """
+    from perception import _consistency_kernels as kern
+
+    n = len(polys)
+    L, occ, voff, loff, lut, ref, lscale, seam = local_arrays(polys) if local is None else local
     poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(n, 3))
     V, S, P, poff = kern.place(L, occ, voff, ref, lscale, seam, poses)
     R, roff, rdim, rcell = kern.build_rasters(V, S, voff, loff, lut, _RASTER_CELLS)
@@ -435,7 +452,7 @@ def estimate_noise(
         return mu, var
     ua, ub = _window_pairs(targets, n, w)
     idx = np.unique(np.concatenate([ua, ub, targets]))
-    placed = place_polygons([polys[int(i)] for i in idx], poses_odom[idx])
+    placed = polys.placed(idx, poses_odom[idx])
     pos = np.full(n, -1, dtype=np.int64)
     pos[idx] = np.arange(len(idx))
     pa_, pb_ = pos[ua], pos[ub]
@@ -515,6 +532,16 @@ class _PolygonCache:
         self._scans, self._seq, self._r = scans, seq, max_range_m
         self._cache: dict[int, LocalPolygon] = {}
         self._ids, self._keep = ids, keep
+        self._local: tuple[bytes, LocalArrays] | None = None
+
+    def placed(self, positions: np.ndarray, poses: FloatArray) -> PlacedPolygons:
+        """The polygons at sequence ``positions`` placed at ``poses`` (the flat local arrays
+        of the last set are kept: a full test places the same set at two poses)."""
+        key = np.asarray(positions, dtype=np.int64).tobytes()
+        polys = [self[int(k)] for k in positions]
+        if self._local is None or self._local[0] != key:
+            self._local = (key, local_arrays(polys))
+        return place_polygons(polys, poses, self._local[1])
 
     def __getitem__(self, k: int) -> LocalPolygon:
         p = self._cache.get(k)
@@ -666,7 +693,7 @@ def check_consistency(
     else:
         mu, var = _cached_noise(noise_cache, polys, po[seq], seq, targets, id_list, config)
 
-    placed = place_polygons([polys[int(t)] for t in targets], pm[seq[targets]])
+    placed = polys.placed(targets, pm[seq[targets]])
     pi, pj = bbox_overlap_pairs(placed.bbox)
     # the scan with the larger mu + 3 sigma sets the pair's null distribution (Consist)
     score = mu + 3.0 * np.sqrt(var)
