@@ -159,3 +159,93 @@ def clearance_and_cost(
         float(clearance_distance_m),
         float(clearance_weight),
     )
+
+
+@njit(cache=True)
+def _nearest_within(feature, radius):  # type: ignore[no-untyped-def]
+    # As _edt_sq with indices, but only distances <= radius are resolved: a parabola whose
+    # column distance exceeds radius^2 can never give such a value, so each row's envelope
+    # holds only the few columns near a feature (frontier masks are sparse).
+    h, w = feature.shape
+    r2 = radius * radius
+    big = 4.0 * (h * h + w * w) + 1.0
+    f = np.empty((h, w), dtype=np.float64)
+    near_row = np.empty((h, w), dtype=np.int64)
+    last = np.full(w, -1, dtype=np.int64)
+    for r in range(h):
+        for c in range(w):
+            if feature[r, c]:
+                last[c] = r
+            lc = last[c]
+            if lc >= 0:
+                d = r - lc
+                f[r, c] = d * d
+                near_row[r, c] = lc
+            else:
+                f[r, c] = big
+                near_row[r, c] = -1
+    last[:] = -1
+    for r in range(h - 1, -1, -1):
+        for c in range(w):
+            if feature[r, c]:
+                last[c] = r
+            lc = last[c]
+            if lc >= 0:
+                d = lc - r
+                if d * d < f[r, c]:
+                    f[r, c] = d * d
+                    near_row[r, c] = lc
+    out = np.full((h, w), np.inf)
+    rows = np.full((h, w), -1, dtype=np.int64)
+    cols = np.full((h, w), -1, dtype=np.int64)
+    act = np.empty(w, dtype=np.int64)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
+    reach = int(np.floor(radius))
+    for r in range(h):
+        fr = f[r]
+        m = 0
+        for c in range(w):
+            if fr[c] <= r2:
+                act[m] = c
+                m += 1
+        if m == 0:
+            continue
+        k = 0
+        v[0] = act[0]
+        z[0] = -np.inf
+        z[1] = np.inf
+        for j in range(1, m):
+            q = act[j]
+            s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+            while s <= z[k]:
+                k -= 1
+                s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+            k += 1
+            v[k] = q
+            z[k] = s
+            z[k + 1] = np.inf
+        k = 0
+        q0 = max(act[0] - reach, 0)
+        q1 = min(act[m - 1] + reach + 1, w)
+        for q in range(q0, q1):
+            while z[k + 1] < q:
+                k += 1
+            dq = q - v[k]
+            val = dq * dq + fr[v[k]]
+            if val <= r2:
+                out[r, q] = np.sqrt(val)
+                rows[r, q] = near_row[r, v[k]]
+                cols[r, q] = v[k]
+    return out, rows, cols
+
+
+def nearest_feature_within(
+    feature: NDArray[np.bool_], radius_cells: float
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
+    """:func:`nearest_feature` resolved only up to ``radius_cells``: beyond it the distance
+    is ``inf`` and the indices -1. Within it the same distances and nearest cells, faster
+    when features are sparse (frontier cells)."""
+    return _nearest_within(  # type: ignore[no-any-return]
+        np.ascontiguousarray(feature, dtype=np.bool_), float(radius_cells)
+    )

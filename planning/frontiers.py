@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from perception.grid import GridMap
 from planning import _astar_kernel as kernel
 from planning import _frontier_kernel as fkernel
-from planning._edt import nearest_feature
+from planning._edt import nearest_feature_within
 from planning.astar import snap_to_free, warmup
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
@@ -195,10 +195,10 @@ def frontier_goals(
     res = grid.resolution_m
     # For every cell, the nearest frontier cell (and how far it is): goal candidates are
     # reachable cells close to a frontier, assigned to that frontier's label. (planning._edt:
-    # exact like scipy's distance_transform_edt with indices — same nearest cells on the
-    # mission maps — and ~2x faster.)
-    d_front, ir, ic = nearest_feature(mask)
+    # exact like scipy's distance_transform_edt with indices — the same nearest cells on the
+    # mission maps — resolved only within the search radius, several times faster.)
     radius_cells = (costmap.inflated_radius_m + _GOAL_SEARCH_EXTRA_M) / res
+    d_front, ir, ic = nearest_feature_within(mask, radius_cells)
     cand = reachable & (d_front * 1.0 <= radius_cells)
     cand_rc = np.argwhere(cand)
     cand_label = labels[ir[cand], ic[cand]]

@@ -8,7 +8,7 @@ import pytest
 from scipy import ndimage
 
 from perception.grid import GridMap
-from planning._edt import distance_cells, nearest_feature
+from planning._edt import distance_cells, nearest_feature, nearest_feature_within
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.frontiers import distance_field, find_frontiers, reachable_mask, score_frontiers
@@ -56,3 +56,18 @@ def test_reachability_and_early_exit_distances_equal_the_full_field() -> None:
     assert [f.cost for f in again] == [f.cost for f in scored]
     score_frontiers(again, cm, (1.0, 1.5))  # already scored: nothing to do
     assert [f.cost for f in again] == [f.cost for f in scored]
+
+
+@pytest.mark.parametrize("radius", [0.5, 1.0, 2.5, 7.0, 500.0])
+def test_nearest_within_radius_equals_the_full_transform_inside_it(radius: float) -> None:
+    rng = np.random.default_rng(11)
+    feature = rng.random((70, 110)) < 0.01
+    feature[0, 0] = True
+    d, rows, cols = nearest_feature(feature)
+    d_in, rows_in, cols_in = nearest_feature_within(feature, radius)
+    inside = d <= radius
+    assert np.array_equal(np.isfinite(d_in), inside)
+    assert np.array_equal(d_in[inside], d[inside])
+    assert np.array_equal(rows_in[inside], rows[inside])
+    assert np.array_equal(cols_in[inside], cols[inside])
+    assert (rows_in[~inside] == -1).all()
