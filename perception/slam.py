@@ -46,7 +46,6 @@ from perception.geometry import FloatArray, Pose2
 from perception.scan_matching import (
     MatchResult,
     MatchTarget,
-    correlative_search_multires,
     correlative_search_peaks,
     icp_2d,
     voxel_thin,
@@ -236,7 +235,7 @@ class PoseGraphSlam:
                 # the odometry prior is on the relative motion: rotate it into the map frame
                 prior_info = _rotate_information(odom_info, -prev.theta)
 
-                def match(start: Pose2) -> tuple[MatchResult, bool]:
+                def match(start: Pose2, reach_m: float) -> tuple[MatchResult, bool]:
                     res = icp_2d(
                         pts,
                         target,
@@ -251,24 +250,32 @@ class PoseGraphSlam:
                     ok = (
                         res.fitness >= cfg.scan_match_min_fitness
                         and res.rmse_m <= cfg.scan_match_max_rmse_m
-                        and math.hypot(corr.x, corr.y) <= cfg.scan_match_max_correction_m
+                        and math.hypot(corr.x, corr.y) <= reach_m
                         and abs(corr.theta) <= cfg.scan_match_max_correction_rad
                     )
                     return res, ok
 
-                res, ok = match(pred)
+                res, ok = match(pred, cfg.scan_match_max_correction_m)
                 if not ok and (
                     cfg.scan_match_search_xy_m > 0 or cfg.scan_match_search_theta_rad > 0
                 ):
-                    # odometry can be off by ~10 degrees in a turn on the spot (ACES): far
-                    # points then miss the ICP gate and ICP settles in a local minimum.
-                    # A correlative search (Olson 2009) around the prediction gives ICP a
-                    # start inside its basin; the same acceptance checks apply.
-                    start = correlative_search_multires(
-                        pts, tgt_pts, pred, cfg.scan_match_search_xy_m,
-                        cfg.scan_match_search_theta_rad,
-                    )  # fmt: skip
-                    res, ok = match(start)
+                    # ICP from the prediction failed. Odometry can be ~10 degrees off in a
+                    # turn on the spot (ACES): far points then miss the ICP gate and ICP
+                    # settles in a local minimum; and FR079's raw odometry integrates reverse
+                    # driving as forward (ODOM tv < 0, pose moving ahead): a 2x step error.
+                    # A correlative search (Olson 2009) around the prediction, its window
+                    # grown with the step, gives ICP a start inside its basin.
+                    step = math.hypot(d_odom.x, d_odom.y)
+                    window = cfg.scan_match_search_xy_m + cfg.scan_match_search_step_factor * step
+                    start, best, second = correlative_search_peaks(
+                        pts, tgt_pts, pred, window, cfg.scan_match_search_theta_rad
+                    )
+                    res, ok = match(start, max(cfg.scan_match_max_correction_m, window + 0.1))
+                    corr = pred.between(res.T_target_source)
+                    if ok and math.hypot(corr.x, corr.y) > cfg.scan_match_max_correction_m:
+                        # a correction beyond the normal bound: only a clear winner (best vs
+                        # second-best peak, Olson 2009), not a slide along a corridor
+                        ok = best > 0 and second / best <= cfg.scan_match_max_ambiguity
                     if ok:
                         self.stats.scan_matches_searched += 1
                 if ok:

@@ -5,6 +5,11 @@ et al. 2009), for the SLAM trajectory and for the raw odometry.
 FR079: build; there is no ``.relations`` file in ../shared/data, so relations are derived
 from the published corrected log (scan pairs ~1 s and ~10 s apart, matched by timestamp)
 and used as the reference, for SLAM and raw odometry alike.
+Both: ``ariadne check DIR --max-range 8`` (Consist's range for laser logs) on the built map,
+and the same test with every keyframe at a *reference* pose (its scan registered by ICP to
+the published corrected map, from the corrected pose of the nearest corrected scan plus
+odometry): a keyframe that fails there too fails because of the data (people, glass), not
+because of the SLAM estimate.
 
     .venv/bin/python scripts/map_build_eval.py --out runs/carmen [--only aces|fr079]
 """
@@ -16,6 +21,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,12 +72,73 @@ def corrected_relations(corrected_log: Path, raw_dir: Path, out: Path) -> Path:
     return out
 
 
+def check(directory: Path) -> dict:
+    """``ariadne check`` of a built map (keyframe scans at their SLAM poses)."""
+    out = ariadne("check", str(directory), "--max-range", "8", "--json")
+    keys = ("consistent", "scans", "pairs_tested", "pairs_failed", "inconsistent_scans")
+    return {k: out[k] for k in keys}
+
+
+def reference_check(directory: Path, raw_log: Path, corrected_log: Path) -> dict:
+    """The consistency test with the built map's keyframes at reference poses."""
+    from scipy.spatial import cKDTree
+
+    from perception.config import ConsistencyConfig
+    from perception.consistency import check_consistency
+    from perception.evaluation import match_stamps
+    from perception.geometry import Pose2
+    from perception.keyframes import KeyframeStore
+    from perception.logs import read_carmen
+    from perception.scan_matching import MatchTarget, icp_2d, scan_points, voxel_thin
+
+    raw, cor = read_carmen(raw_log), read_carmen(corrected_log)
+    rs = raw.stamps()
+    ri = match_stamps(rs, cor.stamps(), 0.06)  # raw index of each corrected scan
+    ok = ri >= 0
+    cpose = cor.poses_array()[ok]
+    ri = ri[ok]
+    raw_pose = raw.poses_array()
+    corrected_points = voxel_thin(
+        np.concatenate([r.pose.transform_points(scan_points(r.scan, 10.0)) for r in cor.scans]),
+        0.05,
+    )
+    tree = cKDTree(corrected_points)
+    kfs = list(KeyframeStore.open(directory))
+    kraw = match_stamps(rs, np.array([k.stamp_s for k in kfs]), 1e-4)
+    ref = np.zeros((len(kfs), 3))
+    fitness = np.zeros(len(kfs))
+    for n, k in enumerate(kfs):
+        m = int(np.argmin(np.abs(ri - kraw[n])))  # nearest corrected scan in the log
+        start = Pose2.from_array(cpose[m]) @ Pose2.from_array(raw_pose[ri[m]]).between(
+            Pose2.from_array(raw_pose[kraw[n]])
+        )
+        near = corrected_points[tree.query_ball_point([start.x, start.y], 12.0)]
+        res = icp_2d(
+            voxel_thin(scan_points(k.scan, 10.0), 0.05), MatchTarget.build(near), start,
+            0.3, 30, 0.1, 0.05, gate_steps=10,
+        )  # fmt: skip
+        ref[n], fitness[n] = res.T_target_source.as_array(), res.fitness
+    odom = np.array([k.T_odom_base.as_array() for k in kfs])
+    r = check_consistency(
+        ref, [k.scan for k in kfs], odom, ConsistencyConfig(max_range_m=8.0),
+        ids=[k.id for k in kfs],
+    )  # fmt: skip
+    return {
+        "consistent": r.consistent,
+        "scans": r.scans,
+        "pairs_tested": r.pairs_tested,
+        "pairs_failed": r.pairs_failed,
+        "inconsistent_scans": r.inconsistent_scans,
+        "registration_fitness_median": float(np.median(fitness)),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "carmen")
     ap.add_argument("--only", choices=["aces", "fr079"])
     args = ap.parse_args()
-    report = {}
+    report: dict[str, dict[str, Any]] = {}
     if args.only in (None, "aces"):
         d = args.out / "aces"
         built = ariadne("map", "build", str(DATA / "aces.clf.bz2"), "--out", str(d), "--json")
@@ -80,17 +147,27 @@ def main() -> None:
             "build": built,
             "slam": ariadne("map", "evaluate", str(d / "trajectory.tum"), rel, "--json"),
             "odometry": ariadne("map", "evaluate", str(d / "odometry.tum"), rel, "--json"),
+            "consistency": check(d),
+            "consistency_at_reference_poses": reference_check(
+                d, DATA / "aces.clf.bz2", DATA / "aces-corrected.log.gz"
+            ),
         }
         print(json.dumps(report["aces"], indent=1), flush=True)
     if args.only in (None, "fr079"):
         d = args.out / "fr079"
         built = ariadne("map", "build", str(DATA / "fr079.clf.bz2"), "--out", str(d), "--json")
-        rel = corrected_relations(DATA / "freiburg-079-corrected.log.gz", d, d / "fr079.relations")
+        rel_fr = corrected_relations(
+            DATA / "freiburg-079-corrected.log.gz", d, d / "fr079.relations"
+        )
         report["fr079"] = {
             "build": built,
             "reference": "relations from freiburg-079-corrected.log.gz (1 s and 10 s pairs)",
-            "slam": ariadne("map", "evaluate", str(d / "trajectory.tum"), str(rel), "--json"),
-            "odometry": ariadne("map", "evaluate", str(d / "odometry.tum"), str(rel), "--json"),
+            "slam": ariadne("map", "evaluate", str(d / "trajectory.tum"), str(rel_fr), "--json"),
+            "odometry": ariadne("map", "evaluate", str(d / "odometry.tum"), str(rel_fr), "--json"),
+            "consistency": check(d),
+            "consistency_at_reference_poses": reference_check(
+                d, DATA / "fr079.clf.bz2", DATA / "freiburg-079-corrected.log.gz"
+            ),
         }
         print(json.dumps(report["fr079"], indent=1), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
