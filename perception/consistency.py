@@ -239,6 +239,8 @@ class PlacedPolygons:
     rdim: np.ndarray
     rcell: FloatArray
     BB: FloatArray
+    PY: FloatArray
+    YQ: np.ndarray
 
     @property
     def bbox(self) -> FloatArray:
@@ -248,7 +250,7 @@ class PlacedPolygons:
     def kernel_args(self) -> tuple[Any, ...]:
         return (
             self.P, self.poff, self.V, self.S, self.voff, self.loff, self.lut,
-            self.R, self.roff, self.rdim, self.rcell, self.BB,
+            self.R, self.roff, self.rdim, self.rcell, self.BB, self.PY, self.YQ,
         )  # fmt: skip
 
 
@@ -291,7 +293,8 @@ def place_polygons(
     V, S, P, poff = kern.place(L, occ, voff, ref, lscale, seam, poses)
     R, roff, rdim, rcell = kern.build_rasters(V, S, voff, loff, lut, _RASTER_CELLS)
     BB = kern.block_boxes(V)
-    return PlacedPolygons(V, S, voff, loff, lut, P, poff, R, roff, rdim, rcell, BB)
+    PY, YQ = kern.y_order(P, poff)
+    return PlacedPolygons(V, S, voff, loff, lut, P, poff, R, roff, rdim, rcell, BB, PY, YQ)
 
 
 def bbox_overlap_pairs(bbox: FloatArray) -> tuple[np.ndarray, np.ndarray]:
