@@ -256,3 +256,60 @@ def test_bad_input_is_handled_and_reported(rng: np.random.Generator) -> None:
     assert empty.consistent and empty.scans == 0
     with pytest.raises(InputError, match="poses_map has shape"):
         check_consistency(poses[:3], scans, None, cfg)
+
+
+# --- bound decisions of the pairwise kernel (MODE_TEST, MODE_NOISE) --------------------------
+@pytest.mark.parametrize("half", [False, True], ids=["360deg", "180deg"])
+def test_bound_modes_agree_with_the_exact_statistics(rng: np.random.Generator, half: bool) -> None:
+    """Pairs decided from upper bounds of d(p) are decided as the exact statistics would;
+    pairs not decided get statistics bit-identical to MODE_EXACT. 360 degree scans take the
+    kernel's general polar lookup, 180 degree ones its branch-free half-plane lookup."""
+    poses, scans = _room_scans(40, rng, noise=0.02)
+    if half:  # the front half of each scan
+        front = np.abs(scans[0].angles_rad) <= np.pi / 2 - 1e-3
+        scans = [LaserScan(s.angles_rad[front], s.ranges_m[front], 0.05, 30.0) for s in scans]
+    poses = poses.copy()
+    poses[20:, 1] += 0.3  # some pairs fail, some stay far below the cut-off
+    poses[:, 2] += rng.normal(0.0, 0.02, len(poses))
+    polys = [scan_polygon(s, 8.0) for s in scans]
+    placed = place_polygons(polys, poses)  # type: ignore[arg-type]
+    pi, pj = np.triu_indices(len(polys), 1)
+    ex = kern.pair_statistics(
+        pi, pj, *placed.kernel_args(), 10, 10, kern.MODE_EXACT, np.zeros(0), np.zeros(0),
+        np.zeros(3),
+    )  # fmt: skip
+    assert (ex[5] == 1)[ex[0] >= 10].all()
+    # MODE_TEST with a tight null distribution: the exact z-test decides every pair
+    mu = np.full(len(pi), 0.03)
+    var = np.full(len(pi), 1e-4)
+    zth = z_threshold(0.01)
+    bt = kern.pair_statistics(
+        pi, pj, *placed.kernel_args(), 10, 10, kern.MODE_TEST, mu, var, np.array([zth, 0, 0])
+    )
+    tested = ex[0] >= 10
+    assert np.array_equal(bt[0], ex[0]) and tested.sum() > 200
+    z = (ex[1] - mu) / np.sqrt(var / np.maximum(ex[2], 1))
+    exact_fail = tested & (ex[2] > 0) & (z > zth)
+    decided = tested & (bt[5] == 0)
+    assert decided.sum() > 20 and exact_fail.sum() > 10
+    assert not (decided & exact_fail).any()
+    und = tested & (bt[5] == 1)
+    for a, b in zip(bt[1:5], ex[1:5], strict=True):
+        assert np.array_equal(a[und], b[und])
+    # MODE_NOISE: decided pairs stay under the half-normal prior
+    prior_mu, prior_var = half_normal_moments(0.03)
+    zq = z_threshold(0.05)
+    bn = kern.pair_statistics(
+        pi, pj, *placed.kernel_args(), 10, 0, kern.MODE_NOISE, np.zeros(0), np.zeros(0),
+        np.array([zq, prior_var, prior_mu]),
+    )  # fmt: skip
+    exn = kern.pair_statistics(
+        pi, pj, *placed.kernel_args(), 10, 0, kern.MODE_EXACT, np.zeros(0), np.zeros(0),
+        np.zeros(3),
+    )  # fmt: skip
+    dn = tested & (bn[5] == 0)
+    assert dn.sum() > 20 and (tested & (bn[5] == 1)).sum() > 10
+    assert (exn[4][dn] < prior_var).all()
+    assert (exn[3][dn] - zq * np.sqrt(prior_var / exn[0][dn]) < prior_mu).all()
+    un = tested & (bn[5] == 1)
+    assert np.array_equal(bn[3][un], exn[3][un]) and np.array_equal(bn[4][un], exn[4][un])
