@@ -182,7 +182,7 @@ def test_pair_statistics_on_a_shifted_wall() -> None:
     # B's wall is at x = 2.1, so A's endpoints lie 0.1 m inside B's polygon
     scan = _wall_scan()
     polys = [scan_polygon(scan, 8.0), scan_polygon(scan, 8.0)]
-    placed = place_polygons(polys, np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))  # type: ignore[list-item]
+    placed = place_polygons(polys, np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))  # type: ignore[arg-type]
     count, mean_drop, n_drop, mean_all, var_all = pair_statistics(
         placed, np.array([0]), np.array([1]), 10, 10
     )
@@ -274,7 +274,7 @@ def test_bound_modes_agree_with_the_exact_statistics(rng: np.random.Generator, h
     polys = [scan_polygon(s, 8.0) for s in scans]
     placed = place_polygons(polys, poses)  # type: ignore[arg-type]
     pi, pj = np.triu_indices(len(polys), 1)
-    ex = kern.pair_statistics(
+    ex = kern.pair_statistics(  # type: ignore[call-arg]
         pi, pj, *placed.kernel_args(), 10, 10, kern.MODE_EXACT, np.zeros(0), np.zeros(0),
         np.zeros(3),
     )  # fmt: skip
@@ -283,7 +283,7 @@ def test_bound_modes_agree_with_the_exact_statistics(rng: np.random.Generator, h
     mu = np.full(len(pi), 0.03)
     var = np.full(len(pi), 1e-4)
     zth = z_threshold(0.01)
-    bt = kern.pair_statistics(
+    bt = kern.pair_statistics(  # type: ignore[call-arg]
         pi, pj, *placed.kernel_args(), 10, 10, kern.MODE_TEST, mu, var, np.array([zth, 0, 0])
     )
     tested = ex[0] >= 10
@@ -299,11 +299,11 @@ def test_bound_modes_agree_with_the_exact_statistics(rng: np.random.Generator, h
     # MODE_NOISE: decided pairs stay under the half-normal prior
     prior_mu, prior_var = half_normal_moments(0.03)
     zq = z_threshold(0.05)
-    bn = kern.pair_statistics(
+    bn = kern.pair_statistics(  # type: ignore[call-arg]
         pi, pj, *placed.kernel_args(), 10, 0, kern.MODE_NOISE, np.zeros(0), np.zeros(0),
         np.array([zq, prior_var, prior_mu]),
     )  # fmt: skip
-    exn = kern.pair_statistics(
+    exn = kern.pair_statistics(  # type: ignore[call-arg]
         pi, pj, *placed.kernel_args(), 10, 0, kern.MODE_EXACT, np.zeros(0), np.zeros(0),
         np.zeros(3),
     )  # fmt: skip
