@@ -11,6 +11,8 @@ Geometry is passed as flat arrays (one block of rows per scan):
   squared range of its farthest vertex;
 - ``lut`` / ``loff``: per-scan wedge lookup tables over the pseudo-angle;
 - ``P`` (np, 2) / ``poff``: occluding endpoints of each scan, sorted by x within a scan;
+  ``PY`` / ``YQ``: the same sorted by y ([y, x] and the row in ``P``, :func:`y_order`);
+- ``BB``: boxes of blocks of ``BLOCK`` consecutive edges (:func:`block_boxes`);
 - ``R`` / ``roff`` / ``rdim`` / ``rcell``: per scan a coarse raster over its bounding box,
   1 where a cell may hold points inside the polygon (its centre is inside, or an edge
   passes through it or a neighbour); points in 0 cells are rejected without the lookup
@@ -21,7 +23,15 @@ polar lookup: the bearing of p picks one wedge (lookup table + short walk) and o
 product against that wedge's edge decides. The distance from an inside point to the boundary
 starts from that edge and the two viewpoint rays, then walks outwards wedge by wedge while the
 next wedge's bounding ray is still closer than the best distance so far, so a point costs a
-few edges, not all of them.
+few edges, not all of them (whole blocks of edges whose box is farther are skipped).
+
+Most pairs do not need the exact distances: the distance to the edge of a point's own wedge
+is an upper bound of d(p), and a pair whose mean of these bounds stays clearly under its
+z-test cut-off passes whatever the exact mean (``MODE_TEST``); in the noise estimate a pair
+whose bounds keep it under the half-normal prior cannot change any scan's (mu, sigma^2)
+(``MODE_NOISE``). Only the other pairs get the walk, and their sums are accumulated in the
+same order as always (x-sorted points, side A-in-B first), so every statistic that reaches a
+result is bit-identical to the exact computation.
 
 :func:`local_polygon` builds a scan's local polygon and :func:`place` places a set of them
 (both repeat the former numpy steps one for one: the arrays are bit-identical), so a test

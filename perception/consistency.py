@@ -27,7 +27,10 @@ poses). With ``path_xy`` only the scans whose viewpoint lies within
 ``path_margin_factor * max_range_m`` of the path are tested (homing paper III-B); their noise
 parameters still come from their trajectory neighbours.
 
-The heavy loops are numba kernels in :mod:`perception._consistency_kernels`.
+The heavy loops are numba kernels in :mod:`perception._consistency_kernels`. Pairs that
+clearly pass (or, in the noise estimate, clearly stay under the prior) are decided from upper
+bounds of d(p) without the exact distances; every figure of the result is the same as with
+the exact statistics of all pairs (see the kernel module).
 """
 
 from __future__ import annotations
