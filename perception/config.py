@@ -260,8 +260,21 @@ class MapMatchingConfig(StrictModel):
         default=8.0, gt=0, description="ranges beyond this are free-space only"
     )
     search_xy_m: float = Field(default=0.6, gt=0, description="cross-correlation bound on dx, dy")
+    search_xy_drift_fraction: float = Field(
+        default=0.0,
+        ge=0,
+        description="bound grows by this * travel since the last full correction (0: fixed)",
+    )
+    search_xy_min_m: float = Field(
+        default=0.3, gt=0, description="bound right after a correction (when growing)"
+    )
     search_theta_rad: float = Field(default=math.radians(4.0), ge=0, description="bound on dtheta")
     theta_step_rad: float = Field(default=math.radians(1.0), gt=0)
+    min_rotation_gain: float = Field(
+        default=0.0,
+        ge=0,
+        description="best rotation's peak must beat dtheta = 0 by this fraction, else deferred",
+    )
     feature_blur_cells: float = Field(
         default=1.0, ge=0, description="Gaussian sigma on static edges"
     )

@@ -13,8 +13,13 @@ Matching (paper 3.2, Fig. 8):
 2. cross-correlation: the temporary edge cells are rotated about the robot by each
    ``dtheta`` within the bounds and the scalar product with the static edge image is taken
    for every ``(dx, dy)`` shift within the bounds (vectorised gather over the sparse
-   temporary edges) — a 3-D fit matrix;
-3. the best rotation is picked, then the 2-D correlation matrix at that rotation is analysed:
+   temporary edges) — a 3-D fit matrix. The ``(dx, dy)`` bound may grow with the travel
+   since the last full correction (``search_xy_drift_fraction``, `MapMatcher.search_xy_m`):
+   small right after a correction (no jump to a periodic structure's next period), large
+   enough after a long unmatched loop to catch its drift;
+3. the best rotation is picked — unless it lies at the rotation bound or beats dtheta = 0
+   by less than ``min_rotation_gain`` (a flat profile), then the rotation is deferred and
+   dtheta = 0 is used — and the 2-D correlation matrix at that rotation is analysed:
    the cells around the peak (>= ``peak_fraction`` of it, connected to it) give a weighted
    second-moment matrix whose eigenvectors/eigenvalues describe the peak's shape; if the
    spread along the first eigenvector exceeds ``max_spread_m`` (a corridor), only the
@@ -22,7 +27,13 @@ Matching (paper 3.2, Fig. 8):
 4. a correction is only computed when enough edge features exist in both maps, the
    temporary edges overlap known static cells, and the peak explains enough of them;
 5. the correction updates the pose belief (``T_map_odom``) and the queued scans, these
-   with a factor decreasing with their travel distance from the current position.
+   with a factor decreasing with their travel distance from the current position, to 0
+   over the travel since the previous correction (at least ``queue_falloff_m``): the offset
+   is the drift accumulated since then.
+
+Sonar rings (tests/mission/test_calibrate_office_sonar.py ``SONAR_MATCHING``, measured with
+scripts/sonar_office_sweep.py) want a longer window (6 m), a wide growing search (1.5 m,
+3 % of travel) and ``min_rotation_gain`` 0.05; the defaults are tuned on the ACES lidar log.
 
 Scans may come from a sonar ring, a lidar or a virtual scan (any `LaserScan`).
 Frames: ``T_map_odom`` maps the odometry frame into the map frame; poses are ``T_map_base``.
@@ -107,6 +118,7 @@ class MatchResult:
     applied_dy_m: float = 0.0
     applied_dtheta_rad: float = 0.0
     pivot_xy: tuple[float, float] = (0.0, 0.0)
+    search_xy_m: float = 0.0
     spread_major_m: float = 0.0
     spread_minor_m: float = 0.0
     major_axis: tuple[float, float] = (1.0, 0.0)
@@ -118,6 +130,9 @@ class MatchResult:
     features_static: int = 0
     time_s: float = 0.0
     travel_m: float = 0.0
+    theta_scores: tuple[float, ...] = ()
+    dtheta_best_rad: float = 0.0
+    rotation_deferred: bool = False
 
     def correction(self) -> Pose2:
         """The applied correction as a map-frame transform ``T_map_map'``."""
@@ -141,6 +156,7 @@ def match_maps(
     temporary_grid: GridMap,
     pivot_xy: tuple[float, float],
     config: MapMatchingConfig,
+    search_xy_m: float | None = None,
 ) -> MatchResult:
     """Cross-correlate the edge features of two grids (paper 3.2) and analyse the peak.
 
@@ -149,13 +165,16 @@ def match_maps(
     ``applied_*`` fields say what *would* be corrected.
 
     :param pivot_xy: rotation centre (the robot position), map frame, metres.
+    :param search_xy_m: bound on dx, dy (default ``config.search_xy_m``), metres.
     """
     t0 = time.perf_counter()
     res = config.resolution_m
     if abs(static_grid.resolution_m - res) > 1e-9 or abs(temporary_grid.resolution_m - res) > 1e-9:
         raise ValueError("both grids must have the configured map-matching resolution")
     result = MatchResult(
-        applied=False, reason="", pivot_xy=(float(pivot_xy[0]), float(pivot_xy[1]))
+        applied=False,
+        reason="",
+        pivot_xy=(float(pivot_xy[0]), float(pivot_xy[1])),
     )
 
     # features of the temporary map, as world points of their cell centres
@@ -168,7 +187,9 @@ def match_maps(
     pts_t = temporary_grid.cell_to_world(rc_t)
 
     # the static map in a window around the temporary features (+ search + blur margins)
-    S = max(1, round(config.search_xy_m / res))
+    search = config.search_xy_m if search_xy_m is None else search_xy_m
+    S = max(1, round(search / res))
+    result.search_xy_m = S * res
     r_max = float(np.max(np.hypot(pts_t[:, 0] - pivot_xy[0], pts_t[:, 1] - pivot_xy[1])))
     rot_margin = math.ceil(r_max * math.sin(config.search_theta_rad) / res) + 1
     margin = S + rot_margin + math.ceil(3 * config.feature_blur_cells) + 1
@@ -208,14 +229,14 @@ def match_maps(
     # 3-D fit matrix over (dtheta, dy, dx): scalar product of the shifted/rotated features
     n_th = math.floor(config.search_theta_rad / config.theta_step_rad + 1e-9)
     thetas = np.arange(-n_th, n_th + 1) * config.theta_step_rad
-    best: tuple[float, int, FloatArray] | None = None
     rel = pts_t - np.asarray(pivot_xy)
     Wf = F.shape[1]
     flat = F.ravel()
     shifts = np.arange(-S, S + 1)
     # flat offsets of every (dy, dx) shift: (2S+1)^2, row-major so reshape gives [i, j]
     shift_off = (shifts[:, None] * Wf + shifts[None, :]).ravel()
-    for k, th in enumerate(thetas):
+    fits: list[FloatArray] = []
+    for th in thetas:
         c, s = math.cos(th), math.sin(th)
         p = np.column_stack([c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1]])
         p += np.asarray(pivot_xy)
@@ -223,15 +244,27 @@ def match_maps(
         # the temporary edges are sparse: the scalar product with the static edge image for
         # every shift is a sum of gathered values, scores[i, j] = sum_k F[cell_k + (i-S, j-S)]
         base = cells[:, 0] * Wf + cells[:, 1]
-        scores = flat[base[:, None] + shift_off[None, :]].sum(axis=0).reshape(2 * S + 1, -1)
-        peak = float(scores.max())
-        if best is None or peak > best[0]:
-            best = (peak, k, scores)
-    if best is None:
-        result.reason = "no rotation fits the window"
-        return _done(result, t0)
-    peak, k_best, C = best
+        fits.append(flat[base[:, None] + shift_off[None, :]].sum(axis=0).reshape(2 * S + 1, -1))
     n_t = rc_t.shape[0]
+    peaks = np.array([float(f.max()) for f in fits])
+    result.theta_scores = tuple(float(v) for v in peaks / n_t)
+    # the best rotation first (paper 3.2). It must be defined: a best rotation at the search
+    # bound (the true one may lie beyond) or one that barely beats no rotation (a flat
+    # profile: sparse sonar edges over a few metres hardly constrain the heading) is
+    # deferred like a corridor's along-axis offset, and the 2-D matrix at dtheta = 0 is used
+    k_best = int(np.argmax(peaks))
+    k_zero = n_th
+    at_bound = n_th > 0 and k_best in (0, 2 * n_th)
+    if k_best != k_zero and (
+        at_bound or peaks[k_best] < (1.0 + config.min_rotation_gain) * peaks[k_zero]
+    ):
+        result.rotation_deferred = True
+        result.dtheta_best_rad = float(thetas[k_best])
+        k_best = k_zero
+    else:
+        result.dtheta_best_rad = float(thetas[k_best])
+    C = fits[k_best]
+    peak = float(peaks[k_best])
     result.score_fraction = peak / n_t
     result.dtheta_rad = float(thetas[k_best])
     if result.score_fraction < config.min_match_fraction:
@@ -348,6 +381,8 @@ class MapMatcher:
         self._last_odom: Pose2 | None = None
         self._last_queued: Pose2 | None = None
         self._last_match_travel = 0.0
+        self._last_applied_travel = 0.0
+        self._last_full_travel = 0.0
         self._next_index = 0
 
     def _new_grid(self) -> OccupancyGrid2D:
@@ -435,7 +470,11 @@ class MapMatcher:
         """One matching attempt now; applies the correction when accepted and ``apply``."""
         here = self.pose()
         result = match_maps(
-            self._static.to_gridmap(), self.temporary_grid(), (here.x, here.y), self.config
+            self._static.to_gridmap(),
+            self.temporary_grid(),
+            (here.x, here.y),
+            self.config,
+            search_xy_m=self.search_xy_m(),
         )
         result.travel_m = self.travel_m
         if not apply:
@@ -446,13 +485,39 @@ class MapMatcher:
         log.debug("map matching at %.1f m: %s", self.travel_m, result.reason)
         return result
 
+    def search_xy_m(self) -> float:
+        """Current bound on dx, dy of the cross-correlation, metres.
+
+        Sized to the position error odometry can have accumulated since the last correction
+        in both directions (paper 3.2: "a larger error can still be compensated by using a
+        larger search window, but this significantly increases computational cost as well
+        as the possibility of a false match"): ``search_xy_min_m + search_xy_drift_fraction
+        * travel``, capped at ``search_xy_m``. Right after a correction the window is small,
+        so a periodic structure (doors along a corridor) cannot pull the pose a period away;
+        after a long stretch without a match it has grown to catch the loop's drift.
+        ``search_xy_drift_fraction = 0`` keeps the fixed ``search_xy_m``.
+        """
+        c = self.config
+        if c.search_xy_drift_fraction <= 0.0:
+            return c.search_xy_m
+        drift = c.search_xy_drift_fraction * (self.travel_m - self._last_full_travel)
+        return min(c.search_xy_m, c.search_xy_min_m + drift)
+
     def _apply(self, result: MatchResult) -> None:
         # pose belief: the full correction (paper 3.2)
         self.T_map_odom = result.correction() @ self.T_map_odom
-        # queued scans: a factor decreasing with their distance to the current position,
-        # measured along the travelled path (Euclidean distance did worse on ACES)
+        # queued scans: a factor decreasing with their distance to the current position
+        # (paper 3.2), measured along the travelled path (Euclidean distance did worse on
+        # ACES). The offset is the drift accumulated since the last applied correction, so
+        # the factor falls to 0 over that travel (linear drift), but over at least
+        # `queue_falloff_m`: after a long stretch without a match (a loop closed through an
+        # unmapped area) every queued scan carries nearly the whole offset
+        falloff = max(self.config.queue_falloff_m, self.travel_m - self._last_applied_travel)
+        self._last_applied_travel = self.travel_m
+        if not result.elongated:  # along a corridor the error keeps growing
+            self._last_full_travel = self.travel_m
         for q in self._queue:
-            f = max(0.0, 1.0 - (self.travel_m - q.travel_m) / self.config.queue_falloff_m)
+            f = max(0.0, 1.0 - (self.travel_m - q.travel_m) / falloff)
             C = correction_transform(
                 f * result.applied_dx_m,
                 f * result.applied_dy_m,

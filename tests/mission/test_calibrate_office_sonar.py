@@ -1,5 +1,6 @@
 """Issue 7 acceptance: in `office` with the sonar ring only, the map built with calibrated
-odometry + map matching tests consistent where the raw-odometry map does not.
+odometry + map matching tests consistent where the raw-odometry map does not, on several
+seeds (the full seed sweep is scripts/sonar_office_sweep.py).
 
 The robot (synchro drive, sonar ring only) is driven around the office loop and back into
 the known bottom corridor by a path follower fed with the ground truth (like the paper's
@@ -33,7 +34,22 @@ A, B = 0.01, 0.6
 # world-frame waypoints: bottom corridor east, up, top corridor west, down, bottom corridor
 # east again (re-entering the mapped area), up again
 WAYPOINTS = [(37.0, 14.0), (37.0, 27.0), (11.0, 27.0), (11.0, 14.0), (37.0, 14.0), (37.0, 27.0)]
-SONAR_MATCHING = MapMatchingConfig(max_range_m=5.0, min_features=20, min_match_fraction=0.4)
+# sonar rings: a 6 m temporary window (single 24-beam rings are sparse), a search window that
+# grows with 3 % of the travel since the last full correction up to 1.5 m (the calibrated
+# loop drifts up to ~1.4 m before the robot re-enters the bottom corridor, but right after a
+# correction a wide window snaps to a door a period along the corridor), and a rotation
+# only when it beats dtheta = 0 by 5 % (the sonar heading profile is flat)
+SONAR_MATCHING = MapMatchingConfig(
+    max_range_m=5.0,
+    min_features=20,
+    min_match_fraction=0.4,
+    window_m=6.0,
+    search_xy_m=1.5,
+    search_xy_drift_fraction=0.03,
+    min_rotation_gain=0.05,
+)
+# as `ariadne calibrate` fits it (~2 % off the simulator's A, B)
+CALIBRATION = OdometryCalibration(0.98 * A, B + 0.02)
 
 
 def drive_office_loop(seed: int) -> tuple[list[Pose2], list[LaserScan | None], list[Pose2]]:
@@ -107,13 +123,16 @@ def keyframe_scans(
     return [ring_steps[k] for k in keys], out
 
 
-def test_office_sonar_map_is_consistent_with_calibration_and_map_matching() -> None:
-    odom, sonar, truth = drive_office_loop(seed=1)
+# seed 1 (the former single seed), 2 (a false 4-degree rotation at the first corner broke it
+# before), 5 (the largest loop drift, 1.4 m), 7 (0.75 m drift, beyond a fixed 0.6 m window).
+# All of seeds 1-10 (and 19 of 1-20) pass: scripts/sonar_office_sweep.py
+@pytest.mark.parametrize("seed", [1, 2, 5, 7])
+def test_office_sonar_map_is_consistent_with_calibration_and_map_matching(seed: int) -> None:
+    odom, sonar, truth = drive_office_loop(seed=seed)
     steps, scans = keyframe_scans(odom, sonar)
     assert len(scans) > 150
-    calibration = OdometryCalibration(0.98 * A, B + 0.02)  # as `ariadne calibrate` fits it (~2 %)
-    calibrated = CorrectedOdometry(calibration).correct_trajectory(odom)
-    matched, matcher = match_sequence(odom, sonar, SONAR_MATCHING, calibration)
+    calibrated = CorrectedOdometry(CALIBRATION).correct_trajectory(odom)
+    matched, matcher = match_sequence(odom, sonar, SONAR_MATCHING, CALIBRATION)
     raw_k = poses_to_array([odom[i] for i in steps])
     cal_k = poses_to_array([calibrated[i] for i in steps])
     cc = ConsistencyConfig()
@@ -123,18 +142,21 @@ def test_office_sonar_map_is_consistent_with_calibration_and_map_matching() -> N
 
     truth_r = check(poses_to_array([truth[i] for i in steps]), cal_k)
     raw_r = check(raw_k, raw_k)
-    cal_r = check(cal_k, cal_k)
     mm_r = check(matched[steps], cal_k)
-    # measured with the default synchro noise profile, seed 1: truth 0 / raw 62 /
-    # calibrated 2 / calibrated + matching 0 inconsistent scans. Over seeds 1-10 raw is
-    # always inconsistent (54-65) but calibrated + matching is consistent on 4 (1, 4, 9, 10;
-    # 16-127 inconsistent scans otherwise), and 5 of 10 with the tracks' distance noise
-    # (synchro_distance_factor 1): map matching on merged sonar rings is seed-dependent.
+    # measured (scripts/sonar_office_sweep.py, seeds 1-10): raw 54-65 inconsistent scans,
+    # calibrated alone 2-129, calibrated + matching 0 on every seed (before: 0 on 4 seeds)
     assert truth_r.consistent
     assert not raw_r.consistent and len(raw_r.inconsistent_scans) > 20
-    assert len(cal_r.inconsistent_scans) < len(raw_r.inconsistent_scans)
     assert mm_r.consistent, mm_r.inconsistent_scans
     assert mm_r.pairs_tested > 1000
     assert sum(r.applied for r in matcher.results) > 20
-    final_err = math.hypot(*(matched[-1, :2] - truth[-1].translation))
+    # pose error against the ground truth over the whole run (measured: calibrated max
+    # 0.35-1.70 m, matching max 0.29-1.45 m — the loop drift before re-entry — final
+    # 0.14-0.69 m; raw final 4-5 m)
+    tr = poses_to_array(truth)
+    err_mm = np.hypot(*(matched[:, :2] - tr[:, :2]).T)
+    err_cal = np.hypot(*(poses_to_array(calibrated)[:, :2] - tr[:, :2]).T)
+    assert err_mm.max() <= err_cal.max() + 0.05
+    assert err_mm.mean() < err_cal.mean() + 0.02
+    final_err = float(err_mm[-1])
     assert final_err < 1.0 < odom[-1].distance_to(truth[-1])

@@ -203,3 +203,86 @@ def test_queued_scans_get_a_decreasing_share(rng) -> None:
     assert m.pose().x == pytest.approx(2.9 + 0.4)
     assert shifts[-1] == pytest.approx(0.4)
     assert all(a <= b + 1e-12 for a, b in itertools.pairwise(shifts))
+
+
+def test_rotation_is_deferred_when_flat_or_at_the_bound() -> None:
+    """The best rotation must beat dtheta = 0 clearly and lie inside the bounds, else only the
+    translation at dtheta = 0 is corrected (sonar: a flat heading profile)."""
+    static = [Pose2(-3 + 0.2 * i, -2 + 0.1 * i, 0.3 * i) for i in range(20)]
+    temp = [Pose2(-2 + 0.2 * i, 1.5 - 0.1 * i, 0.2 * i) for i in range(20)]
+
+    def run(err: Pose2, cfg: MapMatchingConfig):
+        here = err @ temp[-1]
+        return match_maps(
+            grid_of(static, ROOM, cfg, Pose2()),
+            grid_of(temp, ROOM, cfg, err),
+            (here.x, here.y),
+            cfg,
+        )
+
+    err = Pose2(0.2, 0.1, math.radians(2.0))
+    r = run(err, MapMatchingConfig(min_rotation_gain=0.0))
+    assert r.applied and not r.rotation_deferred and r.applied_dtheta_rad < 0
+    assert len(r.theta_scores) == 9 and max(r.theta_scores) == pytest.approx(r.score_fraction)
+    r = run(err, MapMatchingConfig(min_rotation_gain=10.0))  # no rotation can gain 10x
+    assert r.rotation_deferred and r.dtheta_best_rad < 0
+    assert r.applied_dtheta_rad == 0.0 and r.dtheta_rad == 0.0
+    # a 5-degree error with a 2-degree bound: the best rotation is at the bound, deferred
+    cfg = MapMatchingConfig(search_theta_rad=math.radians(2.0))
+    r = run(Pose2(0.0, 0.0, math.radians(5.0)), cfg)
+    assert r.rotation_deferred and r.dtheta_best_rad == pytest.approx(-math.radians(2.0))
+    assert r.applied_dtheta_rad == 0.0
+
+
+def test_search_window_grows_with_travel_since_the_last_full_correction() -> None:
+    from perception.map_matching import MatchResult
+
+    assert MapMatcher(MapMatchingConfig()).search_xy_m() == MapMatchingConfig().search_xy_m
+    cfg = MapMatchingConfig(search_xy_m=1.5, search_xy_min_m=0.3, search_xy_drift_fraction=0.05)
+    m = MapMatcher(cfg)
+    for k in range(101):  # 10 m, no scans
+        m.update(Pose2(0.1 * k, 0.0, 0.0))
+    assert m.search_xy_m() == pytest.approx(0.3 + 0.05 * 10.0)
+    for k in range(101, 401):  # 40 m: capped
+        m.update(Pose2(0.1 * k, 0.0, 0.0))
+    assert m.search_xy_m() == pytest.approx(1.5)
+    corridor = MatchResult(applied=True, reason="test", applied_dy_m=0.1, elongated=True)
+    m._apply(corridor)  # across a corridor only: the along error keeps growing
+    assert m.search_xy_m() == pytest.approx(1.5)
+    m._apply(MatchResult(applied=True, reason="test", applied_dx_m=0.1))
+    assert m.search_xy_m() == pytest.approx(0.3)
+    # match_maps reports the window it searched
+    r = match_maps(
+        grid_of([Pose2()], ROOM, cfg, Pose2()), grid_of([Pose2()], ROOM, cfg, Pose2()),
+        (0.0, 0.0), cfg, search_xy_m=0.4,
+    )  # fmt: skip
+    assert r.search_xy_m == pytest.approx(0.4)
+
+
+def test_after_a_long_unmatched_stretch_the_queue_carries_nearly_the_whole_offset() -> None:
+    """The offset is the drift since the previous correction: the factor falls to 0 over that
+    travel (at least queue_falloff_m), not over a fixed distance."""
+    from perception.map_matching import MatchResult
+
+    cfg = MapMatchingConfig(
+        queue_falloff_m=4.0, window_m=50.0, match_interval_m=1e3, scan_min_travel_m=0.05
+    )
+    m = MapMatcher(cfg)
+    scan = raycast(Pose2(), ROOM)
+    for k in range(201):  # 20 m straight, every scan queued
+        m.update(Pose2(0.1 * k, 0.0, 0.0), scan, key=k)
+    r = MatchResult(applied=True, reason="test", applied_dy_m=0.5, pivot_xy=(20.0, 0.0))
+    before = {k: p for k, p, _ in m.scan_poses()}
+    m._apply(r)
+    after = {k: p for k, p, _ in m.scan_poses()}
+    share = {k: (after[k].y - before[k].y) / 0.5 for k in after}
+    assert share[200] == pytest.approx(1.0)
+    assert share[170] == pytest.approx(1.0 - 3.0 / 20.0)  # 3 m back: 0.85, not 1 - 3/4
+    assert share[0] == pytest.approx(0.0, abs=1e-9)
+    # right after it the next correction is the drift of a short travel: falloff_m again
+    for k in range(201, 211):
+        m.update(Pose2(0.1 * k, 0.0, 0.0), scan, key=k)
+    before = {k: p for k, p, _ in m.scan_poses()}
+    m._apply(MatchResult(applied=True, reason="test", applied_dy_m=0.5, pivot_xy=(21.0, 0.0)))
+    after = {k: p for k, p, _ in m.scan_poses()}
+    assert (after[180].y - before[180].y) / 0.5 == pytest.approx(1.0 - 3.0 / 4.0)
