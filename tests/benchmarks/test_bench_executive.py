@@ -15,7 +15,7 @@ from py_trees.common import Status
 from behaviors.loader import load_tree_spec
 from behaviors.testing import FakeRobot, FakeWorld, stub_factory
 from mission.config import AriadneConfig
-from mission.executive import Executive
+from mission.executive import Executive, MissionResult
 
 
 def test_bench_default_tree_tick_overhead(benchmark, tmp_path: Path) -> None:
@@ -68,7 +68,7 @@ def test_bench_ten_minute_simulated_mission(benchmark, tmp_path: Path) -> None:
     cfg = tmp_path / "c.yaml"
     limit = 600.0 if full else 20.0
     cfg.write_text(f"executive:\n  mission_time_limit_s: {limit}\n  explore_time_s: {limit}\n")
-    results = []
+    results: list[MissionResult] = []
     cpu_s: list[float] = []
 
     def mission() -> None:
