@@ -29,8 +29,10 @@ def test_aces_map_matching_beats_raw_odometry(data_dir: Path) -> None:
     mm = relative_pose_error(Trajectory(stamps, poses), relations, 0.01)
     assert mm.relations_used == raw.relations_used == len(relations)
     assert run.corrections > 100 and run.corridor_corrections > 0
-    # measured: raw 0.549 m / 0.0406 rad, map matching 0.199 m / 0.0177 rad (0.17..0.35 m
-    # over a parameter sweep, so the margin is wide)
+    # measured: raw 0.549 m / 0.0406 rad, map matching 0.206 m / 0.0189 rad (0.199 m before
+    # the rotation-at-the-bound deferral and the queue factor over the travel since the
+    # previous correction; 0.17..0.35 m over a parameter sweep, 0.28 m with the office sonar
+    # settings, so the margin is wide)
     assert mm.translational_error_mean_m < 0.8 * raw.translational_error_mean_m
     assert mm.rotational_error_mean_rad < 0.8 * raw.rotational_error_mean_rad
     assert grid.occupied().sum() > 1000
