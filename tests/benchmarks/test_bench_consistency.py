@@ -4,8 +4,10 @@ Targets on one core: 1.0 s and 0.05 s (the homing paper's C++ needed 2.93 s for 
 and 0.14 s for 137). ``time_s`` of the result is the test itself (noise estimate, pairwise
 stage, cascade); parsing is excluded. numba kernels are warmed up (compiled or loaded from
 the cache) before timing. Run with
-``.venv/bin/pytest tests/benchmarks/test_bench_consistency.py --benchmark-enable -p no:xdist``;
-in the normal suite each runs once on a smaller input.
+``NUMBA_NUM_THREADS=1 .venv/bin/pytest tests/benchmarks/test_bench_consistency.py
+--benchmark-enable --benchmark-timer=time.process_time -p no:xdist`` (CPU time: the machine
+is shared, wall time is not meaningful); in the normal suite each runs once on a smaller
+input. ``extra_info`` records the result's own ``time_s`` / ``cpu_s`` (the test itself).
 """
 
 from __future__ import annotations
