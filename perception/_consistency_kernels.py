@@ -15,8 +15,8 @@ Geometry is passed as flat arrays (one block of rows per scan):
 - ``BB``: boxes of blocks of ``BLOCK`` consecutive edges (:func:`block_boxes`);
 - ``R`` / ``roff`` / ``rdim`` / ``rcell``: per scan a coarse raster over its bounding box,
   1 where a cell may hold points inside the polygon (its centre is inside, or an edge
-  passes through it or a neighbour); points in 0 cells are rejected without the lookup
-  (about 90 % of the points inside a bounding box lie outside the polygon).
+  passes through it); points in 0 cells are rejected without the lookup (about 90 % of the
+  points inside a bounding box lie outside the polygon).
 
 The free-space polygon of a scan is star-shaped around its viewpoint, so "is p inside" is a
 polar lookup: the bearing of p picks one wedge (lookup table + short walk) and one cross
@@ -213,6 +213,10 @@ def _first_above(P, lo, hi, x):  # type: ignore[no-untyped-def]
     return lo
 
 
+#: Margin (m) of the raster's boundary cells.
+RASTER_EPS_M = 1e-6
+
+
 @njit(cache=True, error_model="numpy", fastmath=True)
 def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-def]
     """Per-scan candidate rasters (see module docstring); cell side >= 0.2 m, at most
@@ -264,7 +268,10 @@ def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-
                     k += 1
                 if V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0:
                     R[base + iy * nx + ix] = 1
-        # cells along the boundary and their 8 neighbours (edges sampled every h / 2)
+        # cells the boundary passes through: each edge in pieces no longer than a cell, every
+        # cell overlapping a piece's box (grown by RASTER_EPS_M, far above the rounding of
+        # the pieces and of the points' cell indices) is marked; a cell no edge touches is
+        # wholly inside or outside, as its centre
         for e in range(last - s + 2):
             if e == 0:
                 ax, ay, bx, by = cxj, cyj, V[s, V_X], V[s, V_Y]
@@ -273,13 +280,20 @@ def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-
             else:
                 t = s + e - 1
                 ax, ay, bx, by = V[t, V_X], V[t, V_Y], V[t + 1, V_X], V[t + 1, V_Y]
-            steps = int(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) / (0.5 * h)) + 1
-            for u in range(steps + 1):
-                f = u / steps
-                ix = int((ax + f * (bx - ax) - x0) / h)
-                iy = int((ay + f * (by - ay) - y0) / h)
-                for yy in range(max(iy - 1, 0), min(iy + 2, ny)):
-                    for xx in range(max(ix - 1, 0), min(ix + 2, nx)):
+            steps = int(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) / h) + 1
+            for u in range(steps):
+                f0 = u / steps
+                f1 = (u + 1) / steps
+                px0 = ax + f0 * (bx - ax)
+                px1 = ax + f1 * (bx - ax)
+                py0 = ay + f0 * (by - ay)
+                py1 = ay + f1 * (by - ay)
+                ix0 = max(int((min(px0, px1) - RASTER_EPS_M - x0) / h), 0)
+                ix1 = min(int((max(px0, px1) + RASTER_EPS_M - x0) / h), nx - 1)
+                iy0 = max(int((min(py0, py1) - RASTER_EPS_M - y0) / h), 0)
+                iy1 = min(int((max(py0, py1) + RASTER_EPS_M - y0) / h), ny - 1)
+                for yy in range(iy0, iy1 + 1):
+                    for xx in range(ix0, ix1 + 1):
                         R[base + yy * nx + xx] = 1
     return R, roff, rdim, rcell
 
