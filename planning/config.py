@@ -89,6 +89,19 @@ class RewindConfig(StrictModel):
         0.05, ge=0, description="waypoints closer than this to the previous one: rotate in place"
     )
     rotation_gain: float = Field(2.0, gt=0, description="w = gain * heading error in place")
+    initial_rotation_rad: float = Field(
+        math.radians(15.0),
+        gt=0,
+        description="starting within max_waypoint_offset_m of p_n but facing more than this"
+        " away from its recorded heading (a rewind after a partial map return): turn in place"
+        " first, so the cameras see what the stored cloud saw",
+    )
+    start_arrival_m: float = Field(
+        0.5,
+        ge=0,
+        description="starting this close to p_n: align there at once instead of driving the"
+        " last few decimetres (which would turn the robot towards them, away from p_n's view)",
+    )
     max_waypoint_offset_m: float = Field(
         1.0, gt=0, description="consistency gate: corrected pose within this of the waypoint"
     )

@@ -216,6 +216,8 @@ class TrajectoryRewinder:
         self._last_attempt: RewindStep | None = None  # last rejected try of the pending one
         self._home_attempts = 0
         self._home_path = False
+        self._initial_turn = False  # turning in place to p_n's heading before starting
+        self._start_at_p_n = False  # started next to p_n: arrive there without driving
 
     # --- plan ---------------------------------------------------------------------------
     def _build_plan(self) -> None:
@@ -302,10 +304,14 @@ class TrajectoryRewinder:
     # --- control loop -------------------------------------------------------------------
     def step(self, obs: Observation, dt_s: float) -> tuple[float, float]:
         """One tick: update the estimate, align when due, return ``(v m/s, w rad/s)``."""
-        if self._t0 is None:
-            self._t0 = obs.stamp_s
         self._now = obs.stamp_s
         self._odom = obs.T_odom_base
+        if self._t0 is None:
+            self._t0 = obs.stamp_s
+            self._initial_turn = self._needs_initial_turn(self.estimate())
+            self._start_at_p_n = bool(self.waypoints) and (
+                self.estimate().distance_to(self.waypoints[0].pose) <= self.config.start_arrival_m
+            )
         if self.done or self.failed:
             return 0.0, 0.0
         if obs.stamp_s - self._t0 > self.config.max_duration_s:
@@ -313,6 +319,15 @@ class TrajectoryRewinder:
             logger.warning(self.failed)
             return 0.0, 0.0
         est = self.estimate()
+        if self._initial_turn:
+            err = normalize_angle(self.waypoints[0].pose.theta - est.theta)
+            if abs(err) > self.config.rotation_tolerance_rad:
+                w = float(np.clip(self.config.rotation_gain * err, -self._max_w, self._max_w))
+                return 0.0, w
+            self._initial_turn = False
+        if self._start_at_p_n:
+            self._start_at_p_n = False
+            self._arrive(0)  # aligned against p_n's cloud from here: ICP absorbs the offset
         self._update_arrivals(est)
         if self._pending is not None and obs.cloud_base is not None:
             self._try_align(self._pending, obs)
@@ -322,6 +337,20 @@ class TrajectoryRewinder:
                 if self.done:
                     return 0.0, 0.0
         return self._command(est, dt_s)
+
+    def _needs_initial_turn(self, est: Pose2) -> bool:
+        """Near p_n but facing elsewhere (e.g. after part of the way home by map)?
+
+        The first alignment is against p_n's cloud; seen from a heading tens of degrees
+        off, the overlap is poor and the heading gate rejects it, so the rewind would
+        start on uncorrected odometry. Turning in place first costs seconds.
+        """
+        if not self.waypoints:
+            return False
+        p_n = self.waypoints[0].pose
+        near = est.distance_to(p_n) <= self.config.max_waypoint_offset_m
+        off = abs(normalize_angle(p_n.theta - est.theta)) > self.config.initial_rotation_rad
+        return near and off
 
     def _arrive(self, w: int) -> None:
         """Waypoint w reached: it now waits for the first cloud (a still-pending one lapses)."""

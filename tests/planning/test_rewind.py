@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from perception.config import RegistrationConfig
-from perception.geometry import Pose2
+from perception.geometry import Pose2, normalize_angle
 from perception.observation import Observation
 from planning.config import ControllerConfig, RewindConfig
 from planning.errors import PlanningInputError
@@ -361,3 +361,34 @@ def test_figure_4_style_plot_is_written(tmp_path) -> None:
     )
     assert out.is_file() and out.stat().st_size > 10_000
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rewind_started_beside_p_n_facing_away_turns_first_and_aligns_there() -> None:
+    """After part of the way home by map the robot stands near p_n but faces elsewhere."""
+    rng = np.random.default_rng(21)
+    world = l_world(rng)
+    route = l_route()
+    kfs = record(world, route, rng)
+    robot = FakeRobot(world, route[-1] @ Pose2(0.10, 0.20, 1.05), np.random.default_rng(22))
+    robot.odom = route[-1] @ Pose2(0.0, 0.12, 0.90)  # odometry: 0.13 m / 9 deg off the truth
+    rw = make(kfs)
+    commands: list[tuple[float, float]] = []
+    truth: list[Pose2] = []
+    while not (rw.done or rw.failed) and robot.t < 300.0:
+        v, w = rw.step(robot.read(), robot.dt)
+        commands.append((v, w))
+        robot.step(v, w)
+        truth.append(robot.true)
+    # it turned in place (no translation) before anything else, towards p_n's heading
+    first_move = next(i for i, (v, _w) in enumerate(commands) if abs(v) > 1e-9)
+    assert first_move >= 5
+    assert all(w < 0 for _v, w in commands[:first_move] if abs(w) > 1e-9)
+    # the first alignment is at p_n, where it stands, and it finds the true offset
+    row = rw.report[0]
+    assert row.waypoint == 0 and row.accepted, row.reason
+    p_n = rw.waypoint_poses[0]
+    true_rel = p_n.inverse() @ truth[int(round(row.stamp_s / robot.dt)) - 1]
+    est_rel = p_n.inverse() @ row.corrected
+    assert est_rel.distance_to(true_rel) <= 0.05
+    assert abs(normalize_angle(est_rel.theta - true_rel.theta)) <= math.radians(2.0)
+    assert rw.done and robot.true.distance_to(route[0]) <= 0.5
