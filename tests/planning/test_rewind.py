@@ -387,7 +387,7 @@ def test_rewind_started_beside_p_n_facing_away_turns_first_and_aligns_there() ->
     row = rw.report[0]
     assert row.waypoint == 0 and row.accepted, row.reason
     p_n = rw.waypoint_poses[0]
-    true_rel = p_n.inverse() @ truth[int(round(row.stamp_s / robot.dt)) - 1]
+    true_rel = p_n.inverse() @ truth[round(row.stamp_s / robot.dt) - 1]
     est_rel = p_n.inverse() @ row.corrected
     assert est_rel.distance_to(true_rel) <= 0.05
     assert abs(normalize_angle(est_rel.theta - true_rel.theta)) <= math.radians(2.0)
