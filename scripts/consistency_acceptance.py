@@ -2,7 +2,9 @@
 
 Prints, per log: scans tested, pairs tested/failed, inconsistent scans, wall and CPU time
 of the test (parsing excluded), plus the injected-error and path-local (Fig. 2) cases on
-ACES. Usage: ``.venv/bin/python scripts/consistency_acceptance.py [DATA_DIR]``.
+ACES and the speed benchmark's input (FR079 corrected, its first 1,100 subsampled scans; the
+target is 1.0 s on one core). Usage (single-threaded CPU figures):
+``NUMBA_NUM_THREADS=1 .venv/bin/python scripts/consistency_acceptance.py [DATA_DIR]``.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from perception.config import ConsistencyConfig
-from perception.consistency import check_consistency, warmup
+from perception.consistency import check_consistency, subsample_indices, warmup
 from perception.logs import load_scan_dataset
 
 
@@ -40,6 +42,11 @@ def main() -> None:
     ):
         d = load_scan_dataset(carmen / name)
         _row(f"{name} ({d.kind})", check_consistency(d.poses_map, d.scans, d.poses_odom, cfg))
+        if name.startswith("freiburg"):  # the benchmark's input; best CPU time of 3
+            seq = subsample_indices(d.poses_map, 0.5, math.radians(10.0))[:1100]
+            args = (d.poses_map[seq], [d.scans[i] for i in seq], d.poses_odom[seq], cfg)
+            runs = [check_consistency(*args) for _ in range(3)]
+            _row("FR079 corrected, 1,100 scans", min(runs, key=lambda r: r.cpu_time_s))
     aces = load_scan_dataset(carmen / "aces-corrected.log.gz")
     k = len(aces.poses_map) // 2
     for label, dx, rot_deg in (
