@@ -818,7 +818,7 @@ def local_polygon(a, r, max_range, range_eps, max_wedge):  # type: ignore[no-unt
         l2 = (x[t + 1] - x[t]) ** 2 + (y[t + 1] - y[t]) ** 2
         il2[t] = 1.0 / l2 if l2 > 0 else 0.0
     # lookup table: bin b (pseudo-angle pa[0] + b / lscale) -> last vertex at or before it
-    bins = max(4, 2 * m)
+    bins = max(4, 4 * m)  # ~4 bins per wedge: the walk after the table rarely steps
     lut = np.zeros(bins + 1, dtype=np.int64)
     lscale = 0.0
     if m >= 2:
