@@ -24,7 +24,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from perception.config import MappingConfig, RegistrationConfig, SlamConfig
+from perception.config import MapMatchingConfig, MappingConfig, RegistrationConfig, SlamConfig
 from perception.errors import DataError
 from perception.geometry import FloatArray, Pose2, poses_to_array
 from perception.grid import GridMap, write_map_server
@@ -75,9 +75,13 @@ class WorldModel:
         storage_dir: Path | str | None = None,
         rng: np.random.Generator | None = None,
         sensor_height_m: float | None = None,
+        map_matching: MapMatchingConfig | None = None,
     ) -> None:
         self.mapping = mapping or getattr(config, "mapping", None) or MappingConfig()
         self.slam_config = slam or getattr(config, "slam", None) or SlamConfig()
+        self.map_matching_config = (
+            map_matching or getattr(config, "map_matching", None) or MapMatchingConfig()
+        )
         self.registration = (
             registration or getattr(config, "registration", None) or RegistrationConfig()
         )
@@ -91,6 +95,14 @@ class WorldModel:
             self.storage_dir / "keyframes" if self.storage_dir is not None else None
         )
         self.slam = PoseGraphSlam(self.slam_config)
+        # sonar mapping paper 3.2 as the front-end: the matcher re-calibrates the odometry
+        # pose whenever the robot re-enters mapped space; the pose graph (no scan matching,
+        # no loop closures with this front-end) then chains the corrected poses
+        self.matcher: Any = None
+        if self.slam_config.frontend == "map_matching":
+            from perception.map_matching import MapMatcher
+
+            self.matcher = MapMatcher(self.map_matching_config)
         self.occupancy = OccupancyGrid2D.from_config(self.mapping)
         self.octomap = None
         if self.mapping.use_octomap:
@@ -153,6 +165,8 @@ class WorldModel:
         self.stats.updates += 1
         self._odom = obs.T_odom_base
         self._stamp = obs.stamp_s
+        if self.matcher is not None:
+            self.matcher.update(obs.T_odom_base, obs.scan if obs.scan is not None else obs.sonar)
         if obs.cloud_base is not None:
             self._seen_cloud = True
         if not self._keyframe_due(obs.T_odom_base):
@@ -191,7 +205,12 @@ class WorldModel:
         if scan is None:
             return None
         self._due_since = None
-        kid = self.slam.add_keyframe(obs.T_odom_base, scan_points(scan))
+        odom_in = obs.T_odom_base
+        if self.matcher is not None:
+            if obs.scan is None and obs.sonar is None:
+                self.matcher.update(obs.T_odom_base, scan)  # depth-only: the virtual scan
+            odom_in = self.matcher.pose(obs.T_odom_base)
+        kid = self.slam.add_keyframe(odom_in, scan_points(scan))
         kf = self._store.add(obs.stamp_s, obs.T_odom_base, self.slam.pose(kid), scan, cloud, vscan)
         assert kf.id == kid
         # incremental map update at the fresh estimate
@@ -336,6 +355,10 @@ class MapBuildResult:
     total_time_s: float
     stamps: str
     files: dict[str, str]
+    frontend: str = "graph_slam"
+    map_matching_attempts: int = 0
+    map_matching_corrections: int = 0
+    map_matching_corridor_corrections: int = 0
 
 
 def ipc_stamps(path: Path, lines: list[int]) -> FloatArray | None:
@@ -370,6 +393,7 @@ def build_map_from_log(
     mapping: MappingConfig | None = None,
     slam: SlamConfig | None = None,
     final_batch: bool = True,
+    map_matching: MapMatchingConfig | None = None,
 ) -> MapBuildResult:
     """Run the SLAM system over a CARMEN log (raw odometry in, corrected trajectory out).
 
@@ -378,6 +402,11 @@ def build_map_from_log(
     composed with the odometry since that keyframe), ``graph.g2o`` and ``keyframes/``.
     TUM stamps are the log's IPC timestamps (what ``.relations`` refer to) when every laser
     line has one, else the reader's stamps.
+
+    ``slam.frontend`` selects the method: ``graph_slam`` (scan matching + verified loop
+    closures + GTSAM), ``odometry`` (the raw chain) or ``map_matching`` (sonar mapping paper
+    3.2 over every scan, `perception.map_matching`; its ``graph.g2o`` is the chain of the
+    corrected poses, there being no loop closures).
 
     :raises DataError: unreadable/empty log or no laser lines (CLI exit 2).
     """
@@ -391,6 +420,8 @@ def build_map_from_log(
     if mapping.use_octomap:
         mapping = mapping.model_copy(update={"use_octomap": False})  # 2D logs: no clouds
     out.mkdir(parents=True, exist_ok=True)
+    if slam is not None and slam.frontend == "map_matching":
+        return _build_map_matching_from_log(ds, out, carmen, mapping, map_matching, t0)
     wm = WorldModel(mapping=mapping, slam=slam or SlamConfig(), storage_dir=out)
     recs = carmen.scans
     kf_of = np.full(len(recs), -1, dtype=np.int64)  # latest keyframe at or before each scan
@@ -456,4 +487,65 @@ def build_map_from_log(
         total_time_s=time.perf_counter() - t0,
         stamps=stamp_kind,
         files=files,
+        frontend=wm.slam_config.frontend,
+    )
+
+
+def _build_map_matching_from_log(
+    ds: Path,
+    out: Path,
+    carmen: Any,
+    mapping: MappingConfig,
+    config: MapMatchingConfig | None,
+    t0: float,
+) -> MapBuildResult:
+    """`build_map_from_log` with the map-matching front-end (sonar mapping paper 3.2)."""
+    from perception.g2o_io import GraphEdge, write_g2o
+    from perception.map_matching import map_matching_run
+    from perception.trajectory_io import write_tum
+
+    recs = carmen.scans
+    if not any(r.scan.valid_mask().any() for r in recs):
+        raise DataError(f"{ds}: no laser scan with a valid range")
+    corrected, grid, run = map_matching_run(carmen, config, mapping)
+    odom = np.array([r.pose.as_array() for r in recs])
+    stamps = ipc_stamps(ds, [r.line for r in recs])
+    stamp_kind = "ipc"
+    if stamps is None:
+        stamps, stamp_kind = np.array([r.stamp_s for r in recs]), "reader"
+    order = np.argsort(stamps, kind="stable")
+    poses = [Pose2.from_array(p) for p in corrected]
+    info = np.diag([100.0, 100.0, 400.0])  # nominal: map matching gives no covariance
+    edges = [
+        GraphEdge(i, i + 1, poses[i].between(poses[i + 1]), info, "odometry")
+        for i in range(len(poses) - 1)
+    ]
+    write_map_server(grid, out / "map.yaml")
+    files = {
+        "odometry": str(write_tum(out / "odometry.tum", stamps[order], odom[order])),
+        "trajectory": str(write_tum(out / "trajectory.tum", stamps[order], corrected[order])),
+        "graph": str(write_g2o(out / "graph.g2o", dict(enumerate(poses)), edges)),
+        "map": str(out / "map.yaml"),
+    }
+    return MapBuildResult(
+        dataset=str(ds),
+        out_dir=str(out),
+        scans_total=len(recs),
+        scans_used=int(run.queued),
+        keyframes=int(run.queued),
+        skipped_lines=carmen.skipped_lines,
+        skip_reasons=dict(carmen.skip_reasons),
+        scan_matches_accepted=0,
+        scan_matches_rejected=0,
+        loop_closures_accepted=0,
+        loop_closures_rejected=0,
+        loop_closure_rejection_reasons={},
+        optimisation_time_s=float(run.time_s),
+        total_time_s=time.perf_counter() - t0,
+        stamps=stamp_kind,
+        files=files,
+        frontend="map_matching",
+        map_matching_attempts=int(run.attempts),
+        map_matching_corrections=int(run.corrections),
+        map_matching_corridor_corrections=int(run.corridor_corrections),
     )

@@ -28,6 +28,14 @@ def build(
     config: Annotated[
         Path | None, typer.Option("--config", help="Ariadne configuration YAML (mapping, slam).")
     ] = None,
+    frontend: Annotated[
+        str | None,
+        typer.Option(
+            "--frontend",
+            help="graph-slam (scan matching, loop closures, GTSAM), map-matching (sonar paper"
+            " 3.2) or odometry; default: slam.frontend of the configuration.",
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """SLAM over a log: raw odometry in; map, trajectories (TUM) and graph (g2o) out."""
@@ -37,9 +45,35 @@ def build(
     if not dataset.is_file():
         raise InputError(f"{dataset}: no such file")
     cfg = load_config_option(config)
-    result = build_map_from_log(dataset, out, mapping=cfg.mapping, slam=cfg.slam)
+    slam = cfg.slam
+    if frontend is not None:
+        choices = {
+            "graph-slam": "graph_slam",
+            "map-matching": "map_matching",
+            "odometry": "odometry",
+        }
+        key = frontend.replace("_", "-")
+        if key not in choices:
+            raise InputError(
+                f"--frontend {frontend}: unknown front-end (choose {', '.join(choices)})"
+            )
+        slam = slam.model_copy(update={"frontend": choices[key]})
+    result = build_map_from_log(
+        dataset, out, mapping=cfg.mapping, slam=slam, map_matching=cfg.map_matching
+    )
     if as_json:
         print_json(result)
+        return
+    if result.frontend == "map_matching":
+        typer.echo(
+            f"{result.dataset}: map matching over {result.scans_used}/{result.scans_total}"
+            f" scans, {result.map_matching_corrections} corrections"
+            f" ({result.map_matching_corridor_corrections} across a corridor only) of"
+            f" {result.map_matching_attempts} attempts, total {result.total_time_s:.1f} s"
+        )
+        typer.echo(
+            f"wrote {result.out_dir}: map.pgm map.yaml odometry.tum trajectory.tum graph.g2o"
+        )
         return
     typer.echo(
         f"{result.dataset}: {result.scans_used}/{result.scans_total} scans, "

@@ -125,3 +125,33 @@ def test_empty_world_model_is_well_defined() -> None:
     assert poses.shape == (0, 3) and scans == [] and ids == []
     with pytest.raises(Exception, match="fewer than 2"):
         wm.inject_false_loop_closure(1.0)
+
+
+def test_map_matching_frontend_corrects_keyframes_keeps_raw_odometry() -> None:
+    """``slam.frontend: map_matching`` (sonar paper 3.2) online: keyframes are inserted at the
+    matcher's corrected pose; their ``T_odom_base`` stays the raw odometry (the rewind's)."""
+    from tests.perception.synthetic_world import drive
+
+    truth, obs = drive(np.random.default_rng(5), laps=1.2)
+    wm = WorldModel(
+        mapping=MappingConfig(use_octomap=False), slam=SlamConfig(frontend="map_matching")
+    )
+    assert wm.matcher is not None
+    raw = WorldModel(mapping=MappingConfig(use_octomap=False), slam=SlamConfig(frontend="odometry"))
+    inserted = []
+    for o in obs:
+        raw.update(o)
+        kf = wm.update(o)
+        if kf is not None:
+            inserted.append((kf.id, wm.matcher.pose(o.T_odom_base), o.T_odom_base))
+    assert len(inserted) > 50
+    for kid, corrected, odom in inserted:
+        kf = wm.keyframes[kid]
+        assert kf.T_odom_base.is_close(odom, 1e-12, 1e-12)
+        assert kf.T_map_base.is_close(corrected, 1e-6, 1e-6)  # SLAM chains the matched poses
+    applied = [r for r in wm.matcher.results if r.applied]
+    assert applied  # the second lap re-enters the mapped ring: the matcher corrects
+    # the map-matched end pose is closer to the truth than raw odometry's
+    err_mm = wm.pose().distance_to(truth[-1])
+    err_raw = raw.pose().distance_to(truth[-1])
+    assert err_mm < 0.5 * err_raw  # measured 0.51 m vs 1.83 m

@@ -74,12 +74,16 @@ def test_rewind_comes_home_and_odometry_alone_does_not(world: str, tmp_path: Pat
     assert odo.deviation_m > 3 * icp.deviation_m
 
 
-def test_office_corridor_alignments_are_rejected_as_degenerate() -> None:
+def test_office_corridor_alignments_correct_across_the_corridor_only() -> None:
+    """Featureless office corridors leave ICP's along-axis translation unconstrained: those
+    alignments are applied in the two constrained directions (lateral offset, heading)."""
     res = rewind("office", 1, True)
-    degenerate = [s for s in res.report if s["reason"].startswith("degenerate")]
-    assert degenerate, res.reasons
-    assert all(not s["accepted"] and s["corrected"] == s["predicted"] for s in degenerate)
-    assert res.success
+    partial = [s for s in res.report if s.get("partial")]
+    assert partial, res.reasons
+    assert all(s["accepted"] and s["constrained_dofs"] == 2 for s in partial)
+    assert all(s["reason"].startswith("ok (partial") for s in partial)
+    assert not any(s["reason"].startswith("degenerate") and s["accepted"] for s in res.report)
+    assert res.success and res.deviation_m <= 0.07
 
 
 def test_sensor_dropout_during_rewind_is_survived_and_reported() -> None:
