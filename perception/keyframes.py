@@ -11,9 +11,18 @@ On-disk layout (TEAM.md recording layout)::
     DIR/keyframes/000000.pcd       cloud in the base frame (float32 binary PCD)
     DIR/keyframes/index.jsonl      one JSON object per keyframe (see :func:`_record`)
 
-``index.jsonl`` is appended as keyframes are created, so a recording is readable if the
-process dies; :meth:`KeyframeStore.flush` rewrites it atomically with the current SLAM
-poses. Readers take the last line of each id.
+``index.jsonl`` is append-only between compactions, so a recording is readable whenever the
+process dies: :meth:`KeyframeStore.add` appends the keyframe's full record (the
+documented fields: id, stamp_s, odom, slam, scan, cloud, virtual_scan);
+:meth:`KeyframeStore.flush` appends one small pose-update line ``{"id": k, "slam": [x, y,
+theta]}`` per keyframe whose SLAM pose changed since it was last written, then fsyncs. Scans
+never change after a keyframe is added, so a flush costs O(new + moved keyframes), not
+O(all keyframes) (the old full rewrite made a mission's flushing quadratic in its length).
+When the pose-update lines outgrow ``compact_ratio`` of the full records, the index is
+compacted (one full line per keyframe, current poses) through write-temp, fsync, rename; the
+compaction copies each record's scan bytes from the old file instead of re-serialising them.
+Readers (:meth:`KeyframeStore.open`) take, per id, the last full record and then apply the
+``slam`` of every later pose-update line.
 """
 
 from __future__ import annotations
@@ -180,15 +189,62 @@ def _record(kf: Keyframe, base: Path) -> dict[str, Any]:
     return rec
 
 
+def _slam_json(pose: Pose2) -> str:
+    # repr floats: the on-disk pose is bit-identical to the in-memory one
+    return json.dumps([pose.x, pose.y, pose.theta], allow_nan=False)
+
+
+def _record_head(kf: Keyframe) -> str:
+    """``{"id": .., "stamp_s": .., "odom": [..], "slam": `` (the slam value follows)."""
+    head = json.dumps(
+        {
+            "id": kf.id,
+            "stamp_s": kf.stamp_s,
+            "odom": [kf.T_odom_base.x, kf.T_odom_base.y, kf.T_odom_base.theta],
+        },
+        allow_nan=False,
+    )
+    return head[:-1] + ', "slam": '
+
+
+def _record_tail(kf: Keyframe, base: Path) -> str:
+    """``, "scan": {..}, "cloud": .., "virtual_scan": {..}}``: what never changes.
+
+    ``_record_head + _slam_json + _record_tail`` is byte-identical to
+    ``json.dumps(_record(kf, base))`` (same keys, order and separators as before)."""
+    rec: dict[str, Any] = {
+        "scan": _scan_to_json(kf.scan),
+        "cloud": None if kf.cloud_path is None else os.path.relpath(kf.cloud_path, base),
+    }
+    if kf.virtual_scan is not None:
+        rec["virtual_scan"] = _scan_to_json(kf.virtual_scan)
+    return ", " + json.dumps(rec, allow_nan=False)[1:]
+
+
+def _pose_line(kf: Keyframe) -> str:
+    return f'{{"id": {kf.id}, "slam": {_slam_json(kf.T_map_base)}}}\n'
+
+
 class KeyframeStore:
     """All keyframes of a mission; clouds on disk, everything else in memory.
 
     :param directory: the ``keyframes/`` directory (created); ``None`` uses a private
         temporary directory removed when the store is garbage-collected, so memory stays
-        bounded by the graph either way.
+        bounded by the graph either way. An ``index.jsonl`` already there is replaced at the
+        first write (use :meth:`open` to continue a recording's store).
+    :param compact_ratio: compact the index when the pose-update lines written since the
+        last compaction exceed this fraction of the full records' bytes (the file stays
+        within ``1 + compact_ratio`` of its compact size; the amortised compaction cost per
+        pose-update byte is ``1 / compact_ratio``).
+
+    Memory per keyframe: the :class:`Keyframe` (poses, scans) plus two ints (where its
+    record's scan bytes are in the index); no serialised text and no cloud is kept.
     """
 
-    def __init__(self, directory: Path | str | None = None) -> None:
+    def __init__(self, directory: Path | str | None = None, *, compact_ratio: float = 0.25) -> None:
+        if not compact_ratio > 0.0:
+            raise ValueError(f"compact_ratio must be > 0, got {compact_ratio}")
+        self.compact_ratio = float(compact_ratio)
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         if directory is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="ariadne-keyframes-")
@@ -199,6 +255,19 @@ class KeyframeStore:
             self.directory.mkdir(parents=True, exist_ok=True)
         self._frames: list[Keyframe] = []
         self._index = self.directory / INDEX_NAME
+        # the index as this store wrote it: per keyframe, (offset, length) of the bytes of its
+        # full record after the slam value (scan, cloud, virtual scan: they never change),
+        # and the pose object last written for it (frozen Pose2: identity = unchanged)
+        self._tail_at: list[tuple[int, int] | None] = []
+        self._disk_pose: list[Pose2 | None] = []
+        self._own_file = False  # False until this store has (re)written the index itself
+        self._record_bytes = 0  # bytes of full records in the index
+        self._update_bytes = 0  # bytes of pose-update lines since the last compaction
+        self._unsynced = False  # appended since the last fsync
+        #: bytes this store has written to ``index.jsonl`` (appends and compactions)
+        self.bytes_written = 0
+        #: compactions done (full rewrites of the index)
+        self.compactions = 0
 
     # --- sequence protocol ----------------------------------------------------------
     def __len__(self) -> int:
@@ -232,13 +301,30 @@ class KeyframeStore:
             path = self.directory / f"{kid:06d}.pcd"
             write_pcd(path, pts)
         kf = Keyframe(kid, float(stamp_s), T_odom_base, T_map_base, scan, virtual_scan, path)
+        head = _record_head(kf)
+        slam = _slam_json(kf.T_map_base)
+        tail = _record_tail(kf, self.directory)  # the only time this keyframe's scans are encoded
+        if not self._own_file:
+            # a previous index there is not this store's (or, after open(), not as this
+            # store writes it): rewrite it from the keyframes held so far
+            self._compact()
+        line = (head + slam + tail + "\n").encode()
+        with self._index.open("ab") as fh:
+            start = fh.tell()
+            fh.write(line)
         self._frames.append(kf)
-        with self._index.open("a") as fh:
-            fh.write(json.dumps(_record(kf, self.directory), allow_nan=False) + "\n")
+        # ensure_ascii JSON: characters are bytes
+        self._tail_at.append((start + len(head) + len(slam), len(tail)))
+        self._disk_pose.append(kf.T_map_base)
+        self._record_bytes += len(line)
+        self.bytes_written += len(line)
+        self._unsynced = True
         return kf
 
     def set_map_poses(self, poses: Mapping[int, Pose2]) -> None:
-        """Update the SLAM poses (after an optimisation); ids not in the store are errors."""
+        """Update the SLAM poses (after an optimisation); ids not in the store are errors.
+
+        In memory only; the next :meth:`flush` writes the changed ones."""
         for kid, pose in poses.items():
             self._frames[kid].T_map_base = pose
 
@@ -251,21 +337,100 @@ class KeyframeStore:
         return np.array([[k.T_odom_base.x, k.T_odom_base.y, k.T_odom_base.theta] for k in self])
 
     def flush(self) -> Path:
-        """Rewrite ``index.jsonl`` atomically with the current SLAM poses."""
-        tmp = self._index.with_suffix(".jsonl.tmp")
-        with tmp.open("w") as fh:
-            for kf in self._frames:
-                fh.write(json.dumps(_record(kf, self.directory), allow_nan=False) + "\n")
-        os.replace(tmp, self._index)
+        """Make ``index.jsonl`` hold the current SLAM poses, durably (fsync).
+
+        Appends a pose-update line for each keyframe whose pose changed since it was last
+        written (compared exactly, whatever changed it), or compacts the index when the
+        update lines would outgrow ``compact_ratio`` of the records. Cost: O(changed
+        keyframes) bytes, plus the amortised compaction. A process killed mid-flush leaves
+        a readable index: every appended line holds one keyframe's complete pose (a
+        truncated last line is skipped by :meth:`open`, that keyframe keeps its previous
+        pose), and a compaction replaces the file only once the new one is complete.
+        """
+        if not self._own_file:
+            self._compact()
+            return self._index
+        moved = [
+            kf
+            for kf, disk in zip(self._frames, self._disk_pose, strict=True)
+            if kf.T_map_base is not disk and kf.T_map_base != disk
+        ]
+        if moved:
+            lines = "".join(_pose_line(kf) for kf in moved).encode()
+            if self._update_bytes + len(lines) > self.compact_ratio * self._record_bytes:
+                self._compact()
+                return self._index
+            with self._index.open("ab") as fh:
+                fh.write(lines)  # one write: the lines of a flush go out together
+                fh.flush()
+                os.fsync(fh.fileno())
+            for kf in moved:
+                self._disk_pose[kf.id] = kf.T_map_base
+            self._update_bytes += len(lines)
+            self.bytes_written += len(lines)
+            self._unsynced = False
+        elif self._unsynced:
+            with self._index.open("ab") as fh:
+                os.fsync(fh.fileno())
+            self._unsynced = False
         return self._index
+
+    def compact(self) -> Path:
+        """Rewrite ``index.jsonl`` as one full record per keyframe at the current poses
+        (write-temp, fsync, rename: atomic). :meth:`flush` calls it when needed; call it
+        at the end of a mission for a compact file."""
+        self._compact()
+        return self._index
+
+    def _compact(self) -> None:
+        tmp = self._index.with_suffix(".jsonl.tmp")
+        old = None
+        if self._own_file and any(t is not None for t in self._tail_at):
+            old = os.open(self._index, os.O_RDONLY)
+        tails: list[tuple[int, int] | None] = []
+        size = 0
+        try:
+            with tmp.open("wb") as fh:
+                for kf, at in zip(self._frames, self._tail_at, strict=True):
+                    head = _record_head(kf)
+                    slam = _slam_json(kf.T_map_base)
+                    if at is not None and old is not None:
+                        tail = os.pread(old, at[1], at[0])  # the bytes written at add()
+                        if len(tail) != at[1]:
+                            raise DataError(f"{self._index}: shorter than this store wrote it")
+                    else:  # a record this store did not write (open()): encode it once
+                        tail = _record_tail(kf, self.directory).encode()
+                    line_start = size + len(head) + len(slam)
+                    fh.write((head + slam).encode())
+                    fh.write(tail)
+                    fh.write(b"\n")
+                    tails.append((line_start, len(tail)))
+                    size = line_start + len(tail) + 1
+                fh.flush()
+                os.fsync(fh.fileno())
+        finally:
+            if old is not None:
+                os.close(old)
+        os.replace(tmp, self._index)
+        _fsync_dir(self.directory)
+        self._tail_at = tails
+        self._disk_pose = [kf.T_map_base for kf in self._frames]
+        self._own_file = True
+        self._record_bytes = size
+        self._update_bytes = 0
+        self._unsynced = False
+        self.bytes_written += size
+        self.compactions += 1
 
     # --- reading a recording ----------------------------------------------------------
     @classmethod
     def open(cls, directory: Path | str) -> KeyframeStore:
         """Read a recording's keyframes: ``directory`` is ``DIR/keyframes`` or ``DIR``.
 
-        Later lines of the same id replace earlier ones; a truncated last line (process
-        killed mid-write) is skipped with a warning.
+        Later full records of the same id replace earlier ones; a pose-update line
+        ``{"id", "slam"}`` (see :meth:`flush`) replaces the SLAM pose of the id's record
+        read so far. A truncated last line (process killed mid-write) is skipped with a
+        warning.
 
         :raises DataError: no index, malformed line (``file:line``), ids not dense.
         """
@@ -289,6 +454,15 @@ class KeyframeStore:
                     log.warning("%s: truncated last line skipped", where)
                     continue
                 raise DataError(f"{where}: invalid JSON") from None
+            if isinstance(rec, dict) and "scan" not in rec and set(rec) == {"id", "slam"}:
+                try:
+                    kid, pose = int(rec["id"]), Pose2.from_array(rec["slam"])
+                except (TypeError, ValueError) as exc:
+                    raise DataError(f"{where}: malformed pose update ({exc})") from None
+                if kid not in by_id:
+                    raise DataError(f"{where}: pose update for keyframe {kid} before its record")
+                by_id[kid].T_map_base = pose
+                continue
             try:
                 kid = int(rec["id"])
                 kf = Keyframe(
@@ -311,4 +485,22 @@ class KeyframeStore:
         if ids != list(range(len(ids))):
             raise DataError(f"{index}: keyframe ids are not 0..{len(ids) - 1}")
         store._frames = [by_id[i] for i in ids]
+        # the file may not be as this store would write it (older writer, a truncated last
+        # line): the first write compacts it, encoding each record once
+        store._tail_at = [None] * len(ids)
+        store._disk_pose = [None] * len(ids)
         return store
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make a rename in ``directory`` durable (best effort: not every OS/fs allows it)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # pragma: no cover
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
