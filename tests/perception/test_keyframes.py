@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +16,7 @@ import pytest
 
 from perception.errors import DataError
 from perception.geometry import Pose2
-from perception.keyframes import KeyframeStore, virtual_scan
+from perception.keyframes import KeyframeStore, _record, virtual_scan
 from perception.observation import LaserScan
 
 
@@ -103,3 +108,175 @@ def test_memory_store_uses_a_temporary_directory(rng) -> None:
     kf = store.add(0.0, Pose2(), Pose2(), _scan(), rng.normal(size=(50, 3)))
     assert kf.cloud_path is not None and kf.cloud_path.is_file()
     assert kf.load_cloud().shape == (50, 3)
+
+
+# --- incremental index (issue 3: flush cost bounded, not quadratic in the mission) -----------
+
+
+def _lines(store: KeyframeStore) -> list[str]:
+    return (store.directory / "index.jsonl").read_text().splitlines()
+
+
+def _legacy_text(store: KeyframeStore) -> str:
+    """What the old full-rewrite flush wrote: one json.dumps(_record) line per keyframe."""
+    return "".join(json.dumps(_record(k, store.directory), allow_nan=False) + "\n" for k in store)
+
+
+def _assert_same(a: KeyframeStore, b: KeyframeStore) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert x.id == y.id and x.stamp_s == y.stamp_s
+        assert x.T_odom_base == y.T_odom_base and x.T_map_base == y.T_map_base  # bit-exact
+        assert np.array_equal(x.scan.angles_rad, y.scan.angles_rad)
+        # NaN (no return) is written as null and read as inf
+        assert np.array_equal(
+            np.where(np.isnan(x.scan.ranges_m), np.inf, x.scan.ranges_m), y.scan.ranges_m
+        )
+        assert (x.virtual_scan is None) == (y.virtual_scan is None)
+        assert x.cloud_path == y.cloud_path
+
+
+def test_flush_appends_pose_updates_only_for_moved_keyframes(tmp_path: Path) -> None:
+    store = KeyframeStore(tmp_path / "keyframes")
+    for i in range(5):
+        store.add(0.1 * i, Pose2(i, 0, 0), Pose2(i, 0, 0), _scan(), None, _scan())
+    assert "".join(line + "\n" for line in _lines(store)) == _legacy_text(store)  # same bytes
+    store.flush()
+    assert len(_lines(store)) == 5  # nothing moved: nothing written
+    store.set_map_poses({1: Pose2(1.0, 0.1 + 1e-17, 0.3), 3: Pose2(3.0, 0.0, 0.0)})  # 3 as before
+    store.set_map_poses({4: Pose2(4.0, -0.2, 1 / 3)})
+    store.flush()
+    extra = [json.loads(line) for line in _lines(store)[5:]]
+    assert extra == [
+        {"id": 1, "slam": [1.0, 0.1 + 1e-17, 0.3]},
+        {"id": 4, "slam": [4.0, -0.2, 1 / 3]},
+    ]
+    _assert_same(store, KeyframeStore.open(tmp_path))
+    store.flush()
+    assert len(_lines(store)) == 7 and store.compactions == 1  # the first write's (empty) one
+
+
+def test_compaction_rewrites_one_record_per_keyframe_atomically(tmp_path: Path, rng) -> None:
+    store = KeyframeStore(tmp_path / "keyframes", compact_ratio=0.5)
+    clouds = 0
+    for round_ in range(12):
+        for _ in range(3):
+            i = len(store)
+            cloud = rng.normal(size=(5, 3)) if i % 4 == 0 else None
+            clouds += cloud is not None
+            store.add(
+                0.5 * i, Pose2(i, 0, 0), Pose2(i, 0, 0), _scan(), cloud, _scan() if i % 2 else None
+            )
+        # a loop closure: every pose moves
+        store.set_map_poses({k.id: Pose2(k.id, 0.01 * round_, 0.001 * k.id) for k in store})
+        store.flush()
+        _assert_same(store, KeyframeStore.open(tmp_path))
+    assert store.compactions >= 3  # the first write's, then whenever updates outgrow 0.5
+    store.compact()
+    assert (tmp_path / "keyframes" / "index.jsonl").read_text() == _legacy_text(store)
+    assert not (tmp_path / "keyframes" / "index.jsonl.tmp").exists()
+    assert sum(k.cloud_path is not None for k in store) == clouds
+
+
+def test_flush_bytes_do_not_grow_with_the_number_of_keyframes(tmp_path: Path) -> None:
+    """The old flush rewrote every record: 10x the keyframes, 10x the bytes per flush."""
+    written = {}
+    for n in (200, 2000):
+        store = KeyframeStore(tmp_path / f"n{n}")
+        for i in range(n):
+            store.add(0.1 * i, Pose2(0.25 * i, 0, 0), Pose2(0.25 * i, 0, 0), _scan())
+        store.flush()
+        b0 = store.bytes_written
+        for i in range(n, n + 10):
+            store.add(0.1 * i, Pose2(0.25 * i, 0, 0), Pose2(0.25 * i, 0, 0), _scan())
+        store.set_map_poses({k: Pose2(0.25 * k, 0.01, 0.0) for k in range(n, n + 10)})
+        store.flush()
+        written[n] = store.bytes_written - b0
+        assert written[n] < 40 * len(_lines(store)[0])  # 10 records + 10 pose lines
+        _assert_same(store, KeyframeStore.open(store.directory))
+    assert abs(written[2000] - written[200]) <= 0.05 * written[200]
+
+
+def test_open_applies_pose_updates_and_rejects_orphans(tmp_path: Path) -> None:
+    store = KeyframeStore(tmp_path / "keyframes")
+    store.add(0.0, Pose2(), Pose2(), _scan())
+    idx = tmp_path / "keyframes" / "index.jsonl"
+    text = idx.read_text()
+    idx.write_text(text + '{"id": 0, "slam": [1.5, 2.0, 0.25]}\n')
+    assert KeyframeStore.open(tmp_path)[0].T_map_base == Pose2(1.5, 2.0, 0.25)
+    # a killed flush: the truncated last pose line is skipped, the previous pose stands
+    idx.write_text(text + '{"id": 0, "slam": [1.5, 2.0, 0.25]}\n{"id": 0, "slam": [9.0, 9')
+    assert KeyframeStore.open(tmp_path)[0].T_map_base == Pose2(1.5, 2.0, 0.25)
+    # a killed compaction leaves a partial temporary file: the index is untouched
+    (tmp_path / "keyframes" / "index.jsonl.tmp").write_text('{"id": 0, "sta')
+    assert KeyframeStore.open(tmp_path)[0].T_map_base == Pose2(1.5, 2.0, 0.25)
+    idx.write_text('{"id": 3, "slam": [0, 0, 0]}\n' + text)
+    with pytest.raises(DataError, match=r"index\.jsonl:1: pose update for keyframe 3"):
+        KeyframeStore.open(tmp_path)
+    idx.write_text(text + '{"id": 0, "slam": [0, 0]}\n')
+    with pytest.raises(DataError, match=r"index\.jsonl:2: malformed pose update"):
+        KeyframeStore.open(tmp_path)
+
+
+def test_a_store_replaces_a_foreign_index_and_an_opened_store_continues(tmp_path: Path) -> None:
+    d = tmp_path / "keyframes"
+    first = KeyframeStore(d)
+    for i in range(3):
+        first.add(float(i), Pose2(i, 0, 0), Pose2(i, 0, 0), _scan())
+    idx = d / "index.jsonl"
+    idx.write_text(idx.read_text() + '{"id": 3, "stamp')  # killed mid-add
+    again = KeyframeStore.open(tmp_path)  # continue the recording
+    again.add(3.0, Pose2(3, 0, 0), Pose2(3, 0, 0), _scan())  # compacts first: no glued line
+    again.set_map_poses({0: Pose2(0, 1, 0)})
+    again.flush()
+    back = KeyframeStore.open(tmp_path)
+    _assert_same(again, back)
+    assert back[0].T_map_base == Pose2(0, 1, 0) and len(back) == 4
+    fresh = KeyframeStore(d)  # a new store in the same directory: the old index is not its
+    fresh.add(0.0, Pose2(), Pose2(), _scan())
+    assert len(KeyframeStore.open(d)) == 1 and len(_lines(fresh)) == 1
+
+
+_FLUSH_LOOP = """
+import sys
+from perception.geometry import Pose2
+from perception.keyframes import KeyframeStore
+from perception.observation import LaserScan
+import numpy as np
+
+store = KeyframeStore(sys.argv[1], compact_ratio=0.05)
+scan = LaserScan(np.linspace(-1, 1, 90), np.full(90, 2.0), 0.1, 8.0)
+r = 0
+while True:
+    r += 1
+    for _ in range(5):
+        i = len(store)
+        store.add(0.1 * i, Pose2(i, 0, 0), Pose2(i, 0, 0), scan)
+    store.set_map_poses({k.id: Pose2(k.id, 1e-3 * r, 0.0) for k in store})
+    store.flush()
+    if r == 20:
+        print("flushing", flush=True)
+"""
+
+
+def test_a_process_killed_while_flushing_leaves_a_readable_index(tmp_path: Path) -> None:
+    d = tmp_path / "keyframes"
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    p = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(_FLUSH_LOOP), str(d)],
+        stdout=subprocess.PIPE,
+        env=env,
+        cwd=root,
+    )
+    try:
+        assert p.stdout is not None and p.stdout.readline().strip() == b"flushing"
+        p.send_signal(signal.SIGKILL)  # mid-add, mid-flush or mid-compaction
+    finally:
+        p.wait(10)
+    back = KeyframeStore.open(d)
+    assert len(back) >= 100
+    # every pose is one of the flushed estimates (round r: y = 1e-3 r) or the initial one
+    ys = np.array([k.T_map_base.y for k in back])
+    assert np.allclose(ys * 1e3, np.round(ys * 1e3), atol=1e-9)
+    assert all(k.T_map_base.x == k.id for k in back)
