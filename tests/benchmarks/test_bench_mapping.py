@@ -178,3 +178,53 @@ def test_bench_isam2_increment_at_1000_keyframes(benchmark, n: int) -> None:
         rounds=20,
         iterations=1,
     )
+
+
+def _grown_store(directory: Path, n: int) -> KeyframeStore:
+    """A store of ``n`` keyframes with a 360-beam lidar scan and a 180-bin virtual scan each
+    (the mission's index records, ~10 kB each), flushed."""
+    lidar, vscan = _lidar_scan(360), _lidar_scan(180)
+    store = KeyframeStore(directory)
+    for i in range(n):
+        p = Pose2(0.25 * i, 0.0, 0.0)
+        store.add(0.1 * i, p, p, lidar, None, vscan)
+    store.flush()
+    return store
+
+
+def _grow_and_flush(store: KeyframeStore, moved: int = 10) -> tuple[int, float]:
+    """The recorder's ~30 s step: 10 new keyframes, the last ``moved`` poses re-estimated,
+    one flush. Returns (bytes the flush wrote to index.jsonl, its CPU time in s)."""
+    lidar, vscan = _lidar_scan(360), _lidar_scan(180)
+    n = len(store)
+    for i in range(n, n + 10):
+        p = Pose2(0.25 * i, 0.0, 0.0)
+        store.add(0.1 * i, p, p, lidar, None, vscan)
+    m = len(store)
+    store.set_map_poses({k: Pose2(0.25 * k, 0.02, 0.001) for k in range(m - moved, m)})
+    b0, t0 = store.bytes_written, time.process_time()
+    store.flush()
+    return store.bytes_written - b0, time.process_time() - t0
+
+
+def test_bench_keyframe_index_flush_at_2000_keyframes(benchmark, tmp_path: Path) -> None:
+    """Issue 3: a flush costs O(new + moved keyframes), not O(all): the same bytes at 200
+    and 2,000 keyframes (the old full rewrite wrote ~10 kB x N per flush: 20 MB at 2,000)."""
+    small = _grown_store(tmp_path / "n200", 200)
+    large = _grown_store(tmp_path / "n2000", 2000)
+    small_bytes, _ = _grow_and_flush(small)
+    large_bytes, cpu_s = benchmark.pedantic(lambda: _grow_and_flush(large), rounds=1, iterations=1)
+    record = (large.directory / "index.jsonl").stat().st_size / len(large)
+    assert abs(large_bytes - small_bytes) <= 0.1 * small_bytes  # 10 pose lines (longer ids)
+    assert large_bytes < 0.1 * record  # not even one record re-written
+    # a loop closure moving all 2,010 poses: ~70 B each, not a 10 kB record each
+    loop_bytes, loop_cpu_s = _grow_and_flush(large, moved=len(large) + 10)
+    assert loop_bytes < 0.02 * record * len(large)
+    back = KeyframeStore.open(large.directory)
+    assert [k.T_map_base for k in back] == [k.T_map_base for k in large]
+    benchmark.extra_info["flush_bytes_200"] = small_bytes
+    benchmark.extra_info["flush_bytes_2000"] = large_bytes
+    benchmark.extra_info["flush_cpu_ms_2000"] = cpu_s * 1e3
+    benchmark.extra_info["loop_flush_bytes_2000"] = loop_bytes
+    benchmark.extra_info["loop_flush_cpu_ms_2000"] = loop_cpu_s * 1e3
+    benchmark.extra_info["record_bytes"] = record
