@@ -19,6 +19,41 @@ class StrictModel(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
 
 
+class TransientFilterConfig(StrictModel):
+    """Offline removal of transient (dynamic) scan points: "seen through" evidence.
+
+    Free-space carving of dynamic objects (Hähnel et al. 2003, "Map building with mobile
+    robots in dynamic environments": beams that pass through a point are evidence that it
+    was dynamic): an endpoint of scan k is transient when at least ``min_see_through_scans`` scans
+    taken more than ``min_separation_s`` away from k see *through* it (their beam towards it
+    reads longer than its distance + ``see_through_margin_m``), no endpoint of another time
+    lies within ``confirm_radius_m`` of it, and it lies in a run of beam-adjacent such
+    endpoints at most ``max_run_length_m`` long (a person, not a wall). Used by
+    :func:`perception.world_model.build_map_from_log` only, never on a live mission.
+    """
+
+    enabled: bool = Field(True, description="apply the filter in offline map building")
+    min_separation_s: float = Field(
+        30.0, ge=0, description="evidence only from scans taken more than this apart"
+    )
+    see_through_margin_m: float = Field(
+        0.3, ge=0, description="a beam sees through a point if its range exceeds d + this"
+    )
+    min_see_through_scans: int = Field(3, ge=1, description="scans seeing through a point")
+    confirm_radius_m: float = Field(
+        0.2, ge=0, description="an other-time endpoint this close confirms a point (kept)"
+    )
+    max_range_m: float = Field(
+        8.0, gt=0, description="points and beams beyond this are not used (Consist's range)"
+    )
+    max_run_length_m: float = Field(
+        0.8, gt=0, description="runs of transient candidates longer than this are kept"
+    )
+    max_beam_gap: int = Field(
+        2, ge=1, description="candidates this many beams apart or less form one run"
+    )
+
+
 class MappingConfig(StrictModel):
     """Keyframes, virtual scans and occupancy maps (homing paper III-B; depth-camera III-A/B)."""
 
@@ -60,6 +95,10 @@ class MappingConfig(StrictModel):
     floor_height_max_m: float = Field(0.08, description="floor points lie below this height")
     normal_radius_m: float = Field(0.15, gt=0, description="neighbourhood of normal estimation")
     use_octomap: bool = True
+    transients: TransientFilterConfig = Field(
+        default_factory=TransientFilterConfig,
+        description="offline map building (`ariadne map build`) only: transient points",
+    )
 
 
 class SlamConfig(StrictModel):

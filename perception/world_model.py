@@ -359,6 +359,11 @@ class MapBuildResult:
     map_matching_attempts: int = 0
     map_matching_corrections: int = 0
     map_matching_corridor_corrections: int = 0
+    #: endpoints invalidated by the transient filter (`perception.transients`), the number
+    #: of keyframe scans they came from, and the filter's wall time (s)
+    transient_points_removed: int = 0
+    transient_scans_affected: int = 0
+    transient_filter_time_s: float = 0.0
 
 
 def ipc_stamps(path: Path, lines: list[int]) -> FloatArray | None:
@@ -408,6 +413,12 @@ def build_map_from_log(
     3.2 over every scan, `perception.map_matching`; its ``graph.g2o`` is the chain of the
     corrected poses, there being no loop closures).
 
+    With ``mapping.transients.enabled`` (the default) the keyframe scans are cleaned of
+    transient points (people walking by; `perception.transients`, Hähnel et al. 2003) after
+    the final optimisation, at the final poses, before the map, ``keyframes/`` and the graph
+    are written: ``map.pgm`` and the keyframe scans that ``ariadne check DIR`` tests hold no
+    such points (their beams read NaN, JSON ``null``). Not with the map-matching front-end.
+
     :raises DataError: unreadable/empty log or no laser lines (CLI exit 2).
     """
     from perception.logs import read_carmen
@@ -443,6 +454,25 @@ def build_map_from_log(
             for _ in range(2):  # missed loops are findable at the improved estimate
                 if not wm.slam.close_loops_globally():
                     break
+    removed_points = removed_scans = 0
+    tf_time = 0.0
+    cleaned: dict[int, LaserScan] = {}
+    if mapping.transients.enabled and len(wm.keyframes) > 1:
+        from perception.transients import remove_transient_points
+
+        t_tf = time.perf_counter()
+        kfs = wm.keyframes  # poses synced to the final estimate
+        clean, removed = remove_transient_points(
+            kfs.map_poses(), [k.scan for k in kfs], np.array([k.stamp_s for k in kfs]),
+            mapping.transients,
+        )  # fmt: skip
+        for kf_t, scan_t, n_removed in zip(kfs, clean, removed, strict=True):
+            if n_removed:
+                kf_t.scan = cleaned[kf_t.id] = scan_t
+        removed_points, removed_scans = int(removed.sum()), int(np.count_nonzero(removed))
+        if removed_points:
+            wm.rebuild_maps()  # the grid from the cleaned scans
+        tf_time = time.perf_counter() - t_tf
     kfs = wm.keyframes
     P = wm.slam.poses()
     odom = np.array([r.pose.as_array() for r in recs])
@@ -466,6 +496,13 @@ def build_map_from_log(
         "trajectory": str(write_tum(out / "trajectory.tum", stamps[order], corrected[order])),
     }
     wm.flush(out)
+    if cleaned:
+        # the store's flush re-uses the scan bytes written when each keyframe was added:
+        # re-encode the index from a reader's copy holding the cleaned scans
+        disk = KeyframeStore.open(out)
+        for kid, scan_t in cleaned.items():
+            disk[kid].scan = scan_t
+        disk.compact()
     files.update(
         graph=str(out / "graph.g2o"), map=str(out / "map.yaml"), keyframes=str(out / "keyframes")
     )
@@ -488,6 +525,9 @@ def build_map_from_log(
         stamps=stamp_kind,
         files=files,
         frontend=wm.slam_config.frontend,
+        transient_points_removed=removed_points,
+        transient_scans_affected=removed_scans,
+        transient_filter_time_s=tf_time,
     )
 
 
