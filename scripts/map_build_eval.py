@@ -9,11 +9,15 @@ Both: ``ariadne check DIR --max-range 8`` (Consist's range for laser logs) on th
 and the same test with every keyframe at a *reference* pose (its scan registered by ICP to
 the published corrected map, from the corrected pose of the nearest corrected scan plus
 odometry): a keyframe that fails there too fails because of the data (people, glass), not
-because of the SLAM estimate. ``--transient`` adds the test after a prototype transient-point
-filter (not part of the pipeline; a proposal, cf. Hähnel et al. 2003, "Map building with
-mobile robots in dynamic environments"): an endpoint is dropped when >= 3 scans taken > 30 s
-apart see through it (range > distance + 0.3 m), none of them has an endpoint within 0.2 m,
-and it belongs to a run of such endpoints at most 0.8 m long (a person, not a wall).
+because of the SLAM estimate. The build removes transient points (people) from the keyframe
+scans before writing them (``perception.transients``, ``mapping.transients``; Hähnel et al.
+2003, "Map building with mobile robots in dynamic environments"): an endpoint is dropped
+when >= 3 scans taken > 30 s apart see through it (range > distance + 0.3 m), none of them
+has an endpoint within 0.2 m, and it belongs to a run of such endpoints at most 0.8 m long (a
+person, not a wall); its count is in the build's JSON. ``--transient`` also re-applies that
+filter to the stored keyframes and runs the test in-process (same figures for a build with
+the filter on; the filter's effect for a build made with ``mapping.transients.enabled:
+false`` or an older build).
 
     .venv/bin/python scripts/map_build_eval.py --out runs/carmen [--only aces|fr079]
 """
@@ -138,78 +142,24 @@ def reference_check(directory: Path, raw_log: Path, corrected_log: Path) -> dict
 
 
 def transient_filter_check(directory: Path) -> dict:
-    """The consistency test after the prototype transient-point filter (module docstring)."""
-    from scipy.spatial import cKDTree
-
-    from perception.config import ConsistencyConfig
+    """The consistency test after ``perception.transients`` on the stored keyframe scans."""
+    from perception.config import ConsistencyConfig, TransientFilterConfig
     from perception.consistency import check_consistency
     from perception.keyframes import KeyframeStore
-    from perception.observation import LaserScan
+    from perception.transients import remove_transient_points
 
-    sep_s, margin_m, confirm_m, max_range_m, run_m = 30.0, 0.3, 0.2, 8.0, 0.8
     kfs = list(KeyframeStore.open(directory))
     P = np.array([k.T_map_base.as_array() for k in kfs])
-    st = np.array([k.stamp_s for k in kfs])
-    hits, world = [], []
-    for k, kf in enumerate(kfs):
-        s = kf.scan
-        hits.append(np.flatnonzero(s.valid_mask() & (s.ranges_m <= max_range_m)))
-        a, r = s.angles_rad[hits[-1]] + P[k, 2], s.ranges_m[hits[-1]]
-        world.append(np.column_stack([P[k, 0] + r * np.cos(a), P[k, 1] + r * np.sin(a)]))
-    owner = np.concatenate([np.full(len(w), k) for k, w in enumerate(world)])
-    tree, vtree = cKDTree(np.concatenate(world)), cKDTree(P[:, :2])
-    scans, removed = [], 0
-    for k, kf in enumerate(kfs):
-        pts = world[k]
-        drop = np.zeros(len(pts), dtype=bool)
-        if len(pts):
-            cand = np.array(vtree.query_ball_point(P[k, :2], 2 * max_range_m), dtype=np.int64)
-            cand = cand[np.abs(st[cand] - st[k]) > sep_s]
-            confirmed = np.array(
-                [np.any(np.abs(st[owner[nb]] - st[k]) > sep_s) if nb else False
-                 for nb in tree.query_ball_point(pts, confirm_m)]
-            )  # fmt: skip
-            through = np.zeros(len(pts), dtype=np.int64)
-            for j in cand:
-                s = kfs[j].scan
-                d = pts - P[j, :2]
-                dist = np.hypot(d[:, 0], d[:, 1])
-                b = np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - P[j, 2])))
-                step = s.angles_rad[1] - s.angles_rad[0]
-                bi = np.clip(
-                    np.round((b - s.angles_rad[0]) / step).astype(np.int64),
-                    0,
-                    len(s.angles_rad) - 1,
-                )
-                r = np.minimum(s.ranges_m[bi], max_range_m)  # NaN (invalid) compares False
-                fov = (b >= s.angles_rad[0]) & (b <= s.angles_rad[-1]) & (dist < max_range_m)
-                through += fov & (r > dist + margin_m)
-            cand_pts = (through >= 3) & ~confirmed
-            i = 0
-            while i < len(pts):  # runs of beam-adjacent candidates, at most run_m long
-                j = i
-                while (
-                    cand_pts[i]
-                    and j + 1 < len(pts)
-                    and cand_pts[j + 1]
-                    and hits[k][j + 1] - hits[k][j] <= 2
-                ):
-                    j += 1
-                if cand_pts[i] and np.hypot(*(pts[j] - pts[i])) <= run_m:
-                    drop[i : j + 1] = True
-                i = j + 1
-        ranges = kf.scan.ranges_m.copy()
-        ranges[hits[k][drop]] = np.nan
-        removed += int(drop.sum())
-        scans.append(
-            LaserScan(kf.scan.angles_rad, ranges, kf.scan.range_min_m, kf.scan.range_max_m)
-        )
+    cfg = TransientFilterConfig()
+    scans, removed = remove_transient_points(
+        P, [k.scan for k in kfs], np.array([k.stamp_s for k in kfs]), cfg
+    )
     odom = np.array([k.T_odom_base.as_array() for k in kfs])
     res = check_consistency(
-        P, scans, odom, ConsistencyConfig(max_range_m=max_range_m), ids=[k.id for k in kfs]
+        P, scans, odom, ConsistencyConfig(max_range_m=cfg.max_range_m), ids=[k.id for k in kfs]
     )
     return {
-        "points_removed": removed,
+        "points_removed": int(removed.sum()),
         "consistent": res.consistent,
         "scans": res.scans,
         "pairs_tested": res.pairs_tested,
@@ -222,7 +172,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "carmen")
     ap.add_argument("--only", choices=["aces", "fr079"])
-    ap.add_argument("--transient", action="store_true", help="also the prototype filter")
+    ap.add_argument("--transient", action="store_true", help="also re-apply the transient filter")
     args = ap.parse_args()
     report: dict[str, dict[str, Any]] = {}
     if args.only in (None, "aces"):

@@ -149,12 +149,21 @@ def test_aces_acceptance(data_dir: Path, tmp_path: Path, capsys) -> None:
     The issue's target is a mean translational RPE <= 0.10 m (published graph SLAM ~0.04 m).
     Measured 0.044 m (max 0.36 m): the late loop back to the start (t ~ 890-940 s, ~4 m of
     drift) is closed by the grown-window correlative search with the best-vs-second-peak
-    test. Raw odometry: 0.549 m."""
+    test. Raw odometry: 0.549 m.
+
+    And the built map is judged consistent (``ariadne check DIR --max-range 8``): the two
+    people standing in the hall at t = 1212-1218 s (keyframes 1196-1211) are removed by the
+    transient filter (`perception.transients`); without it keyframe 1209 fails 10 pairs."""
     carmen = data_dir / "carmen"
     out = tmp_path / "aces"
     assert main(["map", "build", str(carmen / "aces.clf.bz2"), "--out", str(out), "--json"]) == 0
     built = json.loads(capsys.readouterr().out)
     assert built["scans_used"] == 7374 and built["loop_closures_accepted"] > 50
+    assert built["transient_points_removed"] > 1000
+    assert main(["check", str(out), "--max-range", "8", "--json"]) == 0
+    consist = json.loads(capsys.readouterr().out)
+    assert consist["scans"] > 700 and consist["pairs_tested"] > 20000
+    assert consist["consistent"] and consist["pairs_failed"] == 0, consist["inconsistent_scans"]
     rel = str(carmen / "aces.relations")
     assert main(["map", "evaluate", str(out / "trajectory.tum"), rel, "--json"]) == 0
     slam = json.loads(capsys.readouterr().out)
