@@ -176,6 +176,9 @@ def _scan_from_json(d: Mapping[str, Any], where: str) -> LaserScan:
 
 
 def _record(kf: Keyframe, base: Path) -> dict[str, Any]:
+    """A keyframe's full record (the documented fields). The store writes the same bytes as
+    ``json.dumps(_record(kf, base))`` from :func:`_record_head`, :func:`_slam_json` and
+    :func:`_record_tail`, so that only the small head is re-encoded when a pose changes."""
     rec: dict[str, Any] = {
         "id": kf.id,
         "stamp_s": kf.stamp_s,
