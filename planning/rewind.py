@@ -495,7 +495,13 @@ class TrajectoryRewinder:
 
     # --- correction (paper eq. 2) -------------------------------------------------------
     def _stored_cloud(self, keyframe_index: int) -> PreparedCloud | None:
+        """The waypoint's stored cloud, downsampled with normals, loaded from disk on demand.
+
+        Only the pending waypoint's cloud is kept (its retries and the re-approaches of p_0
+        reuse it): memory stays bounded however long the trajectory.
+        """
         if keyframe_index not in self._cloud_cache:
+            self._cloud_cache.clear()
             kf = self._keyframes[keyframe_index]
             try:
                 pts = kf.load_cloud()

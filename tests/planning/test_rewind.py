@@ -225,6 +225,7 @@ def test_rewind_with_icp_comes_home_and_beats_odometry() -> None:
     assert s["accepted"] >= 0.8 * s["steps"] and s["steps"] == len(rw.waypoints)
     dev_icp = deviation(truth, route)
     assert dev_icp <= 0.07
+    assert len(rw._cloud_cache) <= 1  # stored clouds are not accumulated in memory
     # every report row carries the numbers the issue asks for
     row = rw.report[3]
     assert row.accepted and row.reason == "ok" and 0 < row.fitness <= 1 and row.rmse_m < 0.05
