@@ -41,7 +41,7 @@ class TransientFilterConfig(StrictModel):
     )
     min_see_through_scans: int = Field(3, ge=1, description="scans seeing through a point")
     confirm_radius_m: float = Field(
-        0.2, ge=0, description="an other-time endpoint this close confirms a point (kept)"
+        0.2, gt=0, description="an other-time endpoint this close confirms a point (kept)"
     )
     max_range_m: float = Field(
         8.0, gt=0, description="points and beams beyond this are not used (Consist's range)"

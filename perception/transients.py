@@ -30,6 +30,7 @@ import logging
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from perception.config import TransientFilterConfig
 from perception.geometry import FloatArray
@@ -52,6 +53,84 @@ def _beam_grid(scans: Sequence[LaserScan]) -> tuple[FloatArray, FloatArray, np.n
             step[j] = (a[-1] - a[0]) / (len(a) - 1) if len(a) > 1 else 1.0
             R[j, : len(a)] = s.ranges_m
     return a0, step, count, R
+
+
+@njit(cache=True)
+def _see_through_counts(
+    pts: FloatArray,
+    P: FloatArray,
+    cand: np.ndarray,
+    a0: FloatArray,
+    step: FloatArray,
+    count: np.ndarray,
+    R: FloatArray,
+    max_range_m: float,
+    margin_m: float,
+) -> np.ndarray:
+    """Per point of ``pts`` (M, 2), how many scans ``cand`` see through it (rule 1)."""
+    out = np.zeros(pts.shape[0], dtype=np.int64)
+    r2max = max_range_m * max_range_m
+    for c in range(cand.shape[0]):
+        j = cand[c]
+        x, y, th = P[j, 0], P[j, 1], P[j, 2]
+        a_last = a0[j] + step[j] * (count[j] - 1)
+        for i in range(pts.shape[0]):
+            dx, dy = pts[i, 0] - x, pts[i, 1] - y
+            d2 = dx * dx + dy * dy
+            if d2 >= r2max:
+                continue
+            b = np.arctan2(dy, dx) - th
+            b = (b + np.pi) % (2 * np.pi) - np.pi
+            if b < a0[j] or b > a_last:
+                continue
+            bi = min(max(int(np.rint((b - a0[j]) / step[j])), 0), count[j] - 1)
+            r = R[j, bi]
+            if np.isnan(r):
+                continue
+            if min(r, max_range_m) > np.sqrt(d2) + margin_m:  # no return reads max range
+                out[i] += 1
+    return out
+
+
+@njit(cache=True)
+def _confirmed(
+    q: FloatArray,
+    q_stamp: float,
+    keys: np.ndarray,
+    pts: FloatArray,
+    stamps: FloatArray,
+    x0: float,
+    y0: float,
+    ny: int,
+    radius_m: float,
+    sep_s: float,
+) -> np.ndarray:
+    """Rule 2: has each point of ``q`` (M, 2) an endpoint of another time (|dt| > sep_s)
+    within ``radius_m``? ``pts``/``stamps``/``keys``: all endpoints sorted by their cell key
+    (cells of ``radius_m``, key = ix * ny + iy)."""
+    out = np.zeros(q.shape[0], dtype=np.bool_)
+    r2 = radius_m * radius_m
+    for i in range(q.shape[0]):
+        ix = int(np.floor((q[i, 0] - x0) / radius_m))
+        iy = int(np.floor((q[i, 1] - y0) / radius_m))
+        for cx in range(ix - 1, ix + 2):
+            for cy in range(iy - 1, iy + 2):
+                if cy < 0 or cy >= ny or cx < 0:
+                    continue
+                key = cx * ny + cy
+                lo = np.searchsorted(keys, key, side="left")
+                hi = np.searchsorted(keys, key, side="right")
+                for n in range(lo, hi):
+                    if abs(stamps[n] - q_stamp) > sep_s:
+                        dx, dy = pts[n, 0] - q[i, 0], pts[n, 1] - q[i, 1]
+                        if dx * dx + dy * dy <= r2:
+                            out[i] = True
+                            break
+                if out[i]:
+                    break
+            if out[i]:
+                break
+    return out
 
 
 def transient_mask(
@@ -91,9 +170,16 @@ def transient_mask(
     all_pts = np.concatenate(world)
     if not len(all_pts):
         return masks
-    tree, vtree = cKDTree(all_pts), cKDTree(P[:, :2])
+    vtree = cKDTree(P[:, :2])
+    # endpoints hashed into cells of confirm_radius_m for rule 2
+    cell = cfg.confirm_radius_m
+    x0, y0 = all_pts.min(axis=0) - cell
+    ij = np.floor((all_pts - [x0, y0]) / cell).astype(np.int64)
+    ny = int(ij[:, 1].max()) + 2
+    keys = ij[:, 0] * ny + ij[:, 1]
+    order = np.argsort(keys, kind="stable")
+    keys, hashed, hashed_st = keys[order], all_pts[order], owner_st[order]
     a0, step, count, R = _beam_grid(scans)
-    a_last = a0 + step * (count - 1)
     for k in range(n):
         pts = world[k]
         if not len(pts):
@@ -103,26 +189,19 @@ def transient_mask(
         cand = cand[np.abs(st[cand] - st[k]) > sep]
         if len(cand) < cfg.min_see_through_scans:
             continue
-        # 1. seen through: all candidate scans x all points at once, (C, M)
-        d = pts[None, :, :] - P[cand, None, :2]
-        dist = np.hypot(d[..., 0], d[..., 1])
-        b = np.arctan2(d[..., 1], d[..., 0]) - P[cand, 2, None]
-        b = np.remainder(b + np.pi, 2 * np.pi) - np.pi
-        bi = np.rint((b - a0[cand, None]) / step[cand, None]).astype(np.int64)
-        bi = np.clip(bi, 0, count[cand, None] - 1)
-        r = np.minimum(R[cand[:, None], bi], rmax)  # no return reads max range; NaN: False
-        in_view = (b >= a0[cand, None]) & (b <= a_last[cand, None]) & (dist < rmax)
-        with np.errstate(invalid="ignore"):
-            through = (in_view & (r > dist + cfg.see_through_margin_m)).sum(axis=0)
+        # 1. seen through (compiled loop over candidate scans x points)
+        through = _see_through_counts(
+            pts, P, cand, a0, step, count, R, rmax, cfg.see_through_margin_m
+        )
         candidate = through >= cfg.min_see_through_scans
         if not candidate.any():
             continue
         # 2. not confirmed by an endpoint of another time
         idx = np.flatnonzero(candidate)
-        near = tree.query_ball_point(pts[idx], cfg.confirm_radius_m)
-        for i, nb in zip(idx, near, strict=True):
-            if nb and np.any(np.abs(owner_st[nb] - st[k]) > sep):
-                candidate[i] = False
+        confirmed = _confirmed(
+            pts[idx], st[k], keys, hashed, hashed_st, x0, y0, ny, cell, sep
+        )  # fmt: skip
+        candidate[idx[confirmed]] = False
         if not candidate.any():
             continue
         # 3. runs of beam-adjacent candidates, kept when longer than max_run_length_m
