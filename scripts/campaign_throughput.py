@@ -7,7 +7,10 @@ each and their ratio. Each mission is its own process pinned to one thread (the 
 sets ``OMP_NUM_THREADS`` etc. to 1), so the ratio shows how well the pool uses the cores.
 Run it on an otherwise idle machine: anything else running takes cores from the pool.
 
-    .venv/bin/python scripts/campaign_throughput.py --seeds 1-2 --explore-time 60
+    .venv/bin/python scripts/campaign_throughput.py --seeds 1-5 --explore-time 60
+
+With few missions the last one often runs alone while the other worker idles (8 missions:
+1.70x; 20 missions: 1.95x on this machine), so measure over a campaign-sized batch.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(jobs: int, out: Path, args: argparse.Namespace) -> tuple[int, float, list[str]]:
-    """One campaign; returns (missions, wall seconds, outcomes)."""
+    """One campaign; returns (missions, wall seconds, per-mission outcome strings by key)."""
     shutil.rmtree(out, ignore_errors=True)
     cmd = [
         sys.executable,
@@ -54,14 +57,23 @@ def run(jobs: int, out: Path, args: argparse.Namespace) -> tuple[int, float, lis
     if proc.returncode != 0:
         sys.exit(f"campaign --jobs {jobs} failed ({proc.returncode}): {proc.stderr[-500:]}")
     rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
-    return len(rows), wall, [str(r.get("outcome")) for r in rows]
+    rows.sort(key=lambda r: str(r["key"]))  # results.jsonl is in completion order
+    return (
+        len(rows),
+        wall,
+        [
+            f"{r['key']}:{r.get('outcome')}:{r.get('homing_mode')}:"
+            f"{float(r.get('final_distance_to_start_m') or 0.0):.6f}"
+            for r in rows
+        ],
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trees", default="default")
     ap.add_argument("--worlds", default="office,catacomb")
-    ap.add_argument("--seeds", default="1-2")
+    ap.add_argument("--seeds", default="1-5")
     ap.add_argument("--faults", default="none,false-loop-closure@40:1.0")
     ap.add_argument("--explore-time", type=float, default=60.0)
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 2)
@@ -74,6 +86,7 @@ def main() -> None:
     print(f"--jobs 1: {n1} missions in {wall1:.1f} s = {rate1:.1f} missions/h")
     print(f"--jobs {args.jobs}: {nN} missions in {wallN:.1f} s = {rateN:.1f} missions/h")
     print(f"ratio {rateN / rate1:.2f}x (load average at the end {load:.2f})")
+    # outcome, homing mode and final distance (to the micrometre) per mission
     print(f"identical outcomes: {out1 == outN}")
 
 
