@@ -13,8 +13,11 @@ within ``d_max_m`` of p_0.
 
 Every correction is guarded: the registration guards (fitness, RMSE, planar information,
 correction size; `perception.registration`) and a consistency gate against the expected
-pose (the corrected pose must lie within ``max_waypoint_offset_*`` of p_j). A rejected
-alignment keeps the odometry estimate for that step and is counted; a waypoint that gets
+pose (the corrected pose must lie within ``max_waypoint_offset_*`` of p_j). An alignment
+rejected only as degenerate (a featureless corridor) is applied along its well-constrained
+directions (`perception.registration.constrained_correction`: across the corridor and the
+heading; ``RewindConfig.accept_partial``). A rejected alignment keeps the odometry estimate
+for that step and is counted; a waypoint that gets
 no cloud before the next one is reached (sensor dropout) is reported and skipped. Each
 waypoint yields one `RewindStep` in ``report``.
 
@@ -568,13 +571,13 @@ class TrajectoryRewinder:
             step.reason = res.reason
             step.constrained_dofs = res.constrained_dofs
             delta: Pose2 | None = res.delta if res.accepted else None
+            partial = False
             if delta is None and self.config.accept_partial and res.partial_delta is not None:
                 # A corridor constrains the lateral offset and the heading but not the
                 # position along its axis: correct what the clouds determine and keep
                 # odometry for the rest. Rejecting the whole alignment instead lets the
                 # lateral drift of a long corridor grow until the robot meets a wall.
-                delta = res.partial_delta
-                step.partial = True
+                delta, partial = res.partial_delta, True
             if delta is not None:
                 # homing paper III-C, eq. 2: [x_t, y_t, 1]^T = T_j [Δx, Δy, 1]^T and
                 # θ_t = θ_j + Δθ normalised (both done by the SE(2) composition).
@@ -589,7 +592,8 @@ class TrajectoryRewinder:
                     )
                 else:
                     step.accepted = True
-                    if step.partial:
+                    step.partial = partial
+                    if partial:
                         step.reason = f"ok (partial: {res.constrained_dofs} of 3 DOF constrained)"
                     step.corrected = corrected
                     step.correction = predicted.inverse() @ corrected
