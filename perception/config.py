@@ -233,6 +233,11 @@ class RegistrationConfig(StrictModel):
         1.0, gt=0, description="reject larger corrections of the initial guess"
     )
     max_correction_rad: float = Field(math.radians(30.0), gt=0)
+    deterministic: bool = Field(
+        True,
+        description="run ICP on one Open3D thread: bit-identical results run to run (its"
+        " parallel sums vary in the last bits otherwise)",
+    )
 
 
 class LocalizationConfig(StrictModel):

@@ -249,6 +249,32 @@ def register(
 ) -> RegistrationResult:
     """Align ``source_points`` onto ``target_points`` starting from ``T_init`` (guarded).
 
+    With ``config.deterministic`` Open3D runs this alignment on one thread: its parallel
+    reductions sum in a varying order, which changes the result in the last bits from run
+    to run and so breaks "a simulated mission is deterministic for its seed" once a rewind
+    runs. Open3D's thread setting is restored afterwards (the simulator's ray casting keeps
+    its threads).
+    """
+    if not config.deterministic:
+        return _register(source_points, target_points, T_init, config)
+    from open3d import utility
+
+    threads = utility.get_max_threads()
+    utility.set_max_threads(1)
+    try:
+        return _register(source_points, target_points, T_init, config)
+    finally:
+        utility.set_max_threads(threads)
+
+
+def _register(
+    source_points: ArrayLike | PreparedCloud,
+    target_points: ArrayLike | PreparedCloud,
+    T_init: ArrayLike,
+    config: RegistrationConfig,
+) -> RegistrationResult:
+    """`register` itself (on Open3D's current threads).
+
     :param source_points: (N, 3) source cloud in its own frame, metres (non-finite points
         are dropped and counted), or a `PreparedCloud`.
     :param target_points: (M, 3) target cloud in its own frame, or a `PreparedCloud` (cache

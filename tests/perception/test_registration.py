@@ -237,3 +237,17 @@ def test_bunny_pair_aligns_within_pcl_tolerance(data_dir: Path, method: str) -> 
             ]
         )
         np.testing.assert_allclose(res.T_target_source[:3], pcl_reference, atol=1e-3)
+
+
+def test_alignment_is_bit_identical_run_to_run() -> None:
+    """Open3D's parallel sums vary in the last bits; `deterministic` (default) pins them."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(8)
+    world = _room(rng)
+    source = _view(world, Pose2(0.1, -0.05, 0.03), rng)
+    target = prepare_cloud(_view(world, Pose2(), rng), RegistrationConfig())
+    threads = o3d.utility.get_max_threads()
+    runs = [register(source, target, np.eye(4), RegistrationConfig()) for _ in range(4)]
+    assert all(np.array_equal(r.T_target_source, runs[0].T_target_source) for r in runs)
+    assert o3d.utility.get_max_threads() == threads  # restored for the ray casting
