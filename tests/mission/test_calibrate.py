@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +90,12 @@ def test_cli_simulator_calibration_out_of_the_box(
     c = res["calibration"]
     assert 0.0 < c["amplitude_stderr_per_m"] <= 0.02 * c["amplitude_per_m"]
     assert 0.0 < c["phase_stderr_rad"] <= 0.02 * math.pi / 2
-    assert 1 <= res["rounds"] <= 4 and res["samples"] % 96 == 0
+    # every round drives the whole pattern once more: each direction forwards and backwards,
+    # repeated as often as the note says (short legs: more repetitions)
+    reps = [re.search(r"legs [0-9.]+ m, (\d+) repetitions", n) for n in res["notes"]]
+    (repetitions,) = [int(m.group(1)) for m in reps if m]
+    per_round = 2 * OdometryCalibrationConfig().directions * repetitions
+    assert res["rounds"] >= 1 and res["samples"] == per_round * res["rounds"]
     cal = load_calibration(out)
     assert cal.amplitude_per_m == pytest.approx(c["amplitude_per_m"])
     assert cal.amplitude_stderr_per_m == pytest.approx(c["amplitude_stderr_per_m"])
