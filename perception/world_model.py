@@ -422,7 +422,6 @@ def build_map_from_log(
     :raises DataError: unreadable/empty log or no laser lines (CLI exit 2).
     """
     from perception.logs import read_carmen
-    from perception.trajectory_io import write_tum
 
     t0 = time.perf_counter()
     ds, out = Path(dataset), Path(out_dir)
@@ -486,15 +485,7 @@ def build_map_from_log(
                 k += 1
         T = Pose2.from_array(P[k]) @ kfs[k].T_odom_base.between(r.pose)
         corrected[i] = T.as_array()
-    stamps = ipc_stamps(ds, [r.line for r in recs])
-    stamp_kind = "ipc"
-    if stamps is None:
-        stamps, stamp_kind = np.array([r.stamp_s for r in recs]), "reader"
-    order = np.argsort(stamps, kind="stable")
-    files = {
-        "odometry": str(write_tum(out / "odometry.tum", stamps[order], odom[order])),
-        "trajectory": str(write_tum(out / "trajectory.tum", stamps[order], corrected[order])),
-    }
+    files, stamp_kind = _write_trajectories(ds, out, recs, odom, corrected)
     wm.flush(out)
     if cleaned:
         # the store's flush re-uses the scan bytes written when each keyframe was added:
@@ -531,6 +522,28 @@ def build_map_from_log(
     )
 
 
+def _write_trajectories(
+    ds: Path, out: Path, recs: Any, odom: FloatArray, corrected: FloatArray
+) -> tuple[dict[str, str], str]:
+    """``odometry.tum`` and ``trajectory.tum`` of every laser record, in stamp order.
+
+    Stamps are the log's IPC timestamps (what ``.relations`` refer to) when every laser
+    line has one, else the reader's; returns the written files and which stamps were used.
+    """
+    from perception.trajectory_io import write_tum
+
+    stamps = ipc_stamps(ds, [r.line for r in recs])
+    stamp_kind = "ipc"
+    if stamps is None:
+        stamps, stamp_kind = np.array([r.stamp_s for r in recs]), "reader"
+    order = np.argsort(stamps, kind="stable")
+    files = {
+        "odometry": str(write_tum(out / "odometry.tum", stamps[order], odom[order])),
+        "trajectory": str(write_tum(out / "trajectory.tum", stamps[order], corrected[order])),
+    }
+    return files, stamp_kind
+
+
 def _build_map_matching_from_log(
     ds: Path,
     out: Path,
@@ -542,18 +555,13 @@ def _build_map_matching_from_log(
     """`build_map_from_log` with the map-matching front-end (sonar mapping paper 3.2)."""
     from perception.g2o_io import GraphEdge, write_g2o
     from perception.map_matching import map_matching_run
-    from perception.trajectory_io import write_tum
 
     recs = carmen.scans
     if not any(r.scan.valid_mask().any() for r in recs):
         raise DataError(f"{ds}: no laser scan with a valid range")
     corrected, grid, run = map_matching_run(carmen, config, mapping)
     odom = np.array([r.pose.as_array() for r in recs])
-    stamps = ipc_stamps(ds, [r.line for r in recs])
-    stamp_kind = "ipc"
-    if stamps is None:
-        stamps, stamp_kind = np.array([r.stamp_s for r in recs]), "reader"
-    order = np.argsort(stamps, kind="stable")
+    files, stamp_kind = _write_trajectories(ds, out, recs, odom, corrected)
     poses = [Pose2.from_array(p) for p in corrected]
     info = np.diag([100.0, 100.0, 400.0])  # nominal: map matching gives no covariance
     edges = [
@@ -561,12 +569,8 @@ def _build_map_matching_from_log(
         for i in range(len(poses) - 1)
     ]
     write_map_server(grid, out / "map.yaml")
-    files = {
-        "odometry": str(write_tum(out / "odometry.tum", stamps[order], odom[order])),
-        "trajectory": str(write_tum(out / "trajectory.tum", stamps[order], corrected[order])),
-        "graph": str(write_g2o(out / "graph.g2o", dict(enumerate(poses)), edges)),
-        "map": str(out / "map.yaml"),
-    }
+    files["graph"] = str(write_g2o(out / "graph.g2o", dict(enumerate(poses)), edges))
+    files["map"] = str(out / "map.yaml")
     return MapBuildResult(
         dataset=str(ds),
         out_dir=str(out),
