@@ -78,74 +78,6 @@ class PlanHome:
     result: Any = None  # the `planning.astar.PlanResult`
 
 
-class BackgroundJobs:
-    """Long computations off the tick thread: one worker, jobs keyed by name.
-
-    A behaviour submits a job (e.g. the path-local consistency test, up to ~1 s) on a
-    *snapshot* of its inputs and returns RUNNING; later ticks poll :meth:`result`. The tick
-    never blocks, which a real robot needs (a long tick stalls control).
-
-    ``lockstep`` (the simulator): the executive calls :meth:`settle` after every tree tick,
-    before the physics step, so a job submitted at tick k is always done at tick k + 1 —
-    simulated missions stay deterministic for a seed, and simulated time does not run on
-    while the job computes (it costs the same wall time as an inline call).
-
-    The worker needs the GIL only for Python code: numpy and numba ``nogil=True`` kernels
-    run concurrently with the tick.
-    """
-
-    def __init__(self, lockstep: bool = True) -> None:
-        self.lockstep = lockstep
-        self._pool: Any = None
-        self._futures: dict[str, Any] = {}
-
-    def submit(self, key: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
-        """Start ``fn(*args, **kwargs)`` as job ``key``.
-
-        :raises ValueError: ``key`` is still pending or its result was not collected.
-        """
-        if key in self._futures:
-            raise ValueError(f"background job {key!r} already submitted")
-        if self._pool is None:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ariadne-job")
-        self._futures[key] = self._pool.submit(fn, *args, **kwargs)
-
-    def pending(self, key: str) -> bool:
-        """True while job ``key`` was submitted and its result not yet collected."""
-        return key in self._futures
-
-    def result(self, key: str) -> tuple[bool, Any]:
-        """``(done, value)``; when done the job is forgotten (re-raises its exception).
-
-        :raises KeyError: no such job.
-        """
-        fut = self._futures[key]
-        if not fut.done():
-            return False, None
-        del self._futures[key]
-        return True, fut.result()
-
-    def cancel(self, key: str) -> None:
-        """Forget job ``key`` (a running job finishes in the background; no-op if none)."""
-        fut = self._futures.pop(key, None)
-        if fut is not None:
-            fut.cancel()
-
-    def settle(self) -> None:
-        """Lock-step: wait until every submitted job has finished (results stay to collect)."""
-        if self.lockstep:
-            for fut in list(self._futures.values()):
-                fut.exception()  # waits; never raises here (result() re-raises)
-
-    def shutdown(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-        self._futures.clear()
-
-
 class _NullClock:
     def now(self) -> float:
         return 0.0
@@ -184,8 +116,6 @@ class MissionContext:
     notes: dict[str, Any] = field(default_factory=dict)
     #: per-mission caches of behaviours (costmap per map version...); never recorded
     cache: dict[str, Any] = field(default_factory=dict)
-    #: long computations off the tick thread (the executive settles them in lock-step)
-    jobs: BackgroundJobs = field(default_factory=BackgroundJobs)
 
     # --- time -------------------------------------------------------------------------
     def now(self) -> float:

@@ -161,8 +161,6 @@ class Executive:
             )
         mission.clock = robot.clock
         mission.dt_s = self.dt_s
-        # lock-step (simulator): background jobs finish within their tick (deterministic)
-        mission.jobs.lockstep = bool(getattr(robot, "lockstep", robot_kind == "sim"))
         mission.events = self._event
         self.mission = mission
         py_trees.blackboard.Blackboard.clear()
@@ -313,7 +311,6 @@ class Executive:
         t0 = time.perf_counter()
         self.root.tick_once()
         self._tick_time_s += time.perf_counter() - t0
-        mission.jobs.settle()  # lock-step only: jobs submitted this tick are done by the next
         self.ticks += 1
         self._status_changes()
         gt = self.ground_truth()
@@ -393,10 +390,6 @@ class Executive:
             self.root.stop(Status.INVALID)  # terminate() of running leaves cancels motion
         except Exception as exc:  # pragma: no cover
             log.error("stopping the tree failed: %s", exc)
-        try:
-            self.mission.jobs.shutdown()
-        except Exception as exc:  # pragma: no cover - a job that cannot be joined
-            log.error("background jobs did not shut down: %s", exc)
         try:
             self.robot.stop()
         except Exception:  # pragma: no cover
