@@ -16,15 +16,13 @@ from numpy.typing import NDArray
 
 
 @njit(cache=True)
-def _edt_sq(feature, want_index):  # type: ignore[no-untyped-def]
-    """Squared distance of every cell to the nearest ``feature`` cell, in cells^2, and —
-    when ``want_index`` — that cell's (row, col) (ties: the lower row, then the lower col).
-    Without any feature every value is a large sentinel (callers check ``feature.any()``)."""
+def _column_pass(feature, big, want_index):  # type: ignore[no-untyped-def]
+    """Squared distance to the nearest feature in the same column (``big`` when none), and
+    that feature's row when ``want_index`` ((1, 1) placeholder otherwise)."""
     h, w = feature.shape
-    big = 4.0 * (h * h + w * w) + 1.0  # > any real squared distance: a finite "infinity"
     f = np.empty((h, w), dtype=np.float64)
     near_row = np.empty((h, w) if want_index else (1, 1), dtype=np.int64)
-    # column pass, swept row by row (C order: cache friendly), one "last feature" per column
+    # swept row by row (C order: cache friendly), one "last feature" per column
     last = np.full(w, -1, dtype=np.int64)
     for r in range(h):  # distance to the nearest feature at or above
         for c in range(w):
@@ -52,25 +50,46 @@ def _edt_sq(feature, want_index):  # type: ignore[no-untyped-def]
                     f[r, c] = d * d
                     if want_index:
                         near_row[r, c] = lc
+    return f, near_row
+
+
+@njit(cache=True)
+def _lower_envelope(fr, sites, m, v, z):  # type: ignore[no-untyped-def]
+    """Felzenszwalb-Huttenlocher lower envelope of the parabolas rooted at ``sites[:m]``
+    (increasing columns) with heights ``fr``: their columns into ``v``, the boundaries into
+    ``z`` (``z[0] = -inf``, one past the last = +inf)."""
+    k = 0
+    v[0] = sites[0]
+    z[0] = -np.inf
+    z[1] = np.inf
+    for j in range(1, m):
+        q = sites[j]
+        s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+        while s <= z[k]:
+            k -= 1
+            s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = np.inf
+
+
+@njit(cache=True)
+def _edt_sq(feature, want_index):  # type: ignore[no-untyped-def]
+    """Squared distance of every cell to the nearest ``feature`` cell, in cells^2, and —
+    when ``want_index`` — that cell's (row, col) (ties: the lower row, then the lower col).
+    Without any feature every value is a large sentinel (callers check ``feature.any()``)."""
+    h, w = feature.shape
+    big = 4.0 * (h * h + w * w) + 1.0  # > any real squared distance: a finite "infinity"
+    f, near_row = _column_pass(feature, big, want_index)
     out = np.empty((h, w), dtype=np.float64)
     col = np.empty((h, w) if want_index else (1, 1), dtype=np.int64)
     v = np.empty(w, dtype=np.int64)
     z = np.empty(w + 1, dtype=np.float64)
+    sites = np.arange(w)
     for r in range(h):
         fr = f[r]
-        k = 0
-        v[0] = 0
-        z[0] = -np.inf
-        z[1] = np.inf
-        for q in range(1, w):
-            s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-            while s <= z[k]:
-                k -= 1
-                s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-            k += 1
-            v[k] = q
-            z[k] = s
-            z[k + 1] = np.inf
+        _lower_envelope(fr, sites, w, v, z)
         k = 0
         for q in range(w):
             while z[k + 1] < q:
@@ -169,32 +188,7 @@ def _nearest_within(feature, radius):  # type: ignore[no-untyped-def]
     h, w = feature.shape
     r2 = radius * radius
     big = 4.0 * (h * h + w * w) + 1.0
-    f = np.empty((h, w), dtype=np.float64)
-    near_row = np.empty((h, w), dtype=np.int64)
-    last = np.full(w, -1, dtype=np.int64)
-    for r in range(h):
-        for c in range(w):
-            if feature[r, c]:
-                last[c] = r
-            lc = last[c]
-            if lc >= 0:
-                d = r - lc
-                f[r, c] = d * d
-                near_row[r, c] = lc
-            else:
-                f[r, c] = big
-                near_row[r, c] = -1
-    last[:] = -1
-    for r in range(h - 1, -1, -1):
-        for c in range(w):
-            if feature[r, c]:
-                last[c] = r
-            lc = last[c]
-            if lc >= 0:
-                d = lc - r
-                if d * d < f[r, c]:
-                    f[r, c] = d * d
-                    near_row[r, c] = lc
+    f, near_row = _column_pass(feature, big, True)
     out = np.full((h, w), np.inf)
     rows = np.full((h, w), -1, dtype=np.int64)
     cols = np.full((h, w), -1, dtype=np.int64)
@@ -211,20 +205,7 @@ def _nearest_within(feature, radius):  # type: ignore[no-untyped-def]
                 m += 1
         if m == 0:
             continue
-        k = 0
-        v[0] = act[0]
-        z[0] = -np.inf
-        z[1] = np.inf
-        for j in range(1, m):
-            q = act[j]
-            s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-            while s <= z[k]:
-                k -= 1
-                s = ((fr[q] + q * q) - (fr[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-            k += 1
-            v[k] = q
-            z[k] = s
-            z[k + 1] = np.inf
+        _lower_envelope(fr, act, m, v, z)
         k = 0
         q0 = max(act[0] - reach, 0)
         q1 = min(act[m - 1] + reach + 1, w)
