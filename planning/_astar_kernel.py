@@ -201,8 +201,23 @@ def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-de
     Same moves and edge costs as :func:`astar_padded`; stops expanding beyond ``max_cost``
     (cells). Used for frontier reachability and as a whole-map distance field.
     """
+    return dijkstra_until(cost, width, start, max_cost, np.empty(0, dtype=np.int64), False)
+
+
+@njit(cache=True)
+def dijkstra_until(cost, width, start, max_cost, targets, until_targets):  # type: ignore[no-untyped-def]
+    """:func:`dijkstra_padded`, which with ``until_targets`` stops once every cell of
+    ``targets`` is settled: the expansion is the same step for step, so every settled cell
+    gets the same value; cells not settled when it stops keep a tentative value (or inf).
+    """
     n_cells = cost.shape[0]
     state = np.zeros(n_cells, dtype=np.uint8)
+    is_target = np.zeros(n_cells, dtype=np.bool_)
+    remaining = 0
+    for t in targets:
+        if not is_target[t]:
+            is_target[t] = True
+            remaining += 1
     g = np.full(n_cells, np.inf)
     pos = np.empty(n_cells, dtype=np.int32)
     cap = 1 << 14
@@ -219,7 +234,7 @@ def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-de
     hn[0], hf[0] = start, 0.0
     pos[start] = 0
     n = 1
-    while n > 0:
+    while n > 0 and (remaining > 0 or not until_targets):
         u = hn[0]
         n -= 1
         if n > 0:
@@ -227,6 +242,8 @@ def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-de
             pos[hn[0]] = 0
             _sift_down(hn, hf, hh, pos, 0, n)
         state[u] = _CLOSED
+        if is_target[u]:
+            remaining -= 1
         gu = g[u]
         if gu > max_cost:
             continue
