@@ -104,6 +104,21 @@ class MissionResult:
 ProgressCallback = Callable[[Progress], None]
 
 
+_stop_request: str | None = None  # set by a signal handler; read between ticks
+
+
+def request_stop(reason: str) -> bool:
+    """Ask the running mission to stop at the next tick boundary (signal-handler safe).
+
+    :returns: False when a stop was already requested (the caller may then interrupt).
+    """
+    global _stop_request
+    if _stop_request is not None:
+        return False
+    _stop_request = reason
+    return True
+
+
 class Executive:
     """Runs one mission; `run()` returns the `MissionResult`.
 
@@ -322,6 +337,7 @@ class Executive:
         return self.root.status
 
     def run(self) -> MissionResult:
+        global _stop_request
         cfg = self.config.executive
         wall0 = time.perf_counter()
         self.root.setup_with_descendants()
@@ -332,6 +348,8 @@ class Executive:
         next_state = next_flush = next_progress = -math.inf
         try:
             while True:
+                if _stop_request is not None:  # Ctrl-C / SIGTERM, honoured between ticks
+                    raise KeyboardInterrupt(_stop_request)
                 status = self.tick()
                 t = self.mission.elapsed_s()
                 if t >= next_state:
@@ -365,6 +383,7 @@ class Executive:
             self._finish("aborted", f"error: {type(exc).__name__}: {exc}")
             raise
         finally:
+            _stop_request = None
             self._shutdown()
         return self.result(time.perf_counter() - wall0)
 

@@ -74,8 +74,15 @@ def _stop_on_signals() -> None:
     """
     import signal
 
+    from mission.executive import request_stop
+
     def interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(signal.Signals(signum).name)
+        # the first signal asks the executive to stop at the next tick boundary: an
+        # exception raised in the middle of a numba / Open3D / GTSAM call can come out as a
+        # different error (or be swallowed); a second signal interrupts at once
+        name = signal.Signals(signum).name
+        if not request_stop(name):
+            raise KeyboardInterrupt(name)
 
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
