@@ -357,6 +357,41 @@ def _pair_kernel(
     )
 
 
+def _bounded_test_stats(
+    placed: PlacedPolygons,
+    pi: np.ndarray,
+    pj: np.ndarray,
+    mu_p: FloatArray,
+    var_p: FloatArray,
+    zth: float,
+    config: ConsistencyConfig,
+) -> tuple[np.ndarray, FloatArray, np.ndarray, np.ndarray]:
+    """(count, mean_drop, n_drop, exact) of the test's pairs: every pair's count; the pairs
+    whose upper-bound mean does not already clear the z-test cut-off (``_consistency_sweep``;
+    the others pass whatever their exact mean) go to the pair kernel's ``MODE_TEST``, which
+    decides them with tighter bounds or computes their exact statistics (``exact`` 1)."""
+    from perception import _consistency_sweep as sweep
+
+    org, dim, cstart, G, GS = sweep.point_grid(placed.P, placed.poff, sweep.GRID_CELL_M)
+    count, undecided = sweep.sweep_bounds(
+        np.ascontiguousarray(pi, dtype=np.int64), np.ascontiguousarray(pj, dtype=np.int64),
+        placed.V, placed.S, placed.voff, placed.loff, placed.lut, org, dim, cstart, G, GS,
+        sweep.GRID_CELL_M, np.ascontiguousarray(mu_p, dtype=np.float64),
+        np.ascontiguousarray(var_p, dtype=np.float64), float(zth),
+        int(config.min_occluding_points), int(config.outliers_dropped),
+    )  # fmt: skip
+    mean_drop = np.zeros(len(pi))
+    n_drop = np.zeros(len(pi), dtype=np.int64)
+    exact = np.zeros(len(pi), dtype=np.uint8)
+    u = np.flatnonzero(undecided)
+    if len(u):
+        _, mean_drop[u], n_drop[u], _, _, exact[u] = _pair_kernel(
+            placed, pi[u], pj[u], config.min_occluding_points, config.outliers_dropped, 1,
+            mu_p[u], var_p[u], (zth,),
+        )  # fmt: skip
+    return count, mean_drop, n_drop, exact
+
+
 # --------------------------------------------------------------------------------------------
 # Result
 # --------------------------------------------------------------------------------------------
@@ -619,6 +654,9 @@ def warmup() -> None:
     placed = place_polygons([poly, poly], np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))
     pair_statistics(placed, np.array([0]), np.array([1]), 1, 1)
     _pair_kernel(placed, np.array([0]), np.array([1]), 1, 1, 1, np.ones(1), np.ones(1), (2.0,))
+    _bounded_test_stats(
+        placed, np.array([0]), np.array([1]), np.ones(1), np.ones(1), 2.0, ConsistencyConfig()
+    )
     binomial_cutoffs(np.array([3]), 0.015, 0.01)
     _WARM = True
 
@@ -709,10 +747,7 @@ def check_consistency(
     zth = z_threshold(config.alpha)
     # MODE_TEST: pairs whose upper-bound mean stays clearly under the cut-off pass without
     # the exact distances; the others get them and the z-test below
-    count, mean_drop, n_drop, _, _, exact = _pair_kernel(
-        placed, pi, pj, config.min_occluding_points, config.outliers_dropped, 1, mu_p, var_p,
-        (zth,),
-    )  # fmt: skip
+    count, mean_drop, n_drop, exact = _bounded_test_stats(placed, pi, pj, mu_p, var_p, zth, config)
     tested = count >= config.min_occluding_points
     pi, pj, mean_drop, n_drop = pi[tested], pj[tested], mean_drop[tested], n_drop[tested]
     mu_p, var_p, exact = mu_p[tested], var_p[tested], exact[tested]

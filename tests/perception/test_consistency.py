@@ -313,3 +313,41 @@ def test_bound_modes_agree_with_the_exact_statistics(rng: np.random.Generator, h
     assert (exn[3][dn] - zq * np.sqrt(prior_var / exn[0][dn]) < prior_mu).all()
     un = tested & (bn[5] == 1)
     assert np.array_equal(bn[3][un], exn[3][un]) and np.array_equal(bn[4][un], exn[4][un])
+
+
+@pytest.mark.parametrize("half", [False, True], ids=["360deg", "180deg"])
+def test_polygon_major_sweep_counts_and_decisions(rng: np.random.Generator, half: bool) -> None:
+    """The sweep over a common point grid finds exactly the pair kernel's occluding counts,
+    and a pair it decides from its bounds passes the exact z-test."""
+    from perception import _consistency_sweep as sweep
+
+    poses, scans = _room_scans(40, rng, noise=0.02)
+    if half:
+        front = np.abs(scans[0].angles_rad) <= np.pi / 2 - 1e-3
+        scans = [LaserScan(s.angles_rad[front], s.ranges_m[front], 0.05, 30.0) for s in scans]
+    poses = poses.copy()
+    poses[20:, 1] += 0.3
+    poses[:, 2] += rng.normal(0.0, 0.02, len(poses))
+    placed = place_polygons([scan_polygon(s, 8.0) for s in scans], poses)  # type: ignore[misc]
+    pi, pj = np.triu_indices(len(scans), 1)
+    ex = kern.pair_statistics(  # type: ignore[call-arg]
+        pi, pj, *placed.kernel_args(), 10, 10, kern.MODE_EXACT, np.zeros(0), np.zeros(0),
+        np.zeros(3),
+    )  # fmt: skip
+    mu = np.full(len(pi), 0.03)
+    var = np.full(len(pi), 1e-4)
+    zth = z_threshold(0.01)
+    for cell in (0.05, sweep.GRID_CELL_M, 0.7):
+        grid = sweep.point_grid(placed.P, placed.poff, cell)
+        count, undecided = sweep.sweep_bounds(
+            pi, pj, placed.V, placed.S, placed.voff, placed.loff, placed.lut, *grid, cell,
+            mu, var, zth, 10, 10,
+        )  # fmt: skip
+        tested = ex[0] >= 10
+        assert np.array_equal(count[tested], ex[0][tested]) and tested.sum() > 200
+        assert (count[~tested] < 10).all()
+        z = (ex[1] - mu) / np.sqrt(var / np.maximum(ex[2], 1))
+        exact_fail = tested & (ex[2] > 0) & (z > zth)
+        decided = tested & (undecided == 0)
+        assert decided.sum() > 20 and exact_fail.sum() > 10
+        assert not (decided & exact_fail).any()

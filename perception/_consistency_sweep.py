@@ -1,0 +1,312 @@
+"""Polygon-major bound stage of the pairwise consistency test (perception/consistency.py).
+
+:func:`perception._consistency_kernels.pair_statistics` visits pairs one at a time: for pair
+(i, j) it scans the slice of scan i's points inside j's bounding box, keeps those in the cells
+of j's raster the polygon may cover, and locates each in j's polygon. In a full test a scan
+is in a few hundred pairs, so each of its points is scanned a few hundred times, most of them
+to be rejected by the raster.
+
+Here the occluding points of all scans are bucketed once on one grid (:func:`point_grid`) and
+the polygons are visited one at a time (:func:`sweep_bounds`): for polygon j only the grid
+cells it may cover are visited (cells the boundary passes through, and non-empty cells whose
+centre is inside), and every point there that belongs to one of j's partner scans is located
+in j exactly as the pair kernel does. An inside point adds its upper bound of d(p) (the
+distance to the edge of its wedge) to the pair's count, sum and largest-``drop`` list.
+
+A pair whose mean of upper bounds, after the drop, stays clearly under its z-test cut-off
+passes whatever its exact statistics (the same decision as ``MODE_TEST`` of the pair kernel);
+the others are returned as undecided and get the exact statistics from the pair kernel, which
+sums in the canonical order. The counts are those of the pair kernel (same inside rule, the
+grid is only a pre-filter), so every number that reaches a result is the same as before.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from perception._consistency_kernels import (
+    BOUND_EPS_M,
+    RASTER_EPS_M,
+    S_CREF,
+    S_CX,
+    S_CY,
+    S_LSCALE,
+    S_RMAX2,
+    S_SREF,
+    S_XMAX,
+    S_XMIN,
+    S_YMAX,
+    S_YMIN,
+    V_EX,
+    V_EY,
+    V_IL2,
+    V_PA,
+    V_X,
+    V_Y,
+    _seg_dist2,
+    pseudo_angle,
+)
+
+#: Side (m) of the cells of :func:`point_grid`.
+GRID_CELL_M = 0.2
+
+
+@njit(cache=True, error_model="numpy")
+def point_grid(P, poff, cell):  # type: ignore[no-untyped-def]
+    """Occluding points of all scans bucketed on one grid of ``cell`` m (counting sort).
+
+    :param P: (np, 2) points in the map frame, scan s's at rows ``poff[s]:poff[s+1]``.
+    :returns: ``(org (2,) m, dim (2,) [nx, ny], cstart (nx * ny + 1,), G (np, 2), GS (np,))``:
+        cell (ix, iy) holds rows ``cstart[iy * nx + ix]:cstart[iy * nx + ix + 1]`` of ``G``
+        (points, in scan order) and ``GS`` (their scans).
+    """
+    n = P.shape[0]
+    org = np.zeros(2)
+    dim = np.ones(2, dtype=np.int64)
+    if n > 0:
+        org[0] = P[:, 0].min() - cell
+        org[1] = P[:, 1].min() - cell
+        dim[0] = int((P[:, 0].max() - org[0]) / cell) + 2
+        dim[1] = int((P[:, 1].max() - org[1]) / cell) + 2
+    nx = dim[0]
+    cstart = np.zeros(nx * dim[1] + 1, dtype=np.int64)
+    ci = np.empty(n, dtype=np.int64)
+    for q in range(n):
+        c = int((P[q, 1] - org[1]) / cell) * nx + int((P[q, 0] - org[0]) / cell)
+        ci[q] = c
+        cstart[c + 1] += 1
+    for c in range(cstart.shape[0] - 1):
+        cstart[c + 1] += cstart[c]
+    fill = cstart[:-1].copy()
+    G = np.empty((n, 2))
+    GS = np.empty(n, dtype=np.int64)
+    for s in range(poff.shape[0] - 1):
+        for q in range(poff[s], poff[s + 1]):
+            r = fill[ci[q]]
+            fill[ci[q]] += 1
+            G[r, 0] = P[q, 0]
+            G[r, 1] = P[q, 1]
+            GS[r] = s
+    return org, dim, cstart, G, GS
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def sweep_bounds(  # type: ignore[no-untyped-def]
+    pi, pj, V, S, voff, loff, lut, org, dim, cstart, G, GS, cell, pa, pb, zth, min_count, drop
+):
+    """Occluding counts of the pairs and whether their bounds decide the z-test.
+
+    :param pi, pj: (P,) scan indices of the candidate pairs (no pair twice, no i == j).
+    :param V, S, voff, loff, lut: the placed polygons (``_consistency_kernels``).
+    :param org, dim, cstart, G, GS: :func:`point_grid` of the same scans' points.
+    :param pa, pb: (P,) each pair's mu (m) and sigma^2 (m^2); ``zth`` = Phi^-1(1 - alpha).
+    :param min_count: a pair is tested with at least this many occluding points.
+    :param drop: the ``drop`` largest distances are discarded as outliers.
+    :returns: ``count`` (P,) occluding points of each pair (both ways) and ``undecided``
+        (P,) 1 where a tested pair's upper-bound mean does not clear the cut-off.
+    """
+    npairs = pi.shape[0]
+    ns = S.shape[0]
+    deg = np.zeros(ns + 1, dtype=np.int64)
+    for p in range(npairs):
+        deg[pi[p] + 1] += 1
+        deg[pj[p] + 1] += 1
+    for s in range(ns):
+        deg[s + 1] += deg[s]
+    fill = deg[:-1].copy()
+    adj_s = np.empty(2 * npairs, dtype=np.int64)
+    adj_p = np.empty(2 * npairs, dtype=np.int64)
+    for p in range(npairs):
+        for a, b in ((pi[p], pj[p]), (pj[p], pi[p])):
+            adj_s[fill[a]] = b
+            adj_p[fill[a]] = p
+            fill[a] += 1
+    slot = np.full(ns, -1, dtype=np.int64)
+    count = np.zeros(npairs, dtype=np.int64)
+    total = np.zeros(npairs)
+    nd = max(drop, 1)
+    top = np.zeros((npairs, nd))  # the largest bound of each bucket
+    gx0 = org[0]
+    gy0 = org[1]
+    gnx = dim[0]
+    gny = dim[1]
+    ih = 1.0 / cell
+    maxc = 1
+    for j in range(ns):
+        w = int((S[j, S_XMAX] - S[j, S_XMIN]) * ih) + 3
+        h = int((S[j, S_YMAX] - S[j, S_YMIN]) * ih) + 3
+        maxc = max(maxc, w * h)
+    mark = np.zeros(maxc, dtype=np.uint8)
+    qx = np.empty(1024)  # candidates of one polygon: position, pair, pseudo-angle
+    qy = np.empty(1024)
+    qp = np.empty(1024, dtype=np.int64)
+    qa = np.empty(1024)
+    qk = np.empty(1024, dtype=np.int64)
+    for j in range(ns):
+        if deg[j] == deg[j + 1]:
+            continue
+        xmin = S[j, S_XMIN]
+        ymin = S[j, S_YMIN]
+        xmax = S[j, S_XMAX]
+        ymax = S[j, S_YMAX]
+        ix0 = max(int((xmin - gx0) * ih) - 1, 0)
+        ix1 = min(int((xmax - gx0) * ih) + 1, gnx - 1)
+        iy0 = max(int((ymin - gy0) * ih) - 1, 0)
+        iy1 = min(int((ymax - gy0) * ih) + 1, gny - 1)
+        if ix0 > ix1 or iy0 > iy1:
+            continue
+        for u in range(deg[j], deg[j + 1]):
+            slot[adj_s[u]] = adj_p[u]
+        mw = ix1 - ix0 + 1
+        mh = iy1 - iy0 + 1
+        mark[: mw * mh] = 0
+        cxj = S[j, S_CX]
+        cyj = S[j, S_CY]
+        cr = S[j, S_CREF]
+        sr = S[j, S_SREF]
+        sc = S[j, S_LSCALE]
+        rmax2 = S[j, S_RMAX2]
+        s = voff[j]
+        last = voff[j + 1] - 1
+        pa0 = V[s, V_PA]
+        pa1 = V[last, V_PA]
+        l0 = loff[j]
+        # cells the boundary passes through (as `build_rasters`, on the common grid)
+        for e in range(last - s + 2):
+            if e == 0:
+                ax, ay, bx, by = cxj, cyj, V[s, V_X], V[s, V_Y]
+            elif e == last - s + 1:
+                ax, ay, bx, by = V[last, V_X], V[last, V_Y], cxj, cyj
+            else:
+                t = s + e - 1
+                ax, ay, bx, by = V[t, V_X], V[t, V_Y], V[t + 1, V_X], V[t + 1, V_Y]
+            steps = int(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) * ih) + 1
+            for u in range(steps):
+                f0 = u / steps
+                f1 = (u + 1) / steps
+                px0 = ax + f0 * (bx - ax)
+                px1 = ax + f1 * (bx - ax)
+                py0 = ay + f0 * (by - ay)
+                py1 = ay + f1 * (by - ay)
+                jx0 = max(int((min(px0, px1) - RASTER_EPS_M - gx0) * ih), ix0)
+                jx1 = min(int((max(px0, px1) + RASTER_EPS_M - gx0) * ih), ix1)
+                jy0 = max(int((min(py0, py1) - RASTER_EPS_M - gy0) * ih), iy0)
+                jy1 = min(int((max(py0, py1) + RASTER_EPS_M - gy0) * ih), iy1)
+                for yy in range(jy0, jy1 + 1):
+                    for xx in range(jx0, jx1 + 1):
+                        mark[(yy - iy0) * mw + xx - ix0] = 1
+        # pass 1: the points of partner scans in the cells the polygon may cover, inside
+        # its bounding box (branch-free appends)
+        need = 0
+        for iy in range(iy0, iy1 + 1):
+            need += cstart[iy * gnx + ix1 + 1] - cstart[iy * gnx + ix0]
+        if need > qx.shape[0]:
+            qx = np.empty(2 * need)
+            qy = np.empty(2 * need)
+            qp = np.empty(2 * need, dtype=np.int64)
+            qa = np.empty(2 * need)
+            qk = np.empty(2 * need, dtype=np.int64)
+        nc = 0
+        for iy in range(iy0, iy1 + 1):
+            row = iy * gnx
+            for ix in range(ix0, ix1 + 1):
+                c0 = cstart[row + ix]
+                c1 = cstart[row + ix + 1]
+                if c0 == c1:
+                    continue
+                if mark[(iy - iy0) * mw + ix - ix0] == 0:
+                    # no boundary in the cell: all inside or all outside, as its centre
+                    x = gx0 + (ix + 0.5) * cell
+                    y = gy0 + (iy + 0.5) * cell
+                    dx = x - cxj
+                    dy = y - cyj
+                    a = pseudo_angle(cr * dx + sr * dy, cr * dy - sr * dx)
+                    if a <= pa0 or a >= pa1:
+                        continue
+                    k = s + lut[l0 + int((a - pa0) * sc)]
+                    while V[k + 1, V_PA] <= a:
+                        k += 1
+                    if V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) <= 0.0:
+                        continue
+                for r in range(c0, c1):
+                    p = slot[GS[r]]
+                    x = G[r, 0]
+                    y = G[r, 1]
+                    qx[nc] = x
+                    qy[nc] = y
+                    qp[nc] = p
+                    nc += (p >= 0) & (x > xmin) & (x < xmax) & (y > ymin) & (y < ymax)
+        # pass 2a: pseudo-angles (branch-free for scans of at most pi, the common case)
+        if pa0 < pa1 <= 2.0:
+            for u in range(nc):
+                dx = qx[u] - cxj
+                dy = qy[u] - cyj
+                lx = cr * dx + sr * dy
+                ly = cr * dy - sr * dx
+                neg = lx < 0.0
+                num = -lx if neg else ly
+                den = ly - lx if neg else lx + ly
+                den = den if den > 0.0 else 1.0
+                a = (1.0 if neg else 0.0) + num / den
+                ok = (ly >= 0.0) & (a > pa0) & (a < pa1) & (dx * dx + dy * dy < rmax2)
+                qa[u] = a if ok else -1.0
+        else:
+            for u in range(nc):
+                dx = qx[u] - cxj
+                dy = qy[u] - cyj
+                a = pseudo_angle(cr * dx + sr * dy, cr * dy - sr * dx)
+                ok = (a > pa0) & (a < pa1) & (dx * dx + dy * dy < rmax2)
+                qa[u] = a if ok else -1.0
+        # pass 2b: wedge and edge test, branch-free (the outcome is a coin toss for points
+        # on a wall both scans saw): the inside candidates are compacted in place
+        m = 0
+        for u in range(nc):
+            a = qa[u]
+            ok = a >= 0.0
+            a = a if ok else pa0
+            k = s + lut[l0 + int((a - pa0) * sc)]
+            while V[k + 1, V_PA] <= a:
+                k += 1
+            x = qx[u]
+            y = qy[u]
+            ok &= V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0
+            qx[m] = x
+            qy[m] = y
+            qp[m] = qp[u]
+            qk[m] = k
+            m += ok
+        # pass 3: the bound of d(p) (distance to the edge of p's wedge) into the pair's sums
+        for u in range(m):
+            x = qx[u]
+            y = qy[u]
+            k = qk[u]
+            p = qp[u]
+            d = math.sqrt(
+                _seg_dist2(x - V[k, V_X], y - V[k, V_Y], V[k, V_EX], V[k, V_EY], V[k, V_IL2])
+            )
+            if drop > 0:  # bucket (count mod drop) keeps its largest: see the docstring
+                c = count[p] % drop
+                top[p, c] = max(top[p, c], d)
+            count[p] += 1
+            total[p] += d
+        for u in range(deg[j], deg[j + 1]):
+            slot[adj_s[u]] = -1
+    undecided = np.zeros(npairs, dtype=np.uint8)
+    for p in range(npairs):
+        n = count[p]
+        if n < min_count or n == 0:
+            continue
+        nt = min(n, drop)
+        kept = n - nt
+        if kept <= 0:  # no statistic: the pair cannot fail
+            continue
+        dropped = 0.0
+        for v in range(nt):
+            dropped += top[p, v]
+        m = (total[p] - dropped) / kept
+        if not (m < pa[p] + zth * math.sqrt(pb[p] / kept) - BOUND_EPS_M):
+            undecided[p] = 1
+    return count, undecided
