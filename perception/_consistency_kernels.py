@@ -381,7 +381,9 @@ def pair_statistics(
         ``MODE_NOISE``: a pair whose sample variance provably stays below ``prm[1]`` and whose
         mean minus ``prm[0] * sqrt(prm[1] / count)`` below ``prm[2]`` (the half-normal
         prior's sigma^2 and mu, prm[0] = z_{1-noise_alpha} >= 0) cannot raise any scan's
-        noise parameters above the prior (``exact`` 0). The upper bound of d(p) is the
+        noise parameters above the prior (``exact`` 0); the variance bound subtracts
+        ``n * mlo^2``, mlo the mean of the exact d(p) known so far (the mean is at least
+        that). The upper bound of d(p) is the
         distance to the edge of p's wedge (the walk's first edge); undecided pairs get the
         full walk, so their statistics are exactly those of ``MODE_EXACT``.
     :returns: ``count`` (P,) occluding points (before the drop), ``mean_drop`` (P,) mean of
@@ -552,11 +554,13 @@ def pair_statistics(
             if phase == 1 and mode != MODE_EXACT:
                 total = 0.0
                 total2 = 0.0
+                walked = 0.0  # sum of the exact d(p) so far: a lower bound of n * mean
                 ntop = 0
                 for u in range(n):
                     d = math.sqrt(bu[u])
                     total += d
                     total2 += d * d
+                    walked += d if bw[u] != 0 else 0.0
                     if drop > 0 and mode == MODE_TEST:
                         if ntop < drop:
                             v = ntop
@@ -586,8 +590,11 @@ def pair_statistics(
                         decided = True
                         break
                 else:
+                    # sample variance <= (sum of squared bounds - n * mlo^2) / (n - 1), with
+                    # mlo <= mean the mean of the exact distances so far (the others >= 0)
                     m = total / n
-                    vb = total2 / (n - 1) if n > 1 else 0.0
+                    mlo = walked / n
+                    vb = (total2 - n * mlo * mlo) / (n - 1) if n > 1 else 0.0
                     mean_all[p] = m
                     var_all[p] = vb
                     if (

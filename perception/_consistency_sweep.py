@@ -129,6 +129,7 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
     total = np.zeros(npairs)
     nd = max(drop, 1)
     top = np.zeros((npairs, nd))  # the largest bound of each bucket
+    bucket = np.zeros(npairs, dtype=np.int64)  # count mod drop (no division per point)
     gx0 = org[0]
     gy0 = org[1]
     gnx = dim[0]
@@ -288,8 +289,9 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
                 _seg_dist2(x - V[k, V_X], y - V[k, V_Y], V[k, V_EX], V[k, V_EY], V[k, V_IL2])
             )
             if drop > 0:  # bucket (count mod drop) keeps its largest: see the docstring
-                c = count[p] % drop
+                c = bucket[p]
                 top[p, c] = max(top[p, c], d)
+                bucket[p] = c + 1 if c + 1 < drop else 0
             count[p] += 1
             total[p] += d
         for u in range(deg[j], deg[j + 1]):
