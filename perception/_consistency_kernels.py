@@ -68,11 +68,7 @@ def pseudo_angle(x: float, y: float) -> float:
 @njit(cache=True, inline="always", error_model="numpy", fastmath=True)
 def _seg_dist2(wx, wy, ex, ey, il2):  # type: ignore[no-untyped-def]
     """Squared distance from w (relative to the segment start) to the segment e (1/|e|^2=il2)."""
-    u = (wx * ex + wy * ey) * il2
-    if u < 0.0:
-        u = 0.0
-    elif u > 1.0:
-        u = 1.0
+    u = min(max((wx * ex + wy * ey) * il2, 0.0), 1.0)  # branch-free clamp
     dx = wx - u * ex
     dy = wy - u * ey
     return dx * dx + dy * dy
@@ -95,10 +91,8 @@ def _ray_seg_dist2(wx, wy, r2, ux, uy, rho):  # type: ignore[no-untyped-def]
 @njit(cache=True, inline="always", error_model="numpy", fastmath=True)
 def _ray_dist2(wx, wy, r2, ux, uy):  # type: ignore[no-untyped-def]
     """Squared distance from p (w = p - c) to the half-line from c along the unit u."""
-    if wx * ux + wy * uy <= 0.0:
-        return r2
     c = ux * wy - uy * wx
-    return c * c
+    return c * c if wx * ux + wy * uy > 0.0 else r2
 
 
 # Scan-level columns of S and vertex-level columns of V (see module docstring).
@@ -501,19 +495,20 @@ def pair_statistics(
                     a = (1.0 if neg else 0.0) + num / den
                     ok = (ly >= 0.0) & (a > pa0) & (a < pa1) & (dx * dx + dy * dy < rmax2)
                     cas[u] = a if ok else -1.0
-                for u in range(nc):  # 2b: wedge and edge test
+                for u in range(nc):  # 2b: wedge and edge test (branch-free: coin tosses)
                     a = cas[u]
-                    if a < 0.0:
-                        continue
+                    ok = a >= 0.0
+                    a = a if ok else pa0
                     x = cxs[u]
                     y = cys[u]
                     k = s + lut[l0 + int((a - pa0) * sc)]
+                    k += V[k + 1, V_PA] <= a  # one step after the table is common
                     while V[k + 1, V_PA] <= a:
                         k += 1
                     bq[n] = cand[u]
                     bk[n] = k
                     bs[n] = j
-                    n += V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0
+                    n += ok & (V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0)
                 continue
             for u in range(nc):
                 q = cand[u]

@@ -269,6 +269,7 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
             ok = a >= 0.0
             a = a if ok else pa0
             k = s + lut[l0 + int((a - pa0) * sc)]
+            k += V[k + 1, V_PA] <= a  # one step after the table is common: no branch
             while V[k + 1, V_PA] <= a:
                 k += 1
             x = qx[u]
