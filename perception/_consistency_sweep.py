@@ -10,14 +10,19 @@ Here the occluding points of all scans are bucketed once on one grid (:func:`poi
 the polygons are visited one at a time (:func:`sweep_bounds`): for polygon j only the grid
 cells it may cover are visited (cells the boundary passes through, and non-empty cells whose
 centre is inside), and every point there that belongs to one of j's partner scans is located
-in j exactly as the pair kernel does. An inside point adds its upper bound of d(p) (the
-distance to the edge of its wedge) to the pair's count, sum and largest-``drop`` list.
+in j exactly as the pair kernel does. An inside point adds an upper bound of d(p) (the
+distance to the edge of its wedge and the two neighbouring edges) to its pair's count and sum.
 
-A pair whose mean of upper bounds, after the drop, stays clearly under its z-test cut-off
-passes whatever its exact statistics (the same decision as ``MODE_TEST`` of the pair kernel);
-the others are returned as undecided and get the exact statistics from the pair kernel, which
-sums in the canonical order. The counts are those of the pair kernel (same inside rule, the
-grid is only a pre-filter), so every number that reaches a result is the same as before.
+The ``drop`` largest distances are discarded before the z-test. Keeping them exactly per pair
+costs a branchy insertion per point; instead point number c of a pair goes to bucket
+``c mod drop``, which keeps its largest bound. The bucket maxima are ``drop`` distinct bounds,
+so their sum is at most that of the ``drop`` largest, and (total - bucket sum) / (n - drop)
+is still an upper bound of the mean after the drop. A pair whose bound stays clearly under
+its z-test cut-off passes whatever its exact statistics (the decision of the pair kernel's
+``MODE_TEST``); the others are returned as undecided and go to the pair kernel (exact largest
+bounds, then the exact walk, summed in the canonical order). The counts are those of the pair
+kernel (same inside rule; the grid is only a pre-filter), so every number that reaches a
+result is the same as with the pair kernel alone.
 """
 
 from __future__ import annotations
@@ -50,8 +55,18 @@ from perception._consistency_kernels import (
     pseudo_angle,
 )
 
-#: Side (m) of the cells of :func:`point_grid`.
-GRID_CELL_M = 0.2
+#: Side (m) of the cells of :func:`point_grid`, and the most cells it may have (a larger map
+#: gets larger cells: memory stays under ~40 MB).
+GRID_CELL_M = 0.1
+GRID_MAX_CELLS = 1 << 22
+
+
+def grid_cell(P):  # type: ignore[no-untyped-def]
+    """Cell side (m) of :func:`point_grid` for the points P (np, 2) m."""
+    if P.shape[0] == 0:
+        return GRID_CELL_M
+    area = float(np.ptp(P[:, 0]) + 1.0) * float(np.ptp(P[:, 1]) + 1.0)
+    return max(GRID_CELL_M, math.sqrt(area / GRID_MAX_CELLS))
 
 
 @njit(cache=True, error_model="numpy")
@@ -280,15 +295,21 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
             qp[m] = qp[u]
             qk[m] = k
             m += ok
-        # pass 3: the bound of d(p) (distance to the edge of p's wedge) into the pair's sums
+        # pass 3: an upper bound of d(p) into the pair's sums
         for u in range(m):
             x = qx[u]
             y = qy[u]
             k = qk[u]
             p = qp[u]
-            d = math.sqrt(
-                _seg_dist2(x - V[k, V_X], y - V[k, V_Y], V[k, V_EX], V[k, V_EY], V[k, V_IL2])
-            )
+            # the edge of p's wedge and its two neighbours: a much tighter bound than the one
+            # edge for points near a corner or a grazing wall, for two more segment distances
+            b2 = _seg_dist2(x - V[k, V_X], y - V[k, V_Y], V[k, V_EX], V[k, V_EY], V[k, V_IL2])
+            for t in range(max(k - 1, s), min(k + 2, last)):
+                b2 = min(
+                    b2,
+                    _seg_dist2(x - V[t, V_X], y - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]),
+                )
+            d = math.sqrt(b2)
             if drop > 0:  # bucket (count mod drop) keeps its largest: see the docstring
                 c = bucket[p]
                 top[p, c] = max(top[p, c], d)

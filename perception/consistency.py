@@ -372,11 +372,12 @@ def _bounded_test_stats(
     decides them with tighter bounds or computes their exact statistics (``exact`` 1)."""
     from perception import _consistency_sweep as sweep
 
-    org, dim, cstart, G, GS = sweep.point_grid(placed.P, placed.poff, sweep.GRID_CELL_M)
+    cell = sweep.grid_cell(placed.P)
+    org, dim, cstart, G, GS = sweep.point_grid(placed.P, placed.poff, cell)
     count, undecided = sweep.sweep_bounds(
         np.ascontiguousarray(pi, dtype=np.int64), np.ascontiguousarray(pj, dtype=np.int64),
         placed.V, placed.S, placed.voff, placed.loff, placed.lut, org, dim, cstart, G, GS,
-        sweep.GRID_CELL_M, np.ascontiguousarray(mu_p, dtype=np.float64),
+        cell, np.ascontiguousarray(mu_p, dtype=np.float64),
         np.ascontiguousarray(var_p, dtype=np.float64), float(zth),
         int(config.min_occluding_points), int(config.outliers_dropped),
     )  # fmt: skip
