@@ -366,6 +366,7 @@ def pair_statistics(
     :param pi, pj: (P,) scan indices of the candidate pairs.
     :param P: (np, 2) occluding endpoints, scan i's at ``poff[i]:poff[i+1]``.
     :param BB: :func:`block_boxes` of ``V``.
+    :param PY, YQ: :func:`y_order` of ``P``, or empty (only x-range slices are visited).
     :param min_count: a pair is tested only with at least this many occluding points.
     :param drop: the ``drop`` largest distances are discarded as outliers for ``mean_drop``.
     :param mode: ``MODE_EXACT``: every tested pair gets its exact statistics.
@@ -424,8 +425,12 @@ def pair_statistics(
             j = pj[p] if side == 0 else pi[p]
             xlo[side] = _first_above(P, poff[i], poff[i + 1], S[j, S_XMIN])
             xhi[side] = _first_above(P, xlo[side], poff[i + 1], S[j, S_XMAX])
-            ylo[side] = _first_above(PY, poff[i], poff[i + 1], S[j, S_YMIN])
-            yhi[side] = _first_above(PY, ylo[side], poff[i + 1], S[j, S_YMAX])
+            if PY.shape[0] > 0:
+                ylo[side] = _first_above(PY, poff[i], poff[i + 1], S[j, S_YMIN])
+                yhi[side] = _first_above(PY, ylo[side], poff[i + 1], S[j, S_YMAX])
+            else:  # no y-sorted copy: the x-range slice
+                ylo[side] = poff[i]
+                yhi[side] = poff[i + 1]
             bound += min(xhi[side] - xlo[side], yhi[side] - ylo[side])
         if bound < min_count or bound == 0:
             count[p] = bound

@@ -282,11 +282,16 @@ def local_arrays(polys: Sequence[LocalPolygon]) -> LocalArrays:
 
 
 def place_polygons(
-    polys: Sequence[LocalPolygon], poses: FloatArray, local: LocalArrays | None = None
+    polys: Sequence[LocalPolygon],
+    poses: FloatArray,
+    local: LocalArrays | None = None,
+    prefilters: bool = True,
 ) -> PlacedPolygons:
     """Transform local polygons to the frame of ``poses`` (n, 3) (laser poses).
 
     :param local: ``local_arrays(polys)`` when already at hand.
+    :param prefilters: build the pair kernel's candidate rasters and y-sorted points; without
+        (for few pairs) each scan gets a one-cell raster and only x-range slices are visited.
     """
     from perception import _consistency_kernels as kern
 
@@ -294,9 +299,14 @@ def place_polygons(
     L, occ, voff, loff, lut, ref, lscale, seam = local_arrays(polys) if local is None else local
     poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(n, 3))
     V, S, P, poff = kern.place(L, occ, voff, ref, lscale, seam, poses)
-    R, roff, rdim, rcell = kern.build_rasters(V, S, voff, loff, lut, _RASTER_CELLS)
+    if prefilters:
+        R, roff, rdim, rcell = kern.build_rasters(V, S, voff, loff, lut, _RASTER_CELLS)
+        PY, YQ = kern.y_order(P, poff)
+    else:
+        R, roff = np.ones(n, dtype=np.uint8), np.arange(n + 1, dtype=np.int64)
+        rdim, rcell = np.ones((n, 2), dtype=np.int64), np.full(n, np.inf)
+        PY, YQ = np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
     BB = kern.block_boxes(V)
-    PY, YQ = kern.y_order(P, poff)
     return PlacedPolygons(V, S, voff, loff, lut, P, poff, R, roff, rdim, rcell, BB, PY, YQ)
 
 
@@ -576,14 +586,16 @@ class _PolygonCache:
         self._ids, self._keep = ids, keep
         self._local: tuple[bytes, LocalArrays] | None = None
 
-    def placed(self, positions: np.ndarray, poses: FloatArray) -> PlacedPolygons:
+    def placed(
+        self, positions: np.ndarray, poses: FloatArray, prefilters: bool = True
+    ) -> PlacedPolygons:
         """The polygons at sequence ``positions`` placed at ``poses`` (the flat local arrays
         of the last set are kept: a full test places the same set at two poses)."""
         key = np.asarray(positions, dtype=np.int64).tobytes()
         polys = [self[int(k)] for k in positions]
         if self._local is None or self._local[0] != key:
             self._local = (key, local_arrays(polys))
-        return place_polygons(polys, poses, self._local[1])
+        return place_polygons(polys, poses, self._local[1], prefilters)
 
     def __getitem__(self, k: int) -> LocalPolygon:
         p = self._cache.get(k)
@@ -738,7 +750,8 @@ def check_consistency(
     else:
         mu, var = _cached_noise(noise_cache, polys, po[seq], seq, targets, id_list, config)
 
-    placed = polys.placed(targets, pm[seq[targets]])
+    # the sweep needs no pair pre-filters; the few pairs it leaves undecided do without
+    placed = polys.placed(targets, pm[seq[targets]], prefilters=False)
     pi, pj = bbox_overlap_pairs(placed.bbox)
     # the scan with the larger mu + 3 sigma sets the pair's null distribution (Consist)
     score = mu + 3.0 * np.sqrt(var)
