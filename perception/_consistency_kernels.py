@@ -842,6 +842,76 @@ def local_polygon(a, r, max_range, range_eps, max_wedge):  # type: ignore[no-unt
 
 
 @njit(cache=True, error_model="numpy")
+def local_arrays_batch(A, RG, aoff, rmin, rmax, max_range, range_eps, max_wedge):  # type: ignore[no-untyped-def]
+    """:func:`local_polygon` of many scans at once, straight into the flat local arrays of
+    ``perception.consistency.local_arrays`` (the same arrays, without a Python object per scan).
+
+    :param A, RG: (N,) bearings (rad) and ranges (m) of all beams, scan s's at
+        ``aoff[s]:aoff[s+1]``; a beam is valid as in ``LaserScan.valid_mask`` (finite range in
+        [rmin[s], rmax[s])) with a finite bearing.
+    :returns: ``(L, occ, voff, loff, lut, ref, lscale, seam, ok)``; ``ok[s]`` is False for a
+        scan with fewer than 2 vertices (its rows are empty).
+    """
+    n = aoff.shape[0] - 1
+    tot = aoff[n]
+    L = np.empty((3 * tot + 2 * n, 7))
+    occ = np.zeros(3 * tot + 2 * n, dtype=np.bool_)
+    lut = np.empty(12 * tot + 9 * n, dtype=np.int64)
+    voff = np.zeros(n + 1, dtype=np.int64)
+    loff = np.zeros(n + 1, dtype=np.int64)
+    ref = np.zeros(n)
+    lscale = np.zeros(n)
+    seam = np.zeros(n, dtype=np.bool_)
+    ok = np.zeros(n, dtype=np.bool_)
+    for s in range(n):
+        a0 = aoff[s]
+        a1 = aoff[s + 1]
+        nv = 0
+        for t in range(a0, a1):
+            r = RG[t]
+            nv += np.isfinite(r) and r >= rmin[s] and r < rmax[s] and np.isfinite(A[t])
+        a = np.empty(nv)
+        rr = np.empty(nv)
+        u = 0
+        for t in range(a0, a1):
+            r = RG[t]
+            if np.isfinite(r) and r >= rmin[s] and r < rmax[s] and np.isfinite(A[t]):
+                a[u] = A[t]
+                rr[u] = r
+                u += 1
+        v0 = voff[s]
+        l0 = loff[s]
+        voff[s + 1] = v0
+        loff[s + 1] = l0
+        if nv < 2:
+            continue
+        x, y, pa, oc, rf, sm, ux, uy, rc, il2, lt, ls = local_polygon(
+            a, rr, max_range, range_eps, max_wedge
+        )
+        m = x.shape[0]
+        if m < 2:
+            continue
+        for t in range(m):
+            L[v0 + t, 0] = x[t]
+            L[v0 + t, 1] = y[t]
+            L[v0 + t, 2] = pa[t]
+            L[v0 + t, 3] = ux[t]
+            L[v0 + t, 4] = uy[t]
+            L[v0 + t, 5] = rc[t]
+            L[v0 + t, 6] = il2[t]
+            occ[v0 + t] = oc[t]
+        for t in range(lt.shape[0]):
+            lut[l0 + t] = lt[t]
+        voff[s + 1] = v0 + m
+        loff[s + 1] = l0 + lt.shape[0]
+        ref[s] = rf
+        lscale[s] = ls
+        seam[s] = sm
+        ok[s] = True
+    return L[: voff[n]], occ[: voff[n]], voff, loff, lut[: loff[n]], ref, lscale, seam, ok
+
+
+@njit(cache=True, error_model="numpy")
 def y_order(P, poff):  # type: ignore[no-untyped-def]
     """Each scan's occluding points sorted by y: ``PY`` (np, 2) [y, x] and ``YQ`` (np,) the
     row of each in the x-sorted ``P`` (the pairwise kernel visits the shorter of the x- and

@@ -150,11 +150,18 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
     gnx = dim[0]
     gny = dim[1]
     ih = 1.0 / cell
+    x0 = np.empty(ns, dtype=np.int64)  # each polygon's range of grid cells (clipped)
+    x1 = np.empty(ns, dtype=np.int64)
+    y0 = np.empty(ns, dtype=np.int64)
+    y1 = np.empty(ns, dtype=np.int64)
     maxc = 1
     for j in range(ns):
-        w = int((S[j, S_XMAX] - S[j, S_XMIN]) * ih) + 3
-        h = int((S[j, S_YMAX] - S[j, S_YMIN]) * ih) + 3
-        maxc = max(maxc, w * h)
+        x0[j] = max(int((S[j, S_XMIN] - gx0) * ih) - 1, 0)
+        x1[j] = min(int((S[j, S_XMAX] - gx0) * ih) + 1, gnx - 1)
+        y0[j] = max(int((S[j, S_YMIN] - gy0) * ih) - 1, 0)
+        y1[j] = min(int((S[j, S_YMAX] - gy0) * ih) + 1, gny - 1)
+        if x0[j] <= x1[j] and y0[j] <= y1[j]:
+            maxc = max(maxc, (x1[j] - x0[j] + 1) * (y1[j] - y0[j] + 1))
     mark = np.zeros(maxc, dtype=np.uint8)
     qx = np.empty(1024)  # candidates of one polygon: position, pair, pseudo-angle
     qy = np.empty(1024)
@@ -168,10 +175,10 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
         ymin = S[j, S_YMIN]
         xmax = S[j, S_XMAX]
         ymax = S[j, S_YMAX]
-        ix0 = max(int((xmin - gx0) * ih) - 1, 0)
-        ix1 = min(int((xmax - gx0) * ih) + 1, gnx - 1)
-        iy0 = max(int((ymin - gy0) * ih) - 1, 0)
-        iy1 = min(int((ymax - gy0) * ih) + 1, gny - 1)
+        ix0 = x0[j]
+        ix1 = x1[j]
+        iy0 = y0[j]
+        iy1 = y1[j]
         if ix0 > ix1 or iy0 > iy1:
             continue
         for u in range(deg[j], deg[j + 1]):

@@ -282,21 +282,25 @@ def local_arrays(polys: Sequence[LocalPolygon]) -> LocalArrays:
 
 
 def place_polygons(
-    polys: Sequence[LocalPolygon],
+    polys: Sequence[LocalPolygon] | int,
     poses: FloatArray,
     local: LocalArrays | None = None,
     prefilters: bool = True,
 ) -> PlacedPolygons:
     """Transform local polygons to the frame of ``poses`` (n, 3) (laser poses).
 
+    :param polys: the polygons, or their number when ``local`` is given.
     :param local: ``local_arrays(polys)`` when already at hand.
     :param prefilters: build the pair kernel's candidate rasters and y-sorted points; without
         (for few pairs) each scan gets a one-cell raster and only x-range slices are visited.
     """
     from perception import _consistency_kernels as kern
 
-    n = len(polys)
-    L, occ, voff, loff, lut, ref, lscale, seam = local_arrays(polys) if local is None else local
+    n = polys if isinstance(polys, int) else len(polys)
+    if local is None:
+        assert not isinstance(polys, int), "place_polygons: give the polygons or their arrays"
+        local = local_arrays(polys)
+    L, occ, voff, loff, lut, ref, lscale, seam = local
     poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(n, 3))
     V, S, P, poff = kern.place(L, occ, voff, ref, lscale, seam, poses)
     if prefilters:
@@ -592,10 +596,37 @@ class _PolygonCache:
         """The polygons at sequence ``positions`` placed at ``poses`` (the flat local arrays
         of the last set are kept: a full test places the same set at two poses)."""
         key = np.asarray(positions, dtype=np.int64).tobytes()
-        polys = [self[int(k)] for k in positions]
         if self._local is None or self._local[0] != key:
-            self._local = (key, local_arrays(polys))
-        return place_polygons(polys, poses, self._local[1], prefilters)
+            if self._keep is None:  # nothing to keep between calls: one compiled call
+                self._local = (key, self._batch(positions))
+            else:
+                self._local = (key, local_arrays([self[int(k)] for k in positions]))
+        return place_polygons(len(positions), poses, self._local[1], prefilters)
+
+    def _batch(self, positions: np.ndarray) -> LocalArrays:
+        from perception import _consistency_kernels as kern
+
+        scans = [self._scans[int(self._seq[int(k)])] for k in positions]
+        for sc in scans:
+            if sc.angles_rad.shape != sc.ranges_m.shape:
+                raise InputError(
+                    f"scan has {len(sc.angles_rad)} angles but {len(sc.ranges_m)} ranges"
+                )
+        aoff = np.zeros(len(scans) + 1, dtype=np.int64)
+        np.cumsum([len(sc.ranges_m) for sc in scans], out=aoff[1:])
+        cat = np.concatenate
+        *local, ok = kern.local_arrays_batch(
+            cat([np.asarray(sc.angles_rad, dtype=np.float64) for sc in scans]),
+            cat([np.asarray(sc.ranges_m, dtype=np.float64) for sc in scans]),
+            aoff,
+            np.array([sc.range_min_m for sc in scans], dtype=np.float64),
+            np.array([sc.range_max_m for sc in scans], dtype=np.float64),
+            float(self._r), _RANGE_EPS_M, _MAX_WEDGE_RAD,
+        )  # fmt: skip
+        if not ok.all():  # cannot happen for usable scans
+            k = int(self._seq[int(positions[int(np.argmin(ok))])])
+            raise InputError(f"scan {k} has fewer than 2 valid beams")
+        return tuple(local)  # type: ignore[return-value]
 
     def __getitem__(self, k: int) -> LocalPolygon:
         p = self._cache.get(k)
@@ -665,6 +696,7 @@ def warmup() -> None:
     poly = scan_polygon(scan, 5.0)
     assert poly is not None
     placed = place_polygons([poly, poly], np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))
+    _PolygonCache([scan, scan], np.arange(2), 5.0).placed(np.arange(2), np.zeros((2, 3)))
     pair_statistics(placed, np.array([0]), np.array([1]), 1, 1)
     _pair_kernel(placed, np.array([0]), np.array([1]), 1, 1, 1, np.ones(1), np.ones(1), (2.0,))
     _bounded_test_stats(

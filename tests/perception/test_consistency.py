@@ -351,3 +351,30 @@ def test_polygon_major_sweep_counts_and_decisions(rng: np.random.Generator, half
         decided = tested & (undecided == 0)
         assert decided.sum() > 20 and exact_fail.sum() > 10
         assert not (decided & exact_fail).any()
+
+
+def test_batched_local_polygons_equal_the_per_scan_ones(rng: np.random.Generator) -> None:
+    """The one-call polygon builder of a full test gives the per-scan polygons' flat arrays
+    bit for bit: unsorted bearings, NaN and no-return beams, a gap wider than the wedge
+    limit (virtual vertices), 180 and 360 degree scans."""
+    from perception.consistency import _PolygonCache, local_arrays
+
+    _, scans = _room_scans(6, rng, noise=0.02)
+    r = scans[1].ranges_m.copy()
+    r[::7] = np.nan
+    r[3::11] = 80.0  # no return
+    scans[1] = LaserScan(scans[1].angles_rad, r, 0.05, 30.0)
+    order = rng.permutation(len(scans[2].angles_rad))
+    scans[2] = LaserScan(scans[2].angles_rad[order], scans[2].ranges_m[order], 0.05, 30.0)
+    keep = np.abs(scans[3].angles_rad) <= np.pi / 2 - 1e-3
+    scans[3] = LaserScan(scans[3].angles_rad[keep], scans[3].ranges_m[keep], 0.05, 30.0)
+    gap = np.abs(scans[4].angles_rad) > 2.0  # only the rear: a 4 rad gap in front
+    scans[4] = LaserScan(scans[4].angles_rad[gap], scans[4].ranges_m[gap], 0.05, 30.0)
+    pos = np.arange(len(scans))
+    batch = _PolygonCache(scans, pos, 8.0)._batch(pos)
+    single = local_arrays([scan_polygon(s, 8.0) for s in scans])  # type: ignore[misc]
+    for a, b in zip(batch, single, strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    nan_scan = LaserScan(scans[0].angles_rad, np.full(360, np.nan), 0.05, 30.0)
+    with pytest.raises(InputError, match="fewer than 2 valid beams"):
+        _PolygonCache([scans[0], nan_scan], pos[:2], 8.0)._batch(pos[:2])
