@@ -11,7 +11,6 @@ Geometry is passed as flat arrays (one block of rows per scan):
   squared range of its farthest vertex;
 - ``lut`` / ``loff``: per-scan wedge lookup tables over the pseudo-angle;
 - ``P`` (np, 2) / ``poff``: occluding endpoints of each scan, sorted by x within a scan;
-  ``PY`` / ``YQ``: the same sorted by y ([y, x] and the row in ``P``, :func:`y_order`);
 - ``BB``: boxes of blocks of ``BLOCK`` consecutive edges (:func:`block_boxes`);
 - ``R`` / ``roff`` / ``rdim`` / ``rcell``: per scan a coarse raster over its bounding box,
   1 where a cell may hold points inside the polygon (its centre is inside, or an edge
@@ -352,8 +351,6 @@ def pair_statistics(
     rdim,
     rcell,
     BB,
-    PY,
-    YQ,
     min_count,
     drop,
     mode,
@@ -366,7 +363,6 @@ def pair_statistics(
     :param pi, pj: (P,) scan indices of the candidate pairs.
     :param P: (np, 2) occluding endpoints, scan i's at ``poff[i]:poff[i+1]``.
     :param BB: :func:`block_boxes` of ``V``.
-    :param PY, YQ: :func:`y_order` of ``P``, or empty (only x-range slices are visited).
     :param min_count: a pair is tested only with at least this many occluding points.
     :param drop: the ``drop`` largest distances are discarded as outliers for ``mean_drop``.
     :param mode: ``MODE_EXACT``: every tested pair gets its exact statistics.
@@ -408,11 +404,6 @@ def pair_statistics(
     cxs = np.empty(maxp + 1)
     xlo = np.empty(2, dtype=np.int64)  # x-range slice of each side
     xhi = np.empty(2, dtype=np.int64)
-    ylo = np.empty(2, dtype=np.int64)  # y-range slice of each side
-    yhi = np.empty(2, dtype=np.int64)
-    ysort = np.zeros(2, dtype=np.bool_)  # the side's candidates come in y order
-    nside = np.zeros(2, dtype=np.int64)  # first entry of each side in bq
-    order = np.empty(cap, dtype=np.int64)
     cys = np.empty(maxp + 1)
     cas = np.empty(maxp + 1)
     top = np.empty(max(drop, 1))
@@ -425,19 +416,12 @@ def pair_statistics(
             j = pj[p] if side == 0 else pi[p]
             xlo[side] = _first_above(P, poff[i], poff[i + 1], S[j, S_XMIN])
             xhi[side] = _first_above(P, xlo[side], poff[i + 1], S[j, S_XMAX])
-            if PY.shape[0] > 0:
-                ylo[side] = _first_above(PY, poff[i], poff[i + 1], S[j, S_YMIN])
-                yhi[side] = _first_above(PY, ylo[side], poff[i + 1], S[j, S_YMAX])
-            else:  # no y-sorted copy: the x-range slice
-                ylo[side] = poff[i]
-                yhi[side] = poff[i + 1]
-            bound += min(xhi[side] - xlo[side], yhi[side] - ylo[side])
+            bound += xhi[side] - xlo[side]
         if bound < min_count or bound == 0:
             count[p] = bound
             continue
         n = 0
         for side in range(2):
-            nside[side] = n
             i = pi[p] if side == 0 else pj[p]  # points of i ...
             j = pj[p] if side == 0 else pi[p]  # ... inside the polygon of j
             xmin = S[j, S_XMIN]
@@ -461,31 +445,17 @@ def pair_statistics(
             # scan i's points are sorted by x: only the slice inside j's x-range is visited
             lo = xlo[side]
             end = xhi[side]
-            # pass 1 (branch-free): points in j's bounding box and in a marked raster cell,
-            # from the x-range slice or, when shorter, the y-range slice of the y-sorted copy
-            # (candidates then come in y order: the exact statistics re-sort them, below)
+            # pass 1 (branch-free): points in j's bounding box and in a marked raster cell
             nc = 0
-            ysort[side] = yhi[side] - ylo[side] < end - lo
-            if ysort[side]:
-                for r in range(ylo[side], yhi[side]):
-                    y = PY[r, 0]
-                    x = PY[r, 1]
-                    ix = min(max(int((x - xmin) * rih), 0), rnx - 1)
-                    iy = min(max(int((y - ymin) * rih), 0), rny - 1)
-                    cand[nc] = YQ[r]
-                    cxs[nc] = x
-                    cys[nc] = y
-                    nc += (x > xmin) & (x < xmax) & (y < ymax) & (R[rb + iy * rnx + ix] != 0)
-            else:
-                for q in range(lo, end):
-                    x = P[q, 0]
-                    y = P[q, 1]
-                    ix = min(max(int((x - xmin) * rih), 0), rnx - 1)
-                    iy = min(max(int((y - ymin) * rih), 0), rny - 1)
-                    cand[nc] = q
-                    cxs[nc] = x
-                    cys[nc] = y
-                    nc += (x < xmax) & (y > ymin) & (y < ymax) & (R[rb + iy * rnx + ix] != 0)
+            for q in range(lo, end):
+                x = P[q, 0]
+                y = P[q, 1]
+                ix = min(max(int((x - xmin) * rih), 0), rnx - 1)
+                iy = min(max(int((y - ymin) * rih), 0), rny - 1)
+                cand[nc] = q
+                cxs[nc] = x
+                cys[nc] = y
+                nc += (x < xmax) & (y > ymin) & (y < ymax) & (R[rb + iy * rnx + ix] != 0)
             # pass 2: polar lookup (same as `locate`)
             if pa0 < pa1 <= 2.0:
                 for u in range(nc):  # 2a: pseudo-angles, branch-free (vectorisable)
@@ -713,25 +683,11 @@ def pair_statistics(
         exact[p] = 1
         # accumulate in the order of the x-sorted points within each side (the order of
         # the sums fixes their rounding)
-        for u in range(n):
-            order[u] = u
-        for side in range(2):
-            if ysort[side]:
-                a0 = nside[side]
-                a1 = nside[1] if side == 0 else n
-                for u in range(a0 + 1, a1):  # insertion sort by point index
-                    v = order[u]
-                    key = bq[v]
-                    t = u - 1
-                    while t >= a0 and bq[order[t]] > key:
-                        order[t + 1] = order[t]
-                        t -= 1
-                    order[t + 1] = v
         total = 0.0
         total2 = 0.0
         ntop = 0
         for uu in range(n):
-            best = bu[order[uu]]
+            best = bu[uu]
             d = math.sqrt(best)
             total += d
             total2 += d * d
@@ -909,23 +865,6 @@ def local_arrays_batch(A, RG, aoff, rmin, rmax, max_range, range_eps, max_wedge)
         seam[s] = sm
         ok[s] = True
     return L[: voff[n]], occ[: voff[n]], voff, loff, lut[: loff[n]], ref, lscale, seam, ok
-
-
-@njit(cache=True, error_model="numpy")
-def y_order(P, poff):  # type: ignore[no-untyped-def]
-    """Each scan's occluding points sorted by y: ``PY`` (np, 2) [y, x] and ``YQ`` (np,) the
-    row of each in the x-sorted ``P`` (the pairwise kernel visits the shorter of the x- and
-    the y-range slice)."""
-    PY = np.empty_like(P)
-    YQ = np.empty(P.shape[0], dtype=np.int64)
-    for j in range(poff.shape[0] - 1):
-        a = poff[j]
-        o = np.argsort(P[a : poff[j + 1], 1], kind="mergesort")
-        for u in range(o.shape[0]):
-            PY[a + u, 0] = P[a + o[u], 1]
-            PY[a + u, 1] = P[a + o[u], 0]
-            YQ[a + u] = a + o[u]
-    return PY, YQ
 
 
 @njit(cache=True, error_model="numpy")

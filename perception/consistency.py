@@ -242,8 +242,6 @@ class PlacedPolygons:
     rdim: np.ndarray
     rcell: FloatArray
     BB: FloatArray
-    PY: FloatArray
-    YQ: np.ndarray
 
     @property
     def bbox(self) -> FloatArray:
@@ -253,7 +251,7 @@ class PlacedPolygons:
     def kernel_args(self) -> tuple[Any, ...]:
         return (
             self.P, self.poff, self.V, self.S, self.voff, self.loff, self.lut,
-            self.R, self.roff, self.rdim, self.rcell, self.BB, self.PY, self.YQ,
+            self.R, self.roff, self.rdim, self.rcell, self.BB,
         )  # fmt: skip
 
 
@@ -291,8 +289,8 @@ def place_polygons(
 
     :param polys: the polygons, or their number when ``local`` is given.
     :param local: ``local_arrays(polys)`` when already at hand.
-    :param prefilters: build the pair kernel's candidate rasters and y-sorted points; without
-        (for few pairs) each scan gets a one-cell raster and only x-range slices are visited.
+    :param prefilters: build the pair kernel's candidate rasters; without (for few pairs) each
+        scan gets a one-cell raster.
     """
     from perception import _consistency_kernels as kern
 
@@ -305,13 +303,11 @@ def place_polygons(
     V, S, P, poff = kern.place(L, occ, voff, ref, lscale, seam, poses)
     if prefilters:
         R, roff, rdim, rcell = kern.build_rasters(V, S, voff, loff, lut, _RASTER_CELLS)
-        PY, YQ = kern.y_order(P, poff)
     else:
         R, roff = np.ones(n, dtype=np.uint8), np.arange(n + 1, dtype=np.int64)
         rdim, rcell = np.ones((n, 2), dtype=np.int64), np.full(n, np.inf)
-        PY, YQ = np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
     BB = kern.block_boxes(V)
-    return PlacedPolygons(V, S, voff, loff, lut, P, poff, R, roff, rdim, rcell, BB, PY, YQ)
+    return PlacedPolygons(V, S, voff, loff, lut, P, poff, R, roff, rdim, rcell, BB)
 
 
 def bbox_overlap_pairs(bbox: FloatArray) -> tuple[np.ndarray, np.ndarray]:
@@ -782,7 +778,7 @@ def check_consistency(
     else:
         mu, var = _cached_noise(noise_cache, polys, po[seq], seq, targets, id_list, config)
 
-    # the sweep needs no pair pre-filters; the few pairs it leaves undecided do without
+    # the sweep needs no raster; the few pairs it leaves undecided do without
     placed = polys.placed(targets, pm[seq[targets]], prefilters=False)
     pi, pj = bbox_overlap_pairs(placed.bbox)
     # the scan with the larger mu + 3 sigma sets the pair's null distribution (Consist)
