@@ -13,12 +13,14 @@ all variants test the same scans at different poses.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mission.calibration import simulator_synchro_available
-from perception.config import ConsistencyConfig, MapMatchingConfig
+from mission.config import load_config
+from perception.config import ConsistencyConfig
 from perception.consistency import check_consistency
 from perception.geometry import Pose2, poses_to_array
 from perception.map_matching import match_sequence
@@ -39,15 +41,10 @@ WAYPOINTS = [(37.0, 14.0), (37.0, 27.0), (11.0, 27.0), (11.0, 14.0), (37.0, 14.0
 # loop drifts up to ~1.4 m before the robot re-enters the bottom corridor, but right after a
 # correction a wide window snaps to a door a period along the corridor), and a rotation
 # only when it beats dtheta = 0 by 5 % (the sonar heading profile is flat)
-SONAR_MATCHING = MapMatchingConfig(
-    max_range_m=5.0,
-    min_features=20,
-    min_match_fraction=0.4,
-    window_m=6.0,
-    search_xy_m=1.5,
-    search_xy_drift_fraction=0.03,
-    min_rotation_gain=0.05,
-)
+# the shipped sonar preset (the file a user gives with --config)
+SONAR_MATCHING = load_config(
+    Path(__file__).resolve().parents[2] / "configs" / "sonar-map-matching.yaml", environ={}
+).map_matching
 # as `ariadne calibrate` fits it (~2 % off the simulator's A, B)
 CALIBRATION = OdometryCalibration(0.98 * A, B + 0.02)
 
