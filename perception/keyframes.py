@@ -152,13 +152,18 @@ def read_pcd(path: Path) -> FloatArray:
 
 def _scan_to_json(scan: LaserScan) -> dict[str, Any]:
     r = np.round(np.asarray(scan.ranges_m, dtype=np.float64), 4)
-    return {
+    rec: dict[str, Any] = {
         "angles_rad": np.round(np.asarray(scan.angles_rad, dtype=np.float64), 6).tolist(),
-        # JSON has no inf/NaN: a missing return is null
+        # JSON has no inf/NaN: a missing return is null ...
         "ranges_m": [float(v) if math.isfinite(v) else None for v in r.tolist()],
         "range_min_m": float(scan.range_min_m),
         "range_max_m": float(scan.range_max_m),
     }
+    invalid = np.flatnonzero(np.isnan(r))
+    if len(invalid):  # ... and an invalid beam (NaN: e.g. a removed transient) is listed, so
+        # that it is not read back as a "no return" that carves free space
+        rec["invalid_beams"] = invalid.tolist()
+    return rec
 
 
 def _scan_from_json(d: Mapping[str, Any], where: str) -> LaserScan:
@@ -167,11 +172,16 @@ def _scan_from_json(d: Mapping[str, Any], where: str) -> LaserScan:
         ranges = np.array(
             [np.inf if v is None else float(v) for v in d["ranges_m"]], dtype=np.float64
         )
+        invalid = np.asarray(d.get("invalid_beams", []), dtype=np.int64).reshape(-1)
         scan = LaserScan(angles, ranges, float(d["range_min_m"]), float(d["range_max_m"]))
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{where}: malformed scan ({exc})") from None
     if angles.shape != ranges.shape:
         raise DataError(f"{where}: scan has {angles.size} angles but {ranges.size} ranges")
+    if len(invalid):
+        if invalid.min() < 0 or invalid.max() >= ranges.size:
+            raise DataError(f"{where}: invalid_beams index out of range for {ranges.size} beams")
+        ranges[invalid] = np.nan
     return scan
 
 

@@ -75,6 +75,7 @@ def test_store_writes_clouds_to_disk_and_reads_them_back(tmp_path: Path, rng) ->
     rec = json.loads(lines[0])
     assert set(rec) >= {"id", "stamp_s", "odom", "slam", "scan", "cloud"}
     assert rec["scan"]["ranges_m"][1] is None  # no inf in JSON
+    assert rec["scan"]["ranges_m"][3] is None and rec["scan"]["invalid_beams"] == [3]  # NaN
 
 
 def test_store_open_round_trip_with_updated_poses(tmp_path: Path, rng) -> None:
@@ -88,7 +89,7 @@ def test_store_open_round_trip_with_updated_poses(tmp_path: Path, rng) -> None:
     assert back[1].T_map_base.is_close(Pose2(1.0, 0.5, 0.1), 1e-9, 1e-9)
     assert back[2].virtual_scan is not None
     r = back[0].scan.ranges_m
-    assert np.isinf(r[1]) and np.isinf(r[3]) and r[4] == 3.0
+    assert np.isinf(r[1]) and np.isnan(r[3]) and r[4] == 3.0  # no return / invalid beam
     assert back[2].load_cloud().shape == (10, 3)
 
 
@@ -128,10 +129,8 @@ def _assert_same(a: KeyframeStore, b: KeyframeStore) -> None:
         assert x.id == y.id and x.stamp_s == y.stamp_s
         assert x.T_odom_base == y.T_odom_base and x.T_map_base == y.T_map_base  # bit-exact
         assert np.array_equal(x.scan.angles_rad, y.scan.angles_rad)
-        # NaN (no return) is written as null and read as inf
-        assert np.array_equal(
-            np.where(np.isnan(x.scan.ranges_m), np.inf, x.scan.ranges_m), y.scan.ranges_m
-        )
+        # inf (no return) and NaN (invalid beam) both come back as they were
+        assert np.array_equal(x.scan.ranges_m, y.scan.ranges_m, equal_nan=True)
         assert (x.virtual_scan is None) == (y.virtual_scan is None)
         assert x.cloud_path == y.cloud_path
 
@@ -157,7 +156,7 @@ def test_flush_appends_pose_updates_only_for_moved_keyframes(tmp_path: Path) -> 
 
 
 def test_compaction_rewrites_one_record_per_keyframe_atomically(tmp_path: Path, rng) -> None:
-    store = KeyframeStore(tmp_path / "keyframes", compact_ratio=0.5)
+    store = KeyframeStore(tmp_path / "keyframes", compact_ratio=0.4)
     clouds = 0
     for round_ in range(12):
         for _ in range(3):
@@ -171,7 +170,7 @@ def test_compaction_rewrites_one_record_per_keyframe_atomically(tmp_path: Path, 
         store.set_map_poses({k.id: Pose2(k.id, 0.01 * round_, 0.001 * k.id) for k in store})
         store.flush()
         _assert_same(store, KeyframeStore.open(tmp_path))
-    assert store.compactions >= 3  # the first write's, then whenever updates outgrow 0.5
+    assert store.compactions >= 3  # the first write's, then whenever updates outgrow 0.4
     store.compact()
     assert (tmp_path / "keyframes" / "index.jsonl").read_text() == _legacy_text(store)
     assert not (tmp_path / "keyframes" / "index.jsonl.tmp").exists()
