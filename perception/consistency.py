@@ -27,10 +27,13 @@ poses). With ``path_xy`` only the scans whose viewpoint lies within
 ``path_margin_factor * max_range_m`` of the path are tested (homing paper III-B); their noise
 parameters still come from their trajectory neighbours.
 
-The heavy loops are numba kernels in :mod:`perception._consistency_kernels`. Pairs that
-clearly pass (or, in the noise estimate, clearly stay under the prior) are decided from upper
-bounds of d(p) without the exact distances; every figure of the result is the same as with
-the exact statistics of all pairs (see the kernel module).
+The heavy loops are numba kernels: the noise estimate's window pairs in
+:mod:`perception._consistency_kernels` (pair by pair), the pairwise stage's bounds in
+:mod:`perception._consistency_sweep` (polygon by polygon over one grid of all points), the
+pairs that stay undecided back in the pair kernel. Pairs that clearly pass (or, in the noise
+estimate, clearly stay under the prior) are decided from upper bounds of d(p) without the
+exact distances; every figure of the result is the same as with the exact statistics of all
+pairs (see the kernel modules).
 """
 
 from __future__ import annotations
@@ -296,7 +299,8 @@ def place_polygons(
 
     n = polys if isinstance(polys, int) else len(polys)
     if local is None:
-        assert not isinstance(polys, int), "place_polygons: give the polygons or their arrays"
+        if isinstance(polys, int):
+            raise TypeError("place_polygons: give the polygons, or their local arrays")
         local = local_arrays(polys)
     L, occ, voff, loff, lut, ref, lscale, seam = local
     poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(n, 3))
@@ -602,11 +606,12 @@ class _PolygonCache:
     def _batch(self, positions: np.ndarray) -> LocalArrays:
         from perception import _consistency_kernels as kern
 
-        scans = [self._scans[int(self._seq[int(k)])] for k in positions]
-        for sc in scans:
-            if sc.angles_rad.shape != sc.ranges_m.shape:
+        rows = [int(self._seq[int(k)]) for k in positions]
+        scans = [self._scans[k] for k in rows]
+        for k, sc in zip(rows, scans, strict=True):
+            if np.shape(sc.angles_rad) != np.shape(sc.ranges_m):
                 raise InputError(
-                    f"scan has {len(sc.angles_rad)} angles but {len(sc.ranges_m)} ranges"
+                    f"scan {k} has {len(sc.angles_rad)} angles but {len(sc.ranges_m)} ranges"
                 )
         aoff = np.zeros(len(scans) + 1, dtype=np.int64)
         np.cumsum([len(sc.ranges_m) for sc in scans], out=aoff[1:])
@@ -620,8 +625,7 @@ class _PolygonCache:
             float(self._r), _RANGE_EPS_M, _MAX_WEDGE_RAD,
         )  # fmt: skip
         if not ok.all():  # cannot happen for usable scans
-            k = int(self._seq[int(positions[int(np.argmin(ok))])])
-            raise InputError(f"scan {k} has fewer than 2 valid beams")
+            raise InputError(f"scan {rows[int(np.argmin(ok))]} has fewer than 2 valid beams")
         return tuple(local)  # type: ignore[return-value]
 
     def __getitem__(self, k: int) -> LocalPolygon:
