@@ -371,6 +371,10 @@ def _pair_kernel(
     )
 
 
+#: Pairs per call of the sweep (~110 MB of per-pair accumulators).
+_SWEEP_PAIRS = 1_000_000
+
+
 def _bounded_test_stats(
     placed: PlacedPolygons,
     pi: np.ndarray,
@@ -388,13 +392,20 @@ def _bounded_test_stats(
 
     cell = sweep.grid_cell(placed.P)
     org, dim, cstart, G, GS = sweep.point_grid(placed.P, placed.poff, cell)
-    count, undecided = sweep.sweep_bounds(
-        np.ascontiguousarray(pi, dtype=np.int64), np.ascontiguousarray(pj, dtype=np.int64),
-        placed.V, placed.S, placed.voff, placed.loff, placed.lut, org, dim, cstart, G, GS,
-        cell, np.ascontiguousarray(mu_p, dtype=np.float64),
-        np.ascontiguousarray(var_p, dtype=np.float64), float(zth),
-        int(config.min_occluding_points), int(config.outliers_dropped),
-    )  # fmt: skip
+    pi = np.ascontiguousarray(pi, dtype=np.int64)
+    pj = np.ascontiguousarray(pj, dtype=np.int64)
+    mu_p = np.ascontiguousarray(mu_p, dtype=np.float64)
+    var_p = np.ascontiguousarray(var_p, dtype=np.float64)
+    count = np.zeros(len(pi), dtype=np.int64)
+    undecided = np.zeros(len(pi), dtype=np.uint8)
+    # the sweep keeps ~14 numbers per pair: chunks of pairs bound its memory on huge maps
+    for a in range(0, len(pi), _SWEEP_PAIRS):
+        b = a + _SWEEP_PAIRS
+        count[a:b], undecided[a:b] = sweep.sweep_bounds(
+            pi[a:b], pj[a:b], placed.V, placed.S, placed.voff, placed.loff, placed.lut,
+            org, dim, cstart, G, GS, cell, mu_p[a:b], var_p[a:b], float(zth),
+            int(config.min_occluding_points), int(config.outliers_dropped),
+        )  # fmt: skip
     mean_drop = np.zeros(len(pi))
     n_drop = np.zeros(len(pi), dtype=np.int64)
     exact = np.zeros(len(pi), dtype=np.uint8)

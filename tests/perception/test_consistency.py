@@ -378,3 +378,22 @@ def test_batched_local_polygons_equal_the_per_scan_ones(rng: np.random.Generator
     nan_scan = LaserScan(scans[0].angles_rad, np.full(360, np.nan), 0.05, 30.0)
     with pytest.raises(InputError, match="fewer than 2 valid beams"):
         _PolygonCache([scans[0], nan_scan], pos[:2], 8.0)._batch(pos[:2])
+
+
+def test_the_sweep_in_chunks_of_pairs_gives_the_same_result(
+    rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Huge maps sweep their pairs in chunks (memory): the result does not depend on it."""
+    import perception.consistency as cons
+
+    odom, scans = _room_scans(30, rng, noise=0.02)
+    poses = odom.copy()
+    poses[15:, 1] += 0.3  # the map breaks half-way; odometry (the noise estimate) does not
+    cfg = ConsistencyConfig(max_range_m=8.0)
+    whole = check_consistency(poses, scans, odom, cfg)
+    monkeypatch.setattr(cons, "_SWEEP_PAIRS", 7)
+    chunked = check_consistency(poses, scans, odom, cfg)
+    assert whole.pairs_tested > 100 and whole.pairs_failed > 10
+    assert (chunked.pairs_tested, chunked.pairs_failed) == (whole.pairs_tested, whole.pairs_failed)
+    assert chunked.inconsistent_scans == whole.inconsistent_scans
+    assert np.array_equal(chunked.failed_pairs, whole.failed_pairs)
