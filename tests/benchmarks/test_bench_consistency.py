@@ -41,7 +41,7 @@ def test_bench_full_fr079_1100_scans(benchmark, data_dir: Path) -> None:
     n = 300 if benchmark.disabled else 1100
     pm, scans, po = _subset(d, n)
     res = benchmark.pedantic(
-        check_consistency, args=(pm, scans, po, cfg), rounds=1 if benchmark.disabled else 3
+        check_consistency, args=(pm, scans, po, cfg), rounds=1 if benchmark.disabled else 7
     )
     assert res.consistent and res.scans == n
     benchmark.extra_info.update(
@@ -57,7 +57,7 @@ def test_bench_full_aces_raw(benchmark, data_dir: Path) -> None:
     n = 200 if benchmark.disabled else 930
     pm, scans, po = _subset(d, n)
     res = benchmark.pedantic(
-        check_consistency, args=(pm, scans, po, cfg), rounds=1 if benchmark.disabled else 3
+        check_consistency, args=(pm, scans, po, cfg), rounds=1 if benchmark.disabled else 7
     )
     assert res.scans == n
     benchmark.extra_info.update(
