@@ -94,6 +94,26 @@ def _ray_dist2(wx, wy, r2, ux, uy):  # type: ignore[no-untyped-def]
     return c * c if wx * ux + wy * uy > 0.0 else r2
 
 
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def half_plane_angles(xs, ys, nc, cx, cy, cr, sr, pa0, pa1, rmax2, out):  # type: ignore[no-untyped-def]
+    """Pseudo-angles of the points ``xs[:nc], ys[:nc]`` seen from (cx, cy) with reference
+    bearing (cr, sr) = (cos, sin), branch-free (vectorised), for a scan spanning at most pi
+    (``pa1 <= 2``); ``out[u]`` is -1 where the point is outside (pa0, pa1) or not closer
+    than ``sqrt(rmax2)``. Same values as :func:`pseudo_angle` where it matters."""
+    for u in range(nc):
+        dx = xs[u] - cx
+        dy = ys[u] - cy
+        lx = cr * dx + sr * dy
+        ly = cr * dy - sr * dx
+        neg = lx < 0.0
+        num = -lx if neg else ly
+        den = ly - lx if neg else lx + ly
+        den = den if den > 0.0 else 1.0
+        a = (1.0 if neg else 0.0) + num / den
+        ok = (ly >= 0.0) & (a > pa0) & (a < pa1) & (dx * dx + dy * dy < rmax2)
+        out[u] = a if ok else -1.0
+
+
 # Scan-level columns of S and vertex-level columns of V (see module docstring).
 S_CX, S_CY, S_CREF, S_SREF, S_LSCALE, S_XMIN, S_YMIN, S_XMAX, S_YMAX, S_SEAM, S_RMAX2 = range(11)
 S_COLUMNS = 11
@@ -458,18 +478,7 @@ def pair_statistics(
                 nc += (x < xmax) & (y > ymin) & (y < ymax) & (R[rb + iy * rnx + ix] != 0)
             # pass 2: polar lookup (same as `locate`)
             if pa0 < pa1 <= 2.0:
-                for u in range(nc):  # 2a: pseudo-angles, branch-free (vectorisable)
-                    dx = cxs[u] - cxj
-                    dy = cys[u] - cyj
-                    lx = cr * dx + sr * dy
-                    ly = cr * dy - sr * dx
-                    neg = lx < 0.0
-                    num = -lx if neg else ly
-                    den = ly - lx if neg else lx + ly
-                    den = den if den > 0.0 else 1.0
-                    a = (1.0 if neg else 0.0) + num / den
-                    ok = (ly >= 0.0) & (a > pa0) & (a < pa1) & (dx * dx + dy * dy < rmax2)
-                    cas[u] = a if ok else -1.0
+                half_plane_angles(cxs, cys, nc, cxj, cyj, cr, sr, pa0, pa1, rmax2, cas)  # 2a
                 for u in range(nc):  # 2b: wedge and edge test (branch-free: coin tosses)
                     a = cas[u]
                     ok = a >= 0.0

@@ -52,6 +52,7 @@ from perception._consistency_kernels import (
     V_X,
     V_Y,
     _seg_dist2,
+    half_plane_angles,
     pseudo_angle,
 )
 
@@ -264,18 +265,7 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
                     nc += (p >= 0) & (x > xmin) & (x < xmax) & (y > ymin) & (y < ymax)
         # pass 2a: pseudo-angles (branch-free for scans of at most pi, the common case)
         if pa0 < pa1 <= 2.0:
-            for u in range(nc):
-                dx = qx[u] - cxj
-                dy = qy[u] - cyj
-                lx = cr * dx + sr * dy
-                ly = cr * dy - sr * dx
-                neg = lx < 0.0
-                num = -lx if neg else ly
-                den = ly - lx if neg else lx + ly
-                den = den if den > 0.0 else 1.0
-                a = (1.0 if neg else 0.0) + num / den
-                ok = (ly >= 0.0) & (a > pa0) & (a < pa1) & (dx * dx + dy * dy < rmax2)
-                qa[u] = a if ok else -1.0
+            half_plane_angles(qx, qy, nc, cxj, cyj, cr, sr, pa0, pa1, rmax2, qa)
         else:
             for u in range(nc):
                 dx = qx[u] - cxj
