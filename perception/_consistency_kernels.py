@@ -230,6 +230,41 @@ def _first_above(P, lo, hi, x):  # type: ignore[no-untyped-def]
 RASTER_EPS_M = 1e-6
 
 
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def mark_boundary(V, s, last, cx, cy, x0, y0, h, jx0, jx1, jy0, jy1, M, base, stride):  # type: ignore[no-untyped-def]
+    """Mark the cells of side ``h`` m (grid origin ``x0, y0``) that the boundary of a polygon
+    passes through: viewpoint (cx, cy) -> vertex s -> ... -> vertex ``last`` -> viewpoint.
+
+    Each edge is cut in pieces no longer than a cell, and every cell overlapping a piece's box
+    (grown by RASTER_EPS_M, far above the rounding of the pieces and of the points' cell
+    indices) gets ``M[base + (iy - jy0) * stride + ix - jx0] = 1``, for cells in
+    [jx0, jx1] x [jy0, jy1] only.
+    """
+    for e in range(last - s + 2):
+        if e == 0:
+            ax, ay, bx, by = cx, cy, V[s, V_X], V[s, V_Y]
+        elif e == last - s + 1:
+            ax, ay, bx, by = V[last, V_X], V[last, V_Y], cx, cy
+        else:
+            t = s + e - 1
+            ax, ay, bx, by = V[t, V_X], V[t, V_Y], V[t + 1, V_X], V[t + 1, V_Y]
+        steps = int(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) / h) + 1
+        for u in range(steps):
+            f0 = u / steps
+            f1 = (u + 1) / steps
+            px0 = ax + f0 * (bx - ax)
+            px1 = ax + f1 * (bx - ax)
+            py0 = ay + f0 * (by - ay)
+            py1 = ay + f1 * (by - ay)
+            ix0 = max(int((min(px0, px1) - RASTER_EPS_M - x0) / h), jx0)
+            ix1 = min(int((max(px0, px1) + RASTER_EPS_M - x0) / h), jx1)
+            iy0 = max(int((min(py0, py1) - RASTER_EPS_M - y0) / h), jy0)
+            iy1 = min(int((max(py0, py1) + RASTER_EPS_M - y0) / h), jy1)
+            for yy in range(iy0, iy1 + 1):
+                for xx in range(ix0, ix1 + 1):
+                    M[base + (yy - jy0) * stride + xx - jx0] = 1
+
+
 @njit(cache=True, error_model="numpy", fastmath=True)
 def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-def]
     """Per-scan candidate rasters (see module docstring); cell side >= 0.2 m, at most
@@ -281,33 +316,9 @@ def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-
                     k += 1
                 if V[k, V_EX] * (y - V[k, V_Y]) - V[k, V_EY] * (x - V[k, V_X]) > 0.0:
                     R[base + iy * nx + ix] = 1
-        # cells the boundary passes through: each edge in pieces no longer than a cell, every
-        # cell overlapping a piece's box (grown by RASTER_EPS_M, far above the rounding of
-        # the pieces and of the points' cell indices) is marked; a cell no edge touches is
-        # wholly inside or outside, as its centre
-        for e in range(last - s + 2):
-            if e == 0:
-                ax, ay, bx, by = cxj, cyj, V[s, V_X], V[s, V_Y]
-            elif e == last - s + 1:
-                ax, ay, bx, by = V[last, V_X], V[last, V_Y], cxj, cyj
-            else:
-                t = s + e - 1
-                ax, ay, bx, by = V[t, V_X], V[t, V_Y], V[t + 1, V_X], V[t + 1, V_Y]
-            steps = int(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) / h) + 1
-            for u in range(steps):
-                f0 = u / steps
-                f1 = (u + 1) / steps
-                px0 = ax + f0 * (bx - ax)
-                px1 = ax + f1 * (bx - ax)
-                py0 = ay + f0 * (by - ay)
-                py1 = ay + f1 * (by - ay)
-                ix0 = max(int((min(px0, px1) - RASTER_EPS_M - x0) / h), 0)
-                ix1 = min(int((max(px0, px1) + RASTER_EPS_M - x0) / h), nx - 1)
-                iy0 = max(int((min(py0, py1) - RASTER_EPS_M - y0) / h), 0)
-                iy1 = min(int((max(py0, py1) + RASTER_EPS_M - y0) / h), ny - 1)
-                for yy in range(iy0, iy1 + 1):
-                    for xx in range(ix0, ix1 + 1):
-                        R[base + yy * nx + xx] = 1
+        # cells the boundary passes through; a cell no edge touches is wholly inside or
+        # outside, as its centre
+        mark_boundary(V, s, last, cxj, cyj, x0, y0, h, 0, nx - 1, 0, ny - 1, R, base, nx)
     return R, roff, rdim, rcell
 
 

@@ -34,7 +34,6 @@ from numba import njit
 
 from perception._consistency_kernels import (
     BOUND_EPS_M,
-    RASTER_EPS_M,
     S_CREF,
     S_CX,
     S_CY,
@@ -53,6 +52,7 @@ from perception._consistency_kernels import (
     V_Y,
     _seg_dist2,
     half_plane_angles,
+    mark_boundary,
     pseudo_angle,
 )
 
@@ -199,29 +199,7 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
         pa1 = V[last, V_PA]
         l0 = loff[j]
         # cells the boundary passes through (as `build_rasters`, on the common grid)
-        for e in range(last - s + 2):
-            if e == 0:
-                ax, ay, bx, by = cxj, cyj, V[s, V_X], V[s, V_Y]
-            elif e == last - s + 1:
-                ax, ay, bx, by = V[last, V_X], V[last, V_Y], cxj, cyj
-            else:
-                t = s + e - 1
-                ax, ay, bx, by = V[t, V_X], V[t, V_Y], V[t + 1, V_X], V[t + 1, V_Y]
-            steps = int(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) * ih) + 1
-            for u in range(steps):
-                f0 = u / steps
-                f1 = (u + 1) / steps
-                px0 = ax + f0 * (bx - ax)
-                px1 = ax + f1 * (bx - ax)
-                py0 = ay + f0 * (by - ay)
-                py1 = ay + f1 * (by - ay)
-                jx0 = max(int((min(px0, px1) - RASTER_EPS_M - gx0) * ih), ix0)
-                jx1 = min(int((max(px0, px1) + RASTER_EPS_M - gx0) * ih), ix1)
-                jy0 = max(int((min(py0, py1) - RASTER_EPS_M - gy0) * ih), iy0)
-                jy1 = min(int((max(py0, py1) + RASTER_EPS_M - gy0) * ih), iy1)
-                for yy in range(jy0, jy1 + 1):
-                    for xx in range(jx0, jx1 + 1):
-                        mark[(yy - iy0) * mw + xx - ix0] = 1
+        mark_boundary(V, s, last, cxj, cyj, gx0, gy0, cell, ix0, ix1, iy0, iy1, mark, 0, mw)
         # pass 1: the points of partner scans in the cells the polygon may cover, inside
         # its bounding box (branch-free appends)
         need = 0
