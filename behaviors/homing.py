@@ -79,6 +79,13 @@ class CheckPathConsistency(AriadneBehaviour):
     WRITES = ("mission",)
     IS_CONDITION = True
 
+    def setup(self, **kwargs: Any) -> None:
+        from perception.consistency import warmup
+
+        # load (or, in a fresh checkout, compile) the test's kernels before the first tick,
+        # not inside the first periodic check
+        warmup()
+
     def update(self) -> Status:
         from perception.consistency import check_consistency
 
