@@ -283,26 +283,26 @@ def local_arrays(polys: Sequence[LocalPolygon]) -> LocalArrays:
 
 
 def place_polygons(
-    polys: Sequence[LocalPolygon] | int,
+    polys: Sequence[LocalPolygon] | None,
     poses: FloatArray,
     local: LocalArrays | None = None,
     prefilters: bool = True,
 ) -> PlacedPolygons:
     """Transform local polygons to the frame of ``poses`` (n, 3) (laser poses).
 
-    :param polys: the polygons, or their number when ``local`` is given.
+    :param polys: the polygons (None when ``local`` is given).
     :param local: ``local_arrays(polys)`` when already at hand.
     :param prefilters: build the pair kernel's candidate rasters; without (for few pairs) each
         scan gets a one-cell raster.
     """
     from perception import _consistency_kernels as kern
 
-    n = polys if isinstance(polys, int) else len(polys)
     if local is None:
-        if isinstance(polys, int):
+        if polys is None:
             raise TypeError("place_polygons: give the polygons, or their local arrays")
         local = local_arrays(polys)
     L, occ, voff, loff, lut, ref, lscale, seam = local
+    n = len(voff) - 1
     poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(n, 3))
     V, S, P, poff = kern.place(L, occ, voff, ref, lscale, seam, poses)
     if prefilters:
@@ -612,7 +612,7 @@ class _PolygonCache:
                 self._local = (key, self._batch(positions))
             else:
                 self._local = (key, local_arrays([self[int(k)] for k in positions]))
-        return place_polygons(len(positions), poses, self._local[1], prefilters)
+        return place_polygons(None, poses, self._local[1], prefilters)
 
     def _batch(self, positions: np.ndarray) -> LocalArrays:
         from perception import _consistency_kernels as kern

@@ -109,28 +109,32 @@ def _confirmed(
     within ``radius_m``? ``pts``/``stamps``/``keys``: all endpoints sorted by their cell key
     (cells of ``radius_m``, key = ix * ny + iy)."""
     out = np.zeros(q.shape[0], dtype=np.bool_)
-    r2 = radius_m * radius_m
     for i in range(q.shape[0]):
-        ix = int(np.floor((q[i, 0] - x0) / radius_m))
-        iy = int(np.floor((q[i, 1] - y0) / radius_m))
-        for cx in range(ix - 1, ix + 2):
-            for cy in range(iy - 1, iy + 2):
-                if cy < 0 or cy >= ny or cx < 0:
-                    continue
-                key = cx * ny + cy
-                lo = np.searchsorted(keys, key, side="left")
-                hi = np.searchsorted(keys, key, side="right")
-                for n in range(lo, hi):
-                    if abs(stamps[n] - q_stamp) > sep_s:
-                        dx, dy = pts[n, 0] - q[i, 0], pts[n, 1] - q[i, 1]
-                        if dx * dx + dy * dy <= r2:
-                            out[i] = True
-                            break
-                if out[i]:
-                    break
-            if out[i]:
-                break
+        out[i] = _confirmed_one(
+            q[i, 0], q[i, 1], q_stamp, keys, pts, stamps, x0, y0, ny, radius_m, sep_s
+        )
     return out
+
+
+@njit(cache=True, inline="always")
+def _confirmed_one(  # type: ignore[no-untyped-def]
+    px, py, q_stamp, keys, pts, stamps, x0, y0, ny, radius_m, sep_s
+):
+    """:func:`_confirmed` for the one point (px, py): the 3 x 3 cells around it."""
+    r2 = radius_m * radius_m
+    ix = int(np.floor((px - x0) / radius_m))
+    iy = int(np.floor((py - y0) / radius_m))
+    for cx in range(max(ix - 1, 0), ix + 2):
+        for cy in range(max(iy - 1, 0), min(iy + 2, ny)):
+            key = cx * ny + cy
+            lo = np.searchsorted(keys, key, side="left")
+            hi = np.searchsorted(keys, key, side="right")
+            for n in range(lo, hi):
+                if abs(stamps[n] - q_stamp) > sep_s:
+                    dx, dy = pts[n, 0] - px, pts[n, 1] - py
+                    if dx * dx + dy * dy <= r2:
+                        return True
+    return False
 
 
 def transient_mask(
