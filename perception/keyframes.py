@@ -341,6 +341,14 @@ class KeyframeStore:
         for kid, pose in poses.items():
             self._frames[kid].T_map_base = pose
 
+    def set_scan(self, kid: int, scan: LaserScan) -> None:
+        """Replace keyframe ``kid``'s scan (e.g. cleaned of transient points, offline); the
+        next :meth:`flush` rewrites the index with it (a compaction: records never change
+        otherwise)."""
+        self._frames[kid].scan = scan
+        self._tail_at[kid] = None  # re-encode it
+        self._own_file = False  # the index on disk no longer is as this store holds it
+
     def map_poses(self) -> FloatArray:
         """(N, 3) current SLAM poses."""
         return np.array([[k.T_map_base.x, k.T_map_base.y, k.T_map_base.theta] for k in self])

@@ -417,7 +417,8 @@ def build_map_from_log(
     transient points (people walking by; `perception.transients`, Hähnel et al. 2003) after
     the final optimisation, at the final poses, before the map, ``keyframes/`` and the graph
     are written: ``map.pgm`` and the keyframe scans that ``ariadne check DIR`` tests hold no
-    such points (their beams read NaN, JSON ``null``). Not with the map-matching front-end.
+    such points (their beams read NaN: ``invalid_beams`` in the index). Not with the
+    map-matching front-end.
 
     :raises DataError: unreadable/empty log or no laser lines (CLI exit 2).
     """
@@ -455,7 +456,6 @@ def build_map_from_log(
                     break
     removed_points = removed_scans = 0
     tf_time = 0.0
-    cleaned: dict[int, LaserScan] = {}
     if mapping.transients.enabled and len(wm.keyframes) > 1:
         from perception.transients import remove_transient_points
 
@@ -467,7 +467,7 @@ def build_map_from_log(
         )  # fmt: skip
         for kf_t, scan_t, n_removed in zip(kfs, clean, removed, strict=True):
             if n_removed:
-                kf_t.scan = cleaned[kf_t.id] = scan_t
+                kfs.set_scan(kf_t.id, scan_t)
         removed_points, removed_scans = int(removed.sum()), int(np.count_nonzero(removed))
         if removed_points:
             wm.rebuild_maps()  # the grid from the cleaned scans
@@ -487,13 +487,6 @@ def build_map_from_log(
         corrected[i] = T.as_array()
     files, stamp_kind = _write_trajectories(ds, out, recs, odom, corrected)
     wm.flush(out)
-    if cleaned:
-        # the store's flush re-uses the scan bytes written when each keyframe was added:
-        # re-encode the index from a reader's copy holding the cleaned scans
-        disk = KeyframeStore.open(out)
-        for kid, scan_t in cleaned.items():
-            disk[kid].scan = scan_t
-        disk.compact()
     files.update(
         graph=str(out / "graph.g2o"), map=str(out / "map.yaml"), keyframes=str(out / "keyframes")
     )

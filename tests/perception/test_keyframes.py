@@ -279,3 +279,18 @@ def test_a_process_killed_while_flushing_leaves_a_readable_index(tmp_path: Path)
     ys = np.array([k.T_map_base.y for k in back])
     assert np.allclose(ys * 1e3, np.round(ys * 1e3), atol=1e-9)
     assert all(k.T_map_base.x == k.id for k in back)
+
+
+def test_set_scan_rewrites_the_record_at_the_next_flush(tmp_path: Path) -> None:
+    store = KeyframeStore(tmp_path / "keyframes")
+    for i in range(3):
+        store.add(i, Pose2(i, 0, 0), Pose2(i, 0, 0), _scan(), None, None)
+    store.flush()
+    a = np.linspace(-1, 1, 5)
+    clean = LaserScan(a, np.array([np.nan, 1.5, 2.0, np.nan, 3.0]), 0.1, 8.0)
+    store.set_scan(1, clean)
+    store.flush()
+    back = KeyframeStore.open(tmp_path)
+    assert np.array_equal(back[1].scan.ranges_m, clean.ranges_m, equal_nan=True)
+    assert np.array_equal(back[0].scan.ranges_m, _scan().ranges_m, equal_nan=True)
+    _assert_same(store, back)
