@@ -16,7 +16,16 @@ class PlanningConfig(StrictModel):
     clearance_weight: float = Field(1.0, ge=0, description="extra cost near obstacles")
     clearance_distance_m: float = Field(0.5, ge=0, description="no extra cost beyond this")
     safety_margin_m: float = Field(
-        0.1, ge=0, description="added to the robot radius (covers path-following error)"
+        0.1,
+        ge=0,
+        description="band beyond the robot radius that is allowed but costly (covers"
+        " path-following and map error; planning.footprint)",
+    )
+    margin_weight: float = Field(
+        10.0, ge=0, description="extra step cost at the robot radius inside the safety margin"
+    )
+    margin_speed_fraction: float = Field(
+        0.4, gt=0, le=1, description="speed limit at the robot radius, fraction of the top speed"
     )
     frontier_min_size_m: float = Field(0.75, ge=0, description="explore_lite's default")
     frontier_distance_weight: float = Field(1.0, ge=0)

@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from perception.grid import GridMap
 from planning.config import PlanningConfig
 from planning.errors import PlanningInputError
+from planning.footprint import Footprint
 
 __all__ = ["Costmap", "validate_grid"]
 
@@ -199,6 +200,11 @@ class Costmap:
     @property
     def resolution_m(self) -> float:
         return self.grid.resolution_m
+
+    @property
+    def footprint(self) -> Footprint:
+        """The robot's footprint model (`planning.footprint`) this costmap was built for."""
+        return Footprint.from_config(self.robot_radius_m, self.config)
 
     @property
     def inflated_radius_m(self) -> float:
