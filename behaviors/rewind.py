@@ -12,6 +12,7 @@ from behaviors.base import AriadneBehaviour
 from behaviors.params import BehaviourParams
 from behaviors.registry import register
 from perception.geometry import Pose2, normalize_angle
+from planning.rewind import RewindFailureReason
 
 
 class RewindParams(BehaviourParams):
@@ -127,10 +128,11 @@ class RewindTrajectory(AriadneBehaviour):
             mission.rewind_state["last_keyframe_id"] = int(report[-1].keyframe_id)
         c = self._rewinder.correction
         mission.rewind_state["correction"] = [c.x, c.y, c.theta]
-        if self._rewinder.failed:
+        failure = self._rewinder.failed
+        if failure is not None:
             self.robot.stop()
-            mission.log("rewind_failed", reason=str(self._rewinder.failed))
-            return self.fail(f"rewind failed: {self._rewinder.failed}")
+            mission.log("rewind_failed", **failure.to_dict())
+            return self.fail(f"rewind failed ({failure.reason.value}): {failure.message}")
         if self._rewinder.done:
             self.robot.stop()
             mission.log("rewind_done", **mission.rewind_summary)
@@ -138,8 +140,14 @@ class RewindTrajectory(AriadneBehaviour):
         if self._stuck(obs.T_odom_base, v, w):
             self.robot.stop()
             p: RewindParams = self.params  # type: ignore[assignment]
-            mission.log("rewind_stuck", timeout_s=p.stuck_timeout_s)
-            return self.fail(f"rewind stuck: no motion for {p.stuck_timeout_s:.0f} s")
+            message = f"rewind stuck: no motion for {p.stuck_timeout_s:.0f} s"
+            mission.log(
+                "rewind_failed",
+                reason=RewindFailureReason.STALLED.value,
+                message=message,
+                timeout_s=p.stuck_timeout_s,
+            )
+            return self.fail(f"rewind failed ({RewindFailureReason.STALLED.value}): {message}")
         self.robot.command(v, w)
         s = mission.rewind_summary
         return self.running(

@@ -27,6 +27,7 @@ truth is never used.
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 from collections.abc import Callable, Sequence
@@ -69,6 +70,53 @@ class FollowerLike(Protocol):
     def done(self) -> bool: ...
 
     def reset(self) -> None: ...
+
+
+class RewindFailureReason(enum.StrEnum):
+    """Why a rewind gave up (`RewindFailure.reason`); the values are stable identifiers for
+    event logs and results."""
+
+    #: ``RewindConfig.max_duration_s`` passed before p_0 was reached.
+    TIMED_OUT = "timed_out"
+    #: at p_0's position the verified estimate stayed farther than ``d_max_m`` from p_0
+    #: after ``RewindConfig.home_attempts`` re-approaches.
+    NOT_HOME = "not_home"
+    #: commanded to move, the robot did not, and the bounded back-offs and retries did not
+    #: get it past the place.
+    STALLED = "stalled"
+    #: the robot touched an obstacle (bumper / contact report) and the bounded back-offs
+    #: and retries did not get it past the place.
+    CONTACT = "contact"
+    #: the local safety layer found no motion towards the next waypoint free of the
+    #: obstacles in the current scan and clouds, after the bounded back-offs and retries.
+    BLOCKED = "blocked"
+
+
+@dataclass(frozen=True, slots=True)
+class RewindFailure:
+    """A rewind's failure: the typed reason plus a sentence for people.
+
+    :param reason: what went wrong (branch on this, never on ``message``).
+    :param message: one readable sentence with the numbers.
+    :param waypoint: index (in driving order) of the waypoint the robot was heading to.
+    :param retries: back-off-and-retry cycles spent before giving up.
+    """
+
+    reason: RewindFailureReason
+    message: str
+    waypoint: int | None = None
+    retries: int = 0
+
+    def __str__(self) -> str:
+        return self.message
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "reason": self.reason.value,
+            "message": self.message,
+            "waypoint": self.waypoint,
+            "retries": self.retries,
+        }
 
 
 @dataclass(slots=True)
@@ -205,7 +253,7 @@ class TrajectoryRewinder:
         self._cloud_cache: dict[int, PreparedCloud] = {}
         self.report: list[RewindStep] = []
         self.done = False
-        self.failed: str | None = None
+        self.failed: RewindFailure | None = None
         self._T_est_odom = Pose2()  # correction: estimate = T_est_odom ∘ odometry
         self._odom = self._keyframes[-1].T_odom_base
         self._t0: float | None = None
@@ -300,7 +348,8 @@ class TrajectoryRewinder:
             "dropouts": dropouts,
             "waypoints": len(self.waypoints),
             "done": self.done,
-            "failed": self.failed,
+            "failed": None if self.failed is None else self.failed.message,
+            "failure": None if self.failed is None else self.failed.to_dict(),
             "distance_to_home_m": self.estimate().distance_to(self._keyframes[0].T_odom_base),
         }
 
@@ -318,8 +367,10 @@ class TrajectoryRewinder:
         if self.done or self.failed:
             return 0.0, 0.0
         if obs.stamp_s - self._t0 > self.config.max_duration_s:
-            self.failed = f"rewind timed out after {self.config.max_duration_s:.0f} s"
-            logger.warning(self.failed)
+            self._fail(
+                RewindFailureReason.TIMED_OUT,
+                f"rewind timed out after {self.config.max_duration_s:.0f} s",
+            )
             return 0.0, 0.0
         est = self.estimate()
         if self._initial_turn:
@@ -340,6 +391,12 @@ class TrajectoryRewinder:
                 if self.done:
                     return 0.0, 0.0
         return self._command(est, dt_s)
+
+    def _fail(self, reason: RewindFailureReason, message: str) -> None:
+        self.failed = RewindFailure(
+            reason, message, waypoint=min(self._wp, len(self.waypoints) - 1)
+        )
+        logger.warning("rewind failed (%s): %s", reason.value, message)
 
     def _needs_initial_turn(self, est: Pose2) -> bool:
         """Near p_n but facing elsewhere (e.g. after part of the way home by map)?
@@ -485,9 +542,10 @@ class TrajectoryRewinder:
         if self._home_path:
             return
         if self._home_attempts >= self.config.home_attempts:
-            self.failed = (
+            self._fail(
+                RewindFailureReason.NOT_HOME,
                 f"rewind: still {est.distance_to(home):.2f} m from p0 after"
-                f" {self._home_attempts} re-approaches"
+                f" {self._home_attempts} re-approaches",
             )
             return
         self._home_attempts += 1

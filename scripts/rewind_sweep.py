@@ -270,11 +270,12 @@ def rewind(
     c0 = robot.collisions
     t_limit = t0 + 4.0 * fwd.length_m / cfg.controller.max_linear_mps + 120.0
     contact_s = 0.0
+    failed: str | None = None
     while not (rw.done or rw.failed) and robot.clock.now() < t_limit:
         obs = robot.read()
         contact_s = contact_s + dt if obs.extras.get("bumper") else 0.0
         if contact_s > 10.0:  # pinned against a wall: this run is lost
-            rw.failed = "stuck against a wall for 10 s"
+            failed = "stuck against a wall for 10 s"
             break
         v, w = rw.step(obs, dt)
         robot.command(v, w)
@@ -282,8 +283,10 @@ def rewind(
         truth.append(robot.ground_truth())
         odom.append(obs.T_odom_base)
     robot.stop()
-    if not (rw.done or rw.failed):
-        rw.failed = "sweep time limit"
+    if rw.failed is not None:
+        failed = f"{rw.failed.reason.value}: {rw.failed.message}"
+    elif not rw.done and failed is None:
+        failed = "sweep time limit"
     fwd_xy = poses_to_array(fwd.truth)[:, :2]
     rw_xy = poses_to_array(truth)[:, :2] if truth else np.zeros((0, 2))
     dev = polyline_distance(rw_xy, fwd_xy) if len(rw_xy) else np.zeros(1)
@@ -302,7 +305,7 @@ def rewind(
         use_icp=use_icp,
         success=bool(rw.done and final_err <= cfg.rewind.d_max_m and collisions == 0),
         done=rw.done,
-        failed=rw.failed,
+        failed=failed,
         final_error_m=final_err,
         deviation_m=float(np.mean(dev)),
         max_deviation_m=float(np.max(dev)),
