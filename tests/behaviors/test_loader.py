@@ -79,6 +79,27 @@ def test_yaml_syntax_error_has_position(tmp_path: Path) -> None:
     assert problems[0].line >= 2
 
 
+def test_a_file_an_included_file_and_text_report_bad_yaml_alike(tmp_path: Path) -> None:
+    """One read-compose step: the same problem, with the position in the file that has it."""
+    (tmp_path / "broken.yaml").write_text("sequence:\n  children: [Stop\n")
+    (tmp_path / "empty.yaml").write_text("# nothing\n")
+    (tmp_path / "main.yaml").write_text(
+        "sequence:\n  children:\n    - include: broken.yaml\n    - include: empty.yaml\n"
+    )
+    _, direct = validate_tree(tmp_path / "broken.yaml")
+    _, included = validate_tree(tmp_path / "main.yaml")
+    with pytest.raises(TreeError) as text:
+        tree_from_text("sequence:\n  children: [Stop\n", source="text")
+    assert len(direct) == 1 and len(text.value.problems) == 1
+    (t,) = text.value.problems
+    assert [(p.line, p.column, p.message) for p in direct] == [(t.line, t.column, t.message)]
+    assert [str(p) for p in included] == [
+        str(direct[0]),
+        f"{tmp_path / 'empty.yaml'}:1:1: empty tree (expected one root node)",
+    ]
+    assert direct[0].message.startswith("invalid YAML: ") and direct[0].line == 3
+
+
 def test_unsafe_yaml_tags_are_rejected(tmp_path: Path) -> None:
     f = tmp_path / "unsafe.yaml"
     f.write_text("Wait: {duration_s: !!python/object/apply:os.system ['true']}\n")

@@ -1,187 +1,35 @@
-"""YAML behaviour trees: validate the whole file, then build py_trees nodes.
+"""Reading a YAML tree: compose with the safe loader, validate every node, report every problem.
 
-Format (DESIGN.md, "Behaviours and trees"): every node is a mapping with ONE key naming
-its kind.
-
-- composites: ``sequence`` / ``selector`` ``{name, memory, children: [...]}`` (memory
-  defaults: sequence true, selector false — a reactive priority selector), ``parallel``
-  ``{name, policy: success_on_all|success_on_one|success_on_selected, synchronise,
-  selected: [child names], children}``;
-- decorators ``{name, child: NODE, ...}``: py_trees' ``inverter``, ``success_is_failure``,
-  ``failure_is_success``, ``failure_is_running``, ``success_is_running``,
-  ``running_is_failure``, ``running_is_success``, ``pass_through``, ``retry``
-  ``{num_failures}``, ``repeat`` ``{num_success}``, ``oneshot`` ``{policy}``; on the mission
-  clock: ``timeout`` ``{duration_s}`` and ``rate_limit`` ``{period_s | hz, when_skipped}``;
-- ``include: FILE`` or ``include: {file, name, remap}``: another tree file (relative to
-  the including file, or a shipped tree name); include cycles are errors;
-- a registered behaviour: ``Explore: {name, remap: {key: /location}, <parameters>}`` or
-  just ``Stop`` / ``Stop: {}``.
-
-Every problem is reported, as ``file:line:column: message``, before anything is built.
-YAML is composed with the safe loader; only registered behaviours are instantiated.
+Every problem is reported, as ``file:line:column: message``, before anything is built
+(the format: :mod:`behaviors.loader`). A file, an included file and a tree given as text
+all go through one read-compose step (:meth:`_Parser.compose`).
 """
 
 from __future__ import annotations
 
 import difflib
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-import py_trees
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ValidationError
 
 from behaviors import registry
 from behaviors.base import BLACKBOARD_KEYS, AriadneBehaviour
-from behaviors.decorators import MissionTimeout, RateLimit, RateLimitParams, TimeoutParams
+from behaviors.loader.specs import (
+    COMPOSITES,
+    DECORATORS,
+    INCLUDE,
+    IncludeFields,
+    NodeSpec,
+    ParallelFields,
+    TreeError,
+    TreeProblem,
+    node_kinds,
+)
 from perception.errors import InputError
-
-# --- problems ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class TreeProblem:
-    """One problem of a tree file, 1-based line and column."""
-
-    file: str
-    line: int
-    column: int
-    message: str
-
-    def __str__(self) -> str:
-        return f"{self.file}:{self.line}:{self.column}: {self.message}"
-
-
-class TreeError(InputError):
-    """A tree file is invalid; ``problems`` lists every problem found (CLI exit code 2)."""
-
-    def __init__(self, problems: Sequence[TreeProblem]) -> None:
-        self.problems = list(problems)
-        super().__init__("\n".join(str(p) for p in self.problems))
-
-
-# --- node kinds -------------------------------------------------------------------------
-
-
-class _Fields(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    name: str | None = None
-
-
-class SequenceFields(_Fields):
-    memory: bool = Field(True, description="resume at the running child (true) or restart")
-
-
-class SelectorFields(_Fields):
-    memory: bool = Field(False, description="false: re-check higher priorities every tick")
-
-
-class ParallelFields(_Fields):
-    policy: Literal["success_on_all", "success_on_one", "success_on_selected"] = "success_on_all"
-    synchronise: bool = Field(True, description="skip children that already succeeded")
-    selected: list[str] | None = Field(None, description="child names for success_on_selected")
-
-
-class DecoratorFields(_Fields):
-    pass
-
-
-class RetryFields(_Fields):
-    num_failures: int = Field(..., ge=1)
-
-
-class RepeatFields(_Fields):
-    num_success: int = Field(..., ge=-1, description="-1: forever")
-
-
-class OneShotFields(_Fields):
-    policy: Literal["on_completion", "on_successful_completion"] = "on_successful_completion"
-
-
-class TimeoutFields(_Fields, TimeoutParams):
-    pass
-
-
-class RateLimitFields(_Fields, RateLimitParams):
-    pass
-
-
-class IncludeFields(_Fields):
-    file: str
-    remap: dict[str, str] | None = None
-
-
-COMPOSITES: dict[str, type[_Fields]] = {
-    "sequence": SequenceFields,
-    "selector": SelectorFields,
-    "parallel": ParallelFields,
-}
-
-_SIMPLE_DECORATORS: dict[str, type[py_trees.decorators.Decorator]] = {
-    "inverter": py_trees.decorators.Inverter,
-    "success_is_failure": py_trees.decorators.SuccessIsFailure,
-    "failure_is_success": py_trees.decorators.FailureIsSuccess,
-    "failure_is_running": py_trees.decorators.FailureIsRunning,
-    "success_is_running": py_trees.decorators.SuccessIsRunning,
-    "running_is_failure": py_trees.decorators.RunningIsFailure,
-    "running_is_success": py_trees.decorators.RunningIsSuccess,
-    "pass_through": py_trees.decorators.PassThrough,
-}
-
-DECORATORS: dict[str, type[_Fields]] = {
-    **{k: DecoratorFields for k in _SIMPLE_DECORATORS},
-    "retry": RetryFields,
-    "repeat": RepeatFields,
-    "oneshot": OneShotFields,
-    "timeout": TimeoutFields,
-    "rate_limit": RateLimitFields,
-}
-
-INCLUDE = "include"
-RESERVED_BEHAVIOUR_KEYS = ("name", "remap")
-
-
-def node_kinds() -> list[str]:
-    """Every name a node's key may take: structural kinds, then registered behaviours."""
-    return [*COMPOSITES, *DECORATORS, INCLUDE, *registry.behaviours()]
-
-
-# --- the validated tree -----------------------------------------------------------------
-
-
-@dataclass(slots=True)
-class NodeSpec:
-    """A validated node. ``category`` is composite / decorator / behaviour."""
-
-    kind: str
-    category: Literal["composite", "decorator", "behaviour"]
-    name: str
-    fields: BaseModel
-    children: list[NodeSpec] = field(default_factory=list)
-    remap: dict[str, str] = field(default_factory=dict)
-    source: str = ""
-
-    def to_data(self) -> dict[str, Any]:
-        """Plain data of this subtree in the YAML format, includes expanded."""
-        body: dict[str, Any] = {"name": self.name}
-        values = self.fields.model_dump(mode="json", exclude_unset=True, exclude={"name"})
-        body.update(values)
-        if self.category == "behaviour" and self.remap:
-            body["remap"] = dict(self.remap)
-        if self.category == "composite":
-            body["children"] = [c.to_data() for c in self.children]
-        elif self.category == "decorator":
-            body["child"] = self.children[0].to_data()
-        return {self.kind: body}
-
-    def walk(self) -> list[NodeSpec]:
-        out = [self]
-        for c in self.children:
-            out.extend(c.walk())
-        return out
 
 
 def shipped_trees() -> dict[str, Path]:
@@ -239,13 +87,15 @@ class _Parser:
         self.problems.append(TreeProblem(source, line, col, message))
 
     # files
-    def parse_file(self, path: Path, stack: tuple[Path, ...]) -> NodeSpec | None:
-        source = str(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            self.error(source, None, f"cannot read tree file: {exc.strerror or exc}")
-            return None
+    def compose(self, source: str, text: str | None = None) -> yaml.Node | None:
+        """The root node of a tree file (``text`` None: read the file ``source``) or of the
+        YAML ``text``; None (problem recorded) if unreadable, invalid YAML or empty."""
+        if text is None:
+            try:
+                text = Path(source).read_text()
+            except OSError as exc:
+                self.error(source, None, f"cannot read tree file: {exc.strerror or exc}")
+                return None
         try:
             root = yaml.compose(text, Loader=yaml.SafeLoader)
         except yaml.YAMLError as exc:
@@ -254,9 +104,18 @@ class _Parser:
             self.error(source, mark, f"invalid YAML: {problem}")
             return None
         if root is None:
-            self.error(source, None, "empty tree file (expected one root node)")
+            self.error(source, None, "empty tree (expected one root node)")
             return None
-        return self.parse_node(root, source, path.parent, (*stack, path.resolve()), {})
+        return root
+
+    def parse_file(
+        self, path: Path, stack: tuple[Path, ...], remap: Mapping[str, str] | None = None
+    ) -> NodeSpec | None:
+        """The validated tree of the file ``path``; ``stack``: the including files."""
+        root = self.compose(str(path))
+        if root is None:
+            return None
+        return self.parse_node(root, str(path), path.parent, (*stack, path.resolve()), remap or {})
 
     # nodes
     def _single_key(self, node: yaml.Node, source: str) -> tuple[str, yaml.Node, yaml.Node] | None:
@@ -504,9 +363,9 @@ class _Parser:
                 return None
             remap_node = items.pop("remap", (None, None))[1]
             validated = self._validate_fields(IncludeFields, items, source, INCLUDE, key)
-            if validated is None:
+            if not isinstance(validated, IncludeFields):
                 return None
-            fields = validated  # type: ignore[assignment]
+            fields = validated
             file_node = items["file"][1]
             if remap_node is not None:
                 extra = self._remap(remap_node, source, INCLUDE, list(BLACKBOARD_KEYS))
@@ -524,7 +383,7 @@ class _Parser:
             return None
         merged = {**remap, **(fields.remap or {})}
         before = len(self.problems)
-        spec = self._parse_included(path, stack, merged)
+        spec = self.parse_file(path, stack, merged)
         if spec is None:
             if len(self.problems) == before:
                 self.error(source, file_node, f"include: {path} is invalid")
@@ -534,23 +393,6 @@ class _Parser:
             if hasattr(spec.fields, "name"):
                 spec.fields = spec.fields.model_copy(update={"name": fields.name})
         return spec
-
-    def _parse_included(
-        self, path: Path, stack: tuple[Path, ...], remap: Mapping[str, str]
-    ) -> NodeSpec | None:
-        source = str(path)
-        try:
-            root = yaml.compose(path.read_text(), Loader=yaml.SafeLoader)
-        except OSError as exc:
-            self.error(source, None, f"cannot read tree file: {exc.strerror or exc}")
-            return None
-        except yaml.YAMLError as exc:
-            self.error(source, getattr(exc, "problem_mark", None), f"invalid YAML: {exc}")
-            return None
-        if root is None:
-            self.error(source, None, "empty tree file (expected one root node)")
-            return None
-        return self.parse_node(root, source, path.parent, (*stack, path.resolve()), remap)
 
     def _behaviour(
         self,
@@ -613,14 +455,8 @@ def load_tree_spec(name_or_path: str | Path) -> NodeSpec:
 def tree_from_text(text: str, source: str = "<tree>") -> NodeSpec:
     """Validate a tree given as YAML text (includes resolve against shipped trees and cwd)."""
     parser = _Parser()
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError as exc:
-        parser.error(source, getattr(exc, "problem_mark", None), f"invalid YAML: {exc}")
-        raise TreeError(parser.problems) from None
-    if root is None:
-        raise TreeError([TreeProblem(source, 1, 1, "empty tree (expected one root node)")])
-    spec = parser.parse_node(root, source, Path.cwd(), (), {})
+    root = parser.compose(source, text)
+    spec = None if root is None else parser.parse_node(root, source, Path.cwd(), (), {})
     if parser.problems or spec is None:
         raise TreeError(parser.problems)
     return spec
@@ -629,73 +465,3 @@ def tree_from_text(text: str, source: str = "<tree>") -> NodeSpec:
 def expanded_yaml(spec: NodeSpec) -> str:
     """The tree as one self-contained YAML document (includes inlined); reloads equal."""
     return yaml.safe_dump(spec.to_data(), sort_keys=False)
-
-
-# --- building ---------------------------------------------------------------------------
-
-BehaviourFactory = Callable[[NodeSpec], py_trees.behaviour.Behaviour]
-
-
-def build(
-    spec: NodeSpec, leaf_factory: BehaviourFactory | None = None
-) -> py_trees.behaviour.Behaviour:
-    """py_trees nodes from a validated spec.
-
-    :param leaf_factory: builds the behaviour leaves instead of the registered classes
-        (structural tests substitute stub leaves this way).
-    """
-    if spec.category == "behaviour":
-        if leaf_factory is not None:
-            return leaf_factory(spec)
-        cls = registry.get(spec.kind)
-        return cls(name=spec.name, params=spec.fields, remap=spec.remap)  # type: ignore[arg-type]
-    children = [build(c, leaf_factory) for c in spec.children]
-    f = spec.fields
-    if spec.category == "composite":
-        if spec.kind == "sequence":
-            return py_trees.composites.Sequence(spec.name, memory=f.memory, children=children)  # type: ignore[attr-defined]
-        if spec.kind == "selector":
-            return py_trees.composites.Selector(spec.name, memory=f.memory, children=children)  # type: ignore[attr-defined]
-        assert isinstance(f, ParallelFields)
-        policy: py_trees.common.ParallelPolicy.Base
-        if f.policy == "success_on_all":
-            policy = py_trees.common.ParallelPolicy.SuccessOnAll(synchronise=f.synchronise)
-        elif f.policy == "success_on_one":
-            policy = py_trees.common.ParallelPolicy.SuccessOnOne()
-        else:
-            chosen = [c for c in children if c.name in (f.selected or [])]
-            policy = py_trees.common.ParallelPolicy.SuccessOnSelected(
-                children=chosen, synchronise=f.synchronise
-            )
-        return py_trees.composites.Parallel(spec.name, policy=policy, children=children)
-    (child,) = children
-    if spec.kind in _SIMPLE_DECORATORS:
-        return _SIMPLE_DECORATORS[spec.kind](name=spec.name, child=child)
-    if spec.kind == "retry":
-        return py_trees.decorators.Retry(spec.name, child, f.num_failures)  # type: ignore[attr-defined]
-    if spec.kind == "repeat":
-        return py_trees.decorators.Repeat(spec.name, child, f.num_success)  # type: ignore[attr-defined]
-    if spec.kind == "oneshot":
-        pol = (
-            py_trees.common.OneShotPolicy.ON_COMPLETION
-            if f.policy == "on_completion"  # type: ignore[attr-defined]
-            else py_trees.common.OneShotPolicy.ON_SUCCESSFUL_COMPLETION
-        )
-        return py_trees.decorators.OneShot(spec.name, child, pol)
-    if spec.kind == "timeout":
-        return MissionTimeout(spec.name, child, TimeoutParams(duration_s=f.duration_s))  # type: ignore[attr-defined]
-    if spec.kind == "rate_limit":
-        params = RateLimitParams(
-            period_s=f.period_s,  # type: ignore[attr-defined]
-            hz=f.hz,  # type: ignore[attr-defined]
-            when_skipped=f.when_skipped,  # type: ignore[attr-defined]
-        )
-        return RateLimit(spec.name, child, params)
-    raise AssertionError(f"unhandled decorator {spec.kind}")  # validated before
-
-
-def load_tree(
-    name_or_path: str | Path, leaf_factory: BehaviourFactory | None = None
-) -> py_trees.behaviour.Behaviour:
-    """Validate then build a tree file (or shipped tree name). :raises TreeError:"""
-    return build(load_tree_spec(name_or_path), leaf_factory)
