@@ -51,6 +51,13 @@ def deterministic_view(value: Any) -> Any:
     return value
 
 
+def _stem(name: str) -> str:
+    """A file's stem (``trees/x.yaml`` -> ``x``); other names as they are, so that
+    ``tunnels:width=1.0`` and ``tunnels:width=1.2`` keep distinct keys."""
+    p = Path(name)
+    return p.stem if p.suffix.lower() in (".yaml", ".yml", ".pgm", ".png") else name
+
+
 @dataclass(frozen=True, slots=True)
 class MissionSpec:
     """One mission of a campaign; ``fault`` is ``"none"`` or a fault spec string."""
@@ -64,7 +71,9 @@ class MissionSpec:
     def key(self) -> str:
         """Stable identifier, used to resume and to name the recording folder."""
         safe = lambda s: "".join(c if c.isalnum() or c in "-_.@" else "_" for c in s)  # noqa: E731
-        return f"{safe(Path(self.tree).stem)}__{safe(Path(self.world).stem)}__s{self.seed}__{safe(self.fault)}"
+        return (
+            f"{safe(_stem(self.tree))}__{safe(_stem(self.world))}__s{self.seed}__{safe(self.fault)}"
+        )
 
 
 @dataclass(slots=True)

@@ -19,24 +19,33 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """List the world generators."""
         from mission.commands.common import print_json
-        from mission.hardware.sim.world import WORLD_GENERATORS
+        from mission.hardware.sim.world import WORLD_GENERATORS, generator_options
 
         rows = {
             name: (fn.__doc__ or "").strip().splitlines()[0]
             for name, fn in WORLD_GENERATORS.items()
         }
+        options = {name: generator_options(name) for name in WORLD_GENERATORS}
         if json_out:
-            print_json({"generators": rows})
+            print_json({"generators": rows, "options": options})
             return
         for name, doc in rows.items():
             typer.echo(f"{name:10s} {doc}")
+            if options[name]:
+                opts = ":".join(f"{k}={v}" for k, v in options[name].items())
+                typer.echo(f"{'':10s} options (defaults): {name}:{opts}")
         typer.echo(
             "or a ROS map_server YAML file (image, resolution, origin, wall_height_m, start)"
         )
 
     @group.command("show")
     def show(
-        world: Annotated[str, typer.Argument(help="Generator name or map_server YAML file.")],
+        world: Annotated[
+            str,
+            typer.Argument(
+                help="Generator name (with options: tunnels:width=0.9) or map_server YAML file."
+            ),
+        ],
         seed: Annotated[int, typer.Option("--seed", help="Generator seed.")] = 1,
         out: Annotated[Path | None, typer.Option("--out", help="Write a PNG picture here.")] = None,
         json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
@@ -60,5 +69,19 @@ def register(app: typer.Typer) -> None:
             f"start ({s.start[0]:.2f}, {s.start[1]:.2f}, {s.start[2]:.2f}), "
             f"{s.mesh_triangles} triangles" + (f"; picture {s.image}" if s.image else "")
         )
+        f = s.features
+        if f:
+            parts = [f"gallery width {f['width_m']:.2f} m"] if "width_m" in f else []
+            for kind in ("pockets", "doorways", "pillars"):
+                if kind in f:
+                    parts.append(f"{len(f[kind])} {kind}")
+            if "junctions" in f:
+                parts.append(f"{f['junctions']['T']} T- and {f['junctions']['X']} X-junctions")
+            for kind, unit in (("dead_ends", "dead ends"), ("loops", "loops")):
+                if kind in f:
+                    parts.append(f"{f[kind]} {unit}")
+            if "long_straight_m" in f:
+                parts.append(f"straights up to {f['long_straight_m']:.1f} m")
+            typer.echo("features: " + ", ".join(parts))
 
     app.add_typer(group, name="world")

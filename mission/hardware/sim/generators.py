@@ -1,11 +1,14 @@
-"""Seeded world generators: ``office``, ``catacomb`` and ``cave`` (DESIGN.md, simulator).
+"""Seeded world generators: ``office``, ``catacomb``, ``cave`` and ``tunnels`` (DESIGN.md,
+simulator).
 
 Each generator starts from solid rock/wall and carves free space (rectangles, and
 polylines of a given width via a distance transform), at 0.1 m cells. Every generator is
-deterministic for its seed and sized for the default robot (radius 0.3 m): corridors and
-tunnels are at least 1.2 m wide, doors 1.2 m, so everything carved (except the deliberately
-narrow niches of the catacomb, 0.9 m) is drivable. Worlds are 30-60 m across, and the start
-pose is free and faces along a corridor.
+deterministic for its seed (and options). ``office``, ``catacomb`` and ``cave`` are sized
+generously for the default robot (radius 0.3 m): corridors and tunnels are at least 1.2 m
+wide, doors 1.2 m (only the catacomb's niches are 0.9 m). ``tunnels`` is the tight family:
+galleries of a chosen width (default 1.0 m, ``tunnels:width=0.9``), 0.8-1.0 m pockets and
+0.8 m doorways. Worlds are 30-60 m across, and the start pose is free and faces along a
+corridor. Generators take the seed and keyword options (`world.parse_world_spec`).
 """
 
 from __future__ import annotations
@@ -289,8 +292,295 @@ def cave(seed: int) -> World:
     return c.world("cave", seed, start)
 
 
-GENERATORS: dict[str, Callable[[int], World]] = {
+# ---------------------------------------------------------------------------------------
+# tunnels: tight galleries (corridor width a parameter), pockets, doorways, pillars, loops
+
+TUNNELS_MIN_WIDTH_M = 0.8
+TUNNELS_MAX_WIDTH_M = 2.5
+
+
+class _CellCarver:
+    """Axis-aligned carving in whole cells, so that a corridor is exactly ``n`` cells wide
+    and crossing corridors meet in square junctions (`Carver` rounds metres per call)."""
+
+    def __init__(self, carver: Carver) -> None:
+        self.free = carver.free
+        self.h, self.w = carver.free.shape
+
+    def box(self, r0: int, c0: int, r1: int, c1: int, value: bool = True) -> None:
+        """Set rows [r0, r1) x cols [c0, c1) (clipped inside the one-cell border)."""
+        self.free[max(r0, 1) : min(r1, self.h - 1), max(c0, 1) : min(c1, self.w - 1)] = value
+
+    def rock(self, r0: int, c0: int, r1: int, c1: int) -> bool:
+        """The box (clipped to the map) holds no free cell, and lies inside the border."""
+        if r0 < 1 or c0 < 1 or r1 > self.h - 1 or c1 > self.w - 1:
+            return False
+        return not bool(self.free[r0:r1, c0:c1].any())
+
+
+def tunnels(seed: int, width: float = 1.0) -> World:
+    """Tunnels: tight galleries (default 1.0 m), dead-end pockets, 0.8 m doorways, pillars.
+
+    A mine/catacomb plan on an irregular axis-aligned lattice (6 x 5 nodes, 4-6 m apart,
+    one 10-13 m gap that makes long featureless straights): a randomised depth-first
+    spanning tree plus ~25 % extra edges (loops), so junctions are T- and X-shaped (at
+    least one of each) and spanning-tree leaves are dead-end galleries. Every gallery is
+    exactly ``width`` wide (whole 0.1 m cells). One lattice cell is a room-and-pillar
+    block (square pillars 1.0-1.6 m, passages of at least ``width``); 6-10 dead-end
+    pockets, 0.8-1.0 m wide and 1-3 m deep, open off galleries (never within 0.3 m of
+    other free space); 2-4 doorways narrow galleries to 0.8 m through a 0.2 m wall. The
+    long straights carry no pocket or doorway. Start: node (0, 0), facing along its first
+    gallery.
+
+    :param width: gallery width, m, in [0.8, 2.5]; 0.9 m is the default robot's (0.6 m
+        wide) width + 0.3 m. Chosen with ``--world tunnels:width=0.9``.
+    :raises WorldError: width outside that range or not a number.
+    """
+    from mission.errors import WorldError
+
+    if not (isinstance(width, int | float) and math.isfinite(width)):
+        raise WorldError(f"tunnels: width must be a number of metres, got {width!r}")
+    if not TUNNELS_MIN_WIDTH_M <= width <= TUNNELS_MAX_WIDTH_M:
+        raise WorldError(
+            f"tunnels: width must be in [{TUNNELS_MIN_WIDTH_M}, {TUNNELS_MAX_WIDTH_M}] m,"
+            f" got {width:g}"
+        )
+    res = RESOLUTION_M
+    rng = np.random.default_rng([seed, 404])
+    nx, ny, margin = 6, 5, 2.5
+    gaps_x = rng.choice([4.0, 4.5, 5.0, 5.5, 6.0], size=nx - 1)
+    long_gap = int(rng.integers(1, nx - 1))  # never the start's own column gap
+    gaps_x[long_gap] = float(rng.uniform(10.0, 13.0))
+    gaps_y = rng.choice([4.0, 4.5, 5.0, 5.5], size=ny - 1)
+    # node centre lines on whole cells
+    xs = np.round((margin + np.concatenate([[0.0], np.cumsum(gaps_x)])) / res).astype(int)
+    ys = np.round((margin + np.concatenate([[0.0], np.cumsum(gaps_y)])) / res).astype(int)
+    c = Carver((xs[-1] + round(margin / res)) * res, (ys[-1] + round(margin / res)) * res)
+    cc = _CellCarver(c)
+    n = max(1, round(width / res))  # gallery width in cells
+    lo = n // 2  # cells on the low side of a centre line
+
+    Node = tuple[int, int]
+    # Randomised DFS spanning tree from (0, 0), then extra edges for loops (as catacomb).
+    visited = np.zeros((nx, ny), dtype=bool)
+    edges: list[tuple[Node, Node]] = []
+    stack: list[Node] = [(0, 0)]
+    visited[0, 0] = True
+    while stack:
+        i, j = stack[-1]
+        nbrs = [
+            (i + di, j + dj)
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= i + di < nx and 0 <= j + dj < ny and not visited[i + di, j + dj]
+        ]
+        if not nbrs:
+            stack.pop()
+            continue
+        k = nbrs[int(rng.integers(len(nbrs)))]
+        visited[k] = True
+        edges.append(((i, j), k))
+        stack.append(k)
+    present = {frozenset(e) for e in edges}
+    candidates = [
+        ((i, j), k)
+        for i in range(nx)
+        for j in range(ny)
+        for k in ((i + 1, j), (i, j + 1))
+        if k[0] < nx and k[1] < ny and frozenset(((i, j), k)) not in present
+    ]
+    for e in candidates:
+        if rng.random() < 0.25:
+            edges.append(e)
+            present.add(frozenset(e))
+
+    def degree(a: Node) -> int:
+        return sum(a in e for e in present)
+
+    def neighbours(a: Node) -> list[Node]:
+        i, j = a
+        return [
+            (i + di, j + dj)
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= i + di < nx and 0 <= j + dj < ny
+        ]
+
+    # Guarantee an X-junction (degree 4) and a T-junction (degree 3) somewhere inside.
+    interior = [(i, j) for i in range(1, nx - 1) for j in range(1, ny - 1)]
+    if not any(degree(a) == 4 for a in interior):
+        a = interior[int(rng.integers(len(interior)))]
+        for b in neighbours(a):
+            if frozenset((a, b)) not in present:
+                edges.append((a, b))
+                present.add(frozenset((a, b)))
+    if not any(degree(a) == 3 for a in interior):
+        a = next(a for a in interior if degree(a) <= 2)
+        b = next(b for b in neighbours(a) if frozenset((a, b)) not in present)
+        edges.append((a, b))
+        present.add(frozenset((a, b)))
+
+    def is_long(e: tuple[Node, Node]) -> bool:
+        (i0, j0), (i1, j1) = e
+        return j0 == j1 and min(i0, i1) == long_gap
+
+    def gallery_box(a: Node, b: Node) -> tuple[int, int, int, int]:
+        (i0, j0), (i1, j1) = sorted((a, b))
+        if j0 == j1:  # along x
+            return ys[j0] - lo, xs[i0] - lo, ys[j0] - lo + n, xs[i1] - lo + n
+        return ys[j0] - lo, xs[i0] - lo, ys[j1] - lo + n, xs[i0] - lo + n
+
+    # Room-and-pillar block: one lattice cell away from the start and the long gap; its four
+    # sides become galleries (a ring: more loops), its inside a grid of square pillars.
+    cells = [
+        (i, j)
+        for i in range(nx - 1)
+        for j in range(ny - 1)
+        if i != long_gap and (i, j) != (0, 0) and gaps_x[i] <= 5.5
+    ]
+    bi, bj = cells[int(rng.integers(len(cells)))]
+    for e in (
+        ((bi, bj), (bi + 1, bj)),
+        ((bi, bj + 1), (bi + 1, bj + 1)),
+        ((bi, bj), (bi, bj + 1)),
+        ((bi + 1, bj), (bi + 1, bj + 1)),
+    ):
+        if frozenset(e) not in present:
+            edges.append(e)
+            present.add(frozenset(e))
+    for a, b in edges:
+        cc.box(*gallery_box(a, b))
+    r0, c0 = ys[bj] - lo, xs[bi] - lo
+    r1, c1 = ys[bj + 1] - lo + n, xs[bi + 1] - lo + n
+    cc.box(r0, c0, r1, c1)
+    pillar = round(float(rng.uniform(1.0, 1.6)) / res)
+
+    def pillar_spans(a0: int, a1: int) -> list[tuple[int, int]]:
+        # k pillars of `pillar` cells with k + 1 equal passages of >= n cells in [a0, a1)
+        length = a1 - a0
+        k = max(1, (length - n) // (pillar + n))
+        gap = (length - k * pillar) // (k + 1)
+        return [
+            (a0 + gap + t * (pillar + gap), a0 + gap + t * (pillar + gap) + pillar)
+            for t in range(k)
+        ]
+
+    boxes: dict[str, list[list[float]]] = {"pockets": [], "doorways": [], "pillars": []}
+
+    def record(kind: str, br0: int, bc0: int, br1: int, bc1: int) -> None:
+        boxes[kind].append([bc0 * res, br0 * res, bc1 * res, br1 * res])  # x0, y0, x1, y1
+
+    for pr0, pr1 in pillar_spans(r0, r1):
+        for pc0, pc1 in pillar_spans(c0, c1):
+            cc.box(pr0, pc0, pr1, pc1, value=False)
+            record("pillars", pr0, pc0, pr1, pc1)
+    block = (r0, c0, r1, c1)
+
+    def in_block(r: int, col: int, pad: int) -> bool:
+        return block[0] - pad <= r < block[2] + pad and block[1] - pad <= col < block[3] + pad
+
+    # Dead-end pockets 0.8-1.0 m wide, 1-3 m deep, off plain galleries, in solid rock only.
+    wall = 3  # cells of rock kept around a pocket (0.3 m)
+    plain = [e for e in edges if not is_long(e)]
+    features: list[tuple[int, int]] = []  # (row, col) of pockets and doorways: keep apart
+    n_pockets = int(rng.integers(6, 11))
+    pockets = 0
+    for _ in range(200):
+        if pockets >= n_pockets:
+            break
+        a, b = plain[int(rng.integers(len(plain)))]
+        (i0, j0), (i1, j1) = sorted((a, b))
+        pw = int(rng.integers(8, 11))
+        pd = int(rng.integers(10, 31))
+        side = 1 if rng.random() < 0.5 else -1
+        if j0 == j1:  # gallery along x: pocket along y
+            span = xs[i1] - xs[i0]
+            if span < 2 * (lo + 12) + pw:
+                continue
+            pc = int(rng.integers(xs[i0] + lo + 12, xs[i1] - lo - 12 - pw + 1))
+            edge = ys[j0] - lo + n if side > 0 else ys[j0] - lo
+            pr0, pr1 = (edge, edge + pd) if side > 0 else (edge - pd, edge)
+            box = (pr0, pc, pr1, pc + pw)
+            test = (
+                (pr0, pc - wall, pr1 + wall, pc + pw + wall)
+                if side > 0
+                else (pr0 - wall, pc - wall, pr1, pc + pw + wall)
+            )
+            centre = (ys[j0], pc + pw // 2)
+        else:  # gallery along y: pocket along x
+            span = ys[j1] - ys[j0]
+            if span < 2 * (lo + 12) + pw:
+                continue
+            pr = int(rng.integers(ys[j0] + lo + 12, ys[j1] - lo - 12 - pw + 1))
+            edge = xs[i0] - lo + n if side > 0 else xs[i0] - lo
+            pc0, pc1 = (edge, edge + pd) if side > 0 else (edge - pd, edge)
+            box = (pr, pc0, pr + pw, pc1)
+            test = (
+                (pr - wall, pc0, pr + pw + wall, pc1 + wall)
+                if side > 0
+                else (pr - wall, pc0 - wall, pr + pw + wall, pc1)
+            )
+            centre = (pr + pw // 2, xs[i0])
+        if in_block(centre[0], centre[1], n + 12) or not cc.rock(*test):
+            continue
+        if any(abs(centre[0] - f[0]) + abs(centre[1] - f[1]) < 20 for f in features):
+            continue
+        cc.box(*box)
+        record("pockets", *box)
+        features.append(centre)
+        pockets += 1
+
+    # 0.8 m doorways: a 0.2 m wall across a plain gallery, away from junctions and pockets.
+    door = round(0.8 / res)
+    n_doors = int(rng.integers(2, 5))
+    doors = 0
+    for _ in range(200):
+        if doors >= n_doors or n <= door:
+            break
+        a, b = plain[int(rng.integers(len(plain)))]
+        (i0, j0), (i1, j1) = sorted((a, b))
+        along_x = j0 == j1
+        a0, a1 = (xs[i0], xs[i1]) if along_x else (ys[j0], ys[j1])
+        if a1 - a0 < 2 * (lo + 15) + 2:
+            continue
+        q = int(rng.integers(a0 + lo + 15, a1 - lo - 15 - 2 + 1))
+        centre = (ys[j0], q) if along_x else (q, xs[i0])
+        if in_block(centre[0], centre[1], n + 15):
+            continue
+        if any(abs(centre[0] - f[0]) + abs(centre[1] - f[1]) < 15 for f in features):
+            continue
+        g0 = (ys[j0] if along_x else xs[i0]) - lo  # gallery's low side
+        o0 = g0 + (n - door) // 2  # opening [o0, o0 + door)
+        if along_x:
+            cc.box(g0, q, o0, q + 2, value=False)
+            cc.box(o0 + door, q, g0 + n, q + 2, value=False)
+            record("doorways", o0, q, o0 + door, q + 2)
+        else:
+            cc.box(q, g0, q + 2, o0, value=False)
+            cc.box(q, o0 + door, q + 2, g0 + n, value=False)
+            record("doorways", q, o0, q + 2, o0 + door)
+        features.append(centre)
+        doors += 1
+
+    first = edges[0][1]
+    sx, sy = xs[0] * res, ys[0] * res
+    if n % 2:  # odd width: the centre line runs through cell centres
+        sx, sy = sx + 0.5 * res, sy + 0.5 * res
+    heading = 0.0 if first == (1, 0) else 0.5 * math.pi
+    world = c.world("tunnels", seed, Pose2(sx, sy, heading))
+    degrees = [degree((i, j)) for i in range(nx) for j in range(ny)]
+    world.features = {
+        **boxes,
+        "width_m": n * res,
+        "junctions": {"T": degrees.count(3), "X": degrees.count(4)},
+        "dead_ends": degrees.count(1),
+        "loops": len(present) - (nx * ny - 1),
+        "long_straight_m": float(gaps_x[long_gap]),
+    }
+    return world
+
+
+GENERATORS: dict[str, Callable[..., World]] = {
     "office": office,
     "catacomb": catacomb,
     "cave": cave,
+    "tunnels": tunnels,
 }

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from mission.hardware.sim.world import World
 
@@ -24,6 +25,7 @@ class WorldSummary:
     start: tuple[float, float, float]
     mesh_triangles: int
     image: str | None = None
+    features: dict[str, Any] = field(default_factory=dict)
 
 
 def summarize_world(world: World, image: Path | None = None) -> WorldSummary:
@@ -40,6 +42,7 @@ def summarize_world(world: World, image: Path | None = None) -> WorldSummary:
         start=(world.start.x, world.start.y, world.start.theta),
         mesh_triangles=int(world.mesh().triangle.indices.shape[0]),
         image=str(image) if image is not None else None,
+        features=dict(world.features),
     )
 
 
@@ -49,6 +52,7 @@ def render_world(world: World, out_path: Path, dpi: int = 100) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
 
     g = world.grid
     ox, oy = g.origin_xy
@@ -60,6 +64,20 @@ def render_world(world: World, out_path: Path, dpi: int = 100) -> Path:
         extent=(ox, ox + g.width_m, oy, oy + g.height_m),
         interpolation="nearest",
     )
+    for kind, color in (("pockets", "tab:orange"), ("doorways", "tab:blue")):
+        for k, (x0, y0, x1, y1) in enumerate(world.features.get(kind, [])):
+            ax.add_patch(
+                Rectangle(
+                    (x0, y0),
+                    x1 - x0,
+                    y1 - y0,
+                    color=color,
+                    alpha=0.6,
+                    label=f"{kind[:-1]} ({len(world.features[kind])})" if k == 0 else None,
+                )
+            )
+    if any(world.features.get(k) for k in ("pockets", "doorways")):
+        ax.legend(loc="upper right", fontsize=8)
     s = world.start
     ax.arrow(s.x, s.y, math.cos(s.theta), math.sin(s.theta), color="red", width=0.15)
     ax.set_title(f"{world.name} (seed {world.seed})")

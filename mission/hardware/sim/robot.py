@@ -30,7 +30,13 @@ from mission.config import AriadneConfig
 from mission.errors import RobotError
 from mission.faults import FaultSpec, parse_faults
 from mission.hardware.sim.sensors import DepthCameraRig, Lidar, SonarRing
-from mission.hardware.sim.world import World, boxes_to_triangles, load_world, wall_clearance_m
+from mission.hardware.sim.world import (
+    World,
+    boxes_to_triangles,
+    is_generated,
+    load_world,
+    wall_clearance_m,
+)
 from perception.geometry import Pose2, normalize_angle
 from perception.grid import OCCUPIED, GridMap
 from perception.observation import Observation
@@ -81,7 +87,7 @@ class SimRobot:
         sim = config.simulator
         if world is None:
             world = load_world(sim.world, sim.seed)
-            if sim.world in ("office", "catacomb", "cave"):
+            if is_generated(sim.world):
                 world.wall_height_m = sim.wall_height_m
         self.world = world
         self.seed = int(sim.seed)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from numpy.typing import NDArray
 
 from mission.errors import WorldError
@@ -40,6 +41,9 @@ class World:
     :param wall_height_m: extrusion height of the walls, metres.
     :param start: free start pose of the robot in the world frame.
     :param seed: the generator seed (0 for files).
+    :param features: what a generator placed, by kind (e.g. ``tunnels``: ``pockets`` and
+        ``doorways`` as ``[x0, y0, x1, y1]`` boxes of free space, ``pillars`` as boxes of
+        rock, ``junctions`` ``{"T": n, "X": n}``), world frame, m; empty for files.
     """
 
     name: str
@@ -48,6 +52,7 @@ class World:
     start: Pose2
     seed: int = 0
     source: str = ""
+    features: dict[str, Any] = field(default_factory=dict)
     _mesh: Any = field(default=None, init=False, repr=False)
     _scene: Any = field(default=None, init=False, repr=False)
     _clearance: NDArray[np.float64] | None = field(default=None, init=False, repr=False)
@@ -202,41 +207,117 @@ def extrude_walls(grid: GridMap, wall_height_m: float) -> Any:
 
 
 def __getattr__(name: str) -> Any:
-    # ``WORLD_GENERATORS`` (generator name -> ``fn(seed) -> World``: "office", "catacomb",
-    # "cave") lives in generators.py, which imports `World` from here; resolve it lazily.
+    # ``WORLD_GENERATORS`` (generator name -> ``fn(seed, **options) -> World``: "office",
+    # "catacomb", "cave", "tunnels") lives in generators.py, which imports `World` from
+    # here; resolve it lazily.
     if name == "WORLD_GENERATORS":
         return _generators()
     raise AttributeError(name)
 
 
-def _generators() -> dict[str, Callable[[int], World]]:
+def _generators() -> dict[str, Callable[..., World]]:
     from mission.hardware.sim.generators import GENERATORS
 
     return GENERATORS
 
 
+def generator_options(name: str) -> dict[str, Any]:
+    """The options of generator ``name`` and their defaults (its keyword parameters)."""
+    import inspect
+
+    fn = _generators()[name]
+    return {
+        p.name: p.default
+        for p in list(inspect.signature(fn).parameters.values())[1:]
+        if p.default is not inspect.Parameter.empty
+    }
+
+
+def parse_world_spec(spec: str) -> tuple[str, dict[str, Any]] | None:
+    """``"tunnels:width=0.9"`` -> ``("tunnels", {"width": 0.9})``; None for a file path.
+
+    A generator spec is a generator name, optionally followed by ``:key=value`` options
+    (several joined by ``:``; commas separate worlds in campaign lists). Values are parsed
+    as YAML scalars (numbers, booleans) and must match the option's default's type.
+
+    :raises WorldError: an unknown option, a malformed ``key=value``, a value of the wrong
+        type (the message lists the generator's options).
+    """
+    name, sep, rest = str(spec).partition(":")
+    generators = _generators()
+    if name not in generators:
+        return None
+    allowed = generator_options(name)
+    options: dict[str, Any] = {}
+    listing = ", ".join(f"{k}={v!r}" for k, v in allowed.items()) or "none"
+    if sep and not rest:
+        raise WorldError(f"world '{spec}': no option after ':' (options of {name}: {listing})")
+    for item in rest.split(":") if rest else []:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise WorldError(f"world '{spec}': expected key=value, got '{item}'")
+        if key not in allowed:
+            raise WorldError(
+                f"world '{spec}': unknown option '{key}' (options of {name}: {listing})"
+            )
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            value = text
+        default = allowed[key]
+        if not _same_kind(value, default):
+            raise WorldError(
+                f"world '{spec}': option '{key}' must be {type(default).__name__}, got '{text}'"
+            )
+        options[key] = float(value) if isinstance(default, float) else value
+    return name, options
+
+
+def _same_kind(value: Any, default: Any) -> bool:
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, float):
+        return isinstance(value, int | float)
+    return isinstance(value, type(default))
+
+
+def is_generated(spec: str) -> bool:
+    """``spec`` names a world generator (with or without options), not a file."""
+    return str(spec).partition(":")[0] in _generators()
+
+
 def load_world(
     name_or_path: str | Path, seed: int = 1, wall_height_m: float | None = None
 ) -> World:
-    """A generated world by name, or a map_server YAML file.
+    """A generated world by name (``name[:key=value...]``), or a map_server YAML file.
 
-    :param name_or_path: "office", "catacomb", "cave", or a path to a map_server YAML.
+    :param name_or_path: "office", "catacomb", "cave", "tunnels", optionally with generator
+        options (``tunnels:width=0.9``, see `parse_world_spec`), or a path to a map_server
+        YAML.
     :param seed: generator seed (ignored for files).
     :param wall_height_m: override the wall height (default: the file's, else 2 m).
-    :raises WorldError: unknown name, unreadable/corrupt files, bad keys, start inside a wall.
+    :raises WorldError: unknown name or option, unreadable/corrupt files, bad keys, start
+        inside a wall.
     """
     key = str(name_or_path)
-    generators = _generators()
-    if key in generators:
-        world = generators[key](int(seed))
+    parsed = parse_world_spec(key)
+    if parsed is not None:
+        name, options = parsed
+        world = _generators()[name](int(seed), **options)
+        if options:  # the spec names the world in recordings and results
+            world.name = key
         if wall_height_m is not None:
             world.wall_height_m = float(wall_height_m)
         return world
     path = Path(key)
     if path.suffix.lower() in (".yaml", ".yml") or path.exists():
         return load_map_server_world(path, wall_height_m)
-    names = ", ".join(sorted(generators))
-    raise WorldError(f"unknown world '{key}': expected one of {names} or a map_server YAML file")
+    names = ", ".join(sorted(_generators()))
+    raise WorldError(
+        f"unknown world '{key}': expected one of {names} (options as name:key=value)"
+        " or a map_server YAML file"
+    )
 
 
 def load_map_server_world(yaml_path: str | Path, wall_height_m: float | None = None) -> World:
