@@ -7,14 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from perception import _consistency_kernels as kern
 from perception.config import ConsistencyConfig
 from perception.consistency import (
+    MODE_EXACT,
+    MODE_NOISE,
+    MODE_TEST,
+    PolygonCache,
     binomial_cutoff,
     binomial_cutoffs,
     check_consistency,
     distance_to_path,
     half_normal_moments,
+    local_arrays,
     pair_statistics,
     place_polygons,
     scan_polygon,
@@ -22,6 +26,7 @@ from perception.consistency import (
     z_statistic,
     z_threshold,
 )
+from perception.consistency import _geometry as geo
 from perception.errors import InputError
 from perception.observation import LaserScan
 
@@ -45,11 +50,11 @@ def _placed(scan: LaserScan, pose=(0.0, 0.0, 0.0), max_range: float = 8.0):
 
 def _inside_and_distance(placed, x: float, y: float) -> float | None:
     """None when outside, else d(p) (both kernels)."""
-    k = kern.locate(x, y, 0, placed.V, placed.S, placed.voff, placed.loff, placed.lut)
+    k = geo.locate(x, y, 0, placed.V, placed.S, placed.voff, placed.loff, placed.lut)
     if k < 0:
         return None
-    d = kern.boundary_distance(x, y, 0, k, placed.V, placed.S, placed.voff)
-    brute = kern.boundary_distance_brute(x, y, 0, placed.V, placed.S, placed.voff)
+    d = geo.boundary_distance(x, y, 0, k, placed.V, placed.S, placed.voff)
+    brute = geo.boundary_distance_brute(x, y, 0, placed.V, placed.S, placed.voff)
     assert d == pytest.approx(brute, abs=1e-12)
     return float(d)
 
@@ -183,15 +188,14 @@ def test_pair_statistics_on_a_shifted_wall() -> None:
     scan = _wall_scan()
     polys = [scan_polygon(scan, 8.0), scan_polygon(scan, 8.0)]
     placed = place_polygons(polys, np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))  # type: ignore[arg-type]
-    count, mean_drop, n_drop, mean_all, var_all = pair_statistics(
-        placed, np.array([0]), np.array([1]), 10, 10
-    )
-    assert count[0] > 100  # most of A's 121 endpoints, none of B's
-    assert n_drop[0] == count[0] - 10
+    st = pair_statistics(placed, np.array([0]), np.array([1]), 10, 10)
+    assert st.count[0] > 100  # most of A's 121 endpoints, none of B's
+    assert st.n_drop[0] == st.count[0] - 10
     # the chord is at 0.1 m; only points near the fan's edges are closer to a viewpoint ray
-    assert mean_drop[0] == pytest.approx(0.1, abs=0.005)
-    assert mean_all[0] <= 0.1 + 1e-9
-    assert var_all[0] < 1e-4
+    assert st.mean_drop[0] == pytest.approx(0.1, abs=0.005)
+    assert st.mean_all[0] <= 0.1 + 1e-9
+    assert st.var_all[0] < 1e-4
+    assert st.exact[0] == 1
 
 
 # --- the whole test on synthetic scans -----------------------------------------------------
@@ -274,52 +278,42 @@ def test_bound_modes_agree_with_the_exact_statistics(rng: np.random.Generator, h
     polys = [scan_polygon(s, 8.0) for s in scans]
     placed = place_polygons(polys, poses)  # type: ignore[arg-type]
     pi, pj = np.triu_indices(len(polys), 1)
-    ex = kern.pair_statistics(  # type: ignore[call-arg]
-        pi, pj, *placed.kernel_args(), 10, 10, kern.MODE_EXACT, np.zeros(0), np.zeros(0),
-        np.zeros(3),
-    )  # fmt: skip
-    assert (ex[5] == 1)[ex[0] >= 10].all()
+    ex = pair_statistics(placed, pi, pj, 10, 10, MODE_EXACT)
+    assert (ex.exact == 1)[ex.count >= 10].all()
     # MODE_TEST with a tight null distribution: the exact z-test decides every pair
     mu = np.full(len(pi), 0.03)
     var = np.full(len(pi), 1e-4)
     zth = z_threshold(0.01)
-    bt = kern.pair_statistics(  # type: ignore[call-arg]
-        pi, pj, *placed.kernel_args(), 10, 10, kern.MODE_TEST, mu, var, np.array([zth, 0, 0])
-    )
-    tested = ex[0] >= 10
-    assert np.array_equal(bt[0], ex[0]) and tested.sum() > 200
-    z = (ex[1] - mu) / np.sqrt(var / np.maximum(ex[2], 1))
-    exact_fail = tested & (ex[2] > 0) & (z > zth)
-    decided = tested & (bt[5] == 0)
+    bt = pair_statistics(placed, pi, pj, 10, 10, MODE_TEST, mu, var, (zth,))
+    tested = ex.count >= 10
+    assert np.array_equal(bt.count, ex.count) and tested.sum() > 200
+    z = (ex.mean_drop - mu) / np.sqrt(var / np.maximum(ex.n_drop, 1))
+    exact_fail = tested & (ex.n_drop > 0) & (z > zth)
+    decided = tested & (bt.exact == 0)
     assert decided.sum() > 20 and exact_fail.sum() > 10
     assert not (decided & exact_fail).any()
-    und = tested & (bt[5] == 1)
-    for a, b in zip(bt[1:5], ex[1:5], strict=True):
-        assert np.array_equal(a[und], b[und])
+    und = tested & (bt.exact == 1)
+    for name in ("mean_drop", "n_drop", "mean_all", "var_all"):
+        assert np.array_equal(getattr(bt, name)[und], getattr(ex, name)[und])
     # MODE_NOISE: decided pairs stay under the half-normal prior
     prior_mu, prior_var = half_normal_moments(0.03)
     zq = z_threshold(0.05)
-    bn = kern.pair_statistics(  # type: ignore[call-arg]
-        pi, pj, *placed.kernel_args(), 10, 0, kern.MODE_NOISE, np.zeros(0), np.zeros(0),
-        np.array([zq, prior_var, prior_mu]),
-    )  # fmt: skip
-    exn = kern.pair_statistics(  # type: ignore[call-arg]
-        pi, pj, *placed.kernel_args(), 10, 0, kern.MODE_EXACT, np.zeros(0), np.zeros(0),
-        np.zeros(3),
-    )  # fmt: skip
-    dn = tested & (bn[5] == 0)
-    assert dn.sum() > 20 and (tested & (bn[5] == 1)).sum() > 10
-    assert (exn[4][dn] < prior_var).all()
-    assert (exn[3][dn] - zq * np.sqrt(prior_var / exn[0][dn]) < prior_mu).all()
-    un = tested & (bn[5] == 1)
-    assert np.array_equal(bn[3][un], exn[3][un]) and np.array_equal(bn[4][un], exn[4][un])
+    bn = pair_statistics(placed, pi, pj, 10, 0, MODE_NOISE, prm=(zq, prior_var, prior_mu))
+    exn = pair_statistics(placed, pi, pj, 10, 0, MODE_EXACT)
+    dn = tested & (bn.exact == 0)
+    assert dn.sum() > 20 and (tested & (bn.exact == 1)).sum() > 10
+    assert (exn.var_all[dn] < prior_var).all()
+    assert (exn.mean_all[dn] - zq * np.sqrt(prior_var / exn.count[dn]) < prior_mu).all()
+    un = tested & (bn.exact == 1)
+    assert np.array_equal(bn.mean_all[un], exn.mean_all[un])
+    assert np.array_equal(bn.var_all[un], exn.var_all[un])
 
 
 @pytest.mark.parametrize("half", [False, True], ids=["360deg", "180deg"])
 def test_polygon_major_sweep_counts_and_decisions(rng: np.random.Generator, half: bool) -> None:
     """The sweep over a common point grid finds exactly the pair kernel's occluding counts,
     and a pair it decides from its bounds passes the exact z-test."""
-    from perception import _consistency_sweep as sweep
+    from perception.consistency import _sweep as sweep
 
     poses, scans = _room_scans(40, rng, noise=0.02)
     if half:
@@ -330,10 +324,7 @@ def test_polygon_major_sweep_counts_and_decisions(rng: np.random.Generator, half
     poses[:, 2] += rng.normal(0.0, 0.02, len(poses))
     placed = place_polygons([scan_polygon(s, 8.0) for s in scans], poses)  # type: ignore[misc]
     pi, pj = np.triu_indices(len(scans), 1)
-    ex = kern.pair_statistics(  # type: ignore[call-arg]
-        pi, pj, *placed.kernel_args(), 10, 10, kern.MODE_EXACT, np.zeros(0), np.zeros(0),
-        np.zeros(3),
-    )  # fmt: skip
+    ex = pair_statistics(placed, pi, pj, 10, 10, MODE_EXACT)
     mu = np.full(len(pi), 0.03)
     var = np.full(len(pi), 1e-4)
     zth = z_threshold(0.01)
@@ -343,11 +334,11 @@ def test_polygon_major_sweep_counts_and_decisions(rng: np.random.Generator, half
             pi, pj, placed.V, placed.S, placed.voff, placed.loff, placed.lut, *grid, cell,
             mu, var, zth, 10, 10,
         )  # fmt: skip
-        tested = ex[0] >= 10
-        assert np.array_equal(count[tested], ex[0][tested]) and tested.sum() > 200
+        tested = ex.count >= 10
+        assert np.array_equal(count[tested], ex.count[tested]) and tested.sum() > 200
         assert (count[~tested] < 10).all()
-        z = (ex[1] - mu) / np.sqrt(var / np.maximum(ex[2], 1))
-        exact_fail = tested & (ex[2] > 0) & (z > zth)
+        z = (ex.mean_drop - mu) / np.sqrt(var / np.maximum(ex.n_drop, 1))
+        exact_fail = tested & (ex.n_drop > 0) & (z > zth)
         decided = tested & (undecided == 0)
         assert decided.sum() > 20 and exact_fail.sum() > 10
         assert not (decided & exact_fail).any()
@@ -357,8 +348,6 @@ def test_batched_local_polygons_equal_the_per_scan_ones(rng: np.random.Generator
     """The one-call polygon builder of a full test gives the per-scan polygons' flat arrays
     bit for bit: unsorted bearings, NaN and no-return beams, a gap wider than the wedge
     limit (virtual vertices), 180 and 360 degree scans."""
-    from perception.consistency import _PolygonCache, local_arrays
-
     _, scans = _room_scans(6, rng, noise=0.02)
     r = scans[1].ranges_m.copy()
     r[::7] = np.nan
@@ -371,27 +360,27 @@ def test_batched_local_polygons_equal_the_per_scan_ones(rng: np.random.Generator
     gap = np.abs(scans[4].angles_rad) > 2.0  # only the rear: a 4 rad gap in front
     scans[4] = LaserScan(scans[4].angles_rad[gap], scans[4].ranges_m[gap], 0.05, 30.0)
     pos = np.arange(len(scans))
-    batch = _PolygonCache(scans, pos, 8.0)._batch(pos)
+    batch = PolygonCache(scans, pos, 8.0)._batch(pos)
     single = local_arrays([scan_polygon(s, 8.0) for s in scans])  # type: ignore[misc]
     for a, b in zip(batch, single, strict=True):
         assert a.dtype == b.dtype and np.array_equal(a, b)
     nan_scan = LaserScan(scans[0].angles_rad, np.full(360, np.nan), 0.05, 30.0)
     with pytest.raises(InputError, match="fewer than 2 valid beams"):
-        _PolygonCache([scans[0], nan_scan], pos[:2], 8.0)._batch(pos[:2])
+        PolygonCache([scans[0], nan_scan], pos[:2], 8.0)._batch(pos[:2])
 
 
 def test_the_sweep_in_chunks_of_pairs_gives_the_same_result(
     rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Huge maps sweep their pairs in chunks (memory): the result does not depend on it."""
-    import perception.consistency as cons
+    import perception.consistency.pairs as pairs
 
     odom, scans = _room_scans(30, rng, noise=0.02)
     poses = odom.copy()
     poses[15:, 1] += 0.3  # the map breaks half-way; odometry (the noise estimate) does not
     cfg = ConsistencyConfig(max_range_m=8.0)
     whole = check_consistency(poses, scans, odom, cfg)
-    monkeypatch.setattr(cons, "_SWEEP_PAIRS", 7)
+    monkeypatch.setattr(pairs, "_SWEEP_PAIRS", 7)
     chunked = check_consistency(poses, scans, odom, cfg)
     assert whole.pairs_tested > 100 and whole.pairs_failed > 10
     assert (chunked.pairs_tested, chunked.pairs_failed) == (whole.pairs_tested, whole.pairs_failed)

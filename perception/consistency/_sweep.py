@@ -1,6 +1,6 @@
-"""Polygon-major bound stage of the pairwise consistency test (perception/consistency.py).
+"""Polygon-major bound stage of the pairwise consistency test (:mod:`perception.consistency`).
 
-:func:`perception._consistency_kernels.pair_statistics` visits pairs one at a time: for pair
+:func:`perception.consistency._pair_kernel.pair_kernel` visits pairs one at a time: for pair
 (i, j) it scans the slice of scan i's points inside j's bounding box, keeps those in the cells
 of j's raster the polygon may cover, and locates each in j's polygon. In a full test a scan
 is in a few hundred pairs, so each of its points is scanned a few hundred times, most of them
@@ -32,8 +32,7 @@ import math
 import numpy as np
 from numba import njit
 
-from perception._consistency_kernels import (
-    BOUND_EPS_M,
+from perception.consistency._geometry import (
     S_CREF,
     S_CX,
     S_CY,
@@ -55,6 +54,7 @@ from perception._consistency_kernels import (
     mark_boundary,
     pseudo_angle,
 )
+from perception.consistency._pair_kernel import BOUND_EPS_M
 
 #: Side (m) of the cells of :func:`point_grid`, and the most cells it may have (a larger map
 #: gets larger cells: memory stays under ~40 MB).
@@ -116,7 +116,7 @@ def sweep_bounds(  # type: ignore[no-untyped-def]
     """Occluding counts of the pairs and whether their bounds decide the z-test.
 
     :param pi, pj: (P,) scan indices of the candidate pairs (no pair twice, no i == j).
-    :param V, S, voff, loff, lut: the placed polygons (``_consistency_kernels``).
+    :param V, S, voff, loff, lut: the placed polygons (:mod:`._geometry`).
     :param org, dim, cstart, G, GS: :func:`point_grid` of the same scans' points.
     :param pa, pb: (P,) each pair's mu (m) and sigma^2 (m^2); ``zth`` = Phi^-1(1 - alpha).
     :param min_count: a pair is tested with at least this many occluding points.
