@@ -23,6 +23,7 @@ from behaviors.loader.specs import (
     DECORATORS,
     INCLUDE,
     IncludeFields,
+    IncludeRef,
     NodeSpec,
     ParallelFields,
     TreeError,
@@ -373,7 +374,7 @@ class _Parser:
                     return None
                 fields = IncludeFields(name=fields.name, file=fields.file, remap=extra)
         try:
-            path = resolve_tree(fields.file, relative_to=base_dir)
+            path = self.resolve_include(fields.file, base_dir)
         except InputError as exc:
             self.error(source, file_node, f"include: {exc}")
             return None
@@ -392,7 +393,16 @@ class _Parser:
             spec.name = fields.name
             if hasattr(spec.fields, "name"):
                 spec.fields = spec.fields.model_copy(update={"name": fields.name})
+        ref = IncludeRef(fields.file, str(path), fields.name, tuple((fields.remap or {}).items()))
+        spec.included = (ref, *spec.included)
         return spec
+
+    def resolve_include(self, file: str, base_dir: Path) -> Path:
+        """The file an ``include`` names (a subclass may serve trees from elsewhere).
+
+        :raises InputError: no such file or shipped tree.
+        """
+        return resolve_tree(file, relative_to=base_dir)
 
     def _behaviour(
         self,

@@ -131,6 +131,21 @@ def node_kinds() -> list[str]:
 # --- the validated tree -----------------------------------------------------------------
 
 
+@dataclass(frozen=True, slots=True)
+class IncludeRef:
+    """Where a subtree came from: an ``include`` of another tree file.
+
+    ``file`` is the include target as written (a shipped tree name or a path relative to
+    the including file), ``path`` the file it resolved to, ``name`` and ``remap`` the
+    include's own fields (``remap`` also reaches the leaves' ``NodeSpec.remap``).
+    """
+
+    file: str
+    path: str
+    name: str | None = None
+    remap: tuple[tuple[str, str], ...] = ()
+
+
 @dataclass(slots=True)
 class NodeSpec:
     """A validated node. ``category`` is composite / decorator / behaviour."""
@@ -142,6 +157,9 @@ class NodeSpec:
     children: list[NodeSpec] = field(default_factory=list)
     remap: dict[str, str] = field(default_factory=dict)
     source: str = ""
+    #: the includes this node is the root of, outermost first (empty: not an included
+    #: file's root). Exporters use it to keep included files apart (BT.CPP subtrees).
+    included: tuple[IncludeRef, ...] = ()
 
     def to_data(self) -> dict[str, Any]:
         """Plain data of this subtree in the YAML format, includes expanded."""

@@ -85,4 +85,54 @@ def register(app: typer.Typer) -> None:
                 desc = f"  ({p['description']})" if p["description"] else ""
                 typer.echo(f"      {p['name']}: {p['type']}{default}{desc}")
 
+    @group.command("export")
+    def export(
+        file: Annotated[str, typer.Argument(help="Tree file or shipped tree name.")],
+        out: Annotated[
+            Path | None, typer.Option("--out", "-o", help="Write the XML here (default stdout).")
+        ] = None,
+    ) -> None:
+        """Write a tree as BehaviorTree.CPP v4 XML (Groot2, Nav2), with its node model."""
+        from behaviors.btcpp import export_xml
+        from behaviors.loader import load_tree_spec
+
+        text = export_xml(load_tree_spec(file))
+        if out is None:
+            typer.echo(text, nl=False)
+        else:
+            out.write_text(text)
+            typer.echo(f"wrote {out}", err=True)
+
+    @group.command("import")
+    def import_(
+        file: Annotated[Path, typer.Argument(help="BehaviorTree.CPP v4 XML file.")],
+        out: Annotated[
+            Path | None,
+            typer.Option(
+                "--out",
+                "-o",
+                help="Write the YAML here (default stdout); subtrees that are no shipped or"
+                " existing tree are written next to it as <ID>.yaml.",
+            ),
+        ] = None,
+        force: Annotated[
+            bool, typer.Option("--force", help="Overwrite existing files that differ.")
+        ] = False,
+    ) -> None:
+        """Read a BehaviorTree.CPP v4 XML tree as an Ariadne YAML tree (validated)."""
+        from behaviors.btcpp import import_xml, yaml_files
+        from perception.errors import InputError
+
+        main, files = yaml_files(import_xml(file), out)
+        if out is not None:
+            files = {out: main, **files}
+        for path, text in files.items():
+            if path.exists() and path.read_text() != text and not force:
+                raise InputError(f"{path}: exists with other content (--force to overwrite)")
+        if out is None:
+            typer.echo(main, nl=False)
+        for path, text in files.items():
+            path.write_text(text)
+            typer.echo(f"wrote {path}", err=True)
+
     app.add_typer(group, name="tree")

@@ -69,3 +69,30 @@ def test_list_trees_and_behaviours(capsys) -> None:
     assert {p["name"] for p in spin["parameters"]} == {"angle_rad", "speed_radps", "timeout_s"}
     assert main(["tree", "list"]) == 0
     assert "FollowPath" in capsys.readouterr().out
+
+
+def test_export_then_import_reproduces_the_shipped_tree(capsys, tmp_path: Path) -> None:
+    xml, back = tmp_path / "paper.xml", tmp_path / "paper.yaml"
+    assert main(["tree", "export", "paper", "--out", str(xml)]) == 0
+    assert xml.read_text().startswith(
+        '<?xml version="1.0" encoding="UTF-8"?>\n<root BTCPP_format="4"'
+    )
+    assert main(["tree", "import", str(xml), "--out", str(back)]) == 0
+    assert main(["tree", "validate", str(back)]) == 0
+    assert "include: explore_only" in back.read_text()
+    assert main(["tree", "import", str(xml), "--out", str(back)]) == 0  # same content: fine
+    back.write_text("changed\n")
+    assert main(["tree", "import", str(xml), "--out", str(back)]) == 2
+    assert "exists with other content" in capsys.readouterr().err
+    assert main(["tree", "import", str(xml), "--out", str(back), "--force"]) == 0
+
+
+def test_import_of_bad_xml_names_file_line_and_column_and_exits_2(capsys, tmp_path: Path) -> None:
+    f = tmp_path / "bad.xml"
+    f.write_text(
+        '<root BTCPP_format="4">\n  <BehaviorTree ID="t">\n    <IsHom/>\n  </BehaviorTree>\n</root>\n'
+    )
+    assert main(["tree", "import", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert f"{f}:3:5: unknown node kind or behaviour 'IsHom' (did you mean 'IsHome'?)" in err
+    assert "Traceback" not in err
