@@ -9,8 +9,8 @@ Ariadne executes YAML trees with py_trees; BT.CPP XML is an exchange format (DES
 - Ariadne's behaviours as ``<Action ID=...>`` / ``<Condition ID=...>`` (``IS_CONDITION``)
   with their parameters as ports, and their blackboard entries (``robot``, ``world``, ...)
   as ports whose remapping is the YAML ``remap`` (``/loc`` <-> ``{@loc}``, root blackboard);
-- composites and decorators as their BT.CPP counterparts (:data:`COUNTERPARTS`); those
-  without an exact one as Ariadne nodes declared in the model (``RateLimit``, ...);
+- composites and decorators as their BT.CPP counterparts (the README's table says which
+  match exactly); those without one as Ariadne nodes declared in the model (``RateLimit``);
 - a ``<TreeNodesModel>`` declaring every registered behaviour and Ariadne node with ports,
   types, defaults and descriptions generated from the pydantic parameter models.
 
@@ -59,59 +59,6 @@ from behaviors.loader.specs import (
 from perception.errors import InputError
 
 BTCPP_FORMAT = "4"
-
-#: What each YAML construct is written as in BT.CPP v4, and how close the match is
-#: (the README's interop table is this table).
-COUNTERPARTS: dict[str, tuple[str, str]] = {
-    "sequence memory: true": ("Sequence", "exact"),
-    "sequence memory: false": ("ReactiveSequence", "exact"),
-    "selector memory: true": ("Fallback", "exact"),
-    "selector memory: false": ("ReactiveFallback", "exact"),
-    "parallel success_on_all": (
-        'Parallel success_count="-1" failure_count="1"',
-        "exact (synchronise true: BT.CPP does not re-tick finished children)",
-    ),
-    "parallel success_on_one": (
-        'Parallel success_count="1" failure_count="1"',
-        "close: a tick where one child succeeds and another fails is FAILURE in py_trees,"
-        " the first threshold reached in child order in BT.CPP",
-    ),
-    "parallel success_on_selected, or synchronise: false": (
-        "AriadneParallel policy synchronise selected",
-        "no counterpart: an Ariadne control declared in the model",
-    ),
-    "inverter": ("Inverter", "exact"),
-    "failure_is_success": ("ForceSuccess", "exact (RUNNING passes through)"),
-    "success_is_failure": ("ForceFailure", "exact (RUNNING passes through)"),
-    "success_is_running": (
-        "KeepRunningUntilFailure",
-        "exact (the child starts afresh on the next tick)",
-    ),
-    "retry num_failures": (
-        "RetryUntilSuccessful num_attempts",
-        "close: py_trees retries on the next tick, BT.CPP within the same tick",
-    ),
-    "repeat num_success": (
-        "Repeat num_cycles",
-        "close: py_trees repeats on the next tick, BT.CPP within the same tick",
-    ),
-    "oneshot on_completion": ('RunOnce then_skip="false"', "exact"),
-    "oneshot on_successful_completion": ("OneShot", "no counterpart: Ariadne decorator"),
-    "timeout duration_s": (
-        "Timeout msec",
-        "close: mission clock in Ariadne, wall clock in BT.CPP; durations that are not whole"
-        " milliseconds are written as the Ariadne decorator MissionTimeout duration_s",
-    ),
-    "rate_limit": (
-        "RateLimit period_s | hz, when_skipped",
-        "no counterpart in BT.CPP (Nav2's RateController is the closest): Ariadne decorator",
-    ),
-    "failure_is_running": ("FailureIsRunning", "no counterpart: Ariadne decorator"),
-    "running_is_failure": ("RunningIsFailure", "no counterpart: Ariadne decorator"),
-    "running_is_success": ("RunningIsSuccess", "no counterpart: Ariadne decorator"),
-    "pass_through": ("PassThrough", "no counterpart: Ariadne decorator"),
-    "include": ('SubTree ID _autoremap="true"', "exact (an include shares the blackboard)"),
-}
 
 _EXACT_DECORATORS = {
     "inverter": "Inverter",
