@@ -196,6 +196,7 @@ class Executive:
         self._gt_t: list[float] = []
         self._gt_xy: list[tuple[float, float]] = []
         self._has_gt = callable(getattr(robot, "ground_truth", None))
+        self._collisions_seen = int(getattr(robot, "collisions", 0) or 0)
         self._outcome: Outcome | None = None
         self._reason = ""
 
@@ -332,9 +333,21 @@ class Executive:
         if gt is not None:
             self._gt_t.append(mission.elapsed_s())
             self._gt_xy.append((gt.x, gt.y))
+        self._collision_events(gt)
         if self.recorder is not None:
             self.recorder.trajectory(obs.stamp_s, obs.T_odom_base, world.pose(), gt)
         return self.root.status
+
+    def _collision_events(self, gt: Pose2 | None) -> None:
+        """A ``collision`` event for each new contact the robot counted since the last tick,
+        at the ground-truth pose (start frame, m) where it stopped against the wall; the
+        campaign report marks them on the map."""
+        count = getattr(self.robot, "collisions", None)
+        if not isinstance(count, int) or count <= self._collisions_seen:
+            return
+        self._collisions_seen = count
+        where = {} if gt is None else {"x": gt.x, "y": gt.y, "theta": gt.theta}
+        self._event("collision", {"count": count, **where})
 
     def run(self) -> MissionResult:
         global _stop_request

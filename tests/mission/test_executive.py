@@ -13,6 +13,7 @@ from behaviors.testing import FakeRobot, FakeWorld, StubLeaf
 from mission.config import AriadneConfig
 from mission.executive import Executive
 from mission.recording import Recorder, read_events, read_state
+from perception.geometry import Pose2
 
 try:
     from mission.faults import FaultSpec
@@ -160,3 +161,23 @@ def test_result_is_json_serialisable(tmp_path: Path) -> None:
         "recording",
     ):
         assert key in data
+
+
+def test_collisions_are_recorded_where_the_robot_stopped(tmp_path: Path) -> None:
+    # A wall at x = 0.5 m: the robot, spinning on the spot, is moved there and counts one
+    # contact at t = 1.0 s; the event must carry that ground-truth position.
+    ex, robot, _ = _executive(tmp_path)
+    plain_step = robot.step
+
+    def step(dt_s: float) -> None:
+        plain_step(dt_s)
+        if robot.clock.t >= 1.0 and robot.collisions == 0:
+            robot.pose = Pose2(0.5, 0.2, 0.0)
+            robot.collisions = 1
+
+    robot.step = step  # type: ignore[method-assign]
+    result = ex.run()
+    hits = [e for e in read_events(tmp_path / "rec") if e["event"] == "collision"]
+    assert result.collisions == 1 and len(hits) == 1
+    assert hits[0]["count"] == 1 and (hits[0]["x"], hits[0]["y"]) == (0.5, 0.2)
+    assert hits[0]["t"] == pytest.approx(1.0, abs=0.11)  # seen at the tick after the step
