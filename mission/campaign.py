@@ -58,6 +58,17 @@ def _stem(name: str) -> str:
     return p.stem if p.suffix.lower() in (".yaml", ".yml", ".pgm", ".png") else name
 
 
+def display_names(names: Iterable[str]) -> dict[str, str]:
+    """How each world or tree is named to a reader: a name or generator spec as it is
+    (``office``, ``tunnels:width=0.9``), a file by its stem (``/data/mine.yaml`` -> ``mine``),
+    with its folder added where two different files share a stem (``a/mine``, ``b/mine``)."""
+    stems = {w: _stem(w) for w in dict.fromkeys(names)}
+    shared = [s for s in stems.values() if list(stems.values()).count(s) > 1]
+    return {
+        w: f"{Path(w).parent.name}/{s}" if s in shared and s != w else s for w, s in stems.items()
+    }
+
+
 @dataclass(frozen=True, slots=True)
 class MissionSpec:
     """One mission of a campaign; ``fault`` is ``"none"`` or a fault spec string."""
@@ -366,6 +377,16 @@ def false_alarm(row: dict[str, Any]) -> bool:
     return any(c.get("consistent") is False for c in checks)
 
 
+def rewind_deviations(rows: Iterable[dict[str, Any]]) -> list[float]:
+    """The rewind's mean deviation from the forward path (ground truth, m) of every mission
+    that rewound and measured it."""
+    return [
+        float(r["rewind"]["mean_deviation_m"])
+        for r in rows
+        if isinstance(r.get("rewind"), dict) and r["rewind"].get("mean_deviation_m") is not None
+    ]
+
+
 def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Per-tree statistics of a campaign (the table the CLI prints)."""
     by_tree: dict[str, list[dict[str, Any]]] = {}
@@ -382,11 +403,9 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         for r in rs:
             mode = r.get("homing_mode") or "none"
             modes[mode] = modes.get(mode, 0) + 1
-        deviations = [
-            r["rewind"]["mean_deviation_m"]
-            for r in rs
-            if isinstance(r.get("rewind"), dict) and r["rewind"].get("mean_deviation_m") is not None
-        ]
+        deviations = rewind_deviations(rs)
+        detected = sum(map(fault_detected, faulty))
+        alarms = sum(map(false_alarm, clean))
         trees[tree] = {
             "missions": n,
             "home": home,
@@ -394,10 +413,12 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "home_rate_ci95": [lo, hi],
             "homing_modes": modes,
             "fault_missions": len(faulty),
-            "fault_detection_rate": (sum(map(fault_detected, faulty)) / len(faulty))
-            if faulty
-            else None,
-            "false_alarm_rate": (sum(map(false_alarm, clean)) / len(clean)) if clean else None,
+            "fault_detected": detected,
+            "fault_detection_rate": detected / len(faulty) if faulty else None,
+            "clean_missions": len(clean),
+            "false_alarms": alarms,
+            "false_alarm_rate": alarms / len(clean) if clean else None,
+            "missions_with_collisions": sum(1 for r in rs if int(r.get("collisions") or 0) > 0),
             "collisions": sum(int(r.get("collisions") or 0) for r in rs),
             "crashed": sum(1 for r in rs if r.get("status") == "crashed"),
             "timeouts": sum(1 for r in rs if r.get("status") == "timeout"),
