@@ -10,8 +10,15 @@ import typer
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("campaign")
+    group = typer.Typer(
+        help="Compare homing trees over many randomized missions; `campaign report DIR` "
+        "rewrites the report of an existing campaign."
+    )
+    app.add_typer(group, name="campaign")
+
+    @group.callback(invoke_without_command=True)
     def campaign(
+        ctx: typer.Context,
         trees: Annotated[
             str, typer.Option(help="Comma-separated tree names or files.")
         ] = "default",
@@ -36,12 +43,17 @@ def register(app: typer.Typer) -> None:
         config: Annotated[
             Path | None, typer.Option("--config", help="Configuration for every mission.")
         ] = None,
-        report: Annotated[bool, typer.Option(help="Write PNG plots into OUT.")] = True,
+        report: Annotated[
+            bool, typer.Option(help="Write OUT/report.html and the PNG plots.")
+        ] = True,
         json_out: Annotated[
             bool, typer.Option("--json", help="Print the summary as JSON.")
         ] = False,
     ) -> None:
-        """Run trees x worlds x seeds x faults, one process per mission; print a table per tree."""
+        """Run trees x worlds x seeds x faults, one process per mission; print a table per
+        tree and write OUT/report.html."""
+        if ctx.invoked_subcommand is not None:
+            return
         import time
 
         from mission.campaign import (
@@ -57,15 +69,24 @@ def register(app: typer.Typer) -> None:
 
         if jobs < 1:
             raise InputError(f"--jobs must be at least 1, got {jobs}")
-        specs = expand(
-            parse_list(trees, "--trees"),
-            parse_list(worlds, "--worlds"),
-            parse_seeds(seeds),
-            parse_list(faults, "--faults"),
-        )
+        order = {
+            "trees": parse_list(trees, "--trees"),
+            "worlds": parse_list(worlds, "--worlds"),
+            "faults": parse_list(faults, "--faults"),
+        }
+        specs = expand(order["trees"], order["worlds"], parse_seeds(seeds), order["faults"])
         if config is not None and not config.is_file():
             raise InputError(f"{config}: configuration file not found")
         settings = CampaignSettings(explore_time_s=explore_time, timeout_s=timeout, config=config)
+        command = ["ariadne", "campaign", "--trees", trees, "--worlds", worlds, "--seeds", seeds]
+        command += ["--faults", faults]
+        if explore_time is not None:
+            command += ["--explore-time", f"{explore_time:g}"]
+        if timeout != 900.0:
+            command += ["--timeout", f"{timeout:g}"]
+        if config is not None:
+            command += ["--config", str(config)]
+        _write_campaign_record(out, [*command, "--out", str(out)], order)
         t0 = time.perf_counter()
         if json_out:
             rows = run_campaign(specs, settings, out, jobs=jobs, scheduler=scheduler)
@@ -93,13 +114,58 @@ def register(app: typer.Typer) -> None:
         summary["wall_time_s"] = time.perf_counter() - t0
         summary["results"] = str(out / "results.jsonl")
         if report:
-            from mission.campaign_report import write_report
-
-            summary["plots"] = [str(p) for p in write_report(rows, out)]
+            summary.update(_write_report(rows, out))
         if json_out:
             print_json(summary)
         else:
             _print_table(summary)
+
+    @group.command("report")
+    def report_cmd(
+        directory: Annotated[Path, typer.Argument(help="Campaign folder (holds results.jsonl).")],
+        json_out: Annotated[
+            bool, typer.Option("--json", help="Print the summary as JSON.")
+        ] = False,
+    ) -> None:
+        """(Re)write DIR/report.html and the PNG plots from DIR/results.jsonl."""
+        from mission.campaign import load_results, summarize
+        from mission.commands.common import print_json
+        from perception.errors import InputError
+
+        results = directory / "results.jsonl"
+        if not results.is_file():
+            raise InputError(f"{results}: not found (is {directory} a campaign folder?)")
+        rows = [r for r in load_results(results) if isinstance(r, dict)]
+        bad = [n for n, r in enumerate(rows, 1) if not {"key", "tree", "world"} <= r.keys()]
+        if bad:
+            raise InputError(f"{results}:{bad[0]}: a result without key, tree or world")
+        if not rows:
+            raise InputError(f"{results}: no mission results in it")
+        summary = summarize(rows)
+        summary["results"] = str(results)
+        summary.update(_write_report(rows, directory))
+        if json_out:
+            print_json(summary)
+        else:
+            _print_table(summary)
+
+    def _write_report(rows: list, out: Path) -> dict:
+        from mission.campaign_report import REPORT_NAME, write_report
+
+        paths = write_report(rows, out)
+        return {
+            "report": str(out / REPORT_NAME),
+            "plots": [str(p) for p in paths if p.suffix == ".png"],
+        }
+
+    def _write_campaign_record(out: Path, command: list[str], order: dict) -> None:
+        """``OUT/campaign.json``: the command that started (or resumed) the campaign and the
+        order of its trees, worlds and faults, for the report."""
+        import json
+
+        out.mkdir(parents=True, exist_ok=True)
+        record = {"command": command, "order": order}
+        (out / "campaign.json").write_text(json.dumps(record, indent=2) + "\n")
 
     def _print_table(summary: dict) -> None:
         from rich.console import Console
@@ -144,3 +210,5 @@ def register(app: typer.Typer) -> None:
         # Wide enough for every column even when printing into a pipe or a CI log.
         Console(width=max(shutil.get_terminal_size((150, 24)).columns, 150)).print(table)
         typer.echo(f"results: {summary['results']}")
+        if summary.get("report"):
+            typer.echo(f"report: {summary['report']}")
