@@ -35,12 +35,21 @@ class RewindTrajectory(AriadneBehaviour):
     each pose in reverse order and corrects the odometry by aligning the current cloud with
     the one recorded there (homing paper III-C, eq. 2); home within ``rewind.d_max_m``.
 
+    Every command passes the rewinder's local safety layer (`planning.safety`): the
+    current scan and depth clouds, the physical footprint, ICP corrections limited to what
+    the measured clearance allows, slower near obstacles; a stall or contact backs off along
+    the way the robot came and retries, a bounded number of times (issue 15).
+
     Reads ``world.keyframes`` (the trajectory and clouds recorded so far; or, for a
     resumed mission, ``mission.rewind_state["keyframes"]``), ``mission.observation``,
-    ``config`` (rewind, registration, controller, robot); writes ``mission`` (homing
-    decision ``rewind``, ``rewind_pose``, ``rewind_summary``, ``rewind_state``, one
-    ``rewind_step`` event per waypoint); commands ``robot``. RUNNING while rewinding; SUCCESS when the rewinder reports done; FAILURE
-    when it reports a failure (reason in the feedback). ``terminate()`` stops the robot.
+    ``config`` (rewind, registration, controller, robot, planning); writes ``mission``
+    (homing decision ``rewind``, ``rewind_pose``, ``rewind_summary``, ``rewind_state``, one
+    ``rewind_step`` event per waypoint, one ``rewind_incident`` event per stall or contact);
+    commands ``robot``. RUNNING while rewinding; SUCCESS when the rewinder reports done;
+    FAILURE when it reports a failure (``rewind_failed`` event with the typed
+    `planning.rewind.RewindFailureReason`; the feedback names it) or when odometry has not
+    moved for ``stuck_timeout_s`` although commanded (a last-resort watchdog above the
+    rewinder's own stall handling). ``terminate()`` stops the robot.
     """
 
     kind = "RewindTrajectory"
@@ -49,6 +58,7 @@ class RewindTrajectory(AriadneBehaviour):
     WRITES = ("mission",)
 
     def initialise(self) -> None:
+        from planning.footprint import Footprint
         from planning.rewind import TrajectoryRewinder
 
         p: RewindParams = self.params  # type: ignore[assignment]
@@ -85,7 +95,12 @@ class RewindTrajectory(AriadneBehaviour):
         if p.use_icp is not None and p.use_icp != rewind_cfg.use_icp:
             rewind_cfg = rewind_cfg.model_copy(update={"use_icp": p.use_icp})
         self._rewinder = TrajectoryRewinder(
-            keyframes, rewind_cfg, cfg.registration, cfg.controller, cfg.robot
+            keyframes,
+            rewind_cfg,
+            cfg.registration,
+            cfg.controller,
+            cfg.robot,
+            footprint=Footprint.of(cfg),
         )
         correction = mission.rewind_state.get("correction")
         if correction is not None:
@@ -94,6 +109,7 @@ class RewindTrajectory(AriadneBehaviour):
         mission.rewind_state.setdefault("started_s", mission.now())
         self._moving_since: float | None = None
         self._logged = 0  # rewind report rows already in the event log
+        self._logged_incidents = 0
         self._still_odom = None if mission.observation is None else mission.observation.T_odom_base
         mission.log("rewind_started", keyframes=len(keyframes), resumed=mission.resumed)
 
@@ -122,8 +138,15 @@ class RewindTrajectory(AriadneBehaviour):
                     round(row.correction.y, 3),
                     round(row.correction.theta, 4),
                 ],
+                limited=row.limited,
+                limit_fraction=round(row.limit_fraction, 2),
+                clearance_m=round(row.clearance_m, 3) if math.isfinite(row.clearance_m) else None,
             )
         self._logged = len(report)
+        for incident in self._rewinder.incidents[self._logged_incidents :]:
+            # a stall or contact and the back-off it started (retry 0: retries exhausted)
+            mission.log("rewind_incident", **incident.to_dict())
+        self._logged_incidents = len(self._rewinder.incidents)
         if report:
             mission.rewind_state["last_keyframe_id"] = int(report[-1].keyframe_id)
         c = self._rewinder.correction

@@ -39,13 +39,58 @@ class FakeClock:
         return self.t
 
 
+Segment = tuple[tuple[float, float], tuple[float, float]]
+
+
+def segment_distance(xy: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Distance from each point (K, 2) to the nearest of the segments (S, 2, 2), m."""
+    p = np.asarray(xy, dtype=float).reshape(-1, 1, 2)
+    a, b = segments[None, :, 0, :], segments[None, :, 1, :]
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
+    d = np.hypot(*np.moveaxis(a + t[..., None] * ab - p, -1, 0))
+    return np.asarray(d.min(axis=1))
+
+
+def box_walls(cx: float, cy: float, half_x: float, half_y: float | None = None) -> list[Segment]:
+    """The four sides of an axis-aligned box (a pillar, a crate) as wall segments."""
+    hy = half_x if half_y is None else half_y
+    c = [
+        (cx - half_x, cy - hy),
+        (cx + half_x, cy - hy),
+        (cx + half_x, cy + hy),
+        (cx - half_x, cy + hy),
+    ]
+    return [(c[i], c[(i + 1) % 4]) for i in range(4)]
+
+
 class FakeRobot:
     """Perfect unicycle: ``step`` integrates the last command exactly.
 
     ``commands`` logs every ``(v, w)``; ``stops`` counts ``stop()`` calls.
+
+    With ``walls`` (segments in the odometry frame, which is the true frame of this robot)
+    it also senses and bumps like the simulator, deterministically and in milliseconds: a
+    360-beam scan at every read (ray cast against the walls), a depth cloud every
+    ``cloud_period_s`` (points on the walls, ``wall_height_m`` high, within the two forward
+    cameras' [-45, 45] deg and 0.5-4.5 m, occluded by nearer walls), and a disc footprint of
+    ``radius_m``: a step that would overlap a wall is refused (no motion, a new contact
+    counts as a collision, ``extras["bumper"]``). ``hidden_walls`` block motion the same way
+    but are not sensed (a low rock under the scan plane); ``bumper=False`` makes the robot
+    report no contact (only the stall shows).
     """
 
-    def __init__(self, pose: Pose2 | None = None, battery_fraction: float | None = 1.0) -> None:
+    def __init__(
+        self,
+        pose: Pose2 | None = None,
+        battery_fraction: float | None = 1.0,
+        walls: Sequence[Segment] | None = None,
+        hidden_walls: Sequence[Segment] | None = None,
+        radius_m: float = 0.3,
+        cloud_period_s: float = 0.5,
+        wall_height_m: float = 1.5,
+        bumper: bool = True,
+    ) -> None:
         self.clock = FakeClock()
         self.pose = pose or Pose2()
         self.v = 0.0
@@ -56,12 +101,87 @@ class FakeRobot:
         self.closed = False
         self.collisions = 0
         self.distance_travelled_m = 0.0
+        self.walls = np.asarray(walls if walls is not None else [], dtype=float).reshape(-1, 2, 2)
+        self.hidden_walls = list(hidden_walls or [])
+        self.radius_m = float(radius_m)
+        self.cloud_period_s = float(cloud_period_s)
+        self.wall_height_m = float(wall_height_m)
+        self.report_bumper = bumper
+        self.in_contact = False
+        self.min_clearance_m = math.inf  # closest approach of the footprint's centre to a wall
+        self._next_cloud = 0.0
+        self._wall_points = self._sample_walls() if len(self.walls) else np.zeros((0, 3))
+
+    def set_walls(self, walls: Sequence[Segment]) -> None:
+        """Replace the (sensed) walls, e.g. to close a door the robot came through."""
+        self.walls = np.asarray(walls, dtype=float).reshape(-1, 2, 2)
+        self._wall_points = self._sample_walls() if len(self.walls) else np.zeros((0, 3))
+
+    def _sample_walls(self) -> np.ndarray:
+        pts = []
+        for (x0, y0), (x1, y1) in self.walls:
+            n = max(int(math.hypot(x1 - x0, y1 - y0) / 0.05), 1)
+            t = np.linspace(0.0, 1.0, n + 1)
+            xy = np.column_stack([x0 + t * (x1 - x0), y0 + t * (y1 - y0)])
+            for z in np.arange(0.05, self.wall_height_m, 0.1):
+                pts.append(np.column_stack([xy, np.full(len(xy), z)]))
+        return np.vstack(pts)
+
+    def _ranges(self, pose: Pose2, angles: np.ndarray) -> np.ndarray:
+        """Ranges of rays from ``pose`` at body bearings ``angles`` to the walls (inf: none)."""
+        d = np.stack([np.cos(angles + pose.theta), np.sin(angles + pose.theta)], axis=1)
+        a, b = self.walls[:, 0, :], self.walls[:, 1, :]
+        e = b - a
+        o = np.array([pose.x, pose.y])
+        # o + r d = a + u e  ->  solve for (r, u) per ray and segment
+        den = d[:, None, 0] * (-e[None, :, 1]) - d[:, None, 1] * (-e[None, :, 0])
+        rel = a[None, :, :] - o
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = (rel[..., 0] * (-e[None, :, 1]) - rel[..., 1] * (-e[None, :, 0])) / den
+            u = (d[:, None, 0] * rel[..., 1] - d[:, None, 1] * rel[..., 0]) / den
+        hit = (np.abs(den) > 1e-12) & (r > 0) & (u >= 0) & (u <= 1)
+        return np.asarray(np.where(hit, r, np.inf).min(axis=1))
 
     def read(self) -> Observation:
         extras: dict[str, Any] = {}
         if self.battery_fraction is not None:
             extras["battery_fraction"] = self.battery_fraction
-        return Observation(stamp_s=self.clock.now(), T_odom_base=self.pose, extras=extras)
+        scan = cloud = None
+        if len(self.walls):
+            angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+            ranges = self._ranges(self.pose, angles)
+            scan = LaserScan(angles, np.where(ranges < 8.0, ranges, np.inf), 0.1, 8.0)
+            if self.clock.now() >= self._next_cloud - 1e-9:
+                self._next_cloud = self.clock.now() + self.cloud_period_s
+                cloud = self._cloud()
+            if self.report_bumper:
+                extras["bumper"] = self.in_contact
+        return Observation(
+            stamp_s=self.clock.now(),
+            T_odom_base=self.pose,
+            cloud_base=cloud,
+            scan=scan,
+            extras=extras,
+        )
+
+    def _cloud(self) -> np.ndarray:
+        p = self.pose.inverse().transform_points(self._wall_points)
+        r = np.hypot(p[:, 0], p[:, 1])
+        bearing = np.arctan2(p[:, 1], p[:, 0])
+        m = (r > 0.5) & (r < 4.5) & (np.abs(bearing) < math.pi / 4)
+        p, r, bearing = p[m], r[m], bearing[m]
+        free = self._ranges(self.pose, bearing)  # occlusion by nearer walls
+        return np.asarray(p[r <= free + 0.03])
+
+    def clearance(self, pose: Pose2) -> float:
+        """Distance from ``pose`` to the nearest wall, hidden ones included, m."""
+        segs = [
+            *self.walls.reshape(-1, 2, 2),
+            *np.asarray(self.hidden_walls, float).reshape(-1, 2, 2),
+        ]
+        if not segs:
+            return math.inf
+        return float(segment_distance(np.array([[pose.x, pose.y]]), np.asarray(segs))[0])
 
     def command(self, linear_mps: float, angular_radps: float) -> None:
         self.v, self.w = float(linear_mps), float(angular_radps)
@@ -75,9 +195,21 @@ class FakeRobot:
         p = self.pose
         theta = p.theta + self.w * dt_s
         mid = p.theta + 0.5 * self.w * dt_s
-        self.pose = Pose2(
-            p.x + self.v * dt_s * math.cos(mid), p.y + self.v * dt_s * math.sin(mid), theta
-        )
+        new = Pose2(p.x + self.v * dt_s * math.cos(mid), p.y + self.v * dt_s * math.sin(mid), theta)
+        if len(self.walls) or self.hidden_walls:
+            c_old, c_new = self.clearance(p), self.clearance(new)
+            if c_new < self.radius_m and c_new <= c_old:
+                # like the simulator: a step into a wall is refused (moving away is allowed)
+                if not self.in_contact:
+                    self.collisions += 1
+                self.in_contact = True
+                self.v = self.w = 0.0
+                self.clock.t += dt_s
+                return
+            if c_new >= self.radius_m + 0.05:
+                self.in_contact = False
+            self.min_clearance_m = min(self.min_clearance_m, c_new)
+        self.pose = new
         self.distance_travelled_m += abs(self.v) * dt_s
         self.clock.t += dt_s
 
@@ -105,14 +237,21 @@ class FakeKeyframe:
     scan: LaserScan | None = None
     virtual_scan: LaserScan | None = None
     cloud_path: Any = None
+    cloud: np.ndarray | None = None  # (N, 3) base frame, kept in memory
 
     def load_cloud(self) -> np.ndarray:
-        return np.zeros((0, 3))
+        return np.zeros((0, 3)) if self.cloud is None else self.cloud
 
 
 @dataclass
 class FakeWorld:
-    """World model with perfect SLAM (pose = the robot's pose) on a fixed grid."""
+    """World model with perfect SLAM (pose = the robot's pose) on a fixed grid.
+
+    ``T_map_odom`` set to anything but the identity makes a wrong map (a false loop closure
+    that moved the map under the robot): ``pose()`` is then off the truth by it. A
+    keyframe is taken every 0.25 m when a cloud or scan arrives (or always, for a robot
+    without sensors) and keeps the observation's cloud and scan.
+    """
 
     robot: FakeRobot
     map: GridMap = field(default_factory=room_grid)
@@ -120,23 +259,25 @@ class FakeWorld:
     keyframes: list[FakeKeyframe] = field(default_factory=list)
     updates: int = 0
     false_loop_closures: list[float] = field(default_factory=list)
+    T_map_odom: Pose2 = field(default_factory=Pose2)
 
     def update(self, obs: Observation) -> FakeKeyframe | None:
         self.updates += 1
         last = self.keyframes[-1].T_odom_base if self.keyframes else None
-        if last is None or last.distance_to(obs.T_odom_base) >= 0.25:
-            kf = FakeKeyframe(len(self.keyframes), obs.stamp_s, obs.T_odom_base, obs.T_odom_base)
+        sensed = obs.cloud_base is not None or (obs.scan is None and obs.cloud_base is None)
+        if (last is None or last.distance_to(obs.T_odom_base) >= 0.25) and sensed:
+            pose = self.T_map_odom @ obs.T_odom_base
+            kf = FakeKeyframe(
+                len(self.keyframes), obs.stamp_s, obs.T_odom_base, pose, obs.scan, None
+            )
+            kf.cloud = obs.cloud_base
             self.keyframes.append(kf)
             self.map_version += 1
             return kf
         return None
 
     def pose(self) -> Pose2:
-        return self.robot.pose
-
-    @property
-    def T_map_odom(self) -> Pose2:
-        return Pose2()
+        return self.T_map_odom @ self.robot.pose
 
     def grid(self) -> GridMap:
         return self.map

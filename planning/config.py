@@ -77,6 +77,62 @@ class ControllerConfig(StrictModel):
     )
 
 
+class SafetyConfig(StrictModel):
+    """The rewind's local safety layer (`planning.safety`): motions and ICP corrections
+    checked against the live scan and depth clouds with the physical footprint, and the
+    bounded back-off-and-retry on a stall or contact."""
+
+    enabled: bool = True
+    min_height_m: float = Field(
+        0.08, ge=0, description="depth points below this are floor (base frame z), m"
+    )
+    max_height_m: float = Field(
+        1.0, gt=0, description="depth points above this pass over the robot's body, m"
+    )
+    range_m: float = Field(3.0, gt=0, description="obstacle points farther than this are ignored")
+    voxel_m: float = Field(0.04, gt=0, description="obstacle points thinned to one per cell, m")
+    cloud_memory_s: float = Field(
+        2.0,
+        ge=0,
+        description="keep depth clouds this long, moved with odometry (the cameras look"
+        " forward; the rewind drives backwards)",
+    )
+    stale_after_s: float = Field(
+        1.5, gt=0, description="newest scan/cloud older than this (a dropout): creep speed"
+    )
+    stale_speed_mps: float = Field(0.2, gt=0, description="speed limit on stale sensor data")
+    contact_margin_m: float = Field(
+        0.02,
+        ge=0,
+        description="translations must keep the footprint this far from every obstacle point"
+        " (range noise), m",
+    )
+    lookahead_m: float = Field(
+        0.5, gt=0, description="commanded arcs are checked this far (at least the stop distance)"
+    )
+    reaction_s: float = Field(0.2, ge=0, description="latency before braking starts, s")
+    stop_margin_m: float = Field(0.05, ge=0, description="stop this short of contact, m")
+    correction_margin_m: float = Field(
+        0.05,
+        ge=0,
+        description="an ICP correction is limited so that the path ahead keeps this much"
+        " clearance beyond the radius in the current scan (stay centred), m",
+    )
+    path_check_m: float = Field(
+        1.5, gt=0, description="length of the path ahead checked for a correction, m"
+    )
+    stall_timeout_s: float = Field(
+        4.0, gt=0, description="commanded but no motion (or blocked) this long: a stall, s"
+    )
+    backoff_m: float = Field(
+        0.5, gt=0, description="on a stall or contact, back off this far along the way came, m"
+    )
+    backoff_timeout_s: float = Field(15.0, gt=0, description="give a back-off up after this, s")
+    max_retries: int = Field(
+        3, ge=0, description="back-off-and-retry cycles per waypoint before the rewind fails"
+    )
+
+
 class RewindConfig(StrictModel):
     """Trajectory rewind (homing paper III-C): waypoints, arrival, guards, termination."""
 
@@ -123,3 +179,4 @@ class RewindConfig(StrictModel):
     )
     home_attempts: int = Field(3, ge=1, description="re-approaches of p0 after a correction")
     max_duration_s: float = Field(1800.0, gt=0, description="give up (failed) after this")
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)

@@ -42,7 +42,9 @@ from perception.observation import Observation
 from perception.registration import PreparedCloud, RegistrationResult, prepare_cloud, register
 from planning.config import ControllerConfig, RewindConfig
 from planning.errors import PlanningInputError
+from planning.footprint import Footprint
 from planning.paths import subsample_poses
+from planning.safety import GuardAction, LocalSafety
 
 logger = logging.getLogger(__name__)
 
@@ -145,6 +147,12 @@ class RewindStep:
     :param partial: the accepted correction was restricted to the well-constrained
         directions (a degenerate scene such as a corridor; ``constrained_dofs`` of 3).
     :param constrained_dofs: planar directions the alignment constrained (0-3).
+    :param limited: the accepted correction was cut short by the local safety layer: with
+        all of it the path ahead would have come closer than ``radius +
+        SafetyConfig.correction_margin_m`` to what the current scan and clouds see.
+    :param limit_fraction: share of the correction applied (1 unless ``limited``).
+    :param clearance_m: clearance of the path ahead after this step (the way to the next
+        waypoint, in the current scan and clouds), m; ``inf`` where nothing is seen.
     """
 
     waypoint: int
@@ -165,13 +173,55 @@ class RewindStep:
     attempts: int = 0
     partial: bool = False
     constrained_dofs: int = 0
+    limited: bool = False
+    limit_fraction: float = 1.0
+    clearance_m: float = math.inf
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         for k in ("expected", "odometry", "predicted", "corrected", "correction"):
             p: Pose2 = getattr(self, k)
             d[k] = [p.x, p.y, p.theta]
+        if not math.isfinite(self.clearance_m):
+            d["clearance_m"] = None
         return d
+
+
+@dataclass(frozen=True, slots=True)
+class RewindIncident:
+    """A stall or contact on the way, and the back-off it started.
+
+    :param stamp_s: time of detection, s.
+    :param waypoint: the waypoint the robot was heading to (driving order).
+    :param cause: ``STALLED``, ``CONTACT`` or ``BLOCKED``.
+    :param retry: which retry of this waypoint the back-off starts (1-based); 0 when the
+        retries were exhausted and the rewind failed instead.
+    :param clearance_m: clearance at the robot in the current scan and clouds, m.
+    :param detail: one sentence.
+    """
+
+    stamp_s: float
+    waypoint: int
+    cause: RewindFailureReason
+    retry: int
+    clearance_m: float
+    detail: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "stamp_s": self.stamp_s,
+            "waypoint": self.waypoint,
+            "cause": self.cause.value,
+            "retry": self.retry,
+            "clearance_m": self.clearance_m if math.isfinite(self.clearance_m) else None,
+            "detail": self.detail,
+        }
+
+
+@dataclass(slots=True)
+class _Backoff:
+    cause: RewindFailureReason
+    started_s: float
 
 
 @dataclass(slots=True)
@@ -223,6 +273,8 @@ class TrajectoryRewinder:
     :param robot_limits: the robot's limits (``RobotConfig``-like), given to the follower.
     :param follower_factory: builds the path follower (default: `PathFollower`); tests may
         pass a fake.
+    :param footprint: the robot's footprint for the local safety layer (default: a disc of
+        ``robot_limits.radius_m``, else 0.3 m, with the default margins).
     :raises PlanningInputError: fewer than one keyframe.
     """
 
@@ -234,6 +286,7 @@ class TrajectoryRewinder:
         controller: ControllerConfig,
         robot_limits: Any,
         follower_factory: Callable[[], FollowerLike] | None = None,
+        footprint: Footprint | None = None,
     ) -> None:
         if len(keyframes) == 0:
             raise PlanningInputError("rewind: no keyframes recorded, nothing to rewind")
@@ -269,6 +322,31 @@ class TrajectoryRewinder:
         self._home_path = False
         self._initial_turn = False  # turning in place to p_n's heading before starting
         self._start_at_p_n = False  # started next to p_n: arrive there without driving
+        # --- local safety layer (issue 15) and stall/contact recovery
+        if footprint is None:
+            footprint = Footprint(radius_m=float(getattr(robot_limits, "radius_m", 0.3)))
+        self.footprint = footprint
+
+        def limit(name: str) -> float:
+            mine = float(getattr(controller, name))
+            return min(mine, float(getattr(robot_limits, name, math.inf) or math.inf))
+
+        self._safety = LocalSafety(
+            footprint,
+            rewind.safety,
+            limit("max_linear_mps"),
+            limit("max_linear_accel_mps2"),
+            self._max_w,
+        )
+        self.incidents: list[RewindIncident] = []
+        self.guard_ticks: dict[str, int] = {a.value: 0 for a in GuardAction}
+        self._trail: list[tuple[float, float]] = []  # positions driven, odometry frame
+        self._retries = 0  # back-off-and-retry cycles towards the current waypoint
+        self._backoff: _Backoff | None = None
+        self._still: tuple[float, Pose2] | None = None  # (since, odometry) while not moving
+        self._blocked_since: float | None = None
+        self._bumper = False
+        self._realign = False  # the pending alignment is a re-alignment after a back-off
 
     # --- plan ---------------------------------------------------------------------------
     def _build_plan(self) -> None:
@@ -338,7 +416,9 @@ class TrajectoryRewinder:
     def summary(self) -> dict[str, Any]:
         """Counts for the mission log: steps, accepted, rejected (+ dropouts, state)."""
         accepted = sum(1 for s in self.report if s.accepted)
-        dropouts = sum(1 for s in self.report if s.reason.startswith("no cloud"))
+        dropouts = sum(
+            1 for s in self.report if s.reason.startswith("no cloud") and s.kind != "realign"
+        )
         disabled = sum(1 for s in self.report if s.reason == "icp disabled")
         return {
             "steps": len(self.report),
@@ -351,13 +431,30 @@ class TrajectoryRewinder:
             "failed": None if self.failed is None else self.failed.message,
             "failure": None if self.failed is None else self.failed.to_dict(),
             "distance_to_home_m": self.estimate().distance_to(self._keyframes[0].T_odom_base),
+            "limited": sum(1 for s in self.report if s.limited),
+            "backoffs": len([i for i in self.incidents if i.retry > 0]),
+            "incidents": [i.to_dict() for i in self.incidents],
+            "min_clearance_m": (
+                self._safety.min_clearance_m
+                if math.isfinite(self._safety.min_clearance_m)
+                else None
+            ),
+            "guard_ticks": dict(self.guard_ticks),
         }
 
     # --- control loop -------------------------------------------------------------------
     def step(self, obs: Observation, dt_s: float) -> tuple[float, float]:
-        """One tick: update the estimate, align when due, return ``(v m/s, w rad/s)``."""
+        """One tick: update the estimate, align when due, return ``(v m/s, w rad/s)``.
+
+        Every command passes the local safety layer (`planning.safety.LocalSafety.guard`)
+        against the scan and clouds seen so far; a stall, a contact or a blocked way starts
+        a back-off along the way the robot came and a retry (``SafetyConfig.max_retries``
+        per waypoint), then the rewind fails with the typed reason.
+        """
         self._now = obs.stamp_s
         self._odom = obs.T_odom_base
+        self._safety.observe(obs)
+        self._record_trail(obs.T_odom_base)
         if self._t0 is None:
             self._t0 = obs.stamp_s
             self._initial_turn = self._needs_initial_turn(self.estimate())
@@ -372,6 +469,17 @@ class TrajectoryRewinder:
                 f"rewind timed out after {self.config.max_duration_s:.0f} s",
             )
             return 0.0, 0.0
+        if self._backoff is not None:
+            cmd = self._backoff_step(obs, dt_s)
+            if cmd is not None:
+                return cmd
+        v, w = self._plan_step(obs, dt_s)
+        if self.done or self.failed:
+            return 0.0, 0.0
+        return self._guarded(v, w, obs)
+
+    def _plan_step(self, obs: Observation, dt_s: float) -> tuple[float, float]:
+        """The rewind's own command (before the safety layer) and its bookkeeping."""
         est = self.estimate()
         if self._initial_turn:
             err = normalize_angle(self.waypoints[0].pose.theta - est.theta)
@@ -392,9 +500,214 @@ class TrajectoryRewinder:
                     return 0.0, 0.0
         return self._command(est, dt_s)
 
-    def _fail(self, reason: RewindFailureReason, message: str) -> None:
+    # --- local safety, stalls and back-offs (issue 15) -----------------------------------
+    def _record_trail(self, odom: Pose2) -> None:
+        """Positions driven (odometry frame, every 5 cm; the last ~10 m): the way back."""
+        if (
+            not self._trail
+            or math.hypot(odom.x - self._trail[-1][0], odom.y - self._trail[-1][1]) >= 0.05
+        ):
+            self._trail.append((odom.x, odom.y))
+            if len(self._trail) > 200:
+                del self._trail[:50]
+
+    def _guarded(self, v: float, w: float, obs: Observation) -> tuple[float, float]:
+        """``(v, w)`` through the safety layer; detects stalls, contacts and blocked ways."""
+        g = self._safety.guard(v, w, obs.T_odom_base)
+        self.guard_ticks[g.action.value] += 1
+        cfg = self.config.safety
+        bumper = bool(obs.extras.get("bumper", False))
+        contact = bumper and not self._bumper  # a new contact (the report stays on)
+        self._bumper = bumper
+        cause: RewindFailureReason | None = None
+        detail = ""
+        if contact and cfg.enabled:
+            cause, detail = RewindFailureReason.CONTACT, "contact reported by the robot"
+        if g.action == GuardAction.BLOCKED and abs(v) > 1e-9:
+            if self._blocked_since is None:
+                self._blocked_since = self._now
+            elif self._now - self._blocked_since >= cfg.stall_timeout_s and cause is None:
+                cause = RewindFailureReason.BLOCKED
+                detail = (
+                    f"no free motion towards the next waypoint for {cfg.stall_timeout_s:.0f} s"
+                    f" (free {g.free_m:.2f} m along the commanded arc)"
+                )
+        else:
+            self._blocked_since = None
+        if cause is None and self._stalled(g.v, g.w, obs.T_odom_base):
+            cause = RewindFailureReason.STALLED
+            detail = f"commanded to move but no motion for {cfg.stall_timeout_s:.0f} s"
+        if cause is not None and cfg.enabled:
+            self._incident(cause, detail, g.clearance_m)
+            return 0.0, 0.0
+        return g.v, g.w
+
+    def _stalled(self, v: float, w: float, odom: Pose2) -> bool:
+        """Commanded to translate (or turn) but odometry moved < 5 cm / 3 deg for
+        ``stall_timeout_s``."""
+        moving = abs(v) >= 0.02 or abs(w) >= 0.1
+        still = self._still
+        if (
+            not moving
+            or still is None
+            or still[1].distance_to(odom) > 0.05
+            or abs(normalize_angle(odom.theta - still[1].theta)) > 0.05
+        ):
+            self._still = (self._now, odom) if moving else None
+            return False
+        return self._now - still[0] >= self.config.safety.stall_timeout_s
+
+    def _incident(self, cause: RewindFailureReason, detail: str, clearance_m: float) -> None:
+        """Back off and retry, or fail once this waypoint's retries are spent."""
+        cfg = self.config.safety
+        w = min(self._wp, len(self.waypoints) - 1)
+        self._still, self._blocked_since = None, None
+        if self._retries >= cfg.max_retries:
+            self.incidents.append(RewindIncident(self._now, w, cause, 0, clearance_m, detail))
+            self._fail(
+                cause,
+                f"rewind {cause.value} towards waypoint {w}: {detail}; {self._retries}"
+                f" back-off(s) and retries did not get past",
+                retries=self._retries,
+            )
+            return
+        self._retries += 1
+        self.incidents.append(
+            RewindIncident(self._now, w, cause, self._retries, clearance_m, detail)
+        )
+        logger.info(
+            "rewind: %s towards waypoint %d (%s); backing off %.2f m, retry %d of %d",
+            cause.value,
+            w,
+            detail,
+            cfg.backoff_m,
+            self._retries,
+            cfg.max_retries,
+        )
+        self._follower.reset()
+        self._follower.set_path(self._backoff_path(), backwards=not self.config.drive_backwards)
+        self._backoff = _Backoff(cause, self._now)
+
+    def _backoff_path(self) -> FloatArray:
+        """Back along the way driven until ``backoff_m`` from here, estimate frame (N, 2).
+
+        The robot was there a moment ago, so it is the one way known to be free. With no
+        trail yet (a stall at the very start) it is a straight line opposite to the
+        direction of travel, which the safety layer still checks."""
+        here = np.array([self._odom.x, self._odom.y])
+        pts = [here]
+        reach = 0.0
+        for xy in reversed(self._trail):
+            # only points farther from here than the last one kept: after a retry the
+            # trail folds back on itself (out on the back-off, in again on the retry)
+            p = np.asarray(xy)
+            d = float(np.hypot(*(p - here)))
+            if d <= reach + 0.01:
+                continue
+            pts.append(p)
+            reach = d
+            if reach >= self.config.safety.backoff_m:
+                break
+        if reach < 0.1:
+            ahead = 1.0 if self.config.drive_backwards else -1.0  # the way the rewind came
+            far = self._odom @ Pose2(ahead * self.config.safety.backoff_m, 0.0, 0.0)
+            pts = [here, far.translation]
+        return self._T_est_odom.transform_points(np.array(pts))
+
+    def _backoff_step(self, obs: Observation, dt_s: float) -> tuple[float, float] | None:
+        """Drive the back-off; ``None`` once it is over (the retry then starts)."""
+        assert self._backoff is not None
+        cfg = self.config.safety
+        est = self.estimate()
+        v, w = self._follower.compute(est, dt_s)
+        g = self._safety.guard(v, w, obs.T_odom_base)
+        self.guard_ticks[g.action.value] += 1
+        over = self._follower.done or self._now - self._backoff.started_s > cfg.backoff_timeout_s
+        if not over and (g.action == GuardAction.BLOCKED and abs(v) > 1e-9):
+            # cannot back off either: retry from here (the retry count still bounds it)
+            over = self._now - self._backoff.started_s >= cfg.stall_timeout_s
+        if not over and self._stalled(g.v, g.w, obs.T_odom_base):
+            over = True
+        if not over:
+            return g.v, g.w
+        self._backoff = None
+        self._still, self._blocked_since = None, None
+        self._retry(est)
+        return None
+
+    def _retry(self, est: Pose2) -> None:
+        """After a back-off: follow the rest of the way from where the robot is, and align
+        once more with the last waypoint's cloud (the robot is back near it; a stall often
+        means the estimate is off)."""
+        self._follower.reset()
+        if self._home_path or self._wp >= len(self.waypoints):
+            self._home_path = False  # _check_home re-approaches p_0 from here
+            self._home_attempts = max(self._home_attempts - 1, 0)
+        elif self._leg >= 0 and self.legs[self._leg].kind == "drive":
+            self._resume_leg(self._leg, est)
+        if self._pending is None and self.config.use_icp and self._wp >= 1:
+            self._pending = self._wp - 1
+            self._pending_since = self._now
+            self._last_attempt = None
+            self._realign = True
+
+    def _set_leg_path(self, leg: _Leg, path: FloatArray) -> None:
+        """Give ``leg`` a new path; its waypoints not yet reached get their arc lengths on it."""
+        leg.path_xy = path
+        leg.cum_m = _cumulative(path)
+        for w in leg.waypoints:
+            if w < self._wp:
+                continue
+            wp = self.waypoints[w]
+            d = np.hypot(*(path - wp.pose.translation).T)
+            wp.arc_m = float(leg.cum_m[int(np.argmin(d[1:]) + 1)]) if len(d) > 1 else 0.0
+        self._leg_progress_idx = 0
+
+    def _resume_leg(self, leg_index: int, est: Pose2) -> None:
+        """Follow the rest of drive leg ``leg_index`` from the robot's position."""
+        leg = self.legs[leg_index]
+        lo = max(self._leg_progress_idx - 20, 0)
+        s = _project(leg.path_xy, leg.cum_m, est.translation, lo, len(leg.path_xy))
+        rest = leg.path_xy[leg.cum_m > s + 1e-6]
+        if len(rest) == 0:
+            rest = leg.path_xy[-1:]
+        self._set_leg_path(leg, np.vstack([est.translation[None, :], rest]))
+        self._follower.set_path(leg.path_xy, backwards=self.config.drive_backwards)
+
+    def _path_ahead(self, est: Pose2) -> FloatArray:
+        """(K, 2) the way the robot is about to follow, estimate frame: from the path
+        follower's look-ahead point along the current (or next) drive leg for
+        ``SafetyConfig.path_check_m``, or p_0 once all waypoints are reached."""
+        cfg = self.config.safety
+        if self._wp >= len(self.waypoints):
+            return self._home_target().translation[None, :]
+        leg_index = self.waypoints[self._wp].leg
+        for k in range(leg_index, len(self.legs)):
+            leg = self.legs[k]
+            if leg.kind != "drive" or len(leg.path_xy) < 2:
+                continue
+            if k == self._leg:
+                lo = max(self._leg_progress_idx - 1, 0)
+                s0 = _project(leg.path_xy, leg.cum_m, est.translation, lo, lo + 40)
+            else:
+                s0 = 0.0
+            look = getattr(getattr(self._follower, "config", None), "lookahead_m", 0.5)
+            s = np.arange(s0 + float(look), s0 + cfg.path_check_m + 1e-9, 0.05)
+            s = s[s <= leg.cum_m[-1]]
+            if len(s) == 0:
+                return leg.path_xy[-1:]
+            x = np.interp(s, leg.cum_m, leg.path_xy[:, 0])
+            y = np.interp(s, leg.cum_m, leg.path_xy[:, 1])
+            return np.column_stack([x, y])
+        return self.waypoints[self._wp].pose.translation[None, :]
+
+    def _way_clearance(self, est: Pose2) -> float:
+        """Clearance of the way ahead with the current estimate, m (see `_path_ahead`)."""
+        return self._safety.path_clearance(est, self._odom, self._path_ahead(est))
+
+    def _fail(self, reason: RewindFailureReason, message: str, retries: int = 0) -> None:
         self.failed = RewindFailure(
-            reason, message, waypoint=min(self._wp, len(self.waypoints) - 1)
+            reason, message, waypoint=min(self._wp, len(self.waypoints) - 1), retries=retries
         )
         logger.warning("rewind failed (%s): %s", reason.value, message)
 
@@ -419,6 +732,7 @@ class TrajectoryRewinder:
         self._pending = w
         self._pending_since = self._now
         self._wp = w + 1
+        self._retries = 0  # the retries are bounded per waypoint
         if not self.config.use_icp:
             self._skip(w, "icp disabled")
             self._pending = None
@@ -441,6 +755,7 @@ class TrajectoryRewinder:
                 accepted=False,
                 reason=reason,
                 kind=wp.kind,
+                clearance_m=self._way_clearance(est),
             )
         )
         if reason.startswith("no cloud"):
@@ -483,13 +798,8 @@ class TrajectoryRewinder:
             path = leg.path_xy
             if len(path) < 2 or np.hypot(*(path[0] - est.translation)) > 1e-3:
                 # start the leg from where the robot is
-                path = np.vstack([est.translation[None, :], path])
-                leg.path_xy = path
-                leg.cum_m = _cumulative(path)
-                for w in leg.waypoints:
-                    wp = self.waypoints[w]
-                    d = np.hypot(*(path - wp.pose.translation).T)
-                    wp.arc_m = float(leg.cum_m[int(np.argmin(d[1:]) + 1)]) if len(d) > 1 else 0.0
+                self._set_leg_path(leg, np.vstack([est.translation[None, :], path]))
+                path = leg.path_xy
             self._follower.reset()
             self._follower.set_path(path, backwards=self.config.drive_backwards)
 
@@ -577,6 +887,8 @@ class TrajectoryRewinder:
         attempts = 1 + (self._last_attempt.attempts if self._last_attempt is not None else 0)
         step = self._attempt(w, obs)
         step.attempts = attempts
+        if self._realign:
+            step.kind = "realign"
         if (
             step.accepted
             or attempts >= self.config.max_attempts
@@ -585,6 +897,7 @@ class TrajectoryRewinder:
             self.report.append(step)
             self._pending = None
             self._last_attempt = None
+            self._realign = False
         else:
             self._last_attempt = step
 
@@ -593,10 +906,11 @@ class TrajectoryRewinder:
         assert self._pending is not None
         if self._last_attempt is not None:
             self.report.append(self._last_attempt)
-        else:
+        elif not self._realign:  # a re-alignment without a cloud is simply not made
             self._skip(self._pending, reason_if_no_cloud)
         self._pending = None
         self._last_attempt = None
+        self._realign = False
 
     def _attempt(self, w: int, obs: Observation) -> RewindStep:
         wp = self.waypoints[w]
@@ -653,10 +967,31 @@ class TrajectoryRewinder:
                     step.partial = partial
                     if partial:
                         step.reason = f"ok (partial: {res.constrained_dofs} of 3 DOF constrained)"
+                    correction = predicted.inverse() @ corrected
+                    if self.config.safety.enabled:
+                        # issue 15: the path ahead was driven on the way out; where this
+                        # correction would put it inside what the scan sees now, the
+                        # correction is what is wrong: apply only what the clearance allows
+                        lim = self._safety.limit_correction(
+                            predicted, correction, obs.T_odom_base, self._path_ahead(corrected)
+                        )
+                        if lim.limited:
+                            step.limited, step.limit_fraction = True, lim.fraction
+                            correction = lim.applied
+                            corrected = predicted @ correction
+                            logger.info(
+                                "rewind: waypoint %d correction limited to %.0f %% (clearance"
+                                " %.2f m with all of it, %.2f m applied)",
+                                w,
+                                100 * lim.fraction,
+                                lim.clearance_full_m,
+                                lim.clearance_m,
+                            )
                     step.corrected = corrected
-                    step.correction = predicted.inverse() @ corrected
+                    step.correction = correction
                     # keep the correction so later commands start from the corrected pose
                     self._T_est_odom = corrected @ obs.T_odom_base.inverse()
+        step.clearance_m = self._way_clearance(self.estimate())
         if not step.accepted:
             logger.info("rewind: waypoint %d alignment rejected: %s", w, step.reason)
         return step

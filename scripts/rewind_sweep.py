@@ -51,11 +51,12 @@ from planning.astar import plan  # noqa: E402
 from planning.controller import PathFollower  # noqa: E402
 from planning.costmap import Costmap  # noqa: E402
 from planning.errors import PlanningError, PlanningInputError  # noqa: E402
+from planning.footprint import Footprint  # noqa: E402
 from planning.rewind import TrajectoryRewinder  # noqa: E402
 
 log = logging.getLogger("rewind_sweep")
 
-WORLDS = ("office", "catacomb", "cave")
+WORLDS = ("office", "catacomb", "cave", "tunnels")
 
 
 @dataclass
@@ -98,6 +99,9 @@ class TrialResult:
     rewind_time_s: float
     wall_time_s: float
     faults: list[str] = field(default_factory=list)
+    limited: int = 0  # ICP corrections the safety layer cut short
+    backoffs: int = 0  # stalls / contacts that started a back-off and retry
+    min_clearance_m: float | None = None  # true (ground truth) closest approach to a wall
     reasons: dict[str, int] = field(default_factory=dict)
     report: list[dict[str, Any]] = field(default_factory=list)
     rewind_truth: list[list[float]] = field(default_factory=list)
@@ -115,14 +119,35 @@ def choose_route(
 ) -> np.ndarray:
     """A* route (world frame) from the start to a random free cell, length in the bounds.
 
+    The operator keeps 0.1 m more than the footprint's margin from the walls and picks goals
+    with at least 0.25 m to spare where the world has room for that; in galleries too tight
+    for it (a 1.0 m tunnel leaves 0.2 m either side of a 0.6 m robot) the route is planned
+    with the footprint itself (margin as a cost) to goals outside the margin.
     Ground truth is allowed here: it only picks where the operator drives.
     """
-    costmap = Costmap.from_grid(
-        world.grid, config.robot.radius_m + 0.1, config.planning.model_copy()
-    )
-    cells = np.argwhere(costmap.traversable & (costmap.distance_m >= config.robot.radius_m + 0.25))
+    r = config.robot.radius_m
+    fp = Footprint.of(config)
+    for radius, need in ((r + 0.1, r + 0.25), (r, fp.inflated_radius_m)):
+        route = _route(world, config, rng, min_length_m, max_length_m, tries, radius, need)
+        if route is not None:
+            return route
+    raise PlanningError(f"{world.name}: no route of {min_length_m}-{max_length_m} m found")
+
+
+def _route(
+    world: World,
+    config: AriadneConfig,
+    rng: np.random.Generator,
+    min_length_m: float,
+    max_length_m: float,
+    tries: int,
+    radius_m: float,
+    goal_clearance_m: float,
+) -> np.ndarray | None:
+    costmap = Costmap.from_grid(world.grid, radius_m, config.planning.model_copy())
+    cells = np.argwhere(costmap.traversable & (costmap.distance_m >= goal_clearance_m))
     if len(cells) == 0:
-        raise PlanningError(f"{world.name}: no free cells")
+        return None
     start = (world.start.x, world.start.y)
     best: np.ndarray | None = None
     for _ in range(tries):
@@ -142,7 +167,7 @@ def choose_route(
         seg = np.hypot(*np.diff(best, axis=0).T)
         k = int(np.searchsorted(np.cumsum(seg), max_length_m)) + 1
         return best[: k + 1]
-    raise PlanningError(f"{world.name}: no route of {min_length_m}-{max_length_m} m found")
+    return None
 
 
 def _scan_or_empty(obs: Observation) -> LaserScan:
@@ -242,6 +267,24 @@ def polyline_distance(points_xy: np.ndarray, polyline_xy: np.ndarray) -> np.ndar
     return out
 
 
+def wall_distance(world: World, xy_world: np.ndarray, k: int = 16) -> np.ndarray:
+    """Exact distance from each point (K, 2), world frame, to the nearest wall cell (a
+    square, not its centre), m: the footprint touches a wall below its radius."""
+    from scipy.spatial import cKDTree
+
+    g = world.grid
+    walls = np.argwhere(world.wall_mask())
+    centres = g.cell_to_world(walls)
+    tree = cKDTree(centres)
+    kk = min(k, len(centres))
+    _, idx = tree.query(xy_world, k=kk)
+    idx = np.asarray(idx).reshape(len(xy_world), kk)
+    half = 0.5 * g.resolution_m
+    delta = np.abs(xy_world[:, None, :] - centres[idx]) - half
+    d = np.hypot(*np.moveaxis(np.clip(delta, 0.0, None), -1, 0))
+    return np.asarray(d.min(axis=1))
+
+
 def rewind(
     fwd: Forward,
     use_icp: bool = True,
@@ -262,7 +305,12 @@ def rewind(
         f = parse_fault(spec)
         robot.faults.append(type(f)(f.kind, t0 + f.time_s, f.value))
     rw = TrajectoryRewinder(
-        list(fwd.keyframes), cfg.rewind, cfg.registration, cfg.controller, cfg.robot
+        list(fwd.keyframes),
+        cfg.rewind,
+        cfg.registration,
+        cfg.controller,
+        cfg.robot,
+        footprint=Footprint.of(cfg),
     )
     dt = 1.0 / cfg.executive.tick_hz
     truth: list[Pose2] = []
@@ -294,6 +342,11 @@ def rewind(
     final_err = math.hypot(final.x, final.y)
     collisions = robot.collisions - c0
     s = rw.summary()
+    min_clear = None
+    if truth:
+        # the physical safety figure: centre-to-wall distance along the true rewind path
+        world_xy = fwd.world.start.transform_points(poses_to_array(truth)[:, :2])
+        min_clear = float(np.min(wall_distance(fwd.world, world_xy)))
     reasons: dict[str, int] = {}
     for st in rw.report:
         key = st.reason.split(":")[0].split(" (")[0]
@@ -322,6 +375,9 @@ def rewind(
         rewind_time_s=robot.clock.now() - t0,
         wall_time_s=time.perf_counter() - t_wall,
         faults=list(faults),
+        limited=int(s["limited"]),
+        backoffs=int(s["backoffs"]),
+        min_clearance_m=min_clear,
         reasons=reasons,
         report=[st.to_dict() for st in rw.report],
     )
@@ -384,6 +440,12 @@ def summarise(results: Sequence[TrialResult]) -> list[dict[str, Any]]:
                         np.mean([r.icp_mean_ms for r in rs if r.icp_mean_ms > 0] or [0])
                     ),
                     "route_m": float(np.mean([r.route_length_m for r in rs])),
+                    "min_clearance_m": min(
+                        (r.min_clearance_m for r in rs if r.min_clearance_m is not None),
+                        default=math.nan,
+                    ),
+                    "limited": sum(r.limited for r in rs),
+                    "backoffs": sum(r.backoffs for r in rs),
                 }
             )
     return rows
@@ -392,16 +454,18 @@ def summarise(results: Sequence[TrialResult]) -> list[dict[str, Any]]:
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     head = (
         "| world | ICP | runs | success % | final err mean / max (m) | deviation mean / max (m)"
-        " | runs w/ collision | accepted % | ICP ms | route m |"
+        " | runs w/ collision | accepted % | ICP ms | route m | min clearance m"
+        " | limited / back-offs |"
     )
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 12]
     for r in rows:
         lines.append(
             f"| {r['world']} | {'yes' if r['icp'] else 'no'} | {r['runs']} | {r['success_pct']:.0f}"
             f" | {r['final_err_mean_m']:.3f} / {r['final_err_max_m']:.3f}"
             f" | {r['deviation_mean_m']:.3f} / {r['deviation_max_m']:.3f}"
             f" | {r['collision_runs']} | {r['accepted_pct']:.0f} | {r['icp_ms']:.1f}"
-            f" | {r['route_m']:.0f} |"
+            f" | {r['route_m']:.0f} | {r['min_clearance_m']:.2f}"
+            f" | {r['limited']} / {r['backoffs']} |"
         )
     return "\n".join(lines)
 
@@ -414,6 +478,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--min-length", type=float, default=30.0)
     ap.add_argument("--max-length", type=float, default=60.0)
     ap.add_argument("--no-baseline", action="store_true", help="skip the odometry-only runs")
+    ap.add_argument(
+        "--no-safety",
+        action="store_true",
+        help="rewind without the local safety layer (rewind.safety.enabled: false), to compare",
+    )
     ap.add_argument("--out", type=Path, default=None, help="JSON lines of every run")
     ap.add_argument("--plots", type=Path, default=None, help="directory for Fig.-4 PNGs")
     ap.add_argument(
@@ -422,6 +491,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     results: list[TrialResult] = []
+    skipped: list[str] = []
     done: set[tuple[str, int, bool]] = set()
     if args.out and args.out.exists():  # resume
         for line in args.out.read_text().splitlines():
@@ -437,16 +507,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             if all((world, seed, m) in done for m in modes):
                 continue
             t = time.perf_counter()
-            fwd = drive_forward(
-                world, seed, min_length_m=args.min_length, max_length_m=args.max_length
-            )
+            try:
+                fwd = drive_forward(
+                    world, seed, min_length_m=args.min_length, max_length_m=args.max_length
+                )
+            except PlanningError as exc:  # the operator finds no route: not a rewind result
+                skipped.append(f"{world} seed {seed}: {exc}")
+                print(f"{world} seed {seed:2d} skipped: {exc}", flush=True)
+                continue
             for use_icp in modes:
                 if (world, seed, use_icp) in done:
                     continue
                 plot = None
                 if args.plots is not None:
                     plot = args.plots / f"{world}_{seed:02d}_{'icp' if use_icp else 'odom'}.png"
-                r = rewind(fwd, use_icp=use_icp, faults=args.fault, plot_path=plot)
+                cfg = None
+                if args.no_safety:
+                    cfg = fwd.config.model_copy(deep=True)
+                    cfg.rewind.safety.enabled = False
+                r = rewind(fwd, use_icp=use_icp, faults=args.fault, config=cfg, plot_path=plot)
                 results.append(r)
                 if args.out:
                     with args.out.open("a") as fh:
@@ -459,6 +538,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     flush=True,
                 )
     print(format_table(summarise(results)))
+    if skipped:
+        print(f"{len(skipped)} world/seed pair(s) skipped (no forward route):")
+        for line in skipped:
+            print(f"  {line}")
     return 0
 
 

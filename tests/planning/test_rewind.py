@@ -243,7 +243,9 @@ def test_sensor_dropout_continues_on_odometry_and_is_reported() -> None:
     route = l_route()
     kfs = record(world, route, rng)
     robot = FakeRobot(world, route[-1], np.random.default_rng(10))
-    robot.dropout = (8.0, 13.0)  # a few waypoints without any cloud
+    # a few waypoints without any cloud (the safety layer creeps on the stale data, so
+    # the window is longer than the 2-3 waypoints it covers)
+    robot.dropout = (8.0, 16.0)
     rw = make(kfs)
     run(rw, robot)
     assert rw.done

@@ -88,15 +88,17 @@ def test_office_corridor_alignments_correct_across_the_corridor_only() -> None:
 
 def test_sensor_dropout_during_rewind_is_survived_and_reported() -> None:
     fwd = forward("catacomb", 1)
-    res = rewind("catacomb", 1, True, ("sensor-dropout@10:10",))
+    # 15 s: on stale sensor data the safety layer creeps (SafetyConfig.stale_speed_mps),
+    # so the dropout has to last longer to span a few waypoints
+    res = rewind("catacomb", 1, True, ("sensor-dropout@10:15",))
     assert res.success, (res.failed, res.final_error_m)
     assert res.deviation_m <= 0.07
     t0 = fwd.time_s
     missed = [s for s in res.report if s["reason"].startswith("no cloud")]
-    in_window = [s for s in missed if t0 + 10 <= s["stamp_s"] <= t0 + 21]
+    in_window = [s for s in missed if t0 + 10 <= s["stamp_s"] <= t0 + 26]
     assert len(in_window) >= 2, [(s["stamp_s"] - t0, s["reason"]) for s in missed]
     # after the dropout the alignments resume
-    assert any(s["accepted"] and s["stamp_s"] > t0 + 20 for s in res.report)
+    assert any(s["accepted"] and s["stamp_s"] > t0 + 25 for s in res.report)
 
 
 def test_slip_burst_during_rewind_is_corrected_by_next_alignment() -> None:

@@ -1,0 +1,200 @@
+"""The local safety layer (`planning.safety.LocalSafety`) on hand-made scans and clouds.
+
+A corridor 1.0 m wide along x (walls at y = +-0.5), a 0.6 m robot (radius 0.3 m, margin
+0.1 m): 0.2 m to either side when centred.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from perception.geometry import Pose2
+from perception.observation import LaserScan, Observation
+from planning.config import SafetyConfig
+from planning.footprint import Footprint
+from planning.safety import GuardAction, LocalSafety
+
+FP = Footprint(radius_m=0.3, safety_margin_m=0.1)
+V_MAX, A_MAX, W_MAX = 0.4, 0.8, 1.0
+
+
+def wall_points(walls: list[tuple[tuple[float, float], tuple[float, float]]]) -> np.ndarray:
+    pts = []
+    for (x0, y0), (x1, y1) in walls:
+        n = max(int(math.hypot(x1 - x0, y1 - y0) / 0.02), 1)
+        t = np.linspace(0.0, 1.0, n + 1)
+        pts.append(np.column_stack([x0 + t * (x1 - x0), y0 + t * (y1 - y0)]))
+    return np.vstack(pts)
+
+
+CORRIDOR = [((-5.0, 0.5), (5.0, 0.5)), ((-5.0, -0.5), (5.0, -0.5))]
+
+
+def scan_of(points_world: np.ndarray, pose: Pose2) -> LaserScan:
+    """A scan seeing ``points_world`` (the nearest per degree) from ``pose``."""
+    p = pose.inverse().transform_points(points_world)
+    a = np.arctan2(p[:, 1], p[:, 0])
+    r = np.hypot(p[:, 0], p[:, 1])
+    bins = np.round(np.degrees(a)).astype(int)
+    angles, ranges = [], []
+    for b in np.unique(bins):
+        m = bins == b
+        k = int(np.argmin(np.where(m, r, np.inf)))
+        angles.append(a[k])
+        ranges.append(r[k])
+    return LaserScan(np.array(angles), np.array(ranges), 0.1, 8.0)
+
+
+def layer(**cfg: object) -> LocalSafety:
+    return LocalSafety(FP, SafetyConfig(**cfg), V_MAX, A_MAX, W_MAX)  # type: ignore[arg-type]
+
+
+def seen(pose: Pose2, walls=CORRIDOR, t: float = 0.0, **cfg: object) -> LocalSafety:
+    s = layer(**cfg)
+    s.observe(Observation(t, pose, scan=scan_of(wall_points(walls), pose)))
+    return s
+
+
+def test_straight_down_a_centred_corridor_passes_unchanged() -> None:
+    pose = Pose2(0.0, 0.0, 0.0)
+    s = seen(pose)
+    for v in (0.4, -0.4):
+        g = s.guard(v, 0.0, pose)
+        assert g.action == GuardAction.PASSED and (g.v, g.w) == (v, 0.0)
+    assert s.guard(0.4, 0.0, pose).clearance_m == pytest.approx(0.5, abs=0.01)
+
+
+def test_turning_in_place_is_always_allowed() -> None:
+    pose = Pose2(0.0, 0.19, 0.0)  # 0.31 m from the wall: deep inside the margin
+    s = seen(pose)
+    g = s.guard(0.0, 0.8, pose)
+    assert (g.v, g.w) == (0.0, 0.8) and g.action == GuardAction.PASSED
+
+
+def test_an_arc_into_the_wall_is_steered_along_it_and_never_collides() -> None:
+    pose = Pose2(0.0, 0.1, 0.3)  # heading 17 deg towards the left wall
+    s = seen(pose)
+    g = s.guard(0.4, 0.8, pose)  # and turning further into it
+    assert g.action != GuardAction.PASSED and g.v < 0.4
+    # simulate the guarded commands: the footprint never touches the wall, and where the
+    # arc is blocked another turn rate takes the robot on
+    p = pose
+    actions = set()
+    for _ in range(60):
+        g = s.guard(0.4, 0.8, p)
+        actions.add(g.action)
+        p = p @ Pose2(g.v * 0.1, 0.0, g.w * 0.1)
+        assert 0.5 - abs(p.y) >= FP.radius_m + 0.01
+        s.observe(Observation(0.0, p, scan=scan_of(wall_points(CORRIDOR), p)))
+    assert actions <= {GuardAction.SLOWED, GuardAction.STEERED, GuardAction.BLOCKED}
+
+
+def test_a_blocked_arc_is_replaced_by_the_nearest_free_turn_rate() -> None:
+    pose = Pose2(0.0, 0.16, 0.3)  # 0.34 m from the left wall, heading 17 deg into it
+    s = seen(pose)
+    g = s.guard(0.4, 0.5, pose)  # its arc meets the footprint's limit within 5 cm
+    assert g.action == GuardAction.STEERED
+    assert g.w < 0.5 and g.v > 0.0
+    assert g.free_m >= SafetyConfig().stop_margin_m + 0.05
+
+
+def test_facing_a_wall_translation_is_refused() -> None:
+    walls = [*CORRIDOR, ((0.4, -0.5), (0.4, 0.5))]  # a wall 0.4 m ahead: 0.1 m to go
+    pose = Pose2()
+    s = seen(pose, walls)
+    g = s.guard(0.3, 0.0, pose)
+    assert g.action == GuardAction.BLOCKED and g.v == 0.0
+    # backwards, away from it, is fine
+    assert s.guard(-0.3, 0.0, pose).action == GuardAction.PASSED
+
+
+def test_slows_to_stop_before_an_obstacle_ahead() -> None:
+    walls = [*CORRIDOR, ((0.5, -0.5), (0.5, 0.5))]
+    pose = Pose2()
+    s = seen(pose, walls, lookahead_m=1.5)
+    g = s.guard(0.4, 0.0, pose)
+    # free 0.5 - 0.3 - 0.02 = 0.18 m: braking at 0.8 m/s^2 from the allowed speed stops
+    # within it, after the reaction time and the stop margin
+    assert g.action == GuardAction.SLOWED and 0.05 < g.v < 0.4
+    cfg = SafetyConfig(lookahead_m=1.5)
+    stop = g.v * cfg.reaction_s + g.v**2 / (2 * A_MAX) + cfg.stop_margin_m
+    assert stop <= g.free_m + 1e-9
+
+
+def test_inside_the_margin_the_footprint_speed_limit_applies() -> None:
+    pose = Pose2(0.0, 0.17, 0.0)  # clearance 0.33 m: 30 % into the 0.1 m margin
+    s = seen(pose)
+    g = s.guard(0.4, 0.0, pose)
+    assert g.action == GuardAction.SLOWED
+    assert g.v == pytest.approx(FP.speed_limit(0.33, V_MAX), abs=0.01)
+    assert g.v < 0.4
+
+
+def test_limit_correction_keeps_the_path_clear_of_the_wall() -> None:
+    """ICP asks for 0.25 m sideways in a 1.0 m corridor: the path may move 0.15 m."""
+    odom = Pose2()
+    s = seen(odom)
+    path = np.column_stack([np.linspace(0.5, 1.5, 21), np.zeros(21)])  # ahead, y = 0
+    predicted = Pose2()
+    # the estimate moves to y = +0.25: the believed path (y = 0) is then 0.25 m to the
+    # robot's right, i.e. 0.25 m from the right wall
+    lim = s.limit_correction(predicted, Pose2(0.0, 0.25, 0.0), odom, path)
+    assert lim.limited and 0.4 <= lim.fraction <= 0.6
+    assert lim.clearance_m >= 0.35 - 1e-6
+    assert lim.clearance_full_m == pytest.approx(0.25, abs=0.02)
+    assert lim.clearance_none_m == pytest.approx(0.5, abs=0.02)
+    assert lim.applied.y == pytest.approx(0.25 * lim.fraction)
+    small = s.limit_correction(predicted, Pose2(0.0, 0.08, 0.02), odom, path)
+    assert not small.limited and small.applied == Pose2(0.0, 0.08, 0.02)
+
+
+def test_a_heading_correction_that_swings_the_path_into_the_wall_is_limited() -> None:
+    odom = Pose2()
+    s = seen(odom)
+    path = np.column_stack([np.linspace(0.5, 1.5, 21), np.zeros(21)])
+    lim = s.limit_correction(Pose2(), Pose2(0.0, 0.0, 0.35), odom, path)
+    # 0.35 rad turns the path's far end 1.5 sin(0.35) = 0.51 m sideways: into the wall
+    assert lim.limited and lim.clearance_m >= 0.35 - 1e-6
+
+
+def test_clouds_are_remembered_where_they_were_seen_while_the_robot_moves() -> None:
+    s = layer(cloud_memory_s=2.0)
+    box = np.array([[1.0, y, z] for y in np.linspace(-0.2, 0.2, 9) for z in (0.3, 0.6)])
+    s.observe(Observation(0.0, Pose2(), cloud_base=box))  # a box 1 m ahead
+    # the robot has driven 0.65 m towards it (the box left the cameras' view): it is
+    # 0.35 m ahead now, 0.05 m beyond the footprint
+    pose = Pose2(0.65, 0.0, 0.0)
+    s.observe(Observation(0.5, pose))
+    assert s.clearance(np.array([[0.65, 0.0]]))[0] == pytest.approx(0.35, abs=0.01)
+    g = s.guard(0.3, 0.0, pose)
+    assert g.action == GuardAction.BLOCKED
+    # floor and ceiling points are not obstacles
+    s2 = layer()
+    s2.observe(Observation(0.0, Pose2(), cloud_base=np.array([[0.5, 0.0, 0.01], [0.5, 0, 1.8]])))
+    assert not np.isfinite(s2.clearance(np.array([[0.5, 0.0]]))[0])
+
+
+def test_stale_data_limits_the_speed_and_bad_points_are_dropped() -> None:
+    pose = Pose2()
+    s = seen(pose)
+    s.observe(Observation(5.0, pose))  # nothing new for 5 s (a sensor dropout)
+    assert s.data_age_s == pytest.approx(5.0)
+    g = s.guard(0.4, 0.0, pose)
+    assert g.v == pytest.approx(SafetyConfig().stale_speed_mps)
+    bad = np.array([[np.nan, 0.0, 0.5], [np.inf, 1.0, 0.5], [0.8, 0.0, 0.5]])
+    s3 = layer()
+    s3.observe(
+        Observation(0.0, pose, cloud_base=bad, scan=LaserScan(np.zeros(0), np.zeros(0), 0.1, 8.0))
+    )
+    assert len(s3.points_odom) == 1 and np.isfinite(s3.points_odom).all()
+
+
+def test_without_any_sensor_data_nothing_is_changed() -> None:
+    s = layer()
+    g = s.guard(0.4, 0.3, Pose2())
+    assert (g.v, g.w, g.action) == (0.4, 0.3, GuardAction.PASSED)
+    lim = s.limit_correction(Pose2(), Pose2(0.0, 0.5, 0.0), Pose2(), np.zeros((3, 2)))
+    assert lim.fraction == 1.0
