@@ -131,23 +131,23 @@ def locate(px, py, j, V, S, voff, loff, lut):  # type: ignore[no-untyped-def]
     return -1
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
-def boundary_distance(px, py, j, k, V, S, voff):  # type: ignore[no-untyped-def]
-    """Distance (m) from p, inside polygon j in wedge k, to the polygon's boundary.
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def boundary_walk(px, py, j, k, best, V, S, voff, BB):  # type: ignore[no-untyped-def]
+    """Squared distance (m^2) from p, inside polygon j in wedge ``k`` (global vertex index),
+    to the polygon's boundary, given ``best`` = the squared distance to the wedge's edge.
 
     The boundary is the viewpoint ray to the first vertex, the chain of vertices and the ray
     back from the last vertex (DESIGN.md "Map consistency test"). The walk starts at wedge k
     and stops in each direction at the first wedge whose bounding ray on p's side is farther
-    than the best distance so far (that wedge, and all beyond it, cannot hold a closer edge).
-    (:func:`._pair_kernel.pair_kernel` repeats this inline.)
+    than the best distance so far (that wedge, and all beyond it, cannot hold a closer edge);
+    whole blocks of ``BLOCK`` edges whose box (``BB``) is farther are skipped. The result is
+    the minimum over all edges (:func:`boundary_distance_brute`), bit for bit.
     """
     s = voff[j]
     last = voff[j + 1] - 1
     wx = px - S[j, S_CX]
     wy = py - S[j, S_CY]
     r2 = wx * wx + wy * wy
-    t = s + k
-    best = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
     seam = S[j, S_SEAM] > 0.0
     if seam or best >= r2:  # else the viewpoint rays are edges of the walk's last wedges
         best = min(best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO]))
@@ -156,16 +156,39 @@ def boundary_distance(px, py, j, k, V, S, voff):  # type: ignore[no-untyped-def]
         for t in range(s, last):
             d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
             best = min(best, d)
-        return math.sqrt(best)
-    lo = s + k - 1  # next wedge clockwise, bounded on p's side by ray lo + 1
-    hi = s + k + 1  # next wedge counter-clockwise, bounded on p's side by ray hi
+        return best
+    # the neighbouring edges first, unconditionally (fewer mispredicted exits); then the
+    # walk: hi is the next wedge counter-clockwise (bounded on p's side by ray hi), lo the
+    # next clockwise (bounded by ray lo + 1)
+    hi = min(k + 2, last)
+    for t in range(k + 1, hi):
+        d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+        best = min(best, d)
+    lo = max(k - 2, s - 1)
+    for t in range(lo + 1, k):
+        d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+        best = min(best, d)
     while hi < last and _ray_dist2(wx, wy, r2, V[hi, V_UX], V[hi, V_UY]) < best:
+        if (hi & (BLOCK - 1)) == 0 and hi + BLOCK <= last:
+            b = hi >> BLOCK_SHIFT
+            ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
+            ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
+            if ex * ex + ey * ey > best + BLOCK_EPS_M2:
+                hi += BLOCK
+                continue
         d = _seg_dist2(px - V[hi, V_X], py - V[hi, V_Y], V[hi, V_EX], V[hi, V_EY], V[hi, V_IL2])
         best = min(best, d)
         hi += 1
     if hi >= last and not seam:  # reached the ray back from the last vertex
         best = min(best, _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]))
     while lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best:
+        if ((lo + 1) & (BLOCK - 1)) == 0 and lo + 1 - BLOCK >= s:
+            b = ((lo + 1) >> BLOCK_SHIFT) - 1
+            ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
+            ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
+            if ex * ex + ey * ey > best + BLOCK_EPS_M2:
+                lo -= BLOCK
+                continue
         d = _seg_dist2(px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2])
         best = min(best, d)
         lo -= 1
@@ -182,7 +205,17 @@ def boundary_distance(px, py, j, k, V, S, voff):  # type: ignore[no-untyped-def]
             d = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
             best = min(best, d)
             t += 1
-    return math.sqrt(best)
+    return best
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def boundary_distance(px, py, j, k, V, S, voff, BB):  # type: ignore[no-untyped-def]
+    """Distance (m) from p, inside polygon j in wedge k (local to scan j, as :func:`locate`
+    returns it), to the polygon's boundary: :func:`boundary_walk` from the wedge's edge, as
+    the pair kernel computes d(p)."""
+    t = voff[j] + k
+    best = _seg_dist2(px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2])
+    return math.sqrt(boundary_walk(px, py, j, t, best, V, S, voff, BB))
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)

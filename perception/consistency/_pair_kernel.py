@@ -18,15 +18,11 @@ import numpy as np
 from numba import njit
 
 from perception.consistency._geometry import (
-    BLOCK,
-    BLOCK_EPS_M2,
-    BLOCK_SHIFT,
     S_CREF,
     S_CX,
     S_CY,
     S_LSCALE,
     S_RMAX2,
-    S_SEAM,
     S_SREF,
     S_XMAX,
     S_XMIN,
@@ -36,15 +32,11 @@ from perception.consistency._geometry import (
     V_EY,
     V_IL2,
     V_PA,
-    V_RHO,
-    V_UX,
-    V_UY,
     V_X,
     V_Y,
     _first_above,
-    _ray_dist2,
-    _ray_seg_dist2,
     _seg_dist2,
+    boundary_walk,
     half_plane_angles,
     pseudo_angle,
 )
@@ -288,107 +280,9 @@ def pair_kernel(
                 if bw[u] != 0 or bu[u] <= thr2:
                     continue
                 bw[u] = 1
-                # boundary distance (same as `boundary_distance`)
+                # the exact d(p)^2: the one boundary walk (also `boundary_distance`'s)
                 q = bq[u]
-                j = bs[u]
-                px = P[q, 0]
-                py = P[q, 1]
-                s = voff[j]
-                last = voff[j + 1] - 1
-                wx = px - S[j, S_CX]
-                wy = py - S[j, S_CY]
-                r2 = wx * wx + wy * wy
-                t = bk[u]
-                best = bu[u]
-                seam = S[j, S_SEAM] > 0.0
-                if seam or best >= r2:
-                    best = min(
-                        best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO])
-                    )
-                    best = min(
-                        best,
-                        _ray_seg_dist2(wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]),
-                    )
-                if best >= r2:
-                    for t in range(s, last):
-                        d = _seg_dist2(
-                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                        )
-                        best = min(best, d)
-                else:
-                    # the neighbouring edges first, unconditionally (fewer mispredicted exits);
-                    # then the walk, skipping whole blocks whose box is farther than the best
-                    k = bk[u]
-                    hi = min(k + 2, last)
-                    for t in range(k + 1, hi):
-                        d = _seg_dist2(
-                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                        )
-                        best = min(best, d)
-                    lo = max(k - 2, s - 1)
-                    for t in range(lo + 1, k):
-                        d = _seg_dist2(
-                            px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                        )
-                        best = min(best, d)
-                    while hi < last and _ray_dist2(wx, wy, r2, V[hi, V_UX], V[hi, V_UY]) < best:
-                        if (hi & (BLOCK - 1)) == 0 and hi + BLOCK <= last:
-                            b = hi >> BLOCK_SHIFT
-                            ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
-                            ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
-                            if ex * ex + ey * ey > best + BLOCK_EPS_M2:
-                                hi += BLOCK
-                                continue
-                        d = _seg_dist2(
-                            px - V[hi, V_X], py - V[hi, V_Y], V[hi, V_EX], V[hi, V_EY], V[hi, V_IL2]
-                        )
-                        best = min(best, d)
-                        hi += 1
-                    if hi >= last and not seam:
-                        best = min(
-                            best,
-                            _ray_seg_dist2(
-                                wx, wy, r2, V[last, V_UX], V[last, V_UY], V[last, V_RHO]
-                            ),
-                        )
-                    while (
-                        lo >= s and _ray_dist2(wx, wy, r2, V[lo + 1, V_UX], V[lo + 1, V_UY]) < best
-                    ):
-                        if ((lo + 1) & (BLOCK - 1)) == 0 and lo + 1 - BLOCK >= s:
-                            b = ((lo + 1) >> BLOCK_SHIFT) - 1
-                            ex = max(BB[b, 0] - px, px - BB[b, 2], 0.0)
-                            ey = max(BB[b, 1] - py, py - BB[b, 3], 0.0)
-                            if ex * ex + ey * ey > best + BLOCK_EPS_M2:
-                                lo -= BLOCK
-                                continue
-                        d = _seg_dist2(
-                            px - V[lo, V_X], py - V[lo, V_Y], V[lo, V_EX], V[lo, V_EY], V[lo, V_IL2]
-                        )
-                        best = min(best, d)
-                        lo -= 1
-                    if lo < s and not seam:
-                        best = min(
-                            best, _ray_seg_dist2(wx, wy, r2, V[s, V_UX], V[s, V_UY], V[s, V_RHO])
-                        )
-                    if seam:
-                        t = last - 1
-                        while (
-                            t > hi - 1
-                            and _ray_dist2(wx, wy, r2, V[t + 1, V_UX], V[t + 1, V_UY]) < best
-                        ):
-                            d = _seg_dist2(
-                                px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                            )
-                            best = min(best, d)
-                            t -= 1
-                        t = s
-                        while t < lo + 1 and _ray_dist2(wx, wy, r2, V[t, V_UX], V[t, V_UY]) < best:
-                            d = _seg_dist2(
-                                px - V[t, V_X], py - V[t, V_Y], V[t, V_EX], V[t, V_EY], V[t, V_IL2]
-                            )
-                            best = min(best, d)
-                            t += 1
-                bu[u] = best
+                bu[u] = boundary_walk(P[q, 0], P[q, 1], bs[u], bk[u], bu[u], V, S, voff, BB)
         if decided:
             continue
         exact[p] = 1

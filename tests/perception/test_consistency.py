@@ -53,7 +53,7 @@ def _inside_and_distance(placed, x: float, y: float) -> float | None:
     k = geo.locate(x, y, 0, placed.V, placed.S, placed.voff, placed.loff, placed.lut)
     if k < 0:
         return None
-    d = geo.boundary_distance(x, y, 0, k, placed.V, placed.S, placed.voff)
+    d = geo.boundary_distance(x, y, 0, k, placed.V, placed.S, placed.voff, placed.BB)
     brute = geo.boundary_distance_brute(x, y, 0, placed.V, placed.S, placed.voff)
     assert d == pytest.approx(brute, abs=1e-12)
     return float(d)
@@ -145,9 +145,10 @@ def test_polygon_rule_no_return_and_long_readings() -> None:
 
 
 def test_boundary_distance_matches_brute_force(rng: np.random.Generator) -> None:
-    """Random scans (180 deg and 360 deg, with gaps): pruned walk == all edges; inside ==
-    ray-casting parity on the explicit polygon."""
-    for fov, n in ((180.0, 181), (359.0, 360), (90.0, 40)):
+    """Random scans (90 to 360 deg, with gaps): the production walk (the pair kernel's, with
+    its block skipping and the seam's wrap-around) == all edges; inside == ray-casting parity
+    on the explicit polygon."""
+    for fov, n in ((180.0, 181), (359.0, 360), (90.0, 40), (300.0, 150), (270.0, 400)):
         for _ in range(5):
             ang = np.linspace(-fov / 2, fov / 2, n)
             r = rng.uniform(0.5, 6.0, n)
@@ -157,7 +158,9 @@ def test_boundary_distance_matches_brute_force(rng: np.random.Generator) -> None
             placed = _placed(scan, pose)
             vx, vy = placed.V[:, 0], placed.V[:, 1]
             poly = np.column_stack([np.r_[pose[0], vx], np.r_[pose[1], vy]])
-            pts = rng.uniform(-9, 9, (250, 2)) + np.array(pose[:2])
+            # points all over, and near the viewpoint (close to both viewpoint rays)
+            near = rng.uniform(-1.0, 1.0, (250, 2))
+            pts = np.r_[rng.uniform(-9, 9, (250, 2)), near] + np.array(pose[:2])
             inside = _parity_inside(poly, pts)
             for (x, y), expect in zip(pts, inside, strict=True):
                 got = _inside_and_distance(placed, float(x), float(y))
