@@ -23,7 +23,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -38,6 +38,9 @@ from perception.odometry import (
     fit_calibration,
     read_calibration_csv,
 )
+
+if TYPE_CHECKING:
+    from mission.config import AriadneConfig
 
 log = logging.getLogger(__name__)
 
@@ -486,22 +489,11 @@ def _hall_world(length_m: float, heading_rad: float, seed: int) -> Any:
     )
 
 
-def simulator_synchro_available() -> bool:
-    """True when the simulator robot and its synchro-drive parameters exist."""
-    try:
-        from mission.config import RobotConfig
-        from mission.hardware.sim import robot as _robot  # noqa: F401
-    except ImportError:
-        return False
-    fields = RobotConfig.model_fields
-    return "synchro_curvature_amplitude_per_m" in fields and "synchro_curvature_phase_rad" in fields
-
-
 def calibrate_in_simulator(
     world: str,
     seed: int,
     method: str,
-    config: Any = None,
+    config: AriadneConfig | None = None,
     out: str | Path | None = None,
     drift_length_m: float = 50.0,
     drift: bool = True,
@@ -510,95 +502,61 @@ def calibrate_in_simulator(
 
     The robot is placed at the most open spot of the world (the paper needs "a reasonably
     large area"); legs are shortened to fit its clearance. The 50 m drift test runs in an
-    empty hall. Without the simulator's synchro drive, the reference `SynchroArcRobot` (with
-    seeded A, B and the configured constant curvature bias) stands in, and a note says so.
+    empty hall.
 
-    :param config: an `AriadneConfig` (default: defaults); its ``odometry_calibration``
-        section (when present) sets the pattern.
+    :param config: the configuration (default: defaults); its ``odometry_calibration``
+        section sets the pattern.
     """
     from mission.config import AriadneConfig
+    from mission.hardware.sim.robot import SimRobot
+    from mission.hardware.sim.world import World, load_world
 
     cfg = (config or AriadneConfig()).model_copy(deep=True)
-    cal_cfg: OdometryCalibrationConfig = getattr(
-        cfg, "odometry_calibration", OdometryCalibrationConfig()
-    ).model_copy()
+    cal_cfg = cfg.odometry_calibration.model_copy()
     cal_cfg.method = method  # type: ignore[assignment]
     notes: list[str] = []
-    if simulator_synchro_available():
-        from mission.hardware.sim.robot import SimRobot
-        from mission.hardware.sim.world import World, load_world
-
-        if cfg.robot.drive != "synchro":
-            notes.append(
-                f"robot.drive is {cfg.robot.drive!r}: calibrated the simulator's synchro drive "
-                "(the paper 3.1 arc model); set robot.drive: synchro to drive it in missions"
-            )
-        cfg.robot.drive = "synchro"
-        cfg.simulator.world = world
-        cfg.simulator.seed = seed
-        cfg.sensors.depth_cameras = []
-        cfg.sensors.lidar.enabled = False
-        cfg.sensors.sonar.enabled = False
-        w = load_world(world, seed)
-        x, y, clearance = _open_spot(w)
-        leg = min(cal_cfg.drive_length_m, clearance - cfg.robot.radius_m - 0.3)
-        if leg < 0.5:
-            from mission.errors import WorldError
-
-            raise WorldError(
-                f"world {world!r}: no open spot for calibration (clearance {clearance:.2f} m)"
-            )
-        spot = World(w.name, w.grid, w.wall_height_m, Pose2(x, y, w.start.theta), seed)
-        # shorter legs measure 1/r less well: keep the total driven length of the pattern
-        reps = max(
-            cal_cfg.repetitions, math.ceil(cal_cfg.repetitions * cal_cfg.drive_length_m / leg)
-        )
-        cal_cfg.repetitions = reps
+    if cfg.robot.drive != "synchro":
         notes.append(
-            f"calibrated at world ({x:.2f}, {y:.2f}), legs {leg:.2f} m, {reps} repetitions"
+            f"robot.drive is {cfg.robot.drive!r}: calibrated the simulator's synchro drive "
+            "(the paper 3.1 arc model); set robot.drive: synchro to drive it in missions"
         )
-        A = float(cfg.robot.synchro_curvature_amplitude_per_m)  # type: ignore[union-attr,attr-defined]
-        B = float(cfg.robot.synchro_curvature_phase_rad)  # type: ignore[union-attr,attr-defined]
-        # the simulator's synchro arcs have no constant term (its curvature bias is tracked-only)
-        true = {"amplitude_per_m": A, "phase_rad": B, "offset_per_m": 0.0}
-        direction = normalize_angle(math.pi / 2 - B)
+    cfg.robot.drive = "synchro"
+    cfg.simulator.world = world
+    cfg.simulator.seed = seed
+    cfg.sensors.depth_cameras = []
+    cfg.sensors.lidar.enabled = False
+    cfg.sensors.sonar.enabled = False
+    w = load_world(world, seed)
+    x, y, clearance = _open_spot(w)
+    leg = min(cal_cfg.drive_length_m, clearance - cfg.robot.radius_m - 0.3)
+    if leg < 0.5:
+        from mission.errors import WorldError
 
-        # the drift robot: same configuration and noise, independent noise stream
-        drift_cfg = cfg.model_copy(deep=True)
-        drift_cfg.simulator.seed = seed + DRIFT_SEED_OFFSET
-
-        def make() -> CalibrationRobot:
-            return SimRobot(cfg, spot)
-
-        def make_drift() -> CalibrationRobot:
-            return SimRobot(drift_cfg, _hall_world(drift_length_m, -direction, seed))
-
-        source = f"simulator:{world}:{seed}"
-    else:
-        rng = np.random.default_rng(seed)
-        A = float(0.01 * (1.0 + rng.uniform()))
-        B = float(rng.uniform(-math.pi, math.pi))
-        C = float(cfg.simulator.noise.curvature_bias_per_m)
-        true = {"amplitude_per_m": A, "phase_rad": B, "offset_per_m": C}
-        leg = cal_cfg.drive_length_m
-        notes.append(
-            "the simulator's synchro drive is not available: used the reference "
-            "SynchroArcRobot (seeded A, B; configured curvature bias as C)"
+        raise WorldError(
+            f"world {world!r}: no open spot for calibration (clearance {clearance:.2f} m)"
         )
+    spot = World(w.name, w.grid, w.wall_height_m, Pose2(x, y, w.start.theta), seed)
+    # shorter legs measure 1/r less well: keep the total driven length of the pattern
+    reps = max(cal_cfg.repetitions, math.ceil(cal_cfg.repetitions * cal_cfg.drive_length_m / leg))
+    cal_cfg.repetitions = reps
+    notes.append(f"calibrated at world ({x:.2f}, {y:.2f}), legs {leg:.2f} m, {reps} repetitions")
+    A = float(cfg.robot.synchro_curvature_amplitude_per_m)
+    B = float(cfg.robot.synchro_curvature_phase_rad)
+    # the simulator's synchro arcs have no constant term (its curvature bias is tracked-only)
+    true = {"amplitude_per_m": A, "phase_rad": B, "offset_per_m": 0.0}
+    direction = normalize_angle(math.pi / 2 - B)
 
-        def make() -> CalibrationRobot:
-            return SynchroArcRobot(
-                A, B, C, np.random.default_rng([seed, 1]), distance_noise=0.01,
-                heading_noise_radps=0.002,
-            )  # fmt: skip
+    # the drift robot: same configuration and noise, independent noise stream
+    drift_cfg = cfg.model_copy(deep=True)
+    drift_cfg.simulator.seed = seed + DRIFT_SEED_OFFSET
 
-        def make_drift() -> CalibrationRobot:
-            return SynchroArcRobot(
-                A, B, C, np.random.default_rng([seed, 2]), distance_noise=0.01,
-                heading_noise_radps=0.002,
-            )  # fmt: skip
+    def make() -> CalibrationRobot:
+        return SimRobot(cfg, spot)
 
-        source = f"reference-arc-robot:{seed}"
+    def make_drift() -> CalibrationRobot:
+        return SimRobot(drift_cfg, _hall_world(drift_length_m, -direction, seed))
+
+    source = f"simulator:{world}:{seed}"
     result = calibrate_robot(
         make,
         cal_cfg,

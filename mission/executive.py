@@ -401,13 +401,15 @@ class Executive:
         return self.result(time.perf_counter() - wall0)
 
     def _failure_reason(self) -> str:
-        for node in self._nodes:
-            if node.status == Status.FAILURE and not node.children and node.feedback_message:
-                last = node
-        try:
-            return f"{last.name}: {last.feedback_message}"
-        except NameError:
+        """The last failing leaf (tree order) that says why, or "tree failed"."""
+        failing = [
+            node
+            for node in self._nodes
+            if node.status == Status.FAILURE and not node.children and node.feedback_message
+        ]
+        if not failing:
             return "tree failed"
+        return f"{failing[-1].name}: {failing[-1].feedback_message}"
 
     def _finish(self, outcome: Outcome, reason: str) -> None:
         self._outcome, self._reason = outcome, reason

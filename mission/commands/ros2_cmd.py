@@ -12,20 +12,10 @@ from typing import Annotated
 import typer
 
 
-def _sim_group(app: typer.Typer) -> typer.Typer:
-    try:
-        from mission.commands.sim_cmd import sim_group
-    except ImportError:  # sim commands not installed: serve gets its own group
-        group = typer.Typer(help="The simulator.", no_args_is_help=True)
-        app.add_typer(group, name="sim")
-        return group
-    return sim_group
-
-
 def register(app: typer.Typer) -> None:
-    group = _sim_group(app)
+    from mission.commands.sim_cmd import sim_group
 
-    @group.command("serve")
+    @sim_group.command("serve")
     def serve(
         ros2: Annotated[
             bool, typer.Option("--ros2", help="Serve over ROS 2 (the only transport).")

@@ -14,7 +14,6 @@ from mission.calibration import (
     SynchroArcRobot,
     calibrate_robot,
     drive_calibration_pattern,
-    simulator_synchro_available,
 )
 from mission.cli import main
 from perception.config import OdometryCalibrationConfig
@@ -63,7 +62,6 @@ def test_calibration_recovers_sine_and_cuts_drift_5x(method: str) -> None:
 # B = 0.6 rad, NoiseConfig's synchro profile), exactly what a user runs. The seeds are the
 # weakest of scripts/calibration_sweep.py over seeds 1-10 (seed 2: lowest drift reduction,
 # 5: largest amplitude error); the sweep measured A <= 3.7 %, B <= 2.4 %, reduction >= 11x.
-@pytest.mark.skipif(not simulator_synchro_available(), reason="simulator synchro drive missing")
 @pytest.mark.parametrize("seed", [2, 5])
 @pytest.mark.parametrize("method", ["heading", "endpoint"])
 def test_cli_simulator_calibration_out_of_the_box(
@@ -116,7 +114,6 @@ def test_synchro_noise_profile_defaults() -> None:
     assert NoiseConfig(synchro_heading_factor=1.0).drive_profile("synchro")[2] == 0.006
 
 
-@pytest.mark.skipif(not simulator_synchro_available(), reason="simulator synchro drive missing")
 def test_drift_drive_is_independent_of_the_calibration_drives(monkeypatch) -> None:
     import mission.hardware.sim.robot as sim_robot
     from mission.calibration import DRIFT_SEED_OFFSET, calibrate_in_simulator
@@ -153,7 +150,6 @@ def test_pattern_is_repeated_until_the_fit_is_precise() -> None:
     assert res.rounds == 1
 
 
-@pytest.mark.skipif(not simulator_synchro_available(), reason="simulator synchro drive missing")
 def test_calibration_file_corrects_the_simulated_odometry(tmp_path: Path) -> None:
     """The written file, loaded through the config, is what the corrected odometry uses."""
     from mission.calibration import _hall_world, heading_drift
@@ -177,17 +173,6 @@ def test_calibration_file_corrects_the_simulated_odometry(tmp_path: Path) -> Non
     assert abs(drift.raw_heading_error_rad) > 0.15
     assert drift.reduction >= 5.0
     assert drift.corrected_position_error_m < 0.2 * drift.raw_position_error_m
-
-
-def test_cli_reference_robot_fallback(monkeypatch, capsys) -> None:
-    import mission.calibration as calib
-
-    monkeypatch.setattr(calib, "simulator_synchro_available", lambda: False)
-    assert main(["calibrate", "--seed", "3", "--json"]) == 0
-    res = json.loads(capsys.readouterr().out)
-    assert "reference" in res["source"] and res["notes"]
-    assert res["relative_errors"]["amplitude"] < 0.10
-    assert res["drift"]["reduction"] >= 5.0
 
 
 def test_cli_csv(capsys, tmp_path: Path) -> None:

@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mission.calibration import simulator_synchro_available
 from mission.config import load_config
 from perception.config import ConsistencyConfig
 from perception.consistency import check_consistency
@@ -27,10 +26,7 @@ from perception.map_matching import match_sequence
 from perception.observation import LaserScan
 from perception.odometry import CorrectedOdometry, OdometryCalibration
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not simulator_synchro_available(), reason="no simulator synchro drive"),
-]
+pytestmark = pytest.mark.slow
 
 A, B = 0.01, 0.6
 # world-frame waypoints: bottom corridor east, up, top corridor west, down, bottom corridor

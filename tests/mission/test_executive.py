@@ -12,15 +12,9 @@ from behaviors.loader import tree_from_text
 from behaviors.testing import FakeRobot, FakeWorld, StubLeaf
 from mission.config import AriadneConfig
 from mission.executive import Executive
+from mission.faults import FaultSpec
 from mission.recording import Recorder, read_events, read_state
 from perception.geometry import Pose2
-
-try:
-    from mission.faults import FaultSpec
-except ImportError:  # the simulator's fault module lands separately
-    from collections import namedtuple
-
-    FaultSpec = namedtuple("FaultSpec", "kind time_s value")  # type: ignore[misc]
 
 TREE = """
 sequence:
@@ -139,6 +133,17 @@ def test_tree_failure_names_the_failing_leaf(tmp_path: Path) -> None:
     ex.robot.pose = ex.robot.pose.__class__(5.0, 0.0, 0.0)
     result = ex.run()
     assert result.outcome == "failed" and result.reason.startswith("IsHome: not home")
+
+
+def test_tree_failure_without_a_leaf_that_says_why(tmp_path: Path) -> None:
+    class Mute(StubLeaf):
+        def update(self) -> Status:
+            self.feedback_message = ""
+            return Status.FAILURE
+
+    ex, _, _ = _executive(tmp_path, "Explore: {}", leaf_factory=lambda spec: Mute(spec.name))
+    result = ex.run()
+    assert result.outcome == "failed" and result.reason == "tree failed"
 
 
 def test_result_is_json_serialisable(tmp_path: Path) -> None:
