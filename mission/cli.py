@@ -64,15 +64,34 @@ for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app)
 
 
+def _command_of(exc: Exception) -> str:
+    """``"sim drive: "`` for an error raised while parsing ``ariadne sim drive ...``."""
+    ctx = getattr(exc, "ctx", None)
+    names = []
+    while ctx is not None and ctx.parent is not None:
+        names.append(ctx.info_name)
+        ctx = ctx.parent
+    return " ".join(reversed(names)) + ": " if names else ""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError  # typer's click
+
     from perception.errors import AriadneError, InputError
 
     try:
-        app(args=argv, standalone_mode=True)
+        code = app(args=argv, standalone_mode=False)
+        return code if isinstance(code, int) else 0
     except SystemExit as exc:
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 1)
+    except NoArgsIsHelpError as exc:  # a group without its command: its help
+        exc.show()
+        return exc.exit_code
+    except ClickException as exc:  # bad arguments (usage, out of range): one line, exit 2
+        typer.echo(f"ariadne: error: {_command_of(exc)}{exc.format_message()}", err=True)
+        return exc.exit_code
     except AriadneError as exc:
         typer.echo(f"ariadne: error: {exc}", err=True)
         return 2 if isinstance(exc, InputError) else 1

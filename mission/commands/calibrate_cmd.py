@@ -15,7 +15,7 @@ def register(app: typer.Typer) -> None:
             str | None,
             typer.Option("--world", help="Simulated world (generator name or map YAML)."),
         ] = None,
-        seed: Annotated[int, typer.Option("--seed", help="World / robot seed.")] = 1,
+        seed: Annotated[int, typer.Option("--seed", min=0, help="World / robot seed.")] = 1,
         method: Annotated[
             str,
             typer.Option(

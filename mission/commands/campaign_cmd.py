@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from mission.commands.common import finite, positive
+
 
 def register(app: typer.Typer) -> None:
     group = typer.Typer(
@@ -28,10 +30,11 @@ def register(app: typer.Typer) -> None:
         seeds: Annotated[str, typer.Option(help="Seeds, e.g. 1-50 or 1,3,7.")] = "1-5",
         faults: Annotated[str, typer.Option(help="Comma-separated: none or fault specs.")] = "none",
         explore_time: Annotated[
-            float | None, typer.Option("--explore-time", help="Exploration budget, s.")
+            float | None,
+            typer.Option("--explore-time", min=0, callback=finite, help="Exploration budget, s."),
         ] = None,
         jobs: Annotated[
-            int, typer.Option(help="Missions in parallel (local pool).")
+            int, typer.Option(min=1, help="Missions in parallel (local pool).")
         ] = os.cpu_count() or 1,
         scheduler: Annotated[
             str | None, typer.Option(help="Dask scheduler, tcp://HOST:PORT.")
@@ -39,7 +42,10 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option(help="Campaign folder (resumable).")] = Path(
             "runs/campaign"
         ),
-        timeout: Annotated[float, typer.Option(help="Wall-clock limit per mission, s.")] = 900.0,
+        timeout: Annotated[
+            float,
+            typer.Option(callback=positive, help="Wall-clock limit per mission, s."),
+        ] = 900.0,
         config: Annotated[
             Path | None, typer.Option("--config", help="Configuration for every mission.")
         ] = None,
@@ -67,8 +73,6 @@ def register(app: typer.Typer) -> None:
         from mission.commands.common import print_json
         from perception.errors import InputError
 
-        if jobs < 1:
-            raise InputError(f"--jobs must be at least 1, got {jobs}")
         order = {
             "trees": parse_list(trees, "--trees"),
             "worlds": parse_list(worlds, "--worlds"),

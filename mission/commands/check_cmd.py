@@ -14,6 +14,8 @@ from typing import Annotated, Any
 
 import typer
 
+from mission.commands.common import positive
+
 #: Consist's default maximum range for laser logs (HypothesisTesterOptions.maxRange).
 LASER_LOG_MAX_RANGE_M = 8.0
 #: Occupancy resolution of the map the path is planned on.
@@ -196,6 +198,7 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option(
                 "--max-range",
+                callback=positive,
                 help="Max range, m (default: 8 for laser logs, consistency.max_range_m for "
                 "recordings).",
             ),
@@ -214,10 +217,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Test a map for consistency (Mazuran et al. 2014); path-local with --from/--to."""
         from mission.commands.common import load_config_option, print_json
-        from perception.errors import InputError
 
-        if max_range is not None and not max_range > 0:
-            raise InputError(f"--max-range must be > 0, got {max_range}")
         cfg = load_config_option(config)
         report = run_check(
             dataset, cfg, _parse_xy(from_, "--from"), _parse_xy(to, "--to"), max_range,

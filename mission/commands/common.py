@@ -10,6 +10,20 @@ from typing import Any
 import typer
 
 
+def finite(value: float | None) -> float | None:
+    """Option callback: NaN and infinities are bad input (click's ranges let them through)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value} is not a finite number")
+    return value
+
+
+def positive(value: float | None) -> float | None:
+    """Option callback: a finite number > 0."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"{value} is not a finite number > 0")
+    return value
+
+
 def to_jsonable(value: Any) -> Any:
     """Convert numpy scalars/arrays, paths and dataclasses to JSON-friendly values.
 

@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from mission.commands.common import load_config_option, print_json
+from mission.commands.common import load_config_option, positive, print_json
 
 map_app = typer.Typer(
     name="map",
@@ -89,17 +89,19 @@ def evaluate(
     trajectory: Annotated[Path, typer.Argument(help="TUM trajectory file.")],
     relations: Annotated[Path, typer.Argument(help="Kümmerle et al. .relations file.")],
     tolerance: Annotated[
-        float, typer.Option("--tolerance", help="Stamp matching tolerance, seconds.")
+        float,
+        typer.Option(
+            "--tolerance",
+            callback=positive,
+            help="Stamp matching tolerance, seconds.",
+        ),
     ] = 0.01,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Relative pose error of a trajectory against ground-truth relations (Kümmerle 2009)."""
-    from perception.errors import InputError
     from perception.evaluation import relative_pose_error
     from perception.trajectory_io import read_relations, read_tum
 
-    if not tolerance > 0:
-        raise InputError(f"--tolerance must be positive, got {tolerance}")
     result = relative_pose_error(read_tum(trajectory), read_relations(relations), tolerance)
     if as_json:
         print_json(result)

@@ -7,6 +7,8 @@ from typing import Annotated, Any
 
 import typer
 
+from mission.commands.common import positive
+
 
 def _parse_xy(text: str, flag: str) -> tuple[float, float]:
     from perception.errors import InputError
@@ -96,7 +98,11 @@ def register(app: typer.Typer) -> None:
         goal: Annotated[str, typer.Option("--to", help="goal X,Y in the map frame, m.")],
         robot_radius: Annotated[
             float | None,
-            typer.Option("--robot-radius", help="robot radius, m (default: robot.radius_m)."),
+            typer.Option(
+                "--robot-radius",
+                callback=positive,
+                help="robot radius, m (default: robot.radius_m).",
+            ),
         ] = None,
         plot: Annotated[
             Path | None, typer.Option("--plot", help="write a PNG of the map and the path.")

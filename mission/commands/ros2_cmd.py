@@ -11,6 +11,8 @@ from typing import Annotated
 
 import typer
 
+from mission.commands.common import positive
+
 
 def register(app: typer.Typer) -> None:
     from mission.commands.sim_cmd import sim_group
@@ -23,16 +25,26 @@ def register(app: typer.Typer) -> None:
         world: Annotated[
             str | None, typer.Option(help="World generator name or map_server YAML.")
         ] = None,
-        seed: Annotated[int | None, typer.Option(help="World/noise seed.")] = None,
+        seed: Annotated[int | None, typer.Option(min=0, help="World/noise seed.")] = None,
         rate: Annotated[
-            float, typer.Option("--rate", help="Real-time factor (simulated s per wall s).")
+            float,
+            typer.Option(
+                "--rate",
+                callback=positive,
+                help="Real-time factor (simulated s per wall s).",
+            ),
         ] = 1.0,
         duration: Annotated[
             float | None,
-            typer.Option("--duration", help="Stop after this many simulated seconds."),
+            typer.Option(
+                "--duration",
+                callback=positive,
+                help="Stop after this many simulated seconds.",
+            ),
         ] = None,
         domain_id: Annotated[
-            int | None, typer.Option("--domain-id", help="ROS_DOMAIN_ID (default: env or 0).")
+            int | None,
+            typer.Option("--domain-id", min=0, max=232, help="ROS_DOMAIN_ID (default: env or 0)."),
         ] = None,
         localhost: Annotated[
             bool, typer.Option("--localhost", help="Discover peers on loopback only.")
@@ -54,8 +66,6 @@ def register(app: typer.Typer) -> None:
 
         if not ros2:
             raise InputError("sim serve: give --ros2 (ROS 2 is the only transport)")
-        if not rate > 0:
-            raise InputError(f"sim serve: --rate must be > 0, got {rate}")
         overrides: dict[str, dict[str, object]] = {"simulator": {}, "ros2": {}}
         if world is not None:
             overrides["simulator"]["world"] = world

@@ -7,6 +7,8 @@ from typing import Annotated, Any
 
 import typer
 
+from mission.commands.common import finite
+
 
 def _live_progress(json_mode: bool) -> tuple[Any, Any]:
     """A rich live display on stderr (people); nothing with --json."""
@@ -105,7 +107,9 @@ def register(app: typer.Typer) -> None:
         world: Annotated[
             str | None, typer.Option("--world", help="World generator name or map_server YAML.")
         ] = None,
-        seed: Annotated[int | None, typer.Option("--seed", help="World and noise seed.")] = None,
+        seed: Annotated[
+            int | None, typer.Option("--seed", min=0, help="World and noise seed.")
+        ] = None,
         tree: Annotated[
             str | None, typer.Option("--tree", help="Shipped tree name or YAML tree file.")
         ] = None,
@@ -116,7 +120,8 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
         explore_time: Annotated[
-            float | None, typer.Option("--explore-time", help="Exploration budget, s.")
+            float | None,
+            typer.Option("--explore-time", min=0, callback=finite, help="Exploration budget, s."),
         ] = None,
         config: Annotated[
             Path | None, typer.Option("--config", help="YAML configuration file.")
@@ -131,7 +136,13 @@ def register(app: typer.Typer) -> None:
         json_mode: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
         crash_at: Annotated[
             float | None,
-            typer.Option("--crash-at", hidden=True, help="Test hook: die at this mission time."),
+            typer.Option(
+                "--crash-at",
+                min=0,
+                callback=finite,
+                hidden=True,
+                help="Test hook: die at this mission time.",
+            ),
         ] = None,
     ) -> None:
         """Run a mission: explore, check the map, come home (by map or by rewind)."""

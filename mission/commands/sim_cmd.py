@@ -23,7 +23,7 @@ def drive_cmd(
     world: Annotated[
         str | None, typer.Option("--world", help="Generator name or map_server YAML.")
     ] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="World and noise seed.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", min=0, help="World and noise seed.")] = None,
     record: Annotated[
         Path | None, typer.Option("--record", help="Write TUM trajectories and PCD clouds here.")
     ] = None,

@@ -46,7 +46,7 @@ def register(app: typer.Typer) -> None:
                 help="Generator name (with options: tunnels:width=0.9) or map_server YAML file."
             ),
         ],
-        seed: Annotated[int, typer.Option("--seed", help="Generator seed.")] = 1,
+        seed: Annotated[int, typer.Option("--seed", min=0, help="Generator seed.")] = 1,
         out: Annotated[Path | None, typer.Option("--out", help="Write a PNG picture here.")] = None,
         json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
     ) -> None:
