@@ -22,7 +22,14 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
-from mission.campaign_report import FailureCard, Figure, names_of, timeline
+from mission.campaign_report import (
+    FailureCard,
+    Figure,
+    failure_category,
+    names_of,
+    reproduce_command,
+    timeline,
+)
 
 # Files of a recording that a failure card links to, in this order, when they exist.
 # ``mission.rrd`` is the mission's Rerun recording (issue 17: written into every recording
@@ -174,7 +181,7 @@ def render_report(
     out += _tree_table(summary, labels)
     out += _world_fault_section(rows, labels, figures.get("success"))
     out += _deviation_section(figures.get("deviation"))
-    out += _failures_section(cards, out_dir)
+    out += _failures_section(cards, out_dir, labels, (settings or {}).get("mission"))
     out.append("</body></html>")
     return "\n".join(out) + "\n"
 
@@ -297,19 +304,46 @@ def _deviation_section(figure: Figure | None) -> list[str]:
     return out
 
 
-def _failures_section(cards: Sequence[FailureCard], out_dir: Path) -> list[str]:
+def _failures_section(
+    cards: Sequence[FailureCard],
+    out_dir: Path,
+    labels: dict[str, str],
+    mission: dict[str, Any] | None,
+) -> list[str]:
     out = [f'<section id="failures"><h2>Missions that did not come home ({len(cards)})</h2>']
     if not cards:
         out.append('<p class="all-home">Every mission came home.</p></section>')
         return out
+    out += _reasons_table(cards, labels)
     out.append('<div class="cards">')
     for card in cards:
-        out += _card(card, out_dir)
+        out += _card(card, out_dir, mission)
     out.append("</div></section>")
     return out
 
 
-def _card(card: FailureCard, out_dir: Path) -> list[str]:
+def _reasons_table(cards: Sequence[FailureCard], labels: dict[str, str]) -> list[str]:
+    """How many missions of each tree failed for each kind of reason."""
+    trees = list(dict.fromkeys(str(c.row.get("tree", "")) for c in cards))
+    counts: dict[str, dict[str, int]] = {}
+    for c in cards:
+        per_tree = counts.setdefault(failure_category(c.row), {})
+        tree = str(c.row.get("tree", ""))
+        per_tree[tree] = per_tree.get(tree, 0) + 1
+    out = [
+        '<table id="failure-reasons"><thead><tr><th>why</th>',
+        *(f"<th>{esc(labels.get(t, t))}</th>" for t in trees),
+        "</tr></thead><tbody>",
+    ]
+    for reason, per_tree in sorted(counts.items(), key=lambda kv: -sum(kv[1].values())):
+        out.append(f"<tr><td>{esc(reason)}</td>")
+        out += [f'<td class="n">{per_tree.get(t, 0) or ""}</td>' for t in trees]
+        out.append("</tr>")
+    out.append("</tbody></table><p></p>")
+    return out
+
+
+def _card(card: FailureCard, out_dir: Path, mission: dict[str, Any] | None) -> list[str]:
     r = card.row
     key = str(r.get("key", ""))
     out = [
@@ -324,6 +358,11 @@ def _card(card: FailureCard, out_dir: Path) -> list[str]:
     for term, value in _facts(card):
         out.append(f"<dt>{esc(term)}</dt><dd>{esc(value)}</dd>")
     out.append("</dl>")
+    try:
+        again = reproduce_command(r, mission)
+        out.append(f'<p class="hint">run it again: <code class="reproduce">{esc(again)}</code></p>')
+    except (KeyError, TypeError, ValueError):  # a row without tree, world or seed
+        pass
     out += _links(card, out_dir)
     events = timeline(card.trace.events)
     if events:

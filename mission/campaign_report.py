@@ -151,6 +151,43 @@ def _short(v: Any) -> str:
     return str(v)
 
 
+def reproduce_command(row: dict[str, Any], mission: dict[str, Any] | None = None) -> str:
+    """The ``ariadne run`` command line that runs this mission again on its own
+    (``mission``: the campaign's ``explore_time_s`` and ``config`` from campaign.json)."""
+    import shlex
+
+    from mission.campaign import CampaignSettings, MissionSpec, mission_command
+
+    m = mission or {}
+    settings = CampaignSettings(
+        explore_time_s=m.get("explore_time_s"),
+        config=Path(m["config"]) if m.get("config") else None,
+    )
+    spec = MissionSpec(str(row["tree"]), str(row["world"]), int(row["seed"]), row["fault"])
+    args = [a for a in mission_command(spec, settings, None)[3:] if a != "--json"]
+    return shlex.join(["ariadne", *args])
+
+
+def reason_category(reason: str) -> str:
+    """A reason without its numbers and details, to count alike failures together:
+    ``PlanPathHome: no path home: goal (0.000, 0.000) is unreachable ...`` ->
+    ``PlanPathHome: no path home``; ``believed home but truly 4.82 m from the start
+    (> 1.00 m)`` -> ``believed home but truly … m from the start (> … m)``."""
+    head = ": ".join(reason.split(": ")[:2]).split("; ")[0]
+    return re.sub(r"[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?", "…", head).strip()
+
+
+def failure_category(row: dict[str, Any]) -> str:
+    """What kind of failure a mission had, for counting: ``timed out``, ``crashed (exit
+    code N)`` or its reason's `reason_category`."""
+    status = row.get("status")
+    if status == "timeout":
+        return "timed out"
+    if status == "crashed":
+        return f"crashed (exit code {row.get('exit_code', '?')})"
+    return reason_category(str(row.get("reason") or "no reason recorded"))
+
+
 def timeline(events: Sequence[dict[str, Any]], limit: int = 40) -> list[tuple[float, str]]:
     """The noteworthy events of a mission as ``(t, words)``: decisions, faults, checks,
     collisions, failures of leaves, the end; at most ``limit`` (the last ones kept)."""

@@ -90,7 +90,12 @@ def register(app: typer.Typer) -> None:
             command += ["--timeout", f"{timeout:g}"]
         if config is not None:
             command += ["--config", str(config)]
-        _write_campaign_record(out, [*command, "--out", str(out)], order)
+        _write_campaign_record(
+            out,
+            [*command, "--out", str(out)],
+            order,
+            {"explore_time_s": explore_time, "config": None if config is None else str(config)},
+        )
         t0 = time.perf_counter()
         if json_out:
             rows = run_campaign(specs, settings, out, jobs=jobs, scheduler=scheduler)
@@ -162,13 +167,14 @@ def register(app: typer.Typer) -> None:
             "plots": [str(p) for p in paths if p.suffix == ".png"],
         }
 
-    def _write_campaign_record(out: Path, command: list[str], order: dict) -> None:
-        """``OUT/campaign.json``: the command that started (or resumed) the campaign and the
-        order of its trees, worlds and faults, for the report."""
+    def _write_campaign_record(out: Path, command: list[str], order: dict, mission: dict) -> None:
+        """``OUT/campaign.json``: the command that started (or resumed) the campaign, the
+        order of its trees, worlds and faults and the settings of every mission, for the
+        report (its header, its order, the command that reproduces a mission)."""
         import json
 
         out.mkdir(parents=True, exist_ok=True)
-        record = {"command": command, "order": order}
+        record = {"command": command, "order": order, "mission": mission}
         (out / "campaign.json").write_text(json.dumps(record, indent=2) + "\n")
 
     def _print_table(summary: dict) -> None:

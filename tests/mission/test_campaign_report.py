@@ -20,10 +20,12 @@ import pytest
 
 from mission.campaign import MissionSpec, display_names, summarize, wilson_interval
 from mission.campaign_report import (
+    failure_category,
     failure_reason,
     load_trace,
     mission_figure,
     outcome_headline,
+    reproduce_command,
     success_figure,
     write_report,
 )
@@ -192,6 +194,56 @@ def test_reason_in_words() -> None:
     assert "exceeded 900 s" in failure_reason(timeout)
 
 
+def test_failure_categories_count_alike_failures_together() -> None:
+    a = row(
+        "t",
+        "office",
+        1,
+        "none",
+        False,
+        reason="believed home but truly 4.82 m from the start (> 1.00 m)",
+    )
+    b = row(
+        "t",
+        "office",
+        2,
+        "none",
+        False,
+        reason="believed home but truly 7.9 m from the start (> 1.00 m)",
+    )
+    assert (
+        failure_category(a)
+        == failure_category(b)
+        == ("believed home but truly … m from the start (> … m)")
+    )
+    c = row(
+        "t",
+        "office",
+        1,
+        "none",
+        False,
+        reason="PlanPathHome: no path home: goal (0.000, 0.000) is unreachable",
+    )
+    assert failure_category(c) == "PlanPathHome: no path home"
+    crashed = row("t", "office", 1, "none", False, status="crashed", error="x", exit_code=2)
+    assert failure_category(crashed) == "crashed (exit code 2)"
+
+
+def test_reproduce_command_runs_the_same_mission(tmp_path: Path) -> None:
+    from mission.cli import main
+
+    world = str(make_world(tmp_path))
+    r = row("map_only", world, 3, "false-loop-closure@5:1.0", False)
+    cmd = reproduce_command(r, {"explore_time_s": 60.0, "config": None})
+    assert cmd == (
+        f"ariadne run --world {world} --seed 3 --tree map_only "
+        "--fault false-loop-closure@5:1.0 --explore-time 60"
+    )
+    # every option is one `ariadne run` knows (an unknown one fails parsing before --help)
+    assert main([*cmd.split()[1:], "--help"]) == 0
+    assert main(["run", "--no-such-option", "--help"]) != 0
+
+
 def test_display_names_name_map_files_by_stem() -> None:
     labels = display_names(["office", "tunnels:width=0.9", "/data/a/mine.yaml", "/x/b/cave.yml"])
     assert labels == {
@@ -270,7 +322,9 @@ def test_report_page(campaign, tmp_path: Path) -> None:
         assert (out / name) in written
     page = page_path.read_text()
     assert_self_contained(page)
-    assert "/maps/mine.yaml" not in page  # worlds by name, never by path
+    # worlds by name, never by path (but for the command that runs a mission again)
+    no_commands = re.sub(r'<code class="reproduce">.*?</code>', "", page)
+    assert "/maps/mine.yaml" not in no_commands and "mine.yaml" in page
 
     dom = Dom()
     dom.feed(page)
@@ -286,6 +340,9 @@ def test_report_page(campaign, tmp_path: Path) -> None:
     assert [c["data-key"] for c in cards] == [r["key"] for r in rows if r["outcome"] != "home"]
     assert [c["data-outcome"] for c in cards] == ["did not come home", "crashed", "timed out"]
     assert "FollowPath: blocked" in dom.card_text[0]
+    assert "ariadne run --world" in dom.card_text[0]  # how to run it again
+    # why, per tree: one of each kind for map_only
+    assert "crashed (exit code -11)" in page and "timed out" in page
     assert "Segmentation fault" in dom.card_text[1]
     # the card of the recorded failure links its recording relatively, and it exists
     links = [unquote(a["href"]) for a in dom.find("a") if a["href"].startswith("missions/")]
