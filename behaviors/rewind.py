@@ -111,7 +111,13 @@ class RewindTrajectory(AriadneBehaviour):
         self._logged = 0  # rewind report rows already in the event log
         self._logged_incidents = 0
         self._still_odom = None if mission.observation is None else mission.observation.T_odom_base
-        mission.log("rewind_started", keyframes=len(keyframes), resumed=mission.resumed)
+        mission.log(
+            "rewind_started",
+            keyframes=len(keyframes),
+            resumed=mission.resumed,
+            # p_n..p_0, odometry frame: what a viewer draws the rewind against
+            waypoints=[_pose_list(p) for p in self._rewinder.waypoint_poses],
+        )
 
     def update(self) -> Status:
         mission = self.mission
@@ -141,6 +147,8 @@ class RewindTrajectory(AriadneBehaviour):
                 limited=row.limited,
                 limit_fraction=round(row.limit_fraction, 2),
                 clearance_m=round(row.clearance_m, 3) if math.isfinite(row.clearance_m) else None,
+                expected=_pose_list(row.expected),
+                corrected=_pose_list(row.corrected),
             )
         self._logged = len(report)
         for incident in self._rewinder.incidents[self._logged_incidents :]:
@@ -229,3 +237,8 @@ class RewindTrajectory(AriadneBehaviour):
 
     def terminate(self, new_status: Status) -> None:
         self.stop_robot()
+
+
+def _pose_list(p: Pose2) -> list[float]:
+    """A pose for the event log: ``[x, y, theta]``, mm / 0.1 mrad."""
+    return [round(p.x, 4), round(p.y, 4), round(p.theta, 5)]

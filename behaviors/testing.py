@@ -282,6 +282,16 @@ class FakeWorld:
     def grid(self) -> GridMap:
         return self.map
 
+    def current_grid(self) -> GridMap | None:
+        return self.map
+
+    @property
+    def slam_version(self) -> int:
+        return len(self.keyframes)
+
+    def keyframe_poses(self) -> np.ndarray:
+        return np.array([k.T_map_base.as_array() for k in self.keyframes]).reshape(-1, 3)
+
     def obstacle_grid(self) -> GridMap:
         return self.map
 

@@ -188,6 +188,19 @@ class ExecutiveConfig(StrictModel):
     progress_period_s: float = Field(1.0, gt=0, description="live progress update period")
 
 
+class TelemetryConfig(StrictModel):
+    """What a running mission shows (`mission.telemetry`: the recording's ``mission.rrd``,
+    the live viewer, the ROS 2 outputs)."""
+
+    map_period_s: float = Field(
+        1.0, gt=0, description="send the 2D map to the observers at most this often, mission s"
+    )
+    cloud_voxel_m: float = Field(
+        0.1, gt=0, description="keyframe clouds shown (viewer, /ariadne/keyframes) at this voxel, m"
+    )
+    record_rrd: bool = Field(True, description="write mission.rrd (Rerun) into every recording")
+
+
 class Ros2Config(StrictModel):
     """ROS 2 backend (`--robot ros2`) and the simulator node (`ariadne sim serve --ros2`).
 
@@ -274,6 +287,7 @@ class AriadneConfig(BaseSettings):
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     rewind: RewindConfig = Field(default_factory=RewindConfig)
     executive: ExecutiveConfig = Field(default_factory=ExecutiveConfig)
+    telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
     ros2: Ros2Config = Field(default_factory=Ros2Config)
 
     @classmethod

@@ -5,8 +5,12 @@ One tick (DESIGN.md "One tick")::
     obs = robot.read()          Observation (odometry, clouds, scans, extras)
     world.update(obs)           keyframes, SLAM, maps (outside the tree)
     tree.tick()                 behaviours decide and command the robot
-    recorder.append(...)        trajectories, tree status changes, decisions
+    telemetry                   one TickSnapshot + the tick's events to the observers
+                                (recording, terminal progress, viewer, ROS 2 publishers)
     robot.step(dt)              lock-step simulator: advance physics (faster than real time)
+
+The executive is the only reader of the tree, the blackboard and the mission context:
+everything others may see reaches them through `mission.telemetry` (DESIGN.md "Telemetry").
 
 The executive owns the clock in simulation; on a real robot ``step`` waits for the next
 tick. It applies false-loop-closure faults at their time through
@@ -20,7 +24,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -29,10 +33,30 @@ import numpy as np
 import py_trees
 from py_trees.common import Access, Status
 
-from behaviors.context import ConsistencyRecord, MissionContext
+from behaviors.context import ConsistencyRecord, MissionContext, PlanHome
 from behaviors.loader import NodeSpec, build
-from mission.recording import Recorder, pose_dict
+from mission.recording import Recorder, RecordingObserver, pose_dict
+from mission.telemetry import (
+    BaseObserver,
+    ConsistencyChecked,
+    KeyframeAdded,
+    KeyframePoses,
+    MapUpdated,
+    MissionEnd,
+    MissionStart,
+    NodeStatus,
+    Observer,
+    PlanView,
+    RewindView,
+    StatusChanged,
+    Telemetry,
+    TickSnapshot,
+    event_from_log,
+    flagged_scans,
+    tree_nodes,
+)
 from perception.geometry import Pose2
+from perception.keyframes import finite_points
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +128,38 @@ class MissionResult:
 ProgressCallback = Callable[[Progress], None]
 
 
+class ProgressObserver(BaseObserver):
+    """The terminal's view: a `Progress` every ``period_s`` of mission time, from the snapshot."""
+
+    def __init__(self, callback: ProgressCallback, period_s: float) -> None:
+        self.callback = callback
+        self.period_s = float(period_s)
+        self._tree: tuple[Any, ...] = ()
+        self._next = -math.inf
+
+    def on_start(self, start: MissionStart) -> None:
+        self._tree = start.tree
+
+    def on_tick(self, s: TickSnapshot) -> None:
+        if s.t < self._next:
+            return
+        self._next = s.t + self.period_s
+        tip = None if s.tip is None else s.nodes[s.tip]
+        self.callback(
+            Progress(
+                t=s.t,
+                phase=s.phase,
+                homing_mode=s.homing_mode,
+                distance_home_m=s.distance_home_m,
+                keyframes=s.keyframes,
+                tip=self._tree[tip.uid].name if tip is not None else "",
+                feedback=tip.feedback if tip is not None else "",
+                checks=s.checks,
+                inconsistent=s.inconsistent,
+            )
+        )
+
+
 _stop_request: str | None = None  # set by a signal handler; read between ticks
 
 
@@ -130,7 +186,10 @@ class Executive:
     :param recorder: the recording (``None``: nothing written).
     :param faults: parsed fault specs; only ``false-loop-closure`` is applied here.
     :param mission: a prepared mission context (resume); default a fresh one.
-    :param progress: called every ``executive.progress_period_s`` of mission time.
+    :param progress: called every ``executive.progress_period_s`` of mission time (through a
+        `ProgressObserver`).
+    :param observers: telemetry observers (`mission.telemetry`); the recorder's and the
+        progress callback's are added here.
     :param crash_at_s: test hook simulating a killed process: ``os._exit(137)`` at this
         mission time, without any cleanup.
     :param leaf_factory: build leaves with this instead of the registry (tests/benchmarks).
@@ -150,6 +209,7 @@ class Executive:
         leaf_factory: Callable[[NodeSpec], py_trees.behaviour.Behaviour] | None = None,
         robot_kind: str = "sim",
         meta: dict[str, Any] | None = None,
+        observers: Iterable[Observer] = (),
     ) -> None:
         self.config = config
         self.spec = spec
@@ -189,8 +249,25 @@ class Executive:
             self._bb.register_key(key, access=Access.WRITE)
             self._bb.set(key, value)
         self.root = build(spec, leaf_factory)
-        self._nodes = list(self.root.iterate())
-        self._last_status = {id(n): n.status for n in self._nodes}
+        self._nodes, self.tree = tree_nodes(self.root, spec)  # by uid (pre-order)
+        self._node_status = [NodeStatus(i, n.status.value, "") for i, n in enumerate(self._nodes)]
+        self._uid = {id(n): i for i, n in enumerate(self._nodes)}
+        # status changes are reported children first (a leaf's result, then its parent's)
+        self._post_order = [self._uid[id(n)] for n in self.root.iterate()]
+        self.telemetry = Telemetry()
+        if recorder is not None:
+            self.telemetry.subscribe(RecordingObserver(recorder))
+        if progress is not None:
+            self.telemetry.subscribe(ProgressObserver(progress, config.executive.progress_period_s))
+        for o in observers:
+            self.telemetry.subscribe(o)
+        self._plan_src: PlanHome | None = None
+        self._plan_view: PlanView | None = None
+        self._map_sent = -1
+        self._next_map = -math.inf
+        self._slam_sent = -1
+        self._checks_seen = 0
+        self._inconsistent = 0
         self.ticks = 0
         self._tick_time_s = 0.0
         self._gt_t: list[float] = []
@@ -202,27 +279,59 @@ class Executive:
 
     # --- events -----------------------------------------------------------------------
     def _event(self, event: str, fields: dict[str, Any]) -> None:
+        """The mission's event sink (`MissionContext.log`): a typed event to the observers."""
         t = self.mission.elapsed_s() if hasattr(self, "mission") else 0.0
-        if self.recorder is not None:
-            self.recorder.event(t, event, fields)
         log.debug("t=%.1f %s %s", t, event, fields)
+        if not self.telemetry.active:
+            return
+        typed = event_from_log(t, event, fields)
+        if isinstance(typed, ConsistencyChecked):
+            typed = self._consistency_event(typed)
+        self.telemetry.event(typed)
+
+    def _consistency_event(self, event: ConsistencyChecked) -> ConsistencyChecked:
+        """The live check: its own record, the plan it tested, the flagged scans' geometry."""
+        m = self.mission
+        record = m.consistency_checks[-1] if m.consistency_checks else event.record
+        plan = m.plan_home
+        try:
+            flagged = flagged_scans(record.inconsistent_scans, self.world.keyframes)
+        except Exception as exc:  # monitoring must not end the mission
+            log.warning("flagged scans unavailable: %s", exc)
+            flagged = ()
+        return ConsistencyChecked(
+            event.t,
+            record,
+            path_xy=None if plan is None else plan.path_xy,
+            flagged=flagged,
+            fields=event.fields,
+        )
 
     def _status_changes(self) -> None:
-        for node in self._nodes:
-            key = id(node)
-            status = node.status
-            prev = self._last_status[key]
-            if status != prev:
-                self._last_status[key] = status
-                self._event(
-                    "status",
-                    {
-                        "node": node.name,
-                        "status": status.value,
-                        "previous": prev.value,
-                        "feedback": node.feedback_message,
-                    },
+        statuses = self._node_status
+        emit = self.telemetry.active
+        for uid in self._post_order:
+            node = self._nodes[uid]
+            status = node.status.value
+            old = statuses[uid]
+            if status != old.status or (emit and node.feedback_message != old.feedback):
+                statuses[uid] = NodeStatus(uid, status, node.feedback_message)
+                if status != old.status:
+                    self._event_status(uid, node, status, old.status)
+
+    def _event_status(self, uid: int, node: Any, status: str, previous: str) -> None:
+        log.debug("%s: %s -> %s", node.name, previous, status)
+        if self.telemetry.active:
+            self.telemetry.event(
+                StatusChanged(
+                    self.mission.elapsed_s(),
+                    uid,
+                    node.name,
+                    status,
+                    previous,
+                    node.feedback_message,
                 )
+            )
 
     # --- helpers ----------------------------------------------------------------------
     def ground_truth(self) -> Pose2 | None:
@@ -292,27 +401,127 @@ class Executive:
             self.world.flush(self.recorder.directory)
         except Exception as exc:  # a failed map export must not end the mission
             log.warning("map flush failed: %s", exc)
+        if self.telemetry.active:
+            self._maps_to_telemetry(force=True)
 
-    def _progress(self) -> None:
-        if self.progress is None:
+    # --- telemetry ----------------------------------------------------------------------
+    def _maps_to_telemetry(self, force: bool = False, render: bool = False) -> None:
+        """`MapUpdated` (+ `KeyframePoses` when SLAM moved poses) at most every
+        ``telemetry.map_period_s``, and only with a grid the mission already rendered: a
+        telemetry-triggered render could rebuild the maps at another moment than the mission
+        would have, and change it (``render`` only once the mission is over)."""
+        world = self.world
+        version = int(world.map_version)
+        t = self.mission.elapsed_s()
+        if version == self._map_sent or not (force or t >= self._next_map):
             return
-        tip = self.root.tip()
+        grid = world.grid() if render else world.current_grid()
+        if grid is None:
+            return
+        self._map_sent = version
+        self._next_map = t + self.config.telemetry.map_period_s
+        self.telemetry.event(MapUpdated(t, version, grid))
+        slam_version = world.slam_version
+        if slam_version != self._slam_sent:
+            self._slam_sent = slam_version
+            self.telemetry.event(KeyframePoses(t, world.keyframe_poses()))
+
+    def _keyframe_to_telemetry(self, kf: Any, obs: Any) -> None:
+        cloud = None
+        if obs.cloud_base is not None and getattr(kf, "cloud_path", None) is not None:
+            cloud = finite_points(obs.cloud_base)
+        self.telemetry.event(
+            KeyframeAdded(
+                self.mission.elapsed_s(),
+                int(kf.id),
+                float(kf.stamp_s),
+                kf.T_odom_base,
+                kf.T_map_base,
+                kf.scan,
+                cloud,
+            )
+        )
+
+    def _plan(self) -> PlanView | None:
+        plan = self.mission.plan_home
+        if plan is not self._plan_src:  # a new plan: one view per plan, not per tick
+            self._plan_src = plan
+            self._plan_view = (
+                None
+                if plan is None
+                else PlanView(
+                    plan.path_xy,
+                    float(plan.length_m),
+                    float(plan.t - self.mission.start_time_s),
+                    int(plan.map_version),
+                )
+            )
+        return self._plan_view
+
+    def _rewind(self) -> RewindView | None:
         m = self.mission
-        try:
-            d = m.distance_home_m(self.world)
-        except Exception:
-            d = math.nan
-        self.progress(
-            Progress(
-                t=m.elapsed_s(),
-                phase=m.phase,
-                homing_mode=m.homing_mode,
-                distance_home_m=d,
-                keyframes=len(self.world.keyframes),
-                tip=tip.name if tip is not None else "",
-                feedback=tip.feedback_message if tip is not None else "",
-                checks=len(m.consistency_checks),
-                inconsistent=sum(not c.consistent for c in m.consistency_checks),
+        s = m.rewind_summary
+        if s is None:
+            return None
+        c = m.rewind_state.get("correction")
+        return RewindView(
+            steps=int(s.get("steps", 0)),
+            accepted=int(s.get("accepted", 0)),
+            rejected=int(s.get("rejected", 0)),
+            partial=int(s.get("partial", 0)),
+            dropouts=int(s.get("dropouts", 0)),
+            waypoints=int(s.get("waypoints", 0)),
+            pose=m.rewind_pose,
+            correction=None if c is None else Pose2(*c),
+            distance_to_home_m=float(s.get("distance_to_home_m", math.nan)),
+            done=bool(s.get("done", False)),
+            failure=s.get("failed"),
+        )
+
+    def _snapshot(self, obs: Any, slam: Pose2, gt: Pose2 | None) -> TickSnapshot:
+        m, world = self.mission, self.world
+        estimate = m.pose_estimate(world)
+        checks = m.consistency_checks
+        if len(checks) != self._checks_seen:
+            self._checks_seen = len(checks)
+            self._inconsistent = sum(not c.consistent for c in checks)
+        tip = self.root.tip()
+        return TickSnapshot(
+            tick=self.ticks,
+            t=m.elapsed_s(),
+            stamp_s=float(obs.stamp_s),
+            odometry=obs.T_odom_base,
+            slam=slam,
+            T_map_odom=world.T_map_odom,
+            estimate=estimate,
+            ground_truth=gt,
+            phase=m.phase,
+            homing_mode=m.homing_mode,
+            exploration_complete=bool(m.exploration_complete),
+            distance_home_m=math.hypot(estimate.x - m.start_pose.x, estimate.y - m.start_pose.y),
+            keyframes=len(world.keyframes),
+            map_version=int(world.map_version),
+            nodes=tuple(self._node_status),
+            tip=None if tip is None else self._uid.get(id(tip)),
+            consistency=checks[-1] if checks else None,
+            checks=len(checks),
+            inconsistent=self._inconsistent,
+            plan=self._plan(),
+            rewind=self._rewind(),
+        )
+
+    def _start_telemetry(self) -> None:
+        self.telemetry.start(
+            MissionStart(
+                t=self.mission.elapsed_s(),
+                dt_s=self.dt_s,
+                tree=self.tree,
+                spec=self.spec,
+                config=self.config,
+                recording=None if self.recorder is None else self.recorder.directory,
+                robot=self.robot_kind,
+                resumed=self.mission.resumed,
+                meta=dict(self.meta),
             )
         )
 
@@ -321,8 +530,11 @@ class Executive:
         """One executive cycle without the physics step (read, update, tick, record)."""
         robot, world, mission = self.robot, self.world, self.mission
         obs = robot.read()
-        world.update(obs)
+        kf = world.update(obs)
         mission.observation = obs
+        telemetry = self.telemetry.active
+        if kf is not None and telemetry:
+            self._keyframe_to_telemetry(kf, obs)
         self._apply_faults()
         t0 = time.perf_counter()
         self.root.tick_once()
@@ -334,8 +546,9 @@ class Executive:
             self._gt_t.append(mission.elapsed_s())
             self._gt_xy.append((gt.x, gt.y))
         self._collision_events(gt)
-        if self.recorder is not None:
-            self.recorder.trajectory(obs.stamp_s, obs.T_odom_base, world.pose(), gt)
+        if telemetry:
+            self._maps_to_telemetry()
+            self.telemetry.tick(self._snapshot(obs, world.pose(), gt))
         return self.root.status
 
     def _collision_events(self, gt: Pose2 | None) -> None:
@@ -354,11 +567,12 @@ class Executive:
         cfg = self.config.executive
         wall0 = time.perf_counter()
         self.root.setup_with_descendants()
+        self._start_telemetry()
         self._event(
             "mission_started" if not self.mission.resumed else "mission_resumed",
             {"tree": self.meta.get("tree"), "dt_s": self.dt_s, **self.meta},
         )
-        next_state = next_flush = next_progress = -math.inf
+        next_state = next_flush = -math.inf
         try:
             while True:
                 if _stop_request is not None:  # Ctrl-C / SIGTERM, honoured between ticks
@@ -371,9 +585,6 @@ class Executive:
                 if t >= next_flush:
                     self._flush_maps()
                     next_flush = t + cfg.map_flush_period_s
-                if t >= next_progress:
-                    self._progress()
-                    next_progress = t + cfg.progress_period_s
                 if status == Status.SUCCESS:
                     self._finish("home", "tree succeeded")
                     break
@@ -431,8 +642,20 @@ class Executive:
         self._event("mission_ended", {"outcome": self._outcome, "reason": self._reason})
         self._write_state()
         self._flush_maps()
-        if self.recorder is not None:
-            self.recorder.close()
+        try:
+            if self.telemetry.active:
+                try:
+                    self._maps_to_telemetry(force=True, render=True)  # the final map
+                except Exception as exc:
+                    log.warning("final map for telemetry failed: %s", exc)
+            self.telemetry.end(
+                MissionEnd(
+                    self.mission.elapsed_s(), self.ticks, self._outcome or "aborted", self._reason
+                )
+            )
+        finally:
+            if self.recorder is not None:
+                self.recorder.close()
 
     # --- result -----------------------------------------------------------------------
     def _rewind_result(self) -> dict[str, Any] | None:

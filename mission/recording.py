@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from mission.telemetry import BaseObserver, TelemetryEvent, TickSnapshot
 from perception.geometry import Pose2
 from perception.trajectory_io import append_tum_line
 
@@ -103,6 +104,28 @@ class Recorder:
         for f in self._files.values():
             f.close()
         self.closed = True
+
+
+class RecordingObserver(BaseObserver):
+    """The recording's share of the telemetry stream: every event with a log form becomes an
+    ``events.jsonl`` line, every snapshot one line per estimate in the TUM trajectories.
+
+    Critical: a recording that cannot be written aborts the mission (robot stopped) rather
+    than running on without a record.
+    """
+
+    critical = True
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+
+    def on_event(self, event: TelemetryEvent) -> None:
+        record = event.log_record()
+        if record is not None:
+            self.recorder.event(event.t, record[0], record[1])
+
+    def on_tick(self, s: TickSnapshot) -> None:
+        self.recorder.trajectory(s.stamp_s, s.odometry, s.slam, s.ground_truth)
 
 
 # --- reading ----------------------------------------------------------------------------

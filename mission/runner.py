@@ -46,6 +46,8 @@ class RunOptions:
     robot: str = "sim"
     crash_at_s: float | None = None
     progress: Callable[[Progress], None] | None = None
+    #: telemetry observers (`mission.telemetry.Observer`) besides the built-in ones
+    observers: list[Any] = field(default_factory=list)
 
 
 def effective_config(options: RunOptions) -> AriadneConfig:
@@ -75,6 +77,20 @@ def parse_faults(config: AriadneConfig) -> list[Any]:
     from mission.faults import parse_fault
 
     return [parse_fault(s) for s in config.simulator.faults]
+
+
+def mission_observers(robot: Any, kind: str, extra: list[Any] | None = None) -> list[Any]:
+    """The telemetry observers of a mission: the backend's own (ROS 2 publishers with
+    ``--robot ros2``), then ``extra``. The recording and progress observers are added by
+    the `Executive` itself."""
+    observers: list[Any] = []
+    if kind == "ros2":
+        from mission.hardware.ros2 import Ros2Robot
+
+        if isinstance(robot, Ros2Robot):
+            observers.extend(robot.telemetry_observers())
+    observers.extend(extra or [])
+    return observers
 
 
 def _world_model(config: AriadneConfig, storage_dir: Path) -> Any:
@@ -123,6 +139,7 @@ def run_mission(options: RunOptions) -> MissionResult:
                 "world": config.simulator.world,
                 "seed": config.simulator.seed,
             },
+            observers=mission_observers(robot, options.robot, options.observers),
         )
         return executive.run()
     finally:
@@ -179,6 +196,7 @@ def resume_mission(
     robot_kind: str | None = None,
     progress: Callable[[Progress], None] | None = None,
     force: bool = False,
+    observers: list[Any] | None = None,
 ) -> MissionResult:
     """Continue homing from a recording whose process died.
 
@@ -254,6 +272,7 @@ def resume_mission(
             progress=progress,
             robot_kind=kind,
             meta=meta,
+            observers=mission_observers(robot, kind, observers),
         )
         for rec, f in zip(executive.faults, faults_state, strict=False):
             rec.applied_at_s = f.get("applied_at_s")  # already in the replayed graph

@@ -135,6 +135,22 @@ class WorldModel:
             return Pose2.identity()
         return self.slam.pose(last.id) @ last.T_odom_base.inverse()
 
+    @property
+    def slam_version(self) -> int:
+        """Changes whenever the pose graph's estimate changes (keyframe poses may have moved)."""
+        return int(self.slam.version)
+
+    def keyframe_poses(self) -> FloatArray:
+        """(N, 3) ``x, y, theta`` of keyframes 0..N-1 at the current SLAM estimate, map frame."""
+        return self.keyframes.map_poses().reshape(-1, 3)
+
+    def current_grid(self) -> GridMap | None:
+        """:meth:`grid` if it is already rendered at the current :attr:`map_version`, else
+        ``None``; never renders (an observer asking must not move a map rebuild)."""
+        if self._grid_cache is None or self._grid_cache[0] != self.map_version:
+            return None
+        return self._grid_cache[1]
+
     def pose(self) -> Pose2:
         """``T_map_base`` now: the last odometry reading corrected by SLAM."""
         if self._odom is None:

@@ -392,16 +392,7 @@ class Ros2Robot:
             }
 
     def _on_status_timer(self) -> None:
-        mission, tree = _executive_snapshot(self)
-        if mission:
-            with self._lock:
-                self._mission_status.update(mission)
         self._publish_json(self._status_pub, self.status())
-        if tree is not None:
-            text = json.dumps(tree, default=_json_default, sort_keys=True)
-            if text != self._last_tree:
-                self._last_tree = text
-                self._publish_json(self._tree_pub, tree)
 
     def _publish_json(self, pub: Any, obj: Any) -> None:
         if self._closed:
@@ -414,13 +405,28 @@ class Ros2Robot:
             return
 
     def set_mission_status(self, status: Mapping[str, Any]) -> None:
-        """Merge mission fields (phase, homing mode, distance home, ...) into the status topic."""
+        """Merge mission fields (phase, homing mode, distance home, ...) into the status topic.
+
+        Called by the mission's telemetry (`mission.hardware.ros2_telemetry`), which is the
+        only source of mission fields: this backend never looks at the tree or blackboard.
+        """
         with self._lock:
             self._mission_status.update(status)
 
     def publish_tree(self, snapshot: Any) -> None:
-        """Publish a tree snapshot (JSON-serialisable, e.g. node name -> status) on ``tree_topic``."""
+        """Publish a tree snapshot (JSON-serialisable) on ``tree_topic`` if it changed."""
+        text = json.dumps(snapshot, default=_json_default, sort_keys=True)
+        with self._lock:
+            if text == self._last_tree:
+                return
+            self._last_tree = text
         self._publish_json(self._tree_pub, snapshot)
+
+    def telemetry_observers(self) -> list[Any]:
+        """The observers that publish a mission driving this robot (`ros2_telemetry`)."""
+        from mission.hardware.ros2_telemetry import Ros2Telemetry
+
+        return [Ros2Telemetry(self)]
 
     # --- Robot protocol -------------------------------------------------------------------
     def wait_for_data(self, timeout_s: float) -> None:
@@ -598,48 +604,6 @@ class Ros2Robot:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _executive_snapshot(robot: Ros2Robot) -> tuple[dict[str, Any], dict[str, Any] | None]:
-    """Mission status and tree snapshot of the executive driving ``robot``, if any.
-
-    Reads the agreed blackboard keys (interfaces.md: "/robot", "/mission"); the tree is
-    reached through the mission's event sink (the executive's bound method). Runs in the
-    node's thread while the executive ticks: values may be one tick old, which is fine for
-    monitoring. Returns ``({}, None)`` when no executive drives this robot.
-    """
-    import sys
-
-    if "py_trees" not in sys.modules:
-        return {}, None
-    try:
-        storage = sys.modules["py_trees"].blackboard.Blackboard.storage
-        if storage.get("/robot") is not robot:
-            return {}, None
-        m = storage.get("/mission")
-        if m is None:
-            return {}, None
-        last = m.consistency_checks[-1] if m.consistency_checks else None
-        status: dict[str, Any] = {
-            "phase": m.phase,
-            "homing_mode": m.homing_mode,
-            "elapsed_s": float(m.elapsed_s()),
-            "exploration_complete": bool(m.exploration_complete),
-            "consistency_checks": len(m.consistency_checks),
-            "last_consistent": None if last is None else bool(last.consistent),
-        }
-        root = getattr(getattr(m.events, "__self__", None), "root", None)
-        if root is None:
-            return status, None
-        tip = root.tip()
-        nodes = [
-            {"name": n.name, "status": n.status.value, "feedback": n.feedback_message}
-            for n in root.iterate()
-        ]
-        return status, {"tip": None if tip is None else tip.name, "nodes": nodes}
-    except Exception:  # monitoring must never disturb the robot
-        log.debug("executive snapshot failed", exc_info=True)
-        return {}, None
 
 
 def _reason_kind(reason: str | None) -> str | None:
