@@ -4,9 +4,25 @@ The grid is a *padded* step-cost array (one border of ``inf``), flattened C-orde
 neighbour indices never leave the array and no bounds checks are needed. The search is
 8-connected without corner cutting (a diagonal move needs both orthogonal neighbours
 traversable), the edge cost is ``step * (c[u] + c[v]) / 2`` with ``step`` 1 or sqrt(2)
-cells (the same convention as scikit-image's ``MCP_Geometric``), and the open list is an
-indexed binary heap with decrease-key stored in flat arrays, so its size is bounded by the
-open set rather than by the number of pushes.
+cells (the same convention as scikit-image's ``MCP_Geometric``).
+
+Open lists are bucket queues, not binary heaps: a cell goes into the bucket
+``floor(key / width)`` of a circular array of buckets (singly linked lists threaded
+through one recycled entry pool), so a push and a pop are O(1) and touch a few cache lines.
+Stale entries (a cell pushed again with a smaller cost) are skipped when popped.
+
+- Dijkstra (:func:`dijkstra_until`): buckets as wide as the cheapest edge are exact (Dial
+  1969; Dinitz 1978): a cell popped from bucket k cannot be improved by another cell of
+  bucket k, since any edge leaves that bucket. Every settled value is the same as a
+  binary-heap Dijkstra's, bit for bit (both compute the unique solution of
+  ``g[v] = min_u fl(g[u] + c(u, v))`` in increasing order).
+- A* (:func:`astar_buckets`): the reduced edge costs of a consistent heuristic can be 0, so
+  no bucket width is exact by itself. The search orders by ``f = g + h`` in narrow buckets
+  (LIFO inside one: deeper cells first, which on plateaus of equal ``f`` is the usual tie
+  breaking), reopens a closed cell whose ``g`` improves (rare: only paths inside one bucket
+  can do it), and stops only once the lowest bucket's lower bound reaches the goal's
+  ``g``: optimal for an admissible heuristic, like a label-correcting search pruned by the
+  incumbent.
 
 Units here are cells; the Python wrapper in `planning.astar` converts to metres.
 """
@@ -17,189 +33,236 @@ import numpy as np
 from numba import njit
 
 SQRT2 = 1.4142135623730951
-
-_UNSEEN = np.uint8(0)
-_OPEN = np.uint8(1)
-_CLOSED = np.uint8(2)
-
-
-@njit(cache=True, inline="always")
-def _less(fa: float, ha: float, fb: float, hb: float) -> bool:
-    # Order by f, ties by smaller h (deeper nodes first): far fewer expansions on plateaus.
-    return fa < fb or (fa == fb and ha < hb)
-
-
-@njit(cache=True, inline="always")
-def _sift_up(hn, hf, hh, pos, i):  # type: ignore[no-untyped-def]
-    node, f, h = hn[i], hf[i], hh[i]
-    while i > 0:
-        parent = (i - 1) >> 1
-        if _less(f, h, hf[parent], hh[parent]):
-            hn[i], hf[i], hh[i] = hn[parent], hf[parent], hh[parent]
-            pos[hn[i]] = i
-            i = parent
-        else:
-            break
-    hn[i], hf[i], hh[i] = node, f, h
-    pos[node] = i
-
-
-@njit(cache=True, inline="always")
-def _sift_down(hn, hf, hh, pos, i, n):  # type: ignore[no-untyped-def]
-    node, f, h = hn[i], hf[i], hh[i]
-    while True:
-        child = 2 * i + 1
-        if child >= n:
-            break
-        right = child + 1
-        if right < n and _less(hf[right], hh[right], hf[child], hh[child]):
-            child = right
-        if _less(hf[child], hh[child], f, h):
-            hn[i], hf[i], hh[i] = hn[child], hf[child], hh[child]
-            pos[hn[i]] = i
-            i = child
-        else:
-            break
-    hn[i], hf[i], hh[i] = node, f, h
-    pos[node] = i
+#: A* bucket width (cells of f): narrower = fewer reopened cells, more empty buckets
+#: visited; measured on 2000 x 2000 mazes (scripts/planning_bench.py), 0.02-0.1 are alike.
+ASTAR_BUCKET_CELLS = 0.05
+_MAX_BUCKETS = 1 << 20
+_NO_PARENT = np.uint8(255)
 
 
 @njit(cache=True)
-def astar_padded(cost, width, start, goal, heuristic_weight):  # type: ignore[no-untyped-def]
+def cost_range(cost):  # type: ignore[no-untyped-def]
+    """(smallest, largest) finite step cost of a flat cost array; (inf, 0) if none."""
+    lo = np.inf
+    hi = 0.0
+    for i in range(cost.shape[0]):
+        c = cost[i]
+        if c < lo:
+            lo = c
+        if c > hi and c != np.inf:
+            hi = c
+    return lo, hi
+
+
+@njit(cache=True)
+def bucket_layout(width_cells, max_key_step):  # type: ignore[no-untyped-def]
+    """(bucket width, number of buckets) so that one step raises a key by less than the
+    circular array spans: ``n * width > max_key_step``; n is a power of two, capped (the
+    width grows instead)."""
+    w = width_cells
+    n = 2
+    need = max_key_step / w + 2.0
+    while n < need and n < _MAX_BUCKETS:
+        n *= 2
+    if n < need:
+        w = max_key_step / (n - 2)
+    return w, n
+
+
+@njit(cache=True, inline="always")
+def _octile(dr, dc):  # type: ignore[no-untyped-def]
+    ady = abs(dr)
+    adx = abs(dc)
+    return adx + ady + (SQRT2 - 2.0) * min(adx, ady)
+
+
+@njit(cache=True)
+def astar_buckets(  # type: ignore[no-untyped-def]
+    cost, width, start, goal, heuristic_weight, bucket_width, n_buckets, g, state, parent
+):
     """A* from ``start`` to ``goal`` (flat indices into the padded grid).
 
-    :param cost: (Hp * Wp,) float64 step-cost multipliers, ``inf`` = blocked, border inf.
+    :param cost: (Hp * Wp,) float32/64 step-cost multipliers >= 1, ``inf`` = blocked,
+        border inf.
     :param width: Wp, the padded row length.
-    :param heuristic_weight: 1.0 = optimal A*; > 1 = weighted A* (faster, suboptimal).
-    :returns: (path flat indices start..goal (int64, empty if unreachable), g of the goal
-        in cells, number of expanded cells).
+    :param heuristic_weight: 1.0 = optimal A*; > 1 = weighted A* (stops at the first
+        expansion of the goal: faster, suboptimal by at most that factor).
+    :param bucket_width, n_buckets: from :func:`bucket_layout` for the largest possible
+        one-step increase of f, ``sqrt(2) * (max cost + heuristic_weight)``.
+    :param g: (n,) float64 work array (no initialisation needed).
+    :param state: (n,) uint8 work array, all 0 on entry (0 unseen, 1 open, 2 closed).
+    :param parent: (n,) uint8 work array: the move (0..7) that reached each cell.
+    :returns: (path flat indices start..goal (int64, empty if unreachable), cost of that
+        path in cells (summed along it), number of expansions (reopened cells count again)).
     """
-    n_cells = cost.shape[0]
-    pos = np.full(n_cells, -1, dtype=np.int32)
-    g = np.empty(n_cells, dtype=np.float64)
-    parent = np.empty(n_cells, dtype=np.int32)  # int32: half the memory traffic
-    return astar_workspace(cost, width, start, goal, heuristic_weight, pos, g, parent)
-
-
-@njit(cache=True)
-def astar_workspace(  # type: ignore[no-untyped-def]
-    cost, width, start, goal, heuristic_weight, pos, g, parent
-):
-    """:func:`astar_padded` with caller-provided work arrays.
-
-    ``pos`` must be all -1 on entry: it is both the cell state (-1 unseen, -2 closed) and,
-    for open cells, the index in the heap. Reusing the arrays between searches on the same
-    grid size avoids page faults on fresh memory, a large part of a search on big grids.
-    """
-    n_cells = cost.shape[0]
-    if n_cells >= 2**31 - 1:
-        raise ValueError("grid too large for int32 indices")
-    cap = 1 << 14
-    hn = np.empty(cap, dtype=np.int32)
-    hf = np.empty(cap, dtype=np.float64)
-    hh = np.empty(cap, dtype=np.float64)
-
+    mask = n_buckets - 1
+    inv_w = 1.0 / bucket_width
+    head = np.full(n_buckets, -1, dtype=np.int32)
+    cap = 1 << 12
+    e_node = np.empty(cap, dtype=np.int32)
+    e_next = np.empty(cap, dtype=np.int32)
+    e_g = np.empty(cap, dtype=np.float64)
+    free = -1
+    used = 1
+    offs = np.array([1, -1, width, -width, width + 1, width - 1, -width + 1, -width - 1])
+    drs = np.array([0, 0, 1, -1, 1, 1, -1, -1])
+    dcs = np.array([1, -1, 0, 0, 1, -1, 1, -1])
+    inf32 = np.float32(np.inf)
     gr = goal // width
     gc = goal - gr * width
-    offsets = np.array(
-        [1, -1, width, -width, width + 1, width - 1, -width + 1, -width - 1], dtype=np.int64
-    )
-    drs = np.array([0, 0, 1, -1, 1, 1, -1, -1], dtype=np.int64)
-    dcs = np.array([1, -1, 0, 0, 1, -1, 1, -1], dtype=np.int64)
-    inf = np.inf
-
-    g[start] = 0.0
-    parent[start] = -1
     sr = start // width
     sc = start - sr * width
-    ady, adx = abs(sr - gr), abs(sc - gc)
-    h0 = heuristic_weight * (adx + ady + (SQRT2 - 2.0) * min(adx, ady))
-    hn[0], hf[0], hh[0] = start, h0, h0
-    pos[start] = 0
-    n = 1
+    exact = heuristic_weight == 1.0
+    g[start] = 0.0
+    state[start] = 1
+    parent[start] = _NO_PARENT
+    kcur = np.int64(heuristic_weight * _octile(sr - gr, sc - gc) * inv_w)
+    e_node[0] = start
+    e_next[0] = -1
+    e_g[0] = 0.0
+    head[kcur & mask] = 0
+    count = 1
     expanded = 0
-    found = False
-    while n > 0:
-        u = np.int64(hn[0])
-        n -= 1
-        if n > 0:
-            hn[0], hf[0], hh[0] = hn[n], hf[n], hh[n]
-            pos[hn[0]] = 0
-            _sift_down(hn, hf, hh, pos, 0, n)
-        pos[u] = -2
+    g_best = np.inf
+    while count > 0:
+        slot = kcur & mask
+        e = head[slot]
+        if e < 0:
+            kcur += 1
+            if kcur * bucket_width >= g_best:
+                break  # every open cell's f (a lower bound) is at least the goal's g
+            continue
+        head[slot] = e_next[e]
+        count -= 1
+        u = np.int64(e_node[e])
+        g_pushed = e_g[e]
+        e_next[e] = free
+        free = e
+        gu = g[u]
+        if g_pushed > gu or state[u] == 2:
+            continue  # stale: pushed again with a smaller g, or already expanded
+        state[u] = 2
         expanded += 1
         if u == goal:
-            found = True
-            break
-        gu = g[u]
+            g_best = gu
+            if not exact:
+                break
+            continue
         cu = cost[u]
         ur = u // width
         uc = u - ur * width
+        c_e = cost[u + 1]
+        c_w = cost[u - 1]
+        c_n = cost[u + width]
+        c_s = cost[u - width]
         for k in range(8):
-            v = u + offsets[k]
-            cv = cost[v]
-            if cv == inf:
-                continue
-            pv = pos[v]
-            if pv == -2:
-                continue
-            if k >= 4:
+            if k == 0:
+                cv = c_e
+            elif k == 1:
+                cv = c_w
+            elif k == 2:
+                cv = c_n
+            elif k == 3:
+                cv = c_s
+            else:
                 # no corner cutting: both orthogonal neighbours must be traversable
-                if cost[u + drs[k] * width] == inf or cost[u + dcs[k]] == inf:
+                if k == 4:
+                    if c_n == inf32 or c_e == inf32:
+                        continue
+                elif k == 5:
+                    if c_n == inf32 or c_w == inf32:
+                        continue
+                elif k == 6:
+                    if c_s == inf32 or c_e == inf32:
+                        continue
+                elif c_s == inf32 or c_w == inf32:
                     continue
-                step = SQRT2
+                cv = cost[u + offs[k]]
+            if cv == inf32:
+                continue
+            v = u + offs[k]
+            sv = state[v]
+            if k >= 4:
+                gv = gu + SQRT2 * 0.5 * (cu + cv)
             else:
-                step = 1.0
-            gv = gu + step * 0.5 * (cu + cv)
-            if pv >= 0:
-                if gv >= g[v]:
-                    continue
-                g[v] = gv
-                parent[v] = u
-                hf[pv] = gv + hh[pv]
-                _sift_up(hn, hf, hh, pos, pv)
+                gv = gu + 0.5 * (cu + cv)
+            if sv != 0 and gv >= g[v]:
+                continue
+            g[v] = gv
+            state[v] = 1  # a closed cell reached more cheaply is reopened
+            parent[v] = k
+            fv = gv + heuristic_weight * _octile(ur + drs[k] - gr, uc + dcs[k] - gc)
+            if fv >= g_best:
+                continue  # cannot lead to a cheaper goal
+            kv = np.int64(fv * inv_w)
+            if kv < kcur:
+                kv = kcur  # rounding only (f never decreases along an edge)
+            if free >= 0:
+                e = free
+                free = e_next[e]
             else:
-                vr = ur + drs[k]
-                vc = uc + dcs[k]
-                ady = abs(vr - gr)
-                adx = abs(vc - gc)
-                hv = heuristic_weight * (adx + ady + (SQRT2 - 2.0) * min(adx, ady))
-                g[v] = gv
-                parent[v] = u
-                if n == cap:
+                if used == cap:
                     cap *= 2
-                    hn2 = np.empty(cap, dtype=np.int32)
-                    hf2 = np.empty(cap, dtype=np.float64)
-                    hh2 = np.empty(cap, dtype=np.float64)
-                    hn2[:n] = hn[:n]
-                    hf2[:n] = hf[:n]
-                    hh2[:n] = hh[:n]
-                    hn, hf, hh = hn2, hf2, hh2
-                hn[n], hf[n], hh[n] = v, gv + hv, hv
-                pos[v] = n
-                n += 1
-                _sift_up(hn, hf, hh, pos, n - 1)
-    if not found:
+                    a = np.empty(cap, dtype=np.int32)
+                    a[:used] = e_node[:used]
+                    e_node = a
+                    b = np.empty(cap, dtype=np.int32)
+                    b[:used] = e_next[:used]
+                    e_next = b
+                    c = np.empty(cap, dtype=np.float64)
+                    c[:used] = e_g[:used]
+                    e_g = c
+                e = used
+                used += 1
+            e_node[e] = v
+            e_g[e] = gv
+            s = kv & mask
+            e_next[e] = head[s]
+            head[s] = e
+            count += 1
+    if g_best == np.inf:
         return np.empty(0, dtype=np.int64), np.inf, expanded
+    path = trace_parents(parent, offs, goal)
+    return path, path_cost(cost, width, path), expanded
+
+
+@njit(cache=True)
+def trace_parents(parent, offs, goal):  # type: ignore[no-untyped-def]
+    """Flat indices from the root (the cell without a parent move) to ``goal``."""
     length = 1
-    w = goal
-    while parent[w] != -1:
-        w = np.int64(parent[w])
+    x = goal
+    while parent[x] != _NO_PARENT:
+        x = x - offs[parent[x]]
         length += 1
     path = np.empty(length, dtype=np.int64)
-    w = goal
+    x = goal
     for i in range(length - 1, -1, -1):
-        path[i] = w
-        w = np.int64(parent[w])
-    return path, g[goal], expanded
+        path[i] = x
+        if parent[x] != _NO_PARENT:
+            x = x - offs[parent[x]]
+    return path
+
+
+@njit(cache=True)
+def path_cost(cost, width, path):  # type: ignore[no-untyped-def]
+    """Cost of a path of 8-adjacent flat indices, summed from its first cell, cells."""
+    total = 0.0
+    for i in range(1, path.shape[0]):
+        a = path[i - 1]
+        b = path[i]
+        d = abs(b - a)
+        step = 1.0 if (d == 1 or d == width) else SQRT2
+        total += step * 0.5 * (cost[a] + cost[b])
+    return total
 
 
 @njit(cache=True)
 def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-def]
     """Cost-to-come from ``start`` to every cell (padded flat grid), ``inf`` if unreachable.
 
-    Same moves and edge costs as :func:`astar_padded`; stops expanding beyond ``max_cost``
-    (cells). Used for frontier reachability and as a whole-map distance field.
+    Same moves and edge costs as :func:`astar_buckets`; cells beyond ``max_cost`` (cells)
+    are not expanded (their value may be tentative). Used for frontier reachability and
+    as a whole-map distance field.
     """
     return dijkstra_until(cost, width, start, max_cost, np.empty(0, dtype=np.int64), False)
 
@@ -207,79 +270,148 @@ def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-de
 @njit(cache=True)
 def dijkstra_until(cost, width, start, max_cost, targets, until_targets):  # type: ignore[no-untyped-def]
     """:func:`dijkstra_padded`, which with ``until_targets`` stops once every cell of
-    ``targets`` is settled: the expansion is the same step for step, so every settled cell
-    gets the same value; cells not settled when it stops keep a tentative value (or inf).
+    ``targets`` is settled: every settled cell (the targets included) has its exact value;
+    cells not settled when it stops keep a tentative value (or inf).
     """
     n_cells = cost.shape[0]
+    g = np.full(n_cells, np.inf)
+    if cost[start] == np.inf:
+        g[start] = 0.0  # a blocked start reaches nothing
+        return g
+    lo, hi = cost_range(cost)
+    if not lo > 0.0:
+        raise ValueError("Dijkstra needs step costs > 0")
     state = np.zeros(n_cells, dtype=np.uint8)
-    is_target = np.zeros(n_cells, dtype=np.bool_)
     remaining = 0
     for t in targets:
-        if not is_target[t]:
-            is_target[t] = True
+        if state[t] == 0:
+            state[t] = 3  # 3 = unseen target, 4 = open target
             remaining += 1
-    g = np.full(n_cells, np.inf)
-    pos = np.empty(n_cells, dtype=np.int32)
-    cap = 1 << 14
-    hn = np.empty(cap, dtype=np.int32)
-    hf = np.empty(cap, dtype=np.float64)
-    hh = np.zeros(cap, dtype=np.float64)
-    offsets = np.array(
-        [1, -1, width, -width, width + 1, width - 1, -width + 1, -width - 1], dtype=np.int64
+    # Buckets as wide as the cheapest edge (one straight step between two cheapest cells)
+    # are exact; a hair narrower, so that rounding in floor(g / w) cannot put two values
+    # an edge apart into one bucket. A step raises g by at most sqrt(2) * the largest cost.
+    w0 = lo * (1.0 - 1e-6)
+    w, n_buckets = bucket_layout(w0, SQRT2 * hi)
+    if w > w0:
+        raise ValueError("cost range too wide for an exact bucket queue")
+    settle_bucket_queue(
+        cost, width, start, max_cost, until_targets, remaining, w, n_buckets, g, state
     )
-    drs = np.array([0, 0, 1, -1, 1, 1, -1, -1], dtype=np.int64)
-    dcs = np.array([1, -1, 0, 0, 1, -1, 1, -1], dtype=np.int64)
+    return g
+
+
+@njit(cache=True)
+def settle_bucket_queue(  # type: ignore[no-untyped-def]
+    cost, width, start, max_cost, until_targets, remaining, w, n_buckets, g, state
+):
+    """Dijkstra's loop of :func:`dijkstra_until` (``state`` 0/1/2, targets 3/4)."""
+    mask = n_buckets - 1
+    inv_w = 1.0 / w
+    head = np.full(n_buckets, -1, dtype=np.int32)
+    cap = 1 << 12
+    e_node = np.empty(cap, dtype=np.int32)
+    e_next = np.empty(cap, dtype=np.int32)
+    e_g = np.empty(cap, dtype=np.float64)
+    free = -1
+    used = 1
+    offs = np.array([1, -1, width, -width, width + 1, width - 1, -width + 1, -width - 1])
+    inf32 = np.float32(np.inf)
     g[start] = 0.0
-    state[start] = _OPEN
-    hn[0], hf[0] = start, 0.0
-    pos[start] = 0
-    n = 1
-    while n > 0 and (remaining > 0 or not until_targets):
-        u = hn[0]
-        n -= 1
-        if n > 0:
-            hn[0], hf[0] = hn[n], hf[n]
-            pos[hn[0]] = 0
-            _sift_down(hn, hf, hh, pos, 0, n)
-        state[u] = _CLOSED
-        if is_target[u]:
-            remaining -= 1
+    state[start] = 4 if state[start] == 3 else 1
+    e_node[0] = start
+    e_next[0] = -1
+    e_g[0] = 0.0
+    kcur = np.int64(0)
+    head[0] = 0
+    count = 1
+    while count > 0 and (remaining > 0 or not until_targets):
+        slot = kcur & mask
+        e = head[slot]
+        if e < 0:
+            kcur += 1
+            if kcur * w > max_cost:
+                break  # every open cell is beyond max_cost: none would be expanded
+            continue
+        head[slot] = e_next[e]
+        count -= 1
+        u = np.int64(e_node[e])
+        g_pushed = e_g[e]
+        e_next[e] = free
+        free = e
         gu = g[u]
+        su = state[u]
+        if g_pushed > gu or su == 2:
+            continue
+        if su == 4:
+            remaining -= 1
+        state[u] = 2
         if gu > max_cost:
             continue
         cu = cost[u]
+        c_e = cost[u + 1]
+        c_w = cost[u - 1]
+        c_n = cost[u + width]
+        c_s = cost[u - width]
         for k in range(8):
-            v = u + offsets[k]
-            cv = cost[v]
-            if cv == np.inf or state[v] == _CLOSED:
+            if k == 0:
+                cv = c_e
+            elif k == 1:
+                cv = c_w
+            elif k == 2:
+                cv = c_n
+            elif k == 3:
+                cv = c_s
+            else:
+                if k == 4:
+                    if c_n == inf32 or c_e == inf32:
+                        continue
+                elif k == 5:
+                    if c_n == inf32 or c_w == inf32:
+                        continue
+                elif k == 6:
+                    if c_s == inf32 or c_e == inf32:
+                        continue
+                elif c_s == inf32 or c_w == inf32:
+                    continue
+                cv = cost[u + offs[k]]
+            if cv == inf32:
+                continue
+            v = u + offs[k]
+            sv = state[v]
+            if sv == 2:
                 continue
             if k >= 4:
-                if cost[u + drs[k] * width] == np.inf or cost[u + dcs[k]] == np.inf:
-                    continue
-                step = SQRT2
+                gv = gu + SQRT2 * 0.5 * (cu + cv)
             else:
-                step = 1.0
-            gv = gu + step * 0.5 * (cu + cv)
-            if state[v] == _OPEN:
-                if gv >= g[v]:
-                    continue
-                g[v] = gv
-                i = pos[v]
-                hf[i] = gv
-                _sift_up(hn, hf, hh, pos, i)
+                gv = gu + 0.5 * (cu + cv)
+            if (sv == 1 or sv == 4) and gv >= g[v]:
+                continue
+            g[v] = gv
+            if sv == 0:
+                state[v] = 1
+            elif sv == 3:
+                state[v] = 4
+            kv = np.int64(gv * inv_w)
+            if free >= 0:
+                e = free
+                free = e_next[e]
             else:
-                g[v] = gv
-                state[v] = _OPEN
-                if n == cap:
+                if used == cap:
                     cap *= 2
-                    hn2 = np.empty(cap, dtype=np.int32)
-                    hf2 = np.empty(cap, dtype=np.float64)
-                    hh2 = np.zeros(cap, dtype=np.float64)
-                    hn2[:n] = hn[:n]
-                    hf2[:n] = hf[:n]
-                    hn, hf, hh = hn2, hf2, hh2
-                hn[n], hf[n] = v, gv
-                pos[v] = n
-                n += 1
-                _sift_up(hn, hf, hh, pos, n - 1)
-    return g
+                    a = np.empty(cap, dtype=np.int32)
+                    a[:used] = e_node[:used]
+                    e_node = a
+                    b = np.empty(cap, dtype=np.int32)
+                    b[:used] = e_next[:used]
+                    e_next = b
+                    c = np.empty(cap, dtype=np.float64)
+                    c[:used] = e_g[:used]
+                    e_g = c
+                e = used
+                used += 1
+            e_node[e] = v
+            e_g[e] = gv
+            s = kv & mask
+            e_next[e] = head[s]
+            head[s] = e
+            count += 1

@@ -8,10 +8,13 @@ metres and cells, and returns a `PlanResult`.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import threading
 import time
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +26,15 @@ from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.errors import PlanningError, PlanningInputError
 
-__all__ = ["PlanResult", "plan", "plan_on_grid", "snap_to_free", "warmup"]
+__all__ = [
+    "PlanResult",
+    "cost_range",
+    "costmap_of",
+    "plan",
+    "plan_on_grid",
+    "snap_to_free",
+    "warmup",
+]
 
 log = logging.getLogger(__name__)
 
@@ -67,8 +78,13 @@ def warmup() -> None:
         return
     c = np.ones((5, 5), dtype=np.float32)
     c[0, :] = c[-1, :] = c[:, 0] = c[:, -1] = np.inf
-    kernel.astar_padded(c.ravel(), 5, 6, 18, 1.0)
-    kernel.dijkstra_padded(c.ravel(), 5, 6, np.inf)
+    flat = c.ravel()
+    n = flat.shape[0]
+    w, nb = kernel.bucket_layout(kernel.ASTAR_BUCKET_CELLS, 4.0)
+    kernel.astar_buckets(
+        flat, 5, 6, 18, 1.0, w, nb, np.empty(n), np.zeros(n, np.uint8), np.empty(n, np.uint8)
+    )
+    kernel.dijkstra_padded(flat, 5, 6, np.inf)
     _warm = True
 
 
@@ -78,24 +94,44 @@ _work_lock = threading.Lock()
 
 def _workspace(n_cells: int) -> tuple[NDArray, ...]:
     """Reusable search arrays for a grid of ``n_cells`` (taken under a lock, so two
-    threads never share them; ``pos`` reset to -1)."""
+    threads never share them; the state array reset to 0). Fresh memory page-faults on
+    first touch, a large part of a search on big grids."""
     with _work_lock:
         arrays = _work.pop(n_cells, None)
         if arrays is None:
             _work.clear()  # keep one grid size only: bounded memory
             arrays = (
-                np.full(n_cells, -1, dtype=np.int32),  # pos / state
                 np.empty(n_cells, dtype=np.float64),  # g
-                np.empty(n_cells, dtype=np.int32),  # parent
+                np.zeros(n_cells, dtype=np.uint8),  # state
+                np.empty(n_cells, dtype=np.uint8),  # parent move
             )
         else:
-            arrays[0].fill(-1)
+            arrays[1].fill(0)
     return arrays
 
 
 def _release(arrays: tuple[NDArray, ...]) -> None:
     with _work_lock:
         _work[len(arrays[0])] = arrays
+
+
+_ranges: weakref.WeakKeyDictionary[Costmap, tuple[float, float]] = weakref.WeakKeyDictionary()
+
+
+def cost_range(costmap: Costmap) -> tuple[float, float]:
+    """(smallest, largest) finite step cost of ``costmap`` (computed once per costmap).
+
+    :raises PlanningInputError: a step cost below 1 (the octile heuristic would not be
+        admissible, and the bucket queues assume one step costs at least 1 cell).
+    """
+    r = _ranges.get(costmap)
+    if r is None:
+        lo, hi = kernel.cost_range(costmap.padded_cost().ravel())
+        r = (float(lo), float(hi))
+        if r[0] < 1.0:
+            raise PlanningInputError(f"costmap has step costs below 1 (smallest {r[0]:.3g})")
+        _ranges[costmap] = r
+    return r
 
 
 def _xy(value: ArrayLike, what: str) -> tuple[float, float]:
@@ -189,40 +225,75 @@ def plan(
     cost = costmap.padded_cost().ravel()
     s_idx = (sr + 1) * wp + (sc + 1)
     g_idx = (gr + 1) * wp + (gc + 1)
-    work = _workspace(cost.shape[0])
-    path_idx, g_cells, expanded = kernel.astar_workspace(
-        cost, wp, s_idx, g_idx, float(heuristic_weight), *work
+    _, max_cost = cost_range(costmap)
+    # one step raises f by at most sqrt(2) * (largest cost + heuristic weight)
+    bucket_w, n_buckets = kernel.bucket_layout(
+        kernel.ASTAR_BUCKET_CELLS, math.sqrt(2.0) * (max_cost + heuristic_weight)
     )
-    _release(work)
+    work = _workspace(cost.shape[0])
+    try:
+        path_idx, g_cells, expanded = kernel.astar_buckets(
+            cost, wp, s_idx, g_idx, float(heuristic_weight), bucket_w, n_buckets, *work
+        )
+    finally:
+        _release(work)
     elapsed = time.perf_counter() - t0
     if len(path_idx) == 0:
         raise PlanningError(
             f"goal ({gx:.3f}, {gy:.3f}) is unreachable from start ({sx:.3f}, {sy:.3f}) "
             f"for a {costmap.robot_radius_m:.2f} m robot ({expanded} cells searched)"
         )
+    result = result_from_cells(
+        costmap,
+        path_idx,
+        float(g_cells),
+        int(expanded),
+        elapsed,
+        (sx, sy, s_snap),
+        (gx, gy, g_snap),
+    )
+    log.debug("A*: %.2f m, %d cells expanded in %.1f ms", result.length_m, expanded, elapsed * 1e3)
+    return result
+
+
+def result_from_cells(
+    costmap: Costmap,
+    path_idx: NDArray[np.int64],
+    cost_cells: float,
+    expanded: int,
+    time_s: float,
+    start: tuple[float, float, bool],
+    goal: tuple[float, float, bool],
+) -> PlanResult:
+    """`PlanResult` of a path of flat indices into ``costmap``'s padded grid.
+
+    :param cost_cells: the path's cost in cells.
+    :param start, goal: (x, y, snapped?) as requested; an unsnapped end replaces its
+        cell centre in ``path_xy``.
+    """
+    from planning.paths import path_length
+
+    wp = costmap.shape[1] + 2
     rows = path_idx // wp - 1
     cols = path_idx % wp - 1
     path_xy = costmap.grid.cell_to_world(np.column_stack([rows, cols]))
+    sx, sy, s_snap = start
+    gx, gy, g_snap = goal
     if not s_snap:
         path_xy[0] = (sx, sy)
     if not g_snap:
         path_xy[-1] = (gx, gy)
-    from planning.paths import path_length
-
-    res = costmap.resolution_m
-    result = PlanResult(
+    return PlanResult(
         path_xy=path_xy,
         length_m=path_length(path_xy),
-        cost_m=float(g_cells) * res,
-        expanded_cells=int(expanded),
-        time_s=elapsed,
+        cost_m=cost_cells * costmap.resolution_m,
+        expanded_cells=expanded,
+        time_s=time_s,
         start_xy=(float(path_xy[0, 0]), float(path_xy[0, 1])),
         goal_xy=(float(path_xy[-1, 0]), float(path_xy[-1, 1])),
         start_snapped=s_snap,
         goal_snapped=g_snap,
     )
-    log.debug("A*: %.2f m, %d cells expanded in %.1f ms", result.length_m, expanded, elapsed * 1e3)
-    return result
 
 
 def plan_on_grid(
@@ -232,16 +303,54 @@ def plan_on_grid(
     robot_radius_m: float,
     config: PlanningConfig | None = None,
 ) -> PlanResult:
-    """Build the costmap of ``grid`` and plan on it (see :func:`plan`).
+    """Plan on the costmap of ``grid`` (see :func:`plan`).
 
-    ``costmap_time_s`` of the result is the costmap (distance transform) time.
+    The costmap (distance transform) is built once per map content, robot radius and
+    configuration and reused by later queries on the same map (a small cache keyed by a
+    digest of the cells, so a map changed in place is never planned on stale).
+    ``costmap_time_s`` of the result is the time to build it (or to find it), s.
     """
-    import scipy.ndimage  # noqa: F401  (import cost is not planning time)
-
     warmup()
     t0 = time.perf_counter()
-    costmap = Costmap.from_grid(grid, robot_radius_m, config)
+    costmap = costmap_of(grid, robot_radius_m, config)
     t_costmap = time.perf_counter() - t0
     result = plan(costmap, start_xy, goal_xy)
     result.costmap_time_s = t_costmap
     return result
+
+
+_COSTMAP_CACHE_SIZE = 1  # a 2000 x 2000 costmap holds ~90 MB
+_costmaps: OrderedDict[tuple[object, ...], Costmap] = OrderedDict()
+_costmaps_lock = threading.Lock()
+
+
+def costmap_of(
+    grid: GridMap, robot_radius_m: float, config: PlanningConfig | None = None
+) -> Costmap:
+    """`Costmap.from_grid`, reusing the costmap of an earlier call on an equal map.
+
+    The key is a BLAKE2 digest of the cells (~1.5 ms per million cells, against ~30-60 ms
+    per million for the distance transform) with the geometry, radius and configuration.
+    Only the most recent costmap is kept.
+    """
+    cfg = config if config is not None else PlanningConfig.model_validate({})
+    data = np.ascontiguousarray(grid.data)
+    key = (
+        hashlib.blake2b(data.tobytes(), digest_size=16).digest(),
+        data.shape,
+        float(grid.resolution_m),
+        tuple(float(v) for v in grid.origin_xy),
+        float(robot_radius_m),
+        cfg.model_dump_json(),
+    )
+    with _costmaps_lock:
+        hit = _costmaps.get(key)
+        if hit is not None:
+            _costmaps.move_to_end(key)
+            return hit
+    costmap = Costmap.from_grid(grid, robot_radius_m, cfg)
+    with _costmaps_lock:
+        _costmaps[key] = costmap
+        while len(_costmaps) > _COSTMAP_CACHE_SIZE:
+            _costmaps.popitem(last=False)
+    return costmap

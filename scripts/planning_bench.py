@@ -2,9 +2,12 @@
 
 Usage: .venv/bin/python scripts/planning_bench.py [--rounds 7]
 
-A* and MCP run interleaved on the same 2,000 x 2,000 maze (5 cm cells, corridors 0.9 m,
-robot radius 0.2 m, a path across the whole map), so machine load hits both alike; the
-ratio of medians is reported with the load average.
+The hard maze of issue 19 (2,000 x 2,000 cells of 5 cm, recursive backtracker, 2 m
+corridors, corner to corner): A* (`planning.astar.plan`) and MCP (a Cython Dijkstra) search
+the same step-cost array, interleaved round by round so the shared machine's load hits both
+alike, timed in CPU time (``time.process_time``), on equal terms (point robot, no margin,
+clearance weight 0) and with the default clearance cost. Reports medians and the ratio of
+medians, path lengths and costs, the costmap (distance transform) time, and MCL updates.
 """
 
 from __future__ import annotations
@@ -25,42 +28,55 @@ from perception.config import LocalizationConfig
 from perception.geometry import Pose2
 from perception.localization import Beams, MonteCarloLocalizer, expected_ranges
 from planning.astar import plan, warmup
-from planning.config import PlanningConfig
 from planning.costmap import Costmap
+from tests.benchmarks.test_bench_planning import CONFIGS, mcp_cost_and_length
 from tests.perception.test_localization import room
-from tests.planning.grids import maze_endpoints, maze_grid
+from tests.planning.grids import hard_maze
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--rounds", type=int, default=7)
-    args = ap.parse_args()
-    from skimage.graph import MCP_Geometric
+def _median(xs: list[float]) -> float:
+    return float(np.median(xs))
 
-    grid = maze_grid(2000, 20, 2, 0.05, seed=0)
-    t_edt = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        cm = Costmap.from_grid(grid, 0.2, PlanningConfig())
-        t_edt.append(time.perf_counter() - t0)
+
+def maze_rounds(rounds: int) -> dict[str, object]:
+    grid, start, goal = hard_maze()
     warmup()
-    start, goal = maze_endpoints(grid)
-    s = tuple(grid.world_to_cell(np.array([start]))[0])
-    g = tuple(grid.world_to_cell(np.array([goal]))[0])
-    t_a, t_m = [], []
-    res = None
-    mcp_cost = math.nan
-    for _ in range(args.rounds):
-        t0 = time.perf_counter()
-        res = plan(cm, start, goal)
-        t_a.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        mcp = MCP_Geometric(cm.cost, fully_connected=True)
-        costs, _ = mcp.find_costs([s], [g])
-        t_m.append(time.perf_counter() - t0)
-        mcp_cost = float(costs[g]) * grid.resolution_m
-    assert res is not None
-    # MCL: 500 particles x 100 beams (half hit, half floor) in a 10 x 8 m room
+    out: dict[str, object] = {}
+    t_edt = []
+    for name, cfg in sorted(CONFIGS.items()):
+        t0 = time.process_time()
+        cm = Costmap.from_grid(grid, 0.0, cfg)
+        t_edt.append(time.process_time() - t0)
+        plan(cm, start, goal)  # padded cost array and work arrays, as in a second query
+        t_a, t_m = [], []
+        res = None
+        mcp = (math.nan, math.nan)
+        for _ in range(rounds):
+            t0 = time.process_time()
+            res = plan(cm, start, goal)
+            t_a.append(time.process_time() - t0)
+            t0 = time.process_time()
+            mcp = mcp_cost_and_length(cm, start, goal)
+            t_m.append(time.process_time() - t0)
+        assert res is not None
+        out[name] = {
+            "astar_median_ms": 1e3 * _median(t_a),
+            "astar_min_ms": 1e3 * min(t_a),
+            "mcp_median_ms": 1e3 * _median(t_m),
+            "ratio_astar_over_mcp": _median(t_a) / _median(t_m),
+            "astar_length_m": res.length_m,
+            "mcp_length_m": mcp[1],
+            "length_ratio": res.length_m / mcp[1],
+            "astar_cost_m": res.cost_m,
+            "mcp_cost_m": mcp[0],
+            "astar_expanded_cells": res.expanded_cells,
+        }
+    out["costmap_edt_median_ms"] = 1e3 * _median(t_edt)
+    return out
+
+
+def mcl_rounds() -> dict[str, float]:
+    """MCL: 500 particles x 100 beams (half hit, half floor) in a 10 x 8 m room."""
     mgrid = room()
     mcl = MonteCarloLocalizer(
         LocalizationConfig(particles=500, beams=100), np.random.default_rng(0)
@@ -79,23 +95,20 @@ def main() -> None:
         mcl.correct_beams(beams)
         ts = []
         for _ in range(50):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             mcl.correct_beams(beams)
-            ts.append(time.perf_counter() - t0)
-        t_mcl[model] = float(np.median(ts))
-    out = {
-        "load_average_1min": os.getloadavg()[0],
-        "astar_median_s": float(np.median(t_a)),
-        "astar_min_s": float(np.min(t_a)),
-        "mcp_median_s": float(np.median(t_m)),
-        "ratio_astar_over_mcp": float(np.median(t_a) / np.median(t_m)),
-        "astar_length_m": res.length_m,
-        "astar_cost_m": res.cost_m,
-        "mcp_cost_m": mcp_cost,
-        "astar_expanded_cells": res.expanded_cells,
-        "costmap_edt_median_s": float(np.median(t_edt)),
-        "mcl_update_500x100_median_s": t_mcl,
-    }
+            ts.append(time.process_time() - t0)
+        t_mcl[model] = 1e3 * _median(ts)
+    return t_mcl
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rounds", type=int, default=7)
+    args = ap.parse_args()
+    out: dict[str, object] = {"load_average_1min": os.getloadavg()[0], "timer": "process_time"}
+    out["hard_maze_2000"] = maze_rounds(args.rounds)
+    out["mcl_update_500x100_median_ms"] = mcl_rounds()
     print(json.dumps(out, indent=2))
 
 

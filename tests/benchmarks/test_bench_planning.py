@@ -1,6 +1,15 @@
 """Planning and localization speed (pytest-benchmark; one run each in the normal suite).
 
-Numbers for the report: ``scripts/planning_bench.py`` (medians and the A* / MCP ratio).
+The hard maze (issue 19): 2,000 x 2,000 cells of 5 cm, a recursive-backtracker maze of
+2 m corridors (one path between any two points, so the heuristic helps little), from one
+corner to the opposite one. A* and scikit-image's ``MCP_Geometric`` (a Cython Dijkstra)
+search the same step-cost array, on equal terms (point robot, no margin, clearance weight
+0: pure path length) and with the default clearance cost. Measure with CPU time::
+
+    .venv/bin/pytest tests/benchmarks/test_bench_planning.py --benchmark-enable \
+        --benchmark-timer=time.process_time -p no:xdist
+
+``scripts/planning_bench.py`` runs the two interleaved and reports the ratio of medians.
 """
 
 from __future__ import annotations
@@ -16,44 +25,60 @@ from perception.localization import Beams, MonteCarloLocalizer, expected_ranges
 from planning.astar import plan, warmup
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
-from tests.planning.grids import maze_endpoints, maze_grid
+from tests.planning.grids import hard_maze
 
-MAZE_RADIUS_M = 0.2
+EQUAL_TERMS = PlanningConfig(safety_margin_m=0.0, clearance_weight=0.0)
+DEFAULT_COST = PlanningConfig(safety_margin_m=0.0)
+CONFIGS = {"equal_terms": EQUAL_TERMS, "clearance_cost": DEFAULT_COST}
 
 
 @pytest.fixture(scope="module")
 def maze():
-    grid = maze_grid(2000, 20, 2, 0.05, seed=0)
-    cm = Costmap.from_grid(grid, MAZE_RADIUS_M, PlanningConfig())
+    grid, start, goal = hard_maze()
     warmup()
-    return grid, cm
+    return grid, start, goal
 
 
-def test_bench_astar_maze_2000(benchmark, maze) -> None:
-    _, cm = maze
-    start, goal = maze_endpoints(cm.grid)
-    res = benchmark(plan, cm, start, goal)
-    assert res.length_m > 100.0  # a path across the whole maze
+@pytest.fixture(scope="module", params=sorted(CONFIGS))
+def maze_costmap(request, maze):
+    grid, start, goal = maze
+    cm = Costmap.from_grid(grid, 0.0, CONFIGS[request.param])
+    plan(cm, start, goal)  # the padded cost array and the work arrays, as in a second query
+    return cm, start, goal
 
 
-def test_bench_skimage_mcp_maze_2000(benchmark, maze) -> None:
+def mcp_cost_and_length(cm: Costmap, start, goal) -> tuple[float, float]:
+    """scikit-image's MCP_Geometric on the same step costs: (cost, path length), m."""
     from skimage.graph import MCP_Geometric
 
-    _, cm = maze
-    start, goal = maze_endpoints(cm.grid)
     (s,), (g,) = cm.grid.world_to_cell(np.array([start])), cm.grid.world_to_cell(np.array([goal]))
+    mcp = MCP_Geometric(cm.cost, fully_connected=True)
+    costs, _ = mcp.find_costs([tuple(s)], [tuple(g)])
+    path = np.asarray(mcp.traceback(tuple(g)), dtype=np.float64)
+    length = float(np.hypot(*np.diff(path, axis=0).T).sum())
+    res = cm.resolution_m
+    return float(costs[g[0], g[1]]) * res, length * res
 
-    def run() -> float:
-        mcp = MCP_Geometric(cm.cost, fully_connected=True)
-        costs, _ = mcp.find_costs([tuple(s)], [tuple(g)])
-        return float(costs[g[0], g[1]])
 
-    assert math.isfinite(benchmark(run))
+def test_bench_astar_hard_maze(benchmark, maze_costmap) -> None:
+    cm, start, goal = maze_costmap
+    res = benchmark(plan, cm, start, goal)
+    mcp_cost, mcp_length = mcp_cost_and_length(cm, start, goal)
+    # MCP may cut corners (a diagonal past a wall's corner); A* may not: slightly longer
+    assert res.length_m == pytest.approx(mcp_length, rel=0.01)
+    assert mcp_cost <= res.cost_m <= mcp_cost * 1.01
+    assert res.length_m > 500.0  # the maze's one path winds across the whole map
+
+
+def test_bench_skimage_mcp_hard_maze(benchmark, maze_costmap) -> None:
+    cm, start, goal = maze_costmap
+    cost, _ = benchmark(mcp_cost_and_length, cm, start, goal)
+    assert math.isfinite(cost)
 
 
 def test_bench_distance_transform_2000(benchmark, maze) -> None:
-    grid, _ = maze
-    cm = benchmark(Costmap.from_grid, grid, MAZE_RADIUS_M, PlanningConfig())
+    grid, _, _ = maze
+    cm = benchmark(Costmap.from_grid, grid, 0.2, PlanningConfig())
     assert cm.traversable.any()
 
 

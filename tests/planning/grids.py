@@ -70,3 +70,30 @@ def maze_endpoints(grid: GridMap, pitch_cells: int = 20, wall_cells: int = 2) ->
     m = grid.shape[0] // pitch_cells
     far = (m - 1) * pitch_cells * res + half
     return (half, half), (far, far)
+
+
+def hard_maze(
+    size_cells: int = 2000, resolution_m: float = 0.05, corridor_m: float = 2.0, seed: int = 0
+) -> tuple[GridMap, tuple[float, float], tuple[float, float]]:
+    """Issue 19's hard maze: a recursive-backtracker maze of ``corridor_m`` pitch (walls
+    two cells thick) and the centres of two opposite corner cells as (start, goal), m."""
+    pitch = round(corridor_m / resolution_m)
+    grid = maze_grid(size_cells, pitch, 2, resolution_m, seed=seed)
+    start, goal = maze_endpoints(grid, pitch, 2)
+    return grid, start, goal
+
+
+def pillar_hall(
+    size_cells: int = 2000, resolution_m: float = 0.05, n_pillars: int = 1500, seed: int = 0
+) -> GridMap:
+    """A walled hall strewn with rectangular pillars and crates (0.3-2 m sides, seeded):
+    open space with many ways around every obstacle, like a warehouse or a cave hall."""
+    rng = np.random.default_rng(seed)
+    data = np.zeros((size_cells, size_cells), dtype=np.int8)
+    data[:2, :] = data[-2:, :] = data[:, :2] = data[:, -2:] = 100
+    lo, hi = round(0.3 / resolution_m), round(2.0 / resolution_m)
+    for _ in range(n_pillars):
+        h, w = rng.integers(lo, hi + 1, 2)
+        r, c = rng.integers(0, size_cells - h), rng.integers(0, size_cells - w)
+        data[r : r + h, c : c + w] = 100
+    return GridMap(data, resolution_m, (0.0, 0.0))

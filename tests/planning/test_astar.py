@@ -171,3 +171,133 @@ def test_extra_obstacle_map_is_combined() -> None:
     assert cm.obstacle[:, 28:32].all() and not cm.obstacle[:, :27].any()
     with pytest.raises(PlanningError):
         plan(cm, (0.5, 1), (2.5, 1))
+
+
+def reference_dijkstra(cost: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    """Cost-to-come on an (H, W) step-cost array (inf = blocked) with a binary heap: the
+    kernels' moves and arithmetic (float32 cell sums, no corner cutting), in plain Python."""
+    h, w = cost.shape
+    c32 = cost.astype(np.float32)
+    dist = np.full((h, w), np.inf)
+    dist[start] = 0.0
+    heap = [(0.0, start)]
+    done = np.zeros((h, w), dtype=bool)
+    while heap:
+        d, (r, c) = heapq.heappop(heap)
+        if done[r, c]:
+            continue
+        done[r, c] = True
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                rr, cc = r + dr, c + dc
+                if (dr == dc == 0) or not (0 <= rr < h and 0 <= cc < w):
+                    continue
+                if not np.isfinite(c32[rr, cc]) or done[rr, cc]:
+                    continue
+                if dr and dc:
+                    ok_r = 0 <= r + dr < h and np.isfinite(c32[r + dr, c])
+                    if not (ok_r and np.isfinite(c32[r, c + dc])):
+                        continue
+                    step = math.sqrt(2.0) * 0.5
+                else:
+                    step = 0.5
+                nd = d + step * float(np.float32(c32[r, c] + c32[rr, cc]))
+                if nd < dist[rr, cc]:
+                    dist[rr, cc] = nd
+                    heapq.heappush(heap, (nd, (rr, cc)))
+    return dist
+
+
+def costmap_with_cost(cost: np.ndarray, res: float = RES) -> Costmap:
+    """A Costmap whose step costs are ``cost`` (inf = blocked), for search tests."""
+    free = np.isfinite(cost)
+    grid = GridMap(np.where(free, 0, 100).astype(np.int8), res)
+    dist = np.where(free, np.inf, 0.0)
+    return Costmap(grid, 0.0, NO_CLEARANCE, ~free, dist, free, cost.astype(np.float64))
+
+
+def random_cost(h: int, w: int, density: float, spread: float, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    cost = 1.0 + spread * rng.random((h, w)) ** 2
+    cost[rng.random((h, w)) < density] = np.inf
+    cost[0, 0] = cost[-1, -1] = 1.0
+    return cost
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    h=st.integers(2, 24),
+    w=st.integers(2, 24),
+    density=st.floats(0.0, 0.4),
+    spread=st.sampled_from([0.0, 0.3, 2.0, 40.0]),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_weighted_cost_is_optimal_against_reference(
+    h: int, w: int, density: float, spread: float, seed: int
+) -> None:
+    """A* with varying step costs (clearance-like, up to 41x) finds the reference optimum;
+    its reported cost is the cost of the path it returns."""
+    cost = random_cost(h, w, density, spread, seed)
+    cm = costmap_with_cost(cost)
+    ref = reference_dijkstra(cost, (0, 0))[-1, -1]
+    start, goal = centre(cm.grid, (0, 0)), centre(cm.grid, (h - 1, w - 1))
+    if math.isinf(ref):
+        with pytest.raises(PlanningError, match="unreachable"):
+            plan(cm, start, goal)
+        return
+    res = plan(cm, start, goal)
+    assert res.cost_m == pytest.approx(ref * RES, rel=1e-12, abs=1e-12)
+    cells = cm.grid.world_to_cell(res.path_xy)
+    steps = np.abs(np.diff(cells, axis=0))
+    assert steps.max(initial=0) <= 1 and (steps.sum(axis=1) > 0).all()  # 8-adjacent moves
+    assert np.isfinite(cost[cells[:, 0], cells[:, 1]]).all()
+    diag = steps.sum(axis=1) == 2  # no corner cutting
+    a, b = cells[:-1][diag], cells[1:][diag]
+    assert np.isfinite(cost[a[:, 0], b[:, 1]]).all() and np.isfinite(cost[b[:, 0], a[:, 1]]).all()
+    c = cost[cells[:, 0], cells[:, 1]]
+    lengths = np.where(diag, math.sqrt(2.0), 1.0)
+    assert res.cost_m == pytest.approx(float((lengths * (c[:-1] + c[1:]) / 2).sum()) * RES)
+    slow = plan(cm, start, goal, heuristic_weight=2.0)  # weighted A*: bounded suboptimality
+    assert ref * RES - 1e-9 <= slow.cost_m <= 2.0 * ref * RES + 1e-9
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    h=st.integers(1, 30),
+    w=st.integers(1, 30),
+    density=st.floats(0.0, 0.4),
+    spread=st.sampled_from([0.0, 1.0, 9.0]),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_bucket_dijkstra_is_bit_identical_to_a_heap(
+    h: int, w: int, density: float, spread: float, seed: int
+) -> None:
+    """The bucket-queue Dijkstra gives the binary-heap Dijkstra's values bit for bit."""
+    from planning.frontiers import distance_field
+
+    cost = random_cost(h, w, density, spread, seed)
+    cm = costmap_with_cost(cost, res=1.0)
+    ref = reference_dijkstra(cost, (0, 0))
+    got = distance_field(cm, centre(cm.grid, (0, 0)))
+    assert np.array_equal(got, ref)
+    limit = float(np.nanmedian(np.where(np.isfinite(ref), ref, np.nan)))
+    capped = distance_field(cm, centre(cm.grid, (0, 0)), max_distance_m=limit)
+    settled = ref <= limit
+    assert np.array_equal(capped[settled], ref[settled])
+
+
+def test_plan_on_grid_reuses_the_costmap_of_an_unchanged_map() -> None:
+    from planning.astar import costmap_of, plan_on_grid
+
+    grid = _wall_grid()
+    cfg = PlanningConfig()
+    first = costmap_of(grid, 0.2, cfg)
+    assert costmap_of(grid, 0.2, cfg) is first
+    assert costmap_of(GridMap(grid.data.copy(), 0.05), 0.2, cfg) is first  # equal content
+    assert costmap_of(grid, 0.25, cfg) is not first  # another radius
+    res = plan_on_grid(grid, (1.0, 1.0), (7.0, 1.0), 0.2, cfg)
+    again = plan_on_grid(grid, (1.0, 1.0), (7.0, 1.0), 0.2, cfg)
+    assert again.cost_m == res.cost_m
+    grid.data[60:120, 120] = 100  # changed in place: a new costmap, never a stale one
+    changed = costmap_of(grid, 0.2, cfg)
+    assert changed is not first and changed.obstacle[70, 120]
