@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -30,24 +31,41 @@ def plan_map_file(
     robot_radius_m: float | None = None,
     config_path: Path | None = None,
     plot_path: Path | None = None,
+    safety_margin_m: float | None = None,
 ) -> dict[str, Any]:
     """Load a map_server map, plan on it, optionally plot; returns the JSON-able report.
 
+    The safety margin is ``safety_margin_m`` when given; else none for a point robot
+    (``robot_radius_m == 0``: the caller asked for the bare geometry), else
+    ``planning.safety_margin_m`` of the configuration. The report says which
+    (``safety_margin_m``, ``safety_margin_source``: "option" | "point robot" | "config").
     ``time_s`` is the planning time only (costmap + search; map loading excluded).
     """
     from mission.commands.common import load_config_option
+    from perception.errors import InputError
     from perception.grid import read_map_server
     from planning.astar import plan_on_grid
 
     config = load_config_option(config_path)
     radius = config.robot.radius_m if robot_radius_m is None else robot_radius_m
+    if safety_margin_m is not None:
+        if not (math.isfinite(safety_margin_m) and safety_margin_m >= 0):
+            raise InputError(f"--safety-margin must be >= 0 m, got {safety_margin_m}")
+        margin, source = float(safety_margin_m), "option"
+    elif robot_radius_m == 0:
+        margin, source = 0.0, "point robot"
+    else:
+        margin, source = config.planning.safety_margin_m, "config"
+    planning = config.planning.model_copy(update={"safety_margin_m": margin})
     grid, _meta = read_map_server(map_yaml)
-    result = plan_on_grid(grid, start_xy, goal_xy, radius, config.planning)
+    result = plan_on_grid(grid, start_xy, goal_xy, radius, planning)
     if plot_path is not None:
         _plot(grid, result.path_xy, start_xy, goal_xy, plot_path)
     return {
         "map": str(map_yaml),
         "robot_radius_m": radius,
+        "safety_margin_m": margin,
+        "safety_margin_source": source,
         "from": list(start_xy),
         "to": list(goal_xy),
         "length_m": result.length_m,
@@ -104,6 +122,14 @@ def register(app: typer.Typer) -> None:
                 help="robot radius, m (default: robot.radius_m).",
             ),
         ] = None,
+        safety_margin: Annotated[
+            float | None,
+            typer.Option(
+                "--safety-margin",
+                help="clearance added to the radius, m (default: planning.safety_margin_m;"
+                " 0 with --robot-radius 0, a point).",
+            ),
+        ] = None,
         plot: Annotated[
             Path | None, typer.Option("--plot", help="write a PNG of the map and the path.")
         ] = None,
@@ -122,6 +148,7 @@ def register(app: typer.Typer) -> None:
             robot_radius,
             config,
             plot,
+            safety_margin,
         )
         if as_json:
             print_json(report)
@@ -130,7 +157,9 @@ def register(app: typer.Typer) -> None:
             n for n, k in (("start", "start_snapped"), ("goal", "goal_snapped")) if report[k]
         ]
         typer.echo(
-            f"path {report['length_m']:.2f} m, {report['waypoints']} waypoints, "
+            f"path {report['length_m']:.2f} m (robot radius {report['robot_radius_m']:.2f} m,"
+            f" safety margin {report['safety_margin_m']:.2f} m: {report['safety_margin_source']}),"
+            f" {report['waypoints']} waypoints, "
             f"{report['expanded_cells']} cells expanded, planned in "
             f"{report['time_s'] * 1e3:.1f} ms (search {report['search_time_s'] * 1e3:.1f} ms)"
             + (f"; snapped: {', '.join(snapped)}" if snapped else "")

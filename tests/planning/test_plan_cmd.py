@@ -10,6 +10,7 @@ import pytest
 
 from mission.cli import main
 from perception.grid import GridMap, write_map_server
+from planning.config import PlanningConfig
 
 
 @pytest.fixture
@@ -70,3 +71,27 @@ def test_plan_on_real_map(data_dir: Path, capsys: pytest.CaptureFixture[str]) ->
     # the corridor runs about 47 m from the start room to the south end
     assert 44.0 < out["length_m"] < 52.0
     assert out["expanded_cells"] > 1000 and len(out["path"]) > 100
+
+
+def test_point_robot_plans_without_margin_unless_given(
+    corridor_map: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--robot-radius 0 is a point: no safety margin unless --safety-margin; the JSON says
+    which margin was used."""
+    base = ["plan", str(corridor_map), "--from", "0,-0.5", "--to", "8,-0.5", "--json"]
+
+    def run(*extra: str) -> dict:
+        assert main([*base, *extra]) == 0
+        return json.loads(capsys.readouterr().out)
+
+    point = run("--robot-radius", "0")
+    assert (point["safety_margin_m"], point["safety_margin_source"]) == (0.0, "point robot")
+    margin = run("--robot-radius", "0", "--safety-margin", "0.3")
+    assert (margin["safety_margin_m"], margin["safety_margin_source"]) == (0.3, "option")
+    default = run("--robot-radius", "0.1")
+    assert default["safety_margin_source"] == "config"
+    assert default["safety_margin_m"] == PlanningConfig().safety_margin_m
+    # the 0.65 m gap passes a point close to its edge; a 0.3 m margin keeps it off the wall
+    assert point["length_m"] < margin["length_m"]
+    assert main([*base, "--safety-margin", "-1"]) == 2
+    assert "--safety-margin must be >= 0" in capsys.readouterr().err
