@@ -147,7 +147,9 @@ class FollowPath(AriadneBehaviour):
     ``mission`` (homing decision ``map``, new plans); commands ``robot``.
     Starts with the plan that was checked (``mission.plan_home``); a
     `planning.replanning.Replanner` re-plans only when a map update blocks the rest of
-    the path or the robot left it (depth-camera paper III-D). With
+    the path or the robot left it (depth-camera paper III-D), on the home cost-to-go
+    field it keeps and repairs (`planning.replanning.HomeField`: a replan costs
+    milliseconds, not a new search). With
     ``localization: mcl`` the pose comes from Monte Carlo localization in the map built so
     far (depth-camera paper III-C) instead of the SLAM pose.
     RUNNING while driving; SUCCESS within ``tolerance_m`` of home; FAILURE after
@@ -160,6 +162,11 @@ class FollowPath(AriadneBehaviour):
     READS = ("robot", "world", "config")
     WRITES = ("mission",)
 
+    def setup(self, **kwargs: Any) -> None:
+        from planning.replanning import warmup
+
+        warmup()  # load the home field's kernels before the first tick, not in a replan
+
     def initialise(self) -> None:
         from planning.controller import PathFollower
         from planning.replanning import Replanner
@@ -169,7 +176,8 @@ class FollowPath(AriadneBehaviour):
         mission = self.mission
         mission.start_homing("map", reason="path home consistent: following it on the map")
         self._follower = PathFollower(cfg.controller, cfg.robot)
-        self._replanner = Replanner(cfg.planning)
+        # replans repair the home cost-to-go field (D* Lite) instead of searching again
+        self._replanner = Replanner(cfg.planning, incremental=True)
         home = mission.start_pose
         self._replanner.set_goal((home.x, home.y))
         plan = mission.plan_home
