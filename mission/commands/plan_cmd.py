@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from mission.commands.common import positive
+from mission.commands.common import finite
 
 
 def _parse_xy(text: str, flag: str) -> tuple[float, float]:
@@ -118,14 +118,17 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option(
                 "--robot-radius",
-                callback=positive,
-                help="robot radius, m (default: robot.radius_m).",
+                callback=finite,
+                min=0.0,
+                help="robot radius, m (default: robot.radius_m; 0 = a point).",
             ),
         ] = None,
         safety_margin: Annotated[
             float | None,
             typer.Option(
                 "--safety-margin",
+                callback=finite,
+                min=0.0,
                 help="clearance added to the radius, m (default: planning.safety_margin_m;"
                 " 0 with --robot-radius 0, a point).",
             ),
