@@ -74,12 +74,28 @@ def _command_of(exc: Exception) -> str:
     return " ".join(reversed(names)) + ": " if names else ""
 
 
+#: options whose value may be left out (``--groot`` alone is ``--groot 1667``); click's
+#: optional-value options are not reachable through typer
+OPTIONAL_VALUES = {"--groot": "1667"}
+
+
+def _optional_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    for i, arg in enumerate(argv):
+        out.append(arg)
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if arg in OPTIONAL_VALUES and (nxt is None or not nxt.isdigit()):
+            out.append(OPTIONAL_VALUES[arg])
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     from typer._click.exceptions import ClickException, NoArgsIsHelpError  # typer's click
 
     from perception.errors import AriadneError, InputError
 
+    argv = _optional_values(list(sys.argv[1:] if argv is None else argv))
     try:
         code = app(args=argv, standalone_mode=False)
         return code if isinstance(code, int) else 0

@@ -144,9 +144,24 @@ def register(app: typer.Typer) -> None:
                 help="Test hook: die at this mission time.",
             ),
         ] = None,
+        groot: Annotated[
+            int | None,
+            typer.Option(
+                "--groot",
+                metavar="[PORT]",
+                help="Serve the mission live to Groot2 (BT.CPP's monitor protocol) on PORT"
+                " (1667 when given without a port; PORT + 1 is bound too).",
+            ),
+        ] = None,
     ) -> None:
         """Run a mission: explore, check the map, come home (by map or by rewind)."""
         from mission.runner import RunOptions, run_mission
+
+        observers = []
+        if groot is not None:
+            from mission.groot2 import Groot2Observer
+
+            observers.append(Groot2Observer(groot))
 
         _stop_on_signals()
         live, update = _live_progress(json_mode)
@@ -161,6 +176,7 @@ def register(app: typer.Typer) -> None:
             robot=robot,
             crash_at_s=crash_at,
             progress=update,
+            observers=observers,
         )
         if live is not None:
             with live:
