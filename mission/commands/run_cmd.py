@@ -148,6 +148,8 @@ def register(app: typer.Typer) -> None:
             int | None,
             typer.Option(
                 "--groot",
+                min=1,
+                max=65534,
                 metavar="[PORT]",
                 help="Serve the mission live to Groot2 (BT.CPP's monitor protocol) on PORT"
                 " (1667 when given without a port; PORT + 1 is bound too).",
