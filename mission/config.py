@@ -387,6 +387,21 @@ def format_validation_error(
     return "; ".join(lines)
 
 
+def overrides(
+    world: str | None = None, seed: int | None = None, **sections: Mapping[str, Any]
+) -> dict[str, dict[str, Any]]:
+    """Nested overrides for :func:`load_config`: ``simulator.world`` / ``simulator.seed``
+    when given, then each section's values (``sensors={"depth_cameras": []}``). Values that
+    are None are left out (an option not given), and so are sections left empty.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for name, values in (("simulator", {"world": world, "seed": seed}), *sections.items()):
+        kept = {k: v for k, v in values.items() if v is not None}
+        if kept:
+            out.setdefault(name, {}).update(kept)
+    return out
+
+
 def load_config(
     path: str | Path | None = None,
     environ: Mapping[str, str] | None = None,

@@ -22,7 +22,7 @@ import numpy as np
 
 from behaviors.context import ConsistencyRecord, MissionContext
 from behaviors.loader import NodeSpec, expanded_yaml, load_tree_spec, tree_from_text
-from mission.config import AriadneConfig, dump_config, load_config
+from mission.config import AriadneConfig, dump_config, load_config, overrides
 from mission.errors import MissionError
 from mission.executive import Executive, MissionResult, Progress, default_record_dir
 from mission.recording import Recorder, pose_from, read_state
@@ -52,25 +52,19 @@ class RunOptions:
 
 def effective_config(options: RunOptions) -> AriadneConfig:
     """Configuration file + environment, then the command-line options on top."""
-    overrides: dict[str, Any] = {}
-    sim: dict[str, Any] = {}
-    if options.world is not None:
-        sim["world"] = options.world
-    if options.seed is not None:
-        sim["seed"] = int(options.seed)
-    ex: dict[str, Any] = {}
-    if options.tree is not None:
-        ex["tree"] = options.tree
-    if options.explore_time_s is not None:
-        ex["explore_time_s"] = float(options.explore_time_s)
     base = load_config(options.config_path)
-    if options.faults:
-        sim["faults"] = [*base.simulator.faults, *options.faults]
-    if sim:
-        overrides["simulator"] = sim
-    if ex:
-        overrides["executive"] = ex
-    return load_config(options.config_path, overrides=overrides) if overrides else base
+    faults = [*base.simulator.faults, *options.faults] if options.faults else None
+    explore = options.explore_time_s
+    extra = overrides(
+        options.world,
+        None if options.seed is None else int(options.seed),
+        simulator={"faults": faults},
+        executive={
+            "tree": options.tree,
+            "explore_time_s": None if explore is None else float(explore),
+        },
+    )
+    return load_config(options.config_path, overrides=extra) if extra else base
 
 
 def parse_faults(config: AriadneConfig) -> list[Any]:

@@ -61,21 +61,13 @@ def register(app: typer.Typer) -> None:
         import logging
 
         from mission.commands.common import print_json
-        from mission.config import load_config
+        from mission.config import load_config, overrides
         from perception.errors import InputError
 
         if not ros2:
             raise InputError("sim serve: give --ros2 (ROS 2 is the only transport)")
-        overrides: dict[str, dict[str, object]] = {"simulator": {}, "ros2": {}}
-        if world is not None:
-            overrides["simulator"]["world"] = world
-        if seed is not None:
-            overrides["simulator"]["seed"] = seed
-        if domain_id is not None:
-            overrides["ros2"]["domain_id"] = domain_id
-        if localhost:
-            overrides["ros2"]["localhost_only"] = True
-        cfg = load_config(config, overrides=overrides)
+        section = {"domain_id": domain_id, "localhost_only": True if localhost else None}
+        cfg = load_config(config, overrides=overrides(world, seed, ros2=section))
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
         from mission.hardware.sim_node import serve_simulator
 

@@ -82,3 +82,14 @@ def test_dump_is_plain_yaml() -> None:
         "rewind",
         "executive",
     }
+
+
+def test_overrides_leave_out_what_was_not_given() -> None:
+    from mission.config import overrides
+
+    assert overrides() == {}
+    assert overrides("office", None, executive={"tree": None}) == {"simulator": {"world": "office"}}
+    got = overrides(None, 0, simulator={"faults": ["x@1"]}, sensors={"depth_cameras": []})
+    assert got == {"simulator": {"seed": 0, "faults": ["x@1"]}, "sensors": {"depth_cameras": []}}
+    cfg = load_config(environ={}, overrides=overrides("cave", 3, executive={"tick_hz": 20.0}))
+    assert (cfg.simulator.world, cfg.simulator.seed, cfg.executive.tick_hz) == ("cave", 3, 20.0)
