@@ -24,7 +24,7 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviors.context import MissionContext
-from perception.geometry import Pose2
+from perception.geometry import Pose2, project_on_segments
 from perception.grid import GridMap
 from perception.observation import LaserScan, Observation
 
@@ -44,12 +44,7 @@ Segment = tuple[tuple[float, float], tuple[float, float]]
 
 def segment_distance(xy: np.ndarray, segments: np.ndarray) -> np.ndarray:
     """Distance from each point (K, 2) to the nearest of the segments (S, 2, 2), m."""
-    p = np.asarray(xy, dtype=float).reshape(-1, 1, 2)
-    a, b = segments[None, :, 0, :], segments[None, :, 1, :]
-    ab = b - a
-    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
-    d = np.hypot(*np.moveaxis(a + t[..., None] * ab - p, -1, 0))
-    return np.asarray(d.min(axis=1))
+    return project_on_segments(xy, segments[:, 0, :], segments[:, 1, :]).distance_m
 
 
 def box_walls(cx: float, cy: float, half_x: float, half_y: float | None = None) -> list[Segment]:

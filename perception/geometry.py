@@ -171,3 +171,60 @@ def poses_to_array(poses: list[Pose2]) -> FloatArray:
     if not poses:
         return np.zeros((0, 3))
     return np.array([[p.x, p.y, p.theta] for p in poses], dtype=np.float64)
+
+
+@dataclass(frozen=True, slots=True)
+class SegmentProjection:
+    """Nearest points of K query points on a set of M segments ``a[m] -> b[m]``.
+
+    :param distance_m: (K,) distance to the nearest segment, m.
+    :param segment: (K,) index of that segment (the first of equally near ones).
+    :param t: (K,) position of the nearest point along it, in [0, 1].
+    :param along_m: (K,) the same as a distance from the segment's start, m.
+    """
+
+    distance_m: FloatArray
+    segment: NDArray[np.int64]
+    t: FloatArray
+    along_m: FloatArray
+
+
+def project_on_segments(
+    points_xy: ArrayLike, a_xy: ArrayLike, b_xy: ArrayLike
+) -> SegmentProjection:
+    """Project points (K, 2) on the segments ``a_xy[m] -> b_xy[m]`` (M, 2), M >= 1.
+
+    Clamped projection t = clip((p - a) . (b - a) / |b - a|^2, 0, 1) (a zero-length segment
+    is its point); work is chunked to ~2M point-segment pairs at a time.
+    """
+    p = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    a = np.asarray(a_xy, dtype=np.float64).reshape(-1, 2)
+    ab = np.asarray(b_xy, dtype=np.float64).reshape(-1, 2) - a
+    if len(a) == 0:
+        raise ValueError("project_on_segments: no segments")
+    denom = np.maximum((ab**2).sum(axis=1), 1e-12)
+    k_all = np.zeros(len(p), dtype=np.int64)
+    d_all = np.empty(len(p))
+    t_all = np.empty(len(p))
+    chunk = max(1, 2_000_000 // len(a))
+    rows = np.arange(min(chunk, len(p)))
+    for s in range(0, len(p), chunk):
+        q = p[s : s + chunk, None, :]
+        t = np.clip(((q - a) * ab).sum(axis=2) / denom, 0.0, 1.0)
+        d = np.hypot(*np.moveaxis(a + t[..., None] * ab - q, -1, 0))
+        k = np.argmin(d, axis=1)
+        r = rows[: len(k)]
+        k_all[s : s + chunk], d_all[s : s + chunk], t_all[s : s + chunk] = k, d[r, k], t[r, k]
+    return SegmentProjection(d_all, k_all, t_all, t_all * np.sqrt(denom[k_all]))
+
+
+def distance_to_polyline(points_xy: ArrayLike, polyline_xy: ArrayLike) -> FloatArray:
+    """Distance (m) of each point (K, 2) to the polyline (N, 2); a single vertex is a point,
+    an empty polyline is infinitely far."""
+    p = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    path = np.asarray(polyline_xy, dtype=np.float64).reshape(-1, 2)
+    if len(path) == 0:
+        return np.full(len(p), np.inf)
+    if len(path) == 1:
+        return np.asarray(np.hypot(*(p - path[0]).T))
+    return project_on_segments(p, path[:-1], path[1:]).distance_m

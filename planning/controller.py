@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from perception.geometry import Pose2, normalize_angle
+from perception.geometry import Pose2, normalize_angle, project_on_segments
 from planning.config import ControllerConfig
 from planning.errors import PlanningInputError
 
@@ -192,16 +192,10 @@ class PathFollower:
         # search the segments within a window ahead of the current one
         hi = int(np.searchsorted(s, s[self._seg] + 3.0 * self.config.lookahead_m + 1.0))
         hi = min(max(hi, self._seg + 1), len(p) - 1)
-        a, b = p[self._seg : hi], p[self._seg + 1 : hi + 1]
-        ab = b - a
-        denom = np.maximum((ab**2).sum(axis=1), 1e-12)
-        t = np.clip(((xy - a) * ab).sum(axis=1) / denom, 0.0, 1.0)
-        proj = a + t[:, None] * ab
-        d = np.hypot(*(proj - xy).T)
-        k = int(np.argmin(d))
-        self._seg += k
-        self.cross_track_m = float(d[k])
-        return float(s[self._seg] + t[k] * np.sqrt(denom[k]))
+        near = project_on_segments(xy, p[self._seg : hi], p[self._seg + 1 : hi + 1])
+        self._seg += int(near.segment[0])
+        self.cross_track_m = float(near.distance_m[0])
+        return float(s[self._seg] + near.along_m[0])
 
     def _point_at(self, s_query: float) -> NDArray[np.float64]:
         p, s = self._path, self._s

@@ -49,7 +49,7 @@ from mission.hardware.ros2_convert import (
     transform_points,
     xyzrpy_to_matrix,
 )
-from mission.hardware.ros2_session import Ros2Session
+from mission.hardware.ros2_session import Ros2Session, qos_profiles
 from perception.geometry import FloatArray, Pose2
 from perception.observation import LaserScan, Observation
 
@@ -166,27 +166,12 @@ class Ros2Robot:
 
         from geometry_msgs.msg import Twist
         from nav_msgs.msg import Odometry
-        from rclpy.qos import (
-            DurabilityPolicy,
-            QoSProfile,
-            ReliabilityPolicy,
-            qos_profile_sensor_data,
-        )
         from sensor_msgs.msg import BatteryState, PointCloud2
         from sensor_msgs.msg import LaserScan as LaserScanMsg
         from std_msgs.msg import Bool, String
 
-        sensor_qos = (
-            qos_profile_sensor_data
-            if rc.sensor_qos == "sensor_data"
-            else QoSProfile(depth=rc.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
-        )
-        reliable = QoSProfile(depth=rc.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(
-            depth=1,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
+        qos = qos_profiles(rc)
+        sensor_qos, reliable, latched = qos.sensor, qos.reliable, qos.latched
         # Best-effort subscriptions match reliable and best-effort publishers alike.
         node.create_subscription(Odometry, rc.odom_topic, self._on_odom, sensor_qos)
         if rc.use_cloud:

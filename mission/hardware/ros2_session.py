@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+from dataclasses import dataclass
 from typing import Any
 
 from mission.config import Ros2Config
@@ -47,6 +48,39 @@ def resolve_domain_id(config: Ros2Config) -> int:
     if not 0 <= value <= 232:
         raise RobotError(f"ROS_DOMAIN_ID={value}: must be in 0..232")
     return value
+
+
+@dataclass(frozen=True, slots=True)
+class QosProfiles:
+    """The three QoS profiles Ariadne's nodes use (rclpy ``QoSProfile`` objects).
+
+    :param reliable: reliable, keep-last ``depth``: commands, e-stop, simulator status.
+    :param latched: reliable, depth 1, transient-local: the last message reaches a late
+        subscriber (tree and status topics).
+    :param sensor: ``sensor_qos``: ROS's ``sensor_data`` (best effort: matches reliable and
+        best-effort publishers alike) or ``reliable``.
+    """
+
+    reliable: Any
+    latched: Any
+    sensor: Any
+
+
+def qos_profiles(config: Ros2Config, depth: int | None = None) -> QosProfiles:
+    """The profiles for ``config`` (``depth`` default: ``qos_depth``). Imports rclpy."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+    reliable = QoSProfile(
+        depth=config.qos_depth if depth is None else depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+    )
+    latched = QoSProfile(
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+    sensor = qos_profile_sensor_data if config.sensor_qos == "sensor_data" else reliable
+    return QosProfiles(reliable, latched, sensor)
 
 
 def import_rclpy() -> Any:

@@ -36,7 +36,7 @@ from mission.hardware.ros2_convert import (
     twist_to_velocity,
     xyz_to_pointcloud2,
 )
-from mission.hardware.ros2_session import Ros2Session
+from mission.hardware.ros2_session import Ros2Session, qos_profiles
 from perception.geometry import Pose2
 
 log = logging.getLogger(__name__)
@@ -81,13 +81,13 @@ class SimNode:
         node = self._session.node
         from geometry_msgs.msg import Twist
         from nav_msgs.msg import Odometry
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import BatteryState, LaserScan, PointCloud2
         from std_msgs.msg import String
 
         # Reliable publishers match both reliable and best-effort (sensor-data) subscribers.
-        pub_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        qos = qos_profiles(rc, depth=5)
+        pub_qos = qos.reliable
         self._pub_odom = node.create_publisher(Odometry, rc.odom_topic, pub_qos)
         self._pub_cloud = node.create_publisher(PointCloud2, rc.cloud_topic, pub_qos)
         self._pub_scan = node.create_publisher(LaserScan, rc.scan_topic, pub_qos)
@@ -97,11 +97,7 @@ class SimNode:
         self._pub_status = node.create_publisher(
             String,
             rc.sim_status_topic,
-            QoSProfile(
-                depth=1,
-                reliability=ReliabilityPolicy.RELIABLE,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL,
-            ),
+            qos.latched,
         )
         self._pub_clock = node.create_publisher(Clock, "/clock", 10) if rc.use_sim_time else None
         self._String = String
@@ -110,7 +106,7 @@ class SimNode:
             Twist,
             rc.cmd_vel_topic,
             self._on_cmd_vel,
-            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+            qos_profiles(rc, depth=10).reliable,
         )
         self._lock = threading.Lock()
         self._cmd = (0.0, 0.0)

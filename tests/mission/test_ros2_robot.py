@@ -22,7 +22,7 @@ from mission.hardware.ros2_convert import (
     scan_to_laserscan_msg,
     xyz_to_pointcloud2,
 )
-from mission.hardware.ros2_session import Ros2Session
+from mission.hardware.ros2_session import Ros2Session, qos_profiles
 from mission.hardware.sim_node import SimNode
 from perception.geometry import Pose2
 from perception.observation import LaserScan
@@ -63,17 +63,12 @@ class Probe:
 
     def __init__(self, config: AriadneConfig) -> None:
         from geometry_msgs.msg import Twist
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Bool, String
 
         self.session = Ros2Session(config.ros2, "probe")
         node = self.session.node
-        rel = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(
-            depth=1,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
+        qos = qos_profiles(config.ros2, depth=10)
+        rel, latched = qos.reliable, qos.latched
         self.twists: list[tuple[float, float, float]] = []
         self.status: list[dict] = []
         self.trees: list[object] = []

@@ -105,3 +105,26 @@ def test_se3_projection_of_tilted_transform() -> None:
     T[:3, :3] = Rz @ Rx
     T[:3, 3] = [1.0, 2.0, 0.1]
     assert se3_to_se2(T).is_close(Pose2(1.0, 2.0, yaw), 1e-12, 1e-12)
+
+
+def test_projection_on_segments_and_polyline_distance() -> None:
+    from perception.geometry import distance_to_polyline, project_on_segments
+
+    path = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0]])
+    pts = np.array([[5.0, 3.0], [-4.0, 3.0], [12.0, 0.0], [11.0, 4.0], [10.0, 9.0]])
+    np.testing.assert_allclose(distance_to_polyline(pts, path), [3.0, 5.0, 2.0, 1.0, 4.0])
+    near = project_on_segments(pts, path[:-1], path[1:])
+    np.testing.assert_array_equal(near.segment, [0, 0, 0, 1, 1])
+    np.testing.assert_allclose(near.t, [0.5, 0.0, 1.0, 0.8, 1.0])
+    np.testing.assert_allclose(near.along_m, [5.0, 0.0, 10.0, 4.0, 5.0])
+    assert distance_to_polyline(pts[:2], path[:1]).tolist() == [pytest.approx(34**0.5), 5.0]
+    assert np.isinf(distance_to_polyline(pts, np.zeros((0, 2)))).all()
+    # a zero-length segment is its point; many points (several chunks) as one by one
+    rng = np.random.default_rng(4)
+    many = rng.uniform(-5, 15, (3000, 2))
+    zig = np.r_[path, path[-1:], rng.uniform(0, 10, (700, 2))]
+    whole = distance_to_polyline(many, zig)
+    one = np.array([distance_to_polyline(q, zig)[0] for q in many[:50]])
+    np.testing.assert_array_equal(whole[:50], one)
+    brute = np.min([np.hypot(*(many - v).T) for v in zig], axis=0)  # vertices only: an upper bound
+    assert (whole <= brute + 1e-12).all()
