@@ -20,11 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.planning.sim_harness import (
-    run_dynamic_obstacle,
-    run_exploration,
-    run_mcl_drive,
-)
+from mission.trials.exploration import run_exploration
+from mission.trials.navigation import run_dynamic_obstacle, run_mcl_drive
 
 
 def main() -> None:

@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mission.trials.exploration import SlamRun, run_slam_exploration
 from perception.evaluation import absolute_trajectory_error
-from tests.perception.sim_slam_harness import SlamRun, run_slam_exploration
 
 
 def summarise(run: SlamRun, label: str) -> dict:

@@ -7,7 +7,7 @@ Drives exactly what tests/mission/test_calibrate_office_sonar.py drives (synchro
 ring only, path follower on the ground truth around the office loop and back into the known
 bottom corridor) and prints per seed: the inconsistent keyframe scans (Mazuran consistency
 test, default `ConsistencyConfig`) of the map built with raw odometry, calibrated odometry
-and calibrated odometry + map matching (the test's `SONAR_MATCHING`, overridable with
+and calibrated odometry + map matching (the shipped `configs/sonar-map-matching.yaml`, overridable with
 ``--set``, e.g. ``--set search_xy_m=1.0``), the position error against the ground truth
 (mean / max over all steps, final) of calibrated odometry and of map matching, the final
 heading error, and the corrections applied. Acceptance (issue 7): calibrated + matching
@@ -29,17 +29,14 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mission.trials.sonar import CALIBRATION, drive_office_loop, keyframe_scans, sonar_matching
 from perception.config import ConsistencyConfig
 from perception.consistency import check_consistency
 from perception.geometry import normalize_angle, poses_to_array
 from perception.map_matching import match_sequence
 from perception.odometry import CorrectedOdometry
-from tests.mission.test_calibrate_office_sonar import (
-    CALIBRATION,
-    SONAR_MATCHING,
-    drive_office_loop,
-    keyframe_scans,
-)
+
+SONAR_MATCHING = sonar_matching(Path(__file__).resolve().parents[1] / "configs")
 
 
 def _seeds(text: str) -> list[int]:

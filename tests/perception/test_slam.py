@@ -106,7 +106,7 @@ def test_killian_court_graph_optimises(data_dir: Path) -> None:
 @pytest.mark.slow
 def test_catacomb_exploration_keeps_slam_error_low_until_a_false_loop_closure() -> None:
     """Suite version of the acceptance run (the 10-minute one is scripts/slam_sim_eval.py)."""
-    from tests.perception.sim_slam_harness import run_slam_exploration
+    from mission.trials.exploration import run_slam_exploration
 
     run = run_slam_exploration("catacomb", 1, duration_s=60.0, fault_at_s=45.0, fault_offset_m=1.0)
     before = run.error(t1=45.0)

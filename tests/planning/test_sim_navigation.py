@@ -10,12 +10,9 @@ import pytest
 
 pytest.importorskip("mission.hardware.sim.robot")
 
-from tests.planning.sim_harness import (
-    mini_office,
-    run_dynamic_obstacle,
-    run_exploration,
-    run_mcl_drive,
-)
+from mission.trials.exploration import run_exploration
+from mission.trials.grids import mini_office
+from mission.trials.navigation import run_dynamic_obstacle, run_mcl_drive
 
 pytestmark = pytest.mark.slow
 

@@ -9,30 +9,17 @@ observations.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import pytest
 
+from mission.trials.rewind import drive_forward
+from mission.trials.rewind import rewind as run_rewind
+
 pytestmark = pytest.mark.slow
 
-ROOT = Path(__file__).resolve().parents[2]
 ROUTE = {"min_length_m": 25.0, "max_length_m": 35.0}  # short routes keep the suite fast
-
-
-def _sweep() -> ModuleType:
-    name = "rewind_sweep"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / "rewind_sweep.py")
-    assert spec and spec.loader
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 _FORWARD: dict[tuple[str, int], Any] = {}
@@ -44,7 +31,7 @@ _REWIND: dict[tuple[str, int, bool, tuple[str, ...]], Any] = {}
 def forward(world: str, seed: int) -> Any:
     """The forward run of (world, seed), driven once per test session."""
     if (world, seed) not in _FORWARD:
-        _FORWARD[world, seed] = _sweep().drive_forward(world, seed, **ROUTE)
+        _FORWARD[world, seed] = drive_forward(world, seed, **ROUTE)
     return _FORWARD[world, seed]
 
 
@@ -52,7 +39,7 @@ def rewind(world: str, seed: int, use_icp: bool, faults: tuple[str, ...] = (), *
     """The rewind of that forward run (cached: tests share runs to stay within budget)."""
     key = (world, seed, use_icp, faults)
     if key not in _REWIND:
-        _REWIND[key] = _sweep().rewind(forward(world, seed), use_icp=use_icp, faults=faults, **kw)
+        _REWIND[key] = run_rewind(forward(world, seed), use_icp=use_icp, faults=faults, **kw)
     return _REWIND[key]
 
 

@@ -1,197 +1,25 @@
-"""Minimal navigation loops on the simulator for the planning acceptance tests and scripts.
-
-They drive `mission.hardware.sim.SimRobot` directly (no behaviour tree) so each planning
-component is measured on its own: frontier exploration, MCL tracking, replanning around a
-dynamic obstacle. Ground truth is used only for evaluation, and — where a test isolates
-planning from SLAM — for mapping (``pose_source="ground_truth"``; the executive's own runs
-use the WorldModel).
-"""
+"""Navigation trials on the simulator without a tree: MCL tracking on a random tour of the
+true map, and replanning around an obstacle that appears on the path (depth-camera paper
+III-D / IV-C)."""
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from mission.trials.common import grid_in_start_frame, sim_config
 from perception.geometry import Pose2
 from perception.grid import GridMap
 from planning.astar import plan
 from planning.controller import PathFollower
 from planning.costmap import Costmap, _extra_mask
 from planning.errors import PlanningError
-from planning.frontiers import FrontierExplorer
 from planning.replanning import Replanner
-
-
-def sim_config(world: str = "office", seed: int = 1, depth: bool = True, **sections: Any) -> Any:
-    """An AriadneConfig for the simulator; ``depth=False`` drops the depth cameras."""
-    from mission.config import load_config
-
-    overrides: dict[str, Any] = {"simulator": {"world": world, "seed": seed}}
-    if not depth:
-        overrides["sensors"] = {"depth_cameras": []}
-    for key, value in sections.items():
-        overrides.setdefault(key, {}).update(value)
-    return load_config(environ={}, overrides=overrides)
-
-
-def grid_in_start_frame(grid: GridMap, start: Pose2) -> GridMap:
-    """Express a world-frame grid in the start frame (nearest-neighbour resampling; exact
-    when the start heading is 0, a pure shift of the origin)."""
-    if abs(start.theta) < 1e-12:
-        ox, oy = grid.origin_xy
-        return GridMap(grid.data.copy(), grid.resolution_m, (ox - start.x, oy - start.y))
-    res = grid.resolution_m
-    x0, y0 = grid.origin_xy
-    corners = np.array(
-        [
-            [x0, y0],
-            [x0 + grid.width_m, y0],
-            [x0, y0 + grid.height_m],
-            [x0 + grid.width_m, y0 + grid.height_m],
-        ]
-    )
-    c = start.inverse().transform_points(corners)
-    lo = np.floor(c.min(axis=0) / res) * res
-    hi = np.ceil(c.max(axis=0) / res) * res
-    w, h = round(float(hi[0] - lo[0]) / res), round(float(hi[1] - lo[1]) / res)
-    out = GridMap(np.full((h, w), -1, dtype=np.int8), res, (float(lo[0]), float(lo[1])))
-    rc = np.indices((h, w)).reshape(2, -1).T
-    world_xy = start.transform_points(out.cell_to_world(rc))
-    src = grid.world_to_cell(world_xy)
-    ok = grid.in_bounds(src)
-    out.data[rc[ok, 0], rc[ok, 1]] = grid.data[src[ok, 0], src[ok, 1]]
-    return out
-
-
-def reachable_free(grid: GridMap, xy: tuple[float, float]) -> NDArray[np.bool_]:
-    """Free cells in the 8-connected free component containing ``xy``."""
-    from scipy import ndimage
-
-    free = grid.free()
-    labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
-    r, c = grid.world_to_cell(np.array([xy]))[0]
-    return labels == labels[r, c]
-
-
-def coverage(built: GridMap, truth: GridMap, mask: NDArray[np.bool_]) -> float:
-    """Fraction of ``mask`` cells of ``truth`` that are known free in ``built``."""
-    centres = truth.cell_to_world(np.argwhere(mask))
-    rc = built.world_to_cell(centres)
-    ok = built.in_bounds(rc)
-    known = np.zeros(len(rc), dtype=bool)
-    known[ok] = built.data[rc[ok, 0], rc[ok, 1]] == 0
-    return float(known.mean()) if len(known) else 0.0
-
-
-@dataclass
-class ExploreReport:
-    coverage_over_time: list[tuple[float, float]] = field(default_factory=list)
-    complete: bool = False
-    sim_time_s: float = 0.0
-    final_coverage: float = 0.0
-    collisions: int = 0
-    distance_m: float = 0.0
-    goals: int = 0
-    blacklisted: int = 0
-    wall_time_s: float = 0.0
-
-
-def mini_office() -> Any:
-    """A small office (16 x 10 m at 0.1 m): a corridor, three rooms with doors, one of them
-    through another, for exploration tests that must finish in seconds."""
-    from mission.hardware.sim.world import World
-
-    free = np.zeros((100, 160), dtype=bool)
-
-    def rect(x0: float, y0: float, x1: float, y1: float) -> None:
-        free[round(y0 * 10) : round(y1 * 10), round(x0 * 10) : round(x1 * 10)] = True
-
-    rect(1.0, 1.0, 15.0, 3.2)  # corridor
-    for x0 in (1.0, 5.7, 10.4):  # rooms north of the corridor, 0.2 m walls
-        rect(x0, 3.4, x0 + 4.5, 8.6)
-        rect(x0 + 1.5, 3.1, x0 + 2.7, 3.5)  # 1.2 m door
-    rect(5.4, 6.0, 5.8, 7.2)  # inner door between the first two rooms
-    data = np.where(free, 0, 100).astype(np.int8)
-    return World("mini_office", GridMap(data, 0.1), 2.0, Pose2(2.0, 2.1, 0.0), 0, "test")
-
-
-def run_exploration(
-    world: str | Any = "office",
-    seed: int = 1,
-    max_time_s: float = 1500.0,
-    resolution_m: float = 0.1,
-    tick_s: float = 0.1,
-    replan_period_s: float = 1.0,
-    sample_period_s: float = 10.0,
-    depth: bool = False,
-) -> ExploreReport:
-    """Frontier exploration with the lidar, mapping at the ground-truth pose."""
-    from mission.hardware.sim.robot import SimRobot
-    from perception.occupancy import OccupancyGrid2D
-
-    t_wall = time.perf_counter()
-    if isinstance(world, str):
-        cfg = sim_config(world, seed, depth=depth)
-        robot = SimRobot(cfg)
-    else:
-        cfg = sim_config("office", seed, depth=depth)
-        robot = SimRobot(cfg, world)
-    truth = grid_in_start_frame(robot.world.grid, robot.world.start)
-    target = reachable_free(truth, (0.0, 0.0))
-    occ = OccupancyGrid2D(resolution_m, max_range_m=cfg.sensors.lidar.max_range_m)
-    explorer = FrontierExplorer(cfg.planning)
-    follower = PathFollower(cfg.controller, cfg.robot)
-    report = ExploreReport()
-    t = 0.0
-    last_plan = -math.inf
-    last_sample = -math.inf
-    have_goal = False
-    grid = occ.to_gridmap()
-    while t < max_time_s:
-        obs = robot.read()
-        pose = robot.ground_truth()
-        if obs.scan is not None:
-            occ.insert_scan(pose, obs.scan)
-        if t - last_plan >= replan_period_s or follower.done or not have_goal:
-            last_plan = t
-            grid = occ.to_gridmap()
-            cm = Costmap.from_grid(grid, cfg.robot.radius_m, cfg.planning)
-            goal = explorer.next_goal(grid, cm, (pose.x, pose.y), t)
-            have_goal = False
-            if goal is not None:
-                try:
-                    res = plan(cm, (pose.x, pose.y), goal)
-                    follower.set_path(res.path_xy)
-                    have_goal = True
-                except PlanningError:
-                    explorer.mark_unreachable(goal)
-            elif explorer.complete:
-                break
-        if t - last_sample >= sample_period_s:
-            last_sample = t
-            report.coverage_over_time.append((t, coverage(grid, truth, target)))
-        v, w = follower.compute(pose, tick_s) if have_goal else (0.0, 0.0)
-        robot.command(v, w)
-        robot.step(tick_s)
-        t += tick_s
-    robot.stop()
-    grid = occ.to_gridmap()
-    report.complete = explorer.complete
-    report.sim_time_s = t
-    report.final_coverage = coverage(grid, truth, target)
-    report.coverage_over_time.append((t, report.final_coverage))
-    report.collisions = int(robot.collisions)
-    report.distance_m = float(robot.distance_travelled_m)
-    report.goals = explorer.goals_chosen
-    report.blacklisted = len(explorer.blacklist)
-    report.wall_time_s = time.perf_counter() - t_wall
-    robot.close()
-    return report
 
 
 @dataclass
@@ -222,7 +50,7 @@ def tour_goals(
     d = distance_field(cm, (0.0, 0.0))
     cells = np.argwhere(np.isfinite(d) & (cm.distance_m > 0.6))
     pick = cells[rng.choice(len(cells), n, replace=False)]
-    return [tuple(map(float, p)) for p in truth.cell_to_world(pick)]
+    return [(float(p[0]), float(p[1])) for p in truth.cell_to_world(pick)]
 
 
 def run_mcl_drive(
