@@ -160,7 +160,15 @@ def _replay_world(
         while pending and int(pending[0].get("keyframes_at") or 0) <= i:
             world.inject_false_loop_closure(float(pending.pop(0)["value"]))
         cloud = kf.load_cloud() if kf.cloud_path is not None else None
-        world.update(Observation(kf.stamp_s, kf.T_odom_base, cloud_base=cloud, scan=kf.scan))
+        # the stored cloud is compact: keep it as stored, and the virtual scan made from
+        # the full cloud, so the replayed keyframes are the recorded ones
+        extras = {
+            "recorded_cloud_voxel_m": kf.cloud_voxel_m,
+            "recorded_virtual_scan": kf.virtual_scan,
+        }
+        world.update(
+            Observation(kf.stamp_s, kf.T_odom_base, cloud_base=cloud, scan=kf.scan, extras=extras)
+        )
     for f in pending:
         world.inject_false_loop_closure(float(f["value"]))
     return world, recorded

@@ -62,6 +62,12 @@ class MappingConfig(StrictModel):
     keyframe_cloud_wait_s: float = Field(
         1.0, ge=0, description="wait up to this long for a depth frame once a keyframe is due"
     )
+    keyframe_cloud_voxel_m: float | None = Field(
+        None,
+        ge=0,
+        description="keyframe clouds are stored voxel-downsampled to this, m (compressed PCD;"
+        " null: the registration voxel, what the rewind aligns; 0: full clouds)",
+    )
     grid_resolution_m: float = Field(0.05, gt=0, description="2D occupancy cell size")
     grid_max_range_m: float = Field(
         8.0, gt=0, description="ranges beyond this only trace free space up to it"

@@ -8,8 +8,18 @@ the 2D scans) in memory and only the path of its PCD file.
 
 On-disk layout (TEAM.md recording layout)::
 
-    DIR/keyframes/000000.pcd       cloud in the base frame (float32 binary PCD)
+    DIR/keyframes/000000.pcd       cloud in the base frame (float32 PCD, binary_compressed)
     DIR/keyframes/index.jsonl      one JSON object per keyframe (see :func:`_record`)
+
+Clouds are stored compact (:func:`compact_cloud`): voxel-downsampled to the voxel the
+rewind aligns them at (``cloud_voxel_m``: the registration's voxel, with the same Open3D
+call, so the rewind uses the stored points as they are instead of downsampling again) and
+rounded to ``cloud_quantum_m`` (1/1024 m: a power of two, so the float32 mantissas end in
+zeros that PCD's LZF compression squeezes; at most 0.5 mm off), about 16 KB a keyframe
+instead of 330 KB. The record says so (``cloud_voxel_m``, ``cloud_quantum_m``; absent =
+the full cloud, as older recordings hold). The store keeps the full clouds of the last
+``keep_full`` keyframes in memory (:meth:`KeyframeStore.full_cloud`) for the live mission's
+map rebuilds.
 
 ``index.jsonl`` is append-only between compactions, so a recording is readable whenever the
 process dies: :meth:`KeyframeStore.add` appends the keyframe's full record (the
@@ -111,6 +121,8 @@ class Keyframe:
     :param scan: the 2D scan used for mapping/SLAM (lidar, or the virtual scan), base frame.
     :param virtual_scan: the virtual scan of the depth cloud (homing III-B), or ``None``.
     :param cloud_path: PCD of the base-frame cloud, or ``None`` when the keyframe has none.
+    :param cloud_voxel_m: voxel the stored cloud was downsampled to (:func:`compact_cloud`),
+        m; 0 = the full cloud.
     """
 
     id: int
@@ -120,6 +132,7 @@ class Keyframe:
     scan: LaserScan
     virtual_scan: LaserScan | None = None
     cloud_path: Path | None = None
+    cloud_voxel_m: float = 0.0
 
     def load_cloud(self) -> FloatArray:
         """The keyframe's cloud, (N, 3) float64 in the base frame; (0, 3) if it has none."""
@@ -128,13 +141,44 @@ class Keyframe:
         return read_pcd(self.cloud_path)
 
 
-def write_pcd(path: Path, points: FloatArray) -> None:
-    """Write (N, 3) points as a float32 binary PCD through Open3D."""
+#: stored coordinates are multiples of this, m (a power of two: exact in float32)
+CLOUD_QUANTUM_M = 2.0**-10
+
+
+def compact_cloud(points: FloatArray, voxel_m: float, quantum_m: float = 0.0) -> FloatArray:
+    """The cloud as stored: one point per ``voxel_m`` voxel (the mean, Open3D's
+    ``voxel_down_sample`` as `perception.registration.prepare_cloud` calls it, on the
+    float32 coordinates a full PCD would hold), rounded to multiples of ``quantum_m``.
+
+    :param points: (N, 3) finite points, m. ``voxel_m`` / ``quantum_m`` 0: kept as they are.
+    :returns: (M, 3) float64, M <= N.
+    """
+    pts = np.asarray(points, dtype=np.float32).astype(np.float64)
+    if voxel_m > 0 and len(pts):
+        import open3d as o3d
+
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        pts = np.asarray(pcd.voxel_down_sample(voxel_m).points)
+    if quantum_m > 0:
+        pts = np.round(pts / quantum_m) * quantum_m
+    return pts
+
+
+def stored_cloud_voxel_m(mapping: Any, registration: Any) -> float:
+    """The voxel keyframe clouds are stored at: ``mapping.keyframe_cloud_voxel_m``, or when
+    it is unset the registration's voxel (what the rewind aligns), m; 0 = full clouds."""
+    voxel = getattr(mapping, "keyframe_cloud_voxel_m", None)
+    return float(registration.voxel_size_m if voxel is None else voxel)
+
+
+def write_pcd(path: Path, points: FloatArray, compressed: bool = False) -> None:
+    """Write (N, 3) points as a float32 PCD through Open3D (``binary``, or
+    ``binary_compressed`` with ``compressed``: LZF, readable by PCL and Open3D)."""
     import open3d as o3d
 
     pts = np.ascontiguousarray(points, dtype=np.float32)
     pc = o3d.t.geometry.PointCloud(o3d.core.Tensor.from_numpy(pts))
-    if not o3d.t.io.write_point_cloud(str(path), pc):  # type: ignore[arg-type]
+    if not o3d.t.io.write_point_cloud(str(path), pc, compressed=compressed):  # type: ignore[arg-type]
         raise DataError(f"{path}: cannot write point cloud")
 
 
@@ -197,9 +241,17 @@ def _record(kf: Keyframe, base: Path) -> dict[str, Any]:
         "scan": _scan_to_json(kf.scan),
         "cloud": None if kf.cloud_path is None else os.path.relpath(kf.cloud_path, base),
     }
+    rec.update(_cloud_format(kf))
     if kf.virtual_scan is not None:
         rec["virtual_scan"] = _scan_to_json(kf.virtual_scan)
     return rec
+
+
+def _cloud_format(kf: Keyframe) -> dict[str, float]:
+    """The stored cloud's voxel and quantum, when it is compact (absent: a full cloud)."""
+    if kf.cloud_path is None or kf.cloud_voxel_m <= 0:
+        return {}
+    return {"cloud_voxel_m": kf.cloud_voxel_m, "cloud_quantum_m": CLOUD_QUANTUM_M}
 
 
 def _slam_json(pose: Pose2) -> str:
@@ -229,6 +281,7 @@ def _record_tail(kf: Keyframe, base: Path) -> str:
         "scan": _scan_to_json(kf.scan),
         "cloud": None if kf.cloud_path is None else os.path.relpath(kf.cloud_path, base),
     }
+    rec.update(_cloud_format(kf))
     if kf.virtual_scan is not None:
         rec["virtual_scan"] = _scan_to_json(kf.virtual_scan)
     return ", " + json.dumps(rec, allow_nan=False)[1:]
@@ -250,14 +303,34 @@ class KeyframeStore:
         within ``1 + compact_ratio`` of its compact size; the amortised compaction cost per
         pose-update byte is ``1 / compact_ratio``).
 
+    :param cloud_voxel_m: store clouds voxel-downsampled to this and quantized
+        (:func:`compact_cloud`, compressed PCD), m; 0 = full clouds, binary PCD.
+    :param keep_full: full clouds of this many most recent keyframes with a cloud kept in
+        memory (:meth:`full_cloud`).
+
     Memory per keyframe: the :class:`Keyframe` (poses, scans) plus two ints (where its
-    record's scan bytes are in the index); no serialised text and no cloud is kept.
+    record's scan bytes are in the index); no serialised text and no cloud is kept (but
+    the ``keep_full`` most recent full clouds).
     """
 
-    def __init__(self, directory: Path | str | None = None, *, compact_ratio: float = 0.25) -> None:
+    def __init__(
+        self,
+        directory: Path | str | None = None,
+        *,
+        compact_ratio: float = 0.25,
+        cloud_voxel_m: float = 0.0,
+        keep_full: int = 0,
+    ) -> None:
         if not compact_ratio > 0.0:
             raise ValueError(f"compact_ratio must be > 0, got {compact_ratio}")
+        if not (math.isfinite(cloud_voxel_m) and cloud_voxel_m >= 0):
+            raise ValueError(f"cloud_voxel_m must be >= 0, got {cloud_voxel_m}")
         self.compact_ratio = float(compact_ratio)
+        self.cloud_voxel_m = float(cloud_voxel_m)
+        self.keep_full = max(int(keep_full), 0)
+        self._full: dict[int, FloatArray] = {}
+        #: bytes of the clouds this store has written
+        self.cloud_bytes_written = 0
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         if directory is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="ariadne-keyframes-")
@@ -305,15 +378,32 @@ class KeyframeStore:
         scan: LaserScan,
         cloud_base: FloatArray | None = None,
         virtual_scan: LaserScan | None = None,
+        cloud_voxel_m: float = 0.0,
     ) -> Keyframe:
-        """Append a keyframe; its cloud (NaN/inf rows dropped) goes to ``<id:06d>.pcd``."""
+        """Append a keyframe; its cloud (NaN/inf rows dropped) goes to ``<id:06d>.pcd``
+        (compact when the store's ``cloud_voxel_m`` > 0).
+
+        :param cloud_voxel_m: ``cloud_base`` is already compact at this voxel (a recorded
+            keyframe fed again): stored as it is, not downsampled a second time.
+        """
         kid = len(self._frames)
         path: Path | None = None
+        voxel = 0.0
         if cloud_base is not None:
             pts = finite_points(cloud_base)
             path = self.directory / f"{kid:06d}.pcd"
-            write_pcd(path, pts)
-        kf = Keyframe(kid, float(stamp_s), T_odom_base, T_map_base, scan, virtual_scan, path)
+            if cloud_voxel_m > 0 or self.cloud_voxel_m > 0:
+                voxel = cloud_voxel_m if cloud_voxel_m > 0 else self.cloud_voxel_m
+                to_do = 0.0 if cloud_voxel_m > 0 else voxel
+                write_pcd(path, compact_cloud(pts, to_do, CLOUD_QUANTUM_M), compressed=True)
+            else:
+                write_pcd(path, pts)
+            self.cloud_bytes_written += path.stat().st_size
+            if self.keep_full:
+                self._full[kid] = pts
+                if len(self._full) > self.keep_full:
+                    del self._full[min(self._full)]
+        kf = Keyframe(kid, float(stamp_s), T_odom_base, T_map_base, scan, virtual_scan, path, voxel)
         head = _record_head(kf)
         slam = _slam_json(kf.T_map_base)
         tail = _record_tail(kf, self.directory)  # the only time this keyframe's scans are encoded
@@ -333,6 +423,12 @@ class KeyframeStore:
         self.bytes_written += len(line)
         self._unsynced = True
         return kf
+
+    def full_cloud(self, kid: int) -> FloatArray:
+        """Keyframe ``kid``'s full cloud when it is among the ``keep_full`` most recent, else
+        the stored one (:meth:`Keyframe.load_cloud`), (N, 3) float64 in the base frame."""
+        full = self._full.get(kid)
+        return full if full is not None else self._frames[kid].load_cloud()
 
     def set_map_poses(self, poses: Mapping[int, Pose2]) -> None:
         """Update the SLAM poses (after an optimisation); ids not in the store are errors.
@@ -498,6 +594,7 @@ class KeyframeStore:
                         else None
                     ),
                     cloud_path=(d / rec["cloud"]) if rec.get("cloud") else None,
+                    cloud_voxel_m=float(rec.get("cloud_voxel_m") or 0.0),
                 )
             except (KeyError, TypeError, ValueError) as exc:
                 raise DataError(f"{where}: malformed keyframe record ({exc})") from None

@@ -128,7 +128,10 @@ def _as_points(points: ArrayLike, name: str) -> tuple[FloatArray, int]:
 
 
 def prepare_cloud(
-    points: ArrayLike | PreparedCloud, config: RegistrationConfig, normals: bool = True
+    points: ArrayLike | PreparedCloud,
+    config: RegistrationConfig,
+    normals: bool = True,
+    downsampled_m: float = 0.0,
 ) -> PreparedCloud:
     """Drop non-finite points, voxel-downsample and estimate normals as configured.
 
@@ -136,6 +139,10 @@ def prepare_cloud(
         (returned unchanged).
     :param normals: estimate normals (and the coarse cloud); a point-to-plane *source*
         needs neither, a target always does.
+    :param downsampled_m: ``points`` are already voxel-downsampled at this voxel (a stored
+        keyframe cloud, `perception.keyframes.compact_cloud`): when it is at least
+        ``config.voxel_size_m`` they are used as they are (downsampling them again on a
+        shifted grid would merge neighbouring voxels' points).
     :raises DataError: when ``points`` does not have shape (N, 3).
     """
     if isinstance(points, PreparedCloud):
@@ -145,7 +152,7 @@ def prepare_cloud(
     raw = np.asarray(points)
     a, dropped = _as_points(raw, "points")
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a))
-    if config.voxel_size_m > 0 and len(a):
+    if config.voxel_size_m > 0 and len(a) and downsampled_m < config.voxel_size_m:
         pcd = pcd.voxel_down_sample(config.voxel_size_m)
     if normals and len(pcd.points) >= 3:
         pcd.estimate_normals(

@@ -28,7 +28,13 @@ from perception.config import MapMatchingConfig, MappingConfig, RegistrationConf
 from perception.errors import DataError
 from perception.geometry import FloatArray, Pose2, poses_to_array
 from perception.grid import GridMap, write_map_server
-from perception.keyframes import Keyframe, KeyframeStore, finite_points, virtual_scan
+from perception.keyframes import (
+    Keyframe,
+    KeyframeStore,
+    finite_points,
+    stored_cloud_voxel_m,
+    virtual_scan,
+)
 from perception.observation import LaserScan, Observation
 from perception.occupancy import OccupancyGrid2D
 from perception.scan_matching import scan_points
@@ -92,7 +98,9 @@ class WorldModel:
         self.rng = rng
         self.storage_dir = Path(storage_dir) if storage_dir is not None else None
         self._store = KeyframeStore(
-            self.storage_dir / "keyframes" if self.storage_dir is not None else None
+            self.storage_dir / "keyframes" if self.storage_dir is not None else None,
+            cloud_voxel_m=stored_cloud_voxel_m(self.mapping, self.registration),
+            keep_full=OCTOMAP_REBUILD_KEYFRAMES,  # a live rebuild re-inserts them in full
         )
         self.slam = PoseGraphSlam(self.slam_config)
         # sonar mapping paper 3.2 as the front-end: the matcher re-calibrates the odometry
@@ -205,18 +213,23 @@ class WorldModel:
         m = self.mapping
         cloud = None
         vscan = None
+        # a recorded keyframe fed again (resume): its stored (compact) cloud and the
+        # virtual scan made from the full cloud at the time
+        recorded_voxel = float(obs.extras.get("recorded_cloud_voxel_m", 0.0))
         if obs.cloud_base is not None:
             raw = np.asarray(obs.cloud_base, dtype=np.float64)
             cloud = finite_points(raw)
             self.stats.dropped_points += int(raw.shape[0] - cloud.shape[0])
-            vscan = virtual_scan(
-                cloud,
-                m.scan_height_m,
-                m.scan_band_m,
-                m.virtual_scan_bins,
-                m.virtual_scan_max_range_m,
-                m.virtual_scan_fov_rad,
-            )
+            vscan = obs.extras.get("recorded_virtual_scan")
+            if vscan is None:
+                vscan = virtual_scan(
+                    cloud,
+                    m.scan_height_m,
+                    m.scan_band_m,
+                    m.virtual_scan_bins,
+                    m.virtual_scan_max_range_m,
+                    m.virtual_scan_fov_rad,
+                )
         scan = self._scan_for(obs, vscan)
         if scan is None:
             return None
@@ -227,7 +240,9 @@ class WorldModel:
                 self.matcher.update(obs.T_odom_base, scan)  # depth-only: the virtual scan
             odom_in = self.matcher.pose(obs.T_odom_base)
         kid = self.slam.add_keyframe(odom_in, scan_points(scan))
-        kf = self._store.add(obs.stamp_s, obs.T_odom_base, self.slam.pose(kid), scan, cloud, vscan)
+        kf = self._store.add(
+            obs.stamp_s, obs.T_odom_base, self.slam.pose(kid), scan, cloud, vscan, recorded_voxel
+        )
         assert kf.id == kid
         # incremental map update at the fresh estimate
         self.occupancy.insert_scan(kf.T_map_base, scan)
@@ -275,7 +290,8 @@ class WorldModel:
             self.octomap = OctoMap3D.from_config(self.mapping)
             recent = [k for k in kfs if k.cloud_path is not None][-OCTOMAP_REBUILD_KEYFRAMES:]
             for k in recent:
-                self.octomap.insert_cloud(k.T_map_base, k.load_cloud(), self.sensor_height_m)
+                cloud = self._store.full_cloud(k.id)
+                self.octomap.insert_cloud(k.T_map_base, cloud, self.sensor_height_m)
             self.stats.octomap_rebuilds += 1
         self.map_version += 1
         self.stats.grid_time_s += time.perf_counter() - t0

@@ -879,7 +879,11 @@ class TrajectoryRewinder:
             except Exception as exc:  # a missing PCD must not stop the homing
                 logger.warning("rewind: keyframe %s cloud unavailable: %s", kf.id, exc)
                 return None
-            self._cloud_cache[keyframe_index] = prepare_cloud(pts, self.registration)
+            # a stored cloud is already at the registration voxel (perception.keyframes)
+            voxel = float(getattr(kf, "cloud_voxel_m", 0.0))
+            self._cloud_cache[keyframe_index] = prepare_cloud(
+                pts, self.registration, downsampled_m=voxel
+            )
         return self._cloud_cache[keyframe_index]
 
     def _try_align(self, w: int, obs: Observation) -> None:

@@ -40,6 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from mission.config import AriadneConfig  # noqa: E402
 from mission.trials.rewind import TrialResult, drive_forward, rewind  # noqa: E402
 from planning.errors import PlanningError  # noqa: E402
 
@@ -122,8 +123,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument(
         "--fault", action="append", default=[], help="e.g. slip-burst@10:3 (rewind time)"
     )
+    ap.add_argument(
+        "--cloud-voxel",
+        type=float,
+        default=None,
+        help="store keyframe clouds at this voxel, m (default: as a mission does, the"
+        " registration voxel; 0: full clouds, as recordings before issue 19)",
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    base_cfg = AriadneConfig()
+    if args.cloud_voxel is not None:
+        base_cfg.mapping.keyframe_cloud_voxel_m = args.cloud_voxel
     results: list[TrialResult] = []
     skipped: list[str] = []
     done: set[tuple[str, int, bool]] = set()
@@ -143,7 +154,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             t = time.perf_counter()
             try:
                 fwd = drive_forward(
-                    world, seed, min_length_m=args.min_length, max_length_m=args.max_length
+                    world,
+                    seed,
+                    config=base_cfg,
+                    min_length_m=args.min_length,
+                    max_length_m=args.max_length,
                 )
             except PlanningError as exc:  # the operator finds no route: not a rewind result
                 skipped.append(f"{world} seed {seed}: {exc}")

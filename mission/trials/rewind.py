@@ -22,7 +22,7 @@ from mission.faults import parse_fault
 from mission.hardware.sim.robot import SimRobot
 from mission.hardware.sim.world import World, load_world
 from perception.geometry import Pose2, distance_to_polyline, poses_to_array
-from perception.keyframes import KeyframeStore
+from perception.keyframes import KeyframeStore, stored_cloud_voxel_m
 from perception.observation import LaserScan, Observation
 from planning.astar import plan
 from planning.controller import PathFollower
@@ -168,7 +168,11 @@ def drive_forward(
     route_start = T_start_world.transform_points(route)
     follower = PathFollower(cfg.controller, cfg.robot)
     follower.set_path(route_start, backwards=False)
-    store = KeyframeStore(keyframe_dir)
+    # clouds stored as a mission stores them (compact at the registration voxel, unless
+    # mapping.keyframe_cloud_voxel_m says otherwise)
+    store = KeyframeStore(
+        keyframe_dir, cloud_voxel_m=stored_cloud_voxel_m(cfg.mapping, cfg.registration)
+    )
     dt = 1.0 / cfg.executive.tick_hz
     mcfg = cfg.mapping
     odom: list[Pose2] = []

@@ -294,3 +294,60 @@ def test_set_scan_rewrites_the_record_at_the_next_flush(tmp_path: Path) -> None:
     assert np.array_equal(back[1].scan.ranges_m, clean.ranges_m, equal_nan=True)
     assert np.array_equal(back[0].scan.ranges_m, _scan().ranges_m, equal_nan=True)
     _assert_same(store, back)
+
+
+def _room_cloud(rng: np.random.Generator, n: int = 27000) -> np.ndarray:
+    """A depth frame's worth of points: two walls and a floor, 1 cm noise, base frame."""
+    k = n // 3
+    wall = np.column_stack([np.full(k, 3.0), rng.uniform(-2, 2, k), rng.uniform(0, 2, k)])
+    side = np.column_stack([rng.uniform(0.5, 3, k), np.full(k, 1.8), rng.uniform(0, 2, k)])
+    floor = np.column_stack([rng.uniform(0.5, 3, k), rng.uniform(-2, 1.8, k), np.zeros(k)])
+    return np.vstack([wall, side, floor]) + rng.normal(0, 0.01, (3 * k, 3))
+
+
+def test_compact_clouds_are_the_rewind_voxels_compressed(tmp_path: Path, rng) -> None:
+    """A compact store keeps per keyframe what the rewind aligns: the registration's voxel
+    downsampling of the cloud (same points to 0.5 mm), as a binary_compressed PCD a
+    fraction of the full cloud's size; the full cloud of recent keyframes stays in memory."""
+    from perception.config import RegistrationConfig
+    from perception.keyframes import CLOUD_QUANTUM_M, compact_cloud
+    from perception.registration import prepare_cloud
+
+    cfg = RegistrationConfig()
+    full_store = KeyframeStore(tmp_path / "full")
+    store = KeyframeStore(tmp_path / "compact", cloud_voxel_m=cfg.voxel_size_m, keep_full=2)
+    clouds = [_room_cloud(rng) for _ in range(3)]
+    for i, c in enumerate(clouds):
+        scan = virtual_scan(c, 0.3, 0.05, 90, 4.5)
+        full_store.add(float(i), Pose2(i, 0, 0), Pose2(i, 0, 0), scan, c)
+        store.add(float(i), Pose2(i, 0, 0), Pose2(i, 0, 0), scan, c)
+    kf = store[0]
+    assert kf.cloud_voxel_m == cfg.voxel_size_m
+    assert kf.cloud_path is not None and b"DATA binary_compressed" in kf.cloud_path.read_bytes()
+    full_size = full_store[0].cloud_path.stat().st_size  # type: ignore[union-attr]
+    assert kf.cloud_path.stat().st_size < full_size / 12
+    stored = kf.load_cloud()
+    assert np.array_equal(stored, compact_cloud(clouds[0], cfg.voxel_size_m, CLOUD_QUANTUM_M))
+    assert np.all(np.round(stored / CLOUD_QUANTUM_M) * CLOUD_QUANTUM_M == stored)
+    # the rewind's prepared cloud: the same voxels as from the full cloud, within 0.5 mm
+    from_full = prepare_cloud(full_store[0].load_cloud(), cfg)
+    from_stored = prepare_cloud(stored, cfg, downsampled_m=kf.cloud_voxel_m)
+    assert from_stored.points.shape == from_full.points.shape
+    assert np.abs(from_stored.points - from_full.points).max() <= CLOUD_QUANTUM_M / 2 + 1e-9
+    normals_full = np.asarray(from_full.pcd.normals)
+    normals_stored = np.asarray(from_stored.pcd.normals)
+    assert np.median(np.abs((normals_full * normals_stored).sum(axis=1))) > 0.999
+    # the record says what is stored; reopened, the store knows it
+    rec = json.loads((tmp_path / "compact" / "index.jsonl").read_text().splitlines()[0])
+    assert rec["cloud_voxel_m"] == cfg.voxel_size_m and rec["cloud_quantum_m"] == CLOUD_QUANTUM_M
+    assert "cloud_voxel_m" not in json.loads(
+        (tmp_path / "full" / "index.jsonl").read_text().splitlines()[0]
+    )
+    assert KeyframeStore.open(tmp_path / "compact")[0].cloud_voxel_m == cfg.voxel_size_m
+    # full clouds of the 2 most recent keyframes in memory, the stored one before that
+    assert np.array_equal(store.full_cloud(2), clouds[2])
+    assert np.array_equal(store.full_cloud(0), stored)
+    # fed again as already compact (a resumed mission): stored as it is
+    again = KeyframeStore(tmp_path / "again", cloud_voxel_m=cfg.voxel_size_m)
+    again.add(0.0, Pose2(0, 0, 0), Pose2(0, 0, 0), kf.scan, stored, None, kf.cloud_voxel_m)
+    assert np.array_equal(again[0].load_cloud(), stored)
