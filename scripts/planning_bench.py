@@ -24,14 +24,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mission.trials.grids import PEER_CONFIGS as CONFIGS
+from mission.trials.grids import hard_maze, mcp_cost_and_length, room
 from perception.config import LocalizationConfig
 from perception.geometry import Pose2
 from perception.localization import Beams, MonteCarloLocalizer, expected_ranges
 from planning.astar import plan, warmup
 from planning.costmap import Costmap
-from tests.benchmarks.test_bench_planning import CONFIGS, mcp_cost_and_length
-from tests.perception.test_localization import room
-from tests.planning.grids import hard_maze
 
 
 def _median(xs: list[float]) -> float:

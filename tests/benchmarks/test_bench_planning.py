@@ -19,17 +19,15 @@ import math
 import numpy as np
 import pytest
 
+from mission.trials.grids import PEER_CONFIGS, hard_maze, mcp_cost_and_length, room
 from perception.config import LocalizationConfig
 from perception.geometry import Pose2
 from perception.localization import Beams, MonteCarloLocalizer, expected_ranges
 from planning.astar import plan, warmup
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
-from tests.planning.grids import hard_maze
 
-EQUAL_TERMS = PlanningConfig(safety_margin_m=0.0, clearance_weight=0.0)
-DEFAULT_COST = PlanningConfig(safety_margin_m=0.0)
-CONFIGS = {"equal_terms": EQUAL_TERMS, "clearance_cost": DEFAULT_COST}
+CONFIGS = PEER_CONFIGS
 
 
 @pytest.fixture(scope="module")
@@ -45,19 +43,6 @@ def maze_costmap(request, maze):
     cm = Costmap.from_grid(grid, 0.0, CONFIGS[request.param])
     plan(cm, start, goal)  # the padded cost array and the work arrays, as in a second query
     return cm, start, goal
-
-
-def mcp_cost_and_length(cm: Costmap, start, goal) -> tuple[float, float]:
-    """scikit-image's MCP_Geometric on the same step costs: (cost, path length), m."""
-    from skimage.graph import MCP_Geometric
-
-    (s,), (g,) = cm.grid.world_to_cell(np.array([start])), cm.grid.world_to_cell(np.array([goal]))
-    mcp = MCP_Geometric(cm.cost, fully_connected=True)
-    costs, _ = mcp.find_costs([tuple(s)], [tuple(g)])
-    path = np.asarray(mcp.traceback(tuple(g)), dtype=np.float64)
-    length = float(np.hypot(*np.diff(path, axis=0).T).sum())
-    res = cm.resolution_m
-    return float(costs[g[0], g[1]]) * res, length * res
 
 
 def test_bench_astar_hard_maze(benchmark, maze_costmap) -> None:
@@ -83,8 +68,6 @@ def test_bench_distance_transform_2000(benchmark, maze) -> None:
 
 
 def office_like_grid():
-    from tests.perception.test_localization import room
-
     return room()
 
 

@@ -19,12 +19,12 @@ import itertools
 import numpy as np
 import pytest
 
+from mission.trials.grids import pillar_hall
 from perception.grid import GridMap
 from planning.astar import plan, snap_to_free, warmup
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.replanning import HomeField
-from tests.planning.grids import pillar_hall
 
 ROBOT_RADIUS_M = 0.2
 

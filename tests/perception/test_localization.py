@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from mission.trials.grids import room
 from perception.config import LocalizationConfig
 from perception.errors import PerceptionError
 from perception.geometry import Pose2
@@ -21,17 +22,6 @@ from perception.localization import (
 from perception.observation import LaserScan, Observation
 
 RES = 0.05
-
-
-def room() -> GridMap:
-    """10 m x 8 m room with pillars and an inner wall (so every pose is well constrained)."""
-    data = np.zeros((160, 200), dtype=np.int8)
-    data[:2, :] = data[-2:, :] = data[:, :2] = data[:, -2:] = 100
-    data[60:70, 40:50] = 100
-    data[100:104, 90:160] = 100
-    data[30:40, 140:150] = 100
-    data[120:150, 30:34] = 100
-    return GridMap(data, RES)
 
 
 def lidar(grid: GridMap, pose: Pose2, rng: np.random.Generator, n: int = 180) -> LaserScan:
