@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 import py_trees
 from py_trees.common import Access, Status
 
+from behaviors.config import BehaviourConfig
 from behaviors.context import MissionContext
 from behaviors.params import BehaviourParams, NoParams
 
@@ -84,8 +85,9 @@ class AriadneBehaviour(py_trees.behaviour.Behaviour):
         return self._get("world")
 
     @property
-    def config(self) -> Any:
-        return self._get("config")
+    def config(self) -> BehaviourConfig:
+        c: BehaviourConfig = self._get("config")
+        return c
 
     @property
     def mission(self) -> MissionContext:

@@ -23,6 +23,7 @@ import numpy as np
 import py_trees
 from py_trees.common import Access, Status
 
+from behaviors.config import BehaviourSettings
 from behaviors.context import MissionContext
 from perception.geometry import Pose2, project_on_segments
 from perception.grid import GridMap
@@ -309,11 +310,9 @@ class FakeWorld:
         pass
 
 
-def default_config() -> Any:
-    """`AriadneConfig` defaults (imported lazily: `mission` sits above `behaviors`)."""
-    import importlib
-
-    return importlib.import_module("mission.config").AriadneConfig()
+def default_config() -> BehaviourSettings:
+    """The configuration a behaviour run alone sees: every section it may read, defaults."""
+    return BehaviourSettings()
 
 
 def install_blackboard(

@@ -18,6 +18,7 @@ import yaml
 from pydantic import Field, ValidationError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
+from behaviors.config import ExecutiveSettings
 from mission.errors import ConfigError
 from perception.config import (
     ConsistencyConfig,
@@ -29,19 +30,14 @@ from perception.config import (
     SlamConfig,
     StrictModel,
 )
-from planning.config import ControllerConfig, PlanningConfig, RewindConfig
+from planning.config import ControllerConfig, PlanningConfig, RewindConfig, RobotLimits
 
 ENV_PREFIX = "ARIADNE_"
 
 
-class RobotConfig(StrictModel):
-    """The tracked robot's body and limits."""
+class RobotConfig(RobotLimits):
+    """The robot's body and limits (`planning.config.RobotLimits`) and its drive model."""
 
-    radius_m: float = Field(0.3, gt=0, description="circular footprint")
-    max_linear_mps: float = Field(0.5, gt=0)
-    max_angular_radps: float = Field(1.2, gt=0)
-    max_linear_accel_mps2: float = Field(1.0, gt=0)
-    max_angular_accel_radps2: float = Field(3.0, gt=0)
     drive: Literal["tracked", "synchro"] = "tracked"
     # Synchro drive (sonar mapping paper 3.1): commanded straight lines are arcs of curvature
     # 1/r = A sin(phi + B), phi = drive (wheel) direction relative to the chassis, which keeps
@@ -169,11 +165,9 @@ class SimulatorConfig(StrictModel):
     obstacle_half_size_m: float = Field(0.3, gt=0, description="half side of dynamic obstacles")
 
 
-class ExecutiveConfig(StrictModel):
-    tick_hz: float = Field(10.0, gt=0)
-    explore_time_s: float = Field(300.0, gt=0, description="exploration budget")
-    mission_time_limit_s: float = Field(1800.0, gt=0)
-    home_tolerance_m: float = Field(0.3, gt=0)
+class ExecutiveConfig(ExecutiveSettings):
+    """The executive's settings; those behaviours read are `behaviors.config.ExecutiveSettings`."""
+
     battery_capacity_s: float = Field(3600.0, gt=0, description="simulated battery life")
     tree: str = "default"
     state_period_s: float = Field(

@@ -60,6 +60,17 @@ class PlanningConfig(StrictModel):
     )
 
 
+class RobotLimits(StrictModel):
+    """The robot's body and motion limits, as planning and control need them (the ``robot``
+    section of the configuration; ``mission.config.RobotConfig`` adds the drive model)."""
+
+    radius_m: float = Field(0.3, gt=0, description="circular footprint")
+    max_linear_mps: float = Field(0.5, gt=0)
+    max_angular_radps: float = Field(1.2, gt=0)
+    max_linear_accel_mps2: float = Field(1.0, gt=0)
+    max_angular_accel_radps2: float = Field(3.0, gt=0)
+
+
 class ControllerConfig(StrictModel):
     """Pure-pursuit path follower for a tracked robot, forwards or backwards."""
 

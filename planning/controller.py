@@ -12,13 +12,12 @@ and the speed ramps down so the robot can stop within the goal tolerance.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from perception.geometry import Pose2, normalize_angle, project_on_segments
-from planning.config import ControllerConfig
+from planning.config import ControllerConfig, RobotLimits
 from planning.errors import PlanningInputError
 
 __all__ = ["PathFollower"]
@@ -26,35 +25,24 @@ __all__ = ["PathFollower"]
 _MIN_SPEED_MPS = 0.05  # creep speed near the goal, so the follower never stalls
 
 
-def _limit(robot: Any, name: str, default: float) -> float:
-    value = getattr(robot, name, None) if robot is not None else None
-    return float(value) if value is not None else default
-
-
 class PathFollower:
     """Follow an (N, 2) map-frame path with pure pursuit and turn-in-place.
 
     :param config: look-ahead, limits, tolerances.
-    :param robot: optional robot limits (e.g. `mission.config.RobotConfig`): any of
-        ``max_linear_mps``, ``max_angular_radps``, ``max_linear_accel_mps2``,
-        ``max_angular_accel_radps2``; the smaller of robot and controller limits is used.
+    :param robot: the robot's limits (the configuration's ``robot`` section); the smaller of
+        robot and controller limits is used. None: the controller's alone.
     """
 
-    def __init__(self, config: ControllerConfig | None = None, robot: Any | None = None) -> None:
+    def __init__(
+        self, config: ControllerConfig | None = None, robot: RobotLimits | None = None
+    ) -> None:
         self.config = config if config is not None else ControllerConfig.model_validate({})
         c = self.config
-        self.v_max = min(c.max_linear_mps, _limit(robot, "max_linear_mps", c.max_linear_mps))
-        self.w_max = min(
-            c.max_angular_radps, _limit(robot, "max_angular_radps", c.max_angular_radps)
-        )
-        self.a_max = min(
-            c.max_linear_accel_mps2,
-            _limit(robot, "max_linear_accel_mps2", c.max_linear_accel_mps2),
-        )
-        self.aw_max = min(
-            c.max_angular_accel_radps2,
-            _limit(robot, "max_angular_accel_radps2", c.max_angular_accel_radps2),
-        )
+        r = robot if robot is not None else c  # the controller's own limits alone
+        self.v_max = min(c.max_linear_mps, float(r.max_linear_mps))
+        self.w_max = min(c.max_angular_radps, float(r.max_angular_radps))
+        self.a_max = min(c.max_linear_accel_mps2, float(r.max_linear_accel_mps2))
+        self.aw_max = min(c.max_angular_accel_radps2, float(r.max_angular_accel_radps2))
         self._path: NDArray[np.float64] | None = None
         self._s: NDArray[np.float64] = np.zeros(0)
         self.backwards = False

@@ -35,19 +35,29 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from planning.config import PlanningConfig, RobotLimits
 from planning.errors import PlanningInputError
 
-__all__ = ["CLEAR", "COLLISION", "MARGIN", "Footprint", "Zone"]
+__all__ = ["CLEAR", "COLLISION", "MARGIN", "Footprint", "RobotAndPlanning", "Zone"]
 
 Zone = Literal["collision", "margin", "clear"]
 COLLISION: Zone = "collision"
 MARGIN: Zone = "margin"
 CLEAR: Zone = "clear"
+
+
+class RobotAndPlanning(Protocol):
+    """A configuration with the ``robot`` and ``planning`` sections (the mission's has)."""
+
+    @property
+    def robot(self) -> RobotLimits: ...
+    @property
+    def planning(self) -> PlanningConfig: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,28 +96,23 @@ class Footprint:
 
     # --- construction -------------------------------------------------------------------
     @classmethod
-    def from_config(cls, radius_m: float, planning: Any | None = None) -> Footprint:
+    def from_config(cls, radius_m: float, planning: PlanningConfig | None = None) -> Footprint:
         """The footprint of a robot of ``radius_m`` with the costs of a `PlanningConfig`
         (``safety_margin_m``, ``clearance_distance_m``, ``clearance_weight``,
-        ``margin_weight``, ``margin_speed_fraction``; defaults where absent)."""
+        ``margin_weight``, ``margin_speed_fraction``); None: the default costs."""
         if planning is None:
             return cls(radius_m=float(radius_m))
-        d = cls()
         return cls(
             radius_m=float(radius_m),
-            safety_margin_m=float(getattr(planning, "safety_margin_m", d.safety_margin_m)),
-            clearance_distance_m=float(
-                getattr(planning, "clearance_distance_m", d.clearance_distance_m)
-            ),
-            clearance_weight=float(getattr(planning, "clearance_weight", d.clearance_weight)),
-            margin_weight=float(getattr(planning, "margin_weight", d.margin_weight)),
-            margin_speed_fraction=float(
-                getattr(planning, "margin_speed_fraction", d.margin_speed_fraction)
-            ),
+            safety_margin_m=float(planning.safety_margin_m),
+            clearance_distance_m=float(planning.clearance_distance_m),
+            clearance_weight=float(planning.clearance_weight),
+            margin_weight=float(planning.margin_weight),
+            margin_speed_fraction=float(planning.margin_speed_fraction),
         )
 
     @classmethod
-    def of(cls, config: Any) -> Footprint:
+    def of(cls, config: RobotAndPlanning) -> Footprint:
         """The footprint of a whole configuration (``config.robot.radius_m``,
         ``config.planning``): what every mission component uses."""
         return cls.from_config(config.robot.radius_m, config.planning)

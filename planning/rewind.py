@@ -40,7 +40,7 @@ from perception.config import RegistrationConfig
 from perception.geometry import FloatArray, Pose2, normalize_angle, se2_to_se3
 from perception.observation import Observation
 from perception.registration import PreparedCloud, RegistrationResult, prepare_cloud, register
-from planning.config import ControllerConfig, RewindConfig
+from planning.config import ControllerConfig, RewindConfig, RobotLimits
 from planning.errors import PlanningInputError
 from planning.footprint import Footprint
 from planning.paths import subsample_poses
@@ -270,7 +270,8 @@ class TrajectoryRewinder:
     :param rewind: waypoint spacing, arrival tolerances, gates, ``d_max_m``, ``use_icp``.
     :param registration: ICP method and acceptance guards.
     :param controller: path-follower parameters.
-    :param robot_limits: the robot's limits (``RobotConfig``-like), given to the follower.
+    :param robot_limits: the robot's limits (the configuration's ``robot`` section), given to
+        the follower and the safety layer; None: the controller's limits alone.
     :param follower_factory: builds the path follower (default: `PathFollower`); tests may
         pass a fake.
     :param footprint: the robot's footprint for the local safety layer (default: a disc of
@@ -284,7 +285,7 @@ class TrajectoryRewinder:
         rewind: RewindConfig,
         registration: RegistrationConfig,
         controller: ControllerConfig,
-        robot_limits: Any,
+        robot_limits: RobotLimits | None,
         follower_factory: Callable[[], FollowerLike] | None = None,
         footprint: Footprint | None = None,
     ) -> None:
@@ -297,11 +298,14 @@ class TrajectoryRewinder:
             from planning.controller import PathFollower
 
             def follower_factory() -> FollowerLike:
-                return PathFollower(controller, robot_limits)  # type: ignore[return-value]
+                return PathFollower(controller, robot_limits)
 
         self._follower = follower_factory()
         self._max_w = float(
-            min(controller.max_angular_radps, getattr(robot_limits, "max_angular_radps", math.inf))
+            min(
+                controller.max_angular_radps,
+                math.inf if robot_limits is None else robot_limits.max_angular_radps,
+            )
         )
         self._cloud_cache: dict[int, PreparedCloud] = {}
         self.report: list[RewindStep] = []
@@ -324,18 +328,15 @@ class TrajectoryRewinder:
         self._start_at_p_n = False  # started next to p_n: arrive there without driving
         # --- local safety layer (issue 15) and stall/contact recovery
         if footprint is None:
-            footprint = Footprint(radius_m=float(getattr(robot_limits, "radius_m", 0.3)))
+            footprint = Footprint(radius_m=0.3 if robot_limits is None else robot_limits.radius_m)
         self.footprint = footprint
 
-        def limit(name: str) -> float:
-            mine = float(getattr(controller, name))
-            return min(mine, float(getattr(robot_limits, name, math.inf) or math.inf))
-
+        limits = controller if robot_limits is None else robot_limits
         self._safety = LocalSafety(
             footprint,
             rewind.safety,
-            limit("max_linear_mps"),
-            limit("max_linear_accel_mps2"),
+            min(controller.max_linear_mps, limits.max_linear_mps),
+            min(controller.max_linear_accel_mps2, limits.max_linear_accel_mps2),
             self._max_w,
         )
         self.incidents: list[RewindIncident] = []

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from perception.geometry import Pose2, normalize_angle
-from planning.config import ControllerConfig
+from planning.config import ControllerConfig, RobotLimits
 from planning.controller import PathFollower
 
 
@@ -74,11 +74,7 @@ def test_backwards_follows_path_tail_first() -> None:
 
 
 def test_limits_from_robot_and_final_heading() -> None:
-    class Limits:
-        max_linear_mps = 0.2
-        max_angular_radps = 0.5
-
-    f = PathFollower(ControllerConfig(), Limits())
+    f = PathFollower(ControllerConfig(), RobotLimits(max_linear_mps=0.2, max_angular_radps=0.5))
     f.set_path(np.array([[0.0, 0.0], [2.0, 0.0]]), final_heading_rad=math.pi / 2)
     end, cmds = drive(f, Pose2(0.0, 0.0, 0.0))
     assert f.done
