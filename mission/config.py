@@ -38,6 +38,9 @@ ENV_PREFIX = "ARIADNE_"
 class RobotConfig(RobotLimits):
     """The robot's body and limits (`planning.config.RobotLimits`) and its drive model."""
 
+    height_m: float = Field(
+        0.5, gt=0, description="body height: headroom below this is a wall (worlds with height)"
+    )
     drive: Literal["tracked", "synchro"] = "tracked"
     # Synchro drive (sonar mapping paper 3.1): commanded straight lines are arcs of curvature
     # 1/r = A sin(phi + B), phi = drive (wheel) direction relative to the chassis, which keeps
@@ -99,11 +102,22 @@ class SonarConfig(StrictModel):
     height_m: float = Field(0.3, gt=0, description="transducer height above the floor")
 
 
+class ImuConfig(StrictModel):
+    """Attitude (roll, pitch) from the IMU, modelled in worlds with height (depth-camera
+    paper III-C: "the IMU estimates the roll and pitch angles"); gravity-referenced, with a
+    constant bias drawn per seed and white noise per reading. The simulator's odometry
+    projects the tracks' travel along the surface with this measured pitch."""
+
+    noise_sigma_rad: float = Field(math.radians(0.2), ge=0, description="per reading")
+    bias_sigma_rad: float = Field(math.radians(0.1), ge=0, description="constant, per seed")
+
+
 class SensorsConfig(StrictModel):
     depth_cameras: list[DepthCameraConfig] = Field(default_factory=_default_cameras)
     depth_rate_hz: float = Field(2.0, gt=0)
     lidar: LidarConfig = Field(default_factory=LidarConfig)
     sonar: SonarConfig = Field(default_factory=SonarConfig)
+    imu: ImuConfig = Field(default_factory=ImuConfig)
 
 
 class NoiseConfig(StrictModel):

@@ -148,6 +148,141 @@ class Pose2:
         return f"Pose2(x={self.x:.4f}, y={self.y:.4f}, theta={self.theta:.4f})"
 
 
+def rotation_rpy(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
+    """3x3 rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (ZYX / aerospace, REP-103 axes:
+    x forward, y left, z up; positive pitch points the nose down, positive roll lowers the
+    right side)."""
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def rpy_from_rotation(R: ArrayLike) -> tuple[float, float, float]:
+    """``(roll, pitch, yaw)`` of a 3x3 rotation, the inverse of :func:`rotation_rpy`
+    (pitch in [-pi/2, pi/2]; at the singularity roll is 0)."""
+    m = np.asarray(R, dtype=np.float64)
+    pitch = math.asin(max(-1.0, min(1.0, -float(m[2, 0]))))
+    if abs(m[2, 0]) < 1.0 - 1e-12:
+        roll = math.atan2(float(m[2, 1]), float(m[2, 2]))
+        yaw = math.atan2(float(m[1, 0]), float(m[0, 0]))
+    else:  # gimbal lock: yaw and roll share one axis
+        roll = 0.0
+        yaw = math.atan2(-float(m[0, 1]), float(m[1, 1]))
+    return roll, pitch, yaw
+
+
+@dataclass(frozen=True, slots=True)
+class Pose3:
+    """A spatial pose / SE(3) transform: position (x, y, z) in metres, attitude as roll,
+    pitch, yaw in radians (:func:`rotation_rpy`; depth-camera paper III-C: "the pose
+    x = (x, y, z, phi, theta, psi)").
+
+    The planar pose of a ground robot is its projection (:attr:`planar`: x, y, yaw); a
+    flat world is the case z = roll = pitch = 0, where every operation agrees with `Pose2`.
+    """
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        vals = (self.x, self.y, self.z, self.roll, self.pitch, self.yaw)
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"Pose3 must be finite, got {vals}")
+        for name in ("x", "y", "z"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("roll", "pitch", "yaw"):
+            object.__setattr__(self, name, normalize_angle(float(getattr(self, name))))
+
+    @staticmethod
+    def from_pose2(
+        pose: Pose2, z_m: float = 0.0, roll_rad: float = 0.0, pitch_rad: float = 0.0
+    ) -> Pose3:
+        """Lift a planar pose: its x, y, heading (as yaw) plus height and attitude."""
+        return Pose3(pose.x, pose.y, z_m, roll_rad, pitch_rad, pose.theta)
+
+    @staticmethod
+    def from_matrix(T: ArrayLike) -> Pose3:
+        """From a 4x4 homogeneous matrix."""
+        m = np.asarray(T, dtype=np.float64)
+        if m.shape != (4, 4):
+            raise ValueError(f"expected a 4x4 matrix, got shape {m.shape}")
+        roll, pitch, yaw = rpy_from_rotation(m[:3, :3])
+        return Pose3(float(m[0, 3]), float(m[1, 3]), float(m[2, 3]), roll, pitch, yaw)
+
+    @staticmethod
+    def from_array(a: ArrayLike) -> Pose3:
+        """From ``[x, y, z, roll, pitch, yaw]``."""
+        v = np.asarray(a, dtype=np.float64).reshape(6)
+        return Pose3(*(float(t) for t in v))
+
+    def as_array(self) -> FloatArray:
+        """``[x, y, z, roll, pitch, yaw]`` float64, shape (6,)."""
+        return np.array([self.x, self.y, self.z, self.roll, self.pitch, self.yaw])
+
+    def rotation(self) -> FloatArray:
+        return rotation_rpy(self.roll, self.pitch, self.yaw)
+
+    def as_matrix(self) -> FloatArray:
+        """The 4x4 SE(3) matrix."""
+        T = np.eye(4)
+        T[:3, :3] = self.rotation()
+        T[:3, 3] = (self.x, self.y, self.z)
+        return T
+
+    @property
+    def planar(self) -> Pose2:
+        """The projection onto the plane: ``Pose2(x, y, yaw)``."""
+        return Pose2(self.x, self.y, self.yaw)
+
+    @property
+    def translation(self) -> FloatArray:
+        return np.array([self.x, self.y, self.z])
+
+    def __matmul__(self, other: Pose3) -> Pose3:
+        if not isinstance(other, Pose3):
+            return NotImplemented
+        return Pose3.from_matrix(self.as_matrix() @ other.as_matrix())
+
+    def inverse(self) -> Pose3:
+        R = self.rotation()
+        T = np.eye(4)
+        T[:3, :3] = R.T
+        T[:3, 3] = -R.T @ self.translation
+        return Pose3.from_matrix(T)
+
+    def between(self, other: Pose3) -> Pose3:
+        """The relative transform ``self^-1 @ other``."""
+        return self.inverse() @ other
+
+    def transform_points(self, points: ArrayLike) -> FloatArray:
+        """Map (N, 3) points from the source frame into the target frame."""
+        p = np.asarray(points, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"points must have shape (N, 3), got {p.shape}")
+        return np.asarray(p @ self.rotation().T + self.translation, dtype=np.float64)
+
+    def distance_to(self, other: Pose3) -> float:
+        """Euclidean distance between the positions (3D), metres."""
+        return math.dist((self.x, self.y, self.z), (other.x, other.y, other.z))
+
+    def __repr__(self) -> str:
+        return (
+            f"Pose3(x={self.x:.4f}, y={self.y:.4f}, z={self.z:.4f}, roll={self.roll:.4f}, "
+            f"pitch={self.pitch:.4f}, yaw={self.yaw:.4f})"
+        )
+
+
 def se3_to_se2(T: ArrayLike) -> Pose2:
     """Project a 4x4 SE(3) transform onto the plane: keep (x, y) and the yaw.
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.geometry import FloatArray, Pose2
+from perception.geometry import FloatArray, Pose2, Pose3
 
 
 @dataclass(slots=True)
@@ -40,6 +40,18 @@ class LaserScan:
         return np.column_stack([r * np.cos(a), r * np.sin(a)])
 
 
+@dataclass(frozen=True, slots=True)
+class ImuReading:
+    """Gravity-referenced attitude of the base frame from an IMU (an AHRS output).
+
+    :param roll_rad, pitch_rad: per `perception.geometry.rotation_rpy` (nose up is
+        negative pitch), radians.
+    """
+
+    roll_rad: float
+    pitch_rad: float
+
+
 @dataclass(slots=True)
 class Observation:
     """One reading of the robot at ``stamp_s``.
@@ -51,6 +63,10 @@ class Observation:
     :param scan: planar lidar scan in the base frame, or ``None``.
     :param sonar: planar sonar ring scan in the base frame (one beam per transducer), or ``None``.
     :param extras: backend-specific values (e.g. ``battery_fraction``); never ground truth.
+    :param odom_z_m: height of the base in the odometry frame when the odometry is 3D
+        (a robot on ramps and levels), m; ``None`` for planar odometry. ``T_odom_base`` is
+        then the planar part (x, y, yaw) of the same 3D odometry.
+    :param imu: roll and pitch from the IMU, or ``None``.
     """
 
     stamp_s: float
@@ -59,3 +75,14 @@ class Observation:
     scan: LaserScan | None = None
     sonar: LaserScan | None = None
     extras: dict[str, Any] = field(default_factory=dict)
+    odom_z_m: float | None = None
+    imu: ImuReading | None = None
+
+    def T_odom_base3(self) -> Pose3:
+        """The odometry pose in 6D: planar odometry, its height (0 when planar) and the
+        IMU's roll and pitch (0 without an IMU)."""
+        roll = pitch = 0.0
+        if self.imu is not None:
+            roll, pitch = self.imu.roll_rad, self.imu.pitch_rad
+        z = 0.0 if self.odom_z_m is None else self.odom_z_m
+        return Pose3.from_pose2(self.T_odom_base, z, roll, pitch)

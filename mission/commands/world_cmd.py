@@ -35,7 +35,8 @@ def register(app: typer.Typer) -> None:
                 opts = ":".join(f"{k}={v}" for k, v in options[name].items())
                 typer.echo(f"{'':10s} options (defaults): {name}:{opts}")
         typer.echo(
-            "or a ROS map_server YAML file (image, resolution, origin, wall_height_m, start)"
+            "or a ROS map_server YAML file (image, resolution, origin, wall_height_m, start),"
+            " or a multi-level YAML (levels: one image per level, floor and headroom)"
         )
 
     @group.command("show")
@@ -82,6 +83,40 @@ def register(app: typer.Typer) -> None:
                     parts.append(f"{f[kind]} {unit}")
             if "long_straight_m" in f:
                 parts.append(f"straights up to {f['long_straight_m']:.1f} m")
-            typer.echo("features: " + ", ".join(parts))
+            if parts:
+                typer.echo("features: " + ", ".join(parts))
+        for lv in s.levels:
+            typer.echo(
+                f"level {lv['level']} ({lv['name']}): {lv['free_area_m2']:.0f} m^2, floor "
+                f"{lv['floor_min_m']:.2f} to {lv['floor_max_m']:.2f} m, steepest "
+                f"{lv['max_slope_deg']:.1f} deg, {lv['low_headroom_area_m2']:.1f} m^2 under "
+                "1.5 m headroom"
+            )
+
+    @group.command("save")
+    def save(
+        world: Annotated[str, typer.Argument(help="Generator name (with options) or world file.")],
+        out: Annotated[Path, typer.Option("--out", help="Directory to write the files into.")],
+        seed: Annotated[int, typer.Option("--seed", min=0, help="Generator seed.")] = 1,
+    ) -> None:
+        """Write a world as map files: map_server YAML + PGM, or for a world with height
+        the multi-level YAML with one image per level (README "Worlds with height")."""
+        from mission.hardware.sim.world import load_world
+
+        w = load_world(world, seed)
+        if w.terrain is not None:
+            from mission.hardware.sim.levels_file import write_levels_world
+
+            path = write_levels_world(w, out)
+        else:
+            from perception.grid import write_map_server
+
+            stem = "".join(c if c.isalnum() or c in "-_." else "_" for c in w.name)
+            path, _ = write_map_server(
+                w.grid,
+                Path(out) / f"{stem}.yaml",
+                {"wall_height_m": w.wall_height_m, "start": [w.start.x, w.start.y, w.start.theta]},
+            )
+        typer.echo(str(path))
 
     app.add_typer(group, name="world")

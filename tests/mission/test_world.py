@@ -117,7 +117,7 @@ def test_bad_map_server_world(tmp_path: Path, yaml_text: str, needle: str) -> No
 
 
 def test_unknown_world_name() -> None:
-    assert set(WORLD_GENERATORS) == {"office", "catacomb", "cave", "tunnels"}
+    assert set(WORLD_GENERATORS) == {"office", "catacomb", "cave", "tunnels", "levels"}
     with pytest.raises(WorldError, match="unknown world 'moon'"):
         load_world("moon", 1)
 

@@ -11,7 +11,7 @@ from mission.cli import main
 def test_world_list(capsys) -> None:
     assert main(["world", "list", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out["generators"]) == {"office", "catacomb", "cave", "tunnels"}
+    assert set(out["generators"]) == {"office", "catacomb", "cave", "tunnels", "levels"}
     assert out["options"]["tunnels"] == {"width": 1.0}
 
 

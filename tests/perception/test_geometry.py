@@ -128,3 +128,37 @@ def test_projection_on_segments_and_polyline_distance() -> None:
     np.testing.assert_array_equal(whole[:50], one)
     brute = np.min([np.hypot(*(many - v).T) for v in zig], axis=0)  # vertices only: an upper bound
     assert (whole <= brute + 1e-12).all()
+
+
+def test_pose3_matrix_round_trip_and_group_operations() -> None:
+    from perception.geometry import Pose3, rotation_rpy, rpy_from_rotation
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        a = Pose3(*rng.uniform(-3, 3, 3), *rng.uniform(-1.2, 1.2, 3))
+        b = Pose3(*rng.uniform(-3, 3, 3), *rng.uniform(-1.2, 1.2, 3))
+        assert np.allclose(Pose3.from_matrix(a.as_matrix()).as_array(), a.as_array(), atol=1e-9)
+        assert np.allclose((a @ b).as_matrix(), a.as_matrix() @ b.as_matrix(), atol=1e-9)
+        assert np.allclose((a @ a.inverse()).as_matrix(), np.eye(4), atol=1e-9)
+        p = rng.normal(size=(5, 3))
+        assert np.allclose(a.between(b).transform_points(p), a.inverse().transform_points(
+            b.transform_points(p)), atol=1e-9)  # fmt: skip
+        r = rotation_rpy(a.roll, a.pitch, a.yaw)
+        assert np.allclose(rpy_from_rotation(r), (a.roll, a.pitch, a.yaw), atol=1e-9)
+
+
+def test_pose3_conventions_and_the_flat_case() -> None:
+    from perception.geometry import Pose3
+
+    # nose up is negative pitch: the forward axis then points up
+    up = Pose3(pitch=-0.3).rotation() @ np.array([1.0, 0.0, 0.0])
+    assert up[2] == pytest.approx(np.sin(0.3))
+    # positive roll lowers the right side: the left axis (+y) rises
+    left = Pose3(roll=0.2).rotation() @ np.array([0.0, 1.0, 0.0])
+    assert left[2] == pytest.approx(np.sin(0.2))
+    # z = roll = pitch = 0: the same as the planar pose
+    a2, b2 = Pose2(1.0, -2.0, 0.7), Pose2(-0.5, 0.3, -2.9)
+    a3, b3 = Pose3.from_pose2(a2), Pose3.from_pose2(b2)
+    assert (a3 @ b3).planar.is_close(a2 @ b2)
+    assert a3.inverse().planar.is_close(a2.inverse())
+    assert np.allclose(a3.as_matrix(), a2.as_matrix3d())

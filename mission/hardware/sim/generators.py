@@ -578,9 +578,17 @@ def tunnels(seed: int, width: float = 1.0) -> World:
     return world
 
 
+def _levels(seed: int, incline: float = 15.0, roughness: float = 0.03) -> World:
+    """Levels: two levels joined by a ramp, an upper gallery over a low underpass."""
+    from mission.hardware.sim.levels_world import levels
+
+    return levels(seed, incline, roughness)
+
+
 GENERATORS: dict[str, Callable[..., World]] = {
     "office": office,
     "catacomb": catacomb,
     "cave": cave,
     "tunnels": tunnels,
+    "levels": _levels,
 }

@@ -11,7 +11,16 @@ Motion (per physics step of ``config.simulator.dt_s``):
   start); odometry does not see the arc; its random errors are the tracks' scaled down
   (``NoiseConfig.synchro_*_factor``: its wheels roll instead of skidding);
 - a circular footprint is checked against the ground-truth grid (clearance map); a step that
-  would overlap a wall is refused, the robot stops, and a new contact counts as a collision.
+  would overlap a wall is refused, the robot stops, and a new contact counts as a collision;
+- in a world with height (`terrain.Terrain`) the robot drives on one level at a time: the
+  tracks' travel runs along the floor (its horizontal part is the travel times the cosine of
+  the pitch), height, roll and pitch follow the floor under the tracks
+  (`Terrain.attitude`), the footprint is checked against the level's walls (cells not free
+  or lower than ``robot.height_m``), and on a ramp, whose cells belong to two levels, the
+  robot continues on whichever level leaves it the more clearance. The sensors tilt with
+  it. Odometry is then 3D: the tracks' travel projected with the IMU's pitch (bias and
+  noise, ``sensors.imu``) into x, y and z; the IMU's roll and pitch are in every
+  `Observation`.
 
 Ground truth stays inside (``true_pose_world``, ``ground_truth()`` in the start frame) and is
 never put in an `Observation`. Sensors are cast lazily in `read()` when due at their rates,
@@ -37,9 +46,9 @@ from mission.hardware.sim.world import (
     load_world,
     wall_clearance_m,
 )
-from perception.geometry import Pose2, normalize_angle
+from perception.geometry import Pose2, Pose3, normalize_angle, rotation_rpy
 from perception.grid import OCCUPIED, GridMap
-from perception.observation import Observation
+from perception.observation import ImuReading, Observation
 
 _EPS_S = 1e-9
 # A contact ends once the robot is this far clear of the wall (hysteresis, so creeping along
@@ -129,7 +138,33 @@ class SimRobot:
             + (self._sonar.n_rays if self._sonar else 0)
         )
         self._ray_buf = np.zeros((n_max, 6), dtype=np.float32)
+        self.terrain = world.terrain
+        if self.terrain is not None:
+            self._init_terrain()
         self._apply_obstacles_due()
+
+    def _init_terrain(self) -> None:
+        terrain = self.terrain
+        s = self.world.start
+        self._level = int(self.world.start_level)
+        if not (0 <= self._level < len(terrain.levels)):
+            raise RobotError(f"start level {self._level} does not exist")
+        imu = self.config.sensors.imu
+        # separate streams: the flat worlds' draws are untouched, and the readings do not
+        # depend on how often one reads
+        self._rng_imu = np.random.default_rng([self.seed, 33])
+        self._rng_imu_read = np.random.default_rng([self.seed, 44])
+        b = np.random.default_rng([self.seed, 55]).standard_normal(2) * imu.bias_sigma_rad
+        self._imu_bias = (float(b[0]), float(b[1]))
+        self._odom_z = 0.0
+        self._att = list(terrain.attitude(self._level, s.x, s.y, s.theta))
+        if not all(math.isfinite(v) for v in self._att):
+            raise RobotError(f"start ({s.x:.2f}, {s.y:.2f}) is not on level {self._level}")
+        self._z0 = self._att[0]
+        self._level_clearance = [
+            terrain.clearance_m(k, self.config.robot.height_m) for k in range(len(terrain.levels))
+        ]
+        self._clearance = self._level_clearance[self._level]
 
     # --- Robot protocol -----------------------------------------------------------------
     def command(self, linear_mps: float, angular_radps: float) -> None:
@@ -178,13 +213,26 @@ class SimRobot:
         if any(f.kind == "sensor-dropout" and f.active(t) for f in self.faults):
             want_depth = want_lidar = want_sonar = False
         cloud, scan, sonar = self.cast_sensors(want_depth, want_lidar, want_sonar)
-        return Observation(
+        obs = Observation(
             stamp_s=t,
             T_odom_base=Pose2(*self._odom),
             cloud_base=cloud,
             scan=scan,
             sonar=sonar,
             extras={"battery_fraction": self.battery_fraction(), "bumper": self._in_contact},
+        )
+        if self.terrain is not None:
+            obs.odom_z_m = self._odom_z
+            obs.imu = self.imu_reading()
+        return obs
+
+    def imu_reading(self) -> ImuReading:
+        """Roll and pitch now as the IMU reads them: truth + the seed's bias + noise."""
+        imu = self.config.sensors.imu
+        n = self._rng_imu_read.standard_normal(2) * imu.noise_sigma_rad
+        _, roll, pitch = self._att
+        return ImuReading(
+            roll + self._imu_bias[0] + float(n[0]), pitch + self._imu_bias[1] + float(n[1])
         )
 
     # --- ground truth and bookkeeping ----------------------------------------------------
@@ -195,6 +243,27 @@ class SimRobot:
     def ground_truth(self) -> Pose2:
         """True pose in the start frame (== the map/odometry frame at mission start)."""
         return self.world.start.inverse() @ Pose2(*self._true)
+
+    def ground_truth3(self) -> Pose3:
+        """True 6D pose in the start frame: the planar part of `ground_truth`, the height
+        above the start, and roll and pitch (gravity-referenced); zeros in a flat world."""
+        if self.terrain is None:
+            return Pose3.from_pose2(self.ground_truth())
+        z, roll, pitch = self._att
+        return Pose3.from_pose2(self.ground_truth(), z - self._z0, roll, pitch)
+
+    @property
+    def level(self) -> int:
+        """The level the robot is on (0 in a flat world)."""
+        return self._level if self.terrain is not None else 0
+
+    def true_pose3_world(self) -> Pose3:
+        """True 6D pose in the world frame."""
+        x, y, th = self._true
+        if self.terrain is None:
+            return Pose3(x, y, 0.0, 0.0, 0.0, th)
+        z, roll, pitch = self._att
+        return Pose3(x, y, z, roll, pitch, th)
 
     def odometry(self) -> Pose2:
         return Pose2(*self._odom)
@@ -236,6 +305,9 @@ class SimRobot:
             dth_true += a * math.sin(self._synchro_phi + b) * d_true
         else:
             dth_true += noise.curvature_bias_per_m * ad
+        if self.terrain is not None:
+            self._move_on_terrain(d, dth, d_true, dth_true, scale_bias)
+            return
         x, y, th = self._true
         mid = th + 0.5 * dth_true
         nx, ny = x + d_true * math.cos(mid), y + d_true * math.sin(mid)
@@ -259,6 +331,76 @@ class SimRobot:
             normalize_angle(oth + dth),
         ]
         self._synchro_phi = normalize_angle(self._synchro_phi + dth)
+
+    def _move_on_terrain(
+        self, d: float, dth: float, d_true: float, dth_true: float, scale_bias: float
+    ) -> None:
+        """One physics step on a world with height (module docstring)."""
+        r = self.config.robot
+        x, y, th = self._true
+        _, _, pitch = self._att
+        mid = th + 0.5 * dth_true
+        horizontal = d_true * math.cos(pitch)  # the tracks run along the floor
+        nx, ny = x + horizontal * math.cos(mid), y + horizontal * math.sin(mid)
+        level, c_new = self._terrain_step(nx, ny, x, y)
+        if level is None:
+            if not self._in_contact:
+                self.collisions += 1
+            self._in_contact = True
+            self._v = self._w = 0.0
+            return
+        if self._in_contact and c_new >= r.radius_m + _CONTACT_RELEASE_M:
+            self._in_contact = False
+        if level != self._level:
+            self._level = level
+            self._clearance = self._level_clearance[level]
+        nth = normalize_angle(th + dth_true)
+        self._true = [nx, ny, nth]
+        self._att = list(self.terrain.attitude(level, nx, ny, nth))
+        self.distance_travelled_m += abs(d_true)
+        # odometry: the tracks' travel along the floor, projected with the IMU's pitch
+        imu = self.config.sensors.imu
+        p_meas = (
+            pitch + self._imu_bias[1] + float(self._rng_imu.standard_normal()) * imu.noise_sigma_rad
+        )
+        d_odo = d * (1.0 + scale_bias)
+        ox, oy, oth = self._odom
+        omid = oth + 0.5 * dth
+        h_odo = d_odo * math.cos(p_meas)
+        self._odom = [
+            ox + h_odo * math.cos(omid),
+            oy + h_odo * math.sin(omid),
+            normalize_angle(oth + dth),
+        ]
+        self._odom_z -= d_odo * math.sin(p_meas)  # nose up (pitch < 0) climbs
+        self._synchro_phi = normalize_angle(self._synchro_phi + dth)
+
+    def _level_clearance_at(self, level: int, x: float, y: float) -> float:
+        cl = self._level_clearance[level]
+        t = self.terrain
+        row, col = t.cell(x, y)
+        h, w = cl.shape
+        if not (0 <= row < h and 0 <= col < w):
+            return -math.inf
+        return float(cl[row, col])
+
+    def _terrain_step(self, nx: float, ny: float, x: float, y: float) -> tuple[int | None, float]:
+        """The level the robot is on after moving to (nx, ny), and its clearance there;
+        ``(None, c)`` when the footprint would overlap a wall of every candidate level."""
+        t = self.terrain
+        cur = self._level
+        cands = [cur] + [j for j in t.levels_at(x, y) if j != cur and t.shared(j, cur, x, y)]
+        best, best_c = cur, -math.inf
+        for j in cands:
+            c = self._level_clearance_at(j, nx, ny)
+            if c > best_c:
+                best, best_c = j, c
+        if best_c >= self.config.robot.radius_m:
+            return best, best_c
+        c_new = self._level_clearance_at(cur, nx, ny)
+        if c_new > self._level_clearance_at(cur, x, y):  # touching: moving away is allowed
+            return cur, c_new
+        return None, c_new
 
     def _slip_burst(self, t_s: float) -> bool:
         return any(f.kind == "slip-burst" and f.active(t_s) for f in self.faults)
@@ -300,6 +442,9 @@ class SimRobot:
     def _rebuild_obstacles(self) -> None:
         import open3d as o3d
 
+        if self.terrain is not None:
+            self._rebuild_obstacles_terrain()
+            return
         g = self.world.grid
         data = g.data.copy()
         res = g.resolution_m
@@ -319,6 +464,43 @@ class SimRobot:
         scene.add_triangles(
             o3d.core.Tensor.from_numpy(np.ascontiguousarray(v)),
             o3d.core.Tensor.from_numpy(np.ascontiguousarray(t.astype(np.uint32))),
+        )
+        self._scene = scene
+
+    def _rebuild_obstacles_terrain(self) -> None:
+        """Obstacle boxes standing on the lowest level at their place, 1 m high; a wall of
+        every level in their cells."""
+        import open3d as o3d
+
+        from mission.hardware.sim.world import wall_clearance_m
+
+        t = self.terrain
+        res = t.resolution_m
+        lo, hi = [], []
+        blocked = np.zeros(t.shape, dtype=bool)
+        for x, y, h in self.obstacles:
+            lv = t.levels_at(x, y)
+            z0 = t.floor_at(lv[0], x, y) if lv else 0.0
+            lo.append([x - h, y - h, z0])
+            hi.append([x + h, y + h, z0 + 1.0])
+            c0 = max(0, math.floor((x - h - t.origin_xy[0]) / res))
+            c1 = min(t.shape[1], math.ceil((x + h - t.origin_xy[0]) / res))
+            r0 = max(0, math.floor((y - h - t.origin_xy[1]) / res))
+            r1 = min(t.shape[0], math.ceil((y + h - t.origin_xy[1]) / res))
+            blocked[r0:r1, c0:c1] = True
+        hgt = self.config.robot.height_m
+        self._level_clearance = [
+            wall_clearance_m(~t.passable(k, hgt) | blocked, res) for k in range(len(t.levels))
+        ]
+        self._clearance = self._level_clearance[self._level]
+        g = self.world.grid
+        self._grid = GridMap(np.where(blocked, OCCUPIED, g.data).astype(np.int8), res, g.origin_xy)
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(self.world.mesh())
+        v, tri = boxes_to_triangles(np.array(lo), np.array(hi))
+        scene.add_triangles(
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(v)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(tri.astype(np.uint32))),
         )
         self._scene = scene
 
@@ -343,9 +525,17 @@ class SimRobot:
             parts.append(("sonar", self._sonar))
         spans = {}
         n = 0
+        R = t = None
+        if self.terrain is not None:
+            z, roll, pitch = self._att
+            R = rotation_rpy(roll, pitch, pose.theta)
+            t = np.array([pose.x, pose.y, z])
         for key, sensor in parts:
             m = sensor.n_rays
-            sensor.fill_rays(pose, self._ray_buf[n : n + m])
+            if R is not None and t is not None:
+                sensor.fill_rays_3d(R, t, self._ray_buf[n : n + m])
+            else:
+                sensor.fill_rays(pose, self._ray_buf[n : n + m])
             spans[key] = (n, n + m)
             n += m
         rays = self._ray_buf[:n]
@@ -390,6 +580,19 @@ class SimRobot:
             ],
             "obstacles": [list(o) for o in self.obstacles],
             "pending_obstacles": list(self._pending_obstacles),
+            **(
+                {
+                    "terrain": {
+                        "level": self._level,
+                        "attitude": list(self._att),
+                        "odom_z": self._odom_z,
+                        "rng_imu": self._rng_imu.bit_generator.state,
+                        "rng_imu_read": self._rng_imu_read.bit_generator.state,
+                    }
+                }
+                if self.terrain is not None
+                else {}
+            ),
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -415,11 +618,27 @@ class SimRobot:
             )
             obstacles = [(float(o[0]), float(o[1]), float(o[2])) for o in state["obstacles"]]
             self._pending_obstacles = [int(i) for i in state["pending_obstacles"]]
+            if self.terrain is not None:
+                ts = state["terrain"]
+                self._level = int(ts["level"])
+                self._att = [float(v) for v in ts["attitude"]]
+                self._odom_z = float(ts["odom_z"])
+                self._rng_imu.bit_generator.state = ts["rng_imu"]
+                self._rng_imu_read.bit_generator.state = ts["rng_imu_read"]
+                self._clearance = self._level_clearance[self._level]
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise RobotError(f"simulator state: missing or invalid field ({exc})") from None
         self.obstacles = obstacles
         if obstacles:
             self._rebuild_obstacles()
+        elif self.terrain is not None:
+            hgt = self.config.robot.height_m
+            self._level_clearance = [
+                self.terrain.clearance_m(k, hgt) for k in range(len(self.terrain.levels))
+            ]
+            self._clearance = self._level_clearance[self._level]
+            self._grid = self.world.grid
+            self._scene = None
         else:
             self._grid = self.world.grid
             self._clearance = self.world.clearance_m()

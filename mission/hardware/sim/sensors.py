@@ -85,6 +85,18 @@ class RaySensor:
             return out
         return rays_in_world(self.origins_base, self.dirs_base, pose_world, out)
 
+    def fill_rays_3d(
+        self, R_world_base: FloatArray, t_world_base: FloatArray, out: NDArray[np.float32]
+    ) -> NDArray[np.float32]:
+        """Fill ``out`` (N, 6) float32 with this sensor's world-frame rays for a spatial
+        base pose (rotation (3, 3), translation (3,)): on a ramp the sensors tilt with the
+        robot. Outputs stay in the base frame (`DepthCameraRig.cloud_base`, `Lidar.scan`).
+        """
+        R = np.asarray(R_world_base, dtype=np.float64)
+        out[:, :3] = self.origins_base @ R.T + np.asarray(t_world_base, dtype=np.float64)
+        out[:, 3:] = self.dirs_base @ R.T
+        return out
+
 
 def rays_in_world(
     origins_base: FloatArray, dirs_base: FloatArray, pose_world: Pose2, out: NDArray[np.float32]

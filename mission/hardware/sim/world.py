@@ -44,6 +44,11 @@ class World:
     :param features: what a generator placed, by kind (e.g. ``tunnels``: ``pockets`` and
         ``doorways`` as ``[x0, y0, x1, y1]`` boxes of free space, ``pillars`` as boxes of
         rock, ``junctions`` ``{"T": n, "X": n}``), world frame, m; empty for files.
+    :param terrain: levels with floor heights and headroom (`terrain.Terrain`) for a world
+        with height; ``None`` for a flat world (floor at z = 0, walls ``wall_height_m``
+        high). With terrain, ``grid`` is the plan view (free on any level) and the mesh is
+        the terrain's.
+    :param start_level: the level the robot starts on (terrain worlds).
     """
 
     name: str
@@ -53,6 +58,8 @@ class World:
     seed: int = 0
     source: str = ""
     features: dict[str, Any] = field(default_factory=dict)
+    terrain: Any = None
+    start_level: int = 0
     _mesh: Any = field(default=None, init=False, repr=False)
     _scene: Any = field(default=None, init=False, repr=False)
     _clearance: NDArray[np.float64] | None = field(default=None, init=False, repr=False)
@@ -74,9 +81,13 @@ class World:
         return self._clearance
 
     def mesh(self) -> Any:
-        """Cached ``open3d.t.geometry.TriangleMesh`` of the extruded walls plus the floor."""
+        """Cached ``open3d.t.geometry.TriangleMesh`` of the extruded walls plus the floor
+        (of the terrain's floors, ceilings and walls in a world with height)."""
         if self._mesh is None:
-            self._mesh = extrude_walls(self.grid, self.wall_height_m)
+            if self.terrain is not None:
+                self._mesh = self.terrain.mesh()
+            else:
+                self._mesh = extrude_walls(self.grid, self.wall_height_m)
         return self._mesh
 
     def raycasting_scene(self) -> Any:
@@ -324,13 +335,24 @@ def load_map_server_world(yaml_path: str | Path, wall_height_m: float | None = N
     """A world from a ROS map_server YAML (+ PGM/PNG); unknown cells count as walls.
 
     Extra keys: ``wall_height_m`` (float > 0, default 2 m) and ``start: [x, y, theta]``
-    (world frame; default: the free cell farthest from any wall, facing +x).
+    (world frame; default: the free cell farthest from any wall, facing +x). A YAML with a
+    ``levels`` list is a world with height (`levels_file`).
     """
     from perception.grid import read_map_server
 
     yp = Path(yaml_path)
     if not yp.is_file():
         raise WorldError(f"{yp}: world file not found")
+    try:
+        head = yaml.safe_load(yp.read_text())
+    except (OSError, yaml.YAMLError):
+        head = None  # read_map_server reports it with the line
+    if isinstance(head, dict) and "levels" in head:
+        # a world with height: one image per level (levels_file.py)
+        from mission.hardware.sim.levels_file import read_levels_world
+
+        world = read_levels_world(yp, head)
+        return world
     try:
         grid, meta = read_map_server(yp)
     except DataError as exc:
