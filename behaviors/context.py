@@ -10,12 +10,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
 from perception.geometry import Pose2
 from perception.observation import Observation
+
+if TYPE_CHECKING:
+    from planning.arrival import ArrivalCheck
 
 HomingMode = Literal["map", "rewind"]
 Phase = Literal["explore", "homing", "done"]
@@ -112,6 +115,8 @@ class MissionContext:
     rewind_summary: dict[str, Any] | None = None
     rewind_pose: Pose2 | None = None
     rewind_state: dict[str, Any] = field(default_factory=dict)
+    #: arrival checks after map-based returns (`behaviors.arrival.VerifyArrival`)
+    arrival_checks: list[ArrivalCheck] = field(default_factory=list)
     resumed: bool = False
     notes: dict[str, Any] = field(default_factory=dict)
     #: per-mission caches of behaviours (costmap per map version...); never recorded

@@ -27,6 +27,7 @@ BUILTIN_MODULES = (
     "behaviors.exploration",
     "behaviors.homing",
     "behaviors.rewind",
+    "behaviors.arrival",
     "behaviors.recovery",
 )
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 from py_trees.common import Status
 from pydantic import Field
 
@@ -12,6 +13,7 @@ from behaviors.base import AriadneBehaviour
 from behaviors.params import BehaviourParams
 from behaviors.registry import register
 from perception.geometry import Pose2, normalize_angle
+from planning.rewind import PATH_KEYFRAME_ID0 as PATH_ID0
 from planning.rewind import RewindFailureReason
 
 
@@ -70,6 +72,9 @@ class RewindTrajectory(AriadneBehaviour):
         elif mission.last_consistency is None:
             reason = "no map check (rewind tree or fallback)"
         after_map = mission.homing_mode == "map" and mission.homing_started_s is not None
+        arrival = self._arrival_offset() if after_map else None
+        if arrival is not None:
+            reason = "arrival check: the start is not where the map says"
         mission.start_homing("rewind", reason=reason)
         state = mission.rewind_state
         keyframes: Any = state.get("keyframes")  # a resumed mission's recorded keyframes
@@ -78,8 +83,20 @@ class RewindTrajectory(AriadneBehaviour):
             if "keyframe_ids" in state:  # re-entered: the forward trajectory of the first try
                 ids = {int(i) for i in state["keyframe_ids"]}
                 keyframes = [k for k in keyframes if k.id in ids]
+                if state.get("finish_path") and len(keyframes) == 1:
+                    from planning.rewind import path_keyframes
+
+                    path = np.asarray(state["finish_path"], dtype=float)
+                    keyframes = path_keyframes(keyframes[0], path)
             else:
-                if after_map:
+                if arrival is not None:
+                    keyframes = self._last_part(keyframes, arrival, p.join_distance_m)
+                    mission.log(
+                        "rewind_finishes_arrival",
+                        keyframes=len(keyframes),
+                        measured_pose=[arrival.x, arrival.y, arrival.theta],
+                    )
+                elif after_map:
                     # fallback after part of the way home by map: rewind the forward (outbound)
                     # trajectory from its keyframe nearest to the robot if the robot is on it;
                     # otherwise the whole recorded trajectory, the way home included (driving
@@ -89,7 +106,7 @@ class RewindTrajectory(AriadneBehaviour):
                     if outbound and self._nearest(outbound)[1] <= p.join_distance_m:
                         keyframes = outbound
                         state["last_keyframe_id"] = int(outbound[-1].id)
-                state["keyframe_ids"] = [int(k.id) for k in keyframes]
+                state["keyframe_ids"] = [int(k.id) for k in keyframes if k.id < PATH_ID0]
         keyframes = self._remaining(list(keyframes))
         rewind_cfg = cfg.rewind
         if p.use_icp is not None and p.use_icp != rewind_cfg.use_icp:
@@ -184,6 +201,43 @@ class RewindTrajectory(AriadneBehaviour):
         return self.running(
             f"rewinding: {s.get('steps', 0)} steps, {s.get('accepted', 0)} ICP corrections"
         )
+
+    def _arrival_offset(self) -> Pose2 | None:
+        """The measured pose of the last arrival check, if it found the start elsewhere."""
+        from planning.arrival import ArrivalVerdict
+
+        checks = self.mission.arrival_checks
+        last = checks[-1] if checks else None
+        if last is None or last.verdict != ArrivalVerdict.OFFSET:
+            return None
+        return last.measured_pose
+
+    def _last_part(self, keyframes: list[Any], measured: Pose2, join_m: float) -> list[Any]:
+        """The trajectory that finishes a map return that ended beside the start.
+
+        The arrival check measured the pose in the first keyframe's frame, the start frame
+        of the odometry: the first outbound keyframes (odometry has hardly drifted there)
+        lead home from the earliest of them within ``join_m`` of that pose, when the way to
+        it along them is short; otherwise the first keyframe alone (a straight approach,
+        checked by the rewind's safety layer).
+        """
+        from planning.rewind import path_keyframes
+
+        t0 = float(self.mission.homing_started_s or 0.0)
+        outbound = [k for k in keyframes if k.stamp_s <= t0] or keyframes[:1]
+        far = measured.distance_to(outbound[0].T_odom_base)
+        travelled = 0.0
+        for j, k in enumerate(outbound):
+            if j:
+                travelled += k.T_odom_base.distance_to(outbound[j - 1].T_odom_base)
+            if travelled > 3.0 * far + 2.0:
+                break
+            if k.T_odom_base.distance_to(measured) <= join_m:
+                return outbound[: j + 1]
+        path = self.mission.rewind_state.get("finish_path")
+        if path:  # the arrival check's way home on its local map of the two scans
+            return path_keyframes(outbound[0], np.asarray(path, dtype=float))
+        return outbound[:1]
 
     def _remaining(self, keyframes: list[Any]) -> list[Any]:
         """The part of the trajectory still to rewind after an interruption.

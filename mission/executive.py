@@ -120,6 +120,9 @@ class MissionResult:
     ticks: int = 0
     tick_mean_ms: float = 0.0
     resumed: bool = False
+    #: arrival checks after map-based returns (`planning.arrival.ArrivalCheck.to_dict`:
+    #: verdict, measured offset from the start, discrepancy with the map, ICP fitness...)
+    arrival: list[dict[str, Any]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -379,6 +382,7 @@ class Executive:
             "rewind_state": rewind_state,
             "rewind_summary": m.rewind_summary,
             "rewind_pose": pose_dict(m.rewind_pose),
+            "arrival_checks": [c.to_dict() for c in m.arrival_checks],
             "faults": [asdict(f) for f in self.faults],
             "keyframes": len(self.world.keyframes),
             "slam_pose": pose_dict(self.world.pose()),
@@ -749,6 +753,7 @@ class Executive:
             ticks=self.ticks,
             tick_mean_ms=1e3 * self._tick_time_s / max(self.ticks, 1),
             resumed=m.resumed,
+            arrival=[c.to_dict() for c in m.arrival_checks],
         )
 
 

@@ -255,6 +255,10 @@ def resume_mission(
             mission.homing_started_s = state.get("homing_started_s")
         mission.rewind_state = rs
         mission.rewind_summary = state.get("rewind_summary")
+        if state.get("arrival_checks"):
+            from planning.arrival import ArrivalCheck
+
+            mission.arrival_checks = [ArrivalCheck.from_dict(c) for c in state["arrival_checks"]]
         recorder = Recorder(directory)
         fault_specs = []
         for f in faults_state:

@@ -113,10 +113,10 @@ class SafetyConfig(StrictModel):
     )
     stale_speed_mps: float = Field(0.2, gt=0, description="speed limit on stale sensor data")
     contact_margin_m: float = Field(
-        0.02,
+        0.05,
         ge=0,
         description="translations must keep the footprint this far from every obstacle point"
-        " (range noise), m",
+        " (range noise, latency, the footprint's own uncertainty), m",
     )
     lookahead_m: float = Field(
         0.5, gt=0, description="commanded arcs are checked this far (at least the stop distance)"

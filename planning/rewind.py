@@ -61,6 +61,49 @@ class KeyframeLike(Protocol):
     def load_cloud(self) -> FloatArray: ...
 
 
+@dataclass(frozen=True, slots=True)
+class PathKeyframe:
+    """A pose to rewind through that was planned, not recorded: it has no cloud.
+
+    :param id: its id (``PATH_KEYFRAME_ID0 + i`` along the path, so ids keep increasing in
+        recording order like real keyframes').
+    :param T_odom_base: the pose, odometry (start) frame.
+    """
+
+    id: int
+    T_odom_base: Pose2
+
+    def load_cloud(self) -> FloatArray:
+        return np.zeros((0, 3))
+
+
+PATH_KEYFRAME_ID0 = 1_000_000
+
+
+def path_keyframes(first: KeyframeLike, path_xy: FloatArray, spacing_m: float = 0.25) -> list[Any]:
+    """Keyframes to rewind a planned way home: ``first`` (the real keyframe at its end, with
+    its cloud) then `PathKeyframe` poses every ``spacing_m`` back along ``path_xy``.
+
+    :param path_xy: (N, 2) from the robot to ``first`` (start frame), e.g.
+        `planning.arrival.local_path_home`; the poses face from ``first`` along it (the way
+        out), so the rewind drives it backwards like a recorded trajectory.
+    """
+    p = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)[::-1]  # recording order
+    if len(p) < 2:
+        return [first]
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = [*np.arange(spacing_m, cum[-1], spacing_m).tolist(), float(cum[-1])]
+    out: list[Any] = [first]
+    for i, si in enumerate(s):
+        x, y = np.interp(si, cum, p[:, 0]), np.interp(si, cum, p[:, 1])
+        back = max(si - spacing_m, 0.0)
+        bx, by = np.interp(back, cum, p[:, 0]), np.interp(back, cum, p[:, 1])
+        heading = math.atan2(y - by, x - bx)
+        out.append(PathKeyframe(PATH_KEYFRAME_ID0 + i, Pose2(float(x), float(y), heading)))
+    return out
+
+
 class FollowerLike(Protocol):
     """The `planning.controller.PathFollower` surface the rewinder drives."""
 
@@ -879,6 +922,8 @@ class TrajectoryRewinder:
                 pts = kf.load_cloud()
             except Exception as exc:  # a missing PCD must not stop the homing
                 logger.warning("rewind: keyframe %s cloud unavailable: %s", kf.id, exc)
+                return None
+            if len(pts) == 0:  # a keyframe without a cloud (or a planned pose)
                 return None
             # a stored cloud is already at the registration voxel (perception.keyframes)
             voxel = float(getattr(kf, "cloud_voxel_m", 0.0))

@@ -305,8 +305,8 @@ class LocalSafety:
         """The command to send instead of ``(v, w)`` at odometry pose ``odom``.
 
         Never returns a translation whose arc, within the stopping distance, brings the
-        footprint closer than ``radius + contact_margin_m`` to an obstacle point (or closer
-        than it already is, when it is already inside that).
+        footprint closer than ``radius + contact_margin_m`` to an obstacle point (or any
+        closer than it already is, when it is already inside that).
         """
         cfg = self.config
         fp = self.footprint
@@ -315,7 +315,9 @@ class LocalSafety:
         if not cfg.enabled or not self.has_data or abs(v) < 1e-9:
             self._last_v = v
             return GuardResult(v, w, GuardAction.PASSED, d0, math.inf)
-        floor = min(fp.radius_m + cfg.contact_margin_m, d0 - 0.01)
+        # inside the contact margin already (pushed there, or range noise): only motions
+        # that do not bring the footprint any closer; no ratcheting in by a noise step a tick
+        floor = min(fp.radius_m + cfg.contact_margin_m, d0)
         speed = max(abs(v), abs(self._last_v))
         stop_m = speed * cfg.reaction_s + speed**2 / (2.0 * self.a_max) + cfg.stop_margin_m
         look = max(cfg.lookahead_m, stop_m)

@@ -3,7 +3,8 @@
 # exploration budget is spent, exploration is complete, or the check finds the map
 # inconsistent along the way home, go home: by map if a fresh check finds the path
 # consistent (and keeps finding it so while driving home), otherwise by rewinding the
-# trajectory. The rewind is also the fallback when the map-based return fails.
+# trajectory. The rewind is also the fallback when the map-based return fails, and it
+# finishes the last part when the arrival check finds the start elsewhere than the map.
 sequence:
   name: mission
   memory: true
@@ -75,6 +76,10 @@ sequence:
                                         name: no_path_home_now
                                         child: {PlanPathHome: {name: plan_home_homing}}
                                     - CheckPathConsistency: {name: check_path_homing}
+                # the map says home: check it with the first keyframe's data (a map bent
+                # along a tunnel passes the consistency test); a start found elsewhere
+                # fails here and the rewind below finishes from the measured pose
+                - VerifyArrival: {}
           - sequence:
               name: home_by_rewind
               memory: true

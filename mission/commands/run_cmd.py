@@ -65,6 +65,13 @@ def _summary(result: Any) -> str:
         lines.append(
             f"rewind: {r['steps']} steps, {r['accepted']} accepted, {r['rejected']} rejected{dev_s}"
         )
+    for a in getattr(result, "arrival", None) or []:
+        off = a.get("offset_m")
+        measured = f", measured {off:.2f} m from the start" if off is not None else ""
+        lines.append(
+            f"arrival check: {a['verdict']}{measured} (the map said {a['map_offset_m']:.2f} m;"
+            f" fitness {a['fitness']:.2f})"
+        )
     lines.append(f"recording: {result.recording}")
     return "\n".join(lines)
 

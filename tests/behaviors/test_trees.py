@@ -53,6 +53,7 @@ DEFAULT_INVALID = {
         "no_path_home_now",
         "plan_home_homing",
         "check_path_homing",
+        "VerifyArrival",
         "home_by_rewind",
         "diagnose_map",
         "recheck_map",
@@ -121,6 +122,7 @@ def test_default_consistent_map_goes_home_by_map() -> None:
             "FollowPath": [R, S],
             "plan_home_homing": [S],
             "check_path_homing": [S],
+            "VerifyArrival": [S],
             "Stop": [S],
         },
     )
@@ -150,6 +152,7 @@ def test_default_consistent_map_goes_home_by_map() -> None:
             "FollowPath": R,
             "follow_and_monitor": R,
             **HOMING_MONITOR_OK,
+            "VerifyArrival": I,
             **{k: I for k in DIAGNOSED},
             "RewindTrajectory": I,
             "Stop": I,
@@ -159,6 +162,33 @@ def test_default_consistent_map_goes_home_by_map() -> None:
     got = _tick(root, robot)
     assert got["mission"] == S and got["go_home"] == S and got["home_by_map"] == S
     assert got["RewindTrajectory"] == I and got["Stop"] == S and got["FollowPath"] == S
+    assert got["VerifyArrival"] == S  # the map's "home" checked with the first keyframe
+
+
+def test_default_arrival_check_finding_the_start_elsewhere_hands_over_to_rewind() -> None:
+    root, stubs, robot, _ = _tree(
+        "default",
+        {
+            "exploration_budget_spent": [S],
+            "already_home": [F],
+            "PlanPathHome": [S],
+            "CheckPathConsistency": [S],
+            "FollowPath": [R, S],
+            "plan_home_homing": [S],
+            "check_path_homing": [S],
+            "VerifyArrival": [F],  # the start is not where the map says
+            "RewindTrajectory": [R, S],
+            "Stop": [S],
+        },
+    )
+    got = _tick(root, robot)
+    assert got["FollowPath"] == R and got["VerifyArrival"] == I
+    got = _tick(root, robot)
+    assert got["FollowPath"] == S and got["VerifyArrival"] == F and got["home_by_map"] == F
+    assert got["RewindTrajectory"] == R and got["go_home"] == R
+    got = _tick(root, robot)
+    assert got["mission"] == S and got["RewindTrajectory"] == S and got["Stop"] == S
+    assert stubs["VerifyArrival"].ticks == 1
 
 
 def test_default_monitor_detects_inconsistency_and_rewinds() -> None:
@@ -202,6 +232,7 @@ def test_default_monitor_detects_inconsistency_and_rewinds() -> None:
             "FollowPath": I,
             "follow_and_monitor": I,
             **{k: I for k in HOMING_MONITOR_OK},
+            "VerifyArrival": I,
             **DIAGNOSED,
             "RewindTrajectory": R,
             "Stop": I,

@@ -68,7 +68,7 @@ def test_straight_down_a_centred_corridor_passes_unchanged() -> None:
 
 
 def test_turning_in_place_is_always_allowed() -> None:
-    pose = Pose2(0.0, 0.19, 0.0)  # 0.31 m from the wall: deep inside the margin
+    pose = Pose2(0.0, 0.19, 0.0)  # 0.31 m from the wall: inside the contact margin
     s = seen(pose)
     g = s.guard(0.0, 0.8, pose)
     assert (g.v, g.w) == (0.0, 0.8) and g.action == GuardAction.PASSED
@@ -93,7 +93,7 @@ def test_an_arc_into_the_wall_is_steered_along_it_and_never_collides() -> None:
 
 
 def test_a_blocked_arc_is_replaced_by_the_nearest_free_turn_rate() -> None:
-    pose = Pose2(0.0, 0.16, 0.3)  # 0.34 m from the left wall, heading 17 deg into it
+    pose = Pose2(0.0, 0.13, 0.3)  # 0.37 m from the left wall, heading 17 deg into it
     s = seen(pose)
     g = s.guard(0.4, 0.5, pose)  # its arc meets the footprint's limit within 5 cm
     assert g.action == GuardAction.STEERED
@@ -102,7 +102,7 @@ def test_a_blocked_arc_is_replaced_by_the_nearest_free_turn_rate() -> None:
 
 
 def test_facing_a_wall_translation_is_refused() -> None:
-    walls = [*CORRIDOR, ((0.4, -0.5), (0.4, 0.5))]  # a wall 0.4 m ahead: 0.1 m to go
+    walls = [*CORRIDOR, ((0.4, -0.5), (0.4, 0.5))]  # a wall 0.4 m ahead: 0.05 m to go
     pose = Pose2()
     s = seen(pose, walls)
     g = s.guard(0.3, 0.0, pose)
@@ -116,7 +116,7 @@ def test_slows_to_stop_before_an_obstacle_ahead() -> None:
     pose = Pose2()
     s = seen(pose, walls, lookahead_m=1.5)
     g = s.guard(0.4, 0.0, pose)
-    # free 0.5 - 0.3 - 0.02 = 0.18 m: braking at 0.8 m/s^2 from the allowed speed stops
+    # free 0.5 - 0.3 - 0.05 = 0.15 m: braking at 0.8 m/s^2 from the allowed speed stops
     # within it, after the reaction time and the stop margin
     assert g.action == GuardAction.SLOWED and 0.05 < g.v < 0.4
     cfg = SafetyConfig(lookahead_m=1.5)
@@ -125,11 +125,11 @@ def test_slows_to_stop_before_an_obstacle_ahead() -> None:
 
 
 def test_inside_the_margin_the_footprint_speed_limit_applies() -> None:
-    pose = Pose2(0.0, 0.17, 0.0)  # clearance 0.33 m: 30 % into the 0.1 m margin
+    pose = Pose2(0.0, 0.12, 0.0)  # clearance 0.38 m: 80 % into the 0.1 m margin
     s = seen(pose)
     g = s.guard(0.4, 0.0, pose)
     assert g.action == GuardAction.SLOWED
-    assert g.v == pytest.approx(FP.speed_limit(0.33, V_MAX), abs=0.01)
+    assert g.v == pytest.approx(FP.speed_limit(0.38, V_MAX), abs=0.01)
     assert g.v < 0.4
 
 
@@ -165,7 +165,7 @@ def test_clouds_are_remembered_where_they_were_seen_while_the_robot_moves() -> N
     box = np.array([[1.0, y, z] for y in np.linspace(-0.2, 0.2, 9) for z in (0.3, 0.6)])
     s.observe(Observation(0.0, Pose2(), cloud_base=box))  # a box 1 m ahead
     # the robot has driven 0.65 m towards it (the box left the cameras' view): it is
-    # 0.35 m ahead now, 0.05 m beyond the footprint
+    # 0.35 m ahead now, at the contact margin
     pose = Pose2(0.65, 0.0, 0.0)
     s.observe(Observation(0.5, pose))
     assert s.clearance(np.array([[0.65, 0.0]]))[0] == pytest.approx(0.35, abs=0.01)
@@ -198,3 +198,21 @@ def test_without_any_sensor_data_nothing_is_changed() -> None:
     assert (g.v, g.w, g.action) == (0.4, 0.3, GuardAction.PASSED)
     lim = s.limit_correction(Pose2(), Pose2(0.0, 0.5, 0.0), Pose2(), np.zeros((3, 2)))
     assert lim.fraction == 1.0
+
+
+def test_inside_the_contact_margin_noisy_scans_never_ratchet_the_robot_closer() -> None:
+    """Pushed to 0.32 m from a wall (the path it follows leans into it), with 1 cm range
+    noise on every scan: each tick allows only motions that keep the clearance measured
+    *now*, so the noise cannot walk the robot in (it did with a 1 cm allowance a tick)."""
+    rng = np.random.default_rng(3)
+    pts = wall_points(CORRIDOR)
+    p = Pose2(0.0, 0.18, -0.05)  # backwards along x with its tail towards +y
+    s = layer()
+    closest = math.inf
+    for k in range(80):
+        noisy = pts + rng.normal(0.0, 0.01, pts.shape)
+        s.observe(Observation(0.1 * k, p, scan=scan_of(noisy, p)))
+        g = s.guard(-0.2, -0.1, p)  # reversing, turning the tail towards the wall
+        p = p @ Pose2(g.v * 0.1, 0.0, g.w * 0.1)
+        closest = min(closest, 0.5 - abs(p.y))
+    assert closest >= 0.32 - 0.005
