@@ -17,6 +17,7 @@ from perception.config import (
     ConsistencyConfig,
     LocalizationConfig,
     RegistrationConfig,
+    SlamConfig,
     StrictModel,
 )
 from planning.config import ControllerConfig, PlanningConfig, RewindConfig, RobotLimits
@@ -50,6 +51,8 @@ class BehaviourConfig(Protocol):
     @property
     def rewind(self) -> RewindConfig: ...
     @property
+    def slam(self) -> SlamConfig: ...
+    @property
     def executive(self) -> ExecutiveSettings: ...
 
 
@@ -63,4 +66,5 @@ class BehaviourSettings(StrictModel):
     consistency: ConsistencyConfig = Field(default_factory=ConsistencyConfig)
     registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
     rewind: RewindConfig = Field(default_factory=RewindConfig)
+    slam: SlamConfig = Field(default_factory=SlamConfig)
     executive: ExecutiveSettings = Field(default_factory=ExecutiveSettings)

@@ -22,6 +22,7 @@ from behaviors.testing import (
     install_blackboard,
     tick_until,
 )
+from mission.config import AriadneConfig
 from mission.executive import Executive
 from perception.geometry import Pose2
 from planning.arrival import ArrivalVerdict
@@ -138,7 +139,7 @@ sequence:
     - Stop: {}
 """
     )
-    cfg = default_config()
+    cfg = AriadneConfig()  # the executive reads the whole configuration
     executive = Executive(cfg, tree, robot, world)
     executive.mission.start_homing("map", reason="test: the map return just ended")
     executive.mission.homing_started_s = 5.0
