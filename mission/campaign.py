@@ -237,14 +237,19 @@ def _last_json_object(stdout: str) -> dict[str, Any] | None:
 
 def load_results(path: Path) -> list[dict[str, Any]]:
     """Rows of a results.jsonl; a truncated last line (killed campaign) is ignored."""
-    rows: list[dict[str, Any]] = []
+    return [row for _, row in numbered_results(path)]
+
+
+def numbered_results(path: Path) -> list[tuple[int, Any]]:
+    """``(line number, parsed JSON)`` of each complete line of a results.jsonl."""
+    rows: list[tuple[int, Any]] = []
     if not path.is_file():
         return rows
     for n, line in enumerate(path.read_text().splitlines(), 1):
         if not line.strip():
             continue
         try:
-            rows.append(json.loads(line))
+            rows.append((n, json.loads(line)))
         except json.JSONDecodeError:
             log.warning("%s:%d: ignoring an incomplete result line", path, n)
     return rows

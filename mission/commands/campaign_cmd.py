@@ -137,17 +137,18 @@ def register(app: typer.Typer) -> None:
         ] = False,
     ) -> None:
         """(Re)write DIR/report.html and the PNG plots from DIR/results.jsonl."""
-        from mission.campaign import load_results, summarize
+        from mission.campaign import numbered_results, summarize
         from mission.commands.common import print_json
         from perception.errors import InputError
 
         results = directory / "results.jsonl"
         if not results.is_file():
             raise InputError(f"{results}: not found (is {directory} a campaign folder?)")
-        rows = [r for r in load_results(results) if isinstance(r, dict)]
-        bad = [n for n, r in enumerate(rows, 1) if not {"key", "tree", "world"} <= r.keys()]
-        if bad:
-            raise InputError(f"{results}:{bad[0]}: a result without key, tree or world")
+        rows = []
+        for n, r in numbered_results(results):
+            if not isinstance(r, dict) or not {"key", "tree", "world", "seed"} <= r.keys():
+                raise InputError(f"{results}:{n}: not a mission result (key, tree, world, seed)")
+            rows.append(r)
         if not rows:
             raise InputError(f"{results}: no mission results in it")
         summary = summarize(rows)

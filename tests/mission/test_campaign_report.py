@@ -113,29 +113,11 @@ def campaign(tmp_path: Path) -> tuple[Path, list[dict[str, Any]]]:
     failed = row("map_only", world, 1, "false-loop-closure@5:1.0", False, collisions=1)
     rows.append(failed)
     make_recording(out / "missions" / failed["key"], collide_at=(2.5, 0.3))
-    rows.append(
-        row(
-            "map_only",
-            world,
-            2,
-            "false-loop-closure@5:1.0",
-            False,
-            status="crashed",
-            error="Segmentation fault",
-            exit_code=-11,
-        )
-    )
-    rows.append(
-        row(
-            "map_only",
-            world,
-            3,
-            "false-loop-closure@5:1.0",
-            False,
-            status="timeout",
-            error="exceeded 900 s",
-        )
-    )
+    fault = "false-loop-closure@5:1.0"
+    crashed = {"status": "crashed", "error": "Segmentation fault", "exit_code": -11}
+    timeout = {"status": "timeout", "error": "exceeded 900 s"}
+    rows += [row("map_only", world, 2, fault, False, **crashed)]
+    rows += [row("map_only", world, 3, fault, False, **timeout)]
     return out, rows
 
 
@@ -381,3 +363,17 @@ def test_external_reference_check_catches_urls() -> None:
         with pytest.raises(AssertionError):
             assert_self_contained(bad)
     assert_self_contained('<svg><g clip-path="url(#p1)"></g></svg><a href="missions/x/">x</a>')
+
+
+def test_report_command_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from mission.cli import main
+
+    results = tmp_path / "results.jsonl"
+    results.write_text(json.dumps(row("default", "office", 1, "none", True)) + "\n\n[1, 2]\n")
+    assert main(["campaign", "report", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"ariadne: error: {results}:3: not a mission result (key, tree, world, seed)"
+    )
+    results.write_text("")
+    assert main(["campaign", "report", str(tmp_path)]) == 2
+    assert "no mission results" in capsys.readouterr().err
