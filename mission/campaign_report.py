@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from mission.campaign import display_names, rewind_deviations, summarize, wilson_interval
+from perception.grid import GridMap
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +62,9 @@ class MissionTrace:
     :param collisions: ``(K, 2)`` positions where the robot stopped against a wall.
     :param marks: label -> ``(x, y)`` of single events (fault, start of homing).
     :param events: the recording's noteworthy events (``t`` in mission seconds).
+    :param grid: the map drawn under it: the simulator's ground-truth world (world frame),
+        else the mission's own SLAM map from the recording (its start frame); ``frame``
+        names which.
     :param problems: what could not be read, in words.
     """
 
@@ -70,7 +74,8 @@ class MissionTrace:
     collisions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     marks: dict[str, tuple[float, float]] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
-    world: Any = None
+    grid: GridMap | None = None
+    frame: str = "world frame"
     problems: list[str] = field(default_factory=list)
 
 
@@ -227,6 +232,7 @@ def load_trace(row: dict[str, Any], recording: Path | None) -> MissionTrace:
     (the recording is in the start frame); what is missing is listed in ``problems``."""
     from mission.recording import read_events
     from perception.errors import DataError
+    from perception.grid import read_map_server
     from perception.trajectory_io import read_tum
 
     trace = MissionTrace(recording)
@@ -234,11 +240,18 @@ def load_trace(row: dict[str, Any], recording: Path | None) -> MissionTrace:
     try:
         from mission.hardware.sim.world import load_world
 
-        trace.world = load_world(row["world"], int(row.get("seed") or 0))
-        start = trace.world.start
+        world = load_world(row["world"], int(row.get("seed") or 0))
+        trace.grid, start = world.grid, world.start
         trace.start_xy = (float(start.x), float(start.y))
     except Exception as exc:  # a real robot's world, a moved map file
-        trace.problems.append(f"world map unavailable: {exc}")
+        trace.problems.append(f"no ground-truth world: {exc}")
+        trace.frame = "start frame"
+        if recording is not None and (recording / "map.yaml").is_file():
+            try:
+                trace.grid = read_map_server(recording / "map.yaml")[0]
+                trace.problems[-1] += " (drawn over its SLAM map)"
+            except DataError as map_exc:
+                trace.problems.append(f"SLAM map unreadable: {map_exc}")
     to_world = (lambda xy: start.transform_points(xy)) if start is not None else (lambda xy: xy)
     if recording is None:
         trace.problems.append("no recording")
@@ -415,13 +428,14 @@ def mission_figure(trace: MissionTrace, title: str) -> Any:
     centre = 0.5 * (allxy.min(axis=0) + allxy.max(axis=0))
     half = np.maximum(0.5 * (allxy.max(axis=0) - allxy.min(axis=0)) + 2.0, 4.0)
     lo, hi = centre - half, centre + half
-    if trace.world is not None:
-        g = trace.world.grid
+    if trace.grid is not None:
+        g = trace.grid
         # never past the world's edge (white there would read as free space)
         world_lo = np.asarray(g.origin_xy, dtype=float)
         world_hi = world_lo + np.array([g.width_m, g.height_m])
         lo, hi = np.maximum(lo, world_lo), np.minimum(hi, world_hi)
-        occ = g.occupied()
+        # walls dark, unknown (a SLAM map's) light grey, free white
+        occ = np.where(g.occupied(), 1.0, np.where(g.unknown(), 0.25, 0.0))
         # Only the part of the world around the mission (smaller page, readable paths).
         c0, r0 = np.floor((lo - np.asarray(g.origin_xy)) / g.resolution_m).astype(int)
         c1, r1 = np.ceil((hi - np.asarray(g.origin_xy)) / g.resolution_m).astype(int)
@@ -467,7 +481,7 @@ def mission_figure(trace: MissionTrace, title: str) -> Any:
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
-    ax.set_xlabel("x [m] (world frame)")
+    ax.set_xlabel(f"x [m] ({trace.frame})")
     ax.set_ylabel("y [m]")
     if trace.problems and not pts[:-1]:
         ax.text(0.5, 0.5, "; ".join(trace.problems), transform=ax.transAxes, ha="center")

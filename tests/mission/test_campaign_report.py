@@ -294,6 +294,22 @@ def test_failure_trace_and_map_figure(campaign) -> None:
     assert "did not come home" in ax.get_title()
 
 
+def test_real_robot_mission_is_drawn_over_its_slam_map(tmp_path: Path) -> None:
+    # No ground-truth world for a real robot: the recording's own SLAM map (start frame)
+    rec = tmp_path / "rec"
+    make_recording(rec, collide_at=None)
+    data = np.full((40, 60), -1, dtype=np.int8)
+    data[10:30, 5:55] = FREE
+    write_map_server(GridMap(data, 0.1, (-0.5, -2.0)), rec / "map.yaml")
+    trace = load_trace(row("default", "lab", 1, "none", False), rec)
+    assert trace.frame == "start frame" and trace.grid is not None
+    assert trace.grid.data.shape == (40, 60) and trace.grid.unknown().any()
+    assert trace.trajectories["ground truth"][50] == pytest.approx([4.0, 0.0])  # not moved
+    assert "drawn over its SLAM map" in trace.problems[0]
+    fig = mission_figure(trace, "t")
+    assert fig.axes[0].get_xlabel() == "x [m] (start frame)" and fig.axes[0].images
+
+
 def test_report_page(campaign, tmp_path: Path) -> None:
     out, rows = campaign
     (out / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
