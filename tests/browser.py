@@ -19,8 +19,9 @@ recorded in `Page.requests` so that a test can assert that it loaded nothing fro
         png = page.screenshot(clip=page.bounding_box("#plots"))
         assert distinct_pixel_fraction(png) > 0.05
 
-WebGL pages (a web viewer) need a software renderer in a headless browser without a GPU:
-pass ``extra_args=WEBGL_ARGS``.
+WebGL pages (a web viewer): Debian's Chromium 156 gives a WebGL2 context that draws even
+with ``--disable-gpu`` (software rendering); builds that refuse one without a GPU get it
+with ``extra_args=WEBGL_ARGS`` (SwiftShader explicitly).
 """
 
 from __future__ import annotations
