@@ -65,6 +65,7 @@ def register(app: typer.Typer) -> None:
         from mission.campaign import (
             CampaignSettings,
             expand,
+            load_results,
             parse_list,
             parse_seeds,
             run_campaign,
@@ -109,8 +110,16 @@ def register(app: typer.Typer) -> None:
                 TextColumn("{task.fields[home]}"),
                 TimeRemainingColumn(),
             ) as progress:
-                task = progress.add_task("missions", total=len(specs), home="")
-                home = [0]
+                # missions already in results.jsonl (a resumed campaign) count from the start
+                wanted = {s.key for s in specs}
+                done = [r for r in load_results(out / "results.jsonl") if r.get("key") in wanted]
+                home = [sum(r.get("outcome") == "home" for r in done)]
+                task = progress.add_task(
+                    "missions",
+                    total=len(specs),
+                    completed=len(done),
+                    home=f"home {home[0]}/{len(done)}" if done else "",
+                )
 
                 def on_result(row: dict, done: int, total: int) -> None:
                     home[0] += row.get("outcome") == "home"
