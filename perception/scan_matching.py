@@ -24,6 +24,7 @@ from numba import njit
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from perception.config import SlamConfig
 from perception.geometry import FloatArray, Pose2
 from perception.observation import LaserScan
 
@@ -188,6 +189,24 @@ def icp_2d(
         min_eigenvalue=min_eig,
         iterations=it,
         inliers=n_in,
+    )
+
+
+def loop_closure_icp(
+    source: FloatArray, target: MatchTarget, init: Pose2, config: SlamConfig
+) -> MatchResult:
+    """:func:`icp_2d` as a loop closure is verified (`perception.slam`, and the arrival
+    check against the first keyframe): it starts farther from the solution than a scan
+    match between neighbours, so at least 30 iterations and a slower-shrinking gate."""
+    return icp_2d(
+        source,
+        target,
+        init,
+        config.scan_match_max_correspondence_m,
+        max(config.scan_match_iterations, 30),
+        config.scan_match_inlier_m,
+        config.scan_match_point_sigma_m,
+        gate_steps=10,
     )
 
 

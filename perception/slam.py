@@ -48,6 +48,7 @@ from perception.scan_matching import (
     MatchTarget,
     correlative_search_peaks,
     icp_2d,
+    loop_closure_icp,
     voxel_thin,
 )
 
@@ -373,17 +374,7 @@ class PoseGraphSlam:
         target = MatchTarget.build(tgt)
 
         def run(start: Pose2) -> MatchResult:
-            # a loop closure starts farther from the solution: a slower-shrinking gate
-            return icp_2d(
-                src,
-                target,
-                start,
-                cfg.scan_match_max_correspondence_m,
-                max(cfg.scan_match_iterations, 30),
-                cfg.scan_match_inlier_m,
-                cfg.scan_match_point_sigma_m,
-                gate_steps=10,
-            )
+            return loop_closure_icp(src, target, start, cfg)
 
         res = run(init)
         good = (

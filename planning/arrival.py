@@ -252,23 +252,14 @@ def _scan_candidates(
     closure with the start that does not trust the map). The overlap may also be judged
     on what the start could see (`_visible_fitness` >= ``min_visible_fitness``, on at least
     a quarter of the points)."""
-    from perception.scan_matching import MatchTarget, correlative_search_peaks, icp_2d
+    from perception.scan_matching import MatchTarget, correlative_search_peaks, loop_closure_icp
 
     target = MatchTarget.build(tgt)
     start, best, second = correlative_search_peaks(src, tgt, guess, search_xy_m, search_theta_rad)
     check.scan_score, check.scan_second_score = float(best), float(second)
     out = []
     for init_name, init in (("map", guess), ("scan", start)):
-        res = icp_2d(
-            src,
-            target,
-            init,
-            slam.scan_match_max_correspondence_m,
-            max(slam.scan_match_iterations, 30),
-            slam.scan_match_inlier_m,
-            slam.scan_match_point_sigma_m,
-            gate_steps=10,
-        )
+        res = loop_closure_icp(src, target, init, slam)
         wide = init_name == "scan"  # look-alikes: more overlap, a clear peak (Olson 2009)
         need = slam.loop_closure_min_fitness + (0.1 if wide else 0.0)
         vis, n_vis = _visible_fitness(
