@@ -102,15 +102,6 @@ class CorrectionLimit:
         return self.fraction < 1.0
 
 
-def _thin(points_xy: FloatArray, voxel_m: float) -> FloatArray:
-    """One point per ``voxel_m`` cell (the first), (N, 2) -> (M, 2)."""
-    if len(points_xy) == 0:
-        return points_xy.reshape(0, 2)
-    keys = np.floor(points_xy / voxel_m).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return points_xy[np.sort(first)]
-
-
 def _scale(pose: Pose2, fraction: float) -> Pose2:
     """``fraction`` of a small body-frame motion (linear in x, y and heading)."""
     return Pose2(fraction * pose.x, fraction * pose.y, fraction * pose.theta)
@@ -151,13 +142,15 @@ class LocalSafety:
     # --- sensor data --------------------------------------------------------------------
     def observe(self, obs: Observation) -> None:
         """Take the scan and the depth cloud of ``obs`` (base frame), if it has any."""
+        from perception.scan_matching import voxel_thin  # numba: imported when first used
+
         cfg = self.config
         self._now = obs.stamp_s
         pose = obs.T_odom_base
         if obs.scan is not None:
             xy = obs.scan.points()
             xy = xy[np.hypot(xy[:, 0], xy[:, 1]) <= cfg.range_m]
-            self._scan = (obs.stamp_s, pose.transform_points(_thin(xy, cfg.voxel_m)))
+            self._scan = (obs.stamp_s, pose.transform_points(voxel_thin(xy, cfg.voxel_m)))
             self._dirty = True
         if obs.cloud_base is not None:
             c = np.asarray(obs.cloud_base, dtype=np.float64).reshape(-1, 3)
@@ -165,7 +158,7 @@ class LocalSafety:
             band = (c[:, 2] >= cfg.min_height_m) & (c[:, 2] <= cfg.max_height_m)
             xy = c[band, :2]
             xy = xy[np.hypot(xy[:, 0], xy[:, 1]) <= cfg.range_m]
-            self._clouds.append((obs.stamp_s, pose.transform_points(_thin(xy, cfg.voxel_m))))
+            self._clouds.append((obs.stamp_s, pose.transform_points(voxel_thin(xy, cfg.voxel_m))))
             self._dirty = True
         while self._clouds and obs.stamp_s - self._clouds[0][0] > cfg.cloud_memory_s:
             # the newest cloud stays (as the scan does) until a newer one replaces it
