@@ -221,10 +221,12 @@ class _Candidate:
     rmse_m: float
     constrained_dofs: int
     reason: str
+    score: float | None = None  # `_Fit.score` of ``delta`` (accepted ones)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "method": self.method,
+            "score": self.score,
             "from": self.init,
             "accepted": self.accepted,
             "fitness": self.fitness,
@@ -294,14 +296,68 @@ def _scan_candidates(
     return out
 
 
+class _Fit:
+    """How well the current scan and cloud fit the first keyframe's at a pose.
+
+    :param src_xy: (N, 2) current scan points; ``tgt_xy`` the first keyframe's.
+    :param cloud: (M, 3) current cloud or None; ``start_cloud`` the first keyframe's.
+    """
+
+    def __init__(
+        self,
+        src_xy: FloatArray,
+        tgt_xy: FloatArray,
+        slam: SlamConfig,
+        cloud: FloatArray | None,
+        start_cloud: FloatArray | None,
+        registration: RegistrationConfig,
+    ) -> None:
+        from perception.registration import prepare_cloud
+        from perception.scan_matching import MatchTarget
+
+        self.slam, self.registration = slam, registration
+        self.src_xy = src_xy
+        self.target = MatchTarget.build(tgt_xy) if len(tgt_xy) >= 3 and len(src_xy) >= 3 else None
+        self.src = self.tgt = None
+        if cloud is not None and start_cloud is not None:
+            self.src = prepare_cloud(cloud, registration, normals=registration.method == "gicp")
+            self.tgt = prepare_cloud(start_cloud, registration)
+
+    def score(self, pose: Pose2) -> float:
+        """Sum over the sensors of ``fitness - rmse / max_rmse`` at ``pose`` (the first
+        keyframe's frame): the scan's inlier share and point-to-line RMS (SLAM inlier
+        distance and RMSE bound), the cloud's Open3D fitness and inlier RMSE (registration
+        correspondence distance and RMSE bound)."""
+        total = 0.0
+        if self.target is not None:
+            p = pose.transform_points(self.src_xy)
+            d, j = self.target.tree.query(
+                p, k=1, distance_upper_bound=self.slam.scan_match_inlier_m
+            )
+            ok = np.isfinite(d)
+            if ok.any():
+                r = ((p[ok] - self.target.points[j[ok]]) * self.target.normals[j[ok]]).sum(axis=1)
+                rmse = float(np.sqrt(np.mean(r * r)))
+                total += float(ok.mean()) - rmse / self.slam.loop_closure_max_rmse_m
+        if self.src is not None and self.tgt is not None:
+            from open3d.pipelines import registration as reg
+
+            e = reg.evaluate_registration(
+                self.src.pcd, self.tgt.pcd, self.registration.max_correspondence_m, se2_to_se3(pose)
+            )
+            if e.fitness > 0:
+                total += float(e.fitness) - float(e.inlier_rmse) / self.registration.max_rmse_m
+        return total
+
+
 def _cloud_candidate(
-    cloud: FloatArray,
-    start_cloud: FloatArray,
+    fit: _Fit,
     init_name: str,
     init: Pose2,
     registration: RegistrationConfig,
 ) -> _Candidate:
-    res = register(cloud, start_cloud, se2_to_se3(init), registration)
+    assert fit.src is not None and fit.tgt is not None
+    res = register(fit.src, fit.tgt, se2_to_se3(init), registration)
     delta = res.delta if res.accepted else res.partial_delta
     return _Candidate(
         "cloud",
@@ -330,6 +386,7 @@ def check_arrival(
     search_xy_m: float = 2.0,
     search_theta_rad: float = math.radians(30.0),
     agree_m: float = 0.2,
+    ambiguity_margin: float = 0.15,
 ) -> ArrivalCheck:
     """Align the robot's current data with the first keyframe's (module docstring).
 
@@ -345,7 +402,9 @@ def check_arrival(
     :param discrepancy_m: ``OFFSET`` needs the measured pose this far from the map's, m.
     :param search_xy_m: half-width of the scan match's window around the map's guess, m.
     :param search_theta_rad: half-width of its heading window, rad.
-    :param agree_m: accepted alignments farther apart than this are ambiguous, m.
+    :param agree_m: accepted alignments farther apart than this are told apart by how well
+        both sensors fit at each (`_Fit.score`), m.
+    :param ambiguity_margin: ...and ambiguous when the runner-up's score is within this.
     """
     slam = slam if slam is not None else SlamConfig()
     guess = start_pose.inverse() @ map_pose  # the map's pose of the robot in the start's frame
@@ -364,16 +423,6 @@ def check_arrival(
         scans = _scan_candidates(
             src, tgt, start_scan, guess, slam, search_xy_m, search_theta_rad, check
         )
-        # ICP from the map's guess can stop at a local optimum (a corridor lets it slide);
-        # the correlative match has searched the window around it already: of two accepted
-        # scan alignments the better fitting one stands, the other is only reported
-        ok = [c for c in scans if c.accepted]
-        if ok:
-            best = max(ok, key=lambda c: c.fitness)
-            for c in ok:
-                if c is not best:
-                    c.accepted = False
-                    c.reason = "superseded by the better fitting scan alignment"
         candidates += scans
     clouds = (
         cloud_base is not None
@@ -381,29 +430,48 @@ def check_arrival(
         and start_cloud is not None
         and len(start_cloud) > 0
     )
+    fit = _Fit(
+        src,
+        tgt,
+        slam,
+        cloud_base if clouds else None,
+        start_cloud if clouds else None,
+        registration,
+    )
     if clouds:
-        assert cloud_base is not None and start_cloud is not None
         inits = [("map", guess)] + [
             (f"scan icp from {c.init}", c.delta) for c in candidates if c.accepted
         ]
         for name, init in inits:
-            candidates.append(_cloud_candidate(cloud_base, start_cloud, name, init, registration))
-    check.candidates = [c.to_dict() for c in candidates]
+            candidates.append(_cloud_candidate(fit, name, init, registration))
     if not candidates:
         check.reason = "neither a cloud nor a scan to compare with the first keyframe's"
         return check
     full = [c for c in candidates if c.accepted]
-    for a in full:
-        for b in full:
-            if a.delta.distance_to(b.delta) > agree_m:
-                check.reason = (
-                    f"ambiguous: the {a.method} alignment from {a.init} and the {b.method} one"
-                    f" from {b.init} are {a.delta.distance_to(b.delta):.2f} m apart"
-                )
-                return check
-    # a full 3D alignment first (the check's own numbers), then a full scan alignment, then
-    # a partial 3D one from the map's guess (it keeps the map along unconstrained directions)
-    chosen = next((c for c in full if c.method == "cloud"), None) or (full[0] if full else None)
+    # Each accepted pose is scored by how well *both* sensors fit there (ICP can converge
+    # away from a better fit: in a corridor its coarse pass slides along the axis); the
+    # best stands unless a pose farther than agree_m fits almost as well (ambiguous).
+    scores = {id(c): fit.score(c.delta) for c in full}
+    for c in full:
+        c.score = scores[id(c)]
+    check.candidates = [c.to_dict() for c in candidates]
+    chosen = max(full, key=lambda c: scores[id(c)]) if full else None
+    if chosen is not None:
+        rival = [
+            c
+            for c in full
+            if c.delta.distance_to(chosen.delta) > agree_m
+            and scores[id(c)] >= scores[id(chosen)] - ambiguity_margin
+        ]
+        if rival:
+            b = rival[0]
+            check.reason = (
+                f"ambiguous: the {chosen.method} alignment from {chosen.init} and the"
+                f" {b.method} one from {b.init} are {chosen.delta.distance_to(b.delta):.2f} m"
+                f" apart and fit about as well (scores {scores[id(chosen)]:.2f},"
+                f" {scores[id(b)]:.2f})"
+            )
+            return check
     if chosen is None:
         partial = [
             c for c in candidates if c.method == "cloud" and c.init == "map" and c.constrained_dofs

@@ -74,7 +74,11 @@ def test_a_start_where_the_map_says_is_confirmed() -> None:
     assert c.discrepancy_m <= 0.03  # the map is right here
     # it turned to the start's heading first, so the cameras saw what the first keyframe saw
     assert abs(robot.pose.theta) <= math.radians(6.0)
-    assert c.icp_from.startswith("cloud") and c.fitness >= 0.8
+    assert c.fitness >= 0.8
+    # the clouds' ICP (point-to-plane, Open3D) and the scans' agree: both were accepted
+    by_method = {d["method"]: d for d in c.candidates if d["accepted"]}
+    assert set(by_method) == {"scan", "cloud"}
+    assert Pose2(*by_method["cloud"]["delta"]).distance_to(c.measured_pose) <= 0.03
 
 
 def test_an_offset_start_is_measured_and_handed_to_the_rewind() -> None:
@@ -149,7 +153,8 @@ sequence:
     [a] = result.arrival
     assert a["verdict"] == "offset" and a["accepted"] is True
     assert a["offset_m"] == pytest.approx(math.hypot(1.7, 1.3), abs=0.05)
-    assert a["fitness"] >= 0.5 and a["measured_pose"] is not None
+    assert a["fitness"] >= 0.4 and a["measured_pose"] is not None
+    assert any(d["method"] == "cloud" and d["accepted"] for d in a["candidates"])
     # no recorded keyframe leads from there: the rewind drove the way the arrival check
     # planned on its local map of the two scans, round the corner of the junction (a
     # straight line home would cut it), and finished the last part: truly home, though the
@@ -160,3 +165,31 @@ sequence:
     assert ids[-1] == 0 and any(i >= PATH_KEYFRAME_ID0 for i in ids)
     assert math.hypot(robot.pose.x, robot.pose.y) <= cfg.rewind.d_max_m
     assert robot.collisions == 0 and robot.min_clearance_m >= robot.radius_m + 0.05
+
+
+def test_an_icp_that_slid_along_a_corridor_loses_to_the_pose_both_sensors_fit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Seen in the office demo: the clouds' ICP, started at the right pose, converged 0.3 m
+    along the corridor to a worse fit and still passed its guards. Every accepted pose is
+    scored by how well both sensors fit there; the slid one loses."""
+    import planning.arrival as arrival
+    from perception.geometry import se3_to_se2
+
+    real = arrival.register
+
+    def sliding(src, tgt, T_init, cfg):  # type: ignore[no-untyped-def]
+        res = real(src, tgt, T_init, cfg)
+        res.delta = se3_to_se2(T_init) @ Pose2(0.3, 0.0, 0.0)  # slid, "accepted"
+        res.accepted = True
+        return res
+
+    monkeypatch.setattr(arrival, "register", sliding)
+    robot, world = robot_at_start(junction())
+    robot.pose = Pose2(0.12, -0.08, 0.0)
+    _, mission = check(robot, world)
+    c = mission.arrival_checks[-1]  # type: ignore[attr-defined]
+    assert c.verdict == ArrivalVerdict.CONFIRMED, c.reason
+    assert c.measured_pose.distance_to(robot.pose) <= 0.03
+    scored = {d["method"]: d["score"] for d in c.candidates if d["accepted"] and d["from"] == "map"}
+    assert scored["scan"] > scored["cloud"] + 0.15
