@@ -66,6 +66,7 @@ def test_bench_replan_home_after_local_change(benchmark, scene) -> None:
         results.append((cm, field.plan(cm, robot)))
 
     benchmark(replan)
+    replan()  # with --benchmark-disable (the suite) the benchmark ran once: one of each map
     assert field.builds == 1 and 1000 < field.last_changed_cells < 10000
     for cm, res in results[-2:]:  # one of each map: the cost of a fresh A*
         assert res.cost_m == pytest.approx(plan(cm, robot, home).cost_m, rel=1e-9)
