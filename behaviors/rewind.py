@@ -42,6 +42,11 @@ class RewindTrajectory(AriadneBehaviour):
     the measured clearance allows, slower near obstacles; a stall or contact backs off along
     the way the robot came and retries, a bounded number of times (issue 15).
 
+    After a map return whose arrival check (`behaviors.arrival.VerifyArrival`) found the
+    start elsewhere, it finishes the last part from the measured pose: along the first
+    outbound keyframes when one is near, else along the check's path on its local map of
+    the two scans (``rewind_state["finish_path"]``), else straight to the first keyframe.
+
     Reads ``world.keyframes`` (the trajectory and clouds recorded so far; or, for a
     resumed mission, ``mission.rewind_state["keyframes"]``), ``mission.observation``,
     ``config`` (rewind, registration, controller, robot, planning); writes ``mission``

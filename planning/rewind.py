@@ -21,6 +21,16 @@ for that step and is counted; a waypoint that gets
 no cloud before the next one is reached (sensor dropout) is reported and skipped. Each
 waypoint yields one `RewindStep` in ``report``.
 
+The local safety layer (issue 15; `planning.safety.LocalSafety`) sits between the rewind and
+the robot: an accepted correction is limited to the share that keeps the way ahead clear of
+what the current scan and clouds see (``RewindStep.limited``), and every command is checked
+against them with the physical footprint (slowed near obstacles, stopped short of contact,
+steered or held when the arc is blocked). A stall (commanded, no motion), a new contact or a
+way blocked for ``SafetyConfig.stall_timeout_s`` is a `RewindIncident`: the robot backs off
+along the way it came, re-aligns with the last waypoint's cloud and retries, at most
+``SafetyConfig.max_retries`` times per waypoint; then the rewind fails with the typed
+`RewindFailureReason`.
+
 All poses here are in the *odometry frame* of the forward run (the start frame); ground
 truth is never used.
 """
