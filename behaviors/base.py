@@ -13,17 +13,19 @@ a key to another blackboard location (``remap: {mission: /other/mission}``).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any, ClassVar
+from collections.abc import Callable, Mapping
+from typing import Any, ClassVar, TypeVar
 
 import py_trees
 from py_trees.common import Access, Status
 
 from behaviors.config import BehaviourConfig
 from behaviors.context import MissionContext
+from behaviors.jobs import CancelToken, Job
 from behaviors.params import BehaviourParams, NoParams
 
 BLACKBOARD_KEYS = ("robot", "world", "config", "mission")
+T = TypeVar("T")
 
 
 def absolute_key(key: str) -> str:
@@ -65,6 +67,7 @@ class AriadneBehaviour(py_trees.behaviour.Behaviour):
         unknown = set(self.remap) - set(self.READS) - set(self.WRITES)
         if unknown:
             raise ValueError(f"{self.kind}: cannot remap keys it does not use: {sorted(unknown)}")
+        self.job: Job[Any] | None = None  # see submit_job
         self.bb = self.attach_blackboard_client(name=self.name)
         for key in self.READS:
             if key not in self.WRITES:
@@ -106,6 +109,35 @@ class AriadneBehaviour(py_trees.behaviour.Behaviour):
     def running(self, message: str) -> Status:
         self.feedback_message = message
         return Status.RUNNING
+
+    # --- jobs (behaviors.jobs): long work off the tick thread --------------------------
+    def submit_job(self, what: str, fn: Callable[[CancelToken], T]) -> Job[T]:
+        """Submit ``fn(token)`` to the mission's job runner (cancelling this leaf's previous
+        job, if any); poll :attr:`job` in later ticks and return RUNNING meanwhile."""
+        self.cancel_job()
+        job = self.mission.jobs.submit(f"{self.name}: {what}", fn)
+        self.job = job
+        return job
+
+    def cancel_job(self) -> None:
+        """Cancel this leaf's job (its late result is dropped); safe without one."""
+        job, self.job = self.job, None
+        if job is not None:
+            self.mission.jobs.cancel(job)
+
+    def take_job(self) -> Job[Any] | None:
+        """This leaf's job once it is done (and forget it), else None."""
+        job = self.job
+        if job is None or not job.done():
+            return None
+        self.job = None
+        return job
+
+    def terminate(self, new_status: Status) -> None:
+        """Pre-empted (INVALID): a running job is cancelled. Subclasses that override
+        ``terminate`` call this too."""
+        if new_status == Status.INVALID:
+            self.cancel_job()
 
     def stop_robot(self) -> None:
         """Zero velocity; safe when no robot is on the blackboard yet."""

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
+from behaviors.jobs import JobRunner
 from perception.geometry import Pose2
 from perception.observation import Observation
 
@@ -121,6 +122,8 @@ class MissionContext:
     notes: dict[str, Any] = field(default_factory=dict)
     #: per-mission caches of behaviours (costmap per map version...); never recorded
     cache: dict[str, Any] = field(default_factory=dict)
+    #: long work off the tick thread (`behaviors.jobs`); the executive sets its mode
+    jobs: JobRunner = field(default_factory=JobRunner)
 
     # --- time -------------------------------------------------------------------------
     def now(self) -> float:

@@ -194,6 +194,15 @@ class ExecutiveConfig(ExecutiveSettings):
         1.0, gt=0, description="sim: 'home' only if truly within this of the start (paper d_max)"
     )
     progress_period_s: float = Field(1.0, gt=0, description="live progress update period")
+    jobs: Literal["auto", "lockstep", "threads"] = Field(
+        "auto",
+        description="long leaf work (checks, A* home, frontier selection): threads = off the "
+        "tick thread; lockstep = at submission, due lockstep_job_ticks later (deterministic); "
+        "auto = lockstep in the simulator, threads on a robot",
+    )
+    lockstep_job_ticks: int = Field(
+        0, ge=0, description="lockstep: a job's result is due this many ticks after submission"
+    )
 
 
 class TelemetryConfig(StrictModel):

@@ -34,6 +34,7 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviors.context import ConsistencyRecord, MissionContext, PlanHome
+from behaviors.jobs import JobRunner
 from behaviors.loader import NodeSpec, build
 from mission.recording import Recorder, RecordingObserver, pose_dict
 from mission.telemetry import (
@@ -119,6 +120,9 @@ class MissionResult:
     exploration_time_s: float | None = None
     ticks: int = 0
     tick_mean_ms: float = 0.0
+    #: wall-clock period between tick starts (real time: the tick rate achieved), ms
+    tick_period_p99_ms: float | None = None
+    tick_period_max_ms: float | None = None
     resumed: bool = False
     #: arrival checks after map-based returns (`planning.arrival.ArrivalCheck.to_dict`:
     #: verdict, measured offset from the start, discrepancy with the map, ICP fitness...)
@@ -240,6 +244,7 @@ class Executive:
         mission.clock = robot.clock
         mission.dt_s = self.dt_s
         mission.events = self._event
+        mission.jobs = self._job_runner(config.executive, robot_kind)
         self.mission = mission
         py_trees.blackboard.Blackboard.clear()
         self._bb = py_trees.blackboard.Client(name="executive")
@@ -272,6 +277,7 @@ class Executive:
         self._checks_seen = 0
         self._inconsistent = 0
         self.ticks = 0
+        self._tick_starts: list[float] = []  # wall clock (monotonic) of every tick, s
         self._tick_time_s = 0.0
         self._gt_t: list[float] = []
         self._gt_xy: list[tuple[float, float]] = []
@@ -279,6 +285,16 @@ class Executive:
         self._collisions_seen = int(getattr(robot, "collisions", 0) or 0)
         self._outcome: Outcome | None = None
         self._reason = ""
+
+    @staticmethod
+    def _job_runner(settings: Any, robot_kind: str) -> JobRunner:
+        """The leaves' job runner: in lock-step with the simulator a job's result is due at
+        a fixed tick (``lockstep_job_ticks`` after submission: a seed fixes the mission);
+        on a robot, jobs run on a worker thread while the tree keeps ticking."""
+        mode = settings.jobs
+        if mode == "auto":
+            mode = "lockstep" if robot_kind == "sim" else "threads"
+        return JobRunner(mode, delay_ticks=settings.lockstep_job_ticks if mode == "lockstep" else 0)
 
     # --- events -----------------------------------------------------------------------
     def _event(self, event: str, fields: dict[str, Any]) -> None:
@@ -541,6 +557,8 @@ class Executive:
             self._keyframe_to_telemetry(kf, obs)
         self._apply_faults()
         t0 = time.perf_counter()
+        self._tick_starts.append(time.monotonic())
+        mission.jobs.advance()
         self.root.tick_once()
         self._tick_time_s += time.perf_counter() - t0
         self.ticks += 1
@@ -639,6 +657,7 @@ class Executive:
             self.root.stop(Status.INVALID)  # terminate() of running leaves cancels motion
         except Exception as exc:  # pragma: no cover
             log.error("stopping the tree failed: %s", exc)
+        self.mission.jobs.shutdown()  # what is still running is cancelled, results dropped
         try:
             self.robot.stop()
         except Exception:  # pragma: no cover
@@ -662,6 +681,15 @@ class Executive:
                 self.recorder.close()
 
     # --- result -----------------------------------------------------------------------
+    def _tick_periods(self) -> dict[str, float | None]:
+        periods = np.diff(np.asarray(self._tick_starts)) * 1e3
+        if len(periods) == 0:
+            return {"tick_period_p99_ms": None, "tick_period_max_ms": None}
+        return {
+            "tick_period_p99_ms": float(np.percentile(periods, 99)),
+            "tick_period_max_ms": float(periods.max()),
+        }
+
     def _rewind_result(self) -> dict[str, Any] | None:
         m = self.mission
         if m.rewind_summary is None and "started_s" not in m.rewind_state:
@@ -752,6 +780,7 @@ class Executive:
             ),
             ticks=self.ticks,
             tick_mean_ms=1e3 * self._tick_time_s / max(self.ticks, 1),
+            **self._tick_periods(),
             resumed=m.resumed,
             arrival=[c.to_dict() for c in m.arrival_checks],
         )
