@@ -18,7 +18,8 @@ from pydantic import Field
 
 from behaviors.base import AriadneBehaviour
 from behaviors.context import ConsistencyRecord, PlanHome
-from behaviors.maps import costmap_for, plan_xy
+from behaviors.jobs import CancelToken
+from behaviors.maps import build_costmap, cached_costmap, costmap_for, plan_xy, store_costmap
 from behaviors.params import BehaviourParams, NoParams
 from behaviors.registry import register
 from perception.errors import PerceptionError
@@ -32,31 +33,67 @@ class PlanPathHome(AriadneBehaviour):
 
     Reads ``world`` (``obstacle_grid()``, ``pose()``, ``map_version``), ``config``
     (robot radius, planning); writes ``mission.plan_home`` (a `PlanHome`).
-    SUCCESS with a plan; FAILURE when A* finds no path (the reason in the feedback).
-    Never RUNNING (one A* call per tick).
+    The costmap (when this map version has none yet) and A* run as a job
+    (`behaviors.jobs`): RUNNING until it is done (in lock-step simulation the result comes
+    within the tick); SUCCESS with a plan; FAILURE when A* finds no path or the job fails
+    (the reason in the feedback). Pre-empted, the job is cancelled.
     """
 
     kind = "PlanPathHome"
     Params = NoParams
     READS = ("world", "config")
     WRITES = ("mission",)
-    IS_CONDITION = True
 
-    def update(self) -> Status:
-        mission = self.mission
-        world = self.world
+    def initialise(self) -> None:
+        self.cancel_job()
+        self._version = -1
+
+    def _submit(self) -> Status | None:
+        """Start the job from snapshots taken now; a status if it cannot start."""
+        mission, world, cfg = self.mission, self.world, self.config
         pose = world.pose()
         home = mission.start_pose
+        start, goal = (pose.x, pose.y), (home.x, home.y)
+        self._version = version = int(world.map_version)
+        costmap = cached_costmap(mission, version)
         try:
-            costmap = costmap_for(world, self.config, mission)
-            result = plan_xy(costmap, (pose.x, pose.y), (home.x, home.y))
+            grid = world.obstacle_grid() if costmap is None else None
         except (PlanningError, PerceptionError) as exc:
             return self.fail(f"no path home: {exc}")
+
+        def plan_home(token: CancelToken) -> tuple[Any, Any, PlanningError | None]:
+            cm = costmap if costmap is not None else build_costmap(grid, cfg)
+            token.check()
+            try:
+                return cm, plan_xy(cm, start, goal), None
+            except PlanningError as exc:  # no path: the costmap is still worth keeping
+                return cm, None, exc
+
+        self.submit_job("A* home", plan_home)
+        return None
+
+    def update(self) -> Status:
+        if self.job is None and (early := self._submit()) is not None:
+            return early
+        job = self.take_job()
+        if job is None:
+            return self.running("planning the path home")
+        mission = self.mission
+        try:
+            costmap, result, error = job.result()
+        except (PlanningError, PerceptionError) as exc:
+            return self.fail(f"no path home: {exc}")
+        except Exception as exc:  # a failed job is a failed leaf, with the reason
+            mission.log("plan_home_error", reason=f"{type(exc).__name__}: {exc}")
+            return self.fail(f"planning home failed: {type(exc).__name__}: {exc}")
+        store_costmap(mission, self._version, costmap)
+        if error is not None:
+            return self.fail(f"no path home: {error}")
         mission.plan_home = PlanHome(
             path_xy=np.asarray(result.path_xy, dtype=float),
             length_m=float(result.length_m),
             t=mission.now(),
-            map_version=int(world.map_version),
+            map_version=self._version,
             result=result,
         )
         return self.succeed(f"path home planned: {result.length_m:.1f} m")
@@ -69,15 +106,17 @@ class CheckPathConsistency(AriadneBehaviour):
     Reads ``mission.plan_home`` (from `PlanPathHome`), ``world.scans_for_consistency()``,
     ``config.consistency``; appends a `ConsistencyRecord` to
     ``mission.consistency_checks`` and logs a ``consistency_check`` event.
-    SUCCESS when the scans near the path are consistent; FAILURE when they are not, or
-    when there is no plan to check. Never RUNNING.
+    The test runs as a job (`behaviors.jobs`): RUNNING until it is done (in lock-step
+    simulation the result comes within the tick); SUCCESS when the scans near the path are
+    consistent; FAILURE when they are not, when there is no plan to check, or when the test
+    could not run (the reason in the feedback). Pre-empted, the test is cancelled between
+    its stages and its result is never applied.
     """
 
     kind = "CheckPathConsistency"
     Params = NoParams
     READS = ("world", "config")
     WRITES = ("mission",)
-    IS_CONDITION = True
 
     def setup(self, **kwargs: Any) -> None:
         from perception.consistency import warmup
@@ -86,7 +125,10 @@ class CheckPathConsistency(AriadneBehaviour):
         # not inside the first periodic check
         warmup()
 
-    def update(self) -> Status:
+    def initialise(self) -> None:
+        self.cancel_job()
+
+    def _submit(self) -> Status | None:
         from perception.consistency import check_consistency
 
         mission = self.mission
@@ -94,24 +136,45 @@ class CheckPathConsistency(AriadneBehaviour):
         if plan is None:
             return self.fail("no path home to check (run PlanPathHome first)")
         poses_map, scans, poses_odom, ids = self.world.scans_for_consistency()
-        try:
+        config = self.config.consistency
+        path_xy = plan.path_xy
+        self._plan, self._t, self._scans = plan, mission.now(), len(scans)
+
+        def check(token: CancelToken) -> Any:
             # homing paper III-B: only scans within path_margin_factor * max range of the path
-            result = check_consistency(
-                poses_map, scans, poses_odom, self.config.consistency, path_xy=plan.path_xy, ids=ids
+            return check_consistency(
+                poses_map, scans, poses_odom, config, path_xy=path_xy, ids=ids, cancel=token.check
             )
+
+        self.submit_job("consistency check", check)
+        return None
+
+    def update(self) -> Status:
+        if self.job is None and (early := self._submit()) is not None:
+            return early
+        job = self.take_job()
+        if job is None:
+            return self.running(f"checking the path home ({self._scans} keyframes)")
+        mission = self.mission
+        try:
+            result = job.result()
         except PerceptionError as exc:
             # not known to be consistent: the conservative answer (rewind) is FAILURE
             mission.log("consistency_check_error", reason=str(exc))
             return self.fail(f"consistency check could not run: {exc}")
+        except Exception as exc:  # a failed job is a failed check, with the reason
+            reason = f"{type(exc).__name__}: {exc}"
+            mission.log("consistency_check_error", reason=reason)
+            return self.fail(f"consistency check failed: {reason}")
         record = ConsistencyRecord(
-            t=mission.now(),
+            t=self._t,
             consistent=bool(result.consistent),
             scans=int(result.scans),
             time_s=float(result.time_s),
             pairs_tested=int(result.pairs_tested),
             pairs_failed=int(result.pairs_failed),
             inconsistent_scans=[int(i) for i in result.inconsistent_scans],
-            path_length_m=plan.length_m,
+            path_length_m=self._plan.length_m,
         )
         mission.consistency_checks.append(record)
         mission.log("consistency_check", **record.to_dict())

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,6 +126,7 @@ def check_consistency(
     path_xy: FloatArray | None = None,
     ids: Sequence[int] | None = None,
     noise_cache: NoiseCache | None = None,
+    cancel: Callable[[], None] | None = None,
 ) -> ConsistencyResult:
     """Test the map made of ``scans`` at ``poses_map`` for consistency (module docstring).
 
@@ -140,6 +141,8 @@ def check_consistency(
     :param ids: N ids reported in the result (default: indices 0..N-1).
     :param noise_cache: re-use per-scan noise parameters between calls (ids must then
         identify scans for good, e.g. keyframe ids).
+    :param cancel: called between the test's stages; it raises to stop a test nobody waits
+        for any more (a pre-empted leaf's job: `behaviors.jobs.CancelToken.check`).
     :raises InputError: inconsistent lengths or shapes.
     """
     n = len(scans)
@@ -190,10 +193,14 @@ def check_consistency(
     kept = None if noise_cache is None else noise_cache.polygons
     polys = PolygonCache(scans, seq, config.max_range_m, id_list, kept)
 
+    if cancel is not None:
+        cancel()
     if noise_cache is None:
         mu, var = estimate_noise(polys, po[seq], targets, config)
     else:
         mu, var = cached_noise(noise_cache, polys, po[seq], seq, targets, id_list, config)
+    if cancel is not None:
+        cancel()
 
     # the sweep needs no raster; the few pairs it leaves undecided do without
     placed = polys.placed(targets, pm[seq[targets]], prefilters=False)
