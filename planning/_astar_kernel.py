@@ -40,7 +40,7 @@ _MAX_BUCKETS = 1 << 20
 _NO_PARENT = np.uint8(255)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cost_range(cost):  # type: ignore[no-untyped-def]
     """(smallest, largest) finite step cost of a flat cost array; (inf, 0) if none."""
     lo = np.inf
@@ -54,7 +54,7 @@ def cost_range(cost):  # type: ignore[no-untyped-def]
     return lo, hi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def bucket_layout(width_cells, max_key_step):  # type: ignore[no-untyped-def]
     """(bucket width, number of buckets) so that one step raises a key by less than the
     circular array spans: ``n * width > max_key_step``; n is a power of two, capped (the
@@ -76,7 +76,7 @@ def _octile(dr, dc):  # type: ignore[no-untyped-def]
     return adx + ady + (SQRT2 - 2.0) * min(adx, ady)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def astar_buckets(  # type: ignore[no-untyped-def]
     cost, width, start, goal, heuristic_weight, bucket_width, n_buckets, g, state, parent
 ):
@@ -226,7 +226,7 @@ def astar_buckets(  # type: ignore[no-untyped-def]
     return path, path_cost(cost, width, path), expanded
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def trace_parents(parent, offs, goal):  # type: ignore[no-untyped-def]
     """Flat indices from the root (the cell without a parent move) to ``goal``."""
     length = 1
@@ -243,7 +243,7 @@ def trace_parents(parent, offs, goal):  # type: ignore[no-untyped-def]
     return path
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def path_cost(cost, width, path):  # type: ignore[no-untyped-def]
     """Cost of a path of 8-adjacent flat indices, summed from its first cell, cells."""
     total = 0.0
@@ -256,7 +256,7 @@ def path_cost(cost, width, path):  # type: ignore[no-untyped-def]
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-def]
     """Cost-to-come from ``start`` to every cell (padded flat grid), ``inf`` if unreachable.
 
@@ -267,7 +267,7 @@ def dijkstra_padded(cost, width, start, max_cost):  # type: ignore[no-untyped-de
     return dijkstra_until(cost, width, start, max_cost, np.empty(0, dtype=np.int64), False)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def dijkstra_until(cost, width, start, max_cost, targets, until_targets):  # type: ignore[no-untyped-def]
     """:func:`dijkstra_padded`, which with ``until_targets`` stops once every cell of
     ``targets`` is settled: every settled cell (the targets included) has its exact value;
@@ -300,7 +300,7 @@ def dijkstra_until(cost, width, start, max_cost, targets, until_targets):  # typ
     return g
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def settle_bucket_queue(  # type: ignore[no-untyped-def]
     cost, width, start, max_cost, until_targets, remaining, w, n_buckets, g, state
 ):

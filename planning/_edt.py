@@ -15,7 +15,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _column_pass(feature, big, want_index):  # type: ignore[no-untyped-def]
     """Squared distance to the nearest feature in the same column (``big`` when none), and
     that feature's row when ``want_index`` ((1, 1) placeholder otherwise)."""
@@ -53,7 +53,7 @@ def _column_pass(feature, big, want_index):  # type: ignore[no-untyped-def]
     return f, near_row
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lower_envelope(fr, sites, m, v, z):  # type: ignore[no-untyped-def]
     """Felzenszwalb-Huttenlocher lower envelope of the parabolas rooted at ``sites[:m]``
     (increasing columns) with heights ``fr``: their columns into ``v``, the boundaries into
@@ -74,7 +74,7 @@ def _lower_envelope(fr, sites, m, v, z):  # type: ignore[no-untyped-def]
         z[k + 1] = np.inf
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _edt_sq(feature, want_index):  # type: ignore[no-untyped-def]
     """Squared distance of every cell to the nearest ``feature`` cell, in cells^2, and —
     when ``want_index`` — that cell's (row, col) (ties: the lower row, then the lower col).
@@ -126,7 +126,7 @@ def nearest_feature(
     return np.sqrt(sq), rows, cols
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _clearance_cost(sq, res, r_inflated, known_free, clearance_distance, clearance_weight):  # type: ignore[no-untyped-def]
     h, w = sq.shape
     dist = np.empty((h, w), dtype=np.float64)
@@ -180,7 +180,7 @@ def clearance_and_cost(
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nearest_within(feature, radius):  # type: ignore[no-untyped-def]
     # As _edt_sq with indices, but only distances <= radius are resolved: a parabola whose
     # column distance exceeds radius^2 can never give such a value, so each row's envelope

@@ -13,7 +13,7 @@ from numba import njit
 from planning._astar_kernel import dijkstra_until
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def reachable_padded(cost, width, start):  # type: ignore[no-untyped-def]
     """(n_cells,) bool: cells connected to ``start`` through finite-cost cells.
 
@@ -41,7 +41,7 @@ def reachable_padded(cost, width, start):  # type: ignore[no-untyped-def]
     return seen
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def dijkstra_to_targets(cost, width, start, targets):  # type: ignore[no-untyped-def]
     """Cost-to-come from ``start`` (padded flat grid), stopping once every cell in
     ``targets`` is settled (or the open set is empty): `planning._astar_kernel`'s

@@ -24,7 +24,8 @@ starts from that edge and the two viewpoint rays, then walks outwards wedge by w
 next wedge's bounding ray is still closer than the best distance so far, so a point costs a
 few edges, not all of them (whole blocks of edges whose box is farther are skipped).
 
-All functions are ``numba.njit(cache=True)``: the first call in a fresh checkout compiles them
+All functions are ``numba.njit(cache=True, nogil=True)`` (a check running as a job on a worker
+thread leaves the tick thread free): the first call in a fresh checkout compiles them
 (a few seconds) and later processes load the cache.
 """
 
@@ -107,7 +108,7 @@ S_COLUMNS = 11
 V_X, V_Y, V_PA, V_UX, V_UY, V_RHO, V_EX, V_EY, V_IL2 = range(9)
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
 def locate(px, py, j, V, S, voff, loff, lut):  # type: ignore[no-untyped-def]
     """Wedge index (local to scan j) of p if p is strictly inside polygon j, else -1.
 
@@ -208,7 +209,7 @@ def boundary_walk(px, py, j, k, best, V, S, voff, BB):  # type: ignore[no-untype
     return best
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
 def boundary_distance(px, py, j, k, V, S, voff, BB):  # type: ignore[no-untyped-def]
     """Distance (m) from p, inside polygon j in wedge k (local to scan j, as :func:`locate`
     returns it), to the polygon's boundary: :func:`boundary_walk` from the wedge's edge, as
@@ -218,7 +219,7 @@ def boundary_distance(px, py, j, k, V, S, voff, BB):  # type: ignore[no-untyped-
     return math.sqrt(boundary_walk(px, py, j, t, best, V, S, voff, BB))
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
 def boundary_distance_brute(px, py, j, V, S, voff):  # type: ignore[no-untyped-def]
     """Reference for :func:`boundary_distance`: minimum over all edges (for tests)."""
     s = voff[j]

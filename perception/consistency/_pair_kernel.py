@@ -49,7 +49,7 @@ BOUND_EPS_M = 1e-6
 NOISE_WALK_M = 0.1
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
 def pair_kernel(
     pi,
     pj,

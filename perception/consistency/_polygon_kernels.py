@@ -41,7 +41,7 @@ from perception.consistency._geometry import (
 )
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
 def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-def]
     """Per-scan candidate rasters (see module docstring); cell side >= 0.2 m, at most
     ``max_cells`` cells per scan. Returns ``(R uint8, roff (n+1,), rdim (n, 2) [nx, ny],
@@ -98,7 +98,7 @@ def build_rasters(V, S, voff, loff, lut, max_cells):  # type: ignore[no-untyped-
     return R, roff, rdim, rcell
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def local_polygon(a, r, max_range, range_eps, max_wedge):  # type: ignore[no-untyped-def]
     """Local free-space polygon of one scan from its valid beams (Consist's rule, see
     ``perception.consistency.scan_polygon``, whose numpy steps this repeats one for one).
@@ -176,7 +176,7 @@ def local_polygon(a, r, max_range, range_eps, max_wedge):  # type: ignore[no-unt
     return x, y, pa, occ, ref, seam, ux, uy, rc, il2, lut, lscale
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def local_arrays_batch(A, RG, aoff, rmin, rmax, max_range, range_eps, max_wedge):  # type: ignore[no-untyped-def]
     """:func:`local_polygon` of many scans at once, straight into the flat local arrays of
     ``perception.consistency.local_arrays`` (the same arrays, without a Python object per scan).
@@ -246,7 +246,7 @@ def local_arrays_batch(A, RG, aoff, rmin, rmax, max_range, range_eps, max_wedge)
     return L[: voff[n]], occ[: voff[n]], voff, loff, lut[: loff[n]], ref, lscale, seam, ok
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def place(L, occ, voff, ref, lscale, seam, poses):  # type: ignore[no-untyped-def]
     """Local polygons (``L`` (nv, 7): x, y, pseudo-angle, unit bearing x/y, range, inverse
     squared edge length; rows ``voff[j]:voff[j+1]``) placed at the laser ``poses`` (n, 3).
@@ -323,7 +323,7 @@ def place(L, occ, voff, ref, lscale, seam, poses):  # type: ignore[no-untyped-de
     return V, S, P, poff
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def block_boxes(V):  # type: ignore[no-untyped-def]
     """Bounding boxes (nb, 4) [xmin, ymin, xmax, ymax] of the vertices ``b * BLOCK`` to
     ``(b + 1) * BLOCK`` (inclusive), i.e. of edges ``b * BLOCK ...``: a lower bound on the

@@ -70,7 +70,7 @@ def grid_cell(P):  # type: ignore[no-untyped-def]
     return max(GRID_CELL_M, math.sqrt(area / GRID_MAX_CELLS))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def point_grid(P, poff, cell):  # type: ignore[no-untyped-def]
     """Occluding points of all scans bucketed on one grid of ``cell`` m (counting sort).
 
@@ -109,7 +109,7 @@ def point_grid(P, poff, cell):  # type: ignore[no-untyped-def]
     return org, dim, cstart, G, GS
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
 def sweep_bounds(  # type: ignore[no-untyped-def]
     pi, pj, V, S, voff, loff, lut, org, dim, cstart, G, GS, cell, pa, pb, zth, min_count, drop
 ):
