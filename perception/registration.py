@@ -420,6 +420,7 @@ def _register(
     corr_m = math.hypot(correction.x, correction.y)
     corr_rad = abs(normalize_angle(correction.theta))
     # Guards, in order of how fundamental the failure is.
+    degenerate = False
     if not np.isfinite(T).all():
         reason = "non-finite transform"
     elif fitness < config.min_fitness:
@@ -427,6 +428,7 @@ def _register(
     elif rmse > config.max_rmse_m:
         reason = f"high inlier RMSE {rmse:.3f} m > {config.max_rmse_m:.3f} m"
     elif min_eig < config.min_information_eigenvalue:
+        degenerate = True
         reason = (
             f"degenerate: planar information eigenvalue {min_eig:.4f}"
             f" < {config.min_information_eigenvalue:.4f} per correspondence"
@@ -445,7 +447,7 @@ def _register(
         restricted, constrained = constrained_correction(
             init2, delta, information, len(corr), config.min_information_eigenvalue
         )
-        if reason.startswith("degenerate") and constrained > 0:
+        if degenerate and constrained > 0:
             c = _correction(init2, restricted)
             if (
                 math.hypot(c.x, c.y) <= config.max_correction_m

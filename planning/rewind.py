@@ -174,6 +174,19 @@ class RewindFailure:
         }
 
 
+class StepOutcome(enum.Enum):
+    """What became of one waypoint's alignment (`RewindStep.outcome`; branch on this, the
+    ``reason`` is the sentence for people)."""
+
+    ACCEPTED = "accepted"
+    PARTIAL = "partial"  # accepted along the well-constrained directions only
+    REJECTED = "rejected"  # a registration guard (fitness, RMSE, information, size)
+    INCONSISTENT = "inconsistent"  # too far from the expected pose
+    NO_CLOUD = "no_cloud"  # no live cloud before the next waypoint (dropout)
+    NO_STORED_CLOUD = "no_stored_cloud"  # the keyframe has no cloud to align with
+    ICP_DISABLED = "icp_disabled"
+
+
 @dataclass(slots=True)
 class RewindStep:
     """One waypoint of the rewind (one row of the step report).
@@ -191,7 +204,7 @@ class RewindStep:
     :param accepted: the correction was applied.
     :param reason: ``"ok"``, the guard that rejected it, ``"no cloud before the next
         waypoint"`` / ``"no cloud at p0"`` (sensor dropout, or clouds slower than waypoints),
-        or ``"icp disabled"``.
+        or ``"icp disabled"``: the sentence; ``outcome`` is the same as a `StepOutcome`.
     :param correction: ``predicted⁻¹ ∘ corrected`` (identity when not accepted).
     :param icp_time_s: wall time of the alignment, s.
     :param kind: ``"drive"`` or ``"rotate"`` (an in-place rotation waypoint).
@@ -222,6 +235,7 @@ class RewindStep:
     reason: str
     correction: Pose2 = field(default_factory=Pose2)
     icp_time_s: float = 0.0
+    outcome: StepOutcome = StepOutcome.REJECTED
     kind: str = "drive"
     attempts: int = 0
     partial: bool = False
@@ -235,6 +249,7 @@ class RewindStep:
         for k in ("expected", "odometry", "predicted", "corrected", "correction"):
             p: Pose2 = getattr(self, k)
             d[k] = [p.x, p.y, p.theta]
+        d["outcome"] = self.outcome.value
         if not math.isfinite(self.clearance_m):
             d["clearance_m"] = None
         return d
@@ -471,9 +486,9 @@ class TrajectoryRewinder:
         """Counts for the mission log: steps, accepted, rejected (+ dropouts, state)."""
         accepted = sum(1 for s in self.report if s.accepted)
         dropouts = sum(
-            1 for s in self.report if s.reason.startswith("no cloud") and s.kind != "realign"
+            1 for s in self.report if s.outcome is StepOutcome.NO_CLOUD and s.kind != "realign"
         )
-        disabled = sum(1 for s in self.report if s.reason == "icp disabled")
+        disabled = sum(1 for s in self.report if s.outcome is StepOutcome.ICP_DISABLED)
         return {
             "steps": len(self.report),
             "accepted": accepted,
@@ -788,10 +803,10 @@ class TrajectoryRewinder:
         self._wp = w + 1
         self._retries = 0  # the retries are bounded per waypoint
         if not self.config.use_icp:
-            self._skip(w, "icp disabled")
+            self._skip(w, "icp disabled", StepOutcome.ICP_DISABLED)
             self._pending = None
 
-    def _skip(self, w: int, reason: str) -> None:
+    def _skip(self, w: int, reason: str, outcome: StepOutcome) -> None:
         wp = self.waypoints[w]
         est = self.estimate()
         self.report.append(
@@ -808,11 +823,12 @@ class TrajectoryRewinder:
                 min_eigenvalue=0.0,
                 accepted=False,
                 reason=reason,
+                outcome=outcome,
                 kind=wp.kind,
                 clearance_m=self._way_clearance(est),
             )
         )
-        if reason.startswith("no cloud"):
+        if outcome is StepOutcome.NO_CLOUD:
             logger.info("rewind: waypoint %d had no cloud; continuing on odometry", w)
 
     def _update_arrivals(self, est: Pose2) -> None:
@@ -952,7 +968,7 @@ class TrajectoryRewinder:
         if (
             step.accepted
             or attempts >= self.config.max_attempts
-            or step.reason == "no stored cloud"
+            or step.outcome is StepOutcome.NO_STORED_CLOUD
         ):
             self.report.append(step)
             self._pending = None
@@ -967,7 +983,7 @@ class TrajectoryRewinder:
         if self._last_attempt is not None:
             self.report.append(self._last_attempt)
         elif not self._realign:  # a re-alignment without a cloud is simply not made
-            self._skip(self._pending, reason_if_no_cloud)
+            self._skip(self._pending, reason_if_no_cloud, StepOutcome.NO_CLOUD)
         self._pending = None
         self._last_attempt = None
         self._realign = False
@@ -990,6 +1006,7 @@ class TrajectoryRewinder:
             min_eigenvalue=0.0,
             accepted=False,
             reason="no stored cloud",
+            outcome=StepOutcome.NO_STORED_CLOUD,
             kind=wp.kind,
         )
         if target is not None and obs.cloud_base is not None:
@@ -1001,6 +1018,7 @@ class TrajectoryRewinder:
             step.fitness, step.rmse_m = res.fitness, res.inlier_rmse_m
             step.min_eigenvalue, step.icp_time_s = res.min_eigenvalue, res.time_s
             step.reason = res.reason
+            step.outcome = StepOutcome.REJECTED
             step.constrained_dofs = res.constrained_dofs
             delta: Pose2 | None = res.delta if res.accepted else None
             partial = False
@@ -1018,13 +1036,16 @@ class TrajectoryRewinder:
                 off_rad = abs(normalize_angle(corrected.theta - p_j.theta))
                 if off_m > self.config.max_waypoint_offset_m:
                     step.reason = f"inconsistent: {off_m:.2f} m from the expected pose"
+                    step.outcome = StepOutcome.INCONSISTENT
                 elif off_rad > self.config.max_waypoint_offset_rad:
                     step.reason = (
                         f"inconsistent: {math.degrees(off_rad):.1f} deg from the expected pose"
                     )
+                    step.outcome = StepOutcome.INCONSISTENT
                 else:
                     step.accepted = True
                     step.partial = partial
+                    step.outcome = StepOutcome.PARTIAL if partial else StepOutcome.ACCEPTED
                     if partial:
                         step.reason = f"ok (partial: {res.constrained_dofs} of 3 DOF constrained)"
                     correction = predicted.inverse() @ corrected

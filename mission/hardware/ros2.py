@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import atexit
 import bisect
+import enum
 import json
 import logging
 import math
@@ -147,7 +148,7 @@ class Ros2Robot:
         self._desired = (0.0, 0.0)
         self._last_sent = (0.0, 0.0)
         self._last_tick_mono = time.monotonic()
-        self._inhibit: str | None = None
+        self._inhibit: Inhibit | None = None
         self._watchdog_trips = 0
         self._unknown_frames: set[str] = set()
         self._bad_messages = 0
@@ -296,14 +297,14 @@ class Ros2Robot:
         self._send(0.0, 0.0)
 
     # --- watchdog (executor thread) ---------------------------------------------------------
-    def _inhibit_reason(self, now_mono: float) -> str | None:
+    def _inhibit_reason(self, now_mono: float) -> Inhibit | None:
         """Why motion is not allowed right now, or None (call with the lock held)."""
         rc = self._rc
         if self._estop:
-            return self._estop_reason
+            return Inhibit(InhibitKind.ESTOP, self._estop_reason)
         silent = now_mono - self._last_tick_mono
         if silent > rc.watchdog_timeout_s:
-            return f"executive silent for {silent:.2f} s"
+            return Inhibit(InhibitKind.EXECUTIVE_SILENT, f"executive silent for {silent:.2f} s")
         stale = []
         if self._odom is None or now_mono - self._odom.recv_mono > rc.stale_data_timeout_s:
             stale.append(rc.odom_topic)
@@ -318,15 +319,19 @@ class Ros2Robot:
         ):
             stale.append(rc.scan_topic)
         if stale:
-            return "stale data on " + ", ".join(stale)
+            return Inhibit(
+                InhibitKind.STALE_DATA, "stale data on " + ", ".join(stale), tuple(stale)
+            )
         return None
 
     def _on_watchdog(self) -> None:
         with self._lock:
             reason = self._inhibit_reason(time.monotonic())
-            # Compare the kind of reason (text before any number) so a growing
-            # "silent for X s" is one trip, not one per timer period.
-            changed = _reason_kind(reason) != _reason_kind(self._inhibit)
+            # Compare the kind of reason (and which topics) so a growing "silent for X s"
+            # is one trip, not one per timer period.
+            changed = (None if reason is None else reason.key) != (
+                None if self._inhibit is None else self._inhibit.key
+            )
             self._inhibit = reason
             if changed and reason is not None:
                 self._watchdog_trips += 1
@@ -341,7 +346,7 @@ class Ros2Robot:
                     "watchdog: motion allowed again",
                 )
             else:
-                log.log(level, "watchdog: zero velocity (%s)", reason)
+                log.log(level, "watchdog: zero velocity (%s)", reason.message)
         self._send(v, w)
 
     def _send(self, v: float, w: float) -> None:
@@ -366,7 +371,8 @@ class Ros2Robot:
             return {
                 "stamp_s": self.clock.now(),
                 "estop": self._estop,
-                "inhibit": self._inhibit,
+                "inhibit": None if self._inhibit is None else self._inhibit.message,
+                "inhibit_kind": None if self._inhibit is None else self._inhibit.kind.value,
                 "watchdog_trips": self._watchdog_trips,
                 "command": list(self._desired),
                 "sent": list(self._last_sent),
@@ -480,7 +486,7 @@ class Ros2Robot:
                 "ros_stamp_s": odom.stamp_s,
                 "twist": twist,
                 "estop": self._estop,
-                "inhibit": self._inhibit,
+                "inhibit": None if self._inhibit is None else self._inhibit.message,
             }
             if self._battery is not None:
                 extras["battery_fraction"] = self._battery
@@ -591,8 +597,26 @@ class Ros2Robot:
         self.close()
 
 
-def _reason_kind(reason: str | None) -> str | None:
-    return None if reason is None else reason.split(" for ")[0]
+class InhibitKind(enum.Enum):
+    """Why the watchdog holds the robot still."""
+
+    ESTOP = "estop"
+    EXECUTIVE_SILENT = "executive_silent"
+    STALE_DATA = "stale_data"
+
+
+@dataclass(frozen=True, slots=True)
+class Inhibit:
+    """A reason for zero velocity: its kind, the line a person reads, the stale topics."""
+
+    kind: InhibitKind
+    message: str
+    topics: tuple[str, ...] = ()
+
+    @property
+    def key(self) -> tuple[InhibitKind, tuple[str, ...]]:
+        """What makes two reasons one watchdog trip (not the numbers in the message)."""
+        return self.kind, self.topics
 
 
 def _clamp(value: float, limit: float) -> float:

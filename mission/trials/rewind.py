@@ -315,8 +315,7 @@ def rewind(
         min_clear = float(np.min(wall_distance(fwd.world, world_xy)))
     reasons: dict[str, int] = {}
     for st in rw.report:
-        key = st.reason.split(":")[0].split(" (")[0]
-        reasons[key] = reasons.get(key, 0) + 1
+        reasons[st.outcome.value] = reasons.get(st.outcome.value, 0) + 1
     icp_ms = [st.icp_time_s * 1e3 for st in rw.report if st.icp_time_s > 0]
     result = TrialResult(
         world=fwd.world.name,
