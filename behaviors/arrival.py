@@ -53,7 +53,7 @@ class VerifyArrival(AriadneBehaviour):
     Reads ``world`` (``keyframes[0]``, ``pose()``), ``mission.observation``, ``config``
     (registration, slam, executive); writes ``mission.arrival_checks`` (the check's numbers,
     carried by the mission result), an ``arrival_check`` event, and for an offset start
-    ``mission.rewind_state["correction"]`` (odometry to the measured pose), so a
+    ``mission.rewind_progress.correction`` (odometry to the measured pose), so a
     `RewindTrajectory` after it finishes the last part from where the robot really is;
     commands ``robot`` (the turn). RUNNING while turning and waiting for a cloud; SUCCESS
     when the start is confirmed (or the check cannot tell, unless
@@ -148,7 +148,7 @@ class VerifyArrival(AriadneBehaviour):
                 # the first keyframe's frame is the odometry (start) frame: a rewind after
                 # this leaf continues from the measured pose instead of the map's
                 T = check.measured_pose @ obs.T_odom_base.inverse()
-                mission.rewind_state["correction"] = [T.x, T.y, T.theta]
+                mission.rewind_progress.correction = (T.x, T.y, T.theta)
                 mission.rewind_pose = None
             if self._first is not None:
                 # and the way there, on a local map of the two scans (the map is wrong here)
@@ -161,7 +161,7 @@ class VerifyArrival(AriadneBehaviour):
                     cfg.planning,
                 )
                 if path is not None:
-                    mission.rewind_state["finish_path"] = path.tolist()
+                    mission.rewind_progress.finish_path = path.tolist()
             return self.fail(f"arrival check: {check.reason}")
         if check.verdict == ArrivalVerdict.UNVERIFIED and p.require_confirmation:
             return self.fail(f"arrival unverified: {check.reason}")

@@ -5,8 +5,9 @@ registers blackboard keys); one-off resources in ``setup()``; goals in ``initial
 ``update()`` is almost instantaneous and never blocks; ``terminate()`` cancels motion.
 Every leaf sets ``feedback_message``.
 
-Blackboard keys (namespace ``/``, interfaces.md): ``robot`` (Robot), ``world``
-(WorldModel), ``config`` (AriadneConfig), ``mission`` (`MissionContext`). A subclass
+Blackboard keys (namespace ``/``): ``robot`` (`behaviors.interfaces.Robot`), ``world``
+(`behaviors.interfaces.WorldModel`), ``config`` (`behaviors.config.BehaviourConfig`),
+``mission`` (`MissionContext`). A subclass
 declares the keys it reads in ``READS`` and those it writes in ``WRITES``; a tree may remap
 a key to another blackboard location (``remap: {mission: /other/mission}``).
 """
@@ -14,26 +15,28 @@ a key to another blackboard location (``remap: {mission: /other/mission}``).
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import py_trees
 from py_trees.common import Access, Status
 
 from behaviors.config import BehaviourConfig
 from behaviors.context import MissionContext
+from behaviors.interfaces import Robot, WorldModel
 from behaviors.jobs import CancelToken, Job
 from behaviors.params import BehaviourParams, NoParams
 
 BLACKBOARD_KEYS = ("robot", "world", "config", "mission")
 T = TypeVar("T")
+P = TypeVar("P", bound=BehaviourParams)
 
 
 def absolute_key(key: str) -> str:
     return key if key.startswith("/") else "/" + key
 
 
-class AriadneBehaviour(py_trees.behaviour.Behaviour):
-    """A registered, parameterised leaf.
+class AriadneBehaviour(py_trees.behaviour.Behaviour, Generic[P]):
+    """A registered, parameterised leaf; ``AriadneBehaviour[XParams]`` types ``self.params``.
 
     :param name: node name in the tree (default: the registry name ``kind``).
     :param params: validated parameters (an instance of ``Params``); keyword arguments
@@ -45,7 +48,8 @@ class AriadneBehaviour(py_trees.behaviour.Behaviour):
     Params: ClassVar[type[BehaviourParams]] = NoParams
     READS: ClassVar[tuple[str, ...]] = ()
     WRITES: ClassVar[tuple[str, ...]] = ()
-    #: Conditions (``Check*``, ``Is*``...) never return RUNNING; the tree tests rely on it.
+    #: Conditions (``Is*``, ``BatteryBelow``...) never return RUNNING (BT.CPP ``<Condition>``);
+    #: leaves with long work return RUNNING while their job runs (`behaviors.jobs`).
     IS_CONDITION: ClassVar[bool] = False
 
     def __init__(
@@ -62,7 +66,7 @@ class AriadneBehaviour(py_trees.behaviour.Behaviour):
             raise TypeError("give either params or keyword parameters, not both")
         if not isinstance(params, self.Params):
             raise TypeError(f"{self.kind}: params must be {self.Params.__name__}")
-        self.params = params
+        self.params: P = params  # type: ignore[assignment]  # Params is P (checked above)
         self.remap = {k: absolute_key(v) for k, v in (remap or {}).items()}
         unknown = set(self.remap) - set(self.READS) - set(self.WRITES)
         if unknown:
@@ -80,12 +84,14 @@ class AriadneBehaviour(py_trees.behaviour.Behaviour):
         return self.bb.get(key)
 
     @property
-    def robot(self) -> Any:
-        return self._get("robot")
+    def robot(self) -> Robot:
+        r: Robot = self._get("robot")
+        return r
 
     @property
-    def world(self) -> Any:
-        return self._get("world")
+    def world(self) -> WorldModel:
+        w: WorldModel = self._get("world")
+        return w
 
     @property
     def config(self) -> BehaviourConfig:

@@ -8,12 +8,12 @@ from typing import Literal
 from py_trees.common import Status
 from pydantic import Field
 
-from behaviors.base import AriadneBehaviour
+from behaviors.base import AriadneBehaviour, P
 from behaviors.params import BehaviourParams, NoParams
 from behaviors.registry import register
 
 
-class Condition(AriadneBehaviour):
+class Condition(AriadneBehaviour[P]):
     """Base of the condition leaves (``IS_CONDITION``: never RUNNING, no motion)."""
 
     IS_CONDITION = True
@@ -26,7 +26,7 @@ class IsHomeParams(BehaviourParams):
 
 
 @register
-class IsHome(Condition):
+class IsHome(Condition[IsHomeParams]):
     """Is the robot at its start pose?
 
     Reads ``world`` (SLAM pose), ``mission`` (start pose; the rewinder's corrected pose
@@ -40,7 +40,7 @@ class IsHome(Condition):
     READS = ("world", "mission", "config")
 
     def update(self) -> Status:
-        p: IsHomeParams = self.params  # type: ignore[assignment]
+        p = self.params
         tol = p.tolerance_m or self.config.executive.home_tolerance_m
         d = self.mission.distance_home_m(self.world)
         if d <= tol:
@@ -57,7 +57,7 @@ class MissionTimeExceededParams(BehaviourParams):
 
 
 @register
-class MissionTimeExceeded(Condition):
+class MissionTimeExceeded(Condition[MissionTimeExceededParams]):
     """Has the mission clock passed a time budget?
 
     Reads ``mission`` (clock, start time) and ``config`` (``executive.explore_time_s`` /
@@ -70,7 +70,7 @@ class MissionTimeExceeded(Condition):
     READS = ("mission", "config")
 
     def update(self) -> Status:
-        p: MissionTimeExceededParams = self.params  # type: ignore[assignment]
+        p = self.params
         ex = self.config.executive
         limit = p.limit_s or (
             ex.explore_time_s if p.budget == "explore" else ex.mission_time_limit_s
@@ -86,7 +86,7 @@ class BatteryBelowParams(BehaviourParams):
 
 
 @register
-class BatteryBelow(Condition):
+class BatteryBelow(Condition[BatteryBelowParams]):
     """Is the battery below a threshold?
 
     Reads ``mission.observation.extras["battery_fraction"]`` (the robot's last reading).
@@ -99,7 +99,7 @@ class BatteryBelow(Condition):
     READS = ("mission",)
 
     def update(self) -> Status:
-        p: BatteryBelowParams = self.params  # type: ignore[assignment]
+        p = self.params
         obs = self.mission.observation
         level = None if obs is None else obs.extras.get("battery_fraction")
         if level is None or not math.isfinite(float(level)):
@@ -110,7 +110,7 @@ class BatteryBelow(Condition):
 
 
 @register
-class ExplorationComplete(Condition):
+class ExplorationComplete(Condition[NoParams]):
     """Is there nothing left to explore?
 
     Reads ``mission.exploration_complete`` (set by `Explore` when no reachable frontier is
@@ -139,7 +139,7 @@ class PathHomeConsistentParams(BehaviourParams):
 
 
 @register
-class PathHomeConsistent(Condition):
+class PathHomeConsistent(Condition[PathHomeConsistentParams]):
     """Did the last path-local consistency check find the way home consistent?
 
     Reads ``mission.consistency_checks`` (written by `CheckPathConsistency`).
@@ -152,7 +152,7 @@ class PathHomeConsistent(Condition):
     READS = ("mission",)
 
     def update(self) -> Status:
-        p: PathHomeConsistentParams = self.params  # type: ignore[assignment]
+        p = self.params
         last = self.mission.last_consistency
         if last is None:
             return self.fail("no consistency check yet")

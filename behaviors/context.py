@@ -65,6 +65,63 @@ class ConsistencyRecord:
 
 
 @dataclass(slots=True)
+class RewindProgress:
+    """How far a rewind got: what a re-entered or resumed `RewindTrajectory` continues from.
+
+    Written by the rewind leaf; a resumed mission's executive fills it from ``state.json``
+    (:meth:`from_state`) and writes it back there (:meth:`to_state`).
+
+    :param started_s: mission clock when the rewind first started, s.
+    :param keyframe_ids: ids of the forward trajectory being rewound (fixed at the start).
+    :param last_keyframe_id: keyframe of the last waypoint reached.
+    :param correction: odometry correction reached, ``(x m, y m, theta rad)`` of T_est_odom.
+    :param finish_path: (N, 2) the arrival check's way home on its local map, odometry
+        frame, m (`behaviors.arrival.VerifyArrival`), rewound in place of keyframes.
+    :param keyframes: a resumed mission's recorded keyframes (not written to state.json).
+    :param forward_xy: (N, 2) a resumed mission's forward true path, start frame, m, from
+        the recording (evaluation only; not written to state.json).
+    """
+
+    started_s: float | None = None
+    keyframe_ids: list[int] | None = None
+    last_keyframe_id: int | None = None
+    correction: tuple[float, float, float] | None = None
+    finish_path: list[list[float]] | None = None
+    keyframes: list[Any] | None = None
+    forward_xy: np.ndarray | None = None
+
+    def to_state(self) -> dict[str, Any]:
+        """JSON-friendly (``state.json``: the same keys as before this type existed)."""
+        out: dict[str, Any] = {}
+        if self.started_s is not None:
+            out["started_s"] = self.started_s
+        if self.keyframe_ids is not None:
+            out["keyframe_ids"] = list(self.keyframe_ids)
+        if self.last_keyframe_id is not None:
+            out["last_keyframe_id"] = self.last_keyframe_id
+        if self.correction is not None:
+            out["correction"] = list(self.correction)
+        if self.finish_path is not None:
+            out["finish_path"] = [list(p) for p in self.finish_path]
+        return out
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any] | None) -> RewindProgress:
+        s = state or {}
+        c = s.get("correction")
+        ids = s.get("keyframe_ids")
+        last = s.get("last_keyframe_id")
+        path = s.get("finish_path")
+        return cls(
+            started_s=None if s.get("started_s") is None else float(s["started_s"]),
+            keyframe_ids=None if ids is None else [int(i) for i in ids],
+            last_keyframe_id=None if last is None else int(last),
+            correction=None if c is None else (float(c[0]), float(c[1]), float(c[2])),
+            finish_path=None if path is None else [[float(x), float(y)] for x, y in path],
+        )
+
+
+@dataclass(slots=True)
 class PlanHome:
     """The latest A* plan home on the current map (map frame).
 
@@ -115,7 +172,7 @@ class MissionContext:
     exploration_ended: bool = False
     rewind_summary: dict[str, Any] | None = None
     rewind_pose: Pose2 | None = None
-    rewind_state: dict[str, Any] = field(default_factory=dict)
+    rewind_progress: RewindProgress = field(default_factory=RewindProgress)
     #: arrival checks after map-based returns (`behaviors.arrival.VerifyArrival`)
     arrival_checks: list[ArrivalCheck] = field(default_factory=list)
     resumed: bool = False

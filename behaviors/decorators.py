@@ -101,7 +101,7 @@ class RateLimit(_MissionClockDecorator):
             new_status = child
             self.feedback_message = f"ticked child: {child.value}"
         else:
-            skip = self.params.when_skipped  # type: ignore[attr-defined]
+            skip = self.params.when_skipped
             new_status = self._last_result if skip == "last" else _SKIPPED[skip]
             left = self.period_s - (now - (self._last_done_s or now))
             self.feedback_message = f"next tick of the child in {left:.1f} s"

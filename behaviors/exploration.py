@@ -29,7 +29,7 @@ class ExploreParams(BehaviourParams):
 
 
 @register
-class Explore(AriadneBehaviour):
+class Explore(AriadneBehaviour[ExploreParams]):
     """Drive to frontiers until nothing is left to explore.
 
     Reads ``world`` (``obstacle_grid()``, ``grid()``, ``pose()``, ``map_version``),
@@ -84,7 +84,7 @@ class Explore(AriadneBehaviour):
         return (float(goal[0]), float(goal[1]))
 
     def update(self) -> Status:
-        p: ExploreParams = self.params  # type: ignore[assignment]
+        p = self.params
         mission = self.mission
         now = mission.now()
         pose = self.world.pose()

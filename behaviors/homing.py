@@ -28,7 +28,7 @@ from planning.errors import PlanningError
 
 
 @register
-class PlanPathHome(AriadneBehaviour):
+class PlanPathHome(AriadneBehaviour[NoParams]):
     """Plan the shortest path home on the current map (A*, homing paper III).
 
     Reads ``world`` (``obstacle_grid()``, ``pose()``, ``map_version``), ``config``
@@ -100,7 +100,7 @@ class PlanPathHome(AriadneBehaviour):
 
 
 @register
-class CheckPathConsistency(AriadneBehaviour):
+class CheckPathConsistency(AriadneBehaviour[NoParams]):
     """Test the map consistency along the planned path home (homing paper III-B).
 
     Reads ``mission.plan_home`` (from `PlanPathHome`), ``world.scans_for_consistency()``,
@@ -202,7 +202,7 @@ class FollowPathParams(BehaviourParams):
 
 
 @register
-class FollowPath(AriadneBehaviour):
+class FollowPath(AriadneBehaviour[FollowPathParams]):
     """Drive home along ``mission.plan_home`` on the map, replanning when needed.
 
     Reads ``world`` (pose, maps, ``map_version``), ``config`` (controller, robot,
@@ -234,7 +234,7 @@ class FollowPath(AriadneBehaviour):
         from planning.controller import PathFollower
         from planning.replanning import Replanner
 
-        p: FollowPathParams = self.params  # type: ignore[assignment]
+        p = self.params
         cfg = self.config
         mission = self.mission
         mission.start_homing("map", reason="path home consistent: following it on the map")
@@ -303,7 +303,7 @@ class FollowPath(AriadneBehaviour):
         return True
 
     def update(self) -> Status:
-        p: FollowPathParams = self.params  # type: ignore[assignment]
+        p = self.params
         mission = self.mission
         now = mission.now()
         pose = self._pose()

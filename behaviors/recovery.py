@@ -25,7 +25,7 @@ class BackUpParams(BehaviourParams):
 
 
 @register
-class BackUp(AriadneBehaviour):
+class BackUp(AriadneBehaviour[BackUpParams]):
     """Drive straight backwards a short distance (measured by odometry).
 
     Reads ``mission`` (clock, last observation); commands ``robot``.
@@ -42,7 +42,7 @@ class BackUp(AriadneBehaviour):
         self._t0 = self.mission.now()
 
     def update(self) -> Status:
-        p: BackUpParams = self.params  # type: ignore[assignment]
+        p = self.params
         now_pose = _odom(self)
         if self._start is None or now_pose is None:
             return self.fail("no odometry")
@@ -67,7 +67,7 @@ class SpinParams(BehaviourParams):
 
 
 @register
-class Spin(AriadneBehaviour):
+class Spin(AriadneBehaviour[SpinParams]):
     """Turn in place by ``angle_rad`` (measured by odometry).
 
     Reads ``mission`` (clock, last observation); commands ``robot``.
@@ -85,7 +85,7 @@ class Spin(AriadneBehaviour):
         self._t0 = self.mission.now()
 
     def update(self) -> Status:
-        p: SpinParams = self.params  # type: ignore[assignment]
+        p = self.params
         pose = _odom(self)
         if pose is None or self._last is None:
             return self.fail("no odometry")
@@ -111,7 +111,7 @@ class WaitParams(BehaviourParams):
 
 
 @register
-class Wait(AriadneBehaviour):
+class Wait(AriadneBehaviour[WaitParams]):
     """Stand still for ``duration_s`` of mission time.
 
     Reads ``mission`` (clock); stops ``robot`` on entry. RUNNING until the time has passed,
@@ -123,7 +123,7 @@ class Wait(AriadneBehaviour):
     READS = ("robot", "mission")
 
     def initialise(self) -> None:
-        self._until = self.mission.now() + self.params.duration_s  # type: ignore[attr-defined]
+        self._until = self.mission.now() + self.params.duration_s
         self.stop_robot()
 
     def update(self) -> Status:
@@ -134,7 +134,7 @@ class Wait(AriadneBehaviour):
 
 
 @register
-class Stop(AriadneBehaviour):
+class Stop(AriadneBehaviour[NoParams]):
     """Command zero velocity. Reads ``robot``. Always SUCCESS (never FAILURE or RUNNING)."""
 
     kind = "Stop"

@@ -30,7 +30,7 @@ class RewindParams(BehaviourParams):
 
 
 @register
-class RewindTrajectory(AriadneBehaviour):
+class RewindTrajectory(AriadneBehaviour[RewindParams]):
     """Drive home without the map by rewinding the recorded trajectory.
 
     The rewinder subsamples the keyframe trajectory (1 m / 10 deg), drives backwards to
@@ -48,9 +48,9 @@ class RewindTrajectory(AriadneBehaviour):
     the two scans (``rewind_state["finish_path"]``), else straight to the first keyframe.
 
     Reads ``world.keyframes`` (the trajectory and clouds recorded so far; or, for a
-    resumed mission, ``mission.rewind_state["keyframes"]``), ``mission.observation``,
+    resumed mission, ``mission.rewind_progress.keyframes``), ``mission.observation``,
     ``config`` (rewind, registration, controller, robot, planning); writes ``mission``
-    (homing decision ``rewind``, ``rewind_pose``, ``rewind_summary``, ``rewind_state``, one
+    (homing decision ``rewind``, ``rewind_pose``, ``rewind_summary``, ``rewind_progress``, one
     ``rewind_step`` event per waypoint, one ``rewind_incident`` event per stall or contact);
     commands ``robot``. RUNNING while rewinding; SUCCESS when the rewinder reports done;
     FAILURE when it reports a failure (``rewind_failed`` event with the typed
@@ -68,7 +68,7 @@ class RewindTrajectory(AriadneBehaviour):
         from planning.footprint import Footprint
         from planning.rewind import TrajectoryRewinder
 
-        p: RewindParams = self.params  # type: ignore[assignment]
+        p = self.params
         cfg = self.config
         mission = self.mission
         reason = "map inconsistent along the path home"
@@ -81,17 +81,17 @@ class RewindTrajectory(AriadneBehaviour):
         if arrival is not None:
             reason = "arrival check: the start is not where the map says"
         mission.start_homing("rewind", reason=reason)
-        state = mission.rewind_state
-        keyframes: Any = state.get("keyframes")  # a resumed mission's recorded keyframes
+        progress = mission.rewind_progress
+        keyframes: Any = progress.keyframes  # a resumed mission's recorded keyframes
         if keyframes is None:
             keyframes = list(self.world.keyframes)
-            if "keyframe_ids" in state:  # re-entered: the forward trajectory of the first try
-                ids = {int(i) for i in state["keyframe_ids"]}
+            if progress.keyframe_ids is not None:  # re-entered: the first try's trajectory
+                ids = set(progress.keyframe_ids)
                 keyframes = [k for k in keyframes if k.id in ids]
-                if state.get("finish_path") and len(keyframes) == 1:
+                if progress.finish_path and len(keyframes) == 1:
                     from planning.rewind import path_keyframes
 
-                    path = np.asarray(state["finish_path"], dtype=float)
+                    path = np.asarray(progress.finish_path, dtype=float)
                     keyframes = path_keyframes(keyframes[0], path)
             else:
                 if arrival is not None:
@@ -110,8 +110,8 @@ class RewindTrajectory(AriadneBehaviour):
                     outbound = [k for k in keyframes if k.stamp_s <= t0]
                     if outbound and self._nearest(outbound)[1] <= p.join_distance_m:
                         keyframes = outbound
-                        state["last_keyframe_id"] = int(outbound[-1].id)
-                state["keyframe_ids"] = [int(k.id) for k in keyframes if k.id < PATH_ID0]
+                        progress.last_keyframe_id = int(outbound[-1].id)
+                progress.keyframe_ids = [int(k.id) for k in keyframes if k.id < PATH_ID0]
         keyframes = self._remaining(list(keyframes))
         rewind_cfg = cfg.rewind
         if p.use_icp is not None and p.use_icp != rewind_cfg.use_icp:
@@ -124,11 +124,11 @@ class RewindTrajectory(AriadneBehaviour):
             cfg.robot,
             footprint=Footprint.of(cfg),
         )
-        correction = mission.rewind_state.get("correction")
-        if correction is not None:
+        if progress.correction is not None:
             # resumed mission: keep the odometry correction the rewinder had reached
-            self._rewinder.correction = Pose2(*correction)
-        mission.rewind_state.setdefault("started_s", mission.now())
+            self._rewinder.correction = Pose2(*progress.correction)
+        if progress.started_s is None:
+            progress.started_s = mission.now()
         self._moving_since: float | None = None
         self._logged = 0  # rewind report rows already in the event log
         self._logged_incidents = 0
@@ -158,6 +158,7 @@ class RewindTrajectory(AriadneBehaviour):
                 keyframe=row.keyframe_id,
                 accepted=row.accepted,
                 partial=row.partial,
+                outcome=row.outcome.value,
                 reason=row.reason,
                 fitness=round(row.fitness, 3),
                 rmse_m=round(row.rmse_m, 4) if math.isfinite(row.rmse_m) else None,
@@ -178,9 +179,9 @@ class RewindTrajectory(AriadneBehaviour):
             mission.log("rewind_incident", **incident.to_dict())
         self._logged_incidents = len(self._rewinder.incidents)
         if report:
-            mission.rewind_state["last_keyframe_id"] = int(report[-1].keyframe_id)
+            mission.rewind_progress.last_keyframe_id = int(report[-1].keyframe_id)
         c = self._rewinder.correction
-        mission.rewind_state["correction"] = [c.x, c.y, c.theta]
+        mission.rewind_progress.correction = (c.x, c.y, c.theta)
         failure = self._rewinder.failed
         if failure is not None:
             self.robot.stop()
@@ -192,7 +193,7 @@ class RewindTrajectory(AriadneBehaviour):
             return self.succeed("home by rewind")
         if self._stuck(obs.T_odom_base, v, w):
             self.robot.stop()
-            p: RewindParams = self.params  # type: ignore[assignment]
+            p = self.params
             message = f"rewind stuck: no motion for {p.stuck_timeout_s:.0f} s"
             mission.log(
                 "rewind_failed",
@@ -239,7 +240,7 @@ class RewindTrajectory(AriadneBehaviour):
                 break
             if k.T_odom_base.distance_to(measured) <= join_m:
                 return outbound[: j + 1]
-        path = self.mission.rewind_state.get("finish_path")
+        path = self.mission.rewind_progress.finish_path
         if path:  # the arrival check's way home on its local map of the two scans
             return path_keyframes(outbound[0], np.asarray(path, dtype=float))
         return outbound[:1]
@@ -252,7 +253,7 @@ class RewindTrajectory(AriadneBehaviour):
         p_n is where the robot is instead of back where the first attempt started.
         """
         mission = self.mission
-        last = mission.rewind_state.get("last_keyframe_id")
+        last = mission.rewind_progress.last_keyframe_id
         if last is None or not keyframes:
             return keyframes
         ahead = [k for k in keyframes if k.id <= int(last)] or keyframes[:1]
@@ -267,7 +268,7 @@ class RewindTrajectory(AriadneBehaviour):
             return mission.rewind_pose
         if mission.observation is None:
             return None
-        c = mission.rewind_state.get("correction") or (0.0, 0.0, 0.0)
+        c = mission.rewind_progress.correction or (0.0, 0.0, 0.0)
         return Pose2(*c) @ mission.observation.T_odom_base
 
     def _nearest(self, keyframes: list[Any]) -> tuple[int, float]:
@@ -292,7 +293,7 @@ class RewindTrajectory(AriadneBehaviour):
             return False
         if self._moving_since is None:
             self._moving_since = now
-        return now - self._moving_since > self.params.stuck_timeout_s  # type: ignore[attr-defined]
+        return now - self._moving_since > self.params.stuck_timeout_s
 
     def terminate(self, new_status: Status) -> None:
         self.stop_robot()

@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import py_trees
@@ -380,9 +380,6 @@ class Executive:
     def state(self) -> dict[str, Any]:
         """What `ariadne resume` needs, JSON-serialisable."""
         m = self.mission
-        rewind_state = {
-            k: v for k, v in m.rewind_state.items() if k not in ("keyframes", "forward_xy")
-        }
         state: dict[str, Any] = {
             "version": STATE_VERSION,
             "robot": self.robot_kind,
@@ -395,7 +392,7 @@ class Executive:
             "homing_started_s": m.homing_started_s,
             "exploration_complete": m.exploration_complete,
             "consistency_checks": [c.to_dict() for c in m.consistency_checks],
-            "rewind_state": rewind_state,
+            "rewind_state": m.rewind_progress.to_state(),
             "rewind_summary": m.rewind_summary,
             "rewind_pose": pose_dict(m.rewind_pose),
             "arrival_checks": [c.to_dict() for c in m.arrival_checks],
@@ -483,7 +480,7 @@ class Executive:
         s = m.rewind_summary
         if s is None:
             return None
-        c = m.rewind_state.get("correction")
+        c = m.rewind_progress.correction
         return RewindView(
             steps=int(s.get("steps", 0)),
             accepted=int(s.get("accepted", 0)),
@@ -692,7 +689,8 @@ class Executive:
 
     def _rewind_result(self) -> dict[str, Any] | None:
         m = self.mission
-        if m.rewind_summary is None and "started_s" not in m.rewind_state:
+        progress = m.rewind_progress
+        if m.rewind_summary is None and progress.started_s is None:
             return None
         s = dict(m.rewind_summary or {})
         out: dict[str, Any] = {
@@ -704,14 +702,14 @@ class Executive:
         }
         for k, v in s.items():
             out.setdefault(k, v)
-        start = m.rewind_state.get("started_s")
+        start = progress.started_s
         if self._gt_xy and start is not None:
             t0 = float(start) - m.start_time_s
             t = np.asarray(self._gt_t)
             xy = np.asarray(self._gt_xy)
             fwd, back = xy[t < t0], xy[t >= t0]
-            if "forward_xy" in m.rewind_state:  # resumed: forward path from the recording
-                fwd = np.asarray(m.rewind_state["forward_xy"], dtype=float).reshape(-1, 2)
+            if progress.forward_xy is not None:  # resumed: forward path from the recording
+                fwd = progress.forward_xy
             if len(fwd) and len(back):
                 from scipy.spatial import cKDTree
 
@@ -800,3 +798,28 @@ def default_record_dir(world: str, seed: int, root: Path | str = "runs") -> Path
         except FileExistsError:
             k += 1
             path = base.with_name(f"{base.name}.{k}")
+
+
+if TYPE_CHECKING:
+    import behaviors.testing
+    import mission.hardware.ros2
+    import mission.hardware.sim.robot
+    import perception.world_model
+    from behaviors import interfaces
+
+if TYPE_CHECKING:  # mypy holds the real components to the behaviours' contracts
+
+    def _world_contract(world: perception.world_model.WorldModel) -> interfaces.WorldModel:
+        return world
+
+    def _fake_world_contract(world: behaviors.testing.FakeWorld) -> interfaces.WorldModel:
+        return world
+
+    def _sim_contract(robot: mission.hardware.sim.robot.SimRobot) -> interfaces.Robot:
+        return robot
+
+    def _ros_contract(robot: mission.hardware.ros2.Ros2Robot) -> interfaces.Robot:
+        return robot
+
+    def _fake_contract(robot: behaviors.testing.FakeRobot) -> interfaces.Robot:
+        return robot

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from behaviors.context import ConsistencyRecord, MissionContext
+from behaviors.context import ConsistencyRecord, MissionContext, RewindProgress
 from behaviors.loader import NodeSpec, expanded_yaml, load_tree_spec, tree_from_text
 from mission.config import AriadneConfig, dump_config, load_config, overrides
 from mission.errors import MissionError
@@ -241,19 +241,19 @@ def resume_mission(
             ConsistencyRecord(**{k: v for k, v in c.items()})
             for c in state.get("consistency_checks", [])
         ]
-        rs = dict(state.get("rewind_state") or {})
-        if state.get("homing_mode") == "rewind" and rs.get("keyframe_ids"):
-            ids = [int(i) for i in rs["keyframe_ids"]]  # RewindTrajectory picks up from
-            by_id = {k.id: k for k in recorded}  # the keyframe nearest to the robot
-            rs["keyframes"] = [by_id[i] for i in ids if i in by_id]
-            fwd = _forward_ground_truth(directory, rs.get("started_s"))
+        rewind = RewindProgress.from_state(state.get("rewind_state"))
+        if state.get("homing_mode") == "rewind" and rewind.keyframe_ids:
+            by_id = {k.id: k for k in recorded}  # RewindTrajectory picks up from the
+            # keyframe nearest to the robot
+            rewind.keyframes = [by_id[i] for i in rewind.keyframe_ids if i in by_id]
+            fwd = _forward_ground_truth(directory, rewind.started_s)
             if fwd is not None and len(fwd):
-                rs["forward_xy"] = fwd.tolist()
+                rewind.forward_xy = np.asarray(fwd, dtype=float).reshape(-1, 2)
             mission.rewind_pose = pose_from(state.get("rewind_pose"))
             mission.homing_mode = "rewind"
             mission.phase = "homing"
             mission.homing_started_s = state.get("homing_started_s")
-        mission.rewind_state = rs
+        mission.rewind_progress = rewind
         mission.rewind_summary = state.get("rewind_summary")
         if state.get("arrival_checks"):
             from planning.arrival import ArrivalCheck

@@ -98,7 +98,8 @@ def test_an_offset_start_is_measured_and_handed_to_the_rewind() -> None:
     assert c.offset_m == pytest.approx(math.hypot(1.7, 1.3), abs=0.05)
     assert c.map_offset_m <= 0.15 and c.discrepancy_m >= 1.5
     # the rewind that follows starts from the measured pose, not the map's
-    corr = Pose2(*mission.rewind_state["correction"])  # type: ignore[attr-defined]
+    assert mission.rewind_progress.correction is not None
+    corr = Pose2(*mission.rewind_progress.correction)
     assert (corr @ robot.pose).distance_to(c.measured_pose) <= 1e-9
     d = c.to_dict()
     assert d["verdict"] == "offset" and d["offset_m"] == pytest.approx(c.offset_m)
@@ -159,7 +160,7 @@ sequence:
     # planned on its local map of the two scans, round the corner of the junction (a
     # straight line home would cut it), and finished the last part: truly home, though the
     # map still says otherwise
-    assert len(executive.mission.rewind_state["finish_path"]) >= 10
+    assert len(executive.mission.rewind_progress.finish_path or []) >= 10
     rewinder = next(n for n in executive.root.iterate() if n.name == "RewindTrajectory")
     ids = [row.keyframe_id for row in rewinder._rewinder.report]  # type: ignore[attr-defined]
     assert ids[-1] == 0 and any(i >= PATH_KEYFRAME_ID0 for i in ids)

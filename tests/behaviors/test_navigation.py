@@ -217,7 +217,7 @@ def test_rewind_reports_stuck_and_continues_from_progress_when_re_entered() -> N
     robot.pose = poses[-1]
     leaf = RewindTrajectory(use_icp=False, stuck_timeout_s=3.0)
     tick_until(leaf, robot, mission, until=lambda: robot.pose.x < 2.2, max_ticks=600)
-    reached = mission.rewind_state["last_keyframe_id"]
+    reached = mission.rewind_progress.last_keyframe_id
     assert reached < 16
     free_step = robot.step
     robot.step = lambda dt: setattr(robot.clock, "t", robot.clock.t + dt)  # blocked
