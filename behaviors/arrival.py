@@ -40,7 +40,7 @@ class VerifyArrivalParams(BehaviourParams):
 
 
 @register
-class VerifyArrival(AriadneBehaviour):
+class VerifyArrival(AriadneBehaviour[VerifyArrivalParams]):
     """Check the start with the first keyframe's data when the map says the robot is home.
 
     A map bent by a false loop closure along a tunnel can pass the path-local consistency
@@ -67,7 +67,7 @@ class VerifyArrival(AriadneBehaviour):
     WRITES = ("mission",)
 
     def initialise(self) -> None:
-        p: VerifyArrivalParams = self.params  # type: ignore[assignment]
+        p = self.params
         self._phase = "turn" if p.turn else "settle"
         self._since = self.mission.now()
         self._scan: Any = None
@@ -79,7 +79,7 @@ class VerifyArrival(AriadneBehaviour):
         return normalize_angle(target - self.world.pose().theta)
 
     def update(self) -> Status:
-        p: VerifyArrivalParams = self.params  # type: ignore[assignment]
+        p = self.params
         mission = self.mission
         obs = mission.observation
         now = mission.now()
@@ -109,7 +109,7 @@ class VerifyArrival(AriadneBehaviour):
     def _finish(self, cloud: Any, scan: Any, missing: str | None) -> Status:
         from planning.arrival import ArrivalCheck, ArrivalVerdict, check_arrival, local_path_home
 
-        p: VerifyArrivalParams = self.params  # type: ignore[assignment]
+        p = self.params
         mission = self.mission
         cfg = self.config
         tol = p.tolerance_m or cfg.executive.home_tolerance_m

@@ -29,7 +29,7 @@ import re
 import types
 import typing
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
@@ -623,7 +623,8 @@ class _Converter:
     ) -> yaml.ScalarNode:
         m = _mark(self.source, *self.at(e, attr))
         if tag is None:
-            tag = _RESOLVER.resolve(yaml.ScalarNode, value, (True, False))
+            resolve: Callable[..., str] = _RESOLVER.resolve  # untyped in the yaml stubs
+            tag = resolve(yaml.ScalarNode, value, (True, False))
         return yaml.ScalarNode(tag, value, start_mark=m, end_mark=m)
 
     def str_node(self, value: str, e: XmlElement, attr: str | None = None) -> yaml.ScalarNode:
@@ -746,7 +747,7 @@ class _Converter:
             return None
         return "children", yaml.SequenceNode(
             "tag:yaml.org,2002:seq", nodes, start_mark=m, end_mark=m
-        )  # type: ignore[arg-type]
+        )
 
     def structural(self, name: str, e: XmlElement) -> yaml.Node | None:
         kind, extra, skip = self.translate(name, e)

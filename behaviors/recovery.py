@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from py_trees.common import Status
 from pydantic import Field
@@ -13,7 +14,7 @@ from behaviors.registry import register
 from perception.geometry import Pose2, normalize_angle
 
 
-def _odom(behaviour: AriadneBehaviour) -> Pose2 | None:
+def _odom(behaviour: AriadneBehaviour[Any]) -> Pose2 | None:
     obs = behaviour.mission.observation
     return None if obs is None else obs.T_odom_base
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 import logging
 from importlib.metadata import entry_points
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 if TYPE_CHECKING:
     from behaviors.base import AriadneBehaviour
@@ -31,10 +31,10 @@ BUILTIN_MODULES = (
     "behaviors.recovery",
 )
 
-_REGISTRY: dict[str, type[AriadneBehaviour]] = {}
+_REGISTRY: dict[str, type[AriadneBehaviour[Any]]] = {}
 _loaded = False
 
-B = TypeVar("B", bound="type[AriadneBehaviour]")
+B = TypeVar("B", bound="type[AriadneBehaviour[Any]]")
 
 
 def register(cls: B) -> B:
@@ -74,13 +74,13 @@ def _load() -> None:
         # a module: its classes registered themselves on import
 
 
-def behaviours() -> dict[str, type[AriadneBehaviour]]:
+def behaviours() -> dict[str, type[AriadneBehaviour[Any]]]:
     """All registered behaviours, name -> class (built-ins plus entry points), sorted."""
     _load()
     return dict(sorted(_REGISTRY.items()))
 
 
-def get(name: str) -> type[AriadneBehaviour]:
+def get(name: str) -> type[AriadneBehaviour[Any]]:
     """The class registered as ``name``. :raises KeyError: unknown name."""
     _load()
     return _REGISTRY[name]

@@ -20,7 +20,9 @@ SCHEMA_ID = "https://ariadne.example/schemas/tree.schema.json"
 NODE_REF = {"$ref": "#/$defs/node"}
 
 
-def _model_properties(model: type[BaseModel], defs: dict[str, Any]) -> tuple[dict, list[str]]:
+def _model_properties(
+    model: type[BaseModel], defs: dict[str, Any]
+) -> tuple[dict[str, Any], list[str]]:
     schema = model.model_json_schema(ref_template="#/$defs/{model}")
     defs.update(schema.pop("$defs", {}))
     props = dict(schema.get("properties", {}))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -49,11 +50,11 @@ class GridMap:
 
     @property
     def width_m(self) -> float:
-        return self.data.shape[1] * self.resolution_m
+        return float(self.data.shape[1] * self.resolution_m)
 
     @property
     def height_m(self) -> float:
-        return self.data.shape[0] * self.resolution_m
+        return float(self.data.shape[0] * self.resolution_m)
 
     def occupied(self, threshold: int = 50) -> NDArray[np.bool_]:
         """Boolean (H, W) mask of cells at or above ``threshold`` percent."""
@@ -82,10 +83,10 @@ class GridMap:
     def in_bounds(self, rc: NDArray[np.int64]) -> NDArray[np.bool_]:
         c = np.atleast_2d(rc)
         h, w = self.data.shape
-        return (c[:, 0] >= 0) & (c[:, 0] < h) & (c[:, 1] >= 0) & (c[:, 1] < w)
+        return np.asarray((c[:, 0] >= 0) & (c[:, 0] < h) & (c[:, 1] >= 0) & (c[:, 1] < w))
 
 
-def read_map_server(yaml_path: str | Path) -> tuple[GridMap, dict]:
+def read_map_server(yaml_path: str | Path) -> tuple[GridMap, dict[str, Any]]:
     """Read a ROS map_server map (YAML + PGM/PNG image).
 
     Follows map_server's ``trinary`` mode: ``p = (255 - v) / 255`` (or ``v / 255`` when
@@ -195,7 +196,7 @@ def _read_pgm(path: Path) -> NDArray[np.float64]:
 
 
 def write_map_server(
-    grid: GridMap, yaml_path: str | Path, extra: dict | None = None
+    grid: GridMap, yaml_path: str | Path, extra: dict[str, Any] | None = None
 ) -> tuple[Path, Path]:
     """Write ``grid`` as map_server YAML + binary PGM (occupied 0, free 254, unknown 205).
 

@@ -185,12 +185,16 @@ def _cast_many(occ, res, ox, oy, x, y, th, angles, max_range):  # type: ignore[n
 
 
 def expected_ranges(
-    grid: GridMap, pose: Pose2, angles_rad: NDArray, max_range_m: float, threshold: int = 50
+    grid: GridMap,
+    pose: Pose2,
+    angles_rad: NDArray[np.float64],
+    max_range_m: float,
+    threshold: int = 50,
 ) -> NDArray[np.float64]:
     """Exact (DDA) ranges from ``pose`` along ``pose.theta + angles_rad`` to the first cell
     >= ``threshold``; ``inf`` when nothing is hit within ``max_range_m`` (map frame)."""
     occ = np.ascontiguousarray(grid.data >= threshold).astype(np.uint8)
-    return _cast_many(
+    ranges: NDArray[np.float64] = _cast_many(
         occ,
         grid.resolution_m,
         float(grid.origin_xy[0]),
@@ -201,6 +205,7 @@ def expected_ranges(
         np.ascontiguousarray(angles_rad, dtype=np.float64),
         float(max_range_m),
     )
+    return ranges
 
 
 class Beams:
@@ -208,7 +213,9 @@ class Beams:
 
     __slots__ = ("angles_rad", "kinds", "ranges_m")
 
-    def __init__(self, angles_rad: NDArray, ranges_m: NDArray, kinds: NDArray) -> None:
+    def __init__(
+        self, angles_rad: NDArray[np.float64], ranges_m: NDArray[np.float64], kinds: NDArray[Any]
+    ) -> None:
         self.angles_rad = np.ascontiguousarray(angles_rad, dtype=np.float64)
         self.ranges_m = np.ascontiguousarray(ranges_m, dtype=np.float64)
         self.kinds = np.ascontiguousarray(kinds, dtype=np.int64)
@@ -276,7 +283,9 @@ def sample_beams(
     return Beams.concat(parts)
 
 
-def low_variance_resample(weights: NDArray[np.float64], rng: np.random.Generator) -> NDArray:
+def low_variance_resample(
+    weights: NDArray[np.float64], rng: np.random.Generator
+) -> NDArray[np.int64]:
     """Systematic resampling (Probabilistic Robotics table 4.4): (N,) indices."""
     n = len(weights)
     positions = (rng.random() + np.arange(n)) / n
@@ -414,9 +423,9 @@ class MonteCarloLocalizer:
             cutoff,
         )
         assert self._dist is not None
-        if cfg.model == "likelihood_field":
-            return _field_loglik(self._dist, *args)
-        return _raycast_loglik(self._dist, *args)
+        kernel = _field_loglik if cfg.model == "likelihood_field" else _raycast_loglik
+        loglik: NDArray[np.float64] = kernel(self._dist, *args)
+        return loglik
 
     def correct(self, obs: Observation) -> bool:
         """Weight the particles by ``obs`` (its cloud and/or scan); resample by ESS.
@@ -493,7 +502,8 @@ class MonteCarloLocalizer:
         e = self.estimate()
         d = self.particles - np.array([e.x, e.y, e.theta])
         d[:, 2] = normalize_angles(d[:, 2])
-        return (self.weights[:, None] * d).T @ d
+        cov: NDArray[np.float64] = (self.weights[:, None] * d).T @ d
+        return cov
 
     @property
     def n_eff(self) -> float:

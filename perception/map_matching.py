@@ -95,7 +95,8 @@ def _blur(img: FloatArray, sigma_cells: float) -> FloatArray:
 
     out = gaussian_filter(img, sigma_cells, mode="constant")
     # a line's blurred peak is 1 / (sqrt(2 pi) sigma)
-    return np.minimum(out * math.sqrt(2.0 * math.pi) * sigma_cells, 1.0)
+    prob: FloatArray = np.minimum(out * math.sqrt(2.0 * math.pi) * sigma_cells, 1.0)
+    return prob
 
 
 # --- result ---------------------------------------------------------------------------------

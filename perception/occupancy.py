@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -25,6 +26,9 @@ from numpy.typing import NDArray
 from perception.geometry import FloatArray, Pose2
 from perception.grid import FREE, OCCUPIED, UNKNOWN, GridMap
 from perception.observation import LaserScan
+
+if TYPE_CHECKING:
+    from perception.config import MappingConfig
 
 _GROW_CELLS = 64
 
@@ -129,7 +133,7 @@ class OccupancyGrid2D:
         self.clear()
 
     @classmethod
-    def from_config(cls, mapping) -> OccupancyGrid2D:  # MappingConfig
+    def from_config(cls, mapping: MappingConfig) -> OccupancyGrid2D:
         return cls(
             mapping.grid_resolution_m,
             mapping.log_odds_hit,
@@ -231,7 +235,7 @@ class OccupancyGrid2D:
 
     # --- output -------------------------------------------------------------------------
     def known_mask(self) -> NDArray[np.bool_]:
-        return self._mark != 0
+        return np.asarray(self._mark != 0)
 
     def to_gridmap(self, margin_cells: int = 2) -> GridMap:
         """Trinary :class:`GridMap` (-1/0/100) cropped to the observed area (+ margin)."""

@@ -18,11 +18,18 @@ points, and the previously occupied in-band voxels within sensor range, are re-q
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+from numpy.typing import NDArray
 
 from perception.geometry import FloatArray, Pose2
 from perception.grid import FREE, OCCUPIED, UNKNOWN, GridMap
 from perception.keyframes import finite_points
+
+if TYPE_CHECKING:
+    from perception.config import MappingConfig
 
 
 def remove_floor(
@@ -117,7 +124,7 @@ class OctoMap3D:
         self.clouds_inserted = 0
 
     @classmethod
-    def from_config(cls, mapping) -> OctoMap3D:  # MappingConfig
+    def from_config(cls, mapping: MappingConfig) -> OctoMap3D:
         return cls(
             mapping.octomap_resolution_m,
             mapping.octomap_prob_hit,
@@ -214,7 +221,10 @@ class OctoMap3D:
 
     def is_occupied(self, xyz: FloatArray) -> np.ndarray:
         """(N,) int labels of the voxels at (N, 3) map points: 1 occupied, 0 free, -1 unknown."""
-        return self.tree.getLabels(np.ascontiguousarray(np.atleast_2d(xyz), dtype=np.float64))
+        labels: NDArray[Any] = self.tree.getLabels(
+            np.ascontiguousarray(np.atleast_2d(xyz), dtype=np.float64)
+        )
+        return labels
 
     def overlay(self, grid: GridMap) -> GridMap:
         """``grid`` with the projected 3D obstacles marked occupied (same extent)."""
@@ -235,7 +245,7 @@ class OctoMap3D:
     def memory_bytes(self) -> int:
         return int(self.tree.memoryUsage())
 
-    def write(self, path) -> None:
+    def write(self, path: str | Path) -> None:
         """Write the tree as an OctoMap binary ``.bt`` file."""
         self.update_inner()
         self.tree.writeBinary(str(path).encode())

@@ -44,13 +44,16 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import yaml
 
 from perception.errors import DataError, InputError
 from perception.geometry import FloatArray, Pose2, normalize_angle
+
+if TYPE_CHECKING:
+    from perception.config import OdometryCalibrationConfig
 
 log = logging.getLogger(__name__)
 
@@ -156,9 +159,10 @@ class OdometryCalibration:
 
     def curvature_per_m(self, direction_rad: float | FloatArray) -> float | FloatArray:
         """``kappa(phi) = A sin(phi + B) + C`` for drive direction(s) relative to the chassis."""
-        return self.amplitude_per_m * np.sin(np.asarray(direction_rad) + self.phase_rad) + (
-            self.offset_per_m
-        )
+        kappa: float | FloatArray = self.amplitude_per_m * np.sin(
+            np.asarray(direction_rad) + self.phase_rad
+        ) + (self.offset_per_m)
+        return kappa
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -226,17 +230,16 @@ def load_calibration(path: str | Path) -> OdometryCalibration:
         ) from None
 
 
-def calibration_from_config(config: object) -> OdometryCalibration | None:
+def calibration_from_config(config: OdometryCalibrationConfig) -> OdometryCalibration | None:
     """The calibration named by an `OdometryCalibrationConfig` (file first), or None if off."""
-    if not getattr(config, "enabled", False):
+    if not config.enabled:
         return None
-    path = getattr(config, "calibration_file", None)
-    if path:
-        return load_calibration(path)
+    if config.calibration_file:
+        return load_calibration(config.calibration_file)
     return OdometryCalibration(
-        amplitude_per_m=float(getattr(config, "amplitude_per_m", 0.0)),
-        phase_rad=float(getattr(config, "phase_rad", 0.0)),
-        offset_per_m=float(getattr(config, "offset_per_m", 0.0)),
+        amplitude_per_m=float(config.amplitude_per_m),
+        phase_rad=float(config.phase_rad),
+        offset_per_m=float(config.offset_per_m),
         method="config",
     )
 

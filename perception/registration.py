@@ -204,7 +204,8 @@ def point_to_plane_information(
         one correspondence is ``[p × n, n]``.
     """
     J = np.hstack([np.cross(source_in_target, target_normals), target_normals])
-    return J.T @ J
+    info: FloatArray = J.T @ J
+    return info
 
 
 def planar_min_eigenvalue(information: FloatArray, correspondences: int = 1) -> float:

@@ -36,12 +36,13 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from perception.config import SlamConfig
 from perception.errors import PerceptionError
-from perception.g2o_io import GraphEdge, write_g2o
+from perception.g2o_io import GraphEdge, PoseGraph2D, write_g2o
 from perception.geometry import FloatArray, Pose2
 from perception.scan_matching import (
     MatchResult,
@@ -78,7 +79,8 @@ def _rotate_information(info: FloatArray, theta: float) -> FloatArray:
     """
     c, s = math.cos(theta), math.sin(theta)
     A = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return A.T @ info @ A
+    info_local: FloatArray = A.T @ info @ A
+    return info_local
 
 
 def _sym(m: FloatArray) -> FloatArray:
@@ -142,7 +144,7 @@ class PoseGraphSlam:
             [c.odometry_sigma_xy_m**-2, c.odometry_sigma_xy_m**-2, c.odometry_sigma_theta_rad**-2]
         )
 
-    def _noise(self, info: FloatArray, robust: bool):
+    def _noise(self, info: FloatArray, robust: bool) -> Any:  # a gtsam noise model
         gtsam = self._gtsam
         base = gtsam.noiseModel.Gaussian.Information(_sym(info))
         if not robust or self.config.robust_kernel == "none":
@@ -462,14 +464,14 @@ class PoseGraphSlam:
             self.version += 1
         self.stats.optimisation_time_s += time.perf_counter() - t0
 
-    def _values_from_poses(self):
+    def _values_from_poses(self) -> Any:  # gtsam.Values
         gtsam = self._gtsam
         v = gtsam.Values()
         for i, (x, y, th) in enumerate(self._poses.tolist()):
             v.insert(i, gtsam.Pose2(x, y, th))
         return v
 
-    def _batch(self, initial) -> None:
+    def _batch(self, initial: Any) -> None:
         gtsam = self._gtsam
         params = lm_params(
             self.config.lm_max_iterations, self.config.lm_relative_error_tol, gtsam=gtsam
@@ -526,14 +528,14 @@ class PoseGraphSlam:
         return write_g2o(path, self.vertices(), self.edges)
 
 
-def gtsam_params(gtsam, config: SlamConfig):
+def gtsam_params(gtsam: Any, config: SlamConfig) -> Any:
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(config.isam2_relinearize_threshold)
     params.relinearizeSkip = 1
     return params
 
 
-def lm_params(max_iterations: int = 50, relative_error_tol: float = 1e-6, gtsam=None):
+def lm_params(max_iterations: int = 50, relative_error_tol: float = 1e-6, gtsam: Any = None) -> Any:
     """GTSAM Levenberg-Marquardt settings of the batch back end.
 
     Sparse Cholesky on the multifrontal (Bayes-tree) elimination with a COLAMD ordering:
@@ -552,7 +554,7 @@ def lm_params(max_iterations: int = 50, relative_error_tol: float = 1e-6, gtsam=
     return params
 
 
-def pose_graph_factors(graph, fix: int | None = None):
+def pose_graph_factors(graph: PoseGraph2D, fix: int | None = None) -> tuple[Any, Any]:
     """GTSAM factor graph and initial values of a :class:`~perception.g2o_io.PoseGraph2D`.
 
     One ``BetweenFactorPose2`` per edge with its information as a Gaussian noise model, and
@@ -588,7 +590,7 @@ def pose_graph_factors(graph, fix: int | None = None):
     return g, v
 
 
-def optimize_factors(factors, values, params=None):
+def optimize_factors(factors: Any, values: Any, params: Any = None) -> tuple[Any, int]:
     """Batch LM on a GTSAM graph from ``values`` (:func:`lm_params` by default).
 
     :returns: ``(gtsam.Values estimate, iterations)``.
@@ -601,7 +603,7 @@ def optimize_factors(factors, values, params=None):
 
 
 def optimize_pose_graph(
-    graph, max_iterations: int = 100, fix: int | None = None
+    graph: PoseGraph2D, max_iterations: int = 100, fix: int | None = None
 ) -> tuple[dict[int, Pose2], float, float]:
     """Batch Levenberg-Marquardt on a :class:`~perception.g2o_io.PoseGraph2D`.
 

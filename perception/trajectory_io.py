@@ -11,6 +11,7 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -65,7 +66,7 @@ def write_tum(path: str | Path, stamps_s: Sequence[float] | FloatArray, poses: F
     return p
 
 
-def append_tum_line(handle, stamp_s: float, pose: Pose2) -> None:
+def append_tum_line(handle: IO[str], stamp_s: float, pose: Pose2) -> None:
     """Append one pose to an open text file in TUM format (for recordings written live)."""
     handle.write(
         f"{stamp_s:.6f} {pose.x:.6f} {pose.y:.6f} 0.000000 0.000000 0.000000 "

@@ -18,9 +18,10 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -58,12 +59,38 @@ class WorldStats:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+class _DepthCamera(Protocol):
+    @property
+    def height_m(self) -> float: ...
+
+
+class _Sensors(Protocol):
+    @property
+    def depth_cameras(self) -> Sequence[_DepthCamera]: ...
+
+
+class WorldModelConfig(Protocol):
+    """The configuration sections the world model reads (`mission.config.AriadneConfig`
+    has them): mapping, SLAM, map matching, registration, and the depth cameras' height."""
+
+    @property
+    def mapping(self) -> MappingConfig: ...
+    @property
+    def slam(self) -> SlamConfig: ...
+    @property
+    def map_matching(self) -> MapMatchingConfig: ...
+    @property
+    def registration(self) -> RegistrationConfig: ...
+    @property
+    def sensors(self) -> _Sensors: ...
+
+
 class WorldModel:
     """Keyframes + pose-graph SLAM + 2D occupancy + 3D OctoMap for the executive.
 
-    :param config: an object with ``mapping``, ``slam`` (and optionally ``registration``,
-        ``sensors``) sections, e.g. :class:`mission.config.AriadneConfig`; or pass the
-        sections as keywords.
+    :param config: the configuration (`WorldModelConfig`, e.g. the mission's
+        `mission.config.AriadneConfig`); or pass the sections as keywords (defaults for
+        those not given).
     :param storage_dir: recording directory; keyframes go to ``storage_dir/keyframes``.
         ``None``: a private temporary directory (clouds still on disk).
     :param rng: reserved for randomised components (none yet); kept for the agreed API.
@@ -73,7 +100,7 @@ class WorldModel:
 
     def __init__(
         self,
-        config: Any = None,
+        config: WorldModelConfig | None = None,
         *,
         mapping: MappingConfig | None = None,
         slam: SlamConfig | None = None,
@@ -83,16 +110,17 @@ class WorldModel:
         sensor_height_m: float | None = None,
         map_matching: MapMatchingConfig | None = None,
     ) -> None:
-        self.mapping = mapping or getattr(config, "mapping", None) or MappingConfig()
-        self.slam_config = slam or getattr(config, "slam", None) or SlamConfig()
-        self.map_matching_config = (
-            map_matching or getattr(config, "map_matching", None) or MapMatchingConfig()
+        c = config
+        self.mapping = mapping or (c.mapping if c is not None else MappingConfig())
+        self.slam_config = slam or (c.slam if c is not None else SlamConfig())
+        self.map_matching_config = map_matching or (
+            c.map_matching if c is not None else MapMatchingConfig()
         )
-        self.registration = (
-            registration or getattr(config, "registration", None) or RegistrationConfig()
+        self.registration = registration or (
+            c.registration if c is not None else RegistrationConfig()
         )
         if sensor_height_m is None:
-            cams = getattr(getattr(config, "sensors", None), "depth_cameras", None)
+            cams = c.sensors.depth_cameras if c is not None else ()
             sensor_height_m = float(cams[0].height_m) if cams else 0.4
         self.sensor_height_m = sensor_height_m
         self.rng = rng

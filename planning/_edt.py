@@ -113,7 +113,7 @@ def distance_cells(feature: NDArray[np.bool_]) -> NDArray[np.float64]:
     ``feature`` must contain at least one ``True`` cell.
     """
     sq, _, _ = _edt_sq(np.ascontiguousarray(feature, dtype=np.bool_), False)
-    return np.sqrt(sq)
+    return np.asarray(np.sqrt(sq))
 
 
 def nearest_feature(

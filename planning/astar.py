@@ -16,6 +16,7 @@ import time
 import weakref
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -88,11 +89,11 @@ def warmup() -> None:
     _warm = True
 
 
-_work: dict[int, tuple[NDArray, ...]] = {}
+_work: dict[int, tuple[NDArray[Any], ...]] = {}
 _work_lock = threading.Lock()
 
 
-def _workspace(n_cells: int) -> tuple[NDArray, ...]:
+def _workspace(n_cells: int) -> tuple[NDArray[Any], ...]:
     """Reusable search arrays for a grid of ``n_cells`` (taken under a lock, so two
     threads never share them; the state array reset to 0). Fresh memory page-faults on
     first touch, a large part of a search on big grids."""
@@ -110,7 +111,7 @@ def _workspace(n_cells: int) -> tuple[NDArray, ...]:
     return arrays
 
 
-def _release(arrays: tuple[NDArray, ...]) -> None:
+def _release(arrays: tuple[NDArray[Any], ...]) -> None:
     with _work_lock:
         _work[len(arrays[0])] = arrays
 

@@ -189,9 +189,9 @@ class PathFollower:
         p, s = self._path, self._s
         assert p is not None
         if s_query >= s[-1]:
-            return p[-1]
+            return np.asarray(p[-1])
         i = int(np.searchsorted(s, s_query, side="right")) - 1
         i = min(max(i, 0), len(p) - 2)
         seg = s[i + 1] - s[i]
         t = 0.0 if seg <= 0 else (s_query - s[i]) / seg
-        return p[i] + t * (p[i + 1] - p[i])
+        return np.asarray(p[i] + t * (p[i + 1] - p[i]))

@@ -98,7 +98,8 @@ def distance_field(
         (sr + 1) * wp + sc + 1,
         max_distance_m / costmap.resolution_m,
     )
-    return g.reshape(h + 2, wp)[1:-1, 1:-1] * costmap.resolution_m
+    field: NDArray[np.float64] = g.reshape(h + 2, wp)[1:-1, 1:-1] * costmap.resolution_m
+    return field
 
 
 def frontier_mask(
@@ -283,7 +284,7 @@ def score_frontiers(
         )
         dist = g[targets] * costmap.resolution_m
     else:
-        dist = np.array([distance_m[f.goal_cell] for f in todo])  # type: ignore[index]
+        dist = np.array([distance_m[f.goal_cell] for f in todo])
     for f, d in zip(todo, dist, strict=True):
         f.distance_m = float(d)
         # explore_lite: cost = potential_scale * distance - gain_scale * size

@@ -84,7 +84,9 @@ def path_is_valid(
     return bool(costmap.is_safe_xy(pts, clearance_m).all())
 
 
-def smooth_path(path_xy: ArrayLike, costmap: Costmap, max_segment_m: float = 2.0) -> NDArray:
+def smooth_path(
+    path_xy: ArrayLike, costmap: Costmap, max_segment_m: float = 2.0
+) -> NDArray[np.float64]:
     """Greedy line-of-sight shortcutting that never makes a valid path invalid.
 
     From each kept vertex, jump to the farthest later vertex whose straight segment is free

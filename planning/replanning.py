@@ -22,6 +22,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -179,7 +180,7 @@ class HomeField:
         self._pos: NDArray[np.int32] = np.empty(0, dtype=np.int32)
         self._mark: NDArray[np.uint8] = np.empty(0, dtype=np.uint8)
         self._changed: NDArray[np.int64] = np.empty(0, dtype=np.int64)
-        self._heap: tuple[NDArray, ...] = ()
+        self._heap: tuple[NDArray[Any], ...] = ()
         self._n_heap = 0
         self._goal_idx = -1
         self._goal_snapped = False

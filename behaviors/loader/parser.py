@@ -288,7 +288,16 @@ class _Parser:
                 out.append(spec)
         return out if ok else None
 
-    def _composite(self, kind, key, body, source, base_dir, stack, remap) -> NodeSpec | None:
+    def _composite(
+        self,
+        kind: str,
+        key: yaml.Node,
+        body: yaml.Node,
+        source: str,
+        base_dir: Path,
+        stack: tuple[Path, ...],
+        remap: Mapping[str, str],
+    ) -> NodeSpec | None:
         items = self._mapping(body, source, kind, key)
         if items is None:
             return None
@@ -323,7 +332,16 @@ class _Parser:
         name = getattr(fields, "name", None) or kind
         return NodeSpec(kind, "composite", name, fields, children, source=source)
 
-    def _decorator(self, kind, key, body, source, base_dir, stack, remap) -> NodeSpec | None:
+    def _decorator(
+        self,
+        kind: str,
+        key: yaml.Node,
+        body: yaml.Node,
+        source: str,
+        base_dir: Path,
+        stack: tuple[Path, ...],
+        remap: Mapping[str, str],
+    ) -> NodeSpec | None:
         items = self._mapping(body, source, kind, key)
         if items is None:
             return None
@@ -354,7 +372,15 @@ class _Parser:
         name = getattr(fields, "name", None) or kind
         return NodeSpec(kind, "decorator", name, fields, [child], source=source)
 
-    def _include(self, key, body, source, base_dir, stack, remap) -> NodeSpec | None:
+    def _include(
+        self,
+        key: yaml.Node,
+        body: yaml.Node,
+        source: str,
+        base_dir: Path,
+        stack: tuple[Path, ...],
+        remap: Mapping[str, str],
+    ) -> NodeSpec | None:
         if isinstance(body, yaml.ScalarNode) and body.tag == "tag:yaml.org,2002:str":
             fields = IncludeFields(file=body.value)
             file_node: yaml.Node = body
@@ -407,7 +433,7 @@ class _Parser:
     def _behaviour(
         self,
         kind: str,
-        cls: type[AriadneBehaviour],
+        cls: type[AriadneBehaviour[Any]],
         key: yaml.Node,
         body: yaml.Node,
         source: str,

@@ -50,7 +50,7 @@ NOISE_WALK_M = 0.1
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
-def pair_kernel(
+def pair_kernel(  # type: ignore[no-untyped-def]
     pi,
     pj,
     P,
@@ -71,7 +71,7 @@ def pair_kernel(
     pa,
     pb,
     prm,
-):  # type: ignore[no-untyped-def]
+):
     """Inconsistency distances pooled both ways for each candidate pair (Mazuran et al. 2014).
 
     :param pi, pj: (P,) scan indices of the candidate pairs.

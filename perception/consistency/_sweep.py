@@ -62,7 +62,7 @@ GRID_CELL_M = 0.1
 GRID_MAX_CELLS = 1 << 22
 
 
-def grid_cell(P):  # type: ignore[no-untyped-def]
+def grid_cell(P: np.ndarray) -> float:
     """Cell side (m) of :func:`point_grid` for the points P (np, 2) m."""
     if P.shape[0] == 0:
         return GRID_CELL_M

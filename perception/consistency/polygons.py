@@ -244,7 +244,7 @@ class PolygonCache:
         )  # fmt: skip
         if not ok.all():  # cannot happen for usable scans
             raise InputError(f"scan {rows[int(np.argmin(ok))]} has fewer than 2 valid beams")
-        return tuple(local)  # type: ignore[return-value]
+        return tuple(local)
 
     def __getitem__(self, k: int) -> LocalPolygon:
         p = self._cache.get(k)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from perception.config import OdometryCalibrationConfig
 from perception.errors import DataError, InputError
 from perception.geometry import Pose2, normalize_angle
 from perception.odometry import (
@@ -153,11 +154,9 @@ def test_calibration_file_round_trip(tmp_path: Path, rng) -> None:
     assert back.offset_per_m == pytest.approx(fit.offset_per_m)
     assert back.samples == 24
 
-    class Cfg:
-        enabled = True
-        calibration_file = str(path)
-
-    loaded = calibration_from_config(Cfg())
+    loaded = calibration_from_config(
+        OdometryCalibrationConfig(enabled=True, calibration_file=str(path))
+    )
     assert loaded is not None and loaded.amplitude_per_m == pytest.approx(fit.amplitude_per_m)
     (tmp_path / "bad.yaml").write_text("phase_rad: 1.0\n")
     with pytest.raises(DataError, match="amplitude_per_m"):
