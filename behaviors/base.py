@@ -139,6 +139,17 @@ class AriadneBehaviour(py_trees.behaviour.Behaviour, Generic[P]):
         self.job = None
         return job
 
+    def job_step(self, submit: Callable[[], Status | None], waiting: str) -> Job[Any] | Status:
+        """One tick of a leaf whose work is a job: ``submit()`` starts it when there is none
+        (returning a status instead when it cannot start); then the finished job, or
+        RUNNING with ``waiting`` as the feedback while it runs."""
+        if self.job is None:
+            early = submit()
+            if early is not None:
+                return early
+        job = self.take_job()
+        return job if job is not None else self.running(waiting)
+
     def terminate(self, new_status: Status) -> None:
         """Pre-empted (INVALID): a running job is cancelled. Subclasses that override
         ``terminate`` call this too."""

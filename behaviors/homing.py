@@ -73,11 +73,9 @@ class PlanPathHome(AriadneBehaviour[NoParams]):
         return None
 
     def update(self) -> Status:
-        if self.job is None and (early := self._submit()) is not None:
-            return early
-        job = self.take_job()
-        if job is None:
-            return self.running("planning the path home")
+        job = self.job_step(self._submit, "planning the path home")
+        if isinstance(job, Status):
+            return job
         mission = self.mission
         try:
             costmap, result, error = job.result()
@@ -138,7 +136,7 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
         poses_map, scans, poses_odom, ids = self.world.scans_for_consistency()
         config = self.config.consistency
         path_xy = plan.path_xy
-        self._plan, self._t, self._scans = plan, mission.now(), len(scans)
+        self._plan, self._t = plan, mission.now()
 
         def check(token: CancelToken) -> Any:
             # homing paper III-B: only scans within path_margin_factor * max range of the path
@@ -150,11 +148,9 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
         return None
 
     def update(self) -> Status:
-        if self.job is None and (early := self._submit()) is not None:
-            return early
-        job = self.take_job()
-        if job is None:
-            return self.running(f"checking the path home ({self._scans} keyframes)")
+        job = self.job_step(self._submit, "checking the path home")
+        if isinstance(job, Status):
+            return job
         mission = self.mission
         try:
             result = job.result()

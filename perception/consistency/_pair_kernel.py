@@ -49,6 +49,26 @@ BOUND_EPS_M = 1e-6
 NOISE_WALK_M = 0.1
 
 
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def _keep_largest(top, ntop, drop, d):  # type: ignore[no-untyped-def]
+    """Keep the ``drop`` largest distances seen in ``top[:ntop]``, ascending; adds ``d``
+    and returns the new ``ntop`` (insertion: a point costs a step or two)."""
+    if ntop < drop:
+        v = ntop
+        ntop += 1
+        while v > 0 and top[v - 1] > d:
+            top[v] = top[v - 1]
+            v -= 1
+        top[v] = d
+    elif d > top[0]:
+        v = 0
+        while v + 1 < drop and top[v + 1] < d:
+            top[v] = top[v + 1]
+            v += 1
+        top[v] = d
+    return ntop
+
+
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
 def pair_kernel(  # type: ignore[no-untyped-def]
     pi,
@@ -235,19 +255,7 @@ def pair_kernel(  # type: ignore[no-untyped-def]
                     total2 += d * d
                     walked += d if bw[u] != 0 else 0.0
                     if drop > 0 and mode == MODE_TEST:
-                        if ntop < drop:
-                            v = ntop
-                            ntop += 1
-                            while v > 0 and top[v - 1] > d:
-                                top[v] = top[v - 1]
-                                v -= 1
-                            top[v] = d
-                        elif d > top[0]:
-                            v = 0
-                            while v + 1 < drop and top[v + 1] < d:
-                                top[v] = top[v + 1]
-                                v += 1
-                            top[v] = d
+                        ntop = _keep_largest(top, ntop, drop, d)
                 kept = n - ntop
                 if mode == MODE_TEST:
                     n_drop[p] = kept
@@ -296,20 +304,8 @@ def pair_kernel(  # type: ignore[no-untyped-def]
             d = math.sqrt(best)
             total += d
             total2 += d * d
-            if drop > 0:  # keep the `drop` largest in `top`, ascending
-                if ntop < drop:
-                    v = ntop
-                    ntop += 1
-                    while v > 0 and top[v - 1] > d:
-                        top[v] = top[v - 1]
-                        v -= 1
-                    top[v] = d
-                elif d > top[0]:
-                    v = 0
-                    while v + 1 < drop and top[v + 1] < d:
-                        top[v] = top[v + 1]
-                        v += 1
-                    top[v] = d
+            if drop > 0:
+                ntop = _keep_largest(top, ntop, drop, d)
         mean = total / n
         mean_all[p] = mean
         if n > 1:
