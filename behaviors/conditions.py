@@ -132,6 +132,29 @@ class ExplorationComplete(Condition[NoParams]):
         return self.fail("frontiers left to explore")
 
 
+@register
+class ExplorationStuck(Condition[NoParams]):
+    """Did exploration end because the robot is stuck rather than done?
+
+    Reads ``mission.exploration_outcome`` (set by `Explore`: ``"stuck"`` when no frontier
+    is reachable because the map cuts the robot off, even after backing out along its
+    trajectory). SUCCESS when stuck; FAILURE otherwise (exploring, complete, or ended by
+    something else). A tree can branch on it, e.g. to rewind home at once: a map that
+    encloses the robot is a poor map to plan home on.
+    """
+
+    kind = "ExplorationStuck"
+    Params = NoParams
+    READS = ("mission",)
+
+    def update(self) -> Status:
+        if self.mission.exploration_outcome == "stuck":
+            return self.succeed("exploration ended stuck")
+        return self.fail(
+            f"exploration not stuck ({self.mission.exploration_outcome or 'no outcome'})"
+        )
+
+
 class PathHomeConsistentParams(BehaviourParams):
     max_age_s: float | None = Field(
         None, gt=0, description="FAILURE if the last check is older than this, s"

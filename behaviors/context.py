@@ -169,6 +169,10 @@ class MissionContext:
     plan_home: PlanHome | None = None
     consistency_checks: list[ConsistencyRecord] = field(default_factory=list)
     exploration_complete: bool = False
+    #: how `Explore` itself ended: "complete" (nothing reachable left to explore) or
+    #: "stuck" (the map cut the robot off); None while exploring or when something else
+    #: (the budget, the battery, the consistency monitor) ended the exploration
+    exploration_outcome: str | None = None
     exploration_ended: bool = False
     rewind_summary: dict[str, Any] | None = None
     rewind_pose: Pose2 | None = None

@@ -19,7 +19,15 @@ from pydantic import Field
 from behaviors.base import AriadneBehaviour
 from behaviors.context import ConsistencyRecord, PlanHome
 from behaviors.jobs import CancelToken
-from behaviors.maps import build_costmap, cached_costmap, costmap_for, plan_xy, store_costmap
+from behaviors.maps import (
+    build_costmap,
+    cached_costmap,
+    costmap_for,
+    plan_xy,
+    planner_for,
+    store_costmap,
+    trajectory_xy,
+)
 from behaviors.params import BehaviourParams, NoParams
 from behaviors.registry import register
 from perception.errors import PerceptionError
@@ -58,6 +66,9 @@ class PlanPathHome(AriadneBehaviour[NoParams]):
         costmap = cached_costmap(mission, version)
         try:
             grid = world.obstacle_grid() if costmap is None else None
+            # the way back, should the map rule the start out (planning.retreat): a
+            # snapshot taken now, like the grid
+            retreat = trajectory_xy(world, cfg.planning.retreat_max_m + 1.0)
         except (PlanningError, PerceptionError) as exc:
             return self.fail(f"no path home: {exc}")
 
@@ -65,7 +76,7 @@ class PlanPathHome(AriadneBehaviour[NoParams]):
             cm = costmap if costmap is not None else build_costmap(grid, cfg)
             token.check()
             try:
-                return cm, plan_xy(cm, start, goal), None
+                return cm, plan_xy(cm, start, goal, retreat), None
             except PlanningError as exc:  # no path: the costmap is still worth keeping
                 return cm, None, exc
 
@@ -94,6 +105,11 @@ class PlanPathHome(AriadneBehaviour[NoParams]):
             map_version=self._version,
             result=result,
         )
+        if result.retreat_m > 0:
+            return self.succeed(
+                f"path home planned: {result.length_m:.1f} m, backing out "
+                f"{result.retreat_m:.1f} m along the trajectory first"
+            )
         return self.succeed(f"path home planned: {result.length_m:.1f} m")
 
 
@@ -228,15 +244,17 @@ class FollowPath(AriadneBehaviour[FollowPathParams]):
 
     def initialise(self) -> None:
         from planning.controller import PathFollower
+        from planning.footprint import Footprint
         from planning.replanning import Replanner
 
         p = self.params
         cfg = self.config
         mission = self.mission
         mission.start_homing("map", reason="path home consistent: following it on the map")
-        self._follower = PathFollower(cfg.controller, cfg.robot)
-        # replans repair the home cost-to-go field (D* Lite) instead of searching again
-        self._replanner = Replanner(cfg.planning, incremental=True)
+        self._follower = PathFollower(cfg.controller, cfg.robot, Footprint.of(cfg))
+        # replans repair the home cost-to-go field (D* Lite) instead of searching again; a
+        # start the map rules out recovers through the planner (backing out, planning.retreat)
+        self._replanner = Replanner(cfg.planning, planner=planner_for(self.world), incremental=True)
         home = mission.start_pose
         self._replanner.set_goal((home.x, home.y))
         plan = mission.plan_home
@@ -324,7 +342,9 @@ class FollowPath(AriadneBehaviour[FollowPathParams]):
             if self._plan_failures >= p.max_plan_failures:
                 return self.fail(f"no path home after {self._plan_failures} attempts")
             return self.running(f"replanning ({self._plan_failures} failed)")
-        v, w = self._follower.compute(pose, mission.dt_s)
+        costmap = costmap_for(self.world, self.config, mission)  # cached for this map version
+        clearance = float(costmap.clearance_xy([(pose.x, pose.y)])[0])
+        v, w = self._follower.compute(pose, mission.dt_s, clearance)
         self.robot.command(v, w)
         return self.running(f"homing by map: {d:.1f} m to go")
 

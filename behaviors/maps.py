@@ -1,8 +1,11 @@
-"""Map helpers shared by the navigation leaves (one costmap per map version)."""
+"""Map helpers shared by the navigation leaves: one costmap per map version, one footprint,
+one planner (with the recovery of a start the map rules out)."""
 
 from __future__ import annotations
 
 from typing import Any
+
+import numpy as np
 
 from behaviors.context import MissionContext
 
@@ -34,7 +37,8 @@ def costmap_for(world: Any, config: Any, mission: MissionContext) -> Any:
     """`planning.costmap.Costmap` of ``world.obstacle_grid()``, cached per ``map_version``.
 
     The distance transform is the expensive part (depth-camera paper III-D); Explore,
-    PlanPathHome and FollowPath share one per map version through ``mission.cache``.
+    PlanPathHome and FollowPath share one per map version through ``mission.cache``. Its
+    footprint (`planning.footprint.Footprint.of(config)`) is the one every leaf uses.
     """
     version = int(world.map_version)
     costmap = cached_costmap(mission, version)
@@ -44,8 +48,51 @@ def costmap_for(world: Any, config: Any, mission: MissionContext) -> Any:
     return costmap
 
 
-def plan_xy(costmap: Any, start_xy: tuple[float, float], goal_xy: tuple[float, float]) -> Any:
-    """A* plan (`planning.astar.plan`); raises `planning.errors.PlanningError`."""
+def trajectory_xy(world: Any, max_length_m: float) -> np.ndarray:
+    """(N, 2) the recorded trajectory's last ``max_length_m`` (plus one pose), oldest
+    first: keyframe positions at their current SLAM estimate (map frame).
+
+    This is the way back `planning.retreat` backs out along: the robot drove it.
+    """
+    kfs = world.keyframes
+    pts: list[tuple[float, float]] = []
+    total = 0.0
+    for i in range(len(kfs) - 1, -1, -1):
+        p = kfs[i].T_map_base
+        if pts:
+            total += float(np.hypot(p.x - pts[-1][0], p.y - pts[-1][1]))
+        pts.append((float(p.x), float(p.y)))
+        if total > max_length_m:
+            break
+    return np.asarray(pts[::-1], dtype=np.float64).reshape(-1, 2)
+
+
+def plan_xy(
+    costmap: Any,
+    start_xy: tuple[float, float],
+    goal_xy: tuple[float, float],
+    retreat_xy: np.ndarray | None = None,
+) -> Any:
+    """A* plan (`planning.astar.plan`); raises `planning.errors.PlanningError`.
+
+    With ``retreat_xy`` (:func:`trajectory_xy`), a start the map rules out (in collision, or
+    cut off from the goal) backs out along the recorded trajectory first
+    (`planning.retreat`; the plan's ``retreat_m`` says how far), never "unreachable" only
+    because the map moved under the robot. Pure: a job may run it off the tick thread.
+    """
     from planning.astar import plan
 
-    return plan(costmap, start_xy, goal_xy)
+    return plan(costmap, start_xy, goal_xy, retreat_xy=retreat_xy)
+
+
+def planner_for(world: Any) -> Any:
+    """A ``(costmap, start, goal) -> PlanResult`` planner for `planning.replanning.Replanner`
+    that recovers like :func:`plan_xy` (the trajectory read at each call, on the tick)."""
+
+    def planner(costmap: Any, start_xy: Any, goal_xy: Any) -> Any:
+        s = np.asarray(start_xy, dtype=float).reshape(2)
+        g = np.asarray(goal_xy, dtype=float).reshape(2)
+        traj = trajectory_xy(world, costmap.config.retreat_max_m + 1.0)
+        return plan_xy(costmap, (float(s[0]), float(s[1])), (float(g[0]), float(g[1])), traj)
+
+    return planner

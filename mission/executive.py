@@ -118,6 +118,8 @@ class MissionResult:
     final_estimate_distance_m: float | None = None
     homing_started_s: float | None = None
     exploration_time_s: float | None = None
+    #: how Explore ended: "complete", "stuck", or None (budget, battery, monitor)
+    exploration_outcome: str | None = None
     ticks: int = 0
     tick_mean_ms: float = 0.0
     #: wall-clock period between tick starts (real time: the tick rate achieved), ms
@@ -391,6 +393,7 @@ class Executive:
             "homing_mode": m.homing_mode,
             "homing_started_s": m.homing_started_s,
             "exploration_complete": m.exploration_complete,
+            "exploration_outcome": m.exploration_outcome,
             "consistency_checks": [c.to_dict() for c in m.consistency_checks],
             "rewind_state": m.rewind_progress.to_state(),
             "rewind_summary": m.rewind_summary,
@@ -776,6 +779,7 @@ class Executive:
             exploration_time_s=(
                 None if m.homing_started_s is None else m.homing_started_s - m.start_time_s
             ),
+            exploration_outcome=m.exploration_outcome,
             ticks=self.ticks,
             tick_mean_ms=1e3 * self._tick_time_s / max(self.ticks, 1),
             **self._tick_periods(),

@@ -237,6 +237,7 @@ def resume_mission(
         mission.resumed = True
         mission.exploration_ended = True
         mission.exploration_complete = bool(state.get("exploration_complete", False))
+        mission.exploration_outcome = state.get("exploration_outcome")
         mission.consistency_checks = [
             ConsistencyRecord(**{k: v for k, v in c.items()})
             for c in state.get("consistency_checks", [])

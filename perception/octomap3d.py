@@ -227,7 +227,15 @@ class OctoMap3D:
         return labels
 
     def overlay(self, grid: GridMap) -> GridMap:
-        """``grid`` with the projected 3D obstacles marked occupied (same extent)."""
+        """``grid`` with the projected 3D obstacles marked occupied (same extent).
+
+        A column marks every fine cell it covers (columns may be coarser than ``grid``),
+        except where the fine 2D map has its own obstacle within one column of it: there
+        the column is the same surface the 2D sensor sees, and the fine map's cells that it
+        has observed *free* stay free. Otherwise a 0.1 m voxel straddling a wall face would
+        push the wall up to a voxel into the free space (a 0.8 m door would map 0.6 m wide);
+        obstacles the 2D sensor cannot see (a table top, a low beam) keep the whole column.
+        """
         data = grid.data.copy()
         xy = self.obstacle_cells_xy()
         if xy.shape[0]:
@@ -236,9 +244,25 @@ class OctoMap3D:
             half = self.resolution_m / 2
             offs = np.arange(-half + step / 2, half, step)
             ox, oy = np.meshgrid(offs, offs)
+            k = offs.shape[0] ** 2
             pts = (xy[:, None, :] + np.stack([ox.ravel(), oy.ravel()], axis=1)[None]).reshape(-1, 2)
             rc = grid.world_to_cell(pts)
             ok = grid.in_bounds(rc)
+            fine_occ = grid.data >= OCCUPIED
+            if fine_occ.any():
+                from scipy import ndimage
+
+                reach = int(np.ceil((half + self.resolution_m) / step))
+                near = ndimage.binary_dilation(
+                    fine_occ, structure=np.ones((2 * reach + 1, 2 * reach + 1), dtype=bool)
+                )
+                centre = grid.world_to_cell(xy)
+                c_ok = grid.in_bounds(centre)
+                col_near = np.zeros(xy.shape[0], dtype=bool)
+                col_near[c_ok] = near[centre[c_ok, 0], centre[c_ok, 1]]
+                seen_free = np.zeros(pts.shape[0], dtype=bool)
+                seen_free[ok] = grid.data[rc[ok, 0], rc[ok, 1]] == FREE
+                ok &= ~(np.repeat(col_near, k) & seen_free)
             data[rc[ok, 0], rc[ok, 1]] = OCCUPIED
         return GridMap(data, grid.resolution_m, grid.origin_xy)
 

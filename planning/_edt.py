@@ -14,6 +14,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from planning.footprint import Footprint
+
 
 @njit(cache=True, nogil=True)
 def _column_pass(feature, big, want_index):  # type: ignore[no-untyped-def]
@@ -127,56 +129,63 @@ def nearest_feature(
 
 
 @njit(cache=True, nogil=True)
-def _clearance_cost(sq, res, r_inflated, known_free, clearance_distance, clearance_weight):  # type: ignore[no-untyped-def]
+def _clearance_cost(  # type: ignore[no-untyped-def]
+    sq, res, radius, margin, space, clearance_distance, clearance_weight, margin_weight
+):
     h, w = sq.shape
     dist = np.empty((h, w), dtype=np.float64)
     trav = np.empty((h, w), dtype=np.bool_)
     cost = np.empty((h, w), dtype=np.float64)
     half = 0.5 * res
+    r_inflated = radius + margin
     shaped = clearance_distance > 0 and clearance_weight > 0
+    in_margin = margin > 0 and margin_weight > 0
     for r in range(h):
         for c in range(w):
             d = max(np.sqrt(sq[r, c]) * res - half, 0.0)
             dist[r, c] = d
-            t = known_free[r, c] and d >= r_inflated
+            t = space[r, c] and d >= radius
             trav[r, c] = t
             if not t:
                 cost[r, c] = np.inf
-            elif shaped:
+                continue
+            # the same operations, in the same order, as planning.footprint.Footprint.cost
+            v = 1.0
+            if shaped:
                 excess = max(d - r_inflated, 0.0)
-                penalty = min(max(1.0 - excess / clearance_distance, 0.0), 1.0)
-                cost[r, c] = 1.0 + clearance_weight * penalty
-            else:
-                cost[r, c] = 1.0
+                v = v + clearance_weight * min(max(1.0 - excess / clearance_distance, 0.0), 1.0)
+            if in_margin:
+                v = v + margin_weight * min(max((r_inflated - d) / margin, 0.0), 1.0)
+            cost[r, c] = v
     return dist, trav, cost
 
 
 def clearance_and_cost(
     obstacle: NDArray[np.bool_],
     resolution_m: float,
-    r_inflated_m: float,
+    footprint: Footprint,
     space: NDArray[np.bool_],
-    clearance_distance_m: float,
-    clearance_weight: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
     """The costmap layers in one pass after the transform (``planning.costmap.Costmap``):
 
     - ``distance_m = max(edt(obstacle) * res - res / 2, 0)`` (clearance of cell centres),
-    - ``traversable = space & (distance_m >= r_inflated_m)``,
-    - ``cost = 1 + clearance_weight * clip(1 - max(d - r_inflated, 0) / clearance_distance,
-      0, 1)`` where traversable, else ``inf`` (``1`` when the shaping is off),
+    - ``traversable = space & (distance_m >= footprint.radius_m)`` (no physical collision),
+    - ``cost = footprint.cost(distance_m)`` where traversable, else ``inf``,
 
-    bit-identical to the numpy expressions, without their eight full-grid temporaries.
+    bit-identical to the numpy expressions, without their full-grid temporaries.
     ``obstacle`` must contain at least one ``True`` cell.
     """
     sq, _, _ = _edt_sq(np.ascontiguousarray(obstacle, dtype=np.bool_), False)
+    fp = footprint
     return _clearance_cost(  # type: ignore[no-any-return]
         sq,
         float(resolution_m),
-        float(r_inflated_m),
+        float(fp.radius_m),
+        float(fp.safety_margin_m),
         np.ascontiguousarray(space, dtype=np.bool_),
-        float(clearance_distance_m),
-        float(clearance_weight),
+        float(fp.clearance_distance_m),
+        float(fp.clearance_weight),
+        float(fp.margin_weight),
     )
 
 

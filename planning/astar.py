@@ -29,6 +29,9 @@ from planning.errors import PlanningError, PlanningInputError
 
 __all__ = [
     "PlanResult",
+    "StartInCollisionError",
+    "UnreachableError",
+    "connected_to",
     "cost_range",
     "costmap_of",
     "plan",
@@ -38,6 +41,15 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+
+class UnreachableError(PlanningError):
+    """A* exhausted the start's connected free space without reaching the goal."""
+
+
+class StartInCollisionError(PlanningError):
+    """The robot's physical footprint at the start overlaps an obstacle of the map and no
+    recovery (backing out along the recorded trajectory) was possible."""
 
 
 @dataclass(slots=True)
@@ -55,6 +67,12 @@ class PlanResult:
     :param start_snapped: the requested start was not free and was moved.
     :param goal_snapped: the requested goal was not free and was moved.
     :param costmap_time_s: time to build the costmap when `plan_on_grid` built it, s.
+    :param start_in_collision: the requested start's physical footprint overlapped an
+        obstacle of the map (`planning.footprint`).
+    :param retreat_m: length of the recovery prefix backing out along the recorded
+        trajectory (0 when none), m; the prefix is ``path_xy[:retreat_vertices + 1]``.
+    :param retreat_vertices: number of ``path_xy`` vertices before the point where the
+        retreat ended and the A* path begins.
     """
 
     path_xy: NDArray[np.float64]
@@ -67,6 +85,9 @@ class PlanResult:
     start_snapped: bool = False
     goal_snapped: bool = False
     costmap_time_s: float = 0.0
+    start_in_collision: bool = False
+    retreat_m: float = 0.0
+    retreat_vertices: int = 0
 
 
 _warm = False
@@ -187,8 +208,8 @@ def snap_to_free(
         else (
             "unknown space"
             if g.data[r, c] < 0 and not costmap.config.unknown_traversable
-            else f"too close to an obstacle (clearance {costmap.distance_m[r, c]:.2f} m "
-            f"< {costmap.inflated_radius_m:.2f} m)"
+            else f"collision (clearance {costmap.distance_m[r, c]:.2f} m "
+            f"< robot radius {costmap.robot_radius_m:.2f} m)"
         )
     )
     raise PlanningInputError(
@@ -201,25 +222,109 @@ def plan(
     start_xy: ArrayLike,
     goal_xy: ArrayLike,
     heuristic_weight: float = 1.0,
+    retreat_xy: ArrayLike | None = None,
 ) -> PlanResult:
-    """Shortest clearance-weighted path from ``start_xy`` to ``goal_xy`` (map frame, m).
+    """Shortest footprint-cost path from ``start_xy`` to ``goal_xy`` (map frame, m).
 
-    Start and goal are snapped to the nearest traversable cell within
-    ``costmap.config.snap_radius_m``. With ``clearance_weight = 0`` the path length is the
-    optimal 8-connected (octile) length between the two cells. Every cell of the path is
-    traversable, i.e. at least ``robot_radius + safety_margin`` from any obstacle.
+    Every cell of the path is traversable: the robot's physical footprint overlaps no
+    obstacle (`planning.footprint`); the safety margin and the clearance band only cost
+    more, so a start or goal inside the margin plans out of it. With ``clearance_weight =
+    0`` and ``margin_weight = 0`` the length is the optimal 8-connected (octile) length.
+    The goal, and a start in unknown space, snap to the nearest traversable cell within
+    ``costmap.config.snap_radius_m``.
+
+    A start *in collision* on the map (the map moved under the robot) is recovered, with
+    ``retreat_xy`` (the recorded trajectory, (N, 2), oldest first): the path first backs
+    out along it to the first collision-free point (`planning.retreat`), then plans on. So
+    does a start whose free space the map no longer connects to the goal: it backs out to
+    the first point connected to it. Without ``retreat_xy`` a start in collision snaps
+    like the goal (``start_in_collision`` says so).
 
     :param heuristic_weight: 1 for optimal A*; > 1 trades optimality for speed.
+    :param retreat_xy: recorded trajectory to back out along (see above), m.
     :raises PlanningInputError: start/goal non-finite, outside the map, or blocked with no
         free cell within the snap radius.
-    :raises PlanningError: the goal is not reachable from the start.
+    :raises StartInCollisionError: the start is in collision and cannot back out.
+    :raises UnreachableError: the goal is not reachable from the start (nor from any point
+        of the recorded trajectory within ``retreat_max_m``).
     """
+    from planning.retreat import RetreatError, retreat_path
+
     if not (math.isfinite(heuristic_weight) and heuristic_weight >= 1.0):
         raise PlanningInputError(f"heuristic_weight must be >= 1, got {heuristic_weight}")
-    warmup()
-    t0 = time.perf_counter()
     sx, sy = _xy(start_xy, "start")
     gx, gy = _xy(goal_xy, "goal")
+    if retreat_xy is None:
+        return _plan(costmap, (sx, sy), (gx, gy), heuristic_weight)
+    t0 = time.perf_counter()
+    max_m = costmap.config.retreat_max_m
+    collides = _start_collides(costmap, sx, sy)
+    try:
+        if not collides:
+            return _plan(costmap, (sx, sy), (gx, gy), heuristic_weight)
+        try:
+            prefix = retreat_path(costmap, (sx, sy), retreat_xy, max_length_m=max_m)
+        except RetreatError as exc:
+            d = float(costmap.clearance_xy([(sx, sy)])[0])
+            raise StartInCollisionError(
+                f"start ({sx:.3f}, {sy:.3f}) is in collision on the map "
+                f"({costmap.footprint.describe(d)}) and cannot back out: {exc}"
+            ) from None
+        end = (float(prefix[-1, 0]), float(prefix[-1, 1]))
+        result = _plan(costmap, end, (gx, gy), heuristic_weight)
+    except UnreachableError as exc:
+        # The map closed around the robot? Back out to where it connects to the goal.
+        target = connected_to(costmap, (gx, gy))
+        try:
+            prefix = retreat_path(costmap, (sx, sy), retreat_xy, target, max_length_m=max_m)
+        except RetreatError as why:
+            raise UnreachableError(f"{exc}; backing out: {why}") from None
+        end = (float(prefix[-1, 0]), float(prefix[-1, 1]))
+        result = _plan(costmap, end, (gx, gy), heuristic_weight)
+    from planning.paths import path_length
+
+    path = np.vstack([prefix[:-1], result.path_xy])
+    retreat_m = path_length(prefix)
+    result.path_xy = path
+    result.length_m += retreat_m
+    result.retreat_m = retreat_m
+    result.retreat_vertices = len(prefix) - 1
+    result.start_xy = (sx, sy)
+    result.start_snapped = False
+    result.start_in_collision = collides
+    result.time_s = time.perf_counter() - t0
+    log.info("plan backs out %.2f m along the recorded trajectory first", retreat_m)
+    return result
+
+
+def _start_collides(costmap: Costmap, x: float, y: float) -> bool:
+    _, inside = costmap.cells_of([(x, y)])
+    return bool(inside[0]) and bool(costmap.in_collision_xy([(x, y)])[0])
+
+
+def connected_to(costmap: Costmap, xy: tuple[float, float]) -> NDArray[np.bool_]:
+    """(H, W) bool: cells connected to ``xy``'s (snapped) cell through traversable cells."""
+    from planning import _frontier_kernel as fkernel
+
+    fkernel.warmup()
+    (r, c), _ = snap_to_free(costmap, xy, what="goal")
+    h, w = costmap.shape
+    wp = w + 2
+    seen = fkernel.reachable_padded(costmap.padded_cost().ravel(), wp, (r + 1) * wp + c + 1)
+    return np.asarray(seen.reshape(h + 2, wp)[1:-1, 1:-1])
+
+
+def _plan(
+    costmap: Costmap,
+    start_xy: tuple[float, float],
+    goal_xy: tuple[float, float],
+    heuristic_weight: float,
+) -> PlanResult:
+    warmup()
+    t0 = time.perf_counter()
+    sx, sy = start_xy
+    gx, gy = goal_xy
+    in_collision = _start_collides(costmap, sx, sy)
     (sr, sc), s_snap = snap_to_free(costmap, (sx, sy), what="start")
     (gr, gc), g_snap = snap_to_free(costmap, (gx, gy), what="goal")
     wp = costmap.shape[1] + 2
@@ -240,7 +345,7 @@ def plan(
         _release(work)
     elapsed = time.perf_counter() - t0
     if len(path_idx) == 0:
-        raise PlanningError(
+        raise UnreachableError(
             f"goal ({gx:.3f}, {gy:.3f}) is unreachable from start ({sx:.3f}, {sy:.3f}) "
             f"for a {costmap.robot_radius_m:.2f} m robot ({expanded} cells searched)"
         )
@@ -253,6 +358,7 @@ def plan(
         (sx, sy, s_snap),
         (gx, gy, g_snap),
     )
+    result.start_in_collision = in_collision
     log.debug("A*: %.2f m, %d cells expanded in %.1f ms", result.length_m, expanded, elapsed * 1e3)
     return result
 

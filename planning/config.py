@@ -27,6 +27,12 @@ class PlanningConfig(StrictModel):
     margin_speed_fraction: float = Field(
         0.4, gt=0, le=1, description="speed limit at the robot radius, fraction of the top speed"
     )
+    retreat_max_m: float = Field(
+        5.0,
+        gt=0,
+        description="a start in collision (or cut off from the goal) backs out along the"
+        " recorded trajectory at most this far before planning on (planning.retreat)",
+    )
     frontier_min_size_m: float = Field(0.75, ge=0, description="explore_lite's default")
     frontier_distance_weight: float = Field(1.0, ge=0)
     frontier_size_weight: float = Field(0.5, ge=0)
@@ -44,6 +50,12 @@ class PlanningConfig(StrictModel):
     )
     frontier_blacklist_radius_m: float = Field(
         0.5, ge=0, description="frontiers near a blacklisted goal are skipped"
+    )
+    frontier_goal_reach_m: float = Field(
+        2.0,
+        ge=0,
+        description="a frontier's goal may lie this far (beyond the inflated radius) from it;"
+        " farther frontiers are unreachable",
     )
     frontier_goal_reached_m: float = Field(0.5, gt=0, description="goal reached within this")
     frontier_min_unknown_area_m2: float = Field(

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from perception.geometry import Pose2, normalize_angle, project_on_segments
 from planning.config import ControllerConfig, RobotLimits
 from planning.errors import PlanningInputError
+from planning.footprint import Footprint
 
 __all__ = ["PathFollower"]
 
@@ -31,12 +32,19 @@ class PathFollower:
     :param config: look-ahead, limits, tolerances.
     :param robot: the robot's limits (the configuration's ``robot`` section); the smaller of
         robot and controller limits is used. None: the controller's alone.
+    :param footprint: optional `planning.footprint.Footprint`: with a clearance passed to
+        :meth:`compute`, the speed is limited inside its safety margin
+        (`Footprint.speed_limit`), so tight doors and pockets are driven slowly.
     """
 
     def __init__(
-        self, config: ControllerConfig | None = None, robot: RobotLimits | None = None
+        self,
+        config: ControllerConfig | None = None,
+        robot: RobotLimits | None = None,
+        footprint: Footprint | None = None,
     ) -> None:
         self.config = config if config is not None else ControllerConfig.model_validate({})
+        self.footprint = footprint
         c = self.config
         r = robot if robot is not None else c  # the controller's own limits alone
         self.v_max = min(c.max_linear_mps, float(r.max_linear_mps))
@@ -100,11 +108,18 @@ class PathFollower:
         return self._path
 
     # --- control ------------------------------------------------------------------------
-    def compute(self, pose: Pose2, dt_s: float) -> tuple[float, float]:
+    def compute(
+        self, pose: Pose2, dt_s: float, clearance_m: float | None = None
+    ) -> tuple[float, float]:
         """Velocity command (v m/s, w rad/s) for the robot at ``pose`` (path frame).
 
         Sets ``done`` when the last point is within ``goal_tolerance_m`` (and the final
         heading, if requested, within ``goal_tolerance_rad``); then returns (0, 0).
+
+        :param clearance_m: the robot's clearance on the map now, m; with a ``footprint``
+            it limits the speed inside the safety margin. A clearance the footprint calls a
+            collision (the map moved under the robot, which stands there regardless, e.g.
+            backing out along its trajectory) gets the slowest margin speed.
         """
         if self._path is None or self.done:
             self._v = self._w = 0.0
@@ -150,6 +165,9 @@ class PathFollower:
             u = min(u, self.w_max / abs(kappa))
         # ramp down to stop at the goal: v^2 = 2 a d
         u = min(u, math.sqrt(2.0 * self.a_max * max(d_goal - 0.75 * c.goal_tolerance_m, 0.0)))
+        fp = self.footprint
+        if fp is not None and clearance_m is not None and math.isfinite(clearance_m):
+            u = min(u, fp.speed_limit(max(clearance_m, fp.radius_m), self.v_max))
         u = max(u, _MIN_SPEED_MPS)
         self.feedback = "driving backwards" if self.backwards else "driving"
         v = -u if self.backwards else u

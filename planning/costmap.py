@@ -1,10 +1,13 @@
-"""Costmap of a circular robot: obstacles, Euclidean distance transform, clearance cost.
+"""Costmap of a circular robot: obstacles, Euclidean distance transform, footprint costs.
 
 Depth-camera paper III-D: "For collision checks in the projected map, we assume a circular
 robot model [...] collision checks in constant time, once a distance transform of the 2D
-obstacle map is computed." ``distance_m`` is that distance transform; a cell is traversable
-when the robot's disc centred there touches no obstacle (plus a safety margin), and unknown
-space is traversable only when the configuration says so.
+obstacle map is computed." ``distance_m`` is that distance transform. What a clearance
+means is `planning.footprint.Footprint`'s, the one model all of navigation shares: a cell
+is traversable when the robot's *physical* disc centred there touches no obstacle (and the
+cell is known free, or unknown and the configuration allows it); the safety margin and the
+clearance band are step costs, never walls (Nav2's inscribed vs lethal), so a robot inside
+the margin, a narrow door or a pocket plans like anywhere else, only at a higher cost.
 
 Cells follow `perception.grid.GridMap`: ``[row, col]`` with row 0 at the lowest y.
 """
@@ -82,13 +85,13 @@ class Costmap:
     :param distance_m: (H, W) float64, clearance of each cell centre: the Euclidean
         distance to the nearest obstacle cell centre minus half a cell (the obstacle's face),
         m; 0 in obstacles, ``inf`` when the map has no obstacle.
-    :param traversable: (H, W) bool, the robot centred here is at least
-        ``robot_radius_m + safety_margin_m`` from every obstacle, and the cell is known free
-        (or unknown with ``config.unknown_traversable``).
+    :param traversable: (H, W) bool, the robot's physical disc centred here touches no
+        obstacle (``distance_m >= robot_radius_m``: `Footprint.in_collision` is False), and
+        the cell is known free (or unknown with ``config.unknown_traversable``).
     :param cost: (H, W) float64 step-cost multiplier >= 1 (``inf`` where not traversable):
-        ``1 + clearance_weight * max(0, 1 - (d - r_inflated) / clearance_distance_m)``,
-        times ``unknown_cost_factor`` in unknown cells. Multipliers >= 1 keep the octile
-        heuristic admissible.
+        `Footprint.cost` of the clearance (high inside the safety margin, falling through
+        the clearance band to 1), times ``unknown_cost_factor`` in unknown cells.
+        Multipliers >= 1 keep the octile heuristic admissible.
     """
 
     grid: GridMap
@@ -130,7 +133,7 @@ class Costmap:
             extra = _extra_mask(grid, extra_obstacles, cfg.occupied_threshold) & ~obstacle
             obstacle = obstacle | extra
         res = grid.resolution_m
-        r_inflated = robot_radius_m + cfg.safety_margin_m
+        fp = Footprint.from_config(robot_radius_m, cfg)
         has_obstacle = bool(obstacle.any())
         plain = not (extra is not None and extra.any() and cfg.extra_clearance_weight > 0) and not (
             cfg.unknown_traversable and cfg.unknown_cost_factor != 1.0
@@ -142,9 +145,7 @@ class Costmap:
             space = (
                 known_free | (grid.unknown() & ~obstacle) if cfg.unknown_traversable else known_free
             )
-            distance_m, traversable, cost = clearance_and_cost(
-                obstacle, res, r_inflated, space, cfg.clearance_distance_m, cfg.clearance_weight
-            )
+            distance_m, traversable, cost = clearance_and_cost(obstacle, res, fp, space)
             return cls(grid, float(robot_radius_m), cfg, obstacle, distance_m, traversable, cost)
         if has_obstacle:
             # Depth-camera paper III-D: the distance transform makes the disc check O(1).
@@ -156,19 +157,14 @@ class Costmap:
             distance_m = np.full(obstacle.shape, np.inf)
         known_free = (grid.data >= 0) & ~obstacle
         space = known_free | (grid.unknown() & ~obstacle) if cfg.unknown_traversable else known_free
-        traversable = space & (distance_m >= r_inflated)
+        traversable = space & ~fp.in_collision(distance_m)
+        base = fp.cost(distance_m)
         cost = np.full(obstacle.shape, np.inf)
-        if cfg.clearance_distance_m > 0 and cfg.clearance_weight > 0:
-            excess = np.clip(distance_m - r_inflated, 0.0, None)
-            penalty = np.clip(1.0 - excess / cfg.clearance_distance_m, 0.0, 1.0)
-            base = 1.0 + cfg.clearance_weight * penalty
-        else:
-            base = np.ones(obstacle.shape)
         if extra is not None and extra.any() and cfg.extra_clearance_weight > 0:
             # Obstacles only the extra (live) map knows, e.g. a person on the path: a detour
             # keeps well away, since only their near side has been seen (depth-camera IV-C).
             d_extra = distance_cells(extra) * res - 0.5 * res
-            excess = np.clip(d_extra - r_inflated, 0.0, None)
+            excess = np.clip(d_extra - fp.inflated_radius_m, 0.0, None)
             scale = max(cfg.extra_clearance_distance_m, 1e-9)
             base = base + cfg.extra_clearance_weight * np.clip(1.0 - excess / scale, 0.0, 1.0)
         if cfg.unknown_traversable and cfg.unknown_cost_factor != 1.0:
@@ -208,8 +204,20 @@ class Costmap:
 
     @property
     def inflated_radius_m(self) -> float:
-        """Robot radius plus safety margin: the clearance every traversable cell has, m."""
+        """Robot radius plus safety margin, m: the outer edge of the costly margin (cells
+        this clear are "clear"; traversable cells need only the robot radius)."""
         return self.robot_radius_m + self.config.safety_margin_m
+
+    def in_collision_xy(self, xy: ArrayLike) -> NDArray[np.bool_]:
+        """(N,) bool: the robot's physical footprint centred at each (N, 2) map point
+        overlaps an obstacle of this map (`Footprint.in_collision`); outside the map counts
+        as a collision. Unknown cells are not collisions (they are merely not traversable
+        unless configured so)."""
+        rc, inside = self.cells_of(xy)
+        out = np.ones(len(rc), dtype=bool)
+        r, c = rc[inside, 0], rc[inside, 1]
+        out[inside] = self.obstacle[r, c] | (self.distance_m[r, c] < self.robot_radius_m)
+        return out
 
     def cells_of(self, xy: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
         """(N, 2) world points -> ((N, 2) ``(row, col)``, (N,) in-bounds mask)."""
@@ -219,7 +227,8 @@ class Costmap:
         return rc, inside
 
     def is_free_xy(self, xy: ArrayLike) -> NDArray[np.bool_]:
-        """(N,) bool: the robot centred at each (N, 2) map-frame point is collision-free.
+        """(N,) bool: the robot centred at each (N, 2) map-frame point is traversable
+        (collision-free, and in known free space unless unknown is traversable).
 
         Points outside the map are not free.
         """

@@ -6,14 +6,17 @@ counts as unknown); frontier cells are grouped by 8-connectivity, groups smaller
 unknown cells touching an obstacle (the uncertain fringe of walls) and enclosed unknown
 pockets smaller than ``frontier_min_unknown_area_m2`` (speckle between rays) are not
 unknown space to explore. Each group gets a goal: the reachable traversable
-cell, within a short radius of the group, nearest to the group's middle cell. The cost is
+cell, within ``frontier_goal_reach_m`` of the group, nearest to the group's middle cell. The cost is
 explore_lite's ``distance_weight * path_distance - size_weight * size`` (the path distance
 comes from one Dijkstra pass from the robot over the costmap, so "reachable" is exact).
 `FrontierExplorer` picks the cheapest goal and commits to its frontier while it exists,
 blacklists goals that make no progress within
 ``frontier_progress_timeout_s``, that the caller reports unreachable, or that were reached
 while their frontier persisted; exploration is *complete* when no reachable,
-non-blacklisted frontier remains.
+non-blacklisted frontier remains and the robot's reachable free space connects to home,
+and *stuck* when none remains because the map cuts the robot off (`FrontierExplorer`).
+Reachability and goals use the costmap's footprint (`planning.footprint`): the physical
+radius decides, the safety margin only costs; goals keep out of the margin when they can.
 """
 
 from __future__ import annotations
@@ -45,8 +48,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-_GOAL_SEARCH_EXTRA_M = 0.6  # goals may lie this far (beyond the inflated radius) from a frontier
 
 
 @dataclass(slots=True)
@@ -198,11 +199,17 @@ def frontier_goals(
     # reachable cells close to a frontier, assigned to that frontier's label. (planning._edt:
     # exact like scipy's distance_transform_edt with indices — the same nearest cells on the
     # mission maps — resolved only within the search radius, several times faster.)
-    radius_cells = (costmap.inflated_radius_m + _GOAL_SEARCH_EXTRA_M) / res
+    # A frontier at the far end of a tunnel lies beyond a stretch the map shows narrower
+    # than it is (walls seen at grazing angles): its goal is the reachable cell nearest to
+    # it within frontier_goal_reach_m, and driving there maps that stretch.
+    radius_cells = (costmap.inflated_radius_m + cfg.frontier_goal_reach_m) / res
     d_front, ir, ic = nearest_feature_within(mask, radius_cells)
     cand = reachable & (d_front * 1.0 <= radius_cells)
     cand_rc = np.argwhere(cand)
     cand_label = labels[ir[cand], ic[cand]]
+    # Goals keep out of the footprint's safety margin where the frontier allows (a goal in
+    # the margin is still a goal: a pocket narrower than the margin is explored too).
+    cand_clear = costmap.distance_m[cand] >= costmap.inflated_radius_m
     frontiers: list[Frontier] = []
     objects = ndimage.find_objects(labels)
     for lab in range(1, n + 1):
@@ -217,6 +224,8 @@ def frontier_goals(
         centroid = centres.mean(axis=0)
         mid = centres[int(np.argmin(np.hypot(*(centres - centroid).T)))]
         sel = cand_label == lab
+        if (sel & cand_clear).any():
+            sel &= cand_clear
         goal: tuple[float, float] | None = None
         goal_cell: tuple[int, int] | None = None
         if sel.any():
@@ -315,13 +324,23 @@ class FrontierExplorer:
     """Choose frontier goals until no reachable frontier remains.
 
     Call :meth:`next_goal` periodically (e.g. every ``replan_period_s``) with the current
-    map; it returns the goal to drive to, or None. ``complete`` becomes True when no
-    reachable, non-blacklisted frontier is left.
+    map; it returns the goal to drive to, or None. When no reachable, non-blacklisted
+    frontier is left the exploration is either
+
+    - ``complete``: the robot's reachable free space connects to home (if given): the map
+      leaves nothing to explore that the robot could get to; or
+    - ``stuck``: the map encloses the robot in free space that does not even connect to
+      home (where it came from, so the map is wrong about the way out, or the robot is
+      trapped): "no frontier" says nothing about the world then. The caller recovers
+      (backs out along its trajectory, `planning.retreat`) and asks again.
     """
 
     config: PlanningConfig = field(default_factory=lambda: PlanningConfig.model_validate({}))
     blacklist: list[tuple[float, float]] = field(default_factory=list)
     complete: bool = False
+    stuck: bool = False
+    #: the robot's reachable free space when the last search found no frontier, m^2
+    reachable_area_m2: float = math.nan
     feedback: str = "not started"
     frontiers: list[Frontier] = field(default_factory=list)
     goals_chosen: int = 0
@@ -354,13 +373,22 @@ class FrontierExplorer:
         return False
 
     def next_goal(
-        self, grid: GridMap, costmap: Costmap, robot_xy: ArrayLike, now_s: float
+        self,
+        grid: GridMap,
+        costmap: Costmap,
+        robot_xy: ArrayLike,
+        now_s: float,
+        home_xy: ArrayLike | None = None,
     ) -> tuple[float, float] | None:
         """The frontier goal to pursue now (map frame, m), or None.
 
         Blacklists the current goal when it was reached (its frontier survived) or when the
         robot got no closer by ``frontier_progress_min_m`` within
-        ``frontier_progress_timeout_s``.
+        ``frontier_progress_timeout_s``. With no goal left, sets ``complete`` or ``stuck``
+        (class docstring; without ``home_xy`` never ``stuck``).
+
+        :param robot_xy: where reachability is measured from: the robot, or where backing
+            out of a collision on the map would take it (`planning.retreat`).
         """
         cfg = self.config
         xy = np.asarray(robot_xy, dtype=np.float64).reshape(2)
@@ -382,15 +410,41 @@ class FrontierExplorer:
         self.frontiers = frontiers
         usable = [f for f in frontiers if f.reachable and not self._is_blacklisted(f)]
         if not usable:
-            self.complete = True
             self._goal = None
-            self.feedback = (
-                f"exploration complete ({len(frontiers)} frontiers left, "
+            left = (
+                f"{len(frontiers)} frontiers left, "
                 f"{sum(not f.reachable for f in frontiers)} unreachable, "
-                f"{len(self.blacklist)} blacklisted)"
+                f"{len(self.blacklist)} blacklisted"
             )
+            try:
+                region = reachable_mask(costmap, xy)
+            except PlanningInputError as exc:
+                self.complete, self.stuck = False, True
+                self.feedback = f"exploration stuck: {exc} ({left})"
+                return None
+            self.reachable_area_m2 = float(region.sum()) * costmap.resolution_m**2
+            home_ok = True
+            if home_xy is not None:
+                rc, inside = costmap.cells_of(np.asarray(home_xy, dtype=float).reshape(1, 2))
+                home_ok = bool(inside[0]) and bool(region[rc[0, 0], rc[0, 1]])
+                if not home_ok and bool(inside[0]):
+                    # home itself may sit in the margin's snap range (a start by a wall)
+                    try:
+                        (hr, hc), _ = snap_to_free(costmap, home_xy, what="home")
+                        home_ok = bool(region[hr, hc])
+                    except PlanningInputError:
+                        home_ok = False
+            self.complete, self.stuck = home_ok, not home_ok
+            if home_ok:
+                self.feedback = f"exploration complete ({left})"
+            else:
+                self.feedback = (
+                    f"exploration stuck: the robot's free space on the map "
+                    f"({self.reachable_area_m2:.1f} m^2) does not connect to home ({left})"
+                )
             return None
         self.complete = False
+        self.stuck = False
         if self._goal is not None:
             # Commit to the current frontier while any of it remains near the goal (no
             # dithering between frontiers of similar cost), following its goal point as

@@ -3,16 +3,19 @@
 "In case of a map update, it checks whether the previous plan is still valid and replans
 the path only if necessary." `Replanner` holds the current plan to one goal and, on every
 `update`, checks the *remaining* part of the path (from the vertex nearest the robot) on
-the new costmap; it replans when that part is blocked (an obstacle within the bare robot
-radius: plans are made with radius + ``safety_margin_m``, so the margin is a hysteresis
-against replanning on sensor noise), when the robot has left the path, or when there is
-no plan yet. Each replan is counted with its reason.
+the new costmap; it replans when that part is blocked (the robot's physical footprint,
+`planning.footprint`, would overlap an obstacle: plans keep off the costly safety margin
+where there is room, so the margin is a hysteresis against replanning on sensor noise),
+when the robot has left the path, or when there is no plan yet. Each replan is counted
+with its reason.
 
 With ``incremental=True`` a replan does not search from scratch: `HomeField` keeps the
 cost-to-go field of the goal (home) and repairs it where the costmap changed (D* Lite,
 Koenig & Likhachev 2002), so a replan on an unchanged or locally changed map reads the
 path off the field in milliseconds; its cost is the cost a fresh A* finds on the same
-costmap (the path may differ where several are equally short).
+costmap (the path may differ where several are equally short). A robot the map puts in
+collision, or that the field cannot connect to the goal, is planned by ``planner``
+instead (the mission's backs out along the recorded trajectory, `planning.retreat`).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from perception.grid import GridMap
 from planning.astar import PlanResult, cost_range, plan, result_from_cells, snap_to_free
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
-from planning.errors import PlanningError
+from planning.errors import PlanningError, PlanningInputError
 from planning.paths import path_is_valid
 
 __all__ = ["HomeField", "ReplanEvent", "Replanner", "warmup"]
@@ -123,19 +126,30 @@ class Replanner:
             elif map_version is None or map_version != self._map_version:
                 self.checks += 1
                 # depth-camera paper III-D: is the previous plan still valid? Valid means
-                # the bare robot radius is clear; new plans keep radius + safety margin, so
-                # a plan is not dropped for obstacle cells that merely shift by noise.
+                # no collision of the physical footprint; new plans keep out of the costly
+                # margin where they can, so a plan is not dropped for obstacle cells that
+                # merely shift by noise.
+                # A recovery prefix (backing out along the recorded trajectory through
+                # cells the map calls collisions, `planning.retreat`) is not re-checked:
+                # it was physically driven; the plan from where it ends is.
+                start = max(i, self.plan.retreat_vertices)
                 if not path_is_valid(
-                    path, costmap, start_index=i, clearance_m=costmap.robot_radius_m
+                    path, costmap, start_index=start, clearance_m=costmap.robot_radius_m
                 ):
                     reason = "path blocked"
         self._map_version = map_version
         if reason is None:
             return False
         try:
-            if self.field is not None:
-                new = self.field.plan(costmap, xy)
-            else:
+            new = None
+            if self.field is not None and not bool(costmap.in_collision_xy(xy[None, :])[0]):
+                try:
+                    new = self.field.plan(costmap, xy)
+                except PlanningInputError:
+                    raise
+                except PlanningError:
+                    new = None  # cut off from the goal on the field: let the planner recover
+            if new is None:
                 new = self._planner(costmap, xy, self.goal_xy)
         except Exception:
             self.plan = None

@@ -8,6 +8,7 @@ from py_trees.common import Status
 from behaviors.conditions import (
     BatteryBelow,
     ExplorationComplete,
+    ExplorationStuck,
     IsHome,
     MissionTimeExceeded,
     PathHomeConsistent,
@@ -84,6 +85,17 @@ def test_exploration_complete_and_resumed(setup) -> None:
     mission.exploration_complete = False
     mission.exploration_ended = True
     assert _tick(leaf) == Status.SUCCESS
+
+
+def test_exploration_stuck_is_not_complete(setup) -> None:
+    _, _, mission = setup
+    stuck, complete = ExplorationStuck(), ExplorationComplete()
+    assert _tick(stuck) == Status.FAILURE and "no outcome" in stuck.feedback_message
+    mission.exploration_outcome = "stuck"
+    assert _tick(stuck) == Status.SUCCESS
+    assert _tick(complete) == Status.FAILURE  # stuck is not "nothing left to explore"
+    mission.exploration_outcome, mission.exploration_complete = "complete", True
+    assert _tick(stuck) == Status.FAILURE and _tick(complete) == Status.SUCCESS
 
 
 def test_path_home_consistent(setup) -> None:

@@ -61,6 +61,7 @@ def test_builtins_are_registered() -> None:
         "MissionTimeExceeded",
         "BatteryBelow",
         "ExplorationComplete",
+        "ExplorationStuck",
         "PathHomeConsistent",
         "BackUp",
         "Spin",

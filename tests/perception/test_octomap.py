@@ -66,6 +66,26 @@ def test_overlay_marks_obstacles_in_the_2d_grid() -> None:
     assert _occupied(g, 4.05, 0.0) and not _occupied(g, 3.1, 0.0, tol_cells=0)
 
 
+def test_overlay_keeps_a_wall_where_the_fine_map_sees_it() -> None:
+    # a wall face exactly on a voxel boundary (x = 2.0): noisy points on both sides of it
+    # occupy the voxel column [1.9, 2.0] too; where the fine (lidar) map sees the wall and
+    # the free space in front of it, the wall stays where the fine map puts it
+    rng = np.random.default_rng(1)
+    wall = _grid_pts(2.0, 2.0, -1.0, 1.0, 0.1, 0.45, step=0.01)
+    wall[:, 0] += rng.normal(0.0, 0.004, len(wall))
+    om = OctoMap3D(resolution_m=0.1)
+    om.insert_cloud(Pose2(), wall, 0.4)
+    assert np.any(np.isclose(om.obstacle_cells_xy()[:, 0], 1.95))  # the straddling column
+    data = np.zeros((60, 60), dtype=np.int8)  # 3 x 3 m at 5 cm, origin (0, -1.5)
+    data[:, 40:] = 100  # the lidar's wall at x >= 2.0
+    g = om.overlay(GridMap(data, 0.05, (0.0, -1.5)))
+    assert not _occupied(g, 1.925, 0.0, tol_cells=0) and not _occupied(g, 1.975, 0.5, tol_cells=0)
+    assert _occupied(g, 2.025, 0.0, tol_cells=0)
+    # without the fine map's wall (it cannot see this obstacle) the column counts whole
+    g2 = om.overlay(GridMap(np.zeros((60, 60), dtype=np.int8), 0.05, (0.0, -1.5)))
+    assert _occupied(g2, 1.925, 0.0, tol_cells=0) and _occupied(g2, 1.975, 0.5, tol_cells=0)
+
+
 def test_log_odds_are_clamped() -> None:
     om = OctoMap3D(resolution_m=0.1, prob_hit=0.7, clamp_max=0.97)
     wall = _grid_pts(2.0, 2.0, -0.5, 0.5, 0.1, 0.4, step=0.02)

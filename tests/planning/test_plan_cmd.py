@@ -17,7 +17,7 @@ from planning.config import PlanningConfig
 def corridor_map(tmp_path: Path) -> Path:
     data = np.zeros((40, 200), dtype=np.int8)  # 10 m x 2 m at 5 cm
     data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = 100
-    data[:26, 100:102] = 100  # a wall with a 0.65 m gap at the top
+    data[:28, 100:102] = 100  # a wall with a 0.55 m gap at the top
     yaml_path, _ = write_map_server(GridMap(data, 0.05, (-1.0, -1.0)), tmp_path / "m.yaml")
     return yaml_path
 
@@ -47,7 +47,7 @@ def test_plan_human_summary_and_errors(
     ok = ["plan", str(corridor_map), "--from", "0,-0.5", "--to", "8,-0.5", "--robot-radius", "0.15"]
     assert main(ok) == 0
     assert "path" in capsys.readouterr().out
-    assert main(ok[:-2]) == 1  # the default 0.3 m robot does not fit through the 0.65 m gap
+    assert main(ok[:-2]) == 1  # the default 0.3 m robot (0.6 m wide) cannot pass the 0.55 m gap
     assert "unreachable" in capsys.readouterr().err
     assert main(["plan", str(corridor_map), "--from", "0,-0.5", "--to", "80,0"]) == 2
     assert "outside the map" in capsys.readouterr().err
