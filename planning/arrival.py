@@ -451,7 +451,10 @@ def check_arrival(
     # Each accepted pose is scored by how well *both* sensors fit there (ICP can converge
     # away from a better fit: in a corridor its coarse pass slides along the axis); the
     # best stands unless a pose farther than agree_m fits almost as well (ambiguous).
-    scores = {id(c): fit.score(c.delta) for c in full}
+    # Rounded: numpy's SIMD sums differ in the last bit between processes (array
+    # alignment), and two candidates that converged to the same pose must tie the same way
+    # (max keeps the first) in every process, or a campaign's rows stop being reproducible.
+    scores = {id(c): round(fit.score(c.delta), 9) for c in full}
     for c in full:
         c.score = scores[id(c)]
     check.candidates = [c.to_dict() for c in candidates]
