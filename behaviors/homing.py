@@ -135,9 +135,9 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
     def setup(self, **kwargs: Any) -> None:
         from perception.consistency import warmup
 
-        # load (or, in a fresh checkout, compile) the test's kernels before the first tick,
-        # not inside the first periodic check
-        warmup()
+        # load (or, in a fresh checkout, compile) the test's kernels while the mission
+        # starts, not inside the first periodic check (which waits for them if need be)
+        warmup.start()
 
     def initialise(self) -> None:
         self.cancel_job()
@@ -240,7 +240,7 @@ class FollowPath(AriadneBehaviour[FollowPathParams]):
     def setup(self, **kwargs: Any) -> None:
         from planning.replanning import warmup
 
-        warmup()  # load the home field's kernels before the first tick, not in a replan
+        warmup.start()  # the home field's kernels load while the mission starts
 
     def initialise(self) -> None:
         from planning.controller import PathFollower

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from perception.grid import GridMap
+from perception.warmup import Warmup
 from planning.astar import PlanResult, cost_range, plan, result_from_cells, snap_to_free
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
@@ -242,6 +243,10 @@ class HomeField:
             radius; step costs below 1.
         :raises PlanningError: the goal is not reachable from the start.
         """
+        warmup()  # (FollowPath's setup may be loading the kernels in the background)
+        return self._plan(costmap, start_xy)
+
+    def _plan(self, costmap: Costmap, start_xy: ArrayLike) -> PlanResult:
         from planning import _astar_kernel as ak
         from planning import _dstar_kernel as dk
 
@@ -300,21 +305,18 @@ class HomeField:
         )
 
 
-_warm = False
-
-
-def warmup() -> None:
-    """Load/compile the field's kernels on a tiny grid (so the first replan excludes JIT)."""
-    global _warm
-    if _warm:
-        return
+def _load_kernels() -> None:
     from planning.astar import warmup as astar_warmup
 
     astar_warmup()
     data = np.zeros((6, 6), dtype=np.int8)
     cm = Costmap.from_grid(GridMap(data, 1.0), 0.0, PlanningConfig(snap_radius_m=0.0))
     field = HomeField((0.5, 0.5))
-    field.plan(cm, (5.5, 5.5))
+    field._plan(cm, (5.5, 5.5))
     data[2, :4] = 100
-    field.plan(Costmap.from_grid(GridMap(data, 1.0), 0.0, cm.config), (4.5, 5.5))
-    _warm = True
+    field._plan(Costmap.from_grid(GridMap(data, 1.0), 0.0, cm.config), (4.5, 5.5))
+
+
+#: Load the field's kernels (numba cache) once: ``warmup()`` waits for them,
+#: ``warmup.start()`` loads them in the background (FollowPath's setup).
+warmup = Warmup(_load_kernels)

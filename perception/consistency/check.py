@@ -25,6 +25,7 @@ from perception.consistency.statistics import binomial_cutoffs, z_threshold
 from perception.errors import InputError
 from perception.geometry import FloatArray
 from perception.observation import LaserScan
+from perception.warmup import Warmup
 
 log = logging.getLogger(__name__)
 
@@ -92,16 +93,7 @@ class ConsistencyResult:
         }
 
 
-_WARM = False
-
-
-def warmup() -> None:
-    """Load the compiled kernels (numba cache) and scipy.stats once, outside any timing."""
-    global _WARM
-    if _WARM:
-        return
-    from scipy.stats import binom  # noqa: F401  (import cost, first use)
-
+def _load_kernels() -> None:
     scan = LaserScan(np.array([-0.5, 0.0, 0.5]), np.array([1.0, 1.0, 1.0]), 0.01, 10.0)
     poly = scan_polygon(scan, 5.0)
     assert poly is not None
@@ -115,7 +107,11 @@ def warmup() -> None:
         placed, np.array([0]), np.array([1]), np.ones(1), np.ones(1), 2.0, ConsistencyConfig()
     )
     binomial_cutoffs(np.array([3]), 0.015, 0.01)
-    _WARM = True
+
+
+#: Load the compiled kernels (numba cache) once, outside any timing: ``warmup()`` waits
+#: for them, ``warmup.start()`` loads them in the background (a leaf's setup).
+warmup = Warmup(_load_kernels)
 
 
 def check_consistency(
@@ -145,6 +141,7 @@ def check_consistency(
         for any more (a pre-empted leaf's job: `behaviors.jobs.CancelToken.check`).
     :raises InputError: inconsistent lengths or shapes.
     """
+    warmup()  # the kernels (a leaf's setup may be loading them in the background)
     n = len(scans)
     pm = np.asarray(poses_map, dtype=np.float64)
     if pm.shape != (n, 3):

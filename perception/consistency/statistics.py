@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from statistics import NormalDist
+from typing import Any
 
 import numpy as np
 
@@ -47,13 +48,25 @@ def binomial_cutoff(r: int, p: float, alpha_prime: float) -> int:
     return 0
 
 
-def binomial_cutoffs(r: np.ndarray, p: float, alpha_prime: float) -> np.ndarray:
-    """Vectorised :func:`binomial_cutoff` (via scipy's ``binom.isf``, the same definition)."""
-    from scipy.stats import binom
+def _binom_isf() -> Any:
+    """scipy's ``binom.isf`` for 0 < q < 1 and n > 0: the ufunc it calls
+    (``scipy.special._ufuncs._binom_isf``, Boost's quantile), without importing
+    ``scipy.stats`` (about a second of start-up); ``binom.isf`` itself if scipy moves it."""
+    try:
+        from scipy.special._ufuncs import _binom_isf
 
+        return lambda q, n, p: _binom_isf(q, n, p)
+    except ImportError:  # pragma: no cover - another scipy layout
+        from scipy.stats import binom
+
+        return binom.isf
+
+
+def binomial_cutoffs(r: np.ndarray, p: float, alpha_prime: float) -> np.ndarray:
+    """Vectorised :func:`binomial_cutoff` (scipy's ``binom.isf``, the same definition)."""
     r = np.asarray(r, dtype=np.int64)
     out = np.zeros(r.shape, dtype=np.int64)
     pos = r > 0
     if pos.any():
-        out[pos] = np.asarray(binom.isf(alpha_prime, r[pos], p), dtype=np.int64)
+        out[pos] = np.asarray(_binom_isf()(alpha_prime, r[pos], p), dtype=np.int64)
     return out

@@ -101,6 +101,16 @@ def test_binomial_cutoff_hand_values() -> None:
     )
 
 
+def test_binomial_cutoffs_are_scipys_binom_isf() -> None:
+    """The vectorised cut-offs call scipy's binom.isf ufunc directly (no scipy.stats
+    import at start-up): the same values as binom.isf over the range the test sees."""
+    from scipy.stats import binom
+
+    r = np.arange(1, 3000)
+    for p, a in [(0.015, 0.01), (0.05, 0.05), (0.3, 0.001)]:
+        assert np.array_equal(binomial_cutoffs(r, p, a), binom.isf(a, r, p).astype(np.int64))
+
+
 def test_subsample_and_path_distance() -> None:
     poses = np.array([[0, 0, 0], [0.3, 0, 0], [0.6, 0, 0], [0.6, 0, 0.1], [0.6, 0, 0.2]])
     assert subsample_indices(poses, 0.5, math.radians(10)) == [0, 2, 4]
