@@ -1,8 +1,11 @@
 """Campaigns: the cross product trees x worlds x seeds x faults, one process per mission.
 
-Each mission runs as ``python -m mission.cli run ... --json`` in its own process, so a
-mission that crashes, hangs or leaks cannot take the campaign with it; a per-mission time
-limit turns a hang into a recorded ``timeout``. Missions run on a local thread pool that
+Each mission runs as ``ariadne run ... --json`` in its own process, so a mission that
+crashes, hangs or leaks cannot take the campaign with it; a per-mission time limit turns a
+hang into a recorded ``timeout``. Locally the processes are forked from a server that has
+already imported everything and loaded the compiled kernels (`mission.fork_server`), so a
+mission does not pay the start-up; ``fork_server=False`` starts each as a new interpreter
+(``python -m mission.cli run``). Missions run on a local thread pool that
 waits on those processes (``jobs`` at a time) or, with ``scheduler``, as tasks on a Dask
 distributed cluster whose workers start the same processes. Results stream to
 ``DIR/results.jsonl`` as they arrive (one line per mission, flushed), so a campaign that
@@ -11,6 +14,7 @@ is interrupted and started again with the same ``DIR`` runs only the missing mis
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import logging
@@ -95,6 +99,10 @@ class CampaignSettings:
     :param timeout_s: wall-clock limit per mission; exceeded -> outcome ``timeout``.
     :param config: optional configuration file passed to every mission.
     :param keep_recordings: keep each mission's recording under ``DIR/missions/<key>``.
+    :param fork_server: fork each mission process from a server that has imported
+        everything and loaded the compiled kernels (`mission.fork_server`: no start-up cost
+        per mission, the same isolation); False starts each as a new interpreter. Dask
+        workers always start new interpreters.
     """
 
     explore_time_s: float | None = None
@@ -102,6 +110,7 @@ class CampaignSettings:
     config: Path | None = None
     keep_recordings: bool = True
     extra_args: list[str] = field(default_factory=list)
+    fork_server: bool = True
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -186,36 +195,43 @@ def run_mission(
             # and runs again from the start.
             shutil.rmtree(record_dir)
     row: dict[str, Any] = {"key": spec.key, **asdict(spec)}
-    env = dict(os.environ)
-    # One mission per process, one core per mission: stop BLAS/numba/Open3D from
-    # oversubscribing the cores the pool already shares out.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        env.setdefault(var, "1")
+    from mission.fork_server import SINGLE_THREAD_ENV, run_forked
+
+    command = mission_command(spec, settings, record_dir)
     t0 = time.perf_counter()
-    try:
-        proc = subprocess.run(
-            mission_command(spec, settings, record_dir),
-            capture_output=True,
-            text=True,
-            timeout=settings.timeout_s,
-            env=env,
-            check=False,
-        )
-    except subprocess.TimeoutExpired:
-        row.update(status="timeout", outcome="failed", error=f"exceeded {settings.timeout_s:g} s")
-        row["campaign_wall_time_s"] = time.perf_counter() - t0
-        return row
+    if settings.fork_server:
+        done = run_forked(command[3:], settings.timeout_s)  # argv after "python -m mission.cli"
+        code, stdout, stderr = done.exit_code, done.stdout, done.stderr
+    else:
+        env = dict(os.environ)
+        # One mission per process, one core per mission: stop BLAS/numba/Open3D from
+        # oversubscribing the cores the pool already shares out.
+        for var in SINGLE_THREAD_ENV:
+            env.setdefault(var, "1")
+        try:
+            proc = subprocess.run(
+                command,
+                capture_output=True,
+                text=True,
+                timeout=settings.timeout_s,
+                env=env,
+                check=False,
+            )
+            code, stdout, stderr = proc.returncode, proc.stdout, proc.stderr
+        except subprocess.TimeoutExpired:
+            code, stdout, stderr = None, "", ""
     row["campaign_wall_time_s"] = time.perf_counter() - t0
-    result = _last_json_object(proc.stdout)
+    if code is None:
+        row.update(status="timeout", outcome="failed", error=f"exceeded {settings.timeout_s:g} s")
+        return row
+    result = _last_json_object(stdout)
     if result is None:
-        tail = (proc.stderr or "").strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
-        row.update(
-            status="crashed", outcome="failed", error=tail[0][:500], exit_code=proc.returncode
-        )
+        tail = (stderr or "").strip().splitlines()[-1:] or [f"exit code {code}"]
+        row.update(status="crashed", outcome="failed", error=tail[0][:500], exit_code=code)
         return row
     row.update(result)
     row["status"] = "ok"
-    row["exit_code"] = proc.returncode
+    row["exit_code"] = code
     return row
 
 
@@ -328,7 +344,9 @@ def run_campaign(
         if scheduler is None:
             source = _executor_local(todo, settings, str(out_dir), jobs, runner)
         else:
-            source = _executor_dask(todo, settings, str(out_dir), scheduler, runner)
+            # a Dask worker may be a daemonic process, which cannot have a fork server
+            remote = dataclasses.replace(settings, fork_server=False)
+            source = _executor_dask(todo, remote, str(out_dir), scheduler, runner)
         with results_path.open("a") as fh:
             for row in source:
                 fh.write(json.dumps(row) + "\n")

@@ -66,9 +66,12 @@ def finite_points(points: FloatArray | None) -> FloatArray:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise DataError(f"a point cloud must have shape (N, 3), got {p.shape}")
-    # a row sum is non-finite iff some entry is (NaN/inf propagate): one pass, not three
-    ok = np.isfinite(p.sum(axis=1))
-    return p if ok.all() else p[ok]
+    # the whole-array test first (one vectorised pass; clouds are almost always finite),
+    # the per-row mask only when something is not
+    fin = np.isfinite(p)
+    if fin.all():
+        return p
+    return p[fin.all(axis=1)]
 
 
 def virtual_scan(

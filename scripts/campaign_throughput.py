@@ -8,6 +8,7 @@ sets ``OMP_NUM_THREADS`` etc. to 1), so the ratio shows how well the pool uses t
 Run it on an otherwise idle machine: anything else running takes cores from the pool.
 
     .venv/bin/python scripts/campaign_throughput.py --seeds 1-5 --explore-time 60
+    .venv/bin/python scripts/campaign_throughput.py --fork-server-ab   # forked vs fresh
 
 With few missions the last one often runs alone while the other worker idles (8 missions:
 1.70x; 20 missions: 1.95x on this machine), so measure over a campaign-sized batch.
@@ -27,7 +28,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(jobs: int, out: Path, args: argparse.Namespace) -> tuple[int, float, list[str]]:
+def run(
+    jobs: int, out: Path, args: argparse.Namespace, fork_server: bool = True
+) -> tuple[int, float, list[str]]:
     """One campaign; returns (missions, wall seconds, per-mission outcome strings by key)."""
     shutil.rmtree(out, ignore_errors=True)
     cmd = [
@@ -50,7 +53,10 @@ def run(jobs: int, out: Path, args: argparse.Namespace) -> tuple[int, float, lis
         "--out",
         str(out),
         "--json",
+        "--no-report",
     ]
+    if not fork_server:
+        cmd.append("--no-fork-server")
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=False)
     wall = time.perf_counter() - t0
@@ -78,7 +84,22 @@ def main() -> None:
     ap.add_argument("--explore-time", type=float, default=60.0)
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "throughput")
+    ap.add_argument(
+        "--fork-server-ab",
+        action="store_true",
+        help="instead: the same campaign (--jobs N) with each mission a new interpreter"
+        " (--no-fork-server) and forked from the warmed-up server, one after the other",
+    )
     args = ap.parse_args()
+    if args.fork_server_ab:
+        nf, wallf, outf = run(args.jobs, args.out / "fresh", args, fork_server=False)
+        ns, walls, outs = run(args.jobs, args.out / "forked", args, fork_server=True)
+        ratef, rates = 3600.0 * nf / wallf, 3600.0 * ns / walls
+        print(f"new interpreter per mission: {nf} missions in {wallf:.1f} s = {ratef:.1f}/h")
+        print(f"forked from the server:      {ns} missions in {walls:.1f} s = {rates:.1f}/h")
+        print(f"ratio {rates / ratef:.2f}x (load average at the end {os.getloadavg()[0]:.2f})")
+        print(f"identical outcomes: {outf == outs}")
+        return
     n1, wall1, out1 = run(1, args.out / "jobs1", args)
     nN, wallN, outN = run(args.jobs, args.out / f"jobs{args.jobs}", args)
     rate1, rateN = 3600.0 * n1 / wall1, 3600.0 * nN / wallN

@@ -52,6 +52,13 @@ def register(app: typer.Typer) -> None:
         report: Annotated[
             bool, typer.Option(help="Write OUT/report.html and the PNG plots.")
         ] = True,
+        fork_server: Annotated[
+            bool,
+            typer.Option(
+                help="Fork each mission process from a warmed-up server (no start-up per"
+                " mission, the same isolation); --no-fork-server starts each afresh."
+            ),
+        ] = True,
         json_out: Annotated[
             bool, typer.Option("--json", help="Print the summary as JSON.")
         ] = False,
@@ -82,7 +89,9 @@ def register(app: typer.Typer) -> None:
         specs = expand(order["trees"], order["worlds"], parse_seeds(seeds), order["faults"])
         if config is not None and not config.is_file():
             raise InputError(f"{config}: configuration file not found")
-        settings = CampaignSettings(explore_time_s=explore_time, timeout_s=timeout, config=config)
+        settings = CampaignSettings(
+            explore_time_s=explore_time, timeout_s=timeout, config=config, fork_server=fork_server
+        )
         command = ["ariadne", "campaign", "--trees", trees, "--worlds", worlds, "--seeds", seeds]
         command += ["--faults", faults]
         if explore_time is not None:
@@ -91,6 +100,8 @@ def register(app: typer.Typer) -> None:
             command += ["--timeout", f"{timeout:g}"]
         if config is not None:
             command += ["--config", str(config)]
+        if not fork_server:
+            command += ["--no-fork-server"]
         _write_campaign_record(
             out,
             [*command, "--out", str(out)],

@@ -109,3 +109,24 @@ def test_crashing_mission_is_recorded(tmp_path: Path) -> None:
     row = campaign.run_mission(MissionSpec("default", "office", 1), settings, str(tmp_path))
     assert row["status"] == "crashed" and row["outcome"] == "failed" and row["error"]
     json.dumps(row)
+
+
+def test_forked_missions_are_fresh_processes_with_the_same_results(tmp_path: Path) -> None:
+    """A mission forked from the warmed-up server gives the row a new interpreter gives
+    (machine-dependent fields aside); a hang is killed at the time limit and recorded."""
+    from mission import campaign
+    from mission.campaign import deterministic_view
+
+    spec = MissionSpec("default", "office", 2)
+    forked = campaign.run_mission(spec, CampaignSettings(explore_time_s=3), str(tmp_path / "a"))
+    fresh = campaign.run_mission(
+        spec, CampaignSettings(explore_time_s=3, fork_server=False), str(tmp_path / "b")
+    )
+    assert forked["status"] == fresh["status"] == "ok"
+    assert deterministic_view(forked) == deterministic_view(fresh)
+    hung = campaign.run_mission(spec, CampaignSettings(timeout_s=0.5), str(tmp_path / "c"))
+    assert hung["status"] == "timeout" and hung["outcome"] == "failed"
+    crashed = campaign.run_mission(
+        spec, CampaignSettings(extra_args=["--no-such-option"]), str(tmp_path / "d")
+    )
+    assert crashed["status"] == "crashed" and "no-such-option" in crashed["error"]
