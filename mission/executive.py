@@ -125,6 +125,8 @@ class MissionResult:
     #: wall-clock period between tick starts (real time: the tick rate achieved), ms
     tick_period_p99_ms: float | None = None
     tick_period_max_ms: float | None = None
+    #: wall time from the process start to the end of the first tick, s (None: unknown)
+    startup_s: float | None = None
     resumed: bool = False
     #: arrival checks after map-based returns (`planning.arrival.ArrivalCheck.to_dict`:
     #: verdict, measured offset from the start, discrepancy with the map, ICP fitness...)
@@ -281,6 +283,7 @@ class Executive:
         self.ticks = 0
         self._tick_starts: list[float] = []  # wall clock (monotonic) of every tick, s
         self._tick_time_s = 0.0
+        self._startup_s: float | None = None
         self._gt_t: list[float] = []
         self._gt_xy: list[tuple[float, float]] = []
         self._has_gt = callable(getattr(robot, "ground_truth", None))
@@ -600,6 +603,8 @@ class Executive:
                 if _stop_request is not None:  # Ctrl-C / SIGTERM, honoured between ticks
                     raise KeyboardInterrupt(_stop_request)
                 status = self.tick()
+                if self._startup_s is None:
+                    self._startup_s = process_age_s()
                 t = self.mission.elapsed_s()
                 if t >= next_state:
                     self._write_state()
@@ -783,9 +788,23 @@ class Executive:
             ticks=self.ticks,
             tick_mean_ms=1e3 * self._tick_time_s / max(self.ticks, 1),
             **self._tick_periods(),
+            startup_s=self._startup_s,
             resumed=m.resumed,
             arrival=[c.to_dict() for c in m.arrival_checks],
         )
+
+
+def process_age_s() -> float | None:
+    """Seconds since this process started (Linux ``/proc``, 10 ms resolution; a process
+    forked from the campaign's server started at its fork), None where unknown."""
+    try:
+        with open("/proc/self/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime") as fh:
+            uptime_s = float(fh.read().split()[0])
+        return max(uptime_s - int(fields[19]) / os.sysconf("SC_CLK_TCK"), 0.0)
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def default_record_dir(world: str, seed: int, root: Path | str = "runs") -> Path:
