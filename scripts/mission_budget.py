@@ -1,0 +1,115 @@
+#!/usr/bin/env python
+"""Where a simulated mission's CPU time goes: per subsystem, without a profiler's overhead.
+
+Wraps the mission's main entry points (world model update and its keyframe parts, SLAM,
+OctoMap, the keyframe store, the simulator's sensors, the tree tick and its leaves, the
+costmap, frontier selection, the path follower, the telemetry snapshot) with CPU-time
+accumulators, runs one mission in this process and prints each one's CPU seconds and share
+of the whole (nested entries overlap their parents).
+
+    .venv/bin/python scripts/mission_budget.py                     # make demo's mission
+    .venv/bin/python scripts/mission_budget.py --tree explore_only --time 600   # make bench's
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+#: (module, attribute path) of the timed entry points
+ENTRIES = [
+    ("perception.world_model", "WorldModel.update"),
+    ("perception.slam", "PoseGraphSlam.add_keyframe"),
+    ("perception.slam", "PoseGraphSlam._try_loop_closures"),
+    ("perception.octomap3d", "OctoMap3D.insert_cloud"),
+    ("perception.keyframes", "KeyframeStore.add"),
+    ("perception.world_model", "WorldModel.obstacle_grid"),
+    ("perception.world_model", "WorldModel.rebuild_maps"),
+    ("mission.hardware.sim.robot", "SimRobot.read"),
+    ("mission.executive", "Executive._snapshot"),
+    ("py_trees.behaviour", "Behaviour.tick_once"),
+    ("behaviors.exploration", "Explore.update"),
+    ("behaviors.maps", "costmap_for"),
+    ("planning.frontiers", "FrontierExplorer.next_goal"),
+    ("planning.controller", "PathFollower.compute"),
+    ("behaviors.homing", "PlanPathHome.update"),
+    ("behaviors.homing", "CheckPathConsistency.update"),
+    ("behaviors.homing", "FollowPath.update"),
+]
+
+
+def _wrap(acc: dict[str, float], module: str, qualname: str) -> None:
+    owner: Any = importlib.import_module(module)
+    *path, name = qualname.split(".")
+    for part in path:
+        owner = getattr(owner, part)
+    fn = getattr(owner, name)
+
+    @functools.wraps(fn)
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        c0 = time.process_time()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            acc[qualname] = acc.get(qualname, 0.0) + time.process_time() - c0
+
+    setattr(owner, name, timed)
+    if module == "behaviors.maps":  # imported by name into the leaves' modules
+        for user in ("behaviors.exploration", "behaviors.homing"):
+            mod = importlib.import_module(user)
+            if getattr(mod, name, None) is fn:
+                setattr(mod, name, timed)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--world", default="office")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--tree", default="default")
+    ap.add_argument("--time", type=float, default=None, help="mission (and exploration) limit, s")
+    args = ap.parse_args()
+    c_start = time.process_time()
+    acc: dict[str, float] = {}
+    for module, qualname in ENTRIES:
+        _wrap(acc, module, qualname)
+    from mission.runner import RunOptions, run_mission
+
+    with tempfile.TemporaryDirectory(prefix="ariadne-budget-") as tmp:
+        cfg = None
+        if args.time is not None:
+            cfg = Path(tmp) / "c.yaml"
+            cfg.write_text(
+                f"executive:\n  mission_time_limit_s: {args.time}\n  explore_time_s: {args.time}\n"
+            )
+        w0 = time.perf_counter()
+        r = run_mission(
+            RunOptions(
+                world=args.world,
+                seed=args.seed,
+                tree=args.tree,
+                config_path=cfg,
+                record_dir=Path(tmp) / "rec",
+            )
+        )
+        wall = time.perf_counter() - w0
+    total = time.process_time() - c_start
+    print(
+        f"{r.outcome}: {r.mission_time_s:.1f} s mission, {r.keyframes} keyframes;"
+        f" CPU {total:.1f} s (imports and start-up included), wall {wall:.1f} s"
+    )
+    for name, cpu in sorted(acc.items(), key=lambda kv: -kv[1]):
+        print(f"  {name:36s} {cpu:7.2f} s  {100.0 * cpu / total:5.1f} %")
+
+
+if __name__ == "__main__":
+    main()
