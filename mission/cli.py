@@ -41,6 +41,7 @@ COMMAND_MODULES = [
     "mission.commands.tree_cmd",
     "mission.commands.map_cmd",
     "mission.commands.check_cmd",
+    "mission.commands.view_cmd",
 ]
 
 

@@ -48,6 +48,9 @@ class RunOptions:
     progress: Callable[[Progress], None] | None = None
     #: telemetry observers (`mission.telemetry.Observer`) besides the built-in ones
     observers: list[Any] = field(default_factory=list)
+    #: stream live to a spawned Rerun viewer (``--view``) / to a viewer at this URL
+    view: bool = False
+    view_connect: str | None = None
 
 
 def effective_config(options: RunOptions) -> AriadneConfig:
@@ -73,11 +76,33 @@ def parse_faults(config: AriadneConfig) -> list[Any]:
     return [parse_fault(s) for s in config.simulator.faults]
 
 
-def mission_observers(robot: Any, kind: str, extra: list[Any] | None = None) -> list[Any]:
-    """The telemetry observers of a mission: the backend's own (ROS 2 publishers with
-    ``--robot ros2``), then ``extra``. The recording and progress observers are added by
-    the `Executive` itself."""
+def mission_observers(
+    robot: Any,
+    kind: str,
+    extra: list[Any] | None = None,
+    *,
+    config: AriadneConfig | None = None,
+    rrd_path: Path | None = None,
+    view: bool = False,
+    view_connect: str | None = None,
+) -> list[Any]:
+    """The telemetry observers of a mission: Rerun (``rrd_path`` when
+    ``telemetry.record_rrd``, and the live viewer), the backend's own (ROS 2 publishers
+    with ``--robot ros2``), then ``extra``. The recording and progress observers are added
+    by the `Executive` itself."""
     observers: list[Any] = []
+    rrd = rrd_path if config is not None and config.telemetry.record_rrd else None
+    if rrd is not None or view or view_connect:
+        from mission.viewer.rerun_observer import rerun_observer
+
+        observers.append(
+            rerun_observer(
+                rrd,
+                spawn=view and not view_connect,
+                connect_url=view_connect,
+                cloud_voxel_m=config.telemetry.cloud_voxel_m if config is not None else 0.1,
+            )
+        )
     if kind == "ros2":
         from mission.hardware.ros2 import Ros2Robot
 
@@ -133,7 +158,15 @@ def run_mission(options: RunOptions) -> MissionResult:
                 "world": config.simulator.world,
                 "seed": config.simulator.seed,
             },
-            observers=mission_observers(robot, options.robot, options.observers),
+            observers=mission_observers(
+                robot,
+                options.robot,
+                options.observers,
+                config=config,
+                rrd_path=record_dir / "mission.rrd",
+                view=options.view,
+                view_connect=options.view_connect,
+            ),
         )
         return executive.run()
     finally:
@@ -279,7 +312,10 @@ def resume_mission(
             progress=progress,
             robot_kind=kind,
             meta=meta,
-            observers=mission_observers(robot, kind, observers),
+            # the resumed part: its own file beside its keyframes (resume-N/mission.rrd)
+            observers=mission_observers(
+                robot, kind, observers, config=config, rrd_path=storage / "mission.rrd"
+            ),
         )
         for rec, f in zip(executive.faults, faults_state, strict=False):
             rec.applied_at_s = f.get("applied_at_s")  # already in the replayed graph

@@ -52,7 +52,9 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable, Mapping, Sequence
+import queue
+import threading
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
@@ -450,6 +452,70 @@ class BaseObserver:
         return None
 
 
+class ThreadedObserver(BaseObserver):
+    """Runs another observer in a worker thread of its own.
+
+    The executive's calls only queue the message (microseconds); the worker calls ``inner``
+    in order. When the worker falls ``max_queue`` messages behind, snapshots are dropped
+    (counted in `dropped`; events never are) rather than stalling the mission. An exception
+    in ``inner`` stops its calls and is raised again by `on_end`, in the executive's thread.
+    `on_end` waits up to ``join_timeout_s`` for the worker to finish.
+    """
+
+    def __init__(
+        self, inner: Observer, *, max_queue: int = 20000, join_timeout_s: float = 120.0
+    ) -> None:
+        self.inner = inner
+        self.critical = bool(getattr(inner, "critical", False))  # type: ignore[misc]
+        self.dropped = 0
+        self.error: BaseException | None = None
+        self.join_timeout_s = join_timeout_s
+        self._queue: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=max_queue)
+        self._thread: threading.Thread | None = None
+
+    def __repr__(self) -> str:
+        return f"ThreadedObserver({self.inner!r})"
+
+    def on_start(self, start: MissionStart) -> None:
+        name = f"telemetry-{type(self.inner).__name__}"
+        self._thread = threading.Thread(target=self._work, name=name, daemon=True)
+        self._thread.start()
+        self._queue.put(("on_start", start))
+
+    def on_event(self, event: TelemetryEvent) -> None:
+        self._queue.put(("on_event", event))
+
+    def on_tick(self, snapshot: TickSnapshot) -> None:
+        try:
+            self._queue.put_nowait(("on_tick", snapshot))
+        except queue.Full:
+            self.dropped += 1
+
+    def on_end(self, end: MissionEnd) -> None:
+        self._queue.put(("on_end", end))
+        if self._thread is not None:
+            self._thread.join(timeout=self.join_timeout_s)
+            if self._thread.is_alive():
+                log.warning("%r did not finish in %.0f s", self.inner, self.join_timeout_s)
+        if self.dropped:
+            log.warning("%r fell behind: %d snapshots dropped", self.inner, self.dropped)
+        if self.error is not None:
+            raise RuntimeError(f"{self.inner!r} failed: {self.error}") from self.error
+
+    def _work(self) -> None:
+        while True:
+            method, item = self._queue.get()
+            if self.error is None:
+                call: Callable[[Any], None] = getattr(self.inner, method)
+                try:
+                    call(item)
+                except Exception as exc:  # raised again by on_end, in the executive's thread
+                    log.exception("%r failed in %s", self.inner, method)
+                    self.error = exc
+            if method == "on_end":
+                return
+
+
 class Telemetry:
     """The executive's fan-out to its observers (in the executive's thread)."""
 
@@ -503,45 +569,60 @@ class Telemetry:
 # --- from the tree and the event log ----------------------------------------------------------
 
 
-def tree_nodes(root: Any, spec: Any | None = None) -> tuple[list[Any], tuple[TreeNode, ...]]:
-    """Pre-order nodes of a py_trees tree and their `TreeNode` descriptions.
-
-    :param root: the py_trees root.
-    :param spec: the `NodeSpec` the tree was built from (kinds, categories and parameters);
-        without it the py_trees class names are used.
-    :returns: ``(py_trees nodes by uid, TreeNode by uid)``.
-    """
-    nodes: list[Any] = []
+def spec_nodes(spec: Any) -> tuple[TreeNode, ...]:
+    """`TreeNode` descriptions of a validated tree (`behaviors.loader.NodeSpec`), by uid
+    (pre-order, root 0) — the same uids as the py_trees tree built from it (`tree_nodes`)."""
     specs: list[Any] = []
     parents: list[int | None] = []
 
-    def walk(node: Any, s: Any, parent: int | None) -> None:
-        nodes.append(node)
+    def walk(s: Any, parent: int | None) -> None:
         specs.append(s)
         parents.append(parent)
-        me = len(nodes) - 1
-        kids = list(getattr(s, "children", None) or [None] * len(node.children))
-        for child, cs in zip(node.children, kids, strict=True):
-            walk(child, cs, me)
+        me = len(specs) - 1
+        for child in s.children:
+            walk(child, me)
 
-    walk(root, spec, None)
-    children: list[list[int]] = [[] for _ in nodes]
+    walk(spec, None)
+    children: list[list[int]] = [[] for _ in specs]
     for uid, p in enumerate(parents):
         if p is not None:
             children[p].append(uid)
-    out = []
-    for uid, (node, s) in enumerate(zip(nodes, specs, strict=True)):
-        if s is not None:
-            kind, category = str(s.kind), s.category
-            params = s.fields.model_dump(mode="json", exclude_unset=True, exclude={"name"})
-        else:
-            kind = type(node).__name__
-            category = "behaviour" if not node.children else "composite"
-            params = {}
-        out.append(
-            TreeNode(uid, parents[uid], tuple(children[uid]), node.name, kind, category, params)
+    return tuple(
+        TreeNode(
+            uid,
+            parents[uid],
+            tuple(children[uid]),
+            str(s.name),
+            str(s.kind),
+            s.category,
+            s.fields.model_dump(mode="json", exclude_unset=True, exclude={"name"}),
         )
-    return nodes, tuple(out)
+        for uid, s in enumerate(specs)
+    )
+
+
+def tree_nodes(root: Any, spec: Any) -> tuple[list[Any], tuple[TreeNode, ...]]:
+    """Pre-order nodes of the py_trees tree built from ``spec`` and their descriptions.
+
+    :param root: the py_trees root built from ``spec`` (`behaviors.loader.build`: one node
+        per spec node, children in order).
+    :returns: ``(py_trees nodes by uid, TreeNode by uid)``.
+    :raises ValueError: the tree does not have the spec's shape.
+    """
+    nodes: list[Any] = []
+
+    def walk(node: Any) -> None:
+        nodes.append(node)
+        for child in node.children:
+            walk(child)
+
+    walk(root)
+    described = spec_nodes(spec)
+    if len(nodes) != len(described) or any(
+        len(n.children) != len(d.children) for n, d in zip(nodes, described, strict=True)
+    ):
+        raise ValueError("the py_trees tree does not have the shape of its spec")
+    return nodes, described
 
 
 def _pose(value: Any) -> Pose2 | None:
@@ -634,3 +715,15 @@ def flagged_scans(
         pts = np.zeros((0, 2)) if scan is None else kf.T_map_base.transform_points(scan.points())
         out.append(FlaggedScan(int(i), kf.T_map_base, pts))
     return tuple(out)
+
+
+def downsample_cloud(points: FloatArray, voxel_m: float) -> FloatArray:
+    """The cloud for display: one point (the mean) per ``voxel_m`` cube, (N, 3) -> (M, 3), m
+    (Open3D's voxel grid)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0 or voxel_m <= 0:
+        return pts
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    return np.asarray(cloud.voxel_down_sample(float(voxel_m)).points)

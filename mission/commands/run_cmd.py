@@ -140,6 +140,17 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
         robot: Annotated[str, typer.Option("--robot", help="Backend: sim or ros2.")] = "sim",
+        view: Annotated[
+            bool,
+            typer.Option("--view", help="Watch live: spawn the Rerun viewer and stream to it."),
+        ] = False,
+        view_connect: Annotated[
+            str | None,
+            typer.Option(
+                "--view-connect",
+                help="Stream live to a Rerun viewer at this URL (rerun+http://HOST:9876/proxy).",
+            ),
+        ] = None,
         json_mode: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
         crash_at: Annotated[
             float | None,
@@ -186,6 +197,8 @@ def register(app: typer.Typer) -> None:
             crash_at_s=crash_at,
             progress=update,
             observers=observers,
+            view=view,
+            view_connect=view_connect,
         )
         if live is not None:
             with live:

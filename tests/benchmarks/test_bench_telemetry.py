@@ -1,0 +1,95 @@
+"""Telemetry overhead: a mission's CPU time with the whole telemetry vs with none.
+
+Issue 17: the telemetry (snapshot per tick, typed events, the recording's events and
+trajectories, ``mission.rrd``) adds at most 5 % to a mission with the viewer off.
+
+Each run is a fresh process (so Rerun's import, made by the telemetry, is counted) that runs
+the acceptance mission (office, seed 1, 60 s of exploration, default tree, home by map);
+its CPU time (all threads: Rerun's workers included) from just before `run_mission` to its
+end is compared. Configurations alternate, ``ROUNDS`` times each, and the medians are
+compared, because the shared machine's speed drifts. ``none`` detaches every observer (no
+snapshot is built); ``recording`` is what the recording writes (events.jsonl, TUM files);
+``full`` adds ``mission.rrd``. In the normal suite (``--benchmark-disable``) one short
+round runs, without the assertion.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+ROUNDS = 3
+
+_SCRIPT = r"""
+import json, sys, time
+from pathlib import Path
+mode, out, explore, limit = sys.argv[1], Path(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+if mode == "none":
+    import mission.telemetry as telemetry
+
+    telemetry.Telemetry.subscribe = lambda self, observer: None  # no observer at all
+from mission.runner import RunOptions, run_mission
+
+cfg = out.with_suffix(".yaml")
+cfg.write_text(
+    f"executive:\n  mission_time_limit_s: {limit}\n"
+    f"telemetry:\n  record_rrd: {'true' if mode == 'full' else 'false'}\n"
+)
+t0 = time.process_time()
+r = run_mission(
+    RunOptions(world="office", seed=1, explore_time_s=explore, config_path=cfg, record_dir=out)
+)
+cpu = time.process_time() - t0
+print(json.dumps({"cpu_s": cpu, "ticks": r.ticks, "outcome": r.outcome, "wall_s": r.wall_time_s}))
+"""
+
+
+def _run(mode: str, out: Path, explore_s: float, limit_s: float) -> dict[str, float]:
+    proc = subprocess.run(
+        [sys.executable, "-c", _SCRIPT, mode, str(out), str(explore_s), str(limit_s)],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result: dict[str, float] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return result
+
+
+@pytest.mark.timeout(3600)  # 9 missions of ~12 s CPU each, in fresh processes
+def test_bench_telemetry_overhead(benchmark, tmp_path: Path) -> None:
+    full = not benchmark.disabled
+    explore_s, limit_s, rounds = (60.0, 1800.0, ROUNDS) if full else (5.0, 8.0, 1)
+    runs: dict[str, list[dict[str, float]]] = {"none": [], "recording": [], "full": []}
+
+    def measure() -> None:
+        for i in range(rounds):
+            for mode in runs:
+                runs[mode].append(_run(mode, tmp_path / f"{mode}-{i}", explore_s, limit_s))
+
+    benchmark.pedantic(measure, rounds=1, iterations=1)
+    cpu = {m: statistics.median(r["cpu_s"] for r in rs) for m, rs in runs.items()}
+    ticks = {m: {int(r["ticks"]) for r in rs} for m, rs in runs.items()}
+    print(f"telemetry runs {runs}")
+    # the telemetry never changes the mission: the same ticks in every configuration
+    assert ticks["none"] == ticks["recording"] == ticks["full"] and len(ticks["none"]) == 1
+    assert (tmp_path / "full-0" / "mission.rrd").is_file()
+    assert not (tmp_path / "recording-0" / "mission.rrd").exists()
+    overhead = {m: cpu[m] / cpu["none"] - 1.0 for m in ("recording", "full")}
+    benchmark.extra_info.update(
+        cpu_s=cpu,
+        overhead=overhead,
+        ticks=next(iter(ticks["none"])),
+        runs={m: [r["cpu_s"] for r in rs] for m, rs in runs.items()},
+    )
+    print(f"telemetry CPU s {cpu}, overhead {overhead}, runs {benchmark.extra_info['runs']}")
+    if full:
+        assert overhead["full"] <= 0.05, f"telemetry adds {overhead['full']:.1%} CPU ({cpu})"

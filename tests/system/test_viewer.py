@@ -1,0 +1,204 @@
+"""The mission in Rerun: every recording's ``mission.rrd``, read back with Rerun's own reader.
+
+Issue 17's acceptance mission (office, seed 1, 60 s of exploration, the default tree, home
+by map), then: ``rerun rrd verify`` passes; the entities are there; one robot pose per tick,
+equal to the SLAM trajectory the recording writes; the final map is the one written to
+``map.pgm``; the plan home and the tree are logged. ``ariadne view DIR`` rebuilds the file
+for a recording without one (as made before it existed), with the same poses and map.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import urllib.parse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mission.cli import main
+from mission.runner import RunOptions, run_mission
+from mission.viewer.web import rerun_cli
+from perception.grid import read_map_server
+from perception.trajectory_io import read_tum
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    out = tmp_path_factory.mktemp("viewer") / "D"
+    result = run_mission(RunOptions(world="office", seed=1, explore_time_s=60.0, record_dir=out))
+    assert result.outcome == "home", result.reason
+    return out, result
+
+
+def _chunks(rrd: Path) -> dict[str, list[Any]]:
+    from rerun.chunk import RrdReader
+
+    by_path: dict[str, list[Any]] = {}
+    for c in RrdReader(rrd).stream().to_chunks():
+        by_path.setdefault(c.entity_path, []).append(c)
+    return by_path
+
+
+def _column(chunks: list[Any], name: str) -> list[Any]:
+    """Values of a column over chunks, ordered by the ``tick`` timeline when they have it."""
+    rows: list[tuple[int, Any]] = []
+    for c in chunks:
+        rb = c.to_record_batch()
+        if name not in rb.schema.names:
+            continue
+        ticks = rb.column("tick").to_pylist() if "tick" in rb.schema.names else [0] * rb.num_rows
+        rows.extend(zip(ticks, rb.column(name).to_pylist(), strict=True))
+    rows.sort(key=lambda r: r[0])
+    return [v for _, v in rows]
+
+
+_MAP_FIELDS = ("format", "cell_size", "translation", "data")
+
+
+def _check_rrd(rrd: Path, directory: Path, ticks: int, live: bool) -> None:
+    verify = subprocess.run(
+        [*rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=300
+    )
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    chunks = _chunks(rrd)
+    paths = set(chunks)
+    for entity in (
+        "/world/map",
+        "/world/robot",
+        "/world/robot/footprint",
+        "/tree",
+        "/log/events",
+        "/plots/distance_home_m",
+        "/plots/consistency/inconsistent_scans",
+    ):
+        assert entity in paths, f"{entity} missing from {rrd}"
+    assert any(p.startswith("/world/keyframes/") for p in paths)
+    for name in ("odometry", "slam", "ground_truth"):
+        assert f"/world/trajectory/{name}/000" in paths
+    # one pose per tick, on the tick timeline, 1..ticks; the last is the SLAM pose (home by map)
+    robot = chunks["/world/robot"]
+    assert sum(c.num_rows for c in robot) == ticks
+    assert _column(robot, "tick") == list(range(1, ticks + 1))
+    xyz = np.array(_column(robot, "Transform3D:translation"), dtype=float).reshape(-1, 3)
+    slam = read_tum(directory / "slam.tum")
+    np.testing.assert_allclose(xyz[:, :2], slam.poses[:, :2], atol=1e-4)
+    # the last map is the one map.pgm holds: same size, cell, origin and cells (each row of
+    # a component column is a list of instances; a map is one)
+    grid, _ = read_map_server(directory / "map.yaml")
+    last = {n: _column(chunks["/world/map"], f"GridMap:{n}")[-1][0] for n in _MAP_FIELDS}
+    assert (last["format"]["width"], last["format"]["height"]) == grid.data.shape[::-1]
+    assert last["cell_size"] == pytest.approx(grid.resolution_m)
+    np.testing.assert_allclose(last["translation"][:2], grid.origin_xy, atol=1e-5)
+    cells = np.asarray(last["data"], dtype=np.uint8).view(np.int8).reshape(grid.data.shape)
+    # Rerun draws image row 0 at the top: the rows are sent flipped
+    np.testing.assert_array_equal(cells[::-1], grid.data)
+    tree = [t[0] for t in _column(chunks["/tree"], "TextDocument:text")]
+    assert tree[-1].startswith("✔ mission <sequence> SUCCESS")
+    assert "FollowPath SUCCESS" in tree[-1]
+    if live:  # plans are in the live stream only (a recording keeps none)
+        assert "/world/consistency/path" in paths
+        plan = _column(chunks["/world/plan"], "LineStrips3D:strips")
+        assert plan and len(plan[-1][0]) >= 2
+
+
+def test_mission_rrd_loads_with_rerun(mission: tuple[Path, Any]) -> None:
+    directory, result = mission
+    rrd = directory / "mission.rrd"
+    assert rrd.is_file()
+    _check_rrd(rrd, directory, result.ticks, live=True)
+
+
+def test_view_rebuilds_the_rrd_of_an_older_recording(
+    mission: tuple[Path, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    directory, result = mission
+    old = tmp_path / "old"
+    shutil.copytree(directory, old, ignore=shutil.ignore_patterns("mission.rrd"))
+    assert main(["view", str(old), "--no-open"]) == 0
+    assert (old / "mission.rrd").is_file() and "wrote" in capsys.readouterr().out
+    _check_rrd(old / "mission.rrd", old, result.ticks, live=False)
+
+
+def test_view_rejects_what_is_not_a_recording(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["view", str(tmp_path), "--no-open"]) == 2
+    err = capsys.readouterr().err
+    assert "not a mission recording" in err and "config.yaml" in err
+
+
+# RViz map colours (Rerun's RvizMap colormap): unknown cells, free cells
+_UNKNOWN_RGB = np.array([112, 137, 134])
+_VIEW_BACKGROUND = np.array([28, 30, 36])  # the mission view's background (the blueprint's)
+
+
+def map_pixels(png: bytes) -> tuple[float, float]:
+    """Fractions of the screenshot's pixels drawn as unknown and as free map cells.
+
+    Free cells are white and unknown ones grey-green; the mission view's background is
+    near-black, so neither colour appears there without a map.
+    """
+    from tests.browser import png_pixels
+
+    px = png_pixels(png).astype(np.int16)
+    unknown = np.all(np.abs(px - _UNKNOWN_RGB) <= 10, axis=-1)
+    free = np.all(px >= 245, axis=-1)
+    return float(unknown.mean()), float(free.mean())
+
+
+def test_web_viewer_shows_the_map(mission: tuple[Path, Any], tmp_path: Path) -> None:
+    """Rerun's web viewer, served on loopback, opens the recording in headless Chromium
+    (software WebGL): the screenshot's mission view shows the map's unknown and free cells."""
+    import time
+
+    from mission.viewer.web import serve_web_viewer
+    from tests.browser import WEBGL_ARGS, Browser, require_chromium
+
+    chromium = require_chromium()
+    directory, _ = mission
+    width, height = 1024, 640
+    with serve_web_viewer(directory / "mission.rrd") as viewer:
+        with Browser(chromium, extra_args=WEBGL_ARGS, timeout_s=300) as browser:
+            page = browser.new_page(width=width, height=height)
+            page.goto(viewer.url, timeout_s=120)
+            # the mission view is the left 3/5 of the window (the blueprint's shares)
+            view = {"x": 0, "y": 60, "width": width * 0.55, "height": height - 120}
+            fractions = (0.0, 0.0)
+            deadline = time.monotonic() + 240
+            while time.monotonic() < deadline:
+                time.sleep(10)
+                png = page.screenshot(clip=view)
+                fractions = map_pixels(png)
+                if fractions[0] > 0.02 and fractions[1] > 0.01:
+                    break
+            (tmp_path / "viewer.png").write_bytes(png)
+            requests = page.requests
+    unknown, free = fractions
+    assert unknown > 0.02 and free > 0.01, f"no map in the view: {fractions} ({tmp_path})"
+    # the recording came from this machine; the only other hosts the page asked for are the
+    # viewer's web font and examples list (the test browser resolves no outside host)
+    assert any(u.startswith(f"http://localhost:{viewer.web_port}/") for u in requests)
+    outside = {urllib.parse.urlsplit(u).hostname for u in requests if u.startswith("http")}
+    assert outside - {"localhost"} <= {"fonts.googleapis.com", "app.rerun.io"}, outside
+
+
+def test_map_pixels_of_a_view_without_a_map() -> None:
+    """The pixel check cannot pass on the empty view (its background) or a white page."""
+    import io
+
+    from PIL import Image
+
+    def png(rgb: tuple[int, int, int]) -> bytes:
+        buf = io.BytesIO()
+        Image.new("RGB", (64, 48), rgb).save(buf, format="PNG")
+        return buf.getvalue()
+
+    empty = map_pixels(png(tuple(int(v) for v in _VIEW_BACKGROUND)))  # type: ignore[arg-type]
+    assert empty == (0.0, 0.0)
+    white = map_pixels(png((255, 255, 255)))
+    assert white[0] == 0.0  # a blank white page has no unknown cells: the check fails
