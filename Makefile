@@ -7,7 +7,7 @@ JOBS ?= 2
 
 .PHONY: setup demo test check lint types bench clean
 
-$(STAMP): pyproject.toml scripts/setup.sh
+$(STAMP): pyproject.toml scripts/setup.sh scripts/build_ros2_interfaces.sh
 	@VENV=$(VENV) scripts/setup.sh
 
 setup: $(STAMP)

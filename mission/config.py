@@ -246,11 +246,39 @@ class Ros2Config(StrictModel):
     )
     base_frame: str = "base_link"
     odom_frame: str = "odom"
+    map_frame: str = Field("map", description="SLAM's frame: /map, plans and TF map -> odom")
+    map_topic: str = Field("/map", description="nav_msgs/OccupancyGrid, transient local")
+    plan_topic: str = Field("/ariadne/plan", description="nav_msgs/Path: the plan home")
+    rewind_path_topic: str = Field(
+        "/ariadne/rewind_path", description="nav_msgs/Path: the rewind's waypoints (odom frame)"
+    )
+    keyframes_topic: str = Field(
+        "/ariadne/keyframes", description="sensor_msgs/PointCloud2: each keyframe's cloud, map"
+    )
+    consistency_topic: str = Field(
+        "/ariadne/consistency",
+        description="visualization_msgs/MarkerArray: the last check and its flagged scans",
+    )
+    publish_tf: bool = Field(True, description="publish TF map -> odom (from SLAM) on /tf")
+    tf_post_date_s: float = Field(
+        0.1, ge=0, description="map -> odom is stamped this far ahead (tf lookups at 'now')"
+    )
+    read_tf_static: bool = Field(
+        True, description="sensor mounts from /tf_static (sensor_frames override them)"
+    )
     use_cloud: bool = Field(True, description="subscribe sensor_msgs/PointCloud2")
     use_scan: bool = Field(True, description="subscribe sensor_msgs/LaserScan")
     sensor_frames: dict[str, list[float]] = Field(
         default_factory=dict,
         description="frame_id -> [x, y, z, roll, pitch, yaw] of that sensor in the base frame",
+    )
+    sim_cloud_frame: str | None = Field(
+        None,
+        description="sim node: publish the depth cloud in this frame (mount on /tf_static)",
+    )
+    sim_cloud_mount: list[float] = Field(
+        default_factory=lambda: [0.1, 0.0, 0.4, 0.0, 0.0, 0.0],
+        description="sim node: [x, y, z, roll, pitch, yaw] of sim_cloud_frame in the base frame",
     )
     sensor_qos: Literal["sensor_data", "reliable"] = Field(
         "sensor_data", description="best-effort keep-last-5 (sensor data) or reliable"

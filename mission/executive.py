@@ -237,6 +237,7 @@ class Executive:
             for f in (faults or [])
             if f.kind == "false-loop-closure"
         ]
+        self._fresh = mission is None
         if mission is None:
             seed = int(getattr(config.simulator, "seed", 0))
             mission = MissionContext(
@@ -592,6 +593,10 @@ class Executive:
         cfg = self.config.executive
         wall0 = time.perf_counter()
         self.root.setup_with_descendants()
+        if self._fresh:
+            # the mission (and its exploration budget) starts when the tree is ready: on a
+            # real robot loading the compiled kernels takes seconds of wall-clock time
+            self.mission.start_time_s = float(self.robot.clock.now())
         self._start_telemetry()
         self._event(
             "mission_started" if not self.mission.resumed else "mission_resumed",

@@ -16,6 +16,9 @@ ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null || APT_PACKAGES+=(li
 if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then
     APT_PACKAGES+=(chromium)
 fi
+# cmake and a C++ compiler build the ROS 2 interfaces no wheel provides (tf2_msgs, below)
+command -v cmake >/dev/null 2>&1 || APT_PACKAGES+=(cmake)
+command -v c++ >/dev/null 2>&1 || APT_PACKAGES+=(g++)
 if [ ${#APT_PACKAGES[@]} -gt 0 ]; then
     echo "setup: installing ${APT_PACKAGES[*]} with apt (chromium: ~1.5 min)" >&2
     SUDO=""
@@ -30,6 +33,8 @@ if [ ! -x "$VENV/bin/python" ]; then
     "$PYTHON" -m venv "$VENV"
 fi
 "$VENV/bin/python" -m pip install -q --upgrade pip 2>/dev/null || true
-"$VENV/bin/python" -m pip install -q -e '.[dev,ros2]'
-"$VENV/bin/python" -c "import open3d, gtsam, py_trees, mission" >/dev/null
+"$VENV/bin/python" -m pip install -q -e '.[dev,ros2,ros2-build]'
+# tf2_msgs (TF, /tf_static) has no wheel: built once from its definition (~1-2 min)
+VENV="$VENV" scripts/build_ros2_interfaces.sh
+"$VENV/bin/python" -c "import open3d, gtsam, py_trees, mission, rerun, tf2_msgs.msg" >/dev/null
 touch "$VENV/.installed"

@@ -17,7 +17,6 @@ topic, a topic of the wrong type, an empty bag or a required topic without messa
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,12 +25,13 @@ from typing import Any
 import numpy as np
 
 from mission.hardware.ros2_convert import (
+    StaticTransforms,
     laserscan_msg_to_scan,
+    matrix_to_xyzrpy,
     odometry_to_pose2,
     pointcloud2_to_xyz,
     reexpress_scan,
     stamp_to_s,
-    transform_msg_to_matrix,
     transform_points,
     xyzrpy_to_matrix,
 )
@@ -235,18 +235,13 @@ class BagRobot:
                 for _, _, msg in self._messages([chosen[role]]):
                     sensor_frames.add(str(msg.header.frame_id).lstrip("/"))
                     break
-        parent: dict[str, tuple[str, FloatArray]] = {}
+        static = StaticTransforms()
         tf_topics = [
             t for t, cs in by_topic.items() if cs[0].msgtype == TF_TYPE and t.endswith("tf_static")
         ]
         if tf_topics:
             for _, _, msg in self._messages(tf_topics):
-                for tr in msg.transforms:
-                    child = str(tr.child_frame_id).lstrip("/")
-                    parent[child] = (
-                        str(tr.header.frame_id).lstrip("/"),
-                        transform_msg_to_matrix(tr.transform),
-                    )
+                static.add_message(msg)
         out: dict[str, list[float]] = {}
         for frame in sensor_frames:
             if frame in ("", base):
@@ -254,20 +249,13 @@ class BagRobot:
             if frame in configured:
                 out[frame] = list(configured[frame])
                 continue
-            T = np.eye(4)
-            node = frame
-            seen = set()
-            while node != base:
-                if node not in parent or node in seen:
-                    raise DataError(
-                        f"{self.path}: no static transform from sensor frame {frame!r} to base frame "
-                        f"{base!r} in /tf_static; set ros2.sensor_frames.{frame}"
-                    )
-                seen.add(node)
-                p, T_p_node = parent[node]
-                T = T_p_node @ T
-                node = p
-            out[frame] = _matrix_to_xyzrpy(T)
+            try:
+                out[frame] = matrix_to_xyzrpy(static.to_base(frame, base))
+            except LookupError:
+                raise DataError(
+                    f"{self.path}: no static transform from sensor frame {frame!r} to base frame "
+                    f"{base!r} in /tf_static; set ros2.sensor_frames.{frame}"
+                ) from None
         return out
 
     def _load_odometry(self) -> tuple[np.ndarray, list[Pose2]]:
@@ -450,11 +438,3 @@ def _header_stamp(msg: Any, t_ns: int) -> float:
         if s > 0:
             return s
     return t_ns * 1e-9
-
-
-def _matrix_to_xyzrpy(T: FloatArray) -> list[float]:
-    R = T[:3, :3]
-    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
-    roll = math.atan2(R[2, 1], R[2, 2])
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    return [float(T[0, 3]), float(T[1, 3]), float(T[2, 3]), roll, pitch, yaw]

@@ -4,6 +4,13 @@ Subscribes ``nav_msgs/Odometry`` (``ros2.odom_topic``), ``sensor_msgs/PointCloud
 (``cloud_topic``) and/or ``sensor_msgs/LaserScan`` (``scan_topic``), publishes
 ``geometry_msgs/Twist`` on ``cmd_vel_topic``. Everything is configured in `Ros2Config`.
 
+Sensor frames: data in ``base_frame`` is used as it is; any other frame needs its mount,
+from ``ros2.sensor_frames`` (which wins) or from ``/tf_static`` (chained up to
+``base_frame``, read live as the robot publishes it). Data in a frame with neither is dropped
+with one warning per frame (never used untransformed). The mission's own outputs (map, TF,
+plans, ...) are published by `mission.hardware.ros2_telemetry` from the executive's
+telemetry.
+
 Safety (all in the node's own executor thread, so it works while the executive is busy or
 hung):
 - watchdog: at ``watchdog_rate_hz`` the last command is re-published, or zero velocity when
@@ -40,6 +47,7 @@ import numpy as np
 from mission.config import AriadneConfig
 from mission.errors import RobotError
 from mission.hardware.ros2_convert import (
+    StaticTransforms,
     laserscan_msg_to_scan,
     make_twist_msg,
     odometry_to_pose2,
@@ -151,6 +159,9 @@ class Ros2Robot:
         self._inhibit: Inhibit | None = None
         self._watchdog_trips = 0
         self._unknown_frames: set[str] = set()
+        self._static = StaticTransforms()  # from /tf_static
+        self._static_T: dict[str, FloatArray | None] = {}  # frame -> T_base_frame (cache)
+        self.tf_static_frames: set[str] = set()
         self._bad_messages = 0
         self._mission_status: dict[str, Any] = {}
         self._last_tree = ""
@@ -183,6 +194,8 @@ class Ros2Robot:
         node.create_subscription(Bool, rc.estop_topic, self._on_estop, reliable)
         node.create_subscription(BatteryState, rc.battery_topic, self._on_battery, sensor_qos)
         node.create_subscription(String, rc.sim_status_topic, self._on_sim_status, reliable)
+        if rc.read_tf_static:
+            self._subscribe_tf_static(node)
         self._cmd_pub = node.create_publisher(Twist, rc.cmd_vel_topic, reliable)
         self._status_pub = node.create_publisher(String, rc.status_topic, latched)
         self._tree_pub = node.create_publisher(String, rc.tree_topic, latched)
@@ -211,21 +224,71 @@ class Ros2Robot:
             self._odom = _Sensor(time.monotonic(), stamp, msg.header.frame_id, (pose, twist))
             self.counts["odom"] += 1
 
+    def _subscribe_tf_static(self, node: Any) -> None:
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            log.warning(
+                "tf2_msgs is not installed (scripts/setup.sh builds it): sensor mounts only "
+                "from ros2.sensor_frames, not from /tf_static"
+            )
+            return
+        # /tf_static is latched (tf2's static listener: transient local, reliable, depth
+        # 100: every publisher's last message)
+        qos = qos_profiles(self._rc, latched_depth=100).latched
+        node.create_subscription(TFMessage, "/tf_static", self._on_tf_static, qos)
+
+    def _on_tf_static(self, msg: Any) -> None:
+        try:
+            with self._lock:
+                children = self._static.add_message(msg)
+                self.tf_static_frames.update(children)
+                self._static_T.clear()
+                resolved = [f for f in self._unknown_frames if self._mount(f) is not None]
+                self._unknown_frames.difference_update(resolved)
+        except (ValueError, AttributeError) as exc:
+            self._bad_messages += 1
+            log.warning("/tf_static: bad transform: %s", exc)
+            return
+        for frame in resolved:
+            log.info("frame %r: mount now known from /tf_static", frame)
+
+    def _mount(self, frame_id: str) -> FloatArray | None:
+        """``T_base_frame``: configuration first, else /tf_static (call with the lock held)."""
+        T = self._sensor_T.get(frame_id)
+        if T is not None:
+            return T
+        if frame_id not in self._static_T:
+            try:
+                self._static_T[frame_id] = self._static.to_base(frame_id, self._rc.base_frame)
+            except LookupError:
+                self._static_T[frame_id] = None
+        return self._static_T[frame_id]
+
     def _sensor_to_base(self, frame_id: str) -> FloatArray | None:
+        """The mount of a sensor frame; ``None`` for the base frame (and unknown frames)."""
         if frame_id in ("", self._rc.base_frame):
             return None
-        T = self._sensor_T.get(frame_id)
-        if T is None and frame_id not in self._unknown_frames:
-            self._unknown_frames.add(frame_id)
-            log.error(
-                "dropping data in frame %r: neither ros2.base_frame (%r) nor in ros2.sensor_frames",
+        with self._lock:
+            T = self._mount(frame_id)
+            first = T is None and frame_id not in self._unknown_frames
+            if first:
+                self._unknown_frames.add(frame_id)
+        if first:
+            log.warning(
+                "dropping data in frame %r: not ros2.base_frame (%r), not in ros2.sensor_frames,"
+                " and no /tf_static chain to %r (yet)",
                 frame_id,
+                self._rc.base_frame,
                 self._rc.base_frame,
             )
         return T
 
     def _known_frame(self, frame_id: str) -> bool:
-        return frame_id in ("", self._rc.base_frame) or frame_id in self._sensor_T
+        if frame_id in ("", self._rc.base_frame):
+            return True
+        with self._lock:
+            return self._mount(frame_id) is not None
 
     def _on_cloud(self, msg: Any) -> None:
         frame = msg.header.frame_id
@@ -414,10 +477,17 @@ class Ros2Robot:
         self._publish_json(self._tree_pub, snapshot)
 
     def telemetry_observers(self) -> list[Any]:
-        """The observers that publish a mission driving this robot (`ros2_telemetry`)."""
+        """The observers that publish a mission driving this robot (`ros2_telemetry`), each
+        in a worker thread (message building and DDS writes stay off the tick)."""
         from mission.hardware.ros2_telemetry import Ros2Telemetry
+        from mission.telemetry import ThreadedObserver
 
-        return [Ros2Telemetry(self)]
+        return [ThreadedObserver(Ros2Telemetry(self))]
+
+    @property
+    def node(self) -> Any:
+        """The rclpy node (publishers of the mission's outputs are made on it)."""
+        return self._session.node
 
     # --- Robot protocol -------------------------------------------------------------------
     def wait_for_data(self, timeout_s: float) -> None:

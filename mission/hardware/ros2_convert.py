@@ -325,3 +325,165 @@ def make_twist_msg(linear_mps: float, angular_radps: float) -> Any:
     msg.linear.x = float(linear_mps)
     msg.angular.z = float(angular_radps)
     return msg
+
+
+def matrix_to_xyzrpy(T: FloatArray) -> list[float]:
+    """4x4 -> ``[x, y, z, roll, pitch, yaw]`` (the inverse of `xyzrpy_to_matrix`)."""
+    R = T[:3, :3]
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return [float(T[0, 3]), float(T[1, 3]), float(T[2, 3]), roll, pitch, yaw]
+
+
+def matrix_to_quaternion(R: FloatArray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a 3x3 rotation matrix (Shepperd's method, numerically stable)."""
+    m = np.asarray(R, dtype=np.float64)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = (
+            0.25 * s,
+            (m[2, 1] - m[1, 2]) / s,
+            (m[0, 2] - m[2, 0]) / s,
+            (m[1, 0] - m[0, 1]) / s,
+        )
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        w, x, y, z = (
+            (m[2, 1] - m[1, 2]) / s,
+            0.25 * s,
+            (m[0, 1] + m[1, 0]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+        )
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        w, x, y, z = (
+            (m[0, 2] - m[2, 0]) / s,
+            (m[0, 1] + m[1, 0]) / s,
+            0.25 * s,
+            (m[1, 2] + m[2, 1]) / s,
+        )
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        w, x, y, z = (
+            (m[1, 0] - m[0, 1]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+            (m[1, 2] + m[2, 1]) / s,
+            0.25 * s,
+        )
+    return float(x), float(y), float(z), float(w)
+
+
+class StaticTransforms:
+    """Static transforms as ``/tf_static`` carries them, chained into a base frame.
+
+    Each ``geometry_msgs/TransformStamped`` gives ``T_parent_child`` (header.frame_id ->
+    child_frame_id); a newer one for the same child replaces the older (REP 105: a frame has
+    one parent). Works on rclpy and rosbags messages alike. Not thread-safe: callers lock.
+    """
+
+    def __init__(self) -> None:
+        self._parent: dict[str, tuple[str, FloatArray]] = {}
+
+    def __len__(self) -> int:
+        return len(self._parent)
+
+    def add(self, parent: str, child: str, T_parent_child: FloatArray) -> None:
+        self._parent[child.lstrip("/")] = (parent.lstrip("/"), np.asarray(T_parent_child))
+
+    def add_message(self, msg: Any) -> list[str]:
+        """Add every transform of a ``tf2_msgs/TFMessage``; returns the child frames."""
+        children = []
+        for tr in msg.transforms:
+            child = str(tr.child_frame_id)
+            self.add(str(tr.header.frame_id), child, transform_msg_to_matrix(tr.transform))
+            children.append(child.lstrip("/"))
+        return children
+
+    def to_base(self, frame: str, base: str) -> FloatArray:
+        """``T_base_frame`` (4x4) by chaining parents from ``frame`` up to ``base``.
+
+        :raises LookupError: no chain of static transforms leads from ``frame`` to ``base``.
+        """
+        frame, base = frame.lstrip("/"), base.lstrip("/")
+        T = np.eye(4)
+        node = frame
+        seen: set[str] = set()
+        while node != base:
+            if node not in self._parent or node in seen:
+                raise LookupError(
+                    f"no static transform from frame {frame!r} to base frame {base!r}"
+                )
+            seen.add(node)
+            parent, T_parent_node = self._parent[node]
+            T = T_parent_node @ T
+            node = parent
+        return T
+
+
+def make_transform_stamped(
+    parent: str, child: str, T_parent_child: FloatArray | Pose2, stamp_s: float
+) -> Any:
+    """``geometry_msgs/TransformStamped`` (rclpy) from a 4x4 matrix or a planar pose."""
+    from geometry_msgs.msg import TransformStamped
+
+    T = T_parent_child.as_matrix3d() if isinstance(T_parent_child, Pose2) else T_parent_child
+    msg = TransformStamped()
+    set_header(msg.header, parent, stamp_s)
+    msg.child_frame_id = child
+    t = msg.transform.translation
+    t.x, t.y, t.z = (float(v) for v in T[:3, 3])
+    q = msg.transform.rotation
+    q.x, q.y, q.z, q.w = matrix_to_quaternion(T[:3, :3])
+    return msg
+
+
+def occupancy_grid_msg(grid: Any, frame_id: str, stamp_s: float) -> Any:
+    """``nav_msgs/OccupancyGrid`` (rclpy) of a `perception.grid.GridMap`.
+
+    Both keep cell (0, 0) at the origin (lower-left corner) and rows along +y, with -1
+    unknown, 0 free and 100 occupied, so the data is copied as it is.
+    """
+    import array
+
+    from nav_msgs.msg import OccupancyGrid
+
+    h, w = grid.data.shape
+    msg = OccupancyGrid()
+    set_header(msg.header, frame_id, stamp_s)
+    msg.info.map_load_time = msg.header.stamp
+    msg.info.resolution = float(grid.resolution_m)
+    msg.info.width, msg.info.height = int(w), int(h)
+    msg.info.origin.position.x = float(grid.origin_xy[0])
+    msg.info.origin.position.y = float(grid.origin_xy[1])
+    msg.info.origin.orientation.w = 1.0
+    msg.data = array.array("b", np.ascontiguousarray(grid.data, dtype=np.int8).tobytes())
+    return msg
+
+
+def path_msg(poses: Sequence[Pose2] | FloatArray, frame_id: str, stamp_s: float) -> Any:
+    """``nav_msgs/Path`` (rclpy) from poses, or from (N, 2) points (headings along the path)."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+
+    if isinstance(poses, np.ndarray):
+        xy = np.asarray(poses, dtype=np.float64).reshape(-1, 2)
+        d = np.diff(xy, axis=0)
+        th = np.arctan2(d[:, 1], d[:, 0]) if len(d) else np.zeros(0)
+        th = np.append(th, th[-1] if len(th) else 0.0)
+        items = [Pose2(float(x), float(y), float(t)) for (x, y), t in zip(xy, th, strict=True)]
+    else:
+        items = list(poses)
+    msg = PathMsg()
+    set_header(msg.header, frame_id, stamp_s)
+    out = []
+    for p in items:
+        ps = PoseStamped()
+        ps.header = msg.header
+        ps.pose.position.x, ps.pose.position.y = p.x, p.y
+        o = ps.pose.orientation
+        o.x, o.y, o.z, o.w = yaw_to_quaternion(p.theta)
+        out.append(ps)
+    msg.poses = out
+    return msg

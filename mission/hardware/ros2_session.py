@@ -66,8 +66,12 @@ class QosProfiles:
     sensor: Any
 
 
-def qos_profiles(config: Ros2Config, depth: int | None = None) -> QosProfiles:
-    """The profiles for ``config`` (``depth`` default: ``qos_depth``). Imports rclpy."""
+def qos_profiles(
+    config: Ros2Config, depth: int | None = None, latched_depth: int = 1
+) -> QosProfiles:
+    """The profiles for ``config`` (``depth`` default: ``qos_depth``; ``latched_depth`` for
+    a subscriber that collects the latched messages of several publishers, e.g.
+    /tf_static). Imports rclpy."""
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
     reliable = QoSProfile(
@@ -75,7 +79,7 @@ def qos_profiles(config: Ros2Config, depth: int | None = None) -> QosProfiles:
         reliability=ReliabilityPolicy.RELIABLE,
     )
     latched = QoSProfile(
-        depth=1,
+        depth=latched_depth,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,
     )

@@ -4,7 +4,11 @@ Publishes (all stamped with ROS time; with ``ros2.use_sim_time`` the simulated t
 is then also published on ``/clock``):
 - ``odom_topic`` nav_msgs/Odometry: raw (drifting) odometry, ``odom_frame`` -> ``base_frame``,
   twist from consecutive odometry poses; every physics step;
-- ``cloud_topic`` sensor_msgs/PointCloud2: depth points in ``base_frame``, at the depth rate;
+- ``cloud_topic`` sensor_msgs/PointCloud2: depth points in ``base_frame``, at the depth rate
+  (or in ``ros2.sim_cloud_frame``, mounted at ``sim_cloud_mount``, as a robot with a camera
+  frame publishes them);
+- ``/tf`` TF ``odom_frame -> base_frame`` with every odometry message, and ``/tf_static``
+  (latched) the sensor mounts, as a robot's odometry driver and robot_state_publisher do;
 - ``scan_topic`` sensor_msgs/LaserScan in ``base_frame``, at the lidar rate;
 - ``ground_truth_topic`` nav_msgs/Odometry: the true pose in the start frame (evaluation only);
 - ``battery_topic`` sensor_msgs/BatteryState: the simulated charge (``percentage``, 1 Hz);
@@ -27,17 +31,22 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from mission.config import AriadneConfig
 from mission.hardware.ros2_convert import (
     make_odometry_msg,
+    make_transform_stamped,
     s_to_sec_nanosec,
     scan_to_laserscan_msg,
     set_header,
+    transform_points,
     twist_to_velocity,
     xyz_to_pointcloud2,
+    xyzrpy_to_matrix,
 )
 from mission.hardware.ros2_session import Ros2Session, qos_profiles
-from perception.geometry import Pose2
+from perception.geometry import FloatArray, Pose2
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +109,24 @@ class SimNode:
             qos.latched,
         )
         self._pub_clock = node.create_publisher(Clock, "/clock", 10) if rc.use_sim_time else None
+        self._cloud_frame = rc.sim_cloud_frame or rc.base_frame
+        self._T_cam_base: FloatArray | None = None
+        if rc.sim_cloud_frame:
+            self._T_cam_base = np.asarray(
+                np.linalg.inv(xyzrpy_to_matrix(rc.sim_cloud_mount)), dtype=np.float64
+            )
+        self._pub_tf: Any = None
+        self._TFMessage: Any = None
+        try:
+            from tf2_msgs.msg import TFMessage
+
+            self._TFMessage = TFMessage
+            self._pub_tf = node.create_publisher(
+                TFMessage, "/tf", qos_profiles(rc, depth=100).reliable
+            )
+            self._pub_tf_static = node.create_publisher(TFMessage, "/tf_static", qos.latched)
+        except ImportError:
+            log.warning("tf2_msgs is not installed (scripts/setup.sh builds it): no TF")
         self._String = String
         self._Clock = Clock
         node.create_subscription(
@@ -187,8 +214,14 @@ class SimNode:
         self._prev_odom = pose
         self._pub_odom.publish(make_odometry_msg(pose, v, w, rc.odom_frame, rc.base_frame, stamp))
         self._published["odom"] += 1
+        if self._pub_tf is not None:
+            tf = make_transform_stamped(rc.odom_frame, rc.base_frame, pose, stamp)
+            self._pub_tf.publish(self._TFMessage(transforms=[tf]))
         if obs.cloud_base is not None:
-            self._pub_cloud.publish(xyz_to_pointcloud2(obs.cloud_base, rc.base_frame, stamp))
+            cloud = obs.cloud_base
+            if self._T_cam_base is not None:
+                cloud = transform_points(self._T_cam_base, cloud)
+            self._pub_cloud.publish(xyz_to_pointcloud2(cloud, self._cloud_frame, stamp))
             self._published["cloud"] += 1
         if obs.scan is not None:
             self._pub_scan.publish(scan_to_laserscan_msg(obs.scan, rc.base_frame, stamp))
@@ -218,6 +251,16 @@ class SimNode:
             msg = self._Clock()
             msg.clock.sec, msg.clock.nanosec = s_to_sec_nanosec(self.sim_time_s)
             self._pub_clock.publish(msg)
+
+    def _publish_static(self) -> None:
+        """The sensor mounts on /tf_static (latched: subscribers joining later get them)."""
+        rc = self._rc
+        if self._TFMessage is None or not rc.sim_cloud_frame:
+            return
+        mount = make_transform_stamped(
+            rc.base_frame, rc.sim_cloud_frame, xyzrpy_to_matrix(rc.sim_cloud_mount), self._stamp()
+        )
+        self._pub_tf_static.publish(self._TFMessage(transforms=[mount]))
 
     def status(self) -> dict[str, Any]:
         with self._lock:
@@ -252,6 +295,7 @@ class SimNode:
         """Run the physics in real time (x rtf) until `request_stop`, KeyboardInterrupt or
         ``duration_s`` simulated seconds; returns what happened."""
         dt = self.dt_s
+        self._publish_static()
         self._publish()  # the first odometry/ground truth (also warms up the ray caster)
         wall0 = time.monotonic()
         next_status = 0.0

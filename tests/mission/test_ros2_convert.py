@@ -141,3 +141,58 @@ def test_rotation_helpers_agree() -> None:
 
     q = q_mul(q_mul(q_axis(2, 0.3), q_axis(1, -0.2)), q_axis(0, 0.1))
     np.testing.assert_allclose(quaternion_to_matrix(*q), R, atol=1e-12)
+
+
+def test_static_transforms_chain_to_the_base_and_report_gaps() -> None:
+    from mission.hardware.ros2_convert import StaticTransforms, xyzrpy_to_matrix
+
+    tf = StaticTransforms()
+    tf.add("base_link", "mast", xyzrpy_to_matrix([0, 0, 0.3, 0, 0, 0]))
+    tf.add("/mast", "cam", xyzrpy_to_matrix([0.1, 0, 0, 0, 0, math.pi / 2]))
+    T = tf.to_base("cam", "base_link")
+    np.testing.assert_allclose(T @ [1.0, 0.0, 0.0, 1.0], [0.1, 1.0, 0.3, 1.0], atol=1e-12)
+    np.testing.assert_allclose(tf.to_base("base_link", "base_link"), np.eye(4))
+    with pytest.raises(LookupError, match="'lidar'"):
+        tf.to_base("lidar", "base_link")
+    tf.add("cam", "mast", np.eye(4))  # a cycle (mast's parent replaced) never loops forever
+    with pytest.raises(LookupError):
+        tf.to_base("cam", "base_link")
+
+
+def test_quaternions_of_rotation_matrices_round_trip() -> None:
+    from mission.hardware.ros2_convert import (
+        matrix_to_quaternion,
+        matrix_to_xyzrpy,
+        quaternion_to_matrix,
+        xyzrpy_to_matrix,
+    )
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        values = [*rng.uniform(-2, 2, 3), *rng.uniform(-3.1, 3.1, 3)]
+        values[4] = float(np.clip(values[4], -1.5, 1.5))  # pitch away from gimbal lock
+        T = xyzrpy_to_matrix(values)
+        q = matrix_to_quaternion(T[:3, :3])
+        assert math.isclose(float(np.linalg.norm(q)), 1.0, abs_tol=1e-12)
+        np.testing.assert_allclose(quaternion_to_matrix(*q), T[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(xyzrpy_to_matrix(matrix_to_xyzrpy(T)), T, atol=1e-9)
+
+
+def test_occupancy_grid_and_path_messages() -> None:
+    pytest.importorskip("nav_msgs")
+    from mission.hardware.ros2_convert import occupancy_grid_msg, path_msg
+    from perception.grid import GridMap
+
+    data = np.full((3, 4), -1, dtype=np.int8)
+    data[0, 1] = 100  # row 0 is at the origin (y = -1.0 .. -0.9)
+    data[2, 3] = 0
+    msg = occupancy_grid_msg(GridMap(data, 0.1, (-2.0, -1.0)), "map", 12.5)
+    assert msg.header.frame_id == "map" and msg.header.stamp.sec == 12
+    assert (msg.info.width, msg.info.height, msg.info.resolution) == (4, 3, pytest.approx(0.1))
+    assert (msg.info.origin.position.x, msg.info.origin.position.y) == (-2.0, -1.0)
+    # nav_msgs/OccupancyGrid: row-major from the origin, as the grid keeps it
+    assert list(msg.data) == data.ravel().tolist()
+    path = path_msg(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), "map", 1.0)
+    assert [p.pose.position.x for p in path.poses] == [0.0, 1.0, 1.0]
+    yaws = [2 * math.atan2(p.pose.orientation.z, p.pose.orientation.w) for p in path.poses]
+    np.testing.assert_allclose(yaws, [0.0, math.pi / 2, math.pi / 2], atol=1e-12)

@@ -323,3 +323,97 @@ def test_sensor_frames_transform_and_unknown_frames(ros_domain: int) -> None:
         th.join(timeout=2)
         robot.close()
         pub.close()
+
+
+def test_mounts_from_tf_static_and_configuration_wins(ros_domain: int) -> None:
+    """A sensor frame known only from /tf_static (a chain of two transforms, published after
+    the first clouds) is used once it arrives; ``sensor_frames`` overrides /tf_static."""
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+    from tf2_msgs.msg import TFMessage
+
+    from mission.hardware.ros2_convert import make_transform_stamped, xyzrpy_to_matrix
+
+    cfg = make_config(
+        ros_domain,
+        sensor_frames={"cam_cfg": [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]},
+        stale_data_timeout_s=5.0,
+        watchdog_timeout_s=5.0,
+        use_scan=False,
+    )
+    pub = Ros2Session(cfg.ros2, "fake_driver")
+    node = pub.node
+    p_odom = node.create_publisher(Odometry, "/odom", qos_profile_sensor_data)
+    p_cloud = node.create_publisher(PointCloud2, "/points", qos_profile_sensor_data)
+    latched = QoSProfile(
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+    p_static = node.create_publisher(TFMessage, "/tf_static", latched)
+    stop = threading.Event()
+    frame = {"cloud": "cam_tf"}
+
+    def publish_loop() -> None:
+        while not stop.is_set():
+            now = pub.now_s()
+            p_odom.publish(make_odometry_msg(Pose2(), 0, 0, "odom", "base_link", now))
+            p_cloud.publish(xyz_to_pointcloud2(np.array([[1.0, 0.0, 0.0]]), frame["cloud"], now))
+            time.sleep(0.05)
+
+    def static(stamp: float) -> TFMessage:
+        # base_link -> mast (0.3 m up) -> cam_tf (0.1 m ahead, yawed +90 deg); and a mount
+        # for cam_cfg that the configuration overrides
+        return TFMessage(
+            transforms=[
+                make_transform_stamped(
+                    "base_link", "mast", xyzrpy_to_matrix([0, 0, 0.3, 0, 0, 0]), stamp
+                ),
+                make_transform_stamped(
+                    "mast", "cam_tf", xyzrpy_to_matrix([0.1, 0, 0, 0, 0, math.pi / 2]), stamp
+                ),
+                make_transform_stamped(
+                    "base_link", "cam_cfg", xyzrpy_to_matrix([5, 5, 5, 0, 0, 0]), stamp
+                ),
+            ]
+        )
+
+    th = threading.Thread(target=publish_loop, daemon=True)
+    th.start()
+    robot = None
+    try:
+        time.sleep(0.5)  # clouds before any /tf_static: not usable yet
+        p_static.publish(static(pub.now_s()))
+        robot = Ros2Robot(cfg)  # waits for a usable cloud: the /tf_static chain makes it one
+
+        def next_cloud() -> np.ndarray:
+            for _ in range(300):
+                o = robot.read()
+                if o.cloud_base is not None:
+                    return o.cloud_base
+                time.sleep(0.01)
+            raise AssertionError("no cloud")
+
+        # (1, 0, 0) in cam_tf -> mast (0.1, 1, 0) -> base (0.1, 1.0, 0.3)
+        np.testing.assert_allclose(next_cloud(), [[0.1, 1.0, 0.3]], atol=1e-6)
+        assert {"mast", "cam_tf", "cam_cfg"} <= robot.tf_static_frames
+        assert robot.status()["unknown_frames"] == []
+        # configuration wins over /tf_static: cam_cfg is 1 m up, not (5, 5, 5)
+        frame["cloud"] = "cam_cfg"
+        time.sleep(0.3)
+        robot.read()
+        np.testing.assert_allclose(next_cloud(), [[1.0, 0.0, 1.0]], atol=1e-6)
+        # a frame without any mount is still dropped and reported
+        frame["cloud"] = "nowhere"
+        time.sleep(0.3)
+        robot.read()
+        time.sleep(0.2)
+        assert robot.read().cloud_base is None
+        assert "nowhere" in robot.status()["unknown_frames"]
+    finally:
+        stop.set()
+        th.join(timeout=2)
+        if robot is not None:
+            robot.close()
+        pub.close()
