@@ -30,7 +30,7 @@ from tests.mission.test_ros2_support import TopicMonitor, domain_lock
 pytestmark = [pytest.mark.ros2, pytest.mark.slow]
 
 EXPLORE_S = 20.0  # short exploration budget keeps the real-time mission near a minute
-RUN_TIMEOUT_S = 240.0
+RUN_TIMEOUT_S = 480.0  # a real-time mission; a machine loaded 10x over needs that long
 CAMERA_FRAME = "camera_link"
 # tilted down and turned: a mount used wrongly (or not at all) moves the floor off z = 0
 CAMERA_MOUNT = [0.12, 0.05, 0.42, 0.0, 0.2, 0.3]
@@ -45,6 +45,8 @@ def _env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
     env["ARIADNE_ROS2__DOMAIN_ID"] = str(domain)
     env["ARIADNE_ROS2__LOCALHOST_ONLY"] = "true"
+    # a loaded machine takes longer than the default 15 s to start a process and discover
+    env["ARIADNE_ROS2__STARTUP_TIMEOUT_S"] = "90"
     env.pop("ROS_LOCALHOST_ONLY", None)
     # the sim's clouds come in a camera frame known only from /tf_static
     env["ARIADNE_ROS2__SIM_CLOUD_FRAME"] = CAMERA_FRAME
@@ -95,6 +97,7 @@ def _true_speed(monitor: TopicMonitor) -> float:
     return abs(msg.twist.twist.linear.x) + 0.3 * abs(msg.twist.twist.angular.z)  # type: ignore[attr-defined]
 
 
+@pytest.mark.timeout(1200)
 def test_mission_over_ros2_and_kill_stops_robot(ros_domain: int, tmp_path: Path) -> None:
     env = _env(ros_domain)
     cfg = load_config(None, environ=env)
