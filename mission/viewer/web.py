@@ -8,7 +8,9 @@ outside (the viewer's assets are in the wheel).
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -56,13 +58,28 @@ class WebViewer:
         return f"http://{self.host}:{self.web_port}/?url={urllib.parse.quote(relay, safe='')}"
 
     def close(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
+        # The `rerun` entry point is a Python wrapper that execs nothing: it starts the
+        # viewer binary as its child. Stopping the wrapper alone orphans the binary (and
+        # its ports), so the viewer runs in its own process group and the group is stopped.
+        try:
+            pgid = os.getpgid(self.process.pid)
+        except ProcessLookupError:
+            return
+        for sig, wait_s in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 10.0)):
             try:
-                self.process.wait(timeout=10)
+                os.killpg(pgid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.process.wait(timeout=wait_s)
             except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout=10)
+                continue
+            # the wrapper is gone; make sure nothing of its group outlives it
+            try:
+                os.killpg(pgid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            break
 
     def __enter__(self) -> WebViewer:
         return self
@@ -98,7 +115,7 @@ def serve_web_viewer(
         str(grpc_port),
     ]
     err_log = tempfile.TemporaryFile()  # never a pipe: a full pipe would block the viewer
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_log)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_log, start_new_session=True)
     viewer = WebViewer(proc, web_port, grpc_port)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -318,7 +318,17 @@ def _check_outputs(
     assert stamps == sorted(stamps)
     last_t = map_odom[-1].transform  # type: ignore[attr-defined]
     assert np.isfinite([last_t.translation.x, last_t.translation.y, last_t.rotation.w]).all()
-    assert abs(last_t.translation.x) < 1.0 and abs(last_t.translation.y) < 1.0
+    # ...and it is SLAM's correction of odometry: map->odom composed with the recording's
+    # last odometry pose is its last SLAM pose (map->odom only moves on SLAM updates;
+    # its size is the odometry drift, 1.2 m seen in 45 s on a loaded machine)
+    from perception.geometry import Pose2
+    from perception.trajectory_io import read_tum
+
+    slam_tum, odom_tum = read_tum(recording / "slam.tum"), read_tum(recording / "odometry.tum")
+    yaw = 2.0 * np.arctan2(last_t.rotation.z, last_t.rotation.w)
+    map_odom_pose = Pose2(last_t.translation.x, last_t.translation.y, float(yaw))
+    predicted = map_odom_pose @ Pose2(*map(float, odom_tum.poses[-1]))
+    assert predicted.distance_to(Pose2(*map(float, slam_tum.poses[-1]))) < 0.15
     # /map: an OccupancyGrid in the map frame that agrees cell by cell with the recording's
     # final map where both know the cell (the map grows and moves a little afterwards)
     grid_msg = monitor.last["/map"]
