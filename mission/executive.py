@@ -13,8 +13,9 @@ The executive is the only reader of the tree, the blackboard and the mission con
 everything others may see reaches them through `mission.telemetry` (DESIGN.md "Telemetry").
 
 The executive owns the clock in simulation; on a real robot ``step`` waits for the next
-tick. It applies false-loop-closure faults at their time through
-``WorldModel.inject_false_loop_closure`` (the simulator applies the others itself), stops
+tick. It applies false-loop-closure and solver-failure faults at their time through
+``WorldModel.inject_false_loop_closure`` / ``inject_solver_failure`` (the simulator applies
+the others itself), records the world model's events (contained SLAM solver failures), stops
 the robot on every exit path (``try/finally``; Ctrl-C included) and flushes the recording.
 """
 
@@ -131,6 +132,9 @@ class MissionResult:
     #: arrival checks after map-based returns (`planning.arrival.ArrivalCheck.to_dict`:
     #: verdict, measured offset from the start, discrepancy with the map, ICP fitness...)
     arrival: list[dict[str, Any]] = field(default_factory=list)
+    #: SLAM numerical failures contained during the mission (issue 22): each names the
+    #: keyframe, the solver's error, the factors dropped or replaced and whether it recovered
+    slam_failures: list[dict[str, Any]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -195,7 +199,8 @@ class Executive:
         ``distance_travelled_m``, ``get_state()`` (simulator).
     :param world: the `WorldModel` (or a fake with the same methods).
     :param recorder: the recording (``None``: nothing written).
-    :param faults: parsed fault specs; only ``false-loop-closure`` is applied here.
+    :param faults: parsed fault specs; ``false-loop-closure`` and ``solver-failure`` are
+        applied here, the others by the simulator.
     :param mission: a prepared mission context (resume); default a fresh one.
     :param progress: called every ``executive.progress_period_s`` of mission time (through a
         `ProgressObserver`).
@@ -235,9 +240,10 @@ class Executive:
         self.faults = [
             FaultRecord(f.kind, float(f.time_s), float(f.value))
             for f in (faults or [])
-            if f.kind == "false-loop-closure"
+            if f.kind in ("false-loop-closure", "solver-failure")
         ]
         self._fresh = mission is None
+        self.slam_failures: list[dict[str, Any]] = []
         if mission is None:
             seed = int(getattr(config.simulator, "seed", 0))
             mission = MissionContext(
@@ -369,8 +375,11 @@ class Executive:
         t = self.mission.elapsed_s()
         for f in self.faults:
             if f.applied_at_s is None and t >= f.time_s:
-                # homing paper IV: a wrong loop closure added on purpose
-                self.world.inject_false_loop_closure(f.value)
+                if f.kind == "solver-failure":
+                    self.world.inject_solver_failure()  # issue 22: SLAM must contain it
+                else:
+                    # homing paper IV: a wrong loop closure added on purpose
+                    self.world.inject_false_loop_closure(f.value)
                 f.applied_at_s = t
                 f.keyframes_at = len(self.world.keyframes)
                 self._event(
@@ -560,6 +569,11 @@ class Executive:
         if kf is not None and telemetry:
             self._keyframe_to_telemetry(kf, obs)
         self._apply_faults()
+        pop = getattr(world, "pop_events", None)
+        for ev in pop() if callable(pop) else ():
+            fields = {k: v for k, v in ev.items() if k != "event"}
+            self.slam_failures.append({"t": mission.elapsed_s(), **fields})
+            self._event(str(ev.get("event", "world_event")), fields)
         t0 = time.perf_counter()
         self._tick_starts.append(time.monotonic())
         mission.jobs.advance()
@@ -796,6 +810,7 @@ class Executive:
             startup_s=self._startup_s,
             resumed=m.resumed,
             arrival=[c.to_dict() for c in m.arrival_checks],
+            slam_failures=list(self.slam_failures),
         )
 
 

@@ -6,6 +6,9 @@
   (default 5 s).
 - ``slip-burst@90:3`` — the tracks slip much more (``NoiseConfig.slip_burst_factor``) for
   3 s (default 3 s).
+- ``solver-failure@120`` — at t = 120 s the executive makes SLAM's next update numerically
+  ill-posed (``WorldModel.inject_solver_failure``: a degenerate scan match and loop closure;
+  GTSAM raises "Indeterminate linear system"), which SLAM must contain (issue 22); no value.
 """
 
 from __future__ import annotations
@@ -17,12 +20,15 @@ from typing import Literal, cast
 
 from perception.errors import InputError
 
-FaultKind = Literal["false-loop-closure", "sensor-dropout", "slip-burst"]
+FaultKind = Literal["false-loop-closure", "sensor-dropout", "slip-burst", "solver-failure"]
+#: faults that happen at one instant (applied by the executive), not over a duration
+INSTANT_KINDS = ("false-loop-closure", "solver-failure")
 
 DEFAULT_VALUES: dict[str, float] = {
     "false-loop-closure": 1.0,  # offset, m
     "sensor-dropout": 5.0,  # duration, s
     "slip-burst": 3.0,  # duration, s
+    "solver-failure": 0.0,  # no value
 }
 
 
@@ -36,12 +42,12 @@ class FaultSpec:
 
     @property
     def end_s(self) -> float:
-        """End of a duration fault (== time_s for false-loop-closure)."""
-        return self.time_s if self.kind == "false-loop-closure" else self.time_s + self.value
+        """End of a duration fault (== time_s for an instant one)."""
+        return self.time_s if self.kind in INSTANT_KINDS else self.time_s + self.value
 
     def active(self, t_s: float) -> bool:
         """True while a duration fault is in effect at mission time ``t_s``."""
-        return self.kind != "false-loop-closure" and self.time_s <= t_s < self.end_s
+        return self.kind not in INSTANT_KINDS and self.time_s <= t_s < self.end_s
 
 
 def parse_fault(spec: str) -> FaultSpec:
@@ -70,7 +76,9 @@ def parse_fault(spec: str) -> FaultSpec:
             value = float(value_txt)
         except ValueError:
             raise InputError(f"fault '{spec}': value '{value_txt}' is not a number") from None
-        if not math.isfinite(value) or (kind != "false-loop-closure" and value <= 0):
+        if kind == "solver-failure":
+            raise InputError(f"fault '{spec}': solver-failure takes no value")
+        if not math.isfinite(value) or (kind not in INSTANT_KINDS and value <= 0):
             raise InputError(f"fault '{spec}': value must be finite (and > 0 for a duration)")
     return FaultSpec(cast(FaultKind, kind), time_s, value)
 

@@ -189,9 +189,16 @@ def _replay_world(
         (f for f in faults if f.get("applied_at_s") is not None),
         key=lambda f: int(f.get("keyframes_at") or 0),
     )
+
+    def apply(f: dict[str, Any]) -> None:
+        if f.get("kind") == "solver-failure":
+            world.inject_solver_failure()  # contained again at the same keyframe
+        else:
+            world.inject_false_loop_closure(float(f["value"]))
+
     for i, kf in enumerate(recorded):
         while pending and int(pending[0].get("keyframes_at") or 0) <= i:
-            world.inject_false_loop_closure(float(pending.pop(0)["value"]))
+            apply(pending.pop(0))
         cloud = kf.load_cloud() if kf.cloud_path is not None else None
         # the stored cloud is compact: keep it as stored, and the virtual scan made from
         # the full cloud, so the replayed keyframes are the recorded ones
@@ -203,7 +210,8 @@ def _replay_world(
             Observation(kf.stamp_s, kf.T_odom_base, cloud_base=cloud, scan=kf.scan, extras=extras)
         )
     for f in pending:
-        world.inject_false_loop_closure(float(f["value"]))
+        apply(f)
+    world.pop_events()  # already recorded by the first run
     return world, recorded
 
 

@@ -172,6 +172,15 @@ class SlamConfig(StrictModel):
         1e-6, gt=0, description="LM stops when an iteration improves the error by less"
     )
     isam2_relinearize_threshold: float = Field(0.01, gt=0)
+    max_update_jump_m: float = Field(
+        25.0,
+        gt=0,
+        description="an update moving a node farther than this has diverged (contained as a"
+        " solver failure)",
+    )
+    containment_max_attempts: int = Field(
+        6, ge=1, description="factors dropped or replaced, at most, to recover from a failure"
+    )
 
 
 class ConsistencyConfig(StrictModel):

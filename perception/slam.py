@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -56,6 +57,10 @@ from perception.scan_matching import (
 log = logging.getLogger(__name__)
 
 
+class SolverFailure(PerceptionError):
+    """The optimiser's solution is unusable (NaN, diverged); contained inside SLAM."""
+
+
 @dataclass(slots=True)
 class SlamStats:
     keyframes: int = 0
@@ -66,6 +71,9 @@ class SlamStats:
     loop_closures_accepted: int = 0
     loop_closures_rejected: int = 0
     false_loop_closures: int = 0
+    solver_failures: int = 0  # contained numerical failures of the optimiser (issue 22)
+    loop_closures_dropped: int = 0  # by the containment
+    scan_matches_replaced: int = 0  # by odometry, by the containment
     optimisation_time_s: float = 0.0
     front_end_time_s: float = 0.0
     rejection_reasons: dict[str, int] = field(default_factory=dict)
@@ -109,16 +117,19 @@ class PoseGraphSlam:
         self._poses = np.zeros((0, 3))  # current estimate, (N, 3)
         self._path_length = np.zeros(0)  # odometry path length at each node, m
         self._loop_pairs: list[tuple[int, int]] = []  # accepted loop closures (j, k)
-        self._graph_all = gtsam.NonlinearFactorGraph()
-        self._values_all = gtsam.Values()
-        self._new_graph = gtsam.NonlinearFactorGraph()
-        self._new_values = gtsam.Values()
-        self._isam: gtsam.ISAM2 | None = None
-        if config.optimizer == "isam2":
-            params = gtsam.ISAM2Params()
-            params.setRelinearizeThreshold(config.isam2_relinearize_threshold)
-            params.relinearizeSkip = 1
-            self._isam = gtsam.ISAM2(params)
+        # The graph is kept as Python objects: edges [0, _n_committed) are in the solver,
+        # the rest are pending until the next successful update (they can still be dropped
+        # or replaced when the update fails, see `_contain`).
+        self._factors: list[Any] = []  # gtsam factor of each edge (parallel to `edges`)
+        self._prior: Any = None
+        self._n_committed = 0  # edges in the solver
+        self._n_good = 0  # nodes in the last good estimate (poses[:_n_good])
+        self._isam: gtsam.ISAM2 | None = self._new_isam() if config.optimizer == "isam2" else None
+        self._isam_stale = False  # the solver must be rebuilt from the graph before use
+        self._retry_at = 0  # after an unrecovered failure: next node to try a rebuild at
+        self._poison_next = False  # fault injection: the next keyframe's factors are ill-posed
+        self.events: list[dict[str, object]] = []  # contained solver failures, oldest first
+        self._pending_events: list[dict[str, object]] = []  # not yet taken by pop_events
         self.version = 0
         self._last_lc_node = -(10**9)
 
@@ -157,18 +168,18 @@ class PoseGraphSlam:
         )
         return gtsam.noiseModel.Robust.Create(est, base)
 
-    def _add_edge(self, edge: GraphEdge) -> None:
-        gtsam = self._gtsam
+    def _factor(self, edge: GraphEdge) -> Any:
         d = edge.delta
-        f = gtsam.BetweenFactorPose2(
+        return self._gtsam.BetweenFactorPose2(
             edge.i,
             edge.j,
-            gtsam.Pose2(d.x, d.y, d.theta),
+            self._gtsam.Pose2(d.x, d.y, d.theta),
             self._noise(edge.information, edge.robust),
         )
-        self._new_graph.add(f)
-        self._graph_all.add(f)
+
+    def _add_edge(self, edge: GraphEdge) -> None:
         self.edges.append(edge)
+        self._factors.append(self._factor(edge))
 
     # --- local maps ---------------------------------------------------------------------
     def _local_points(self, nodes: Sequence[int], frame: Pose2) -> FloatArray:
@@ -205,23 +216,25 @@ class PoseGraphSlam:
             # the map frame is the odometry frame at mission start (interfaces.md)
             pose = self.T_map_start if self.T_map_start is not None else T_odom_base
             prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))
-            f = gtsam.PriorFactorPose2(0, gtsam.Pose2(pose.x, pose.y, pose.theta), prior)
-            self._new_graph.add(f)
-            self._graph_all.add(f)
+            self._prior = gtsam.PriorFactorPose2(0, gtsam.Pose2(pose.x, pose.y, pose.theta), prior)
         else:
             prev = self.pose(k - 1)
             d_odom = self._odom[k - 1].between(T_odom_base)
             pred = prev @ d_odom
             pose, edge = self._odometry_edge(k, prev, pred, d_odom, pts)
+            if self._poison_next:
+                edge = self._poison(edge)
             self._add_edge(edge)
-        self._new_values.insert(k, gtsam.Pose2(pose.x, pose.y, pose.theta))
-        self._values_all.insert(k, gtsam.Pose2(pose.x, pose.y, pose.theta))
         self._poses = np.vstack([self._poses, pose.as_array()[None]])
         self.stats.keyframes = k + 1
         self.stats.front_end_time_s += time.perf_counter() - t0
         closed = False
         if cfg.loop_closure and cfg.frontend == "graph_slam" and k % cfg.loop_closure_every == 0:
             closed = self._try_loop_closures(k)
+        if self._poison_next and k > 0:
+            self._poison_next = False
+            self._add_poisoned_loop_closure(k)
+            closed = True
         self._optimize(extra_iterations=2 if closed else 0)
         return k
 
@@ -442,58 +455,267 @@ class PoseGraphSlam:
         self._optimize(extra_iterations=3)
         return edge
 
-    # --- back end -----------------------------------------------------------------------
-    def _optimize(self, extra_iterations: int = 0) -> None:
-        gtsam = self._gtsam
-        t0 = time.perf_counter()
-        changed = False
-        if self._isam is not None:
-            if self._new_graph.size() or self._new_values.size():
-                self._isam.update(self._new_graph, self._new_values)
-                for _ in range(extra_iterations):
-                    self._isam.update()
-                est = self._isam.calculateEstimate()
-                self._poses = gtsam.utilities.extractPose2(est).reshape(-1, 3)
-                changed = True
-        elif extra_iterations > 0:
-            self._batch(self._values_from_poses())
-            changed = True
-        self._new_graph = gtsam.NonlinearFactorGraph()
-        self._new_values = gtsam.Values()
-        if changed:
-            self.version += 1
-        self.stats.optimisation_time_s += time.perf_counter() - t0
+    def inject_solver_failure(self) -> None:
+        """Make the next keyframe's update numerically ill-posed on purpose (fault injection).
 
-    def _values_from_poses(self) -> Any:  # gtsam.Values
-        gtsam = self._gtsam
-        v = gtsam.Values()
-        for i, (x, y, th) in enumerate(self._poses.tolist()):
-            v.insert(i, gtsam.Pose2(x, y, th))
+        The next keyframe's scan-match (or odometry) edge loses its information, as a
+        degenerate match without an odometry prior would, and a loop closure to the nearest
+        older node that constrains nothing either is added with it: GTSAM then fails for
+        real ("Indeterminate linear system": the new node is unconstrained), and `_contain`
+        must drop the loop closure, then replace the edge by odometry, to recover (issue 22).
+        """
+        self._poison_next = True
+
+    @staticmethod
+    def _vanished(info: FloatArray) -> FloatArray:
+        """The information of a degenerate constraint: nothing left (all zero)."""
+        return np.zeros_like(np.asarray(info, dtype=np.float64))
+
+    def _poison(self, edge: GraphEdge) -> GraphEdge:
+        kind = "scan_match" if edge.kind == "odometry" else edge.kind  # replaceable by odometry
+        return GraphEdge(edge.i, edge.j, edge.delta, self._vanished(edge.information), kind)
+
+    def _add_poisoned_loop_closure(self, k: int) -> None:
+        last = max(0, k - self.config.loop_closure_min_separation)
+        P = self._poses
+        j = int(np.argmin(np.hypot(P[: last + 1, 0] - P[k, 0], P[: last + 1, 1] - P[k, 1])))
+        if j == k:
+            return
+        info = self._vanished(np.diag([1e4, 1e4, 1e4]))
+        self._add_edge(GraphEdge(j, k, self.pose(j).between(self.pose(k)), info, "loop_closure"))
+        log.warning("fault: ill-posed factors added at keyframe %d (solver failure)", k)
+
+    # --- back end -----------------------------------------------------------------------
+    def _new_isam(self) -> Any:  # a gtsam.ISAM2; a method so that a test can make it fail
+        return self._gtsam.ISAM2(gtsam_params(self._gtsam, self.config))
+
+    def _values(self, poses: FloatArray, start: int = 0) -> Any:  # gtsam.Values
+        v = self._gtsam.Values()
+        for i, (x, y, th) in enumerate(poses[start:].tolist(), start=start):
+            v.insert(i, self._gtsam.Pose2(x, y, th))
         return v
 
-    def _batch(self, initial: Any) -> None:
+    def _graph(self, start: int = 0, with_prior: bool = True) -> Any:  # NonlinearFactorGraph
+        g = self._gtsam.NonlinearFactorGraph()
+        if with_prior and self._prior is not None:
+            g.add(self._prior)
+        for f in self._factors[start:]:
+            g.add(f)
+        return g
+
+    def _check_estimate(self, poses: FloatArray, reference: FloatArray) -> None:
+        """Reject a solution that is not finite or that threw nodes far away (divergence).
+
+        :raises SolverFailure: with the reason.
+        """
+        if poses.shape[0] != reference.shape[0]:
+            raise SolverFailure(f"estimate has {poses.shape[0]} poses, expected {len(reference)}")
+        if not np.isfinite(poses).all():
+            raise SolverFailure("non-finite estimate (NaN)")
+        n = min(self._n_good, poses.shape[0])
+        if n:
+            jump = float(np.hypot(*(poses[:n, :2] - reference[:n, :2]).T).max())
+            if jump > self.config.max_update_jump_m:
+                raise SolverFailure(
+                    f"did not converge: a node moved {jump:.1f} m in one update"
+                    f" (> slam.max_update_jump_m {self.config.max_update_jump_m:g} m)"
+                )
+
+    def _solve_from_scratch(self, initial: FloatArray) -> FloatArray:
+        """The whole graph from ``initial`` (N, 3): a fresh iSAM2 (batch elimination) or LM."""
         gtsam = self._gtsam
-        params = lm_params(
-            self.config.lm_max_iterations, self.config.lm_relative_error_tol, gtsam=gtsam
-        )
-        opt = gtsam.LevenbergMarquardtOptimizer(self._graph_all, initial, params)
+        if self._isam is None:
+            return self._lm(initial)
+        isam = self._new_isam()
+        isam.update(self._graph(), self._values(initial))
+        isam.update()
+        poses = gtsam.utilities.extractPose2(isam.calculateEstimate()).reshape(-1, 3)
+        self._check_estimate(poses, initial)
+        self._isam = isam
+        self._isam_stale = False
+        return np.asarray(poses)
+
+    def _lm(self, initial: FloatArray) -> FloatArray:
+        gtsam = self._gtsam
+        params = lm_params(self.config.lm_max_iterations, self.config.lm_relative_error_tol, gtsam)
+        graph, values = self._graph(), self._values(initial)
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
         est = opt.optimize()
-        self._poses = gtsam.utilities.extractPose2(est).reshape(-1, 3)
+        poses = np.asarray(gtsam.utilities.extractPose2(est).reshape(-1, 3))
+        self._check_estimate(poses, initial)
+        e0, e1 = graph.error(values), graph.error(est)
+        if not (math.isfinite(e1) and e1 <= e0 * (1 + 1e-9) + 1e-9):
+            raise SolverFailure(f"did not converge: LM error {e0:.6g} -> {e1:.6g}")
+        return poses
+
+    def _commit(self, poses: FloatArray) -> None:
+        self._poses = np.array(poses, dtype=np.float64).reshape(-1, 3)
+        self._n_committed = len(self.edges)
+        self._n_good = self._poses.shape[0]
+        self.version += 1
+
+    def _optimize(self, extra_iterations: int = 0) -> None:
+        """Bring the new nodes and edges into the estimate; a numerical failure is contained.
+
+        iSAM2 incrementally (batch LM on loop closures with ``optimizer: lm``). Whatever the
+        solver raises (GTSAM's "Indeterminate linear system", a NaN or a diverged estimate)
+        goes to `_contain`, never to the caller.
+        """
+        gtsam = self._gtsam
+        t0 = time.perf_counter()
+        pending = len(self.edges) > self._n_committed or len(self) > self._n_good
+        try:
+            if not pending:
+                pass
+            elif self._isam is not None and self._isam_stale:
+                if len(self) >= self._retry_at:
+                    self._commit(self._solve_from_scratch(self._poses))
+            elif self._isam is not None:
+                new = self._graph(self._n_committed, with_prior=self._n_good == 0)
+                self._isam.update(new, self._values(self._poses, self._n_good))
+                for _ in range(extra_iterations):
+                    self._isam.update()
+                est = gtsam.utilities.extractPose2(self._isam.calculateEstimate())
+                poses = np.asarray(est).reshape(-1, 3)
+                self._check_estimate(poses, self._poses)
+                self._commit(poses)
+            elif extra_iterations > 0:
+                self._commit(self._lm(self._poses))
+            else:
+                self._commit(self._poses)  # LM back end: optimised on loop closures only
+        except (RuntimeError, SolverFailure) as exc:
+            self._contain(exc)
+        self.stats.optimisation_time_s += time.perf_counter() - t0
+
+    def _contain(self, exc: BaseException) -> None:
+        """Recover from a failed update (issue 22): find the factor that made the system
+        ill-posed, drop or weaken it, roll back to the last good estimate, record an event.
+
+        Suspects are the pending factors (those of this update): first any with a
+        non-finite or rank-deficient information, then the new loop closures (newest
+        first; dropped), then the new scan-match edges (replaced by plain odometry). After
+        each step the solver is rebuilt from the whole graph, starting from the last good
+        estimate with the new nodes predicted along their (remaining) sequential edges,
+        and the first solution that passes `_check_estimate` is kept. When none does, the
+        new nodes stay at that prediction (dead reckoning on the last good estimate) and
+        the rebuild is retried later, at growing intervals.
+        """
+        error = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "near variable" in str(exc):  # GTSAM names the variable on the next line
+            error = " ".join(str(exc).split("\n\n")[0].split())
+        self.stats.solver_failures += 1
+        node = len(self) - 1
+        log.warning("SLAM update at keyframe %d failed: %s", node, error)
+
+        def bad_info(e: GraphEdge) -> bool:
+            info = np.asarray(e.information, dtype=np.float64)
+            if not np.isfinite(info).all():
+                return True
+            w = np.linalg.eigvalsh(_sym(info))
+            return bool(w[0] <= 1e-12 * max(w[-1], 1e-300))
+
+        new_edges = self.edges[self._n_committed :]
+        # GTSAM names the variable it was eliminating: the culprit may be an edge of an
+        # earlier update that only now meets the elimination (an ill-conditioned system)
+        m = re.search(r"near variable\s+(\d+)", str(exc))
+        var = int(m.group(1)) if m else None
+        named = [e for e in reversed(self.edges) if var is not None and var in (e.i, e.j)]
+        loops = [e for e in reversed(new_edges) if "loop_closure" in e.kind]
+        loops += [e for e in named if "loop_closure" in e.kind]
+        matches = [e for e in reversed(new_edges) if e.kind == "scan_match"]
+        matches += [e for e in named if e.kind == "scan_match"]
+        order: list[GraphEdge] = []
+        for e in [e for e in loops + matches if bad_info(e)] + loops + matches:
+            if not any(e is o for o in order):
+                order.append(e)
+        order = order[: self.config.containment_max_attempts]
+        actions: list[dict[str, object]] = []
+        recovered = False
+        for e in order:
+            i = next(n for n in range(len(self.edges)) if self.edges[n] is e)
+            rec: dict[str, object] = {"kind": e.kind, "i": e.i, "j": e.j}
+            if "loop_closure" in e.kind:
+                rec["action"] = "dropped"
+                del self.edges[i], self._factors[i]
+                self.stats.loop_closures_dropped += 1
+            else:
+                rec["action"] = "replaced by odometry"
+                odo = GraphEdge(
+                    e.i, e.j, self._odom[e.i].between(self._odom[e.j]), self._odom_information()
+                )
+                self.edges[i], self._factors[i] = odo, self._factor(odo)
+                self.stats.scan_matches_replaced += 1
+            actions.append(rec)
+            initial = self._predict_pending()
+            try:
+                self._commit(self._solve_from_scratch(initial))
+                recovered = True
+                break
+            except (RuntimeError, SolverFailure) as again:
+                log.info("still failing after %s: %s", rec, str(again).splitlines()[0])
+        if not recovered:
+            self._poses = self._predict_pending()
+            self._isam_stale = self._isam is not None
+            misses = sum(1 for ev in self.events if not ev["recovered"])
+            self._retry_at = len(self) + 2 ** min(misses, 8)
+            self.version += 1
+        event: dict[str, object] = {
+            "event": "slam_solver_failure",
+            "keyframe": node,
+            "error": error,
+            "factors": actions,
+            "recovered": recovered,
+            "estimate": "optimised without the factors" if recovered else "dead reckoning",
+        }
+        self.events.append(event)
+        self._pending_events.append(event)
+
+    def _predict_pending(self) -> FloatArray:
+        """The last good estimate, the newer nodes chained along their sequential edges."""
+        P = self._poses.copy()
+        seq = {e.j: e for e in self.edges if e.i == e.j - 1 and "loop_closure" not in e.kind}
+        for n in range(self._n_good, P.shape[0]):
+            if n == 0:
+                continue
+            e = seq.get(n)
+            d = e.delta if e is not None else self._odom[n - 1].between(self._odom[n])
+            P[n] = (Pose2.from_array(P[n - 1]) @ d).as_array()
+        return P
+
+    def pop_events(self) -> list[dict[str, object]]:
+        """Solver-failure events since the last call (the executive records them)."""
+        out, self._pending_events = self._pending_events, []
+        return out
 
     def optimize_batch(self) -> float:
-        """Full Levenberg-Marquardt from the current estimate; returns the time, s."""
+        """Full Levenberg-Marquardt from the current estimate; returns the time, s.
+
+        A failure (or an LM run that does not improve the error) keeps the current
+        estimate and records a ``slam_solver_failure`` event with ``stage: batch``.
+        """
         t0 = time.perf_counter()
         if len(self):
-            self._batch(self._values_from_poses())
-            if self._isam is not None:
-                # restart iSAM2 from the batch solution so later increments agree with it
-                params = gtsam_params(self._gtsam, self.config)
-                self._isam = self._gtsam.ISAM2(params)
-                self._isam.update(self._graph_all, self._values_from_poses())
-            # everything pending is in _graph_all and now in the solution
-            self._new_graph = self._gtsam.NonlinearFactorGraph()
-            self._new_values = self._gtsam.Values()
-            self.version += 1
+            self._optimize()  # anything pending first (contained)
+            try:
+                poses = self._lm(self._poses)
+                if self._isam is not None:
+                    # restart iSAM2 from the batch solution so later increments agree with it
+                    self._solve_from_scratch(poses)
+                self._commit(poses)
+            except (RuntimeError, SolverFailure) as exc:
+                self.stats.solver_failures += 1
+                event: dict[str, object] = {
+                    "event": "slam_solver_failure",
+                    "stage": "batch",
+                    "keyframe": len(self) - 1,
+                    "error": str(exc).strip().splitlines()[0] if str(exc).strip() else "",
+                    "factors": [],
+                    "recovered": True,
+                    "estimate": "kept the incremental estimate",
+                }
+                self.events.append(event)
+                self._pending_events.append(event)
+                log.warning("batch optimisation failed, incremental estimate kept: %s", exc)
         dt = time.perf_counter() - t0
         self.stats.optimisation_time_s += dt
         return dt

@@ -349,6 +349,19 @@ class WorldModel:
         self.slam.inject_false_loop_closure(offset_m)
         self.map_version += 1
 
+    def inject_solver_failure(self) -> None:
+        """Make the next SLAM update fail numerically on purpose (issue 22's fault); SLAM
+        contains it (`PoseGraphSlam.inject_solver_failure`)."""
+        self.slam.inject_solver_failure()
+
+    def pop_events(self) -> list[dict[str, Any]]:
+        """Events of the world model since the last call (contained SLAM solver failures:
+        ``{"event": "slam_solver_failure", "keyframe", "error", "factors", "recovered"}``)."""
+        events = self.slam.pop_events()
+        if events:
+            self.map_version += 1  # the estimate was rolled back: maps follow it
+        return events
+
     def export_g2o(self, path: str | Path) -> Path:
         return self.slam.export_g2o(path)
 

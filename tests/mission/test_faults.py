@@ -15,6 +15,9 @@ def test_parse_defaults_and_values() -> None:
     f = parse_fault(" slip-burst@90:4 ")
     assert f == FaultSpec("slip-burst", 90.0, 4.0)
     assert f.active(90.0) and f.active(93.9) and not f.active(94.0) and not f.active(89.9)
+    s = parse_fault("solver-failure@120")
+    assert s.kind == "solver-failure" and s.time_s == 120.0
+    assert s.end_s == 120.0 and not s.active(120.0)  # an instant, applied by the executive
 
 
 @pytest.mark.parametrize(
@@ -26,6 +29,7 @@ def test_parse_defaults_and_values() -> None:
         ("slip-burst@-1", ">= 0"),
         ("sensor-dropout@5:x", "value 'x'"),
         ("sensor-dropout@5:0", "> 0"),
+        ("solver-failure@5:1", "takes no value"),
     ],
 )
 def test_parse_errors(spec: str, needle: str) -> None:

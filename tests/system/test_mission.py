@@ -89,6 +89,27 @@ def test_office_false_loop_closure_is_detected_and_rewound(tmp_path: Path) -> No
     assert decisions[-1]["mode"] == "rewind"
 
 
+def test_office_solver_failure_is_contained_and_the_robot_comes_home(
+    capsys, tmp_path: Path
+) -> None:
+    """Issue 22: a real GTSAM failure ("Indeterminate linear system") in the middle of the
+    exploration is contained in SLAM; the mission goes on and comes home; its JSON and the
+    event log name the factors dropped."""
+    rec = tmp_path / "rec"
+    argv = ["run", "--world", "office", "--seed", "1", "--explore-time", f"{EXPLORE_S:g}"]
+    code = main([*argv, "--fault", "solver-failure@40", "--record", str(rec), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["outcome"] == "home", out["reason"]
+    assert out["final_distance_to_start_m"] <= 0.5 and out["collisions"] == 0
+    [failure] = out["slam_failures"]
+    assert failure["t"] >= 40.0 and failure["recovered"] is True
+    assert "Indeterminate linear system" in failure["error"]
+    assert [f["action"] for f in failure["factors"]] == ["dropped", "replaced by odometry"]
+    events = [e for e in read_events(rec) if e["event"] == "slam_solver_failure"]
+    assert len(events) == 1 and events[0]["keyframe"] == failure["keyframe"]
+    assert [f["kind"] for f in out["faults"]] == ["solver-failure"]
+
+
 def test_killed_during_homing_then_resumed_gets_home(tmp_path: Path) -> None:
     rec = tmp_path / "rec"
     cmd = [
