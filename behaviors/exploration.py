@@ -10,6 +10,7 @@ from py_trees.common import Status
 from pydantic import Field
 
 from behaviors.base import AriadneBehaviour
+from behaviors.drive import drive
 from behaviors.maps import costmap_for, plan_xy, trajectory_xy
 from behaviors.params import BehaviourParams
 from behaviors.registry import register
@@ -190,7 +191,7 @@ class Explore(AriadneBehaviour[ExploreParams]):
         if self._backing_out:
             if not self._follower.done:
                 v, w = self._follower.compute(pose, mission.dt_s, self._clearance(xy))
-                self.robot.command(v, w)
+                drive(self.robot, mission, self.config, v, w)
                 return self.running(
                     f"stuck: backing out along the trajectory ({self._follower.remaining_m:.1f} m)"
                 )
@@ -229,7 +230,7 @@ class Explore(AriadneBehaviour[ExploreParams]):
             return self.running("no reachable frontier yet; waiting for the map")
         self._no_goal_since = None
         v, w = self._follower.compute(pose, mission.dt_s, self._clearance(xy))
-        self.robot.command(v, w)
+        drive(self.robot, mission, self.config, v, w)
         return self.running(
             f"exploring: frontier ({self._goal[0]:.1f}, {self._goal[1]:.1f}), goal #{self._goals}"
         )

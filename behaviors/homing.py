@@ -18,6 +18,7 @@ from pydantic import Field
 
 from behaviors.base import AriadneBehaviour
 from behaviors.context import ConsistencyRecord, PlanHome
+from behaviors.drive import drive
 from behaviors.jobs import CancelToken
 from behaviors.maps import (
     build_costmap,
@@ -345,7 +346,7 @@ class FollowPath(AriadneBehaviour[FollowPathParams]):
         costmap = costmap_for(self.world, self.config, mission)  # cached for this map version
         clearance = float(costmap.clearance_xy([(pose.x, pose.y)])[0])
         v, w = self._follower.compute(pose, mission.dt_s, clearance)
-        self.robot.command(v, w)
+        drive(self.robot, mission, self.config, v, w)
         return self.running(f"homing by map: {d:.1f} m to go")
 
     def terminate(self, new_status: Status) -> None:

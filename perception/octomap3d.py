@@ -156,10 +156,10 @@ class OctoMap3D:
             self.normal_radius_m,
             voxel_m=self.resolution_m,  # one point per voxel: the map cannot hold more
         )
-        if pts.shape[0] == 0:
-            return 0
         r = np.hypot(pts[:, 0], pts[:, 1])
         pts = pts[r <= self.max_range_m]
+        if pts.shape[0] == 0:  # all floor, or all beyond range (an open cave hall)
+            return 0
         pm = np.ascontiguousarray(T_map_base.transform_points(pts))
         origin = np.array([T_map_base.x, T_map_base.y, sensor_height_m])
         # lazy: inner nodes are refreshed in :meth:`update_inner` (leaf queries do not need them)

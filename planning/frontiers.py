@@ -65,6 +65,7 @@ class Frontier:
         ``distance_m`` and ``cost`` are NaN on a reachable frontier not scored yet
         (:func:`frontier_goals` without :func:`score_frontiers`).
     :param goal_cell: ``(row, col)`` of ``goal_xy``, or None when unreachable.
+    :param approach: ``goal_xy`` is an approach goal (:func:`approach_goals`).
     """
 
     cells: NDArray[np.int64]
@@ -76,6 +77,9 @@ class Frontier:
     distance_m: float
     cost: float
     goal_cell: tuple[int, int] | None = None
+    #: the goal is not near the frontier but the reachable point nearest to it
+    #: (:func:`approach_goals`): driving there maps the way on
+    approach: bool = False
 
     @property
     def reachable(self) -> bool:
@@ -250,6 +254,57 @@ def frontier_goals(
     return frontiers
 
 
+def approach_goals(
+    frontiers: list[Frontier],
+    costmap: Costmap,
+    region: NDArray[np.bool_],
+    robot_xy: ArrayLike,
+    min_distance_m: float,
+) -> list[Frontier]:
+    """Frontiers without a goal near them, given the cell of ``region`` nearest to each
+    (clear of the safety margin where the region has such cells) as an approach goal, where
+    that cell is at least ``min_distance_m`` from the robot; the others are left out.
+
+    A frontier can lie farther from everything the robot can reach than
+    ``frontier_goal_reach_m`` while the way there is open: the far end of a narrow tunnel
+    seen from its start, where the depth camera's and the lidar's beams fan out and leave
+    streaks of unknown cells between them, so the free band the map shows is narrower than
+    the robot. Driving to the reachable point nearest to it maps that stretch; calling the
+    exploration complete, as a frontier "unreachable" by the goal radius alone did, leaves
+    the robot at the start with the tunnel unexplored.
+
+    :param region: (H, W) bool, the cells the robot can reach (:func:`reachable_mask`).
+    :param robot_xy: the robot's position (or its back-out point), map frame, m.
+    :param min_distance_m: an approach goal closer than this would not move the robot
+        (it is there already): that frontier stays unreachable, m.
+    :returns: the frontiers given an approach goal (``approach`` True), label order.
+    """
+    from scipy.spatial import cKDTree
+
+    cells = np.argwhere(region)
+    if len(cells) == 0:
+        return []
+    clear = costmap.distance_m[region] >= costmap.inflated_radius_m
+    if clear.any():
+        cells = cells[clear]
+    pts = costmap.grid.cell_to_world(cells)
+    xy = np.asarray(robot_xy, dtype=np.float64).reshape(2)
+    out: list[Frontier] = []
+    for f in frontiers:
+        if f.reachable:
+            continue
+        d, _ = cKDTree(f.cells_xy).query(pts, k=1)
+        k = int(np.argmin(d))
+        if float(np.hypot(*(pts[k] - xy))) < min_distance_m:
+            continue
+        f.goal_xy = (float(pts[k, 0]), float(pts[k, 1]))
+        f.goal_cell = (int(cells[k, 0]), int(cells[k, 1]))
+        f.distance_m = f.cost = math.nan
+        f.approach = True
+        out.append(f)
+    return out
+
+
 def reachable_mask(costmap: Costmap, start_xy: ArrayLike) -> NDArray[np.bool_]:
     """(H, W) bool: cells :func:`distance_field` reaches from ``start_xy`` (finite there).
 
@@ -409,6 +464,19 @@ class FrontierExplorer:
             return self.goal_xy
         self.frontiers = frontiers
         usable = [f for f in frontiers if f.reachable and not self._is_blacklisted(f)]
+        region: NDArray[np.bool_] | None = None
+        region_error: PlanningInputError | None = None
+        if not usable:
+            try:
+                region = reachable_mask(costmap, xy)
+            except PlanningInputError as exc:
+                region_error = exc
+            if region is not None:
+                # none within reach of its frontier: drive towards the nearest part of one
+                approach = approach_goals(
+                    frontiers, costmap, region, xy, 2.0 * cfg.frontier_goal_reached_m
+                )
+                usable = [f for f in approach if not self._is_blacklisted(f)]
         if not usable:
             self._goal = None
             left = (
@@ -416,11 +484,9 @@ class FrontierExplorer:
                 f"{sum(not f.reachable for f in frontiers)} unreachable, "
                 f"{len(self.blacklist)} blacklisted"
             )
-            try:
-                region = reachable_mask(costmap, xy)
-            except PlanningInputError as exc:
+            if region is None:
                 self.complete, self.stuck = False, True
-                self.feedback = f"exploration stuck: {exc} ({left})"
+                self.feedback = f"exploration stuck: {region_error} ({left})"
                 return None
             self.reachable_area_m2 = float(region.sum()) * costmap.resolution_m**2
             home_ok = True
@@ -470,5 +536,6 @@ class FrontierExplorer:
         self.feedback = (
             f"new frontier goal ({best.goal_xy[0]:.1f}, {best.goal_xy[1]:.1f}): "
             f"size {best.size_m:.1f} m, {best.distance_m:.1f} m away"
+            + (" (approaching a frontier beyond reach)" if best.approach else "")
         )
         return best.goal_xy

@@ -206,3 +206,35 @@ def test_a_start_in_collision_backs_out_along_the_trajectory() -> None:
     tick_until(follow, robot, mission, max_ticks=1500, world=world)
     assert follow.status == Status.SUCCESS, follow.feedback_message
     assert math.hypot(robot.pose.x, robot.pose.y) <= 0.3
+
+
+def _corridor_walls(crate: bool) -> list:
+    """The tight map's corridor as sensed walls (y = +-0.5 from x = -1.5 to 6 m), and a crate
+    the map does not show: 0.5 m deep at x = 1.5-2.0 m from the south wall to y = 0.1, so
+    a 0.4 m gap that the 0.6 m robot cannot pass (a box left in a tunnel)."""
+    walls = [((-1.5, 0.5), (2.6, 0.5)), ((3.4, 0.5), (6.0, 0.5)), ((-1.5, -0.5), (6.0, -0.5))]
+    if crate:
+        walls += [((1.5, -0.5), (1.5, 0.1)), ((1.5, 0.1), (2.0, 0.1)), ((2.0, 0.1), (2.0, -0.5))]
+    return walls
+
+
+def test_exploration_never_drives_into_what_the_sensors_see_but_the_map_lacks() -> None:
+    # The follower steers by the map; the map does not have the crate yet. Every command
+    # passes the live safety layer (behaviors.drive): the robot stops short of the crate
+    # instead of driving into it (without the layer: a collision within 5 s).
+    grid = tight_map()
+    robot = FakeRobot(Pose2(0.0, 0.0, 0.0), walls=_corridor_walls(crate=True))
+    world = FakeWorld(robot, map=grid)
+    mission = install_blackboard(robot, world)
+    mission.events = lambda name, fields: None
+    explore = Explore("explore")
+    explore.setup()
+    ticks = 0
+    while ticks < 200 and robot.pose.x < 2.5:
+        tick_until(explore, robot, mission, max_ticks=1, until=lambda: True)
+        ticks += 1
+    assert robot.collisions == 0
+    assert robot.min_clearance_m >= 0.3  # the physical radius, to the crate's face
+    assert robot.pose.x < 1.5 - 0.3 + 0.01  # held short of it
+    guard = mission.cache["drive_guard"]
+    assert guard.actions["blocked"] + guard.actions["steered"] + guard.actions["slowed"] > 0

@@ -106,3 +106,14 @@ def test_ray_clears_a_removed_obstacle() -> None:
         om.insert_cloud(Pose2(), wall, 0.4)
     xy = om.obstacle_cells_xy()
     assert np.all(xy[:, 0] > 3.9)
+
+
+def test_a_cloud_all_beyond_range_inserts_nothing_and_keeps_the_map() -> None:
+    # an open cave hall: every point the camera sees is beyond the map's range (found by
+    # `ariadne run --world cave --seed 7`, which crashed on the empty remainder)
+    om = OctoMap3D(resolution_m=0.1, z_min_m=0.08, z_max_m=0.5, max_range_m=4.5)
+    om.insert_cloud(Pose2(), _underpass_and_low_beam(), sensor_height_m=0.4)
+    before = om.obstacle_cells_xy().copy()
+    far = _grid_pts(6.0, 6.0, -1, 1, 0.2, 0.4)
+    assert om.insert_cloud(Pose2(), far, 0.4) == 0
+    np.testing.assert_array_equal(om.obstacle_cells_xy(), before)

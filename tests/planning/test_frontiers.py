@@ -98,3 +98,35 @@ def test_reached_goal_with_surviving_frontier_is_blacklisted() -> None:
     assert g is not None
     assert ex.next_goal(grid, cm, g, 1.0) is None  # arrived, map unchanged: nothing left
     assert ex.complete
+
+
+def speckled_tunnel() -> GridMap:
+    """A 1.0 m tunnel 8 m long seen from its start: free to its far end, where unknown
+    space begins (a frontier at x = 8 m), but at x = 5 m a row of obstacle speckles 0.25 m
+    apart (range noise, or cells by the walls the beams only grazed) that a 0.6 m robot
+    cannot pass on the map. The frontier is farther than ``frontier_goal_reach_m`` from
+    every cell the robot reaches."""
+    data = np.full((24, 220), -1, dtype=np.int8)
+    data[1, :] = data[22, :] = 100  # walls: 20 free rows (1.0 m) between them
+    data[:, 0] = 100
+    data[2:22, 1:160] = 0
+    data[2:22:5, 100] = 100  # speckles every 0.25 m across the tunnel at x = 5 m
+    return GridMap(data, RES)
+
+
+def test_a_frontier_beyond_reach_is_approached_not_given_up() -> None:
+    grid = speckled_tunnel()
+    cfg = PlanningConfig()
+    cm = Costmap.from_grid(grid, 0.3, cfg)
+    start = (0.5, 0.6)
+    assert not any(f.reachable for f in find_frontiers(grid, cm, start, cfg))
+    ex = FrontierExplorer(cfg)
+    g = ex.next_goal(grid, cm, start, 0.0, home_xy=start)
+    # the reachable point nearest to the tunnel's far frontier: clear of the speckles
+    assert g is not None and not ex.complete and not ex.stuck
+    assert 4.3 <= g[0] <= 4.75 and abs(g[1] - 0.6) <= 0.3
+    assert "beyond reach" in ex.feedback
+    assert ex.next_goal(grid, cm, start, 1.0, home_xy=start) == g  # committed to it
+    # arrived and the map did not grow: nothing is left that the robot can get closer to
+    assert ex.next_goal(grid, cm, g, 5.0, home_xy=start) is None
+    assert ex.complete
