@@ -17,7 +17,7 @@ happens when that lasts.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 from planning.footprint import Footprint
@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 __all__ = ["DriveGuard", "drive"]
 
 _CACHE_KEY = "drive_guard"
+_CLOUD_POINTS = 6000  # depth points per frame the layer looks at (evenly spaced)
 
 
 @dataclass
@@ -71,6 +72,12 @@ class DriveGuard:
         if obs is None:
             return None
         if obs.stamp_s != self._last_stamp:
+            if obs.cloud_base is not None and len(obs.cloud_base) > _CLOUD_POINTS:
+                # a depth frame holds ~27,000 points, the layer keeps one per 4 cm cell:
+                # every k-th point fills those cells as well at a fraction of the cost
+                # (each tick, not only while rewinding)
+                step = -(-len(obs.cloud_base) // _CLOUD_POINTS)
+                obs = replace(obs, cloud_base=obs.cloud_base[::step])
             self.safety.observe(obs)
             self._last_stamp = obs.stamp_s
         g = self.safety.guard(v, w, obs.T_odom_base)
