@@ -17,7 +17,8 @@ tables and the width plot of the README:
     .venv/bin/python scripts/tight_sweep.py runs/t15/results.jsonl --plot docs/tight_widths.png
 
 Home means ``outcome == home``: within ``executive.home_tolerance_m`` of the start by
-ground truth. Each table row also gives collisions, how exploration ended (Explore's own
+ground truth. Arrival: the missions whose arrival check (after a map return) confirmed
+the start, measured an offset (and finished by rewind or failed), or could not verify. Each table row also gives collisions, how exploration ended (Explore's own
 ``complete`` / ``stuck``, else the budget) and the distance driven, so that "home" after
 exploring nothing cannot pass for success.
 """
@@ -73,6 +74,10 @@ def _cell(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "false_alarms": sum(bool(r.get("false_alarm")) for r in clean),
         "clean": len(clean),
         "dev_median_m": statistics.median(dev) if dev else None,
+        "arrival": {
+            v: sum(any(c.get("verdict") == v for c in (r.get("arrival") or [])) for r in rows)
+            for v in ("confirmed", "offset", "unverified")
+        },
         "failures": [r["key"] for r in rows if r.get("outcome") != "home"],
     }
 
@@ -92,7 +97,8 @@ def table(rows: list[dict[str, Any]], by: str) -> str:
         + ("width m" if by == "width" else "fault")
         + (
             " | home | collisions (missions) | homing map/rewind | exploration complete/stuck"
-            " | driven m (median) | fault detected | false alarms | rewind deviation median |"
+            " | driven m (median) | fault detected | false alarms | rewind deviation median"
+            " | arrival confirmed/offset/unverified |"
         )
     )
     lines = [
@@ -108,7 +114,8 @@ def table(rows: list[dict[str, Any]], by: str) -> str:
         lines.append(
             f"| {key[0]} | {label} | {c['home']}/{c['n']} | {c['collisions']} ({c['with_collision']})"
             f" | {c['map']}/{c['rewind']} | {c['complete']}/{c['stuck']} | {c['driven_m']:.0f}"
-            f" | {det} | {fa} | {dev} |"
+            f" | {det} | {fa} | {dev}"
+            f" | {c['arrival']['confirmed']}/{c['arrival']['offset']}/{c['arrival']['unverified']} |"
         )
     return "\n".join(lines)
 
