@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -286,8 +286,9 @@ class WorldModel:
     def _sync_keyframe_poses(self) -> None:
         if self._synced_version == self.slam.version or not len(self._store):
             return
-        P = self.slam.poses()
         old = self._store.map_poses()
+        # a node without its keyframe yet (an update that raised half-way) has nothing to sync
+        P = self.slam.poses()[: old.shape[0]]
         # iSAM2 nudges every pose a little each update: only real moves are copied (O(moved))
         moved = np.flatnonzero((np.abs(P - old) > 1e-5).any(axis=1))
         self._store.set_map_poses({int(i): Pose2.from_array(P[i]) for i in moved})
@@ -437,6 +438,16 @@ class MapBuildResult:
     transient_points_removed: int = 0
     transient_scans_affected: int = 0
     transient_filter_time_s: float = 0.0
+    #: the whole log was processed and every step ran; else ``reason`` says why not (an
+    #: error escaping the pipeline, ``interrupted (SIGINT)``) and the files hold the first
+    #: ``scans_processed`` scans at the estimate of the time (no final batch, no filter)
+    completed: bool = True
+    reason: str = ""
+    scans_processed: int = 0
+    #: the run stopped on bad input: the command exits 2, else 1
+    input_error: bool = False
+    #: contained SLAM solver failures (`perception.slam.PoseGraphSlam` events)
+    slam_failures: list[dict[str, Any]] = field(default_factory=list)
 
 
 def ipc_stamps(path: Path, lines: list[int]) -> FloatArray | None:
@@ -472,6 +483,8 @@ def build_map_from_log(
     slam: SlamConfig | None = None,
     final_batch: bool = True,
     map_matching: MapMatchingConfig | None = None,
+    stop: Callable[[], str | None] | None = None,
+    flush_period_s: float = 60.0,
 ) -> MapBuildResult:
     """Run the SLAM system over a CARMEN log (raw odometry in, corrected trajectory out).
 
@@ -493,9 +506,16 @@ def build_map_from_log(
     such points (their beams read NaN: ``invalid_beams`` in the index). Not with the
     map-matching front-end.
 
+    Partial results are results (issue 22, `perception.offline`): the files are rewritten
+    every ``flush_period_s`` of wall time (<= 0: only at the end) while the scans are fed,
+    and a build that fails half-way or is stopped (``stop`` polled after every scan, e.g.
+    `perception.offline.stop_on_signals` for Ctrl-C) writes the files of the scans it
+    processed, at the estimate of the time, with ``completed: false`` and the reason.
+
     :raises DataError: unreadable/empty log or no laser lines (CLI exit 2).
     """
     from perception.logs import read_carmen
+    from perception.offline import PeriodicFlush, feed
 
     t0 = time.perf_counter()
     ds, out = Path(dataset), Path(out_dir)
@@ -509,60 +529,84 @@ def build_map_from_log(
     wm = WorldModel(mapping=mapping, slam=slam or SlamConfig(), storage_dir=out)
     recs = carmen.scans
     kf_of = np.full(len(recs), -1, dtype=np.int64)  # latest keyframe at or before each scan
-    used = 0
-    for i, r in enumerate(recs):
-        if not r.scan.valid_mask().any():
-            continue
-        kf = wm.update(Observation(r.stamp_s, r.pose, scan=r.scan))
-        used += 1
-        if kf is not None:
-            kf_of[i] = kf.id
-        elif i > 0:
-            kf_of[i] = kf_of[i - 1]
+    odom = np.array([r.pose.as_array() for r in recs]).reshape(-1, 3)
+    used = processed = 0
+
+    log_stamps: list[FloatArray | None] = []  # the log's IPC stamps, read once
+
+    def write_files() -> tuple[dict[str, str], str]:
+        n = processed
+        if not log_stamps:
+            log_stamps.append(ipc_stamps(ds, [r.line for r in recs]))
+        ipc = log_stamps[0]
+        corrected = _corrected_scan_poses(wm, recs[:n], kf_of[:n], odom[:n])
+        files, stamp_kind = _write_trajectories(
+            ds, out, recs[:n], odom[:n], corrected, None if ipc is None else ipc[:n]
+        )
+        wm.flush(out)
+        files.update(
+            graph=str(out / "graph.g2o"),
+            map=str(out / "map.yaml"),
+            keyframes=str(out / "keyframes"),
+        )
+        return files, stamp_kind
+
+    def step(i: int) -> None:
+        nonlocal processed, used
+        processed = i + 1
+        r = recs[i]
+        if r.scan.valid_mask().any():
+            kf = wm.update(Observation(r.stamp_s, r.pose, scan=r.scan))
+            used += 1
+            if kf is not None:
+                kf_of[i] = kf.id
+            elif i > 0:
+                kf_of[i] = kf_of[i - 1]
+
+    end = feed(
+        range(len(recs)),
+        step,
+        lambda: f"{ds}:{recs[processed - 1].line}",
+        stop,
+        PeriodicFlush(lambda: write_files() if len(wm.slam) else None, flush_period_s),
+    )
+    reason = end.reason
+    if end.error is not None:
+        # partial results are results (issue 22): keep the scans fed so far
+        if not len(wm.slam):
+            raise end.error
+        processed -= 1  # the scan that failed is not in the graph
+        log.error("map build stopped early: %s", reason, exc_info=end.error)
     if len(wm.slam) == 0:
         raise DataError(f"{ds}: no laser scan with a valid range")
-    if final_batch:
-        wm.slam.optimize_batch()
-        if wm.slam_config.loop_closure and wm.slam_config.frontend == "graph_slam":
-            for _ in range(2):  # missed loops are findable at the improved estimate
-                if not wm.slam.close_loops_globally():
-                    break
     removed_points = removed_scans = 0
     tf_time = 0.0
-    if mapping.transients.enabled and len(wm.keyframes) > 1:
-        from perception.transients import remove_transient_points
+    if not reason:
+        if final_batch:
+            wm.slam.optimize_batch()
+            if wm.slam_config.loop_closure and wm.slam_config.frontend == "graph_slam":
+                for _ in range(2):  # missed loops are findable at the improved estimate
+                    if not wm.slam.close_loops_globally():
+                        break
+        if mapping.transients.enabled and len(wm.keyframes) > 1:
+            from perception.transients import remove_transient_points
 
-        t_tf = time.perf_counter()
-        kfs = wm.keyframes  # poses synced to the final estimate
-        clean, removed = remove_transient_points(
-            kfs.map_poses(), [k.scan for k in kfs], np.array([k.stamp_s for k in kfs]),
-            mapping.transients,
-        )  # fmt: skip
-        for kf_t, scan_t, n_removed in zip(kfs, clean, removed, strict=True):
-            if n_removed:
-                kfs.set_scan(kf_t.id, scan_t)
-        removed_points, removed_scans = int(removed.sum()), int(np.count_nonzero(removed))
-        if removed_points:
-            wm.rebuild_maps()  # the grid from the cleaned scans
-        tf_time = time.perf_counter() - t_tf
+            t_tf = time.perf_counter()
+            kfs = wm.keyframes  # poses synced to the final estimate
+            clean, removed = remove_transient_points(
+                kfs.map_poses(), [k.scan for k in kfs], np.array([k.stamp_s for k in kfs]),
+                mapping.transients,
+            )  # fmt: skip
+            for kf_t, scan_t, n_removed in zip(kfs, clean, removed, strict=True):
+                if n_removed:
+                    kfs.set_scan(kf_t.id, scan_t)
+            removed_points, removed_scans = int(removed.sum()), int(np.count_nonzero(removed))
+            if removed_points:
+                wm.rebuild_maps()  # the grid from the cleaned scans
+            tf_time = time.perf_counter() - t_tf
+    # a stopped build writes the scans it processed, at the estimate of the time
+    files, stamp_kind = write_files()
     kfs = wm.keyframes
-    P = wm.slam.poses()
-    odom = np.array([r.pose.as_array() for r in recs])
-    corrected = np.empty_like(odom)
-    for i, r in enumerate(recs):
-        k = max(int(kf_of[i]), 0)
-        # the nearer of the keyframes before and after this scan
-        if k + 1 < len(kfs):
-            nxt = kfs[k + 1]
-            if abs(nxt.stamp_s - r.stamp_s) < abs(kfs[k].stamp_s - r.stamp_s):
-                k += 1
-        T = Pose2.from_array(P[k]) @ kfs[k].T_odom_base.between(r.pose)
-        corrected[i] = T.as_array()
-    files, stamp_kind = _write_trajectories(ds, out, recs, odom, corrected)
-    wm.flush(out)
-    files.update(
-        graph=str(out / "graph.g2o"), map=str(out / "map.yaml"), keyframes=str(out / "keyframes")
-    )
     st = wm.slam.stats
     return MapBuildResult(
         dataset=str(ds),
@@ -585,20 +629,48 @@ def build_map_from_log(
         transient_points_removed=removed_points,
         transient_scans_affected=removed_scans,
         transient_filter_time_s=tf_time,
+        completed=not reason,
+        reason=reason,
+        scans_processed=processed,
+        input_error=end.input_error,
+        slam_failures=[dict(ev) for ev in wm.slam.events],
     )
 
 
+def _corrected_scan_poses(wm: WorldModel, recs: Any, kf_of: Any, odom: FloatArray) -> FloatArray:
+    """(N, 3) every laser record at the current SLAM estimate: the nearer (in time) of the
+    keyframes before and after it, composed with the odometry between them."""
+    kfs = wm.keyframes
+    P = wm.slam.poses()
+    corrected = np.empty_like(odom)
+    for i, r in enumerate(recs):
+        k = max(int(kf_of[i]), 0)
+        if k + 1 < len(kfs):
+            nxt = kfs[k + 1]
+            if abs(nxt.stamp_s - r.stamp_s) < abs(kfs[k].stamp_s - r.stamp_s):
+                k += 1
+        T = Pose2.from_array(P[k]) @ kfs[k].T_odom_base.between(r.pose)
+        corrected[i] = T.as_array()
+    return corrected
+
+
 def _write_trajectories(
-    ds: Path, out: Path, recs: Any, odom: FloatArray, corrected: FloatArray
+    ds: Path,
+    out: Path,
+    recs: Any,
+    odom: FloatArray,
+    corrected: FloatArray,
+    ipc: FloatArray | None = None,
 ) -> tuple[dict[str, str], str]:
     """``odometry.tum`` and ``trajectory.tum`` of every laser record, in stamp order.
 
     Stamps are the log's IPC timestamps (what ``.relations`` refer to) when every laser
     line has one, else the reader's; returns the written files and which stamps were used.
+    :param ipc: the records' IPC stamps when already read (`ipc_stamps`).
     """
     from perception.trajectory_io import write_tum
 
-    stamps = ipc_stamps(ds, [r.line for r in recs])
+    stamps = ipc if ipc is not None else ipc_stamps(ds, [r.line for r in recs])
     stamp_kind = "ipc"
     if stamps is None:
         stamps, stamp_kind = np.array([r.stamp_s for r in recs]), "reader"

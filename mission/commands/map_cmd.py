@@ -58,12 +58,26 @@ def build(
                 f"--frontend {frontend}: unknown front-end (choose {', '.join(choices)})"
             )
         slam = slam.model_copy(update={"frontend": choices[key]})
-    result = build_map_from_log(
-        dataset, out, mapping=cfg.mapping, slam=slam, map_matching=cfg.map_matching
-    )
+    from perception.offline import stop_on_signals
+
+    # Ctrl-C / SIGTERM stop at the next scan with partial results (issue 22)
+    with stop_on_signals() as stop:
+        result = build_map_from_log(
+            dataset, out, mapping=cfg.mapping, slam=slam, map_matching=cfg.map_matching, stop=stop
+        )
+    # a build that ended early still wrote what it computed: exit 1 (2 for bad input)
+    code = 0 if result.completed else (2 if result.input_error else 1)
     if as_json:
         print_json(result)
+        if code:
+            raise typer.Exit(code)
         return
+    if not result.completed:
+        typer.echo(
+            f"ariadne: error: map build stopped after {result.scans_processed} of"
+            f" {result.scans_total} scans: {result.reason} (partial results in {result.out_dir})",
+            err=True,
+        )
     if result.frontend == "map_matching":
         typer.echo(
             f"{result.dataset}: map matching over {result.scans_used}/{result.scans_total}"
@@ -82,6 +96,8 @@ def build(
         f"optimisation {result.optimisation_time_s:.2f} s, total {result.total_time_s:.1f} s"
     )
     typer.echo(f"wrote {result.out_dir}: map.pgm map.yaml odometry.tum trajectory.tum graph.g2o")
+    if code:
+        raise typer.Exit(code)
 
 
 @map_app.command("evaluate")

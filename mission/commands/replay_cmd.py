@@ -34,15 +34,29 @@ def register(app: typer.Typer) -> None:
         from mission.commands.common import load_config_option, print_json
         from mission.hardware.bag import parse_topics
         from mission.replay import replay_bag
+        from perception.offline import stop_on_signals
 
         cfg = load_config_option(config)
         out_dir = out if out is not None else Path(f"replay_{bag.resolve().name.split('.')[0]}")
-        result = replay_bag(
-            bag, out_dir, cfg, topics=parse_topics(topics), reference_yaml=reference
-        )
+        # Ctrl-C / SIGTERM stop at the next observation with partial results (issue 22)
+        with stop_on_signals() as stop:
+            result = replay_bag(
+                bag, out_dir, cfg, topics=parse_topics(topics), reference_yaml=reference, stop=stop
+            )
+        # a replay that ended early still wrote what it read: exit 1 (2 for bad input)
+        code = 0 if result.completed else (2 if result.input_error else 1)
         if json_out:
             print_json(result)
+            if code:
+                raise typer.Exit(code)
             return
+        if not result.completed:
+            total = "?" if result.observations_total is None else result.observations_total
+            typer.echo(
+                f"ariadne: error: replay stopped after {result.observations} of {total}"
+                f" observations: {result.reason} (partial results in {result.out_dir})",
+                err=True,
+            )
         verdict = {True: "CONSISTENT", False: "INCONSISTENT", None: "not tested"}[result.consistent]
         typer.echo(
             f"{result.bag}: {result.observations} observations over {result.duration_s:.1f} s, "
@@ -63,3 +77,5 @@ def register(app: typer.Typer) -> None:
                 f"{c['tolerance_m']} m (runner-up alignment {100 * c['runner_up_overlap']:.1f}%)"
             )
         typer.echo(f"recording: {result.out_dir}")
+        if code:
+            raise typer.Exit(code)

@@ -188,3 +188,67 @@ def test_aces_acceptance(data_dir: Path, tmp_path: Path, capsys) -> None:
         e = r.delta.between(tr.pose(int(a)).between(tr.pose(int(b))))
         errs.append(float(np.hypot(e.x, e.y)))
     assert float(np.median(errs)) <= 0.05
+
+
+def test_build_whose_slam_fails_half_way_keeps_its_partial_results(
+    synthetic_log, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    """Issue 22: an error escaping SLAM half-way through the log still writes the map, the
+    graph and the trajectories of the scans processed (IPC stamps: `map evaluate` scores
+    them), and a JSON with completed false and the reason naming file and line; exit 1."""
+    from perception.slam import PoseGraphSlam
+
+    log, relations = synthetic_log
+    real = PoseGraphSlam.add_keyframe
+    calls = [0]
+
+    def add_keyframe(self, *args, **kwargs):
+        calls[0] += 1
+        if calls[0] == 30:
+            raise FloatingPointError("NaN in the information matrix (forced by the test)")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(PoseGraphSlam, "add_keyframe", add_keyframe)
+    out = tmp_path / "out"
+    assert main(["map", "build", str(log), "--out", str(out), "--json"]) == 1
+    res = json.loads(capsys.readouterr().out)
+    assert res["completed"] is False
+    assert res["reason"].startswith(f"{log}:") and "FloatingPointError: NaN" in res["reason"]
+    assert res["keyframes"] == 29 and 0 < res["scans_processed"] < res["scans_total"] == 140
+    for name in ("map.pgm", "map.yaml", "odometry.tum", "trajectory.tum", "graph.g2o"):
+        assert (out / name).is_file(), name
+    rows = (out / "trajectory.tum").read_text().splitlines()
+    assert len(rows) == res["scans_processed"]
+    assert float(rows[0].split()[0]) == pytest.approx(100.0)  # IPC stamps
+    assert main(["map", "evaluate", str(out / "trajectory.tum"), str(relations), "--json"]) == 0
+    rpe = json.loads(capsys.readouterr().out)
+    assert 0 < rpe["relations_used"] < rpe["relations_total"]
+    assert rpe["translational_error_mean_m"] < 0.02  # what was built before the failure is right
+
+
+def test_build_ctrl_c_stops_at_the_next_scan_with_partial_results(
+    synthetic_log, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import signal
+
+    from perception.world_model import WorldModel
+
+    log, _ = synthetic_log
+    real = WorldModel.update
+    calls = [0]
+
+    def update(self, obs):
+        calls[0] += 1
+        if calls[0] == 50:
+            signal.raise_signal(signal.SIGINT)  # a real Ctrl-C, to the command's handler
+        return real(self, obs)
+
+    monkeypatch.setattr(WorldModel, "update", update)
+    out = tmp_path / "out"
+    assert main(["map", "build", str(log), "--out", str(out), "--json"]) == 1
+    res = json.loads(capsys.readouterr().out)
+    assert res["completed"] is False and res["reason"] == "interrupted (SIGINT)"
+    assert res["scans_processed"] == 50
+    assert len((out / "trajectory.tum").read_text().splitlines()) == 50
+    assert (out / "map.yaml").is_file() and (out / "graph.g2o").is_file()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

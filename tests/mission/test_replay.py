@@ -113,3 +113,139 @@ def test_replay_turtlebot_bag_matches_the_floor_map(data_dir: Path, tmp_path: Pa
         assert (tmp_path / "rec" / name).is_file(), name
     grid, _ = read_map_server(tmp_path / "rec" / "map.yaml")
     assert grid.occupied().sum() == res.occupied_cells
+
+
+def _bag_scan_stamps(duration_s: float) -> np.ndarray:
+    """The header stamps of `write_bag`'s scans (10 Hz, 7 ms after an odometry message)."""
+    k = np.arange(int(duration_s * 50) + 1)
+    return 1_700_000_000.0 + k[k % 5 == 2] / 50 + 0.007
+
+
+def _fail_at_keyframe(monkeypatch, n: int, exc: BaseException) -> None:
+    """Make SLAM's ``n``-th ``add_keyframe`` raise ``exc`` (an error escaping SLAM)."""
+    from perception.slam import PoseGraphSlam
+
+    real = PoseGraphSlam.add_keyframe
+    calls = [0]
+
+    def add_keyframe(self, *args, **kwargs):
+        calls[0] += 1
+        if calls[0] == n:
+            raise exc
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(PoseGraphSlam, "add_keyframe", add_keyframe)
+
+
+def test_replay_tum_files_carry_the_bags_stamps(tmp_path: Path, capsys) -> None:
+    """slam.tum/odometry.tum rows are stamped with the scans' header stamps (issue 22), and
+    slam.tum is the final estimate: here (perfect odometry) the true poses, to 1 cm."""
+    from perception.trajectory_io import read_tum
+    from tests.mission.test_bag import true_pose
+
+    bag = write_bag(tmp_path / "room", duration_s=4.0)
+    out = tmp_path / "rec"
+    assert main(["replay", str(bag), "--out", str(out), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["completed"] is True and result["reason"] == ""
+    assert result["stamps"] == "header" and result["observations_total"] == 40
+    expected = _bag_scan_stamps(4.0)
+    for name in ("slam.tum", "odometry.tum"):
+        tum = read_tum(out / name)
+        assert np.allclose(tum.stamps_s, expected, atol=1e-6), name
+    slam = read_tum(out / "slam.tum")
+    for t, p in zip(slam.stamps_s, slam.poses, strict=True):
+        truth = true_pose(float(t - 1_700_000_000.0))  # the map frame is the odometry's
+        assert truth.distance_to(Pose2(*map(float, p))) < 0.01
+
+
+def test_replay_whose_slam_fails_half_way_keeps_its_partial_results(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    """Acceptance (issue 22): an error escaping SLAM half-way through the bag still leaves
+    slam.tum, map.yaml and a JSON with completed false and the reason; exit code 1."""
+    from perception.trajectory_io import read_tum
+
+    bag = write_bag(tmp_path / "room", duration_s=4.0)
+    out = tmp_path / "rec"
+    _fail_at_keyframe(monkeypatch, 5, RuntimeError("linear solver exploded (forced by the test)"))
+    assert main(["replay", str(bag), "--out", str(out), "--json"]) == 1
+    result = json.loads(capsys.readouterr().out)
+    assert result["completed"] is False
+    assert "RuntimeError: linear solver exploded" in result["reason"]
+    assert str(bag) in result["reason"]
+    assert result["keyframes"] == 4 and 0 < result["observations"] < 40
+    assert result["consistent"] is None  # not tested on a partial map
+    for name in RECORDING_FILES:
+        assert (out / name).is_file(), name
+    slam = read_tum(out / "slam.tum")
+    assert len(slam.stamps_s) == result["observations"]
+    assert np.allclose(slam.stamps_s, _bag_scan_stamps(4.0)[: result["observations"]])
+    state = json.loads((out / "state.json").read_text())
+    assert state["completed"] is False and state["reason"] == result["reason"]
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    [error] = [e for e in events if e["event"] == "error"]
+    assert events[-1]["event"] == "stopped" and events[-1]["reason"] == result["reason"]
+    assert any("add_keyframe" in line for line in error["traceback"])  # where it came from
+    grid, _ = read_map_server(out / "map.yaml")
+    assert (grid.data == 100).sum() > 50  # the walls seen before the failure
+
+
+def test_replay_ctrl_c_stops_at_the_next_observation_with_partial_results(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    """SIGINT during a replay: the command's handler stops the run at the next observation;
+    the files hold what was read and the exit code is 1. A second signal (here: Python's
+    default KeyboardInterrupt, no handler installed) is turned into partial results too."""
+    import signal
+
+    from mission.hardware.bag import BagRobot
+
+    real = BagRobot.observations
+
+    def observations(self):
+        for i, obs in enumerate(real(self)):
+            if i == 12:
+                signal.raise_signal(signal.SIGINT)  # a real Ctrl-C, to the command's handler
+            yield obs
+
+    monkeypatch.setattr(BagRobot, "observations", observations)
+    bag = write_bag(tmp_path / "room", duration_s=4.0)
+    out = tmp_path / "rec"
+    assert main(["replay", str(bag), "--out", str(out), "--json"]) == 1
+    result = json.loads(capsys.readouterr().out)
+    assert result["completed"] is False and result["reason"] == "interrupted (SIGINT)"
+    assert result["observations"] == 13
+    assert len((out / "slam.tum").read_text().splitlines()) == 13
+    assert (out / "map.yaml").is_file() and (out / "graph.g2o").is_file()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+    # without the command's handler (library use): KeyboardInterrupt, partial results
+    res = replay_bag(bag, tmp_path / "lib")
+    assert res.completed is False and res.reason.startswith("interrupted")
+    assert res.observations == 12 and (tmp_path / "lib" / "slam.tum").is_file()
+
+
+def test_replay_contains_a_real_solver_failure_and_completes(tmp_path: Path, monkeypatch) -> None:
+    """A real GTSAM failure half-way (the solver-failure fault's ill-posed factors) is
+    contained by SLAM: the replay completes and its result lists the event."""
+    from perception.world_model import WorldModel
+
+    real = WorldModel.update
+    n = [0]
+
+    def update(self, obs):
+        n[0] += 1
+        if n[0] == 20:
+            self.inject_solver_failure()
+        return real(self, obs)
+
+    monkeypatch.setattr(WorldModel, "update", update)
+    bag = write_bag(tmp_path / "room", duration_s=4.0)
+    res = replay_bag(bag, tmp_path / "rec")
+    assert res.completed is True and res.observations == 40
+    assert len(res.slam_failures) == 1
+    ev = res.slam_failures[0]
+    assert ev["event"] == "slam_solver_failure" and ev["recovered"] is True
+    assert "Indeterminate" in ev["error"] and ev["factors"]
+    assert res.consistent is True  # the recovered map is still right
