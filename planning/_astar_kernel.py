@@ -362,6 +362,9 @@ def settle_bucket_queue(  # type: ignore[no-untyped-def]
             elif k == 3:
                 cv = c_s
             else:
+                # written out as in astar_buckets, on purpose: the same branches as a
+                # numba function (inline="always") made both searches 2.8-3.8x slower
+                # (scripts/planning_bench.py, hard maze: 115 -> 437 ms)
                 if k == 4:
                     if c_n == inf32 or c_e == inf32:
                         continue
