@@ -95,6 +95,7 @@ def replay_bag(
     seed: int = 0,
     stop: Callable[[], str | None] | None = None,
     flush_period_s: float = 60.0,
+    progress: Callable[[int, int | None], object] | None = None,
 ) -> ReplayResult:
     """Build the map of a bag, test its consistency and write a recording to ``out_dir``.
 
@@ -104,6 +105,7 @@ def replay_bag(
         partial results (`perception.offline.stop_on_signals` for Ctrl-C).
     :param flush_period_s: rewrite the files this often while reading, wall time s (<= 0:
         only at the end).
+    :param progress: called as ``progress(observations read, primary messages in the bag)``.
     :raises DataError: bad bag before anything was read (see `BagRobot`), no observation
         at all, or an unreadable reference map.
     """
@@ -116,7 +118,16 @@ def replay_bag(
         (out / "config.yaml").write_text(dump_config(config))
         with (out / "events.jsonl").open("w") as events:
             return _replay(
-                bag, out, config, reference_yaml, seed, events, t_start, stop, flush_period_s
+                bag,
+                out,
+                config,
+                reference_yaml,
+                seed,
+                events,
+                t_start,
+                stop,
+                flush_period_s,
+                progress,
             )
 
 
@@ -130,6 +141,7 @@ def _replay(
     t_start: float,
     stop: Callable[[], str | None] | None = None,
     flush_period_s: float = 60.0,
+    progress: Callable[[int, int | None], object] | None = None,
 ) -> ReplayResult:
     from perception.consistency import check_consistency
     from perception.grid import read_map_server
@@ -175,6 +187,7 @@ def _replay(
         lambda: f"{bag_path}: observation {len(track.stamps) + 1}",
         stop,
         PeriodicFlush(write_files, flush_period_s),
+        None if progress is None else (lambda done: progress(done, total)),
     )
     reason = end.reason
     if end.error is not None:

@@ -117,18 +117,22 @@ def feed(
     where: Callable[[], str],
     stop: StopCallback | None = None,
     flush: Callable[[], object] | None = None,
+    progress: Callable[[int], object] | None = None,
 ) -> RunEnd:
     """``step(item)`` for every item until the items run out, ``stop()`` gives a reason or
     something raises (KeyboardInterrupt included): the loop of a long offline run whose
     partial results are results. ``flush()`` after every item (e.g. a `PeriodicFlush`);
-    ``where()`` names the current item for an error's reason (file and line, message...).
+    ``progress(items done)`` after every item; ``where()`` names the current item for an
+    error's reason (file and line, message...).
     """
     end = RunEnd()
     try:
-        for item in items:
+        for done, item in enumerate(items, start=1):
             step(item)
             if flush is not None:
                 flush()
+            if progress is not None:
+                progress(done)
             why = stop() if stop is not None else None
             if why:
                 end.reason = why

@@ -485,6 +485,7 @@ def build_map_from_log(
     map_matching: MapMatchingConfig | None = None,
     stop: Callable[[], str | None] | None = None,
     flush_period_s: float = 60.0,
+    progress: Callable[[int, int], object] | None = None,
 ) -> MapBuildResult:
     """Run the SLAM system over a CARMEN log (raw odometry in, corrected trajectory out).
 
@@ -511,6 +512,7 @@ def build_map_from_log(
     and a build that fails half-way or is stopped (``stop`` polled after every scan, e.g.
     `perception.offline.stop_on_signals` for Ctrl-C) writes the files of the scans it
     processed, at the estimate of the time, with ``completed: false`` and the reason.
+    ``progress(scans processed, scans in the log)`` is called after every scan.
 
     :raises DataError: unreadable/empty log or no laser lines (CLI exit 2).
     """
@@ -569,6 +571,7 @@ def build_map_from_log(
         lambda: f"{ds}:{recs[processed - 1].line}",
         stop,
         PeriodicFlush(lambda: write_files() if len(wm.slam) else None, flush_period_s),
+        None if progress is None else (lambda done: progress(done, len(recs))),
     )
     reason = end.reason
     if end.error is not None:

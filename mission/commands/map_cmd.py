@@ -58,12 +58,22 @@ def build(
                 f"--frontend {frontend}: unknown front-end (choose {', '.join(choices)})"
             )
         slam = slam.model_copy(update={"frontend": choices[key]})
+    from mission.commands.replay_cmd import offline_progress
     from perception.offline import stop_on_signals
 
     # Ctrl-C / SIGTERM stop at the next scan with partial results (issue 22)
-    with stop_on_signals() as stop:
+    with (
+        stop_on_signals() as stop,
+        offline_progress("map build", "scans", as_json) as progress,
+    ):
         result = build_map_from_log(
-            dataset, out, mapping=cfg.mapping, slam=slam, map_matching=cfg.map_matching, stop=stop
+            dataset,
+            out,
+            mapping=cfg.mapping,
+            slam=slam,
+            map_matching=cfg.map_matching,
+            stop=stop,
+            progress=progress,
         )
     # a build that ended early still wrote what it computed: exit 1 (2 for bad input)
     code = 0 if result.completed else (2 if result.input_error else 1)

@@ -2,10 +2,51 @@
 
 from __future__ import annotations
 
+import contextlib
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+
+@contextlib.contextmanager
+def offline_progress(
+    description: str, unit: str, quiet: bool
+) -> Iterator[Callable[[int, int | None], None] | None]:
+    """A rich progress bar with an ETA on stderr for ``callback(done, total)`` (a long map
+    build or replay); ``None`` with ``--json`` or when stderr is not a terminal. Redrawn at
+    most 10 times a second however often it is called."""
+    if quiet:
+        yield None
+        return
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    if not console.is_terminal:
+        yield None
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn(f"[bold]{description}"),
+        BarColumn(),
+        TextColumn(f"{{task.completed}}/{{task.total}} {unit}"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(description, total=None)
+        last = [0.0]
+
+        def update(done: int, total: int | None) -> None:
+            now = time.monotonic()
+            if now - last[0] >= 0.1 or done == total:
+                last[0] = now
+                bar.update(task, completed=done, total=total)
+
+        yield update
 
 
 def register(app: typer.Typer) -> None:
@@ -39,9 +80,18 @@ def register(app: typer.Typer) -> None:
         cfg = load_config_option(config)
         out_dir = out if out is not None else Path(f"replay_{bag.resolve().name.split('.')[0]}")
         # Ctrl-C / SIGTERM stop at the next observation with partial results (issue 22)
-        with stop_on_signals() as stop:
+        with (
+            stop_on_signals() as stop,
+            offline_progress("replay", "observations", json_out) as progress,
+        ):
             result = replay_bag(
-                bag, out_dir, cfg, topics=parse_topics(topics), reference_yaml=reference, stop=stop
+                bag,
+                out_dir,
+                cfg,
+                topics=parse_topics(topics),
+                reference_yaml=reference,
+                stop=stop,
+                progress=progress,
             )
         # a replay that ended early still wrote what it read: exit 1 (2 for bad input)
         code = 0 if result.completed else (2 if result.input_error else 1)

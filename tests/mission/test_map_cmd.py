@@ -252,3 +252,24 @@ def test_build_ctrl_c_stops_at_the_next_scan_with_partial_results(
     assert len((out / "trajectory.tum").read_text().splitlines()) == 50
     assert (out / "map.yaml").is_file() and (out / "graph.g2o").is_file()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_build_reports_progress_and_stops_when_asked(synthetic_log, tmp_path: Path) -> None:
+    """The library side of the command's progress bar and Ctrl-C: ``progress(done, total)``
+    after every scan, ``stop()`` polled after every scan."""
+    from mission.commands.replay_cmd import offline_progress
+    from perception.world_model import build_map_from_log
+
+    log, _ = synthetic_log
+    seen: list[tuple[int, int]] = []
+    res = build_map_from_log(
+        log,
+        tmp_path / "out",
+        progress=lambda done, total: seen.append((done, total)),
+        stop=lambda: "enough" if len(seen) >= 20 else None,
+    )
+    assert seen == [(i, 140) for i in range(1, 21)]
+    assert res.completed is False and res.reason == "enough" and res.scans_processed == 20
+    assert len((tmp_path / "out" / "trajectory.tum").read_text().splitlines()) == 20
+    with offline_progress("map build", "scans", quiet=True) as bar:
+        assert bar is None  # --json: no bar

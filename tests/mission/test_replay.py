@@ -242,8 +242,10 @@ def test_replay_contains_a_real_solver_failure_and_completes(tmp_path: Path, mon
 
     monkeypatch.setattr(WorldModel, "update", update)
     bag = write_bag(tmp_path / "room", duration_s=4.0)
-    res = replay_bag(bag, tmp_path / "rec")
+    seen: list[tuple[int, int | None]] = []
+    res = replay_bag(bag, tmp_path / "rec", progress=lambda done, total: seen.append((done, total)))
     assert res.completed is True and res.observations == 40
+    assert seen == [(i, 40) for i in range(1, 41)]  # the command's progress bar
     assert len(res.slam_failures) == 1
     ev = res.slam_failures[0]
     assert ev["event"] == "slam_solver_failure" and ev["recovered"] is True
