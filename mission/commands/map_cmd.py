@@ -58,14 +58,9 @@ def build(
                 f"--frontend {frontend}: unknown front-end (choose {', '.join(choices)})"
             )
         slam = slam.model_copy(update={"frontend": choices[key]})
-    from mission.commands.replay_cmd import offline_progress
-    from perception.offline import stop_on_signals
+    from mission.commands.replay_cmd import exit_code, offline_run
 
-    # Ctrl-C / SIGTERM stop at the next scan with partial results (issue 22)
-    with (
-        stop_on_signals() as stop,
-        offline_progress("map build", "scans", as_json) as progress,
-    ):
+    with offline_run("map build", "scans", as_json) as (stop, progress):
         result = build_map_from_log(
             dataset,
             out,
@@ -75,8 +70,7 @@ def build(
             stop=stop,
             progress=progress,
         )
-    # a build that ended early still wrote what it computed: exit 1 (2 for bad input)
-    code = 0 if result.completed else (2 if result.input_error else 1)
+    code = exit_code(result.completed, result.input_error)
     if as_json:
         print_json(result)
         if code:

@@ -49,6 +49,24 @@ def offline_progress(
         yield update
 
 
+@contextlib.contextmanager
+def offline_run(
+    description: str, unit: str, quiet: bool
+) -> Iterator[tuple[Callable[[], str | None], Callable[[int, int | None], None] | None]]:
+    """What a long offline command (map build, replay) runs inside: Ctrl-C / SIGTERM stop
+    at the next frame with partial results (issue 22; `perception.offline.stop_on_signals`)
+    and the progress bar (`offline_progress`). Yields ``(stop, progress)``."""
+    from perception.offline import stop_on_signals
+
+    with stop_on_signals() as stop, offline_progress(description, unit, quiet) as progress:
+        yield stop, progress
+
+
+def exit_code(completed: bool, input_error: bool) -> int:
+    """A run that ended early still wrote what it computed: exit 1 (2 for bad input)."""
+    return 0 if completed else (2 if input_error else 1)
+
+
 def register(app: typer.Typer) -> None:
     @app.command("replay")
     def replay(
@@ -75,15 +93,10 @@ def register(app: typer.Typer) -> None:
         from mission.commands.common import load_config_option, print_json
         from mission.hardware.bag import parse_topics
         from mission.replay import replay_bag
-        from perception.offline import stop_on_signals
 
         cfg = load_config_option(config)
         out_dir = out if out is not None else Path(f"replay_{bag.resolve().name.split('.')[0]}")
-        # Ctrl-C / SIGTERM stop at the next observation with partial results (issue 22)
-        with (
-            stop_on_signals() as stop,
-            offline_progress("replay", "observations", json_out) as progress,
-        ):
+        with offline_run("replay", "observations", json_out) as (stop, progress):
             result = replay_bag(
                 bag,
                 out_dir,
@@ -93,8 +106,7 @@ def register(app: typer.Typer) -> None:
                 stop=stop,
                 progress=progress,
             )
-        # a replay that ended early still wrote what it read: exit 1 (2 for bad input)
-        code = 0 if result.completed else (2 if result.input_error else 1)
+        code = exit_code(result.completed, result.input_error)
         if json_out:
             print_json(result)
             if code:
