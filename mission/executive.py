@@ -412,6 +412,7 @@ class Executive:
             "rewind_summary": m.rewind_summary,
             "rewind_pose": pose_dict(m.rewind_pose),
             "arrival_checks": [c.to_dict() for c in m.arrival_checks],
+            "slam_failures": list(self.slam_failures),
             "faults": [asdict(f) for f in self.faults],
             "keyframes": len(self.world.keyframes),
             "slam_pose": pose_dict(self.world.pose()),

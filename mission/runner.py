@@ -328,6 +328,9 @@ def resume_mission(
         for rec, f in zip(executive.faults, faults_state, strict=False):
             rec.applied_at_s = f.get("applied_at_s")  # already in the replayed graph
             rec.keyframes_at = f.get("keyframes_at")
+        # the first run's contained solver failures stay in the result (the replayed graph
+        # contains them again without new events)
+        executive.slam_failures = [dict(ev) for ev in state.get("slam_failures", [])]
         return executive.run()
     except KeyError as exc:
         raise MissionError(f"{directory}/state.json: missing {exc}") from None

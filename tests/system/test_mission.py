@@ -149,6 +149,22 @@ def test_killed_during_homing_then_resumed_gets_home(tmp_path: Path) -> None:
     assert main(["resume", str(rec)]) == 2  # the mission has ended: nothing to resume
 
 
+def test_a_resumed_mission_reports_the_solver_failures_of_the_first_run(tmp_path: Path) -> None:
+    rec = tmp_path / "rec"
+    cmd = [sys.executable, "-m", "mission.cli", "run", "--world", "office", "--seed", "1"]
+    cmd += ["--fault", "solver-failure@20", "--explore-time", "30", "--record", str(rec)]
+    cmd += ["--json", "--crash-at", "40"]  # during homing: os._exit, no cleanup
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 137, proc.stderr[-2000:]
+    [first] = read_state(rec)["slam_failures"]
+    assert first["recovered"] is True and first["t"] >= 20.0
+    r = resume_mission(rec)
+    assert r.resumed and r.outcome == "home", r.reason
+    assert r.slam_failures == [first]  # replayed into the graph, not contained a second time
+    events = [e for e in read_events(rec) if e["event"] == "slam_solver_failure"]
+    assert len(events) == 1
+
+
 def test_ctrl_c_stops_the_robot_and_flushes_the_recording(tmp_path: Path) -> None:
     import signal
     import time
