@@ -54,6 +54,7 @@ import logging
 import math
 import queue
 import threading
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -460,12 +461,24 @@ class ThreadedObserver(BaseObserver):
     (counted in `dropped`; events never are) rather than stalling the mission. An exception
     in ``inner`` stops its calls and is raised again by `on_end`, in the executive's thread.
     `on_end` waits up to ``join_timeout_s`` for the worker to finish.
+
+    :param poll_s: ``None``: the worker wakes for every message. Else, after a message it
+        sleeps ``poll_s`` (wall s) and then handles all that queued meanwhile, so it wakes at
+        most ``1 / poll_s`` times a second: each wake-up (and the GIL hand-over that comes
+        with it) costs tens of microseconds in both threads, more than queueing a tick's
+        snapshot. Messages then wait up to ``poll_s`` (a viewer's latency).
     """
 
     def __init__(
-        self, inner: Observer, *, max_queue: int = 20000, join_timeout_s: float = 120.0
+        self,
+        inner: Observer,
+        *,
+        max_queue: int = 20000,
+        join_timeout_s: float = 120.0,
+        poll_s: float | None = None,
     ) -> None:
         self.inner = inner
+        self.poll_s = poll_s
         self.critical = bool(getattr(inner, "critical", False))  # type: ignore[misc]
         self.dropped = 0
         self.error: BaseException | None = None
@@ -504,16 +517,28 @@ class ThreadedObserver(BaseObserver):
 
     def _work(self) -> None:
         while True:
-            method, item = self._queue.get()
-            if self.error is None:
-                call: Callable[[Any], None] = getattr(self.inner, method)
-                try:
-                    call(item)
-                except Exception as exc:  # raised again by on_end, in the executive's thread
-                    log.exception("%r failed in %s", self.inner, method)
-                    self.error = exc
-            if method == "on_end":
+            if self._handle(*self._queue.get()):
                 return
+            if self.poll_s is not None:
+                time.sleep(self.poll_s)
+                while True:
+                    try:
+                        message = self._queue.get_nowait()
+                    except queue.Empty:
+                        break
+                    if self._handle(*message):
+                        return
+
+    def _handle(self, method: str, item: Any) -> bool:
+        """Call ``inner``; True after ``on_end``."""
+        if self.error is None:
+            call: Callable[[Any], None] = getattr(self.inner, method)
+            try:
+                call(item)
+            except Exception as exc:  # raised again by on_end, in the executive's thread
+                log.exception("%r failed in %s", self.inner, method)
+                self.error = exc
+        return method == "on_end"
 
 
 class Telemetry:

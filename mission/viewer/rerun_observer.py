@@ -9,7 +9,8 @@ Entities (map frame == start frame, metres, z up; `ENTITIES` lists them):
 - ``world/robot``: the best pose estimate, one transform per tick, with the footprint
   (``world/robot/footprint``, the robot's disc) and its heading (``world/robot/heading``);
 - ``world/trajectory/{odometry,slam,ground_truth}/NNN``: the trajectories as line strips,
-  in segments of ``SEGMENT_TICKS`` ticks so that each update is small;
+  in segments of ``SEGMENT_TICKS`` ticks so that each row is small, a row every
+  ``TRAJECTORY_PERIOD_S``;
 - ``world/keyframes/NNNNN``: each keyframe's cloud (voxel-downsampled, base frame) under
   its SLAM pose, moved when SLAM moves it;
 - ``world/plan``: the current plan home; ``world/consistency/{path,flagged,flagged_poses}``:
@@ -23,8 +24,14 @@ Entities (map frame == start frame, metres, z up; `ENTITIES` lists them):
 
 The executive's thread only queues what it gets (a few microseconds, `rerun_observer`); a
 worker thread makes the Rerun calls, so neither the import of Rerun nor its calls (each one
-releases and re-takes the GIL, which its own threads also take) stall a tick. Per-tick data
-is sent in columns every ``batch_period_s`` of mission time (`rerun.send_columns`).
+releases and re-takes the GIL, which its own threads also take) stall a tick. The worker
+wakes at most every ``WORKER_POLL_S`` and handles what queued meanwhile. Per-tick data (the
+pose of every tick, the trajectories' rows, the tree, the plots) is buffered and sent in
+columns (`rerun.send_columns`), one call per entity every ``batch_period_s`` of mission
+time: each Rerun call costs tens of microseconds whatever it carries. The map is logged
+when the executive sends a new one (`MapUpdated`: a new map version, at most every
+``telemetry.map_period_s``), the tree text when a status changes (feedback-only changes at
+most every ``TREE_PERIOD_S``), keyframe transforms only when SLAM really moved them.
 """
 
 from __future__ import annotations
@@ -64,7 +71,11 @@ APPLICATION_ID = "ariadne"
 TIMELINE = "mission_time"
 TICKS = "tick"
 SEGMENT_TICKS = 100  # trajectory points per line-strip segment entity
+TRAJECTORY_PERIOD_S = 1.0  # a trajectory row this often, mission s
 TREE_PERIOD_S = 1.0  # the tree text at least this often while only feedback changes
+LIVE_BATCH_PERIOD_S = 1.0  # per-tick data to a live viewer this often, mission s
+FILE_BATCH_PERIOD_S = 10.0  # ... and to a file only (nobody waits for it), mission s
+WORKER_POLL_S = 0.1  # the worker thread wakes at most this often, wall s
 TRAJECTORIES = ("odometry", "slam", "ground_truth")
 ENTITIES = (
     "world/map",
@@ -144,23 +155,42 @@ def _height_colors(points: FloatArray) -> np.ndarray:
 
 
 @dataclass
-class _Segments:
-    """A trajectory as line strips of at most `SEGMENT_TICKS` points each."""
+class _Trajectory:
+    """A trajectory as line strips of at most `SEGMENT_TICKS` points each, one entity per
+    segment (``world/trajectory/<name>/NNN``), so that each row is small.
+
+    Every `TRAJECTORY_PERIOD_S` of mission time a sample is taken: a row of the current
+    segment's entity with its points so far (what the viewer shows at that time). Samples
+    wait in ``rows`` until the next batch sends them, one `rerun.send_columns` per segment.
+    A new segment starts where the full one ends.
+    """
 
     name: str
     index: int = 0
     points: list[tuple[float, float]] = field(default_factory=list)
     dirty: bool = False
+    #: samples not sent yet: (mission time s, tick, segment index, its points, how many)
+    rows: list[tuple[float, int, int, list[tuple[float, float]], int]] = field(default_factory=list)
 
     def add(self, x: float, y: float) -> None:
         self.points.append((x, y))
         self.dirty = True
 
+    def sample(self, t: float, tick: int) -> None:
+        """A row of the current segment at ``t``, if it grew since the last one."""
+        if not self.dirty or len(self.points) < 2:
+            return
+        self.dirty = False
+        self.rows.append((t, tick, self.index, self.points, len(self.points)))
+        if len(self.points) >= SEGMENT_TICKS:  # appends go to a new list: rows keep theirs
+            self.index += 1
+            self.points = self.points[-1:]
+
 
 def rerun_observer(*args: Any, **kwargs: Any) -> ThreadedObserver:
     """A `RerunLogger` (same parameters) run in a worker thread of its own: the executive
-    only queues, the worker makes the Rerun calls."""
-    return ThreadedObserver(RerunLogger(*args, **kwargs))
+    only queues, the worker makes the Rerun calls, waking at most every `WORKER_POLL_S`."""
+    return ThreadedObserver(RerunLogger(*args, **kwargs), poll_s=WORKER_POLL_S)
 
 
 class RerunLogger(BaseObserver):
@@ -172,7 +202,10 @@ class RerunLogger(BaseObserver):
     :param connect_url: stream to a running viewer or relay, e.g.
         ``rerun+http://127.0.0.1:9876/proxy`` (the default when ``spawn``).
     :param cloud_voxel_m: keyframe clouds are downsampled to this voxel, m.
-    :param batch_period_s: per-tick data is sent in columns this often, mission time, s.
+    :param batch_period_s: per-tick data (poses, trajectories, tree, plots) is sent in columns
+        this often, mission time, s; default `LIVE_BATCH_PERIOD_S` when streaming live,
+        `FILE_BATCH_PERIOD_S` to a file only. What is sent does not depend on it (one pose
+        per tick, a trajectory row every `TRAJECTORY_PERIOD_S`), only how many calls carry it.
     :param stream: log to this `rerun.RecordingStream` instead of making one (tests).
     """
 
@@ -183,7 +216,7 @@ class RerunLogger(BaseObserver):
         spawn: bool = False,
         connect_url: str | None = None,
         cloud_voxel_m: float = 0.1,
-        batch_period_s: float = 1.0,
+        batch_period_s: float | None = None,
         stream: Any = None,
         recording_name: str | None = None,
     ) -> None:
@@ -191,12 +224,16 @@ class RerunLogger(BaseObserver):
         self.spawn = spawn
         self.connect_url = connect_url
         self.cloud_voxel_m = float(cloud_voxel_m)
+        if batch_period_s is None:
+            live = spawn or connect_url is not None
+            batch_period_s = LIVE_BATCH_PERIOD_S if live else FILE_BATCH_PERIOD_S
         self.batch_period_s = float(batch_period_s)
         self.recording_name = recording_name
         self.rec: Any = stream
         self._own_stream = stream is None
         self._tree: tuple[TreeNode, ...] = ()
         self._tick = 0
+        self._t = 0.0
         self._next_flush = -math.inf
         self._buf_t: list[float] = []
         self._buf_tick: list[int] = []
@@ -208,9 +245,11 @@ class RerunLogger(BaseObserver):
         self._last_status: tuple[str, ...] = ()
         self._last_tip: int | None = None
         self._next_tree = -math.inf
-        self._traj = {n: _Segments(n) for n in TRAJECTORIES}
+        self._traj = {n: _Trajectory(n) for n in TRAJECTORIES}
+        self._next_traj = -math.inf
         self._plan: Any = None
-        self._kf_pose: dict[int, Pose2] = {}
+        # x, y, theta of each keyframe as last logged (NaN: none logged), map frame
+        self._kf_pose = np.full((0, 3), np.nan)
         self._steps: list[RewindStepped] = []
         self._bounds: tuple[float, float, float, float] | None = None
         self.ticks_logged = 0
@@ -268,7 +307,7 @@ class RerunLogger(BaseObserver):
         self.rec.log("log/events", rr.TextLog(f"mission started: {dict(start.meta)}"))
 
     def on_tick(self, s: TickSnapshot) -> None:
-        self._tick = s.tick
+        self._tick, self._t = s.tick, s.t
         self._buf_t.append(s.t)
         self._buf_tick.append(s.tick)
         e = s.estimate
@@ -289,6 +328,10 @@ class RerunLogger(BaseObserver):
         if s.plan is not self._plan:
             self._plan = s.plan
             self._log_plan(s)
+        if s.t >= self._next_traj:
+            self._next_traj = s.t + TRAJECTORY_PERIOD_S
+            for traj in self._traj.values():
+                traj.sample(s.t, s.tick)
         if s.t >= self._next_flush:
             self._next_flush = s.t + self.batch_period_s
             self.flush()
@@ -345,11 +388,9 @@ class RerunLogger(BaseObserver):
                     columns=rr.Scalars.columns(scalars=d[ok]),
                 )
             self.ticks_logged += len(t)
-            t_last, tick_last = float(t[-1]), int(ticks[-1])
             self._buf_t, self._buf_tick, self._buf_pose, self._buf_dist = [], [], [], []
-            self._at(t_last, tick_last)
-            for seg in self._traj.values():
-                self._log_segment(seg)
+        for traj in self._traj.values():
+            self._send_trajectory(traj)
         if self._tree_texts:
             self.rec.send_columns(
                 "tree",
@@ -361,21 +402,31 @@ class RerunLogger(BaseObserver):
             )
             self._tree_t, self._tree_tick, self._tree_texts = [], [], []
 
-    def _log_segment(self, seg: _Segments) -> None:
+    def _send_trajectory(self, traj: _Trajectory) -> None:
+        """The trajectory's waiting rows, one `send_columns` per segment entity."""
         import rerun as rr
 
-        if not seg.dirty or len(seg.points) < 2:
-            return
-        seg.dirty = False
-        self.rec.log(
-            f"world/trajectory/{seg.name}/{seg.index:03d}",
-            rr.LineStrips3D(
-                [_xyz(np.asarray(seg.points), 0.04)], colors=[_COLORS[seg.name]], radii=0.02
-            ),
-        )
-        if len(seg.points) >= SEGMENT_TICKS:  # the next segment starts where this one ends
-            seg.index += 1
-            seg.points = seg.points[-1:]
+        rows, traj.rows = traj.rows, []
+        color, start = _COLORS[traj.name], 0
+        while start < len(rows):
+            index = rows[start][2]
+            end = start
+            while end < len(rows) and rows[end][2] == index:
+                end += 1
+            part = rows[start:end]
+            self.rec.send_columns(
+                f"world/trajectory/{traj.name}/{index:03d}",
+                indexes=[
+                    rr.TimeColumn(TIMELINE, duration=[r[0] for r in part]),
+                    rr.TimeColumn(TICKS, sequence=[r[1] for r in part]),
+                ],
+                columns=rr.LineStrips3D.columns(
+                    strips=[_xyz(np.asarray(r[3][: r[4]]), 0.04) for r in part],
+                    colors=[color] * len(part),
+                    radii=[0.02] * len(part),
+                ),
+            )
+            start = end
 
     def on_event(self, event: TelemetryEvent) -> None:
         if isinstance(event, KeyframeAdded):
@@ -397,24 +448,35 @@ class RerunLogger(BaseObserver):
         import rerun as rr
 
         self._at(e.t)
-        self._kf_pose[e.id] = e.T_map_base
-        parts: list[Any] = [_transform(e.T_map_base)]
+        if e.id >= len(self._kf_pose):
+            grown = np.full((max(2 * len(self._kf_pose), e.id + 1), 3), np.nan)
+            grown[: len(self._kf_pose)] = self._kf_pose
+            self._kf_pose = grown
+        p = e.T_map_base
+        self._kf_pose[e.id] = (p.x, p.y, p.theta)
+        parts: list[Any] = [_transform(p)]
         if e.cloud_base is not None and len(e.cloud_base):
             pts = downsample_cloud(e.cloud_base, self.cloud_voxel_m)
             parts.append(rr.Points3D(pts, colors=_height_colors(pts), radii=0.025))
         self.rec.log(f"world/keyframes/{e.id:05d}", *parts)
 
     def _keyframe_poses(self, e: KeyframePoses) -> None:
+        new = np.asarray(e.poses_map, dtype=np.float64).reshape(-1, 3)
+        n = min(len(new), len(self._kf_pose))
+        old, new = self._kf_pose[:n], new[:n]
+        turn = np.abs((new[:, 2] - old[:, 2] + math.pi) % (2.0 * math.pi) - math.pi)
+        # only real moves (iSAM2 nudges every pose a little): 1 cm, 0.5 degree; a keyframe
+        # not logged (NaN) compares False and stays unlogged
+        moved = np.flatnonzero(
+            (np.hypot(new[:, 0] - old[:, 0], new[:, 1] - old[:, 1]) > 0.01) | (turn > 0.009)
+        )
+        if not len(moved):
+            return
         self._at(e.t)
-        for i, (x, y, th) in enumerate(np.asarray(e.poses_map).reshape(-1, 3)):
-            old = self._kf_pose.get(i)
-            if old is None:
-                continue
-            new = Pose2(float(x), float(y), float(th))
-            # only real moves (iSAM2 nudges every pose a little): 1 cm, 0.5 degree
-            if old.distance_to(new) > 0.01 or abs(old.theta - new.theta) > 0.009:
-                self._kf_pose[i] = new
-                self.rec.log(f"world/keyframes/{i:05d}", _transform(new))
+        for i in moved:
+            x, y, th = (float(v) for v in new[i])
+            self._kf_pose[i] = (x, y, th)
+            self.rec.log(f"world/keyframes/{int(i):05d}", _transform(Pose2(x, y, th)))
 
     def _map(self, e: MapUpdated) -> None:
         import rerun as rr
@@ -429,7 +491,7 @@ class RerunLogger(BaseObserver):
             rr.GridMap(
                 # Rerun draws image row 0 at the top (+y edge); the grid's row 0 is at its
                 # origin (the -y edge), as in nav_msgs/OccupancyGrid: flip the rows
-                data=np.ascontiguousarray(g.data[::-1]).view(np.uint8).tobytes(),
+                data=np.ascontiguousarray(g.data[::-1]).view(np.uint8).reshape(-1),
                 format=rr.components.ImageFormat(
                     width=w, height=h, color_model="L", channel_datatype="U8"
                 ),
@@ -550,6 +612,8 @@ class RerunLogger(BaseObserver):
             return
         import rerun as rr
 
+        for traj in self._traj.values():  # the trajectories up to the last tick
+            traj.sample(self._t, self._tick)
         self.flush()
         self._at(end.t, end.ticks)
         self.rec.log(

@@ -2,13 +2,15 @@
 
 Issue 17's acceptance mission (office, seed 1, 60 s of exploration, the default tree, home
 by map), then: ``rerun rrd verify`` passes; the entities are there; one robot pose per tick,
-equal to the SLAM trajectory the recording writes; the final map is the one written to
-``map.pgm``; the plan home and the tree are logged. ``ariadne view DIR`` rebuilds the file
+equal to the SLAM trajectory the recording writes; the odometry, SLAM and ground-truth
+trajectories' line strips hold every tick's pose, equal to the TUM files; the final map is
+the one written to ``map.pgm``; the plan home and the tree are logged. ``ariadne view DIR`` rebuilds the file
 for a recording without one (as made before it existed), with the same poses and map.
 """
 
 from __future__ import annotations
 
+import itertools
 import shutil
 import subprocess
 import urllib.parse
@@ -79,7 +81,20 @@ def _check_rrd(rrd: Path, directory: Path, ticks: int, live: bool) -> None:
         assert entity in paths, f"{entity} missing from {rrd}"
     assert any(p.startswith("/world/keyframes/") for p in paths)
     for name in ("odometry", "slam", "ground_truth"):
-        assert f"/world/trajectory/{name}/000" in paths
+        # each segment's last row is all of it; segment k + 1 starts at segment k's end: the
+        # segments joined are the trajectory the recording writes, one point per tick
+        segments = sorted(p for p in paths if p.startswith(f"/world/trajectory/{name}/"))
+        assert segments and segments[0] == f"/world/trajectory/{name}/000"
+        strips = [
+            np.asarray(_column(chunks[p], "LineStrips3D:strips")[-1][0], dtype=float)
+            for p in segments
+        ]
+        for before, after in itertools.pairwise(strips):
+            np.testing.assert_array_equal(after[0], before[-1])
+        joined = np.vstack([strips[0], *(s[1:] for s in strips[1:])])
+        tum = read_tum(directory / f"{name}.tum")
+        assert len(joined) == ticks == len(tum.poses), name
+        np.testing.assert_allclose(joined[:, :2], tum.poses[:, :2], atol=1e-4)
     # one pose per tick, on the tick timeline, 1..ticks; the last is the SLAM pose (home by map)
     robot = chunks["/world/robot"]
     assert sum(c.num_rows for c in robot) == ticks
