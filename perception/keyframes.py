@@ -392,8 +392,13 @@ class KeyframeStore:
         kid = len(self._frames)
         path: Path | None = None
         voxel = 0.0
-        if cloud_base is not None:
-            pts = finite_points(cloud_base)
+        pts = finite_points(cloud_base) if cloud_base is not None else None
+        if pts is not None and len(pts) == 0:
+            # a depth frame with no finite point (a gallery longer than the cameras' range,
+            # a blinded camera): the keyframe has no cloud, like one taken without a frame
+            # (a PCD cannot hold zero points: Open3D refuses to write its header)
+            pts = None
+        if pts is not None:
             path = self.directory / f"{kid:06d}.pcd"
             if cloud_voxel_m > 0 or self.cloud_voxel_m > 0:
                 voxel = cloud_voxel_m if cloud_voxel_m > 0 else self.cloud_voxel_m

@@ -78,6 +78,22 @@ def test_store_writes_clouds_to_disk_and_reads_them_back(tmp_path: Path, rng) ->
     assert rec["scan"]["ranges_m"][3] is None and rec["scan"]["invalid_beams"] == [3]  # NaN
 
 
+@pytest.mark.parametrize("voxel", [0.0, 0.1])
+def test_a_depth_frame_without_any_finite_point_makes_a_keyframe_without_cloud(
+    tmp_path: Path, voxel: float
+) -> None:
+    # a gallery longer than the cameras' range (every pixel NaN or filtered): Open3D cannot
+    # write a PCD of zero points, which ended `--world tunnels --seed 1` with a fault at
+    # keyframe 325 ("cannot write point cloud", exit 2)
+    store = KeyframeStore(tmp_path / "keyframes", cloud_voxel_m=voxel)
+    for i, cloud in enumerate([np.zeros((0, 3)), np.full((50, 3), np.nan)]):
+        kf = store.add(i, Pose2(i, 0, 0), Pose2(i, 0, 0), _scan(), cloud, None)
+        assert kf.cloud_path is None and kf.load_cloud().shape == (0, 3)
+    store.flush()
+    back = KeyframeStore.open(tmp_path)
+    assert len(back) == 2 and all(k.cloud_path is None for k in back)
+
+
 def test_store_open_round_trip_with_updated_poses(tmp_path: Path, rng) -> None:
     store = KeyframeStore(tmp_path / "keyframes")
     for i in range(3):
