@@ -125,6 +125,10 @@ def run_mission(options: RunOptions) -> MissionResult:
 
     :raises InputError: bad configuration, tree, world or fault (before anything moves).
     """
+    # Open3D before any thread starts (kernel warm-up, jobs, the Rerun worker): its
+    # __init__ iterates over sys.modules and fails if another thread imports meanwhile
+    import open3d  # noqa: F401
+
     from mission.hardware.factory import make_robot
 
     config = effective_config(options)
@@ -245,6 +249,8 @@ def resume_mission(
 
     :raises InputError: not a recording, or the mission already ended (unless ``force``).
     """
+    import open3d  # noqa: F401  (before any thread starts: see run_mission)
+
     from mission.hardware.factory import make_robot
 
     directory = Path(directory)

@@ -43,7 +43,15 @@ class Warmup:
             self._done = True
 
     def start(self) -> None:
-        """Begin loading on a daemon thread (no-op if loading began or finished)."""
+        """Begin loading on a daemon thread (no-op if loading began or finished).
+
+        Open3D is imported here first, on the calling thread: its ``__init__`` iterates
+        over ``sys.modules``, and a module imported meanwhile by the loading thread makes
+        that raise ``RuntimeError: dictionary changed size during iteration`` (seen once in
+        the suite: a mission's first depth frame imported Open3D while the kernels loaded).
+        """
+        import open3d  # noqa: F401
+
         with self._lock:
             if self._done or self._thread is not None:
                 return

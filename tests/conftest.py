@@ -21,3 +21,16 @@ def data_dir() -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def default_sigint():
+    """SIGINT with Python's default handler (KeyboardInterrupt) for the test, restored
+    after. A process started in the background by a non-interactive shell (``make test &``,
+    some CI runners) inherits SIGINT *ignored*, and Python then leaves it ignored: a test of
+    Ctrl-C handling would see its signal vanish."""
+    import signal
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)

@@ -227,7 +227,7 @@ def test_build_whose_slam_fails_half_way_keeps_its_partial_results(
 
 
 def test_build_ctrl_c_stops_at_the_next_scan_with_partial_results(
-    synthetic_log, tmp_path: Path, capsys, monkeypatch
+    synthetic_log, tmp_path: Path, capsys, monkeypatch, default_sigint
 ) -> None:
     import signal
 

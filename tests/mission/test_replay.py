@@ -192,7 +192,7 @@ def test_replay_whose_slam_fails_half_way_keeps_its_partial_results(
 
 
 def test_replay_ctrl_c_stops_at_the_next_observation_with_partial_results(
-    tmp_path: Path, capsys, monkeypatch
+    tmp_path: Path, capsys, monkeypatch, default_sigint
 ) -> None:
     """SIGINT during a replay: the command's handler stops the run at the next observation;
     the files hold what was read and the exit code is 1. A second signal (here: Python's
