@@ -250,16 +250,22 @@ class OctoMap3D:
             ok = grid.in_bounds(rc)
             fine_occ = grid.data >= OCCUPIED
             if fine_occ.any():
-                from scipy import ndimage
-
                 reach = int(np.ceil((half + self.resolution_m) / step))
-                near = ndimage.binary_dilation(
-                    fine_occ, structure=np.ones((2 * reach + 1, 2 * reach + 1), dtype=bool)
-                )
                 centre = grid.world_to_cell(xy)
                 c_ok = grid.in_bounds(centre)
                 col_near = np.zeros(xy.shape[0], dtype=bool)
-                col_near[c_ok] = near[centre[c_ok, 0], centre[c_ok, 1]]
+                # "a fine obstacle within reach cells of the column's centre", read off an
+                # integral image at the centres only: what a square binary dilation of the
+                # whole grid gave there, exactly, without its 30 ms per map update
+                h, w = fine_occ.shape
+                integral = np.zeros((h + 1, w + 1), dtype=np.int32)
+                np.cumsum(fine_occ, axis=0, dtype=np.int32, out=integral[1:, 1:])
+                np.cumsum(integral[1:, 1:], axis=1, out=integral[1:, 1:])
+                r, c = centre[c_ok, 0], centre[c_ok, 1]
+                r0, r1 = np.clip(r - reach, 0, h), np.clip(r + reach + 1, 0, h)
+                c0, c1 = np.clip(c - reach, 0, w), np.clip(c + reach + 1, 0, w)
+                count = integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
+                col_near[c_ok] = count > 0
                 seen_free = np.zeros(pts.shape[0], dtype=bool)
                 seen_free[ok] = grid.data[rc[ok, 0], rc[ok, 1]] == FREE
                 ok &= ~(np.repeat(col_near, k) & seen_free)
