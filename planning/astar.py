@@ -302,12 +302,16 @@ def _start_collides(costmap: Costmap, x: float, y: float) -> bool:
     return bool(inside[0]) and bool(costmap.in_collision_xy([(x, y)])[0])
 
 
-def connected_to(costmap: Costmap, xy: tuple[float, float]) -> NDArray[np.bool_]:
-    """(H, W) bool: cells connected to ``xy``'s (snapped) cell through traversable cells."""
+def connected_to(costmap: Costmap, xy: ArrayLike, what: str = "goal") -> NDArray[np.bool_]:
+    """(H, W) bool: cells connected to ``xy``'s (snapped) cell through traversable cells.
+
+    :param what: how ``xy`` is named in the error when it is not near free space.
+    :raises PlanningInputError: ``xy`` outside the map or not near free space.
+    """
     from planning import _frontier_kernel as fkernel
 
     fkernel.warmup()
-    (r, c), _ = snap_to_free(costmap, xy, what="goal")
+    (r, c), _ = snap_to_free(costmap, xy, what=what)
     h, w = costmap.shape
     wp = w + 2
     seen = fkernel.reachable_padded(costmap.padded_cost().ravel(), wp, (r + 1) * wp + c + 1)

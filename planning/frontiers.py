@@ -32,7 +32,7 @@ from perception.grid import GridMap
 from planning import _astar_kernel as kernel
 from planning import _frontier_kernel as fkernel
 from planning._edt import nearest_feature_within
-from planning.astar import snap_to_free, warmup
+from planning.astar import connected_to, snap_to_free, warmup
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.errors import PlanningError, PlanningInputError
@@ -310,12 +310,7 @@ def reachable_mask(costmap: Costmap, start_xy: ArrayLike) -> NDArray[np.bool_]:
 
     :raises PlanningInputError: start outside the map or not near free space.
     """
-    fkernel.warmup()
-    (sr, sc), _ = snap_to_free(costmap, start_xy, what="robot")
-    h, w = costmap.shape
-    wp = w + 2
-    seen = fkernel.reachable_padded(costmap.padded_cost().ravel(), wp, (sr + 1) * wp + sc + 1)
-    return np.asarray(seen.reshape(h + 2, wp)[1:-1, 1:-1])
+    return connected_to(costmap, start_xy, what="robot")
 
 
 def score_frontiers(
