@@ -461,9 +461,17 @@ class Executive:
             self.telemetry.event(KeyframePoses(t, world.keyframe_poses()))
 
     def _keyframe_to_telemetry(self, kf: Any, obs: Any) -> None:
-        cloud = None
+        cloud, voxel = None, 0.0
         if obs.cloud_base is not None and getattr(kf, "cloud_path", None) is not None:
-            cloud = finite_points(obs.cloud_base)
+            # the cloud as the store just wrote it (compact: already downsampled at the
+            # registration voxel) rather than the full depth frame every observer would
+            # downsample again (~2 ms a keyframe for 28,000 points)
+            stored_cloud = getattr(self.world.keyframes, "stored_cloud", None)
+            stored = stored_cloud(int(kf.id)) if callable(stored_cloud) else None
+            if stored is not None:
+                cloud, voxel = stored, float(getattr(kf, "cloud_voxel_m", 0.0))
+            else:
+                cloud = finite_points(obs.cloud_base)
         self.telemetry.event(
             KeyframeAdded(
                 self.mission.elapsed_s(),
@@ -473,6 +481,7 @@ class Executive:
                 kf.T_map_base,
                 kf.scan,
                 cloud,
+                voxel,
             )
         )
 

@@ -266,6 +266,9 @@ class KeyframeAdded(TelemetryEvent):
         (SLAM moves it later: the snapshots' ``T_map_odom`` and later `MapUpdated` follow).
     :param scan: the 2D scan used for mapping, base frame.
     :param cloud_base: (N, 3) finite depth points in the base frame, m, or ``None``.
+    :param cloud_voxel_m: ``cloud_base`` is already one point per voxel of this size (the
+        keyframe's cloud as stored, `perception.keyframes.compact_cloud`), m; 0: the full
+        depth cloud. `downsample_cloud` does not downsample it again.
     """
 
     id: int
@@ -274,6 +277,7 @@ class KeyframeAdded(TelemetryEvent):
     T_map_base: Pose2
     scan: LaserScan | None
     cloud_base: FloatArray | None
+    cloud_voxel_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -742,11 +746,16 @@ def flagged_scans(
     return tuple(out)
 
 
-def downsample_cloud(points: FloatArray, voxel_m: float) -> FloatArray:
+def downsample_cloud(points: FloatArray, voxel_m: float, at_voxel_m: float = 0.0) -> FloatArray:
     """The cloud for display: one point (the mean) per ``voxel_m`` cube, (N, 3) -> (M, 3), m
-    (Open3D's voxel grid)."""
+    (Open3D's voxel grid).
+
+    :param at_voxel_m: ``points`` are already one per cube of this size, m (a keyframe's
+        stored cloud, `KeyframeAdded.cloud_voxel_m`): returned as they are when it is at
+        least ``voxel_m`` (the same grid again would give the same means).
+    """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if len(pts) == 0 or voxel_m <= 0:
+    if len(pts) == 0 or voxel_m <= 0 or at_voxel_m >= voxel_m:
         return pts
     import open3d as o3d
 

@@ -332,6 +332,7 @@ class KeyframeStore:
         self.cloud_voxel_m = float(cloud_voxel_m)
         self.keep_full = max(int(keep_full), 0)
         self._full: dict[int, FloatArray] = {}
+        self._last_stored: tuple[int, FloatArray] | None = None  # stored_cloud
         #: bytes of the clouds this store has written
         self.cloud_bytes_written = 0
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -403,9 +404,12 @@ class KeyframeStore:
             if cloud_voxel_m > 0 or self.cloud_voxel_m > 0:
                 voxel = cloud_voxel_m if cloud_voxel_m > 0 else self.cloud_voxel_m
                 to_do = 0.0 if cloud_voxel_m > 0 else voxel
-                write_pcd(path, compact_cloud(pts, to_do, CLOUD_QUANTUM_M), compressed=True)
+                stored = compact_cloud(pts, to_do, CLOUD_QUANTUM_M)
+                write_pcd(path, stored, compressed=True)
             else:
+                stored = pts
                 write_pcd(path, pts)
+            self._last_stored = (kid, stored)
             self.cloud_bytes_written += path.stat().st_size
             if self.keep_full:
                 self._full[kid] = pts
@@ -431,6 +435,14 @@ class KeyframeStore:
         self.bytes_written += len(line)
         self._unsynced = True
         return kf
+
+    def stored_cloud(self, kid: int) -> FloatArray | None:
+        """The cloud exactly as stored for ``kid`` (compact at its ``cloud_voxel_m``), (N, 3)
+        float64 in the base frame, while ``kid`` is the last keyframe added with a cloud
+        (kept in memory until the next one: the telemetry shows it instead of downsampling
+        the full cloud a second time); ``None`` for any other keyframe."""
+        last = self._last_stored
+        return last[1] if last is not None and last[0] == kid else None
 
     def full_cloud(self, kid: int) -> FloatArray:
         """Keyframe ``kid``'s full cloud when it is among the ``keep_full`` most recent, else

@@ -225,7 +225,7 @@ class Ros2Telemetry(BaseObserver):
     def _keyframe(self, e: KeyframeAdded) -> None:
         if e.cloud_base is None or not len(e.cloud_base):
             return
-        pts = downsample_cloud(e.cloud_base, self._voxel_m)
+        pts = downsample_cloud(e.cloud_base, self._voxel_m, e.cloud_voxel_m)
         pts_map = transform_points(e.T_map_base.as_matrix3d(), pts)
         self._publish(
             "keyframes",

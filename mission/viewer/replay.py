@@ -273,7 +273,10 @@ class RecordingReplay:
                 cloud = kf.load_cloud()
             except Exception as exc:  # a truncated PCD of a killed mission
                 log.warning("%s: cloud unreadable: %s", kf.cloud_path, exc)
-        return KeyframeAdded(t, kf.id, kf.stamp_s, kf.T_odom_base, kf.T_map_base, kf.scan, cloud)
+        voxel = float(kf.cloud_voxel_m) if cloud is not None else 0.0  # as stored
+        return KeyframeAdded(
+            t, kf.id, kf.stamp_s, kf.T_odom_base, kf.T_map_base, kf.scan, cloud, voxel
+        )
 
 
 def write_rrd(

@@ -30,7 +30,7 @@ pose of every tick, the trajectories' rows, the tree, the plots) is buffered and
 columns (`rerun.send_columns`), one call per entity every ``batch_period_s`` of mission
 time: each Rerun call costs tens of microseconds whatever it carries. The map is logged
 when the executive sends a new one (`MapUpdated`: a new map version, at most every
-``telemetry.map_period_s``), the tree text when a status changes (feedback-only changes at
+``telemetry.map_period_s``; to a file only at most every `FILE_MAP_PERIOD_S`, and the last), the tree text when a status changes (feedback-only changes at
 most every ``TREE_PERIOD_S``), keyframe transforms only when SLAM really moved them.
 """
 
@@ -76,6 +76,7 @@ TREE_PERIOD_S = 1.0  # the tree text at least this often while only feedback cha
 LIVE_BATCH_PERIOD_S = 1.0  # per-tick data to a live viewer this often, mission s
 FILE_BATCH_PERIOD_S = 10.0  # ... and to a file only (nobody waits for it), mission s
 WORKER_POLL_S = 0.1  # the worker thread wakes at most this often, wall s
+FILE_MAP_PERIOD_S = 5.0  # a map to a file only at most this often (and the last), mission s
 TRAJECTORIES = ("odometry", "slam", "ground_truth")
 ENTITIES = (
     "world/map",
@@ -206,6 +207,12 @@ class RerunLogger(BaseObserver):
         this often, mission time, s; default `LIVE_BATCH_PERIOD_S` when streaming live,
         `FILE_BATCH_PERIOD_S` to a file only. What is sent does not depend on it (one pose
         per tick, a trajectory row every `TRAJECTORY_PERIOD_S`), only how many calls carry it.
+    :param map_period_s: a map is logged at most this often, mission s (a newer one that
+        comes sooner waits; the last one is always logged, at its own time); default every
+        `MapUpdated` (the executive's ``telemetry.map_period_s``) when streaming live,
+        `FILE_MAP_PERIOD_S` to a file only: each map is the whole grid (~1.3 ms of Python
+        and a compressed copy of every cell), and a recording's map growing every 5 s of
+        mission time is what one scrubs through.
     :param stream: log to this `rerun.RecordingStream` instead of making one (tests).
     """
 
@@ -217,6 +224,7 @@ class RerunLogger(BaseObserver):
         connect_url: str | None = None,
         cloud_voxel_m: float = 0.1,
         batch_period_s: float | None = None,
+        map_period_s: float | None = None,
         stream: Any = None,
         recording_name: str | None = None,
     ) -> None:
@@ -224,10 +232,15 @@ class RerunLogger(BaseObserver):
         self.spawn = spawn
         self.connect_url = connect_url
         self.cloud_voxel_m = float(cloud_voxel_m)
+        live = spawn or connect_url is not None
         if batch_period_s is None:
-            live = spawn or connect_url is not None
             batch_period_s = LIVE_BATCH_PERIOD_S if live else FILE_BATCH_PERIOD_S
         self.batch_period_s = float(batch_period_s)
+        if map_period_s is None:
+            map_period_s = 0.0 if live else FILE_MAP_PERIOD_S
+        self.map_period_s = float(map_period_s)
+        self._next_map = -math.inf
+        self._map_waiting: MapUpdated | None = None  # newer than the last logged, not due yet
         self.recording_name = recording_name
         self.rec: Any = stream
         self._own_stream = stream is None
@@ -456,7 +469,7 @@ class RerunLogger(BaseObserver):
         self._kf_pose[e.id] = (p.x, p.y, p.theta)
         parts: list[Any] = [_transform(p)]
         if e.cloud_base is not None and len(e.cloud_base):
-            pts = downsample_cloud(e.cloud_base, self.cloud_voxel_m)
+            pts = downsample_cloud(e.cloud_base, self.cloud_voxel_m, e.cloud_voxel_m)
             parts.append(rr.Points3D(pts, colors=_height_colors(pts), radii=0.025))
         self.rec.log(f"world/keyframes/{e.id:05d}", *parts)
 
@@ -479,6 +492,14 @@ class RerunLogger(BaseObserver):
             self.rec.log(f"world/keyframes/{int(i):05d}", _transform(Pose2(x, y, th)))
 
     def _map(self, e: MapUpdated) -> None:
+        if e.t < self._next_map:
+            self._map_waiting = e
+            return
+        self._map_waiting = None
+        self._next_map = e.t + self.map_period_s
+        self._log_map(e)
+
+    def _log_map(self, e: MapUpdated) -> None:
         import rerun as rr
 
         g = e.grid
@@ -615,6 +636,9 @@ class RerunLogger(BaseObserver):
         for traj in self._traj.values():  # the trajectories up to the last tick
             traj.sample(self._t, self._tick)
         self.flush()
+        if self._map_waiting is not None:  # the last map, at the time it was made
+            self._log_map(self._map_waiting)
+            self._map_waiting = None
         self._at(end.t, end.ticks)
         self.rec.log(
             "log/events",

@@ -28,6 +28,7 @@ from mission.telemetry import (
     StatusChanged,
     TelemetryEvent,
     TickSnapshot,
+    downsample_cloud,
     event_from_log,
 )
 from perception.geometry import Pose2
@@ -286,6 +287,20 @@ def test_a_check_event_carries_its_plan_and_flagged_scans(tmp_path: Path) -> Non
     snap = obs.ticks[-1]
     assert snap.consistency is check.record and snap.checks == 1 and snap.inconsistent == 1
     assert snap.plan is not None and snap.plan.length_m == 1.0
+
+
+def test_a_cloud_already_at_the_display_voxel_is_not_downsampled_again() -> None:
+    rng = np.random.default_rng(3)
+    cloud = rng.uniform(-0.5, 0.5, (20000, 3))
+    once = downsample_cloud(cloud, 0.1)
+    assert 0 < len(once) < len(cloud)
+    np.testing.assert_array_equal(downsample_cloud(once, 0.1, at_voxel_m=0.1), once)
+    np.testing.assert_array_equal(downsample_cloud(once, 0.05, at_voxel_m=0.1), once)
+    # a finer stored voxel is downsampled to the display's
+    fine = downsample_cloud(cloud, 0.05)
+    coarse = downsample_cloud(fine, 0.2, at_voxel_m=0.05)
+    assert len(coarse) < len(fine)
+    np.testing.assert_array_equal(coarse, downsample_cloud(fine, 0.2))
 
 
 def test_event_log_lines_become_typed_events() -> None:

@@ -363,6 +363,10 @@ def test_compact_clouds_are_the_rewind_voxels_compressed(tmp_path: Path, rng) ->
     # full clouds of the 2 most recent keyframes in memory, the stored one before that
     assert np.array_equal(store.full_cloud(2), clouds[2])
     assert np.array_equal(store.full_cloud(0), stored)
+    # the last keyframe's cloud as stored stays in memory (the telemetry shows it), no other
+    assert np.array_equal(store.stored_cloud(2), store[2].load_cloud())
+    assert store.stored_cloud(1) is None and store.stored_cloud(0) is None
+    np.testing.assert_allclose(full_store.stored_cloud(2), clouds[2])  # full: the cloud
     # fed again as already compact (a resumed mission): stored as it is
     again = KeyframeStore(tmp_path / "again", cloud_voxel_m=cfg.voxel_size_m)
     again.add(0.0, Pose2(0, 0, 0), Pose2(0, 0, 0), kf.scan, stored, None, kf.cloud_voxel_m)

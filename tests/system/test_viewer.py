@@ -4,8 +4,10 @@ Issue 17's acceptance mission (office, seed 1, 60 s of exploration, the default 
 by map), then: ``rerun rrd verify`` passes; the entities are there; one robot pose per tick,
 equal to the SLAM trajectory the recording writes; the odometry, SLAM and ground-truth
 trajectories' line strips hold every tick's pose, equal to the TUM files; the final map is
-the one written to ``map.pgm``; the plan home and the tree are logged. ``ariadne view DIR`` rebuilds the file
-for a recording without one (as made before it existed), with the same poses and map.
+the one written to ``map.pgm`` (earlier maps at most every ``FILE_MAP_PERIOD_S``); each
+keyframe's cloud is the one its PCD holds; the plan home and the tree are logged.
+``ariadne view DIR`` rebuilds the file for a recording without one (as made before it
+existed), with the same poses, map and clouds.
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ import pytest
 
 from mission.cli import main
 from mission.runner import RunOptions, run_mission
+from mission.viewer.rerun_observer import FILE_MAP_PERIOD_S
 from mission.viewer.web import rerun_cli
 from perception.grid import read_map_server
+from perception.keyframes import read_pcd
 from perception.trajectory_io import read_tum
 
 pytestmark = pytest.mark.slow
@@ -44,6 +48,18 @@ def _chunks(rrd: Path) -> dict[str, list[Any]]:
     for c in RrdReader(rrd).stream().to_chunks():
         by_path.setdefault(c.entity_path, []).append(c)
     return by_path
+
+
+def _times(chunks: list[Any]) -> list[float]:
+    """The ``mission_time`` of every row, s."""
+    out: list[float] = []
+    for c in chunks:
+        rb = c.to_record_batch()
+        out.extend(
+            v.total_seconds() if hasattr(v, "total_seconds") else float(v) * 1e-9
+            for v in rb.column("mission_time").to_pylist()
+        )
+    return out
 
 
 def _column(chunks: list[Any], name: str) -> list[Any]:
@@ -112,6 +128,25 @@ def _check_rrd(rrd: Path, directory: Path, ticks: int, live: bool) -> None:
     cells = np.asarray(last["data"], dtype=np.uint8).view(np.int8).reshape(grid.data.shape)
     # Rerun draws image row 0 at the top: the rows are sent flipped
     np.testing.assert_array_equal(cells[::-1], grid.data)
+    # a map to a file at most every FILE_MAP_PERIOD_S of mission time, and the last
+    map_t = sorted(_times(chunks["/world/map"]))
+    assert len(map_t) >= 3 and np.all(np.diff(map_t[:-1]) >= FILE_MAP_PERIOD_S - 1e-6)
+    # each keyframe's cloud is the one its PCD holds (stored compact at the registration
+    # voxel, the display's voxel: shown as stored, live from memory and rebuilt from disk)
+    kf_paths = sorted(p for p in paths if p.startswith("/world/keyframes/"))
+    with_cloud = 0
+    for p in kf_paths:
+        shown = _column(chunks[p], "Points3D:positions")
+        pcd = directory / "keyframes" / f"{int(p.rsplit('/', 1)[1]):06d}.pcd"
+        assert bool(shown) == pcd.is_file(), p
+        if shown:
+            with_cloud += 1
+            got = np.asarray(shown[-1], dtype=float).reshape(-1, 3)
+            want = read_pcd(pcd)
+            assert len(got) == len(want) > 0, p
+            order = np.lexsort(got.T), np.lexsort(want.T)
+            np.testing.assert_allclose(got[order[0]], want[order[1]], atol=1e-4)
+    assert with_cloud >= 0.9 * len(kf_paths) > 0
     tree = [t[0] for t in _column(chunks["/tree"], "TextDocument:text")]
     assert tree[-1].startswith("✔ mission <sequence> SUCCESS")
     assert "FollowPath SUCCESS" in tree[-1]
