@@ -18,7 +18,9 @@ least-disturbed run is the best estimate of a configuration's own cost; medians 
 runs stay dominated by the load. The median of the per-round ratios (``full_i / none_i``)
 is reported beside it, and so is the CPU time of ``import rerun`` alone (after the
 mission's own imports, in a fresh process; minimum over rounds): a fixed cost per process,
-part of ``full``. In the normal suite (``--benchmark-disable``) one short round runs,
+part of ``full``. The issue words its target in wall time: the median of the per-round wall
+ratios is reported too (noisier; the Rerun worker and Rerun's own threads run beside the
+mission on the other core, so wall time shows less of them than CPU time). In the normal suite (``--benchmark-disable``) one short round runs,
 without the assertion.
 """
 
@@ -120,6 +122,13 @@ def test_bench_telemetry_overhead(benchmark, tmp_path: Path) -> None:
         for m in ("recording", "full")
     }
     rrd = least["full"] / least["recording"] - 1.0  # mission.rrd's own share
+    # the issue states the target in wall time: reported beside (noisier on a shared machine;
+    # the Rerun worker's and Rerun's own threads run beside the mission's on another core)
+    wall = {m: [r["wall_s"] for r in rs] for m, rs in runs.items()}
+    wall_paired = {
+        m: statistics.median(a / b - 1.0 for a, b in zip(wall[m], wall["none"], strict=True))
+        for m in ("recording", "full")
+    }
     benchmark.extra_info.update(
         cpu_s_min=least,
         overhead_min=overhead,
@@ -128,11 +137,14 @@ def test_bench_telemetry_overhead(benchmark, tmp_path: Path) -> None:
         import_rerun_cpu_s_min=min(imports) if imports else None,
         ticks=next(iter(ticks["none"])),
         runs=cpu,
+        wall_overhead_paired_median=wall_paired,
+        wall_runs=wall,
     )
     print(
         f"telemetry CPU s (min over {rounds} rounds) {least}; overhead vs none: min {overhead},"
         f" median of round pairs {paired}; mission.rrd vs recording {rrd:.1%};"
-        f" import rerun {min(imports) if imports else float('nan'):.2f} s; runs {cpu}"
+        f" import rerun {min(imports) if imports else float('nan'):.2f} s; runs {cpu};"
+        f" wall overhead, median of round pairs {wall_paired}; wall s {wall}"
     )
     if full:
         assert overhead["full"] <= 0.05, f"telemetry adds {overhead['full']:.1%} CPU ({least})"
