@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from behaviors.config import ExecutiveSettings
@@ -334,6 +334,14 @@ class AriadneConfig(BaseSettings):
     executive: ExecutiveConfig = Field(default_factory=ExecutiveConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
     ros2: Ros2Config = Field(default_factory=Ros2Config)
+
+    @model_validator(mode="after")
+    def _rewind_scan_height(self) -> AriadneConfig:
+        # the rewind aligns the lidar's scans at the height they are taken (one value, the
+        # sensor's mount, rather than a copy in the rewind section to keep in step)
+        if self.rewind.scan_height_m is None and self.sensors.lidar.enabled:
+            self.rewind.scan_height_m = self.sensors.lidar.height_m
+        return self
 
     @classmethod
     def settings_customise_sources(

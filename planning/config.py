@@ -169,6 +169,27 @@ class RewindConfig(StrictModel):
         " constrained directions only (across the corridor, heading) instead of none",
     )
     drive_backwards: bool = True
+    align_scan: bool = Field(
+        True,
+        description="add the 2D lidar scan to the clouds aligned at each waypoint (as a"
+        " vertical strip at the scan height). The cameras look along the way the robot came"
+        " (it drives backwards), so at a corner or junction they see a featureless corridor"
+        " and constrain only 2 of 3 DOF; the 360 degree scan also sees the corner: the"
+        " along-corridor drift of a long straight is corrected there (issue 15)",
+    )
+    scan_height_m: float | None = Field(
+        None,
+        gt=0,
+        description="height of the lidar's scan plane above the floor, m (the strip's"
+        " centre); filled in from sensors.lidar.height_m by the mission configuration;"
+        " None: scans are not aligned",
+    )
+    scan_strip_m: float = Field(
+        0.1,
+        gt=0,
+        description="half-height of the strip a scan is extruded to (normals of a single"
+        " ring of points are undefined; a vertical strip has the wall's horizontal normal), m",
+    )
     waypoint_tolerance_m: float = Field(0.1, gt=0)
     rotation_tolerance_rad: float = Field(
         math.radians(3.0), gt=0, description="an in-place rotation waypoint is reached within this"

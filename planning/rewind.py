@@ -58,6 +58,8 @@ from planning.safety import GuardAction, LocalSafety
 
 logger = logging.getLogger(__name__)
 
+_SCAN_MAX_AGE_S = 0.5  # an older scan is not moved by odometry into a cloud's frame
+
 
 class KeyframeLike(Protocol):
     """What the rewinder needs of a `perception.keyframes.Keyframe`."""
@@ -88,6 +90,54 @@ class PathKeyframe:
 
 
 PATH_KEYFRAME_ID0 = 1_000_000
+
+
+def scan_strip(scan_xy: FloatArray, height_m: float, half_m: float, voxel_m: float) -> FloatArray:
+    """A planar scan as a vertical strip of 3D points, for ICP against depth clouds.
+
+    Point-to-plane ICP needs normals, and a single ring of points has none (every direction
+    across the ring fits); extruded to ``height_m - half_m .. height_m + half_m`` the ring
+    becomes a strip of wall whose normal is horizontal, as the wall's is.
+
+    :param scan_xy: (N, 2) scan endpoints in the base frame, m.
+    :param height_m: the scan plane's height above the floor (base frame z), m.
+    :param half_m: half-height of the strip, m.
+    :param voxel_m: the points are thinned to one per cell of this size first and the
+        strip's layers are this far apart (the registration voxel: a stored keyframe cloud
+        is already at it and is not downsampled again), m.
+    :returns: (M, 3) base-frame points.
+    """
+    from perception.scan_matching import voxel_thin  # numba: imported when first used
+
+    xy = np.asarray(scan_xy, dtype=np.float64).reshape(-1, 2)
+    xy = xy[np.isfinite(xy).all(axis=1)]
+    if voxel_m > 0:
+        xy = voxel_thin(xy, voxel_m)
+    step = voxel_m if voxel_m > 0 else half_m
+    n = max(round(half_m / step), 0)
+    zs = height_m + step * np.arange(-n, n + 1)
+    out = np.empty((len(xy) * len(zs), 3))
+    out[:, :2] = np.tile(xy, (len(zs), 1))
+    out[:, 2] = np.repeat(zs, len(xy))
+    return out
+
+
+def _lidar_scan_of(kf: Any) -> Any | None:
+    """The keyframe's lidar scan, or ``None`` (no scan, or its scan is the virtual scan of
+    its own depth cloud: nothing the cloud does not already hold)."""
+    scan = getattr(kf, "scan", None)
+    if scan is None:
+        return None
+    virtual = getattr(kf, "virtual_scan", None)
+    if virtual is not None and (
+        scan is virtual
+        or (
+            len(scan.ranges_m) == len(virtual.ranges_m)
+            and np.array_equal(scan.ranges_m, virtual.ranges_m, equal_nan=True)
+        )
+    ):
+        return None
+    return scan
 
 
 def path_keyframes(first: KeyframeLike, path_xy: FloatArray, spacing_m: float = 0.25) -> list[Any]:
@@ -376,6 +426,10 @@ class TrajectoryRewinder:
             )
         )
         self._cloud_cache: dict[int, PreparedCloud] = {}
+        # the lidar's scans are aligned with the clouds (RewindConfig.align_scan) when the
+        # scan plane's height is known (mission.config fills it in from the lidar's mount)
+        self._scan_height_m = rewind.scan_height_m if rewind.align_scan else None
+        self._last_scan: tuple[float, Pose2, FloatArray] | None = None  # stamp, odom, (N, 2)
         self.report: list[RewindStep] = []
         self.done = False
         self.failed: RewindFailure | None = None
@@ -522,6 +576,8 @@ class TrajectoryRewinder:
         """
         self._now = obs.stamp_s
         self._odom = obs.T_odom_base
+        if obs.scan is not None and self._scan_height_m is not None:
+            self._last_scan = (obs.stamp_s, obs.T_odom_base, obs.scan.points())
         self._safety.observe(obs)
         self._record_trail(obs.T_odom_base)
         if self._t0 is None:
@@ -953,10 +1009,37 @@ class TrajectoryRewinder:
                 return None
             # a stored cloud is already at the registration voxel (perception.keyframes)
             voxel = float(getattr(kf, "cloud_voxel_m", 0.0))
+            scan = _lidar_scan_of(kf) if self._scan_height_m is not None else None
+            if scan is not None:
+                strip = self._strip(scan.points())
+                if voxel < self.registration.voxel_size_m:
+                    voxel = 0.0  # the strip is at the registration voxel, the cloud is not
+                pts = np.vstack([np.asarray(pts, dtype=np.float64).reshape(-1, 3), strip])
             self._cloud_cache[keyframe_index] = prepare_cloud(
                 pts, self.registration, downsampled_m=voxel
             )
         return self._cloud_cache[keyframe_index]
+
+    def _strip(self, scan_xy: FloatArray) -> FloatArray:
+        assert self._scan_height_m is not None
+        return scan_strip(
+            scan_xy,
+            self._scan_height_m,
+            self.config.scan_strip_m,
+            self.registration.voxel_size_m,
+        )
+
+    def _source_cloud(self, obs: Observation) -> FloatArray | None:
+        """The cloud to align for ``obs``: its depth cloud, with the newest lidar scan as a
+        strip (moved to this pose by odometry when it is from an earlier tick)."""
+        cloud = obs.cloud_base
+        if cloud is None or self._last_scan is None:
+            return cloud
+        stamp, odom, xy = self._last_scan
+        if obs.stamp_s - stamp > _SCAN_MAX_AGE_S or len(xy) == 0:
+            return cloud
+        xy = (obs.T_odom_base.inverse() @ odom).transform_points(xy)
+        return np.vstack([np.asarray(cloud, dtype=np.float64).reshape(-1, 3), self._strip(xy)])
 
     def _try_align(self, w: int, obs: Observation) -> None:
         """Align the cloud of ``obs`` for pending waypoint ``w``; retry later if rejected."""
@@ -1009,12 +1092,11 @@ class TrajectoryRewinder:
             outcome=StepOutcome.NO_STORED_CLOUD,
             kind=wp.kind,
         )
-        if target is not None and obs.cloud_base is not None:
+        source = self._source_cloud(obs)
+        if target is not None and source is not None:
             # initial guess: where odometry says c_t was taken, in the frame of p_j
             guess = p_j.inverse() @ predicted
-            res: RegistrationResult = register(
-                obs.cloud_base, target, se2_to_se3(guess), self.registration
-            )
+            res: RegistrationResult = register(source, target, se2_to_se3(guess), self.registration)
             step.fitness, step.rmse_m = res.fitness, res.inlier_rmse_m
             step.min_eigenvalue, step.icp_time_s = res.min_eigenvalue, res.time_s
             step.reason = res.reason

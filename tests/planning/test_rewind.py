@@ -15,7 +15,7 @@ import pytest
 
 from perception.config import RegistrationConfig
 from perception.geometry import Pose2, normalize_angle
-from perception.observation import Observation
+from perception.observation import LaserScan, Observation
 from planning.config import ControllerConfig, RewindConfig
 from planning.errors import PlanningInputError
 from planning.rewind import TrajectoryRewinder
@@ -46,11 +46,14 @@ def _boxes(rng, centres, half=0.15) -> list[np.ndarray]:
 
 
 def l_world(
-    rng: np.random.Generator, featureless_x: tuple[float, float] | None = None
+    rng: np.random.Generator,
+    featureless_x: tuple[float, float] | None = None,
+    pillars_y: bool = True,
 ) -> np.ndarray:
     """An L-shaped corridor 1.6 m wide: along +x to x=8, then along +y to y=6.
 
-    Pillars along the walls give features; ``featureless_x`` leaves a stretch without them.
+    Pillars along the walls give features; ``featureless_x`` leaves a stretch without them,
+    ``pillars_y=False`` the whole y leg.
     """
     walls = [
         _wall_points(rng, (-1.0, -0.8), (8.8, -0.8)),
@@ -65,7 +68,7 @@ def l_world(
         if featureless_x and featureless_x[0] <= x <= featureless_x[1]:
             continue
         pillars.append((x, 0.62 if int(x * 10) % 2 else -0.62))
-    for y in np.arange(1.5, 6.5, 1.1):
+    for y in np.arange(1.5, 6.5, 1.1) if pillars_y else []:
         pillars.append((7.38 if int(y * 10) % 2 else 8.62, y))
     return np.vstack(walls + _boxes(rng, pillars))
 
@@ -395,3 +398,81 @@ def test_rewind_started_beside_p_n_facing_away_turns_first_and_aligns_there() ->
     assert est_rel.distance_to(true_rel) <= 0.05
     assert abs(normalize_angle(est_rel.theta - true_rel.theta)) <= math.radians(2.0)
     assert rw.done and robot.true.distance_to(route[0]) <= 0.5
+
+
+# --- the lidar in the alignment (issue 15) -------------------------------------------------
+SCAN_HEIGHT_M = 0.3
+
+
+def fake_scan(world: np.ndarray, pose: Pose2, rng, beams: int = 360) -> LaserScan:
+    """A 360 degree scan of the world points near the scan plane (nearest per beam)."""
+    p = pose.inverse().transform_points(world)
+    xy = p[np.abs(p[:, 2] - SCAN_HEIGHT_M) <= 0.06, :2]
+    r = np.hypot(xy[:, 0], xy[:, 1])
+    k = ((np.arctan2(xy[:, 1], xy[:, 0]) + math.pi) / (2 * math.pi) * beams).astype(int) % beams
+    ranges = np.full(beams, np.inf)
+    np.minimum.at(ranges, k, r)
+    ranges = ranges + rng.normal(0, 0.01, beams)
+    angles = -math.pi + (np.arange(beams) + 0.5) * 2 * math.pi / beams
+    return LaserScan(angles, ranges, 0.1, 8.0)
+
+
+class LidarRobot(FakeRobot):
+    """`FakeRobot` with a 360 degree lidar (a scan every tick besides the 2 Hz clouds)."""
+
+    def read(self) -> Observation:
+        obs = super().read()
+        obs.scan = fake_scan(self.world, self.true, self.rng)
+        return obs
+
+
+@dataclass
+class ScanKeyframe(Keyframe):
+    scan: LaserScan | None = None
+
+
+def test_lidar_scan_in_the_alignment_corrects_along_corridor_drift_at_a_corner() -> None:
+    """Driving backwards down a featureless corridor, the cameras see only the corridor:
+    the alignments fix the lateral offset and the heading, and odometry's along-corridor
+    error (3 % scale bias over ~4.5 m) reaches the corner. There the cameras still look back
+    up the corridor; the 360 degree scan also sees the corner's walls. With the scan in the
+    alignment the corner is corrected in all 3 DOF; without it the along-corridor error stays
+    and the next leg starts offset sideways by it (tunnels seed 3: 0.3 m, a blocked rewind)."""
+    rng = np.random.default_rng(31)
+    world = l_world(rng, featureless_x=(-1.0, 7.0), pillars_y=False)
+    route = l_route()
+    kfs = [
+        ScanKeyframe(i, p, FakeRobot(world, p, rng).cloud(p), fake_scan(world, p, rng))
+        for i, p in enumerate(route)
+    ]
+
+    def corner_errors(align_scan: bool) -> tuple[list[float], list[int]]:
+        cfg = RewindConfig(align_scan=align_scan, scan_height_m=SCAN_HEIGHT_M)
+        rw = TrajectoryRewinder(kfs, cfg, RegistrationConfig(), ControllerConfig(), None)
+        robot = LidarRobot(world, route[-1], np.random.default_rng(32))
+        truth = run(rw, robot)
+        assert rw.done and robot.true.distance_to(route[0]) <= 0.5
+        corner = [r for r in rw.report if r.accepted and 0.2 < r.expected.theta < 1.4]
+        assert corner, "alignments at the corner"
+        err = [r.corrected.distance_to(truth[round(r.stamp_s / robot.dt) - 1]) for r in corner]
+        return err, [r.constrained_dofs for r in corner]
+
+    with_scan, dofs = corner_errors(True)
+    without, dofs_without = corner_errors(False)
+    # measured: <= 3 mm with the scan, up to 82 mm without (seeds 31, 32)
+    assert max(with_scan) <= 0.02, with_scan
+    assert all(d == 3 for d in dofs), dofs
+    assert max(without) >= 0.06, without  # the drift the scan removes is really there
+    assert min(dofs_without) <= 2
+
+
+def test_scan_strip_is_a_vertical_wall_at_the_scan_height() -> None:
+    from planning.rewind import scan_strip
+
+    xy = np.column_stack([np.linspace(0.0, 2.0, 201), np.full(201, 0.8)])
+    pts = scan_strip(xy, 0.3, 0.1, 0.1)
+    assert sorted(set(np.round(pts[:, 2], 6))) == [0.2, 0.3, 0.4]
+    assert len(pts) == 3 * 21  # one point per 0.1 m cell (x = 0 .. 2.0 m), three layers
+    assert np.allclose(pts[:, 1], 0.8)
+    nan = np.array([[np.nan, 1.0], [1.0, 1.0]])
+    assert np.isfinite(scan_strip(nan, 0.3, 0.1, 0.1)).all()

@@ -62,15 +62,24 @@ def test_rewind_comes_home_and_odometry_alone_does_not(world: str, tmp_path: Pat
 
 
 def test_office_corridor_alignments_correct_across_the_corridor_only() -> None:
-    """Featureless office corridors leave ICP's along-axis translation unconstrained: those
-    alignments are applied in the two constrained directions (lateral offset, heading)."""
-    res = rewind("office", 1, True)
+    """Featureless office corridors leave ICP's along-axis translation unconstrained when
+    the cameras alone are aligned (the paper's robot, RGB-D only): those alignments are
+    applied in the two constrained directions (lateral offset, heading). With the lidar's
+    360 degree scan in the alignment the same corridors are constrained in all 3 DOF."""
+    fwd = forward("office", 1)
+    cameras = fwd.config.model_copy(deep=True)
+    cameras.rewind.align_scan = False
+    res = run_rewind(fwd, use_icp=True, config=cameras)
     partial = [s for s in res.report if s.get("partial")]
     assert partial, res.reasons
     assert all(s["accepted"] and s["constrained_dofs"] == 2 for s in partial)
     assert all(s["reason"].startswith("ok (partial") for s in partial)
     assert not any(s["reason"].startswith("degenerate") and s["accepted"] for s in res.report)
     assert res.success and res.deviation_m <= 0.07
+    lidar = rewind("office", 1, True)
+    assert lidar.success and lidar.deviation_m <= res.deviation_m + 0.005
+    full = [s for s in lidar.report if s["accepted"] and not s.get("partial")]
+    assert len(full) > len([s for s in res.report if s["accepted"] and not s.get("partial")])
 
 
 def test_sensor_dropout_during_rewind_is_survived_and_reported() -> None:
