@@ -92,12 +92,25 @@ class PathKeyframe:
 PATH_KEYFRAME_ID0 = 1_000_000
 
 
-def scan_strip(scan_xy: FloatArray, height_m: float, half_m: float, voxel_m: float) -> FloatArray:
+def scan_strip(
+    scan_xy: FloatArray,
+    height_m: float,
+    half_m: float,
+    voxel_m: float,
+    neighbour_m: float,
+) -> FloatArray:
     """A planar scan as a vertical strip of 3D points, for ICP against depth clouds.
 
     Point-to-plane ICP needs normals, and a single ring of points has none (every direction
     across the ring fits); extruded to ``height_m - half_m .. height_m + half_m`` the ring
     becomes a strip of wall whose normal is horizontal, as the wall's is.
+
+    A scan point without another within ``neighbour_m`` in the scan plane is dropped: its
+    strip would be a vertical line, whose "normal" is any horizontal direction. Such points
+    are where the beams graze a wall far away (1 degree apart at 8 m along a 1 m gallery's
+    wall: 1.7 m apart); with arbitrary normals they made a featureless gallery look
+    constrained along its axis, and ICP slid the estimate along it (tunnels seed 5: 1.3 m
+    short of home).
 
     :param scan_xy: (N, 2) scan endpoints in the base frame, m.
     :param height_m: the scan plane's height above the floor (base frame z), m.
@@ -105,14 +118,23 @@ def scan_strip(scan_xy: FloatArray, height_m: float, half_m: float, voxel_m: flo
     :param voxel_m: the points are thinned to one per cell of this size first and the
         strip's layers are this far apart (the registration voxel: a stored keyframe cloud
         is already at it and is not downsampled again), m.
+    :param neighbour_m: the normal estimation's search radius
+        (`RegistrationConfig.normal_radius_m`), m.
     :returns: (M, 3) base-frame points.
     """
+    from scipy.spatial import cKDTree
+
     from perception.scan_matching import voxel_thin  # numba: imported when first used
 
     xy = np.asarray(scan_xy, dtype=np.float64).reshape(-1, 2)
     xy = xy[np.isfinite(xy).all(axis=1)]
     if voxel_m > 0:
         xy = voxel_thin(xy, voxel_m)
+    if len(xy) >= 2:
+        d, _ = cKDTree(xy).query(xy, k=2)
+        xy = xy[d[:, 1] <= neighbour_m]
+    else:
+        xy = xy[:0]
     step = voxel_m if voxel_m > 0 else half_m
     n = max(round(half_m / step), 0)
     zs = height_m + step * np.arange(-n, n + 1)
@@ -1027,6 +1049,7 @@ class TrajectoryRewinder:
             self._scan_height_m,
             self.config.scan_strip_m,
             self.registration.voxel_size_m,
+            self.registration.normal_radius_m,
         )
 
     def _source_cloud(self, obs: Observation) -> FloatArray | None:

@@ -470,9 +470,31 @@ def test_scan_strip_is_a_vertical_wall_at_the_scan_height() -> None:
     from planning.rewind import scan_strip
 
     xy = np.column_stack([np.linspace(0.0, 2.0, 201), np.full(201, 0.8)])
-    pts = scan_strip(xy, 0.3, 0.1, 0.1)
+    pts = scan_strip(xy, 0.3, 0.1, 0.1, 0.25)
     assert sorted(set(np.round(pts[:, 2], 6))) == [0.2, 0.3, 0.4]
     assert len(pts) == 3 * 21  # one point per 0.1 m cell (x = 0 .. 2.0 m), three layers
     assert np.allclose(pts[:, 1], 0.8)
-    nan = np.array([[np.nan, 1.0], [1.0, 1.0]])
-    assert np.isfinite(scan_strip(nan, 0.3, 0.1, 0.1)).all()
+    nan = np.array([[np.nan, 1.0], [1.0, 1.0], [1.1, 1.0]])
+    assert len(scan_strip(nan, 0.3, 0.1, 0.1, 0.25)) == 2 * 3
+
+
+def test_scan_strip_drops_lone_points_whose_normal_is_undefined() -> None:
+    """Beams grazing a gallery's wall far away land metres apart: alone, each would be a
+    vertical line of points with any horizontal normal (an along-gallery constraint that is
+    not there)."""
+    from planning.rewind import scan_strip
+
+    # a 1.0 m gallery seen from its axis by a 1 degree lidar out to 8 m
+    a = np.radians(np.arange(-180.0, 180.0, 1.0) + 0.5)
+    r = np.minimum(0.5 / np.abs(np.sin(a)), 8.0)
+    xy = np.column_stack([r * np.cos(a), r * np.sin(a)])[r < 8.0]
+    pts = scan_strip(xy, 0.3, 0.1, 0.1, 0.25)
+    kept_x = np.abs(pts[:, 0])
+    assert kept_x.max() < 4.0  # beyond ~3 m the hits are > 0.25 m apart along the wall
+    assert kept_x.max() > 2.0
+    # what is kept has a neighbour in its layer: normals are those of the walls
+    from scipy.spatial import cKDTree
+
+    layer = pts[np.isclose(pts[:, 2], 0.3), :2]
+    d, _ = cKDTree(layer).query(layer, k=2)
+    assert (d[:, 1] <= 0.25).all()
