@@ -186,8 +186,12 @@ def _replay_world(
 ) -> tuple[Any, list[Any]]:
     """A world model rebuilt by feeding the recorded keyframes again (same SLAM inputs)."""
     from perception.keyframes import KeyframeStore
+    from perception.world_model import read_parents
 
     recorded = list(KeyframeStore.open(directory / "keyframes"))
+    # the same graph again: each recorded keyframe after the parent it had (a keyframe made
+    # after a stretch localized in a held place follows the node localized against)
+    parents = read_parents(directory / "keyframes")
     world = _world_model(config, storage)
     pending = sorted(
         (f for f in faults if f.get("applied_at_s") is not None),
@@ -210,9 +214,8 @@ def _replay_world(
             "recorded_cloud_voxel_m": kf.cloud_voxel_m,
             "recorded_virtual_scan": kf.virtual_scan,
         }
-        world.update(
-            Observation(kf.stamp_s, kf.T_odom_base, cloud_base=cloud, scan=kf.scan, extras=extras)
-        )
+        obs = Observation(kf.stamp_s, kf.T_odom_base, cloud_base=cloud, scan=kf.scan, extras=extras)
+        world.add_recorded_keyframe(obs, parents.get(kf.id))
     for f in pending:
         apply(f)
     world.pop_events()  # already recorded by the first run

@@ -137,6 +137,34 @@ class SlamConfig(StrictModel):
         0.9, gt=0, le=1, description="corrections past the bound: max second / best peak"
     )
     local_map_keyframes: int = Field(8, ge=1, description="scans matched against, odometry edges")
+    revisit_skip: bool = Field(
+        False,
+        description="no keyframe where the graph already holds the place: the scan is"
+        " localized against the older nodes there instead (a graph the size of the place);"
+        " off by default until the trajectory rewind drives WorldModel.rewind_keyframes (the"
+        " keyframes in id order jump across the stretches localized)",
+    )
+    revisit_min_path_m: float = Field(
+        8.0, gt=0, description="nodes made less than this much driving ago are not a revisit"
+    )
+    revisit_radius_m: float = Field(
+        1.0, gt=0, description="older nodes within this of the pose make a place 'held'"
+    )
+    revisit_min_fitness: float = Field(
+        0.9, gt=0, le=1, description="fraction of the scan on the held map to skip a keyframe"
+    )
+    revisit_check_radius_m: float = Field(
+        4.0, gt=0, description="older nodes within this are the map the scan must not contradict"
+    )
+    revisit_check_range_m: float = Field(
+        8.0, gt=0, description="mapped points farther than this from the scan are not checked"
+    )
+    revisit_max_see_through: float = Field(
+        0.01,
+        ge=0,
+        le=1,
+        description="fraction of the mapped points in view the scan may see through (>= 5)",
+    )
     loop_closure: bool = True
     loop_closure_every: int = Field(2, ge=1, description="try loop closures every n keyframes")
     loop_closure_max_candidates: int = Field(4, ge=1)

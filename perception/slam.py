@@ -74,9 +74,41 @@ class SlamStats:
     solver_failures: int = 0  # contained numerical failures of the optimiser (issue 22)
     loop_closures_dropped: int = 0  # by the containment
     scan_matches_replaced: int = 0  # by odometry, by the containment
+    revisit_tries: int = 0  # scans tested against a place the graph already holds
+    revisits: int = 0  # of those, localized there (no keyframe made)
+    revisits_contradicted: int = 0  # matched, but the scan saw through the map there
+    revisit_rejections: dict[str, int] = field(default_factory=dict)  # why not held, per reason
     optimisation_time_s: float = 0.0
     front_end_time_s: float = 0.0
     rejection_reasons: dict[str, int] = field(default_factory=dict)
+
+
+def seen_through(
+    scan_xy: FloatArray, mapped_xy: FloatArray, max_range_m: float, margin_m: float
+) -> int:
+    """How many ``mapped_xy`` points a scan sees through (free-space evidence against them).
+
+    Both (M, 2) / (K, 2) in the scan's frame, m. A mapped point within ``max_range_m`` and
+    inside the scan's angular span is seen through when the scan's returns on both sides of
+    its bearing (the nearest beam left and right, no gap between them) read more than
+    ``margin_m`` past it: the beams passed where the map has a surface (the homing paper's
+    consistency idea, III-B, per point). Bearings without a return never count.
+    """
+    if len(scan_xy) < 2 or len(mapped_xy) == 0:
+        return 0
+    a = np.arctan2(scan_xy[:, 1], scan_xy[:, 0])
+    order = np.argsort(a)
+    a, r = a[order], np.hypot(scan_xy[order, 0], scan_xy[order, 1])
+    b = np.arctan2(mapped_xy[:, 1], mapped_xy[:, 0])
+    q = np.hypot(mapped_xy[:, 0], mapped_xy[:, 1])
+    gap = 3.0 * float(np.median(np.diff(a))) if len(a) > 2 else 0.05
+    keep = (q <= max_range_m) & (b > a[0]) & (b < a[-1])
+    b, q = b[keep], q[keep]
+    hi = np.searchsorted(a, b)
+    lo = hi - 1
+    close = (b - a[lo] <= gap) & (a[hi] - b <= gap)  # beams on both sides, no gap between
+    through = close & (r[lo] > q + margin_m) & (r[hi] > q + margin_m)
+    return int(np.count_nonzero(through))
 
 
 def _rotate_information(info: FloatArray, theta: float) -> FloatArray:
@@ -114,6 +146,8 @@ class PoseGraphSlam:
         self.edges: list[GraphEdge] = []
         self._odom: list[Pose2] = []
         self._points: list[np.ndarray] = []  # per node, (M, 2) float32, base frame
+        # per node: (parent node, motion parent -> node without scan matching); (-1, I) for 0
+        self._parent: list[tuple[int, Pose2]] = []
         self._poses = np.zeros((0, 3))  # current estimate, (N, 3)
         self._path_length = np.zeros(0)  # odometry path length at each node, m
         self._loop_pairs: list[tuple[int, int]] = []  # accepted loop closures (j, k)
@@ -143,6 +177,13 @@ class PoseGraphSlam:
 
     def pose(self, k: int) -> Pose2:
         return Pose2.from_array(self._poses[k])
+
+    def parent(self, k: int) -> tuple[int, Pose2]:
+        """``(j, T_j_k)``: the node ``k`` follows and the motion from it measured without
+        scan matching (odometry; after a stretch localized in a held place, see
+        :meth:`localize`, the localization plus the odometry since). ``(-1, identity)`` for
+        node 0."""
+        return self._parent[k]
 
     def points(self, k: int) -> np.ndarray:
         """Thinned scan points of node ``k``, (M, 2) base frame."""
@@ -194,11 +235,21 @@ class PoseGraphSlam:
         return voxel_thin(np.concatenate(chunks), self.config.scan_voxel_m)
 
     # --- main entry ---------------------------------------------------------------------
-    def add_keyframe(self, T_odom_base: Pose2, points_base: FloatArray) -> int:
+    def add_keyframe(
+        self,
+        T_odom_base: Pose2,
+        points_base: FloatArray,
+        parent: tuple[int, Pose2] | None = None,
+    ) -> int:
         """Add a node for a keyframe with raw odometry ``T_odom_base`` and 2D scan points.
 
         :param points_base: (M, 2) scan endpoints in the base frame (NaN rows dropped).
+        :param parent: ``(node j, T_j_k)``: the node the new one follows and the motion from
+            it, measured without this scan (the world model passes the node it was last
+            localized against, see :meth:`localize`, with the motion since). Default: the
+            previous node and the odometry since it.
         :returns: the node id.
+        :raises PerceptionError: ``parent`` names a node that does not exist.
         """
         t0 = time.perf_counter()
         gtsam = self._gtsam
@@ -207,8 +258,13 @@ class PoseGraphSlam:
         pts = pts[np.isfinite(pts).all(axis=1)]
         pts = voxel_thin(pts, cfg.scan_voxel_m)
         k = len(self._odom)
+        if k and parent is None:
+            parent = (k - 1, self._odom[k - 1].between(T_odom_base))
+        if parent is not None and not 0 <= parent[0] < k:
+            raise PerceptionError(f"parent node {parent[0]} of node {k} does not exist")
         self._odom.append(T_odom_base)
         self._points.append(pts.astype(np.float32))
+        self._parent.append(parent if parent is not None else (-1, Pose2.identity()))
         step = 0.0 if k == 0 else self._odom[k - 1].distance_to(T_odom_base)
         prev_len = self._path_length[-1] if k else 0.0
         self._path_length = np.append(self._path_length, prev_len + step)
@@ -218,10 +274,11 @@ class PoseGraphSlam:
             prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))
             self._prior = gtsam.PriorFactorPose2(0, gtsam.Pose2(pose.x, pose.y, pose.theta), prior)
         else:
-            prev = self.pose(k - 1)
-            d_odom = self._odom[k - 1].between(T_odom_base)
+            assert parent is not None
+            j, d_odom = parent
+            prev = self.pose(j)
             pred = prev @ d_odom
-            pose, edge = self._odometry_edge(k, prev, pred, d_odom, pts)
+            pose, edge = self._odometry_edge(k, j, prev, pred, d_odom, pts)
             if self._poison_next:
                 edge = self._poison(edge)
             self._add_edge(edge)
@@ -239,12 +296,17 @@ class PoseGraphSlam:
         return k
 
     def _odometry_edge(
-        self, k: int, prev: Pose2, pred: Pose2, d_odom: Pose2, pts: FloatArray
+        self, k: int, j: int, prev: Pose2, pred: Pose2, d_odom: Pose2, pts: FloatArray
     ) -> tuple[Pose2, GraphEdge]:
+        """The edge parent ``j`` -> ``k``: the scan matched to the local map, or odometry."""
         cfg = self.config
         odom_info = self._odom_information()
         if cfg.scan_matching and cfg.frontend == "graph_slam" and pts.shape[0] >= 10:
-            nodes = list(range(max(0, k - cfg.local_map_keyframes), k))
+            if j == k - 1:
+                nodes = list(range(max(0, k - cfg.local_map_keyframes), k))
+            else:  # after a stretch localized in a held place: the map around the parent
+                near = self._nodes_near(pred, cfg.revisit_radius_m + 1.0, k)
+                nodes = sorted(set(near[: cfg.local_map_keyframes]) | {j})
             tgt_pts = self._local_points(nodes, Pose2.identity())  # map frame
             if tgt_pts.shape[0] >= 10:
                 target = MatchTarget.build(tgt_pts)
@@ -299,9 +361,128 @@ class PoseGraphSlam:
                     pose = res.T_target_source
                     # ICP information is of the map-frame pose of k; express it in k's frame
                     info = _rotate_information(res.information, pose.theta) + odom_info
-                    return pose, GraphEdge(k - 1, k, prev.between(pose), info, "scan_match")
+                    return pose, GraphEdge(j, k, prev.between(pose), info, "scan_match")
                 self.stats.scan_matches_rejected += 1
-        return pred, GraphEdge(k - 1, k, d_odom, odom_info, "odometry")
+        return pred, GraphEdge(j, k, d_odom, odom_info, "odometry")
+
+    def _nodes_near(self, at: Pose2, radius_m: float, upto: int) -> list[int]:
+        """Nodes ``< upto`` within ``radius_m`` of ``at`` (current estimate), nearest first."""
+        P = self._poses[:upto]
+        d = np.hypot(P[:, 0] - at.x, P[:, 1] - at.y)
+        near = np.flatnonzero(d <= radius_m)
+        return [int(i) for i in near[np.argsort(d[near], kind="stable")]]
+
+    def localize(
+        self, points_base: FloatArray, pred: Pose2, upto: int | None = None
+    ) -> tuple[int, Pose2] | None:
+        """Register a scan against the map of a place the graph already holds (issue 22's
+        rule for a graph the size of the place, not of the run).
+
+        The sonar mapping paper's idea (3.2): where the robot re-enters an area that is
+        already mapped, the scan is matched against that (static) map to correct the pose
+        instead of adding to it. The place is held when nodes older than
+        ``upto`` (default: all but the last ``loop_closure_min_separation``; a revisit, not
+        the trail just driven) lie within
+        ``revisit_radius_m`` of the prediction, and the scan, matched to their local map by
+        ICP from ``pred``, adds no new information: at least ``revisit_min_fitness`` of its
+        points fall on the map, with the RMSE and correction bounds of a scan match (in a
+        corridor, corrected across it only: `_localization`), and
+        it sees through no more than ``revisit_max_see_through`` of what the older nodes
+        within ``revisit_check_radius_m`` mapped (`seen_through`: a bent map, e.g. after a
+        wrong loop closure, is re-observed by new keyframes, where the consistency test
+        can see it). Then no keyframe is needed: the caller keeps the pose and makes the
+        next keyframe, if any, a child of the node returned.
+
+        :param points_base: (M, 2) scan endpoints, base frame, m.
+        :param pred: the predicted map pose of the base.
+        :param upto: only nodes ``< upto`` are the held place (the world model passes the
+            first node within ``revisit_min_path_m`` of driving: a node count alone would
+            keep the end of the first pass out of reach while no keyframes are made).
+        :returns: ``(node j, T_j_base)`` (the nearest such node and the base pose in its
+            frame), or ``None`` when the scan should make a keyframe.
+        """
+        cfg = self.config
+        last = len(self) - cfg.loop_closure_min_separation if upto is None else min(upto, len(self))
+        if not cfg.revisit_skip or cfg.frontend != "graph_slam" or last <= 0:
+            return None
+        near = self._nodes_near(pred, cfg.revisit_radius_m, last)
+        if not near:  # new ground (or only the trail just driven)
+            return None
+        pts = np.asarray(points_base, dtype=np.float64).reshape(-1, 2)
+        pts = voxel_thin(pts[np.isfinite(pts).all(axis=1)], cfg.scan_voxel_m)
+        if pts.shape[0] < 20:
+            return None
+        t0 = time.perf_counter()
+        nodes: set[int] = set()
+        for j in near[:3]:  # the map of the place: the nearest nodes and their neighbours
+            nodes.update(self._window(j))
+        tgt = self._local_points(sorted(n for n in nodes if n < last), Pose2.identity())
+        self.stats.revisit_tries += 1
+        T, reason = self._localization(pts, tgt, pred)
+        if not reason:
+            assert T is not None
+            around = self._nodes_near(pred, cfg.revisit_check_radius_m, last)
+            mapped = self._local_points(around[:60], T)
+            through = seen_through(pts, mapped, cfg.revisit_check_range_m, 0.3)
+            if through > max(cfg.revisit_max_see_through * len(mapped), 5):
+                reason = "seen_through"
+                self.stats.revisits_contradicted += 1
+        self.stats.front_end_time_s += time.perf_counter() - t0
+        if reason:
+            r = self.stats.revisit_rejections
+            r[reason] = r.get(reason, 0) + 1
+            return None
+        assert T is not None
+        self.stats.revisits += 1
+        j = near[0]
+        return j, self.pose(j).between(T)
+
+    def _localization(
+        self, pts: FloatArray, tgt: FloatArray, pred: Pose2
+    ) -> tuple[Pose2 | None, str]:
+        """ICP of the scan ``pts`` (base frame) to the held map ``tgt`` (map frame) from
+        ``pred``: the corrected map pose, or why not (``fitness``, ``rmse``, ``correction``,
+        ``degenerate``, ``too_few_points``).
+
+        In a corridor the scan fixes the pose across it and the heading but not along it
+        (the smallest eigenvalue of the translational information below
+        ``loop_closure_min_eigenvalue``): the correction is then applied across only and
+        the pose along the corridor stays the prediction (odometry since the last
+        localization), as a scan-match edge with its odometry prior would have it. Only a
+        scan constraining no direction (open space) is ``degenerate``.
+        """
+        cfg = self.config
+        if tgt.shape[0] < 20:
+            return None, "too_few_points"
+        res = icp_2d(
+            pts,
+            MatchTarget.build(tgt),
+            pred,
+            cfg.scan_match_max_correspondence_m,
+            cfg.scan_match_iterations,
+            cfg.scan_match_inlier_m,
+            cfg.scan_match_point_sigma_m,
+        )
+        T = res.T_target_source
+        if res.fitness < cfg.revisit_min_fitness:
+            return None, "fitness"
+        if res.rmse_m > cfg.scan_match_max_rmse_m:
+            return None, "rmse"
+        if res.min_eigenvalue < cfg.loop_closure_min_eigenvalue:
+            w, V = np.linalg.eigh(_sym(np.asarray(res.information)[:2, :2]))
+            if w[-1] < cfg.loop_closure_min_eigenvalue:
+                return None, "degenerate"
+            v = V[:, 0]  # the direction the scan does not fix, map frame
+            dt = np.array([T.x - pred.x, T.y - pred.y])
+            dt -= v * float(v @ dt)
+            T = Pose2(pred.x + float(dt[0]), pred.y + float(dt[1]), T.theta)
+        corr = pred.between(T)
+        if (
+            math.hypot(corr.x, corr.y) > cfg.scan_match_max_correction_m
+            or abs(corr.theta) > cfg.scan_match_max_correction_rad
+        ):
+            return None, "correction"
+        return T, ""
 
     # --- loop closures ------------------------------------------------------------------
     def _window(self, k: int, back_only: bool = False) -> list[int]:
@@ -640,9 +821,10 @@ class PoseGraphSlam:
                 self.stats.loop_closures_dropped += 1
             else:
                 rec["action"] = "replaced by odometry"
-                odo = GraphEdge(
-                    e.i, e.j, self._odom[e.i].between(self._odom[e.j]), self._odom_information()
-                )
+                j, d_odom = self._parent[e.j]
+                if j != e.i:  # not the edge from its parent: the raw odometry between them
+                    d_odom = self._odom[e.i].between(self._odom[e.j])
+                odo = GraphEdge(e.i, e.j, d_odom, self._odom_information())
                 self.edges[i], self._factors[i] = odo, self._factor(odo)
                 self.stats.scan_matches_replaced += 1
             actions.append(rec)
@@ -671,15 +853,14 @@ class PoseGraphSlam:
         self._pending_events.append(event)
 
     def _predict_pending(self) -> FloatArray:
-        """The last good estimate, the newer nodes chained along their sequential edges."""
+        """The last good estimate, the newer nodes chained along their parents' edges."""
         P = self._poses.copy()
-        seq = {e.j: e for e in self.edges if e.i == e.j - 1 and "loop_closure" not in e.kind}
-        for n in range(self._n_good, P.shape[0]):
-            if n == 0:
-                continue
-            e = seq.get(n)
-            d = e.delta if e is not None else self._odom[n - 1].between(self._odom[n])
-            P[n] = (Pose2.from_array(P[n - 1]) @ d).as_array()
+        seq = {(e.i, e.j): e for e in self.edges if "loop_closure" not in e.kind}
+        for n in range(max(self._n_good, 1), P.shape[0]):
+            j, d_odom = self._parent[n]
+            e = seq.get((j, n))
+            d = e.delta if e is not None else d_odom
+            P[n] = (Pose2.from_array(P[j]) @ d).as_array()
         return P
 
     def pop_events(self) -> list[dict[str, object]]:

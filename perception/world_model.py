@@ -15,6 +15,8 @@ the most recent keyframe clouds after such a correction.
 
 from __future__ import annotations
 
+import bisect
+import json
 import logging
 import math
 import time
@@ -45,12 +47,73 @@ log = logging.getLogger(__name__)
 
 #: keyframes whose clouds re-seed the OctoMap after a SLAM correction
 OCTOMAP_REBUILD_KEYFRAMES = 10
+#: keyframes that follow a node other than the previous one (`read_parents`)
+PARENTS_NAME = "parents.jsonl"
+
+
+def read_parents(keyframes_dir: Path | str) -> dict[int, tuple[int, Pose2]]:
+    """``keyframes/parents.jsonl`` of a recording: keyframe -> (parent, motion from it);
+    empty when absent (every keyframe follows the previous one).
+
+    One line per keyframe made after a stretch localized in a held place,
+    ``{"k": 12, "parent": 3, "T": [x m, y m, theta rad]}`` (`WorldModel` appends it when it
+    makes the keyframe). A truncated last line (a mission killed while writing it) is
+    ignored, as its keyframe is not in the index either.
+
+    :raises DataError: any other line is malformed (file, line and problem).
+    """
+    path = Path(keyframes_dir) / PARENTS_NAME
+    if not path.is_file():
+        return {}
+    lines = path.read_text().split("\n")
+    out: dict[int, tuple[int, Pose2]] = {}
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            T = [float(v) for v in rec["T"]]
+            out[int(rec["k"])] = (int(rec["parent"]), Pose2(T[0], T[1], T[2]))
+        except (ValueError, TypeError, IndexError, KeyError) as exc:
+            if n == len(lines):  # no newline after it: cut off mid-write
+                break
+            raise DataError(f"{path}:{n}: malformed parent record ({exc})") from None
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class TrailKeyframe:
+    """A keyframe on the way back (:meth:`WorldModel.rewind_keyframes`): its id, stamp,
+    scan and cloud, with ``T_odom_base`` in the odometry frame of that way back."""
+
+    keyframe: Keyframe
+    T_odom_base: Pose2
+
+    @property
+    def id(self) -> int:
+        return self.keyframe.id
+
+    @property
+    def stamp_s(self) -> float:
+        return self.keyframe.stamp_s
+
+    @property
+    def T_map_base(self) -> Pose2:
+        return self.keyframe.T_map_base
+
+    @property
+    def cloud_path(self) -> Path | None:
+        return self.keyframe.cloud_path
+
+    def load_cloud(self) -> FloatArray:
+        return self.keyframe.load_cloud()
 
 
 @dataclass(slots=True)
 class WorldStats:
     updates: int = 0
     keyframes: int = 0
+    revisits: int = 0  # keyframes not made: localized in a place the graph held
     grid_rebuilds: int = 0
     octomap_rebuilds: int = 0
     keyframe_time_s: float = 0.0
@@ -155,6 +218,12 @@ class WorldModel:
         self._grid_cache: tuple[int, GridMap] | None = None
         self._obstacle_cache: tuple[int, GridMap] | None = None
         self._synced_version = -1
+        # the last localization in a place the graph already holds, newer than the last
+        # keyframe: (node j, T_j_base, T_odom_base then) (`PoseGraphSlam.localize`)
+        self._anchor: tuple[int, Pose2, Pose2] | None = None
+        self._last_obs: Observation | None = None  # the newest with a scan or a cloud
+        self._path_m = 0.0  # odometry path length driven, m (sum of the steps between updates)
+        self._kf_path_m: list[float] = []  # `_path_m` at each keyframe
 
     # --- accessors ----------------------------------------------------------------------
     @property
@@ -165,7 +234,11 @@ class WorldModel:
 
     @property
     def T_map_odom(self) -> Pose2:
-        """Correction from the odometry frame to the map frame (identity before SLAM acts)."""
+        """Correction from the odometry frame to the map frame (identity before SLAM acts):
+        from the last keyframe, or from the last localization in a held place when newer."""
+        if self._anchor is not None:
+            j, T_j_base, odom = self._anchor
+            return self.slam.pose(j) @ T_j_base @ odom.inverse()
         last = self._store.last
         if last is None:
             return Pose2.identity()
@@ -206,21 +279,31 @@ class WorldModel:
         last = self._store.last
         if last is None:
             return True
-        d = last.T_odom_base.between(odom)
+        # after a localization in a held place, spacing counts from there
+        ref = self._anchor[2] if self._anchor is not None else last.T_odom_base
+        d = ref.between(odom)
         return (
             math.hypot(d.x, d.y) >= self.mapping.keyframe_distance_m
             or abs(d.theta) >= self.mapping.keyframe_angle_rad
         )
 
-    def update(self, obs: Observation) -> Keyframe | None:
-        """Integrate one observation; returns the new keyframe, or ``None`` (most ticks)."""
+    def _take(self, obs: Observation) -> None:
+        """Bookkeeping of every observation: odometry, path length, the map matcher."""
         self.stats.updates += 1
+        if self._odom is not None:
+            self._path_m += self._odom.distance_to(obs.T_odom_base)
         self._odom = obs.T_odom_base
         self._stamp = obs.stamp_s
         if self.matcher is not None:
             self.matcher.update(obs.T_odom_base, obs.scan if obs.scan is not None else obs.sonar)
         if obs.cloud_base is not None:
             self._seen_cloud = True
+        if obs.scan is not None or obs.cloud_base is not None:
+            self._last_obs = obs
+
+    def update(self, obs: Observation) -> Keyframe | None:
+        """Integrate one observation; returns the new keyframe, or ``None`` (most ticks)."""
+        self._take(obs)
         if not self._keyframe_due(obs.T_odom_base):
             self._due_since = None
             return None
@@ -236,7 +319,10 @@ class WorldModel:
             return None
         return self._make_keyframe(obs)
 
-    def _make_keyframe(self, obs: Observation) -> Keyframe | None:
+    def _make_keyframe(self, obs: Observation, localize: bool = True) -> Keyframe | None:
+        """A keyframe of ``obs`` -- or, with ``localize``, none where the graph already
+        holds the place (`PoseGraphSlam.localize`): the pose is then corrected there and
+        the next keyframe follows the node localized against."""
         t0 = time.perf_counter()
         m = self.mapping
         cloud = None
@@ -267,11 +353,31 @@ class WorldModel:
             if obs.scan is None and obs.sonar is None:
                 self.matcher.update(obs.T_odom_base, scan)  # depth-only: the virtual scan
             odom_in = self.matcher.pose(obs.T_odom_base)
-        kid = self.slam.add_keyframe(odom_in, scan_points(scan))
+        points = scan_points(scan)
+        if localize and self.matcher is None and len(self._store):
+            # the trail driven in the last revisit_min_path_m is not a revisit
+            recent = bisect.bisect_left(
+                self._kf_path_m, self._path_m - self.slam_config.revisit_min_path_m
+            )
+            held = self.slam.localize(points, self.pose(), upto=recent)
+            if held is not None:
+                self._anchor = (held[0], held[1], obs.T_odom_base)
+                self.stats.revisits += 1
+                self.stats.keyframe_time_s += time.perf_counter() - t0
+                return None
+        parent = None
+        if self._anchor is not None:
+            j, T_j_base, odom = self._anchor
+            parent = (j, T_j_base @ odom.between(obs.T_odom_base))
+        kid = self.slam.add_keyframe(odom_in, points, parent=parent)
+        self._anchor = None
         kf = self._store.add(
             obs.stamp_s, obs.T_odom_base, self.slam.pose(kid), scan, cloud, vscan, recorded_voxel
         )
         assert kf.id == kid
+        self._kf_path_m.append(self._path_m)
+        if parent is not None:
+            self._record_parent(kid, *self.slam.parent(kid))
         # incremental map update at the fresh estimate
         self.occupancy.insert_scan(kf.T_map_base, scan)
         self._grid_poses = np.vstack([self._grid_poses, kf.T_map_base.as_array()[None]])
@@ -344,9 +450,43 @@ class WorldModel:
             self._obstacle_cache = (self.map_version, self.octomap.overlay(g))
         return self._obstacle_cache[1]
 
+    def rewind_keyframes(self) -> list[TrailKeyframe]:
+        """The recorded way back for the trajectory rewind (homing paper III-C), oldest first.
+
+        Without skipped keyframes this is every keyframe at its raw odometry pose, exactly
+        as :attr:`keyframes`. Where the robot drove through places the graph already held
+        (`PoseGraphSlam.localize`: no keyframes there), the keyframe after such a stretch
+        follows the node it was localized against, not the previous keyframe: the way back
+        goes from each keyframe to its parent, which is continuous in space (the stretch
+        itself was a detour back to a place already passed). The poses are those of one
+        consistent odometry frame along that path: the parent-to-child motions (raw
+        odometry; across a stretch, the localization plus the odometry since), chained
+        backwards from the newest keyframe's raw odometry pose.
+        """
+        kfs = self._store
+        if not len(kfs):
+            return []
+        path = [len(kfs) - 1]
+        while path[-1] > 0:
+            path.append(self.slam.parent(path[-1])[0])
+        path.reverse()
+        poses = [kfs[path[-1]].T_odom_base]
+        for a, b in zip(path[-2::-1], path[:0:-1], strict=True):
+            j, d = self.slam.parent(b)
+            assert j == a
+            poses.append(poses[-1] @ d.inverse())
+        poses.reverse()
+        return [TrailKeyframe(kfs[i], T) for i, T in zip(path, poses, strict=True)]
+
     # --- SLAM passthroughs ----------------------------------------------------------------
     def inject_false_loop_closure(self, offset_m: float) -> None:
-        """Add a wrong loop closure on purpose (homing paper IV); the maps follow it."""
+        """Add a wrong loop closure on purpose (homing paper IV); the maps follow it.
+
+        The constraint is attached to the newest node: where the robot is localized in a
+        place already held (no keyframe for a while), a keyframe is made here first, so the
+        fault bends the map where the robot is, as it would without the revisit rule."""
+        if self._anchor is not None and self._last_obs is not None:
+            self._make_keyframe(self._last_obs, localize=False)
         self.slam.inject_false_loop_closure(offset_m)
         self.map_version += 1
 
@@ -365,6 +505,27 @@ class WorldModel:
 
     def export_g2o(self, path: str | Path) -> Path:
         return self.slam.export_g2o(path)
+
+    def _record_parent(self, k: int, j: int, T_j_k: Pose2) -> None:
+        """Append keyframe ``k``'s parent to ``keyframes/parents.jsonl`` (`read_parents`):
+        what resuming needs to rebuild the same graph from the recording."""
+        rec = {"k": int(k), "parent": int(j), "T": [T_j_k.x, T_j_k.y, T_j_k.theta]}
+        with (self._store.directory / PARENTS_NAME).open("a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+
+    def add_recorded_keyframe(
+        self, obs: Observation, parent: tuple[int, Pose2] | None = None
+    ) -> Keyframe | None:
+        """Make a keyframe of a recorded keyframe's observation, unconditionally (no keyframe
+        spacing, no localization in a held place): rebuilding a recording's graph (resume).
+
+        :param parent: ``(node, T_node_base)`` from `read_parents` when the keyframe did not
+            follow the previous one; default the previous keyframe and the odometry.
+        """
+        self._take(obs)
+        if parent is not None:
+            self._anchor = (int(parent[0]), parent[1], obs.T_odom_base)
+        return self._make_keyframe(obs, localize=False)
 
     def scans_for_consistency(
         self, source: Literal["auto", "virtual", "scan"] = "auto"
