@@ -6,7 +6,9 @@ watching the way home every 20 s, until the executive's mission time limit ends 
 hours in the same corridors, the case of a robot that keeps watch over a mine. Printed at
 every 10 minutes of mission time: RSS, per-tick CPU time of the executive thread (median,
 p95; thread CPU time, the machine is shared and the Rerun recording logs from its own
-thread), keyframes, SLAM graph edges, contained solver failures and the recording's size.
+thread), keyframes, SLAM graph edges, revisits (keyframes not made: the place was held,
+`PoseGraphSlam.localize`), contained solver failures and the recording's size; at the end,
+why places were not held (``SlamStats.revisit_rejections``).
 
 Acceptance (asserted only with ``make bench``): RSS growth after the first 10 minutes
 <= 300 MB; p95 tick time of the last 10 minutes within 1.5x of the first 10 minutes'. In
@@ -230,6 +232,7 @@ def test_bench_two_hour_soak(benchmark: Any, tmp_path: Path, monkeypatch: Any) -
                 "tick_p95_ms": float(np.percentile(recent, 95)),
                 "keyframes": float(len(self.world.keyframes)),
                 "edges": float(len(slam.edges)),
+                "revisits": float(slam.stats.revisits),
                 "solver_failures": float(slam.stats.solver_failures),
                 "disk_mb": disk_mb(rec),
             }
@@ -237,10 +240,12 @@ def test_bench_two_hour_soak(benchmark: Any, tmp_path: Path, monkeypatch: Any) -
             print(
                 f"t={t / 60:5.0f} min  RSS {row['rss_mb']:7.1f} MB  tick p50"
                 f" {row['tick_p50_ms']:6.2f} ms p95 {row['tick_p95_ms']:6.2f} ms  keyframes"
-                f" {row['keyframes']:5.0f}  edges {row['edges']:6.0f}  disk"
-                f" {row['disk_mb']:7.1f} MB",
+                f" {row['keyframes']:5.0f}  edges {row['edges']:6.0f}  revisits"
+                f" {row['revisits']:6.0f}  disk {row['disk_mb']:7.1f} MB",
                 flush=True,
             )
+        if not worlds:
+            worlds.append(self.world)
         return status
 
     monkeypatch.setattr(Executive, "tick", tick)
@@ -253,9 +258,12 @@ def test_bench_two_hour_soak(benchmark: Any, tmp_path: Path, monkeypatch: Any) -
         f"  explore_time_s: {min(600.0, total_s / 2)}\n"
         f"  battery_capacity_s: {10 * total_s}\n"
         f"  tree: {tree}\n"
+        "slam:\n"
+        "  revisit_skip: true\n"  # a graph the size of the place (not yet the default)
     )
     results = []
     cpu: list[float] = []
+    worlds: list[Any] = []  # the mission's world model
 
     def mission() -> None:
         c0 = time.process_time()
@@ -266,6 +274,7 @@ def test_bench_two_hour_soak(benchmark: Any, tmp_path: Path, monkeypatch: Any) -
 
     benchmark.pedantic(mission, rounds=1, iterations=1)
     r = results[-1]
+    revisit_rejections = dict(worlds[0].slam.stats.revisit_rejections)  # why not held
     t = np.array([a for a, _ in ticks])
     d = np.array([b for _, b in ticks]) * 1e3
     first = float(np.percentile(d[t <= mark_s], 95))
@@ -274,11 +283,13 @@ def test_bench_two_hour_soak(benchmark: Any, tmp_path: Path, monkeypatch: Any) -
     benchmark.extra_info.update(
         marks=marks, p95_first_ms=first, p95_last_ms=last, rss_growth_mb=growth,
         keyframes=r.keyframes, collisions=r.collisions, wall_s=r.wall_time_s, cpu_s=cpu[-1],
+        revisit_rejections=dict(revisit_rejections),
     )  # fmt: skip
     print(
         f"RSS growth after the first mark {growth:.1f} MB; p95 tick first {mark_s / 60:.0f} min"
         f" {first:.2f} ms, last {last:.2f} ms ({last / first:.2f}x); {r.keyframes} keyframes;"
-        f" {r.collisions} collisions; wall {r.wall_time_s:.0f} s, CPU {cpu[-1]:.0f} s"
+        f" {r.collisions} collisions; wall {r.wall_time_s:.0f} s, CPU {cpu[-1]:.0f} s;"
+        f" places not held: {revisit_rejections}"
     )
     # the mission ran to its time limit, patrolling after the exploration, without a crash
     assert r.mission_time_s == pytest.approx(total_s, abs=1.0)
