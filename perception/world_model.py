@@ -105,6 +105,19 @@ class TrailKeyframe:
     def cloud_path(self) -> Path | None:
         return self.keyframe.cloud_path
 
+    @property
+    def cloud_voxel_m(self) -> float:
+        return self.keyframe.cloud_voxel_m
+
+    @property
+    def scan(self) -> LaserScan:
+        # the rewind aligns the lidar's scan with the cloud (`planning.rewind.scan_strip`)
+        return self.keyframe.scan
+
+    @property
+    def virtual_scan(self) -> LaserScan | None:
+        return self.keyframe.virtual_scan
+
     def load_cloud(self) -> FloatArray:
         return self.keyframe.load_cloud()
 

@@ -172,6 +172,11 @@ def test_the_way_back_is_continuous(door_laps: Any, laps_every_keyframe: Any) ->
     assert [k.id for k in trail_all] == list(range(len(wm_all.keyframes)))
     P = poses_to_array([k.T_odom_base for k in trail_all])
     assert np.abs(P - wm_all.keyframes.odom_poses()).max() < 1e-6
+    # what the rewind reads of a keyframe besides its pose: cloud, its voxel, the scans
+    for k in trail[:: max(len(trail) // 5, 1)]:
+        kf = wm.keyframes[k.id]
+        assert k.scan is kf.scan and k.virtual_scan is kf.virtual_scan
+        assert k.cloud_voxel_m == kf.cloud_voxel_m and k.cloud_path == kf.cloud_path
 
 
 def test_a_recording_rebuilds_the_same_graph(door_laps: Any) -> None:
