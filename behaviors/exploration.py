@@ -11,7 +11,7 @@ from pydantic import Field
 
 from behaviors.base import AriadneBehaviour
 from behaviors.drive import drive
-from behaviors.maps import costmap_for, plan_xy, trajectory_xy
+from behaviors.maps import clearance_for, costmap_for, plan_xy, trajectory_xy
 from behaviors.params import BehaviourParams
 from behaviors.registry import register
 from perception.errors import PerceptionError
@@ -238,10 +238,9 @@ class Explore(AriadneBehaviour[ExploreParams]):
     def _clearance(self, xy: tuple[float, float]) -> float | None:
         """The robot's clearance on the current costmap, m (None without a map)."""
         try:
-            costmap = costmap_for(self.world, self.config, self.mission)
+            return clearance_for(self.world, self.config, self.mission, xy)
         except (PlanningError, PerceptionError):
             return None
-        return float(costmap.clearance_xy([xy])[0])
 
     def terminate(self, new_status: Status) -> None:
         self._backing_out = False

@@ -48,6 +48,31 @@ def costmap_for(world: Any, config: Any, mission: MissionContext) -> Any:
     return costmap
 
 
+def clearance_for(
+    world: Any, config: Any, mission: MissionContext, xy: tuple[float, float]
+) -> float:
+    """``costmap_for(world, config, mission).clearance_xy([xy])[0]``, m, without building a
+    costmap for a map version that has none: a leaf reading the robot's clearance every tick
+    would otherwise pay a whole-grid distance transform for every new keyframe, while the
+    costmap itself is needed only when it replans. Raises what :func:`costmap_for` raises.
+    """
+    version = int(world.map_version)
+    costmap = cached_costmap(mission, version)
+    if costmap is not None:
+        return float(costmap.clearance_xy([xy])[0])
+    cached = mission.cache.get("clearance_probe")
+    if cached is not None and cached[0] == version:
+        probe = cached[1]
+    else:
+        from planning.costmap import ClearanceProbe
+
+        probe = ClearanceProbe.from_grid(
+            world.obstacle_grid(), config.robot.radius_m, config.planning
+        )
+        mission.cache["clearance_probe"] = (version, probe)
+    return float(probe.clearance_xy(xy))
+
+
 def trajectory_xy(world: Any, max_length_m: float) -> np.ndarray:
     """(N, 2) the recorded trajectory's last ``max_length_m`` (plus one pose), oldest
     first: keyframe positions at their current SLAM estimate (map frame).

@@ -239,3 +239,46 @@ def nearest_feature_within(
     return _nearest_within(  # type: ignore[no-any-return]
         np.ascontiguousarray(feature, dtype=np.bool_), float(radius_cells)
     )
+
+
+@njit(cache=True, nogil=True)
+def _nearest_sq_at(feature, r, c):  # type: ignore[no-untyped-def]
+    # Rings of growing Chebyshev radius k around (r, c): a cell on ring k is at least k
+    # cells away, so once k^2 reaches the best squared distance no farther ring can beat it.
+    h, w = feature.shape
+    best = -1
+    kmax = max(r, h - 1 - r, c, w - 1 - c)
+    k = 0
+    while k <= kmax:
+        if best >= 0 and k * k >= best:
+            break
+        r0, r1 = r - k, r + k
+        for q in range(max(c - k, 0), min(c + k, w - 1) + 1):
+            dq = q - c
+            if r0 >= 0 and feature[r0, q]:
+                d = k * k + dq * dq
+                if best < 0 or d < best:
+                    best = d
+            if k > 0 and r1 < h and feature[r1, q]:
+                d = k * k + dq * dq
+                if best < 0 or d < best:
+                    best = d
+        for p in range(max(r0 + 1, 0), min(r1 - 1, h - 1) + 1):
+            dp = p - r
+            if c - k >= 0 and feature[p, c - k]:
+                d = dp * dp + k * k
+                if best < 0 or d < best:
+                    best = d
+            if k > 0 and c + k < w and feature[p, c + k]:
+                d = dp * dp + k * k
+                if best < 0 or d < best:
+                    best = d
+        k += 1
+    return best
+
+
+def distance_sq_at(feature: NDArray[np.bool_], row: int, col: int) -> int:
+    """Squared distance from cell ``(row, col)`` to the nearest ``True`` cell, in cells^2
+    (-1 without any): the value :func:`distance_cells` squares at that one cell, found by
+    searching outwards from it (cost grows with the distance, not with the grid)."""
+    return int(_nearest_sq_at(np.ascontiguousarray(feature, dtype=np.bool_), int(row), int(col)))

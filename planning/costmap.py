@@ -25,7 +25,7 @@ from planning.config import PlanningConfig
 from planning.errors import PlanningInputError
 from planning.footprint import Footprint
 
-__all__ = ["Costmap", "validate_grid"]
+__all__ = ["ClearanceProbe", "Costmap", "validate_grid"]
 
 
 def validate_grid(grid: GridMap, what: str = "map") -> None:
@@ -298,3 +298,49 @@ def _extra_mask(
     if np.issubdtype(m.dtype, np.floating) and not np.isfinite(m).all():
         raise PlanningInputError("extra obstacle mask contains NaN/inf")
     return m.astype(bool)
+
+
+@dataclass(eq=False)
+class ClearanceProbe:
+    """:meth:`Costmap.clearance_xy` of one point without building the costmap: the same
+    value, bit for bit, from a search outwards from the point's cell (`planning._edt`)
+    instead of the whole grid's distance transform. For a caller that needs the robot's
+    clearance every tick while the map changes faster than it replans.
+
+    :param grid: the occupancy grid the costmap would be built from (map frame).
+    :param obstacle: (H, W) bool, its obstacle cells (``>= config.occupied_threshold``).
+    """
+
+    grid: GridMap
+    obstacle: NDArray[np.bool_]
+
+    @classmethod
+    def from_grid(
+        cls, grid: GridMap, robot_radius_m: float, config: PlanningConfig | None = None
+    ) -> ClearanceProbe:
+        """The probe of ``grid``; raises what :meth:`Costmap.from_grid` raises on it.
+
+        :raises PlanningInputError: empty map, bad values, bad radius.
+        """
+        cfg = config if config is not None else PlanningConfig.model_validate({})
+        validate_grid(grid)
+        if not (math.isfinite(robot_radius_m) and robot_radius_m >= 0):
+            raise PlanningInputError(f"robot radius must be >= 0 m, got {robot_radius_m}")
+        return cls(grid, np.ascontiguousarray(grid.data >= cfg.occupied_threshold))
+
+    def clearance_xy(self, xy: ArrayLike) -> float:
+        """Clearance of the cell centre under the (2,) map point ``xy``, m: the distance to
+        the nearest obstacle cell centre minus half a cell, >= 0; 0 outside the map (or at a
+        non-finite point), ``inf`` on a map without obstacles — :meth:`Costmap.clearance_xy`."""
+        from planning._edt import distance_sq_at
+
+        p = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+        rc = self.grid.world_to_cell(p)
+        if not (bool(self.grid.in_bounds(rc)[0]) and bool(np.isfinite(p).all())):
+            return 0.0
+        sq = distance_sq_at(self.obstacle, int(rc[0, 0]), int(rc[0, 1]))
+        if sq < 0:
+            return math.inf
+        res = self.grid.resolution_m
+        # the costmap's own operations (planning._edt._clearance_cost), in its order
+        return max(math.sqrt(float(sq)) * res - 0.5 * res, 0.0)

@@ -71,3 +71,33 @@ def test_nearest_within_radius_equals_the_full_transform_inside_it(radius: float
     assert np.array_equal(rows_in[inside], rows[inside])
     assert np.array_equal(cols_in[inside], cols[inside])
     assert (rows_in[~inside] == -1).all()
+
+
+def test_clearance_probe_equals_the_costmaps_clearance_everywhere() -> None:
+    """ClearanceProbe (a local search from one cell) gives Costmap.clearance_xy's value bit
+    for bit: at every cell, in unknown cells, at the map's edges and corners, outside the
+    map, at NaN, and on a map without obstacles (inf)."""
+    from perception.grid import GridMap
+    from planning.costmap import ClearanceProbe, Costmap
+
+    rng = np.random.default_rng(7)
+    for trial in range(6):
+        h, w = int(rng.integers(1, 40)), int(rng.integers(1, 40))
+        data = rng.choice(np.array([-1, 0, 100, 60, 20], dtype=np.int8), size=(h, w))
+        if trial == 0:
+            data[data >= 50] = 0  # no obstacle: inf everywhere
+        elif trial == 1:
+            data[:] = 0
+            data[h - 1, w - 1] = 100  # one obstacle in a corner: far cells search the grid
+        else:  # sparse obstacles among free, unknown and low-occupancy cells
+            data = np.where(data >= 50, np.int8(0), data)
+            data[rng.random((h, w)) < 0.05 * trial] = 100
+        grid = GridMap(data, 0.05, (-0.3, 0.7))
+        cm = Costmap.from_grid(grid, 0.25)
+        probe = ClearanceProbe.from_grid(grid, 0.25)
+        rr, cc = np.mgrid[-1 : h + 1, -1 : w + 1]
+        pts = grid.cell_to_world(np.column_stack([rr.ravel(), cc.ravel()]))
+        pts = np.vstack([pts, [[np.nan, 0.8]], [[0.0, np.inf]]])
+        want = cm.clearance_xy(pts)
+        got = np.array([probe.clearance_xy(p) for p in pts])
+        np.testing.assert_array_equal(got, want)
