@@ -100,6 +100,44 @@ def _trace(
         b0 = b1
 
 
+@njit(cache=True, nogil=True)
+def _known_bounds(mark: np.ndarray) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
+    """First and last row and column holding a known cell (``mark != 0``); -1s if none."""
+    h, w = mark.shape
+    lo_r, hi_r, lo_c, hi_c = -1, -1, w, -1
+    for r in range(h):
+        for c in range(w):
+            if mark[r, c] != 0:
+                if lo_r < 0:
+                    lo_r = r
+                hi_r = r
+                lo_c = min(lo_c, c)
+                hi_c = max(hi_c, c)
+    if lo_r < 0:
+        return -1, -1, -1, -1
+    return lo_r, hi_r, lo_c, hi_c
+
+
+@njit(cache=True, nogil=True)
+def _trinary(
+    logodds: np.ndarray, mark: np.ndarray, free_threshold: float, occupied_threshold: float
+) -> np.ndarray:  # pragma: no cover - compiled
+    """-1/0/100 of each cell: unknown unless marked; occupied above, free below the thresholds."""
+    h, w = logodds.shape
+    out = np.empty((h, w), dtype=np.int8)
+    for r in range(h):
+        for c in range(w):
+            v = UNKNOWN
+            if mark[r, c] != 0:
+                L = logodds[r, c]
+                if occupied_threshold < L:
+                    v = OCCUPIED
+                elif free_threshold > L:
+                    v = FREE
+            out[r, c] = v
+    return out
+
+
 class OccupancyGrid2D:
     """A growing log-odds grid in the map frame.
 
@@ -239,20 +277,22 @@ class OccupancyGrid2D:
 
     def to_gridmap(self, margin_cells: int = 2) -> GridMap:
         """Trinary :class:`GridMap` (-1/0/100) cropped to the observed area (+ margin)."""
-        known = self.known_mask()
-        if not known.any():
+        lo_r, hi_r, lo_c, hi_c = _known_bounds(self._mark)
+        if lo_r < 0:
             return GridMap(np.full((1, 1), UNKNOWN, dtype=np.int8), self.resolution_m, (0.0, 0.0))
-        rows = np.flatnonzero(known.any(axis=1))
-        cols = np.flatnonzero(known.any(axis=0))
-        r0 = max(int(rows[0]) - margin_cells, 0)
-        r1 = min(int(rows[-1]) + margin_cells + 1, known.shape[0])
-        c0 = max(int(cols[0]) - margin_cells, 0)
-        c1 = min(int(cols[-1]) + margin_cells + 1, known.shape[1])
-        L = self.logodds[r0:r1, c0:c1]
-        k = known[r0:r1, c0:c1]
-        data = np.full(L.shape, UNKNOWN, dtype=np.int8)
-        data[k & (self.free_threshold > L)] = FREE
-        data[k & (self.occupied_threshold < L)] = OCCUPIED
+        r0 = max(int(lo_r) - margin_cells, 0)
+        r1 = min(int(hi_r) + margin_cells + 1, self._mark.shape[0])
+        c0 = max(int(lo_c) - margin_cells, 0)
+        c1 = min(int(hi_c) + margin_cells + 1, self._mark.shape[1])
+        # the thresholds compared at the log-odds' own precision (float32), as numpy's
+        # comparison of the array with a Python float does
+        t = self.logodds.dtype.type
+        data = _trinary(
+            self.logodds[r0:r1, c0:c1],
+            self._mark[r0:r1, c0:c1],
+            t(self.free_threshold),
+            t(self.occupied_threshold),
+        )
         origin = (
             float((self._cell0[1] + c0) * self.resolution_m),
             float((self._cell0[0] + r0) * self.resolution_m),

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from perception.geometry import FloatArray, Pose2
@@ -81,6 +82,29 @@ def unique_rows(a: np.ndarray) -> np.ndarray:
         key = key * span[j] + (a[:, j] - lo[j])
     _, first = np.unique(key, return_index=True)
     return a[first]
+
+
+@njit(cache=True, nogil=True)
+def _occupied_near(data, rows, cols, valid, reach, occupied):  # type: ignore[no-untyped-def]
+    """(M,) bool: a cell ``>= occupied`` of ``data`` (H, W) lies within ``reach`` cells
+    (Chebyshev, clipped to the grid) of ``(rows[i], cols[i])``, for the ``valid`` centres."""
+    h, w = data.shape
+    out = np.zeros(rows.shape[0], dtype=np.bool_)
+    for i in range(rows.shape[0]):
+        if not valid[i]:
+            continue
+        r0, r1 = max(rows[i] - reach, 0), min(rows[i] + reach + 1, h)
+        c0, c1 = max(cols[i] - reach, 0), min(cols[i] + reach + 1, w)
+        found = False
+        for r in range(r0, r1):
+            for c in range(c0, c1):
+                if data[r, c] >= occupied:
+                    found = True
+                    break
+            if found:
+                break
+        out[i] = found
+    return out
 
 
 class OctoMap3D:
@@ -248,24 +272,14 @@ class OctoMap3D:
             pts = (xy[:, None, :] + np.stack([ox.ravel(), oy.ravel()], axis=1)[None]).reshape(-1, 2)
             rc = grid.world_to_cell(pts)
             ok = grid.in_bounds(rc)
-            fine_occ = grid.data >= OCCUPIED
-            if fine_occ.any():
-                reach = int(np.ceil((half + self.resolution_m) / step))
-                centre = grid.world_to_cell(xy)
-                c_ok = grid.in_bounds(centre)
-                col_near = np.zeros(xy.shape[0], dtype=bool)
-                # "a fine obstacle within reach cells of the column's centre", read off an
-                # integral image at the centres only: what a square binary dilation of the
-                # whole grid gave there, exactly, without its 30 ms per map update
-                h, w = fine_occ.shape
-                integral = np.zeros((h + 1, w + 1), dtype=np.int32)
-                np.cumsum(fine_occ, axis=0, dtype=np.int32, out=integral[1:, 1:])
-                np.cumsum(integral[1:, 1:], axis=1, out=integral[1:, 1:])
-                r, c = centre[c_ok, 0], centre[c_ok, 1]
-                r0, r1 = np.clip(r - reach, 0, h), np.clip(r + reach + 1, 0, h)
-                c0, c1 = np.clip(c - reach, 0, w), np.clip(c + reach + 1, 0, w)
-                count = integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
-                col_near[c_ok] = count > 0
+            reach = int(np.ceil((half + self.resolution_m) / step))
+            centre = grid.world_to_cell(xy)
+            c_ok = grid.in_bounds(centre)
+            # "a fine obstacle within reach cells of the column's centre", looked up at the
+            # centres only: what a square binary dilation of the whole grid gave there,
+            # exactly, without its 30 ms per map update (nor an integral image's 2-3 ms)
+            col_near = _occupied_near(grid.data, centre[:, 0], centre[:, 1], c_ok, reach, OCCUPIED)
+            if col_near.any():
                 seen_free = np.zeros(pts.shape[0], dtype=bool)
                 seen_free[ok] = grid.data[rc[ok, 0], rc[ok, 1]] == FREE
                 ok &= ~(np.repeat(col_near, k) & seen_free)

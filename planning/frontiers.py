@@ -214,6 +214,10 @@ def frontier_goals(
     # Goals keep out of the footprint's safety margin where the frontier allows (a goal in
     # the margin is still a goal: a pocket narrower than the margin is explored too).
     cand_clear = costmap.distance_m[cand] >= costmap.inflated_radius_m
+    # candidates grouped by label once (a stable sort keeps each group in row-major order,
+    # as a boolean selection would), instead of a pass over all candidates per frontier
+    by_label = np.argsort(cand_label, kind="stable")
+    bounds = np.searchsorted(cand_label[by_label], np.arange(1, n + 2))
     frontiers: list[Frontier] = []
     objects = ndimage.find_objects(labels)
     for lab in range(1, n + 1):
@@ -227,12 +231,13 @@ def frontier_goals(
         centres = grid.cell_to_world(local)
         centroid = centres.mean(axis=0)
         mid = centres[int(np.argmin(np.hypot(*(centres - centroid).T)))]
-        sel = cand_label == lab
-        if (sel & cand_clear).any():
-            sel &= cand_clear
+        sel = by_label[bounds[lab - 1] : bounds[lab]]  # this frontier's candidates
+        clear = sel[cand_clear[sel]]
+        if clear.size:
+            sel = clear
         goal: tuple[float, float] | None = None
         goal_cell: tuple[int, int] | None = None
-        if sel.any():
+        if sel.size:
             rc = cand_rc[sel]
             pts = grid.cell_to_world(rc)
             k = int(np.argmin(np.hypot(*(pts - mid).T)))

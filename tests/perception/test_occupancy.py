@@ -105,3 +105,40 @@ def test_batched_insertion_equals_sequential() -> None:
     b.insert_scans(poses, scans)
     ga, gb = a.to_gridmap(), b.to_gridmap()
     assert ga.shape == gb.shape and np.array_equal(ga.data, gb.data)
+
+
+def test_to_gridmap_equals_the_numpy_expressions_bit_for_bit() -> None:
+    """The compiled crop and trinary pass give what numpy's masks gave: the same crop, and
+    thresholds compared at float32 (a log-odds exactly at float32(-0.2) is not free)."""
+    import numpy as np
+
+    from perception.grid import FREE, OCCUPIED, UNKNOWN
+    from perception.occupancy import OccupancyGrid2D
+
+    rng = np.random.default_rng(5)
+    g = OccupancyGrid2D(resolution_m=0.05, occupied_threshold=0.5, free_threshold=-0.2)
+    for trial in range(5):
+        h, w = int(rng.integers(3, 60)), int(rng.integers(3, 60))
+        L = rng.normal(0.0, 1.0, (h, w)).astype(np.float32)
+        L.flat[:: 7] = np.float32(-0.2)
+        L.flat[:: 11] = np.float32(0.5)
+        mark = (rng.random((h, w)) < (0.0 if trial == 0 else 0.3)).astype(np.int32)
+        if trial == 4:
+            mark[:] = 0
+            mark[h - 1, 0] = 3  # one known cell in a corner: the crop's margin clips
+        g.logodds, g._mark = L, mark
+        g._cell0 = np.array([-7, 4], dtype=np.int64)
+        got = g.to_gridmap()
+        known = mark != 0
+        if not known.any():
+            assert got.data.shape == (1, 1) and got.data[0, 0] == UNKNOWN
+            continue
+        rows, cols = np.flatnonzero(known.any(axis=1)), np.flatnonzero(known.any(axis=0))
+        r0, r1 = max(rows[0] - 2, 0), min(rows[-1] + 3, h)
+        c0, c1 = max(cols[0] - 2, 0), min(cols[-1] + 3, w)
+        Lc, k = L[r0:r1, c0:c1], known[r0:r1, c0:c1]
+        want = np.full(Lc.shape, UNKNOWN, dtype=np.int8)
+        want[k & (-0.2 > Lc)] = FREE
+        want[k & (0.5 < Lc)] = OCCUPIED
+        np.testing.assert_array_equal(got.data, want)
+        assert got.origin_xy == ((4 + c0) * 0.05, (-7 + r0) * 0.05)
