@@ -230,6 +230,74 @@ def _nearest_within(feature, radius):  # type: ignore[no-untyped-def]
     return out, rows, cols
 
 
+@njit(cache=True, nogil=True)
+def _candidates_within(feature, radius, allowed, labels, clearance, min_clearance):  # type: ignore[no-untyped-def]
+    # _nearest_within's transform, emitting only the cells a caller keeps (allowed, within
+    # radius) in row-major order, instead of three full (H, W) arrays to select from.
+    h, w = feature.shape
+    r2 = radius * radius
+    big = 4.0 * (h * h + w * w) + 1.0
+    f, near_row = _column_pass(feature, big, True)
+    out_r = np.empty(h * w, dtype=np.int64)
+    out_c = np.empty(h * w, dtype=np.int64)
+    out_label = np.empty(h * w, dtype=labels.dtype)
+    out_clear = np.empty(h * w, dtype=np.bool_)
+    n = 0
+    act = np.empty(w, dtype=np.int64)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
+    reach = int(np.floor(radius))
+    for r in range(h):
+        fr = f[r]
+        m = 0
+        for c in range(w):
+            if fr[c] <= r2:
+                act[m] = c
+                m += 1
+        if m == 0:
+            continue
+        _lower_envelope(fr, act, m, v, z)
+        k = 0
+        q0 = max(act[0] - reach, 0)
+        q1 = min(act[m - 1] + reach + 1, w)
+        for q in range(q0, q1):
+            while z[k + 1] < q:
+                k += 1
+            dq = q - v[k]
+            val = dq * dq + fr[v[k]]
+            if val <= r2 and allowed[r, q] and np.sqrt(val) * 1.0 <= radius:
+                out_r[n] = r
+                out_c[n] = q
+                out_label[n] = labels[near_row[r, v[k]], v[k]]
+                out_clear[n] = clearance[r, q] >= min_clearance
+                n += 1
+    return out_r[:n].copy(), out_c[:n].copy(), out_label[:n].copy(), out_clear[:n].copy()
+
+
+def candidates_within(
+    feature: NDArray[np.bool_],
+    radius_cells: float,
+    allowed: NDArray[np.bool_],
+    labels: NDArray[np.integer],
+    clearance: NDArray[np.float64],
+    min_clearance: float,
+) -> tuple[NDArray[np.int64], NDArray[np.integer], NDArray[np.bool_]]:
+    """The ``allowed`` cells within ``radius_cells`` of a ``feature`` cell, in row-major
+    order, with the label of that nearest feature cell and whether their ``clearance``
+    reaches ``min_clearance``: ``(rc (K, 2), label (K,), clear (K,))``, what selecting
+    with :func:`nearest_feature_within`'s arrays gives (``d <= radius_cells``), without them.
+    """
+    r, c, lab, clear = _candidates_within(
+        np.ascontiguousarray(feature, dtype=np.bool_),
+        float(radius_cells),
+        np.ascontiguousarray(allowed, dtype=np.bool_),
+        np.ascontiguousarray(labels),
+        np.ascontiguousarray(clearance, dtype=np.float64),
+        float(min_clearance),
+    )
+    return np.column_stack([r, c]), lab, clear
+
+
 def nearest_feature_within(
     feature: NDArray[np.bool_], radius_cells: float
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from perception.grid import GridMap
 from planning import _astar_kernel as kernel
 from planning import _frontier_kernel as fkernel
-from planning._edt import nearest_feature_within
+from planning._edt import candidates_within
 from planning.astar import connected_to, snap_to_free, warmup
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
@@ -207,13 +207,12 @@ def frontier_goals(
     # than it is (walls seen at grazing angles): its goal is the reachable cell nearest to
     # it within frontier_goal_reach_m, and driving there maps that stretch.
     radius_cells = (costmap.inflated_radius_m + cfg.frontier_goal_reach_m) / res
-    d_front, ir, ic = nearest_feature_within(mask, radius_cells)
-    cand = reachable & (d_front * 1.0 <= radius_cells)
-    cand_rc = np.argwhere(cand)
-    cand_label = labels[ir[cand], ic[cand]]
     # Goals keep out of the footprint's safety margin where the frontier allows (a goal in
-    # the margin is still a goal: a pocket narrower than the margin is explored too).
-    cand_clear = costmap.distance_m[cand] >= costmap.inflated_radius_m
+    # the margin is still a goal: a pocket narrower than the margin is explored too):
+    # cand_clear says which candidates are clear of it.
+    cand_rc, cand_label, cand_clear = candidates_within(
+        mask, radius_cells, reachable, labels, costmap.distance_m, costmap.inflated_radius_m
+    )
     # candidates grouped by label once (a stable sort keeps each group in row-major order,
     # as a boolean selection would), instead of a pass over all candidates per frontier
     by_label = np.argsort(cand_label, kind="stable")

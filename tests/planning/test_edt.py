@@ -8,7 +8,12 @@ import pytest
 from scipy import ndimage
 
 from perception.grid import GridMap
-from planning._edt import distance_cells, nearest_feature, nearest_feature_within
+from planning._edt import (
+    candidates_within,
+    distance_cells,
+    nearest_feature,
+    nearest_feature_within,
+)
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.frontiers import distance_field, find_frontiers, reachable_mask, score_frontiers
@@ -71,6 +76,15 @@ def test_nearest_within_radius_equals_the_full_transform_inside_it(radius: float
     assert np.array_equal(rows_in[inside], rows[inside])
     assert np.array_equal(cols_in[inside], cols[inside])
     assert (rows_in[~inside] == -1).all()
+    # the candidates frontier_goals keeps: what selecting with those arrays gives
+    allowed = rng.random(feature.shape) < 0.7
+    labels = rng.integers(1, 9, feature.shape).astype(np.int32)
+    clearance = rng.random(feature.shape)
+    rc, lab, clear = candidates_within(feature, radius, allowed, labels, clearance, 0.4)
+    cand = allowed & (d_in * 1.0 <= radius)
+    assert np.array_equal(rc, np.argwhere(cand))
+    assert np.array_equal(lab, labels[rows_in[cand], cols_in[cand]])
+    assert np.array_equal(clear, clearance[cand] >= 0.4)
 
 
 def test_clearance_probe_equals_the_costmaps_clearance_everywhere() -> None:
