@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
@@ -120,7 +120,10 @@ def _known_bounds(mark: np.ndarray) -> tuple[int, int, int, int]:  # pragma: no 
 
 @njit(cache=True, nogil=True)
 def _trinary(
-    logodds: np.ndarray, mark: np.ndarray, free_threshold: float, occupied_threshold: float
+    logodds: np.ndarray,
+    mark: np.ndarray,
+    free_threshold: np.floating[Any],
+    occupied_threshold: np.floating[Any],
 ) -> np.ndarray:  # pragma: no cover - compiled
     """-1/0/100 of each cell: unknown unless marked; occupied above, free below the thresholds."""
     h, w = logodds.shape

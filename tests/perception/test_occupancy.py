@@ -120,8 +120,8 @@ def test_to_gridmap_equals_the_numpy_expressions_bit_for_bit() -> None:
     for trial in range(5):
         h, w = int(rng.integers(3, 60)), int(rng.integers(3, 60))
         L = rng.normal(0.0, 1.0, (h, w)).astype(np.float32)
-        L.flat[:: 7] = np.float32(-0.2)
-        L.flat[:: 11] = np.float32(0.5)
+        L.flat[::7] = np.float32(-0.2)
+        L.flat[::11] = np.float32(0.5)
         mark = (rng.random((h, w)) < (0.0 if trial == 0 else 0.3)).astype(np.int32)
         if trial == 4:
             mark[:] = 0
