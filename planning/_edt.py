@@ -190,50 +190,11 @@ def clearance_and_cost(
 
 
 @njit(cache=True, nogil=True)
-def _nearest_within(feature, radius):  # type: ignore[no-untyped-def]
+def _candidates_within(feature, radius, allowed, labels, clearance, min_clearance):  # type: ignore[no-untyped-def]
     # As _edt_sq with indices, but only distances <= radius are resolved: a parabola whose
     # column distance exceeds radius^2 can never give such a value, so each row's envelope
-    # holds only the few columns near a feature (frontier masks are sparse).
-    h, w = feature.shape
-    r2 = radius * radius
-    big = 4.0 * (h * h + w * w) + 1.0
-    f, near_row = _column_pass(feature, big, True)
-    out = np.full((h, w), np.inf)
-    rows = np.full((h, w), -1, dtype=np.int64)
-    cols = np.full((h, w), -1, dtype=np.int64)
-    act = np.empty(w, dtype=np.int64)
-    v = np.empty(w, dtype=np.int64)
-    z = np.empty(w + 1, dtype=np.float64)
-    reach = int(np.floor(radius))
-    for r in range(h):
-        fr = f[r]
-        m = 0
-        for c in range(w):
-            if fr[c] <= r2:
-                act[m] = c
-                m += 1
-        if m == 0:
-            continue
-        _lower_envelope(fr, act, m, v, z)
-        k = 0
-        q0 = max(act[0] - reach, 0)
-        q1 = min(act[m - 1] + reach + 1, w)
-        for q in range(q0, q1):
-            while z[k + 1] < q:
-                k += 1
-            dq = q - v[k]
-            val = dq * dq + fr[v[k]]
-            if val <= r2:
-                out[r, q] = np.sqrt(val)
-                rows[r, q] = near_row[r, v[k]]
-                cols[r, q] = v[k]
-    return out, rows, cols
-
-
-@njit(cache=True, nogil=True)
-def _candidates_within(feature, radius, allowed, labels, clearance, min_clearance):  # type: ignore[no-untyped-def]
-    # _nearest_within's transform, emitting only the cells a caller keeps (allowed, within
-    # radius) in row-major order, instead of three full (H, W) arrays to select from.
+    # holds only the few columns near a feature (frontier masks are sparse). Emits only the
+    # cells a caller keeps (allowed, within radius), row-major, not three (H, W) arrays.
     h, w = feature.shape
     r2 = radius * radius
     big = 4.0 * (h * h + w * w) + 1.0
@@ -284,8 +245,9 @@ def candidates_within(
 ) -> tuple[NDArray[np.int64], NDArray[np.integer], NDArray[np.bool_]]:
     """The ``allowed`` cells within ``radius_cells`` of a ``feature`` cell, in row-major
     order, with the label of that nearest feature cell and whether their ``clearance``
-    reaches ``min_clearance``: ``(rc (K, 2), label (K,), clear (K,))``, what selecting
-    with :func:`nearest_feature_within`'s arrays gives (``d <= radius_cells``), without them.
+    reaches ``min_clearance``: ``(rc (K, 2), label (K,), clear (K,))``. The nearest feature
+    cell is :func:`nearest_feature`'s (ties: lower row, then lower column), resolved only
+    within the radius: several times faster when features are sparse (frontier cells).
     """
     r, c, lab, clear = _candidates_within(
         np.ascontiguousarray(feature, dtype=np.bool_),
@@ -296,17 +258,6 @@ def candidates_within(
         float(min_clearance),
     )
     return np.column_stack([r, c]), lab, clear
-
-
-def nearest_feature_within(
-    feature: NDArray[np.bool_], radius_cells: float
-) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
-    """:func:`nearest_feature` resolved only up to ``radius_cells``: beyond it the distance
-    is ``inf`` and the indices -1. Within it the same distances and nearest cells, faster
-    when features are sparse (frontier cells)."""
-    return _nearest_within(  # type: ignore[no-any-return]
-        np.ascontiguousarray(feature, dtype=np.bool_), float(radius_cells)
-    )
 
 
 @njit(cache=True, nogil=True)

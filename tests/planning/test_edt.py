@@ -8,12 +8,7 @@ import pytest
 from scipy import ndimage
 
 from perception.grid import GridMap
-from planning._edt import (
-    candidates_within,
-    distance_cells,
-    nearest_feature,
-    nearest_feature_within,
-)
+from planning._edt import candidates_within, distance_cells, nearest_feature
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.frontiers import distance_field, find_frontiers, reachable_mask, score_frontiers
@@ -64,27 +59,26 @@ def test_reachability_and_early_exit_distances_equal_the_full_field() -> None:
 
 
 @pytest.mark.parametrize("radius", [0.5, 1.0, 2.5, 7.0, 500.0])
-def test_nearest_within_radius_equals_the_full_transform_inside_it(radius: float) -> None:
+def test_candidates_within_radius_equal_the_full_transform_inside_it(radius: float) -> None:
+    """The cells candidates_within keeps, their nearest feature (read back through a label
+    per cell) and clearance flag are the full transform's, selected inside the radius."""
     rng = np.random.default_rng(11)
-    feature = rng.random((70, 110)) < 0.01
+    shape = (70, 110)
+    feature = rng.random(shape) < 0.01
     feature[0, 0] = True
     d, rows, cols = nearest_feature(feature)
-    d_in, rows_in, cols_in = nearest_feature_within(feature, radius)
-    inside = d <= radius
-    assert np.array_equal(np.isfinite(d_in), inside)
-    assert np.array_equal(d_in[inside], d[inside])
-    assert np.array_equal(rows_in[inside], rows[inside])
-    assert np.array_equal(cols_in[inside], cols[inside])
-    assert (rows_in[~inside] == -1).all()
-    # the candidates frontier_goals keeps: what selecting with those arrays gives
-    allowed = rng.random(feature.shape) < 0.7
-    labels = rng.integers(1, 9, feature.shape).astype(np.int32)
-    clearance = rng.random(feature.shape)
-    rc, lab, clear = candidates_within(feature, radius, allowed, labels, clearance, 0.4)
-    cand = allowed & (d_in * 1.0 <= radius)
+    allowed = rng.random(shape) < 0.7
+    cell_id = np.arange(shape[0] * shape[1], dtype=np.int64).reshape(shape)
+    clearance = rng.random(shape)
+    rc, nearest, clear = candidates_within(feature, radius, allowed, cell_id, clearance, 0.4)
+    cand = allowed & (d * 1.0 <= radius)
     assert np.array_equal(rc, np.argwhere(cand))
-    assert np.array_equal(lab, labels[rows_in[cand], cols_in[cand]])
+    assert np.array_equal(nearest // shape[1], rows[cand])
+    assert np.array_equal(nearest % shape[1], cols[cand])
     assert np.array_equal(clear, clearance[cand] >= 0.4)
+    labels = rng.integers(1, 9, shape).astype(np.int32)  # ndimage.label's dtype
+    _, lab, _ = candidates_within(feature, radius, allowed, labels, clearance, 0.4)
+    assert lab.dtype == np.int32 and np.array_equal(lab, labels[rows[cand], cols[cand]])
 
 
 def test_clearance_probe_equals_the_costmaps_clearance_everywhere() -> None:
@@ -112,6 +106,7 @@ def test_clearance_probe_equals_the_costmaps_clearance_everywhere() -> None:
         rr, cc = np.mgrid[-1 : h + 1, -1 : w + 1]
         pts = grid.cell_to_world(np.column_stack([rr.ravel(), cc.ravel()]))
         pts = np.vstack([pts, [[np.nan, 0.8]], [[0.0, np.inf]]])
-        want = cm.clearance_xy(pts)
-        got = np.array([probe.clearance_xy(p) for p in pts])
+        with np.errstate(invalid="ignore"):  # the NaN point's cell is garbage (unused)
+            want = cm.clearance_xy(pts)
+            got = np.array([probe.clearance_xy(p) for p in pts])
         np.testing.assert_array_equal(got, want)
