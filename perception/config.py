@@ -133,6 +133,11 @@ class SlamConfig(StrictModel):
     scan_match_search_step_factor: float = Field(
         2.0, ge=0, description="search window grows by this factor of the odometry step"
     )
+    scan_match_search_turn_factor: float = Field(
+        0.5,
+        ge=0,
+        description="search window in rotation grows by this fraction of the odometry turn",
+    )
     scan_match_max_ambiguity: float = Field(
         0.9, gt=0, le=1, description="corrections past the bound: max second / best peak"
     )

@@ -313,7 +313,9 @@ class PoseGraphSlam:
                 # the odometry prior is on the relative motion: rotate it into the map frame
                 prior_info = _rotate_information(odom_info, -prev.theta)
 
-                def match(start: Pose2, reach_m: float) -> tuple[MatchResult, bool]:
+                def match(
+                    start: Pose2, reach_m: float, reach_rad: float
+                ) -> tuple[MatchResult, bool]:
                     res = icp_2d(
                         pts,
                         target,
@@ -329,11 +331,13 @@ class PoseGraphSlam:
                         res.fitness >= cfg.scan_match_min_fitness
                         and res.rmse_m <= cfg.scan_match_max_rmse_m
                         and math.hypot(corr.x, corr.y) <= reach_m
-                        and abs(corr.theta) <= cfg.scan_match_max_correction_rad
+                        and abs(corr.theta) <= reach_rad
                     )
                     return res, ok
 
-                res, ok = match(pred, cfg.scan_match_max_correction_m)
+                res, ok = match(
+                    pred, cfg.scan_match_max_correction_m, cfg.scan_match_max_correction_rad
+                )
                 if not ok and (
                     cfg.scan_match_search_xy_m > 0 or cfg.scan_match_search_theta_rad > 0
                 ):
@@ -343,14 +347,29 @@ class PoseGraphSlam:
                     # driving as forward (ODOM tv < 0, pose moving ahead): a 2x step error.
                     # A correlative search (Olson 2009) around the prediction, its window
                     # grown with the step, gives ICP a start inside its basin.
+                    # Likewise the rotation window grows with the odometry's own turn:
+                    # wheel odometry's heading error scales with the turn (MIT CSAIL: up to
+                    # 20 degrees off in a 46 degree step between two scans, FLASER poses
+                    # that lag and then jump), beyond a fixed window.
                     step = math.hypot(d_odom.x, d_odom.y)
                     window = cfg.scan_match_search_xy_m + cfg.scan_match_search_step_factor * step
-                    start, best, second = correlative_search_peaks(
-                        pts, tgt_pts, pred, window, cfg.scan_match_search_theta_rad
+                    window_rad = (
+                        cfg.scan_match_search_theta_rad
+                        + cfg.scan_match_search_turn_factor * abs(d_odom.theta)
                     )
-                    res, ok = match(start, max(cfg.scan_match_max_correction_m, window + 0.1))
+                    start, best, second = correlative_search_peaks(
+                        pts, tgt_pts, pred, window, window_rad
+                    )
+                    res, ok = match(
+                        start,
+                        max(cfg.scan_match_max_correction_m, window + 0.1),
+                        max(cfg.scan_match_max_correction_rad, window_rad + math.radians(2.0)),
+                    )
                     corr = pred.between(res.T_target_source)
-                    if ok and math.hypot(corr.x, corr.y) > cfg.scan_match_max_correction_m:
+                    if ok and (
+                        math.hypot(corr.x, corr.y) > cfg.scan_match_max_correction_m
+                        or abs(corr.theta) > cfg.scan_match_max_correction_rad
+                    ):
                         # a correction beyond the normal bound: only a clear winner (best vs
                         # second-best peak, Olson 2009), not a slide along a corridor
                         ok = best > 0 and second / best <= cfg.scan_match_max_ambiguity
