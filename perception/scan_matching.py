@@ -347,3 +347,83 @@ def correlative_search_peaks(
     )
     second = res[2] if len(res) == 3 else 0.0
     return fine[0], res[1], second
+
+
+def register_to_keyframes(
+    points_base: list[FloatArray],
+    initial: FloatArray,
+    nearest: np.ndarray,
+    keyframe_poses: FloatArray,
+    keyframe_points: list[FloatArray],
+    config: SlamConfig,
+    window: int = 2,
+) -> tuple[FloatArray, np.ndarray]:
+    """Every scan at a pose of its own: registered to the local map of the keyframes
+    around it, at their (final) SLAM poses.
+
+    Between two keyframes a scan's pose is otherwise its keyframe's pose composed with the
+    odometry since, and wheel odometry can be many degrees off within a fraction of a second
+    (MIT CSAIL: FLASER poses that lag and then jump, up to 20 degrees in a 46 degree step).
+    Each scan is aligned by :func:`icp_2d` from that composed pose, with the odometry model
+    of the front end (``odometry_sigma_*``) as a prior around it so degenerate geometry stays
+    there, and accepted on the front end's fitness / RMSE / correction bounds; otherwise it
+    keeps the composed pose.
+
+    :param points_base: N scans as (M_i, 2) endpoints in the base frame (NaN rows dropped).
+    :param initial: (N, 3) composed map poses ``[x, y, theta]``.
+    :param nearest: (N,) index of the keyframe each scan is nearest to; < 0 = keep
+        ``initial`` (the keyframe's own scan, or a scan before the first keyframe).
+    :param keyframe_poses: (K, 3) keyframe map poses.
+    :param keyframe_points: K (P_k, 2) keyframe scan points in their base frames.
+    :param window: keyframes ``nearest +- window`` make the local map.
+    :returns: (N, 3) poses and the (N,) mask of the scans whose registration was accepted.
+    """
+    cfg = config
+    out = np.array(initial, dtype=np.float64).reshape(-1, 3).copy()
+    accepted = np.zeros(out.shape[0], dtype=bool)
+    info = np.diag(
+        [cfg.odometry_sigma_xy_m**-2, cfg.odometry_sigma_xy_m**-2, cfg.odometry_sigma_theta_rad**-2]
+    )
+    target: MatchTarget | None = None
+    target_of = -1
+    n_kf = keyframe_poses.shape[0]
+    for i in np.flatnonzero(np.asarray(nearest) >= 0).tolist():
+        k = int(nearest[i])
+        src = np.asarray(points_base[i], dtype=np.float64).reshape(-1, 2)
+        src = voxel_thin(src[np.isfinite(src).all(axis=1)], cfg.scan_voxel_m)
+        if src.shape[0] < 10:
+            continue
+        if k != target_of:  # scans come in log order: one local map per keyframe
+            nodes = range(max(0, k - window), min(n_kf, k + window + 1))
+            chunks = [
+                Pose2.from_array(keyframe_poses[n]).transform_points(keyframe_points[n])
+                for n in nodes
+            ]
+            pts = voxel_thin(np.concatenate(chunks), cfg.scan_voxel_m)
+            target, target_of = (MatchTarget.build(pts) if pts.shape[0] >= 10 else None), k
+        if target is None:
+            continue
+        init = Pose2.from_array(out[i])
+        # the prior is on the motion in the scan's frame: rotate it into the map frame
+        c, s = math.cos(init.theta), math.sin(init.theta)
+        A = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        res = icp_2d(
+            src,
+            target,
+            init,
+            cfg.scan_match_max_correspondence_m,
+            cfg.scan_match_iterations,
+            cfg.scan_match_inlier_m,
+            cfg.scan_match_point_sigma_m,
+            prior=(init, A.T @ info @ A),
+        )
+        corr = init.between(res.T_target_source)
+        if (
+            res.fitness >= cfg.scan_match_min_fitness
+            and res.rmse_m <= cfg.scan_match_max_rmse_m
+            and math.hypot(corr.x, corr.y) <= cfg.scan_match_max_correction_m
+            and abs(corr.theta) <= cfg.scan_match_max_correction_rad
+        ):
+            out[i] = res.T_target_source.as_array()
+            accepted[i] = True
+    return out, accepted

@@ -665,7 +665,8 @@ def build_map_from_log(
 
     Writes into ``out_dir``: ``map.pgm`` + ``map.yaml``, ``odometry.tum`` (the raw laser
     poses), ``trajectory.tum`` (every scan at its corrected pose: its keyframe's SLAM pose
-    composed with the odometry since that keyframe), ``graph.g2o`` and ``keyframes/``.
+    composed with the odometry since that keyframe, then, in the final files of a graph-SLAM
+    build, registered to the keyframes around it), ``graph.g2o`` and ``keyframes/``.
     TUM stamps are the log's IPC timestamps (what ``.relations`` refer to) when every laser
     line has one, else the reader's stamps.
 
@@ -710,12 +711,12 @@ def build_map_from_log(
 
     log_stamps: list[FloatArray | None] = []  # the log's IPC stamps, read once
 
-    def write_files() -> tuple[dict[str, str], str]:
+    def write_files(final: bool = False) -> tuple[dict[str, str], str]:
         n = processed
         if not log_stamps:
             log_stamps.append(ipc_stamps(ds, [r.line for r in recs]))
         ipc = log_stamps[0]
-        corrected = _corrected_scan_poses(wm, recs[:n], kf_of[:n], odom[:n])
+        corrected = _corrected_scan_poses(wm, recs[:n], kf_of[:n], odom[:n], register=final)
         files, stamp_kind = _write_trajectories(
             ds, out, recs[:n], odom[:n], corrected, None if ipc is None else ipc[:n]
         )
@@ -782,7 +783,7 @@ def build_map_from_log(
                 wm.rebuild_maps()  # the grid from the cleaned scans
             tf_time = time.perf_counter() - t_tf
     # a stopped build writes the scans it processed, at the estimate of the time
-    files, stamp_kind = write_files()
+    files, stamp_kind = write_files(final=True)
     kfs = wm.keyframes
     st = wm.slam.stats
     return MapBuildResult(
@@ -814,12 +815,19 @@ def build_map_from_log(
     )
 
 
-def _corrected_scan_poses(wm: WorldModel, recs: Any, kf_of: Any, odom: FloatArray) -> FloatArray:
+def _corrected_scan_poses(
+    wm: WorldModel, recs: Any, kf_of: Any, odom: FloatArray, register: bool = False
+) -> FloatArray:
     """(N, 3) every laser record at the current SLAM estimate: the nearer (in time) of the
-    keyframes before and after it, composed with the odometry between them."""
+    keyframes before and after it, composed with the odometry between them; with
+    ``register``, each record that did not make a keyframe is then registered to the local
+    map of the keyframes around it (`perception.scan_matching.register_to_keyframes`: the
+    odometry between keyframes can be degrees off) and keeps the composed pose when that
+    match is rejected."""
     kfs = wm.keyframes
     P = wm.slam.poses()
     corrected = np.empty_like(odom)
+    nearest = np.full(len(recs), -1, dtype=np.int64)
     for i, r in enumerate(recs):
         k = max(int(kf_of[i]), 0)
         if k + 1 < len(kfs):
@@ -828,6 +836,19 @@ def _corrected_scan_poses(wm: WorldModel, recs: Any, kf_of: Any, odom: FloatArra
                 k += 1
         T = Pose2.from_array(P[k]) @ kfs[k].T_odom_base.between(r.pose)
         corrected[i] = T.as_array()
+        made_keyframe = kf_of[i] >= 0 and (i == 0 or kf_of[i] != kf_of[i - 1])
+        if kf_of[i] >= 0 and not made_keyframe:
+            nearest[i] = k
+    cfg = wm.slam_config
+    if register and cfg.frontend == "graph_slam" and cfg.scan_matching and (nearest >= 0).any():
+        from perception.scan_matching import register_to_keyframes, scan_points
+
+        pts = [
+            scan_points(r.scan) if nearest[i] >= 0 else np.zeros((0, 2)) for i, r in enumerate(recs)
+        ]
+        corrected, _ = register_to_keyframes(
+            pts, corrected, nearest, P, [wm.slam.points(k) for k in range(len(P))], cfg
+        )
     return corrected
 
 

@@ -146,10 +146,11 @@ def test_missing_files_exit_2(tmp_path: Path, capsys) -> None:
 def test_aces_acceptance(data_dir: Path, tmp_path: Path, capsys) -> None:
     """ACES (Kümmerle et al. 2009 benchmark): raw odometry in, corrected trajectory out.
 
-    The issue's target is a mean translational RPE <= 0.10 m (published graph SLAM ~0.04 m).
-    Measured 0.044 m (max 0.36 m): the late loop back to the start (t ~ 890-940 s, ~4 m of
-    drift) is closed by the grown-window correlative search with the best-vs-second-peak
-    test. Raw odometry: 0.549 m.
+    Issue 16's target is a mean translational RPE <= 0.044 m (Kümmerle et al. 2009 graph
+    mapping: 0.044 m). Measured 0.0355 m (0.044 m before every scan between keyframes was
+    registered to its keyframes' local map): the late loop back to the start (t ~ 890-940 s,
+    ~4 m of drift) is closed by the grown-window correlative search with the
+    best-vs-second-peak test. Raw odometry: 0.549 m.
 
     And the built map is judged consistent (``ariadne check DIR --max-range 8``): the two
     people standing in the hall at t = 1212-1218 s (keyframes 1196-1211) are removed by the
@@ -170,7 +171,7 @@ def test_aces_acceptance(data_dir: Path, tmp_path: Path, capsys) -> None:
     assert main(["map", "evaluate", str(out / "odometry.tum"), rel, "--json"]) == 0
     odom = json.loads(capsys.readouterr().out)
     assert slam["relations_used"] == slam["relations_total"] == 1279
-    assert slam["translational_error_mean_m"] <= 0.10
+    assert slam["translational_error_mean_m"] <= 0.04
     assert slam["rotational_error_mean_rad"] <= 0.02
     assert odom["translational_error_mean_m"] > 3 * slam["translational_error_mean_m"]
     # the typical (median) relation is at graph-SLAM level

@@ -74,3 +74,34 @@ def test_voxel_thin_keeps_one_point_per_cell(rng) -> None:
     p = rng.uniform(0, 1, (5000, 2))
     q = voxel_thin(p, 0.1)
     assert q.shape[0] <= 100 and q.shape[0] > 90
+
+
+def test_register_to_keyframes_corrects_the_odometry_between_keyframes(rng) -> None:
+    """A scan between two keyframes starts at its keyframe's pose composed with odometry that
+    is 4 degrees / 8 cm off (MIT CSAIL's FLASER odometry in a turn); registered to the local
+    map of the keyframes it lands within 1.5 cm / 0.3 degrees of the truth. A start beyond the
+    front end's correction bound (1 m off) is rejected and keeps its composed pose, and a
+    scan without a keyframe (nearest < 0) is left alone."""
+    from perception.config import SlamConfig
+    from perception.scan_matching import register_to_keyframes
+
+    segs = ring_world()
+    kf = [Pose2(-1.0, 2.0, 1.5), Pose2(-0.8, 2.6, 1.7), Pose2(-0.6, 3.2, 1.9)]
+    kpts = [voxel_thin(scan_points(make_scan(segs, p, rng)), 0.05) for p in kf]
+    truth = Pose2(-0.75, 2.85, 1.78)
+    pts = scan_points(make_scan(segs, truth, rng))
+    starts = [truth @ Pose2(0.05, -0.06, math.radians(4.0)), truth @ Pose2(1.0, 0.0, 0.0), truth]
+    poses, ok = register_to_keyframes(
+        [pts, pts, pts],
+        np.array([s.as_array() for s in starts]),
+        np.array([1, 1, -1]),
+        np.array([p.as_array() for p in kf]),
+        kpts,
+        SlamConfig(),
+    )
+    assert ok.tolist() == [True, False, False]
+    got = Pose2.from_array(poses[0])
+    assert math.hypot(got.x - truth.x, got.y - truth.y) < 0.015
+    assert abs(got.theta - truth.theta) < math.radians(0.3)
+    assert np.array_equal(poses[1], starts[1].as_array())  # kept
+    assert np.array_equal(poses[2], starts[2].as_array())

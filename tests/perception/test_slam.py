@@ -160,3 +160,44 @@ def test_aces_first_940_s_build_is_consistent(data_dir: Path, tmp_path: Path) ->
     )
     assert rpe.relations_used > 500
     assert rpe.translational_error_mean_m <= 0.06
+
+
+@pytest.mark.slow
+def test_mit_csail_fast_turns_and_first_loop(data_dir: Path, tmp_path: Path) -> None:
+    """MIT CSAIL (Kümmerle et al. 2009 data), the first 320 log lines (317 FLASER scans, 65 s).
+
+    Its FLASER odometry lags and then jumps: one 46 degree step between two scans in a 95
+    degree turn (scans 113-117) is ~20 degrees off, another turn 16 degrees, both beyond the
+    fixed 15 degree window the front end used; the plain-odometry edges then bent the map and
+    the loop back at scan ~260-290 (to scans 77-125) was 2-3 m off and never closed (whole log:
+    relative-pose error 1.16 m). The rotation window now grows with the odometry turn, and
+    every scan between keyframes is registered to its keyframes' local map.
+    """
+    import bz2
+
+    from perception.evaluation import relative_pose_error
+    from perception.trajectory_io import read_relations, read_tum
+    from perception.world_model import build_map_from_log
+
+    carmen = data_dir / "carmen"
+    with bz2.open(carmen / "mit-csail.clf.bz2", "rt") as fh:
+        lines = [next(fh) for _ in range(320)]
+    part = tmp_path / "mit_part.clf"
+    part.write_text("".join(lines))
+    built = build_map_from_log(part, tmp_path / "map")
+    assert built.scans_used == 317 and built.scan_matches_rejected == 0
+    assert built.loop_closures_accepted >= 5
+    rels = read_relations(carmen / "mit-csail.relations")
+    tr = read_tum(tmp_path / "map" / "trajectory.tum")
+    rpe = relative_pose_error(tr, rels)
+    assert rpe.relations_used == 162  # those inside the part
+    # measured 0.0224 m / 0.0082 rad (before: 0.129 m / 0.057 rad, 4 scan matches rejected)
+    assert rpe.translational_error_mean_m <= 0.03
+    assert rpe.rotational_error_mean_rad <= 0.012
+    # the loop back (relations spanning > 2 s: scans 77-125 seen again at 258-290)
+    loop = [r for r in rels if r.stamp2_s - r.stamp1_s > 2.0 and r.stamp2_s <= tr.stamps_s[-1]]
+    assert len(loop) == 11
+    # measured 0.038 m (before: 1.52 m)
+    assert relative_pose_error(tr, loop).translational_error_mean_m <= 0.06
+    odom = relative_pose_error(read_tum(tmp_path / "map" / "odometry.tum"), rels)
+    assert odom.translational_error_mean_m > 2 * rpe.translational_error_mean_m  # 0.051 m
