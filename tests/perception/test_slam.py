@@ -118,6 +118,17 @@ def test_catacomb_exploration_keeps_slam_error_low_until_a_false_loop_closure() 
     assert after.mean_m > before.mean_m + 0.4  # the wrong constraint bends the estimate
 
 
+def _log_head(log: Path, lines: int, tmp_path: Path) -> Path:
+    """The first ``lines`` lines of a bzip2 CARMEN log, as a plain log in ``tmp_path``."""
+    import bz2
+
+    with bz2.open(log, "rt") as fh:
+        head = [next(fh) for _ in range(lines)]
+    part = tmp_path / f"{log.name.split('.')[0]}_part.clf"
+    part.write_text("".join(head))
+    return part
+
+
 @pytest.mark.slow
 def test_aces_first_940_s_build_is_consistent(data_dir: Path, tmp_path: Path) -> None:
     """ACES (Kümmerle et al. 2009 data), the first 9,500 log lines (~940 s, 880 keyframes).
@@ -130,8 +141,6 @@ def test_aces_first_940_s_build_is_consistent(data_dir: Path, tmp_path: Path) ->
     two people standing in the hall at t = 1212-1218 s, and fails the same pairs at the
     published corrected poses.
     """
-    import bz2
-
     from perception.config import ConsistencyConfig
     from perception.consistency import check_consistency
     from perception.evaluation import relative_pose_error
@@ -140,11 +149,7 @@ def test_aces_first_940_s_build_is_consistent(data_dir: Path, tmp_path: Path) ->
     from perception.world_model import build_map_from_log
 
     carmen = data_dir / "carmen"
-    with bz2.open(carmen / "aces.clf.bz2", "rt") as fh:
-        lines = [next(fh) for _ in range(9500)]
-    part = tmp_path / "aces_part.clf"
-    part.write_text("".join(lines))
-    built = build_map_from_log(part, tmp_path / "map")
+    built = build_map_from_log(_log_head(carmen / "aces.clf.bz2", 9500, tmp_path), tmp_path / "map")
     assert built.keyframes > 850 and built.scan_matches_rejected <= 3
     # the map: keyframe scans at their SLAM poses; Consist's 8 m range for laser logs
     d = load_scan_dataset(tmp_path / "map")
@@ -173,18 +178,14 @@ def test_mit_csail_fast_turns_and_first_loop(data_dir: Path, tmp_path: Path) -> 
     relative-pose error 1.16 m). The rotation window now grows with the odometry turn, and
     every scan between keyframes is registered to its keyframes' local map.
     """
-    import bz2
-
     from perception.evaluation import relative_pose_error
     from perception.trajectory_io import read_relations, read_tum
     from perception.world_model import build_map_from_log
 
     carmen = data_dir / "carmen"
-    with bz2.open(carmen / "mit-csail.clf.bz2", "rt") as fh:
-        lines = [next(fh) for _ in range(320)]
-    part = tmp_path / "mit_part.clf"
-    part.write_text("".join(lines))
-    built = build_map_from_log(part, tmp_path / "map")
+    built = build_map_from_log(
+        _log_head(carmen / "mit-csail.clf.bz2", 320, tmp_path), tmp_path / "map"
+    )
     assert built.scans_used == 317 and built.scan_matches_rejected == 0
     assert built.loop_closures_accepted >= 5
     rels = read_relations(carmen / "mit-csail.relations")
