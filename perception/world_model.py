@@ -21,7 +21,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
@@ -79,47 +79,6 @@ def read_parents(keyframes_dir: Path | str) -> dict[int, tuple[int, Pose2]]:
                 break
             raise DataError(f"{path}:{n}: malformed parent record ({exc})") from None
     return out
-
-
-@dataclass(frozen=True, slots=True)
-class TrailKeyframe:
-    """A keyframe on the way back (:meth:`WorldModel.rewind_keyframes`): its id, stamp,
-    scan and cloud, with ``T_odom_base`` in the odometry frame of that way back."""
-
-    keyframe: Keyframe
-    T_odom_base: Pose2
-
-    @property
-    def id(self) -> int:
-        return self.keyframe.id
-
-    @property
-    def stamp_s(self) -> float:
-        return self.keyframe.stamp_s
-
-    @property
-    def T_map_base(self) -> Pose2:
-        return self.keyframe.T_map_base
-
-    @property
-    def cloud_path(self) -> Path | None:
-        return self.keyframe.cloud_path
-
-    @property
-    def cloud_voxel_m(self) -> float:
-        return self.keyframe.cloud_voxel_m
-
-    @property
-    def scan(self) -> LaserScan:
-        # the rewind aligns the lidar's scan with the cloud (`planning.rewind.scan_strip`)
-        return self.keyframe.scan
-
-    @property
-    def virtual_scan(self) -> LaserScan | None:
-        return self.keyframe.virtual_scan
-
-    def load_cloud(self) -> FloatArray:
-        return self.keyframe.load_cloud()
 
 
 @dataclass(slots=True)
@@ -463,7 +422,7 @@ class WorldModel:
             self._obstacle_cache = (self.map_version, self.octomap.overlay(g))
         return self._obstacle_cache[1]
 
-    def rewind_keyframes(self) -> list[TrailKeyframe]:
+    def rewind_keyframes(self) -> list[Keyframe]:
         """The recorded way back for the trajectory rewind (homing paper III-C), oldest first.
 
         Without skipped keyframes this is every keyframe at its raw odometry pose, exactly
@@ -489,7 +448,9 @@ class WorldModel:
             assert j == a
             poses.append(poses[-1] @ d.inverse())
         poses.reverse()
-        return [TrailKeyframe(kfs[i], T) for i, T in zip(path, poses, strict=True)]
+        # copies with the way back's odometry pose; scans, cloud and the rest are the
+        # keyframe's own (T_map_base as it is now: the rewind does not read it)
+        return [replace(kfs[i], T_odom_base=T) for i, T in zip(path, poses, strict=True)]
 
     # --- SLAM passthroughs ----------------------------------------------------------------
     def inject_false_loop_closure(self, offset_m: float) -> None:

@@ -48,7 +48,7 @@ import numpy as np
 
 from perception.config import RegistrationConfig
 from perception.geometry import FloatArray, Pose2, normalize_angle, se2_to_se3
-from perception.observation import Observation
+from perception.observation import LaserScan, Observation
 from perception.registration import PreparedCloud, RegistrationResult, prepare_cloud, register
 from planning.config import ControllerConfig, RewindConfig, RobotLimits
 from planning.errors import PlanningInputError
@@ -151,13 +151,7 @@ def _lidar_scan_of(kf: Any) -> Any | None:
     if scan is None:
         return None
     virtual = getattr(kf, "virtual_scan", None)
-    if virtual is not None and (
-        scan is virtual
-        or (
-            len(scan.ranges_m) == len(virtual.ranges_m)
-            and np.array_equal(scan.ranges_m, virtual.ranges_m, equal_nan=True)
-        )
-    ):
+    if virtual is not None and np.array_equal(scan.ranges_m, virtual.ranges_m, equal_nan=True):
         return None
     return scan
 
@@ -451,7 +445,7 @@ class TrajectoryRewinder:
         # the lidar's scans are aligned with the clouds (RewindConfig.align_scan) when the
         # scan plane's height is known (mission.config fills it in from the lidar's mount)
         self._scan_height_m = rewind.scan_height_m if rewind.align_scan else None
-        self._last_scan: tuple[float, Pose2, FloatArray] | None = None  # stamp, odom, (N, 2)
+        self._last_scan: tuple[float, Pose2, LaserScan] | None = None  # stamp, odometry, scan
         self.report: list[RewindStep] = []
         self.done = False
         self.failed: RewindFailure | None = None
@@ -599,7 +593,8 @@ class TrajectoryRewinder:
         self._now = obs.stamp_s
         self._odom = obs.T_odom_base
         if obs.scan is not None and self._scan_height_m is not None:
-            self._last_scan = (obs.stamp_s, obs.T_odom_base, obs.scan.points())
+            # its points are made only when a cloud is aligned (2 Hz at most, not 10 Hz)
+            self._last_scan = (obs.stamp_s, obs.T_odom_base, obs.scan)
         self._safety.observe(obs)
         self._record_trail(obs.T_odom_base)
         if self._t0 is None:
@@ -1058,7 +1053,8 @@ class TrajectoryRewinder:
         cloud = obs.cloud_base
         if cloud is None or self._last_scan is None:
             return cloud
-        stamp, odom, xy = self._last_scan
+        stamp, odom, scan = self._last_scan
+        xy = scan.points()
         if obs.stamp_s - stamp > _SCAN_MAX_AGE_S or len(xy) == 0:
             return cloud
         xy = (obs.T_odom_base.inverse() @ odom).transform_points(xy)
