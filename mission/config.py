@@ -341,6 +341,8 @@ class AriadneConfig(BaseSettings):
         # sensor's mount, rather than a copy in the rewind section to keep in step)
         if self.rewind.scan_height_m is None and self.sensors.lidar.enabled:
             self.rewind.scan_height_m = self.sensors.lidar.height_m
+        if self.rewind.scan_only is None:
+            self.rewind.scan_only = not self.sensors.depth_cameras and self.sensors.lidar.enabled
         return self
 
     @classmethod

@@ -27,14 +27,17 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from perception.config import RegistrationConfig
 from perception.errors import DataError
-from perception.geometry import FloatArray, Pose2, normalize_angle, se3_to_se2
+
+if TYPE_CHECKING:
+    from perception.scan_matching import MatchTarget
+from perception.geometry import FloatArray, Pose2, normalize_angle, se2_to_se3, se3_to_se2
 
 logger = logging.getLogger(__name__)
 
@@ -399,8 +402,6 @@ def _register(
         )
 
     T = np.array(result.transformation, dtype=np.float64)
-    delta = se3_to_se2(T)
-    correction = _correction(init2, delta)
     corr = np.asarray(result.correspondence_set, dtype=np.int64).reshape(-1, 2)
     if len(corr):
         p = src.points[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
@@ -408,7 +409,6 @@ def _register(
         information = point_to_plane_information(p, n)
     else:
         information = np.zeros((6, 6))
-    min_eig = planar_min_eigenvalue(information, len(corr))
     info_p2p = np.asarray(
         reg.get_information_matrix_from_point_clouds(
             src.pcd, tgt.pcd, config.max_correspondence_m, T
@@ -416,8 +416,39 @@ def _register(
         dtype=np.float64,
     )
 
-    fitness = float(result.fitness)
     rmse = float(result.inlier_rmse) if len(corr) else math.inf
+    return _judged(
+        T,
+        init2,
+        float(result.fitness),
+        rmse,
+        information,
+        len(corr),
+        config,
+        t0,
+        info_p2p,
+        len(src.points),
+        len(tgt.points),
+    )
+
+
+def _judged(
+    T: FloatArray,
+    init2: Pose2,
+    fitness: float,
+    rmse: float,
+    information: FloatArray,
+    correspondences: int,
+    config: RegistrationConfig,
+    t0: float,
+    info_p2p: FloatArray,
+    source_points: int,
+    target_points: int,
+) -> RegistrationResult:
+    """The acceptance guards applied to an alignment's result (3D clouds or 2D scans)."""
+    delta = se3_to_se2(T)
+    correction = _correction(init2, delta)
+    min_eig = planar_min_eigenvalue(information, correspondences)
     corr_m = math.hypot(correction.x, correction.y)
     corr_rad = abs(normalize_angle(correction.theta))
     # Guards, in order of how fundamental the failure is.
@@ -444,9 +475,9 @@ def _register(
     else:
         reason = "ok"
     constrained, partial = 0, None
-    if len(corr) and np.isfinite(T).all():
+    if correspondences and np.isfinite(T).all():
         restricted, constrained = constrained_correction(
-            init2, delta, information, len(corr), config.min_information_eigenvalue
+            init2, delta, information, correspondences, config.min_information_eigenvalue
         )
         if degenerate and constrained > 0:
             c = _correction(init2, restricted)
@@ -466,13 +497,108 @@ def _register(
         reason=reason,
         time_s=time.perf_counter() - t0,
         correction=correction,
-        correspondences=len(corr),
+        correspondences=correspondences,
         information_point_to_point=info_p2p,
-        source_points=len(src.points),
-        target_points=len(tgt.points),
+        source_points=source_points,
+        target_points=target_points,
         constrained_dofs=constrained,
         partial_delta=partial,
     )
+
+
+def register_scan(
+    source_xy: ArrayLike,
+    target: MatchTarget,
+    init: Pose2,
+    config: RegistrationConfig,
+) -> RegistrationResult:
+    """Align a 2D lidar scan onto a stored one with the guards of `register` (in 2D).
+
+    For a robot without depth cameras the rewind has only its 2D scans: a scan extruded to
+    a wall strip leaves height, roll and pitch unconstrained in 3D ICP, so the scans are
+    aligned in the plane instead, by point-to-line ICP (`perception.scan_matching.icp_2d`,
+    the 2D case of point-to-plane ICP), and judged like a cloud alignment: fitness within
+    ``max_correspondence_m``, inlier RMSE, the smallest planar eigenvalue of the same
+    point-to-plane information per correspondence (a corridor is degenerate along its axis
+    and gets the partial correction), and the correction's size.
+
+    :param source_xy: (N, 2) current scan endpoints in the base frame now, metres
+        (non-finite points dropped); thinned to ``voxel_size_m`` here.
+    :param target: the stored scan (base frame at the waypoint) with normals, from
+        `scan_target`.
+    :param init: initial guess of the source's pose in the target frame (odometry).
+    :returns: a `RegistrationResult` whose ``T_target_source`` is the planar result lifted
+        to SE(3); never raises for a poor alignment.
+    """
+    from perception.scan_matching import icp_2d, voxel_thin
+
+    t0 = time.perf_counter()
+    src = np.asarray(source_xy, dtype=np.float64).reshape(-1, 2)
+    src = src[np.isfinite(src).all(axis=1)]
+    if config.voxel_size_m > 0:
+        src = voxel_thin(src, config.voxel_size_m)
+    n_src, n_tgt = len(src), len(target.points)
+    if n_src < config.min_points or n_tgt < config.min_points:
+        return RegistrationResult(
+            T_target_source=se2_to_se3(init),
+            delta=init,
+            fitness=0.0,
+            inlier_rmse_m=math.inf,
+            information=np.zeros((6, 6)),
+            min_eigenvalue=0.0,
+            accepted=False,
+            reason=f"too few points (source {n_src}, target {n_tgt} < {config.min_points})",
+            time_s=time.perf_counter() - t0,
+            source_points=n_src,
+            target_points=n_tgt,
+        )
+    res = icp_2d(
+        src,
+        target,
+        init,
+        max_correspondence_m=config.coarse_max_correspondence_m,
+        iterations=max(config.max_iterations, 30),
+        inlier_m=config.max_correspondence_m,
+        huber_m=config.kernel_scale_m,
+    )
+    # the same point-to-plane information as a cloud's, from the 2D correspondences (z = 0)
+    T2 = res.T_target_source
+    p = T2.transform_points(src)
+    d, j = target.tree.query(p, k=1, distance_upper_bound=config.max_correspondence_m)
+    ok = np.isfinite(d)
+    corr = int(ok.sum())
+    if corr:
+        p3 = np.column_stack([p[ok], np.zeros(corr)])
+        n3 = np.column_stack([target.normals[j[ok]], np.zeros(corr)])
+        information = point_to_plane_information(p3, n3)
+        rmse = float(np.sqrt(np.mean(d[ok] ** 2)))  # point to point, as Open3D's
+    else:
+        information, rmse = np.zeros((6, 6)), math.inf
+    return _judged(
+        se2_to_se3(T2),
+        init,
+        corr / n_src,
+        rmse,
+        information,
+        corr,
+        config,
+        t0,
+        np.zeros((6, 6)),
+        n_src,
+        n_tgt,
+    )
+
+
+def scan_target(points_xy: ArrayLike, config: RegistrationConfig) -> MatchTarget:
+    """A stored scan's endpoints (N, 2), base frame, m, thinned to ``voxel_size_m`` and
+    with normals: the target of `register_scan` (build once per waypoint)."""
+    from perception.scan_matching import MatchTarget, voxel_thin
+
+    pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if config.voxel_size_m > 0:
+        pts = voxel_thin(pts, config.voxel_size_m)
+    return MatchTarget.build(pts)
 
 
 def read_point_cloud(path: str | os.PathLike[str]) -> FloatArray:

@@ -190,6 +190,21 @@ class RewindConfig(StrictModel):
         description="half-height of the strip a scan is extruded to (normals of a single"
         " ring of points are undefined; a vertical strip has the wall's horizontal normal), m",
     )
+    scan_only: bool | None = Field(
+        None,
+        description="align the 2D lidar scan alone at each waypoint, in the plane, instead of"
+        " depth clouds: for a robot without depth cameras (the paper's robot had RGB-D"
+        " cameras, III-C; without scans such a robot would rewind on odometry alone). Filled"
+        " in by the mission configuration (true when sensors.depth_cameras is empty); needs"
+        " align_scan and scan_height_m",
+    )
+    scan_align_period_s: float = Field(
+        0.5,
+        gt=0,
+        description="a robot without depth cameras aligns its 2D scan with the waypoint's"
+        " this often while it waits for an accepted alignment (a camera robot aligns on each"
+        " depth cloud, 2 Hz by default), s",
+    )
     waypoint_tolerance_m: float = Field(0.1, gt=0)
     rotation_tolerance_rad: float = Field(
         math.radians(3.0), gt=0, description="an in-place rotation waypoint is reached within this"

@@ -49,7 +49,15 @@ import numpy as np
 from perception.config import RegistrationConfig
 from perception.geometry import FloatArray, Pose2, normalize_angle, se2_to_se3
 from perception.observation import LaserScan, Observation
-from perception.registration import PreparedCloud, RegistrationResult, prepare_cloud, register
+from perception.registration import (
+    PreparedCloud,
+    RegistrationResult,
+    prepare_cloud,
+    register,
+    register_scan,
+    scan_target,
+)
+from perception.scan_matching import MatchTarget
 from planning.config import ControllerConfig, RewindConfig, RobotLimits
 from planning.errors import PlanningInputError
 from planning.footprint import Footprint
@@ -446,6 +454,10 @@ class TrajectoryRewinder:
         # scan plane's height is known (mission.config fills it in from the lidar's mount)
         self._scan_height_m = rewind.scan_height_m if rewind.align_scan else None
         self._last_scan: tuple[float, Pose2, LaserScan] | None = None  # stamp, odometry, scan
+        # a robot without depth cameras aligns its scans alone (RewindConfig.scan_only)
+        self._scan_only = bool(rewind.scan_only) and self._scan_height_m is not None
+        self._scan_targets: dict[int, MatchTarget | None] = {}  # the pending waypoint's
+        self._last_scan_align_s = -math.inf
         self.report: list[RewindStep] = []
         self.done = False
         self.failed: RewindFailure | None = None
@@ -633,7 +645,7 @@ class TrajectoryRewinder:
             self._start_at_p_n = False
             self._arrive(0)  # aligned against p_n's cloud from here: ICP absorbs the offset
         self._update_arrivals(est)
-        if self._pending is not None and obs.cloud_base is not None:
+        if self._pending is not None and self._align_due(obs):
             self._try_align(self._pending, obs)
             est = self.estimate()
             if self._wp >= len(self.waypoints):
@@ -641,6 +653,18 @@ class TrajectoryRewinder:
                 if self.done:
                     return 0.0, 0.0
         return self._command(est, dt_s)
+
+    def _align_due(self, obs: Observation) -> bool:
+        """A cloud arrived, or (``scan_only``) a scan and the alignment period is over."""
+        if not self._scan_only:
+            return obs.cloud_base is not None
+        if (
+            obs.scan is None
+            or obs.stamp_s - self._last_scan_align_s < self.config.scan_align_period_s
+        ):
+            return False
+        self._last_scan_align_s = obs.stamp_s
+        return True
 
     # --- local safety, stalls and back-offs (issue 15) -----------------------------------
     def _record_trail(self, odom: Pose2) -> None:
@@ -1037,6 +1061,18 @@ class TrajectoryRewinder:
             )
         return self._cloud_cache[keyframe_index]
 
+    def _stored_scan(self, keyframe_index: int) -> MatchTarget | None:
+        """The waypoint's stored lidar scan with normals (``scan_only``), kept for the
+        pending waypoint only, like its cloud."""
+        if keyframe_index not in self._scan_targets:
+            self._scan_targets.clear()
+            scan = getattr(self._keyframes[keyframe_index], "scan", None)
+            xy = None if scan is None else scan.points()
+            self._scan_targets[keyframe_index] = (
+                None if xy is None or len(xy) == 0 else scan_target(xy, self.registration)
+            )
+        return self._scan_targets[keyframe_index]
+
     def _strip(self, scan_xy: FloatArray) -> FloatArray:
         assert self._scan_height_m is not None
         return scan_strip(
@@ -1094,7 +1130,7 @@ class TrajectoryRewinder:
         wp = self.waypoints[w]
         p_j = wp.pose
         predicted = self.estimate()
-        target = self._stored_cloud(wp.keyframe_index)
+        target = None if self._scan_only else self._stored_cloud(wp.keyframe_index)
         step = RewindStep(
             waypoint=w,
             keyframe_id=int(self._keyframes[wp.keyframe_index].id),
@@ -1111,11 +1147,20 @@ class TrajectoryRewinder:
             outcome=StepOutcome.NO_STORED_CLOUD,
             kind=wp.kind,
         )
-        source = self._source_cloud(obs)
-        if target is not None and source is not None:
-            # initial guess: where odometry says c_t was taken, in the frame of p_j
-            guess = p_j.inverse() @ predicted
-            res: RegistrationResult = register(source, target, se2_to_se3(guess), self.registration)
+        res: RegistrationResult | None = None
+        # initial guess: where odometry says c_t was taken, in the frame of p_j
+        guess = p_j.inverse() @ predicted
+        if self._scan_only:
+            stored = self._stored_scan(wp.keyframe_index)
+            if stored is None:
+                step.reason = "no stored scan"
+            elif obs.scan is not None:
+                res = register_scan(obs.scan.points(), stored, guess, self.registration)
+        else:
+            source = self._source_cloud(obs)
+            if target is not None and source is not None:
+                res = register(source, target, se2_to_se3(guess), self.registration)
+        if res is not None:
             step.fitness, step.rmse_m = res.fitness, res.inlier_rmse_m
             step.min_eigenvalue, step.icp_time_s = res.min_eigenvalue, res.time_s
             step.reason = res.reason

@@ -93,3 +93,17 @@ def test_overrides_leave_out_what_was_not_given() -> None:
     assert got == {"simulator": {"seed": 0, "faults": ["x@1"]}, "sensors": {"depth_cameras": []}}
     cfg = load_config(environ={}, overrides=overrides("cave", 3, executive={"tick_hz": 20.0}))
     assert (cfg.simulator.world, cfg.simulator.seed, cfg.executive.tick_hz) == ("cave", 3, 20.0)
+
+
+def test_rewind_sensor_settings_follow_the_robots_sensors(tmp_path: Path) -> None:
+    """The rewind's scan height comes from the lidar's mount, and a robot without depth
+    cameras aligns its scans alone; a value given in the file is kept."""
+    cfg = load_config(environ={})
+    assert cfg.rewind.scan_height_m == cfg.sensors.lidar.height_m
+    assert cfg.rewind.scan_only is False
+    f = tmp_path / "lidar_only.yaml"
+    f.write_text("sensors:\n  depth_cameras: []\n  lidar:\n    height_m: 0.45\n")
+    cfg = load_config(f, environ={})
+    assert cfg.rewind.scan_only is True and cfg.rewind.scan_height_m == 0.45
+    f.write_text("sensors:\n  depth_cameras: []\nrewind:\n  scan_only: false\n")
+    assert load_config(f, environ={}).rewind.scan_only is False

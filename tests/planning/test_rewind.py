@@ -498,3 +498,79 @@ def test_scan_strip_drops_lone_points_whose_normal_is_undefined() -> None:
     layer = pts[np.isclose(pts[:, 2], 0.3), :2]
     d, _ = cKDTree(layer).query(layer, k=2)
     assert (d[:, 1] <= 0.25).all()
+
+
+# --- a robot without depth cameras (a 2D lidar alone) ------------------------------------
+class LidarOnlyRobot(FakeRobot):
+    """`FakeRobot` whose only exteroceptive sensor is a 360 degree lidar (every tick)."""
+
+    def read(self) -> Observation:
+        return Observation(self.t, self.odom, None, scan=fake_scan(self.world, self.true, self.rng))
+
+
+def test_lidar_only_robot_rewinds_on_its_scans() -> None:
+    """No depth cameras: the keyframes hold no cloud, only the scan. With ``scan_only`` each
+    waypoint aligns the scans in the plane and the rewind follows the truth; without it,
+    nothing can be aligned and odometry's 3 % scale and curvature bias carry the robot off."""
+    rng = np.random.default_rng(41)
+    world = l_world(rng)
+    route = l_route()
+    kfs = [
+        ScanKeyframe(i, p, np.zeros((0, 3)), fake_scan(world, p, rng)) for i, p in enumerate(route)
+    ]
+
+    def rewind(scan_only: bool) -> tuple[TrajectoryRewinder, list[Pose2], Pose2]:
+        cfg = RewindConfig(scan_only=scan_only, scan_height_m=SCAN_HEIGHT_M)
+        rw = TrajectoryRewinder(kfs, cfg, RegistrationConfig(), ControllerConfig(), None)
+        robot = LidarOnlyRobot(world, route[-1], np.random.default_rng(42))
+        truth = run(rw, robot)
+        return rw, truth, robot.true
+
+    rw, truth, end = rewind(True)
+    assert rw.done and not rw.failed
+    aligned = [r for r in rw.report if r.accepted]
+    assert len(aligned) >= 0.9 * len(rw.waypoints), [r.reason for r in rw.report]
+    err = [r.corrected.distance_to(truth[max(round(r.stamp_s / 0.05) - 1, 0)]) for r in aligned]
+    # measured: 19 of 19 accepted, mean 4 mm, max 10 mm, 0.14 m from home (seeds 41, 42)
+    assert float(np.mean(err)) <= 0.02 and max(err) <= 0.05, err
+    assert end.distance_to(route[0]) <= rw.config.d_max_m
+
+    rw0, _, end0 = rewind(False)
+    assert not any(r.accepted for r in rw0.report)  # no cloud anywhere: odometry alone
+    # measured: 8.1 m from home, blocked by the corridor's wall on the way
+    assert end0.distance_to(route[0]) >= 1.0
+
+
+def test_scan_registration_recovers_a_known_offset_and_flags_a_corridor() -> None:
+    """`register_scan` (2D, with the cloud guards): in the L world's corner it recovers a
+    known 12 cm / 4 deg offset in all 3 DOF; in a featureless corridor it is degenerate and
+    corrects only across the corridor and the heading (the partial correction)."""
+    from perception.registration import register_scan, scan_target
+
+    rng = np.random.default_rng(43)
+    world = l_world(rng, featureless_x=(-1.0, 7.0), pillars_y=False)
+    cfg = RegistrationConfig()
+
+    def near(xy: np.ndarray) -> np.ndarray:  # a 3 m lidar: the corridor's ends out of sight
+        return xy[np.hypot(xy[:, 0], xy[:, 1]) <= 3.0]
+
+    for at, dofs in ((Pose2(7.6, 0.3, 0.8), 3), (Pose2(3.0, 0.0, 0.0), 2)):
+        target = scan_target(near(fake_scan(world, at, rng).points()), cfg)
+        truth = Pose2(0.10, -0.07, math.radians(4.0))  # source pose in the target frame
+        source = near(fake_scan(world, at @ truth, rng).points())
+        res = register_scan(source, target, Pose2(), cfg)
+        assert res.constrained_dofs == dofs, res.reason
+        if dofs == 3:
+            assert res.accepted, res.reason
+            assert res.delta.distance_to(truth) <= 0.01
+            assert abs(normalize_angle(res.delta.theta - truth.theta)) <= math.radians(0.5)
+        else:
+            assert not res.accepted and "degenerate" in res.reason
+            part = res.partial_delta
+            assert part is not None
+            assert abs(part.y - truth.y) <= 0.01  # across the corridor: corrected
+            assert abs(part.x) <= 0.01  # along it: the initial guess is kept
+            assert abs(normalize_angle(part.theta - truth.theta)) <= math.radians(0.5)
+    # too few points: not attempted, a reason
+    res = register_scan(np.zeros((5, 2)), target, Pose2(), cfg)
+    assert not res.accepted and "too few points" in res.reason
