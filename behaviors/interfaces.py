@@ -10,8 +10,8 @@ the leaves as ``mission.observation`` (the executive reads the robot, not the tr
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import Protocol
+from collections.abc import Iterator, Sequence
+from typing import Any, Protocol
 
 from perception.geometry import FloatArray, Pose2
 from perception.grid import GridMap
@@ -66,6 +66,12 @@ class WorldModel(Protocol):
     @property
     def keyframes(self) -> Keyframes:
         """The keyframes recorded so far, in trajectory order."""
+        ...
+
+    def rewind_keyframes(self) -> Sequence[Any]:
+        """The way back for the trajectory rewind, oldest first: the keyframes, or, after
+        stretches localized in places the graph held, those along the parents at one
+        continuous odometry frame (`perception.world_model.WorldModel.rewind_keyframes`)."""
         ...
 
     def pose(self) -> Pose2:

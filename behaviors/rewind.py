@@ -47,8 +47,8 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
     outbound keyframes when one is near, else along the check's path on its local map of
     the two scans (``rewind_state["finish_path"]``), else straight to the first keyframe.
 
-    Reads ``world.keyframes`` (the trajectory and clouds recorded so far; or, for a
-    resumed mission, ``mission.rewind_progress.keyframes``), ``mission.observation``,
+    Reads ``world.rewind_keyframes()`` (the trajectory and clouds recorded so far, the way
+    back; or, for a resumed mission, ``mission.rewind_progress.keyframes``), ``mission.observation``,
     ``config`` (rewind, registration, controller, robot, planning); writes ``mission``
     (homing decision ``rewind``, ``rewind_pose``, ``rewind_summary``, ``rewind_progress``, one
     ``rewind_step`` event per waypoint, one ``rewind_incident`` event per stall or contact);
@@ -84,7 +84,9 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
         progress = mission.rewind_progress
         keyframes: Any = progress.keyframes  # a resumed mission's recorded keyframes
         if keyframes is None:
-            keyframes = list(self.world.keyframes)
+            # the way back: continuous across stretches localized in places the graph held
+            # (no keyframes there: slam.revisit_skip), else every keyframe in order
+            keyframes = self.world.rewind_keyframes()
             if progress.keyframe_ids is not None:  # re-entered: the first try's trajectory
                 ids = set(progress.keyframe_ids)
                 keyframes = [k for k in keyframes if k.id in ids]

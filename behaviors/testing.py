@@ -275,6 +275,9 @@ class FakeWorld:
     def pose(self) -> Pose2:
         return self.T_map_odom @ self.robot.pose
 
+    def rewind_keyframes(self) -> list[FakeKeyframe]:
+        return list(self.keyframes)  # a keyframe everywhere: the way back is all of them
+
     def grid(self) -> GridMap:
         return self.map
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -295,8 +295,14 @@ def resume_mission(
         rewind = RewindProgress.from_state(state.get("rewind_state"))
         if state.get("homing_mode") == "rewind" and rewind.keyframe_ids:
             by_id = {k.id: k for k in recorded}  # RewindTrajectory picks up from the
-            # keyframe nearest to the robot
-            rewind.keyframes = [by_id[i] for i in rewind.keyframe_ids if i in by_id]
+            # keyframe nearest to the robot; at the way back's poses (rewind_keyframes:
+            # continuous across stretches localized in held places)
+            way_back = {k.id: k.T_odom_base for k in world.rewind_keyframes()}
+            rewind.keyframes = [
+                replace(by_id[i], T_odom_base=way_back.get(i, by_id[i].T_odom_base))
+                for i in rewind.keyframe_ids
+                if i in by_id
+            ]
             fwd = _forward_ground_truth(directory, rewind.started_s)
             if fwd is not None and len(fwd):
                 rewind.forward_xy = np.asarray(fwd, dtype=float).reshape(-1, 2)

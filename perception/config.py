@@ -143,11 +143,19 @@ class SlamConfig(StrictModel):
     )
     local_map_keyframes: int = Field(8, ge=1, description="scans matched against, odometry edges")
     revisit_skip: bool = Field(
-        False,
+        True,
         description="no keyframe where the graph already holds the place: the scan is"
-        " localized against the older nodes there instead (a graph the size of the place);"
-        " off by default until the trajectory rewind drives WorldModel.rewind_keyframes (the"
-        " keyframes in id order jump across the stretches localized)",
+        " localized against the older nodes there instead (a graph the size of the place,"
+        " not of the run; sonar mapping paper 3.2); the rewind drives"
+        " WorldModel.rewind_keyframes, continuous across the stretches localized",
+    )
+    revisit_min_keyframes: int = Field(
+        1000,
+        ge=0,
+        description="the revisit rule applies once the graph holds this many keyframes:"
+        " below it every keyframe is kept (a graph this size costs little, and homing on it"
+        " is what the acceptance sweeps measured); an hour in the same corridors stops"
+        " growing the graph here",
     )
     revisit_min_path_m: float = Field(
         8.0, gt=0, description="nodes made less than this much driving ago are not a revisit"

@@ -422,7 +422,12 @@ class PoseGraphSlam:
         """
         cfg = self.config
         last = len(self) - cfg.loop_closure_min_separation if upto is None else min(upto, len(self))
-        if not cfg.revisit_skip or cfg.frontend != "graph_slam" or last <= 0:
+        if (
+            not cfg.revisit_skip
+            or cfg.frontend != "graph_slam"
+            or last <= 0
+            or len(self) < cfg.revisit_min_keyframes
+        ):
             return None
         near = self._nodes_near(pred, cfg.revisit_radius_m, last)
         if not near:  # new ground (or only the trail just driven)

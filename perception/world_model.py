@@ -193,6 +193,7 @@ class WorldModel:
         # the last localization in a place the graph already holds, newer than the last
         # keyframe: (node j, T_j_base, T_odom_base then) (`PoseGraphSlam.localize`)
         self._anchor: tuple[int, Pose2, Pose2] | None = None
+        self._followed_held = 0  # keyframes made after a stretch localized in a held place
         self._last_obs: Observation | None = None  # the newest with a scan or a cloud
         self._path_m = 0.0  # odometry path length driven, m (sum of the steps between updates)
         self._kf_path_m: list[float] = []  # `_path_m` at each keyframe
@@ -350,6 +351,7 @@ class WorldModel:
         self._kf_path_m.append(self._path_m)
         if parent is not None:
             self._record_parent(kid, *self.slam.parent(kid))
+            self._followed_held += 1
         # incremental map update at the fresh estimate
         self.occupancy.insert_scan(kf.T_map_base, scan)
         self._grid_poses = np.vstack([self._grid_poses, kf.T_map_base.as_array()[None]])
@@ -435,9 +437,11 @@ class WorldModel:
         odometry; across a stretch, the localization plus the odometry since), chained
         backwards from the newest keyframe's raw odometry pose.
         """
-        kfs = self._store
+        kfs = self.keyframes  # at the current estimate, like the property
         if not len(kfs):
             return []
+        if not self._followed_held:  # none follows a held place: the keyframes themselves
+            return list(kfs)
         path = [len(kfs) - 1]
         while path[-1] > 0:
             path.append(self.slam.parent(path[-1])[0])

@@ -257,9 +257,7 @@ def test_bench_two_hour_soak(benchmark: Any, tmp_path: Path, monkeypatch: Any) -
         f"  mission_time_limit_s: {total_s}\n"
         f"  explore_time_s: {min(600.0, total_s / 2)}\n"
         f"  battery_capacity_s: {10 * total_s}\n"
-        f"  tree: {tree}\n"
-        "slam:\n"
-        "  revisit_skip: true\n"  # a graph the size of the place (not yet the default)
+        f"  tree: {tree}\n"  # the default SLAM: the revisit rule from 1,000 keyframes
     )
     results = []
     cpu: list[float] = []

@@ -52,7 +52,7 @@ def _run(laps: float, skip: bool, door: bool = False, storage: Path | None = Non
     truth, obs = _door_drive(laps) if door else drive(np.random.default_rng(3), laps=laps)
     wm = WorldModel(
         mapping=MappingConfig(use_octomap=False),
-        slam=SlamConfig(revisit_skip=skip),
+        slam=SlamConfig(revisit_skip=skip, revisit_min_keyframes=0),
         storage_dir=storage,
     )
     est = []
@@ -135,7 +135,10 @@ def test_a_localization_corrects_the_pose_against_the_held_place() -> None:
     """Driving a lap, then the same lap again with odometry offset by 0.15 m: the second
     lap makes no keyframes, and the pose follows the held map, not the offset odometry."""
     truth, obs = drive(np.random.default_rng(5), laps=2.05)
-    wm = WorldModel(mapping=MappingConfig(use_octomap=False), slam=SlamConfig(revisit_skip=True))
+    wm = WorldModel(
+        mapping=MappingConfig(use_octomap=False),
+        slam=SlamConfig(revisit_skip=True, revisit_min_keyframes=0),
+    )
     n_lap = int(len(obs) / 2.05)
     off = Pose2(0.0, 0.15, 0.0)
     errs = []
@@ -262,7 +265,10 @@ def test_a_corridor_is_held_across_and_dead_reckoned_along() -> None:
     back = [Pose2(19.9 - 0.1 * i, 0.0, math.pi) for i in range(1, 200)]
     truth = out + turn + back
     odom = noisy_odometry(truth, rng)
-    wm = WorldModel(mapping=MappingConfig(use_octomap=False), slam=SlamConfig(revisit_skip=True))
+    wm = WorldModel(
+        mapping=MappingConfig(use_octomap=False),
+        slam=SlamConfig(revisit_skip=True, revisit_min_keyframes=0),
+    )
     lateral = []
     for i, (t, o) in enumerate(zip(truth, odom, strict=True)):
         wm.update(Observation(0.1 * i, o, scan=make_scan(segs, t, rng)))
