@@ -48,11 +48,17 @@ def _door_drive(laps: float) -> tuple[list[Pose2], list[Observation]]:
     return truth, obs
 
 
-def _run(laps: float, skip: bool, door: bool = False, storage: Path | None = None) -> Any:
+def _run(
+    laps: float,
+    skip: bool,
+    door: bool = False,
+    storage: Path | None = None,
+    min_keyframes: int = 0,
+) -> Any:
     truth, obs = _door_drive(laps) if door else drive(np.random.default_rng(3), laps=laps)
     wm = WorldModel(
         mapping=MappingConfig(use_octomap=False),
-        slam=SlamConfig(revisit_skip=skip, revisit_min_keyframes=0),
+        slam=SlamConfig(revisit_skip=skip, revisit_min_keyframes=min_keyframes),
         storage_dir=storage,
     )
     est = []
@@ -283,3 +289,21 @@ def test_a_corridor_is_held_across_and_dead_reckoned_along() -> None:
     lat = np.array(lateral)
     assert lat[:, 0].max() < 0.05  # m, across the corridor
     assert lat[:, 1].max() > 3 * lat[:, 0].max()  # odometry drifted sideways
+
+
+def test_the_rule_waits_for_the_graph_to_hold_revisit_min_keyframes(laps: Any) -> None:
+    """``slam.revisit_min_keyframes`` (default 1,000): below it every keyframe is kept and
+    the way back is the keyframes themselves; past it revisits are localized."""
+    _, _, wm_rule, _, lap_rule = laps
+    per_lap = lap_rule[0]  # ~91 keyframes in the first lap
+    _, _, wm, _, lap_kf = _run(LAPS, True, min_keyframes=int(1.5 * per_lap))
+    # laps 1 and 2 make keyframes as without the rule until the graph holds 1.5 laps' worth
+    assert lap_kf[1] >= int(1.5 * per_lap)
+    assert lap_kf[2] - lap_kf[1] <= 2  # then the rule holds the place again
+    assert wm.stats.revisits > 0
+    assert SlamConfig().revisit_skip and SlamConfig().revisit_min_keyframes == 1000
+    # a graph below the bound: no revisit, the rewind's way back is every keyframe as is
+    _, _, small, _, _ = _run(1.5, True, min_keyframes=10_000)
+    assert small.stats.revisits == 0
+    assert [k.id for k in small.rewind_keyframes()] == [k.id for k in small.keyframes]
+    assert all(a is b for a, b in zip(small.rewind_keyframes(), small.keyframes, strict=True))
