@@ -294,7 +294,7 @@ def test_a_corridor_is_held_across_and_dead_reckoned_along() -> None:
 def test_the_rule_waits_for_the_graph_to_hold_revisit_min_keyframes(laps: Any) -> None:
     """``slam.revisit_min_keyframes`` (default 1,000): below it every keyframe is kept and
     the way back is the keyframes themselves; past it revisits are localized."""
-    _, _, wm_rule, _, lap_rule = laps
+    lap_rule = laps[4]
     per_lap = lap_rule[0]  # ~91 keyframes in the first lap
     _, _, wm, _, lap_kf = _run(LAPS, True, min_keyframes=int(1.5 * per_lap))
     # laps 1 and 2 make keyframes as without the rule until the graph holds 1.5 laps' worth
