@@ -1,22 +1,23 @@
-"""Offline replay of a bag (`ariadne replay`): map, consistency test, recording.
+"""Offline replay of a bag (`ariadne replay`): the offline pipeline of ``ariadne map build``.
 
-Pipeline: `BagRobot.observations()` (odometry interpolated at each scan/cloud) ->
-`WorldModel.update` (keyframes, pose-graph SLAM, occupancy) -> the map consistency test over
-all keyframes (`check_consistency`, homing paper III-B without the path restriction, since
-there is no path home offline) -> a recording directory in the TEAM.md layout:
-config.yaml, events.jsonl, odometry.tum, slam.tum, keyframes/, graph.g2o, map.pgm/map.yaml,
-state.json (and comparison.json when a reference map is given).
+Pipeline: `BagRobot.observations()` (odometry interpolated at each scan/cloud) -> the one
+offline SLAM pipeline that map build runs on a log (`perception.offline_slam.OfflineSlam`:
+keyframes, pose-graph SLAM, the final batch and global loop closures, the transient filter,
+every scan between keyframes registered to its keyframes, the map consistency test at the
+same settings: homing paper III-B over all keyframes) -> a recording directory in the
+TEAM.md layout: config.yaml, events.jsonl, odometry.tum, trajectory.tum (= slam.tum),
+keyframes/, graph.g2o, map.pgm/map.yaml, state.json (and comparison.json when a reference
+map is given). A bag written from a log (`mission.hardware.bag.write_bag_from_log`) thus
+gives map build's map, trajectory and verdict.
 
 TUM rows carry the bag's own stamps (each sensor message's header stamp, as map build's carry
-the log's), so ``ariadne map evaluate`` scores a replay against published relations;
-``slam.tum`` holds every observation at the final SLAM estimate (its keyframe's pose composed
-with the odometry since that keyframe).
+the log's), so ``ariadne map evaluate`` scores a replay against published relations.
 
 Partial results are results (issue 22, `perception.offline`): the files are rewritten every
 ``flush_period_s`` of wall time while the bag is read, and a replay that fails half-way or is
 stopped (``stop``, Ctrl-C) writes the trajectories, map, graph and keyframes of what it read,
 with ``completed: false``, the reason and ``observations`` processed in ``state.json`` (the
-consistency test and the comparison are skipped then).
+final batch, the transient filter, the consistency test and the comparison are skipped then).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from mission.config import AriadneConfig, dump_config
 from mission.hardware.bag import BagRobot
 from mission.map_compare import MapComparison, compare_maps
 from perception.errors import DataError
-from perception.geometry import Pose2, poses_to_array
+from perception.offline_slam import ConsistencySummary, OfflineSlam, write_state
 
 log = logging.getLogger(__name__)
 
@@ -56,12 +57,6 @@ class ReplayResult:
     map_resolution_m: float
     occupied_cells: int
     free_cells: int
-    consistent: bool | None
-    scans_tested: int
-    pairs_tested: int
-    pairs_failed: int
-    inconsistent_scans: list[int]
-    consistency_time_s: float
     time_s: float
     skipped: dict[str, int] = field(default_factory=dict)
     comparison: dict[str, Any] | None = None
@@ -77,13 +72,41 @@ class ReplayResult:
     slam_failures: list[dict[str, Any]] = field(default_factory=list)
     #: where the TUM stamps come from: ``header`` (the messages' own) or ``bag`` (relative)
     stamps: str = "header"
+    #: observations fed to SLAM (the others' scans had no valid range)
+    observations_used: int = 0
+    #: what the transient filter removed (`perception.offline_slam.TransientSummary`)
+    transient_points_removed: int = 0
+    transient_scans_affected: int = 0
+    transient_keyframes: dict[int, int] = field(default_factory=dict)
+    #: the map consistency test (`perception.offline_slam.OfflineSlam.consistency`; verdict
+    #: None: not run)
+    consistent: bool | None = None
+    scans_tested: int = 0
+    pairs_tested: int = 0
+    pairs_failed: int = 0
+    inconsistent_scans: list[int] = field(default_factory=list)
+    consistency_time_s: float = 0.0
+    consistency_max_range_m: float | None = None
+    consistency_source: str = ""
 
 
-def _make_world_model(config: AriadneConfig, storage_dir: Path, seed: int) -> Any:
-    from perception.world_model import WorldModel
-
-    # Keyframe clouds go to storage_dir/keyframes (TEAM.md recording layout).
-    return WorldModel(config, storage_dir=storage_dir, rng=np.random.default_rng(seed))
+def _offline_slam(config: AriadneConfig, out: Path, seed: int, clouds: bool) -> OfflineSlam:
+    """The offline pipeline of ``ariadne map build`` with this configuration; the OctoMap
+    only when the bag has clouds (a laser-only bag maps as a laser log does)."""
+    mapping = config.mapping
+    if mapping.use_octomap and not clouds:
+        mapping = mapping.model_copy(update={"use_octomap": False})
+    cams = config.sensors.depth_cameras
+    # Keyframe clouds go to out/keyframes (TEAM.md recording layout).
+    return OfflineSlam(
+        out,
+        mapping,
+        config.slam,
+        config.registration,
+        config.map_matching,
+        sensor_height_m=float(cams[0].height_m) if cams else None,
+        rng=np.random.default_rng(seed),
+    )
 
 
 def replay_bag(
@@ -143,10 +166,8 @@ def _replay(
     flush_period_s: float = 60.0,
     progress: Callable[[int, int | None], object] | None = None,
 ) -> ReplayResult:
-    from perception.consistency import check_consistency
     from perception.grid import read_map_server
     from perception.offline import PeriodicFlush, feed, traceback_lines
-    from perception.trajectory_io import write_tum
 
     def event(kind: str, **data: Any) -> None:
         events.write(
@@ -167,66 +188,56 @@ def _replay(
     )
     primary = "scan" if "scan" in info.topics else "cloud"
     total = info.counts.get(primary)  # counts are per role
-    world = _make_world_model(config, out, seed)
-    track = _Track()
-
-    def write_files() -> None:
-        write_tum(out / "odometry.tum", track.stamps, poses_to_array(track.odom))
-        write_tum(out / "slam.tum", track.stamps, track.corrected(world))
-        world.flush(out)  # keyframes/index.jsonl, graph.g2o, map.pgm + map.yaml
+    run = _offline_slam(config, out, seed, clouds="cloud" in info.topics)
+    stamp_kind = ["header"]
 
     def step(obs: Any) -> None:
-        kf = world.update(obs)
-        track.add(obs, world)
+        stamp = obs.extras.get("ros_stamp_s")
+        if stamp is None:  # not from a bag reader: its own (relative) clock
+            stamp, stamp_kind[0] = obs.stamp_s, "bag"
+        kf = run.add(obs, stamp)
         if kf is not None and kf.id % 25 == 0:
             event("keyframe", id=kf.id, stamp_s=kf.stamp_s)
 
     end = feed(
         bag.observations(),
         step,
-        lambda: f"{bag_path}: observation {len(track.stamps) + 1}",
+        lambda: f"{bag_path}: observation {len(run) + 1}",
         stop,
-        PeriodicFlush(write_files, flush_period_s),
+        PeriodicFlush(run.write, flush_period_s),
         None if progress is None else (lambda done: progress(done, total)),
     )
     reason = end.reason
     if end.error is not None:
         # partial results are results (issue 22): keep what was read, say why it ended
         event("error", reason=reason, traceback=traceback_lines(end.error))
-        if not track.stamps:
+        if not len(run):
             raise end.error
         log.error("replay stopped early: %s", reason)
-    n_obs = len(track.stamps)
+    n_obs = len(run)
     skipped = dict(info.skipped)
     if n_obs == 0:
         raise DataError(
             f"{bag_path}: no observations (no sensor message had odometry at its stamp)"
         )
-    write_files()
+    if not reason:
+        tf = run.finish()
+        event("transients", points=tf.points_removed, keyframes=tf.by_keyframe)
+    run.write(final=True)
+    world = run.world
     keyframes = world.keyframes
     grid = world.grid()
     event("map", shape=list(grid.data.shape), occupied=int(grid.occupied().sum()))
 
-    poses_map, scans, poses_odom, ids = world.scans_for_consistency()
-    consistent: bool | None = None
-    pairs_tested = pairs_failed = 0
-    inconsistent: list[int] = []
-    c_time = 0.0
-    scans_tested = len(scans)
-    if len(scans) >= 2 and not reason:
-        res = check_consistency(poses_map, scans, poses_odom, config.consistency, ids=ids)
-        consistent = bool(res.consistent)
-        pairs_tested, pairs_failed = int(res.pairs_tested), int(res.pairs_failed)
-        inconsistent = [int(i) for i in res.inconsistent_scans]
-        c_time = float(res.time_s)
-        scans_tested = int(res.scans)
+    checked = ConsistencySummary() if reason else run.consistency(config.consistency)
     event(
         "consistency",
-        consistent=consistent,
-        scans=scans_tested,
-        pairs_tested=pairs_tested,
-        pairs_failed=pairs_failed,
-        inconsistent_scans=inconsistent,
+        consistent=checked.consistent,
+        scans=checked.scans_tested,
+        pairs_tested=checked.pairs_tested,
+        pairs_failed=checked.pairs_failed,
+        inconsistent_scans=checked.inconsistent_scans,
+        max_range_m=checked.consistency_max_range_m,
     )
 
     comparison = None
@@ -239,7 +250,8 @@ def _replay(
         (out / "comparison.json").write_text(json.dumps(comparison, indent=2))
         event("comparison", **comparison)
 
-    xy = poses_to_array(track.odom)[:, :2]
+    xy = run.odometry[:, :2]
+    tf = run.transients
     result = ReplayResult(
         bag=str(bag_path),
         out_dir=str(out),
@@ -255,12 +267,6 @@ def _replay(
         map_resolution_m=float(grid.resolution_m),
         occupied_cells=int(grid.occupied().sum()),
         free_cells=int(grid.free().sum()),
-        consistent=consistent,
-        scans_tested=scans_tested,
-        pairs_tested=pairs_tested,
-        pairs_failed=pairs_failed,
-        inconsistent_scans=inconsistent,
-        consistency_time_s=c_time,
         time_s=time.perf_counter() - t_start,
         skipped=skipped,
         comparison=comparison,
@@ -269,51 +275,16 @@ def _replay(
         observations_total=None if total is None else int(total),
         input_error=end.input_error,
         slam_failures=[dict(ev) for ev in world.slam.events],
-        stamps=track.stamp_kind,
+        stamps=stamp_kind[0],
+        observations_used=run.used,
+        transient_points_removed=tf.points_removed,
+        transient_scans_affected=tf.scans_affected,
+        transient_keyframes=dict(tf.by_keyframe),
+        **asdict(checked),
     )
-    (out / "state.json").write_text(json.dumps({"kind": "replay", **asdict(result)}, indent=2))
+    write_state(out, "replay", result)
     if reason:
         event("stopped", reason=reason, observations=n_obs, time_s=result.time_s)
     else:
         event("done", time_s=result.time_s)
     return result
-
-
-class _Track:
-    """Per observation: the bag's stamp, raw odometry, and the keyframe its SLAM pose hangs
-    off with the odometry since that keyframe (so `corrected` gives every observation at
-    the final estimate, as map build's ``trajectory.tum``)."""
-
-    def __init__(self) -> None:
-        self.stamps: list[float] = []
-        self.odom: list[Pose2] = []
-        self.ref: list[int] = []  # keyframe id (-1: before the first keyframe)
-        self.rel: list[tuple[float, float, float]] = []
-        self.stamp_kind = "header"
-
-    def add(self, obs: Any, world: Any) -> None:
-        stamp = obs.extras.get("ros_stamp_s")
-        if stamp is None:  # not from a bag reader: its own (relative) clock
-            stamp, self.stamp_kind = obs.stamp_s, "bag"
-        self.stamps.append(float(stamp))
-        self.odom.append(obs.T_odom_base)
-        kfs = world.keyframes
-        if len(kfs):
-            kf = kfs[len(kfs) - 1]
-            self.ref.append(int(kf.id))
-            d = kf.T_odom_base.between(obs.T_odom_base)
-            self.rel.append((d.x, d.y, d.theta))
-        else:
-            self.ref.append(-1)
-            self.rel.append((0.0, 0.0, 0.0))
-
-    def corrected(self, world: Any) -> np.ndarray:
-        """(N, 3) every observation at the current SLAM estimate (map frame)."""
-        P = world.slam.poses()
-        out = np.empty((len(self.stamps), 3))
-        for i, (k, rel) in enumerate(zip(self.ref, self.rel, strict=True)):
-            if k < 0:  # no keyframe yet: the map frame is the odometry frame at the start
-                out[i] = self.odom[i].as_array()
-            else:
-                out[i] = (Pose2.from_array(P[k]) @ Pose2(*rel)).as_array()
-        return out

@@ -29,7 +29,7 @@ class TransientFilterConfig(StrictModel):
     reads longer than its distance + ``see_through_margin_m``), no endpoint of another time
     lies within ``confirm_radius_m`` of it, and it lies in a run of beam-adjacent such
     endpoints at most ``max_run_length_m`` long (a person, not a wall). Used by
-    :func:`perception.world_model.build_map_from_log` only, never on a live mission.
+    :func:`perception.offline_slam.build_map_from_log` only, never on a live mission.
     """
 
     enabled: bool = Field(True, description="apply the filter in offline map building")

@@ -96,6 +96,33 @@ def relative_pose_error(
     )
 
 
+def relations_from_reference(
+    reference: Trajectory, relations: Sequence[Relation], tolerance_s: float = 0.01
+) -> list[Relation]:
+    """The stamp pairs of ``relations`` with the motion ``reference`` makes between them:
+    ground truth taken from another trajectory (e.g. how far ``replay``'s trajectory is from
+    ``map build``'s on the same data, over the published relations' pairs). Pairs whose
+    stamps the reference does not hold within ``tolerance_s`` are left out.
+
+    :raises DataError: no pair matched the reference.
+    """
+    t1 = np.array([r.stamp1_s for r in relations])
+    t2 = np.array([r.stamp2_s for r in relations])
+    i1 = match_stamps(reference.stamps_s, t1, tolerance_s)
+    i2 = match_stamps(reference.stamps_s, t2, tolerance_s)
+    out = [
+        Relation(r.stamp1_s, r.stamp2_s, reference.pose(int(a)).between(reference.pose(int(b))))
+        for r, a, b in zip(relations, i1, i2, strict=True)
+        if a >= 0 and b >= 0
+    ]
+    if not out:
+        raise DataError(
+            f"none of the {len(relations)} relations matched a reference stamp within "
+            f"{tolerance_s} s"
+        )
+    return out
+
+
 @dataclass(slots=True)
 class AbsoluteError:
     """Position error of an estimate against ground truth at the same instants."""

@@ -495,6 +495,9 @@ class ScanDataset:
     :param ids: N ids (scan index in the log, g2o vertex id, keyframe id).
     :param odometry_source: how ``poses_odom`` was obtained.
     :param skipped_lines, skip_reasons, nonfinite_ranges: from the reader.
+    :param virtual_scans: the scans are depth clouds' virtual scans (recordings), not laser
+        scans (the consistency test's range differs: `perception.offline_slam.
+        offline_consistency_config`).
     """
 
     path: Path
@@ -507,6 +510,7 @@ class ScanDataset:
     skipped_lines: int = 0
     skip_reasons: dict[str, int] = field(default_factory=dict)
     nonfinite_ranges: int = 0
+    virtual_scans: bool = False
 
 
 def load_scan_dataset(
@@ -576,4 +580,5 @@ def _load_recording(directory: Path, source: str) -> ScanDataset:
         np.array([k.T_odom_base.as_array() for k in sel]).reshape(-1, 3),
         [s for s in scans if s is not None], [k.id for k in sel],
         "keyframe odometry poses" + (" (virtual scans)" if use_virtual else " (lidar scans)"),
+        virtual_scans=bool(use_virtual),
     )  # fmt: skip

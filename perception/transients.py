@@ -19,7 +19,7 @@ observed; a person stands in a place only for a while, and beams of other times 
 Removed beams get ``NaN`` range (invalid in :meth:`LaserScan.valid_mask`; the occupancy grid
 drops NaN beams, so no free space is carved along them); beam indexing is kept.
 
-Used by :func:`perception.world_model.build_map_from_log` after the final optimisation,
+Used by :func:`perception.offline_slam.build_map_from_log` after the final optimisation,
 never on a live mission (the evidence needs the whole log). Configuration:
 :class:`perception.config.TransientFilterConfig` (``mapping.transients``).
 """

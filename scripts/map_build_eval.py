@@ -49,8 +49,8 @@ def corrected_relations(corrected_log: Path, raw_dir: Path, out: Path) -> Path:
     """Relations between raw-log IPC stamps from the corrected log's poses."""
     from perception.evaluation import match_stamps
     from perception.logs import read_carmen
+    from perception.offline_slam import ipc_stamps
     from perception.trajectory_io import read_tum
-    from perception.world_model import ipc_stamps
 
     cor = read_carmen(corrected_log)
     raw_path = DATA / "fr079.clf.bz2"

@@ -16,8 +16,6 @@ import typer
 
 from mission.commands.common import positive
 
-#: Consist's default maximum range for laser logs (HypothesisTesterOptions.maxRange).
-LASER_LOG_MAX_RANGE_M = 8.0
 #: Occupancy resolution of the map the path is planned on.
 PLAN_RESOLUTION_M = 0.1
 
@@ -103,13 +101,14 @@ def run_check(
     """
     from perception.consistency import check_consistency
     from perception.logs import load_scan_dataset
+    from perception.offline_slam import offline_consistency_config
 
     data = load_scan_dataset(dataset, odometry_log=odometry_log, source=source)
-    if max_range_m is None:
-        max_range_m = (
-            config.consistency.max_range_m if data.kind == "recording" else LASER_LOG_MAX_RANGE_M
-        )
-    cfg = config.consistency.model_copy(update={"max_range_m": float(max_range_m)})
+    # laser scans (logs, map build / replay outputs) at Consist's 8 m, depth virtual scans
+    # at consistency.max_range_m: the settings map build and replay test their maps with
+    cfg = offline_consistency_config(config.consistency, data.virtual_scans)
+    if max_range_m is not None:
+        cfg = cfg.model_copy(update={"max_range_m": float(max_range_m)})
     path_xy = None
     length = None
     if from_xy is not None or to_xy is not None:
@@ -199,8 +198,8 @@ def register(app: typer.Typer) -> None:
             typer.Option(
                 "--max-range",
                 callback=positive,
-                help="Max range, m (default: 8 for laser logs, consistency.max_range_m for "
-                "recordings).",
+                help="Max range, m (default: 8 for laser scans -- logs, map build and replay"
+                " outputs --, consistency.max_range_m for depth virtual scans).",
             ),
         ] = None,
         odometry_log: Annotated[

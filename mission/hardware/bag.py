@@ -31,9 +31,11 @@ from mission.hardware.ros2_convert import (
     odometry_to_pose2,
     pointcloud2_to_xyz,
     reexpress_scan,
+    s_to_sec_nanosec,
     stamp_to_s,
     transform_points,
     xyzrpy_to_matrix,
+    yaw_to_quaternion,
 )
 from perception.errors import DataError
 from perception.geometry import FloatArray, Pose2, poses_to_array
@@ -438,3 +440,125 @@ def _header_stamp(msg: Any, t_ns: int) -> float:
         if s > 0:
             return s
     return t_ns * 1e-9
+
+
+# --- writing: a laser log as a bag -------------------------------------------------------
+
+
+@dataclass
+class LogBagSummary:
+    """What `write_bag_from_log` wrote."""
+
+    log: str
+    bag: str
+    ros1: bool
+    scans: int
+    odometry: int
+    #: header stamps: ``ipc`` (the log's IPC stamps, what ``.relations`` refer to) or
+    #: ``reader`` (`perception.logs` stamps); bag receive times are the logger stamps
+    stamps: str
+
+
+def write_bag_from_log(
+    log_path: str | Path,
+    bag_path: str | Path,
+    ros1: bool | None = None,
+    odom_topic: str = "/odom",
+    scan_topic: str = "/scan",
+    frame: str = "laser",
+) -> LogBagSummary:
+    """Write a CARMEN log (`perception.logs.read_carmen`) as a ROS 1 ``.bag`` or a ROS 2 bag
+    directory (rosbags), for ``ariadne replay``.
+
+    Per laser record, at its logger time: ``nav_msgs/Odometry`` on ``odom_topic`` (frame
+    ``odom``, ``child_frame_id`` ``frame``) with the laser pose the log states (raw odometry
+    composed with the laser offset: the pose map build uses), then ``sensor_msgs/LaserScan``
+    on ``scan_topic`` in ``frame`` (REP 117: no-return beams ``inf``; ``range_min`` /
+    ``range_max`` from the reader, so the same beams are valid). Header stamps are the log's
+    IPC stamps when every laser line has one (`perception.offline_slam.log_stamps`), so both
+    ``map build`` and ``replay`` TUM files carry them. Ranges and angles are float32 as in
+    the messages (sub-micrometre differences from the log's values).
+
+    :param ros1: ROS 1 bag; default: when ``bag_path`` ends in ``.bag``.
+    :raises DataError: unreadable log (as `read_carmen`), or ``bag_path`` already exists.
+    """
+    from rosbags.typesys import Stores, get_typestore
+
+    from perception.logs import read_carmen
+    from perception.offline_slam import log_stamps
+
+    src, dst = Path(log_path), Path(bag_path)
+    ros1 = dst.suffix == ".bag" if ros1 is None else bool(ros1)
+    if dst.exists():
+        raise DataError(f"{dst}: already exists (a bag is never overwritten)")
+    carmen = read_carmen(src)
+    recs = carmen.scans
+    stamps, stamp_kind = log_stamps(src, recs)
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    T = ts.types
+    writer: Any
+    if ros1:
+        from rosbags.rosbag1 import Writer as Writer1
+
+        writer = Writer1(dst)
+    else:
+        from rosbags.rosbag2 import Writer as Writer2
+
+        writer = Writer2(dst, version=8)
+
+    has_seq = "seq" in getattr(T["std_msgs/msg/Header"], "__dataclass_fields__", {})
+
+    def header(t_s: float, frame_id: str) -> Any:
+        sec, nsec = s_to_sec_nanosec(t_s)
+        stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+        if has_seq:
+            return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame_id)
+        return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+
+    def ser(msg: Any, msgtype: str) -> Any:
+        return ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
+
+    zero3 = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    twist = T["geometry_msgs/msg/TwistWithCovariance"](
+        twist=T["geometry_msgs/msg/Twist"](linear=zero3, angular=zero3), covariance=np.zeros(36)
+    )
+    last_ns = 0
+    with writer:
+        c_odom = writer.add_connection(odom_topic, ROLE_TYPES["odom"], typestore=ts)
+        c_scan = writer.add_connection(scan_topic, ROLE_TYPES["scan"], typestore=ts)
+        for r, t_head in zip(recs, stamps, strict=True):
+            # receive time: the logger's clock, never before the previous message
+            t_ns = max(round(float(r.stamp_s) * 1e9), last_ns, 1)
+            last_ns = t_ns
+            p = r.pose
+            qx, qy, qz, qw = yaw_to_quaternion(p.theta)
+            pose = T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=p.x, y=p.y, z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+            )
+            odom = T["nav_msgs/msg/Odometry"](
+                header=header(float(t_head), "odom"),
+                child_frame_id=frame,
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+                twist=twist,
+            )
+            writer.write(c_odom, t_ns, ser(odom, ROLE_TYPES["odom"]))
+            scan = r.scan
+            a = np.asarray(scan.angles_rad, dtype=np.float64)
+            inc = float((a[-1] - a[0]) / (a.size - 1)) if a.size > 1 else 0.0
+            ranges = np.asarray(scan.ranges_m, dtype=np.float32).copy()
+            ranges[~scan.valid_mask()] = np.inf
+            msg = T["sensor_msgs/msg/LaserScan"](
+                header=header(float(t_head), frame),
+                angle_min=float(a[0]) if a.size else 0.0,
+                angle_max=float(a[-1]) if a.size else 0.0,
+                angle_increment=inc,
+                time_increment=0.0,
+                scan_time=0.0,
+                range_min=float(scan.range_min_m),
+                range_max=float(scan.range_max_m),
+                ranges=ranges,
+                intensities=np.zeros(0, dtype=np.float32),
+            )
+            writer.write(c_scan, t_ns, ser(msg, ROLE_TYPES["scan"]))
+    return LogBagSummary(str(src), str(dst), ros1, len(recs), len(recs), stamp_kind)

@@ -259,7 +259,7 @@ def test_build_reports_progress_and_stops_when_asked(synthetic_log, tmp_path: Pa
     """The library side of the command's progress bar and Ctrl-C: ``progress(done, total)``
     after every scan, ``stop()`` polled after every scan."""
     from mission.commands.replay_cmd import offline_progress
-    from perception.world_model import build_map_from_log
+    from perception.offline_slam import build_map_from_log
 
     log, _ = synthetic_log
     seen: list[tuple[int, int]] = []

@@ -10,8 +10,8 @@ from perception.config import MapMatchingConfig
 from perception.evaluation import relative_pose_error
 from perception.logs import read_carmen
 from perception.map_matching import build_map_matching, map_matching_run
+from perception.offline_slam import ipc_stamps
 from perception.trajectory_io import Trajectory, read_relations
-from perception.world_model import ipc_stamps
 
 pytestmark = pytest.mark.data
 

@@ -145,8 +145,8 @@ def test_aces_first_940_s_build_is_consistent(data_dir: Path, tmp_path: Path) ->
     from perception.consistency import check_consistency
     from perception.evaluation import relative_pose_error
     from perception.logs import load_scan_dataset
+    from perception.offline_slam import build_map_from_log
     from perception.trajectory_io import read_relations, read_tum
-    from perception.world_model import build_map_from_log
 
     carmen = data_dir / "carmen"
     built = build_map_from_log(_log_head(carmen / "aces.clf.bz2", 9500, tmp_path), tmp_path / "map")
@@ -179,8 +179,8 @@ def test_mit_csail_fast_turns_and_first_loop(data_dir: Path, tmp_path: Path) -> 
     every scan between keyframes is registered to its keyframes' local map.
     """
     from perception.evaluation import relative_pose_error
+    from perception.offline_slam import build_map_from_log
     from perception.trajectory_io import read_relations, read_tum
-    from perception.world_model import build_map_from_log
 
     carmen = data_dir / "carmen"
     built = build_map_from_log(

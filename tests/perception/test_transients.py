@@ -113,7 +113,7 @@ def test_build_map_from_log_removes_the_person(tmp_path) -> None:
     scans written to disk and from the map; the counts are in the result."""
     from perception.grid import read_map_server
     from perception.keyframes import KeyframeStore
-    from perception.world_model import build_map_from_log
+    from perception.offline_slam import build_map_from_log
 
     rng = np.random.default_rng(5)
     walls = ring_world()
