@@ -136,6 +136,8 @@ class OfflineSlam:
         self._scans: list[LaserScan | None] = []
         self._kf_of: list[int] = []
         self._made: list[bool] = []
+        #: the localization in a held place the pose followed then (`WorldModel.held`)
+        self._held: list[tuple[int, Pose2, Pose2] | None] = []
         self.used = 0
         self.transients = TransientSummary()
 
@@ -156,6 +158,7 @@ class OfflineSlam:
         prev = self._kf_of[-1] if self._kf_of else -1
         self._kf_of.append(int(kf.id) if kf is not None else prev)
         self._made.append(kf is not None)
+        self._held.append(self.world.held if kf is None else None)
         self.stamps.append(float(stamp_out_s))
         p = obs.T_odom_base
         self._odom.append((p.x, p.y, p.theta))
@@ -203,7 +206,9 @@ class OfflineSlam:
 
     def corrected(self, register: bool = False) -> FloatArray:
         """(N, 3) every observation at the current SLAM estimate, map frame: the nearer (in
-        time) of the keyframes before and after it composed with the odometry between them;
+        time) of the keyframes before and after it composed with the odometry between them
+        (after a localization in a held place, `WorldModel.held`: that node's pose composed
+        with the localization and the odometry since, as the mission's pose was);
         with ``register`` (graph SLAM with scan matching), each observation that did not
         make a keyframe is then registered to the local map of the keyframes around it
         (`perception.scan_matching.register_to_keyframes`: the odometry between keyframes
@@ -218,6 +223,14 @@ class OfflineSlam:
         out = odom.copy()
         nearest = np.full(n, -1, dtype=np.int64)
         for i in range(n):
+            held = self._held[i]
+            if held is not None:  # localized in a held place: the pose follows node j
+                j, T_j_base, odom_then = held
+                T = Pose2.from_array(P[j]) @ T_j_base @ odom_then.between(Pose2.from_array(odom[i]))
+                out[i] = T.as_array()
+                if self._scans[i] is not None:
+                    nearest[i] = j
+                continue
             k = self._kf_of[i]
             if k < 0:
                 continue

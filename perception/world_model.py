@@ -218,6 +218,13 @@ class WorldModel:
         return self.slam.pose(last.id) @ last.T_odom_base.inverse()
 
     @property
+    def held(self) -> tuple[int, Pose2, Pose2] | None:
+        """The last localization in a place the graph already holds, when newer than the
+        last keyframe: ``(node j, T_j_base then, T_odom_base then)``, else ``None``
+        (`PoseGraphSlam.localize`; the pose follows node j until the next keyframe)."""
+        return self._anchor
+
+    @property
     def slam_version(self) -> int:
         """Changes whenever the pose graph's estimate changes (keyframe poses may have moved)."""
         return int(self.slam.version)
