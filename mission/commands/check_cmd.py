@@ -34,6 +34,10 @@ class CheckReport:
     skipped_lines: int = 0
     skip_reasons: dict[str, int] = field(default_factory=dict)
     nonfinite_ranges: int = 0
+    #: what was tested and how: the dataset (`perception.logs.ScanDataset`) and the
+    #: consistency settings (for ``--explain``)
+    data: Any = None
+    config: Any = None
 
     def to_dict(self) -> dict[str, Any]:
         out = self.result.summary()
@@ -124,8 +128,53 @@ def run_check(
     )
     return CheckReport(
         str(dataset), data.kind, data.odometry_source, len(data.scans), cfg.max_range_m, result,
-        length, data.skipped_lines, data.skip_reasons, data.nonfinite_ranges,
+        length, data.skipped_lines, data.skip_reasons, data.nonfinite_ranges, data, cfg,
     )  # fmt: skip
+
+
+def explain_report(
+    report: CheckReport, out: Path, scan: int | None = None, max_plots: int = 100
+) -> dict[str, Any]:
+    """``--explain``: every failing pair of the test (or, with ``scan``, every pair of that
+    scan the test tested) explained (`perception.consistency.explain`): which points of one
+    scan lie in the other's free space, how far, the pair's z-score; ``out/explain.json``
+    lists them (largest z first) and ``out/pair_A_B.png`` plots the first ``max_plots``.
+
+    :returns: the JSON object written.
+    :raises InputError: ``scan`` was not tested.
+    """
+    import json
+
+    from perception.consistency.explain import PairExplainer, plot_pair
+
+    res, data = report.result, report.data
+    out.mkdir(parents=True, exist_ok=True)
+    explainer = PairExplainer(data.poses_map, data.scans, data.ids, res, report.config)
+    failing = sorted(
+        (explainer.explain(int(a), int(b)) for a, b in res.failed_pairs), key=lambda e: -e.z
+    )
+    shown = failing if scan is None else explainer.pairs_of(int(scan))
+    name = Path(report.dataset).name
+    plots = []
+    for e in shown[:max_plots]:
+        path = out / f"pair_{e.scan_a}_{e.scan_b}.png"
+        plot_pair(e, path, name)
+        plots.append(path.name)
+    doc: dict[str, Any] = {
+        "dataset": report.dataset,
+        "consistent": res.consistent,
+        "pairs_tested": res.pairs_tested,
+        "pairs_failed": res.pairs_failed,
+        "inconsistent_scans": list(res.inconsistent_scans),
+        "max_range_m": report.max_range_m,
+        "failing_pairs": [e.summary() for e in failing],
+        "scan": scan,
+        "scan_pairs": None if scan is None else [e.summary(points=True) for e in shown],
+        "plots": plots,
+        "plots_left_out": max(len(shown) - max_plots, 0),
+    }
+    (out / "explain.json").write_text(json.dumps(doc, indent=1))
+    return doc
 
 
 def plot_report(report: CheckReport, poses_map: Any, scans: Any, ids: Any, out: Path) -> None:
@@ -213,6 +262,22 @@ def register(app: typer.Typer) -> None:
         source: Annotated[
             str, typer.Option("--source", help="Recordings: auto, virtual or scan.")
         ] = "auto",
+        explain: Annotated[
+            Path | None,
+            typer.Option(
+                "--explain",
+                help="Directory for explain.json and a plot per failing pair (with --scan:"
+                " per pair of that scan): the points of one scan in the other's free space,"
+                " their distances, the pair's z-score.",
+            ),
+        ] = None,
+        scan: Annotated[
+            int | None,
+            typer.Option("--scan", min=0, help="With --explain: explain this scan's pairs."),
+        ] = None,
+        max_plots: Annotated[
+            int, typer.Option("--max-plots", min=0, help="With --explain: at most this many plots.")
+        ] = 100,
     ) -> None:
         """Test a map for consistency (Mazuran et al. 2014); path-local with --from/--to."""
         from mission.commands.common import load_config_option, print_json
@@ -227,8 +292,22 @@ def register(app: typer.Typer) -> None:
 
             data = load_scan_dataset(dataset, odometry_log=odometry_log, source=source)
             plot_report(report, data.poses_map, data.scans, data.ids, plot)
+        explained = None
+        if scan is not None and explain is None:
+            from perception.errors import InputError
+
+            raise InputError("--scan N needs --explain DIR")
+        if explain is not None:
+            explained = explain_report(report, explain, scan, max_plots)
         if json_out:
-            print_json(report.to_dict())
+            doc = report.to_dict()
+            if explained is not None:
+                doc["explain"] = {
+                    "dir": str(explain),
+                    "failing_pairs": explained["failing_pairs"],
+                    "plots": len(explained["plots"]),
+                }
+            print_json(doc)
             return
         res = report.result
         verdict = "CONSISTENT" if res.consistent else "INCONSISTENT"
@@ -248,3 +327,19 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"malformed lines skipped: {report.skip_reasons}")
         if plot is not None:
             typer.echo(f"plot: {plot}")
+        if explained is not None:
+            worst = explained["failing_pairs"][:3]
+            typer.echo(
+                f"explain: {explain}/explain.json, {len(explained['plots'])} pair plots"
+                + (
+                    f" (+{explained['plots_left_out']} not plotted)"
+                    if explained["plots_left_out"]
+                    else ""
+                )
+            )
+            for p in worst:
+                typer.echo(
+                    f"  scans {p['scans'][0]}/{p['scans'][1]}: z {p['z']:.1f}, mean"
+                    f" {p['mean_distance_m']:.3f} m over {p['points_used']} points, max"
+                    f" {p['max_distance_m']:.2f} m"
+                )
