@@ -22,10 +22,13 @@ Entities (map frame == start frame, metres, z up; `ENTITIES` lists them):
 - ``tree``: the tree as text (status and feedback of every node), whenever it changes;
 - ``plots/...``: distance home, consistency statistics; ``log/events``: the event log.
 
-The executive's thread only queues what it gets (a few microseconds, `rerun_observer`); a
-worker thread makes the Rerun calls, so neither the import of Rerun nor its calls (each one
-releases and re-takes the GIL, which its own threads also take) stall a tick. The worker
-wakes at most every ``WORKER_POLL_S`` and handles what queued meanwhile. Per-tick data (the
+For a mission, `rerun_observer` runs the logger in a child process
+(`mission.telemetry_process`): the executive's thread only appends each message to a list
+(and every 0.1 s of wall time hands the list to a sender thread that pickles it into a pipe),
+so neither the import of Rerun (with pyarrow, ~0.5 s of CPU) nor its calls and encoding
+(each call releases and re-takes the GIL, which Rerun's own threads also take) stall a tick
+or compete for the mission's GIL; they run on another core. A writer that fails is one
+warning line, never the mission's end. Per-tick data (the
 pose of every tick, the trajectories' rows, the tree, the plots) is buffered and sent in
 columns (`rerun.send_columns`), one call per entity every ``batch_period_s`` of mission
 time: each Rerun call costs tens of microseconds whatever it carries. The map is logged
@@ -39,8 +42,9 @@ from __future__ import annotations
 import logging
 import math
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -63,6 +67,7 @@ from mission.telemetry import (
     TreeNode,
     downsample_cloud,
 )
+from mission.telemetry_process import ProcessObserver
 from perception.geometry import FloatArray, Pose2
 
 log = logging.getLogger(__name__)
@@ -188,10 +193,36 @@ class _Trajectory:
             self.points = self.points[-1:]
 
 
-def rerun_observer(*args: Any, **kwargs: Any) -> ThreadedObserver:
-    """A `RerunLogger` (same parameters) run in a worker thread of its own: the executive
-    only queues, the worker makes the Rerun calls, waking at most every `WORKER_POLL_S`."""
-    return ThreadedObserver(RerunLogger(*args, **kwargs), poll_s=WORKER_POLL_S)
+def rerun_observer(
+    rrd_path: Path | str | None = None, *, process: bool = True, **kwargs: Any
+) -> BaseObserver:
+    """A `RerunLogger` (same parameters) for a mission.
+
+    :param process: run it in a child process (`mission.telemetry_process`): the mission's
+        thread only hands the telemetry over, the import of Rerun, its calls and its
+        encoding run on another core with a GIL of their own. ``False``: in a worker thread
+        of the mission's process (`ThreadedObserver`, waking at most every `WORKER_POLL_S`).
+    """
+    if not process:
+        return ThreadedObserver(RerunLogger(rrd_path, **kwargs), poll_s=WORKER_POLL_S)
+    return ProcessObserver(
+        f"{__name__}:RerunLogger",
+        {"rrd_path": rrd_path, **kwargs},
+        prepare=for_rerun,
+        name=f"Rerun writer ({rrd_path or kwargs.get('connect_url') or 'viewer'})",
+    )
+
+
+def for_rerun(method: str, item: Any) -> Any:
+    """What of a telemetry message a `RerunLogger` in another process needs (what is
+    pickled for it): `MissionStart` without the tree spec and with only the robot's radius
+    of the configuration, `KeyframeAdded` without its scan; the rest as it is."""
+    if isinstance(item, MissionStart):
+        robot = SimpleNamespace(radius_m=float(item.config.robot.radius_m))
+        return replace(item, spec=None, config=SimpleNamespace(robot=robot))
+    if isinstance(item, KeyframeAdded) and item.scan is not None:
+        return replace(item, scan=None)
+    return item
 
 
 class RerunLogger(BaseObserver):
@@ -260,7 +291,7 @@ class RerunLogger(BaseObserver):
         self._next_tree = -math.inf
         self._traj = {n: _Trajectory(n) for n in TRAJECTORIES}
         self._next_traj = -math.inf
-        self._plan: Any = None
+        self._plan: tuple[float, int, float] | None = None  # the last logged, by value
         # x, y, theta of each keyframe as last logged (NaN: none logged), map frame
         self._kf_pose = np.full((0, 3), np.nan)
         self._steps: list[RewindStepped] = []
@@ -338,8 +369,11 @@ class RerunLogger(BaseObserver):
             self._tree_t.append(s.t)
             self._tree_tick.append(s.tick)
             self._tree_texts.append(tree_text(self._tree, s.nodes, s.tip))
-        if s.plan is not self._plan:
-            self._plan = s.plan
+        # a new plan by what it is, not by identity: snapshots that crossed a process
+        # boundary in different batches hold equal copies of the same plan
+        plan = None if s.plan is None else (s.plan.t, s.plan.map_version, s.plan.length_m)
+        if plan != self._plan:
+            self._plan = plan
             self._log_plan(s)
         if s.t >= self._next_traj:
             self._next_traj = s.t + TRAJECTORY_PERIOD_S
@@ -654,13 +688,23 @@ class RerunLogger(BaseObserver):
         self.close()
 
     def close(self) -> None:
-        """Flush and finalise the file (its footer); a spawned viewer keeps running."""
+        """Send what is still buffered (the per-tick columns, the last map), flush and
+        finalise the file (its footer); a spawned viewer keeps running. Also what a mission
+        that died without `MissionEnd` gets (`mission.telemetry_process`)."""
         if self.rec is None:
             return
         try:
-            self.rec.flush()
-            if self._own_stream:
-                self.rec.disconnect()
+            try:
+                for traj in self._traj.values():
+                    traj.sample(self._t, self._tick)
+                self.flush()
+                if self._map_waiting is not None:
+                    self._log_map(self._map_waiting)
+                    self._map_waiting = None
+            finally:
+                self.rec.flush()
+                if self._own_stream:
+                    self.rec.disconnect()
         finally:
             if self._own_stream:
                 self.rec = None

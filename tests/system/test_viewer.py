@@ -13,8 +13,13 @@ existed), with the same poses, map and clouds.
 from __future__ import annotations
 
 import itertools
+import json
+import os
 import shutil
+import signal
 import subprocess
+import sys
+import time
 import urllib.parse
 from pathlib import Path
 from typing import Any
@@ -161,6 +166,111 @@ def test_mission_rrd_loads_with_rerun(mission: tuple[Path, Any]) -> None:
     rrd = directory / "mission.rrd"
     assert rrd.is_file()
     _check_rrd(rrd, directory, result.ticks, live=True)
+
+
+def _ariadne_run(record: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "mission.cli",
+        "run",
+        "--world",
+        "office",
+        "--seed",
+        "1",
+        "--record",
+        str(record),
+        "--json",
+        *extra,
+    ]
+
+
+def _writer_running(rrd: Path) -> bool:
+    """A ``mission.telemetry_process`` for ``rrd`` is still running (its name in argv)."""
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            argv = cmdline.read_bytes()
+        except OSError:
+            continue
+        if b"mission.telemetry_process" in argv and str(rrd).encode() in argv:
+            return True
+    return False
+
+
+def _robot_rows(rrd: Path) -> tuple[list[int], list[str]]:
+    """The ticks of the robot's poses and the event-log texts of a (possibly unfinished)
+    file, read with Rerun's own reader."""
+    chunks = _chunks(rrd)
+    texts = [t[0] for t in _column(chunks.get("/log/events", []), "TextLog:text")]
+    return _column(chunks["/world/robot"], "tick"), texts
+
+
+def test_a_killed_mission_leaves_a_loadable_rrd(tmp_path: Path) -> None:
+    """The mission process dies (``--crash-at``: ``os._exit``, no cleanup, like SIGKILL): the
+    rrd writer, a process of its own, sees the pipe close and finishes the file with what it
+    was handed (up to the last tenth of a second)."""
+    d = tmp_path / "D"
+    proc = subprocess.run(
+        _ariadne_run(d, "--explore-time", "30", "--crash-at", "6"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 137, proc.stderr[-2000:]
+    rrd = d / "mission.rrd"
+    deadline = time.monotonic() + 120.0
+    while _writer_running(rrd) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _writer_running(rrd)
+    verify = subprocess.run(
+        [*rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=300
+    )
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    ticks, texts = _robot_rows(rrd)
+    # every tick up to the crash (the TUM files were flushed then), less what was still
+    # waiting to be handed over (at most 0.1 s of wall time: a few ticks)
+    recorded = len(read_tum(d / "slam.tum").poses)
+    assert recorded >= 50 and recorded - 25 <= len(ticks) <= recorded
+    assert ticks == list(range(1, len(ticks) + 1))
+    assert not any(t.startswith("mission ended") for t in texts)
+
+
+def test_ctrl_c_ends_the_mission_and_leaves_a_complete_rrd(tmp_path: Path) -> None:
+    """Ctrl-C (SIGINT to the terminal's process group): the mission ends in order and waits
+    for its rrd writer, which the signal does not reach (a session of its own)."""
+    d = tmp_path / "D"
+    proc = subprocess.Popen(
+        _ariadne_run(d, "--explore-time", "30"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group: the "terminal" the test presses in
+    )
+    try:
+        deadline = time.monotonic() + 300.0
+        slam = d / "slam.tum"
+        while time.monotonic() < deadline and proc.poll() is None:
+            if slam.is_file() and slam.read_text().count("\n") >= 60:  # 3 s of mission
+                break
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    result = json.loads(out)
+    assert result["outcome"] == "aborted" and "interrupted" in result["reason"], err[-2000:]
+    assert "failed" not in err  # no writer warning
+    rrd = d / "mission.rrd"
+    assert not _writer_running(rrd)
+    verify = subprocess.run(
+        [*rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=300
+    )
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    ticks, texts = _robot_rows(rrd)
+    assert ticks == list(range(1, result["ticks"] + 1))
+    assert any(t.startswith("mission ended: aborted (interrupted") for t in texts)
 
 
 def test_view_rebuilds_the_rrd_of_an_older_recording(
