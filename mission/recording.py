@@ -6,8 +6,11 @@ world model: ``<id:06d>.pcd`` + ``index.jsonl``), ``graph.g2o``, ``map.pgm`` + `
 (rewritten periodically by `WorldModel.flush`), ``state.json`` (rewritten atomically:
 mission context, simulator physical state — what `ariadne resume` needs).
 
-Every line is flushed as it is written, so a process that dies leaves a readable
-directory; a truncated last line is skipped by the readers.
+The streams (events, trajectories) are buffered and reach the OS at least every
+`FLUSH_PERIOD_S` of wall time (checked at each line; `Recorder.flush` and `close` at once), so
+a process that dies leaves a readable directory that lacks at most the last
+`FLUSH_PERIOD_S` of lines; a truncated last line is skipped by the readers. (A write call per
+line — three TUM lines a tick — cost more than the line itself.)
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from perception.trajectory_io import append_tum_line
 log = logging.getLogger(__name__)
 
 STATE_NAME = "state.json"
+#: buffered lines reach the OS at least this often, wall s (what a killed process may lose)
+FLUSH_PERIOD_S = 0.5
 EVENTS_NAME = "events.jsonl"
 
 
@@ -48,8 +53,8 @@ class Recorder:
         self.directory.mkdir(parents=True, exist_ok=True)
         self._files: dict[str, IO[str]] = {}
         for name in (EVENTS_NAME, "odometry.tum", "slam.tum", "ground_truth.tum"):
-            # line buffered: every line reaches the OS as soon as it is complete
-            self._files[name] = (self.directory / name).open("a", buffering=1)
+            self._files[name] = (self.directory / name).open("a", buffering=1 << 16)
+        self._next_flush = time.monotonic() + FLUSH_PERIOD_S
         self.events_written = 0
         self.closed = False
 
@@ -75,6 +80,7 @@ class Recorder:
         row.update(_jsonable(fields or {}))
         self._files[EVENTS_NAME].write(json.dumps(row, allow_nan=False, default=str) + "\n")
         self.events_written += 1
+        self._flush_due()
 
     def trajectory(
         self, stamp_s: float, odom: Pose2, slam: Pose2 | None, ground_truth: Pose2 | None
@@ -87,8 +93,19 @@ class Recorder:
             append_tum_line(self._files["slam.tum"], stamp_s, slam)
         if ground_truth is not None:
             append_tum_line(self._files["ground_truth.tum"], stamp_s, ground_truth)
+        self._flush_due()
+
+    def _flush_due(self) -> None:
+        """Hand the buffered lines to the OS when `FLUSH_PERIOD_S` has passed (no fsync:
+        what reached the OS survives the process)."""
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._next_flush = now + FLUSH_PERIOD_S
+            for f in self._files.values():
+                f.flush()
 
     def flush(self) -> None:
+        """Every buffered line to the OS and the disk (fsync)."""
         for f in self._files.values():
             if not f.closed:
                 f.flush()
