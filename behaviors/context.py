@@ -217,15 +217,18 @@ class MissionContext:
             self.homing_mode = mode
             self.log("homing_decision", mode=mode, reason=reason)
 
-    def pose_estimate(self, world: Any) -> Pose2:
+    def pose_estimate(self, world: Any, slam: Pose2 | None = None) -> Pose2:
         """Best estimate of the robot pose in the start frame.
 
         While rewinding, the rewinder's ICP-corrected pose (odometry frame == start frame)
         replaces the SLAM pose, which is not trusted then (homing paper III-C).
+
+        :param slam: ``world.pose()`` when the caller already has it (saves composing it
+            again).
         """
         if self.homing_mode == "rewind" and self.rewind_pose is not None:
             return self.rewind_pose
-        pose: Pose2 = world.pose()
+        pose: Pose2 = world.pose() if slam is None else slam
         return pose
 
     def distance_home_m(self, world: Any) -> float:

@@ -523,7 +523,7 @@ class Executive:
 
     def _snapshot(self, obs: Any, slam: Pose2, gt: Pose2 | None) -> TickSnapshot:
         m, world = self.mission, self.world
-        estimate = m.pose_estimate(world)
+        estimate = m.pose_estimate(world, slam)
         checks = m.consistency_checks
         if len(checks) != self._checks_seen:
             self._checks_seen = len(checks)
