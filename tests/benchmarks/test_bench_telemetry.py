@@ -1,27 +1,30 @@
-"""Telemetry overhead: a mission's CPU time with the whole telemetry vs with none.
+"""Telemetry overhead: a mission's wall time (the issue's measure) and CPU time with the
+whole telemetry vs with none.
 
 Issue 17: the telemetry (snapshot per tick, typed events, the recording's events and
-trajectories, ``mission.rrd``) adds at most 5 % to a mission with the viewer off.
+trajectories, ``mission.rrd``) adds at most 5 % to a mission's wall time with the viewer off.
 
-Each run is a fresh process (so Rerun's import, made by the telemetry, is counted) that runs
-the acceptance mission (office, seed 1, 60 s of exploration, default tree, home by map);
-its CPU time (all threads: the Rerun worker's and Rerun's own included) from just before
-`run_mission` to its end is compared. ``none`` detaches every observer (no snapshot is
+Each run is a fresh process that runs the acceptance mission (office, seed 1, 60 s of
+exploration, default tree, home by map). ``none`` detaches every observer (no snapshot is
 built); ``recording`` is what the recording writes (events.jsonl, TUM files); ``full`` adds
-``mission.rrd``.
+``mission.rrd``, written by a child process (`mission.telemetry_process`: Rerun's import, its
+calls and encoding run there, on another core). Measured from just before `run_mission` to its
+end: the wall time, the mission process's CPU time (all its threads, the telemetry's sender
+included) and, beside it, the CPU time of its children (the rrd writer, waited for at mission
+end): the total CPU is what the telemetry costs the machine, the wall time what it costs the
+mission.
 
 How it is compared, on a shared machine: the configurations are interleaved, ``ROUNDS``
 rounds each, the order rotated every round, and **the minimum over rounds** of each
-configuration is compared (``min(full) / min(none) - 1``, asserted). Other processes only
-ever add CPU time to a run (cache and core sharing, frequency), never take it away, so the
-least-disturbed run is the best estimate of a configuration's own cost; medians of a few
-runs stay dominated by the load. The median of the per-round ratios (``full_i / none_i``)
-is reported beside it, and so is the CPU time of ``import rerun`` alone (after the
-mission's own imports, in a fresh process; minimum over rounds): a fixed cost per process,
-part of ``full``. The issue words its target in wall time: the median of the per-round wall
-ratios is reported too (noisier; the Rerun worker and Rerun's own threads run beside the
-mission on the other core, so wall time shows less of them than CPU time). In the normal suite (``--benchmark-disable``) one short round runs,
-without the assertion.
+configuration is compared (``min(full) / min(none) - 1``; the wall time's is asserted). Other
+processes only ever add time to a run (cache and core sharing, frequency, a core taken),
+never take it away, so the least-disturbed run is the best estimate of a configuration's own
+cost; medians of a few runs stay dominated by the load. The median of the per-round ratios
+(``full_i / none_i``) is reported beside it, and so is the CPU time of ``import rerun`` alone
+(after the mission's own imports, in a fresh process; minimum over rounds): part of the
+writer's CPU. On a machine whose other core is busy the writer's CPU competes with the
+mission for a core, and the wall overhead approaches the total CPU's. In the normal suite
+(``--benchmark-disable``) one short round runs, without the assertion.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import statistics
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -40,7 +44,7 @@ ROUNDS = 5
 MODES = ("none", "recording", "full")
 
 _SCRIPT = r"""
-import json, sys, time
+import json, resource, sys, time
 from pathlib import Path
 mode, out, explore, limit = sys.argv[1], Path(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
 if mode == "none":
@@ -54,12 +58,18 @@ cfg.write_text(
     f"executive:\n  mission_time_limit_s: {limit}\n"
     f"telemetry:\n  record_rrd: {'true' if mode == 'full' else 'false'}\n"
 )
-t0 = time.process_time()
+def children_cpu():
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+t0, c0, w0 = time.process_time(), children_cpu(), time.perf_counter()
 r = run_mission(
     RunOptions(world="office", seed=1, explore_time_s=explore, config_path=cfg, record_dir=out)
 )
-cpu = time.process_time() - t0
-print(json.dumps({"cpu_s": cpu, "ticks": r.ticks, "outcome": r.outcome, "wall_s": r.wall_time_s}))
+cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+child = children_cpu() - c0
+print(json.dumps({"cpu_s": cpu, "child_cpu_s": child, "total_cpu_s": cpu + child,
+                  "ticks": r.ticks, "outcome": r.outcome, "wall_s": wall}))
 """
 
 
@@ -109,42 +119,52 @@ def test_bench_telemetry_overhead(benchmark, tmp_path: Path) -> None:
                 imports.append(_import_cpu_s())
 
     benchmark.pedantic(measure, rounds=1, iterations=1)
-    cpu = {m: [r["cpu_s"] for r in rs] for m, rs in runs.items()}
     ticks = {m: {int(r["ticks"]) for r in rs} for m, rs in runs.items()}
     # the telemetry never changes the mission: the same ticks in every configuration
     assert ticks["none"] == ticks["recording"] == ticks["full"] and len(ticks["none"]) == 1
     assert (tmp_path / "full-0" / "mission.rrd").is_file()
     assert not (tmp_path / "recording-0" / "mission.rrd").exists()
-    least = {m: min(v) for m, v in cpu.items()}
-    overhead = {m: least[m] / least["none"] - 1.0 for m in ("recording", "full")}
-    paired = {
-        m: statistics.median(a / b - 1.0 for a, b in zip(cpu[m], cpu["none"], strict=True))
-        for m in ("recording", "full")
-    }
-    rrd = least["full"] / least["recording"] - 1.0  # mission.rrd's own share
-    # the issue states the target in wall time: reported beside (noisier on a shared machine;
-    # the Rerun worker's and Rerun's own threads run beside the mission's on another core)
-    wall = {m: [r["wall_s"] for r in rs] for m, rs in runs.items()}
-    wall_paired = {
-        m: statistics.median(a / b - 1.0 for a, b in zip(wall[m], wall["none"], strict=True))
-        for m in ("recording", "full")
-    }
-    benchmark.extra_info.update(
-        cpu_s_min=least,
-        overhead_min=overhead,
-        overhead_paired_median=paired,
-        rrd_overhead_min=rrd,
-        import_rerun_cpu_s_min=min(imports) if imports else None,
-        ticks=next(iter(ticks["none"])),
-        runs=cpu,
-        wall_overhead_paired_median=wall_paired,
-        wall_runs=wall,
-    )
+    report: dict[str, Any] = {"ticks": next(iter(ticks["none"]))}
+    for key in ("wall_s", "cpu_s", "total_cpu_s", "child_cpu_s"):
+        values = {m: [r[key] for r in rs] for m, rs in runs.items()}
+        least = {m: min(v) for m, v in values.items()}
+        report[key] = {"runs": values, "min": least}
+        if key == "child_cpu_s":
+            continue
+        report[key]["overhead_min"] = {
+            m: least[m] / least["none"] - 1.0 for m in ("recording", "full")
+        }
+        report[key]["overhead_paired_median"] = {
+            m: statistics.median(
+                a / b - 1.0 for a, b in zip(values[m], values["none"], strict=True)
+            )
+            for m in ("recording", "full")
+        }
+    report["import_rerun_cpu_s_min"] = min(imports) if imports else None
+    benchmark.extra_info.update(report)
+    for key, what in (
+        ("wall_s", "wall s"),
+        ("cpu_s", "mission process CPU s"),
+        ("total_cpu_s", "total CPU s (with the rrd writer)"),
+    ):
+        r = report[key]
+        print(
+            f"{what}: min over {rounds} rounds {_fmt(r['min'])}; overhead vs none: least-disturbed"
+            f" {_fmt(r['overhead_min'], pct=True)}, median of round pairs"
+            f" {_fmt(r['overhead_paired_median'], pct=True)}; runs {_fmt(r['runs'])}"
+        )
     print(
-        f"telemetry CPU s (min over {rounds} rounds) {least}; overhead vs none: min {overhead},"
-        f" median of round pairs {paired}; mission.rrd vs recording {rrd:.1%};"
-        f" import rerun {min(imports) if imports else float('nan'):.2f} s; runs {cpu};"
-        f" wall overhead, median of round pairs {wall_paired}; wall s {wall}"
+        f"rrd writer CPU s: min {_fmt(report['child_cpu_s']['min'])};"
+        f" import rerun {report['import_rerun_cpu_s_min'] or float('nan'):.2f} s; ticks {report['ticks']}"
     )
     if full:
-        assert overhead["full"] <= 0.05, f"telemetry adds {overhead['full']:.1%} CPU ({least})"
+        wall = report["wall_s"]["overhead_min"]["full"]
+        assert wall <= 0.05, f"telemetry adds {wall:.1%} wall time ({report['wall_s']['min']})"
+
+
+def _fmt(value: Any, pct: bool = False) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {_fmt(v, pct)}" for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v, pct) for v in value) + "]"
+    return f"{value:+.1%}" if pct else f"{value:.2f}"
