@@ -62,7 +62,6 @@ from mission.telemetry import (
     RewindStarted,
     RewindStepped,
     TelemetryEvent,
-    ThreadedObserver,
     TickSnapshot,
     TreeNode,
     downsample_cloud,
@@ -80,7 +79,6 @@ TRAJECTORY_PERIOD_S = 1.0  # a trajectory row this often, mission s
 TREE_PERIOD_S = 1.0  # the tree text at least this often while only feedback changes
 LIVE_BATCH_PERIOD_S = 1.0  # per-tick data to a live viewer this often, mission s
 FILE_BATCH_PERIOD_S = 10.0  # ... and to a file only (nobody waits for it), mission s
-WORKER_POLL_S = 0.1  # the worker thread wakes at most this often, wall s
 FILE_MAP_PERIOD_S = 5.0  # a map to a file only at most this often (and the last), mission s
 TRAJECTORIES = ("odometry", "slam", "ground_truth")
 ENTITIES = (
@@ -193,18 +191,10 @@ class _Trajectory:
             self.points = self.points[-1:]
 
 
-def rerun_observer(
-    rrd_path: Path | str | None = None, *, process: bool = True, **kwargs: Any
-) -> BaseObserver:
-    """A `RerunLogger` (same parameters) for a mission.
-
-    :param process: run it in a child process (`mission.telemetry_process`): the mission's
-        thread only hands the telemetry over, the import of Rerun, its calls and its
-        encoding run on another core with a GIL of their own. ``False``: in a worker thread
-        of the mission's process (`ThreadedObserver`, waking at most every `WORKER_POLL_S`).
-    """
-    if not process:
-        return ThreadedObserver(RerunLogger(rrd_path, **kwargs), poll_s=WORKER_POLL_S)
+def rerun_observer(rrd_path: Path | str | None = None, **kwargs: Any) -> ProcessObserver:
+    """A `RerunLogger` (same parameters) for a mission, in a child process
+    (`mission.telemetry_process`): the mission's thread only hands the telemetry over; the
+    import of Rerun, its calls and its encoding run on another core with a GIL of their own."""
     return ProcessObserver(
         f"{__name__}:RerunLogger",
         {"rrd_path": rrd_path, **kwargs},
