@@ -83,11 +83,16 @@ def _column(chunks: list[Any], name: str) -> list[Any]:
 _MAP_FIELDS = ("format", "cell_size", "translation", "data")
 
 
-def _check_rrd(rrd: Path, directory: Path, ticks: int, live: bool) -> None:
+def _verify(rrd: Path) -> None:
+    """Rerun's own check of a file (``rerun rrd verify``)."""
     verify = subprocess.run(
         [*rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=300
     )
     assert verify.returncode == 0, verify.stderr[-2000:]
+
+
+def _check_rrd(rrd: Path, directory: Path, ticks: int, live: bool) -> None:
+    _verify(rrd)
     chunks = _chunks(rrd)
     paths = set(chunks)
     for entity in (
@@ -222,10 +227,7 @@ def test_a_killed_mission_leaves_a_loadable_rrd(tmp_path: Path) -> None:
     while _writer_running(rrd) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not _writer_running(rrd)
-    verify = subprocess.run(
-        [*rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=300
-    )
-    assert verify.returncode == 0, verify.stderr[-2000:]
+    _verify(rrd)
     ticks, texts = _robot_rows(rrd)
     # every tick up to the crash (the TUM files were flushed then), less what was still
     # waiting to be handed over (at most 0.1 s of wall time: a few ticks)
@@ -264,10 +266,7 @@ def test_ctrl_c_ends_the_mission_and_leaves_a_complete_rrd(tmp_path: Path) -> No
     assert "failed" not in err  # no writer warning
     rrd = d / "mission.rrd"
     assert not _writer_running(rrd)
-    verify = subprocess.run(
-        [*rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=300
-    )
-    assert verify.returncode == 0, verify.stderr[-2000:]
+    _verify(rrd)
     ticks, texts = _robot_rows(rrd)
     assert ticks == list(range(1, result["ticks"] + 1))
     assert any(t.startswith("mission ended: aborted (interrupted") for t in texts)
