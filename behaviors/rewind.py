@@ -110,7 +110,7 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
                     # backwards straight across to a distant keyframe could hit a wall)
                     t0 = float(mission.homing_started_s or 0.0)
                     outbound = [k for k in keyframes if k.stamp_s <= t0]
-                    if outbound and self._nearest(outbound)[1] <= p.join_distance_m:
+                    if outbound and self._joins(outbound, p.join_distance_m):
                         keyframes = outbound
                         progress.last_keyframe_id = int(outbound[-1].id)
                 progress.keyframe_ids = [int(k.id) for k in keyframes if k.id < PATH_ID0]
@@ -272,6 +272,46 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
             return None
         c = mission.rewind_progress.correction or (0.0, 0.0, 0.0)
         return Pose2(*c) @ mission.observation.T_odom_base
+
+    def _joins(self, outbound: list[Any], join_m: float) -> bool:
+        """Is the robot on the outbound trajectory, at its keyframe nearest by odometry?
+
+        Near in odometry is not near in the world: the map return drove for minutes, and
+        odometry drifted meanwhile (tunnels seed 15 with the fault: 0.1 m from a keyframe
+        by odometry, 2 m from it in truth; every alignment of the rewind then failed and it
+        was blocked 21 m from home). The current scan is aligned with that keyframe's, from
+        the odometry guess (`register_scan`, the rewind's guards): only a full alignment
+        (3 DOF) within ``join_m`` confirms the join. Otherwise the whole trajectory is
+        rewound, the way home included, whose newest keyframes are where the robot is.
+        Without a scan on both sides the odometry distance alone decides, as before.
+        """
+        j, d = self._nearest(outbound)
+        if d > join_m:
+            return False
+        obs = self.mission.observation
+        kf = outbound[j]
+        stored = getattr(kf, "scan", None)
+        if obs is None or obs.scan is None or stored is None:
+            return True
+        from perception.registration import register_scan, scan_target
+
+        reg = self.config.registration
+        target = scan_target(stored.points(), reg)
+        res = register_scan(
+            obs.scan.points(), target, kf.T_odom_base.inverse() @ obs.T_odom_base, reg
+        )
+        offset = res.delta.distance_to(Pose2()) if res.accepted else math.inf
+        joined = res.accepted and offset <= join_m
+        self.mission.log(
+            "rewind_join",
+            keyframe=int(kf.id),
+            odometry_distance_m=round(d, 3),
+            joined=joined,
+            reason=res.reason,
+            fitness=round(res.fitness, 3),
+            measured_distance_m=round(offset, 3) if math.isfinite(offset) else None,
+        )
+        return joined
 
     def _nearest(self, keyframes: list[Any]) -> tuple[int, float]:
         pose = self._pose_odom()
