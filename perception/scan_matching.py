@@ -16,6 +16,7 @@ Poses: ``T_target_source`` maps source points into the target frame.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -104,6 +105,17 @@ class MatchResult:
     inliers: int
 
 
+#: the normal equations' regulariser (a constant: not rebuilt every iteration)
+_EPS_I3 = 1e-9 * np.eye(3)
+
+
+@functools.lru_cache(maxsize=64)
+def _gates(start_m: float, end_m: float, num: int) -> tuple[float, ...]:
+    """The ICP correspondence gates, m: ``num`` steps from ``start_m`` to ``end_m``
+    (geometric); the same few settings every call, so computed once."""
+    return tuple(float(g) for g in np.geomspace(start_m, end_m, num=num))
+
+
 def icp_2d(
     source: FloatArray,
     target: MatchTarget,
@@ -130,37 +142,43 @@ def icp_2d(
     if src.shape[0] < 3 or target.points.shape[0] < 3:
         return MatchResult(init, 0.0, math.inf, zero_info, 0.0, 0, 0)
     # shrink the correspondence gate from max_correspondence_m to 2*inlier_m
-    gates = np.geomspace(
-        max_correspondence_m, max(2 * inlier_m, 1e-3), num=max(min(iterations, gate_steps), 2)
+    gates = _gates(
+        max_correspondence_m, max(2 * inlier_m, 1e-3), max(min(iterations, gate_steps), 2)
     )
+    prior_at: FloatArray | None = None
+    Hp = zero_info
+    if prior is not None:
+        # prior weight in the same units: H/sigma^2 vs info -> scale info by sigma^2
+        prior_at, Hp = prior[0].as_array(), prior[1] * point_sigma_m**2
     it = 0
     for it in range(1, iterations + 1):
-        gate = float(gates[min(it - 1, gates.size - 1)])
+        gate = gates[min(it - 1, len(gates) - 1)]
         c, s = math.cos(x[2]), math.sin(x[2])
         p = src @ np.array([[c, s], [-s, c]]) + x[:2]
         d, j = target.tree.query(p, k=1, distance_upper_bound=gate)
         ok = np.isfinite(d)
-        if ok.sum() < 3:
+        if np.count_nonzero(ok) < 3:
             break
-        q, n, pp = target.points[j[ok]], target.normals[j[ok]], p[ok]
+        jo = j[ok]
+        q, n, pp = target.points[jo], target.normals[jo], p[ok]
         r = ((pp - q) * n).sum(axis=1)
         # d(Rp)/dtheta = perp(Rp - t); Jacobian row [nx, ny, n . perp]
         rp = pp - x[:2]
-        jt = n[:, 0] * -rp[:, 1] + n[:, 1] * rp[:, 0]
-        J = np.column_stack([n[:, 0], n[:, 1], jt])
-        w = np.where(np.abs(r) <= huber_m, 1.0, huber_m / np.maximum(np.abs(r), 1e-12))
-        H = (J * w[:, None]).T @ J
-        g = (J * w[:, None]).T @ r
-        if prior is not None:
-            # prior weight in the same units: H/sigma^2 vs info -> scale info by sigma^2
-            p0, info = prior
-            e = x - p0.as_array()
+        J = np.empty((n.shape[0], 3))
+        J[:, :2] = n
+        J[:, 2] = n[:, 0] * -rp[:, 1] + n[:, 1] * rp[:, 0]
+        ar = np.abs(r)
+        w = np.where(ar <= huber_m, 1.0, huber_m / np.maximum(ar, 1e-12))
+        Jw = J * w[:, None]
+        H = Jw.T @ J
+        g = Jw.T @ r
+        if prior_at is not None:
+            e = x - prior_at
             e[2] = math.remainder(e[2], 2 * math.pi)
-            Hp = info * point_sigma_m**2
             H = H + Hp
             g = g + Hp @ e
         try:
-            dx = -np.linalg.solve(H + 1e-9 * np.eye(3), g)
+            dx = -np.linalg.solve(H + _EPS_I3, g)
         except np.linalg.LinAlgError:
             break
         x += dx
