@@ -42,8 +42,9 @@ log = logging.getLogger(__name__)
 
 
 @dataclass
-class ReplayResult:
-    """What `replay_bag` produced (also written to ``OUT/state.json``)."""
+class ReplayResult(ConsistencySummary):
+    """What `replay_bag` produced (also written to ``OUT/state.json``); the consistency
+    test's fields come from `perception.offline_slam.ConsistencySummary`."""
 
     bag: str
     out_dir: str
@@ -78,16 +79,6 @@ class ReplayResult:
     transient_points_removed: int = 0
     transient_scans_affected: int = 0
     transient_keyframes: dict[int, int] = field(default_factory=dict)
-    #: the map consistency test (`perception.offline_slam.OfflineSlam.consistency`; verdict
-    #: None: not run)
-    consistent: bool | None = None
-    scans_tested: int = 0
-    pairs_tested: int = 0
-    pairs_failed: int = 0
-    inconsistent_scans: list[int] = field(default_factory=list)
-    consistency_time_s: float = 0.0
-    consistency_max_range_m: float | None = None
-    consistency_source: str = ""
 
 
 def _offline_slam(config: AriadneConfig, out: Path, seed: int, clouds: bool) -> OfflineSlam:

@@ -70,10 +70,11 @@ def offline_consistency_config(config: ConsistencyConfig, virtual_scans: bool) -
     return config.model_copy(update={"max_range_m": LASER_MAX_RANGE_M})
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, kw_only=True)
 class ConsistencySummary:
     """The consistency test of an offline map (``None`` verdict: not run -- a stopped run,
-    fewer than two keyframes, or not asked for)."""
+    fewer than two keyframes, or not asked for); the results of map build and replay carry
+    these fields (subclasses)."""
 
     consistent: bool | None = None
     scans_tested: int = 0
@@ -319,9 +320,9 @@ def write_state(out: Path, kind: str, result: Any) -> Path:
 
 
 @dataclass(slots=True)
-class MapBuildResult:
+class MapBuildResult(ConsistencySummary):
     """Summary of :func:`build_map_from_log` (the ``ariadne map build --json`` object, also
-    ``OUT/state.json``)."""
+    ``OUT/state.json``); the consistency test's fields come from `ConsistencySummary`."""
 
     dataset: str
     out_dir: str
@@ -360,15 +361,6 @@ class MapBuildResult:
     input_error: bool = False
     #: contained SLAM solver failures (`perception.slam.PoseGraphSlam` events)
     slam_failures: list[dict[str, Any]] = field(default_factory=list)
-    #: the map consistency test (`OfflineSlam.consistency`; verdict None: not run)
-    consistent: bool | None = None
-    scans_tested: int = 0
-    pairs_tested: int = 0
-    pairs_failed: int = 0
-    inconsistent_scans: list[int] = field(default_factory=list)
-    consistency_time_s: float = 0.0
-    consistency_max_range_m: float | None = None
-    consistency_source: str = ""
 
 
 def ipc_stamps(path: Path, lines: list[int]) -> FloatArray | None:
