@@ -318,19 +318,7 @@ def _register(
         )
 
     def rejected(reason: str) -> RegistrationResult:
-        return RegistrationResult(
-            T_target_source=T0.copy(),
-            delta=init2,
-            fitness=0.0,
-            inlier_rmse_m=math.inf,
-            information=np.zeros((6, 6)),
-            min_eigenvalue=0.0,
-            accepted=False,
-            reason=reason,
-            time_s=time.perf_counter() - t0,
-            source_points=len(src.points),
-            target_points=len(tgt.points),
-        )
+        return _not_attempted(T0.copy(), init2, reason, t0, len(src.points), len(tgt.points))
 
     if len(src.points) < config.min_points or len(tgt.points) < config.min_points:
         return rejected(
@@ -432,6 +420,25 @@ def _register(
     )
 
 
+def _not_attempted(
+    T: FloatArray, delta: Pose2, reason: str, t0: float, source_points: int, target_points: int
+) -> RegistrationResult:
+    """An alignment not attempted (too few points): the initial guess, rejected."""
+    return RegistrationResult(
+        T_target_source=T,
+        delta=delta,
+        fitness=0.0,
+        inlier_rmse_m=math.inf,
+        information=np.zeros((6, 6)),
+        min_eigenvalue=0.0,
+        accepted=False,
+        reason=reason,
+        time_s=time.perf_counter() - t0,
+        source_points=source_points,
+        target_points=target_points,
+    )
+
+
 def _judged(
     T: FloatArray,
     init2: Pose2,
@@ -530,28 +537,14 @@ def register_scan(
     :returns: a `RegistrationResult` whose ``T_target_source`` is the planar result lifted
         to SE(3); never raises for a poor alignment.
     """
-    from perception.scan_matching import icp_2d, voxel_thin
+    from perception.scan_matching import icp_2d
 
     t0 = time.perf_counter()
-    src = np.asarray(source_xy, dtype=np.float64).reshape(-1, 2)
-    src = src[np.isfinite(src).all(axis=1)]
-    if config.voxel_size_m > 0:
-        src = voxel_thin(src, config.voxel_size_m)
+    src = _thinned_xy(source_xy, config)
     n_src, n_tgt = len(src), len(target.points)
     if n_src < config.min_points or n_tgt < config.min_points:
-        return RegistrationResult(
-            T_target_source=se2_to_se3(init),
-            delta=init,
-            fitness=0.0,
-            inlier_rmse_m=math.inf,
-            information=np.zeros((6, 6)),
-            min_eigenvalue=0.0,
-            accepted=False,
-            reason=f"too few points (source {n_src}, target {n_tgt} < {config.min_points})",
-            time_s=time.perf_counter() - t0,
-            source_points=n_src,
-            target_points=n_tgt,
-        )
+        reason = f"too few points (source {n_src}, target {n_tgt} < {config.min_points})"
+        return _not_attempted(se2_to_se3(init), init, reason, t0, n_src, n_tgt)
     res = icp_2d(
         src,
         target,
@@ -592,13 +585,18 @@ def register_scan(
 def scan_target(points_xy: ArrayLike, config: RegistrationConfig) -> MatchTarget:
     """A stored scan's endpoints (N, 2), base frame, m, thinned to ``voxel_size_m`` and
     with normals: the target of `register_scan` (build once per waypoint)."""
-    from perception.scan_matching import MatchTarget, voxel_thin
+    from perception.scan_matching import MatchTarget
+
+    return MatchTarget.build(_thinned_xy(points_xy, config))
+
+
+def _thinned_xy(points_xy: ArrayLike, config: RegistrationConfig) -> FloatArray:
+    """(N, 2) points without the non-finite ones, thinned to ``config.voxel_size_m``."""
+    from perception.scan_matching import voxel_thin
 
     pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     pts = pts[np.isfinite(pts).all(axis=1)]
-    if config.voxel_size_m > 0:
-        pts = voxel_thin(pts, config.voxel_size_m)
-    return MatchTarget.build(pts)
+    return voxel_thin(pts, config.voxel_size_m) if config.voxel_size_m > 0 else pts
 
 
 def read_point_cloud(path: str | os.PathLike[str]) -> FloatArray:
