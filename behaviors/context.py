@@ -40,6 +40,9 @@ class ConsistencyRecord:
     :param consistent: the test's verdict on the scans along the planned path home.
     :param scans: number of scans tested (those near the path).
     :param time_s: CPU time of the test, s.
+    :param footprint_violations: ids of the keyframes near the path where the map has an
+        obstacle inside the robot's footprint (`perception.consistency.footprint`); any
+        makes the check inconsistent.
     """
 
     t: float
@@ -50,6 +53,7 @@ class ConsistencyRecord:
     pairs_failed: int = 0
     inconsistent_scans: list[int] = field(default_factory=list)
     path_length_m: float = 0.0
+    footprint_violations: list[int] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -61,6 +65,7 @@ class ConsistencyRecord:
             "pairs_failed": self.pairs_failed,
             "inconsistent_scans": list(self.inconsistent_scans),
             "path_length_m": self.path_length_m,
+            "footprint_violations": list(self.footprint_violations),
         }
 
 

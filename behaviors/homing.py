@@ -144,22 +144,40 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
         self.cancel_job()
 
     def _submit(self) -> Status | None:
-        from perception.consistency import check_consistency
+        from perception.consistency import check_consistency, footprint_test
 
         mission = self.mission
         plan = mission.plan_home
         if plan is None:
             return self.fail("no path home to check (run PlanPathHome first)")
-        poses_map, scans, poses_odom, ids = self.world.scans_for_consistency()
+        world = self.world
+        poses_map, scans, poses_odom, ids = world.scans_for_consistency()
         config = self.config.consistency
         path_xy = plan.path_xy
         self._plan, self._t = plan, mission.now()
+        clearance = config.footprint_fraction * self.config.robot.radius_m
+        grid = world.grid() if clearance > 0.0 else None
+        kfs = list(world.keyframes)
+        kf_xy = np.array([[k.T_map_base.x, k.T_map_base.y] for k in kfs]).reshape(-1, 2)
+        kf_ids = [k.id for k in kfs]
 
         def check(token: CancelToken) -> Any:
             # homing paper III-B: only scans within path_margin_factor * max range of the path
-            return check_consistency(
+            pairs = check_consistency(
                 poses_map, scans, poses_odom, config, path_xy=path_xy, ids=ids, cancel=token.check
             )
+            if grid is None:
+                return pairs, None
+            token.check()
+            body = footprint_test(
+                grid,
+                kf_xy,
+                kf_ids,
+                clearance,
+                path_xy=path_xy,
+                margin_m=config.path_margin_factor * config.max_range_m,
+            )
+            return pairs, body
 
         self.submit_job("consistency check", check)
         return None
@@ -170,7 +188,7 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
             return job
         mission = self.mission
         try:
-            result = job.result()
+            result, body = job.result()
         except PerceptionError as exc:
             # not known to be consistent: the conservative answer (rewind) is FAILURE
             mission.log("consistency_check_error", reason=str(exc))
@@ -179,15 +197,17 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
             reason = f"{type(exc).__name__}: {exc}"
             mission.log("consistency_check_error", reason=reason)
             return self.fail(f"consistency check failed: {reason}")
+        violations = [] if body is None else list(body.violations)
         record = ConsistencyRecord(
             t=self._t,
-            consistent=bool(result.consistent),
+            consistent=bool(result.consistent) and not violations,
             scans=int(result.scans),
             time_s=float(result.time_s),
             pairs_tested=int(result.pairs_tested),
             pairs_failed=int(result.pairs_failed),
             inconsistent_scans=[int(i) for i in result.inconsistent_scans],
             path_length_m=self._plan.length_m,
+            footprint_violations=violations,
         )
         mission.consistency_checks.append(record)
         mission.log("consistency_check", **record.to_dict())
@@ -196,6 +216,8 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
             f"path home {verdict}: {record.scans} scans, {record.pairs_failed}/"
             f"{record.pairs_tested} pairs failed, {record.time_s * 1e3:.0f} ms"
         )
+        if violations and body is not None:
+            message += f"; {body.describe()}"
         return self.succeed(message) if record.consistent else self.fail(message)
 
 

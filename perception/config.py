@@ -246,6 +246,14 @@ class ConsistencyConfig(StrictModel):
     subsample_distance_m: float = Field(0.5, gt=0)
     subsample_angle_rad: float = Field(math.radians(10.0), gt=0)
     check_period_s: float = Field(20.0, gt=0, description="period of the path-local check")
+    footprint_fraction: float = Field(
+        0.5,
+        ge=0,
+        lt=1,
+        description="the map is inconsistent where an obstacle cell lies closer to a keyframe"
+        " pose than this fraction of the robot's physical radius (the robot was there;"
+        " `perception.consistency.footprint`); 0 = pairwise test only",
+    )
 
 
 class RegistrationConfig(StrictModel):

@@ -37,8 +37,10 @@ pairs (see the kernel modules).
 
 Modules: :mod:`.statistics` (half-normal moments, z-test, binomial cut-off),
 :mod:`.selection` (subsampling, path-local selection), :mod:`.polygons` (free-space polygons),
-:mod:`.pairs` (the pairwise stage), :mod:`.noise` (per-scan noise and its cache) and
-:mod:`.check` (:func:`check_consistency` and its result).
+:mod:`.pairs` (the pairwise stage), :mod:`.noise` (per-scan noise and its cache),
+:mod:`.check` (:func:`check_consistency` and its result) and :mod:`.footprint` (Ariadne's
+addition for the path-local check of a mission: the map against the robot's own
+trajectory, no obstacle where the robot was).
 """
 
 from perception.consistency.check import (
@@ -47,6 +49,7 @@ from perception.consistency.check import (
     check_consistency,
     warmup,
 )
+from perception.consistency.footprint import FootprintResult, footprint_test
 from perception.consistency.noise import NoiseCache, estimate_noise
 from perception.consistency.pairs import (
     MODE_EXACT,
@@ -78,6 +81,7 @@ __all__ = [
     "MODE_NOISE",
     "MODE_TEST",
     "ConsistencyResult",
+    "FootprintResult",
     "LocalPolygon",
     "NoiseCache",
     "PairStatistics",
@@ -90,6 +94,7 @@ __all__ = [
     "check_consistency",
     "distance_to_path",
     "estimate_noise",
+    "footprint_test",
     "half_normal_moments",
     "local_arrays",
     "pair_statistics",
