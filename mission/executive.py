@@ -54,6 +54,7 @@ from mission.telemetry import (
     Telemetry,
     TickSnapshot,
     event_from_log,
+    flagged_ids,
     flagged_scans,
     tree_nodes,
 )
@@ -326,7 +327,7 @@ class Executive:
         record = m.consistency_checks[-1] if m.consistency_checks else event.record
         plan = m.plan_home
         try:
-            flagged = flagged_scans(record.inconsistent_scans, self.world.keyframes)
+            flagged = flagged_scans(flagged_ids(record), self.world.keyframes)
         except Exception as exc:  # monitoring must not end the mission
             log.warning("flagged scans unavailable: %s", exc)
             flagged = ()

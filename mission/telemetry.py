@@ -690,6 +690,7 @@ def event_from_log(t: float, name: str, fields: Mapping[str, Any]) -> TelemetryE
             pairs_failed=int(_float(f.get("pairs_failed"), 0)),
             inconsistent_scans=[int(i) for i in f.get("inconsistent_scans") or []],
             path_length_m=_float(f.get("path_length_m"), 0.0),
+            footprint_violations=[int(i) for i in f.get("footprint_violations") or []],
         )
         return ConsistencyChecked(t, record, fields=f)
     if name == "rewind_started":
@@ -720,6 +721,12 @@ def event_from_log(t: float, name: str, fields: Mapping[str, Any]) -> TelemetryE
             feedback=str(f.get("feedback", "")),
         )
     return LogEntry(t, name, f)
+
+
+def flagged_ids(record: ConsistencyRecord) -> list[int]:
+    """The keyframes a check found fault with: its inconsistent scans and the keyframes
+    with a wall inside the robot's footprint (`perception.consistency.footprint`)."""
+    return sorted({*record.inconsistent_scans, *record.footprint_violations})
 
 
 def flagged_scans(

@@ -44,6 +44,7 @@ from mission.telemetry import (
     TelemetryEvent,
     TickSnapshot,
     event_from_log,
+    flagged_ids,
     flagged_scans,
     spec_nodes,
 )
@@ -262,7 +263,7 @@ class RecordingReplay:
             statuses[uid] = NodeStatus(uid, event.status, event.feedback)
             return StatusChanged(t, uid, event.name, event.status, event.previous, event.feedback)
         if isinstance(event, ConsistencyChecked) and self.keyframes is not None:
-            flagged = flagged_scans(event.record.inconsistent_scans, self.keyframes)
+            flagged = flagged_scans(flagged_ids(event.record), self.keyframes)
             return ConsistencyChecked(t, event.record, None, flagged, event.fields)
         return event
 

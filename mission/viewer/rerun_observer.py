@@ -584,7 +584,12 @@ class RerunLogger(BaseObserver):
             "log/events",
             rr.TextLog(
                 f"consistency check: {verdict}, {r.scans} scans, {r.pairs_failed}/{r.pairs_tested}"
-                f" pairs failed, inconsistent scans {r.inconsistent_scans}",
+                f" pairs failed, inconsistent scans {r.inconsistent_scans}"
+                + (
+                    f", walls where the robot drove at keyframes {r.footprint_violations}"
+                    if r.footprint_violations
+                    else ""
+                ),
                 level="INFO" if r.consistent else "WARN",
             ),
         )

@@ -104,7 +104,7 @@ def footprint_test(
         return FootprintResult(len(sel))
     res = grid.resolution_m
     half = 0.5 * res
-    reach = int(math.ceil(clearance_m / res)) + 1
+    reach = math.ceil(clearance_m / res) + 1
     dr, dc = np.mgrid[-reach : reach + 1, -reach : reach + 1]
     offsets = np.column_stack([dr.ravel(), dc.ravel()])  # (M, 2) row, col
     cells = grid.world_to_cell(p[sel])  # (K, 2)

@@ -100,6 +100,46 @@ def test_check_path_consistency_records_and_decides(monkeypatch) -> None:
     assert mission.consistency_checks[1].inconsistent_scans == [3]
 
 
+def test_check_path_consistency_finds_walls_where_the_robot_drove(monkeypatch) -> None:
+    """The pairwise test passes, but the map has an obstacle inside the footprint of a
+    keyframe the robot recorded (a bent map closing the way it came): inconsistent."""
+    import perception.consistency as consistency
+    from behaviors.testing import default_config
+
+    class Passed:
+        consistent, scans, pairs_tested, pairs_failed = True, 4, 6, 0
+        inconsistent_scans = ()
+        time_s = 0.01
+
+    monkeypatch.setattr(consistency, "check_consistency", lambda *a, **k: Passed())
+    grid = room_grid()
+    data = grid.data.copy()
+    r, c = grid.world_to_cell(np.array([[1.0, 0.05]]))[0]  # 0.05 m beside keyframe 2
+    data[r, c] = 100
+    bent = GridMap(data, grid.resolution_m, grid.origin_xy)
+    robot, world, mission = _setup(Pose2(1.5, 0.0, 0.0), bent)
+    for i, x in enumerate([0.0, 0.5, 1.0, 1.5]):
+        p = Pose2(x, 0.0, 0.0)
+        world.keyframes.append(FakeKeyframe(i, float(i), p, p))
+    mission.plan_home = PlanHome(np.array([[1.5, 0.0], [0.0, 0.0]]), 1.5, 0.0, 0)
+    leaf = CheckPathConsistency()
+    leaf.tick_once()
+    assert leaf.status == Status.FAILURE, leaf.feedback_message
+    assert "walls where the robot drove" in leaf.feedback_message
+    assert "keyframe 2 at (1.00, 0.00)" in leaf.feedback_message
+    record = mission.consistency_checks[-1]
+    assert not record.consistent and record.footprint_violations == [2]
+    assert record.to_dict()["footprint_violations"] == [2]
+    # the pairwise verdict alone when the footprint test is off
+    config = default_config()
+    config.consistency.footprint_fraction = 0.0
+    install_blackboard(robot, world, config=config, mission=mission)
+    leaf = CheckPathConsistency()
+    leaf.tick_once()
+    assert leaf.status == Status.SUCCESS
+    assert mission.consistency_checks[-1].footprint_violations == []
+
+
 def _plan_then_follow(robot, world, mission, **params):
     PlanPathHome().tick_once()
     leaf = FollowPath(**params)
