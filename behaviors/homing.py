@@ -119,8 +119,12 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
     """Test the map consistency along the planned path home (homing paper III-B).
 
     Reads ``mission.plan_home`` (from `PlanPathHome`), ``world.scans_for_consistency()``,
-    ``config.consistency``; appends a `ConsistencyRecord` to
-    ``mission.consistency_checks`` and logs a ``consistency_check`` event.
+    ``world.grid()`` and ``world.keyframes``, ``config.consistency``; appends a
+    `ConsistencyRecord` to ``mission.consistency_checks`` and logs a ``consistency_check``
+    event. Two tests near the path, both must pass: the paper's pairwise test of the scans,
+    and the map against the robot's own trajectory (`perception.consistency.footprint`: no
+    obstacle cell within ``consistency.footprint_fraction`` of the robot's radius of a
+    keyframe pose, where the robot was).
     The test runs as a job (`behaviors.jobs`): RUNNING until it is done (in lock-step
     simulation the result comes within the tick); SUCCESS when the scans near the path are
     consistent; FAILURE when they are not, when there is no plan to check, or when the test
