@@ -188,12 +188,70 @@ def plot(rows: list[dict[str, Any]], out: Path, tree: str = "default") -> None:
     plt.close(fig)
 
 
+def footprint_survey(results: list[Path], clearance_m: float = 0.15) -> str:
+    """How close the final map's obstacles come to the robot's own keyframes, per mission:
+    the evidence behind ``consistency.footprint_fraction`` (`perception.consistency.footprint`).
+
+    Reads each mission's ``map.yaml`` and ``graph.g2o`` (final SLAM poses) next to the
+    results file (``missions/<key>/``); a mission without them is left out.
+    """
+    import numpy as np
+
+    from perception.consistency import footprint_test
+    from perception.grid import read_map_server
+
+    reach = 0.45  # distances are reported up to here (the test's search window)
+    clean: list[tuple[float, str]] = []
+    faulty: list[tuple[float, int, str]] = []
+    seen: set[str] = set()
+    for path in results:
+        for r in load_results(path):
+            d = path.parent / "missions" / r["key"]
+            if r["key"] in seen or not (d / "graph.g2o").is_file():
+                continue
+            seen.add(r["key"])
+            grid, _ = read_map_server(d / "map.yaml")
+            with (d / "graph.g2o").open() as fh:
+                xy = [
+                    [float(v) for v in line.split()[2:4]]
+                    for line in fh
+                    if line.startswith("VERTEX_SE2")
+                ]
+            res = footprint_test(grid, np.array(xy), None, reach)
+            nearest = min(res.distances_m, default=reach)
+            if r.get("fault", "none") == "none":
+                clean.append((nearest, r["key"]))
+            else:
+                close = sum(x < clearance_m for x in res.distances_m)
+                faulty.append((nearest, close, r["key"]))
+    lines = []
+    if clean:
+        m, key = min(clean)
+        lines.append(
+            f"without a fault: {len(clean)} missions, the nearest obstacle cell to a keyframe"
+            f" pose {m:.3f} m ({key})"
+        )
+    if faulty:
+        hit = sum(c > 0 for _, c, _ in faulty)
+        lines.append(
+            f"with a fault: {len(faulty)} missions, {hit} with an obstacle cell within"
+            f" {clearance_m:g} m of a keyframe pose"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("results", type=Path, nargs="+", help="campaign results.jsonl files")
     ap.add_argument("--plot", type=Path, help="write the width plot here (PNG)")
+    ap.add_argument(
+        "--footprint",
+        action="store_true",
+        help="also survey the final maps against the keyframe poses (the footprint test's"
+        " evidence; reads every mission's map.yaml and graph.g2o)",
+    )
     args = ap.parse_args()
     rows: list[dict[str, Any]] = []
     seen: set[str] = set()
@@ -212,6 +270,9 @@ def main() -> None:
     if args.plot is not None:
         plot(rows, args.plot)
         print(f"\nplot: {args.plot}")
+    if args.footprint:
+        print("\n## final maps against the keyframe poses\n")
+        print(footprint_survey(args.results))
 
 
 if __name__ == "__main__":

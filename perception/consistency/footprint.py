@@ -12,9 +12,10 @@ map closer than ``clearance_m`` to a keyframe pose (well inside the footprint, s
 error and the grid's cells do not count) is a contradiction between the map and the
 trajectory it was built from.
 
-Measured on the 350 missions of the tight-passage sweep (final maps, every keyframe): no
-mission without a fault has an obstacle cell nearer than 0.29 m to a keyframe pose (robot
-radius 0.30 m); 27 of 80 missions with a false loop closure have one nearer than 0.15 m.
+Measured on the final maps of the 350 missions of the tight-passage sweep (every
+keyframe; the distance to the nearest point of an obstacle cell): none of the 258 missions
+without a fault has an obstacle cell nearer than 0.28 m to a keyframe pose (robot radius
+0.30 m); 37 of the 80 with a false loop closure have one nearer than 0.15 m.
 
 A person or a box that appears where the robot drove earlier also makes the test fail, as
 it makes the pairwise test fail; the conservative answer (rewind) is the intended one.
