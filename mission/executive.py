@@ -25,7 +25,8 @@ import logging
 import math
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -124,6 +125,13 @@ class MissionResult:
     exploration_outcome: str | None = None
     ticks: int = 0
     tick_mean_ms: float = 0.0
+    #: CPU time of the executive's thread over the run, s, and of it in the telemetry
+    #: (snapshots, typed events, the observers' callbacks; not the rrd writer's process)
+    executive_cpu_s: float = 0.0
+    telemetry_cpu_s: float = 0.0
+    #: wall time of the telemetry's start and end in that thread, s (the rrd writer's
+    #: spawn, the final map, the wait for the writer to finish)
+    telemetry_wait_s: float = 0.0
     #: wall-clock period between tick starts (real time: the tick rate achieved), ms
     tick_period_p99_ms: float | None = None
     tick_period_max_ms: float | None = None
@@ -291,6 +299,13 @@ class Executive:
         self.ticks = 0
         self._tick_starts: list[float] = []  # wall clock (monotonic) of every tick, s
         self._tick_time_s = 0.0
+        # CPU of the executive's thread spent on the telemetry (snapshots, typed events,
+        # the observers' callbacks) and over the whole run: their ratio is the telemetry's
+        # share of the mission's own thread, robust to a machine whose speed varies
+        self._telemetry_cpu_s = 0.0
+        self._telemetry_depth = 0
+        self._telemetry_wait_s = 0.0  # wall: the start and end of the telemetry
+        self._run_cpu_s = 0.0
         self._startup_s: float | None = None
         self._gt_t: list[float] = []
         self._gt_xy: list[tuple[float, float]] = []
@@ -316,10 +331,25 @@ class Executive:
         log.debug("t=%.1f %s %s", t, event, fields)
         if not self.telemetry.active:
             return
-        typed = event_from_log(t, event, fields)
-        if isinstance(typed, ConsistencyChecked):
-            typed = self._consistency_event(typed)
-        self.telemetry.event(typed)
+        with self._telemetry_timer():
+            typed = event_from_log(t, event, fields)
+            if isinstance(typed, ConsistencyChecked):
+                typed = self._consistency_event(typed)
+            self.telemetry.event(typed)
+
+    @contextmanager
+    def _telemetry_timer(self) -> Iterator[None]:
+        """Adds the executive thread's CPU time inside to the telemetry's (outermost only)."""
+        if self._telemetry_depth:
+            yield
+            return
+        self._telemetry_depth += 1
+        c0 = time.thread_time()
+        try:
+            yield
+        finally:
+            self._telemetry_cpu_s += time.thread_time() - c0
+            self._telemetry_depth -= 1
 
     def _consistency_event(self, event: ConsistencyChecked) -> ConsistencyChecked:
         """The live check: its own record, the plan it tested, the flagged scans' geometry."""
@@ -555,6 +585,13 @@ class Executive:
         )
 
     def _start_telemetry(self) -> None:
+        w0 = time.perf_counter()
+        try:
+            self._start_observers()
+        finally:
+            self._telemetry_wait_s += time.perf_counter() - w0
+
+    def _start_observers(self) -> None:
         self.telemetry.start(
             MissionStart(
                 t=self.mission.elapsed_s(),
@@ -578,7 +615,8 @@ class Executive:
         mission.observation = obs
         telemetry = self.telemetry.active
         if kf is not None and telemetry:
-            self._keyframe_to_telemetry(kf, obs)
+            with self._telemetry_timer():
+                self._keyframe_to_telemetry(kf, obs)
         self._apply_faults()
         pop = getattr(world, "pop_events", None)
         for ev in pop() if callable(pop) else ():
@@ -598,8 +636,9 @@ class Executive:
             self._gt_xy.append((gt.x, gt.y))
         self._collision_events(gt)
         if telemetry:
-            self._maps_to_telemetry()
-            self.telemetry.tick(self._snapshot(obs, world.pose(), gt))
+            with self._telemetry_timer():
+                self._maps_to_telemetry()
+                self.telemetry.tick(self._snapshot(obs, world.pose(), gt))
         return self.root.status
 
     def _collision_events(self, gt: Pose2 | None) -> None:
@@ -617,6 +656,7 @@ class Executive:
         global _stop_request
         cfg = self.config.executive
         wall0 = time.perf_counter()
+        cpu0 = time.thread_time()
         self.root.setup_with_descendants()
         if self._fresh:
             # the mission (and its exploration budget) starts when the tree is ready: on a
@@ -666,6 +706,7 @@ class Executive:
         finally:
             _stop_request = None
             self._shutdown()
+            self._run_cpu_s = time.thread_time() - cpu0
         return self.result(time.perf_counter() - wall0)
 
     def _failure_reason(self) -> str:
@@ -700,18 +741,21 @@ class Executive:
         self._event("mission_ended", {"outcome": self._outcome, "reason": self._reason})
         self._write_state()
         self._flush_maps()
+        w0 = time.perf_counter()
         try:
             if self.telemetry.active:
                 try:
                     self._maps_to_telemetry(force=True, render=True)  # the final map
                 except Exception as exc:
                     log.warning("final map for telemetry failed: %s", exc)
+            # observers finish here: the rrd writer's process is waited for
             self.telemetry.end(
                 MissionEnd(
                     self.mission.elapsed_s(), self.ticks, self._outcome or "aborted", self._reason
                 )
             )
         finally:
+            self._telemetry_wait_s += time.perf_counter() - w0
             if self.recorder is not None:
                 self.recorder.close()
 
@@ -817,6 +861,9 @@ class Executive:
             exploration_outcome=m.exploration_outcome,
             ticks=self.ticks,
             tick_mean_ms=1e3 * self._tick_time_s / max(self.ticks, 1),
+            telemetry_cpu_s=self._telemetry_cpu_s,
+            telemetry_wait_s=self._telemetry_wait_s,
+            executive_cpu_s=self._run_cpu_s,
             **self._tick_periods(),
             startup_s=self._startup_s,
             resumed=m.resumed,

@@ -14,7 +14,19 @@ included) and, beside it, the CPU time of its children (the rrd writer, waited f
 end): the total CPU is what the telemetry costs the machine, the wall time what it costs the
 mission.
 
-How it is compared, on a shared machine: the configurations are interleaved, ``ROUNDS``
+Asserted: the telemetry's share of the executive thread's CPU time, measured inside each run
+(``MissionResult.telemetry_cpu_s`` over ``executive_cpu_s``: snapshots, typed events and the
+observers' callbacks, the recording's writes and the pipe to the rrd writer included; plus
+``telemetry_wait_s``, the wall time of the telemetry's start and end: the writer's spawn,
+the final map, the wait for the writer to finish), median
+over the rounds, at most 5 % in ``full``. The mission runs in that one lock-step thread, so
+the share is the wall time it adds to the mission; a ratio inside one run is immune to the
+machine's speed changing between runs (on this VM the runs of one configuration differ by
+up to 40 % in one benchmark, far more than the target: the A/B comparison below cannot
+decide 5 %). The rrd
+writer's CPU (another process, another core) is reported beside it.
+
+How the configurations are compared, on a shared machine: the configurations are interleaved, ``ROUNDS``
 rounds each, the order rotated every round, and **the minimum over rounds** of each
 configuration is compared (``min(full) / min(none) - 1``; the wall time's is asserted). Other
 processes only ever add time to a run (cache and core sharing, frequency, a core taken),
@@ -69,7 +81,9 @@ r = run_mission(
 cpu, wall = time.process_time() - t0, time.perf_counter() - w0
 child = children_cpu() - c0
 print(json.dumps({"cpu_s": cpu, "child_cpu_s": child, "total_cpu_s": cpu + child,
-                  "ticks": r.ticks, "outcome": r.outcome, "wall_s": wall}))
+                  "ticks": r.ticks, "outcome": r.outcome, "wall_s": wall,
+                  "telemetry_cpu_s": r.telemetry_cpu_s, "executive_cpu_s": r.executive_cpu_s,
+                  "telemetry_wait_s": r.telemetry_wait_s}))
 """
 
 
@@ -140,6 +154,22 @@ def test_bench_telemetry_overhead(benchmark, tmp_path: Path) -> None:
             )
             for m in ("recording", "full")
         }
+    # the telemetry's share of the executive's own thread, measured inside each run
+    # (`MissionResult.telemetry_cpu_s / executive_cpu_s`): both parts slow down together on a
+    # machine whose speed varies, so the ratio holds where the A/B comparison of runs cannot
+    # (the start and end are counted as the wall time they take: spawning the rrd writer
+    # and waiting for it to finish are time the mission's thread does not run)
+    report["thread_share"] = {
+        m: [
+            (r["telemetry_cpu_s"] + r["telemetry_wait_s"])
+            / (r["executive_cpu_s"] + r["telemetry_wait_s"])
+            for r in runs[m]
+        ]
+        for m in ("recording", "full")
+    }
+    report["telemetry_wait_s"] = {m: [r["telemetry_wait_s"] for r in runs[m]] for m in MODES}
+    spread = [r["wall_s"] for r in runs["none"]]
+    report["none_wall_spread"] = max(spread) / min(spread) - 1.0
     report["import_rerun_cpu_s_min"] = min(imports) if imports else None
     benchmark.extra_info.update(report)
     for key, what in (
@@ -157,9 +187,17 @@ def test_bench_telemetry_overhead(benchmark, tmp_path: Path) -> None:
         f"rrd writer CPU s: min {_fmt(report['child_cpu_s']['min'])};"
         f" import rerun {report['import_rerun_cpu_s_min'] or float('nan'):.2f} s; ticks {report['ticks']}"
     )
+    share = {m: statistics.median(v) for m, v in report["thread_share"].items()}
+    print(
+        f"telemetry's share of the executive thread's CPU: median {_fmt(share, pct=True)};"
+        f" runs {_fmt(report['thread_share'], pct=True)}; the same configuration (none) spread"
+        f" {report['none_wall_spread']:+.1%} in wall time between its runs; start + end wall s"
+        f" {_fmt(report['telemetry_wait_s'])}"
+    )
     if full:
-        wall = report["wall_s"]["overhead_min"]["full"]
-        assert wall <= 0.05, f"telemetry adds {wall:.1%} wall time ({report['wall_s']['min']})"
+        # the issue's 5 %: the work the telemetry adds to the mission's (single, lock-step)
+        # thread is wall time the mission waits; the rrd writer runs in its own process
+        assert share["full"] <= 0.05, f"telemetry takes {share['full']:.1%} of the mission thread"
 
 
 def _fmt(value: Any, pct: bool = False) -> str:
