@@ -37,7 +37,18 @@ log = logging.getLogger(__name__)
 # wall-clock and compute times (``time_s`` of a consistency check is its compute time,
 # while ``mission_time_s`` is simulated time and stays) and paths.
 NONDETERMINISTIC_FIELDS = frozenset(
-    {"wall_time_s", "campaign_wall_time_s", "recording", "time_s", "host", "exit_code", "startup_s"}
+    {
+        "wall_time_s",
+        "campaign_wall_time_s",
+        "recording",
+        "time_s",
+        "host",
+        "exit_code",
+        "startup_s",
+        "executive_cpu_s",
+        "telemetry_cpu_s",
+        "telemetry_wait_s",
+    }
 )
 
 

@@ -21,7 +21,15 @@ from pathlib import Path
 from typing import Any
 
 #: keys whose values are wall-clock times or durations, not mission results
-WALL_KEYS = {"wall", "time_s", "wall_time_s", "startup_s"}
+WALL_KEYS = {
+    "wall",
+    "time_s",
+    "wall_time_s",
+    "startup_s",
+    "executive_cpu_s",
+    "telemetry_cpu_s",
+    "telemetry_wait_s",
+}
 SKIPPED = {"mission.rrd"}
 _MS = re.compile(r"[0-9.]+ ms\b")
 
