@@ -119,7 +119,7 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
     """Test the map consistency along the planned path home (homing paper III-B).
 
     Reads ``mission.plan_home`` (from `PlanPathHome`), ``world.scans_for_consistency()``,
-    ``world.grid()`` and ``world.keyframes``, ``config.consistency``; appends a
+    ``world.grid()`` and ``world.keyframe_poses()``, ``config.consistency``; appends a
     `ConsistencyRecord` to ``mission.consistency_checks`` and logs a ``consistency_check``
     event. Two tests near the path, both must pass: the paper's pairwise test of the scans,
     and the map against the robot's own trajectory (`perception.consistency.footprint`: no
@@ -160,23 +160,22 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
         path_xy = plan.path_xy
         self._plan, self._t = plan, mission.now()
         clearance = config.footprint_fraction * self.config.robot.radius_m
-        grid = world.grid() if clearance > 0.0 else None
-        kfs = list(world.keyframes)
-        kf_xy = np.array([[k.T_map_base.x, k.T_map_base.y] for k in kfs]).reshape(-1, 2)
-        kf_ids = [k.id for k in kfs]
+        # the grid and the keyframes' positions at the same estimate (ids = indices)
+        footprint = (world.grid(), world.keyframe_poses()[:, :2]) if clearance > 0.0 else None
 
         def check(token: CancelToken) -> Any:
             # homing paper III-B: only scans within path_margin_factor * max range of the path
             pairs = check_consistency(
                 poses_map, scans, poses_odom, config, path_xy=path_xy, ids=ids, cancel=token.check
             )
-            if grid is None:
+            if footprint is None:
                 return pairs, None
             token.check()
+            grid, kf_xy = footprint
             body = footprint_test(
                 grid,
                 kf_xy,
-                kf_ids,
+                None,
                 clearance,
                 path_xy=path_xy,
                 margin_m=config.path_margin_factor * config.max_range_m,

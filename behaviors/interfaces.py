@@ -78,6 +78,10 @@ class WorldModel(Protocol):
         """The current estimate of ``T_map_base``."""
         ...
 
+    def keyframe_poses(self) -> FloatArray:
+        """(N, 3) ``x, y, theta`` of keyframes 0..N-1 at the current estimate, map frame."""
+        ...
+
     def grid(self) -> GridMap:
         """The 2D occupancy grid (map frame)."""
         ...

@@ -585,26 +585,22 @@ class Executive:
         )
 
     def _start_telemetry(self) -> None:
+        start = MissionStart(
+            t=self.mission.elapsed_s(),
+            dt_s=self.dt_s,
+            tree=self.tree,
+            spec=self.spec,
+            config=self.config,
+            recording=None if self.recorder is None else self.recorder.directory,
+            robot=self.robot_kind,
+            resumed=self.mission.resumed,
+            meta=dict(self.meta),
+        )
         w0 = time.perf_counter()
         try:
-            self._start_observers()
+            self.telemetry.start(start)  # the rrd writer's process is spawned here
         finally:
             self._telemetry_wait_s += time.perf_counter() - w0
-
-    def _start_observers(self) -> None:
-        self.telemetry.start(
-            MissionStart(
-                t=self.mission.elapsed_s(),
-                dt_s=self.dt_s,
-                tree=self.tree,
-                spec=self.spec,
-                config=self.config,
-                recording=None if self.recorder is None else self.recorder.directory,
-                robot=self.robot_kind,
-                resumed=self.mission.resumed,
-                meta=dict(self.meta),
-            )
-        )
 
     # --- the loop ---------------------------------------------------------------------
     def tick(self) -> Status:

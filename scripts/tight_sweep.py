@@ -198,6 +198,7 @@ def footprint_survey(results: list[Path], clearance_m: float = 0.15) -> str:
     import numpy as np
 
     from perception.consistency import footprint_test
+    from perception.g2o_io import read_g2o
     from perception.grid import read_map_server
 
     reach = 0.45  # distances are reported up to here (the test's search window)
@@ -211,13 +212,9 @@ def footprint_survey(results: list[Path], clearance_m: float = 0.15) -> str:
                 continue
             seen.add(r["key"])
             grid, _ = read_map_server(d / "map.yaml")
-            with (d / "graph.g2o").open() as fh:
-                xy = [
-                    [float(v) for v in line.split()[2:4]]
-                    for line in fh
-                    if line.startswith("VERTEX_SE2")
-                ]
-            res = footprint_test(grid, np.array(xy), None, reach)
+            poses = read_g2o(d / "graph.g2o").vertices
+            xy = np.array([[p.x, p.y] for p in poses.values()])
+            res = footprint_test(grid, xy, list(poses), reach)
             nearest = min(res.distances_m, default=reach)
             if r.get("fault", "none") == "none":
                 clean.append((nearest, r["key"]))

@@ -109,18 +109,14 @@ def footprint_test(
     dr, dc = np.mgrid[-reach : reach + 1, -reach : reach + 1]
     offsets = np.column_stack([dr.ravel(), dc.ravel()])  # (M, 2) row, col
     cells = grid.world_to_cell(p[sel])  # (K, 2)
-    cand = cells[:, None, :] + offsets[None, :, :]  # (K, M, 2)
-    h, w = grid.shape
-    inside = (cand[..., 0] >= 0) & (cand[..., 0] < h) & (cand[..., 1] >= 0) & (cand[..., 1] < w)
-    occ = np.zeros(inside.shape, dtype=bool)
-    rr, cc = cand[..., 0][inside], cand[..., 1][inside]
-    occ[inside] = grid.data[rr, cc] >= occupied_threshold
+    cand = (cells[:, None, :] + offsets[None, :, :]).reshape(-1, 2)  # (K * M, 2)
+    inside = grid.in_bounds(cand)
+    occ = np.zeros(len(cand), dtype=bool)
+    occ[inside] = grid.data[cand[inside, 0], cand[inside, 1]] >= occupied_threshold
     # distance from the pose to the nearest point of each candidate cell (a square)
-    cx = grid.origin_xy[0] + (cand[..., 1] + 0.5) * res
-    cy = grid.origin_xy[1] + (cand[..., 0] + 0.5) * res
-    gx = np.maximum(np.abs(cx - p[sel, 0:1]) - half, 0.0)
-    gy = np.maximum(np.abs(cy - p[sel, 1:2]) - half, 0.0)
-    d = np.where(occ, np.hypot(gx, gy), np.inf)
+    centre = grid.cell_to_world(cand).reshape(len(sel), len(offsets), 2)
+    gap = np.maximum(np.abs(centre - p[sel, None, :]) - half, 0.0)
+    d = np.where(occ.reshape(len(sel), -1), np.hypot(gap[..., 0], gap[..., 1]), np.inf)
     nearest = d.min(axis=1)
     bad = np.flatnonzero(nearest < clearance_m)
     return FootprintResult(

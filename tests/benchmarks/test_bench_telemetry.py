@@ -14,29 +14,26 @@ included) and, beside it, the CPU time of its children (the rrd writer, waited f
 end): the total CPU is what the telemetry costs the machine, the wall time what it costs the
 mission.
 
-Asserted: the telemetry's share of the executive thread's CPU time, measured inside each run
-(``MissionResult.telemetry_cpu_s`` over ``executive_cpu_s``: snapshots, typed events and the
-observers' callbacks, the recording's writes and the pipe to the rrd writer included; plus
+Asserted: the telemetry's share of the executive thread, measured inside each run
+(``MissionResult.telemetry_cpu_s``, the thread's CPU in snapshots, typed events and the
+observers' callbacks, the recording's writes and the pipe to the rrd writer included, plus
 ``telemetry_wait_s``, the wall time of the telemetry's start and end: the writer's spawn,
-the final map, the wait for the writer to finish), median
-over the rounds, at most 5 % in ``full``. The mission runs in that one lock-step thread, so
-the share is the wall time it adds to the mission; a ratio inside one run is immune to the
-machine's speed changing between runs (on this VM the runs of one configuration differ by
-up to 40 % in one benchmark, far more than the target: the A/B comparison below cannot
-decide 5 %). The rrd
+the final map, the wait for the writer to finish; over ``executive_cpu_s`` plus that wait),
+median over the rounds, at most 5 % in ``full``. The mission runs in that one lock-step
+thread, so the share is the wall time the telemetry adds to it; a ratio inside one run is
+immune to the machine's speed changing between runs (on this VM the runs of one
+configuration differ up to 2x within one benchmark, far more than the target). The rrd
 writer's CPU (another process, another core) is reported beside it.
 
-How the configurations are compared, on a shared machine: the configurations are interleaved, ``ROUNDS``
-rounds each, the order rotated every round, and **the minimum over rounds** of each
-configuration is compared (``min(full) / min(none) - 1``; the wall time's is asserted). Other
-processes only ever add time to a run (cache and core sharing, frequency, a core taken),
-never take it away, so the least-disturbed run is the best estimate of a configuration's own
-cost; medians of a few runs stay dominated by the load. The median of the per-round ratios
-(``full_i / none_i``) is reported beside it, and so is the CPU time of ``import rerun`` alone
-(after the mission's own imports, in a fresh process; minimum over rounds): part of the
-writer's CPU. On a machine whose other core is busy the writer's CPU competes with the
-mission for a core, and the wall overhead approaches the total CPU's. In the normal suite
-(``--benchmark-disable``) one short round runs, without the assertion.
+Reported, not asserted, the A/B comparison of the configurations: interleaved, ``ROUNDS``
+rounds each, the order rotated every round, **the minimum over rounds** of each compared
+(``min(full) / min(none) - 1``): other processes only ever add time to a run, so the
+least-disturbed run is the best estimate of a configuration's own cost. The median of the
+per-round ratios (``full_i / none_i``) is reported beside it, and so is the CPU time of
+``import rerun`` alone (after the mission's own imports, in a fresh process; minimum over
+rounds): part of the writer's CPU. On a machine whose other core is busy the writer's CPU
+competes with the mission for a core, and the wall overhead approaches the total CPU's. In
+the normal suite (``--benchmark-disable``) one short round runs, without the assertion.
 """
 
 from __future__ import annotations
@@ -154,11 +151,8 @@ def test_bench_telemetry_overhead(benchmark, tmp_path: Path) -> None:
             )
             for m in ("recording", "full")
         }
-    # the telemetry's share of the executive's own thread, measured inside each run
-    # (`MissionResult.telemetry_cpu_s / executive_cpu_s`): both parts slow down together on a
-    # machine whose speed varies, so the ratio holds where the A/B comparison of runs cannot
-    # (the start and end are counted as the wall time they take: spawning the rrd writer
-    # and waiting for it to finish are time the mission's thread does not run)
+    # the asserted share (module docstring): the start and end count as the wall time they
+    # take, spawning the writer and waiting for it are time the mission's thread stands still
     report["thread_share"] = {
         m: [
             (r["telemetry_cpu_s"] + r["telemetry_wait_s"])

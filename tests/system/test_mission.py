@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from tests.system.cli import run_command
 
 pytest.importorskip("mission.hardware.sim.robot")
 
@@ -112,25 +113,11 @@ def test_office_solver_failure_is_contained_and_the_robot_comes_home(
 
 def test_killed_during_homing_then_resumed_gets_home(tmp_path: Path) -> None:
     rec = tmp_path / "rec"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mission.cli",
-        "run",
-        "--world",
-        "office",
-        "--seed",
-        "1",
-        "--fault",
-        FAULT,
-        "--explore-time",
-        f"{EXPLORE_S:g}",
-        "--record",
-        str(rec),
-        "--json",
-        "--crash-at",
-        f"{EXPLORE_S + 25:g}",  # 25 s into the rewind: os._exit, no cleanup (like SIGKILL)
-    ]
+    cmd = run_command(
+        "office", 1, "--fault", FAULT, "--explore-time", f"{EXPLORE_S:g}", "--record", str(rec)
+    )
+    # 25 s into the rewind: os._exit, no cleanup (like SIGKILL)
+    cmd += ["--json", "--crash-at", f"{EXPLORE_S + 25:g}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 137, proc.stderr[-2000:]
     state = read_state(rec)
@@ -151,7 +138,7 @@ def test_killed_during_homing_then_resumed_gets_home(tmp_path: Path) -> None:
 
 def test_a_resumed_mission_reports_the_solver_failures_of_the_first_run(tmp_path: Path) -> None:
     rec = tmp_path / "rec"
-    cmd = [sys.executable, "-m", "mission.cli", "run", "--world", "office", "--seed", "1"]
+    cmd = run_command("office", 1)
     cmd += ["--fault", "solver-failure@20", "--explore-time", "30", "--record", str(rec)]
     cmd += ["--json", "--crash-at", "40"]  # during homing: os._exit, no cleanup
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
@@ -170,7 +157,7 @@ def test_ctrl_c_stops_the_robot_and_flushes_the_recording(tmp_path: Path) -> Non
     import time
 
     rec = tmp_path / "rec"
-    cmd = [sys.executable, "-m", "mission.cli", "run", "--world", "catacomb", "--seed", "3"]
+    cmd = run_command("catacomb", 3)
     cmd += ["--explore-time", "300", "--record", str(rec), "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

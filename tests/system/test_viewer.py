@@ -18,7 +18,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 import urllib.parse
 from pathlib import Path
@@ -34,6 +33,7 @@ from mission.viewer.web import rerun_cli
 from perception.grid import read_map_server
 from perception.keyframes import read_pcd
 from perception.trajectory_io import read_tum
+from tests.system.cli import run_command
 
 pytestmark = pytest.mark.slow
 
@@ -174,20 +174,7 @@ def test_mission_rrd_loads_with_rerun(mission: tuple[Path, Any]) -> None:
 
 
 def _ariadne_run(record: Path, *extra: str) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "mission.cli",
-        "run",
-        "--world",
-        "office",
-        "--seed",
-        "1",
-        "--record",
-        str(record),
-        "--json",
-        *extra,
-    ]
+    return run_command("office", 1, "--record", str(record), "--json", *extra)
 
 
 def _writer_running(rrd: Path) -> bool:
