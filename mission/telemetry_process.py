@@ -16,7 +16,9 @@ Robustness (what a mission relies on):
   one warning line (with the reason the child gave, or its exit status) and the mission
   goes on; what the child already wrote stays;
 - mission end (`on_end`) waits for the child to handle everything and exit, at most
-  ``join_timeout_s``; a child still running then is killed (warning);
+  ``join_timeout_s``; a child still running then is killed (warning). The child exits with
+  ``os._exit`` once the observer's ``on_end`` (or ``close``) returned: an observer must
+  have finished its output there, nothing is flushed at interpreter exit;
 - the child runs in a session of its own, so a Ctrl-C on the terminal reaches only the
   mission, which ends in order and sends `MissionEnd` (the child then finishes its file);
   a mission process that dies closes the pipe, and the child finishes its file on EOF;
@@ -47,7 +49,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from typing import IO, Any
+from typing import IO, Any, NoReturn
 
 from mission.telemetry import BaseObserver, MissionEnd, MissionStart, TelemetryEvent, TickSnapshot
 
@@ -313,15 +315,20 @@ def child_main(stdin: IO[bytes], status: IO[str]) -> int:
     return 0
 
 
-def main() -> int:
+def main() -> NoReturn:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the mission ends us, by EOF
     # the status line gets the pipe; whatever else writes to stdout (Python or native code)
     # goes to stderr, so it can neither fill the pipe nor be taken for the status
     status = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)
     sys.stdout = sys.stderr
-    return child_main(sys.stdin.buffer, status)
+    rc = child_main(sys.stdin.buffer, status)
+    # The observer has finished its output (on_end or close) and the status line is out:
+    # skip the interpreter's teardown. With Rerun and pyarrow loaded it takes ~0.3 s of wall
+    # time, which the mission would wait for at its end (on_end joins this process).
+    sys.stderr.flush()
+    os._exit(rc)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()
