@@ -344,6 +344,10 @@ class KeyframeStore:
             self.directory = Path(directory)
             self.directory.mkdir(parents=True, exist_ok=True)
         self._frames: list[Keyframe] = []
+        # (capacity, 3) SLAM poses of the keyframes, rows [:len] valid: map_poses() is read
+        # every tick (the world model's sync and keyframe_poses); building it from the
+        # Pose2 objects each time was O(N) Python per call, quadratic over a mission
+        self._poses = np.zeros((0, 3))
         self._index = self.directory / INDEX_NAME
         # the index as this store wrote it: per keyframe, (offset, length) of the bytes of its
         # full record after the slam value (scan, cloud, virtual scan: they never change),
@@ -428,6 +432,7 @@ class KeyframeStore:
             start = fh.tell()
             fh.write(line)
         self._frames.append(kf)
+        self._set_pose_row(kid, kf.T_map_base)
         # ensure_ascii JSON: characters are bytes
         self._tail_at.append((start + len(head) + len(slam), len(tail)))
         self._disk_pose.append(kf.T_map_base)
@@ -456,6 +461,15 @@ class KeyframeStore:
         In memory only; the next :meth:`flush` writes the changed ones."""
         for kid, pose in poses.items():
             self._frames[kid].T_map_base = pose
+            self._set_pose_row(kid, pose)
+
+    def _set_pose_row(self, kid: int, pose: Pose2) -> None:
+        if kid >= self._poses.shape[0]:
+            grown = np.zeros((max(2 * self._poses.shape[0], kid + 1, 64), 3))
+            grown[: self._poses.shape[0]] = self._poses
+            self._poses = grown
+        row = self._poses[kid]
+        row[0], row[1], row[2] = pose.x, pose.y, pose.theta
 
     def set_scan(self, kid: int, scan: LaserScan) -> None:
         """Replace keyframe ``kid``'s scan (e.g. cleaned of transient points, offline); the
@@ -466,8 +480,8 @@ class KeyframeStore:
         self._own_file = False  # the index on disk no longer is as this store holds it
 
     def map_poses(self) -> FloatArray:
-        """(N, 3) current SLAM poses."""
-        return np.array([[k.T_map_base.x, k.T_map_base.y, k.T_map_base.theta] for k in self])
+        """(N, 3) current SLAM poses (a copy; poses change through :meth:`set_map_poses`)."""
+        return self._poses[: len(self._frames)].copy()
 
     def odom_poses(self) -> FloatArray:
         """(N, 3) raw odometry poses."""
@@ -623,6 +637,8 @@ class KeyframeStore:
         if ids != list(range(len(ids))):
             raise DataError(f"{index}: keyframe ids are not 0..{len(ids) - 1}")
         store._frames = [by_id[i] for i in ids]
+        for kf in store._frames:
+            store._set_pose_row(kf.id, kf.T_map_base)
         # the file may not be as this store would write it (older writer, a truncated last
         # line): the first write compacts it, encoding each record once
         store._tail_at = [None] * len(ids)

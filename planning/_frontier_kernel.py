@@ -51,6 +51,42 @@ def dijkstra_to_targets(cost, width, start, targets):  # type: ignore[no-untyped
     return dijkstra_until(cost, width, start, np.inf, targets, True)
 
 
+@njit(cache=True, nogil=True)
+def open_unknown_padded(data, occupied):  # type: ignore[no-untyped-def]
+    """(H + 2, W + 2) bool: unknown cells (``data < 0``) with no cell ``>= occupied`` in
+    their 3 x 3 neighbourhood, inside a border of ``True`` (off the map is unknown): one
+    pass instead of the masks, shifts and pad of the numpy expression (same cells)."""
+    h, w = data.shape
+    out = np.ones((h + 2, w + 2), dtype=np.bool_)
+    for r in range(h):
+        r0, r1 = max(r - 1, 0), min(r + 2, h)
+        for c in range(w):
+            if data[r, c] >= 0:
+                out[r + 1, c + 1] = False
+                continue
+            near = False
+            for rr in range(r0, r1):
+                for cc in range(max(c - 1, 0), min(c + 2, w)):
+                    if data[rr, cc] >= occupied:
+                        near = True
+            out[r + 1, c + 1] = not near
+    return out
+
+
+@njit(cache=True, nogil=True)
+def free_next_to(data, occupied, unk):  # type: ignore[no-untyped-def]
+    """(H, W) bool: known-free cells (``0 <= data < occupied``) with a 4-neighbour set in
+    the padded ``unk`` (H + 2, W + 2)."""
+    h, w = data.shape
+    out = np.zeros((h, w), dtype=np.bool_)
+    for r in range(h):
+        for c in range(w):
+            v = data[r, c]
+            if v >= 0 and v < occupied:
+                out[r, c] = unk[r, c + 1] or unk[r + 2, c + 1] or unk[r + 1, c] or unk[r + 1, c + 2]
+    return out
+
+
 _warm = False
 
 
@@ -63,4 +99,6 @@ def warmup() -> None:
     c[0, :] = c[-1, :] = c[:, 0] = c[:, -1] = np.inf
     reachable_padded(c.ravel(), 5, 6)
     dijkstra_to_targets(c.ravel(), 5, 6, np.array([18], dtype=np.int64))
+    g = np.zeros((3, 3), dtype=np.int8)
+    free_next_to(g, 50, open_unknown_padded(g, 50))
     _warm = True

@@ -118,20 +118,10 @@ def frontier_mask(
         known cells, do not make frontiers: they are speckle between scan rays or cells by
         a wall that no beam grazed, and nothing lies behind them to explore.
     """
-    free = grid.free(occupied_threshold)
-    unknown = grid.unknown()
-    occ = grid.occupied(occupied_threshold)
-    if occ.any():
-        # Unknown cells touching an obstacle are the wall's own uncertain fringe (cells hit
-        # and missed by beams flip between free, unknown and occupied), not a view into
-        # unexplored space: they make no frontier.
-        near_occ = occ.copy()
-        near_occ[1:, :] |= occ[:-1, :]
-        near_occ[:-1, :] |= occ[1:, :]
-        near_occ[:, 1:] |= near_occ[:, :-1].copy()
-        near_occ[:, :-1] |= near_occ[:, 1:].copy()
-        unknown = unknown & ~near_occ
-    unk = np.pad(unknown, 1, constant_values=True)  # off the map is unknown
+    # (the uncertain fringe of walls: cells hit and missed by beams flip between free,
+    # unknown and occupied; they are not a view into unexplored space)
+    data = np.ascontiguousarray(grid.data)
+    unk = fkernel.open_unknown_padded(data, occupied_threshold)  # off the map is unknown
     if min_unknown_area_m2 > 0 and unk.any():
         from scipy import ndimage
 
@@ -142,8 +132,8 @@ def frontier_mask(
         big[0] = False
         big[labels[0, 0]] = True  # the outside of the map is always open unknown space
         unk = big[labels]
-    near_unknown = unk[:-2, 1:-1] | unk[2:, 1:-1] | unk[1:-1, :-2] | unk[1:-1, 2:]
-    return free & near_unknown
+    mask: NDArray[np.bool_] = fkernel.free_next_to(data, occupied_threshold, unk)
+    return mask
 
 
 def find_frontiers(
@@ -217,17 +207,22 @@ def frontier_goals(
     # as a boolean selection would), instead of a pass over all candidates per frontier
     by_label = np.argsort(cand_label, kind="stable")
     bounds = np.searchsorted(cand_label[by_label], np.arange(1, n + 2))
+    # the frontier cells grouped by label the same way, once: each group in row-major order
+    # (what an argwhere of the label's own cells gives), centres in one vectorised pass
+    cells = np.argwhere(mask)
+    cell_label = labels[mask]
+    order = np.argsort(cell_label, kind="stable")
+    cells = cells[order]
+    centres_all = grid.cell_to_world(cells)
+    starts = np.searchsorted(cell_label[order], np.arange(1, n + 2))
     frontiers: list[Frontier] = []
-    objects = ndimage.find_objects(labels)
     for lab in range(1, n + 1):
-        sl = objects[lab - 1]
-        if sl is None:
-            continue
-        local = np.argwhere(labels[sl] == lab) + np.array([sl[0].start, sl[1].start])
+        a, b = int(starts[lab - 1]), int(starts[lab])
+        local = cells[a:b]
         size_m = len(local) * res
-        if size_m < cfg.frontier_min_size_m:
+        if b == a or size_m < cfg.frontier_min_size_m:
             continue
-        centres = grid.cell_to_world(local)
+        centres = centres_all[a:b]
         centroid = centres.mean(axis=0)
         mid = centres[int(np.argmin(np.hypot(*(centres - centroid).T)))]
         sel = by_label[bounds[lab - 1] : bounds[lab]]  # this frontier's candidates

@@ -371,3 +371,19 @@ def test_compact_clouds_are_the_rewind_voxels_compressed(tmp_path: Path, rng) ->
     again = KeyframeStore(tmp_path / "again", cloud_voxel_m=cfg.voxel_size_m)
     again.add(0.0, Pose2(0, 0, 0), Pose2(0, 0, 0), kf.scan, stored, None, kf.cloud_voxel_m)
     assert np.array_equal(again[0].load_cloud(), stored)
+
+
+def test_map_poses_follow_adds_updates_and_open(tmp_path: Path) -> None:
+    """map_poses() (kept as an array, not rebuilt per call) equals the keyframes' poses."""
+    store = KeyframeStore(tmp_path / "keyframes")
+    assert store.map_poses().shape == (0, 3)
+    for i in range(70):  # past the first growth of the array
+        store.add(i, Pose2(i, 0, 0), Pose2(i, 0.5 * i, 0.01 * i), _scan())
+    store.set_map_poses({3: Pose2(-1.0, 2.0, 0.5), 69: Pose2(7.0, 8.0, -0.25)})
+    want = np.array([[k.T_map_base.x, k.T_map_base.y, k.T_map_base.theta] for k in store])
+    got = store.map_poses()
+    assert np.array_equal(got, want)  # bit-exact
+    got[0] = 99.0  # a copy: the caller cannot change the store
+    assert store.map_poses()[0, 0] == 0.0
+    store.flush()
+    assert np.array_equal(KeyframeStore.open(tmp_path).map_poses(), want)

@@ -130,3 +130,32 @@ def test_a_frontier_beyond_reach_is_approached_not_given_up() -> None:
     # arrived and the map did not grow: nothing is left that the robot can get closer to
     assert ex.next_goal(grid, cm, g, 5.0, home_xy=start) is None
     assert ex.complete
+
+
+def _frontier_mask_numpy(grid: GridMap, occupied: int, min_area_m2: float) -> np.ndarray:
+    """The mask as its definition reads, in numpy (the compiled kernels must agree)."""
+    from scipy import ndimage
+
+    occ = grid.occupied(occupied)
+    near_occ = ndimage.binary_dilation(occ, np.ones((3, 3), dtype=bool))
+    unk = np.pad(grid.unknown() & ~near_occ, 1, constant_values=True)
+    if min_area_m2 > 0:
+        labels, _ = ndimage.label(unk)
+        big = np.bincount(labels.ravel()) >= min_area_m2 / grid.resolution_m**2
+        big[0] = False
+        big[labels[0, 0]] = True
+        unk = big[labels]
+    near = unk[:-2, 1:-1] | unk[2:, 1:-1] | unk[1:-1, :-2] | unk[1:-1, 2:]
+    return grid.free(occupied) & near
+
+
+def test_frontier_mask_equals_its_definition_on_random_grids() -> None:
+    rng = np.random.default_rng(3)
+    values = np.array([-1, 0, 30, 50, 100], dtype=np.int8)
+    for _ in range(60):
+        h, w = (int(v) for v in rng.integers(1, 40, 2))
+        data = rng.choice(values, size=(h, w), p=rng.dirichlet(np.ones(5)))
+        grid = GridMap(data, RES)
+        for occupied, area in ((50, 0.0), (50, 0.01), (30, 0.05), (100, 0.0)):
+            want = _frontier_mask_numpy(grid, occupied, area)
+            assert np.array_equal(frontier_mask(grid, occupied, area), want)
