@@ -460,7 +460,7 @@ class SimRobot:
         self._clearance = wall_clearance_m(data != 0, res)
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(self.world.mesh())
-        v, t = boxes_to_triangles(lo, hi)
+        v, t = boxes_to_triangles(lo, hi, bottoms=False)  # on the floor, as the walls
         scene.add_triangles(
             o3d.core.Tensor.from_numpy(np.ascontiguousarray(v)),
             o3d.core.Tensor.from_numpy(np.ascontiguousarray(t.astype(np.uint32))),

@@ -176,18 +176,25 @@ _CUBE_T = np.array(
 
 
 def boxes_to_triangles(
-    lo_xyz: NDArray[np.float64], hi_xyz: NDArray[np.float64]
+    lo_xyz: NDArray[np.float64], hi_xyz: NDArray[np.float64], bottoms: bool = True
 ) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
-    """(K, 3) lower and upper box corners -> vertices (8K, 3) float32, triangles (12K, 3) int32."""
+    """(K, 3) lower and upper box corners -> vertices (8K, 3) float32, triangles (12K, 3)
+    int32 (10K without the ``bottoms``: for boxes standing on a floor, which hides them)."""
     k = lo_xyz.shape[0]
     size = hi_xyz - lo_xyz
     verts = lo_xyz[:, None, :] + _CUBE_V[None, :, :] * size[:, None, :]
-    tris = _CUBE_T[None, :, :] + 8 * np.arange(k)[:, None, None]
+    faces = _CUBE_T if bottoms else _CUBE_T[2:]
+    tris = faces[None, :, :] + 8 * np.arange(k)[:, None, None]
     return verts.reshape(-1, 3).astype(np.float32), tris.reshape(-1, 3).astype(np.int32)
 
 
 def extrude_walls(grid: GridMap, wall_height_m: float) -> Any:
-    """Open3D tensor TriangleMesh: one box per merged wall run plus a floor quad at z = 0."""
+    """Open3D tensor TriangleMesh: one box per merged wall run plus a floor quad at z = 0.
+
+    The boxes have no bottom faces: they lie in the floor's plane, where no ray from above
+    the floor reaches them before a wall's side (or the floor) at the same point. Left in,
+    each of those coplanar triangles was tested by every ray that hit the floor (a quarter
+    of a depth frame's casting time)."""
     import open3d as o3d
 
     res = grid.resolution_m
@@ -195,7 +202,7 @@ def extrude_walls(grid: GridMap, wall_height_m: float) -> Any:
     b = wall_boxes(grid.data != FREE).astype(np.float64)
     lo = np.column_stack([ox + b[:, 1] * res, oy + b[:, 0] * res, np.zeros(len(b))])
     hi = np.column_stack([ox + b[:, 3] * res, oy + b[:, 2] * res, np.full(len(b), wall_height_m)])
-    verts, tris = boxes_to_triangles(lo, hi)
+    verts, tris = boxes_to_triangles(lo, hi, bottoms=False)
     w, h = grid.width_m, grid.height_m
     floor_v = np.array(
         [[ox, oy, 0.0], [ox + w, oy, 0.0], [ox + w, oy + h, 0.0], [ox, oy + h, 0.0]],
