@@ -85,25 +85,45 @@ def unique_rows(a: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _occupied_near(data, rows, cols, valid, reach, occupied):  # type: ignore[no-untyped-def]
-    """(M,) bool: a cell ``>= occupied`` of ``data`` (H, W) lies within ``reach`` cells
-    (Chebyshev, clipped to the grid) of ``(rows[i], cols[i])``, for the ``valid`` centres."""
+def _overlay_columns(data, cols, res, step, x0, y0, off_x, off_y, reach):  # type: ignore[no-untyped-def]
+    """`OctoMap3D.overlay`'s marks in one pass over the band's voxels ``cols`` (M, 2) (x, y
+    voxel indices; repeats only mark the same cells again): the fine cells of ``data``
+    (H, W) under each column at the offsets ``(off_x, off_y)`` become occupied, except
+    cells seen free where a fine obstacle lies within ``reach`` cells of the column's
+    centre. The same float operations as ``obstacle_cells_xy`` / ``GridMap.world_to_cell``
+    (cell of the column centre plus offset), so the same cells, bit for bit."""
     h, w = data.shape
-    out = np.zeros(rows.shape[0], dtype=np.bool_)
-    for i in range(rows.shape[0]):
-        if not valid[i]:
-            continue
-        r0, r1 = max(rows[i] - reach, 0), min(rows[i] + reach + 1, h)
-        c0, c1 = max(cols[i] - reach, 0), min(cols[i] + reach + 1, w)
-        found = False
-        for r in range(r0, r1):
-            for c in range(c0, c1):
-                if data[r, c] >= occupied:
-                    found = True
+    out = data.copy()
+    # a column's centre cell is its own when columns are at least a fine cell apart: a
+    # column met again (the band holds a voxel per height) has made its marks already
+    dedupe = res >= step
+    done = np.zeros((h, w) if dedupe else (1, 1), dtype=np.bool_)
+    for i in range(cols.shape[0]):
+        cx = (cols[i, 0] + 0.5) * res
+        cy = (cols[i, 1] + 0.5) * res
+        cr = np.int64(np.floor((cy - y0) / step))
+        cc = np.int64(np.floor((cx - x0) / step))
+        near = False
+        if 0 <= cr < h and 0 <= cc < w:
+            if dedupe:
+                if done[cr, cc]:
+                    continue
+                done[cr, cc] = True
+            for r in range(max(cr - reach, 0), min(cr + reach + 1, h)):
+                for c in range(max(cc - reach, 0), min(cc + reach + 1, w)):
+                    if data[r, c] >= OCCUPIED:
+                        near = True
+                        break
+                if near:
                     break
-            if found:
-                break
-        out[i] = found
+        for k in range(off_x.shape[0]):
+            r = np.int64(np.floor((cy + off_y[k] - y0) / step))
+            c = np.int64(np.floor((cx + off_x[k] - x0) / step))
+            if not (0 <= r < h and 0 <= c < w):
+                continue
+            if near and data[r, c] == FREE:
+                continue  # the fine map's own view of that surface (see overlay)
+            out[r, c] = OCCUPIED
     return out
 
 
@@ -260,30 +280,25 @@ class OctoMap3D:
         push the wall up to a voxel into the free space (a 0.8 m door would map 0.6 m wide);
         obstacles the 2D sensor cannot see (a table top, a low beam) keep the whole column.
         """
-        data = grid.data.copy()
-        xy = self.obstacle_cells_xy()
-        if xy.shape[0]:
-            # every fine cell covered by an obstacle column (columns may be coarser)
-            step = grid.resolution_m
-            half = self.resolution_m / 2
-            offs = np.arange(-half + step / 2, half, step)
-            ox, oy = np.meshgrid(offs, offs)
-            k = offs.shape[0] ** 2
-            pts = (xy[:, None, :] + np.stack([ox.ravel(), oy.ravel()], axis=1)[None]).reshape(-1, 2)
-            rc = grid.world_to_cell(pts)
-            ok = grid.in_bounds(rc)
-            reach = int(np.ceil((half + self.resolution_m) / step))
-            centre = grid.world_to_cell(xy)
-            c_ok = grid.in_bounds(centre)
-            # "a fine obstacle within reach cells of the column's centre", looked up at the
-            # centres only: what a square binary dilation of the whole grid gave there,
-            # exactly, without its 30 ms per map update (nor an integral image's 2-3 ms)
-            col_near = _occupied_near(grid.data, centre[:, 0], centre[:, 1], c_ok, reach, OCCUPIED)
-            if col_near.any():
-                seen_free = np.zeros(pts.shape[0], dtype=bool)
-                seen_free[ok] = grid.data[rc[ok, 0], rc[ok, 1]] == FREE
-                ok &= ~(np.repeat(col_near, k) & seen_free)
-            data[rc[ok, 0], rc[ok, 1]] = OCCUPIED
+        if self._band.shape[0] == 0:
+            return GridMap(grid.data.copy(), grid.resolution_m, grid.origin_xy)
+        # every fine cell covered by an obstacle column (columns may be coarser)
+        step = grid.resolution_m
+        half = self.resolution_m / 2
+        offs = np.arange(-half + step / 2, half, step)
+        ox, oy = np.meshgrid(offs, offs)
+        reach = int(np.ceil((half + self.resolution_m) / step))
+        data = _overlay_columns(
+            np.ascontiguousarray(grid.data),
+            np.ascontiguousarray(self._band[:, :2]),
+            self.resolution_m,
+            step,
+            float(grid.origin_xy[0]),
+            float(grid.origin_xy[1]),
+            np.ascontiguousarray(ox.ravel()),
+            np.ascontiguousarray(oy.ravel()),
+            reach,
+        )
         return GridMap(data, grid.resolution_m, grid.origin_xy)
 
     def memory_bytes(self) -> int:

@@ -117,3 +117,44 @@ def test_a_cloud_all_beyond_range_inserts_nothing_and_keeps_the_map() -> None:
     far = _grid_pts(6.0, 6.0, -1, 1, 0.2, 0.4)
     assert om.insert_cloud(Pose2(), far, 0.4) == 0
     np.testing.assert_array_equal(om.obstacle_cells_xy(), before)
+
+
+def _overlay_numpy(om: OctoMap3D, grid: GridMap) -> np.ndarray:
+    """`OctoMap3D.overlay` as its docstring reads, in numpy (the compiled pass must agree)."""
+    from scipy import ndimage
+
+    data = grid.data.copy()
+    xy = om.obstacle_cells_xy()
+    step, half = grid.resolution_m, om.resolution_m / 2
+    offs = np.arange(-half + step / 2, half, step)
+    ox, oy = np.meshgrid(offs, offs)
+    k = offs.shape[0] ** 2
+    pts = (xy[:, None, :] + np.stack([ox.ravel(), oy.ravel()], axis=1)[None]).reshape(-1, 2)
+    rc = grid.world_to_cell(pts)
+    ok = grid.in_bounds(rc)
+    reach = int(np.ceil((half + om.resolution_m) / step))
+    near = ndimage.binary_dilation(grid.data >= 100, np.ones((2 * reach + 1,) * 2, dtype=bool))
+    centre = grid.world_to_cell(xy)
+    c_ok = grid.in_bounds(centre)
+    col_near = np.zeros(len(xy), dtype=bool)
+    col_near[c_ok] = near[centre[c_ok, 0], centre[c_ok, 1]]
+    seen_free = np.zeros(len(pts), dtype=bool)
+    seen_free[ok] = grid.data[rc[ok, 0], rc[ok, 1]] == 0
+    ok &= ~(np.repeat(col_near, k) & seen_free)
+    data[rc[ok, 0], rc[ok, 1]] = 100
+    return data
+
+
+@pytest.mark.parametrize("fine_m", [0.05, 0.1, 0.03])
+def test_overlay_equals_its_definition(fine_m: float) -> None:
+    rng = np.random.default_rng(5)
+    om = OctoMap3D(resolution_m=0.1)
+    om.insert_cloud(Pose2(0.3, -0.2, 0.4), _underpass_and_low_beam(), 0.4)
+    wall = _grid_pts(2.0, 2.0, -1.0, 1.0, 0.1, 0.45, step=0.01)
+    wall[:, 0] += rng.normal(0.0, 0.01, len(wall))
+    om.insert_cloud(Pose2(0.0, 0.5, -0.3), wall, 0.4)
+    n = int(round(3.0 / fine_m))
+    for _ in range(5):
+        data = rng.choice(np.array([-1, 0, 100], dtype=np.int8), size=(n, n), p=[0.3, 0.6, 0.1])
+        grid = GridMap(data, fine_m, (float(rng.uniform(-0.5, 0.5)), -1.6))
+        assert np.array_equal(om.overlay(grid).data, _overlay_numpy(om, grid))
