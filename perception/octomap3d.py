@@ -117,13 +117,13 @@ def _overlay_columns(data, cols, res, step, x0, y0, off_x, off_y, reach):  # typ
                 if near:
                     break
         for k in range(off_x.shape[0]):
-            r = np.int64(np.floor((cy + off_y[k] - y0) / step))
-            c = np.int64(np.floor((cx + off_x[k] - x0) / step))
-            if not (0 <= r < h and 0 <= c < w):
+            fr = np.int64(np.floor((cy + off_y[k] - y0) / step))
+            fc = np.int64(np.floor((cx + off_x[k] - x0) / step))
+            if not (0 <= fr < h and 0 <= fc < w):
                 continue
-            if near and data[r, c] == FREE:
+            if near and data[fr, fc] == FREE:
                 continue  # the fine map's own view of that surface (see overlay)
-            out[r, c] = OCCUPIED
+            out[fr, fc] = OCCUPIED
     return out
 
 

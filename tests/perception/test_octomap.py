@@ -153,7 +153,7 @@ def test_overlay_equals_its_definition(fine_m: float) -> None:
     wall = _grid_pts(2.0, 2.0, -1.0, 1.0, 0.1, 0.45, step=0.01)
     wall[:, 0] += rng.normal(0.0, 0.01, len(wall))
     om.insert_cloud(Pose2(0.0, 0.5, -0.3), wall, 0.4)
-    n = int(round(3.0 / fine_m))
+    n = round(3.0 / fine_m)
     for _ in range(5):
         data = rng.choice(np.array([-1, 0, 100], dtype=np.int8), size=(n, n), p=[0.3, 0.6, 0.1])
         grid = GridMap(data, fine_m, (float(rng.uniform(-0.5, 0.5)), -1.6))
