@@ -101,24 +101,6 @@ def _trace(
 
 
 @njit(cache=True, nogil=True)
-def _known_bounds(mark: np.ndarray) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
-    """First and last row and column holding a known cell (``mark != 0``); -1s if none."""
-    h, w = mark.shape
-    lo_r, hi_r, lo_c, hi_c = -1, -1, w, -1
-    for r in range(h):
-        for c in range(w):
-            if mark[r, c] != 0:
-                if lo_r < 0:
-                    lo_r = r
-                hi_r = r
-                lo_c = min(lo_c, c)
-                hi_c = max(hi_c, c)
-    if lo_r < 0:
-        return -1, -1, -1, -1
-    return lo_r, hi_r, lo_c, hi_c
-
-
-@njit(cache=True, nogil=True)
 def _trinary(
     logodds: np.ndarray,
     mark: np.ndarray,
@@ -191,6 +173,10 @@ class OccupancyGrid2D:
         self._cell0 = np.array([0, 0], dtype=np.int64)  # global (row, col) of array [0, 0]
         self._next_mark = 1
         self.scans_inserted = 0
+        # global (row, col) bounds of the marked cells: every beam marks its start and end
+        # cell and only cells between them, so the union of those cells' boxes is exact
+        # (to_gridmap's crop without a pass over the whole array); None while empty
+        self._known: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
 
     # --- geometry -----------------------------------------------------------------------
     def _global_cells(self, xy: FloatArray) -> NDArray[np.int64]:
@@ -257,7 +243,11 @@ class OccupancyGrid2D:
         end_g = self._global_cells(np.concatenate(ends))
         start_g = self._global_cells(np.concatenate(starts))
         allc = np.concatenate([end_g, start_g])
-        self._ensure(allc.min(axis=0), allc.max(axis=0))
+        lo, hi = allc.min(axis=0), allc.max(axis=0)
+        self._ensure(lo, hi)
+        if self._known is not None:
+            lo, hi = np.minimum(lo, self._known[0]), np.maximum(hi, self._known[1])
+        self._known = (lo, hi)
         _trace(
             self.logodds,
             self._mark,
@@ -280,9 +270,11 @@ class OccupancyGrid2D:
 
     def to_gridmap(self, margin_cells: int = 2) -> GridMap:
         """Trinary :class:`GridMap` (-1/0/100) cropped to the observed area (+ margin)."""
-        lo_r, hi_r, lo_c, hi_c = _known_bounds(self._mark)
-        if lo_r < 0:
+        if self._known is None:
             return GridMap(np.full((1, 1), UNKNOWN, dtype=np.int8), self.resolution_m, (0.0, 0.0))
+        lo = self._known[0] - self._cell0
+        hi = self._known[1] - self._cell0
+        lo_r, lo_c, hi_r, hi_c = int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
         r0 = max(int(lo_r) - margin_cells, 0)
         r1 = min(int(hi_r) + margin_cells + 1, self._mark.shape[0])
         c0 = max(int(lo_c) - margin_cells, 0)

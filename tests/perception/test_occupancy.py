@@ -128,8 +128,12 @@ def test_to_gridmap_equals_the_numpy_expressions_bit_for_bit() -> None:
             mark[h - 1, 0] = 3  # one known cell in a corner: the crop's margin clips
         g.logodds, g._mark = L, mark
         g._cell0 = np.array([-7, 4], dtype=np.int64)
-        got = g.to_gridmap()
         known = mark != 0
+        g._known = None
+        if known.any():  # the bounds insert_scans keeps (the invariant is tested below)
+            rc = np.argwhere(known) + g._cell0
+            g._known = (rc.min(axis=0), rc.max(axis=0))
+        got = g.to_gridmap()
         if not known.any():
             assert got.data.shape == (1, 1) and got.data[0, 0] == UNKNOWN
             continue
@@ -142,3 +146,34 @@ def test_to_gridmap_equals_the_numpy_expressions_bit_for_bit() -> None:
         want[k & (0.5 < Lc)] = OCCUPIED
         np.testing.assert_array_equal(got.data, want)
         assert got.origin_xy == ((4 + c0) * 0.05, (-7 + r0) * 0.05)
+
+
+def test_known_bounds_are_the_box_of_the_marked_cells(rng) -> None:
+    """to_gridmap crops to bounds kept by insert_scans (no pass over the array): they are
+    exactly the box of the cells the scans marked, through growth, hits, no-returns and
+    clear()."""
+    import numpy as np
+
+    from perception.geometry import Pose2
+    from perception.observation import LaserScan
+    from perception.occupancy import OccupancyGrid2D
+
+    g = OccupancyGrid2D(resolution_m=0.05, max_range_m=4.0)
+    for step in range(40):
+        if step == 25:
+            g.clear()
+            assert g._known is None and g.to_gridmap().data.shape == (1, 1)
+        n = int(rng.integers(1, 30))
+        ranges = rng.uniform(0.05, 6.0, n)
+        ranges[rng.random(n) < 0.2] = np.inf  # no return: cleared up to the max range
+        ranges[rng.random(n) < 0.1] = np.nan  # invalid beam
+        scan = LaserScan(np.sort(rng.uniform(-np.pi, np.pi, n)), ranges, 0.1, 5.0)
+        pose = Pose2(*rng.uniform(-20, 20, 2), float(rng.uniform(-np.pi, np.pi)))
+        g.insert_scan(pose, scan)
+        known = np.argwhere(g._mark != 0) + g._cell0
+        if len(known) == 0:
+            assert g._known is None
+            continue
+        assert g._known is not None
+        np.testing.assert_array_equal(g._known[0], known.min(axis=0))
+        np.testing.assert_array_equal(g._known[1], known.max(axis=0))
