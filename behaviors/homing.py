@@ -160,22 +160,32 @@ class CheckPathConsistency(AriadneBehaviour[NoParams]):
         path_xy = plan.path_xy
         self._plan, self._t = plan, mission.now()
         clearance = config.footprint_fraction * self.config.robot.radius_m
-        # the grid and the keyframes' positions at the same estimate (ids = indices)
-        footprint = (world.grid(), world.keyframe_poses()[:, :2]) if clearance > 0.0 else None
+        # on levels the tests stay 2D per level: scans pair only within a height band, and
+        # the grid (the projection at the robot's level) is held against the keyframes
+        # standing on that level only (a floor above is not a wall below)
+        heights = world.keyframe_heights(ids)
+        footprint = None
+        if clearance > 0.0:
+            on_level = world.keyframes_on_level(config.level_band_m)
+            kf_xy = world.keyframe_poses()[:, :2]  # at the grid's estimate (ids = indices)
+            if on_level is not None:
+                kf_xy = kf_xy[on_level]
+            footprint = (world.grid(), kf_xy, on_level)
 
         def check(token: CancelToken) -> Any:
             # homing paper III-B: only scans within path_margin_factor * max range of the path
             pairs = check_consistency(
-                poses_map, scans, poses_odom, config, path_xy=path_xy, ids=ids, cancel=token.check
-            )
+                poses_map, scans, poses_odom, config, path_xy=path_xy, ids=ids,
+                cancel=token.check, heights_m=heights,
+            )  # fmt: skip
             if footprint is None:
                 return pairs, None
             token.check()
-            grid, kf_xy = footprint
+            grid, kf_xy, kf_ids = footprint
             body = footprint_test(
                 grid,
                 kf_xy,
-                None,
+                kf_ids,
                 clearance,
                 path_xy=path_xy,
                 margin_m=config.path_margin_factor * config.max_range_m,

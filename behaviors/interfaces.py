@@ -93,3 +93,13 @@ class WorldModel(Protocol):
     def scans_for_consistency(self) -> tuple[FloatArray, list[LaserScan], FloatArray, list[int]]:
         """``(poses_map (N, 3), scans, poses_odom (N, 3), ids)`` for the consistency test."""
         ...
+
+    def keyframe_heights(self, ids: Sequence[int] | None = None) -> FloatArray | None:
+        """(N,) heights of the keyframes (all, or ``ids``) in the map frame, m, on levels;
+        ``None`` for a planar robot."""
+        ...
+
+    def keyframes_on_level(self, band_m: float) -> list[int] | None:
+        """Ids of the keyframes on the level :meth:`grid` shows (within ``band_m`` of its
+        floor), on levels; ``None`` for a planar robot (all keyframes)."""
+        ...

@@ -309,6 +309,12 @@ class FakeWorld:
             [k.id for k in self.keyframes],
         )
 
+    def keyframe_heights(self, ids: Any = None) -> np.ndarray | None:
+        return None  # a planar robot
+
+    def keyframes_on_level(self, band_m: float) -> list[int] | None:
+        return None
+
     def export_g2o(self, path: Any) -> None:
         pass
 

@@ -144,6 +144,10 @@ class MissionResult:
     #: SLAM numerical failures contained during the mission (issue 22): each names the
     #: keyframe, the solver's error, the factors dropped or replaced and whether it recovered
     slam_failures: list[dict[str, Any]] = field(default_factory=list)
+    #: worlds with height (simulator): per level its map coverage and the time spent on it
+    #: (`SimRobot.level_report`), and how often the robot drove into an underpass
+    levels: list[dict[str, Any]] | None = None
+    underpass_entries: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -820,6 +824,7 @@ class Executive:
         else:
             false_alarm = any(not ok for t, ok in rel if t < t_fault)
             detected = any(not ok for t, ok in rel if t >= t_fault)
+        levels, underpass_entries = self._levels_result()
         return MissionResult(
             outcome=outcome,
             homing_mode=m.homing_mode,
@@ -865,7 +870,26 @@ class Executive:
             resumed=m.resumed,
             arrival=[c.to_dict() for c in m.arrival_checks],
             slam_failures=list(self.slam_failures),
+            levels=levels,
+            underpass_entries=underpass_entries,
         )
+
+    def _levels_result(self) -> tuple[list[dict[str, Any]] | None, int | None]:
+        """``levels`` and ``underpass_entries`` of a simulated world with height (None, None
+        elsewhere)."""
+        robot = self.robot
+        if getattr(robot, "terrain", None) is None or not hasattr(robot, "level_report"):
+            return None, None
+        mapper = getattr(self.world, "levels", None)
+        try:
+            if mapper is not None:
+                levels = robot.level_report(mapper.map.floor_surfaces_xyz())
+            else:  # a planar map of a world with height
+                levels = robot.level_report(grid_map=self.world.grid())
+        except Exception as exc:  # evaluation must not lose the mission's result
+            log.warning("level coverage failed: %s", exc)
+            levels = None
+        return levels, int(robot.underpass_entries)
 
 
 def process_age_s() -> float | None:

@@ -101,6 +101,21 @@ class MappingConfig(StrictModel):
     floor_height_max_m: float = Field(0.08, description="floor points lie below this height")
     normal_radius_m: float = Field(0.15, gt=0, description="neighbourhood of normal estimation")
     use_octomap: bool = True
+    levels: Literal["auto", "on", "off"] = Field(
+        "auto",
+        description="multi-level mapping (3D map projected at the robot's level, 6D keyframes);"
+        " auto: on when the odometry is 3D",
+    )
+    step_height_m: float = Field(
+        0.1, gt=0, description="neighbouring floors closer than this in height are one level"
+    )
+    max_incline_deg: float = Field(20.0, gt=0, lt=90, description="steeper floors are blocked")
+    obstacle_clearance_m: float = Field(
+        0.12, ge=0, description="voxels up to this above the floor belong to it (levels)"
+    )
+    start_floor_radius_m: float = Field(
+        1.0, ge=0, description="the floor is known this far around the start (levels)"
+    )
     transients: TransientFilterConfig = Field(
         default_factory=TransientFilterConfig,
         description="offline map building (`ariadne map build`) only: transient points",
@@ -187,6 +202,9 @@ class SlamConfig(StrictModel):
     )
     loop_closure_max_radius_m: float = Field(6.0, gt=0, description="cap of the grown radius")
     loop_closure_min_separation: int = Field(30, ge=1, description="keyframes to skip back")
+    loop_closure_max_dz_m: float = Field(
+        0.5, gt=0, description="keyframes further apart in height are never closed (levels)"
+    )
     loop_closure_min_fitness: float = Field(0.5, ge=0, le=1)
     loop_closure_max_rmse_m: float = Field(0.08, gt=0)
     loop_closure_min_eigenvalue: float = Field(
@@ -253,6 +271,12 @@ class ConsistencyConfig(StrictModel):
         description="the map is inconsistent where an obstacle cell lies closer to a keyframe"
         " pose than this fraction of the robot's physical radius (the robot was there;"
         " `perception.consistency.footprint`); 0 = pairwise test only",
+    )
+    level_band_m: float = Field(
+        0.5,
+        gt=0,
+        description="scans (and keyframes, for the footprint test) further apart in height"
+        " are on different levels",
     )
 
 

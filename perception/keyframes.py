@@ -23,7 +23,8 @@ map rebuilds.
 
 ``index.jsonl`` is append-only between compactions, so a recording is readable whenever the
 process dies: :meth:`KeyframeStore.add` appends the keyframe's full record (the
-documented fields: id, stamp_s, odom, slam, scan, cloud, virtual_scan);
+documented fields: id, stamp_s, odom, slam, scan, cloud, virtual_scan, and for a robot on
+levels attitude: [z, roll, pitch] completing slam to a 6D pose);
 :meth:`KeyframeStore.flush` appends one small pose-update line ``{"id": k, "slam": [x, y,
 theta]}`` per keyframe whose SLAM pose changed since it was last written, then fsyncs. Scans
 never change after a keyframe is added, so a flush costs O(new + moved keyframes), not
@@ -51,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from perception.errors import DataError
-from perception.geometry import FloatArray, Pose2
+from perception.geometry import FloatArray, Pose2, Pose3
 from perception.observation import LaserScan
 
 log = logging.getLogger(__name__)
@@ -126,6 +127,9 @@ class Keyframe:
     :param cloud_path: PCD of the base-frame cloud, or ``None`` when the keyframe has none.
     :param cloud_voxel_m: voxel the stored cloud was downsampled to (:func:`compact_cloud`),
         m; 0 = the full cloud.
+    :param attitude: ``(z, roll, pitch)`` completing ``T_map_base`` to a 6D pose (a robot
+        on ramps and levels: height in the map frame, IMU roll and pitch), m and rad;
+        ``None`` for a planar robot (all zero).
     """
 
     id: int
@@ -136,6 +140,18 @@ class Keyframe:
     virtual_scan: LaserScan | None = None
     cloud_path: Path | None = None
     cloud_voxel_m: float = 0.0
+    attitude: tuple[float, float, float] | None = None
+
+    @property
+    def T_map_base3(self) -> Pose3:
+        """``T_map_base`` in 6D (`attitude`; the planar pose at z = 0 without one)."""
+        z, roll, pitch = self.attitude if self.attitude is not None else (0.0, 0.0, 0.0)
+        return Pose3.from_pose2(self.T_map_base, z, roll, pitch)
+
+    @property
+    def z_m(self) -> float:
+        """Height of the base in the map frame, m (0 for a planar robot)."""
+        return 0.0 if self.attitude is None else self.attitude[0]
 
     def load_cloud(self) -> FloatArray:
         """The keyframe's cloud, (N, 3) float64 in the base frame; (0, 3) if it has none."""
@@ -247,6 +263,8 @@ def _record(kf: Keyframe, base: Path) -> dict[str, Any]:
     rec.update(_cloud_format(kf))
     if kf.virtual_scan is not None:
         rec["virtual_scan"] = _scan_to_json(kf.virtual_scan)
+    if kf.attitude is not None:
+        rec["attitude"] = list(kf.attitude)
     return rec
 
 
@@ -287,6 +305,8 @@ def _record_tail(kf: Keyframe, base: Path) -> str:
     rec.update(_cloud_format(kf))
     if kf.virtual_scan is not None:
         rec["virtual_scan"] = _scan_to_json(kf.virtual_scan)
+    if kf.attitude is not None:
+        rec["attitude"] = list(kf.attitude)
     return ", " + json.dumps(rec, allow_nan=False)[1:]
 
 
@@ -387,6 +407,7 @@ class KeyframeStore:
         cloud_base: FloatArray | None = None,
         virtual_scan: LaserScan | None = None,
         cloud_voxel_m: float = 0.0,
+        attitude: tuple[float, float, float] | None = None,
     ) -> Keyframe:
         """Append a keyframe; its cloud (NaN/inf rows dropped) goes to ``<id:06d>.pcd``
         (compact when the store's ``cloud_voxel_m`` > 0).
@@ -419,7 +440,10 @@ class KeyframeStore:
                 self._full[kid] = pts
                 if len(self._full) > self.keep_full:
                     del self._full[min(self._full)]
-        kf = Keyframe(kid, float(stamp_s), T_odom_base, T_map_base, scan, virtual_scan, path, voxel)
+        kf = Keyframe(
+            kid, float(stamp_s), T_odom_base, T_map_base, scan, virtual_scan, path, voxel,
+            None if attitude is None else (float(attitude[0]), float(attitude[1]), float(attitude[2])),
+        )  # fmt: skip
         head = _record_head(kf)
         slam = _slam_json(kf.T_map_base)
         tail = _record_tail(kf, self.directory)  # the only time this keyframe's scans are encoded
@@ -629,6 +653,15 @@ class KeyframeStore:
                     ),
                     cloud_path=(d / rec["cloud"]) if rec.get("cloud") else None,
                     cloud_voxel_m=float(rec.get("cloud_voxel_m") or 0.0),
+                    attitude=(
+                        (
+                            float(rec["attitude"][0]),
+                            float(rec["attitude"][1]),
+                            float(rec["attitude"][2]),
+                        )
+                        if rec.get("attitude") is not None
+                        else None
+                    ),
                 )
             except (KeyError, TypeError, ValueError) as exc:
                 raise DataError(f"{where}: malformed keyframe record ({exc})") from None

@@ -150,6 +150,7 @@ class PoseGraphSlam:
         self._parent: list[tuple[int, Pose2]] = []
         self._poses = np.zeros((0, 3))  # current estimate, (N, 3)
         self._path_length = np.zeros(0)  # odometry path length at each node, m
+        self._z = np.zeros(0)  # height of each node (levels), m
         self._loop_pairs: list[tuple[int, int]] = []  # accepted loop closures (j, k)
         # The graph is kept as Python objects: edges [0, _n_committed) are in the solver,
         # the rest are pending until the next successful update (they can still be dropped
@@ -240,6 +241,7 @@ class PoseGraphSlam:
         T_odom_base: Pose2,
         points_base: FloatArray,
         parent: tuple[int, Pose2] | None = None,
+        z_m: float = 0.0,
     ) -> int:
         """Add a node for a keyframe with raw odometry ``T_odom_base`` and 2D scan points.
 
@@ -248,6 +250,9 @@ class PoseGraphSlam:
             it, measured without this scan (the world model passes the node it was last
             localized against, see :meth:`localize`, with the motion since). Default: the
             previous node and the odometry since it.
+        :param z_m: the keyframe's height (multi-level worlds): loop closures and revisits
+            only involve keyframes within ``loop_closure_max_dz_m`` in height, so that a
+            gallery is never matched with the corridor below it. 0 for a planar robot.
         :returns: the node id.
         :raises PerceptionError: ``parent`` names a node that does not exist.
         """
@@ -268,6 +273,7 @@ class PoseGraphSlam:
         step = 0.0 if k == 0 else self._odom[k - 1].distance_to(T_odom_base)
         prev_len = self._path_length[-1] if k else 0.0
         self._path_length = np.append(self._path_length, prev_len + step)
+        self._z = np.append(self._z, float(z_m))
         if k == 0:
             # the map frame is the odometry frame at mission start (interfaces.md)
             pose = self.T_map_start if self.T_map_start is not None else T_odom_base
@@ -305,7 +311,7 @@ class PoseGraphSlam:
             if j == k - 1:
                 nodes = list(range(max(0, k - cfg.local_map_keyframes), k))
             else:  # after a stretch localized in a held place: the map around the parent
-                near = self._nodes_near(pred, cfg.revisit_radius_m + 1.0, k)
+                near = self._nodes_near(pred, cfg.revisit_radius_m + 1.0, k, float(self._z[k]))
                 nodes = sorted(set(near[: cfg.local_map_keyframes]) | {j})
             tgt_pts = self._local_points(nodes, Pose2.identity())  # map frame
             if tgt_pts.shape[0] >= 10:
@@ -384,15 +390,17 @@ class PoseGraphSlam:
                 self.stats.scan_matches_rejected += 1
         return pred, GraphEdge(j, k, d_odom, odom_info, "odometry")
 
-    def _nodes_near(self, at: Pose2, radius_m: float, upto: int) -> list[int]:
-        """Nodes ``< upto`` within ``radius_m`` of ``at`` (current estimate), nearest first."""
+    def _nodes_near(self, at: Pose2, radius_m: float, upto: int, z_m: float = 0.0) -> list[int]:
+        """Nodes ``< upto`` within ``radius_m`` of ``at`` (current estimate) and within
+        ``loop_closure_max_dz_m`` of height ``z_m`` (levels), nearest first."""
         P = self._poses[:upto]
         d = np.hypot(P[:, 0] - at.x, P[:, 1] - at.y)
-        near = np.flatnonzero(d <= radius_m)
+        same_level = np.abs(self._z[:upto] - z_m) <= self.config.loop_closure_max_dz_m
+        near = np.flatnonzero((d <= radius_m) & same_level)
         return [int(i) for i in near[np.argsort(d[near], kind="stable")]]
 
     def localize(
-        self, points_base: FloatArray, pred: Pose2, upto: int | None = None
+        self, points_base: FloatArray, pred: Pose2, upto: int | None = None, z_m: float = 0.0
     ) -> tuple[int, Pose2] | None:
         """Register a scan against the map of a place the graph already holds (issue 22's
         rule for a graph the size of the place, not of the run).
@@ -417,6 +425,7 @@ class PoseGraphSlam:
         :param upto: only nodes ``< upto`` are the held place (the world model passes the
             first node within ``revisit_min_path_m`` of driving: a node count alone would
             keep the end of the first pass out of reach while no keyframes are made).
+        :param z_m: the robot's height (levels): only nodes of its level are the place.
         :returns: ``(node j, T_j_base)`` (the nearest such node and the base pose in its
             frame), or ``None`` when the scan should make a keyframe.
         """
@@ -429,7 +438,7 @@ class PoseGraphSlam:
             or len(self) < cfg.revisit_min_keyframes
         ):
             return None
-        near = self._nodes_near(pred, cfg.revisit_radius_m, last)
+        near = self._nodes_near(pred, cfg.revisit_radius_m, last, z_m)
         if not near:  # new ground (or only the trail just driven)
             return None
         pts = np.asarray(points_base, dtype=np.float64).reshape(-1, 2)
@@ -445,7 +454,7 @@ class PoseGraphSlam:
         T, reason = self._localization(pts, tgt, pred)
         if not reason:
             assert T is not None
-            around = self._nodes_near(pred, cfg.revisit_check_radius_m, last)
+            around = self._nodes_near(pred, cfg.revisit_check_radius_m, last, z_m)
             mapped = self._local_points(around[:60], T)
             through = seen_through(pts, mapped, cfg.revisit_check_range_m, 0.3)
             if through > max(cfg.revisit_max_see_through * len(mapped), 5):
@@ -531,7 +540,8 @@ class PoseGraphSlam:
         travelled = self._path_length[k] - self._path_length[: last + 1]
         growth = cfg.loop_closure_drift_fraction * travelled if grow_radius else 0.0 * travelled
         radius = np.minimum(cfg.loop_closure_radius_m + growth, cfg.loop_closure_max_radius_m)
-        cand = np.flatnonzero(d <= radius)
+        same_level = np.abs(self._z[: last + 1] - self._z[k]) <= cfg.loop_closure_max_dz_m
+        cand = np.flatnonzero((d <= radius) & same_level)
         # a pair already constrained (within the local-map window) is not tried again
         w = cfg.loop_closure_window
         near_k = [j for (j, kk) in self._loop_pairs if abs(kk - k) <= w]

@@ -23,13 +23,13 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
 from perception.config import MapMatchingConfig, MappingConfig, RegistrationConfig, SlamConfig
 from perception.errors import DataError
-from perception.geometry import FloatArray, Pose2, poses_to_array
+from perception.geometry import FloatArray, Pose2, Pose3, poses_to_array
 from perception.grid import GridMap, write_map_server
 from perception.keyframes import (
     Keyframe,
@@ -42,6 +42,9 @@ from perception.observation import LaserScan, Observation
 from perception.occupancy import OccupancyGrid2D
 from perception.scan_matching import scan_points
 from perception.slam import PoseGraphSlam
+
+if TYPE_CHECKING:
+    from perception.levels import LevelMapper, LevelProjection
 
 log = logging.getLogger(__name__)
 
@@ -197,6 +200,14 @@ class WorldModel:
         self._last_obs: Observation | None = None  # the newest with a scan or a cloud
         self._path_m = 0.0  # odometry path length driven, m (sum of the steps between updates)
         self._kf_path_m: list[float] = []  # `_path_m` at each keyframe
+        # multi-level mapping (perception.levels), decided at the first observation
+        self.levels: LevelMapper | None = None
+        self._levels_decided = False
+        self._level_cache: tuple[int, LevelProjection] | None = None
+        robot = getattr(config, "robot", None)
+        self._robot_radius_m = float(getattr(robot, "radius_m", 0.3))
+        lidar = getattr(getattr(config, "sensors", None), "lidar", None)
+        self._lidar_height_m = float(getattr(lidar, "height_m", 0.3))
 
     # --- accessors ----------------------------------------------------------------------
     @property
@@ -246,6 +257,40 @@ class WorldModel:
             return Pose2.identity()
         return self.T_map_odom @ self._odom
 
+    def pose3(self) -> Pose3:
+        """``T_map_base`` now in 6D: :meth:`pose` with the height (odometry locked to the
+        mapped floor) and the IMU's roll and pitch on levels; at z = 0, level otherwise."""
+        p = self.pose()
+        if self.levels is None:
+            return Pose3.from_pose2(p)
+        roll, pitch = self.levels.attitude_now()
+        return Pose3.from_pose2(p, self.levels.height_now(), roll, pitch)
+
+    def keyframe_heights(self, ids: Sequence[int] | None = None) -> FloatArray | None:
+        """(N,) the keyframes' heights in the map frame (all of them, or ``ids``), m, on
+        levels; ``None`` for a planar robot (one level)."""
+        if self.levels is None:
+            return None
+        kfs = self._store
+        sel = range(len(kfs)) if ids is None else ids
+        return np.array([kfs[i].z_m for i in sel], dtype=np.float64)
+
+    def keyframes_on_level(self, band_m: float) -> list[int] | None:
+        """Ids of the keyframes standing on the level :meth:`grid` shows: on levels, those
+        whose height lies within ``band_m`` of that level's floor in their column (the
+        projection's `~perception.levels.LevelProjection.floor_m`); a keyframe under a
+        gallery is not on the gallery's level, whose walls are above it. ``None`` for a
+        planar robot (all keyframes)."""
+        from perception.levels import on_level
+
+        proj = self.level_projection()
+        if proj is None:
+            return None
+        z = self.keyframe_heights()
+        assert z is not None
+        on = on_level(proj, self.keyframe_poses()[:, :2], z, band_m)
+        return [int(i) for i in np.flatnonzero(on)]
+
     # --- the tick -----------------------------------------------------------------------
     def _scan_for(self, obs: Observation, vscan: LaserScan | None) -> LaserScan | None:
         src = self.slam_config.scan_source
@@ -274,6 +319,10 @@ class WorldModel:
             self._path_m += self._odom.distance_to(obs.T_odom_base)
         self._odom = obs.T_odom_base
         self._stamp = obs.stamp_s
+        if not self._levels_decided:
+            self._decide_levels(obs)
+        if self.levels is not None:
+            self.levels.observe(obs)
         if self.matcher is not None:
             self.matcher.update(obs.T_odom_base, obs.scan if obs.scan is not None else obs.sonar)
         if obs.cloud_base is not None:
@@ -299,6 +348,21 @@ class WorldModel:
             return None
         return self._make_keyframe(obs)
 
+    def _decide_levels(self, obs: Observation) -> None:
+        """``mapping.levels``: ``on``, ``off``, or ``auto`` = on when the odometry is 3D."""
+        self._levels_decided = True
+        mode = self.mapping.levels
+        if mode == "on" or (mode == "auto" and obs.odom_z_m is not None):
+            from perception.levels import LevelMapper, warmup
+
+            warmup()
+            self.levels = LevelMapper(
+                self.mapping,
+                np.array([0.0, 0.0, self.sensor_height_m]),
+                self._robot_radius_m,
+                self._lidar_height_m,
+            )
+
     def _make_keyframe(self, obs: Observation, localize: bool = True) -> Keyframe | None:
         """A keyframe of ``obs`` -- or, with ``localize``, none where the graph already
         holds the place (`PoseGraphSlam.localize`): the pose is then corrected there and
@@ -307,6 +371,7 @@ class WorldModel:
         m = self.mapping
         cloud = None
         vscan = None
+        prepared = None
         # a recorded keyframe fed again (resume): its stored (compact) cloud and the
         # virtual scan made from the full cloud at the time
         recorded_voxel = float(obs.extras.get("recorded_cloud_voxel_m", 0.0))
@@ -315,6 +380,19 @@ class WorldModel:
             cloud = finite_points(raw)
             self.stats.dropped_points += int(raw.shape[0] - cloud.shape[0])
             vscan = obs.extras.get("recorded_virtual_scan")
+            if self.levels is not None and cloud.shape[0]:
+                # on levels the floor is told by its normals: a ramp in front of the robot
+                # is no wall in the virtual scan, nor in the OctoMap's obstacles
+                prepared, floor = self.levels.prepare(obs, cloud)
+                if vscan is None:
+                    vscan = virtual_scan(
+                        cloud[~floor],
+                        m.scan_height_m,
+                        m.scan_band_m,
+                        m.virtual_scan_bins,
+                        m.virtual_scan_max_range_m,
+                        m.virtual_scan_fov_rad,
+                    )
             if vscan is None:
                 vscan = virtual_scan(
                     cloud,
@@ -334,12 +412,20 @@ class WorldModel:
                 self.matcher.update(obs.T_odom_base, scan)  # depth-only: the virtual scan
             odom_in = self.matcher.pose(obs.T_odom_base)
         points = scan_points(scan)
+        T3 = None
+        if self.levels is not None:
+            # the 6D pose: predicted planar pose, height locked to the mapped floor, IMU
+            T3 = self.levels.keyframe_pose(obs, self.T_map_odom @ odom_in)
+            if obs.scan is not None and scan is obs.scan:  # the virtual scan is floor-free
+                scan = self.levels.filter_scan(obs.scan, T3)
+                points = scan_points(scan)
+        z_m = 0.0 if T3 is None else T3.z
         if localize and self.matcher is None and len(self._store):
             # the trail driven in the last revisit_min_path_m is not a revisit
             recent = bisect.bisect_left(
                 self._kf_path_m, self._path_m - self.slam_config.revisit_min_path_m
             )
-            held = self.slam.localize(points, self.pose(), upto=recent)
+            held = self.slam.localize(points, self.pose(), upto=recent, z_m=z_m)
             if held is not None:
                 self._anchor = (held[0], held[1], obs.T_odom_base)
                 self.stats.revisits += 1
@@ -349,20 +435,28 @@ class WorldModel:
         if self._anchor is not None:
             j, T_j_base, odom = self._anchor
             parent = (j, T_j_base @ odom.between(obs.T_odom_base))
-        kid = self.slam.add_keyframe(odom_in, points, parent=parent)
+        kid = self.slam.add_keyframe(odom_in, points, parent=parent, z_m=z_m)
         self._anchor = None
         kf = self._store.add(
-            obs.stamp_s, obs.T_odom_base, self.slam.pose(kid), scan, cloud, vscan, recorded_voxel
-        )
+            obs.stamp_s, obs.T_odom_base, self.slam.pose(kid), scan, cloud, vscan, recorded_voxel,
+            None if T3 is None else (T3.z, T3.roll, T3.pitch),
+        )  # fmt: skip
         assert kf.id == kid
         self._kf_path_m.append(self._path_m)
         if parent is not None:
             self._record_parent(kid, *self.slam.parent(kid))
             self._followed_held += 1
+        if self.levels is not None:
+            self.levels.insert(kid, kf.T_map_base3, prepared, first=kid == 0)
         # incremental map update at the fresh estimate
         self.occupancy.insert_scan(kf.T_map_base, scan)
         self._grid_poses = np.vstack([self._grid_poses, kf.T_map_base.as_array()[None]])
-        if self.octomap is not None and cloud is not None and cloud.shape[0]:
+        if (
+            self.levels is None
+            and self.octomap is not None
+            and cloud is not None
+            and cloud.shape[0]
+        ):
             self.octomap.insert_cloud(kf.T_map_base, cloud, self.sensor_height_m)
         self.map_version += 1
         self.stats.keyframes += 1
@@ -400,7 +494,12 @@ class WorldModel:
         self.occupancy.insert_scans([k.T_map_base for k in kfs], [k.scan for k in kfs])
         self._grid_poses = self._store.map_poses().reshape(-1, 3)
         self.stats.grid_rebuilds += 1
-        if self.octomap is not None and self.octomap.clouds_inserted:
+        if self.levels is not None:
+            poses3 = {k.id: k.T_map_base3 for k in kfs}
+            if self.levels.needs_rebuild(poses3, self.levels.map.resolution_m):
+                self.levels.rebuild(poses3)
+                self.stats.octomap_rebuilds += 1
+        elif self.octomap is not None and self.octomap.clouds_inserted:
             from perception.octomap3d import OctoMap3D
 
             self.octomap = OctoMap3D.from_config(self.mapping)
@@ -412,8 +511,29 @@ class WorldModel:
         self.map_version += 1
         self.stats.grid_time_s += time.perf_counter() - t0
 
+    def level_projection(self) -> LevelProjection | None:
+        """On levels: the 3D map projected at the robot's level now
+        (`perception.levels.LevelProjection`, cached per :attr:`map_version`); else None."""
+        if self.levels is None:
+            return None
+        if self._needs_rebuild():
+            self.rebuild_maps()
+        if self._level_cache is None or self._level_cache[0] != self.map_version:
+            t0 = time.perf_counter()
+            self._level_cache = (self.map_version, self.levels.project(self.pose3()))
+            self.stats.grid_time_s += time.perf_counter() - t0
+        return self._level_cache[1]
+
     def grid(self) -> GridMap:
-        """2D occupancy at the current SLAM poses (cached per :attr:`map_version`)."""
+        """2D occupancy at the current SLAM poses (cached per :attr:`map_version`); on
+        levels the projection of the 3D map at the robot's level (depth-camera paper
+        III-D: recomputed as the robot's height changes)."""
+        if self.levels is not None:
+            proj = self.level_projection()
+            assert proj is not None
+            grid = proj.grid
+            self._grid_cache = (self.map_version, grid)
+            return grid
         if self._needs_rebuild():
             self.rebuild_maps()
         if self._grid_cache is None or self._grid_cache[0] != self.map_version:
@@ -423,8 +543,11 @@ class WorldModel:
         return self._grid_cache[1]
 
     def obstacle_grid(self) -> GridMap:
-        """:meth:`grid` with the 3D obstacles of the robot's height band marked occupied."""
+        """:meth:`grid` with the 3D obstacles of the robot's height band marked occupied (on
+        levels the projection holds them already)."""
         g = self.grid()
+        if self.levels is not None:
+            return g
         if self.octomap is None or not self.octomap.clouds_inserted:
             return g
         if self._obstacle_cache is None or self._obstacle_cache[0] != self.map_version:

@@ -72,6 +72,15 @@ def _summary(result: Any) -> str:
             f"arrival check: {a['verdict']}{measured} (the map said {a['map_offset_m']:.2f} m;"
             f" fitness {a['fitness']:.2f})"
         )
+    levels = getattr(result, "levels", None)
+    if levels:
+        parts = [
+            f"{lv['name']} {100 * lv['coverage']:.0f} % mapped, {lv['time_s']:.0f} s"
+            for lv in levels
+        ]
+        lines.append(
+            "levels: " + "; ".join(parts) + f"; underpass entered {result.underpass_entries} times"
+        )
     lines.append(f"recording: {result.recording}")
     return "\n".join(lines)
 

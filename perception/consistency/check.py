@@ -123,6 +123,7 @@ def check_consistency(
     ids: Sequence[int] | None = None,
     noise_cache: NoiseCache | None = None,
     cancel: Callable[[], None] | None = None,
+    heights_m: FloatArray | None = None,
 ) -> ConsistencyResult:
     """Test the map made of ``scans`` at ``poses_map`` for consistency (module docstring).
 
@@ -139,6 +140,10 @@ def check_consistency(
         identify scans for good, e.g. keyframe ids).
     :param cancel: called between the test's stages; it raises to stop a test nobody waits
         for any more (a pre-empted leaf's job: `behaviors.jobs.CancelToken.check`).
+    :param heights_m: (N,) the scans' heights in the map frame (a robot on levels): the
+        test stays 2D per level, only scans within ``config.level_band_m`` in height form
+        pairs, so a gallery's walls are never tested against the corridor below; ``None``:
+        one level.
     :raises InputError: inconsistent lengths or shapes.
     """
     warmup()  # the kernels (a leaf's setup may be loading them in the background)
@@ -149,6 +154,9 @@ def check_consistency(
     po = pm if poses_odom is None else np.asarray(poses_odom, dtype=np.float64)
     if po.shape != (n, 3):
         raise InputError(f"poses_odom has shape {po.shape}, expected ({n}, 3) for {n} scans")
+    hz = None if heights_m is None else np.asarray(heights_m, dtype=np.float64).reshape(-1)
+    if hz is not None and hz.shape != (n,):
+        raise InputError(f"heights_m has shape {hz.shape}, expected ({n},) for {n} scans")
     id_list = list(range(n)) if ids is None else [int(i) for i in ids]
     if len(id_list) != n:
         raise InputError(f"{len(id_list)} ids for {n} scans")
@@ -202,6 +210,10 @@ def check_consistency(
     # the sweep needs no raster; the few pairs it leaves undecided do without
     placed = polys.placed(targets, pm[seq[targets]], prefilters=False)
     pi, pj = bbox_overlap_pairs(placed.bbox)
+    if hz is not None:
+        h_t = hz[seq[targets]]
+        same_level = np.abs(h_t[pi] - h_t[pj]) <= config.level_band_m
+        pi, pj = pi[same_level], pj[same_level]
     # the scan with the larger mu + 3 sigma sets the pair's null distribution (Consist)
     score = mu + 3.0 * np.sqrt(var)
     use_j = score[pj] > score[pi]

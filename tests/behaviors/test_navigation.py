@@ -80,7 +80,9 @@ def test_check_path_consistency_records_and_decides(monkeypatch) -> None:
 
     verdicts = iter([True, False])
 
-    def fake(poses_map, scans, poses_odom, config, path_xy=None, ids=None, cancel=None):
+    def fake(
+        poses_map, scans, poses_odom, config, path_xy=None, ids=None, cancel=None, heights_m=None
+    ):
         calls.append(path_xy)
         return Result(next(verdicts))
 

@@ -48,21 +48,29 @@ def test_generator_is_deterministic_with_two_levels_ramp_and_underpass(world: Wo
     assert np.median(lower.floor_m[lower.free]) == pytest.approx(0.0, abs=0.05)
     assert np.median(upper.floor_m[upper.free]) == pytest.approx(1.3, abs=0.05)
     # the ramp: cells of both levels, rising at the configured incline
-    shared = lower.free & upper.free
+    shared = lower.free & upper.free & (np.abs(lower.floor_m - upper.floor_m) < 0.01)
     slope = t.slope_deg(0)[shared]
     assert shared.sum() > 200 and np.median(slope) == pytest.approx(15.0, abs=0.3)
     steep = load_world("levels:incline=25", 1).terrain
-    both = steep.levels[0].free & steep.levels[1].free
+    s0, s1 = steep.levels
+    both = s0.free & s1.free & (np.abs(s0.floor_m - s1.floor_m) < 0.01)
     assert np.median(steep.slope_deg(0)[both]) == pytest.approx(25.0, abs=0.3)
-    # the underpass: lower cells under the upper gallery, 1.0 m headroom (robot: 0.5 m)
-    under = lower.free & upper.free & ~shared
-    assert under.sum() == 0  # nothing but the ramp is in both (the gallery is over rock)
+    # the underpasses: lower cells under the upper loop's two galleries, 1.0 m headroom
+    # (the robot is 0.5 m high), inside the boxes the generator reports
+    under = t.under_other_level(0)
+    assert under.sum() > 20 and not (under & shared).any()
+    assert np.allclose(lower.headroom_m[under], 1.0, atol=1e-6)
     low = lower.free & (lower.headroom_m < 1.5)
-    assert low.any() and np.allclose(lower.headroom_m[low], 1.0, atol=1e-6)
-    x0, y0, x1, y1 = world.features["underpasses"][0]["box"]
-    rr, cc = np.nonzero(upper.free)
+    assert np.allclose(lower.headroom_m[low], 1.0, atol=1e-6)
+    boxes = world.features["underpasses"]
+    assert len(boxes) == 2
+    rr, cc = np.nonzero(under)
     ux, uy = (cc + 0.5) * t.resolution_m, (rr + 0.5) * t.resolution_m
-    assert ((ux > x0) & (ux < x1) & (uy > y0) & (uy < y1)).any()  # the gallery is above it
+    inside = np.zeros(len(ux), dtype=bool)
+    for b in boxes:
+        x0, y0, x1, y1 = b["box"]
+        inside |= (ux > x0) & (ux < x1) & (uy > y0) & (uy < y1)
+    assert inside.all()
     # uneven floors, within the roughness
     flat = lower.free & ~shared
     assert 0.005 < np.ptp(lower.floor_m[flat]) <= 2 * 0.03 + 1e-9

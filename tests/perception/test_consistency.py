@@ -399,3 +399,34 @@ def test_the_sweep_in_chunks_of_pairs_gives_the_same_result(
     assert (chunked.pairs_tested, chunked.pairs_failed) == (whole.pairs_tested, whole.pairs_failed)
     assert chunked.inconsistent_scans == whole.inconsistent_scans
     assert np.array_equal(chunked.failed_pairs, whole.failed_pairs)
+
+
+def test_levels_are_tested_apart_by_their_heights() -> None:
+    """Scans of a gallery above a corridor overlap in plan view; their walls differ. Tested
+    as one map they are inconsistent; with their heights each level is tested on its own
+    (homing paper III-B, per level) and both are consistent."""
+    from perception.config import ConsistencyConfig
+    from perception.consistency import check_consistency
+    from perception.geometry import Pose2
+    from tests.perception.synthetic_world import make_scan, ring_route, ring_world
+
+    rng = np.random.default_rng(5)
+    route = ring_route(0.25, laps=1.0)
+    lower = ring_world()
+    upper = lower.copy()
+    upper[:, [1, 3]] += 0.6  # the level above: the same ring, its walls 0.6 m further north
+    far = [Pose2(p.x + 100.0, p.y, p.theta) for p in route[:30]]  # the way up, elsewhere
+    poses = route + far + route
+    scans = (
+        [make_scan(lower, p, rng, max_range=4.5) for p in route]
+        + [make_scan(lower, Pose2(p.x - 100.0, p.y, p.theta), rng, max_range=4.5) for p in far]
+        + [make_scan(upper, p, rng, max_range=4.5) for p in route]
+    )
+    P = np.array([[p.x, p.y, p.theta] for p in poses])
+    cfg = ConsistencyConfig()
+    together = check_consistency(P, scans, P, cfg)
+    assert not together.consistent
+    n = len(route)
+    heights = np.r_[np.zeros(n), np.linspace(0.0, 1.3, len(far)), np.full(n, 1.3)]
+    apart = check_consistency(P, scans, P, cfg, heights_m=heights)
+    assert apart.consistent and apart.pairs_tested > 0

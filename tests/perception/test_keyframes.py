@@ -387,3 +387,25 @@ def test_map_poses_follow_adds_updates_and_open(tmp_path: Path) -> None:
     assert store.map_poses()[0, 0] == 0.0
     store.flush()
     assert np.array_equal(KeyframeStore.open(tmp_path).map_poses(), want)
+
+
+def test_attitude_completes_the_pose_to_6d_and_survives_the_index(tmp_path) -> None:
+    import json
+
+    from perception.geometry import Pose2
+    from perception.keyframes import KeyframeStore
+    from perception.observation import LaserScan
+
+    scan = LaserScan(np.array([0.0, 0.1]), np.array([1.0, 2.0]), 0.1, 8.0)
+    store = KeyframeStore(tmp_path / "keyframes")
+    store.add(0.0, Pose2(), Pose2(), scan)
+    kf = store.add(1.0, Pose2(1, 0, 0.1), Pose2(1, 0, 0.1), scan, attitude=(1.3, 0.01, -0.26))
+    assert kf.T_map_base3.z == 1.3 and kf.T_map_base3.pitch == pytest.approx(-0.26)
+    assert store[0].attitude is None and store[0].T_map_base3.z == 0.0
+    store.flush()
+    lines = [
+        json.loads(x) for x in (tmp_path / "keyframes" / "index.jsonl").read_text().splitlines()
+    ]
+    assert "attitude" not in lines[0] and lines[1]["attitude"] == [1.3, 0.01, -0.26]
+    back = KeyframeStore.open(tmp_path)
+    assert back[1].attitude == (1.3, 0.01, -0.26) and back[0].attitude is None

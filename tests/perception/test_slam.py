@@ -202,3 +202,25 @@ def test_mit_csail_fast_turns_and_first_loop(data_dir: Path, tmp_path: Path) -> 
     assert relative_pose_error(tr, loop).translational_error_mean_m <= 0.06
     odom = relative_pose_error(read_tum(tmp_path / "map" / "odometry.tum"), rels)
     assert odom.translational_error_mean_m > 2 * rpe.translational_error_mean_m  # 0.051 m
+
+
+def test_loop_closures_only_between_keyframes_of_one_level(ring_run) -> None:
+    from perception.scan_matching import scan_points
+
+    _, _, wm, _ = ring_run
+    kfs = list(wm.keyframes)
+    lap = int(0.8 * len(kfs))  # the ring's first lap; the rest revisits its start
+
+    def rerun(heights: np.ndarray) -> int:
+        slam = PoseGraphSlam(SlamConfig())
+        for kf, z in zip(kfs, heights, strict=True):
+            slam.add_keyframe(kf.T_odom_base, scan_points(kf.scan), z_m=float(z))
+        return slam.stats.loop_closures_accepted
+
+    flat = np.zeros(len(kfs))
+    assert rerun(flat) >= 1
+    # the same scans with the revisit 1.3 m higher (a gallery over the corridor): never
+    # closed with the first lap, however alike the walls look
+    other = flat.copy()
+    other[lap:] = 1.3
+    assert rerun(other) == 0

@@ -9,10 +9,11 @@ on an upper level. Layout (positions, widths and sizes drawn from the seed):
 - the ramp: a 1.6 m corridor north from the east end of the lower corridor, rising
   ``UPPER_FLOOR_M`` at the ``incline`` option (degrees, default 15); its cells belong to
   both levels;
-- level 1 (``upper``, floor at 1.3 m, 2.0 m headroom): a landing at the top of the ramp, a
-  gallery west from it that passes over the underpass corridor (there the lower corridor's
-  headroom drops to 1.0 m: the slab of the gallery above), an upper room at its west end and
-  a short gallery north from the landing to a dead-end room;
+- level 1 (``upper``, floor at 1.3 m, 2.0 m headroom): a loop — a landing at the top of the
+  ramp, a gallery west from it over the underpass corridor (there the lower corridor's
+  headroom drops to 1.0 m: the slab of the gallery above), an upper room, a second gallery
+  back east over the underpass corridor and a corridor down to the landing — and a dead-end
+  room off it;
 - uneven floors everywhere: a smooth random height field of amplitude ``roughness`` (m,
   default 0.03), on the ramp too.
 
@@ -88,8 +89,9 @@ def levels(seed: int, incline: float = 15.0, roughness: float = 0.03) -> World:
     x_r = x_u + float(rng.uniform(7.5, 9.0))  # ramp centre
     y_ramp0 = yc1 + w1 / 2 - 0.05
     y_top = y_ramp0 + ramp_len
-    y_g = y_top + 1.5  # the gallery leaves the landing here
-    y_n0 = y_g + float(rng.uniform(4.0, 5.5))  # the lower room north of the crossing
+    y_g = y_top + 1.5  # the first gallery leaves the landing here
+    y_g2 = y_g + float(rng.uniform(3.2, 4.0))  # the second gallery, closing the upper loop
+    y_n0 = y_g2 + wg / 2 + float(rng.uniform(2.0, 3.0))  # the lower room north of both
     width = x_r + 4.0
     height = y_n0 + 7.0
     lower, upper = Carver(width, height), Carver(width, height)
@@ -111,15 +113,16 @@ def levels(seed: int, incline: float = 15.0, roughness: float = 0.03) -> World:
     ramp_box = (x_r - RAMP_WIDTH_M / 2, y_ramp0, x_r + RAMP_WIDTH_M / 2, y_top)
     for carver in (lower, upper):
         carver.rect(ramp_box[0], ramp_box[1] - 0.05, ramp_box[2], ramp_box[3] + 0.05)
-    # level 1: landing, gallery west over the underpass, upper room, gallery north, room
+    # level 1: a loop over the underpass corridor (landing, gallery west, the upper room,
+    # gallery back east, corridor down to the landing) and a dead-end room off it
     upper.rect(x_r - 1.6, y_top, x_r + 1.6, y_top + 3.0)
     x_w1 = float(rng.uniform(10.0, 12.0))
     upper.rect(x_w1, y_g - wg / 2, x_r, y_g + wg / 2)
-    rw, rd = float(rng.uniform(4.0, 5.0)), float(rng.uniform(3.5, 4.5))
-    upper.rect(x_w1 - rw + 0.2, y_g - rd / 2, x_w1 + 0.2, y_g + rd / 2)
-    y_n2 = y_top + 3.0 + float(rng.uniform(1.0, 2.0))
-    upper.rect(x_r - wg / 2, y_top + 2.8, x_r + wg / 2, y_n2 + 0.2)
-    upper.rect(x_r - 2.6, y_n2, x_r + 1.2, y_n2 + 2.6)
+    rw = float(rng.uniform(4.0, 5.0))
+    upper.rect(x_w1 - rw + 0.2, y_g - 1.8, x_w1 + 0.2, y_g2 + wg / 2)
+    upper.rect(x_w1, y_g2 - wg / 2, x_r + wg / 2, y_g2 + wg / 2)
+    upper.rect(x_r - wg / 2, y_top + 2.8, x_r + wg / 2, y_g2 + wg / 2)
+    upper.rect(x_r - 2.6, y_g2 + wg / 2 - 0.1, x_r - 0.6, y_g2 + wg / 2 + 2.0)
 
     free0 = lower.finish() == FREE
     free1 = upper.finish() == FREE
@@ -159,22 +162,19 @@ def levels(seed: int, incline: float = 15.0, roughness: float = 0.03) -> World:
     )
     union = terrain.union_free()
     grid = GridMap(np.where(union, FREE, OCCUPIED).astype(np.int8), res, (0.0, 0.0))
-    rows, cols = np.nonzero(low)
-    underpass = [
-        float(cols.min() * res),
-        float(rows.min() * res),
-        float((cols.max() + 1) * res),
-        float((rows.max() + 1) * res),
-    ]
+    labels, n_low = ndimage.label(low)
+    underpasses = []
+    for i in range(1, n_low + 1):
+        rows, cols = np.nonzero(labels == i)
+        box = [cols.min() * res, rows.min() * res, (cols.max() + 1) * res, (rows.max() + 1) * res]
+        underpasses.append({"box": [round(float(v), 3) for v in box], "headroom_m": z1 - SLAB_M})
     features = {
         "levels": [
             {"name": "lower", "floor_m": 0.0, "headroom_m": LOWER_HEADROOM_M},
             {"name": "upper", "floor_m": z1, "headroom_m": UPPER_HEADROOM_M},
         ],
         "ramps": [{"box": [round(v, 3) for v in ramp_box], "incline_deg": incline, "rise_m": z1}],
-        "underpasses": [
-            {"box": [round(v, 3) for v in underpass], "headroom_m": round(z1 - SLAB_M, 3)}
-        ],
+        "underpasses": underpasses,
         "roughness_m": roughness,
     }
     start = Pose2(sx0 + 1.2, yc1, 0.0)

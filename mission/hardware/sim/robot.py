@@ -165,6 +165,11 @@ class SimRobot:
             terrain.clearance_m(k, self.config.robot.height_m) for k in range(len(terrain.levels))
         ]
         self._clearance = self._level_clearance[self._level]
+        # evaluation only (ground truth): time on each level, entries into an underpass
+        self.level_time_s = [0.0] * len(terrain.levels)
+        self.underpass_entries = 0
+        self._under = [terrain.under_other_level(k) for k in range(len(terrain.levels))]
+        self._in_underpass = False
 
     # --- Robot protocol -----------------------------------------------------------------
     def command(self, linear_mps: float, angular_radps: float) -> None:
@@ -194,6 +199,8 @@ class SimRobot:
         for i in range(n):
             self._physics(h, t0 + i * h)
             self.clock.t_s = t0 + (i + 1) * h
+            if self.terrain is not None:
+                self.level_time_s[self._level] += h
             if self._pending_obstacles:
                 self._apply_obstacles_due()
 
@@ -357,6 +364,11 @@ class SimRobot:
         nth = normalize_angle(th + dth_true)
         self._true = [nx, ny, nth]
         self._att = list(self.terrain.attitude(level, nx, ny, nth))
+        row, col = self.terrain.cell(nx, ny)
+        inside = bool(self._under[level][row, col])
+        if inside and not self._in_underpass:
+            self.underpass_entries += 1
+        self._in_underpass = inside
         self.distance_travelled_m += abs(d_true)
         # odometry: the tracks' travel along the floor, projected with the IMU's pitch
         imu = self.config.sensors.imu
@@ -374,6 +386,44 @@ class SimRobot:
         ]
         self._odom_z -= d_odo * math.sin(p_meas)  # nose up (pitch < 0) climbs
         self._synchro_phi = normalize_angle(self._synchro_phi + dth)
+
+    def level_report(
+        self, surfaces_xyz_map: Any = None, grid_map: GridMap | None = None
+    ) -> list[dict[str, Any]]:
+        """Per level (evaluation, ground truth): the time spent on it and the share of its
+        own cells (`Terrain.own_cells`: on no other level) the robot's map holds — the floor
+        surfaces of a 3D map (``surfaces_xyz_map``, (M, 3) map frame) at the true height,
+        or else the free cells of a 2D map (``grid_map``)."""
+        t = self.terrain
+        if t is None:
+            return []
+        s = self.world.start
+        if surfaces_xyz_map is not None:
+            p = np.asarray(surfaces_xyz_map, dtype=np.float64).reshape(-1, 3)
+            xy = s.transform_points(p[:, :2])
+            cov = t.coverage(np.column_stack([xy, p[:, 2] + self._z0]))
+        else:
+            h, w = t.shape
+            free = np.zeros(t.shape, dtype=bool)
+            if grid_map is not None:
+                yy, xx = np.mgrid[0:h, 0:w]
+                wx = t.origin_xy[0] + (xx.ravel() + 0.5) * t.resolution_m
+                wy = t.origin_xy[1] + (yy.ravel() + 0.5) * t.resolution_m
+                rc = grid_map.world_to_cell(s.inverse().transform_points(np.column_stack([wx, wy])))
+                inb = grid_map.in_bounds(rc)
+                f = np.zeros(h * w, dtype=bool)
+                f[inb] = grid_map.data[rc[inb, 0], rc[inb, 1]] == 0
+                free = f.reshape(h, w)
+            cov = []
+            for k in range(len(t.levels)):
+                own = t.own_cells(k)
+                n = int(own.sum())
+                cov.append(float((free & own).sum()) / n if n else 0.0)
+        return [
+            {"level": k, "name": lv.name, "coverage": round(cov[k], 4),
+             "time_s": round(self.level_time_s[k], 2)}
+            for k, lv in enumerate(t.levels)
+        ]  # fmt: skip
 
     def _level_clearance_at(self, level: int, x: float, y: float) -> float:
         cl = self._level_clearance[level]
@@ -588,6 +638,9 @@ class SimRobot:
                         "odom_z": self._odom_z,
                         "rng_imu": self._rng_imu.bit_generator.state,
                         "rng_imu_read": self._rng_imu_read.bit_generator.state,
+                        "level_time_s": list(self.level_time_s),
+                        "underpass_entries": self.underpass_entries,
+                        "in_underpass": self._in_underpass,
                     }
                 }
                 if self.terrain is not None
@@ -625,6 +678,9 @@ class SimRobot:
                 self._odom_z = float(ts["odom_z"])
                 self._rng_imu.bit_generator.state = ts["rng_imu"]
                 self._rng_imu_read.bit_generator.state = ts["rng_imu_read"]
+                self.level_time_s = [float(v) for v in ts.get("level_time_s", self.level_time_s)]
+                self.underpass_entries = int(ts.get("underpass_entries", 0))
+                self._in_underpass = bool(ts.get("in_underpass", False))
                 self._clearance = self._level_clearance[self._level]
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise RobotError(f"simulator state: missing or invalid field ({exc})") from None

@@ -41,6 +41,8 @@ from numpy.typing import NDArray
 
 from mission.errors import WorldError
 
+FloatArray = NDArray[np.float64]
+
 #: corners of the track contact patch (forward, left) in the base frame, m: the plane fitted
 #: through the floor at these points gives the robot's height, roll and pitch
 TRACK_CONTACTS_M = ((0.25, 0.2), (0.25, -0.2), (-0.25, 0.2), (-0.25, -0.2))
@@ -228,6 +230,46 @@ class Terrain:
             walls = ~self.passable(level, robot_height_m)
             self._clearance[key] = wall_clearance_m(walls, self.resolution_m)
         return self._clearance[key]
+
+    def under_other_level(self, level: int) -> NDArray[np.bool_]:
+        """(H, W) cells of ``level`` with another level's free space above their ceiling
+        (an underpass: a gallery crosses over here)."""
+        lv = self.levels[level]
+        ceiling = lv.floor_m + lv.headroom_m
+        out = np.zeros(self.shape, dtype=bool)
+        for j, other in enumerate(self.levels):
+            if j != level:
+                out |= other.free & (other.floor_m >= ceiling - 1e-6)
+        return np.asarray(out & lv.free)
+
+    def own_cells(self, level: int) -> NDArray[np.bool_]:
+        """(H, W) cells free on ``level`` and on no other level (no overlap, no ramp)."""
+        own = self.levels[level].free.copy()
+        for j, other in enumerate(self.levels):
+            if j != level:
+                own &= ~other.free
+        return np.asarray(own)
+
+    def coverage(self, surfaces_xyz: FloatArray, tolerance_m: float = 0.2) -> list[float]:
+        """Per level, the fraction of its own cells (`own_cells`) whose floor a map holds:
+        a mapped floor surface (``surfaces_xyz`` (M, 3): column centre and height, world
+        frame) in the cell within ``tolerance_m`` of the true floor height."""
+        h, w = self.shape
+        res = self.resolution_m
+        p = np.asarray(surfaces_xyz, dtype=np.float64).reshape(-1, 3)
+        r = np.floor((p[:, 1] - self.origin_xy[1]) / res).astype(np.int64)
+        c = np.floor((p[:, 0] - self.origin_xy[0]) / res).astype(np.int64)
+        ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        r, c, z = r[ok], c[ok], p[ok, 2]
+        out = []
+        for k, lv in enumerate(self.levels):
+            own = self.own_cells(k)
+            seen = np.zeros(self.shape, dtype=bool)
+            good = own[r, c] & (np.abs(z - lv.floor_m[r, c]) <= tolerance_m)
+            seen[r[good], c[good]] = True
+            n = int(own.sum())
+            out.append(float(seen.sum()) / n if n else 0.0)
+        return out
 
     def slope_deg(self, level: int) -> NDArray[np.float64]:
         """(H, W) floor slope of each free cell of ``level`` (steepest of its two triangles'

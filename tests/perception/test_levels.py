@@ -1,0 +1,166 @@
+"""The multi-level map: floors by normals, the projection at the robot's level."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from perception.config import MappingConfig
+from perception.geometry import Pose3
+from perception.grid import FREE, OCCUPIED, UNKNOWN
+from perception.levels import LevelMap, LevelMapper, classify_floor, on_level
+from perception.observation import LaserScan
+
+
+def plane(x0: float, x1: float, y0: float, y1: float, z, step: float = 0.05) -> np.ndarray:
+    """Points of the surface z(x, y) over a box (z a number or a function)."""
+    x, y = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step))
+    x, y = x.ravel(), y.ravel()
+    zz = np.full(x.size, float(z)) if np.isscalar(z) else z(x, y)
+    return np.column_stack([x, y, zz])
+
+
+def test_floor_told_by_normals_oriented_to_the_sensor_in_the_gravity_frame() -> None:
+    floor = plane(1.0, 3.0, -1.0, 1.0, 0.0)
+    yy, zz = np.meshgrid(np.arange(-1.0, 1.0, 0.05), np.arange(0.05, 1.0, 0.05))
+    wall = np.column_stack([np.full(yy.size, 3.2), yy.ravel(), zz.ravel()])
+    ceiling = plane(1.0, 2.0, -1.0, 1.0, 1.0)
+    world = np.vstack([floor, wall, ceiling])
+    kind = np.repeat([0, 1, 2], [len(floor), len(wall), len(ceiling)])
+    # the robot on a 15 degree ramp, nose up: in its frame the level floor looks tilted
+    T = Pose3(0.0, 0.0, 0.0, 0.03, -math.radians(15.0), 0.0)
+    base = T.inverse().transform_points(world)
+    sensor = np.array([0.0, 0.0, 0.4])
+    pts, is_floor, voxel = classify_floor(base, sensor, T.rotation(), 0.1, 0.15, 0.85)
+    full = is_floor[voxel]
+    assert full[kind == 0].mean() > 0.95
+    assert full[kind == 1].mean() < 0.05 and full[kind == 2].mean() < 0.05
+    assert len(pts) < len(base) / 2 and voxel.shape == (len(base),)
+    # levelled wrongly (the attitude ignored), the tilted floor is still floor at 15 deg
+    # but a 40 degree slope is not: the classification is a gravity test
+    steep = Pose3(pitch=-math.radians(40.0)).inverse().transform_points(floor)
+    _, f2, v2 = classify_floor(steep, sensor, np.eye(3), 0.1, 0.15, 0.85)
+    assert f2[v2].mean() < 0.05
+
+
+def _scene(beyond_seen_from_m: float = 0.4) -> LevelMap:
+    """Lower floor (z 0), a 16.7 deg ramp up to a deck (z 1.2), a bridge of the deck over a
+    lower corridor that branches off the lower floor; the camera saw each surface from 0.4 m
+    above it (from its own level), the lower corridor east of the bridge from
+    ``beyond_seen_from_m``."""
+    lm = LevelMap(MappingConfig())
+    for pts, z in [
+        (plane(0.0, 8.0, 0.0, 2.0, 0.0), 0.0),  # lower floor
+        (plane(8.0, 12.0, 0.0, 2.0, lambda x, y: (x - 8.0) * 0.3), 0.6),  # ramp to 1.2
+        (plane(12.0, 16.0, 0.0, 2.0, 1.2), 1.2),  # deck
+        (plane(14.0, 16.0, 2.0, 6.0, 1.2), 1.2),  # bridge going north from the deck
+        (plane(4.0, 6.0, 2.0, 4.5, 0.0), 0.0),  # lower branch north ...
+        (plane(6.0, 16.0, 3.5, 4.5, 0.0), 0.0),  # ... then east under the bridge
+    ]:
+        lm._add_floor(pts, camera=True, view_z=z + 0.4)
+    lm._add_floor(plane(16.0, 18.0, 3.5, 4.5, 0.0), camera=True, view_z=beyond_seen_from_m)
+    return lm
+
+
+def _value(lm: LevelMap, robot: tuple[float, float, float], xy: tuple[float, float]) -> int:
+    g = lm.project(np.array(robot)).grid
+    rc = g.world_to_cell(np.array([xy]))[0]
+    return int(g.data[rc[0], rc[1]])
+
+
+def test_projection_from_below_passes_under_the_bridge_and_up_the_ramp() -> None:
+    lm = _scene()
+    below = (1.0, 1.0, 0.0)
+    proj = lm.project(np.array(below))
+    g = proj.grid
+    rc = g.world_to_cell(np.array([[15.0, 4.0]]))[0]
+    assert proj.floor_m[rc[0], rc[1]] == pytest.approx(0.0, abs=1e-9)  # the lower floor
+    assert g.data[rc[0], rc[1]] == FREE  # under the bridge
+    assert _value(lm, below, (10.0, 1.0)) == FREE  # the ramp is a floor, not a wall
+    assert _value(lm, below, (13.0, 1.0)) == FREE  # the deck, reached by the ramp
+    assert _value(lm, below, (15.0, 3.0)) == FREE  # the bridge where nothing is below
+    assert _value(lm, below, (-3.0, 1.0)) == UNKNOWN
+
+
+def test_projection_from_the_deck_takes_the_bridge_and_blocks_the_drop() -> None:
+    lm = _scene(beyond_seen_from_m=1.6)  # the lower corridor seen over the bridge's end
+    deck = (13.0, 1.0, 1.2)
+    proj = lm.project(np.array(deck))
+    g = proj.grid
+    rc = g.world_to_cell(np.array([[15.0, 4.0]]))[0]
+    assert proj.floor_m[rc[0], rc[1]] == pytest.approx(1.2, abs=1e-9)  # the bridge wins
+    assert g.data[rc[0], rc[1]] == FREE
+    # where the bridge ends over the lower corridor: a 1.2 m drop, not a way
+    assert _value(lm, deck, (16.05, 4.0)) == OCCUPIED
+    assert _value(lm, deck, (15.95, 4.0)) == FREE
+    assert _value(lm, deck, (2.0, 1.0)) == FREE  # down the ramp the lower floor is reachable
+
+
+def test_points_on_the_level_of_the_projection_only() -> None:
+    # the keyframes the footprint test holds against the map at the robot's level: under
+    # the bridge (z 0) and on it (z 1.2) the same column, one of them on each level
+    lm = _scene()
+    xy = np.array([[15.0, 4.0], [15.0, 4.0], [13.0, 1.0], [2.0, 1.0], [-30.0, 1.0]])
+    z = np.array([0.0, 1.2, 1.2, 0.0, 0.0])
+    from_deck = on_level(lm.project(np.array([13.0, 1.0, 1.2])), xy, z, 0.5)
+    assert from_deck.tolist() == [False, True, True, True, False]
+    from_below = on_level(lm.project(np.array([1.0, 1.0, 0.0])), xy, z, 0.5)
+    assert from_below.tolist() == [True, False, True, True, False]
+
+
+def test_a_floor_seen_only_from_below_is_unknown_from_above() -> None:
+    # the lower corridor beyond the bridge was only driven (seen from 0.4 m): from the deck
+    # the bridge may well continue above it, so it is a frontier, not a drop-off
+    lm = _scene(beyond_seen_from_m=0.4)
+    deck = (13.0, 1.0, 1.2)
+    assert _value(lm, deck, (16.05, 4.0)) == UNKNOWN
+    assert _value(lm, deck, (15.95, 4.0)) == FREE
+    assert _value(lm, (1.0, 1.0, 0.0), (16.05, 4.0)) == FREE  # from below: its own floor
+
+
+def test_obstacles_count_within_the_robot_height_above_the_floor_under_them() -> None:
+    lm = _scene()
+    res = lm.resolution_m
+    lm._obstacles = np.floor(
+        np.array([[3.05, 1.05, 0.3], [5.05, 1.05, 0.85], [15.05, 4.05, 0.35]]) / res
+    ).astype(np.int64)
+    below, deck = (1.0, 1.0, 0.0), (13.0, 1.0, 1.2)
+    assert _value(lm, below, (3.05, 1.05)) == OCCUPIED  # a box on the floor
+    assert _value(lm, below, (5.05, 1.05)) == FREE  # a beam 0.85 m up: the robot passes
+    assert _value(lm, below, (15.05, 4.05)) == OCCUPIED  # in the underpass, in the way
+    assert _value(lm, deck, (15.05, 4.05)) == FREE  # below the bridge: not the deck's business
+
+
+def test_steep_ramps_are_blocked_and_gentle_ones_are_not() -> None:
+    for incline, expected in ((12.0, FREE), (30.0, OCCUPIED)):
+        lm = LevelMap(MappingConfig())
+        t = math.tan(math.radians(incline))
+        lm._add_floor(
+            np.vstack(
+                [
+                    plane(0.0, 4.0, 0.0, 2.0, 0.0),
+                    plane(4.0, 7.0, 0.0, 2.0, lambda x, y, t=t: (x - 4.0) * t),
+                ]
+            ),
+            camera=True,
+        )
+        assert _value(lm, (1.0, 1.0, 0.0), (5.5, 1.0)) == expected
+
+
+def test_lidar_beams_on_a_known_floor_are_invalid_and_ranges_levelled() -> None:
+    mapper = LevelMapper(MappingConfig(), np.array([0.0, 0.0, 0.4]), 0.3, lidar_height_m=0.3)
+    # a floor rising ahead: at x = 2 it is at the lidar's height
+    mapper.map._add_floor(plane(0.0, 4.0, -2.0, 2.0, lambda x, y: 0.15 * x), camera=True)
+    scan = LaserScan(np.array([0.0, math.pi / 2]), np.array([2.0, 1.0]), 0.1, 8.0)
+    out = mapper.filter_scan(scan, Pose3())
+    assert np.isnan(out.ranges_m[0]) and out.ranges_m[1] == pytest.approx(1.0)
+    # on a 15 degree slope a beam straight ahead reaches a wall 3.4 % nearer in plan view
+    empty = LevelMapper(MappingConfig(), np.array([0.0, 0.0, 0.4]), 0.3)
+    tilted = empty.filter_scan(
+        LaserScan(np.array([0.0]), np.array([3.0]), 0.1, 8.0),
+        Pose3(pitch=-math.radians(15.0)),
+    )
+    lvl = np.array([3.0, 0.0, 0.3]) @ Pose3(pitch=-math.radians(15.0)).rotation().T
+    assert tilted.ranges_m[0] == pytest.approx(math.hypot(lvl[0], lvl[1]))
