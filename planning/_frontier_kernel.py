@@ -55,21 +55,18 @@ def dijkstra_to_targets(cost, width, start, targets):  # type: ignore[no-untyped
 def open_unknown_padded(data, occupied):  # type: ignore[no-untyped-def]
     """(H + 2, W + 2) bool: unknown cells (``data < 0``) with no cell ``>= occupied`` in
     their 3 x 3 neighbourhood, inside a border of ``True`` (off the map is unknown): one
-    pass instead of the masks, shifts and pad of the numpy expression (same cells)."""
+    pass over the grid and one over its (few) obstacle cells, instead of the masks, shifts
+    and pad of the numpy expression (the same cells)."""
     h, w = data.shape
     out = np.ones((h + 2, w + 2), dtype=np.bool_)
+    out[1:-1, 1:-1] = data < 0
     for r in range(h):
-        r0, r1 = max(r - 1, 0), min(r + 2, h)
+        row = data[r]
         for c in range(w):
-            if data[r, c] >= 0:
-                out[r + 1, c + 1] = False
-                continue
-            near = False
-            for rr in range(r0, r1):
-                for cc in range(max(c - 1, 0), min(c + 2, w)):
-                    if data[rr, cc] >= occupied:
-                        near = True
-            out[r + 1, c + 1] = not near
+            if row[c] >= occupied:
+                for rr in range(max(r - 1, 0), min(r + 2, h)):
+                    for cc in range(max(c - 1, 0), min(c + 2, w)):
+                        out[rr + 1, cc + 1] = False
     return out
 
 
@@ -80,10 +77,12 @@ def free_next_to(data, occupied, unk):  # type: ignore[no-untyped-def]
     h, w = data.shape
     out = np.zeros((h, w), dtype=np.bool_)
     for r in range(h):
+        up, mid, down = unk[r], unk[r + 1], unk[r + 2]
+        row = data[r]
         for c in range(w):
-            v = data[r, c]
+            v = row[c]
             if v >= 0 and v < occupied:
-                out[r, c] = unk[r, c + 1] or unk[r + 2, c + 1] or unk[r + 1, c] or unk[r + 1, c + 2]
+                out[r, c] = up[c + 1] or down[c + 1] or mid[c] or mid[c + 2]
     return out
 
 

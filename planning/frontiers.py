@@ -122,7 +122,7 @@ def frontier_mask(
     # unknown and occupied; they are not a view into unexplored space)
     data = np.ascontiguousarray(grid.data)
     unk = fkernel.open_unknown_padded(data, occupied_threshold)  # off the map is unknown
-    if min_unknown_area_m2 > 0 and unk.any():
+    if min_unknown_area_m2 > 0:
         from scipy import ndimage
 
         labels, _ = ndimage.label(unk)  # 4-connected: walls with diagonal gaps still close
