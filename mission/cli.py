@@ -94,8 +94,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     from typer._click.exceptions import ClickException, NoArgsIsHelpError  # typer's click
 
+    from perception import open3d_import
     from perception.errors import AriadneError, InputError
 
+    open3d_import.install()  # before any command imports Open3D: not its web viewer stack
     argv = _optional_values(list(sys.argv[1:] if argv is None else argv))
     try:
         code = app(args=argv, standalone_mode=False)

@@ -126,7 +126,11 @@ def run_mission(options: RunOptions) -> MissionResult:
     :raises InputError: bad configuration, tree, world or fault (before anything moves).
     """
     # Open3D before any thread starts (kernel warm-up, jobs, the Rerun worker): its
-    # __init__ iterates over sys.modules and fails if another thread imports meanwhile
+    # __init__ iterates over sys.modules and fails if another thread imports meanwhile;
+    # without its Plotly/Dash viewer (perception.open3d_import)
+    from perception import open3d_import
+
+    open3d_import.install()
     import open3d  # noqa: F401
 
     from mission.hardware.factory import make_robot
