@@ -8,8 +8,14 @@ CARMEN line formats (see ../shared/data/README.md)::
         n r1 ... rn  m rem1 ... remm  laser_x laser_y laser_theta  robot_x robot_y robot_theta
         tv rv forward_safety side_safety turn_axis  ipc_timestamp host logger_timestamp
 
-Beam ``i`` of an ``n``-beam FLASER scan points at ``-90 deg + i * 180 deg / n`` (this fits the
-corrected ACES/FR079 poses better than spacing the beams evenly over [-90, +90] deg).
+FLASER lines carry no beam geometry; as CARMEN's own reader does (``readlog.c``,
+``carmen_laser_guess_angle_increment``), beam ``i`` of an ``n``-beam scan points at
+``-90 deg + i * step``, ``step`` 1 deg for 180/181 beams, 0.5 deg for 360/361 and
+``180 deg / (n - 1)`` otherwise (400/401 beams: SICK's 100 deg mode, 0.25 deg from -50 deg).
+So a 181- or 361-beam scan spans [-90, +90] deg (MIT CSAIL), a 180- or 360-beam one stops
+one step short of +90 (ACES, FR079). The log's ``PARAM laser_front_laser_resolution`` and
+``PARAM laser_front_laser_fov`` (degrees, the scan centred ahead) override the guess; a
+resolution that does not fit the beam count in the field of view is ignored with a warning.
 
 "No return" readings stay recognisable: CARMEN writes them as ~81.9 m (SICK LMS), as the
 saturation value of the scanner (e.g. exactly 50.00 m for the PLS in the ACES log), or as 0.
@@ -70,6 +76,8 @@ class LaserRecord:
         identity otherwise.
     :param vertex_id: the g2o vertex the scan is attached to (g2o files only).
     :param line: 1-based line number in the file.
+    :param ipc_stamp_s: the line's IPC timestamp, s (what ``.relations`` files refer to);
+        ``None`` when it is not a finite number.
     """
 
     stamp_s: float
@@ -79,6 +87,7 @@ class LaserRecord:
     laser_offset: Pose2 = field(default_factory=Pose2.identity)
     vertex_id: int | None = None
     line: int = 0
+    ipc_stamp_s: float | None = None
 
 
 @dataclass(slots=True)
@@ -185,6 +194,14 @@ def _pose(values: list[float]) -> Pose2:
     return Pose2(values[0], values[1], values[2])
 
 
+def _ipc_stamp(tokens: list[str], ipc_index: int) -> float | None:
+    try:
+        t = float(tokens[ipc_index])
+    except (IndexError, ValueError):
+        return None
+    return t if math.isfinite(t) else None
+
+
 def _stamp(tokens: list[str], ipc_index: int) -> float:
     """Logger timestamp (ipc_index + 2) when present, else the IPC one."""
     idx = ipc_index + 2 if len(tokens) > ipc_index + 2 else ipc_index
@@ -217,6 +234,7 @@ class _RawLaser:
     range_max_m: float | None  # from ROBOTLASER1
     laser_offset: Pose2
     line: int
+    ipc_stamp_s: float | None = None
 
 
 def _parse_flaser(tokens: list[str], lineno: int) -> _RawLaser:
@@ -227,7 +245,9 @@ def _parse_flaser(tokens: list[str], lineno: int) -> _RawLaser:
     vals = _floats(tokens[2 + n : 8 + n])
     pose, odom = _pose(vals[0:3]), _pose(vals[3:6])
     stamp = _stamp(tokens, 8 + n)
-    return _RawLaser(stamp, pose, odom, ranges, None, None, Pose2.identity(), lineno)
+    return _RawLaser(
+        stamp, pose, odom, ranges, None, None, Pose2.identity(), lineno, _ipc_stamp(tokens, 8 + n)
+    )
 
 
 def _parse_robotlaser1(tokens: list[str], lineno: int) -> _RawLaser:
@@ -256,7 +276,8 @@ def _parse_robotlaser1(tokens: list[str], lineno: int) -> _RawLaser:
     stamp = _stamp(tokens, base + 11)
     offset = robot.inverse() @ laser
     rmax = max_range if math.isfinite(max_range) and max_range > 0 else None
-    return _RawLaser(stamp, laser, robot, ranges, angles, rmax, offset, lineno)
+    ipc = _ipc_stamp(tokens, base + 11)
+    return _RawLaser(stamp, laser, robot, ranges, angles, rmax, offset, lineno, ipc)
 
 
 def _parse_odom(tokens: list[str]) -> tuple[float, Pose2]:
@@ -265,6 +286,74 @@ def _parse_odom(tokens: list[str]) -> tuple[float, Pose2]:
     vals = _floats(tokens[1:4])
     pose = _pose(vals)
     return _stamp(tokens, 7), pose
+
+
+#: CARMEN's beam step and field of view by beam count for FLASER lines (readlog.c), degrees
+_CARMEN_STEP_FOV_DEG = {
+    180: (1.0, 180.0), 181: (1.0, 180.0), 360: (0.5, 180.0), 361: (0.5, 180.0),
+    400: (0.25, 100.0), 401: (0.25, 100.0),
+}  # fmt: skip
+
+
+def flaser_angles(
+    n: int, resolution_deg: float | None = None, fov_deg: float | None = None
+) -> FloatArray:
+    """Beam angles (n,) in rad of an ``n``-beam FLASER scan: ``start + i * step`` with the
+    step ``resolution_deg`` when given, else CARMEN's guess from the beam count (module
+    docstring; ``fov / (n - 1)`` for other counts), and the start ``-fov_deg / 2`` when the
+    field of view is given, else half CARMEN's guessed one (-90 deg; -50 deg for the
+    100 deg mode of 400/401 beams)."""
+    guess_step, guess_fov = _CARMEN_STEP_FOV_DEG.get(n, (None, 180.0))
+    fov = guess_fov if fov_deg is None else fov_deg
+    if resolution_deg is not None:
+        step = resolution_deg
+    else:
+        step = guess_step if guess_step is not None else fov / max(n - 1, 1)
+    return np.deg2rad(-0.5 * fov + step * np.arange(n, dtype=np.float64))
+
+
+@dataclass(slots=True)
+class FlaserGeometry:
+    """The FLASER beam geometry a log's ``PARAM`` lines state (``None``: not stated).
+
+    :param resolution_deg: ``laser_front_laser_resolution``, degrees between beams.
+    :param fov_deg: ``laser_front_laser_fov``, degrees (centred ahead).
+    """
+
+    resolution_deg: float | None = None
+    fov_deg: float | None = None
+
+    def angles(self, n: int, where: str = "") -> FloatArray:
+        """:func:`flaser_angles` with the stated settings, the resolution only when ``n``
+        beams at it fit the field of view (else a warning and CARMEN's guess)."""
+        res, fov = self.resolution_deg, self.fov_deg
+        span = 180.0 if fov is None else fov
+        if res is not None and (n - 1) * res > span + 1e-6:
+            log.warning(
+                "%s: PARAM laser_front_laser_resolution %g deg does not fit %d beams in "
+                "%g deg; beam angles guessed from the beam count", where, res, n, span,
+            )  # fmt: skip
+            res = None
+        return flaser_angles(n, res, fov)
+
+
+def _parse_param(tokens: list[str], geometry: FlaserGeometry) -> None:
+    """``PARAM name value ...``: the front laser's resolution / field of view, degrees."""
+    if len(tokens) < 3 or tokens[1] not in (
+        "laser_front_laser_resolution",
+        "laser_front_laser_fov",
+    ):
+        return
+    try:
+        v = float(tokens[2])
+    except ValueError:
+        raise _Skip("garbled") from None
+    if not (math.isfinite(v) and v > 0):
+        raise _Skip("garbled")
+    if tokens[1] == "laser_front_laser_resolution":
+        geometry.resolution_deg = v
+    else:
+        geometry.fov_deg = v
 
 
 def _saturation_marker(raws: list[_RawLaser]) -> float:
@@ -280,7 +369,11 @@ def _saturation_marker(raws: list[_RawLaser]) -> float:
     return CARMEN_NO_RETURN_M
 
 
-def _to_records(raws: list[_RawLaser]) -> tuple[list[LaserRecord], int]:
+def _to_records(
+    raws: list[_RawLaser], geometry: FlaserGeometry | None = None, where: str = ""
+) -> tuple[list[LaserRecord], int]:
+    geometry = geometry or FlaserGeometry()
+    angles_of: dict[int, FloatArray] = {}
     flaser = [r for r in raws if r.angles is None]
     marker = _saturation_marker(flaser) if flaser else CARMEN_NO_RETURN_M
     records: list[LaserRecord] = []
@@ -294,15 +387,18 @@ def _to_records(raws: list[_RawLaser]) -> tuple[list[LaserRecord], int]:
             ranges[bad] = np.nan
         n = len(ranges)
         if r.angles is None:
-            # issue 10 notes: beam i of n at -90 deg + i * 180 deg / n
-            angles = np.deg2rad(-90.0 + np.arange(n, dtype=np.float64) * (180.0 / n))
+            if n not in angles_of:
+                angles_of[n] = geometry.angles(n, where)
+            angles = angles_of[n]
             rmax = marker
         else:
             angles = r.angles
             rmax = min(r.range_max_m or CARMEN_NO_RETURN_M, CARMEN_NO_RETURN_M)
         scan = LaserScan(angles, ranges, CARMEN_RANGE_MIN_M, rmax)
         records.append(
-            LaserRecord(r.stamp_s, r.pose, r.odom_pose, scan, r.laser_offset, None, r.line)
+            LaserRecord(
+                r.stamp_s, r.pose, r.odom_pose, scan, r.laser_offset, None, r.line, r.ipc_stamp_s
+            )
         )
     return records, nonfinite
 
@@ -321,13 +417,16 @@ def read_carmen(path: str | Path) -> CarmenLog:
     odometry: list[tuple[float, Pose2]] = []
     odom_lines: list[int] = []
     reasons: Counter[str] = Counter()
+    geometry = FlaserGeometry()
     for lineno, line in enumerate(text.splitlines(), start=1):
         tokens = line.split()
         if not tokens:
             continue
         kind = tokens[0]
         try:
-            if kind == "FLASER":
+            if kind == "PARAM":
+                _parse_param(tokens, geometry)
+            elif kind == "FLASER":
                 raws.append(_parse_flaser(tokens, lineno))
             elif kind == "ROBOTLASER1":
                 raws.append(_parse_robotlaser1(tokens, lineno))
@@ -339,7 +438,7 @@ def read_carmen(path: str | Path) -> CarmenLog:
     if not raws:
         what = "empty log" if not text.strip() else "no FLASER/ROBOTLASER1 line"
         raise DataError(f"{p}: {what} ({sum(reasons.values())} malformed lines skipped)")
-    records, nonfinite = _to_records(raws)
+    records, nonfinite = _to_records(raws, geometry, str(p))
     if reasons:
         log.warning("%s: skipped %d malformed lines %s", p, sum(reasons.values()), dict(reasons))
     return CarmenLog(

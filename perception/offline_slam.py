@@ -393,9 +393,12 @@ def log_stamps(path: Path, recs: Any) -> tuple[FloatArray, str]:
     """The stamps of a log's laser records in its TUM files and bags: the IPC stamps (what
     ``.relations`` refer to) when every laser line has one (``"ipc"``), else the reader's
     (``"reader"``)."""
-    ipc = ipc_stamps(path, [r.line for r in recs])
-    if ipc is not None:
-        return ipc, "ipc"
+    ipc = [getattr(r, "ipc_stamp_s", None) for r in recs]
+    if all(t is not None for t in ipc):  # the reader kept them (no second pass over the file)
+        return np.array(ipc, dtype=np.float64), "ipc"
+    ipc_reread = ipc_stamps(path, [r.line for r in recs])
+    if ipc_reread is not None:
+        return ipc_reread, "ipc"
     return np.array([r.stamp_s for r in recs], dtype=np.float64), "reader"
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from perception.errors import DataError
 from perception.geometry import Pose2
-from perception.logs import interpolate_poses, read_carmen, read_g2o_scans
+from perception.logs import flaser_angles, interpolate_poses, read_carmen, read_g2o_scans
 
 
 def _flaser(ranges: list[float], pose=(1.0, 2.0, 0.5), odom=(0.1, 0.2, 0.3), t=10.0) -> str:
@@ -55,13 +55,48 @@ def test_read_carmen_formats(tmp_path: Path, compress: str) -> None:
     assert rec.stamp_s == pytest.approx(10.0)  # logger timestamp
     assert rec.pose == Pose2(1.0, 2.0, 0.5)
     assert rec.odom_pose == Pose2(0.1, 0.2, 0.3)
-    # beam i of n at -90 deg + i * 180 / n deg
-    np.testing.assert_allclose(np.rad2deg(rec.scan.angles_rad), [-90.0, -45.0, 0.0, 45.0])
+    # 4 beams (no CARMEN default for the count): evenly over [-90, +90] deg
+    np.testing.assert_allclose(np.rad2deg(rec.scan.angles_rad), [-90.0, -30.0, 30.0, 90.0])
     # 81.91 ("no return") and 0 are invalid, the others valid
     np.testing.assert_array_equal(rec.scan.valid_mask(), [True, True, False, False])
     assert log.nonfinite_ranges == 1
     np.testing.assert_array_equal(log.scans[1].scan.valid_mask(), [True, False, True, True])
     assert log.skipped_lines == 0
+
+
+@pytest.mark.parametrize(
+    ("n", "first", "step", "last"),
+    [(180, -90.0, 1.0, 89.0), (181, -90.0, 1.0, 90.0), (360, -90.0, 0.5, 89.5),
+     (361, -90.0, 0.5, 90.0), (401, -50.0, 0.25, 50.0)],
+)  # fmt: skip
+def test_flaser_beam_angles_as_carmen(n: int, first: float, step: float, last: float) -> None:
+    """CARMEN's readlog.c geometry by beam count: a 361-beam SICK scan (MIT CSAIL) spans
+    [-90, +90] deg at 0.5 deg; 180 n-ths of a degree would put its last beam at +89.5 deg,
+    0.5 deg (7 cm at 8 m) off."""
+    a = np.rad2deg(flaser_angles(n))
+    assert a.shape == (n,)
+    assert a[0] == pytest.approx(first) and a[-1] == pytest.approx(last)
+    np.testing.assert_allclose(np.diff(a), step)
+
+
+def test_flaser_geometry_from_param_lines(tmp_path: Path, caplog) -> None:
+    ranges = [1.0] * 101
+    ok = "PARAM laser_front_laser_fov 100 h 0\nPARAM laser_front_laser_resolution 1.0 h 0\n"
+    path = tmp_path / "param.log"
+    path.write_text(ok + _flaser(ranges))
+    a = np.rad2deg(read_carmen(path).scans[0].scan.angles_rad)
+    np.testing.assert_allclose(a[[0, 1, -1]], [-50.0, -49.0, 50.0])
+    # a resolution that cannot fit the beams in the field of view: warned, then the guess
+    bad = tmp_path / "bad_param.log"
+    bad.write_text("PARAM laser_front_laser_resolution 1.0 h 0\n" + _flaser([1.0] * 361))
+    a = np.rad2deg(read_carmen(bad).scans[0].scan.angles_rad)
+    np.testing.assert_allclose(a[[0, 1, -1]], [-90.0, -89.5, 90.0])
+    assert "does not fit 361 beams" in caplog.text
+    garbled = tmp_path / "garbled_param.log"
+    garbled.write_text("PARAM laser_front_laser_fov wide h 0\n" + _flaser([1.0] * 181))
+    log = read_carmen(garbled)
+    assert log.skip_reasons == {"garbled": 1}
+    assert np.rad2deg(log.scans[0].scan.angles_rad[-1]) == pytest.approx(90.0)
 
 
 def test_skipped_lines_counted_by_reason(tmp_path: Path) -> None:
