@@ -40,18 +40,250 @@ def scan_points(scan: LaserScan, max_range_m: float | None = None) -> FloatArray
 
 
 def voxel_thin(points: FloatArray, voxel_m: float) -> FloatArray:
-    """Keep one point (the mean) per ``voxel_m`` cell; (N, 2) -> (M, 2)."""
+    """Keep one point (the mean) per ``voxel_m`` cell; (N, 2) -> (M, 2), cells in the order
+    of their (row-major) keys."""
     if points.shape[0] == 0:
         return points.reshape(0, 2)
-    keys = np.floor(points / voxel_m).astype(np.int64)
-    # one int64 key per cell (1D unique is much faster than unique over rows)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    keys = np.floor(pts / voxel_m).astype(np.int64)
+    # one int64 key per cell (1D sort is much faster than sorting rows)
     flat = (keys[:, 0] - keys[:, 0].min()) * (int(keys[:, 1].max() - keys[:, 1].min()) + 1) + (
         keys[:, 1] - keys[:, 1].min()
     )
-    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    out = np.zeros((counts.size, 2))
-    np.add.at(out, inv, points)
-    return out / counts[:, None]
+    return _cell_means(pts, flat, np.argsort(flat, kind="stable"))
+
+
+@njit(cache=True)
+def _cell_means(points: np.ndarray, flat: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """Mean of the points of each cell, cells in ``flat`` key order (``order`` a stable
+    argsort of ``flat``), each mean summed in point order."""
+    n = order.size
+    out = np.empty((n, 2))
+    m = 0
+    i = 0
+    while i < n:
+        key = flat[order[i]]
+        sx = 0.0
+        sy = 0.0
+        c = 0
+        while i < n and flat[order[i]] == key:
+            sx += points[order[i], 0]
+            sy += points[order[i], 1]
+            c += 1
+            i += 1
+        out[m, 0] = sx / c
+        out[m, 1] = sy / c
+        m += 1
+    return out[:m].copy()
+
+
+@njit(cache=True)
+def _bucket(
+    points: np.ndarray, origin: np.ndarray, cell: float, nx: int, ny: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Counting sort of (N, 2) points into an ``nx * ny`` grid of ``cell`` m from
+    ``origin``: ``start`` (nx * ny + 1,) offsets into ``order`` (N,) point indices."""
+    n = points.shape[0]
+    key = np.empty(n, dtype=np.int64)
+    count = np.zeros(nx * ny + 1, dtype=np.int64)
+    for i in range(n):
+        cx = min(max(int((points[i, 0] - origin[0]) / cell), 0), nx - 1)
+        cy = min(max(int((points[i, 1] - origin[1]) / cell), 0), ny - 1)
+        key[i] = cx * ny + cy
+        count[key[i] + 1] += 1
+    start = np.cumsum(count)
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        order[fill[key[i]]] = i
+        fill[key[i]] += 1
+    return start, order
+
+
+#: at most this many bucket-grid cells per target point (memory bound of `_BucketGrid`)
+_MAX_CELLS_PER_POINT = 64.0
+
+
+@dataclass(slots=True)
+class _BucketGrid:
+    """A target's points in square cells of ``cell_m`` (>= the search radius): the nearest
+    point within the radius is in the 3 x 3 cells around a query (exact, like the KD-tree's
+    bounded query, and cheap enough to run inside the numba ICP loop)."""
+
+    origin: FloatArray  # (2,) m, the lower corner of cell (0, 0)
+    cell_m: float
+    nx: int
+    ny: int
+    start: np.ndarray  # (nx * ny + 1,) int64
+    order: np.ndarray  # (N,) int64
+
+    @classmethod
+    def build(cls, points: FloatArray, cell_m: float) -> _BucketGrid:
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+        lo = pts.min(axis=0) if pts.shape[0] else np.zeros(2)
+        hi = pts.max(axis=0) if pts.shape[0] else np.zeros(2)
+        # cells no smaller than asked, and not many more cells than points (a sparse target
+        # over a large area: larger cells, still exact, since the search covers 3 x 3 cells)
+        span = hi - lo
+        cell = max(
+            float(cell_m),
+            1e-3,
+            math.sqrt(float(span[0] * span[1]) / _MAX_CELLS_PER_POINT / max(pts.shape[0], 1)),
+        )
+        nx, ny = (int(v) + 1 for v in np.floor(span / cell))
+        start, order = _bucket(pts, lo, cell, nx, ny)
+        return cls(lo, cell, nx, ny, start, order)
+
+
+@njit(cache=True, inline="always")
+def _nearest(
+    px: float, py: float, pts: np.ndarray, origin: np.ndarray, cell: float, nx: int, ny: int,
+    start: np.ndarray, order: np.ndarray, gate2: float,
+) -> int:  # fmt: skip
+    """Index of the target point nearest to ``(px, py)`` closer than ``sqrt(gate2)``
+    (<= ``cell``), or -1."""
+    fx = (px - origin[0]) / cell
+    fy = (py - origin[1]) / cell
+    if fx < -1.0 or fy < -1.0 or fx >= nx + 1.0 or fy >= ny + 1.0:
+        return -1
+    cx = math.floor(fx)
+    cy = math.floor(fy)
+    best = -1
+    bd = gate2
+    for ix in range(max(cx - 1, 0), min(cx + 2, nx)):
+        for iy in range(max(cy - 1, 0), min(cy + 2, ny)):
+            c = ix * ny + iy
+            for m in range(start[c], start[c + 1]):
+                j = order[m]
+                dx = pts[j, 0] - px
+                dy = pts[j, 1] - py
+                d2 = dx * dx + dy * dy
+                if d2 < bd:
+                    bd = d2
+                    best = j
+    return best
+
+
+@njit(cache=True)
+def _icp_kernel(
+    src: np.ndarray, tpts: np.ndarray, tnrm: np.ndarray, origin: np.ndarray, cell: float,
+    nx: int, ny: int, start: np.ndarray, order: np.ndarray, x0: np.ndarray,
+    gates: np.ndarray, iterations: int, huber: float, prior_at: np.ndarray, Hp: np.ndarray,
+    has_prior: bool, stop_gate: float,
+) -> tuple[np.ndarray, int]:  # fmt: skip
+    """The Gauss-Newton iterations of :func:`icp_2d` (point-to-line residuals, Huber
+    weights, the optional prior): returns the pose ``[x, y, theta]`` and iterations run."""
+    x = x0.copy()
+    H = np.empty((3, 3))
+    g = np.empty(3)
+    J = np.empty(3)
+    it = 0
+    for it in range(1, iterations + 1):
+        gate = gates[min(it - 1, gates.size - 1)]
+        gate2 = gate * gate
+        c, s = math.cos(x[2]), math.sin(x[2])
+        H[:] = 0.0
+        g[:] = 0.0
+        n_ok = 0
+        for i in range(src.shape[0]):
+            px = c * src[i, 0] - s * src[i, 1] + x[0]
+            py = s * src[i, 0] + c * src[i, 1] + x[1]
+            j = _nearest(px, py, tpts, origin, cell, nx, ny, start, order, gate2)
+            if j < 0:
+                continue
+            n_ok += 1
+            nxj, nyj = tnrm[j, 0], tnrm[j, 1]
+            r = (px - tpts[j, 0]) * nxj + (py - tpts[j, 1]) * nyj
+            # d(Rp)/dtheta = perp(Rp - t); Jacobian row [nx, ny, n . perp]
+            J[0] = nxj
+            J[1] = nyj
+            J[2] = -nxj * (py - x[1]) + nyj * (px - x[0])
+            ar = abs(r)
+            w = 1.0 if ar <= huber else huber / max(ar, 1e-12)
+            for a in range(3):
+                g[a] += w * J[a] * r
+                for b in range(3):
+                    H[a, b] += w * J[a] * J[b]
+        if n_ok < 3:
+            break
+        if has_prior:
+            e0, e1 = x[0] - prior_at[0], x[1] - prior_at[1]
+            e2 = x[2] - prior_at[2]
+            e2 -= 2.0 * math.pi * np.round(e2 / (2.0 * math.pi))
+            for a in range(3):
+                g[a] += Hp[a, 0] * e0 + Hp[a, 1] * e1 + Hp[a, 2] * e2
+                for b in range(3):
+                    H[a, b] += Hp[a, b]
+        for a in range(3):
+            H[a, a] += 1e-9
+        dx = _solve3(H, -g)
+        if not np.isfinite(dx).all():
+            break
+        x += dx
+        if math.hypot(dx[0], dx[1]) < 1e-4 and abs(dx[2]) < 1e-4 and gate <= stop_gate:
+            break
+    return x, it
+
+
+@njit(cache=True)
+def _solve3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``A x = b`` for a 3 x 3 system by Gaussian elimination with partial pivoting (NaN
+    for a singular one)."""
+    M = np.empty((3, 4))
+    M[:, :3] = A
+    M[:, 3] = b
+    for col in range(3):
+        piv = col
+        for r in range(col + 1, 3):
+            if abs(M[r, col]) > abs(M[piv, col]):
+                piv = r
+        if M[piv, col] == 0.0:
+            return np.full(3, np.nan)
+        if piv != col:
+            for k in range(4):
+                M[col, k], M[piv, k] = M[piv, k], M[col, k]
+        for r in range(col + 1, 3):
+            f = M[r, col] / M[col, col]
+            for k in range(col, 4):
+                M[r, k] -= f * M[col, k]
+    out = np.empty(3)
+    for r in range(2, -1, -1):
+        acc = M[r, 3]
+        for k in range(r + 1, 3):
+            acc -= M[r, k] * out[k]
+        out[r] = acc / M[r, r]
+    return out
+
+
+@njit(cache=True)
+def _icp_statistics(
+    src: np.ndarray, tpts: np.ndarray, tnrm: np.ndarray, origin: np.ndarray, cell: float,
+    nx: int, ny: int, start: np.ndarray, order: np.ndarray, x: np.ndarray, inlier: float,
+) -> tuple[int, float, np.ndarray]:  # fmt: skip
+    """At pose ``x``: inliers (a target point within ``inlier`` m), their summed squared
+    point-to-line residual and ``sum J^T J`` (3 x 3)."""
+    c, s = math.cos(x[2]), math.sin(x[2])
+    info = np.zeros((3, 3))
+    J = np.empty(3)
+    n_in = 0
+    r2 = 0.0
+    for i in range(src.shape[0]):
+        px = c * src[i, 0] - s * src[i, 1] + x[0]
+        py = s * src[i, 0] + c * src[i, 1] + x[1]
+        j = _nearest(px, py, tpts, origin, cell, nx, ny, start, order, inlier * inlier)
+        if j < 0:
+            continue
+        n_in += 1
+        nxj, nyj = tnrm[j, 0], tnrm[j, 1]
+        r = (px - tpts[j, 0]) * nxj + (py - tpts[j, 1]) * nyj
+        r2 += r * r
+        J[0] = nxj
+        J[1] = nyj
+        J[2] = -nxj * (py - x[1]) + nyj * (px - x[0])
+        for a in range(3):
+            for b in range(3):
+                info[a, b] += J[a] * J[b]
+    return n_in, r2, info
 
 
 @dataclass(slots=True)
@@ -61,6 +293,16 @@ class MatchTarget:
     points: FloatArray
     normals: FloatArray
     tree: cKDTree
+    #: bucket grid for :func:`icp_2d`'s nearest-neighbour search (`_BucketGrid`), built on
+    #: first use with cells as large as the widest correspondence gate asked for
+    grid: _BucketGrid | None = None
+
+    def bucket_grid(self, gate_m: float) -> _BucketGrid:
+        """The target's points bucketed in cells of at least ``gate_m`` (built once, rebuilt
+        only when a wider gate is asked for)."""
+        if self.grid is None or self.grid.cell_m < gate_m:
+            self.grid = _BucketGrid.build(self.points, gate_m)
+        return self.grid
 
     @classmethod
     def build(cls, points: FloatArray, k: int = 6) -> MatchTarget:
@@ -105,10 +347,6 @@ class MatchResult:
     inliers: int
 
 
-#: the normal equations' regulariser (a constant: not rebuilt every iteration)
-_EPS_I3 = 1e-9 * np.eye(3)
-
-
 @functools.lru_cache(maxsize=64)
 def _gates(start_m: float, end_m: float, num: int) -> tuple[float, ...]:
     """The ICP correspondence gates, m: ``num`` steps from ``start_m`` to ``end_m``
@@ -136,8 +374,7 @@ def icp_2d(
     :param gate_steps: iterations over which the correspondence gate shrinks from
         ``max_correspondence_m`` to ``2 * inlier_m`` (more = wider basin, slower).
     """
-    src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
-    x = init.as_array().copy()
+    src = np.ascontiguousarray(source, dtype=np.float64).reshape(-1, 2)
     zero_info = np.zeros((3, 3))
     if src.shape[0] < 3 or target.points.shape[0] < 3:
         return MatchResult(init, 0.0, math.inf, zero_info, 0.0, 0, 0)
@@ -145,64 +382,32 @@ def icp_2d(
     gates = _gates(
         max_correspondence_m, max(2 * inlier_m, 1e-3), max(min(iterations, gate_steps), 2)
     )
-    prior_at: FloatArray | None = None
-    Hp = zero_info
+    # one bucket grid serves every gate of this call and the final inlier count
+    grid = target.bucket_grid(max(max(gates), inlier_m))
+    tpts = np.ascontiguousarray(target.points, dtype=np.float64)
+    tnrm = np.ascontiguousarray(target.normals, dtype=np.float64)
+    gr = (grid.origin, grid.cell_m, grid.nx, grid.ny, grid.start, grid.order)
     if prior is not None:
         # prior weight in the same units: H/sigma^2 vs info -> scale info by sigma^2
-        prior_at, Hp = prior[0].as_array(), prior[1] * point_sigma_m**2
-    it = 0
-    for it in range(1, iterations + 1):
-        gate = gates[min(it - 1, len(gates) - 1)]
-        c, s = math.cos(x[2]), math.sin(x[2])
-        p = src @ np.array([[c, s], [-s, c]]) + x[:2]
-        d, j = target.tree.query(p, k=1, distance_upper_bound=gate)
-        ok = np.isfinite(d)
-        if np.count_nonzero(ok) < 3:
-            break
-        jo = j[ok]
-        q, n, pp = target.points[jo], target.normals[jo], p[ok]
-        r = ((pp - q) * n).sum(axis=1)
-        # d(Rp)/dtheta = perp(Rp - t); Jacobian row [nx, ny, n . perp]
-        rp = pp - x[:2]
-        J = np.empty((n.shape[0], 3))
-        J[:, :2] = n
-        J[:, 2] = n[:, 0] * -rp[:, 1] + n[:, 1] * rp[:, 0]
-        ar = np.abs(r)
-        w = np.where(ar <= huber_m, 1.0, huber_m / np.maximum(ar, 1e-12))
-        Jw = J * w[:, None]
-        H = Jw.T @ J
-        g = Jw.T @ r
-        if prior_at is not None:
-            e = x - prior_at
-            e[2] = math.remainder(e[2], 2 * math.pi)
-            H = H + Hp
-            g = g + Hp @ e
-        try:
-            dx = -np.linalg.solve(H + _EPS_I3, g)
-        except np.linalg.LinAlgError:
-            break
-        x += dx
-        if np.hypot(dx[0], dx[1]) < 1e-4 and abs(dx[2]) < 1e-4 and gate <= 2 * inlier_m + 1e-9:
-            break
+        prior_at = prior[0].as_array()
+        Hp = np.ascontiguousarray(prior[1], dtype=np.float64) * point_sigma_m**2
+    else:
+        prior_at, Hp = np.zeros(3), zero_info
+    x, it = _icp_kernel(
+        src, tpts, tnrm, *gr, init.as_array(), np.asarray(gates), iterations, huber_m,
+        prior_at, Hp, prior is not None, 2 * inlier_m + 1e-9,
+    )  # fmt: skip
     T = Pose2.from_array(x)
     # final statistics at the solution
-    c, s = math.cos(x[2]), math.sin(x[2])
-    p = src @ np.array([[c, s], [-s, c]]) + x[:2]
-    d, j = target.tree.query(p, k=1, distance_upper_bound=inlier_m)
-    ok = np.isfinite(d)
-    n_in = int(ok.sum())
+    n_in, r2, jtj = _icp_statistics(src, tpts, tnrm, *gr, x, inlier_m)
     if n_in < 3:
         return MatchResult(T, n_in / src.shape[0], math.inf, zero_info, 0.0, it, n_in)
-    q, n, pp = target.points[j[ok]], target.normals[j[ok]], p[ok]
-    r = ((pp - q) * n).sum(axis=1)
-    rp = pp - x[:2]
-    J = np.column_stack([n[:, 0], n[:, 1], n[:, 0] * -rp[:, 1] + n[:, 1] * rp[:, 0]])
-    info = J.T @ J / point_sigma_m**2
+    info = jtj / point_sigma_m**2
     min_eig = float(np.linalg.eigvalsh(info[:2, :2])[0])
     return MatchResult(
         T_target_source=T,
         fitness=n_in / src.shape[0],
-        rmse_m=float(np.sqrt(np.mean(r * r))),
+        rmse_m=float(np.sqrt(r2 / n_in)),
         information=info,
         min_eigenvalue=min_eig,
         iterations=it,
@@ -229,20 +434,23 @@ def loop_closure_icp(
 
 
 @njit(cache=True)
-def _correlative_scores(
-    field: np.ndarray, cells: np.ndarray, ox: np.ndarray, oy: np.ndarray
-) -> np.ndarray:
-    """``scores[t, o] = sum_i field[cells[t, i] + (ox[o], oy[o])]``: (T, N, 2) cells of the
-    rotated source points, (O,) offsets -> (T, O) (one pass, no (O, N) temporaries)."""
-    n_t, n_p = cells.shape[0], cells.shape[1]
-    out = np.zeros((n_t, ox.size))
+def _correlative_scores(field: np.ndarray, cells: np.ndarray, offs: np.ndarray) -> np.ndarray:
+    """``scores[t, a * O + b] = sum_i field[cells[t, i] + (offs[a], offs[b])]``: (T, N, 2)
+    cells of the rotated source points, (O,) offsets per axis -> (T, O * O), the offsets in
+    ``meshgrid(offs, offs, indexing="ij")`` order. The offset loop is innermost, so each
+    point reads a contiguous run of the field (vectorised); each score still sums its
+    points in source order (the same sums as one offset at a time)."""
+    n_t, n_p, n_o = cells.shape[0], cells.shape[1], offs.size
+    out = np.zeros((n_t, n_o * n_o))
     for t in range(n_t):
-        for o in range(ox.size):
-            acc = 0.0
-            dx, dy = ox[o], oy[o]
-            for i in range(n_p):
-                acc += field[cells[t, i, 0] + dx, cells[t, i, 1] + dy]
-            out[t, o] = acc
+        row = out[t]
+        for i in range(n_p):
+            cx, cy = cells[t, i, 0], cells[t, i, 1]
+            for a in range(n_o):
+                col = field[cx + offs[a]]
+                base = a * n_o
+                for b in range(n_o):
+                    row[base + b] += col[cy + offs[b]]
     return out
 
 
@@ -298,7 +506,7 @@ def correlative_search(
     gx, gy = np.meshgrid(offs, offs, indexing="ij")
     ox, oy = gx.ravel(), gy.ravel()
     cells_src = np.stack([np.floor((p - lo) / resolution_m).astype(np.int64) for p in rotated])
-    scores = _correlative_scores(field, cells_src, ox.astype(np.int64), oy.astype(np.int64))
+    scores = _correlative_scores(field, cells_src, offs.astype(np.int64))
     i_best, b = np.unravel_index(int(np.argmax(scores)), scores.shape)
     sc, th = float(scores[i_best, b]), float(thetas[i_best])
     pose = Pose2(init.x + ox[b] * resolution_m, init.y + oy[b] * resolution_m, th)

@@ -167,6 +167,9 @@ class PoseGraphSlam:
         self._pending_events: list[dict[str, object]] = []  # not yet taken by pop_events
         self.version = 0
         self._last_lc_node = -(10**9)
+        # loop-closure targets at one estimate (`_loop_target`): key (version, nodes)
+        self._targets: dict[int, tuple[FloatArray, MatchTarget | None]] = {}
+        self._targets_key = (-1, -1)
 
     # --- read access --------------------------------------------------------------------
     def __len__(self) -> int:
@@ -573,9 +576,9 @@ class PoseGraphSlam:
         for j in chosen:
             self.stats.loop_closures_tried += 1
             Tj = self.pose(j)
-            tgt = self._local_points(self._window(j), Tj)
+            tgt, target = self._loop_target(j)
             window = max(cfg.loop_closure_search_xy_m, float(radius[j]) - cfg.loop_closure_radius_m)
-            res, reason = self._verify(src, tgt, Tj.between(Tk), window)
+            res, reason = self._verify(src, tgt, Tj.between(Tk), window, target)
             if reason:
                 self.stats.loop_closures_rejected += 1
                 self.stats.rejection_reasons[reason] = (
@@ -594,14 +597,35 @@ class PoseGraphSlam:
             accepted = True
         return accepted
 
+    def _loop_target(self, j: int) -> tuple[FloatArray, MatchTarget | None]:
+        """The local map of node ``j``'s window in ``j``'s frame, and its match target
+        (``None`` below 20 points). Kept while the estimate stands: the offline global pass
+        (`close_loops_globally`) tries the same nodes for many later ones at one estimate."""
+        key = (self.version, len(self))
+        if self._targets_key != key:
+            self._targets.clear()
+            self._targets_key = key
+        hit = self._targets.get(j)
+        if hit is None:
+            tgt = self._local_points(self._window(j), self.pose(j))
+            hit = (tgt, MatchTarget.build(tgt) if tgt.shape[0] >= 20 else None)
+            self._targets[j] = hit
+        return hit
+
     def _verify(
-        self, src: FloatArray, tgt: FloatArray, init: Pose2, window_m: float
+        self,
+        src: FloatArray,
+        tgt: FloatArray,
+        init: Pose2,
+        window_m: float,
+        target: MatchTarget | None = None,
     ) -> tuple[MatchResult | None, str]:
-        """Register ``src`` (frame k) to ``tgt`` (frame j) from ``init``; '' if accepted."""
+        """Register ``src`` (frame k) to ``tgt`` (frame j) from ``init``; '' if accepted.
+        ``target``: ``tgt``'s match target when the caller has it."""
         cfg = self.config
         if src.shape[0] < 20 or tgt.shape[0] < 20:
             return None, "too_few_points"
-        target = MatchTarget.build(tgt)
+        target = target if target is not None else MatchTarget.build(tgt)
 
         def run(start: Pose2) -> MatchResult:
             return loop_closure_icp(src, target, start, cfg)

@@ -105,3 +105,57 @@ def test_register_to_keyframes_corrects_the_odometry_between_keyframes(rng) -> N
     assert abs(got.theta - truth.theta) < math.radians(0.3)
     assert np.array_equal(poses[1], starts[1].as_array())  # kept
     assert np.array_equal(poses[2], starts[2].as_array())
+
+
+def test_bucket_grid_nearest_is_the_trees_bounded_query(rng) -> None:
+    """icp_2d's nearest-neighbour search (bucket grid, 3 x 3 cells) returns what the KD-tree's
+    bounded query does: the nearest target point closer than the gate, else none; also for
+    queries outside the target's extent and for a sparse target over a large area (cells
+    grown past the gate to bound the grid's memory)."""
+    from scipy.spatial import cKDTree
+
+    from perception.scan_matching import _BucketGrid, _nearest
+
+    for pts in (rng.uniform(-5, 5, (400, 2)), rng.uniform(-500, 500, (50, 2))):
+        queries = np.concatenate(
+            [rng.uniform(-8, 8, (2000, 2)), pts + rng.normal(0, 0.1, pts.shape)]
+        )
+        tree = cKDTree(pts)
+        for gate in (0.05, 0.3, 1.0):
+            grid = _BucketGrid.build(pts, gate)
+            assert grid.cell_m >= gate and grid.nx * grid.ny <= 70 * len(pts) + 1000
+            d, j = tree.query(queries, k=1, distance_upper_bound=gate)
+            got = np.array([
+                _nearest(q[0], q[1], pts, grid.origin, grid.cell_m, grid.nx, grid.ny,
+                         grid.start, grid.order, gate * gate)
+                for q in queries
+            ])  # fmt: skip
+            want = np.where(np.isfinite(d), j, -1)
+            np.testing.assert_array_equal(got, want)
+
+
+def test_correlative_scores_sum_every_offset(rng) -> None:
+    """The correlative search's scores (offsets innermost) are the plain sums."""
+    from perception.scan_matching import _correlative_scores
+
+    field = rng.random((40, 50)).astype(np.float32)
+    offs = np.arange(-3, 4)
+    cells = rng.integers(3, 36, (4, 25, 2))
+    got = _correlative_scores(field, cells, offs)
+    gx, gy = np.meshgrid(offs, offs, indexing="ij")
+    for t in range(4):
+        for o, (dx, dy) in enumerate(zip(gx.ravel(), gy.ravel(), strict=True)):
+            want = sum(float(field[cx + dx, cy + dy]) for cx, cy in cells[t])
+            assert got[t, o] == pytest.approx(want, rel=1e-12)
+
+
+def test_voxel_thin_is_the_cell_means_in_key_order(rng) -> None:
+    pts = np.round(rng.uniform(-2, 2, (3000, 2)), 2)  # many points per 5 cm cell
+    out = voxel_thin(pts, 0.05)
+    keys = np.floor(pts / 0.05).astype(np.int64)
+    uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+    want = np.zeros((len(uniq), 2))
+    np.add.at(want, inv.ravel(), pts)
+    want /= np.bincount(inv.ravel())[:, None]
+    np.testing.assert_allclose(out, want, rtol=0, atol=1e-12)
+    assert voxel_thin(np.zeros((0, 2)), 0.05).shape == (0, 2)
