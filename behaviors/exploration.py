@@ -66,9 +66,14 @@ class Explore(AriadneBehaviour[ExploreParams]):
     WRITES = ("mission",)
 
     def setup(self, **kwargs: Any) -> None:
+        from planning.level_frontiers import LevelFrontierMemory
+
         self._explorer: Any = None
         self._started_s: float | None = None
         self._recoveries = 0
+        # worlds with height: frontiers of the other levels (planning.level_frontiers)
+        self._level_memory = LevelFrontierMemory()
+        self._level_target: tuple[float, float] | None = None
 
     def initialise(self) -> None:
         from planning.controller import PathFollower
@@ -123,6 +128,8 @@ class Explore(AriadneBehaviour[ExploreParams]):
             return None
         home = self.mission.start_pose
         goal = self._explorer.next_goal(grid, costmap, origin, now, (home.x, home.y))
+        if getattr(self.world, "levels", None) is not None:
+            goal = self._other_levels(goal, costmap, origin)
         if goal is None:
             return None
         try:
@@ -138,6 +145,36 @@ class Explore(AriadneBehaviour[ExploreParams]):
             )
         self._follower.set_path(result.path_xy)
         return (float(goal[0]), float(goal[1]))
+
+    def _other_levels(
+        self, goal: tuple[float, float] | None, costmap: Any, xy: tuple[float, float]
+    ) -> tuple[float, float] | None:
+        """On levels: remember this level's frontiers; when it has none left, the nearest
+        reachable remembered frontier of another level (`planning.level_frontiers`)."""
+        cfg = self.config.planning
+        memory = self._level_memory
+        z = float(self.world.pose3().z)
+        memory.band_m = float(getattr(self.config.consistency, "level_band_m", memory.band_m))
+        blacklisted = getattr(self._explorer, "_is_blacklisted", lambda f: False)
+        memory.remember([f for f in self._explorer.frontiers if not blacklisted(f)], z)
+        if self._level_target is not None and (
+            math.dist(self._level_target, xy) <= cfg.frontier_goal_reached_m
+        ):
+            memory.forget(self._level_target)  # there: this level's map says what is left
+            self._level_target = None
+        if goal is not None or not self._explorer.complete:
+            return goal
+        for f in memory.others(xy, z):
+            try:
+                plan_xy(costmap, xy, f.xy)
+            except PlanningError:
+                memory.forget(f.xy)
+                continue
+            self._level_target = f.xy
+            self._explorer.complete = False
+            self.mission.log("explore_other_level", x=f.xy[0], y=f.xy[1], z=f.z_m)
+            return f.xy
+        return None
 
     # --- recovery -----------------------------------------------------------------------
     def _start_back_out(self, xy: tuple[float, float]) -> str | None:

@@ -301,11 +301,26 @@ class FollowPath(AriadneBehaviour[FollowPathParams]):
         self._best_d = math.inf
         self._best_t = mission.now()
         self._localizer: Any = None
+        self._levels = getattr(self.world, "levels", None)
         if p.localization == "mcl" and cfg.localization.enabled:
-            from perception.localization import MonteCarloLocalizer
+            if self._levels is not None:
+                # on levels: 6D MCL in the 3D map (depth-camera paper III-C)
+                from perception.localization3d import MonteCarloLocalizer3D
 
-            self._localizer = MonteCarloLocalizer(cfg.localization, mission.rng)
-            self._localizer.reset(self.world.grid(), self.world.pose())
+                cams = getattr(getattr(cfg, "sensors", None), "depth_cameras", None) or []
+                lidar = getattr(getattr(cfg, "sensors", None), "lidar", None)
+                self._localizer = MonteCarloLocalizer3D(
+                    cfg.localization,
+                    mission.rng,
+                    np.array([0.0, 0.0, cams[0].height_m if cams else 0.4]),
+                    float(getattr(lidar, "height_m", 0.3)),
+                )
+                self._localizer.reset(self._levels.map, self.world.pose3())
+            else:
+                from perception.localization import MonteCarloLocalizer
+
+                self._localizer = MonteCarloLocalizer(cfg.localization, mission.rng)
+                self._localizer.reset(self.world.grid(), self.world.pose())
             self._mcl_version = int(self.world.map_version)
             self._mcl_map_s = mission.now()
 
@@ -317,9 +332,15 @@ class FollowPath(AriadneBehaviour[FollowPathParams]):
         version = int(self.world.map_version)
         if version != self._mcl_version and mission.now() - self._mcl_map_s >= 5.0:
             # the map grows while driving home: localize in the newest one (particles kept)
-            self._localizer.set_map(self.world.grid())
+            levels = getattr(self.world, "levels", None)
+            self._localizer.set_map(levels.map if levels is not None else self.world.grid())
             self._mcl_version, self._mcl_map_s = version, mission.now()
         obs = mission.observation
+        if self._levels is not None:
+            loc3 = self._localizer
+            est3 = loc3.step3(obs) if obs is not None else loc3.estimate3()
+            planar: Pose2 = est3.planar
+            return planar
         est: Pose2 = self._localizer.step(obs) if obs is not None else self._localizer.estimate()
         return est
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from typing import Any, Protocol
 
-from perception.geometry import FloatArray, Pose2
+from perception.geometry import FloatArray, Pose2, Pose3
 from perception.grid import GridMap
 from perception.observation import LaserScan
 
@@ -76,6 +76,10 @@ class WorldModel(Protocol):
 
     def pose(self) -> Pose2:
         """The current estimate of ``T_map_base``."""
+        ...
+
+    def pose3(self) -> Pose3:
+        """The current estimate of ``T_map_base`` in 6D (z, roll, pitch zero when planar)."""
         ...
 
     def keyframe_poses(self) -> FloatArray:

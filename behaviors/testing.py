@@ -25,7 +25,7 @@ from py_trees.common import Access, Status
 
 from behaviors.config import BehaviourSettings
 from behaviors.context import MissionContext
-from perception.geometry import Pose2, project_on_segments
+from perception.geometry import Pose2, Pose3, project_on_segments
 from perception.grid import GridMap
 from perception.observation import LaserScan, Observation
 
@@ -274,6 +274,9 @@ class FakeWorld:
 
     def pose(self) -> Pose2:
         return self.T_map_odom @ self.robot.pose
+
+    def pose3(self) -> Pose3:
+        return Pose3.from_pose2(self.pose())
 
     def rewind_keyframes(self) -> list[FakeKeyframe]:
         return list(self.keyframes)  # a keyframe everywhere: the way back is all of them

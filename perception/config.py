@@ -116,6 +116,12 @@ class MappingConfig(StrictModel):
     start_floor_radius_m: float = Field(
         1.0, ge=0, description="the floor is known this far around the start (levels)"
     )
+    floor_gap_m: float = Field(
+        0.7,
+        ge=0,
+        description="unseen gaps up to this between floors of one level are floor (levels):"
+        " the cameras' blind zone in front of the robot",
+    )
     transients: TransientFilterConfig = Field(
         default_factory=TransientFilterConfig,
         description="offline map building (`ariadne map build`) only: transient points",
@@ -349,6 +355,17 @@ class LocalizationConfig(StrictModel):
     update_min_angle_rad: float = Field(math.radians(6.0), ge=0, description="or this turn")
     occupied_threshold: int = Field(50, ge=1, le=100)
     enabled: bool = True
+    # 6D (levels, `perception.localization3d`)
+    height_sigma_m: float = Field(0.05, gt=0, description="the base's height above the floor")
+    imu_sigma_rad: float = Field(math.radians(0.5), gt=0, description="IMU roll and pitch")
+    motion_z_sigma: float = Field(0.02, ge=0, description="height noise per metre driven")
+    motion_attitude_sigma_rad: float = Field(
+        math.radians(0.3), ge=0, description="roll/pitch random walk per update"
+    )
+    field_half_size_m: float = Field(
+        8.0, gt=0, description="half side of the voxel box the beams are cast in, m"
+    )
+    field_half_height_m: float = Field(3.0, gt=0, description="its half height, m")
 
 
 class OdometryCalibrationConfig(StrictModel):

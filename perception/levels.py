@@ -35,7 +35,12 @@ underpass below a gallery). `LevelMap` therefore keeps, besides the OctoMap:
    seen only from below may lie under a floor of this level not seen yet (a gallery over an
    underpass), and exploration must go and look; a column whose floors are all of other
    heights follows the same rule;
-3. per column, occupied if an obstacle voxel or another floor (a table top) lies within
+3. a gap of at most ``floor_gap_m`` in the level's floor, with the level's floor on both
+   sides (along a grid axis) at compatible heights, is floor: the cameras never see the
+   floor within about 1 m in front of them, so a corridor seen only from around a corner
+   would otherwise stay cut off by its unseen first metre (obstacles there are still seen
+   above the floor: the cameras' view starts at 0.5 m range);
+4. per column, occupied if an obstacle voxel or another floor (a table top) lies within
    ``(floor + obstacle_clearance_m, floor + robot_height_m]``, or if the floor is steeper
    than ``max_incline_deg`` (a least-squares plane over +-0.25 m of the same surface, about
    the robot's size); walls (no floor) use the floor of the nearest column of the level;
@@ -207,8 +212,9 @@ def _merge_floors(zsum, cnt, cam, view, rc, z, n, tol, cap, camera, only_empty, 
 @njit(cache=True)
 def _assign_floors(mean, view, r0, c0, z0, step, w_z, eye, v_max, v_cost):  # type: ignore[no-untyped-def]
     # Dijkstra over the columns from (r0, c0) (module docstring, step 1): the level's floor
-    # height per column, the path cost to it, the slot it is (-1: the robot's own or a
-    # virtual continuation) and whether it is a virtual continuation (unknown to the level)
+    # height per column (NaN on virtual ones), the height carried into the virtual
+    # continuation (unknown to the level, NaN elsewhere), the path cost and the slot (-1:
+    # the robot's own floor or virtual)
     h, w, k_slots = mean.shape
     A = np.full((h, w), np.nan)
     dist = np.full((h, w), np.inf)
@@ -269,11 +275,13 @@ def _assign_floors(mean, view, r0, c0, z0, step, w_z, eye, v_max, v_cost):  # ty
                         depth[nr, nc] = depth[r, c] + 1
                         heapq.heappush(heap, (nd, nr, nc))
     virtual = depth > 0
+    carried = np.full((h, w), np.nan)
     for r in range(h):
         for c in range(w):
             if virtual[r, c]:
+                carried[r, c] = A[r, c]
                 A[r, c] = np.nan
-    return A, dist, slot, virtual
+    return A, carried, dist, slot
 
 
 @njit(cache=True)
@@ -284,12 +292,37 @@ def _seen_from(view, r, c, k, above_z):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _occupancy(  # type: ignore[no-untyped-def]
-    A, dist, slot, mean, view, obs_rc, obs_z, clear, robot_h, step, max_tan, res, fill, slope_w, eye
-):
-    # module docstring, step 2; returns int8 grid values
+    A, carried, dist, slot, mean, view, obs_rc, obs_z, clear, robot_h, step, max_tan, res,
+    fill, slope_w, eye, gap,
+):  # fmt: skip
+    # module docstring, steps 2-3; returns int8 grid values
     h, w, k_slots = mean.shape
     out = np.full((h, w), -1, dtype=np.int8)
     occ = np.zeros((h, w), dtype=np.bool_)
+    # a short gap of the level between its floors on both sides (the cameras' blind zone
+    # in front of the robot, which it never sees from close by) is floor
+    A = A.copy()
+    for r in range(h):
+        for c in range(w):
+            z = carried[r, c]
+            if np.isnan(z):
+                continue
+            for dr, dc in ((0, 1), (1, 0)):
+                ok = 0
+                for sgn in (-1, 1):
+                    for k in range(1, gap + 1):
+                        rr = r + sgn * k * dr
+                        cc = c + sgn * k * dc
+                        if rr < 0 or rr >= h or cc < 0 or cc >= w:
+                            break
+                        b = A[rr, cc] if np.isnan(carried[rr, cc]) else np.nan
+                        if not np.isnan(b):
+                            if abs(b - z) <= step * k:
+                                ok += 1
+                            break
+                if ok == 2:
+                    A[r, c] = z
+                    break
     # between neighbouring floors of the level more than a step apart, the one further from
     # the robot is not on its level: a wall if it is higher, a drop-off if it is lower and
     # was seen from up here, else unknown (the floor above it may simply not be seen yet)
@@ -470,7 +503,8 @@ class LevelMap:
         self.tree.setProbMiss(config.octomap_prob_miss)
         self.tree.setClampingThresMin(config.octomap_clamp_min)
         self.tree.setClampingThresMax(config.octomap_clamp_max)
-        self._obstacles = np.zeros((0, 3), dtype=np.int64)  # voxel keys
+        self._obstacles = np.zeros((0, 3), dtype=np.int64)  # voxel keys (non-floor hits)
+        self._occupied = np.zeros((0, 3), dtype=np.int64)  # voxel keys (every hit)
         self._origin = np.zeros(2)  # floor map origin (x, y), m
         self._zsum = np.zeros((0, 0, FLOOR_SLOTS))
         self._cnt = np.zeros((0, 0, FLOOR_SLOTS))
@@ -615,15 +649,19 @@ class LevelMap:
         )  # fmt: skip
         self._dirty_inner = True
         self._add_floor(pm[floor], camera=True, view_z=float(origin[2]))
-        self._update_obstacles(pm[~floor], pm, origin)
+        self._obstacles = self._requery(self._obstacles, pm[~floor], pm, origin)
+        self._occupied = self._requery(self._occupied, pm, pm, origin)
         self.clouds_inserted += 1
         self.version += 1
         return int(pm.shape[0])
 
-    def _update_obstacles(self, hits: FloatArray, all_pts: FloatArray, origin: FloatArray) -> None:
+    def _requery(
+        self, old: NDArray[np.int64], hits: FloatArray, all_pts: FloatArray, origin: FloatArray
+    ) -> NDArray[np.int64]:
+        """Voxel keys ``old`` believed occupied, updated after an insertion: the voxels of
+        ``hits`` and the old ones the beams may have crossed, re-queried in the tree."""
         res = self.resolution_m
         cur = np.floor(hits / res).astype(np.int64)
-        old = self._obstacles
         # beams pass only inside the box of the origin and the points: the voxels believed
         # occupied there are re-queried (a beam may have cleared them)
         lo = np.minimum(all_pts.min(axis=0), origin) - res
@@ -632,14 +670,36 @@ class LevelMap:
         inside = np.all((centres >= lo) & (centres <= hi), axis=1)
         cand = unique_rows(np.vstack([cur, old[inside]]))
         if cand.shape[0] == 0:
-            return
+            return old
         labels = np.asarray(self.tree.getLabels(np.ascontiguousarray((cand + 0.5) * res)))
-        self._obstacles = np.vstack([old[~inside], cand[labels == 1]])
+        return np.vstack([old[~inside], cand[labels == 1]])
 
     def update_inner(self) -> None:
         if self._dirty_inner:
             self.tree.updateInnerOccupancy()
             self._dirty_inner = False
+
+    def occupied_voxels(self) -> FloatArray:
+        """(M, 3) centres of the OctoMap's occupied voxels (floors included), map frame,
+        kept in step with the tree (localization casts its rays in them)."""
+        return np.asarray((self._occupied + 0.5) * self.resolution_m, dtype=np.float64)
+
+    def floor_heights_at(self, xy: FloatArray, z: FloatArray) -> FloatArray:
+        """(N,) the floor of column ``xy[i]`` nearest to ``z[i]`` (any observed), NaN where
+        the column has none."""
+        h, w = self.shape
+        out = np.full(len(xy), np.nan)
+        if not (h and w) or len(xy) == 0:
+            return out
+        rc = self._cells(np.asarray(xy)[:, :2])
+        ok = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
+        m = self.floor_means()[rc[ok, 0], rc[ok, 1]]  # (K, slots)
+        d = np.abs(m - np.asarray(z)[ok][:, None])
+        d = np.where(np.isnan(d), np.inf, d)
+        k = np.argmin(d, axis=1)
+        best = m[np.arange(len(k)), k]
+        out[ok] = np.where(np.isfinite(d[np.arange(len(k)), k]), best, np.nan)
+        return out
 
     def obstacle_voxels(self) -> FloatArray:
         """(M, 3) centres of the obstacle voxels, map frame."""
@@ -688,7 +748,7 @@ class LevelMap:
         mean = self.floor_means()
         z0 = self.floor_under(x, y, z, within_m=0.3)
         z0 = z if math.isnan(z0) else z0
-        A, dist, slot, _ = _assign_floors(
+        A, carried, dist, slot = _assign_floors(
             mean, self._view, int(r0), int(c0), float(z0), cfg.step_height_m, 10.0,
             EYE_ABOVE_M, VIRTUAL_COLUMNS, 1.5,
         )  # fmt: skip
@@ -698,6 +758,7 @@ class LevelMap:
         obs_z = (keys[:, 2] + 0.5) * res
         data = _occupancy(
             A,
+            carried,
             dist,
             slot,
             mean,
@@ -712,13 +773,36 @@ class LevelMap:
             3,
             max(1, round(0.25 / res)),
             EYE_ABOVE_M,
+            max(1, round(cfg.floor_gap_m / res)),
         )
         grid = GridMap(data, res, (float(self._origin[0]), float(self._origin[1])))
         return LevelProjection(grid, A, float(z0))
 
+    def insert_model(self, points_map: FloatArray, normals_map: FloatArray) -> None:
+        """A known 3D model as the map (depth-camera paper IV: "we sketched the structure in
+        a 3D CAD software and converted it to an OctoMap"): surface samples ``points_map``
+        (N, 3) with their outward normals are occupied voxels; those facing up are floors,
+        known from every viewpoint."""
+        pts = np.ascontiguousarray(points_map, dtype=np.float64).reshape(-1, 3)
+        if pts.shape[0] == 0:
+            return
+        floor = np.asarray(normals_map)[:, 2] >= self.config.floor_normal_min_z
+        self.tree.updateNodes(pts, True)
+        self._dirty_inner = True
+        keys = unique_rows(np.floor(pts / self.resolution_m).astype(np.int64))
+        self._occupied = unique_rows(np.vstack([self._occupied, keys]))
+        obst = unique_rows(np.floor(pts[~floor] / self.resolution_m).astype(np.int64))
+        self._obstacles = unique_rows(np.vstack([self._obstacles, obst]))
+        self._add_floor(pts[floor], camera=True, view_z=math.inf)
+        self.version += 1
+
     def memory_bytes(self) -> int:
         return int(self.tree.memoryUsage()) + int(
-            self._zsum.nbytes + self._cnt.nbytes + self._cam.nbytes + self._obstacles.nbytes
+            self._zsum.nbytes
+            + self._cnt.nbytes
+            + self._cam.nbytes
+            + self._obstacles.nbytes
+            + self._occupied.nbytes
         )
 
     def write(self, path: object) -> None:
@@ -732,10 +816,10 @@ def warmup() -> None:
     mean = np.full((3, 3, FLOOR_SLOTS), np.nan)
     mean[:, :, 0] = 0.0
     view = np.zeros_like(mean)
-    A, dist, slot, _ = _assign_floors(mean, view, 1, 1, 0.0, 0.1, 10.0, 0.2, 3, 1.5)
+    A, carried, dist, slot = _assign_floors(mean, view, 1, 1, 0.0, 0.1, 10.0, 0.2, 3, 1.5)
     _occupancy(
-        A, dist, slot, mean, view, np.zeros((1, 2), np.int64), np.zeros(1), 0.1, 0.5, 0.1, 0.3,
-        0.1, 1, 2, 0.2,
+        A, carried, dist, slot, mean, view, np.zeros((1, 2), np.int64), np.zeros(1), 0.1, 0.5,
+        0.1, 0.3, 0.1, 1, 2, 0.2, 3,
     )  # fmt: skip
     keys = np.zeros((2, 2), dtype=np.int64)
     _group_columns(keys, np.zeros(2), 0.1)

@@ -438,7 +438,13 @@ class MonteCarloLocalizer:
     def correct_beams(self, beams: Beams) -> bool:
         if len(beams) == 0:
             return False
-        ll = self.log_likelihood(beams) * self.config.likelihood_exponent
+        self.apply_log_likelihood(self.log_likelihood(beams) * self.config.likelihood_exponent)
+        return True
+
+    def apply_log_likelihood(self, ll: NDArray[np.float64]) -> None:
+        """Weight the particles by ``exp(ll)`` (N,) and resample when the effective sample
+        size drops below ``resample_ess_fraction`` (low variance); `_reindex` lets a
+        subclass carry more state per particle through the resampling."""
         logw = np.log(np.maximum(self.weights, 1e-300)) + ll
         logw -= logw.max()
         w = np.exp(logw)
@@ -453,9 +459,12 @@ class MonteCarloLocalizer:
         if ess < self.config.resample_ess_fraction * len(w):
             idx = low_variance_resample(w, self.rng)
             self.particles = self.particles[idx]
+            self._reindex(idx)
             self.weights = np.full(len(w), 1.0 / len(w))
             self.resamples += 1
-        return True
+
+    def _reindex(self, idx: NDArray[np.int64]) -> None:
+        """Resampling picked particles ``idx``: nothing more to carry in the planar filter."""
 
     def step(self, obs: Observation) -> Pose2:
         """One tick: predict from the odometry change since the last tick; correct once the

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from perception.geometry import Pose2, normalize_angle
+from perception.geometry import Pose2, Pose3, normalize_angle
 from planning.costmap import Costmap
 from planning.errors import PlanningInputError
 
@@ -123,6 +123,40 @@ def closest_point_index(path_xy: ArrayLike, xy: ArrayLike) -> int:
     p = _as_path(path_xy)
     q = np.asarray(xy, dtype=np.float64).reshape(2)
     return int(np.argmin(np.hypot(p[:, 0] - q[0], p[:, 1] - q[1])))
+
+
+def subsample_poses3(
+    poses: Sequence[Pose3], distance_m: float = 1.0, angle_rad: float = math.radians(10.0)
+) -> list[int]:
+    """`subsample_poses` for 6D poses: 1 m of travel in 3D (along a ramp, not its plan
+    view) or a rotation of 10 degrees about any axis (so the foot and the top of a ramp,
+    where the robot pitches, get a waypoint: the view changes most there). Flat poses
+    (z = roll = pitch = 0) give the planar result.
+
+    :returns: strictly increasing indices into ``poses`` (empty for no poses).
+    """
+    if distance_m <= 0 or angle_rad <= 0:
+        raise PlanningInputError(
+            f"subsampling thresholds must be positive, got {distance_m} m, {angle_rad} rad"
+        )
+    n = len(poses)
+    if n == 0:
+        return []
+    kept = [0]
+    last = poses[0]
+    R_last = last.rotation()
+    for i in range(1, n):
+        p = poses[i]
+        R = p.rotation()
+        # rotation angle of R_last^T R from its trace
+        c = (float(np.trace(R_last.T @ R)) - 1.0) / 2.0
+        angle = math.acos(max(-1.0, min(1.0, c)))
+        if p.distance_to(last) >= distance_m or angle >= angle_rad:
+            kept.append(i)
+            last, R_last = p, R
+    if kept[-1] != n - 1:
+        kept.append(n - 1)
+    return kept
 
 
 def subsample_poses(

@@ -47,7 +47,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from perception.config import RegistrationConfig
-from perception.geometry import FloatArray, Pose2, normalize_angle, se2_to_se3
+from perception.geometry import FloatArray, Pose2, Pose3, normalize_angle, se2_to_se3, se3_to_se2
 from perception.observation import LaserScan, Observation
 from perception.registration import (
     PreparedCloud,
@@ -61,7 +61,7 @@ from perception.scan_matching import MatchTarget
 from planning.config import ControllerConfig, RewindConfig, RobotLimits
 from planning.errors import PlanningInputError
 from planning.footprint import Footprint
-from planning.paths import subsample_poses
+from planning.paths import subsample_poses, subsample_poses3
 from planning.safety import GuardAction, LocalSafety
 
 logger = logging.getLogger(__name__)
@@ -503,9 +503,20 @@ class TrajectoryRewinder:
     def _build_plan(self) -> None:
         """Waypoints p_n..p_0 (III-C subsampling) split into drive and rotate legs."""
         poses = [kf.T_odom_base for kf in self._keyframes]
-        kept = subsample_poses(
-            poses, self.config.waypoint_distance_m, self.config.waypoint_angle_rad
-        )
+        attitudes = [getattr(kf, "attitude", None) for kf in self._keyframes]
+        if any(a is not None for a in attitudes):
+            # a robot on levels: 1 m along the ramp, 10 deg of pitch at its foot and top
+            poses3 = [
+                Pose3.from_pose2(p, *(a if a is not None else (0.0, 0.0, 0.0)))
+                for p, a in zip(poses, attitudes, strict=True)
+            ]
+            kept = subsample_poses3(
+                poses3, self.config.waypoint_distance_m, self.config.waypoint_angle_rad
+            )
+        else:
+            kept = subsample_poses(
+                poses, self.config.waypoint_distance_m, self.config.waypoint_angle_rad
+            )
         order = list(reversed(kept))  # p_n first
         self.waypoints: list[_Waypoint] = []
         self.legs: list[_Leg] = []
@@ -1115,6 +1126,17 @@ class TrajectoryRewinder:
         else:
             self._last_attempt = step
 
+    def _tilts(self, keyframe_index: int, obs: Observation) -> tuple[FloatArray, FloatArray] | None:
+        """(4, 4) roll-pitch rotations of the stored keyframe's base frame and of the current
+        one (from its attitude and the IMU) on levels; None for a planar robot."""
+        att = getattr(self._keyframes[keyframe_index], "attitude", None)
+        if att is None or obs.imu is None:
+            return None
+        G_j, G_t = np.eye(4), np.eye(4)
+        G_j[:3, :3] = Pose3(roll=att[1], pitch=att[2]).rotation()
+        G_t[:3, :3] = Pose3(roll=obs.imu.roll_rad, pitch=obs.imu.pitch_rad).rotation()
+        return G_j, G_t
+
     def _lapse(self, reason_if_no_cloud: str) -> None:
         """The pending waypoint is given up: report its last rejected try, or no cloud."""
         assert self._pending is not None
@@ -1150,6 +1172,7 @@ class TrajectoryRewinder:
         res: RegistrationResult | None = None
         # initial guess: where odometry says c_t was taken, in the frame of p_j
         guess = p_j.inverse() @ predicted
+        tilt: tuple[FloatArray, FloatArray] | None = None
         if self._scan_only:
             stored = self._stored_scan(wp.keyframe_index)
             if stored is None:
@@ -1159,7 +1182,14 @@ class TrajectoryRewinder:
         else:
             source = self._source_cloud(obs)
             if target is not None and source is not None:
-                res = register(source, target, se2_to_se3(guess), self.registration)
+                T_guess = se2_to_se3(guess)
+                tilt = self._tilts(wp.keyframe_index, obs)
+                if tilt is not None:
+                    # on levels both clouds are in tilted base frames: the planar guess
+                    # holds between the levelled frames (the same place, the same floor)
+                    G_j, G_t = tilt
+                    T_guess = np.linalg.inv(G_j) @ T_guess @ G_t
+                res = register(source, target, T_guess, self.registration)
         if res is not None:
             step.fitness, step.rmse_m = res.fitness, res.inlier_rmse_m
             step.min_eigenvalue, step.icp_time_s = res.min_eigenvalue, res.time_s
@@ -1167,6 +1197,9 @@ class TrajectoryRewinder:
             step.outcome = StepOutcome.REJECTED
             step.constrained_dofs = res.constrained_dofs
             delta: Pose2 | None = res.delta if res.accepted else None
+            if delta is not None and tilt is not None:
+                # the correction in the level plane, not along the tilted base frames
+                delta = se3_to_se2(tilt[0] @ res.T_target_source @ np.linalg.inv(tilt[1]))
             partial = False
             if delta is None and self.config.accept_partial and res.partial_delta is not None:
                 # A corridor constrains the lateral offset and the heading but not the

@@ -164,3 +164,19 @@ def test_lidar_beams_on_a_known_floor_are_invalid_and_ranges_levelled() -> None:
     )
     lvl = np.array([3.0, 0.0, 0.3]) @ Pose3(pitch=-math.radians(15.0)).rotation().T
     assert tilted.ranges_m[0] == pytest.approx(math.hypot(lvl[0], lvl[1]))
+
+
+def test_a_short_unseen_gap_between_floors_of_a_level_is_floor() -> None:
+    # the cameras' blind zone: a corridor seen from around a corner has an unseen first
+    # metre; up to floor_gap_m it is bridged, a longer gap stays unknown
+    for gap, expected in ((0.5, FREE), (1.5, UNKNOWN)):
+        lm = LevelMap(MappingConfig())
+        lm._add_floor(
+            np.vstack([plane(0.0, 3.0, 0.0, 1.5, 0.0), plane(3.0 + gap, 7.0, 0.0, 1.5, 0.01)]),
+            camera=True,
+            view_z=0.4,
+        )
+        assert _value(lm, (1.0, 0.75, 0.0), (3.0 + gap / 2, 0.75)) == expected
+        # beyond the gap the floor is the level's (reached through it) or, past the 1 m the
+        # level is carried over unknown columns, not known to be
+        assert _value(lm, (1.0, 0.75, 0.0), (6.0, 0.75)) == (FREE if gap < 1.0 else UNKNOWN)

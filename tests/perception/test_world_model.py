@@ -80,6 +80,16 @@ def test_nan_points_are_dropped(rng) -> None:
     assert np.isfinite(kf.load_cloud()).all()
 
 
+def test_a_frame_without_valid_points_makes_a_keyframe_without_a_cloud(rng) -> None:
+    # a wall closer than the cameras' minimum range: every point NaN (or none at all)
+    wm = WorldModel(mapping=MappingConfig(use_octomap=False), slam=SlamConfig())
+    segs = ring_world()
+    p = Pose2(-1.0, -1.0, 0.0)
+    kf = wm.update(Observation(0.0, p, np.full((10, 3), np.nan), make_scan(segs, p, rng)))
+    assert kf is not None and kf.cloud_path is None
+    assert len(wm.keyframes) == len(wm.slam) == 1
+
+
 def test_scans_for_consistency_and_flush_layout(rng, tmp_path: Path) -> None:
     wm = WorldModel(mapping=MappingConfig(use_octomap=False), storage_dir=tmp_path)
     segs = ring_world()

@@ -175,6 +175,16 @@ def levels(seed: int, incline: float = 15.0, roughness: float = 0.03) -> World:
         ],
         "ramps": [{"box": [round(v, 3) for v in ramp_box], "incline_deg": incline, "rise_m": z1}],
         "underpasses": underpasses,
+        # centre lines (world frame, m) for scripted drives: start -> top of the ramp, and
+        # the upper loop from the landing (west, the room, back east, down to the landing)
+        "route_up": [[sx0 + 1.2, yc1], [x_r, yc1], [x_r, y_top + 0.8]],
+        "upper_loop": [
+            [x_r, y_g],
+            [x_w1 - 1.0, y_g],
+            [x_w1 - 1.0, y_g2],
+            [x_r, y_g2],
+            [x_r, y_g],
+        ],
         "roughness_m": roughness,
     }
     start = Pose2(sx0 + 1.2, yc1, 0.0)

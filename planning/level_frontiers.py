@@ -1,0 +1,55 @@
+"""Frontiers of other levels, remembered while the robot is on one (worlds with height).
+
+The 2D map is the 3D map projected at the robot's level (`perception.levels`): where two
+levels overlap in plan view only the robot's own shows, so a frontier of the corridor
+below a gallery disappears from the map while the robot is on the gallery. Exploration
+remembers the frontiers it saw on each level (their goal points and the level's height) and,
+when its own level has none left, drives to the nearest remembered one of another level
+(planned on the current map, which holds the way down: the ramp); once there, the map is
+that level's again and shows whether the frontier is still open.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(slots=True)
+class RememberedFrontier:
+    """A frontier goal ``xy`` (map frame, m) seen from a robot at height ``z_m``."""
+
+    xy: tuple[float, float]
+    z_m: float
+    size_m: float
+
+
+@dataclass
+class LevelFrontierMemory:
+    """Per level (heights within ``band_m``), the reachable frontiers seen last.
+
+    :param band_m: heights closer than this are one level.
+    """
+
+    band_m: float = 0.5
+    frontiers: list[RememberedFrontier] = field(default_factory=list)
+
+    def remember(self, frontiers: list[Any], z_m: float) -> None:
+        """Replace this level's entries by the reachable ``frontiers``
+        (`planning.frontiers.Frontier`) seen from height ``z_m``."""
+        keep = [f for f in self.frontiers if abs(f.z_m - z_m) > self.band_m]
+        for f in frontiers:
+            if f.goal_xy is not None:
+                g = (float(f.goal_xy[0]), float(f.goal_xy[1]))
+                keep.append(RememberedFrontier(g, float(z_m), float(f.size_m)))
+        self.frontiers = keep
+
+    def others(self, xy: tuple[float, float], z_m: float) -> list[RememberedFrontier]:
+        """Frontiers of the other levels, nearest (in plan view) first."""
+        out = [f for f in self.frontiers if abs(f.z_m - z_m) > self.band_m]
+        return sorted(out, key=lambda f: math.dist(f.xy, xy))
+
+    def forget(self, xy: tuple[float, float], radius_m: float = 0.5) -> None:
+        """Drop the remembered frontiers within ``radius_m`` of ``xy`` (any level)."""
+        self.frontiers = [f for f in self.frontiers if math.dist(f.xy, xy) > radius_m]
