@@ -466,10 +466,9 @@ class MonteCarloLocalizer:
     def _reindex(self, idx: NDArray[np.int64]) -> None:
         """Resampling picked particles ``idx``: nothing more to carry in the planar filter."""
 
-    def step(self, obs: Observation) -> Pose2:
-        """One tick: predict from the odometry change since the last tick; correct once the
-        robot moved ``update_min_distance_m`` / turned ``update_min_angle_rad`` since the last
-        correction and a scan or cloud has arrived. Returns :meth:`estimate`."""
+    def _take(self, obs: Observation) -> bool:
+        """Accumulate the odometry since the last tick, keep the newest scan and cloud;
+        True when a correction is due (moved or turned enough, with data to weigh)."""
         odom = obs.T_odom_base
         if self._last_odom is not None:
             delta = self._last_odom.between(odom)
@@ -482,10 +481,17 @@ class MonteCarloLocalizer:
         if obs.cloud_base is not None:
             self._cloud = obs.cloud_base
         cfg = self.config
-        if (
+        return (
             self._moved_m >= cfg.update_min_distance_m
             or self._turned_rad >= cfg.update_min_angle_rad
-        ) and (self._scan is not None or self._cloud is not None):
+        ) and (self._scan is not None or self._cloud is not None)
+
+    def step(self, obs: Observation) -> Pose2:
+        """One tick: predict from the odometry change since the last tick; correct once the
+        robot moved ``update_min_distance_m`` / turned ``update_min_angle_rad`` since the last
+        correction and a scan or cloud has arrived. Returns :meth:`estimate`."""
+        cfg = self.config
+        if self._take(obs):
             self.predict(self._pending)
             self._pending = Pose2()
             self._moved_m = self._turned_rad = 0.0

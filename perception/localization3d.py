@@ -371,28 +371,14 @@ class MonteCarloLocalizer3D(MonteCarloLocalizer):
         """One tick (as `MonteCarloLocalizer.step`, in 6D): accumulate odometry (planar and
         its height change), correct after ``update_min_distance_m`` / ``update_min_angle_rad``
         once a cloud or scan arrived; returns :meth:`estimate3`."""
-        odom = obs.T_odom_base
-        if self._last_odom is not None:
-            delta = self._last_odom.between(odom)
-            self._pending = self._pending @ delta
-            self._moved_m += math.hypot(delta.x, delta.y)
-            self._turned_rad += abs(delta.theta)
-        self._last_odom = odom
         if obs.odom_z_m is not None:
             if self._last_odom_z is not None:
                 self._pending_dz += float(obs.odom_z_m) - self._last_odom_z
             self._last_odom_z = float(obs.odom_z_m)
         if obs.imu is not None:
             self._imu = (float(obs.imu.roll_rad), float(obs.imu.pitch_rad))
-        if obs.scan is not None:
-            self._scan = obs.scan
-        if obs.cloud_base is not None:
-            self._cloud = obs.cloud_base
         cfg = self.config
-        if (
-            self._moved_m >= cfg.update_min_distance_m
-            or self._turned_rad >= cfg.update_min_angle_rad
-        ) and (self._scan is not None or self._cloud is not None):
+        if self._take(obs):
             d_att = (0.0, 0.0)
             if self._imu is not None and self._imu_used is not None:
                 d_att = (self._imu[0] - self._imu_used[0], self._imu[1] - self._imu_used[1])

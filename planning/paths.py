@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -135,28 +135,15 @@ def subsample_poses3(
 
     :returns: strictly increasing indices into ``poses`` (empty for no poses).
     """
-    if distance_m <= 0 or angle_rad <= 0:
-        raise PlanningInputError(
-            f"subsampling thresholds must be positive, got {distance_m} m, {angle_rad} rad"
-        )
-    n = len(poses)
-    if n == 0:
-        return []
-    kept = [0]
-    last = poses[0]
-    R_last = last.rotation()
-    for i in range(1, n):
-        p = poses[i]
-        R = p.rotation()
-        # rotation angle of R_last^T R from its trace
-        c = (float(np.trace(R_last.T @ R)) - 1.0) / 2.0
+    R = [p.rotation() for p in poses]
+
+    def apart(j: int, i: int) -> bool:
+        # rotation angle of R_j^T R_i from its trace
+        c = (float(np.trace(R[j].T @ R[i])) - 1.0) / 2.0
         angle = math.acos(max(-1.0, min(1.0, c)))
-        if p.distance_to(last) >= distance_m or angle >= angle_rad:
-            kept.append(i)
-            last, R_last = p, R
-    if kept[-1] != n - 1:
-        kept.append(n - 1)
-    return kept
+        return poses[i].distance_to(poses[j]) >= distance_m or angle >= angle_rad
+
+    return _subsample(len(poses), apart, distance_m, angle_rad)
 
 
 def subsample_poses(
@@ -172,23 +159,31 @@ def subsample_poses(
 
     :returns: strictly increasing indices into ``poses`` (empty for no poses).
     """
+
+    def apart(j: int, i: int) -> bool:
+        p, last = poses[i], poses[j]
+        return (
+            p.distance_to(last) >= distance_m
+            or abs(normalize_angle(p.theta - last.theta)) >= angle_rad
+        )
+
+    return _subsample(len(poses), apart, distance_m, angle_rad)
+
+
+def _subsample(
+    n: int, apart: Callable[[int, int], bool], distance_m: float, angle_rad: float
+) -> list[int]:
+    """Pose 0, every pose ``apart`` from the previously kept one, and pose n - 1."""
     if distance_m <= 0 or angle_rad <= 0:
         raise PlanningInputError(
             f"subsampling thresholds must be positive, got {distance_m} m, {angle_rad} rad"
         )
-    n = len(poses)
     if n == 0:
         return []
     kept = [0]
-    last = poses[0]
     for i in range(1, n):
-        p = poses[i]
-        if (
-            p.distance_to(last) >= distance_m
-            or abs(normalize_angle(p.theta - last.theta)) >= angle_rad
-        ):
+        if apart(kept[-1], i):
             kept.append(i)
-            last = p
     if kept[-1] != n - 1:
         kept.append(n - 1)
     return kept
