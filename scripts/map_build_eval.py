@@ -20,6 +20,7 @@ the filter on; the filter's effect for a build made with ``mapping.transients.en
 false`` or an older build).
 
     .venv/bin/python scripts/map_build_eval.py --out runs/carmen [--only aces|fr079]
+    .venv/bin/python scripts/map_build_eval.py --relation-steps   # the relations' 5 cm grid
 """
 
 from __future__ import annotations
@@ -78,6 +79,41 @@ def corrected_relations(corrected_log: Path, raw_dir: Path, out: Path) -> Path:
             )
     out.write_text("\n".join(lines) + "\n")
     return out
+
+
+def relation_steps(log: Path, relations: Path) -> dict:
+    """How the published relations' translations sit against the log's own odometry:
+    ``|trans(relation) - trans(odometry)|`` over each short (< 2 s) relation's two scans,
+    counted by value (mm). On MIT CSAIL and ACES they are 0 or whole 5 cm grid steps
+    (0.050, 0.071 = 5 cm * sqrt(2), 0.100, 0.112 m, ...): the relations' translation has a
+    5 cm resolution, so an estimate that is exactly right is ~0.019 m from them on average
+    (a point uniform in a 5 cm cell is 0.0191 m from its centre)."""
+    from collections import Counter
+
+    from perception.evaluation import match_stamps
+    from perception.geometry import Pose2
+    from perception.logs import read_carmen
+    from perception.offline_slam import log_stamps
+    from perception.trajectory_io import read_relations
+
+    lg = read_carmen(log)
+    stamps, _ = log_stamps(log, lg.scans)
+    rel = read_relations(relations)
+    i1 = match_stamps(stamps, np.array([r.stamp1_s for r in rel]), 1e-3)
+    i2 = match_stamps(stamps, np.array([r.stamp2_s for r in rel]), 1e-3)
+    poses = lg.poses_array()
+    steps: Counter[float] = Counter()
+    for r, a, b in zip(rel, i1, i2, strict=True):
+        if a < 0 or b < 0 or r.stamp2_s - r.stamp1_s >= 2.0:
+            continue
+        o = Pose2.from_array(poses[a]).between(Pose2.from_array(poses[b]))
+        steps[round(float(np.hypot(r.delta.x - o.x, r.delta.y - o.y)), 3)] += 1
+    n = sum(steps.values())
+    return {
+        "short_relations": n,
+        "odometry_translation_exactly": steps.get(0.0, 0),
+        "most_common_offsets_m": [[k, v] for k, v in steps.most_common(8)],
+    }
 
 
 def check(directory: Path) -> dict:
@@ -173,8 +209,18 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "carmen")
     ap.add_argument("--only", choices=["aces", "fr079"])
     ap.add_argument("--transient", action="store_true", help="also re-apply the transient filter")
+    ap.add_argument(
+        "--relation-steps",
+        action="store_true",
+        help="only: the published relations against the logs' odometry (relation_steps)",
+    )
     args = ap.parse_args()
     report: dict[str, dict[str, Any]] = {}
+    if args.relation_steps:
+        for name in ("mit-csail", "aces"):
+            report[name] = relation_steps(DATA / f"{name}.clf.bz2", DATA / f"{name}.relations")
+        print(json.dumps(report, indent=1))
+        return
     if args.only in (None, "aces"):
         d = args.out / "aces"
         built = ariadne("map", "build", str(DATA / "aces.clf.bz2"), "--out", str(d), "--json")
