@@ -127,8 +127,17 @@ class Explore(AriadneBehaviour[ExploreParams]):
         if origin is None:
             return None
         home = self.mission.start_pose
-        goal = self._explorer.next_goal(grid, costmap, origin, now, (home.x, home.y))
-        if getattr(self.world, "levels", None) is not None:
+        levels = getattr(self.world, "levels", None) is not None
+        if levels:  # the blacklist of the level the robot is on (planning.level_frontiers)
+            self._level_memory.own_blacklist(self._explorer.blacklist, float(self.world.pose3().z))
+        # on levels progress counts along the path (to another level it winds round)
+        along = None
+        if levels and self._follower.path_xy is not None and not self._follower.done:
+            along = float(self._follower.remaining_m)
+        goal = self._explorer.next_goal(
+            grid, costmap, origin, now, (home.x, home.y), goal_path_m=along
+        )
+        if levels:
             goal = self._other_levels(goal, costmap, origin)
         if goal is None:
             return None

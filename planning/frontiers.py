@@ -366,6 +366,7 @@ class _Goal:
     set_s: float
     best_distance_m: float
     last_progress_s: float
+    by_path: bool = False  # best_distance_m is a distance along the path
 
 
 @dataclass
@@ -428,6 +429,7 @@ class FrontierExplorer:
         robot_xy: ArrayLike,
         now_s: float,
         home_xy: ArrayLike | None = None,
+        goal_path_m: float | None = None,
     ) -> tuple[float, float] | None:
         """The frontier goal to pursue now (map frame, m), or None.
 
@@ -438,11 +440,21 @@ class FrontierExplorer:
 
         :param robot_xy: where reachability is measured from: the robot, or where backing
             out of a collision on the map would take it (`planning.retreat`).
+        :param goal_path_m: the length of the path the robot follows to the current goal,
+            m, when progress is to be measured along it (a way to another level winds
+            round, down a ramp, while the straight-line distance grows); None: the
+            straight-line distance.
         """
         cfg = self.config
         xy = np.asarray(robot_xy, dtype=np.float64).reshape(2)
         if self._goal is not None:
             d = float(np.hypot(*(np.asarray(self._goal.xy) - xy)))
+            if goal_path_m is not None and d > cfg.frontier_goal_reached_m:
+                if not self._goal.by_path:  # from now on along the path
+                    self._goal.by_path = True
+                    self._goal.best_distance_m = goal_path_m
+                    self._goal.last_progress_s = now_s
+                d = goal_path_m
             if d <= cfg.frontier_goal_reached_m:
                 self._blacklist(self._goal.xy, "reached")
             elif d < self._goal.best_distance_m - cfg.frontier_progress_min_m:

@@ -7,6 +7,11 @@ remembers the frontiers it saw on each level (their goal points and the level's 
 when its own level has none left, drives to the nearest remembered one of another level
 (planned on the current map, which holds the way down: the ramp); once there, the map is
 that level's again and shows whether the frontier is still open.
+
+The explorer's blacklist is kept per level as well: a goal blacklisted for making no
+progress was judged on the map of the level the robot was on (from a gallery, a frontier
+of the corridor below is reached by a long way round, down the ramp, along which the
+straight-line distance grows), so on another level it does not count.
 """
 
 from __future__ import annotations
@@ -34,6 +39,17 @@ class LevelFrontierMemory:
 
     band_m: float = 0.5
     frontiers: list[RememberedFrontier] = field(default_factory=list)
+    #: every blacklisted goal with the height of the level it was blacklisted on
+    blacklisted: list[tuple[tuple[float, float], float]] = field(default_factory=list)
+    _shown: int = 0  # entries of the explorer's blacklist set by the last `own_blacklist`
+
+    def own_blacklist(self, blacklist: list[tuple[float, float]], z_m: float) -> None:
+        """Make the explorer's ``blacklist`` (in place) that of the level at height ``z_m``:
+        the entries it added since the last call are the level it was on then."""
+        for xy in blacklist[self._shown :]:
+            self.blacklisted.append(((float(xy[0]), float(xy[1])), float(z_m)))
+        blacklist[:] = [xy for xy, z in self.blacklisted if abs(z - z_m) <= self.band_m]
+        self._shown = len(blacklist)
 
     def remember(self, frontiers: list[Any], z_m: float) -> None:
         """Replace this level's entries by the reachable ``frontiers``

@@ -89,6 +89,26 @@ def test_blacklisting_after_no_progress_and_unreachable() -> None:
     assert ex.complete
 
 
+def test_progress_along_the_path_keeps_a_goal_whose_straight_line_distance_grows() -> None:
+    # the way to another level winds round (down a ramp): measured along the path the
+    # robot follows, a shrinking path keeps the goal however the straight line grows
+    grid = two_rooms()
+    data = grid.data.copy()
+    data[1:-1, 1:10] = -1
+    grid = GridMap(data, RES)
+    cfg = PlanningConfig(frontier_progress_timeout_s=5.0)
+    cm = Costmap.from_grid(grid, 0.2, cfg)
+    ex = FrontierExplorer(cfg)
+    g1 = ex.next_goal(grid, cm, (1.5, 1.5), 0.0, goal_path_m=None)
+    assert g1 is not None
+    for t, path_m in ((3.0, 20.0), (6.0, 19.0), (9.0, 18.0), (12.0, 17.0)):
+        assert ex.next_goal(grid, cm, (1.5, 1.5), t, goal_path_m=path_m) == g1
+    assert g1 not in ex.blacklist
+    # the path stops shrinking: blacklisted after the timeout, as without it
+    assert ex.next_goal(grid, cm, (1.5, 1.5), 18.0, goal_path_m=17.0) != g1
+    assert g1 in ex.blacklist
+
+
 def test_reached_goal_with_surviving_frontier_is_blacklisted() -> None:
     grid = two_rooms()
     cfg = PlanningConfig()

@@ -21,3 +21,19 @@ def test_each_level_keeps_its_latest_frontiers_and_others_are_offered_nearest_fi
     assert m.others((0.0, 0.0), z_m=0.0) == []
     m.forget((14.4, 5.5))
     assert [f.xy for f in m.others((0.0, 0.0), z_m=1.3)] == [(0.0, 4.8)]
+
+
+def test_the_explorers_blacklist_is_that_of_the_level_the_robot_is_on() -> None:
+    m = LevelFrontierMemory(band_m=0.5)
+    blacklist: list[tuple[float, float]] = []
+    m.own_blacklist(blacklist, z_m=0.0)
+    blacklist.append((3.0, 1.0))  # blacklisted on the lower level
+    m.own_blacklist(blacklist, z_m=0.02)
+    assert blacklist == [(3.0, 1.0)]
+    m.own_blacklist(blacklist, z_m=1.3)  # up on the gallery: not this level's
+    assert blacklist == []
+    blacklist.append((0.0, 4.8))  # a lower frontier given up from the gallery
+    m.own_blacklist(blacklist, z_m=1.31)
+    assert blacklist == [(0.0, 4.8)]
+    m.own_blacklist(blacklist, z_m=0.0)  # down again: the lower level's own only
+    assert blacklist == [(3.0, 1.0)]
