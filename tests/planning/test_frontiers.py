@@ -71,14 +71,18 @@ def test_unreachable_frontier_is_not_a_goal_and_completion() -> None:
     assert ex.complete
 
 
-def test_blacklisting_after_no_progress_and_unreachable() -> None:
+def _unknown_strip_explorer() -> tuple[GridMap, Costmap, FrontierExplorer]:
+    """Two rooms with an unknown strip at the west wall; progress timeout 5 s."""
     grid = two_rooms()
     data = grid.data.copy()
     data[1:-1, 1:10] = -1
     grid = GridMap(data, RES)
     cfg = PlanningConfig(frontier_progress_timeout_s=5.0)
-    cm = Costmap.from_grid(grid, 0.2, cfg)
-    ex = FrontierExplorer(cfg)
+    return grid, Costmap.from_grid(grid, 0.2, cfg), FrontierExplorer(cfg)
+
+
+def test_blacklisting_after_no_progress_and_unreachable() -> None:
+    grid, cm, ex = _unknown_strip_explorer()
     g1 = ex.next_goal(grid, cm, (1.5, 1.5), 0.0)
     assert g1 is not None and not ex.complete
     assert ex.next_goal(grid, cm, (1.5, 1.5), 3.0) == g1  # still within the timeout
@@ -92,13 +96,7 @@ def test_blacklisting_after_no_progress_and_unreachable() -> None:
 def test_progress_along_the_path_keeps_a_goal_whose_straight_line_distance_grows() -> None:
     # the way to another level winds round (down a ramp): measured along the path the
     # robot follows, a shrinking path keeps the goal however the straight line grows
-    grid = two_rooms()
-    data = grid.data.copy()
-    data[1:-1, 1:10] = -1
-    grid = GridMap(data, RES)
-    cfg = PlanningConfig(frontier_progress_timeout_s=5.0)
-    cm = Costmap.from_grid(grid, 0.2, cfg)
-    ex = FrontierExplorer(cfg)
+    grid, cm, ex = _unknown_strip_explorer()
     g1 = ex.next_goal(grid, cm, (1.5, 1.5), 0.0, goal_path_m=None)
     assert g1 is not None
     for t, path_m in ((3.0, 20.0), (6.0, 19.0), (9.0, 18.0), (12.0, 17.0)):
