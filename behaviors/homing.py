@@ -332,7 +332,7 @@ class FollowPath(AriadneBehaviour[FollowPathParams]):
         version = int(self.world.map_version)
         if version != self._mcl_version and mission.now() - self._mcl_map_s >= 5.0:
             # the map grows while driving home: localize in the newest one (particles kept)
-            levels = getattr(self.world, "levels", None)
+            levels = self._levels
             self._localizer.set_map(levels.map if levels is not None else self.world.grid())
             self._mcl_version, self._mcl_map_s = version, mission.now()
         obs = mission.observation
