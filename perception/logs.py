@@ -597,6 +597,8 @@ class ScanDataset:
     :param virtual_scans: the scans are depth clouds' virtual scans (recordings), not laser
         scans (the consistency test's range differs: `perception.offline_slam.
         offline_consistency_config`).
+    :param heights_m: (N,) the scans' base heights in the map frame, m, for a recording of a
+        robot on levels (keyframes with a 6D pose); ``None`` for one level.
     """
 
     path: Path
@@ -610,6 +612,7 @@ class ScanDataset:
     skip_reasons: dict[str, int] = field(default_factory=dict)
     nonfinite_ranges: int = 0
     virtual_scans: bool = False
+    heights_m: FloatArray | None = None
 
 
 def load_scan_dataset(
@@ -673,6 +676,7 @@ def _load_recording(directory: Path, source: str) -> ScanDataset:
     if not sel:
         raise DataError(f"{directory}: no keyframe has a virtual scan")
     scans = [k.virtual_scan if use_virtual else k.scan for k in sel]
+    on_levels = any(k.attitude is not None for k in sel)
     return ScanDataset(
         directory, "recording",
         np.array([k.T_map_base.as_array() for k in sel]).reshape(-1, 3),
@@ -680,4 +684,5 @@ def _load_recording(directory: Path, source: str) -> ScanDataset:
         [s for s in scans if s is not None], [k.id for k in sel],
         "keyframe odometry poses" + (" (virtual scans)" if use_virtual else " (lidar scans)"),
         virtual_scans=bool(use_virtual),
+        heights_m=np.array([k.z_m for k in sel]) if on_levels else None,
     )  # fmt: skip

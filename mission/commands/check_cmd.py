@@ -4,6 +4,12 @@ DATASET is a CARMEN log (raw ``.clf`` or corrected ``.log``, plain/.gz/.bz2), a 
 with ROBOTLASER1 scans, or an Ariadne recording directory. With ``--from``/``--to`` the test
 is path-local: A* on the occupancy map built from the scans, then only the scans near that
 path are tested (homing paper III-B).
+
+Besides the pairwise test, the footprint test (`perception.consistency.footprint`, the
+mission's second test) holds the map against the poses the robot stood at: on a mission
+recording with the robot radius of its ``config.yaml`` and its ``map.yaml``, on any dataset
+(a log, a ``map build`` or ``replay`` output) with ``--robot-radius``. The verdict is consistent only
+when both pass, as in the mission.
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ import typer
 
 from mission.commands.common import positive
 
+#: Legend of the footprint test's violations in ``--plot``.
+WALL_LABEL = "wall where the robot stood"
 #: Occupancy resolution of the map the path is planned on.
 PLAN_RESOLUTION_M = 0.1
 
@@ -38,9 +46,19 @@ class CheckReport:
     #: consistency settings (for ``--explain``)
     data: Any = None
     config: Any = None
+    footprint: FootprintCheck | None = None
+
+    @property
+    def consistent(self) -> bool:
+        """Both tests passed (the footprint test counts when it ran)."""
+        body = self.footprint
+        return bool(self.result.consistent) and (body is None or body.consistent)
 
     def to_dict(self) -> dict[str, Any]:
         out = self.result.summary()
+        out["pairs_consistent"] = out["consistent"]
+        out["consistent"] = self.consistent
+        out["footprint"] = None if self.footprint is None else self.footprint.to_dict()
         out.update(
             dataset=self.dataset,
             kind=self.kind,
@@ -53,6 +71,135 @@ class CheckReport:
             nonfinite_ranges=self.nonfinite_ranges,
         )
         return out
+
+
+@dataclass
+class FootprintCheck:
+    """The footprint test on a dataset (`perception.consistency.footprint`), or why it did
+    not run.
+
+    :param result: the test's result, ``None`` when it did not run (``reason`` says why).
+    :param robot_radius_m: the robot's physical radius the clearance is a fraction of, m.
+    :param clearance_m: ``consistency.footprint_fraction`` x the radius, m.
+    :param grid_source: ``map.yaml`` (the recording's own map) or ``scans`` (built here).
+    :param reason: why the test did not run ("" when it ran).
+    """
+
+    result: Any = None  # perception.consistency.FootprintResult
+    robot_radius_m: float | None = None
+    clearance_m: float = 0.0
+    grid_source: str = ""
+    reason: str = ""
+
+    @property
+    def consistent(self) -> bool:
+        return self.result is None or bool(self.result.consistent)
+
+    def to_dict(self) -> dict[str, Any]:
+        r = self.result
+        return {
+            "ran": r is not None,
+            "consistent": self.consistent,
+            "reason": self.reason,
+            "robot_radius_m": self.robot_radius_m,
+            "clearance_m": self.clearance_m,
+            "grid": self.grid_source,
+            "keyframes_tested": None if r is None else r.tested,
+            "violations": [] if r is None else list(r.violations),
+            "distances_m": [] if r is None else [round(float(d), 4) for d in r.distances_m],
+        }
+
+
+def recording_robot_radius(directory: Path) -> float | None:
+    """The robot radius, m, of a mission recording's ``config.yaml`` (``robot.radius_m``);
+    ``None`` when the directory has none, or is the output of ``map build`` or ``replay``
+    (``state.json`` names its ``kind``): their configuration is the one the log was
+    processed with, not a description of the robot that recorded it.
+
+    :raises DataError: the file exists but is not YAML or the radius is not a positive number.
+    """
+    import json
+    import math
+
+    import yaml
+
+    from perception.errors import DataError
+
+    path = directory / "config.yaml"
+    if not path.is_file():
+        return None
+    try:
+        state = json.loads((directory / "state.json").read_text())
+    except (OSError, ValueError):
+        state = None  # a mission killed before its first state write is still a mission's
+    if isinstance(state, dict) and "kind" in state:
+        return None
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" line {mark.line + 1}" if mark is not None else ""
+        raise DataError(f"{path}:{line} not YAML ({exc.__class__.__name__})") from None
+    robot = doc.get("robot") if isinstance(doc, dict) else None
+    if not isinstance(robot, dict) or "radius_m" not in robot:
+        return None
+    radius = robot["radius_m"]
+    if not isinstance(radius, int | float) or not math.isfinite(radius) or radius <= 0:
+        raise DataError(f"{path}: robot.radius_m must be a positive number, got {radius!r}")
+    return float(radius)
+
+
+def run_footprint(
+    data: Any, cfg: Any, robot_radius_m: float | None, mapping: Any, path_xy: Any = None
+) -> FootprintCheck:
+    """The footprint test on ``data`` (a `perception.logs.ScanDataset`).
+
+    The map is the recording's ``map.yaml`` (what the robot planned on; map_server's
+    trinary thresholds, so cells of 50-65 % occupancy that the mission counts do not) or,
+    without one, the occupancy of the scans at their map poses (``mapping.grid_resolution_m``,
+    ``mapping.grid_max_range_m``).
+    On levels the map file is the projection at the robot's last level: only the keyframes
+    within ``cfg.level_band_m`` of the last keyframe's height are held against it (a floor
+    above is not a wall below). The poses are the scans' poses (a log's laser poses, a few
+    centimetres from the base on most robots, well inside the clearance).
+    """
+    import numpy as np
+
+    from perception.consistency import footprint_test
+    from perception.geometry import Pose2
+    from perception.grid import read_map_server
+    from perception.occupancy import OccupancyGrid2D
+
+    root = Path(data.path)
+    if robot_radius_m is None and data.kind == "recording":
+        robot_radius_m = recording_robot_radius(root)
+    if robot_radius_m is None:
+        return FootprintCheck(
+            reason="no robot radius (a recording's config.yaml or --robot-radius)"
+        )
+    clearance = cfg.footprint_fraction * robot_radius_m
+    if clearance <= 0.0:
+        return FootprintCheck(
+            robot_radius_m=robot_radius_m, reason="consistency.footprint_fraction is 0"
+        )
+    if data.kind == "recording" and (root / "map.yaml").is_file():
+        grid, source = read_map_server(root / "map.yaml")[0], "map.yaml"
+    else:
+        occ = OccupancyGrid2D(
+            resolution_m=mapping.grid_resolution_m, max_range_m=mapping.grid_max_range_m
+        )
+        occ.insert_scans([Pose2.from_array(p) for p in data.poses_map], data.scans)
+        grid, source = occ.to_gridmap(), "scans"
+    xy = np.asarray(data.poses_map, dtype=np.float64)[:, :2]
+    ids = list(data.ids)
+    if data.heights_m is not None and len(xy):
+        on = np.abs(data.heights_m - data.heights_m[-1]) <= cfg.level_band_m
+        xy, ids = xy[on], [i for i, keep in zip(ids, on, strict=True) if keep]
+    result = footprint_test(
+        grid, xy, ids, clearance, path_xy=path_xy,
+        margin_m=cfg.path_margin_factor * cfg.max_range_m,
+    )  # fmt: skip
+    return FootprintCheck(result, robot_radius_m, clearance, source)
 
 
 def _parse_xy(text: str | None, option: str) -> tuple[float, float] | None:
@@ -97,8 +244,10 @@ def run_check(
     max_range_m: float | None = None,
     odometry_log: Path | None = None,
     source: str = "auto",
+    robot_radius_m: float | None = None,
 ) -> CheckReport:
-    """Load ``dataset``, optionally plan the path, run the consistency test.
+    """Load ``dataset``, optionally plan the path, run the consistency test and the
+    footprint test (:func:`run_footprint`; ``robot_radius_m`` defaults to a recording's).
 
     Path-local when ``from_xy`` or ``to_xy`` is given; the missing end defaults to the last
     pose (the robot now) or the first pose (home) of the dataset.
@@ -123,12 +272,15 @@ def run_check(
             config.robot.radius_m, config.planning,
         )  # fmt: skip
         path_xy, length = planned.path_xy, float(planned.length_m)
+    # on levels the test stays 2D per level (scans pair only within a height band)
     result = check_consistency(
-        data.poses_map, data.scans, data.poses_odom, cfg, path_xy=path_xy, ids=data.ids
-    )
+        data.poses_map, data.scans, data.poses_odom, cfg, path_xy=path_xy, ids=data.ids,
+        heights_m=data.heights_m,
+    )  # fmt: skip
+    body = run_footprint(data, cfg, robot_radius_m, config.mapping, path_xy)
     return CheckReport(
         str(dataset), data.kind, data.odometry_source, len(data.scans), cfg.max_range_m, result,
-        length, data.skipped_lines, data.skip_reasons, data.nonfinite_ranges, data, cfg,
+        length, data.skipped_lines, data.skip_reasons, data.nonfinite_ranges, data, cfg, body,
     )  # fmt: skip
 
 
@@ -209,7 +361,11 @@ def plot_report(report: CheckReport, poses_map: Any, scans: Any, ids: Any, out: 
         ax.plot(vp[:, 0], vp[:, 1], ".", ms=1.5, c="0.3", label="tested viewpoints")
     if res.path_xy is not None:
         ax.plot(res.path_xy[:, 0], res.path_xy[:, 1], "-", c="tab:blue", lw=2, label="path")
-    verdict = "consistent" if res.consistent else "INCONSISTENT"
+    body = report.footprint
+    if body is not None and body.result is not None and body.result.violations:
+        fp = body.result.positions_xy
+        ax.plot(fp[:, 0], fp[:, 1], "x", ms=6, c="tab:orange", label=WALL_LABEL)
+    verdict = "consistent" if report.consistent else "INCONSISTENT"
     ax.set_title(
         f"{Path(report.dataset).name}: {verdict} ({len(bad)}/{res.scans} scans, "
         f"{res.pairs_failed}/{res.pairs_tested} pairs failed)"
@@ -217,7 +373,10 @@ def plot_report(report: CheckReport, poses_map: Any, scans: Any, ids: Any, out: 
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.legend(loc="upper right", markerscale=8, fontsize=8)
+    legend = ax.legend(loc="upper right", markerscale=8, fontsize=8)
+    for handle in legend.legend_handles:  # markerscale is for the point clouds' tiny dots
+        if handle is not None and handle.get_label() == WALL_LABEL:
+            handle.set_markersize(6)  # type: ignore[attr-defined]
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
@@ -278,6 +437,15 @@ def register(app: typer.Typer) -> None:
         max_plots: Annotated[
             int, typer.Option("--max-plots", min=0, help="With --explain: at most this many plots.")
         ] = 100,
+        robot_radius: Annotated[
+            float | None,
+            typer.Option(
+                "--robot-radius",
+                callback=positive,
+                help="Robot radius, m, for the footprint test (default: a recording's"
+                " config.yaml; without one the test does not run).",
+            ),
+        ] = None,
     ) -> None:
         """Test a map for consistency (Mazuran et al. 2014); path-local with --from/--to."""
         from mission.commands.common import load_config_option, print_json
@@ -285,7 +453,7 @@ def register(app: typer.Typer) -> None:
         cfg = load_config_option(config)
         report = run_check(
             dataset, cfg, _parse_xy(from_, "--from"), _parse_xy(to, "--to"), max_range,
-            odometry_log, source,
+            odometry_log, source, robot_radius,
         )  # fmt: skip
         if plot is not None:
             from perception.logs import load_scan_dataset
@@ -310,11 +478,27 @@ def register(app: typer.Typer) -> None:
             print_json(doc)
             return
         res = report.result
-        verdict = "CONSISTENT" if res.consistent else "INCONSISTENT"
+        verdict = "CONSISTENT" if report.consistent else "INCONSISTENT"
         typer.echo(
             f"{verdict}: {len(res.inconsistent_scans)} of {res.scans} scans inconsistent, "
             f"{res.pairs_failed} of {res.pairs_tested} pairs failed, {res.time_s:.3f} s"
         )
+        body = report.footprint
+        if body is not None and body.result is not None:
+            fp = body.result
+            line = (
+                f"footprint: {len(fp.violations)} of {fp.tested} keyframes with an obstacle"
+                f" within {body.clearance_m:.2f} m (robot radius {body.robot_radius_m:g} m,"
+                f" map from {body.grid_source})"
+            )
+            if fp.violations:
+                k = min(range(len(fp.violations)), key=fp.distances_m.__getitem__)
+                x, y = fp.positions_xy[k]
+                line += f"; nearest: keyframe {fp.violations[k]} at ({x:.2f}, {y:.2f}),"
+                line += f" {fp.distances_m[k]:.2f} m"
+            typer.echo(line)
+        elif body is not None:
+            typer.echo(f"footprint test not run: {body.reason}")
         typer.echo(
             f"dataset: {report.dataset} ({report.kind}, {report.scans_in_dataset} scans, "
             f"odometry: {report.odometry_source}, max range {report.max_range_m:g} m)"

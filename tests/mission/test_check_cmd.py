@@ -95,6 +95,117 @@ def test_path_local_and_plot(capsys, tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def _write_map(root: Path, walls: list[tuple[float, float]]) -> None:
+    """A map_server map of the room, free at 5 cm, with occupied cells at ``walls`` (x, y)."""
+    from perception.grid import GridMap, write_map_server
+
+    data = np.zeros((80, 260), dtype=np.int8)  # y -2 .. 2, x -1 .. 12
+    for x, y in walls:
+        data[int((y + 2.0) / 0.05), int((x + 1.0) / 0.05)] = 100
+    write_map_server(GridMap(data, 0.05, (-1.0, -2.0)), root / "map.yaml")
+
+
+def test_footprint_on_a_recording(capsys, tmp_path: Path) -> None:
+    """The mission's second test: an obstacle cell of the recording's own map 0.025 m from
+    keyframe 10's pose (x = 3.45 m) contradicts the robot having stood there; with the
+    recording's robot radius 0.3 m and footprint_fraction 0.5 the clearance is 0.15 m.
+    The pairwise test alone passes, the verdict does not."""
+    rec = _write_recording(tmp_path / "rec")
+    (rec / "config.yaml").write_text("robot:\n  radius_m: 0.3\n")
+    _write_map(rec, [(3.47, 0.01)])  # the cell [3.45, 3.50] x [0.0, 0.05]
+    out = _run_json(capsys, [str(rec), "--max-range", "6"])
+    body = out["footprint"]
+    assert out["pairs_consistent"] is True and out["consistent"] is False
+    assert body["ran"] and body["grid"] == "map.yaml" and body["keyframes_tested"] == 30
+    assert body["robot_radius_m"] == 0.3 and body["clearance_m"] == pytest.approx(0.15)
+    # keyframes 0..29 at x = 10 k / 29: only keyframe 10 (3.448 m) is within 0.15 m
+    assert body["violations"] == [10]
+    assert body["distances_m"][0] == pytest.approx(0.0017, abs=1e-3)
+    assert main(["check", str(rec), "--max-range", "6"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("INCONSISTENT:")
+    assert "footprint: 1 of 30 keyframes" in text and "keyframe 10 at (3.45, 0.00)" in text
+    # the same wall 0.2 m beside the path is no contradiction
+    _write_map(rec, [(3.47, 0.21)])
+    out = _run_json(capsys, [str(rec), "--max-range", "6"])
+    assert out["consistent"] is True and out["footprint"]["violations"] == []
+
+
+def test_footprint_needs_a_radius(capsys, tmp_path: Path) -> None:
+    """Without a config.yaml (a `map build` output, a log) the test does not run unless
+    --robot-radius is given; then the map is built from the scans (the room's walls are
+    2 m from every pose: no violation; a radius of 4.5 m puts them inside the clearance)."""
+    rec = _write_recording(tmp_path / "rec")
+    out = _run_json(capsys, [str(rec), "--max-range", "6"])
+    assert out["footprint"]["ran"] is False and "robot radius" in out["footprint"]["reason"]
+    assert out["consistent"] is True
+    out = _run_json(capsys, [str(rec), "--max-range", "6", "--robot-radius", "0.3"])
+    assert out["footprint"]["ran"] and out["footprint"]["grid"] == "scans"
+    assert out["footprint"]["violations"] == [] and out["consistent"] is True
+    out = _run_json(capsys, [str(rec), "--max-range", "6", "--robot-radius", "4.5"])
+    # clearance 2.25 m: the walls at y = +-2 m (cells from 1.95 m) are nearer than that
+    assert len(out["footprint"]["violations"]) == 30 and out["consistent"] is False
+    # a replay's / map build's config is the processing's, not the robot's: not used
+    (rec / "config.yaml").write_text("robot:\n  radius_m: 4.5\n")
+    (rec / "state.json").write_text('{"kind": "replay"}')
+    assert _run_json(capsys, [str(rec), "--max-range", "6"])["footprint"]["ran"] is False
+    (rec / "state.json").unlink()
+    assert _run_json(capsys, [str(rec), "--max-range", "6"])["footprint"]["ran"] is True
+    (rec / "config.yaml").write_text("robot:\n  radius_m: -1\n")
+    assert main(["check", str(rec)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "config.yaml" in err and "radius_m" in err
+
+
+def _ranges_in_box(x: float, y: float, box: tuple[float, float, float, float]) -> np.ndarray:
+    """Exact ranges, m, of 360 beams of 1 deg from (x, y) heading 0 inside the box
+    (x_min, y_min, x_max, y_max)."""
+    x0, y0, x1, y1 = box
+    ang = np.deg2rad(np.arange(-180.0, 180.0))
+    c, s = np.cos(ang), np.sin(ang)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, (x1 - x) / c, np.where(c < 0, (x0 - x) / c, np.inf))
+        ty = np.where(s > 0, (y1 - y) / s, np.where(s < 0, (y0 - y) / s, np.inf))
+    return np.round(np.minimum(tx, ty), 3)
+
+
+def test_levels_recording_pairs_within_a_level(capsys, tmp_path: Path) -> None:
+    """A recording on two levels: the robot drives a 4 m wide corridor east (keyframes
+    0-60, every 0.5 m), then back west on a 2 m wide gallery 1.3 m above it (61-121) over
+    the same plan-view strip. Paired across levels, the gallery's walls lie in the
+    corridor's free space; the test keeps to pairs within consistency.level_band_m in height
+    (as the mission does) and finds the map consistent (measured: 0 of 1,878 pairs failed).
+    The same keyframes without heights (one level) are inconsistent (1,355 of 3,857 pairs,
+    99 of 121 scans): the difference is the height band, not the data."""
+    ang = np.deg2rad(np.arange(-180.0, 180.0))
+    xs = np.concatenate([np.arange(0.0, 30.01, 0.5), np.arange(30.0, -0.01, -0.5)])
+    (tmp_path / "rec" / "keyframes").mkdir(parents=True)
+    lines = []
+    for k, x in enumerate(xs):
+        upper = k > 60
+        box = (-1.0, -1.0, 31.0, 1.0) if upper else (-1.0, -2.0, 31.0, 2.0)
+        rec = {
+            "id": k, "stamp_s": float(k), "odom": [x, 0.0, 0.0], "slam": [x, 0.0, 0.0],
+            "scan": {"angles_rad": ang.tolist(), "ranges_m": _ranges_in_box(x, 0.0, box).tolist(),
+                     "range_min_m": 0.05, "range_max_m": 30.0},
+            "cloud": None, "attitude": [1.3 if upper else 0.0, 0.0, 0.0],
+        }  # fmt: skip
+        lines.append(json.dumps(rec) + "\n")
+    index = tmp_path / "rec" / "keyframes" / "index.jsonl"
+    index.write_text("".join(lines))
+    out = _run_json(capsys, [str(tmp_path / "rec"), "--max-range", "6"])
+    assert out["consistent"] is True and out["pairs_tested"] > 200
+    flat_lines = []
+    for line in lines:
+        rec = json.loads(line)
+        rec.pop("attitude")
+        flat_lines.append(json.dumps(rec) + "\n")
+    index.write_text("".join(flat_lines))
+    flat = _run_json(capsys, [str(tmp_path / "rec"), "--max-range", "6"])
+    assert flat["consistent"] is False and flat["pairs_tested"] > out["pairs_tested"]
+    assert flat["pairs_failed"] > 50
+
+
 def test_bad_input_exits_2(capsys, tmp_path: Path) -> None:
     assert main(["check", str(tmp_path / "missing.log")]) == 2
     assert "no such file" in capsys.readouterr().err
