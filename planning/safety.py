@@ -34,10 +34,10 @@ import enum
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from perception.geometry import FloatArray, Pose2
 from perception.observation import Observation
@@ -49,6 +49,9 @@ __all__ = ["CorrectionLimit", "GuardAction", "GuardResult", "LocalSafety"]
 _DS_M = 0.05  # arc sampling step, m (the lidar sees a 0.1 m wall cell as >= 2 points)
 _TURN_CANDIDATES = 17  # turn rates tried when the commanded arc is blocked
 _NEAR_M = 0.25  # a correction's check of the approach starts this far from the robot
+# queries x points above which `clearance` builds a KD-tree (kept until the points change)
+# instead of the brute-force pass: ~0.1 ms to build one for ~500 points, ~5 ns a pair
+_BRUTE_FORCE_PAIRS = 200_000
 
 
 class GuardAction(enum.StrEnum):
@@ -132,7 +135,7 @@ class LocalSafety:
         self.w_max = float(max_angular_radps)
         self._scan: tuple[float, FloatArray] | None = None  # (stamp, (N, 2) odom frame)
         self._clouds: deque[tuple[float, FloatArray]] = deque()
-        self._tree: cKDTree | None = None
+        self._tree: Any = None  # scipy cKDTree of _points, built for large queries only
         self._points: FloatArray = np.zeros((0, 2))
         self._dirty = False
         self._now = -math.inf
@@ -193,16 +196,30 @@ class LocalSafety:
         if self._scan is not None:
             parts.append(self._scan[1])
         self._points = np.vstack(parts) if parts else np.zeros((0, 2))
-        self._tree = cKDTree(self._points) if len(self._points) else None
+        self._tree = None
         self._dirty = False
 
     def clearance(self, xy_odom: NDArray[np.float64]) -> FloatArray:
         """Distance from each position (K, 2), odometry frame, to the nearest obstacle
-        point, m (``inf`` where no point is within ``range_m``)."""
+        point, m (``inf`` where no point is within ``range_m``).
+
+        Exact either way: a compiled pass over all points for the few positions of a tick
+        (the points change with every scan, so a KD-tree per scan cost more than the
+        queries it served), a KD-tree, kept until the points change, for large queries.
+        """
         self._refresh()
-        q = np.asarray(xy_odom, dtype=np.float64).reshape(-1, 2)
-        if self._tree is None or len(q) == 0:
+        q = np.ascontiguousarray(np.asarray(xy_odom, dtype=np.float64).reshape(-1, 2))
+        pts = self._points
+        if len(pts) == 0 or len(q) == 0:
             return np.full(len(q), math.inf)
+        if len(q) * len(pts) <= _BRUTE_FORCE_PAIRS:
+            from planning._safety_kernel import nearest_distances  # numba: on first use
+
+            return np.asarray(nearest_distances(pts, q, float(self.config.range_m)))
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(pts)
         d, _ = self._tree.query(q, k=1, distance_upper_bound=self.config.range_m)
         return np.asarray(d, dtype=np.float64)
 

@@ -216,3 +216,29 @@ def test_inside_the_contact_margin_noisy_scans_never_ratchet_the_robot_closer() 
         p = p @ Pose2(g.v * 0.1, 0.0, g.w * 0.1)
         closest = min(closest, 0.5 - abs(p.y))
     assert closest >= 0.32 - 0.005
+
+
+def test_clearance_equals_a_kd_tree_query_bit_for_bit() -> None:
+    """Both ways `clearance` answers (a compiled pass for a tick's few positions, a KD-tree
+    for large queries) give scipy's KD-tree distances exactly, the range bound included
+    (a point exactly ``range_m`` away is not within it)."""
+    from scipy.spatial import cKDTree
+
+    from planning._safety_kernel import nearest_distances
+
+    rng = np.random.default_rng(7)
+    for scale in (1e-3, 1.0, 10.0):
+        pts = rng.uniform(-3.0, 3.0, (rng.integers(1, 900), 2)) * scale
+        q = rng.uniform(-4.0, 4.0, (25, 2))
+        want = cKDTree(pts).query(q, k=1, distance_upper_bound=3.0)[0]
+        assert np.array_equal(nearest_distances(pts, q, 3.0), want)
+    edge = nearest_distances(np.array([[3.0, 0.0], [0.0, 5.0]]), np.zeros((1, 2)), 3.0)
+    assert edge[0] == math.inf
+    pose = Pose2(0.0, 0.1, 0.2)
+    s = seen(pose)
+    few = rng.uniform(-1.0, 1.0, (5, 2))
+    many = rng.uniform(-4.0, 4.0, (4000, 2))  # above the brute-force bound: the KD-tree
+    tree = cKDTree(s.points_odom)
+    for q in (few, many):
+        assert np.array_equal(s.clearance(q), tree.query(q, k=1, distance_upper_bound=3.0)[0])
+    assert s._tree is not None  # the large query built (and kept) the tree
