@@ -157,7 +157,8 @@ class LocalSafety:
             self._dirty = True
         if obs.cloud_base is not None:
             c = np.asarray(obs.cloud_base, dtype=np.float64).reshape(-1, 3)
-            c = c[np.isfinite(c).all(axis=1)]
+            # no separate finiteness pass (half the cost of a cloud): a NaN or infinite z
+            # fails the band, a NaN or infinite x or y the range (hypot is inf or NaN)
             band = (c[:, 2] >= cfg.min_height_m) & (c[:, 2] <= cfg.max_height_m)
             xy = c[band, :2]
             xy = xy[np.hypot(xy[:, 0], xy[:, 1]) <= cfg.range_m]

@@ -184,7 +184,20 @@ def test_stale_data_limits_the_speed_and_bad_points_are_dropped() -> None:
     assert s.data_age_s == pytest.approx(5.0)
     g = s.guard(0.4, 0.0, pose)
     assert g.v == pytest.approx(SafetyConfig().stale_speed_mps)
-    bad = np.array([[np.nan, 0.0, 0.5], [np.inf, 1.0, 0.5], [0.8, 0.0, 0.5]])
+    nan, inf = np.nan, np.inf
+    bad = np.array(
+        [
+            [nan, 0.0, 0.5],
+            [inf, 1.0, 0.5],
+            [0.8, 0.0, 0.5],  # the one good point
+            [0.5, nan, 0.5],
+            [-inf, nan, 0.5],
+            [0.6, 0.1, nan],
+            [0.6, 0.2, inf],
+            [0.6, 0.3, -inf],
+            [nan, nan, nan],
+        ]
+    )
     s3 = layer()
     s3.observe(
         Observation(0.0, pose, cloud_base=bad, scan=LaserScan(np.zeros(0), np.zeros(0), 0.1, 8.0))
