@@ -1,4 +1,5 @@
-"""Executive speed: tick overhead of the default tree; a 10-minute simulated mission.
+"""Executive speed: tick overhead of the default tree; the local safety layer's share of a
+tick; a 10-minute simulated mission.
 
 Run with ``make bench``. In the normal suite (``--benchmark-disable``) each benchmark runs
 once, shortened, so the suite stays fast; the figures are asserted only when benchmarking.
@@ -97,3 +98,54 @@ def test_bench_ten_minute_simulated_mission(benchmark, tmp_path: Path) -> None:
     assert r.collisions == 0
     if full:
         assert min(r.wall_time_s, cpu_s[-1]) <= 60.0  # issue 6
+
+
+def test_bench_safety_layer_tick(benchmark) -> None:
+    """The local safety layer's share of a tick (`behaviors.drive.DriveGuard`: the reading
+    taken in, the command checked) on the office simulator's own sensor data: 60 s of
+    readings (600 ticks: the lidar at 10 Hz, a depth frame at 2 Hz) recorded while the
+    robot drives under the guard (often steered: the office's first room), then fed again
+    to a fresh layer per round, which must command the same. With a KD-tree built per scan
+    (before the compiled nearest-point pass) a tick cost about 1.6 times as much."""
+    pytest.importorskip("mission.hardware.sim.robot")
+    from behaviors.drive import DriveGuard
+    from mission.hardware.sim.robot import SimRobot
+
+    cfg = AriadneConfig()
+
+    class _Mission:  # what DriveGuard reads of the mission
+        def __init__(self) -> None:
+            self.observation = None
+            self.cache: dict[str, object] = {}
+
+        def log(self, event: str, **fields: object) -> None:
+            pass
+
+    def layer(m: _Mission) -> DriveGuard:
+        return DriveGuard.for_mission(m, cfg)  # type: ignore[arg-type]
+
+    robot = SimRobot(cfg)
+    ticks = 600 if not benchmark.disabled else 60
+    mission = _Mission()
+    guard = layer(mission)
+    readings = []
+    for _ in range(ticks):
+        mission.observation = robot.read()
+        g = guard.guard(mission, 0.4, 0.15)  # type: ignore[arg-type]
+        assert g is not None
+        robot.command(g.v, g.w)
+        readings.append((mission.observation, g))
+        robot.step(0.1)
+    assert robot.collisions == 0
+
+    def replay() -> None:
+        m = _Mission()
+        again = layer(m)
+        for obs, want in readings:
+            m.observation = obs
+            got = again.guard(m, 0.4, 0.15)  # type: ignore[arg-type]
+            assert got == want  # the same layer on the same data: the same commands
+
+    benchmark.pedantic(replay, rounds=5 if not benchmark.disabled else 1, iterations=1)
+    if not benchmark.disabled:
+        benchmark.extra_info["ms_per_tick"] = 1e3 * benchmark.stats.stats.min / ticks
