@@ -9,6 +9,7 @@ of the whole (nested entries overlap their parents).
 
     .venv/bin/python scripts/mission_budget.py                     # make demo's mission
     .venv/bin/python scripts/mission_budget.py --tree explore_only --time 600   # make bench's
+    .venv/bin/python scripts/mission_budget.py --thread ...   # the mission thread's CPU only
 """
 
 from __future__ import annotations
@@ -45,7 +46,19 @@ ENTRIES = [
     ("behaviors.homing", "PlanPathHome.update"),
     ("behaviors.homing", "CheckPathConsistency.update"),
     ("behaviors.homing", "FollowPath.update"),
+    ("perception.octomap3d", "remove_floor"),
+    ("perception.octomap3d", "OctoMap3D._update_projection"),
+    ("mission.hardware.sim.robot", "SimRobot.cast_sensors"),
+    ("planning.safety", "LocalSafety.observe"),
+    ("planning.safety", "LocalSafety.guard"),
+    ("behaviors.maps", "clearance_for"),
+    ("behaviors.exploration", "Explore._select_goal"),
 ]
+
+
+#: the CPU clock of the accumulators: the process's (default) or, with ``--thread``, the
+#: mission thread's alone (the recorder's and sender's threads left out)
+_clock = time.process_time
 
 
 def _wrap(acc: dict[str, float], module: str, qualname: str) -> None:
@@ -57,11 +70,11 @@ def _wrap(acc: dict[str, float], module: str, qualname: str) -> None:
 
     @functools.wraps(fn)
     def timed(*args: Any, **kwargs: Any) -> Any:
-        c0 = time.process_time()
+        c0 = _clock()
         try:
             return fn(*args, **kwargs)
         finally:
-            acc[qualname] = acc.get(qualname, 0.0) + time.process_time() - c0
+            acc[qualname] = acc.get(qualname, 0.0) + _clock() - c0
 
     setattr(owner, name, timed)
     if module == "behaviors.maps":  # imported by name into the leaves' modules
@@ -77,8 +90,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--tree", default="default")
     ap.add_argument("--time", type=float, default=None, help="mission (and exploration) limit, s")
+    ap.add_argument(
+        "--thread", action="store_true", help="the mission thread's CPU time, not the process's"
+    )
     args = ap.parse_args()
-    c_start = time.process_time()
+    global _clock
+    if args.thread:
+        _clock = time.thread_time
+    c_start = _clock()
     acc: dict[str, float] = {}
     for module, qualname in ENTRIES:
         _wrap(acc, module, qualname)
@@ -102,7 +121,7 @@ def main() -> None:
             )
         )
         wall = time.perf_counter() - w0
-    total = time.process_time() - c_start
+    total = _clock() - c_start
     print(
         f"{r.outcome}: {r.mission_time_s:.1f} s mission, {r.keyframes} keyframes;"
         f" CPU {total:.1f} s (imports and start-up included), wall {wall:.1f} s"
