@@ -22,12 +22,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from perception.config import SlamConfig
 from perception.geometry import FloatArray, Pose2
 from perception.observation import LaserScan
+
+#: the rotation step of the fine pass of `correlative_search_peaks`, rad
+FINE_THETA_STEP_RAD = math.radians(0.5)
 
 
 def scan_points(scan: LaserScan, max_range_m: float | None = None) -> FloatArray:
@@ -454,6 +456,40 @@ def _correlative_scores(field: np.ndarray, cells: np.ndarray, offs: np.ndarray) 
     return out
 
 
+#: the likelihood field is evaluated out to this many sigmas from a target cell (beyond,
+#: exp(-0.5 * 6^2) ~ 1.5e-8: zero in the scores' float32 sums)
+_FIELD_SIGMAS = 6.0
+
+
+@njit(cache=True)
+def _likelihood_field(
+    cells: np.ndarray, nx: int, ny: int, resolution_m: float, sigma_m: float
+) -> np.ndarray:
+    """(nx, ny) float32 ``exp(-0.5 (d / sigma)^2)``, ``d`` the distance from a cell's centre
+    to the nearest of the target cells ``cells`` (K, 2), m: the values of a Euclidean
+    distance transform of the target cells, written only within `_FIELD_SIGMAS` sigmas of
+    each target cell (Olson 2009's lookup table, rasterised: its cost is the target's
+    points times a small kernel, not the search area's cells -- a local map with 30 m
+    returns spans ~500,000 cells at 0.1 m)."""
+    reach = math.ceil(_FIELD_SIGMAS * sigma_m / resolution_m)
+    w = 2 * reach + 1
+    kern = np.empty((w, w))
+    for a in range(w):
+        for b in range(w):
+            d2 = (a - reach) * (a - reach) + (b - reach) * (b - reach)
+            dist = math.sqrt(d2) * resolution_m
+            kern[a, b] = math.exp(-0.5 * (dist / sigma_m) ** 2)
+    field = np.zeros((nx, ny), dtype=np.float32)
+    for i in range(cells.shape[0]):
+        cx, cy = cells[i, 0], cells[i, 1]
+        for a in range(max(cx - reach, 0), min(cx + reach + 1, nx)):
+            for b in range(max(cy - reach, 0), min(cy + reach + 1, ny)):
+                v = np.float32(kern[a - cx + reach, b - cy + reach])
+                if v > field[a, b]:
+                    field[a, b] = v
+    return field
+
+
 def correlative_search(
     source: FloatArray,
     target_points: FloatArray,
@@ -497,10 +533,10 @@ def correlative_search(
     ok = np.all((cells >= 0) & (cells < shape), axis=1)
     if not ok.any():
         return init, 0.0
-    occ = np.ones(tuple(shape), dtype=bool)
-    occ[cells[ok, 0], cells[ok, 1]] = False
-    dist = ndimage.distance_transform_edt(occ) * resolution_m
-    field = np.exp(-0.5 * (dist / sigma_m) ** 2).astype(np.float32)
+    field = _likelihood_field(
+        np.ascontiguousarray(cells[ok], dtype=np.int64), int(shape[0]), int(shape[1]),
+        resolution_m, sigma_m,
+    )  # fmt: skip
     n_xy = round(search_xy_m / resolution_m)
     offs = np.arange(-n_xy, n_xy + 1)
     gx, gy = np.meshgrid(offs, offs, indexing="ij")
@@ -568,7 +604,7 @@ def correlative_search_peaks(
         2 * coarse,
         math.radians(2.0),
         resolution_m=0.1,
-        theta_step_rad=math.radians(0.5),
+        theta_step_rad=FINE_THETA_STEP_RAD,
         sigma_m=0.1,
     )
     second = res[2] if len(res) == 3 else 0.0

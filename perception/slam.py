@@ -46,6 +46,7 @@ from perception.errors import PerceptionError
 from perception.g2o_io import GraphEdge, PoseGraph2D, write_g2o
 from perception.geometry import FloatArray, Pose2
 from perception.scan_matching import (
+    FINE_THETA_STEP_RAD,
     MatchResult,
     MatchTarget,
     correlative_search_peaks,
@@ -70,6 +71,7 @@ class SlamStats:
     loop_closures_tried: int = 0
     loop_closures_accepted: int = 0
     loop_closures_rejected: int = 0
+    loop_closures_skipped: int = 0  # pairs rejected before, their estimate not moved since
     false_loop_closures: int = 0
     solver_failures: int = 0  # contained numerical failures of the optimiser (issue 22)
     loop_closures_dropped: int = 0  # by the containment
@@ -170,6 +172,8 @@ class PoseGraphSlam:
         # loop-closure targets at one estimate (`_loop_target`): key (version, nodes)
         self._targets: dict[int, tuple[FloatArray, MatchTarget | None]] = {}
         self._targets_key = (-1, -1)
+        # rejected loop-closure pairs (j, k) -> the relative estimate T_j_k they were tried at
+        self._rejected: dict[tuple[int, int], Pose2] = {}
 
     # --- read access --------------------------------------------------------------------
     def __len__(self) -> int:
@@ -574,12 +578,17 @@ class PoseGraphSlam:
         src = self._local_points(self._window(k, back_only=True), Tk)
         accepted = False
         for j in chosen:
-            self.stats.loop_closures_tried += 1
             Tj = self.pose(j)
+            init = Tj.between(Tk)
+            if self._rejected_at(j, k, init):
+                self.stats.loop_closures_skipped += 1
+                continue
+            self.stats.loop_closures_tried += 1
             tgt, target = self._loop_target(j)
             window = max(cfg.loop_closure_search_xy_m, float(radius[j]) - cfg.loop_closure_radius_m)
-            res, reason = self._verify(src, tgt, Tj.between(Tk), window, target)
+            res, reason = self._verify(src, tgt, init, window, target)
             if reason:
+                self._rejected[(j, k)] = init
                 self.stats.loop_closures_rejected += 1
                 self.stats.rejection_reasons[reason] = (
                     self.stats.rejection_reasons.get(reason, 0) + 1
@@ -596,6 +605,25 @@ class PoseGraphSlam:
             self.stats.loop_closures_accepted += 1
             accepted = True
         return accepted
+
+    def _rejected_at(self, j: int, k: int, init: Pose2) -> bool:
+        """Was the pair ``(j, k)`` rejected before at (nearly) this relative estimate?
+
+        The verification (`_verify`) is a function of the pair's relative estimate ``init``
+        and of the two local maps; re-running it where the estimate has not moved by more
+        than the finest resolution of the search (the scan thinning cell ``scan_voxel_m``
+        in translation, the fine correlative step of 0.5 degree in rotation) gives the
+        same answer at the same cost. The offline global passes (`close_loops_globally`)
+        otherwise re-verify every pair tried online or in the previous pass (FR079: 3,272
+        of 7,357 verifications, 4 of them accepted on the second try).
+        """
+        prev = self._rejected.get((j, k))
+        if prev is None:
+            return False
+        d = prev.between(init)
+        return (
+            math.hypot(d.x, d.y) < self.config.scan_voxel_m and abs(d.theta) < FINE_THETA_STEP_RAD
+        )
 
     def _loop_target(self, j: int) -> tuple[FloatArray, MatchTarget | None]:
         """The local map of node ``j``'s window in ``j``'s frame, and its match target
