@@ -34,6 +34,7 @@ import logging
 import math
 import re
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,6 +57,9 @@ from perception.scan_matching import (
 )
 
 log = logging.getLogger(__name__)
+
+#: loop-closure targets kept (`PoseGraphSlam._loop_target`; ~50 kB each)
+_TARGET_CACHE = 512
 
 
 class SolverFailure(PerceptionError):
@@ -169,9 +173,11 @@ class PoseGraphSlam:
         self._pending_events: list[dict[str, object]] = []  # not yet taken by pop_events
         self.version = 0
         self._last_lc_node = -(10**9)
-        # loop-closure targets at one estimate (`_loop_target`): key (version, nodes)
-        self._targets: dict[int, tuple[FloatArray, MatchTarget | None]] = {}
-        self._targets_key = (-1, -1)
+        # loop-closure targets (`_loop_target`): node -> (its window's poses, points, target),
+        # the most recently used last
+        self._targets: OrderedDict[int, tuple[FloatArray, FloatArray, MatchTarget | None]] = (
+            OrderedDict()
+        )
         # rejected loop-closure pairs (j, k) -> the relative estimate T_j_k they were tried at
         self._rejected: dict[tuple[int, int], Pose2] = {}
 
@@ -627,18 +633,27 @@ class PoseGraphSlam:
 
     def _loop_target(self, j: int) -> tuple[FloatArray, MatchTarget | None]:
         """The local map of node ``j``'s window in ``j``'s frame, and its match target
-        (``None`` below 20 points). Kept while the estimate stands: the offline global pass
-        (`close_loops_globally`) tries the same nodes for many later ones at one estimate."""
-        key = (self.version, len(self))
-        if self._targets_key != key:
-            self._targets.clear()
-            self._targets_key = key
+        (``None`` below 20 points).
+
+        Kept while the window's poses are unchanged (compared exactly: the local map is a
+        function of them): the offline global pass (`close_loops_globally`) tries the same
+        nodes for many later ones at one estimate, and online the keyframes of a revisit
+        try the same old nodes one after the other, whose poses an incremental update
+        without a loop closure leaves as they were. At most `_TARGET_CACHE` of them.
+        """
+        nodes = self._window(j)
+        poses = self._poses[nodes]
         hit = self._targets.get(j)
-        if hit is None:
-            tgt = self._local_points(self._window(j), self.pose(j))
-            hit = (tgt, MatchTarget.build(tgt) if tgt.shape[0] >= 20 else None)
-            self._targets[j] = hit
-        return hit
+        if hit is not None and hit[0].shape == poses.shape and np.array_equal(hit[0], poses):
+            self._targets.move_to_end(j)
+            return hit[1], hit[2]
+        tgt = self._local_points(nodes, self.pose(j))
+        target = MatchTarget.build(tgt) if tgt.shape[0] >= 20 else None
+        self._targets[j] = (poses.copy(), tgt, target)
+        self._targets.move_to_end(j)
+        if len(self._targets) > _TARGET_CACHE:
+            self._targets.popitem(last=False)
+        return tgt, target
 
     def _verify(
         self,
