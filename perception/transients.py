@@ -193,19 +193,20 @@ def transient_mask(
         cand = cand[np.abs(st[cand] - st[k]) > sep]
         if len(cand) < cfg.min_see_through_scans:
             continue
+        # 2. not confirmed by an endpoint of another time; tested first (the rules are a
+        # conjunction): a wall seen at other times is confirmed nearly everywhere, and the
+        # see-through count (the quadratic part: candidate scans x points) is then needed
+        # only for the few points left (FR079: ~10x less work, the same points removed)
+        confirmed = _confirmed(pts, st[k], keys, hashed, hashed_st, x0, y0, ny, cell, sep)
+        idx = np.flatnonzero(~confirmed)
+        if not len(idx):
+            continue
         # 1. seen through (compiled loop over candidate scans x points)
         through = _see_through_counts(
-            pts, P, cand, a0, step, count, R, rmax, cfg.see_through_margin_m
+            pts[idx], P, cand, a0, step, count, R, rmax, cfg.see_through_margin_m
         )
-        candidate = through >= cfg.min_see_through_scans
-        if not candidate.any():
-            continue
-        # 2. not confirmed by an endpoint of another time
-        idx = np.flatnonzero(candidate)
-        confirmed = _confirmed(
-            pts[idx], st[k], keys, hashed, hashed_st, x0, y0, ny, cell, sep
-        )  # fmt: skip
-        candidate[idx[confirmed]] = False
+        candidate = np.zeros(len(pts), dtype=bool)
+        candidate[idx] = through >= cfg.min_see_through_scans
         if not candidate.any():
             continue
         # 3. runs of beam-adjacent candidates, kept when longer than max_run_length_m
