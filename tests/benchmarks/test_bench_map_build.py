@@ -5,8 +5,9 @@ Targets (issue 16): ACES <= 20 s, FR079 <= 20 s; the time per scan in the last 1
 within 1.5x of the first 10 % (per-scan cost bounded whatever the map size). The benchmark
 reports, in ``extra_info``: total CPU s, the feed (SLAM per scan) and the finish (final batch,
 global loop closures, transient filter, registration of the scans between keyframes, files)
-apart, CPU ms per scan in each tenth of the log and the last/first
-ratio. It asserts only that the build is right (a speed target is a figure, not a test).
+apart, CPU ms per scan in each tenth of the log against the graph's size at the end of that
+tenth (keyframes; the per-scan cost should not follow it) and the last/first ratio. It asserts
+only that the build is right (a speed target is a figure, not a test).
 
     .venv/bin/python -m pytest tests/benchmarks/test_bench_map_build.py --benchmark-enable \\
         --benchmark-only -p no:xdist -s
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import bz2
 import itertools
+import json
 import time
 from pathlib import Path
 
@@ -66,6 +68,19 @@ def test_bench_map_build(benchmark, data_dir: Path, tmp_path: Path, name: str) -
     per_tenth = []
     for (n0, c0), (n1, c1) in itertools.pairwise(marks):
         per_tenth.append(round(1e3 * (c1 - c0) / max(n1 - n0, 1), 2))
+    # the graph's size at the end of each tenth: keyframes made up to that scan's stamp
+    from perception.logs import read_carmen
+
+    scan_stamps = [r.stamp_s for r in read_carmen(log).scans]
+    kf_stamps = sorted(
+        rec["stamp_s"]
+        for rec in map(
+            json.loads, (tmp_path / "out" / "keyframes" / "index.jsonl").read_text().splitlines()
+        )
+        if "stamp_s" in rec
+    )
+    kf_by_tenth = [sum(1 for t in kf_stamps if t <= scan_stamps[n1 - 1]) for (n1, _) in marks[1:]]
+    assert 0 < kf_by_tenth[-1] <= res.keyframes
     info = benchmark.extra_info
     info["cpu_s"] = round(stamps["total"], 1)
     info["feed_cpu_s"] = round(stamps["feed1"] - stamps["feed0"], 1)
@@ -73,5 +88,6 @@ def test_bench_map_build(benchmark, data_dir: Path, tmp_path: Path, name: str) -
     info["scans"] = res.scans_total
     info["keyframes"] = res.keyframes
     info["cpu_ms_per_scan_by_tenth"] = per_tenth
+    info["keyframes_by_tenth"] = kf_by_tenth
     info["last_over_first_tenth"] = round(per_tenth[-1] / per_tenth[0], 2) if per_tenth else None
     print(name, dict(info))

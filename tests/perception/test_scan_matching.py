@@ -159,3 +159,21 @@ def test_voxel_thin_is_the_cell_means_in_key_order(rng) -> None:
     want /= np.bincount(inv.ravel())[:, None]
     np.testing.assert_allclose(out, want, rtol=0, atol=1e-12)
     assert voxel_thin(np.zeros((0, 2)), 0.05).shape == (0, 2)
+
+
+def test_likelihood_field_is_the_distance_transforms_gaussian(rng) -> None:
+    """The rasterised field equals exp(-d^2 / 2 sigma^2) of scipy's Euclidean distance
+    transform of the target cells wherever that is above float32 noise (6 sigma)."""
+    from scipy import ndimage
+
+    from perception.scan_matching import _likelihood_field
+
+    for res, sigma in ((0.1, 0.1), (0.27, 0.27), (0.1, 0.25)):
+        cells = np.unique(rng.integers(0, 60, (80, 2)), axis=0)
+        occ = np.ones((60, 70), dtype=bool)
+        occ[cells[:, 0], cells[:, 1]] = False
+        dist = ndimage.distance_transform_edt(occ) * res
+        want = np.exp(-0.5 * (dist / sigma) ** 2).astype(np.float32)
+        got = _likelihood_field(cells.astype(np.int64), 60, 70, res, sigma)
+        assert got.dtype == np.float32 and got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=2e-8)

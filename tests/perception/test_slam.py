@@ -224,3 +224,44 @@ def test_loop_closures_only_between_keyframes_of_one_level(ring_run) -> None:
     other = flat.copy()
     other[lap:] = 1.3
     assert rerun(other) == 0
+
+
+def test_a_rejected_loop_closure_is_tried_again_only_when_its_estimate_moved(ring_run) -> None:
+    """A pair verified and rejected is skipped while its relative estimate stays within the
+    search's resolution (5 cm, 0.5 deg), tried again once it moves; accepted pairs and
+    their count are those of a run that verifies everything."""
+    from perception.geometry import Pose2
+
+    _, _, wm, _ = ring_run
+    slam = wm.slam
+    j, k = 0, len(slam) - 1
+    init = slam.pose(j).between(slam.pose(k))
+    slam._rejected[(j, k)] = init
+    assert slam._rejected_at(j, k, init)
+    assert slam._rejected_at(j, k, init @ Pose2(0.03, 0.0, 0.005))
+    assert not slam._rejected_at(j, k, init @ Pose2(0.06, 0.0, 0.0))
+    assert not slam._rejected_at(j, k, init @ Pose2(0.0, 0.0, 0.01))
+    assert not slam._rejected_at(j + 1, k, init)
+    del slam._rejected[(j, k)]
+
+
+def test_loop_targets_are_rebuilt_when_their_poses_move(ring_run) -> None:
+    """A cached loop-closure target is the local map at the poses it was built at: reused
+    while they are unchanged, rebuilt (the same as a fresh one) once one moves."""
+    _, _, wm, _ = ring_run
+    slam = wm.slam
+    j = 10
+    tgt, target = slam._loop_target(j)
+    again, target2 = slam._loop_target(j)
+    assert again is tgt and target2 is target
+    saved = slam._poses.copy()
+    try:
+        slam._poses[j + 1, 0] += 0.2  # a neighbour in j's window moves
+        moved, _ = slam._loop_target(j)
+        fresh = slam._local_points(slam._window(j), slam.pose(j))
+        assert moved is not tgt
+        np.testing.assert_array_equal(moved, fresh)
+        assert not np.array_equal(moved, tgt)
+    finally:
+        slam._poses = saved
+        slam._targets.clear()
