@@ -308,23 +308,109 @@ class MatchTarget:
 
     @classmethod
     def build(cls, points: FloatArray, k: int = 6) -> MatchTarget:
-        """Normals by PCA of the ``k`` nearest neighbours (smallest eigenvector)."""
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        """Normals by PCA of the ``k`` nearest neighbours (smallest eigenvector).
+
+        The neighbours come from the bucket grid ICP uses (`_knn_covariances`, cells of
+        the default correspondence gate), which is kept for it."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
         tree = cKDTree(pts)
         n = pts.shape[0]
         if n < 3:
             return cls(pts, np.tile([1.0, 0.0], (n, 1)), tree)
-        kk = min(k, n)
-        _, idx = tree.query(pts, k=kk)
-        nb = pts[idx]  # (N, k, 2)
-        d = nb - nb.mean(axis=1, keepdims=True)
-        cxx = (d[..., 0] ** 2).sum(1)
-        cyy = (d[..., 1] ** 2).sum(1)
-        cxy = (d[..., 0] * d[..., 1]).sum(1)
-        # angle of the principal axis; the normal is perpendicular to it
+        grid = _BucketGrid.build(pts, _KNN_CELL_M)
+        cov = _knn_covariances(
+            pts, grid.origin, grid.cell_m, grid.nx, grid.ny, grid.start, grid.order, min(k, n)
+        )
+        cxx, cyy, cxy = cov[:, 0], cov[:, 1], cov[:, 2]
+        # angle of the principal axis; the normal is perpendicular to it (NumPy's arctan2,
+        # sin and cos, as before the neighbours were found in the grid: the same bits)
         phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
         normals = np.column_stack([-np.sin(phi), np.cos(phi)])
-        return cls(pts, normals, tree)
+        return cls(pts, normals, tree, grid)
+
+
+#: cell of the bucket grid `MatchTarget.build` finds neighbours in and leaves for ICP, m (the
+#: default correspondence gate, ``slam.scan_match_max_correspondence_m``)
+_KNN_CELL_M = 0.3
+
+
+@njit(cache=True)
+def _knn_covariances(
+    pts: np.ndarray, origin: np.ndarray, cell: float, nx: int, ny: int, start: np.ndarray,
+    order: np.ndarray, k: int,
+) -> np.ndarray:  # fmt: skip
+    """(N, 3) ``[sxx, syy, sxy]``: the scatter of each point's ``k`` nearest neighbours in
+    ``pts`` (N, 2) (itself included) about their mean, the neighbours found exactly on the
+    bucket grid by growing square rings of cells until none nearer can remain outside,
+    nearest first, each sum in that order (as NumPy sums the KD-tree's answer)."""
+    n = pts.shape[0]
+    out = np.empty((n, 3))
+    bd = np.empty(k)
+    bj = np.empty(k, dtype=np.int64)
+    for i in range(n):
+        px, py = pts[i, 0], pts[i, 1]
+        cx = min(max(int((px - origin[0]) / cell), 0), nx - 1)
+        cy = min(max(int((py - origin[1]) / cell), 0), ny - 1)
+        m = 0
+        r = 0
+        while True:
+            for ix in range(cx - r, cx + r + 1):
+                if ix < 0 or ix >= nx:
+                    continue
+                edge_x = ix == cx - r or ix == cx + r
+                step = 1 if edge_x else 2 * r
+                for iy in range(cy - r, cy + r + 1, max(step, 1)):
+                    if iy < 0 or iy >= ny:
+                        continue
+                    c = ix * ny + iy
+                    for q in range(start[c], start[c + 1]):
+                        j = order[q]
+                        dx = pts[j, 0] - px
+                        dy = pts[j, 1] - py
+                        d2 = dx * dx + dy * dy
+                        if m == k and d2 >= bd[k - 1]:
+                            continue
+                        # insertion into the sorted k best (ties: the lower index first)
+                        p = m if m < k else k - 1
+                        while p > 0 and (bd[p - 1] > d2 or (bd[p - 1] == d2 and bj[p - 1] > j)):
+                            if p < k:
+                                bd[p] = bd[p - 1]
+                                bj[p] = bj[p - 1]
+                            p -= 1
+                        bd[p] = d2
+                        bj[p] = j
+                        if m < k:
+                            m += 1
+            # every point outside the rings searched is at least this far
+            lo_x = px - (origin[0] + (cx - r) * cell)
+            hi_x = origin[0] + (cx + r + 1) * cell - px
+            lo_y = py - (origin[1] + (cy - r) * cell)
+            hi_y = origin[1] + (cy + r + 1) * cell - py
+            reach = min(min(lo_x, hi_x), min(lo_y, hi_y))
+            covered = cx - r <= 0 and cy - r <= 0 and cx + r >= nx - 1 and cy + r >= ny - 1
+            if covered or (m == k and reach > 0 and bd[k - 1] <= reach * reach):
+                break
+            r += 1
+        mx = 0.0
+        my = 0.0
+        for a in range(m):
+            mx += pts[bj[a], 0]
+            my += pts[bj[a], 1]
+        mx /= m
+        my /= m
+        cxx = 0.0
+        cyy = 0.0
+        cxy = 0.0
+        for a in range(m):
+            dx = pts[bj[a], 0] - mx
+            dy = pts[bj[a], 1] - my
+            cxx += dx * dx
+            cyy += dy * dy
+            cxy += dx * dy
+        out[i, 0] = cxx
+        out[i, 1] = cyy
+        out[i, 2] = cxy
+    return out
 
 
 @dataclass(slots=True)

@@ -177,3 +177,20 @@ def test_likelihood_field_is_the_distance_transforms_gaussian(rng) -> None:
         got = _likelihood_field(cells.astype(np.int64), 60, 70, res, sigma)
         assert got.dtype == np.float32 and got.shape == want.shape
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=2e-8)
+
+
+def test_target_normals_are_the_kd_trees_pca(rng) -> None:
+    """MatchTarget's normals (neighbours from its bucket grid) are bit for bit those of the
+    PCA of scipy's k nearest neighbours, on wall-like, clustered and sparse point sets."""
+    from scipy.spatial import cKDTree
+
+    wall = np.column_stack([np.linspace(0, 4, 80), 0.01 * rng.standard_normal(80)])
+    sets = [wall, rng.random((300, 2)) * 0.05, rng.random((40, 2)) * 50.0, rng.random((4, 2))]
+    for pts in sets:
+        _, idx = cKDTree(pts).query(pts, k=min(6, len(pts)))
+        nb = pts[idx]
+        d = nb - nb.mean(axis=1, keepdims=True)
+        cxx, cyy = (d[..., 0] ** 2).sum(1), (d[..., 1] ** 2).sum(1)
+        phi = 0.5 * np.arctan2(2 * (d[..., 0] * d[..., 1]).sum(1), cxx - cyy)
+        want = np.column_stack([-np.sin(phi), np.cos(phi)])
+        np.testing.assert_array_equal(MatchTarget.build(pts).normals, want)
