@@ -526,19 +526,32 @@ def _correlative_scores(field: np.ndarray, cells: np.ndarray, offs: np.ndarray) 
     """``scores[t, a * O + b] = sum_i field[cells[t, i] + (offs[a], offs[b])]``: (T, N, 2)
     cells of the rotated source points, (O,) offsets per axis -> (T, O * O), the offsets in
     ``meshgrid(offs, offs, indexing="ij")`` order. The offset loop is innermost, so each
-    point reads a contiguous run of the field (vectorised); each score still sums its
-    points in source order (the same sums as one offset at a time)."""
+    point reads a contiguous run of the field (vectorised: consecutive offsets, as the
+    search's are, are read and added as slices); each score still sums its points in
+    source order (the same sums as one offset at a time)."""
     n_t, n_p, n_o = cells.shape[0], cells.shape[1], offs.size
     out = np.zeros((n_t, n_o * n_o))
+    if n_o == 0:
+        return out
+    consecutive = offs[n_o - 1] - offs[0] == n_o - 1
+    for a in range(1, n_o):
+        consecutive = consecutive and offs[a] == offs[a - 1] + 1
+    o0 = offs[0]
     for t in range(n_t):
         row = out[t]
         for i in range(n_p):
             cx, cy = cells[t, i, 0], cells[t, i, 1]
             for a in range(n_o):
-                col = field[cx + offs[a]]
-                base = a * n_o
-                for b in range(n_o):
-                    row[base + b] += col[cy + offs[b]]
+                if consecutive:
+                    col = field[cx + offs[a], cy + o0 : cy + o0 + n_o]
+                    dst = row[a * n_o : (a + 1) * n_o]
+                    for b in range(n_o):
+                        dst[b] += col[b]
+                else:
+                    full = field[cx + offs[a]]
+                    base = a * n_o
+                    for b in range(n_o):
+                        row[base + b] += full[cy + offs[b]]
     return out
 
 

@@ -139,14 +139,17 @@ def test_correlative_scores_sum_every_offset(rng) -> None:
     from perception.scan_matching import _correlative_scores
 
     field = rng.random((40, 50)).astype(np.float32)
-    offs = np.arange(-3, 4)
     cells = rng.integers(3, 36, (4, 25, 2))
-    got = _correlative_scores(field, cells, offs)
-    gx, gy = np.meshgrid(offs, offs, indexing="ij")
-    for t in range(4):
-        for o, (dx, dy) in enumerate(zip(gx.ravel(), gy.ravel(), strict=True)):
-            want = sum(float(field[cx + dx, cy + dy]) for cx, cy in cells[t])
-            assert got[t, o] == pytest.approx(want, rel=1e-12)
+    # the search's consecutive offsets (read as slices) and any others
+    for offs in (np.arange(-3, 4), np.array([-3, -1, 0, 2])):
+        got = _correlative_scores(field, cells, offs)
+        gx, gy = np.meshgrid(offs, offs, indexing="ij")
+        for t in range(4):
+            for o, (dx, dy) in enumerate(zip(gx.ravel(), gy.ravel(), strict=True)):
+                want = 0.0
+                for cx, cy in cells[t]:  # in source order: the same float sums
+                    want += float(field[cx + dx, cy + dy])
+                assert got[t, o] == want
 
 
 def test_voxel_thin_is_the_cell_means_in_key_order(rng) -> None:
