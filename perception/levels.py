@@ -21,7 +21,7 @@ underpass below a gallery). `LevelMap` therefore keeps, besides the OctoMap:
 
 1. which floor of each column belongs to the robot's level: a Dijkstra over the columns
    from the robot's, stepping to a neighbour's floor when it lies within ``step_height_m``
-   of the current one (the tracks climb it), cost = distance + 10 x the height change, so
+   of the current one (the tracks climb it), cost = distance + `CLIMB_COST` x the height change, so
    at an overlap the floor reached with less climbing wins (below a gallery the
    underpass, on the gallery the gallery); past the level's last known floor, where a
    column holds nothing or only floors of a lower level seen from below, the Dijkstra
@@ -83,6 +83,12 @@ GROW_MARGIN_M = 8.0
 #: viewpoint at least this high above the level's floor (from up here, over the edge);
 #: a floor seen only from below may lie under a floor of this level not yet seen
 EYE_ABOVE_M = 0.2
+#: the Dijkstra's cost of a metre of height change, in columns of distance: at an overlap
+#: (a gallery over a corridor) the floor reached with less climbing is the robot's level,
+#: whatever the detour (depth-camera paper III-D: the projection at the robot's *current
+#: height*); at 10 a 1.2 m climb cost a 1.2 m detour and from the foot of a ramp the gallery
+#: could win a column of the corridor under it, its wall then standing in the corridor
+CLIMB_COST = 100.0
 #: columns the projection keeps for the robot's level past its last known floor (unknown),
 #: so that where a lower level reached the long way round lies under a floor of this level
 #: not seen yet, the gap stays a frontier (module docstring)
@@ -134,6 +140,28 @@ def classify_floor(
     n[flip] *= -1.0
     nz = n @ np.asarray(R_map_base)[2, :]  # z of the normals in the gravity frame
     return pts, nz >= normal_min_z, inverse
+
+
+def floor_level(
+    points: FloatArray, floor_points: FloatArray, clearance_m: float, radius_m: float
+) -> NDArray[np.bool_]:
+    """(N,) which of the non-floor ``points`` (N, 3) of one cloud lie near a floor point of
+    the same cloud ``floor_points`` (M, 3): within the ellipsoid of semi-axes ``radius_m``
+    in plan and ``clearance_m`` in height (map frame, m). Floor-level returns whose normal was not told as floor (the rim of
+    a floor patch seen at grazing range, a few points around a bump), not obstacles.
+
+    Judged within one cloud (one keyframe, map frame): the heights are relative to the floor
+    the same beams saw, free of the odometry's height drift that separates floors seen at
+    different times (a floor-level point compared with the floor mapped from the other end
+    of a corridor would stand above the clearance)."""
+    if points.shape[0] == 0 or floor_points.shape[0] == 0:
+        return np.zeros(points.shape[0], dtype=bool)
+    from scipy.spatial import cKDTree
+
+    scale = np.array([1.0, 1.0, radius_m / max(clearance_m, 1e-6)])
+    tree = cKDTree(np.asarray(floor_points) * scale)
+    d, _ = tree.query(np.asarray(points) * scale, k=1, distance_upper_bound=radius_m)
+    return np.asarray(np.isfinite(d))
 
 
 @njit(cache=True)
@@ -300,7 +328,10 @@ def _occupancy(  # type: ignore[no-untyped-def]
     out = np.full((h, w), -1, dtype=np.int8)
     occ = np.zeros((h, w), dtype=np.bool_)
     # a short gap of the level between its floors on both sides (the cameras' blind zone
-    # in front of the robot, which it never sees from close by) is floor
+    # in front of the robot, which it never sees from close by) is floor, at the height
+    # interpolated between the two sides: they were often seen at different times, with
+    # different odometry height drift, and the height carried from one side would make a
+    # step (or put floor-level clutter above the clearance) where the other side begins
     A = A.copy()
     for r in range(h):
         for c in range(w):
@@ -309,6 +340,8 @@ def _occupancy(  # type: ignore[no-untyped-def]
                 continue
             for dr, dc in ((0, 1), (1, 0)):
                 ok = 0
+                zs = 0.0
+                ks = 0.0
                 for sgn in (-1, 1):
                     for k in range(1, gap + 1):
                         rr = r + sgn * k * dr
@@ -319,9 +352,14 @@ def _occupancy(  # type: ignore[no-untyped-def]
                         if not np.isnan(b):
                             if abs(b - z) <= step * k:
                                 ok += 1
+                                # weight of a side: the other side's distance
+                                zs = b if ok == 1 else zs
+                                ks = k if ok == 1 else ks
+                                if ok == 2:
+                                    zs = zs + (b - zs) * ks / (ks + k)
                             break
                 if ok == 2:
-                    A[r, c] = z
+                    A[r, c] = zs
                     break
     # between neighbouring floors of the level more than a step apart, the one further from
     # the robot is not on its level: a wall if it is higher, a drop-off if it is lower and
@@ -348,36 +386,51 @@ def _occupancy(  # type: ignore[no-untyped-def]
                         occ[rr, cc] = True
                     else:
                         level[rr, cc] = np.nan
-    # the level's floor for columns without one (walls): nearest assigned, `fill` rounds
-    ext = level.copy()
+    # the level's floor for columns without one (walls): nearest assigned, `fill` rounds;
+    # where the neighbours' floors are more than a step apart (a wall between a gallery and
+    # the corridor below it) the lowest and the highest are kept apart, not averaged: an
+    # average half-way up would put the gallery's slab into the robot's height band
+    lo = level.copy()
+    hi = level.copy()
     for _ in range(fill):
-        nxt = ext.copy()
+        nlo = lo.copy()
+        nhi = hi.copy()
         for r in range(h):
             for c in range(w):
-                if not np.isnan(ext[r, c]):
+                if not np.isnan(lo[r, c]):
                     continue
                 s = 0.0
                 n = 0
+                vmin = np.inf
+                vmax = -np.inf
+                split = False
                 for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
                     rr = r + dr
                     cc = c + dc
-                    if 0 <= rr < h and 0 <= cc < w and not np.isnan(ext[rr, cc]):
-                        s += ext[rr, cc]
+                    if 0 <= rr < h and 0 <= cc < w and not np.isnan(lo[rr, cc]):
+                        s += lo[rr, cc]
                         n += 1
+                        vmin = min(vmin, lo[rr, cc])
+                        vmax = max(vmax, hi[rr, cc])
+                        split = split or hi[rr, cc] != lo[rr, cc]
                 if n > 0:
-                    nxt[r, c] = s / n
-        ext = nxt
+                    if split or vmax - vmin > step:
+                        nlo[r, c] = vmin
+                        nhi[r, c] = vmax
+                    else:
+                        nlo[r, c] = s / n
+                        nhi[r, c] = s / n
+        lo = nlo
+        hi = nhi
     for i in range(obs_rc.shape[0]):
         r = obs_rc[i, 0]
         c = obs_rc[i, 1]
-        if r < 0 or r >= h or c < 0 or c >= w:
+        if r < 0 or r >= h or c < 0 or c >= w or np.isnan(lo[r, c]):
             continue
-        a = ext[r, c]
-        if np.isnan(a):
-            continue
-        dz = obs_z[i] - a
-        if dz > clear and dz <= robot_h:
-            occ[r, c] = True
+        for a in (lo[r, c], hi[r, c]):
+            dz = obs_z[i] - a
+            if dz > clear and dz <= robot_h:
+                occ[r, c] = True
     for r in range(h):
         for c in range(w):
             a = level[r, c]
@@ -429,7 +482,9 @@ def _occupancy(  # type: ignore[no-untyped-def]
             if gx * gx + gy * gy > max_tan * max_tan:
                 occ[r, c] = True
             # a neighbour whose floors are all of other heights: a wall or step up, or a
-            # drop-off seen from up here; unknown otherwise
+            # drop-off seen from up here; unknown otherwise. A floor within a step of this
+            # one is not of another height: the column was claimed by another level's
+            # virtual continuation (a gallery's, over an underpass) and stays unknown
             for dr in (-1, 0, 1):
                 for dc in (-1, 0, 1):
                     if dr == 0 and dc == 0:
@@ -440,7 +495,9 @@ def _occupancy(  # type: ignore[no-untyped-def]
                         continue
                     for k in range(k_slots):
                         m = mean[rr, cc, k]
-                        if np.isnan(m):
+                        if np.isnan(m) or abs(m - a) <= step * (
+                            1.4142135623730951 if dr and dc else 1.0
+                        ):
                             continue
                         if m > a or _seen_from(view, rr, cc, k, a + eye):
                             occ[rr, cc] = True
@@ -649,7 +706,11 @@ class LevelMap:
         )  # fmt: skip
         self._dirty_inner = True
         self._add_floor(pm[floor], camera=True, view_z=float(origin[2]))
-        self._obstacles = self._requery(self._obstacles, pm[~floor], pm, origin)
+        hits = pm[~floor]
+        hits = hits[
+            ~floor_level(hits, pm[floor], self.config.obstacle_clearance_m, 2 * self.resolution_m)
+        ]
+        self._obstacles = self._requery(self._obstacles, hits, pm, origin)
         self._occupied = self._requery(self._occupied, pm, pm, origin)
         self.clouds_inserted += 1
         self.version += 1
@@ -749,7 +810,7 @@ class LevelMap:
         z0 = self.floor_under(x, y, z, within_m=0.3)
         z0 = z if math.isnan(z0) else z0
         A, carried, dist, slot = _assign_floors(
-            mean, self._view, int(r0), int(c0), float(z0), cfg.step_height_m, 10.0,
+            mean, self._view, int(r0), int(c0), float(z0), cfg.step_height_m, CLIMB_COST,
             EYE_ABOVE_M, VIRTUAL_COLUMNS, 1.5,
         )  # fmt: skip
         keys = self._obstacles
