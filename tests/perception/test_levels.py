@@ -180,3 +180,50 @@ def test_a_short_unseen_gap_between_floors_of_a_level_is_floor() -> None:
         # beyond the gap the floor is the level's (reached through it) or, past the 1 m the
         # level is carried over unknown columns, not known to be
         assert _value(lm, (1.0, 0.75, 0.0), (6.0, 0.75)) == (FREE if gap < 1.0 else UNKNOWN)
+
+
+def _free_width(lm: LevelMap, robot: tuple[float, float, float], y: float) -> float:
+    """The widest run of free cells across the corridor (x 0-1.4 m) at ``y``, m, in the
+    projection from ``robot``."""
+    g = lm.project(np.array(robot)).grid
+    cells = g.world_to_cell(np.array([[x, y] for x in np.arange(0.05, 1.4, 0.1)]))
+    run = best = 0
+    for r, c in cells:
+        run = run + 1 if g.data[r, c] == FREE else 0
+        best = max(best, run)
+    return best * g.resolution_m
+
+
+def test_a_seam_between_floors_seen_with_different_height_drift_is_not_a_wall() -> None:
+    # a corridor mapped from both ends: from the south at the true height, from the north
+    # after a loop with the odometry 0.08 m low; between them the cameras' blind zone; at the
+    # rim of the south patch a few floor-level returns whose normals were not told as floor
+    lm = LevelMap(MappingConfig())
+    south, north = plane(0.0, 1.4, 0.0, 4.6, 0.0), plane(0.0, 1.4, 5.2, 9.0, -0.08)
+    rim = plane(0.0, 1.4, 4.6, 4.8, 0.04)  # 4 cm up: within the clearance of its own floor
+    box = plane(0.3, 0.5, 3.0, 3.2, 0.33)  # a box 0.33 m tall: an obstacle
+    pts = np.vstack([south, rim, box])
+    floor = np.r_[np.ones(len(south), bool), np.zeros(len(rim) + len(box), bool)]
+    # one cloud from the camera 0.4 m up at (0.7, 1.0), in the base frame
+    base = Pose3(0.7, 1.0, 0.0)
+    lm.insert_classified(base, pts - [0.7, 1.0, 0.0], floor, np.array([0.0, 0.0, 0.4]))
+    lm._add_floor(north, camera=True, view_z=0.32)
+    robot = (0.7, 7.0, -0.08)  # back on the north patch, its odometry 8 cm low
+    for y in (4.65, 4.75, 4.85, 4.95, 5.05, 5.15):  # the rim, the gap: floor, not a wall
+        assert _free_width(lm, robot, y) == pytest.approx(1.4), y
+    g = lm.project(np.array(robot)).grid
+    rc = g.world_to_cell(np.array([[0.4, 3.1]]))[0]
+    assert g.data[rc[0], rc[1]] == OCCUPIED  # the box still is one
+
+
+def test_at_an_overlap_the_floor_reached_with_less_climbing_is_the_level() -> None:
+    # at the foot of the ramp the deck and its bridge are 10 m away up the ramp, the corridor
+    # under the bridge 15 m away along the lower floor: the corridor is the robot's level
+    # there (the bridge's walls are not in its way)
+    lm = _scene()
+    foot = (8.0, 1.0, 0.0)
+    proj = lm.project(np.array(foot))
+    rc = proj.grid.world_to_cell(np.array([[15.0, 4.0], [14.05, 4.0]]))
+    assert proj.floor_m[rc[0, 0], rc[0, 1]] == pytest.approx(0.0, abs=1e-9)
+    assert proj.grid.data[rc[0, 0], rc[0, 1]] == FREE
+    assert proj.grid.data[rc[1, 0], rc[1, 1]] == FREE  # under the bridge's west edge
