@@ -58,6 +58,11 @@ def effective_config(options: RunOptions) -> AriadneConfig:
     base = load_config(options.config_path)
     faults = [*base.simulator.faults, *options.faults] if options.faults else None
     explore = options.explore_time_s
+    if explore is None and "explore_time_s" not in base.executive.model_fields_set:
+        # a world that needs more than the default budget declares its own
+        from mission.hardware.sim.world import world_explore_time_s
+
+        explore = world_explore_time_s(options.world or base.simulator.world)
     extra = overrides(
         options.world,
         None if options.seed is None else int(options.seed),

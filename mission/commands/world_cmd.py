@@ -19,21 +19,31 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """List the world generators."""
         from mission.commands.common import print_json
-        from mission.hardware.sim.world import WORLD_GENERATORS, generator_options
+        from mission.hardware.sim.world import (
+            WORLD_GENERATORS,
+            generator_options,
+            world_explore_time_s,
+        )
 
         rows = {
             name: (fn.__doc__ or "").strip().splitlines()[0]
             for name, fn in WORLD_GENERATORS.items()
         }
         options = {name: generator_options(name) for name in WORLD_GENERATORS}
+        budgets = {name: world_explore_time_s(name) for name in WORLD_GENERATORS}
         if json_out:
-            print_json({"generators": rows, "options": options})
+            print_json({"generators": rows, "options": options, "explore_time_s": budgets})
             return
         for name, doc in rows.items():
             typer.echo(f"{name:10s} {doc}")
             if options[name]:
                 opts = ":".join(f"{k}={v}" for k, v in options[name].items())
                 typer.echo(f"{'':10s} options (defaults): {name}:{opts}")
+            if budgets[name] is not None:
+                typer.echo(
+                    f"{'':10s} exploration budget: {budgets[name]:g} s"
+                    " (when the configuration and --explore-time set none)"
+                )
         typer.echo(
             "or a ROS map_server YAML file (image, resolution, origin, wall_height_m, start),"
             " or a multi-level YAML (levels: one image per level, floor and headroom)"

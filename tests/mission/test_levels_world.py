@@ -239,3 +239,19 @@ def test_world_show_and_save_levels(capsys: pytest.CaptureFixture[str], tmp_path
     assert main(["world", "save", "levels", "--seed", "2", "--out", str(tmp_path / "s")]) == 0
     path = capsys.readouterr().out.strip()
     assert load_world(path).terrain is not None
+
+
+def test_the_levels_world_declares_its_exploration_budget(tmp_path: Path) -> None:
+    # two floors do not fit the default 300 s: the generator's budget applies unless the
+    # configuration or --explore-time sets one
+    from mission.runner import RunOptions, effective_config
+
+    def budget(world: str, **kw: object) -> float:
+        return effective_config(RunOptions(world=world, seed=1, **kw)).executive.explore_time_s  # type: ignore[arg-type]
+
+    assert budget("levels") == 900.0 and budget("levels:incline=12") == 900.0
+    assert budget("levels", explore_time_s=60.0) == 60.0
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("executive:\n  explore_time_s: 300\n")
+    assert budget("levels", config_path=cfg) == 300.0
+    assert budget("office") == 300.0  # one floor: the configuration's default

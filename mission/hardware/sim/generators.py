@@ -592,3 +592,10 @@ GENERATORS: dict[str, Callable[..., World]] = {
     "tunnels": tunnels,
     "levels": _levels,
 }
+
+#: exploration budgets (s) of the generators whose worlds need more than the configuration's
+#: default (`executive.explore_time_s`, 300 s, sized for one floor); used when neither the
+#: configuration nor ``--explore-time`` sets one, shown by ``ariadne world list``. A
+#: `levels` world is two floors, ~240 m^2 of corridors and rooms joined by one ramp, ~200 m
+#: of driving at 0.4 m/s to see both (README, Worlds with height: what the campaign took)
+EXPLORE_TIME_S: dict[str, float] = {"levels": 900.0}

@@ -251,6 +251,14 @@ def generator_options(name: str) -> dict[str, Any]:
     }
 
 
+def world_explore_time_s(spec: str) -> float | None:
+    """The exploration budget (s) generator world ``spec`` declares
+    (`generators.EXPLORE_TIME_S`), None for files and for generators that declare none."""
+    from mission.hardware.sim.generators import EXPLORE_TIME_S
+
+    return EXPLORE_TIME_S.get(spec.split(":", 1)[0])
+
+
 def parse_world_spec(spec: str) -> tuple[str, dict[str, Any]] | None:
     """``"tunnels:width=0.9"`` -> ``("tunnels", {"width": 0.9})``; None for a file path.
 
