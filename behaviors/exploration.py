@@ -128,15 +128,23 @@ class Explore(AriadneBehaviour[ExploreParams]):
             return None
         home = self.mission.start_pose
         levels = getattr(self.world, "levels", None) is not None
-        if levels:  # the blacklist of the level the robot is on (planning.level_frontiers)
-            self._level_memory.own_blacklist(self._explorer.blacklist, float(self.world.pose3().z))
-        # on levels progress counts along the path (to another level it winds round)
+        if levels:  # the blacklist of the level shown (planning.level_frontiers)
+            project = getattr(self.world, "level_projection", None)
+            proj = None if project is None else project()
+            self._level_memory.own_blacklist(
+                self._explorer.blacklist,
+                float(self.world.pose3().z),
+                None if proj is None else proj.floor_at,
+            )
+        # on levels progress counts along the path (to another level it winds round), and
+        # a frontier receding down a corridor ahead of the robot is progress
         along = None
         if levels and self._follower.path_xy is not None and not self._follower.done:
             along = float(self._follower.remaining_m)
         goal = self._explorer.next_goal(
-            grid, costmap, origin, now, (home.x, home.y), goal_path_m=along
-        )
+            grid, costmap, origin, now, (home.x, home.y), goal_path_m=along,
+            receding_progress=levels,
+        )  # fmt: skip
         if levels:
             goal = self._other_levels(goal, costmap, origin)
         if goal is None:

@@ -238,7 +238,7 @@ def _merge_floors(zsum, cnt, cam, view, rc, z, n, tol, cap, camera, only_empty, 
 
 
 @njit(cache=True)
-def _assign_floors(mean, view, r0, c0, z0, step, w_z, eye, v_max, v_cost):  # type: ignore[no-untyped-def]
+def _assign_floors(mean, view, r0, c0, z0, step, w_z, eye, v_max, v_cost, overhead):  # type: ignore[no-untyped-def]
     # Dijkstra over the columns from (r0, c0) (module docstring, step 1): the level's floor
     # height per column (NaN on virtual ones), the height carried into the virtual
     # continuation (unknown to the level, NaN elsewhere), the path cost and the slot (-1:
@@ -280,8 +280,11 @@ def _assign_floors(mean, view, r0, c0, z0, step, w_z, eye, v_max, v_cost):  # ty
                     if dz <= bd:
                         bd = dz
                         best = k
-                    elif m > a or view[nr, nc, k] >= a + eye:
-                        blocked = True  # a step up, or a drop-off seen from up here
+                    elif (m > a and m <= a + overhead) or (m < a and view[nr, nc, k] >= a + eye):
+                        # a step up, or a drop-off seen from up here; a floor more than the
+                        # robot's height above is overhead (the gallery over an underpass):
+                        # this level's floor under it is simply not seen yet
+                        blocked = True
                 if best >= 0:
                     nd = d + ds + w_z * bd
                     if nd < dist[nr, nc]:
@@ -499,7 +502,9 @@ def _occupancy(  # type: ignore[no-untyped-def]
                             1.4142135623730951 if dr and dc else 1.0
                         ):
                             continue
-                        if m > a or _seen_from(view, rr, cc, k, a + eye):
+                        if (m > a and m <= a + robot_h) or (
+                            m < a and _seen_from(view, rr, cc, k, a + eye)
+                        ):
                             occ[rr, cc] = True
                             break
     for r in range(h):
@@ -524,14 +529,32 @@ class LevelProjection:
     floor_m: FloatArray
     robot_floor_m: float
 
+    def floor_at(self, xy: tuple[float, float]) -> float:
+        """The level's floor height in the column of ``xy`` (map frame, m); NaN outside
+        the grid or where the column holds no floor of the level."""
+        rc = self.grid.world_to_cell(np.asarray(xy, dtype=np.float64).reshape(1, 2))
+        if not bool(self.grid.in_bounds(rc)[0]):
+            return math.nan
+        return float(self.floor_m[rc[0, 0], rc[0, 1]])
+
 
 def on_level(
-    projection: LevelProjection, xy: FloatArray, z_m: FloatArray, band_m: float
+    projection: LevelProjection,
+    xy: FloatArray,
+    z_m: FloatArray,
+    band_m: float,
+    radius_m: float = 0.0,
 ) -> NDArray[np.bool_]:
     """Which of the points ``xy`` (N, 2) at heights ``z_m`` (N,) stand on the level of
     ``projection``: within ``band_m`` of its floor in their column (map frame, m). False
     outside the grid and where the column holds no floor of the level (a point under a
-    gallery is not on the gallery's level, whose walls stand above it)."""
+    gallery is not on the gallery's level, whose walls stand above it).
+
+    With ``radius_m`` > 0 also every column of the level within ``radius_m`` must be within
+    ``band_m``: next to where the projection passes from one level to another (the columns
+    of a gallery over a corridor that the projection gives the corridor's floor) the 2D map
+    marks the edge between the two as a wall, which a point on either floor stood beside;
+    such a point is not judged on this map."""
     p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     z = np.asarray(z_m, dtype=np.float64).reshape(-1)
     grid = projection.grid
@@ -540,7 +563,20 @@ def on_level(
     floor = np.full(len(p), np.nan)
     floor[inside] = projection.floor_m[cells[inside, 0], cells[inside, 1]]
     with np.errstate(invalid="ignore"):
-        return np.asarray(np.abs(floor - z) <= band_m)
+        on = np.asarray(np.abs(floor - z) <= band_m)
+    n = math.ceil(radius_m / grid.resolution_m)
+    if n > 0 and on.any():
+        d = np.arange(-n, n + 1)
+        dr, dc = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+        disc = np.hypot(dr, dc) * grid.resolution_m <= radius_m
+        h, w = projection.floor_m.shape
+        rr = np.clip(cells[on, 0][:, None] + dr[disc][None, :], 0, h - 1)
+        cc = np.clip(cells[on, 1][:, None] + dc[disc][None, :], 0, w - 1)
+        near = projection.floor_m[rr, cc]  # (M, K)
+        with np.errstate(invalid="ignore"):
+            other = np.abs(near - z[on][:, None]) > band_m  # NaN: no floor, not other
+        on[np.flatnonzero(on)[other.any(axis=1)]] = False
+    return on
 
 
 class LevelMap:
@@ -811,7 +847,7 @@ class LevelMap:
         z0 = z if math.isnan(z0) else z0
         A, carried, dist, slot = _assign_floors(
             mean, self._view, int(r0), int(c0), float(z0), cfg.step_height_m, CLIMB_COST,
-            EYE_ABOVE_M, VIRTUAL_COLUMNS, 1.5,
+            EYE_ABOVE_M, VIRTUAL_COLUMNS, 1.5, cfg.robot_height_m,
         )  # fmt: skip
         keys = self._obstacles
         off = np.round(self._origin / res).astype(np.int64)  # the origin is on the voxel grid
@@ -877,7 +913,9 @@ def warmup() -> None:
     mean = np.full((3, 3, FLOOR_SLOTS), np.nan)
     mean[:, :, 0] = 0.0
     view = np.zeros_like(mean)
-    A, carried, dist, slot = _assign_floors(mean, view, 1, 1, 0.0, 0.1, 10.0, 0.2, 3, 1.5)
+    A, carried, dist, slot = _assign_floors(
+        mean, view, 1, 1, 0.0, 0.1, CLIMB_COST, 0.2, 3, 1.5, 0.5
+    )
     _occupancy(
         A, carried, dist, slot, mean, view, np.zeros((1, 2), np.int64), np.zeros(1), 0.1, 0.5,
         0.1, 0.3, 0.1, 1, 2, 0.2, 3,

@@ -288,7 +288,11 @@ class WorldModel:
             return None
         z = self.keyframe_heights()
         assert z is not None
-        on = on_level(proj, self.keyframe_poses()[:, :2], z, band_m)
+        # a keyframe beside a place where the projection passes to another level's floor
+        # stood by the edge the 2D map draws there (`on_level`): not judged on it
+        on = on_level(
+            proj, self.keyframe_poses()[:, :2], z, band_m, radius_m=self.levels.robot_radius_m
+        )
         return [int(i) for i in np.flatnonzero(on)]
 
     # --- the tick -----------------------------------------------------------------------

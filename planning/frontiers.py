@@ -360,6 +360,11 @@ def _near(f: Frontier, xy: tuple[float, float], radius_m: float) -> bool:
     return bool(np.min(np.hypot(f.cells_xy[:, 0] - xy[0], f.cells_xy[:, 1] - xy[1])) <= radius_m)
 
 
+def _xy(p: ArrayLike) -> tuple[float, float]:
+    a = np.asarray(p, dtype=np.float64).reshape(2)
+    return float(a[0]), float(a[1])
+
+
 @dataclass(slots=True)
 class _Goal:
     xy: tuple[float, float]
@@ -367,6 +372,9 @@ class _Goal:
     best_distance_m: float
     last_progress_s: float
     by_path: bool = False  # best_distance_m is a distance along the path
+    #: where the goal point and the robot were at the last progress (receding frontiers)
+    mark_goal_xy: tuple[float, float] | None = None
+    mark_robot_xy: tuple[float, float] | None = None
 
 
 @dataclass
@@ -422,6 +430,18 @@ class FrontierExplorer:
                 return True
         return False
 
+    def _receded(self, robot_xy: NDArray[np.float64], min_m: float) -> bool:
+        """Have the goal point and the robot both moved by ``min_m`` since the last
+        progress (a receding frontier followed)?"""
+        g = self._goal
+        assert g is not None
+        if g.mark_goal_xy is None or g.mark_robot_xy is None:
+            g.mark_goal_xy, g.mark_robot_xy = g.xy, _xy(robot_xy)
+            return False
+        return math.dist(g.xy, g.mark_goal_xy) >= min_m and (
+            math.dist(_xy(robot_xy), g.mark_robot_xy) >= min_m
+        )
+
     def next_goal(
         self,
         grid: GridMap,
@@ -430,6 +450,7 @@ class FrontierExplorer:
         now_s: float,
         home_xy: ArrayLike | None = None,
         goal_path_m: float | None = None,
+        receding_progress: bool = False,
     ) -> tuple[float, float] | None:
         """The frontier goal to pursue now (map frame, m), or None.
 
@@ -444,6 +465,12 @@ class FrontierExplorer:
             m, when progress is to be measured along it (a way to another level winds
             round, down a ramp, while the straight-line distance grows); None: the
             straight-line distance.
+        :param receding_progress: the committed frontier's goal point moving on while the
+            robot drives after it counts as progress (both by ``frontier_progress_min_m``;
+            as explore_lite resets its progress clock on a new goal): down a corridor the
+            frontier recedes as fast as the robot advances, and its goal, a constant
+            distance ahead, would be blacklisted at whatever junction it had reached when
+            the timeout ran out (worlds with height; flat worlds without, as before).
         """
         cfg = self.config
         xy = np.asarray(robot_xy, dtype=np.float64).reshape(2)
@@ -460,6 +487,11 @@ class FrontierExplorer:
             elif d < self._goal.best_distance_m - cfg.frontier_progress_min_m:
                 self._goal.best_distance_m = d
                 self._goal.last_progress_s = now_s
+                self._goal.mark_goal_xy, self._goal.mark_robot_xy = self._goal.xy, _xy(xy)
+            elif receding_progress and self._receded(xy, cfg.frontier_progress_min_m):
+                self._goal.best_distance_m = d
+                self._goal.last_progress_s = now_s
+                self._goal.mark_goal_xy, self._goal.mark_robot_xy = self._goal.xy, _xy(xy)
             elif now_s - self._goal.last_progress_s > cfg.frontier_progress_timeout_s:
                 self._blacklist(self._goal.xy, "no progress")
         try:

@@ -11,12 +11,18 @@ that level's again and shows whether the frontier is still open.
 The explorer's blacklist is kept per level as well: a goal blacklisted for making no
 progress was judged on the map of the level the robot was on (from a gallery, a frontier
 of the corridor below is reached by a long way round, down the ramp, along which the
-straight-line distance grows), so on another level it does not count.
+straight-line distance grows), so on another level it does not count. An entry's level is
+that of the goal's floor (the projection's floor in its column when it was blacklisted),
+not the robot's height: on a ramp the robot's height crosses from one level's band into
+the other's, and a blacklist that followed it made the robot turn back and forth there (a
+frontier of the upper level reached and blacklisted up there, open again from half-way
+down; levels seed 2, 400 s on the ramp).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,12 +49,35 @@ class LevelFrontierMemory:
     blacklisted: list[tuple[tuple[float, float], float]] = field(default_factory=list)
     _shown: int = 0  # entries of the explorer's blacklist set by the last `own_blacklist`
 
-    def own_blacklist(self, blacklist: list[tuple[float, float]], z_m: float) -> None:
-        """Make the explorer's ``blacklist`` (in place) that of the level at height ``z_m``:
-        the entries it added since the last call are the level it was on then."""
+    def own_blacklist(
+        self,
+        blacklist: list[tuple[float, float]],
+        z_m: float,
+        floor_at: Callable[[tuple[float, float]], float] | None = None,
+    ) -> None:
+        """Make the explorer's ``blacklist`` (in place) that of the level shown now: every
+        entry but those whose column now holds a floor (``floor_at(xy)``, the
+        projection's) further than ``band_m`` from the goal's floor when it was
+        blacklisted (another level's frontier there now). Without ``floor_at``, or where a
+        floor was not known, the robot's height ``z_m`` stands in. The entries it added
+        since the last call are recorded first."""
+
+        def floor(xy: tuple[float, float]) -> float:
+            return math.nan if floor_at is None else float(floor_at(xy))
+
+        def level(xy: tuple[float, float]) -> float:
+            f = floor(xy)
+            return f if math.isfinite(f) else float(z_m)
+
         for xy in blacklist[self._shown :]:
-            self.blacklisted.append(((float(xy[0]), float(xy[1])), float(z_m)))
-        blacklist[:] = [xy for xy, z in self.blacklisted if abs(z - z_m) <= self.band_m]
+            g = (float(xy[0]), float(xy[1]))
+            self.blacklisted.append((g, level(g)))
+        blacklist[:] = [
+            xy
+            for xy, z in self.blacklisted
+            if abs(z - level(xy)) <= self.band_m
+            or (floor_at is not None and not math.isfinite(floor(xy)))
+        ]
         self._shown = len(blacklist)
 
     def remember(self, frontiers: list[Any], z_m: float) -> None:

@@ -80,7 +80,10 @@ def test_projection_from_below_passes_under_the_bridge_and_up_the_ramp() -> None
     assert g.data[rc[0], rc[1]] == FREE  # under the bridge
     assert _value(lm, below, (10.0, 1.0)) == FREE  # the ramp is a floor, not a wall
     assert _value(lm, below, (13.0, 1.0)) == FREE  # the deck, reached by the ramp
-    assert _value(lm, below, (15.0, 3.0)) == FREE  # the bridge where nothing is below
+    assert _value(lm, below, (15.0, 2.3)) == FREE  # the bridge where nothing is below
+    # beside the corridor under the bridge the bridge is overhead: the corridor's floor may
+    # go on there unseen (the cameras have not looked), not a wall
+    assert _value(lm, below, (15.0, 3.2)) == UNKNOWN
     assert _value(lm, below, (-3.0, 1.0)) == UNKNOWN
 
 
@@ -227,3 +230,20 @@ def test_at_an_overlap_the_floor_reached_with_less_climbing_is_the_level() -> No
     assert proj.floor_m[rc[0, 0], rc[0, 1]] == pytest.approx(0.0, abs=1e-9)
     assert proj.grid.data[rc[0, 0], rc[0, 1]] == FREE
     assert proj.grid.data[rc[1, 0], rc[1, 1]] == FREE  # under the bridge's west edge
+
+
+def test_points_beside_where_the_projection_passes_to_another_floor_are_not_judged() -> None:
+    # a projection whose west half is the corridor's floor (0) and east half a gallery's
+    # (1.2, reached the long way round): the 2D map draws the edge between them as a wall,
+    # which a keyframe on either side stood beside; with a radius it is not judged
+    from perception.grid import GridMap
+    from perception.levels import LevelProjection
+
+    floor = np.zeros((20, 20))
+    floor[:, 10:] = 1.2
+    proj = LevelProjection(GridMap(np.zeros((20, 20), np.int8), 0.1, (0.0, 0.0)), floor, 0.0)
+    xy = np.array([[1.05, 1.0], [0.5, 1.0], [1.5, 1.0]])
+    z = np.array([1.2, 0.0, 1.2])
+    assert on_level(proj, xy, z, 0.5).tolist() == [True, True, True]
+    assert on_level(proj, xy, z, 0.5, radius_m=0.3).tolist() == [False, True, True]
+    assert proj.floor_at((0.55, 0.55)) == 0.0 and math.isnan(proj.floor_at((-1.0, 0.5)))
