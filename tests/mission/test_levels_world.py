@@ -249,7 +249,7 @@ def test_the_levels_world_declares_its_exploration_budget(tmp_path: Path) -> Non
     def budget(world: str, **kw: object) -> float:
         return effective_config(RunOptions(world=world, seed=1, **kw)).executive.explore_time_s  # type: ignore[arg-type]
 
-    assert budget("levels") == 900.0 and budget("levels:incline=12") == 900.0
+    assert budget("levels") == 750.0 and budget("levels:incline=12") == 750.0
     assert budget("levels", explore_time_s=60.0) == 60.0
     cfg = tmp_path / "c.yaml"
     cfg.write_text("executive:\n  explore_time_s: 300\n")
