@@ -287,7 +287,7 @@ class WorldModel:
         if proj is None:
             return None
         z = self.keyframe_heights()
-        assert z is not None
+        assert z is not None and self.levels is not None
         # a keyframe beside a place where the projection passes to another level's floor
         # stood by the edge the 2D map draws there (`on_level`): not judged on it
         on = on_level(
