@@ -190,29 +190,86 @@ def clearance_and_cost(
 
 
 @njit(cache=True, nogil=True)
-def _candidates_within(feature, radius, allowed, labels, clearance, min_clearance):  # type: ignore[no-untyped-def]
+def _candidates_within(  # type: ignore[no-untyped-def]
+    feature, radius, allowed, labels, clearance, min_clearance, target_r, target_c, reduce
+):
     # As _edt_sq with indices, but only distances <= radius are resolved: a parabola whose
     # column distance exceeds radius^2 can never give such a value, so each row's envelope
     # holds only the few columns near a feature (frontier masks are sparse). Emits only the
     # cells a caller keeps (allowed, within radius), row-major, not three (H, W) arrays.
+    # The column pass is not swept over the grid either: each row reads the nearest
+    # feature above and below it in every column that has features (per-column sorted
+    # feature rows, a pointer per column moving down with the row), the value and the
+    # row _column_pass gives (ties: the feature above), so the cost follows the features
+    # and no (H, W) distance or row array is written (their writes cost more than the rest).
     h, w = feature.shape
     r2 = radius * radius
-    big = 4.0 * (h * h + w * w) + 1.0
-    f, near_row = _column_pass(feature, big, True)
+    reach = int(np.floor(radius))
+    # the feature cells, row-major, then grouped by column (a counting sort keeps each
+    # column's rows increasing)
+    fr_all = np.empty(h * w, dtype=np.int64)
+    fc_all = np.empty(h * w, dtype=np.int64)
+    nf = 0
+    count = np.zeros(w + 1, dtype=np.int64)
+    for r in range(h):
+        for c in range(w):
+            if feature[r, c]:
+                fr_all[nf] = r
+                fc_all[nf] = c
+                nf += 1
+                count[c + 1] += 1
+    start = np.cumsum(count)
+    frows = np.empty(nf, dtype=np.int64)
+    fill = start[:w].copy()
+    for i in range(nf):
+        c = fc_all[i]
+        frows[fill[c]] = fr_all[i]
+        fill[c] += 1
+    nfc = 0
+    fcols = np.empty(w, dtype=np.int64)
+    for c in range(w):
+        if count[c + 1] > 0:
+            fcols[nfc] = c
+            nfc += 1
+    ptr = start[:w].copy()  # per column: its first feature below the current row
+    fr = np.empty(w, dtype=np.float64)  # squared column distance (read at active columns)
+    near_row = np.empty(w, dtype=np.int64)  # that feature's row
     out_r = np.empty(h * w, dtype=np.int64)
     out_c = np.empty(h * w, dtype=np.int64)
     out_label = np.empty(h * w, dtype=labels.dtype)
     out_clear = np.empty(h * w, dtype=np.bool_)
     n = 0
+    # reduce: per label, the least squared cell distance to its target among its clear
+    # candidates and among all (-1: none yet); only candidates that tie it are kept
+    nl = target_r.shape[0]
+    best_clear = np.full(nl, -1, dtype=np.int64)
+    best_any = np.full(nl, -1, dtype=np.int64)
+    out_d = np.empty(h * w if reduce else 1, dtype=np.int64)
     act = np.empty(w, dtype=np.int64)
     v = np.empty(w, dtype=np.int64)
     z = np.empty(w + 1, dtype=np.float64)
-    reach = int(np.floor(radius))
     for r in range(h):
-        fr = f[r]
         m = 0
-        for c in range(w):
-            if fr[c] <= r2:
+        for j in range(nfc):
+            c = fcols[j]
+            p = ptr[c]
+            e = start[c + 1]
+            while p < e and frows[p] <= r:
+                p += 1
+            ptr[c] = p
+            best = -1
+            bd = 0
+            if p > start[c]:  # the nearest feature at or above
+                best = frows[p - 1]
+                bd = (r - best) * (r - best)
+            if p < e:  # ... or below, if strictly nearer
+                d = frows[p] - r
+                if best < 0 or d * d < bd:
+                    best = frows[p]
+                    bd = d * d
+            if best >= 0 and bd <= r2:
+                fr[c] = bd
+                near_row[c] = best
                 act[m] = c
                 m += 1
         if m == 0:
@@ -227,11 +284,44 @@ def _candidates_within(feature, radius, allowed, labels, clearance, min_clearanc
             dq = q - v[k]
             val = dq * dq + fr[v[k]]
             if val <= r2 and allowed[r, q] and np.sqrt(val) * 1.0 <= radius:
+                lab = labels[near_row[v[k]], v[k]]
+                ok = clearance[r, q] >= min_clearance
+                if reduce:
+                    if target_r[lab] < 0:
+                        continue
+                    dr = r - target_r[lab]
+                    dc = q - target_c[lab]
+                    dd = dr * dr + dc * dc
+                    keep = False
+                    if best_any[lab] < 0 or dd <= best_any[lab]:
+                        best_any[lab] = dd
+                        keep = True
+                    if ok and (best_clear[lab] < 0 or dd <= best_clear[lab]):
+                        best_clear[lab] = dd
+                        keep = True
+                    if not keep:
+                        continue
+                    out_d[n] = dd
                 out_r[n] = r
                 out_c[n] = q
-                out_label[n] = labels[near_row[r, v[k]], v[k]]
-                out_clear[n] = clearance[r, q] >= min_clearance
+                out_label[n] = lab
+                out_clear[n] = ok
                 n += 1
+    if reduce:  # the ties of the final minima, of the clear class where a label has one
+        kept = 0
+        for i in range(n):
+            lab = out_label[i]
+            if best_clear[lab] >= 0:
+                if not (out_clear[i] and out_d[i] == best_clear[lab]):
+                    continue
+            elif out_d[i] != best_any[lab]:
+                continue
+            out_r[kept] = out_r[i]
+            out_c[kept] = out_c[i]
+            out_label[kept] = lab
+            out_clear[kept] = out_clear[i]
+            kept += 1
+        n = kept
     return out_r[:n].copy(), out_c[:n].copy(), out_label[:n].copy(), out_clear[:n].copy()
 
 
@@ -249,6 +339,7 @@ def candidates_within(
     cell is :func:`nearest_feature`'s (ties: lower row, then lower column), resolved only
     within the radius: several times faster when features are sparse (frontier cells).
     """
+    none = np.empty(0, dtype=np.int64)
     r, c, lab, clear = _candidates_within(
         np.ascontiguousarray(feature, dtype=np.bool_),
         float(radius_cells),
@@ -256,6 +347,47 @@ def candidates_within(
         np.ascontiguousarray(labels),
         np.ascontiguousarray(clearance, dtype=np.float64),
         float(min_clearance),
+        none,
+        none,
+        False,
+    )
+    return np.column_stack([r, c]), lab, clear
+
+
+def nearest_candidates(
+    feature: NDArray[np.bool_],
+    radius_cells: float,
+    allowed: NDArray[np.bool_],
+    labels: NDArray[np.integer],
+    clearance: NDArray[np.float64],
+    min_clearance: float,
+    target_rc: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.integer], NDArray[np.bool_]]:
+    """:func:`candidates_within`, reduced per label to those nearest to its target cell.
+
+    For label ``l`` (``target_rc[l]``, ``(row, col)``; a negative row drops the label) the
+    candidates kept are, among its clear ones if it has any, else among all, those whose
+    squared cell distance to the target is the least (all of a tie), in row-major order.
+    A caller choosing per label the candidate nearest to the target's centre in metres,
+    clear ones first (first of equals in row-major order), chooses the same one from this
+    set as from all of :func:`candidates_within`: a cell distance larger than the least
+    exceeds it by more than 1 / (2 * the distance) cells, far beyond the rounding of the
+    metric distances. Emitting a few cells per frontier instead of every cell near one
+    (~100k on an office map) is what makes this several times faster.
+
+    :param target_rc: (L + 1, 2) int, row 0 unused (labels start at 1).
+    """
+    t = np.ascontiguousarray(target_rc, dtype=np.int64).reshape(-1, 2)
+    r, c, lab, clear = _candidates_within(
+        np.ascontiguousarray(feature, dtype=np.bool_),
+        float(radius_cells),
+        np.ascontiguousarray(allowed, dtype=np.bool_),
+        np.ascontiguousarray(labels),
+        np.ascontiguousarray(clearance, dtype=np.float64),
+        float(min_clearance),
+        np.ascontiguousarray(t[:, 0]),
+        np.ascontiguousarray(t[:, 1]),
+        True,
     )
     return np.column_stack([r, c]), lab, clear
 

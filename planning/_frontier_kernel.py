@@ -71,6 +71,29 @@ def open_unknown_padded(data, occupied):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
+def large_components(labels, n, min_cells):  # type: ignore[no-untyped-def]
+    """(H, W) bool: the cells of the components of ``labels`` (``scipy.ndimage.label``'s,
+    ``n`` of them, 0 = background) with at least ``min_cells`` cells, and all of the one
+    at ``[0, 0]`` (the padded outside of the map): the ``np.bincount`` sizes and the
+    ``big[labels]`` lookup of the numpy expression in two passes, no temporaries."""
+    h, w = labels.shape
+    sizes = np.zeros(n + 1, dtype=np.int64)
+    for r in range(h):
+        for c in range(w):
+            sizes[labels[r, c]] += 1
+    big = np.empty(n + 1, dtype=np.bool_)
+    for i in range(n + 1):
+        big[i] = sizes[i] >= min_cells
+    big[0] = False
+    big[labels[0, 0]] = True
+    out = np.empty((h, w), dtype=np.bool_)
+    for r in range(h):
+        for c in range(w):
+            out[r, c] = big[labels[r, c]]
+    return out
+
+
+@njit(cache=True, nogil=True)
 def free_next_to(data, occupied, unk):  # type: ignore[no-untyped-def]
     """(H, W) bool: known-free cells (``0 <= data < occupied``) with a 4-neighbour set in
     the padded ``unk`` (H + 2, W + 2)."""

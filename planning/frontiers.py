@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from perception.grid import GridMap
 from planning import _astar_kernel as kernel
 from planning import _frontier_kernel as fkernel
-from planning._edt import candidates_within
+from planning._edt import nearest_candidates
 from planning.astar import connected_to, snap_to_free, warmup
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
@@ -125,13 +125,11 @@ def frontier_mask(
     if min_unknown_area_m2 > 0:
         from scipy import ndimage
 
-        labels, _ = ndimage.label(unk)  # 4-connected: walls with diagonal gaps still close
-        sizes = np.bincount(labels.ravel())
+        labels, n = ndimage.label(unk)  # 4-connected: walls with diagonal gaps still close
         min_cells = min_unknown_area_m2 / grid.resolution_m**2
-        big = sizes >= min_cells
-        big[0] = False
-        big[labels[0, 0]] = True  # the outside of the map is always open unknown space
-        unk = big[labels]
+        # pockets of min_cells and more, and the outside of the map (always open unknown
+        # space: the padded border, component of [0, 0])
+        unk = fkernel.large_components(labels, n, min_cells)
     mask: NDArray[np.bool_] = fkernel.free_next_to(data, occupied_threshold, unk)
     return mask
 
@@ -197,34 +195,47 @@ def frontier_goals(
     # than it is (walls seen at grazing angles): its goal is the reachable cell nearest to
     # it within frontier_goal_reach_m, and driving there maps that stretch.
     radius_cells = (costmap.inflated_radius_m + cfg.frontier_goal_reach_m) / res
-    # Goals keep out of the footprint's safety margin where the frontier allows (a goal in
-    # the margin is still a goal: a pocket narrower than the margin is explored too):
-    # cand_clear says which candidates are clear of it.
-    cand_rc, cand_label, cand_clear = candidates_within(
-        mask, radius_cells, reachable, labels, costmap.distance_m, costmap.inflated_radius_m
-    )
-    # candidates grouped by label once (a stable sort keeps each group in row-major order,
-    # as a boolean selection would), instead of a pass over all candidates per frontier
-    by_label = np.argsort(cand_label, kind="stable")
-    bounds = np.searchsorted(cand_label[by_label], np.arange(1, n + 2))
-    # the frontier cells grouped by label the same way, once: each group in row-major order
-    # (what an argwhere of the label's own cells gives), centres in one vectorised pass
+    # the frontier cells grouped by label once: each group in row-major order (what an
+    # argwhere of the label's own cells gives), centres in one vectorised pass
     cells = np.argwhere(mask)
     cell_label = labels[mask]
     order = np.argsort(cell_label, kind="stable")
     cells = cells[order]
     centres_all = grid.cell_to_world(cells)
     starts = np.searchsorted(cell_label[order], np.arange(1, n + 2))
-    frontiers: list[Frontier] = []
+    # each kept frontier's middle cell: the goal is the candidate nearest to it
+    middle = np.full((n + 1, 2), -1, dtype=np.int64)
+    kept: list[tuple[int, int, int, NDArray[np.float64], NDArray[np.float64]]] = []
     for lab in range(1, n + 1):
         a, b = int(starts[lab - 1]), int(starts[lab])
-        local = cells[a:b]
-        size_m = len(local) * res
-        if b == a or size_m < cfg.frontier_min_size_m:
+        if b == a or (b - a) * res < cfg.frontier_min_size_m:
             continue
         centres = centres_all[a:b]
         centroid = centres.mean(axis=0)
-        mid = centres[int(np.argmin(np.hypot(*(centres - centroid).T)))]
+        k = int(np.argmin(np.hypot(*(centres - centroid).T)))
+        middle[lab] = cells[a + k]
+        kept.append((lab, a, b, centroid, centres[k]))
+    # Goals keep out of the footprint's safety margin where the frontier allows (a goal in
+    # the margin is still a goal: a pocket narrower than the margin is explored too):
+    # cand_clear says which candidates are clear of it. Only the candidates that can be
+    # the nearest to their frontier's middle cell come back (planning._edt).
+    cand_rc, cand_label, cand_clear = nearest_candidates(
+        mask,
+        radius_cells,
+        reachable,
+        labels,
+        costmap.distance_m,
+        costmap.inflated_radius_m,
+        middle,
+    )
+    # candidates grouped by label once (a stable sort keeps each group in row-major order,
+    # as a boolean selection would), instead of a pass over all candidates per frontier
+    by_label = np.argsort(cand_label, kind="stable")
+    bounds = np.searchsorted(cand_label[by_label], np.arange(1, n + 2))
+    frontiers: list[Frontier] = []
+    for lab, a, b, centroid, mid in kept:
+        local = cells[a:b]
+        centres = centres_all[a:b]
         sel = by_label[bounds[lab - 1] : bounds[lab]]  # this frontier's candidates
         clear = sel[cand_clear[sel]]
         if clear.size:
@@ -241,7 +252,7 @@ def frontier_goals(
             Frontier(
                 cells=local,
                 cells_xy=centres,
-                size_m=size_m,
+                size_m=len(local) * res,
                 centroid_xy=(float(centroid[0]), float(centroid[1])),
                 middle_xy=(float(mid[0]), float(mid[1])),
                 goal_xy=goal,

@@ -8,7 +8,8 @@ import pytest
 from scipy import ndimage
 
 from perception.grid import GridMap
-from planning._edt import candidates_within, distance_cells, nearest_feature
+from planning import _frontier_kernel as fkernel
+from planning._edt import candidates_within, distance_cells, nearest_candidates, nearest_feature
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.frontiers import distance_field, find_frontiers, reachable_mask, score_frontiers
@@ -79,6 +80,74 @@ def test_candidates_within_radius_equal_the_full_transform_inside_it(radius: flo
     labels = rng.integers(1, 9, shape).astype(np.int32)  # ndimage.label's dtype
     _, lab, _ = candidates_within(feature, radius, allowed, labels, clearance, 0.4)
     assert lab.dtype == np.int32 and np.array_equal(lab, labels[rows[cand], cols[cand]])
+
+
+@pytest.mark.parametrize(("radius", "seed"), [(1.0, 0), (2.5, 1), (7.0, 2), (30.0, 3)])
+def test_nearest_candidates_choose_what_all_candidates_choose(radius: float, seed: int) -> None:
+    """Per label, the candidate nearest in metres to the label's target cell centre (clear
+    ones first, first of equals in row-major order) is the same whether chosen from all
+    candidates or from nearest_candidates' reduced set, which holds exactly the ties of
+    the least cell distance (cells and label of each as candidates_within gives them)."""
+    rng = np.random.default_rng(seed)
+    shape = (90, 130)
+    feature = rng.random(shape) < 0.004
+    feature[45, 60] = True
+    labels, n = ndimage.label(feature, structure=np.ones((3, 3), dtype=bool))
+    allowed = rng.random(shape) < 0.8
+    clearance = rng.random(shape)
+    target = np.full((n + 1, 2), -1, dtype=np.int64)
+    cells = np.argwhere(feature)
+    for lab in range(1, n + 1):
+        if lab % 4:  # every fourth label dropped
+            own = cells[labels[feature] == lab]
+            target[lab] = own[rng.integers(len(own))]
+    grid = GridMap(np.zeros(shape, dtype=np.int8), 0.05, (-3.2, 1.7))
+    rc_all, lab_all, clear_all = candidates_within(feature, radius, allowed, labels, clearance, 0.4)
+    rc, lab_red, clear = nearest_candidates(
+        feature, radius, allowed, labels, clearance, 0.4, target
+    )
+
+    def choose(rc: np.ndarray, lab: np.ndarray, ok: np.ndarray, label: int):  # type: ignore[no-untyped-def]
+        sel = np.flatnonzero(lab == label)
+        if sel.size and ok[sel].any():
+            sel = sel[ok[sel]]
+        if not sel.size:
+            return None
+        pts = grid.cell_to_world(rc[sel])
+        mid = grid.cell_to_world(target[label][None])[0]
+        return tuple(rc[sel][int(np.argmin(np.hypot(*(pts - mid).T)))])
+
+    chosen = 0
+    for label in range(1, n + 1):
+        if target[label, 0] < 0:
+            assert not (lab_red == label).any()
+            continue
+        want = choose(rc_all, lab_all, clear_all, label)
+        assert choose(rc, lab_red, clear, label) == want
+        chosen += want is not None
+        # the reduced set: every tie of the least squared cell distance, no other cell
+        sel = np.flatnonzero(lab_all == label)
+        if sel.size and clear_all[sel].any():
+            sel = sel[clear_all[sel]]
+        d2 = ((rc_all[sel] - target[label]) ** 2).sum(axis=1)
+        ties = rc_all[sel][d2 == d2.min()] if sel.size else np.empty((0, 2), dtype=np.int64)
+        assert np.array_equal(rc[lab_red == label], ties)
+    assert chosen > 5
+
+
+def test_large_components_equal_the_bincount_lookup() -> None:
+    """The pockets kept by size (and the one at [0, 0]) equal the numpy expression."""
+    rng = np.random.default_rng(5)
+    unk = rng.random((120, 170)) < 0.45
+    unk[0, :] = unk[-1, :] = unk[:, 0] = unk[:, -1] = True  # the padded outside
+    labels, n = ndimage.label(unk)
+    for min_cells in (0.0, 3.0, 7.5, 40.0):
+        big = np.bincount(labels.ravel()) >= min_cells
+        big[0] = False
+        big[labels[0, 0]] = True
+        got = fkernel.large_components(labels, n, min_cells)
+        assert np.array_equal(got, big[labels])
+        assert 0 < got.sum() < unk.sum() or min_cells == 0.0
 
 
 def test_clearance_probe_equals_the_costmaps_clearance_everywhere() -> None:
