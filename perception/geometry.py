@@ -31,6 +31,38 @@ def normalize_angles(theta_rad: ArrayLike) -> FloatArray:
     return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)
 
 
+_new_object = object.__new__
+_set_field = object.__setattr__
+
+
+def _finite_pose2(x: float, y: float, theta: float) -> Pose2:
+    """``Pose2(x, y, theta)`` of values already known to be finite Python floats (the
+    results of arithmetic on validated poses, or arrays checked as a whole), without the
+    per-pose validation of :class:`Pose2`'s constructor (the API boundary keeps it): the
+    same value, the heading normalised the same way. A mission composes and copies
+    ~190k poses in 10 minutes (keyframe estimates, frame corrections)."""
+    p = _new_object(Pose2)
+    _set_field(p, "x", x)
+    _set_field(p, "y", y)
+    _set_field(p, "theta", normalize_angle(theta))
+    return p
+
+
+def poses_from_array(xyt: ArrayLike) -> list[Pose2]:
+    """(N, 3) ``[x, y, theta]`` rows -> N :class:`Pose2` (``Pose2.from_array`` of each row),
+    validated as a whole: one finiteness check for the array, not one per pose.
+
+    :raises ValueError: a non-finite value, or not (N, 3).
+    """
+    a = np.asarray(xyt, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"expected (N, 3) poses, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        bad = a[~np.isfinite(a).all(axis=1)][0]
+        raise ValueError(f"Pose2 must be finite, got ({bad[0]}, {bad[1]}, {bad[2]})")
+    return [_finite_pose2(x, y, t) for x, y, t in a.tolist()]
+
+
 @dataclass(frozen=True, slots=True)
 class Pose2:
     """A planar pose / SE(2) transform: position (x, y) in metres, heading theta in radians.
@@ -53,7 +85,7 @@ class Pose2:
     # --- construction -------------------------------------------------------------------
     @staticmethod
     def identity() -> Pose2:
-        return Pose2(0.0, 0.0, 0.0)
+        return _finite_pose2(0.0, 0.0, 0.0)
 
     @staticmethod
     def from_array(xyt: ArrayLike) -> Pose2:
@@ -96,7 +128,7 @@ class Pose2:
         if not isinstance(other, Pose2):
             return NotImplemented
         c, s = math.cos(self.theta), math.sin(self.theta)
-        return Pose2(
+        return _finite_pose2(
             self.x + c * other.x - s * other.y,
             self.y + s * other.x + c * other.y,
             self.theta + other.theta,
@@ -104,7 +136,7 @@ class Pose2:
 
     def inverse(self) -> Pose2:
         c, s = math.cos(self.theta), math.sin(self.theta)
-        return Pose2(-c * self.x - s * self.y, s * self.x - c * self.y, -self.theta)
+        return _finite_pose2(-c * self.x - s * self.y, s * self.x - c * self.y, -self.theta)
 
     def between(self, other: Pose2) -> Pose2:
         """The relative transform ``self^-1 @ other`` (g2o / GTSAM ``between``)."""

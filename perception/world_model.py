@@ -29,7 +29,7 @@ import numpy as np
 
 from perception.config import MapMatchingConfig, MappingConfig, RegistrationConfig, SlamConfig
 from perception.errors import DataError
-from perception.geometry import FloatArray, Pose2, Pose3, poses_to_array
+from perception.geometry import FloatArray, Pose2, Pose3, poses_from_array, poses_to_array
 from perception.grid import GridMap, write_map_server
 from perception.keyframes import (
     Keyframe,
@@ -476,7 +476,9 @@ class WorldModel:
         P = self.slam.poses()[: old.shape[0]]
         # iSAM2 nudges every pose a little each update: only real moves are copied (O(moved))
         moved = np.flatnonzero((np.abs(P - old) > 1e-5).any(axis=1))
-        self._store.set_map_poses({int(i): Pose2.from_array(P[i]) for i in moved})
+        self._store.set_map_poses(
+            dict(zip(moved.tolist(), poses_from_array(P[moved]), strict=True))
+        )
         self._synced_version = self.slam.version
 
     def _needs_rebuild(self) -> bool:

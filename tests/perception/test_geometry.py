@@ -13,6 +13,7 @@ from perception.geometry import (
     Pose2,
     normalize_angle,
     normalize_angles,
+    poses_from_array,
     se2_to_se3,
     se3_to_se2,
 )
@@ -90,6 +91,34 @@ def test_pi_maps_to_pi() -> None:
 def test_non_finite_pose_rejected() -> None:
     with pytest.raises(ValueError, match="finite"):
         Pose2(float("nan"), 0, 0)
+
+
+@given(poses, poses)
+def test_composed_poses_equal_validated_ones_bit_for_bit(a: Pose2, b: Pose2) -> None:
+    """Composition and inversion skip the constructor's checks, not its normalisation:
+    the fields are those of a Pose2 built from the same arithmetic (frozen, hashable)."""
+    c, s = math.cos(a.theta), math.sin(a.theta)
+    ab = Pose2(a.x + c * b.x - s * b.y, a.y + s * b.x + c * b.y, a.theta + b.theta)
+    assert (a @ b) == ab and hash(a @ b) == hash(ab)
+    inv = Pose2(-c * a.x - s * a.y, s * a.x - c * a.y, -a.theta)
+    assert a.inverse() == inv
+    assert -math.pi < (a @ b).theta <= math.pi
+    assert Pose2.identity() == Pose2(0.0, 0.0, 0.0)
+
+
+def test_poses_from_array_equal_from_array_and_reject_non_finite_rows() -> None:
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-50, 50, (40, 3))
+    P[::7, 2] = [math.pi, -math.pi, 7.0, -7.0, 3 * math.pi, 0.0]
+    got = poses_from_array(P)
+    assert got == [Pose2.from_array(row) for row in P]
+    assert all(type(p.x) is float and type(p.theta) is float for p in got)
+    assert poses_from_array(np.empty((0, 3))) == []
+    P[5, 1] = float("inf")
+    with pytest.raises(ValueError, match="finite"):
+        poses_from_array(P)
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        poses_from_array(np.zeros((3, 2)))
 
 
 def test_se3_projection_of_tilted_transform() -> None:
