@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -111,22 +111,25 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Write a world as map files: map_server YAML + PGM, or for a world with height
         the multi-level YAML with one image per level (README "Worlds with height")."""
-        from mission.hardware.sim.world import load_world
+        from mission.hardware.sim.world import load_world, world_explore_time_s
 
         w = load_world(world, seed)
+        budget = world_explore_time_s(world)  # a saved world explores as the generated one
         if w.terrain is not None:
             from mission.hardware.sim.levels_file import write_levels_world
 
-            path = write_levels_world(w, out)
+            path = write_levels_world(w, out, budget)
         else:
             from perception.grid import write_map_server
 
             stem = "".join(c if c.isalnum() or c in "-_." else "_" for c in w.name)
-            path, _ = write_map_server(
-                w.grid,
-                Path(out) / f"{stem}.yaml",
-                {"wall_height_m": w.wall_height_m, "start": [w.start.x, w.start.y, w.start.theta]},
-            )
+            extra: dict[str, Any] = {
+                "wall_height_m": w.wall_height_m,
+                "start": [w.start.x, w.start.y, w.start.theta],
+            }
+            if budget is not None:
+                extra["explore_time_s"] = budget
+            path, _ = write_map_server(w.grid, Path(out) / f"{stem}.yaml", extra)
         typer.echo(str(path))
 
     app.add_typer(group, name="world")

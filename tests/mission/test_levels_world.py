@@ -255,3 +255,36 @@ def test_the_levels_world_declares_its_exploration_budget(tmp_path: Path) -> Non
     cfg.write_text("executive:\n  explore_time_s: 300\n")
     assert budget("levels", config_path=cfg) == 300.0
     assert budget("office") == 300.0  # one floor: the configuration's default
+
+
+def test_a_saved_world_keeps_its_exploration_budget(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """`world save` writes the generator's budget into the file, so the file explores as
+    long as the generated world; a hand-written file may declare one (flat or with levels),
+    a bad one is a one-line error naming the file."""
+    import yaml
+
+    from mission.cli import main
+    from mission.errors import WorldError
+    from mission.hardware.sim.world import world_explore_time_s
+    from mission.runner import RunOptions, effective_config
+
+    assert main(["world", "save", "levels", "--out", str(tmp_path / "s")]) == 0
+    saved = Path(capsys.readouterr().out.strip())
+    assert yaml.safe_load(saved.read_text())["explore_time_s"] == 750.0
+    cfg = effective_config(RunOptions(world=str(saved), seed=1))
+    assert cfg.executive.explore_time_s == 750.0
+    assert load_world(saved).terrain is not None  # the key is part of the format
+    assert main(["world", "save", "office", "--out", str(tmp_path / "o")]) == 0
+    flat = Path(capsys.readouterr().out.strip())
+    assert "explore_time_s" not in yaml.safe_load(flat.read_text())  # declares none
+    assert world_explore_time_s(str(flat)) is None
+    flat.write_text(flat.read_text() + "explore_time_s: 420\n")
+    assert world_explore_time_s(str(flat)) == 420.0
+    assert load_world(flat).grid.data.size > 0
+    flat.write_text(flat.read_text().replace("explore_time_s: 420", "explore_time_s: -5"))
+    with pytest.raises(WorldError) as exc:
+        world_explore_time_s(str(flat))
+    msg = str(exc.value)
+    assert flat.name in msg and "explore_time_s" in msg and "\n" not in msg

@@ -7,6 +7,8 @@ has ``image`` instead; `world.load_world` tells them apart by that key)::
     origin: [0.0, 0.0, 0.0]         # world position of the images' lower-left corner (yaw 0)
     start: [2.7, 4.2, 0.0]          # x, y, theta of the start, on start_level
     start_level: 0                  # optional, default 0
+    explore_time_s: 750             # optional: the exploration budget the world needs, s
+                                    # (`world.world_explore_time_s`; default: the config's)
     levels:
       - name: lower                 # optional
         image: lower.pgm            # free space, map_server convention (negate,
@@ -52,7 +54,9 @@ from perception.errors import DataError
 from perception.geometry import Pose2
 from perception.grid import FREE, OCCUPIED, GridMap
 
-TOP_KEYS = {"resolution", "origin", "start", "start_level", "levels", "ramps", "name"}
+TOP_KEYS = {
+    "resolution", "origin", "start", "start_level", "levels", "ramps", "name", "explore_time_s",
+}  # fmt: skip
 LEVEL_KEYS = {
     "name", "image", "negate", "free_thresh", "occupied_thresh", "floor_m", "floor_image",
     "floor_range_m", "headroom_m", "headroom_image", "headroom_range_m",
@@ -246,9 +250,10 @@ def _write_pgm16(path: Path, values01: NDArray[np.float64]) -> None:
     path.write_bytes(f"P5\n{w} {h}\n65535\n".encode() + img.tobytes())
 
 
-def write_levels_world(world: Any, out_dir: Path) -> Path:
+def write_levels_world(world: Any, out_dir: Path, explore_time_s: float | None = None) -> Path:
     """Write a world with height as ``out_dir/<name>.yaml`` plus one free-space PGM and
-    16-bit floor and headroom PGMs per level; returns the YAML path."""
+    16-bit floor and headroom PGMs per level (and the exploration budget it declares, s,
+    when given); returns the YAML path."""
     terrain: Terrain = world.terrain
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -279,6 +284,8 @@ def write_levels_world(world: Any, out_dir: Path) -> Path:
         "start_level": int(world.start_level),
         "levels": specs,
     }
+    if explore_time_s is not None:
+        meta["explore_time_s"] = float(explore_time_s)
     yp = out / f"{stem}.yaml"
     yp.write_text(
         "# Ariadne world with height (format: mission/hardware/sim/levels_file.py)\n"

@@ -252,11 +252,36 @@ def generator_options(name: str) -> dict[str, Any]:
 
 
 def world_explore_time_s(spec: str) -> float | None:
-    """The exploration budget (s) generator world ``spec`` declares
-    (`generators.EXPLORE_TIME_S`), None for files and for generators that declare none."""
+    """The exploration budget, s, world ``spec`` declares: a generator's
+    (`generators.EXPLORE_TIME_S`), a world file's top-level ``explore_time_s`` (a map_server
+    or multi-level YAML; ``ariadne world save`` writes the generator's there, so a saved world
+    explores as long as the generated one); None when it declares none.
+
+    :raises WorldError: the file's ``explore_time_s`` is not a positive number of seconds.
+    """
     from mission.hardware.sim.generators import EXPLORE_TIME_S
 
-    return EXPLORE_TIME_S.get(spec.split(":", 1)[0])
+    parsed = parse_world_spec(spec)
+    if parsed is not None:
+        return EXPLORE_TIME_S.get(parsed[0])
+    path = Path(spec)
+    try:
+        head = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        return None  # load_world reports the file with its line
+    if not isinstance(head, dict) or head.get("explore_time_s") is None:
+        return None
+    value = head["explore_time_s"]
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise WorldError(
+            f"{path}: explore_time_s must be a positive number of seconds, got {value!r}"
+        )
+    return float(value)
 
 
 def parse_world_spec(spec: str) -> tuple[str, dict[str, Any]] | None:
@@ -349,9 +374,10 @@ def load_world(
 def load_map_server_world(yaml_path: str | Path, wall_height_m: float | None = None) -> World:
     """A world from a ROS map_server YAML (+ PGM/PNG); unknown cells count as walls.
 
-    Extra keys: ``wall_height_m`` (float > 0, default 2 m) and ``start: [x, y, theta]``
-    (world frame; default: the free cell farthest from any wall, facing +x). A YAML with a
-    ``levels`` list is a world with height (`levels_file`).
+    Extra keys: ``wall_height_m`` (float > 0, default 2 m), ``start: [x, y, theta]``
+    (world frame; default: the free cell farthest from any wall, facing +x) and
+    ``explore_time_s`` (the exploration budget the world needs, `world_explore_time_s`). A
+    YAML with a ``levels`` list is a world with height (`levels_file`).
     """
     from perception.grid import read_map_server
 
