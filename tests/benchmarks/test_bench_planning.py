@@ -19,9 +19,10 @@ import math
 import numpy as np
 import pytest
 
-from mission.trials.grids import PEER_CONFIGS, hard_maze, mcp_cost_and_length, room
+from mission.trials.grids import PEER_CONFIGS, hard_maze, mcp_cost_and_length, pillar_hall, room
 from perception.config import LocalizationConfig
 from perception.geometry import Pose2
+from perception.grid import GridMap
 from perception.localization import Beams, MonteCarloLocalizer, expected_ranges
 from planning.astar import plan, warmup
 from planning.config import PlanningConfig
@@ -89,3 +90,50 @@ def test_bench_mcl_update_500x100(benchmark) -> None:
     mcl.correct_beams(beams)  # compile / warm
     assert benchmark(mcl.correct_beams, beams)
     assert mcl.estimate().distance_to(true) < 0.1
+
+
+def _explored(truth: GridMap, views: list[tuple[float, float]], range_m: float) -> GridMap:
+    """``truth`` as a lidar at ``views`` has seen it (1,440 rays each, ``range_m``): cells
+    along a ray up to its first obstacle known (free, or the obstacle), the rest unknown.
+    A mid-exploration map: frontiers at the range limit and in the obstacles' shadows."""
+    res = truth.resolution_m
+    seen = np.full(truth.shape, -1, dtype=np.int8)
+    ang = np.linspace(-math.pi, math.pi, 1440, endpoint=False)
+    steps = np.arange(0.0, range_m, res / 2)
+    for vx, vy in views:
+        xs = vx + np.cos(ang)[:, None] * steps
+        ys = vy + np.sin(ang)[:, None] * steps
+        rc = truth.world_to_cell(np.column_stack([xs.ravel(), ys.ravel()]))
+        r = rc[:, 0].reshape(xs.shape).clip(0, truth.shape[0] - 1)
+        c = rc[:, 1].reshape(xs.shape).clip(0, truth.shape[1] - 1)
+        hit = truth.data[r, c] >= 50
+        before = np.cumsum(hit, axis=1) - hit == 0  # up to and including the first hit
+        seen[r[before], c[before]] = truth.data[r[before], c[before]]
+    return GridMap(seen, res, truth.origin_xy)
+
+
+@pytest.fixture(scope="module")
+def exploration_map():
+    """A 30 x 30 m pillar hall (5 cm) explored from 8 points along a 16 m drive, at 8 m
+    range: 600 x 600 cells like the office mission's map at its end (484 x 856), 19 frontiers."""
+    truth = pillar_hall(size_cells=600, n_pillars=60, seed=3)
+    views = [(4.0 + 2.0 * i, 15.0 + (1.0 if i % 2 else -1.0)) for i in range(8)]
+    grid = _explored(truth, views, 8.0)
+    cm = Costmap.from_grid(grid, 0.2, PlanningConfig())
+    warmup()
+    return grid, cm, views[-1]
+
+
+def test_bench_frontier_goals(benchmark, exploration_map) -> None:
+    """Frontier selection's map part (issue 19: ~290 per 10-minute mission): the frontier
+    mask, its groups, and each group's goal (the reachable cell nearest to its middle)."""
+    from planning.frontiers import frontier_goals
+
+    grid, cm, robot = exploration_map
+    fs = benchmark(frontier_goals, grid, cm, robot, cm.config)
+    reachable = [f for f in fs if f.reachable]
+    assert len(fs) >= 10 and len(reachable) >= 5
+    for f in reachable:  # a goal is traversable and within reach of its frontier
+        assert f.goal_cell is not None and bool(cm.traversable[f.goal_cell])
+        d = float(np.min(np.hypot(*(f.cells_xy - np.asarray(f.goal_xy)).T)))
+        assert d <= cm.inflated_radius_m + cm.config.frontier_goal_reach_m + 1e-9
