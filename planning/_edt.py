@@ -339,19 +339,7 @@ def candidates_within(
     cell is :func:`nearest_feature`'s (ties: lower row, then lower column), resolved only
     within the radius: several times faster when features are sparse (frontier cells).
     """
-    none = np.empty(0, dtype=np.int64)
-    r, c, lab, clear = _candidates_within(
-        np.ascontiguousarray(feature, dtype=np.bool_),
-        float(radius_cells),
-        np.ascontiguousarray(allowed, dtype=np.bool_),
-        np.ascontiguousarray(labels),
-        np.ascontiguousarray(clearance, dtype=np.float64),
-        float(min_clearance),
-        none,
-        none,
-        False,
-    )
-    return np.column_stack([r, c]), lab, clear
+    return _candidates(feature, radius_cells, allowed, labels, clearance, min_clearance, None)
 
 
 def nearest_candidates(
@@ -377,7 +365,22 @@ def nearest_candidates(
 
     :param target_rc: (L + 1, 2) int, row 0 unused (labels start at 1).
     """
-    t = np.ascontiguousarray(target_rc, dtype=np.int64).reshape(-1, 2)
+    return _candidates(feature, radius_cells, allowed, labels, clearance, min_clearance, target_rc)
+
+
+def _candidates(
+    feature: NDArray[np.bool_],
+    radius_cells: float,
+    allowed: NDArray[np.bool_],
+    labels: NDArray[np.integer],
+    clearance: NDArray[np.float64],
+    min_clearance: float,
+    target_rc: NDArray[np.int64] | None,
+) -> tuple[NDArray[np.int64], NDArray[np.integer], NDArray[np.bool_]]:
+    """The kernel's call for :func:`candidates_within` (``target_rc`` None) and
+    :func:`nearest_candidates`."""
+    t = np.empty((0, 2), dtype=np.int64) if target_rc is None else target_rc
+    t = np.ascontiguousarray(t, dtype=np.int64).reshape(-1, 2)
     r, c, lab, clear = _candidates_within(
         np.ascontiguousarray(feature, dtype=np.bool_),
         float(radius_cells),
@@ -387,7 +390,7 @@ def nearest_candidates(
         float(min_clearance),
         np.ascontiguousarray(t[:, 0]),
         np.ascontiguousarray(t[:, 1]),
-        True,
+        target_rc is not None,
     )
     return np.column_stack([r, c]), lab, clear
 
