@@ -238,4 +238,10 @@ class RewindConfig(StrictModel):
     )
     home_attempts: int = Field(3, ge=1, description="re-approaches of p0 after a correction")
     max_duration_s: float = Field(1800.0, gt=0, description="give up (failed) after this")
+    idle_timeout_s: float = Field(
+        20.0,
+        gt=0,
+        description="the rewind failed (stalled) when its own command has been zero this long"
+        " short of p0: waiting without a reason is a fault to report, not a state to stay in",
+    )
     safety: SafetyConfig = Field(default_factory=SafetyConfig)

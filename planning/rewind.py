@@ -495,6 +495,7 @@ class TrajectoryRewinder:
         self._retries = 0  # back-off-and-retry cycles towards the current waypoint
         self._backoff: _Backoff | None = None
         self._still: tuple[float, Pose2] | None = None  # (since, odometry) while not moving
+        self._idle_since: float | None = None  # own command zero short of p0, since
         self._blocked_since: float | None = None
         self._bumper = False
         self._realign = False  # the pending alignment is a re-alignment after a back-off
@@ -641,7 +642,29 @@ class TrajectoryRewinder:
         v, w = self._plan_step(obs, dt_s)
         if self.done or self.failed:
             return 0.0, 0.0
+        if self._idle(v, w):
+            return 0.0, 0.0
         return self._guarded(v, w, obs)
+
+    def _idle(self, v: float, w: float) -> bool:
+        """The rewind's own command zero short of p0 for ``idle_timeout_s``: fails it
+        (stalled). Nothing the rewinder waits for before p0 holds the robot still (clouds are
+        awaited while driving on), so a zero command that lasts is a fault; the behaviour's
+        stuck test and the safety layer's stall test both count only commanded motion."""
+        if self._wp >= len(self.waypoints) or abs(v) > 1e-9 or abs(w) > 1e-9:
+            self._idle_since = None
+            return False
+        if self._idle_since is None:
+            self._idle_since = self._now
+        if self._now - self._idle_since < self.config.idle_timeout_s:
+            return False
+        wp = self.waypoints[self._wp]
+        self._fail(
+            RewindFailureReason.STALLED,
+            f"rewind idle: no command towards waypoint {self._wp} ({wp.kind}, at"
+            f" ({wp.pose.x:.2f}, {wp.pose.y:.2f})) for {self.config.idle_timeout_s:.0f} s",
+        )
+        return True
 
     def _plan_step(self, obs: Observation, dt_s: float) -> tuple[float, float]:
         """The rewind's own command (before the safety layer) and its bookkeeping."""
@@ -956,7 +979,12 @@ class TrajectoryRewinder:
                 last = wp is self.waypoints[leg.waypoints[-1]]
                 # passed it along the path (not for the last of a leg: the follower ends it)
                 passed = s >= wp.arc_m - cfg.waypoint_tolerance_m and not last
-                if not (near or passed or (last and self._follower.done)):
+                # the follower done is the leg's end reached (within its goal tolerance,
+                # wider than the waypoints'): every waypoint of the leg is behind the robot.
+                # Only the last counted here before, and a waypoint short of the end by more
+                # than the waypoint tolerance but within the follower's held the robot
+                # still, commanding nothing, until the mission's time limit (levels seed 12)
+                if not (near or passed or self._follower.done):
                     return
             self._arrive(self._wp)
 

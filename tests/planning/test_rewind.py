@@ -574,3 +574,74 @@ def test_scan_registration_recovers_a_known_offset_and_flags_a_corridor() -> Non
     # too few points: not attempted, a reason
     res = register_scan(np.zeros((5, 2)), target, Pose2(), cfg)
     assert not res.accepted and "too few points" in res.reason
+
+
+class _DoneFollower:
+    """A follower already within its goal tolerance of each path's end it is given (as the
+    controller's 0.15 m, wider than the rewind's 0.1 m waypoint tolerance): done at once,
+    commanding nothing; ``never_done`` makes it command nothing without being done."""
+
+    def __init__(self, never_done: bool = False) -> None:
+        self.never_done = never_done
+        self._done = False
+        self.paths = 0
+
+    def set_path(self, path_xy, backwards: bool = False) -> None:
+        self.paths += 1
+        self._done = not self.never_done
+
+    def compute(self, pose: Pose2, dt_s: float) -> tuple[float, float]:
+        return 0.0, 0.0
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    def reset(self) -> None:
+        self._done = False
+
+
+def _straight_keyframes() -> list[Keyframe]:
+    return [
+        Keyframe(i, Pose2(x, 0.0, 0.0), np.zeros((0, 3)))
+        for i, x in enumerate(np.arange(0, 4.01, 0.25))
+    ]
+
+
+def test_a_follower_done_short_of_a_waypoint_ends_the_leg() -> None:
+    """The follower done is the leg's end reached: the leg's waypoints are arrived at even
+    when one is outside the waypoint tolerance (levels seed 12 stood still 770 s there with
+    the follower done and the next waypoint 0.101 m away). Here the robot never moves, so
+    after the leg the rewind re-approaches p0 and fails, typed, instead of waiting."""
+    kfs = _straight_keyframes()
+    follower = _DoneFollower()
+    rw = TrajectoryRewinder(
+        kfs, RewindConfig(use_icp=False), RegistrationConfig(), ControllerConfig(), None,
+        follower_factory=lambda: follower,
+    )  # fmt: skip
+    odom = kfs[-1].T_odom_base
+    for k in range(40):  # 4 s at 10 Hz
+        rw.step(Observation(0.1 * k, odom, None), 0.1)
+        if rw.failed:
+            break
+    assert rw.failed is not None and rw.failed.reason.value == "not_home", rw.failed
+    assert "from p0 after 3 re-approaches" in rw.failed.message
+    assert follower.paths == 1 + 3  # the leg, then the re-approaches of p0
+
+
+def test_a_rewind_commanding_nothing_short_of_p0_fails_stalled() -> None:
+    """Nothing the rewinder waits for before p0 holds the robot still: a zero command that
+    lasts idle_timeout_s is a fault, reported (stalled) rather than waited out."""
+    kfs = _straight_keyframes()
+    cfg = RewindConfig(use_icp=False, idle_timeout_s=5.0)
+    rw = TrajectoryRewinder(
+        kfs, cfg, RegistrationConfig(), ControllerConfig(), None,
+        follower_factory=lambda: _DoneFollower(never_done=True),
+    )  # fmt: skip
+    odom, t = kfs[-1].T_odom_base, 0.0
+    while rw.failed is None and t < 30.0:
+        rw.step(Observation(t, odom, None), 0.1)
+        t += 0.1
+    assert rw.failed is not None and rw.failed.reason.value == "stalled"
+    assert "rewind idle: no command towards waypoint" in rw.failed.message
+    assert t == pytest.approx(5.0, abs=0.25)
