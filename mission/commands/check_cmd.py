@@ -111,19 +111,17 @@ class FootprintCheck:
 
 
 def recording_robot_radius(directory: Path) -> float | None:
-    """The robot radius, m, of a mission recording's ``config.yaml`` (``robot.radius_m``);
-    ``None`` when the directory has none, or is the output of ``map build`` or ``replay``
-    (``state.json`` names its ``kind``): their configuration is the one the log was
-    processed with, not a description of the robot that recorded it.
+    """The robot radius, m, of a mission recording's ``config.yaml`` (``robot.radius_m``,
+    read with `mission.config.load_config` as ``resume`` reads it); ``None`` when the
+    directory has none, or is the output of ``map build`` or ``replay`` (``state.json``
+    names its ``kind``): their configuration is the one the log was processed with, not a
+    description of the robot that recorded it.
 
-    :raises DataError: the file exists but is not YAML or the radius is not a positive number.
+    :raises ConfigError: the file is not a valid configuration (one line, file and key).
     """
     import json
-    import math
 
-    import yaml
-
-    from perception.errors import DataError
+    from mission.config import load_config
 
     path = directory / "config.yaml"
     if not path.is_file():
@@ -134,19 +132,7 @@ def recording_robot_radius(directory: Path) -> float | None:
         state = None  # a mission killed before its first state write is still a mission's
     if isinstance(state, dict) and "kind" in state:
         return None
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f" line {mark.line + 1}" if mark is not None else ""
-        raise DataError(f"{path}:{line} not YAML ({exc.__class__.__name__})") from None
-    robot = doc.get("robot") if isinstance(doc, dict) else None
-    if not isinstance(robot, dict) or "radius_m" not in robot:
-        return None
-    radius = robot["radius_m"]
-    if not isinstance(radius, int | float) or not math.isfinite(radius) or radius <= 0:
-        raise DataError(f"{path}: robot.radius_m must be a positive number, got {radius!r}")
-    return float(radius)
+    return float(load_config(path).robot.radius_m)
 
 
 def run_footprint(
@@ -329,7 +315,7 @@ def explain_report(
     return doc
 
 
-def plot_report(report: CheckReport, poses_map: Any, scans: Any, ids: Any, out: Path) -> None:
+def plot_report(report: CheckReport, out: Path) -> None:
     """Map points grey, inconsistent scans red, tested path blue (homing paper Fig. 2)."""
     import matplotlib
 
@@ -337,7 +323,8 @@ def plot_report(report: CheckReport, poses_map: Any, scans: Any, ids: Any, out: 
     import matplotlib.pyplot as plt
     import numpy as np
 
-    res = report.result
+    res, data = report.result, report.data
+    poses_map, scans, ids = data.poses_map, data.scans, data.ids
     bad = set(res.inconsistent_scans)
     tested = set(res.tested_ids)
     grey: list[Any] = []
@@ -456,10 +443,7 @@ def register(app: typer.Typer) -> None:
             odometry_log, source, robot_radius,
         )  # fmt: skip
         if plot is not None:
-            from perception.logs import load_scan_dataset
-
-            data = load_scan_dataset(dataset, odometry_log=odometry_log, source=source)
-            plot_report(report, data.poses_map, data.scans, data.ids, plot)
+            plot_report(report, plot)
         explained = None
         if scan is not None and explain is None:
             from perception.errors import InputError
