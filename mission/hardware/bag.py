@@ -3,11 +3,14 @@
 Roles and their message types: ``odom`` nav_msgs/Odometry (required), ``scan``
 sensor_msgs/LaserScan and/or ``cloud`` sensor_msgs/PointCloud2 (at least one). ROS 2 bags
 without embedded message definitions (e.g. the TurtleBot 4 bag) are decoded with the ROS 2
-Humble typestore; ROS 1 bags carry their definitions.
+Humble typestore; ROS 1 bags carry their definitions. A role's topic is the one given
+(``--topics``), else the configured default (``ros2.odom_topic`` ...), else the bag's only
+topic of the role's type (a namespaced robot's ``/robot1/odom``); several of that type and
+none named is an error that lists them.
 
 Sensor data is re-expressed in the base frame (the odometry message's ``child_frame_id``)
 through ``/tf_static`` of the bag, or ``ros2.sensor_frames`` from the configuration, which
-wins. Each scan (or cloud, when there is no scan) becomes one `Observation` whose
+wins; the full 3D mount is applied (a lidar hung upside down mirrors its bearings). Each scan (or cloud, when there is no scan) becomes one `Observation` whose
 ``T_odom_base`` is the odometry interpolated at the sensor's stamp.
 
 Errors are one line naming the bag and topic (`DataError`, CLI exit 2): a missing required
@@ -17,6 +20,7 @@ topic, a topic of the wrong type, an empty bag or a required topic without messa
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +36,7 @@ from mission.hardware.ros2_convert import (
     pointcloud2_to_xyz,
     reexpress_scan,
     s_to_sec_nanosec,
+    scan_plane_tilt_rad,
     stamp_to_s,
     transform_points,
     xyzrpy_to_matrix,
@@ -50,6 +55,7 @@ ROLE_TYPES: dict[str, str] = {
 }
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 _MAX_ODOM_GAP_S = 0.5  # a sensor stamp farther than this from any odometry is skipped
+_TILT_WARN_DEG = 5.0  # a planar lidar mounted farther than this out of level is reported
 
 
 def parse_topics(spec: str | None) -> dict[str, str]:
@@ -159,23 +165,46 @@ class BagRobot:
             "cloud": getattr(rc, "cloud_topic", "/points"),
         }
         chosen: dict[str, str] = {}
+        available = ", ".join(f"{t} ({cs[0].msgtype})" for t, cs in sorted(by_topic.items()))
         for role in ("odom", "scan", "cloud"):
             topic = explicit.get(role)
-            required = role == "odom" or topic is not None
             if topic is None:
                 topic = defaults[role]
-                if topic not in by_topic and role != "odom":
-                    continue  # an optional sensor under its default name is not there
-            if topic not in by_topic:
-                if required:
-                    available = ", ".join(
-                        f"{t} ({cs[0].msgtype})" for t, cs in sorted(by_topic.items())
+                if topic not in by_topic:
+                    # Namespaced robots (/robot1/odom) record under other names: the one topic
+                    # of the role's type is meant; several are a choice only the user can make.
+                    same_type = sorted(
+                        t
+                        for t, cs in by_topic.items()
+                        if cs[0].msgtype == ROLE_TYPES[role] and sum(c.msgcount for c in cs) > 0
                     )
-                    raise DataError(
-                        f"{name}: required {role} topic {topic} ({ROLE_TYPES[role]}) is not in the bag "
-                        f"(topics: {available})"
+                    if len(same_type) > 1:
+                        raise DataError(
+                            f"{name}: no {role} topic {topic} and several {ROLE_TYPES[role]} "
+                            f"topics ({', '.join(same_type)}); choose with --topics "
+                            f"{role}={same_type[0]}"
+                        )
+                    if not same_type:
+                        if role == "odom":
+                            raise DataError(
+                                f"{name}: required odom topic {topic} ({ROLE_TYPES[role]}) is not "
+                                f"in the bag (topics: {available})"
+                            )
+                        continue  # an optional sensor that is not there
+                    log.info(
+                        "%s: %s from %s (the bag's only %s topic; %s is not there)",
+                        name,
+                        role,
+                        same_type[0],
+                        ROLE_TYPES[role],
+                        topic,
                     )
-                continue
+                    topic = same_type[0]
+            elif topic not in by_topic:
+                raise DataError(
+                    f"{name}: required {role} topic {topic} ({ROLE_TYPES[role]}) is not in the bag "
+                    f"(topics: {available})"
+                )
             msgtype = by_topic[topic][0].msgtype
             if msgtype != ROLE_TYPES[role]:
                 raise DataError(
@@ -232,10 +261,13 @@ class BagRobot:
         """Mount transforms (base <- sensor) of the sensor frames, from /tf_static."""
         configured: dict[str, list[float]] = dict(getattr(rc, "sensor_frames", {}) or {})
         sensor_frames: set[str] = set()
+        scan_frames: set[str] = set()
         for role in ("scan", "cloud"):
             if role in chosen:
                 for _, _, msg in self._messages([chosen[role]]):
                     sensor_frames.add(str(msg.header.frame_id).lstrip("/"))
+                    if role == "scan":
+                        scan_frames.add(str(msg.header.frame_id).lstrip("/"))
                     break
         static = StaticTransforms()
         tf_topics = [
@@ -258,6 +290,17 @@ class BagRobot:
                     f"{self.path}: no static transform from sensor frame {frame!r} to base frame "
                     f"{base!r} in /tf_static; set ros2.sensor_frames.{frame}"
                 ) from None
+        for frame in scan_frames & set(out):
+            tilt = scan_plane_tilt_rad(xyzrpy_to_matrix(out[frame]))
+            if tilt > math.radians(_TILT_WARN_DEG):
+                log.warning(
+                    "%s: the scan plane of %r is %.1f deg out of level; its beams are projected "
+                    "onto the floor plane (ranges shortened by up to %.0f %%)",
+                    self.path,
+                    frame,
+                    math.degrees(tilt),
+                    100.0 * (1.0 - math.cos(tilt)),
+                )
         return out
 
     def _load_odometry(self) -> tuple[np.ndarray, list[Pose2]]:

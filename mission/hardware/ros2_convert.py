@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from perception.geometry import FloatArray, Pose2, normalize_angles
+from perception.geometry import FloatArray, Pose2
 from perception.observation import LaserScan
 
 # sensor_msgs/PointField datatypes -> numpy scalar types (REP/sensor_msgs definition).
@@ -255,25 +255,32 @@ def reexpress_scan(scan: LaserScan, T_new_old: FloatArray) -> LaserScan:
     """Express a planar scan taken in frame ``old`` in frame ``new`` (4x4 or 3x3 transform).
 
     Valid endpoints are moved and re-polarised around the new origin; no-return beams keep
-    their (rotated) bearing. The result is sorted by bearing in (-pi, pi]. Only the planar
-    part of a 4x4 transform is used (a mounted lidar is assumed level).
+    their (rotated) bearing. The result is sorted by bearing in (-pi, pi].
+
+    A 4x4 transform is applied in 3D to the scan plane (z = 0 of ``old``) and the result
+    projected onto the ``new`` frame's x-y plane: a lidar mounted upside down (roll pi, as on
+    many robots whose lidar hangs under a plate) mirrors its bearings, which a yaw alone would
+    miss and the map would be mirrored scan by scan. A mount tilted out of level projects its
+    beams shortened by the cosine of the tilt (:func:`scan_plane_tilt_rad` tells how much).
     """
     T = np.asarray(T_new_old, dtype=np.float64)
     if T.shape == (4, 4):
-        yaw = math.atan2(T[1, 0], T[0, 0])
+        A = T[:2, :2]
         tx, ty = float(T[0, 3]), float(T[1, 3])
     else:
-        yaw = math.atan2(T[1, 0], T[0, 0])
+        A = T[:2, :2]
         tx, ty = float(T[0, 2]), float(T[1, 2])
-    c, s = math.cos(yaw), math.sin(yaw)
     a = np.asarray(scan.angles_rad, dtype=np.float64)
     r = np.asarray(scan.ranges_m, dtype=np.float64)
     valid = scan.valid_mask()
-    angles = normalize_angles(a + yaw)
+    ca, sa = np.cos(a), np.sin(a)
+    # bearings of the beam directions (no-return beams keep these)
+    angles = np.arctan2(A[1, 0] * ca + A[1, 1] * sa, A[0, 0] * ca + A[0, 1] * sa)
     ranges = np.full_like(r, np.inf)
     if valid.any():
-        px, py = r[valid] * np.cos(a[valid]), r[valid] * np.sin(a[valid])
-        qx, qy = c * px - s * py + tx, s * px + c * py + ty
+        px, py = r[valid] * ca[valid], r[valid] * sa[valid]
+        qx = A[0, 0] * px + A[0, 1] * py + tx
+        qy = A[1, 0] * px + A[1, 1] * py + ty
         angles[valid] = np.arctan2(qy, qx)
         ranges[valid] = np.hypot(qx, qy)
     order = np.argsort(angles, kind="stable")
@@ -283,6 +290,15 @@ def reexpress_scan(scan: LaserScan, T_new_old: FloatArray) -> LaserScan:
         range_min_m=scan.range_min_m,
         range_max_m=scan.range_max_m,
     )
+
+
+def scan_plane_tilt_rad(T_base_sensor: FloatArray) -> float:
+    """Angle (rad, in [0, pi/2]) between a planar sensor's scan plane (its frame's x-y plane)
+    and the base frame's x-y plane: 0 for a level mount, upright or upside down."""
+    T = np.asarray(T_base_sensor, dtype=np.float64)
+    if T.shape != (4, 4):
+        return 0.0
+    return float(math.acos(min(1.0, abs(float(T[2, 2])))))
 
 
 # --- message builders --------------------------------------------------------------------------

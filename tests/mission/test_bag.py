@@ -71,10 +71,14 @@ def room_ranges(pose: Pose2, bearings_world: np.ndarray) -> np.ndarray:
     return np.minimum(tx, ty)
 
 
-def scan_msg(ts, t_s: float, pose: Pose2, mount_yaw: float, frame: str = "laser"):
+def scan_msg(
+    ts, t_s: float, pose: Pose2, mount_yaw: float, frame: str = "laser", upside_down: bool = False
+):
     n = 360
     angles = -math.pi + 2 * math.pi * np.arange(n) / n
-    ranges = room_ranges(pose, angles + pose.theta + mount_yaw).astype(np.float32)
+    # upside down, the laser's bearing a points along the base's -a (then the mount's yaw)
+    in_base = -angles if upside_down else angles
+    ranges = room_ranges(pose, in_base + pose.theta + mount_yaw).astype(np.float32)
     return ts.types["sensor_msgs/msg/LaserScan"](
         header=_header(ts, t_s, frame),
         angle_min=-math.pi,
@@ -89,16 +93,17 @@ def scan_msg(ts, t_s: float, pose: Pose2, mount_yaw: float, frame: str = "laser"
     )
 
 
-def tf_static_msg(ts, yaw: float):
+def tf_static_msg(ts, yaw: float, upside_down: bool = False):
     T = ts.types
+    # q = qz(yaw) * qx(pi) when the lidar hangs upside down (its z axis pointing at the floor)
+    c, s = math.cos(yaw / 2), math.sin(yaw / 2)
+    q = dict(x=c, y=s, z=0.0, w=0.0) if upside_down else dict(x=0.0, y=0.0, z=s, w=c)
     tr = T["geometry_msgs/msg/TransformStamped"](
         header=_header(ts, 0.0, "base_link"),
         child_frame_id="laser",
         transform=T["geometry_msgs/msg/Transform"](
             translation=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.2),
-            rotation=T["geometry_msgs/msg/Quaternion"](
-                x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
-            ),
+            rotation=T["geometry_msgs/msg/Quaternion"](**q),
         ),
     )
     return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
@@ -117,6 +122,8 @@ def write_bag(
     scan_topic: str | None = "/scan",
     mount_yaw: float = math.pi / 2,
     with_messages: bool = True,
+    upside_down: bool = False,
+    extra_odom_topic: str | None = None,
 ) -> Path:
     """A robot driving through a square room: odom at 50 Hz, scans at 10 Hz (laser yawed)."""
     ts = TS1 if ros1 else TS2
@@ -136,6 +143,11 @@ def write_bag(
     with writer:
         c_tf = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
         c_odom = writer.add_connection(odom_topic, odom_type, typestore=ts)
+        c_extra = (
+            writer.add_connection(extra_odom_topic, odom_type, typestore=ts)
+            if extra_odom_topic
+            else None
+        )
         c_scan = (
             writer.add_connection(scan_topic, "sensor_msgs/msg/LaserScan", typestore=ts)
             if scan_topic
@@ -145,7 +157,9 @@ def write_bag(
             return path
         t0 = 1_700_000_000.0
         writer.write(
-            c_tf, int(t0 * 1e9), ser(tf_static_msg(ts, mount_yaw), "tf2_msgs/msg/TFMessage")
+            c_tf,
+            int(t0 * 1e9),
+            ser(tf_static_msg(ts, mount_yaw, upside_down), "tf2_msgs/msg/TFMessage"),
         )
         for k in range(int(duration_s * 50) + 1):
             t = k / 50
@@ -154,6 +168,10 @@ def write_bag(
                 writer.write(
                     c_odom, int(stamp * 1e9), ser(odom_msg(ts, stamp, true_pose(t)), odom_type)
                 )
+                if c_extra is not None:
+                    writer.write(
+                        c_extra, int(stamp * 1e9), ser(odom_msg(ts, stamp, true_pose(t)), odom_type)
+                    )
             else:
                 writer.write(
                     c_odom, int(stamp * 1e9), ser(scan_msg(ts, stamp, true_pose(t), 0.0), odom_type)
@@ -165,7 +183,9 @@ def write_bag(
                     c_scan,
                     int(ts_scan * 1e9),
                     ser(
-                        scan_msg(ts, ts_scan, true_pose(t + 0.007), mount_yaw),
+                        scan_msg(
+                            ts, ts_scan, true_pose(t + 0.007), mount_yaw, upside_down=upside_down
+                        ),
                         "sensor_msgs/msg/LaserScan",
                     ),
                 )
@@ -240,7 +260,8 @@ def one_line_error(capsys, argv: list[str]) -> str:
 
 
 def test_missing_odom_topic(tmp_path: Path, capsys) -> None:
-    bag = write_bag(tmp_path / "b", odom_topic="/wheel_odom")
+    # no nav_msgs/Odometry topic at all (a LaserScan under /wheel_odom)
+    bag = write_bag(tmp_path / "b", odom_topic="/wheel_odom", odom_type="sensor_msgs/msg/LaserScan")
     with pytest.raises(
         DataError, match=r"required odom topic /odom \(nav_msgs/msg/Odometry\) is not in the bag"
     ):
@@ -248,9 +269,34 @@ def test_missing_odom_topic(tmp_path: Path, capsys) -> None:
     err = one_line_error(capsys, ["replay", str(bag), "--out", str(tmp_path / "out")])
     assert "/odom" in err and "/wheel_odom" in err  # names what is missing and what is there
     assert not (tmp_path / "out").exists()  # nothing written for a bad bag
-    # Remapping fixes it.
+
+
+def test_namespaced_topics_are_found_by_type(tmp_path: Path) -> None:
+    # A namespaced robot's bag: the only Odometry and LaserScan topics are the ones meant.
+    bag = write_bag(tmp_path / "b", odom_topic="/robot1/odom", scan_topic="/robot1/scan")
+    with BagRobot(bag) as robot:
+        assert robot.info.topics == {"odom": "/robot1/odom", "scan": "/robot1/scan"}
+        assert check_geometry(robot) == 20
+    with BagRobot(bag, topics=parse_topics("odom=/robot1/odom")) as robot:
+        assert robot.info.topics["odom"] == "/robot1/odom"
+
+
+def test_several_odometry_topics_need_a_choice(tmp_path: Path, capsys) -> None:
+    bag = write_bag(tmp_path / "b", odom_topic="/wheel_odom", extra_odom_topic="/ekf_odom")
+    err = one_line_error(capsys, ["replay", str(bag), "--out", str(tmp_path / "out")])
+    assert "several nav_msgs/msg/Odometry topics (/ekf_odom, /wheel_odom)" in err
+    assert "--topics odom=/ekf_odom" in err
     with BagRobot(bag, topics=parse_topics("odom=/wheel_odom")) as robot:
         assert robot.info.topics["odom"] == "/wheel_odom"
+
+
+def test_upside_down_lidar_is_not_mirrored(tmp_path: Path) -> None:
+    # roll pi in /tf_static: bearings reverse; a yaw-only re-expression would mirror the room
+    bag = write_bag(tmp_path / "b", upside_down=True, mount_yaw=0.4)
+    with BagRobot(bag) as robot:
+        _x, _y, _z, roll, _pitch, _yaw = robot.info.sensor_frames["laser"]
+        assert abs(roll) == pytest.approx(math.pi)
+        assert check_geometry(robot) == 20
 
 
 def test_wrong_type(tmp_path: Path, capsys) -> None:

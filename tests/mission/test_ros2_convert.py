@@ -19,6 +19,7 @@ from mission.hardware.ros2_convert import (
     quaternion_to_matrix,
     reexpress_scan,
     s_to_sec_nanosec,
+    scan_plane_tilt_rad,
     scan_to_laserscan_msg,
     stamp_to_s,
     twist_to_velocity,
@@ -104,6 +105,29 @@ def test_reexpress_scan_moves_endpoints() -> None:
     assert np.isinf(out.ranges_m).sum() == 1
     assert out.angles_rad[np.isinf(out.ranges_m)][0] == pytest.approx(math.pi)
     assert np.all(np.diff(out.angles_rad) >= 0)
+
+
+def test_reexpress_scan_of_an_upside_down_or_tilted_lidar() -> None:
+    scan = LaserScan(np.array([-0.5, 0.3, 1.2]), np.array([2.0, 3.0, np.inf]), 0.1, 8.0)
+    # Hung upside down (roll pi) under the base, 0.2 m ahead: the laser's +y is the base's -y.
+    T = xyzrpy_to_matrix([0.2, 0.0, -0.1, math.pi, 0.0, 0.0])
+    out = reexpress_scan(scan, T)
+    np.testing.assert_allclose(
+        out.points(),
+        [
+            [0.2 + 3.0 * math.cos(0.3), -3.0 * math.sin(0.3)],
+            [0.2 + 2.0 * math.cos(0.5), 2.0 * math.sin(0.5)],
+        ],
+        atol=1e-12,
+    )
+    assert out.angles_rad[np.isinf(out.ranges_m)][0] == pytest.approx(-1.2)
+    assert np.all(np.diff(out.angles_rad) >= 0)
+    assert scan_plane_tilt_rad(T) == pytest.approx(0.0, abs=1e-9)
+    # Pitched 10 deg: a beam straight ahead is shortened by cos(10 deg) in the floor plane.
+    T = xyzrpy_to_matrix([0.0, 0.0, 0.3, 0.0, math.radians(10.0), 0.0])
+    out = reexpress_scan(LaserScan(np.array([0.0]), np.array([4.0]), 0.1, 8.0), T)
+    assert out.ranges_m[0] == pytest.approx(4.0 * math.cos(math.radians(10.0)))
+    assert math.degrees(scan_plane_tilt_rad(T)) == pytest.approx(10.0)
 
 
 def test_odometry_twist_and_time() -> None:
