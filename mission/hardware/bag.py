@@ -1,6 +1,7 @@
 """Bag replay: a recorded ROS 1 / ROS 2 bag as a read-only robot (``rosbags``).
 
-Roles and their message types: ``odom`` nav_msgs/Odometry (required), ``scan``
+Roles and their message types: ``odom`` nav_msgs/Odometry (required; without one, the
+``odom -> base_link`` (or ``base_footprint``) transforms on ``/tf``), ``scan``
 sensor_msgs/LaserScan and/or ``cloud`` sensor_msgs/PointCloud2 (at least one). ROS 2 bags
 without embedded message definitions (e.g. the TurtleBot 4 bag) are decoded with the ROS 2
 Humble typestore; ROS 1 bags carry their definitions. A role's topic is the one given
@@ -34,6 +35,7 @@ from mission.hardware.ros2_convert import (
     matrix_to_xyzrpy,
     odometry_to_pose2,
     pointcloud2_to_xyz,
+    quaternion_to_yaw,
     reexpress_scan,
     s_to_sec_nanosec,
     scan_plane_tilt_rad,
@@ -133,6 +135,7 @@ class BagRobot:
         rc = getattr(config, "ros2", None)
         explicit = dict(topics or {})
         self._reader = _open_reader(self.path)
+        self._tf_odom: tuple[str, str, str, int] | None = None
         try:
             self.info = self._inspect(explicit, rc)
             self._odom_t, self._odom_p = self._load_odometry()
@@ -186,9 +189,20 @@ class BagRobot:
                         )
                     if not same_type:
                         if role == "odom":
+                            tf_odom = self._tf_odometry_frames(by_topic, rc)
+                            if tf_odom is not None:
+                                self._tf_odom = tf_odom
+                                chosen["odom"] = tf_odom[0]
+                                log.info(
+                                    "%s: odometry from %s (%s -> %s): no nav_msgs/Odometry topic",
+                                    name,
+                                    *tf_odom,
+                                )
+                                continue
                             raise DataError(
                                 f"{name}: required odom topic {topic} ({ROLE_TYPES[role]}) is not "
-                                f"in the bag (topics: {available})"
+                                f"in the bag, nor odom -> base transforms on /tf (topics: "
+                                f"{available})"
                             )
                         continue  # an optional sensor that is not there
                     log.info(
@@ -222,7 +236,11 @@ class BagRobot:
         counts = {r: sum(c.msgcount for c in by_topic[t]) for r, t in chosen.items()}
         start = reader.start_time * 1e-9
         duration = (reader.end_time - reader.start_time) * 1e-9
-        base_frame = self._base_frame(chosen["odom"], rc)
+        if self._tf_odom is not None:
+            counts["odom"] = self._tf_odom[3]
+            base_frame = self._tf_odom[2]
+        else:
+            base_frame = self._base_frame(chosen["odom"], rc)
         frames = self._sensor_frames(by_topic, base_frame, chosen, rc)
         return BagInfo(
             path=self.path,
@@ -247,6 +265,39 @@ class BagRobot:
                     f"{self.path}: cannot decode a {conn.msgtype} message on {conn.topic}: {exc}"
                 ) from None
             yield conn.topic, t_ns, msg
+
+    def _tf_odometry_frames(
+        self, by_topic: dict[str, list[Any]], rc: Any
+    ) -> tuple[str, str, str, int] | None:
+        """Odometry as transforms on ``/tf`` when the bag has no ``nav_msgs/Odometry`` (many
+        drivers only broadcast ``odom -> base_link``): ``(topic, odom frame, base frame,
+        count)`` of the most frequent transform from the odometry frame (``ros2.odom_frame``,
+        else ``odom``) to the configured base frame or ``base_footprint``; None when absent."""
+        tf_topics = [
+            t
+            for t, cs in by_topic.items()
+            if cs[0].msgtype == TF_TYPE and not t.endswith("tf_static")
+        ]
+        if not tf_topics:
+            return None
+        odom_frame = str(getattr(rc, "odom_frame", "odom") or "odom").lstrip("/")
+        base = str(getattr(rc, "base_frame", "base_link") or "base_link").lstrip("/")
+        bases = {base, "base_footprint"}
+        pairs: dict[tuple[str, str, str], int] = {}
+        for topic, _, msg in self._messages(tf_topics):
+            for tr in msg.transforms:
+                parent = str(tr.header.frame_id).lstrip("/")
+                child = str(tr.child_frame_id).lstrip("/")
+                if parent == odom_frame and child in bases:
+                    key = (topic, parent, child)
+                    pairs[key] = pairs.get(key, 0) + 1
+        if not pairs:
+            return None
+        # the configured base frame wins a tie (TurtleBots broadcast both at the same rate)
+        (topic, parent, child), count = max(
+            pairs.items(), key=lambda kv: (kv[1], kv[0][2] == base, kv[0])
+        )
+        return topic, parent, child, count
 
     def _base_frame(self, odom_topic: str, rc: Any) -> str:
         for _, _, msg in self._messages([odom_topic]):
@@ -304,6 +355,8 @@ class BagRobot:
         return out
 
     def _load_odometry(self) -> tuple[np.ndarray, list[Pose2]]:
+        if self._tf_odom is not None:
+            return self._load_tf_odometry(*self._tf_odom[:3])
         stamps: list[float] = []
         poses: list[Pose2] = []
         bad = 0
@@ -317,6 +370,35 @@ class BagRobot:
             poses.append(pose)
         if not poses:
             raise DataError(f"{self.path}: topic {self.info.topics['odom']} has no usable odometry")
+        if bad:
+            self.info.skipped["bad odometry"] = bad
+        order = np.argsort(np.asarray(stamps), kind="stable")
+        return np.asarray(stamps)[order], [poses[i] for i in order]
+
+    def _load_tf_odometry(
+        self, topic: str, parent: str, child: str
+    ) -> tuple[np.ndarray, list[Pose2]]:
+        stamps: list[float] = []
+        poses: list[Pose2] = []
+        bad = 0
+        for _, t_ns, msg in self._messages([topic]):
+            for tr in msg.transforms:
+                if (
+                    str(tr.header.frame_id).lstrip("/") != parent
+                    or str(tr.child_frame_id).lstrip("/") != child
+                ):
+                    continue
+                t, q = tr.transform.translation, tr.transform.rotation
+                vals = (t.x, t.y, q.x, q.y, q.z, q.w)
+                if not all(math.isfinite(float(v)) for v in vals) or not any(
+                    float(v) for v in vals[2:]
+                ):
+                    bad += 1
+                    continue
+                stamps.append(_header_stamp(tr, t_ns))
+                poses.append(Pose2(float(t.x), float(t.y), quaternion_to_yaw(q.x, q.y, q.z, q.w)))
+        if not poses:
+            raise DataError(f"{self.path}: {topic} has no usable {parent} -> {child} transform")
         if bad:
             self.info.skipped["bad odometry"] = bad
         order = np.argsort(np.asarray(stamps), kind="stable")

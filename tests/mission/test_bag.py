@@ -109,6 +109,31 @@ def tf_static_msg(ts, yaw: float, upside_down: bool = False):
     return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
 
 
+def tf_odom_msg(ts, stamp: float, t: float):
+    T = ts.types
+    pose = true_pose(t)
+
+    def tr(parent: str, child: str, x: float, y: float, yaw: float):
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=_header(ts, stamp, parent),
+            child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
+                rotation=T["geometry_msgs/msg/Quaternion"](
+                    x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+                ),
+            ),
+        )
+
+    return T["tf2_msgs/msg/TFMessage"](
+        transforms=[
+            tr("base_link", "left_wheel", 0.0, 0.2, 3 * t),
+            tr("odom", "base_link", pose.x, pose.y, pose.theta),
+            tr("map", "odom", 5.0, -2.0, 1.0),
+        ]
+    )
+
+
 def true_pose(t_s: float) -> Pose2:
     return Pose2(-1.0 + SPEED_MPS * t_s, 0.5, 0.3)
 
@@ -124,6 +149,7 @@ def write_bag(
     with_messages: bool = True,
     upside_down: bool = False,
     extra_odom_topic: str | None = None,
+    odom_on_tf: bool = False,
 ) -> Path:
     """A robot driving through a square room: odom at 50 Hz, scans at 10 Hz (laser yawed)."""
     ts = TS1 if ros1 else TS2
@@ -142,6 +168,8 @@ def write_bag(
 
     with writer:
         c_tf = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+        if odom_on_tf:  # odometry only as odom -> base_link on /tf, with wheel frames around it
+            odom_topic, odom_type = "/tf", "tf2_msgs/msg/TFMessage"
         c_odom = writer.add_connection(odom_topic, odom_type, typestore=ts)
         c_extra = (
             writer.add_connection(extra_odom_topic, odom_type, typestore=ts)
@@ -164,7 +192,9 @@ def write_bag(
         for k in range(int(duration_s * 50) + 1):
             t = k / 50
             stamp = t0 + t
-            if odom_type == "nav_msgs/msg/Odometry":
+            if odom_on_tf:
+                writer.write(c_odom, int(stamp * 1e9), ser(tf_odom_msg(ts, stamp, t), odom_type))
+            elif odom_type == "nav_msgs/msg/Odometry":
                 writer.write(
                     c_odom, int(stamp * 1e9), ser(odom_msg(ts, stamp, true_pose(t)), odom_type)
                 )
@@ -288,6 +318,15 @@ def test_several_odometry_topics_need_a_choice(tmp_path: Path, capsys) -> None:
     assert "--topics odom=/ekf_odom" in err
     with BagRobot(bag, topics=parse_topics("odom=/wheel_odom")) as robot:
         assert robot.info.topics["odom"] == "/wheel_odom"
+
+
+def test_odometry_from_tf_when_the_bag_has_no_odometry_topic(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "b", odom_on_tf=True)
+    with BagRobot(bag) as robot:
+        assert robot.info.topics == {"odom": "/tf", "scan": "/scan"}
+        assert robot.info.counts == {"odom": 101, "scan": 20}  # odom -> base_link only
+        assert robot.info.base_frame == "base_link"
+        assert check_geometry(robot) == 20
 
 
 def test_upside_down_lidar_is_not_mirrored(tmp_path: Path) -> None:
