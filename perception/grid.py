@@ -8,6 +8,7 @@ for probabilities). The PGM image has row 0 at the *top*, so rows flip on input/
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,8 @@ import yaml
 from numpy.typing import NDArray
 
 from perception.errors import DataError
+
+log = logging.getLogger(__name__)
 
 UNKNOWN = -1
 FREE = 0
@@ -89,9 +92,11 @@ class GridMap:
 def read_map_server(yaml_path: str | Path) -> tuple[GridMap, dict[str, Any]]:
     """Read a ROS map_server map (YAML + PGM/PNG image).
 
-    Follows map_server's ``trinary`` mode: ``p = (255 - v) / 255`` (or ``v / 255`` when
-    ``negate: 1``); ``p > occupied_thresh`` is occupied, ``p < free_thresh`` is free, the
-    rest unknown. Returns the grid and the YAML mapping (extra keys such as ``start`` or
+    Follows map_server's modes. ``trinary`` (default): ``p = (255 - v) / 255`` (or
+    ``v / 255`` when ``negate: 1``); ``p > occupied_thresh`` is occupied, ``p < free_thresh``
+    is free, the rest unknown. ``scale``: the same, with the rest a graded occupancy 1..99
+    and transparent pixels unknown. ``raw``: the pixel value is the occupancy percent, above
+    100 unknown. An origin yaw is reported and not applied (the grid is axis-aligned). Returns the grid and the YAML mapping (extra keys such as ``start`` or
     ``wall_height_m`` are the caller's).
 
     :raises DataError: missing/corrupt files, missing or invalid ``resolution``/``image``.
@@ -119,39 +124,87 @@ def read_map_server(yaml_path: str | Path) -> tuple[GridMap, dict[str, Any]]:
     origin = meta.get("origin", [0.0, 0.0, 0.0])
     if not (isinstance(origin, list) and len(origin) >= 2):
         raise DataError(f"{yp}: origin must be [x, y, yaw], got {origin!r}")
-    occ_t = float(meta.get("occupied_thresh", 0.65))
-    free_t = float(meta.get("free_thresh", 0.196))
-    negate = int(meta.get("negate", 0))
-    img_path = Path(meta["image"])
+    ox, oy = (_number(yp, "origin", v) for v in origin[:2])
+    yaw = _number(yp, "origin", origin[2]) if len(origin) >= 3 else 0.0
+    if abs(yaw) > 1e-9:
+        # GridMap is axis-aligned; map_server's own costmaps ignore the yaw too
+        log.warning("%s: origin yaw %g rad is not applied (the map is used axis-aligned)", yp, yaw)
+    occ_t = _number(yp, "occupied_thresh", meta.get("occupied_thresh", 0.65))
+    free_t = _number(yp, "free_thresh", meta.get("free_thresh", 0.196))
+    if not (0.0 <= free_t < occ_t <= 1.0):
+        raise DataError(
+            f"{yp}: thresholds must satisfy 0 <= free_thresh < occupied_thresh <= 1, got "
+            f"free_thresh {free_t}, occupied_thresh {occ_t}"
+        )
+    negate = meta.get("negate", 0)
+    if negate not in (0, 1, True, False):
+        raise DataError(f"{yp}: negate must be 0 or 1, got {negate!r}")
+    mode = str(meta.get("mode", "trinary")).lower()
+    if mode not in ("trinary", "scale", "raw"):
+        raise DataError(f"{yp}: mode must be trinary, scale or raw, got {meta.get('mode')!r}")
+    img_path = Path(str(meta["image"])).expanduser()
     if not img_path.is_absolute():
         img_path = yp.parent / img_path
-    img = _read_image(img_path)
-    p = img / 255.0 if negate else (255.0 - img) / 255.0
+    img, alpha = _read_image_with_alpha(img_path)
     data = np.full(img.shape, UNKNOWN, dtype=np.int8)
-    data[p > occ_t] = OCCUPIED
-    data[p < free_t] = FREE
-    grid = GridMap(np.flipud(data).copy(), res, (float(origin[0]), float(origin[1])))
+    if mode == "raw":
+        # the pixel value is the occupancy in percent; anything above 100 (255) is unknown
+        v = np.rint(img)
+        known = v <= 100
+        data[known] = v[known].astype(np.int8)
+    else:
+        p = img / 255.0 if negate else (255.0 - img) / 255.0
+        data[p > occ_t] = OCCUPIED
+        data[p < free_t] = FREE
+        if mode == "scale":
+            # map_server's scale mode: between the thresholds a graded occupancy, 1..99;
+            # transparent pixels are unknown
+            mid = (p >= free_t) & (p <= occ_t)
+            data[mid] = np.clip(np.rint(99.0 * (p[mid] - free_t) / (occ_t - free_t)), 1, 99)
+            if alpha is not None:
+                data[alpha < 0.5] = UNKNOWN
+    grid = GridMap(np.flipud(data).copy(), res, (ox, oy))
     return grid, meta
 
 
+def _number(yp: Path, key: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise DataError(f"{yp}: {key} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise DataError(f"{yp}: {key} must be finite, got {value!r}")
+    return v
+
+
 def _read_image(path: Path) -> NDArray[np.float64]:
-    """Greyscale image as float64 (H, W) in [0, 255]; PGM (P2/P5) natively, PNG via matplotlib."""
+    """Greyscale image as float64 (H, W) in [0, 255] (`_read_image_with_alpha` without alpha)."""
+    return _read_image_with_alpha(path)[0]
+
+
+def _read_image_with_alpha(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Greyscale image as float64 (H, W) in [0, 255] and its alpha (H, W) in [0, 1] when it
+    has one; PGM (P2/P5) natively, PNG via matplotlib."""
     if not path.is_file():
         raise DataError(f"{path}: map image not found")
     suffix = path.suffix.lower()
     if suffix == ".pgm":
-        return _read_pgm(path)
+        return _read_pgm(path), None
     try:
         import matplotlib.image as mpimg
 
         arr = np.asarray(mpimg.imread(str(path)), dtype=np.float64)
     except Exception as exc:  # corrupt or unsupported image: one clear line
         raise DataError(f"{path}: cannot decode image: {exc}") from None
+    alpha = None
     if arr.ndim == 3:
-        arr = arr[..., :3].mean(axis=2)
+        scale = 1.0 if arr.max(initial=0) <= 1.0 else 255.0
+        if arr.shape[2] in (2, 4):
+            alpha = arr[..., -1] / scale
+        arr = arr[..., :3].mean(axis=2) if arr.shape[2] >= 3 else arr[..., 0]
     if arr.max(initial=0) <= 1.0:
         arr = arr * 255.0
-    return arr
+    return arr, alpha
 
 
 def _read_pgm(path: Path) -> NDArray[np.float64]:

@@ -44,6 +44,14 @@ def test_shared_turtlebot_map(data_dir: Path) -> None:
         ("image: m.pgm\nresolution: -0.05\n", "resolution must be positive"),
         ("image: missing.pgm\nresolution: 0.05\n", "map image not found"),
         ("resolution: [\n", "invalid YAML"),
+        ("image: m.pgm\nresolution: 0.05\nmode: fancy\n", "mode must be trinary, scale or raw"),
+        (
+            "image: m.pgm\nresolution: 0.05\noccupied_thresh: high\n",
+            "occupied_thresh must be a number",
+        ),
+        ("image: m.pgm\nresolution: 0.05\nfree_thresh: 0.7\n", "free_thresh < occupied_thresh"),
+        ("image: m.pgm\nresolution: 0.05\nnegate: 2\n", "negate must be 0 or 1"),
+        ("image: m.pgm\nresolution: 0.05\norigin: [0, .nan, 0]\n", "origin must be finite"),
     ],
 )
 def test_bad_map_yaml(tmp_path: Path, yaml_text: str, message: str) -> None:
@@ -60,3 +68,48 @@ def test_corrupt_pgm(tmp_path: Path) -> None:
     y.write_text("image: m.pgm\nresolution: 0.05\n")
     with pytest.raises(DataError, match="truncated PGM"):
         read_map_server(y)
+
+
+def _pgm(path: Path, pixels: list[int]) -> None:
+    path.write_bytes(b"P5\n%d 1\n255\n" % len(pixels) + bytes(pixels))
+
+
+def test_map_server_modes(tmp_path: Path) -> None:
+    # one row of pixels: black, dark grey, mid grey, light grey, white (map_server p = 1 - v/255)
+    _pgm(tmp_path / "m.pgm", [0, 40, 128, 230, 254])
+    y = tmp_path / "m.yaml"
+    y.write_text("image: m.pgm\nresolution: 0.05\n")  # trinary, thresholds 0.65 / 0.196
+    assert read_map_server(y)[0].data[0].tolist() == [OCCUPIED, OCCUPIED, UNKNOWN, FREE, FREE]
+    y.write_text("image: m.pgm\nresolution: 0.05\nnegate: 1\n")
+    assert read_map_server(y)[0].data[0].tolist() == [FREE, FREE, UNKNOWN, OCCUPIED, OCCUPIED]
+    # scale: between the thresholds a graded occupancy, p(128) = 0.498 -> 99 * 0.302 / 0.454
+    y.write_text("image: m.pgm\nresolution: 0.05\nmode: scale\n")
+    assert read_map_server(y)[0].data[0].tolist() == [OCCUPIED, OCCUPIED, 66, FREE, FREE]
+    # raw: the pixel is the occupancy percent; above 100 unknown (a "0" pixel is free here)
+    _pgm(tmp_path / "r.pgm", [0, 50, 100, 101, 255])
+    y.write_text("image: r.pgm\nresolution: 0.05\nmode: raw\n")
+    assert read_map_server(y)[0].data[0].tolist() == [0, 50, 100, UNKNOWN, UNKNOWN]
+
+
+def test_scale_mode_transparent_pixels_are_unknown(tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    rgba = np.zeros((1, 3, 4))
+    rgba[0, :, :3] = [[0.0] * 3, [1.0] * 3, [1.0] * 3]
+    rgba[0, :, 3] = [1.0, 1.0, 0.0]  # the last pixel transparent
+    mpimg.imsave(tmp_path / "m.png", rgba)
+    y = tmp_path / "m.yaml"
+    y.write_text("image: m.png\nresolution: 0.05\nmode: scale\n")
+    assert read_map_server(y)[0].data[0].tolist() == [OCCUPIED, FREE, UNKNOWN]
+    y.write_text("image: m.png\nresolution: 0.05\n")  # trinary ignores alpha, as map_server
+    assert read_map_server(y)[0].data[0].tolist() == [OCCUPIED, FREE, FREE]
+
+
+def test_origin_yaw_is_reported(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    _pgm(tmp_path / "m.pgm", [0, 254])
+    y = tmp_path / "m.yaml"
+    y.write_text("image: m.pgm\nresolution: 0.05\norigin: [1.5, -2.0, 0.3]\n")
+    with caplog.at_level("WARNING", logger="perception.grid"):
+        g, _ = read_map_server(y)
+    assert g.origin_xy == (1.5, -2.0)
+    assert "origin yaw 0.3 rad is not applied" in caplog.text
