@@ -610,11 +610,34 @@ def correlative_search(
         (far points are sparse and their rotation lever is long).
     :returns: the pose and its mean score in [0, 1] (1 = every point on a target point).
     """
+    pose, score, second, _ = _correlative_search(
+        source, target_points, init, search_xy_m, search_theta_rad, resolution_m,
+        theta_step_rad, sigma_m, max_range_m, second_peak_m,
+    )  # fmt: skip
+    if second_peak_m is not None:
+        return pose, score, second
+    return pose, score
+
+
+def _correlative_search(
+    source: FloatArray,
+    target_points: FloatArray,
+    init: Pose2,
+    search_xy_m: float,
+    search_theta_rad: float,
+    resolution_m: float,
+    theta_step_rad: float,
+    sigma_m: float,
+    max_range_m: float,
+    second_peak_m: float | None,
+) -> tuple[Pose2, float, float, Pose2 | None]:
+    """`correlative_search`'s body: ``(pose, score, second_score, second_pose)``, the last
+    two 0 / None without ``second_peak_m``."""
     src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
     src = src[np.hypot(src[:, 0], src[:, 1]) <= max_range_m]
     tgt = np.asarray(target_points, dtype=np.float64).reshape(-1, 2)
     if src.shape[0] == 0 or tgt.shape[0] == 0:
-        return init, 0.0
+        return init, 0.0, 0.0, None
     n_th = round(search_theta_rad / theta_step_rad)
     thetas = init.theta + theta_step_rad * np.arange(-n_th, n_th + 1)
     rotated = []
@@ -631,7 +654,7 @@ def correlative_search(
     cells = np.floor((tgt[inside] - lo) / resolution_m).astype(int)
     ok = np.all((cells >= 0) & (cells < shape), axis=1)
     if not ok.any():
-        return init, 0.0
+        return init, 0.0, 0.0, None
     field = _likelihood_field(
         np.ascontiguousarray(cells[ok], dtype=np.int64), int(shape[0]), int(shape[1]),
         resolution_m, sigma_m,
@@ -648,10 +671,17 @@ def correlative_search(
     if second_peak_m is not None:
         # best score of a pose at least second_peak_m away from the best (any heading):
         # a second peak nearly as high means the match is ambiguous (Olson 2009, sec. IV)
-        far = np.hypot(ox - ox[b], oy - oy[b]) * resolution_m >= second_peak_m
-        second = float(scores[:, far].max()) if far.any() else 0.0
-        return pose, sc / src.shape[0], second / src.shape[0]
-    return pose, sc / src.shape[0]
+        far = np.flatnonzero(np.hypot(ox - ox[b], oy - oy[b]) * resolution_m >= second_peak_m)
+        if far.size == 0:
+            return pose, sc / src.shape[0], 0.0, None
+        sub = scores[:, far]
+        i2, f2 = np.unravel_index(int(np.argmax(sub)), sub.shape)
+        b2 = int(far[f2])
+        second_pose = Pose2(
+            init.x + ox[b2] * resolution_m, init.y + oy[b2] * resolution_m, float(thetas[i2])
+        )
+        return pose, sc / src.shape[0], float(sub[i2, f2]) / src.shape[0], second_pose
+    return pose, sc / src.shape[0], 0.0, None
 
 
 def correlative_search_multires(
@@ -681,11 +711,28 @@ def correlative_search_peaks(
     """:func:`correlative_search_multires` that also returns the coarse best score and the
     best score of a pose at least ``max(3 cells, 0.5 m)`` away from it: ``(pose, best,
     second)``, for a best-vs-second-best peak test (Olson 2009)."""
+    pose, best, second, _ = correlative_search_runner_up(
+        source, target_points, init, search_xy_m, search_theta_rad, max_points
+    )
+    return pose, best, second
+
+
+def correlative_search_runner_up(
+    source: FloatArray,
+    target_points: FloatArray,
+    init: Pose2,
+    search_xy_m: float,
+    search_theta_rad: float,
+    max_points: int = 300,
+) -> tuple[Pose2, float, float, Pose2 | None]:
+    """:func:`correlative_search_peaks` with the coarse runner-up's pose as well: ``(pose,
+    best, second, runner_up)`` (``runner_up`` None when no pose is that far). A caller can
+    refine the runner-up to tell a look-alike from the flank of the winner's own peak."""
     src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
     if src.shape[0] > max_points:  # evenly thinned: the score is a mean anyway
         src = src[np.linspace(0, src.shape[0] - 1, max_points).astype(np.int64)]
     coarse = max(0.1, search_xy_m / 15.0)
-    res = correlative_search(
+    res = _correlative_search(
         src,
         target_points,
         init,
@@ -694,6 +741,7 @@ def correlative_search_peaks(
         resolution_m=coarse,
         theta_step_rad=math.radians(2.0),
         sigma_m=coarse,
+        max_range_m=30.0,
         second_peak_m=max(3 * coarse, 0.5),
     )
     fine = correlative_search(
@@ -706,8 +754,7 @@ def correlative_search_peaks(
         theta_step_rad=FINE_THETA_STEP_RAD,
         sigma_m=0.1,
     )
-    second = res[2] if len(res) == 3 else 0.0
-    return fine[0], res[1], second
+    return fine[0], res[1], res[2], res[3]
 
 
 def register_to_keyframes(

@@ -51,6 +51,7 @@ from perception.scan_matching import (
     MatchResult,
     MatchTarget,
     correlative_search_peaks,
+    correlative_search_runner_up,
     icp_2d,
     loop_closure_icp,
     voxel_thin,
@@ -71,6 +72,8 @@ class SlamStats:
     keyframes: int = 0
     scan_matches_accepted: int = 0
     scan_matches_rejected: int = 0
+    #: searched matches past the correction bound whose coarse runner-up, refined, lost
+    scan_matches_disambiguated: int = 0
     scan_matches_searched: int = 0  # accepted after a correlative search
     loop_closures_tried: int = 0
     loop_closures_accepted: int = 0
@@ -376,14 +379,14 @@ class PoseGraphSlam:
                         cfg.scan_match_search_theta_rad
                         + cfg.scan_match_search_turn_factor * abs(d_odom.theta)
                     )
-                    start, best, second = correlative_search_peaks(
+                    start, best, second, runner_up = correlative_search_runner_up(
                         pts, tgt_pts, pred, window, window_rad
                     )
-                    res, ok = match(
-                        start,
+                    reach = (
                         max(cfg.scan_match_max_correction_m, window + 0.1),
                         max(cfg.scan_match_max_correction_rad, window_rad + math.radians(2.0)),
                     )
+                    res, ok = match(start, *reach)
                     corr = pred.between(res.T_target_source)
                     if ok and (
                         math.hypot(corr.x, corr.y) > cfg.scan_match_max_correction_m
@@ -392,6 +395,19 @@ class PoseGraphSlam:
                         # a correction beyond the normal bound: only a clear winner (best vs
                         # second-best peak, Olson 2009), not a slide along a corridor
                         ok = best > 0 and second / best <= cfg.scan_match_max_ambiguity
+                        if not ok and best > 0 and runner_up is not None:
+                            # The coarse grid is blurred with the window (a scan-less gap of
+                            # 8.7 s and 88 deg on MIT CSAIL: 0.37 m cells, runner-up 0.92 of
+                            # the best): refine the runner-up too. A look-alike holds under
+                            # ICP nearly as well as the winner; a flank or a wrong heading
+                            # does not (there: fitness 0.30 against 0.71).
+                            alt, _ = match(runner_up, *reach)
+                            same = alt.T_target_source.is_close(
+                                res.T_target_source, tol_m=0.1, tol_rad=math.radians(2.0)
+                            )
+                            ok = same or (alt.fitness <= cfg.scan_match_max_ambiguity * res.fitness)
+                            if ok:
+                                self.stats.scan_matches_disambiguated += 1
                     if ok:
                         self.stats.scan_matches_searched += 1
                 if ok:

@@ -1,0 +1,53 @@
+"""SLAM across a stretch without scans: a log with dropped or blinded laser messages."""
+
+from __future__ import annotations
+
+import bz2
+from pathlib import Path
+
+import pytest
+
+
+def _mit_head_with_gap(log: Path, lines: int, drop: slice, out: Path) -> Path:
+    """The first ``lines`` lines of a CARMEN log with the FLASER records ``drop`` removed."""
+    with bz2.open(log, "rt") as fh:
+        head = [next(fh) for _ in range(lines)]
+    laser = [i for i, line in enumerate(head) if line.startswith("FLASER")]
+    gone = set(laser[drop])
+    out.write_text("".join(line for i, line in enumerate(head) if i not in gone))
+    return out
+
+
+@pytest.mark.slow
+def test_a_scan_gap_in_a_turn_is_bridged_by_the_search(data_dir: Path, tmp_path: Path) -> None:
+    """MIT CSAIL's first 320 lines with 40 scans (8.7 s) dropped in the middle of a turn.
+
+    Over the gap the odometry says 2.6 m and 88 deg; the truth is ~22 deg less. ICP from the
+    prediction fails, the correlative search finds the right pose, but its window (5.5 m)
+    coarsens the grid to 0.37 m cells and the runner-up 1.1 m away scores 0.92 of the best:
+    rejected as ambiguous, the plain-odometry edge bent the map and the loop back (scans
+    77-125 seen again at 258-290) was 1.12 m off (relative-pose error 0.095 m). Refined by
+    ICP, the runner-up holds 0.30 of the scan against the winner's 0.71: not a look-alike.
+    """
+    from perception.evaluation import relative_pose_error
+    from perception.offline_slam import build_map_from_log
+    from perception.trajectory_io import read_relations, read_tum
+
+    carmen = data_dir / "carmen"
+    part = _mit_head_with_gap(
+        carmen / "mit-csail.clf.bz2", 320, slice(100, 140), tmp_path / "g.clf"
+    )
+    built = build_map_from_log(part, tmp_path / "map")
+    assert built.scans_used == 277
+    assert built.scan_matches_rejected == 0  # before: the gap's match, 1
+    rels = read_relations(carmen / "mit-csail.relations")
+    tr = read_tum(tmp_path / "map" / "trajectory.tum")
+    rpe = relative_pose_error(tr, rels)
+    assert rpe.relations_used == 139
+    # measured 0.0225 m / 0.0084 rad (before: 0.0949 m / 0.0368 rad); without the gap 0.0224 m
+    assert rpe.translational_error_mean_m <= 0.03
+    assert rpe.rotational_error_mean_rad <= 0.012
+    loop = [r for r in rels if r.stamp2_s - r.stamp1_s > 2.0 and r.stamp2_s <= tr.stamps_s[-1]]
+    assert len(loop) == 11
+    # measured 0.038 m (before: 1.12 m)
+    assert relative_pose_error(tr, loop).translational_error_mean_m <= 0.06
