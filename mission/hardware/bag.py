@@ -100,11 +100,50 @@ def _open_reader(path: Path) -> Any:
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
+    target = path
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        # a recording that never closed writes no metadata.yaml: read its storage files
+        files = sorted([*path.glob("*.db3"), *path.glob("*.mcap")])
+        if len(files) == 1:
+            log.warning("%s: no metadata.yaml (a recording cut short?); reading %s", path, files[0])
+            target = files[0]
+        elif files:
+            raise DataError(
+                f"{path}: no metadata.yaml and {len(files)} storage files; replay one of them "
+                f"({files[0].name}, ...) or restore metadata.yaml with `ros2 bag reindex`"
+            )
     try:
-        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader = AnyReader([target], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     except Exception as exc:  # rosbags raises its own ReaderError/AnyReaderError
-        raise DataError(f"{path}: cannot open bag: {exc}") from None
+        salvaged = _salvage(target)
+        if salvaged is None:
+            raise DataError(f"{path}: cannot open bag: {exc}") from None
+        return salvaged
+    return reader
+
+
+def _salvage(path: Path) -> Any | None:
+    """An MCAP file that rosbags refuses, read front to back (`bag_salvage`); None when it
+    is not one or holds no whole message."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from mission.hardware.bag_salvage import SalvagedMcap, is_mcap
+
+    if not (path.is_file() and is_mcap(path)):
+        return None
+    try:
+        reader = SalvagedMcap(path, get_typestore(Stores.ROS2_HUMBLE))
+    except (ValueError, OSError):
+        return None
+    if reader.cut_short:
+        log.warning(
+            "%s: the bag ends without its MCAP footer (a recording cut short); replaying the "
+            "%d messages written before the cut (%d bytes of a partial record dropped)",
+            path,
+            sum(c.msgcount for c in reader.connections),
+            reader.bytes_lost,
+        )
     return reader
 
 

@@ -135,7 +135,9 @@ def tf_odom_msg(ts, stamp: float, t: float):
 
 
 def true_pose(t_s: float) -> Pose2:
-    return Pose2(-1.0 + SPEED_MPS * t_s, 0.5, 0.3)
+    # to and fro along x, 4 s each way, so that long bags stay in the room
+    u = t_s % 8.0
+    return Pose2(-1.0 + SPEED_MPS * (u if u <= 4.0 else 8.0 - u), 0.5, 0.3)
 
 
 def write_bag(
@@ -150,6 +152,7 @@ def write_bag(
     upside_down: bool = False,
     extra_odom_topic: str | None = None,
     odom_on_tf: bool = False,
+    mcap_zstd: bool = False,
 ) -> Path:
     """A robot driving through a square room: odom at 50 Hz, scans at 10 Hz (laser yawed)."""
     ts = TS1 if ros1 else TS2
@@ -161,7 +164,13 @@ def write_bag(
     else:
         from rosbags.rosbag2 import Writer as Writer2
 
-        writer = Writer2(path, version=8)
+        if mcap_zstd:
+            from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+
+            writer = Writer2(path, version=8, storage_plugin=StoragePlugin.MCAP)
+            writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        else:
+            writer = Writer2(path, version=8)
 
     def ser(msg: Any, msgtype: str) -> Any:
         return ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
@@ -327,6 +336,49 @@ def test_odometry_from_tf_when_the_bag_has_no_odometry_topic(tmp_path: Path) -> 
         assert robot.info.counts == {"odom": 101, "scan": 20}  # odom -> base_link only
         assert robot.info.base_frame == "base_link"
         assert check_geometry(robot) == 20
+
+
+def test_a_bag_cut_short_replays_what_was_written(tmp_path: Path, caplog) -> None:
+    # A recording that never closed (power lost): an MCAP file without its summary and
+    # footer, the last chunk half written, no metadata.yaml. rosbags refuses such a file.
+    whole = write_bag(tmp_path / "whole", duration_s=40.0, mcap_zstd=True)
+    (mcap,) = whole.glob("*.mcap")
+    data = mcap.read_bytes()
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (cut / "rec_0.mcap").write_bytes(data[: int(0.8 * len(data))])
+    with caplog.at_level("WARNING", logger="mission.hardware.bag"), BagRobot(cut) as robot:
+        n_scans = robot.info.counts["scan"]
+        t_odom = robot.odometry[0][-1] - robot.info.start_stamp_s
+        seen = 0
+        for obs in robot.observations():
+            seen += 1
+            if obs.stamp_s <= t_odom:  # a scan after the last odometry keeps that pose
+                assert obs.T_odom_base.is_close(true_pose(obs.stamp_s), 1e-6, 1e-6)
+        assert seen == n_scans
+    # zstd chunks of ~1 MiB: the whole first chunks survive, the cut one is dropped
+    assert 0.3 * 400 <= n_scans < 400
+    assert "no metadata.yaml" in caplog.text and "without its MCAP footer" in caplog.text
+    with BagRobot(whole) as robot:  # the closed bag: every message
+        assert robot.info.counts == {"odom": 2001, "scan": 400}
+    # read front to back, the closed file gives rosbags' messages, byte for byte
+    from rosbags.highlevel import AnyReader
+
+    from mission.hardware.bag_salvage import SalvagedMcap
+
+    front = SalvagedMcap(mcap, TS2)
+    assert not front.cut_short
+    assert {c.topic: c.msgcount for c in front.connections} == {
+        "/tf_static": 1, "/odom": 2001, "/scan": 400
+    }  # fmt: skip
+    with AnyReader([whole], default_typestore=TS2) as ref:
+        theirs = [(c.topic, t, bytes(raw)) for c, t, raw in ref.messages()]
+    ours = [(c.topic, t, bytes(raw)) for c, t, raw in front.messages()]
+    assert sorted(ours) == sorted(theirs)
+    # a file cut inside its first chunk holds no whole message: a one-line error
+    (cut / "rec_0.mcap").write_bytes(data[:2000])
+    with pytest.raises(DataError, match="cannot open bag"):
+        BagRobot(cut)
 
 
 def test_upside_down_lidar_is_not_mirrored(tmp_path: Path) -> None:
