@@ -159,6 +159,12 @@ class SlamConfig(StrictModel):
         ge=0,
         description="search window in rotation grows by this fraction of the odometry turn",
     )
+    scan_match_confident_fitness: float = Field(
+        0.7,
+        ge=0,
+        le=1,
+        description="an accepted ICP match holding less of the scan is checked by the search too",
+    )
     scan_match_max_ambiguity: float = Field(
         0.9, gt=0, le=1, description="corrections past the bound: max second / best peak"
     )

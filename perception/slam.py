@@ -360,7 +360,13 @@ class PoseGraphSlam:
                 res, ok = match(
                     pred, cfg.scan_match_max_correction_m, cfg.scan_match_max_correction_rad
                 )
-                if not ok and (
+                # Accepted but holding little of the scan: possibly a local minimum next to
+                # the true alignment (FR079 keyframe 900: odometry 8 deg off in a turn on
+                # the spot, ICP stopped 6.4 deg short at fitness 0.54, the true alignment
+                # holds 0.95). The search below is tried too; the better-held result wins.
+                weak = ok and res.fitness < cfg.scan_match_confident_fitness
+                first = res
+                if (not ok or weak) and (
                     cfg.scan_match_search_xy_m > 0 or cfg.scan_match_search_theta_rad > 0
                 ):
                     # ICP from the prediction failed. Odometry can be ~10 degrees off in a
@@ -408,7 +414,9 @@ class PoseGraphSlam:
                             ok = same or (alt.fitness <= cfg.scan_match_max_ambiguity * res.fitness)
                             if ok:
                                 self.stats.scan_matches_disambiguated += 1
-                    if ok:
+                    if weak and not (ok and res.fitness > first.fitness):
+                        res, ok = first, True  # the search found nothing better held
+                    elif ok:
                         self.stats.scan_matches_searched += 1
                 if ok:
                     self.stats.scan_matches_accepted += 1

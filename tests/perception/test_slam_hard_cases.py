@@ -1,4 +1,4 @@
-"""SLAM across a stretch without scans: a log with dropped or blinded laser messages."""
+"""SLAM where a scan match is hard: a stretch without scans, a turn the odometry missed."""
 
 from __future__ import annotations
 
@@ -51,3 +51,39 @@ def test_a_scan_gap_in_a_turn_is_bridged_by_the_search(data_dir: Path, tmp_path:
     assert len(loop) == 11
     # measured 0.038 m (before: 1.12 m)
     assert relative_pose_error(tr, loop).translational_error_mean_m <= 0.06
+
+
+@pytest.mark.slow
+def test_a_weak_icp_match_is_checked_by_the_search(data_dir: Path, tmp_path: Path) -> None:
+    """FR079's first 7,800 lines (2,700 scans, 900 keyframes): in a turn on the spot at
+    580.56 s the odometry says 2.1 deg where the robot turned 10.5 (the published corrected
+    log). ICP from the prediction stopped in a local minimum 6.4 deg short, holding 0.54 of
+    the scan (accepted: >= 0.5), and the next keyframes inherited it: on the whole log that
+    keyframe failed the consistency test against three others (28 pairs). The true
+    alignment holds 0.95 of the scan; the correlative search finds it."""
+    import math
+
+    import numpy as np
+
+    from perception.evaluation import match_stamps
+    from perception.keyframes import KeyframeStore
+    from perception.logs import read_carmen
+    from perception.offline_slam import build_map_from_log
+
+    carmen = data_dir / "carmen"
+    with bz2.open(carmen / "fr079.clf.bz2", "rt") as fh:
+        head = [next(fh) for _ in range(7800)]
+    part = tmp_path / "fr079_part.clf"
+    part.write_text("".join(head))
+    build_map_from_log(part, tmp_path / "map")
+    kfs = list(KeyframeStore.open(tmp_path / "map"))
+    cor = read_carmen(carmen / "freiburg-079-corrected.log.gz")
+    stamps = np.array([k.stamp_s for k in kfs])
+    ci = match_stamps(cor.stamps(), stamps, 0.06)
+    a, b = (int(np.argmin(np.abs(stamps - t))) for t in (579.843416, 580.560315))
+    assert ci[a] >= 0 and ci[b] >= 0
+    slam = kfs[a].T_map_base.between(kfs[b].T_map_base)
+    truth = cor.scans[ci[a]].pose.between(cor.scans[ci[b]].pose)
+    assert math.degrees(truth.theta) == pytest.approx(10.49, abs=0.01)
+    # measured 10.33 deg (before: 3.87)
+    assert math.degrees(slam.theta) == pytest.approx(math.degrees(truth.theta), abs=1.0)
