@@ -65,8 +65,11 @@ def _wrap(acc: dict[str, float], module: str, qualname: str) -> None:
     owner: Any = importlib.import_module(module)
     *path, name = qualname.split(".")
     for part in path:
-        owner = getattr(owner, part)
-    fn = getattr(owner, name)
+        owner = getattr(owner, part, None)
+    fn = getattr(owner, name, None)
+    if fn is None:  # an older checkout (a peer) without this entry point
+        print(f"  (no {module}.{qualname} here: not timed)")
+        return
 
     @functools.wraps(fn)
     def timed(*args: Any, **kwargs: Any) -> Any:
