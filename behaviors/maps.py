@@ -25,12 +25,13 @@ def store_costmap(mission: MissionContext, version: int, costmap: Any) -> None:
         mission.cache["costmap"] = (version, costmap)
 
 
-def build_costmap(grid: Any, config: Any) -> Any:
+def build_costmap(grid: Any, config: Any, previous: Any | None = None) -> Any:
     """`planning.costmap.Costmap` of an obstacle grid for the configured robot (pure: a job
-    may run it off the tick thread)."""
+    may run it off the tick thread). ``previous``: the costmap of an earlier map version,
+    whose distance transform is repaired instead of computed again (the same costmap)."""
     from planning.costmap import Costmap
 
-    return Costmap.from_grid(grid, config.robot.radius_m, config.planning)
+    return Costmap.from_grid(grid, config.robot.radius_m, config.planning, previous=previous)
 
 
 def costmap_for(world: Any, config: Any, mission: MissionContext) -> Any:
@@ -43,7 +44,9 @@ def costmap_for(world: Any, config: Any, mission: MissionContext) -> Any:
     version = int(world.map_version)
     costmap = cached_costmap(mission, version)
     if costmap is None:
-        costmap = build_costmap(world.obstacle_grid(), config)
+        cached = mission.cache.get("costmap")  # an older version's: repaired, not redone
+        previous = cached[1] if cached is not None and cached[0] < version else None
+        costmap = build_costmap(world.obstacle_grid(), config, previous)
         store_costmap(mission, version, costmap)
     return costmap
 

@@ -108,6 +108,162 @@ def _edt_sq(feature, want_index):  # type: ignore[no-untyped-def]
     return out, rows, col
 
 
+@njit(cache=True, nogil=True)
+def _row_pass(f, r, out, v, z, sites):  # type: ignore[no-untyped-def]
+    """Row ``r`` of the squared transform from the column pass ``f`` into ``out`` (the
+    second pass of `_edt_sq`, without indices)."""
+    w = f.shape[1]
+    fr = f[r]
+    _lower_envelope(fr, sites, w, v, z)
+    k = 0
+    for q in range(w):
+        while z[k + 1] < q:
+            k += 1
+        dq = q - v[k]
+        out[r, q] = dq * dq + fr[v[k]]
+
+
+@njit(cache=True, nogil=True)
+def _edt_sq_col(feature):  # type: ignore[no-untyped-def]
+    """`_edt_sq` without indices, also returning its column pass (what `_edt_sq_repair`
+    starts from): ``(squared transform, column pass)``, both (H, W) float64."""
+    h, w = feature.shape
+    big = 4.0 * (h * h + w * w) + 1.0
+    f, _ = _column_pass(feature, big, False)
+    out = np.empty((h, w), dtype=np.float64)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
+    sites = np.arange(w)
+    for r in range(h):
+        _row_pass(f, r, out, v, z, sites)
+    return out, f
+
+
+@njit(cache=True, nogil=True)
+def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: ignore[no-untyped-def]
+    """`_edt_sq_col` of ``feature`` (H, W) from the one of ``old_feature`` (H0, W0), which
+    covers rows ``r0:r0 + H0`` and columns ``c0:c0 + W0`` of the new grid (the same cells,
+    a grid grown by its edges).
+
+    Exact by construction: a column without a changed cell has the same features, so the
+    same column pass (copied; the "no feature" sentinel follows the grid's size); a row
+    whose column pass is unchanged and whose width is the same has the same lower envelope,
+    so the same squared distances (copied). Only the changed columns' pass and the rows it
+    changes are computed again (a new keyframe changes a few hundred cells near the robot).
+    Squared distances are integers, held exactly: the values are those of a full transform.
+    """
+    h, w = feature.shape
+    h0, w0 = old_feature.shape
+    big = 4.0 * (h * h + w * w) + 1.0
+    big0 = 4.0 * (h0 * h0 + w0 * w0) + 1.0
+    same_rows = h == h0
+    same_cols = w == w0
+    # columns with a changed cell (every column when rows were added: their new rows)
+    colflag = np.zeros(w, dtype=np.bool_)
+    if not same_rows:
+        colflag[:] = True
+    else:
+        for r in range(h):
+            for c in range(w):
+                co = c - c0
+                old = 0 <= co < w0 and old_feature[r, co]
+                if feature[r, c] != old:
+                    colflag[c] = True
+    f = np.empty((h, w), dtype=np.float64)
+    if same_rows:  # unchanged columns: the old pass (a new column without features: none)
+        for r in range(h):
+            for c in range(w):
+                if colflag[c]:
+                    continue
+                co = c - c0
+                if 0 <= co < w0:
+                    x = old_col[r, co]
+                    f[r, c] = big if x == big0 else x
+                else:
+                    f[r, c] = big
+    for c in range(w):  # the changed columns' pass, as `_column_pass` does it
+        if not colflag[c]:
+            continue
+        last = -1
+        for r in range(h):
+            if feature[r, c]:
+                last = r
+            if last >= 0:
+                d = r - last
+                f[r, c] = d * d
+            else:
+                f[r, c] = big
+        last = -1
+        for r in range(h - 1, -1, -1):
+            if feature[r, c]:
+                last = r
+            if last >= 0:
+                d = last - r
+                if d * d < f[r, c]:
+                    f[r, c] = d * d
+    # rows whose column pass changed (all when columns were added: their new cells)
+    rowflag = np.zeros(h, dtype=np.bool_)
+    if not same_cols:
+        rowflag[:] = True
+    else:
+        for r in range(h):
+            ro = r - r0
+            if not (0 <= ro < h0):
+                rowflag[r] = True
+                continue
+            for c in range(w):
+                if colflag[c]:
+                    x = old_col[ro, c]
+                    if (big if x == big0 else x) != f[r, c]:
+                        rowflag[r] = True
+                        break
+    out = np.empty((h, w), dtype=np.float64)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
+    sites = np.arange(w)
+    for r in range(h):
+        if rowflag[r]:
+            _row_pass(f, r, out, v, z, sites)
+        else:
+            ro = r - r0
+            for c in range(w):
+                out[r, c] = old_sq[ro, c]
+    return out, f
+
+
+def edt_sq_with_columns(
+    feature: NDArray[np.bool_],
+    previous: tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]] | None = None,
+    offset: tuple[int, int] = (0, 0),
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(squared distance in cells^2, column pass)`` of every cell to the nearest
+    ``feature`` cell (which must exist), both (H, W) float64: ``distance_cells(feature)**2``
+    exactly. With ``previous = (old_feature, old_sq, old_col)`` of a grid whose cell
+    ``(0, 0)`` is cell ``offset`` (row, col) of this one and which lies inside it, only
+    what the changed cells can change is computed again (`_edt_sq_repair`); the values
+    are the same either way.
+    """
+    feat = np.ascontiguousarray(feature, dtype=np.bool_)
+    if previous is None:
+        sq, col = _edt_sq_col(feat)
+        return sq, col
+    old_feature, old_sq, old_col = previous
+    h, w = feat.shape
+    h0, w0 = old_feature.shape
+    r0, c0 = int(offset[0]), int(offset[1])
+    if not (0 <= r0 and r0 + h0 <= h and 0 <= c0 and c0 + w0 <= w):
+        raise ValueError(f"previous grid {h0} x {w0} at {offset} is not inside {h} x {w}")
+    sq, col = _edt_sq_repair(
+        feat,
+        np.ascontiguousarray(old_feature, dtype=np.bool_),
+        np.ascontiguousarray(old_col, dtype=np.float64),
+        np.ascontiguousarray(old_sq, dtype=np.float64),
+        r0,
+        c0,
+    )
+    return sq, col
+
+
 def distance_cells(feature: NDArray[np.bool_]) -> NDArray[np.float64]:
     """(H, W) Euclidean distance from each cell centre to the nearest ``True`` cell centre,
     in cells (0 on features) — ``scipy.ndimage.distance_transform_edt(~feature)``.
@@ -176,6 +332,17 @@ def clearance_and_cost(
     ``obstacle`` must contain at least one ``True`` cell.
     """
     sq, _, _ = _edt_sq(np.ascontiguousarray(obstacle, dtype=np.bool_), False)
+    return clearance_and_cost_of(sq, resolution_m, footprint, space)
+
+
+def clearance_and_cost_of(
+    sq: NDArray[np.float64],
+    resolution_m: float,
+    footprint: Footprint,
+    space: NDArray[np.bool_],
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+    """:func:`clearance_and_cost` from the obstacles' squared transform ``sq`` (cells^2,
+    e.g. :func:`edt_sq_with_columns`'s)."""
     fp = footprint
     return _clearance_cost(  # type: ignore[no-any-return]
         sq,

@@ -102,6 +102,11 @@ class Costmap:
     traversable: NDArray[np.bool_]
     cost: NDArray[np.float64]
     _padded_cost: NDArray[np.float32] | None = field(default=None, repr=False)
+    #: the obstacles' squared distance transform (cells^2) and its column pass, kept by
+    #: the common path of :meth:`from_grid` so that the next map's costmap can repair them
+    #: (``previous``) instead of transforming the whole grid again
+    _edt_sq: NDArray[np.float64] | None = field(default=None, repr=False)
+    _edt_col: NDArray[np.float64] | None = field(default=None, repr=False)
 
     # --- construction -------------------------------------------------------------------
     @classmethod
@@ -111,8 +116,15 @@ class Costmap:
         robot_radius_m: float,
         config: PlanningConfig | None = None,
         extra_obstacles: GridMap | NDArray[np.bool_] | None = None,
+        previous: Costmap | None = None,
     ) -> Costmap:
         """Build the costmap of ``grid`` for a disc robot of ``robot_radius_m``.
+
+        :param previous: the costmap of an earlier version of the same map (same cells,
+            the grid possibly grown by its edges): its distance transform is repaired where
+            the obstacles changed instead of computed over the whole grid again. The
+            costmap is the same either way, bit for bit; a ``previous`` that does not fit
+            (another resolution, a grid that shrank or moved off its cells) is ignored.
 
         :param extra_obstacles: optional second obstacle source, e.g. the projection of the
             3D map or a live obstacle layer (depth-camera paper III-A): a GridMap (its
@@ -121,7 +133,7 @@ class Costmap:
             (``extra_clearance_weight`` within ``extra_clearance_distance_m``).
         :raises PlanningInputError: empty map, bad values, bad radius, mismatched mask.
         """
-        from planning._edt import clearance_and_cost, distance_cells
+        from planning._edt import clearance_and_cost_of, distance_cells, edt_sq_with_columns
 
         cfg = config if config is not None else PlanningConfig.model_validate({})
         validate_grid(grid)
@@ -145,8 +157,16 @@ class Costmap:
             space = (
                 known_free | (grid.unknown() & ~obstacle) if cfg.unknown_traversable else known_free
             )
-            distance_m, traversable, cost = clearance_and_cost(obstacle, res, fp, space)
-            return cls(grid, float(robot_radius_m), cfg, obstacle, distance_m, traversable, cost)
+            repair = _repair_source(previous, grid)
+            if repair is None:
+                sq, col = edt_sq_with_columns(obstacle)
+            else:
+                sq, col = edt_sq_with_columns(obstacle, *repair)
+            distance_m, traversable, cost = clearance_and_cost_of(sq, res, fp, space)
+            return cls(
+                grid, float(robot_radius_m), cfg, obstacle, distance_m, traversable, cost,
+                _edt_sq=sq, _edt_col=col,
+            )  # fmt: skip
         if has_obstacle:
             # Depth-camera paper III-D: the distance transform makes the disc check O(1).
             # Obstacles are cells, not points: their face is half a cell nearer than their
@@ -263,6 +283,31 @@ class Costmap:
             p[1:-1, 1:-1] = self.cost
             self._padded_cost = p
         return self._padded_cost
+
+
+def _repair_source(
+    previous: Costmap | None, grid: GridMap
+) -> (
+    tuple[tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]], tuple[int, int]]
+    | None
+):
+    """``((obstacle, squared transform, column pass), (row, col) offset)`` of ``previous``
+    in ``grid``'s cells, when its transform can be repaired into ``grid``'s; else None."""
+    if previous is None or previous._edt_sq is None or previous._edt_col is None:
+        return None
+    old = previous.grid
+    res = grid.resolution_m
+    if old.resolution_m != res:
+        return None
+    dr = (old.origin_xy[1] - grid.origin_xy[1]) / res
+    dc = (old.origin_xy[0] - grid.origin_xy[0]) / res
+    r0, c0 = round(dr), round(dc)
+    if abs(dr - r0) > 1e-6 or abs(dc - c0) > 1e-6:  # not the same cells
+        return None
+    (h0, w0), (h, w) = previous.obstacle.shape, grid.shape
+    if not (0 <= r0 and r0 + h0 <= h and 0 <= c0 and c0 + w0 <= w):
+        return None
+    return (previous.obstacle, previous._edt_sq, previous._edt_col), (r0, c0)
 
 
 def _extra_mask(

@@ -9,7 +9,13 @@ from scipy import ndimage
 
 from perception.grid import GridMap
 from planning import _frontier_kernel as fkernel
-from planning._edt import candidates_within, distance_cells, nearest_candidates, nearest_feature
+from planning._edt import (
+    candidates_within,
+    distance_cells,
+    edt_sq_with_columns,
+    nearest_candidates,
+    nearest_feature,
+)
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
 from planning.frontiers import distance_field, find_frontiers, reachable_mask, score_frontiers
@@ -179,3 +185,56 @@ def test_clearance_probe_equals_the_costmaps_clearance_everywhere() -> None:
             want = cm.clearance_xy(pts)
             got = np.array([probe.clearance_xy(p) for p in pts])
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_repaired_transform_equals_the_full_one(seed: int) -> None:
+    # a map growing by its edges while obstacles appear and vanish in patches (a keyframe's
+    # view): the repaired squared distances and column pass are the full transform's, and
+    # a transform repaired from a repaired one still is
+    rng = np.random.default_rng(seed)
+    feature = rng.random((40, 50)) < 0.02
+    feature[0, 0] = True
+    sq, col = edt_sq_with_columns(feature)
+    for step in range(12):
+        top, left = (int(rng.integers(0, 4)), int(rng.integers(0, 4))) if step % 3 else (0, 0)
+        h, w = feature.shape
+        grown = np.zeros(
+            (h + top + int(rng.integers(0, 3)), w + left + int(rng.integers(0, 3))), bool
+        )
+        grown[top : top + h, left : left + w] = feature
+        r, c = int(rng.integers(0, grown.shape[0] - 8)), int(rng.integers(0, grown.shape[1] - 8))
+        grown[r : r + 8, c : c + 8] = rng.random((8, 8)) < 0.3
+        if step == 5:
+            grown[:] = False  # every obstacle gone but one far away
+            grown[-1, -1] = True
+        sq, col = edt_sq_with_columns(grown, (feature, sq, col), (top, left))
+        full_sq, full_col = edt_sq_with_columns(grown)
+        assert np.array_equal(sq, full_sq)
+        assert np.array_equal(col, full_col)
+        assert np.array_equal(np.sqrt(sq), ndimage.distance_transform_edt(~grown))
+        feature = grown
+    with pytest.raises(ValueError, match="not inside"):
+        edt_sq_with_columns(feature[:-1], (feature, sq, col), (0, 0))
+
+
+def test_costmap_from_a_previous_one_equals_a_fresh_one() -> None:
+    cfg = PlanningConfig()
+    grid = _rooms()
+    first = Costmap.from_grid(grid, 0.2, cfg)
+    data = np.full((70, 125), -1, dtype=np.int8)  # grown by 10 rows below, 5 columns left
+    data[10:, 5:] = grid.data
+    data[30:34, 40:44] = 100  # a crate appears
+    data[10 + 5 : 10 + 15, 5 + 20 : 5 + 30] = 0  # the box is gone
+    res = grid.resolution_m
+    moved = GridMap(data, res, (grid.origin_xy[0] - 5 * res, grid.origin_xy[1] - 10 * res))
+    repaired = Costmap.from_grid(moved, 0.2, cfg, previous=first)
+    fresh = Costmap.from_grid(moved, 0.2, cfg)
+    for name in ("obstacle", "distance_m", "traversable", "cost"):
+        assert np.array_equal(getattr(repaired, name), getattr(fresh, name)), name
+    # a previous costmap of other cells (half a cell off) is not used, and changes nothing
+    off = GridMap(data, res, (moved.origin_xy[0] + res / 2, moved.origin_xy[1]))
+    assert np.array_equal(
+        Costmap.from_grid(off, 0.2, cfg, previous=first).distance_m,
+        Costmap.from_grid(off, 0.2, cfg).distance_m,
+    )
