@@ -10,6 +10,7 @@ of the whole (nested entries overlap their parents).
     .venv/bin/python scripts/mission_budget.py                     # make demo's mission
     .venv/bin/python scripts/mission_budget.py --tree explore_only --time 600   # make bench's
     .venv/bin/python scripts/mission_budget.py --thread ...   # the mission thread's CPU only
+    .venv/bin/python scripts/mission_budget.py --record DIR ...  # and keep its recording
 """
 
 from __future__ import annotations
@@ -96,6 +97,12 @@ def main() -> None:
     ap.add_argument(
         "--thread", action="store_true", help="the mission thread's CPU time, not the process's"
     )
+    ap.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        help="keep the mission's recording here (e.g. for scripts/compare_recordings.py)",
+    )
     args = ap.parse_args()
     global _clock
     if args.thread:
@@ -120,7 +127,7 @@ def main() -> None:
                 seed=args.seed,
                 tree=args.tree,
                 config_path=cfg,
-                record_dir=Path(tmp) / "rec",
+                record_dir=args.record if args.record is not None else Path(tmp) / "rec",
             )
         )
         wall = time.perf_counter() - w0
