@@ -71,26 +71,52 @@ def open_unknown_padded(data, occupied):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def large_components(labels, n, min_cells):  # type: ignore[no-untyped-def]
-    """(H, W) bool: the cells of the components of ``labels`` (``scipy.ndimage.label``'s,
-    ``n`` of them, 0 = background) with at least ``min_cells`` cells, and all of the one
-    at ``[0, 0]`` (the padded outside of the map): the ``np.bincount`` sizes and the
-    ``big[labels]`` lookup of the numpy expression in two passes, no temporaries."""
-    h, w = labels.shape
-    sizes = np.zeros(n + 1, dtype=np.int64)
-    for r in range(h):
-        for c in range(w):
-            sizes[labels[r, c]] += 1
-    big = np.empty(n + 1, dtype=np.bool_)
-    for i in range(n + 1):
-        big[i] = sizes[i] >= min_cells
-    big[0] = False
-    big[labels[0, 0]] = True
-    out = np.empty((h, w), dtype=np.bool_)
-    for r in range(h):
-        for c in range(w):
-            out[r, c] = big[labels[r, c]]
-    return out
+def large_open_components(unk, min_cells):  # type: ignore[no-untyped-def]
+    """(H, W) bool: the cells of the 4-connected components of ``unk`` with at least
+    ``min_cells`` cells, and all of the one at ``[0, 0]`` (the padded outside of the map,
+    which must be set): the components of ``scipy.ndimage.label(unk)`` kept by their
+    ``np.bincount`` size, without the labels. The outside is flooded first and most unknown cells are in it (stopping at
+    nothing), the enclosed pockets one flood each, sized and kept or dropped."""
+    h, w = unk.shape
+    n = h * w
+    flat = unk.ravel()
+    out = np.zeros(n, dtype=np.bool_)
+    seen = np.zeros(n, dtype=np.bool_)
+    stack = np.empty(n, dtype=np.int64)
+    members = np.empty(n, dtype=np.int64)
+    for start in range(n):
+        if not flat[start] or seen[start]:
+            continue
+        seen[start] = True
+        top = 0
+        stack[0] = start
+        m = 0
+        while top >= 0:
+            i = stack[top]
+            top -= 1
+            members[m] = i
+            m += 1
+            r, c = i // w, i % w
+            if r > 0 and flat[i - w] and not seen[i - w]:
+                seen[i - w] = True
+                top += 1
+                stack[top] = i - w
+            if r < h - 1 and flat[i + w] and not seen[i + w]:
+                seen[i + w] = True
+                top += 1
+                stack[top] = i + w
+            if c > 0 and flat[i - 1] and not seen[i - 1]:
+                seen[i - 1] = True
+                top += 1
+                stack[top] = i - 1
+            if c < w - 1 and flat[i + 1] and not seen[i + 1]:
+                seen[i + 1] = True
+                top += 1
+                stack[top] = i + 1
+        if start == 0 or m >= min_cells:
+            for j in range(m):
+                out[members[j]] = True
+    return out.reshape(h, w)
 
 
 @njit(cache=True, nogil=True)
@@ -122,5 +148,5 @@ def warmup() -> None:
     reachable_padded(c.ravel(), 5, 6)
     dijkstra_to_targets(c.ravel(), 5, 6, np.array([18], dtype=np.int64))
     g = np.zeros((3, 3), dtype=np.int8)
-    free_next_to(g, 50, open_unknown_padded(g, 50))
+    free_next_to(g, 50, large_open_components(open_unknown_padded(g, 50), 2.0))
     _warm = True

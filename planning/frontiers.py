@@ -123,13 +123,11 @@ def frontier_mask(
     data = np.ascontiguousarray(grid.data)
     unk = fkernel.open_unknown_padded(data, occupied_threshold)  # off the map is unknown
     if min_unknown_area_m2 > 0:
-        from scipy import ndimage
-
-        labels, n = ndimage.label(unk)  # 4-connected: walls with diagonal gaps still close
         min_cells = min_unknown_area_m2 / grid.resolution_m**2
         # pockets of min_cells and more, and the outside of the map (always open unknown
-        # space: the padded border, component of [0, 0])
-        unk = fkernel.large_components(labels, n, min_cells)
+        # space: the padded border, component of [0, 0]); 4-connected: walls with diagonal
+        # gaps still close (the components of scipy.ndimage.label, found by flood fills)
+        unk = fkernel.large_open_components(unk, min_cells)
     mask: NDArray[np.bool_] = fkernel.free_next_to(data, occupied_threshold, unk)
     return mask
 

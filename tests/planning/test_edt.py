@@ -141,17 +141,20 @@ def test_nearest_candidates_choose_what_all_candidates_choose(radius: float, see
     assert chosen > 5
 
 
-def test_large_components_equal_the_bincount_lookup() -> None:
-    """The pockets kept by size (and the one at [0, 0]) equal the numpy expression."""
+@pytest.mark.parametrize("p", [0.45, 0.6])
+def test_large_components_equal_the_bincount_lookup(p: float) -> None:
+    """The pockets kept by size (and the one at [0, 0]) equal the numpy expression on
+    scipy's labels (4-connected)."""
     rng = np.random.default_rng(5)
-    unk = rng.random((120, 170)) < 0.45
+    unk = rng.random((120, 170)) < p
     unk[0, :] = unk[-1, :] = unk[:, 0] = unk[:, -1] = True  # the padded outside
-    labels, n = ndimage.label(unk)
-    for min_cells in (0.0, 3.0, 7.5, 40.0):
-        big = np.bincount(labels.ravel()) >= min_cells
+    labels, _ = ndimage.label(unk)
+    sizes = np.bincount(labels.ravel())
+    for min_cells in (0.0, 3.0, 7.5, 40.0, float(sizes[1:].max())):
+        big = sizes >= min_cells
         big[0] = False
         big[labels[0, 0]] = True
-        got = fkernel.large_components(labels, n, min_cells)
+        got = fkernel.large_open_components(unk, min_cells)
         assert np.array_equal(got, big[labels])
         assert 0 < got.sum() < unk.sum() or min_cells == 0.0
 
