@@ -172,12 +172,13 @@ def compact_cloud(points: FloatArray, voxel_m: float, quantum_m: float = 0.0) ->
     :param points: (N, 3) finite points, m. ``voxel_m`` / ``quantum_m`` 0: kept as they are.
     :returns: (M, 3) float64, M <= N.
     """
-    pts = np.asarray(points, dtype=np.float32).astype(np.float64)
-    if voxel_m > 0 and len(pts):
-        import open3d as o3d
+    if voxel_m > 0 and len(points):
+        from perception.voxels import voxel_down_sample
 
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        pts = np.asarray(pcd.voxel_down_sample(voxel_m).points)
+        # Open3D's points in Open3D's order, of the points rounded to float32
+        pts = voxel_down_sample(points, voxel_m, float32=True)
+    else:
+        pts = np.asarray(points, dtype=np.float32).astype(np.float64)
     if quantum_m > 0:
         pts = np.round(pts / quantum_m) * quantum_m
     return pts

@@ -28,80 +28,10 @@ from numpy.typing import NDArray
 from perception.geometry import FloatArray, Pose2
 from perception.grid import FREE, OCCUPIED, UNKNOWN, GridMap
 from perception.keyframes import finite_points
+from perception.voxels import voxel_means
 
 if TYPE_CHECKING:
     from perception.config import MappingConfig
-
-
-@njit(cache=True, nogil=True)
-def _voxel_means(points, voxel_m, max_cells):  # type: ignore[no-untyped-def]
-    """Open3D's ``PointCloud.voxel_down_sample`` (legacy) in one compiled pass, the same
-    float operations: voxels indexed ``floor((p - (min - voxel / 2)) / voxel)``, each
-    voxel's point the sum of its points in input order divided by their count. The order
-    of the output differs (first seen first; Open3D's is its hash map's). An empty (0, 3)
-    result when the voxels' box exceeds ``max_cells`` (the caller falls back to Open3D)."""
-    n = points.shape[0]
-    lo = np.empty(3)
-    for j in range(3):
-        m = points[0, j]
-        for i in range(1, n):
-            if points[i, j] < m:
-                m = points[i, j]
-        lo[j] = m - voxel_m * 0.5
-    idx = np.empty((n, 3), dtype=np.int64)
-    top = np.zeros(3, dtype=np.int64)
-    for i in range(n):
-        for j in range(3):
-            k = np.int64(np.floor((points[i, j] - lo[j]) / voxel_m))
-            idx[i, j] = k
-            if k > top[j]:
-                top[j] = k
-    ny, nz = top[1] + 1, top[2] + 1
-    if (top[0] + 1) * ny * nz > max_cells:
-        return np.empty((0, 3)), False
-    slot = np.full((top[0] + 1) * ny * nz, -1, dtype=np.int32)
-    acc = np.empty((n, 3))
-    count = np.empty(n, dtype=np.int64)
-    m = 0
-    for i in range(n):
-        key = (idx[i, 0] * ny + idx[i, 1]) * nz + idx[i, 2]
-        s = slot[key]
-        if s < 0:
-            s = m
-            slot[key] = m
-            m += 1
-            acc[s, 0] = 0.0 + points[i, 0]  # summed from 0.0 as Open3D does (-0.0 -> 0.0)
-            acc[s, 1] = 0.0 + points[i, 1]
-            acc[s, 2] = 0.0 + points[i, 2]
-            count[s] = 1
-            continue
-        acc[s, 0] += points[i, 0]
-        acc[s, 1] += points[i, 1]
-        acc[s, 2] += points[i, 2]
-        count[s] += 1
-    out = np.empty((m, 3))
-    for s in range(m):
-        c = np.float64(count[s])
-        out[s, 0] = acc[s, 0] / c
-        out[s, 1] = acc[s, 1] / c
-        out[s, 2] = acc[s, 2] / c
-    return out, True
-
-
-def voxel_means(points: FloatArray, voxel_m: float) -> FloatArray:
-    """(M, 3) one point per ``voxel_m`` voxel of the finite (N, 3) ``points``: the points
-    of Open3D's ``voxel_down_sample``, bit for bit, in another order (:func:`_voxel_means`;
-    for callers to whom the order does not matter)."""
-    p = np.ascontiguousarray(points, dtype=np.float64)
-    if p.shape[0] == 0:
-        return p.reshape(0, 3)
-    out, ok = _voxel_means(p, float(voxel_m), 1 << 24)
-    if ok:
-        return np.asarray(out)
-    import open3d as o3d  # a box of more than 16 M voxels: Open3D's hash map
-
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-    return np.asarray(pc.voxel_down_sample(voxel_m).points)
 
 
 def remove_floor(

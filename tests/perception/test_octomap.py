@@ -7,7 +7,7 @@ import pytest
 
 from perception.geometry import Pose2
 from perception.grid import GridMap
-from perception.octomap3d import OctoMap3D, remove_floor, voxel_means
+from perception.octomap3d import OctoMap3D, remove_floor
 
 
 def _grid_pts(x0, x1, y0, y1, z0, z1, step=0.02) -> np.ndarray:
@@ -158,29 +158,3 @@ def test_overlay_equals_its_definition(fine_m: float) -> None:
         data = rng.choice(np.array([-1, 0, 100], dtype=np.int8), size=(n, n), p=[0.3, 0.6, 0.1])
         grid = GridMap(data, fine_m, (float(rng.uniform(-0.5, 0.5)), -1.6))
         assert np.array_equal(om.overlay(grid).data, _overlay_numpy(om, grid))
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_voxel_means_are_open3ds_voxel_down_sample_bit_for_bit(seed: int) -> None:
-    import open3d as o3d
-
-    rng = np.random.default_rng(seed)
-    # a depth-like cloud: walls and floor at 0.1 m voxels, points on voxel faces, -0.0
-    pts = np.vstack(
-        [
-            rng.uniform([-4.0, -4.0, -0.02], [4.0, 4.0, 1.5], (5000, 3)),
-            np.round(rng.uniform(-2.0, 2.0, (500, 3)), 1),  # exactly on voxel boundaries
-            [[-0.0, 0.0, -0.0], [0.0, -0.0, 0.0]],
-        ]
-    )
-    ref = np.asarray(
-        o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(0.1).points
-    )
-    ours = voxel_means(pts, 0.1)
-
-    def rows(a: np.ndarray) -> np.ndarray:  # as a sorted set of bit patterns
-        return np.unique(np.ascontiguousarray(a).view(np.int64), axis=0)
-
-    assert ours.shape == ref.shape
-    assert np.array_equal(rows(ours), rows(ref))
-    assert voxel_means(np.zeros((0, 3)), 0.1).shape == (0, 3)
