@@ -358,6 +358,8 @@ class ClearanceProbe:
 
     grid: GridMap
     obstacle: NDArray[np.bool_]
+    #: the last cell asked about and its clearance (a robot stays in a cell for ticks)
+    _last: tuple[int, int, float] | None = field(default=None, repr=False)
 
     @classmethod
     def from_grid(
@@ -379,13 +381,26 @@ class ClearanceProbe:
         non-finite point), ``inf`` on a map without obstacles — :meth:`Costmap.clearance_xy`."""
         from planning._edt import distance_sq_at
 
-        p = np.atleast_2d(np.asarray(xy, dtype=np.float64))
-        rc = self.grid.world_to_cell(p)
-        if not (bool(self.grid.in_bounds(rc)[0]) and bool(np.isfinite(p).all())):
+        p = np.asarray(xy, dtype=np.float64).reshape(-1)
+        x, y = float(p[0]), float(p[1])
+        if not (math.isfinite(x) and math.isfinite(y)):
             return 0.0
-        sq = distance_sq_at(self.obstacle, int(rc[0, 0]), int(rc[0, 1]))
+        g = self.grid
+        res = g.resolution_m
+        # GridMap.world_to_cell's operations on one point (the same doubles)
+        col = math.floor((x - g.origin_xy[0]) / res)
+        row = math.floor((y - g.origin_xy[1]) / res)
+        h, w = self.obstacle.shape
+        if not (0 <= row < h and 0 <= col < w):
+            return 0.0
+        last = self._last
+        if last is not None and last[0] == row and last[1] == col:
+            return last[2]
+        sq = distance_sq_at(self.obstacle, row, col)
         if sq < 0:
-            return math.inf
-        res = self.grid.resolution_m
-        # the costmap's own operations (planning._edt._clearance_cost), in its order
-        return max(math.sqrt(float(sq)) * res - 0.5 * res, 0.0)
+            d = math.inf
+        else:
+            # the costmap's own operations (planning._edt._clearance_cost), in its order
+            d = max(math.sqrt(float(sq)) * res - 0.5 * res, 0.0)
+        self._last = (row, col, d)
+        return d

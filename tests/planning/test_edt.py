@@ -183,11 +183,20 @@ def test_clearance_probe_equals_the_costmaps_clearance_everywhere() -> None:
         probe = ClearanceProbe.from_grid(grid, 0.25)
         rr, cc = np.mgrid[-1 : h + 1, -1 : w + 1]
         pts = grid.cell_to_world(np.column_stack([rr.ravel(), cc.ravel()]))
-        pts = np.vstack([pts, [[np.nan, 0.8]], [[0.0, np.inf]]])
+        # anywhere in cells (a robot moving within one: the probe's last answer), on
+        # cell edges, one cell beyond the map
+        lo = np.asarray(grid.origin_xy) - 0.05
+        anywhere = lo + rng.random((300, 2)) * (np.array([w, h]) * 0.05 + 0.1)
+        edges = grid.cell_to_world(np.column_stack([rr.ravel(), cc.ravel()])[::7]) - 0.025
+        pts = np.vstack(
+            [pts, [[np.nan, 0.8]], [[0.0, np.inf]], anywhere, np.repeat(anywhere[:5], 3, 0), edges]
+        )
         with np.errstate(invalid="ignore"):  # the NaN point's cell is garbage (unused)
             want = cm.clearance_xy(pts)
             got = np.array([probe.clearance_xy(p) for p in pts])
+            tuples = np.array([probe.clearance_xy((float(x), float(y))) for x, y in pts])
         np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(tuples, want)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
