@@ -292,6 +292,12 @@ def _clearance_cost(  # type: ignore[no-untyped-def]
     dist = np.empty((h, w), dtype=np.float64)
     trav = np.empty((h, w), dtype=np.bool_)
     cost = np.empty((h, w), dtype=np.float64)
+    # Costmap.padded_cost: cost as float32 inside a border of inf, written alongside
+    padded = np.empty((h + 2, w + 2), dtype=np.float32)
+    padded[0, :] = np.inf
+    padded[h + 1, :] = np.inf
+    padded[:, 0] = np.inf
+    padded[:, w + 1] = np.inf
     half = 0.5 * res
     r_inflated = radius + margin
     shaped = clearance_distance > 0 and clearance_weight > 0
@@ -304,6 +310,7 @@ def _clearance_cost(  # type: ignore[no-untyped-def]
             trav[r, c] = t
             if not t:
                 cost[r, c] = np.inf
+                padded[r + 1, c + 1] = np.inf
                 continue
             # the same operations, in the same order, as planning.footprint.Footprint.cost
             v = 1.0
@@ -313,7 +320,8 @@ def _clearance_cost(  # type: ignore[no-untyped-def]
             if in_margin:
                 v = v + margin_weight * min(max((r_inflated - d) / margin, 0.0), 1.0)
             cost[r, c] = v
-    return dist, trav, cost
+            padded[r + 1, c + 1] = np.float32(v)
+    return dist, trav, cost, padded
 
 
 def clearance_and_cost(
@@ -332,7 +340,8 @@ def clearance_and_cost(
     ``obstacle`` must contain at least one ``True`` cell.
     """
     sq, _, _ = _edt_sq(np.ascontiguousarray(obstacle, dtype=np.bool_), False)
-    return clearance_and_cost_of(sq, resolution_m, footprint, space)
+    distance_m, traversable, cost, _ = clearance_and_cost_of(sq, resolution_m, footprint, space)
+    return distance_m, traversable, cost
 
 
 def clearance_and_cost_of(
@@ -340,9 +349,10 @@ def clearance_and_cost_of(
     resolution_m: float,
     footprint: Footprint,
     space: NDArray[np.bool_],
-) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float32]]:
     """:func:`clearance_and_cost` from the obstacles' squared transform ``sq`` (cells^2,
-    e.g. :func:`edt_sq_with_columns`'s)."""
+    e.g. :func:`edt_sq_with_columns`'s), and ``Costmap.padded_cost`` of that cost (float32,
+    a border of ``inf``) from the same pass."""
     fp = footprint
     return _clearance_cost(  # type: ignore[no-any-return]
         sq,

@@ -162,10 +162,10 @@ class Costmap:
                 sq, col = edt_sq_with_columns(obstacle)
             else:
                 sq, col = edt_sq_with_columns(obstacle, *repair)
-            distance_m, traversable, cost = clearance_and_cost_of(sq, res, fp, space)
+            distance_m, traversable, cost, padded = clearance_and_cost_of(sq, res, fp, space)
             return cls(
                 grid, float(robot_radius_m), cfg, obstacle, distance_m, traversable, cost,
-                _edt_sq=sq, _edt_col=col,
+                _padded_cost=padded, _edt_sq=sq, _edt_col=col,
             )  # fmt: skip
         if has_obstacle:
             # Depth-camera paper III-D: the distance transform makes the disc check O(1).

@@ -250,3 +250,14 @@ def test_costmap_from_a_previous_one_equals_a_fresh_one() -> None:
         Costmap.from_grid(off, 0.2, cfg, previous=first).distance_m,
         Costmap.from_grid(off, 0.2, cfg).distance_m,
     )
+
+
+def test_padded_cost_written_with_the_costmap_equals_the_padding_of_its_cost() -> None:
+    from dataclasses import replace
+
+    cm = Costmap.from_grid(_rooms(), 0.2, PlanningConfig())
+    assert cm._padded_cost is not None  # the common path writes it in its pass
+    lazy = replace(cm, _padded_cost=None).padded_cost()
+    assert lazy.dtype == cm.padded_cost().dtype == np.float32
+    assert np.array_equal(cm.padded_cost(), lazy)
+    assert np.isinf(lazy[[0, -1], :]).all() and np.isinf(lazy[:, [0, -1]]).all()
