@@ -589,6 +589,103 @@ def _likelihood_field(
     return field
 
 
+@njit(cache=True)
+def _correlative_kernel(
+    src: np.ndarray, tgt: np.ndarray, x0: float, y0: float, th0: float, n_th: int,
+    theta_step: float, n_xy: int, res: float, sigma: float, margin: float, far_m: float,
+) -> tuple[int, int, int, float, float, int, int, int]:  # fmt: skip
+    """The search of :func:`correlative_search` in one pass: the source ``src`` (N, 2)
+    rotated by each of the ``2 n_th + 1`` headings about ``th0`` and moved to ``(x0, y0)``,
+    the likelihood field of the target points ``tgt`` (M, 2) on a grid of ``res`` m over
+    the rotated points' box grown by ``margin`` (those within ``3 sigma`` of it), the
+    score of every offset of ``-n_xy..n_xy`` cells. Returns ``(heading index, x offset
+    cells, y offset cells, best score, second score, and the second's heading index, x
+    and y offset cells)`` -- the best in the order ``np.argmax`` takes over (heading, x
+    offset, y offset), the second the best of the offsets at least ``far_m`` from it in
+    that order (heading index -1: none, or not asked for with ``far_m < 0``) -- or
+    heading index -1 when no target cell falls in the grid. The same operations, in the same order, as the NumPy
+    formulation it replaces (the same bits)."""
+    n = src.shape[0]
+    n_t = 2 * n_th + 1
+    rot = np.empty((n_t, n, 2))
+    lo_x = math.inf
+    lo_y = math.inf
+    hi_x = -math.inf
+    hi_y = -math.inf
+    for t in range(n_t):
+        th = th0 + theta_step * float(t - n_th)
+        c, s = math.cos(th), math.sin(th)
+        for i in range(n):
+            # src @ [[c, s], [-s, c]] + (x0, y0)
+            px = src[i, 0] * c + src[i, 1] * -s + x0
+            py = src[i, 0] * s + src[i, 1] * c + y0
+            rot[t, i, 0] = px
+            rot[t, i, 1] = py
+            lo_x = min(lo_x, px)
+            lo_y = min(lo_y, py)
+            hi_x = max(hi_x, px)
+            hi_y = max(hi_y, py)
+    lo_x -= margin
+    lo_y -= margin
+    hi_x += margin
+    hi_y += margin
+    nx = math.ceil((hi_x - lo_x) / res) + 1
+    ny = math.ceil((hi_y - lo_y) / res) + 1
+    cells = np.empty((tgt.shape[0], 2), dtype=np.int64)
+    m = 0
+    for j in range(tgt.shape[0]):
+        tx, ty = tgt[j, 0], tgt[j, 1]
+        if not (
+            tx >= lo_x - 3 * sigma and ty >= lo_y - 3 * sigma
+            and tx <= hi_x + 3 * sigma and ty <= hi_y + 3 * sigma
+        ):  # fmt: skip
+            continue
+        cx = math.floor((tx - lo_x) / res)
+        cy = math.floor((ty - lo_y) / res)
+        if 0 <= cx < nx and 0 <= cy < ny:
+            cells[m, 0] = cx
+            cells[m, 1] = cy
+            m += 1
+    if m == 0:
+        return -1, 0, 0, 0.0, 0.0, -1, 0, 0
+    field = _likelihood_field(cells[:m], nx, ny, res, sigma)
+    cells_src = np.empty((n_t, n, 2), dtype=np.int64)
+    for t in range(n_t):
+        for i in range(n):
+            cells_src[t, i, 0] = math.floor((rot[t, i, 0] - lo_x) / res)
+            cells_src[t, i, 1] = math.floor((rot[t, i, 1] - lo_y) / res)
+    offs = np.arange(-n_xy, n_xy + 1)
+    scores = _correlative_scores(field, cells_src, offs)
+    n_o = offs.size
+    best_t = 0
+    best_b = 0
+    best = scores[0, 0]
+    for t in range(n_t):
+        for b in range(n_o * n_o):
+            if scores[t, b] > best:
+                best = scores[t, b]
+                best_t = t
+                best_b = b
+    ax = offs[best_b // n_o]
+    ay = offs[best_b % n_o]
+    second = 0.0
+    t2 = -1
+    b2 = 0
+    if far_m >= 0.0:
+        far = np.zeros(n_o * n_o, dtype=np.bool_)
+        for b in range(n_o * n_o):
+            ox = offs[b // n_o]
+            oy = offs[b % n_o]
+            far[b] = math.hypot(float(ox - ax), float(oy - ay)) * res >= far_m
+        for t in range(n_t):
+            for b in range(n_o * n_o):
+                if far[b] and (t2 < 0 or scores[t, b] > second):
+                    second = scores[t, b]
+                    t2 = t
+                    b2 = b
+    return best_t, ax, ay, best, second, t2, offs[b2 // n_o], offs[b2 % n_o]
+
+
 def correlative_search(
     source: FloatArray,
     target_points: FloatArray,
@@ -632,56 +729,32 @@ def _correlative_search(
     second_peak_m: float | None,
 ) -> tuple[Pose2, float, float, Pose2 | None]:
     """`correlative_search`'s body: ``(pose, score, second_score, second_pose)``, the last
-    two 0 / None without ``second_peak_m``."""
+    two 0 / None without ``second_peak_m`` (the search itself: `_correlative_kernel`)."""
     src = np.asarray(source, dtype=np.float64).reshape(-1, 2)
-    src = src[np.hypot(src[:, 0], src[:, 1]) <= max_range_m]
-    tgt = np.asarray(target_points, dtype=np.float64).reshape(-1, 2)
+    src = np.ascontiguousarray(src[np.hypot(src[:, 0], src[:, 1]) <= max_range_m])
+    tgt = np.ascontiguousarray(target_points, dtype=np.float64).reshape(-1, 2)
     if src.shape[0] == 0 or tgt.shape[0] == 0:
         return init, 0.0, 0.0, None
     n_th = round(search_theta_rad / theta_step_rad)
-    thetas = init.theta + theta_step_rad * np.arange(-n_th, n_th + 1)
-    rotated = []
-    for th in thetas:
-        c, s = math.cos(th), math.sin(th)
-        rotated.append(src @ np.array([[c, s], [-s, c]]) + [init.x, init.y])
-    allp = np.concatenate(rotated)
+    n_xy = round(search_xy_m / resolution_m)
     # the field covers every rotated point shifted anywhere in the window (no index clipping)
     margin = search_xy_m + 2 * resolution_m
-    lo = allp.min(axis=0) - margin
-    hi = allp.max(axis=0) + margin
-    shape = np.ceil((hi - lo) / resolution_m).astype(int) + 1
-    inside = np.all((tgt >= lo - 3 * sigma_m) & (tgt <= hi + 3 * sigma_m), axis=1)
-    cells = np.floor((tgt[inside] - lo) / resolution_m).astype(int)
-    ok = np.all((cells >= 0) & (cells < shape), axis=1)
-    if not ok.any():
-        return init, 0.0, 0.0, None
-    field = _likelihood_field(
-        np.ascontiguousarray(cells[ok], dtype=np.int64), int(shape[0]), int(shape[1]),
-        resolution_m, sigma_m,
+    far = -1.0 if second_peak_m is None else float(second_peak_m)
+    t, ax, ay, sc, second, t2, ax2, ay2 = _correlative_kernel(
+        src, tgt, init.x, init.y, init.theta, n_th, theta_step_rad, n_xy, resolution_m,
+        sigma_m, margin, far,
     )  # fmt: skip
-    n_xy = round(search_xy_m / resolution_m)
-    offs = np.arange(-n_xy, n_xy + 1)
-    gx, gy = np.meshgrid(offs, offs, indexing="ij")
-    ox, oy = gx.ravel(), gy.ravel()
-    cells_src = np.stack([np.floor((p - lo) / resolution_m).astype(np.int64) for p in rotated])
-    scores = _correlative_scores(field, cells_src, offs.astype(np.int64))
-    i_best, b = np.unravel_index(int(np.argmax(scores)), scores.shape)
-    sc, th = float(scores[i_best, b]), float(thetas[i_best])
-    pose = Pose2(init.x + ox[b] * resolution_m, init.y + oy[b] * resolution_m, th)
-    if second_peak_m is not None:
-        # best score of a pose at least second_peak_m away from the best (any heading):
-        # a second peak nearly as high means the match is ambiguous (Olson 2009, sec. IV)
-        far = np.flatnonzero(np.hypot(ox - ox[b], oy - oy[b]) * resolution_m >= second_peak_m)
-        if far.size == 0:
-            return pose, sc / src.shape[0], 0.0, None
-        sub = scores[:, far]
-        i2, f2 = np.unravel_index(int(np.argmax(sub)), sub.shape)
-        b2 = int(far[f2])
-        second_pose = Pose2(
-            init.x + ox[b2] * resolution_m, init.y + oy[b2] * resolution_m, float(thetas[i2])
-        )
-        return pose, sc / src.shape[0], float(sub[i2, f2]) / src.shape[0], second_pose
-    return pose, sc / src.shape[0], 0.0, None
+    if t < 0:
+        return init, 0.0, 0.0, None
+    th = init.theta + theta_step_rad * float(t - n_th)
+    pose = Pose2(init.x + ax * resolution_m, init.y + ay * resolution_m, th)
+    if t2 < 0:  # no pose far enough from the best, or not asked for
+        return pose, sc / src.shape[0], 0.0, None
+    # best score of a pose at least second_peak_m away from the best (any heading): a
+    # second peak nearly as high means the match is ambiguous (Olson 2009, sec. IV)
+    th2 = init.theta + theta_step_rad * float(t2 - n_th)
+    second_pose = Pose2(init.x + ax2 * resolution_m, init.y + ay2 * resolution_m, th2)
+    return pose, sc / src.shape[0], second / src.shape[0], second_pose
 
 
 def correlative_search_multires(

@@ -152,6 +152,60 @@ def test_correlative_scores_sum_every_offset(rng) -> None:
                 assert got[t, o] == want
 
 
+def _correlative_search_numpy(src, tgt, init, search_xy_m, search_theta_rad, res, step, sigma):
+    """The NumPy formulation of `correlative_search` (its kernel must give the same bits)."""
+    from perception.scan_matching import _correlative_scores, _likelihood_field
+
+    n_th = round(search_theta_rad / step)
+    thetas = init.theta + step * np.arange(-n_th, n_th + 1)
+    rotated = []
+    for th in thetas:
+        c, s = math.cos(th), math.sin(th)
+        rotated.append(src @ np.array([[c, s], [-s, c]]) + [init.x, init.y])
+    allp = np.concatenate(rotated)
+    margin = search_xy_m + 2 * res
+    lo, hi = allp.min(axis=0) - margin, allp.max(axis=0) + margin
+    shape = np.ceil((hi - lo) / res).astype(int) + 1
+    inside = np.all((tgt >= lo - 3 * sigma) & (tgt <= hi + 3 * sigma), axis=1)
+    cells = np.floor((tgt[inside] - lo) / res).astype(int)
+    ok = np.all((cells >= 0) & (cells < shape), axis=1)
+    field = _likelihood_field(
+        np.ascontiguousarray(cells[ok], dtype=np.int64), int(shape[0]), int(shape[1]), res, sigma
+    )
+    offs = np.arange(-round(search_xy_m / res), round(search_xy_m / res) + 1)
+    gx, gy = np.meshgrid(offs, offs, indexing="ij")
+    ox, oy = gx.ravel(), gy.ravel()
+    cells_src = np.stack([np.floor((p - lo) / res).astype(np.int64) for p in rotated])
+    scores = _correlative_scores(field, cells_src, offs)
+    t, b = np.unravel_index(int(np.argmax(scores)), scores.shape)
+    pose = Pose2(init.x + ox[b] * res, init.y + oy[b] * res, float(thetas[t]))
+    far = np.flatnonzero(np.hypot(ox - ox[b], oy - oy[b]) * res >= max(3 * res, 0.5))
+    sub = scores[:, far]
+    t2, f2 = np.unravel_index(int(np.argmax(sub)), sub.shape)
+    b2 = int(far[f2])
+    second_pose = Pose2(init.x + ox[b2] * res, init.y + oy[b2] * res, float(thetas[t2]))
+    return pose, float(scores[t, b]) / len(src), float(sub[t2, f2]) / len(src), second_pose
+
+
+@pytest.mark.parametrize("window_m", [0.3, 1.0, 3.7])
+def test_correlative_search_is_its_numpy_formulation(scans, window_m) -> None:
+    """The compiled search (rotation, field, scores, best and second peak in one kernel)
+    returns exactly what the NumPy steps it replaced return, at coarse and fine settings."""
+    from perception.scan_matching import _correlative_search
+
+    sa, sb, truth = scans
+    init = truth @ Pose2(0.4, -0.3, math.radians(9))
+    for res, step in ((max(0.1, window_m / 15.0), math.radians(2.0)), (0.1, math.radians(0.5))):
+        got = _correlative_search(
+            sb, sa, init, window_m, math.radians(20), res, step, res, 30.0, max(3 * res, 0.5)
+        )
+        want = _correlative_search_numpy(sb, sa, init, window_m, math.radians(20), res, step, res)
+        assert got[0].as_array().tolist() == want[0].as_array().tolist()
+        assert got[1:3] == want[1:3]
+        assert got[3] is not None
+        assert got[3].as_array().tolist() == want[3].as_array().tolist()
+
+
 def test_voxel_thin_is_the_cell_means_in_key_order(rng) -> None:
     pts = np.round(rng.uniform(-2, 2, (3000, 2)), 2)  # many points per 5 cm cell
     out = voxel_thin(pts, 0.05)
