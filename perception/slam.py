@@ -59,6 +59,11 @@ from perception.scan_matching import (
 
 log = logging.getLogger(__name__)
 
+#: the finest step of the loop-closure search's coarse pass (`correlative_search_peaks`):
+#: an estimate moved by less is searched at the same poses (`_searched_recently`)
+_SEARCH_STEP_M = 0.1
+_SEARCH_STEP_RAD = math.radians(2.0)
+
 #: loop-closure targets kept (`PoseGraphSlam._loop_target`; ~50 kB each)
 _TARGET_CACHE = 512
 
@@ -79,6 +84,7 @@ class SlamStats:
     loop_closures_accepted: int = 0
     loop_closures_rejected: int = 0
     loop_closures_skipped: int = 0  # pairs rejected before, their estimate not moved since
+    loop_closures_unsearched: int = 0  # verified by ICP alone: the place just searched
     false_loop_closures: int = 0
     solver_failures: int = 0  # contained numerical failures of the optimiser (issue 22)
     loop_closures_dropped: int = 0  # by the containment
@@ -161,6 +167,7 @@ class PoseGraphSlam:
         self._path_length = np.zeros(0)  # odometry path length at each node, m
         self._z = np.zeros(0)  # height of each node (levels), m
         self._loop_pairs: list[tuple[int, int]] = []  # accepted loop closures (j, k)
+        self._loops_at: dict[int, list[int]] = {}  # the same, k -> [j, ...]
         # The graph is kept as Python objects: edges [0, _n_committed) are in the solver,
         # the rest are pending until the next successful update (they can still be dropped
         # or replaced when the update fails, see `_contain`).
@@ -183,6 +190,8 @@ class PoseGraphSlam:
         )
         # rejected loop-closure pairs (j, k) -> the relative estimate T_j_k they were tried at
         self._rejected: dict[tuple[int, int], Pose2] = {}
+        # candidate node j -> (keyframe k, estimate T_j_k) of its newest rejected search
+        self._searched: dict[int, tuple[int, Pose2]] = {}
 
     # --- read access --------------------------------------------------------------------
     def __len__(self) -> int:
@@ -581,7 +590,7 @@ class PoseGraphSlam:
         cand = np.flatnonzero((d <= radius) & same_level)
         # a pair already constrained (within the local-map window) is not tried again
         w = cfg.loop_closure_window
-        near_k = [j for (j, kk) in self._loop_pairs if abs(kk - k) <= w]
+        near_k = [j for kk in range(k - w, k + w + 1) for j in self._loops_at.get(kk, ())]
         if near_k:
             done = np.zeros(last + 1, dtype=bool)
             for j in near_k:
@@ -605,7 +614,7 @@ class PoseGraphSlam:
         if all(abs(oldest - o) > cfg.loop_closure_window for o in chosen):
             chosen.append(oldest)
         Tk = self.pose(k)
-        src = self._local_points(self._window(k, back_only=True), Tk)
+        src: FloatArray | None = None  # k's local map, made when a pair is verified
         accepted = False
         for j in chosen:
             Tj = self.pose(j)
@@ -614,11 +623,17 @@ class PoseGraphSlam:
                 self.stats.loop_closures_skipped += 1
                 continue
             self.stats.loop_closures_tried += 1
+            if src is None:
+                src = self._local_points(self._window(k, back_only=True), Tk)
             tgt, target = self._loop_target(j)
             window = max(cfg.loop_closure_search_xy_m, float(radius[j]) - cfg.loop_closure_radius_m)
-            res, reason = self._verify(src, tgt, init, window, target)
+            search = not self._searched_recently(j, k)
+            self.stats.loop_closures_unsearched += int(not search)
+            res, reason, searched = self._verify(src, tgt, init, window, target, search)
             if reason:
                 self._rejected[(j, k)] = init
+                if searched:
+                    self._searched[j] = (k, init)
                 self.stats.loop_closures_rejected += 1
                 self.stats.rejection_reasons[reason] = (
                     self.stats.rejection_reasons.get(reason, 0) + 1
@@ -632,9 +647,35 @@ class PoseGraphSlam:
             info = np.linalg.inv(cov)
             self._add_edge(GraphEdge(j, k, res.T_target_source, info, "loop_closure", robust=True))
             self._loop_pairs.append((j, k))
+            self._loops_at.setdefault(k, []).append(j)
             self.stats.loop_closures_accepted += 1
             accepted = True
         return accepted
+
+    def _searched_recently(self, j: int, k: int) -> bool:
+        """Was the place of candidate ``j`` searched, and rejected, from just before ``k``?
+
+        A correlative search of ``(j, k)`` looks for ``k``'s local map (its keyframes
+        ``k - w .. k``, ``w = loop_closure_window``) in ``j``'s (``j - w .. j + w``) within a
+        window around their relative estimate. When a candidate ``j2`` within ``w // 2``
+        nodes of ``j`` was searched from ``k2`` at most ``w // 2`` keyframes before ``k``,
+        the two searches share more than half of both local maps' scans, and where the
+        estimate ``T_j2_k2`` has not moved since by the search's finest step (0.1 m, the
+        coarse pass's 2 degrees), they cover the same poses: the search would see mostly
+        what the rejected one saw (FR079: ~1 in 70 searches closes a loop; a place
+        revisited is searched from every second keyframe that tries it instead of every
+        one). ICP from the estimate still runs; a place is searched again once the robot
+        has moved on by more than half a local map, or the estimate has moved.
+        """
+        h = self.config.loop_closure_window // 2
+        for j2 in range(j - h, j + h + 1):
+            rec = self._searched.get(j2)
+            if rec is None or not 0 < k - rec[0] <= h:
+                continue
+            d = rec[1].between(self.pose(j2).between(self.pose(rec[0])))
+            if math.hypot(d.x, d.y) < _SEARCH_STEP_M and abs(d.theta) < _SEARCH_STEP_RAD:
+                return True
+        return False
 
     def _rejected_at(self, j: int, k: int, init: Pose2) -> bool:
         """Was the pair ``(j, k)`` rejected before at (nearly) this relative estimate?
@@ -686,12 +727,15 @@ class PoseGraphSlam:
         init: Pose2,
         window_m: float,
         target: MatchTarget | None = None,
-    ) -> tuple[MatchResult | None, str]:
-        """Register ``src`` (frame k) to ``tgt`` (frame j) from ``init``; '' if accepted.
-        ``target``: ``tgt``'s match target when the caller has it."""
+        search: bool = True,
+    ) -> tuple[MatchResult | None, str, bool]:
+        """Register ``src`` (frame k) to ``tgt`` (frame j) from ``init``: the result, ''
+        if accepted (else why not), and whether a correlative search ran. ``target``:
+        ``tgt``'s match target when the caller has it; ``search``: a correlative search
+        when ICP from ``init`` fails (`_searched_recently`)."""
         cfg = self.config
         if src.shape[0] < 20 or tgt.shape[0] < 20:
-            return None, "too_few_points"
+            return None, "too_few_points", False
         target = target if target is not None else MatchTarget.build(tgt)
 
         def run(start: Pose2) -> MatchResult:
@@ -704,7 +748,8 @@ class PoseGraphSlam:
         )
         searched = False
         best = second = 0.0
-        if not good and (cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0):
+        can_search = cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0
+        if not good and search and can_search:
             start, best, second = correlative_search_peaks(
                 src, tgt, init, window_m, cfg.loop_closure_search_theta_rad
             )
@@ -714,22 +759,22 @@ class PoseGraphSlam:
         # a wide search finds more look-alikes: demand more overlap from its result
         wide = searched and window_m > cfg.loop_closure_search_xy_m + 1e-9
         if res.fitness < cfg.loop_closure_min_fitness + (0.1 if wide else 0.0):
-            return res, "fitness"
+            return res, "fitness", searched
         if res.rmse_m > cfg.loop_closure_max_rmse_m:
-            return res, "rmse"
+            return res, "rmse", searched
         if res.min_eigenvalue < cfg.loop_closure_min_eigenvalue:
-            return res, "degenerate"
+            return res, "degenerate", searched
         # best vs second-best peak of the correlative search (Olson 2009): a wide window
         # over repetitive structure has look-alike peaks; only a clear winner is trusted
         if wide and best > 0 and second / best > cfg.loop_closure_max_ambiguity:
-            return res, "ambiguous"
+            return res, "ambiguous", searched
         reach = window_m if searched else cfg.loop_closure_search_xy_m
         if (
             math.hypot(corr.x, corr.y) > reach + 0.3
             or abs(corr.theta) > cfg.loop_closure_search_theta_rad + 0.1
         ):
-            return res, "too_far"
-        return res, ""
+            return res, "too_far", searched
+        return res, "", searched
 
     # --- fault injection ----------------------------------------------------------------
     def inject_false_loop_closure(self, offset_m: float) -> GraphEdge:
