@@ -575,7 +575,11 @@ class PoseGraphSlam:
         grow_radius: bool = True,
         spread: int | None = None,
         max_candidates: int | None = None,
+        ties: dict[int, list[tuple[int, Pose2]]] | None = None,
     ) -> bool:
+        """Verify loop-closure candidates for node ``k``; True when one was accepted.
+        ``ties``: the loop closures of the estimate by later node (the offline global
+        pass): a pair they confirm is verified without a search (`_confirmed`)."""
         cfg = self.config
         last = k - cfg.loop_closure_min_separation
         if last < 0:
@@ -627,7 +631,9 @@ class PoseGraphSlam:
                 src = self._local_points(self._window(k, back_only=True), Tk)
             tgt, target = self._loop_target(j)
             window = max(cfg.loop_closure_search_xy_m, float(radius[j]) - cfg.loop_closure_radius_m)
-            search = not self._searched_recently(j, k)
+            search = not self._searched_recently(j, k) and not (
+                ties is not None and self._confirmed(j, k, ties)
+            )
             self.stats.loop_closures_unsearched += int(not search)
             res, reason, searched = self._verify(src, tgt, init, window, target, search)
             if reason:
@@ -675,6 +681,32 @@ class PoseGraphSlam:
             d = rec[1].between(self.pose(j2).between(self.pose(rec[0])))
             if math.hypot(d.x, d.y) < _SEARCH_STEP_M and abs(d.theta) < _SEARCH_STEP_RAD:
                 return True
+        return False
+
+    def _confirmed(self, j: int, k: int, ties: dict[int, list[tuple[int, Pose2]]]) -> bool:
+        """Does a loop closure of the estimate tie the places of ``j`` and ``k``, and the
+        estimate satisfy it to the search's finest step (0.1 m, 2 degrees)?
+
+        A closure ``(j2, k2)`` with ``j2`` and ``k2`` within ``2 * loop_closure_window``
+        nodes of ``j`` and ``k`` measures the relative pose of the two places; the pair's
+        estimate is that closure composed with the short scan-matched chains on either
+        side. Where the estimate agrees with it, ``T_j_k`` is right to centimetres and
+        ICP from it is inside its basin: a failed ICP means the two local maps do not
+        overlap (the other side of a wall, a different view), which a search cannot
+        change. The offline global pass (`close_loops_globally`) searches where the
+        estimate can be metres off: places no closure ties yet (a return the online
+        pass never closed, ACES's first 940 s), or one the estimate does not satisfy
+        yet (a closure the robust kernel still discounts). FR079: none of the 1,196
+        searches of its global passes closed a loop, 523 of them confirmed.
+        """
+        span = 2 * self.config.loop_closure_window
+        for k2 in range(k - span, k + span + 1):
+            for j2, delta in ties.get(k2, ()):
+                if abs(j2 - j) > span:
+                    continue
+                d = delta.between(self.pose(j2).between(self.pose(k2)))
+                if math.hypot(d.x, d.y) < _SEARCH_STEP_M and abs(d.theta) < _SEARCH_STEP_RAD:
+                    return True
         return False
 
     def _rejected_at(self, j: int, k: int, init: Pose2) -> bool:
@@ -1080,6 +1112,12 @@ class PoseGraphSlam:
         :returns: the number of loop closures added.
         """
         before = self.stats.loop_closures_accepted
+        # the loop closures in the estimate, by their later node: where one ties the
+        # places of a pair and the estimate satisfies it, no search (`_confirmed`)
+        ties: dict[int, list[tuple[int, Pose2]]] = {}
+        for e in self.edges[: self._n_committed]:
+            if e.kind == "loop_closure":
+                ties.setdefault(e.j, []).append((e.i, e.delta))
         for k in range(self.config.loop_closure_min_separation, len(self), every):
             # one candidate per earlier pass through the area
             self._try_loop_closures(
@@ -1087,6 +1125,7 @@ class PoseGraphSlam:
                 grow_radius=grow_radius,
                 spread=self.config.loop_closure_min_separation,
                 max_candidates=2 * self.config.loop_closure_max_candidates,
+                ties=ties,
             )
         added = self.stats.loop_closures_accepted - before
         if added:
