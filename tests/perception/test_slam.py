@@ -265,3 +265,55 @@ def test_loop_targets_are_rebuilt_when_their_poses_move(ring_run) -> None:
     finally:
         slam._poses = saved
         slam._targets.clear()
+
+
+def test_a_place_just_searched_is_verified_by_icp_alone(ring_run) -> None:
+    """A candidate within loop_closure_window // 2 nodes of one whose search was rejected
+    from at most that many keyframes before is verified without a search while that
+    estimate stays within the coarse search's step (0.1 m, 2 deg); farther candidates,
+    later keyframes and a moved estimate are searched."""
+    from perception.geometry import Pose2
+
+    _, _, wm, _ = ring_run
+    slam = wm.slam
+    h = slam.config.loop_closure_window // 2
+    j, k2 = 10, len(slam) - 1 - h
+    then = slam.pose(j).between(slam.pose(k2))
+    saved = dict(slam._searched)
+    try:
+        slam._searched = {j: (k2, then)}
+        assert slam._searched_recently(j, k2 + h)
+        assert slam._searched_recently(j + h, k2 + 1) and slam._searched_recently(j - h, k2 + 2)
+        assert not slam._searched_recently(j + h + 1, k2 + 1)  # another place
+        assert not slam._searched_recently(j, k2 + h + 1)  # moved on by half a local map
+        assert not slam._searched_recently(j, k2)  # not from the same keyframe again
+        slam._searched = {j: (k2, then @ Pose2(0.08, 0.0, 0.03))}
+        assert slam._searched_recently(j, k2 + 1)
+        slam._searched = {j: (k2, then @ Pose2(0.11, 0.0, 0.0))}  # the estimate moved
+        assert not slam._searched_recently(j, k2 + 1)
+        slam._searched = {j: (k2, then @ Pose2(0.0, 0.0, 0.04))}
+        assert not slam._searched_recently(j, k2 + 1)
+    finally:
+        slam._searched = saved
+
+
+def test_a_pair_a_satisfied_loop_closure_confirms_is_not_searched(ring_run) -> None:
+    """The global passes' rule: a loop closure within 2 * loop_closure_window nodes of both
+    nodes of a pair confirms the pair's estimate when the estimate satisfies it to the
+    search's step (0.1 m, 2 deg); one farther away, or one the estimate does not satisfy
+    (a closure still discounted by the robust kernel), does not."""
+    from perception.geometry import Pose2
+
+    _, _, wm, _ = ring_run
+    slam = wm.slam
+    span = 2 * slam.config.loop_closure_window
+    j2, k2 = 5, len(slam) - 1 - span
+    est = slam.pose(j2).between(slam.pose(k2))
+    ties = {k2: [(j2, est @ Pose2(0.05, -0.05, 0.02))]}
+    assert slam._confirmed(j2 + span, k2 - span, ties)
+    assert slam._confirmed(j2, k2 + span, ties)
+    assert not slam._confirmed(j2 + span + 1, k2, ties)
+    assert not slam._confirmed(j2, k2 + span + 1, ties)
+    assert not slam._confirmed(j2, k2, {k2: [(j2, est @ Pose2(0.3, 0.0, 0.0))]})
+    assert not slam._confirmed(j2, k2, {k2: [(j2, est @ Pose2(0.0, 0.0, 0.05))]})
+    assert not slam._confirmed(j2, k2, {})
