@@ -46,6 +46,16 @@ underpass below a gallery). `LevelMap` therefore keeps, besides the OctoMap:
    the robot's size); walls (no floor) use the floor of the nearest column of the level;
    free where the level's floor is known and clear; unknown elsewhere.
 
+Floors seen at different times differ by the odometry's height drift, which no single
+cloud has: each cloud votes per column (`floor_evidence`) whether its own floor there is
+continuous with its four neighbours and not steep (smooth) or shows a step, a steep slope
+or two floors (rough). Where a column's votes are smooth (`drift_safe`), steps 1, 2 and 4
+tolerate up to `DRIFT_M` more between neighbouring floors and skip the slope test: where
+two passes' floors meet inside observed floor their heights interleave column by column,
+and the step and slope rules on the merged heights drew a wall across the corridor (levels
+seeds 3, 11, 14: the way to the ramp closed, its frontier given up). A real step or steep
+ramp is seen as such by the clouds that see it, and keeps the rules.
+
 The floor under the robot is known: the footprint is added to the floor map at every
 keyframe (and ``start_floor_radius_m`` around the start), so the robot is always on its
 level.
@@ -89,6 +99,12 @@ EYE_ABOVE_M = 0.2
 #: height*); at 10 a 1.2 m climb cost a 1.2 m detour and from the foot of a ramp the gallery
 #: could win a column of the corridor under it, its wall then standing in the corridor
 CLIMB_COST = 100.0
+#: height drift tolerated between floors seen at different times, m: where every cloud that
+#: saw a column saw its floor continuous with its neighbours and not steep (`drift_safe`),
+#: neighbouring floors up to a step plus this apart are one floor, not a step, a wall or a
+#: slope. The odometry's height drifts with the IMU's pitch bias (~0.14 m over a 60 m loop
+#: in levels seed 3); 0.25 m is the floor lock's window (`LevelMapper.keyframe_pose`)
+DRIFT_M = 0.25
 #: columns the projection keeps for the robot's level past its last known floor (unknown),
 #: so that where a lower level reached the long way round lies under a floor of this level
 #: not seen yet, the gap stays a frontier (module docstring)
@@ -162,6 +178,62 @@ def floor_level(
     tree = cKDTree(np.asarray(floor_points) * scale)
     d, _ = tree.query(np.asarray(points) * scale, k=1, distance_upper_bound=radius_m)
     return np.asarray(np.isfinite(d))
+
+
+def floor_evidence(
+    points_map: FloatArray,
+    step_m: float,
+    max_tan: float,
+    radius_m: float = 0.3,
+    min_neighbours: int = 6,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """One cloud's votes on its own floor points (module docstring): heights within one
+    cloud are free of the odometry's height drift between clouds.
+
+    For each floor point, its neighbours of the same cloud within ``radius_m`` in plan:
+    *rough* when one differs in height by more than ``step_m`` plus what the steepest
+    allowed slope explains over their distance (a step, a drop-off, a table over the
+    floor), or when the least-squares plane through them is steeper than ``max_tan``;
+    *smooth* when it has at least ``min_neighbours`` neighbours spread in both axes, and
+    is not rough.
+
+    :param points_map: (N, 3) the cloud's floor, one point per column (its mean height),
+        map frame, m.
+    :returns: ``(smooth (N,), rough (N,))``.
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points_map, dtype=np.float64).reshape(-1, 3)
+    n = p.shape[0]
+    if n < min_neighbours + 1:
+        return np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    k = min(n, 20)
+    d, idx = cKDTree(p[:, :2]).query(p[:, :2], k=k, distance_upper_bound=radius_m)
+    ok = np.isfinite(d)
+    idx = np.where(ok, idx, 0)
+    q = p[idx]  # (N, k, 3)
+    u = np.where(ok, q[:, :, 0] - p[:, None, 0], 0.0)
+    v = np.where(ok, q[:, :, 1] - p[:, None, 1], 0.0)
+    dz = np.where(ok, q[:, :, 2] - p[:, None, 2], 0.0)
+    dist = np.where(ok, d, 0.0)
+    rough = np.any(ok & (np.abs(dz) > step_m + max_tan * dist), axis=1)
+    # the plane z = z0 + gx u + gy v through the neighbourhood (centred normal equations)
+    m = ok.sum(axis=1).astype(np.float64)
+    mu = np.maximum(m, 1.0)
+    su, sv, sz = u.sum(1), v.sum(1), dz.sum(1)
+    cuu = (u * u).sum(1) - su * su / mu
+    cuv = (u * v).sum(1) - su * sv / mu
+    cvv = (v * v).sum(1) - sv * sv / mu
+    cuz = (u * dz).sum(1) - su * sz / mu
+    cvz = (v * dz).sum(1) - sv * sz / mu
+    det = cuu * cvv - cuv * cuv
+    spread = (m >= min_neighbours) & (det > (0.05**2 * np.maximum(m, 1.0)) ** 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gx = np.where(spread, (cvv * cuz - cuv * cvz) / np.where(spread, det, 1.0), 0.0)
+        gy = np.where(spread, (cuu * cvz - cuv * cuz) / np.where(spread, det, 1.0), 0.0)
+    steep = spread & (gx * gx + gy * gy > max_tan * max_tan)
+    rough |= steep
+    return spread & ~rough, rough
 
 
 @njit(cache=True)
@@ -238,7 +310,7 @@ def _merge_floors(zsum, cnt, cam, view, rc, z, n, tol, cap, camera, only_empty, 
 
 
 @njit(cache=True)
-def _assign_floors(mean, view, r0, c0, z0, step, w_z, eye, v_max, v_cost, overhead):  # type: ignore[no-untyped-def]
+def _assign_floors(mean, view, r0, c0, z0, step, w_z, eye, v_max, v_cost, overhead, safe, drift):  # type: ignore[no-untyped-def]
     # Dijkstra over the columns from (r0, c0) (module docstring, step 1): the level's floor
     # height per column (NaN on virtual ones), the height carried into the virtual
     # continuation (unknown to the level, NaN elsewhere), the path cost and the slot (-1:
@@ -269,6 +341,8 @@ def _assign_floors(mean, view, r0, c0, z0, step, w_z, eye, v_max, v_cost, overhe
                 diag = dr != 0 and dc != 0
                 ds = 1.4142135623730951 if diag else 1.0
                 lim = step * ds
+                if safe[r, c] and safe[nr, nc]:
+                    lim += drift  # floors of one surface seen with different drift
                 best = -1
                 bd = lim
                 blocked = False
@@ -324,7 +398,7 @@ def _seen_from(view, r, c, k, above_z):  # type: ignore[no-untyped-def]
 @njit(cache=True)
 def _occupancy(  # type: ignore[no-untyped-def]
     A, carried, dist, slot, mean, view, obs_rc, obs_z, clear, robot_h, step, max_tan, res,
-    fill, slope_w, eye, gap,
+    fill, slope_w, eye, gap, safe, drift,
 ):  # fmt: skip
     # module docstring, steps 2-3; returns int8 grid values
     h, w, k_slots = mean.shape
@@ -383,6 +457,8 @@ def _occupancy(  # type: ignore[no-untyped-def]
                         continue
                     b = A[rr, cc]
                     lim = step * (1.4142135623730951 if dr != 0 and dc != 0 else 1.0)
+                    if safe[r, c] and safe[rr, cc]:
+                        lim += drift
                     if np.isnan(b) or abs(b - a) <= lim or dist[rr, cc] < dist[r, c]:
                         continue
                     if b > a or _seen_from(view, rr, cc, slot[rr, cc], a + eye):
@@ -443,12 +519,21 @@ def _occupancy(  # type: ignore[no-untyped-def]
                 m = mean[r, c, k]
                 if not np.isnan(m):
                     dz = m - a
+                    if safe[r, c] and dz <= step + drift:
+                        continue  # the same floor seen with another drift (a table is rough)
                     if dz > clear and dz <= robot_h:
                         occ[r, c] = True  # another floor in the band: a table, a shelf
             # slope: least-squares plane through the level's floor within +-slope_w columns
-            # (about the robot's size: one noisy column does not make a ramp steep)
+            # (about the robot's size: one noisy column does not make a ramp steep); only
+            # where the window holds the surface on both sides of the column along both
+            # axes: at the edge of what was seen (the crest of a ramp seen from its foot)
+            # a one-sided fit is an extrapolation from two noisy rows, and its flicker over
+            # the limit sealed the ramp's top frontier off (levels seed 9); a steep ramp's
+            # interior columns are two-sided and blocked. Skipped where the clouds saw the
+            # floor smooth (drift_safe): the merged heights of two passes are no slope
             sxx = sxy = syy = sx = sy = sz = sxz = syz = 0.0
             n_pts = 0
+            sides = 0
             for dr in range(-slope_w, slope_w + 1):
                 for dc in range(-slope_w, slope_w + 1):
                     rr = r + dr
@@ -460,6 +545,8 @@ def _occupancy(  # type: ignore[no-untyped-def]
                         continue  # not the same surface
                     u = dc * res
                     v = dr * res
+                    sides |= (1 if dc < 0 else 0) | (2 if dc > 0 else 0)
+                    sides |= (4 if dr < 0 else 0) | (8 if dr > 0 else 0)
                     sxx += u * u
                     sxy += u * v
                     syy += v * v
@@ -471,7 +558,7 @@ def _occupancy(  # type: ignore[no-untyped-def]
                     n_pts += 1
             gx = 0.0
             gy = 0.0
-            if n_pts >= 6:
+            if n_pts >= 6 and sides == 15 and not safe[r, c]:
                 # centred normal equations of z = z0 + gx u + gy v
                 cxx = sxx - sx * sx / n_pts
                 cxy = sxy - sx * sy / n_pts
@@ -496,11 +583,12 @@ def _occupancy(  # type: ignore[no-untyped-def]
                     cc = c + dc
                     if rr < 0 or rr >= h or cc < 0 or cc >= w or not np.isnan(A[rr, cc]):
                         continue
+                    lim = step * (1.4142135623730951 if dr and dc else 1.0)
+                    if safe[r, c] and safe[rr, cc]:
+                        lim += drift
                     for k in range(k_slots):
                         m = mean[rr, cc, k]
-                        if np.isnan(m) or abs(m - a) <= step * (
-                            1.4142135623730951 if dr and dc else 1.0
-                        ):
+                        if np.isnan(m) or abs(m - a) <= lim:
                             continue
                         if (m > a and m <= a + robot_h) or (
                             m < a and _seen_from(view, rr, cc, k, a + eye)
@@ -603,6 +691,9 @@ class LevelMap:
         self._cnt = np.zeros((0, 0, FLOOR_SLOTS))
         self._cam = np.zeros((0, 0, FLOOR_SLOTS), dtype=bool)
         self._view = np.zeros((0, 0, FLOOR_SLOTS))  # highest viewpoint z of each surface
+        # per column, clouds that saw its floor smooth / rough (`floor_evidence`)
+        self._smooth = np.zeros((0, 0), dtype=np.int32)
+        self._rough = np.zeros((0, 0), dtype=np.int32)
         self._dirty_inner = False
         self.clouds_inserted = 0
         self.version = 0
@@ -640,12 +731,17 @@ class LevelMap:
         cn = np.zeros((nh, nw, FLOOR_SLOTS))
         ca = np.zeros((nh, nw, FLOOR_SLOTS), dtype=bool)
         vw = np.full((nh, nw, FLOOR_SLOTS), -np.inf)
+        sm = np.zeros((nh, nw), dtype=np.int32)
+        ro = np.zeros((nh, nw), dtype=np.int32)
         if h and w:
+            sm[off[1] : off[1] + h, off[0] : off[0] + w] = self._smooth
+            ro[off[1] : off[1] + h, off[0] : off[0] + w] = self._rough
             zs[off[1] : off[1] + h, off[0] : off[0] + w] = self._zsum
             cn[off[1] : off[1] + h, off[0] : off[0] + w] = self._cnt
             ca[off[1] : off[1] + h, off[0] : off[0] + w] = self._cam
             vw[off[1] : off[1] + h, off[0] : off[0] + w] = self._view
         self._zsum, self._cnt, self._cam, self._view, self._origin = zs, cn, ca, vw, new_lo
+        self._smooth, self._rough = sm, ro
 
     def _add_floor(
         self,
@@ -669,6 +765,45 @@ class LevelMap:
             self._zsum, self._cnt, self._cam, self._view, grc, gz, gn, 0.15, FLOOR_COUNT_CAP,
             camera, only_empty, float(view_z),
         )  # fmt: skip
+
+    def _add_evidence(self, floor_map: FloatArray) -> None:
+        """One cloud's votes (`floor_evidence`) on the columns it saw floor in, judged on
+        its mean floor height per column; a column whose floor points span more than a
+        step (two floors: a table over the floor) is rough. The floor map already holds
+        the columns (`_add_floor` grew it)."""
+        if floor_map.shape[0] == 0:
+            return
+        cfg = self.config
+        res = self.resolution_m
+        h, w = self.shape
+        rc = self._cells(floor_map[:, :2])
+        flat = rc[:, 0] * w + rc[:, 1]
+        cells, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+        z = floor_map[:, 2]
+        zmean = np.bincount(inverse, weights=z) / counts
+        zmin = np.full(len(cells), np.inf)
+        zmax = np.full(len(cells), -np.inf)
+        np.minimum.at(zmin, inverse, z)
+        np.maximum.at(zmax, inverse, z)
+        centres = np.column_stack(
+            [
+                self._origin[0] + (cells % w + 0.5) * res,
+                self._origin[1] + (cells // w + 0.5) * res,
+                zmean,
+            ]
+        )
+        smooth, rough = floor_evidence(
+            centres, cfg.step_height_m, math.tan(math.radians(cfg.max_incline_deg))
+        )
+        rough |= zmax - zmin > cfg.step_height_m
+        self._smooth.reshape(-1)[cells[smooth & ~rough]] += 1
+        self._rough.reshape(-1)[cells[rough]] += 1
+
+    def drift_safe(self) -> NDArray[np.bool_]:
+        """(H, W) columns whose floor the clouds saw smooth: at least one smooth vote and
+        at most a quarter as many rough ones (a stray return at a wall's foot does not
+        void a corridor's evidence; a step is seen rough by every cloud seeing both sides)."""
+        return np.asarray((self._smooth > 0) & (4 * self._rough <= self._smooth))
 
     def floor_means(self) -> FloatArray:
         """(H, W, FLOOR_SLOTS) mean heights of the floor surfaces, NaN in empty slots."""
@@ -742,6 +877,7 @@ class LevelMap:
         )  # fmt: skip
         self._dirty_inner = True
         self._add_floor(pm[floor], camera=True, view_z=float(origin[2]))
+        self._add_evidence(pm[floor])
         hits = pm[~floor]
         hits = hits[
             ~floor_level(hits, pm[floor], self.config.obstacle_clearance_m, 2 * self.resolution_m)
@@ -843,11 +979,12 @@ class LevelMap:
         self._ensure(np.array([[x, y]]))
         r0, c0 = self._cells(np.array([[x, y]]))[0]
         mean = self.floor_means()
+        safe = self.drift_safe()
         z0 = self.floor_under(x, y, z, within_m=0.3)
         z0 = z if math.isnan(z0) else z0
         A, carried, dist, slot = _assign_floors(
             mean, self._view, int(r0), int(c0), float(z0), cfg.step_height_m, CLIMB_COST,
-            EYE_ABOVE_M, VIRTUAL_COLUMNS, 1.5, cfg.robot_height_m,
+            EYE_ABOVE_M, VIRTUAL_COLUMNS, 1.5, cfg.robot_height_m, safe, DRIFT_M,
         )  # fmt: skip
         keys = self._obstacles
         off = np.round(self._origin / res).astype(np.int64)  # the origin is on the voxel grid
@@ -871,6 +1008,8 @@ class LevelMap:
             max(1, round(0.25 / res)),
             EYE_ABOVE_M,
             max(1, round(cfg.floor_gap_m / res)),
+            safe,
+            DRIFT_M,
         )
         grid = GridMap(data, res, (float(self._origin[0]), float(self._origin[1])))
         return LevelProjection(grid, A, float(z0))
@@ -913,12 +1052,13 @@ def warmup() -> None:
     mean = np.full((3, 3, FLOOR_SLOTS), np.nan)
     mean[:, :, 0] = 0.0
     view = np.zeros_like(mean)
+    safe = np.zeros((3, 3), dtype=np.bool_)
     A, carried, dist, slot = _assign_floors(
-        mean, view, 1, 1, 0.0, 0.1, CLIMB_COST, 0.2, 3, 1.5, 0.5
+        mean, view, 1, 1, 0.0, 0.1, CLIMB_COST, 0.2, 3, 1.5, 0.5, safe, DRIFT_M
     )
     _occupancy(
         A, carried, dist, slot, mean, view, np.zeros((1, 2), np.int64), np.zeros(1), 0.1, 0.5,
-        0.1, 0.3, 0.1, 1, 2, 0.2, 3,
+        0.1, 0.3, 0.1, 1, 2, 0.2, 3, safe, DRIFT_M,
     )  # fmt: skip
     keys = np.zeros((2, 2), dtype=np.int64)
     _group_columns(keys, np.zeros(2), 0.1)

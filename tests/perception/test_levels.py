@@ -247,3 +247,84 @@ def test_points_beside_where_the_projection_passes_to_another_floor_are_not_judg
     assert on_level(proj, xy, z, 0.5).tolist() == [True, True, True]
     assert on_level(proj, xy, z, 0.5, radius_m=0.3).tolist() == [False, True, True]
     assert proj.floor_at((0.55, 0.55)) == 0.0 and math.isnan(proj.floor_at((-1.0, 0.5)))
+
+
+def _interleaved_passes(drift_m: float, seed: int = 3) -> LevelMap:
+    """A corridor (x 0-1.4 m) mapped by two passes: clouds from the south at the true
+    height (floor y 0-5 m) and, after a loop, from the north with the odometry
+    ``drift_m`` high (floor y 3.5-9 m). Each cloud holds a different number of points per
+    column (1 or 12, as voxel means of real clouds at varying range do), so where the passes
+    overlap (y 3.5-5 m) the merged heights interleave column by column between the two
+    (levels seed 3: 0.02-0.18 m)."""
+    rng = np.random.default_rng(seed)
+    lm = LevelMap(MappingConfig())
+    sensor = np.array([0.0, 0.0, 0.4])
+    for y_robot, z, y0, y1 in [(0.5, 0.0, 0.0, 5.0), (1.5, 0.0, 0.5, 5.0)] + [
+        (y, drift_m, 3.5, 9.0) for y in (9.5, 8.5)
+    ]:
+        cols = plane(0.05, 1.4, y0 + 0.05, y1, z, step=0.1)
+        pts = np.repeat(cols, rng.choice([1, 12], len(cols)), axis=0)
+        pts[:, :2] += rng.uniform(-0.04, 0.04, (len(pts), 2))
+        pts[:, 2] += rng.normal(0.0, 0.005, len(pts))
+        base = Pose3(0.7, y_robot, z)
+        lm.insert_classified(base, pts - [0.7, y_robot, z], np.ones(len(pts), bool), sensor)
+    return lm
+
+
+def test_two_passes_floors_interleaved_by_height_drift_are_not_a_wall() -> None:
+    # depth-camera paper III-D: the 2D map is the 3D map's obstacles within the robot's
+    # height above the floor; a drift of 0.14 m between two passes is no obstacle
+    lm = _interleaved_passes(0.14)
+    m = lm.floor_means()
+    g = lm.project(np.array([0.7, 8.0, 0.14])).grid
+    rc = g.world_to_cell(np.array([[0.7, y] for y in np.arange(3.55, 5.0, 0.1)]))
+    zs = m[rc[:, 0], rc[:, 1], 0]
+    assert np.nanmax(np.abs(np.diff(zs))) > 0.1  # the seam's heights interleave: steps
+    for y in np.arange(3.55, 5.0, 0.1):  # every row across the seam: free, wall to wall
+        assert _free_width(lm, (0.7, 8.0, 0.14), y) >= 1.1, y
+    assert _free_width(lm, (0.7, 1.0, 0.0), 4.25) >= 1.1  # and from the south
+    safe = lm.drift_safe()
+    assert safe[rc[:, 0], rc[:, 1]].all()
+
+
+def test_the_drift_tolerance_is_what_keeps_the_seam_open(monkeypatch) -> None:
+    import perception.levels as levels
+
+    lm = _interleaved_passes(0.14)
+    monkeypatch.setattr(levels, "DRIFT_M", 0.0)  # the rules on the merged heights alone
+    widths = [_free_width(lm, (0.7, 8.0, 0.14), y) for y in np.arange(3.55, 5.0, 0.1)]
+    assert min(widths) < 0.6  # narrower than the robot (0.6 m): the corridor was closed
+
+
+def test_a_step_seen_in_one_cloud_stays_a_wall_within_the_drift_tolerance() -> None:
+    # a 0.2 m platform beside the floor, both in the same cloud: a step, not drift
+    lm = LevelMap(MappingConfig())
+    pts = np.vstack([plane(0.0, 3.0, 0.0, 1.4, 0.0), plane(3.0, 5.0, 0.0, 1.4, 0.2)])
+    lm.insert_classified(Pose3(-1.0, 0.7, 0.0), pts - [-1.0, 0.7, 0.0], np.ones(len(pts), bool),
+                         np.array([0.0, 0.0, 0.4]))  # fmt: skip
+    g = lm.project(np.array([1.0, 0.7, 0.0])).grid
+    row = g.world_to_cell(np.array([[x, 0.7] for x in np.arange(2.55, 3.5, 0.1)]))
+    vals = g.data[row[:, 0], row[:, 1]]
+    assert (vals == OCCUPIED).any()  # the platform's edge
+    assert (vals[:4] == FREE).all()  # the floor up to it
+    assert not lm.drift_safe()[row[4, 0], row[4, 1]]  # the edge columns saw the step
+
+
+def test_the_crest_of_a_ramp_seen_from_its_foot_is_not_steep() -> None:
+    # a 15 deg ramp (limit 20 deg) whose last two rows were seen 3 cm apart by noise: the
+    # one-sided slope at the edge of what was seen (2 rows, 0.4 = 22 deg) must not seal the
+    # frontier off; the two-sided interior of a 30 deg ramp stays blocked
+    lm = LevelMap(MappingConfig())
+    t15 = math.tan(math.radians(15.0))
+    ramp = plane(0.0, 1.4, 0.0, 3.0, lambda x, y: y * t15)
+    lm._add_floor(ramp, camera=True, view_z=0.4)
+    lm._add_floor(plane(0.0, 1.4, 3.0, 3.1, 3.1 * t15 + 0.03), camera=True, view_z=0.4)
+    g = lm.project(np.array([0.7, 0.2, 0.0])).grid
+    top = g.world_to_cell(np.array([[x, 3.05] for x in np.arange(0.25, 1.2, 0.1)]))
+    assert (g.data[top[:, 0], top[:, 1]] == FREE).all()
+    steep = LevelMap(MappingConfig())
+    t30 = math.tan(math.radians(30.0))
+    steep._add_floor(plane(0.0, 1.4, 0.0, 3.0, lambda x, y: y * t30), camera=True, view_z=0.4)
+    gs = steep.project(np.array([0.7, 0.2, 0.0])).grid
+    mid = gs.world_to_cell(np.array([[0.7, 1.5]]))[0]
+    assert gs.data[mid[0], mid[1]] == OCCUPIED
