@@ -775,7 +775,7 @@ class LevelMap:
             return
         cfg = self.config
         res = self.resolution_m
-        h, w = self.shape
+        w = self.shape[1]
         rc = self._cells(floor_map[:, :2])
         flat = rc[:, 0] * w + rc[:, 1]
         cells, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
