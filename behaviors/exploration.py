@@ -74,6 +74,7 @@ class Explore(AriadneBehaviour[ExploreParams]):
         # worlds with height: frontiers of the other levels (planning.level_frontiers)
         self._level_memory = LevelFrontierMemory()
         self._level_target: tuple[float, float] | None = None
+        self._level_deadline_s = math.inf
 
     def initialise(self) -> None:
         from planning.controller import PathFollower
@@ -146,7 +147,7 @@ class Explore(AriadneBehaviour[ExploreParams]):
             receding_progress=levels,
         )  # fmt: skip
         if levels:
-            goal = self._other_levels(goal, costmap, origin)
+            goal = self._other_levels(goal, costmap, origin, now)
         if goal is None:
             return None
         try:
@@ -164,32 +165,55 @@ class Explore(AriadneBehaviour[ExploreParams]):
         return (float(goal[0]), float(goal[1]))
 
     def _other_levels(
-        self, goal: tuple[float, float] | None, costmap: Any, xy: tuple[float, float]
+        self, goal: tuple[float, float] | None, costmap: Any, xy: tuple[float, float], now: float
     ) -> tuple[float, float] | None:
         """On levels: remember this level's frontiers; when it has none left, the nearest
-        reachable remembered frontier of another level (`planning.level_frontiers`)."""
+        reachable frontier of this level that vanished far from the robot, else the
+        nearest reachable remembered frontier of another level (`planning.level_frontiers`).
+
+        A target is given up when reached, when no plan reaches it, when it lies within
+        the blacklist radius of a blacklisted goal, or after a deadline (twice the progress
+        timeout plus the plan's length at a quarter of the follower's speed, s)."""
         cfg = self.config.planning
         memory = self._level_memory
         z = float(self.world.pose3().z)
         memory.band_m = float(getattr(self.config.consistency, "level_band_m", memory.band_m))
-        blacklisted = getattr(self._explorer, "_is_blacklisted", lambda f: False)
-        memory.remember([f for f in self._explorer.frontiers if not blacklisted(f)], z)
-        if self._level_target is not None and (
-            math.dist(self._level_target, xy) <= cfg.frontier_goal_reached_m
+        explorer = self._explorer
+        blacklisted = getattr(explorer, "_is_blacklisted", lambda f: False)
+        memory.remember([f for f in explorer.frontiers if not blacklisted(f)], z, robot_xy=xy)
+        target = self._level_target
+        if target is not None and (
+            math.dist(target, xy) <= cfg.frontier_goal_reached_m or now > self._level_deadline_s
         ):
-            memory.forget(self._level_target)  # there: this level's map says what is left
+            memory.forget(target)  # there (or given up): this level's map says what is left
             self._level_target = None
-        if goal is not None or not self._explorer.complete:
+        if goal is not None or not explorer.complete:
             return goal
-        for f in memory.others(xy, z):
-            try:
-                plan_xy(costmap, xy, f.xy)
-            except PlanningError:
-                memory.forget(f.xy)
+
+        def given_up(g: tuple[float, float]) -> bool:
+            r = cfg.frontier_blacklist_radius_m
+            return any(math.dist(g, b) <= r for b in explorer.blacklist)
+
+        vanished = memory.vanished_on(xy, z)
+        for f in [*vanished, *memory.others(xy, z)]:
+            if given_up(f.xy):
+                memory.forget(f.xy, radius_m=0.01)
                 continue
+            try:
+                plan = plan_xy(costmap, xy, f.xy)
+            except PlanningError:
+                memory.forget(f.xy, radius_m=0.01)
+                continue
+            if f.xy != self._level_target:
+                length = float(np.hypot(*np.diff(plan.path_xy, axis=0).T).sum())
+                speed = 0.25 * self.config.controller.max_linear_mps
+                self._level_deadline_s = (
+                    now + 2.0 * cfg.frontier_progress_timeout_s + length / speed
+                )
+                kind = "explore_vanished_frontier" if f in vanished else "explore_other_level"
+                self.mission.log(kind, x=f.xy[0], y=f.xy[1], z=f.z_m, path_m=round(length, 2))
             self._level_target = f.xy
-            self._explorer.complete = False
-            self.mission.log("explore_other_level", x=f.xy[0], y=f.xy[1], z=f.z_m)
+            explorer.complete = False
             return f.xy
         return None
 

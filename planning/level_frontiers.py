@@ -17,6 +17,15 @@ not the robot's height: on a ramp the robot's height crosses from one level's ba
 the other's, and a blacklist that followed it made the robot turn back and forth there (a
 frontier of the upper level reached and blacklisted up there, open again from half-way
 down; levels seed 2, 400 s on the ramp).
+
+A frontier can also vanish from the robot's own level for one selection without having
+been explored: the projection is recomputed with the robot's height and every map
+version, and a frontier at the far end of what the cameras saw (the top of a ramp seen
+from its foot) comes and goes with it. When the last frontiers of a level vanish at once
+while the robot was further than ``seen_m`` from them (not seen explored from close by),
+they are kept as *vanished*: exploration drives to them before it counts the level done
+(one selection without a frontier ended the exploration on the lower level in levels seeds
+3, 9, 10, 11, 14, 19: the ramp was never climbed).
 """
 
 from __future__ import annotations
@@ -44,7 +53,12 @@ class LevelFrontierMemory:
     """
 
     band_m: float = 0.5
+    #: a frontier that vanished with the robot nearer than this (plan view, m) was seen
+    #: explored: the depth cameras reach 4.5 m, their floor view starts ~1 m ahead
+    seen_m: float = 2.0
     frontiers: list[RememberedFrontier] = field(default_factory=list)
+    #: frontiers of a level that all vanished at once, far from the robot (module docstring)
+    vanished: list[RememberedFrontier] = field(default_factory=list)
     #: every blacklisted goal with the height of the level it was blacklisted on
     blacklisted: list[tuple[tuple[float, float], float]] = field(default_factory=list)
     _shown: int = 0  # entries of the explorer's blacklist set by the last `own_blacklist`
@@ -80,10 +94,34 @@ class LevelFrontierMemory:
         ]
         self._shown = len(blacklist)
 
-    def remember(self, frontiers: list[Any], z_m: float) -> None:
+    def remember(
+        self, frontiers: list[Any], z_m: float, robot_xy: tuple[float, float] | None = None
+    ) -> None:
         """Replace this level's entries by the reachable ``frontiers``
-        (`planning.frontiers.Frontier`) seen from height ``z_m``."""
+        (`planning.frontiers.Frontier`) seen from height ``z_m``.
+
+        With ``robot_xy`` (map frame, m): when none is seen, the level's entries further
+        than ``seen_m`` from the robot become `vanished` (module docstring); a vanished
+        one within ``seen_m`` of a frontier seen now is back on the map and dropped. A
+        vanished frontier stays until `forget` (reached, or given up), whatever else the
+        robot explores meanwhile."""
+        mine = [f for f in self.frontiers if abs(f.z_m - z_m) <= self.band_m]
         keep = [f for f in self.frontiers if abs(f.z_m - z_m) > self.band_m]
+        seen = [
+            (float(f.goal_xy[0]), float(f.goal_xy[1])) for f in frontiers if f.goal_xy is not None
+        ]
+        if robot_xy is not None:
+            self.vanished = [
+                v
+                for v in self.vanished
+                if abs(v.z_m - z_m) > self.band_m
+                or all(math.dist(v.xy, g) > self.seen_m for g in seen)
+            ]
+            if not seen:
+                for f in mine:
+                    far = math.dist(f.xy, robot_xy) > self.seen_m
+                    if far and all(math.dist(f.xy, v.xy) > 0.5 for v in self.vanished):
+                        self.vanished.append(f)
         for f in frontiers:
             if f.goal_xy is not None:
                 g = (float(f.goal_xy[0]), float(f.goal_xy[1]))
@@ -95,6 +133,13 @@ class LevelFrontierMemory:
         out = [f for f in self.frontiers if abs(f.z_m - z_m) > self.band_m]
         return sorted(out, key=lambda f: math.dist(f.xy, xy))
 
+    def vanished_on(self, xy: tuple[float, float], z_m: float) -> list[RememberedFrontier]:
+        """The vanished frontiers of the level at height ``z_m``, nearest (plan view) first."""
+        out = [f for f in self.vanished if abs(f.z_m - z_m) <= self.band_m]
+        return sorted(out, key=lambda f: math.dist(f.xy, xy))
+
     def forget(self, xy: tuple[float, float], radius_m: float = 0.5) -> None:
-        """Drop the remembered frontiers within ``radius_m`` of ``xy`` (any level)."""
+        """Drop the remembered and vanished frontiers within ``radius_m`` of ``xy`` (any
+        level)."""
         self.frontiers = [f for f in self.frontiers if math.dist(f.xy, xy) > radius_m]
+        self.vanished = [f for f in self.vanished if math.dist(f.xy, xy) > radius_m]
