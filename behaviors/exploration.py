@@ -45,7 +45,9 @@ class Explore(AriadneBehaviour[ExploreParams]):
     period, ``start_pose``); writes ``mission.exploration_complete`` and
     ``mission.exploration_outcome`` (``"complete"`` / ``"stuck"``), events
     ``explore_goal``, ``explore_goal_unreachable``, ``explore_recovery``,
-    ``exploration_complete``, ``exploration_stuck``; commands ``robot``.
+    ``exploration_complete``, ``exploration_stuck`` (on levels also
+    ``explore_vanished_frontier`` and ``explore_other_level``, `_other_levels`); commands
+    ``robot``.
 
     Reachability, goals and plans all use the one footprint model (`planning.footprint`):
     the robot fits where its physical disc does, the safety margin only costs. A robot
