@@ -407,12 +407,7 @@ class BagRobot:
                 continue
             stamps.append(_header_stamp(msg, t_ns))
             poses.append(pose)
-        if not poses:
-            raise DataError(f"{self.path}: topic {self.info.topics['odom']} has no usable odometry")
-        if bad:
-            self.info.skipped["bad odometry"] = bad
-        order = np.argsort(np.asarray(stamps), kind="stable")
-        return np.asarray(stamps)[order], [poses[i] for i in order]
+        return self._track(stamps, poses, bad, f"topic {self.info.topics['odom']}", "odometry")
 
     def _load_tf_odometry(
         self, topic: str, parent: str, child: str
@@ -436,8 +431,14 @@ class BagRobot:
                     continue
                 stamps.append(_header_stamp(tr, t_ns))
                 poses.append(Pose2(float(t.x), float(t.y), quaternion_to_yaw(q.x, q.y, q.z, q.w)))
+        return self._track(stamps, poses, bad, topic, f"{parent} -> {child} transform")
+
+    def _track(
+        self, stamps: list[float], poses: list[Pose2], bad: int, source: str, what: str
+    ) -> tuple[np.ndarray, list[Pose2]]:
+        """The odometry track in stamp order; ``bad`` unusable messages counted as skipped."""
         if not poses:
-            raise DataError(f"{self.path}: {topic} has no usable {parent} -> {child} transform")
+            raise DataError(f"{self.path}: {source} has no usable {what}")
         if bad:
             self.info.skipped["bad odometry"] = bad
         order = np.argsort(np.asarray(stamps), kind="stable")
