@@ -96,8 +96,9 @@ def read_map_server(yaml_path: str | Path) -> tuple[GridMap, dict[str, Any]]:
     ``v / 255`` when ``negate: 1``); ``p > occupied_thresh`` is occupied, ``p < free_thresh``
     is free, the rest unknown. ``scale``: the same, with the rest a graded occupancy 1..99
     and transparent pixels unknown. ``raw``: the pixel value is the occupancy percent, above
-    100 unknown. An origin yaw is reported and not applied (the grid is axis-aligned). Returns the grid and the YAML mapping (extra keys such as ``start`` or
-    ``wall_height_m`` are the caller's).
+    100 unknown. An origin yaw is reported and not applied (the grid is axis-aligned).
+    Returns the grid and the YAML mapping (extra keys such as ``start`` or ``wall_height_m``
+    are the caller's).
 
     :raises DataError: missing/corrupt files, missing or invalid ``resolution``/``image``.
     """

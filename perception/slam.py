@@ -378,7 +378,7 @@ class PoseGraphSlam:
                 if (not ok or weak) and (
                     cfg.scan_match_search_xy_m > 0 or cfg.scan_match_search_theta_rad > 0
                 ):
-                    # ICP from the prediction failed. Odometry can be ~10 degrees off in a
+                    # ICP from the prediction failed or held little. Odometry can be ~10 deg off in a
                     # turn on the spot (ACES): far points then miss the ICP gate and ICP
                     # settles in a local minimum; and FR079's raw odometry integrates reverse
                     # driving as forward (ODOM tv < 0, pose moving ahead): a 2x step error.

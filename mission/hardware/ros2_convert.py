@@ -264,12 +264,9 @@ def reexpress_scan(scan: LaserScan, T_new_old: FloatArray) -> LaserScan:
     beams shortened by the cosine of the tilt (:func:`scan_plane_tilt_rad` tells how much).
     """
     T = np.asarray(T_new_old, dtype=np.float64)
-    if T.shape == (4, 4):
-        A = T[:2, :2]
-        tx, ty = float(T[0, 3]), float(T[1, 3])
-    else:
-        A = T[:2, :2]
-        tx, ty = float(T[0, 2]), float(T[1, 2])
+    A = T[:2, :2]  # the rotation's action on the scan plane, projected onto the floor plane
+    last = T.shape[1] - 1
+    tx, ty = float(T[0, last]), float(T[1, last])
     a = np.asarray(scan.angles_rad, dtype=np.float64)
     r = np.asarray(scan.ranges_m, dtype=np.float64)
     valid = scan.valid_mask()
