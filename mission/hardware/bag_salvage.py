@@ -141,7 +141,7 @@ class SalvagedMcap:
         if len(data) < len(MAGIC) or data[: len(MAGIC)] != MAGIC:
             raise ValueError(f"{self.path}: not an MCAP file")
         at = len(MAGIC)
-        lo, hi, n_msgs = None, None, 0
+        stamps: list[int] = []  # log times (ns) of the messages of known channels
         while at < len(data):
             start = at
             try:
@@ -155,28 +155,18 @@ class SalvagedMcap:
             if op == _FOOTER:
                 self.cut_short = False
                 break
+            records = [(op, content)]
             if op == _CHUNK:
                 try:
-                    inner = self._chunk_records(content)
+                    records = self._chunk_records(content)
                 except (_Cut, ValueError, OSError) as exc:  # a corrupt chunk: skip it
                     log.warning("%s: a chunk at byte %d is unreadable (%s)", self.path, start, exc)
                     continue
                 self._chunks.append(start)
-                for iop, ic in inner:
-                    got = self._meta(iop, ic)
-                    if got is not None:
-                        n_msgs += 1
-                        lo = got if lo is None else min(lo, got)
-                        hi = got if hi is None else max(hi, got)
-            else:
-                got = self._meta(op, content)
-                if got is not None:
-                    n_msgs += 1
-                    lo = got if lo is None else min(lo, got)
-                    hi = got if hi is None else max(hi, got)
-        if n_msgs == 0 or lo is None or hi is None:
+            stamps.extend(t for rop, rc in records if (t := self._meta(rop, rc)) is not None)
+        if not stamps:
             raise ValueError(f"{self.path}: no whole message before the file ends")
-        self.start_time, self.end_time = lo, hi + 1
+        self.start_time, self.end_time = min(stamps), max(stamps) + 1
 
     def _chunk_records(self, content: bytes) -> list[tuple[int, bytes]]:
         at = 8 + 8  # message start / end time
