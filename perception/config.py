@@ -242,7 +242,21 @@ class SlamConfig(StrictModel):
     lm_relative_error_tol: float = Field(
         1e-6, gt=0, description="LM stops when an iteration improves the error by less"
     )
-    isam2_relinearize_threshold: float = Field(0.01, gt=0)
+    isam2_relinearize_threshold: float = Field(
+        0.1,
+        gt=0,
+        description="iSAM2 relinearizes a node whose update exceeds this (m, rad; Kaess et al."
+        " 2012's and GTSAM's default): at 0.01 a loop closure relinearized most of the loop on"
+        " each of its updates (FR079: 1,000-6,000 nodes per tenth of the log, 0.2-0.45 s),"
+        " and the final batch optimisation starts from the estimate either way",
+    )
+    loop_closure_max_searches: int = Field(
+        1,
+        ge=0,
+        description="correlative searches per keyframe's loop-closure candidates, at most"
+        " (the nearest relative to their drift radius first; the others by ICP from the"
+        " estimate)",
+    )
     max_update_jump_m: float = Field(
         25.0,
         gt=0,

@@ -143,17 +143,24 @@ def _nearest(
     start: np.ndarray, order: np.ndarray, gate2: float,
 ) -> int:  # fmt: skip
     """Index of the target point nearest to ``(px, py)`` closer than ``sqrt(gate2)``
-    (<= ``cell``), or -1."""
+    (<= ``cell``), or -1.
+
+    Only the cells the gate's square ``(px, py) +- sqrt(gate2)`` overlaps are read (1-2 per
+    axis, of the 3 x 3 around the query): a point in any other cell is farther than the
+    gate along one axis. The gate shrinks below the cell during ICP (`_gates`: 0.3 to 0.2
+    m in 0.3 m cells, inliers at 0.1 m), so most queries read 4 cells or fewer; the cells
+    read are in the same order, so the same point wins (the same result to the bit)."""
     fx = (px - origin[0]) / cell
     fy = (py - origin[1]) / cell
     if fx < -1.0 or fy < -1.0 or fx >= nx + 1.0 or fy >= ny + 1.0:
         return -1
-    cx = math.floor(fx)
-    cy = math.floor(fy)
+    # the gate in cells, widened by a relative 1e-9 so that rounding never drops a cell
+    # holding a point within the gate
+    r = math.sqrt(gate2) / cell * (1.0 + 1e-9) + 1e-12
     best = -1
     bd = gate2
-    for ix in range(max(cx - 1, 0), min(cx + 2, nx)):
-        for iy in range(max(cy - 1, 0), min(cy + 2, ny)):
+    for ix in range(max(math.floor(fx - r), 0), min(math.floor(fx + r) + 1, nx)):
+        for iy in range(max(math.floor(fy - r), 0), min(math.floor(fy + r) + 1, ny)):
             c = ix * ny + iy
             for m in range(start[c], start[c + 1]):
                 j = order[m]
@@ -290,14 +297,24 @@ def _icp_statistics(
 
 @dataclass(slots=True)
 class MatchTarget:
-    """Target points (N, 2) with unit normals (N, 2), a KD-tree and normal quality."""
+    """Target points (N, 2) with unit normals (N, 2) and their neighbour structures."""
 
     points: FloatArray
     normals: FloatArray
-    tree: cKDTree
     #: bucket grid for :func:`icp_2d`'s nearest-neighbour search (`_BucketGrid`), built on
     #: first use with cells as large as the widest correspondence gate asked for
     grid: _BucketGrid | None = None
+    _tree: cKDTree | None = None
+
+    @property
+    def tree(self) -> cKDTree:
+        """A KD-tree of the points, built on first use: ICP reads the bucket grid, only
+        the rewind's 2D registration (`perception.registration`) queries the tree, so the
+        SLAM's loop-closure targets (one per candidate, most used once) do not build one
+        (~20 % of `build`)."""
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        return self._tree
 
     def bucket_grid(self, gate_m: float) -> _BucketGrid:
         """The target's points bucketed in cells of at least ``gate_m`` (built once, rebuilt
@@ -313,10 +330,9 @@ class MatchTarget:
         The neighbours come from the bucket grid ICP uses (`_knn_covariances`, cells of
         the default correspondence gate), which is kept for it."""
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
-        tree = cKDTree(pts)
         n = pts.shape[0]
         if n < 3:
-            return cls(pts, np.tile([1.0, 0.0], (n, 1)), tree)
+            return cls(pts, np.tile([1.0, 0.0], (n, 1)))
         grid = _BucketGrid.build(pts, _KNN_CELL_M)
         cov = _knn_covariances(
             pts, grid.origin, grid.cell_m, grid.nx, grid.ny, grid.start, grid.order, min(k, n)
@@ -326,7 +342,7 @@ class MatchTarget:
         # sin and cos, as before the neighbours were found in the grid: the same bits)
         phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
         normals = np.column_stack([-np.sin(phi), np.cos(phi)])
-        return cls(pts, normals, tree, grid)
+        return cls(pts, normals, grid)
 
 
 #: cell of the bucket grid `MatchTarget.build` finds neighbours in and leaves for ICP, m (the

@@ -21,6 +21,8 @@ of the graph" (homing paper IV). Here, per keyframe k:
    candidate (``loop_closure_drift_fraction``, capped), so a late return to the start with
    metres of drift is still found; a widened search must beat its best peak away from the
    winner by a margin (``loop_closure_max_ambiguity``, Olson 2009) and demands more overlap.
+   The search is for a pair the estimate may have metres off: not where a satisfied closure
+   already ties the two places, at most ``loop_closure_max_searches`` per keyframe.
 3. **Optimisation**: iSAM2 incrementally (or batch Levenberg-Marquardt on loop closures).
 
 :meth:`PoseGraphSlam.inject_false_loop_closure` adds a wrong constraint on purpose, as the
@@ -85,6 +87,10 @@ class SlamStats:
     loop_closures_rejected: int = 0
     loop_closures_skipped: int = 0  # pairs rejected before, their estimate not moved since
     loop_closures_unsearched: int = 0  # verified by ICP alone: the place just searched
+    # of those, by the per-keyframe search budget (`loop_closure_max_searches`)
+    loop_closures_over_budget: int = 0
+    loop_closures_redundant: int = 0  # global pass: pairs a satisfied closure already ties
+    estimate_reads_leaf: int = 0  # updates that read the new node's pose only (`_optimize`)
     false_loop_closures: int = 0
     solver_failures: int = 0  # contained numerical failures of the optimiser (issue 22)
     loop_closures_dropped: int = 0  # by the containment
@@ -168,6 +174,8 @@ class PoseGraphSlam:
         self._z = np.zeros(0)  # height of each node (levels), m
         self._loop_pairs: list[tuple[int, int]] = []  # accepted loop closures (j, k)
         self._loops_at: dict[int, list[int]] = {}  # the same, k -> [j, ...]
+        # the same with their measurements, k -> [(j, T_j_k), ...] (`_confirmed`)
+        self._ties: dict[int, list[tuple[int, Pose2]]] = {}
         # The graph is kept as Python objects: edges [0, _n_committed) are in the solver,
         # the rest are pending until the next successful update (they can still be dropped
         # or replaced when the update fails, see `_contain`).
@@ -578,8 +586,12 @@ class PoseGraphSlam:
         ties: dict[int, list[tuple[int, Pose2]]] | None = None,
     ) -> bool:
         """Verify loop-closure candidates for node ``k``; True when one was accepted.
-        ``ties``: the loop closures of the estimate by later node (the offline global
-        pass): a pair they confirm is verified without a search (`_confirmed`)."""
+
+        A pair whose places a satisfied closure already ties (`_confirmed`) is verified by
+        ICP alone online, and not at all in the offline global pass, which passes
+        ``ties`` (the loop closures of the estimate by later node) and looks for the loops
+        the online pass missed. At most ``loop_closure_max_searches`` correlative searches
+        per keyframe (the first candidates that need one)."""
         cfg = self.config
         last = k - cfg.loop_closure_min_separation
         if last < 0:
@@ -620,22 +632,39 @@ class PoseGraphSlam:
         Tk = self.pose(k)
         src: FloatArray | None = None  # k's local map, made when a pair is verified
         accepted = False
+        global_pass = ties is not None
+        searches = 0
         for j in chosen:
             Tj = self.pose(j)
             init = Tj.between(Tk)
             if self._rejected_at(j, k, init):
                 self.stats.loop_closures_skipped += 1
                 continue
+            confirmed = self._confirmed(j, k, self._ties if ties is None else ties)
+            if confirmed and global_pass:
+                # the pass looks for loops the online pass missed (`close_loops_globally`);
+                # a closure of the estimate already ties these two places and the estimate
+                # satisfies it: another is redundant (FR079: 151 of the pass's 170)
+                self.stats.loop_closures_redundant += 1
+                continue
             self.stats.loop_closures_tried += 1
             if src is None:
                 src = self._local_points(self._window(k, back_only=True), Tk)
             tgt, target = self._loop_target(j)
             window = max(cfg.loop_closure_search_xy_m, float(radius[j]) - cfg.loop_closure_radius_m)
-            search = not self._searched_recently(j, k) and not (
-                ties is not None and self._confirmed(j, k, ties)
-            )
+            search = not self._searched_recently(j, k) and not confirmed
+            if search and searches >= cfg.loop_closure_max_searches:
+                # The budget: the candidates come nearest first relative to their drift
+                # radius, and where a search closes a loop it is nearly always this
+                # keyframe's first (FR079: 7 of 873 searches online closed one, 5 of them
+                # the first; the others were found by ICP from the next keyframes, once the
+                # first closure had moved the estimate). Most searches look for a place
+                # behind a wall or seen from the other side, which no window finds.
+                search = False
+                self.stats.loop_closures_over_budget += 1
             self.stats.loop_closures_unsearched += int(not search)
             res, reason, searched = self._verify(src, tgt, init, window, target, search)
+            searches += int(searched)
             if reason:
                 self._rejected[(j, k)] = init
                 if searched:
@@ -654,6 +683,7 @@ class PoseGraphSlam:
             self._add_edge(GraphEdge(j, k, res.T_target_source, info, "loop_closure", robust=True))
             self._loop_pairs.append((j, k))
             self._loops_at.setdefault(k, []).append(j)
+            self._ties.setdefault(k, []).append((j, res.T_target_source))
             self.stats.loop_closures_accepted += 1
             accepted = True
         return accepted
@@ -697,7 +727,9 @@ class PoseGraphSlam:
         estimate can be metres off: places no closure ties yet (a return the online
         pass never closed, ACES's first 940 s), or one the estimate does not satisfy
         yet (a closure the robust kernel still discounts). FR079: none of the 1,196
-        searches of its global passes closed a loop, 523 of them confirmed.
+        searches of its global passes closed a loop, 523 of them confirmed. Online the
+        same holds (the closures accepted so far, `_ties`): on FR079 the searches of
+        confirmed pairs online (371 of 1,245) closed none.
         """
         span = 2 * self.config.loop_closure_window
         for k2 in range(k - span, k + span + 1):
@@ -955,12 +987,22 @@ class PoseGraphSlam:
                     self._commit(self._solve_from_scratch(self._poses))
             elif self._isam is not None:
                 new = self._graph(self._n_committed, with_prior=self._n_good == 0)
-                self._isam.update(new, self._values(self._poses, self._n_good))
+                res = self._isam.update(new, self._values(self._poses, self._n_good))
                 for _ in range(extra_iterations):
                     self._isam.update()
-                est = gtsam.utilities.extractPose2(self._isam.calculateEstimate())
-                poses = np.asarray(est).reshape(-1, 3)
-                self._check_estimate(poses, self._poses)
+                if extra_iterations == 0 and self._leaf_update(res):
+                    # only the new node moved: read its pose, not the whole estimate
+                    # (calculateEstimate and its conversion are O(nodes) per keyframe)
+                    p = self._isam.calculateEstimatePose2(self._n_good)
+                    poses = self._poses.copy()
+                    poses[self._n_good] = (p.x(), p.y(), p.theta())
+                    if not np.isfinite(poses[self._n_good]).all():
+                        raise SolverFailure("non-finite estimate (NaN)")
+                    self.stats.estimate_reads_leaf += 1
+                else:
+                    est = gtsam.utilities.extractPose2(self._isam.calculateEstimate())
+                    poses = np.asarray(est).reshape(-1, 3)
+                    self._check_estimate(poses, self._poses)
                 self._commit(poses)
             elif extra_iterations > 0:
                 self._commit(self._lm(self._poses))
@@ -969,6 +1011,26 @@ class PoseGraphSlam:
         except (RuntimeError, SolverFailure) as exc:
             self._contain(exc)
         self.stats.optimisation_time_s += time.perf_counter() - t0
+
+    def _leaf_update(self, result: Any) -> bool:
+        """Did the iSAM2 update ``result`` (a ``gtsam.ISAM2Result``) add one new node as a
+        leaf, leaving every other node's estimate as it was?
+
+        True when the pending factors are one sequential edge (parent -> the one new node)
+        and iSAM2 re-eliminated only the keys of those factors (its marked keys, which
+        include every variable it relinearized, are the new factors' keys): a new variable
+        tied by one factor adds no information about the others, so their solution is
+        unchanged (Kaess et al. 2012, iSAM2, sec. 4-5: only the marked variables' cliques
+        and the path to the root are re-eliminated; the back-substitution reproduces the
+        old deltas there, to its wildfire threshold of 1e-3).
+        """
+        n_new = len(self) - self._n_good
+        if n_new != 1 or self._n_good == 0 or len(self.edges) - self._n_committed != 1:
+            return False
+        e = self.edges[-1]
+        if "loop_closure" in e.kind or e.j != self._n_good:
+            return False
+        return set(result.getMarkedKeys()) <= set(result.getObservedKeys())
 
     def _contain(self, exc: BaseException) -> None:
         """Recover from a failed update (issue 22): find the factor that made the system
@@ -1020,6 +1082,8 @@ class PoseGraphSlam:
             if "loop_closure" in e.kind:
                 rec["action"] = "dropped"
                 del self.edges[i], self._factors[i]
+                tied = self._ties.get(e.j, [])
+                tied[:] = [t for t in tied if t[0] != e.i]
                 self.stats.loop_closures_dropped += 1
             else:
                 rec["action"] = "replaced by odometry"

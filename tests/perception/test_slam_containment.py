@@ -171,6 +171,14 @@ def test_a_nan_estimate_is_rejected(keyframes, monkeypatch) -> None:
                 return v
             return self.real.calculateEstimate()
 
+        def calculateEstimatePose2(self, key: int) -> Any:  # a leaf update reads one pose
+            import gtsam
+
+            if self.armed:
+                self.armed = False
+                return gtsam.Pose2(float("nan"), 0.0, 0.0)
+            return self.real.calculateEstimatePose2(key)
+
     slam._isam = NanOnce(real)
     slam.add_keyframe(*keyframes[10])
     [event] = slam.pop_events()
