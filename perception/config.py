@@ -242,13 +242,14 @@ class SlamConfig(StrictModel):
     lm_relative_error_tol: float = Field(
         1e-6, gt=0, description="LM stops when an iteration improves the error by less"
     )
-    isam2_relinearize_threshold: float = Field(
-        0.1,
-        gt=0,
-        description="iSAM2 relinearizes a node whose update exceeds this (m, rad; Kaess et al."
-        " 2012's and GTSAM's default): at 0.01 a loop closure relinearized most of the loop on"
-        " each of its updates (FR079: 1,000-6,000 nodes per tenth of the log, 0.2-0.45 s),"
-        " and the final batch optimisation starts from the estimate either way",
+    isam2_relinearize_threshold: float = Field(0.01, gt=0)
+    isam2_relinearize_skip: int = Field(
+        10,
+        ge=1,
+        description="iSAM2 checks for nodes to relinearize every n-th update (GTSAM's default;"
+        " Kaess et al. 2012, sec. 5): checked on every update, a loop closure relinearized"
+        " most of the loop on each of its updates (FR079: 1,000-6,000 nodes per tenth of the"
+        " log); the final batch optimisation starts from the estimate either way",
     )
     loop_closure_max_searches: int = Field(
         1,

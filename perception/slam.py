@@ -1207,7 +1207,7 @@ class PoseGraphSlam:
 def gtsam_params(gtsam: Any, config: SlamConfig) -> Any:
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(config.isam2_relinearize_threshold)
-    params.relinearizeSkip = 1
+    params.relinearizeSkip = config.isam2_relinearize_skip
     return params
 
 
