@@ -68,6 +68,8 @@ _SEARCH_STEP_RAD = math.radians(2.0)
 
 #: loop-closure targets kept (`PoseGraphSlam._loop_target`; ~50 kB each)
 _TARGET_CACHE = 512
+#: maps of held places kept (`PoseGraphSlam._held_target`)
+_HELD_CACHE = 16
 
 
 class SolverFailure(PerceptionError):
@@ -196,6 +198,10 @@ class PoseGraphSlam:
         self._targets: OrderedDict[int, tuple[FloatArray, FloatArray, MatchTarget | None]] = (
             OrderedDict()
         )
+        # held places' maps (`_held_target`): nodes -> (their poses, points, target)
+        self._held_maps: OrderedDict[
+            tuple[int, ...], tuple[FloatArray, FloatArray, MatchTarget | None]
+        ] = OrderedDict()
         # rejected loop-closure pairs (j, k) -> the relative estimate T_j_k they were tried at
         self._rejected: dict[tuple[int, int], Pose2] = {}
         # candidate node j -> (keyframe k, estimate T_j_k) of its newest rejected search
@@ -503,9 +509,9 @@ class PoseGraphSlam:
         nodes: set[int] = set()
         for j in near[:3]:  # the map of the place: the nearest nodes and their neighbours
             nodes.update(self._window(j))
-        tgt = self._local_points(sorted(n for n in nodes if n < last), Pose2.identity())
+        tgt, target = self._held_target(sorted(n for n in nodes if n < last))
         self.stats.revisit_tries += 1
-        T, reason = self._localization(pts, tgt, pred)
+        T, reason = self._localization(pts, tgt, pred, target)
         if not reason:
             assert T is not None
             around = self._nodes_near(pred, cfg.revisit_check_radius_m, last, z_m)
@@ -524,12 +530,34 @@ class PoseGraphSlam:
         j = near[0]
         return j, self.pose(j).between(T)
 
+    def _held_target(self, nodes: list[int]) -> tuple[FloatArray, MatchTarget | None]:
+        """The map of a held place (`localize`): ``nodes``' points in the map frame and
+        their match target (``None`` below 20 points).
+
+        Kept while those nodes' poses are unchanged (compared exactly: the map is a
+        function of them), in a small LRU: the scans of a revisit test the same place one
+        after the other, and neither a localization nor a keyframe added without a loop
+        closure (a leaf update, `_leaf_update`) moves an older node."""
+        key = tuple(nodes)
+        poses = self._poses[nodes]
+        hit = self._held_maps.get(key)
+        if hit is not None and np.array_equal(hit[0], poses):
+            self._held_maps.move_to_end(key)
+            return hit[1], hit[2]
+        tgt = self._local_points(nodes, Pose2.identity())
+        target = MatchTarget.build(tgt) if tgt.shape[0] >= 20 else None
+        self._held_maps[key] = (poses.copy(), tgt, target)
+        if len(self._held_maps) > _HELD_CACHE:
+            self._held_maps.popitem(last=False)
+        return tgt, target
+
     def _localization(
-        self, pts: FloatArray, tgt: FloatArray, pred: Pose2
+        self, pts: FloatArray, tgt: FloatArray, pred: Pose2, target: MatchTarget | None = None
     ) -> tuple[Pose2 | None, str]:
-        """ICP of the scan ``pts`` (base frame) to the held map ``tgt`` (map frame) from
-        ``pred``: the corrected map pose, or why not (``fitness``, ``rmse``, ``correction``,
-        ``degenerate``, ``too_few_points``).
+        """ICP of the scan ``pts`` (base frame) to the held map ``tgt`` (map frame; its
+        match target ``target`` when the caller has it) from ``pred``: the corrected map
+        pose, or why not (``fitness``, ``rmse``, ``correction``, ``degenerate``,
+        ``too_few_points``).
 
         In a corridor the scan fixes the pose across it and the heading but not along it
         (the smallest eigenvalue of the translational information below
@@ -543,7 +571,7 @@ class PoseGraphSlam:
             return None, "too_few_points"
         res = icp_2d(
             pts,
-            MatchTarget.build(tgt),
+            target if target is not None else MatchTarget.build(tgt),
             pred,
             cfg.scan_match_max_correspondence_m,
             cfg.scan_match_iterations,
