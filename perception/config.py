@@ -258,6 +258,12 @@ class SlamConfig(StrictModel):
         " (the nearest relative to their drift radius first; the others by ICP from the"
         " estimate)",
     )
+    loop_closure_max_accepted: int = Field(
+        1,
+        ge=1,
+        description="loop closures accepted per keyframe, at most: the candidates left are"
+        " tried again from the next keyframes",
+    )
     max_update_jump_m: float = Field(
         25.0,
         gt=0,

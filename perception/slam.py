@@ -22,7 +22,9 @@ of the graph" (homing paper IV). Here, per keyframe k:
    metres of drift is still found; a widened search must beat its best peak away from the
    winner by a margin (``loop_closure_max_ambiguity``, Olson 2009) and demands more overlap.
    The search is for a pair the estimate may have metres off: not where a satisfied closure
-   already ties the two places, at most ``loop_closure_max_searches`` per keyframe.
+   already ties the two places, at most ``loop_closure_max_searches`` per keyframe; a
+   keyframe stops at ``loop_closure_max_accepted`` closures (its other candidates come
+   again from the next keyframes).
 3. **Optimisation**: iSAM2 incrementally (or batch Levenberg-Marquardt on loop closures).
 
 :meth:`PoseGraphSlam.inject_false_loop_closure` adds a wrong constraint on purpose, as the
@@ -92,6 +94,7 @@ class SlamStats:
     # of those, by the per-keyframe search budget (`loop_closure_max_searches`)
     loop_closures_over_budget: int = 0
     loop_closures_redundant: int = 0  # global pass: pairs a satisfied closure already ties
+    loop_closures_deferred: int = 0  # candidates left after `loop_closure_max_accepted`
     estimate_reads_leaf: int = 0  # updates that read the new node's pose only (`_optimize`)
     false_loop_closures: int = 0
     solver_failures: int = 0  # contained numerical failures of the optimiser (issue 22)
@@ -619,7 +622,8 @@ class PoseGraphSlam:
         ICP alone online, and not at all in the offline global pass, which passes
         ``ties`` (the loop closures of the estimate by later node) and looks for the loops
         the online pass missed. At most ``loop_closure_max_searches`` correlative searches
-        per keyframe (the first candidates that need one)."""
+        per keyframe (the first candidates that need one), and no more candidates once
+        ``loop_closure_max_accepted`` closures were accepted."""
         cfg = self.config
         last = k - cfg.loop_closure_min_separation
         if last < 0:
@@ -659,10 +663,17 @@ class PoseGraphSlam:
             chosen.append(oldest)
         Tk = self.pose(k)
         src: FloatArray | None = None  # k's local map, made when a pair is verified
-        accepted = False
+        accepted = 0
         global_pass = ties is not None
         searches = 0
-        for j in chosen:
+        for n_tried, j in enumerate(chosen):
+            if accepted >= cfg.loop_closure_max_accepted:
+                # The budget's other half: one closure ties the place, and the candidates
+                # left (other passes through it) come again from the next keyframes, with
+                # the estimate this closure has moved (`_loops_at` excludes only the pass
+                # just closed). FR079: 382 closures instead of 477, 0.0428 m RPE (0.0434).
+                self.stats.loop_closures_deferred += len(chosen) - n_tried
+                break
             Tj = self.pose(j)
             init = Tj.between(Tk)
             if self._rejected_at(j, k, init):
@@ -713,8 +724,8 @@ class PoseGraphSlam:
             self._loops_at.setdefault(k, []).append(j)
             self._ties.setdefault(k, []).append((j, res.T_target_source))
             self.stats.loop_closures_accepted += 1
-            accepted = True
-        return accepted
+            accepted += 1
+        return accepted > 0
 
     def _searched_recently(self, j: int, k: int) -> bool:
         """Was the place of candidate ``j`` searched, and rejected, from just before ``k``?
