@@ -268,14 +268,24 @@ class PoseGraphSlam:
     # --- local maps ---------------------------------------------------------------------
     def _local_points(self, nodes: Sequence[int], frame: Pose2) -> FloatArray:
         """Points of ``nodes`` at their current estimates, expressed in ``frame`` (map->frame)."""
-        inv = frame.inverse()
-        chunks = []
-        for n in nodes:
-            T = inv @ self.pose(n)
-            chunks.append(T.transform_points(self.points(n)))
-        if not chunks:
+        if not len(nodes):
             return np.zeros((0, 2))
-        return voxel_thin(np.concatenate(chunks), self.config.scan_voxel_m)
+        inv = frame.inverse()
+        # Every node's points moved by its pose in one pass over the stacked points: the
+        # same operations per point as `Pose2.transform_points` node by node (the same
+        # bits), without a Python call and three temporaries per node (revisit checks
+        # gather 60 nodes).
+        Ts = [inv @ self.pose(n) for n in nodes]
+        counts = [self._points[n].shape[0] for n in nodes]
+        c = np.repeat([math.cos(T.theta) for T in Ts], counts)
+        s = np.repeat([math.sin(T.theta) for T in Ts], counts)
+        tx = np.repeat([T.x for T in Ts], counts)
+        ty = np.repeat([T.y for T in Ts], counts)
+        p = np.concatenate([self._points[n] for n in nodes]).astype(np.float64)
+        out = np.empty_like(p)
+        out[:, 0] = c * p[:, 0] - s * p[:, 1] + tx
+        out[:, 1] = s * p[:, 0] + c * p[:, 1] + ty
+        return voxel_thin(out, self.config.scan_voxel_m)
 
     # --- main entry ---------------------------------------------------------------------
     def add_keyframe(
