@@ -101,6 +101,11 @@ class MappingConfig(StrictModel):
     floor_height_max_m: float = Field(0.08, description="floor points lie below this height")
     normal_radius_m: float = Field(0.15, gt=0, description="neighbourhood of normal estimation")
     use_octomap: bool = True
+    octomap_band_only: bool = Field(
+        True,
+        description="rays to points above the robot's height band end one voxel layer above it:"
+        " the flat world's 2D obstacles read the band alone (issue 19 speed)",
+    )
     levels: Literal["auto", "on", "off"] = Field(
         "auto",
         description="multi-level mapping (3D map projected at the robot's level, 6D keyframes);"

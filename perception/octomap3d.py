@@ -137,6 +137,15 @@ class OctoMap3D:
     :param clamp_min, clamp_max: clamping probabilities.
     :param max_range_m: beams are cut at this length.
     :param z_min_m, z_max_m: the robot's height band (obstacles projected to 2D).
+    :param band_only: keep only what the band's projection reads: a ray to a point above
+        the band ends in the first voxel layer wholly above it (`band_top_m`), where it
+        marks a hit no projection reads. The free voxels it passes below that layer are
+        the full ray's (the same line from the same origin, up to the float32 rounding of
+        its end), so the band, its clearing and the projection are the full map's; the
+        voxels above are not kept (the flat world's 3D map is read only through the band).
+        With the cameras at 0.4 m, about two thirds of a depth frame's points lie above a
+        0.5 m band, most of their beams' length above it: OctoMap's update of an office
+        keyframe takes ~1.5 ms instead of ~3 ms.
     """
 
     def __init__(
@@ -151,6 +160,7 @@ class OctoMap3D:
         z_max_m: float = 0.5,
         floor_normal_min_z: float = 0.85,
         normal_radius_m: float = 0.15,
+        band_only: bool = False,
     ) -> None:
         import pyoctomap
 
@@ -164,6 +174,7 @@ class OctoMap3D:
         self.z_min_m, self.z_max_m = float(z_min_m), float(z_max_m)
         self.floor_normal_min_z = float(floor_normal_min_z)
         self.normal_radius_m = float(normal_radius_m)
+        self.band_only = bool(band_only)
         # in-band voxels believed occupied, (M, 3) voxel indices
         self._band = np.zeros((0, 3), dtype=np.int64)
         self._dirty_inner = False
@@ -182,6 +193,7 @@ class OctoMap3D:
             mapping.robot_height_m,
             mapping.floor_normal_min_z,
             mapping.normal_radius_m,
+            mapping.octomap_band_only,
         )
 
     def _voxel(self, p: FloatArray) -> np.ndarray:
@@ -208,6 +220,8 @@ class OctoMap3D:
             return 0
         pm = np.ascontiguousarray(T_map_base.transform_points(pts))
         origin = np.array([T_map_base.x, T_map_base.y, sensor_height_m])
+        if self.band_only:
+            pm = self._cut_above_band(pm, origin)
         # lazy: inner nodes are refreshed in :meth:`update_inner` (leaf queries do not need them)
         self.tree.insertPointCloud(
             pm, origin, max_range=self.max_range_m + self.resolution_m, lazy_eval=True
@@ -216,6 +230,28 @@ class OctoMap3D:
         self.clouds_inserted += 1
         self._update_projection(pm, origin)
         return int(pm.shape[0])
+
+    @property
+    def band_top_m(self) -> float:
+        """Height where `band_only` cuts rays: the middle of the first voxel layer wholly
+        above the band (the band's voxels are those of points in ``[z_min_m, z_max_m]``,
+        so the layer of ``z_max_m`` is one of them), m."""
+        return (np.floor(self.z_max_m / self.resolution_m) + 1.5) * self.resolution_m
+
+    def _cut_above_band(self, points_map: FloatArray, origin: FloatArray) -> FloatArray:
+        """(N, 3) ``points_map`` with each point above `band_top_m` moved back along its
+        ray from ``origin`` to that height (the others unchanged); all unchanged when the
+        origin is not below it (a ray from above passes the band on its way down)."""
+        top = self.band_top_m
+        if not origin[2] < top:
+            return points_map
+        up = points_map[:, 2] > top
+        if not up.any():
+            return points_map
+        out = points_map.copy()
+        d = points_map[up] - origin
+        out[up] = origin + d * ((top - origin[2]) / d[:, 2])[:, None]
+        return out
 
     @property
     def floor_height_max_m(self) -> float:

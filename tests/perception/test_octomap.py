@@ -108,6 +108,28 @@ def test_ray_clears_a_removed_obstacle() -> None:
     assert np.all(xy[:, 0] > 3.9)
 
 
+def test_band_only_keeps_the_full_maps_band() -> None:
+    # rays to points above the band end one voxel layer above it: the band's voxels (hits
+    # and the clearing of earlier hits), hence the projection, are the full map's; a
+    # moving robot and a cloud with noise, so clearing and re-querying are exercised
+    rng = np.random.default_rng(3)
+    full = OctoMap3D(resolution_m=0.1, z_min_m=0.08, z_max_m=0.5, max_range_m=4.5)
+    cut = OctoMap3D(resolution_m=0.1, z_min_m=0.08, z_max_m=0.5, max_range_m=4.5, band_only=True)
+    assert cut.band_top_m == pytest.approx(0.65)
+    wall = _grid_pts(3.0, 3.0, -1.5, 1.5, 0.0, 2.0, step=0.03)
+    for k in range(6):
+        cloud = np.vstack([_underpass_and_low_beam(), wall])
+        cloud = cloud + rng.normal(0.0, 0.02, cloud.shape)
+        T = Pose2(0.3 * k, 0.1 * k, 0.05 * k)
+        n_full = full.insert_cloud(T, T.inverse().transform_points(cloud), 0.4)
+        assert cut.insert_cloud(T, T.inverse().transform_points(cloud), 0.4) == n_full
+        np.testing.assert_array_equal(
+            np.unique(cut._band, axis=0), np.unique(full._band, axis=0)
+        )
+    assert full.is_occupied(np.array([[3.05, 0.0, 1.55]]))[0] == 1  # the full map's wall top
+    assert cut.is_occupied(np.array([[3.05, 0.0, 1.55]]))[0] == -1  # not kept
+
+
 def test_a_cloud_all_beyond_range_inserts_nothing_and_keeps_the_map() -> None:
     # an open cave hall: every point the camera sees is beyond the map's range (found by
     # `ariadne run --world cave --seed 7`, which crashed on the empty remainder)
