@@ -18,6 +18,7 @@ points, and the previously occupied in-band voxels within sensor range, are re-q
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,6 +34,171 @@ from perception.voxels import voxel_means
 if TYPE_CHECKING:
     from perception.config import MappingConfig
 
+#: grid cells of the normals' neighbour search beyond which Open3D's k-d tree is used
+_MAX_NORMAL_CELLS = 1 << 22
+
+
+@njit(cache=True, nogil=True)
+def _smallest_eigenvector_abs_z(a00, a01, a02, a11, a12, a22):  # type: ignore[no-untyped-def]
+    """``|z|`` of the unit eigenvector of the symmetric 3x3 matrix's least eigenvalue, by
+    the closed form Open3D's ``FastEigen3x3`` uses (Geometric Tools' robust symmetric
+    solver: the matrix scaled by its largest entry, eigenvalues by the trigonometric
+    formula, the eigenvector as the longest cross product of two rows of ``A - l I``);
+    ``-1.0`` for the zero matrix (Open3D's zero normal)."""
+    mx = max(a00, a01, a02, a11, a12, a22)
+    if mx == 0.0:
+        return -1.0
+    a00 /= mx
+    a01 /= mx
+    a02 /= mx
+    a11 /= mx
+    a12 /= mx
+    a22 /= mx
+    norm = a01 * a01 + a02 * a02 + a12 * a12
+    if norm <= 0.0:  # diagonal: the axis of the least entry (Open3D's order of tests)
+        if a00 < a11 and a00 < a22:
+            return 0.0
+        if a11 < a00 and a11 < a22:
+            return 0.0
+        return 1.0
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + norm * 2.0) / 6.0)
+    c00 = b11 * b22 - a12 * a12
+    c01 = a01 * b22 - a12 * a02
+    c02 = a01 * a12 - b11 * a02
+    half_det = min(max((b00 * c00 - a01 * c01 + a02 * c02) / (p * p * p) * 0.5, -1.0), 1.0)
+    angle = math.acos(half_det) / 3.0
+    ev = q + p * math.cos(angle + 2.09439510239319549) * 2.0  # the least eigenvalue
+    r0x, r0y, r0z = a00 - ev, a01, a02
+    r1x, r1y, r1z = a01, a11 - ev, a12
+    r2x, r2y, r2z = a02, a12, a22 - ev
+    best_z = 0.0
+    best = -1.0
+    for ux, uy, uz, vx, vy, vz in (
+        (r0x, r0y, r0z, r1x, r1y, r1z),
+        (r0x, r0y, r0z, r2x, r2y, r2z),
+        (r1x, r1y, r1z, r2x, r2y, r2z),
+    ):
+        cx = uy * vz - uz * vy
+        cy = uz * vx - ux * vz
+        cz = ux * vy - uy * vx
+        d = cx * cx + cy * cy + cz * cz
+        if d > best:
+            best = d
+            best_z = cz
+    if best <= 0.0:
+        return -1.0
+    return abs(best_z) / math.sqrt(best)
+
+
+@njit(cache=True, nogil=True)
+def _normals_abs_z(p, radius, max_nn, max_cells):  # type: ignore[no-untyped-def]
+    """``((N,) |n_z|, ok)`` of the normals Open3D's ``estimate_normals`` with
+    ``KDTreeSearchParamHybrid(radius, max_nn)`` gives the (N, 3) points ``p``: the plane
+    of each point's ``max_nn`` nearest neighbours within ``radius`` (itself included; its
+    covariance from the cumulants, as Open3D's ``ComputeNormal``), ``1.0`` (Open3D's
+    ``(0, 0, 1)``) with fewer than three. Neighbours are found in a grid of ``radius``
+    cells over x, y instead of a k-d tree; ``ok`` False (nothing computed) when that grid
+    would exceed ``max_cells``."""
+    n = p.shape[0]
+    out = np.ones(n)
+    if n == 0:
+        return out, True
+    r2 = radius * radius
+    x0 = p[:, 0].min()
+    y0 = p[:, 1].min()
+    w = np.int64(np.floor((p[:, 0].max() - x0) / radius)) + 1
+    h = np.int64(np.floor((p[:, 1].max() - y0) / radius)) + 1
+    if w * h > max_cells:
+        return out, False
+    cell = np.empty(n, dtype=np.int64)
+    start = np.zeros(w * h + 1, dtype=np.int64)
+    for i in range(n):
+        c = np.int64(np.floor((p[i, 1] - y0) / radius)) * w + np.int64(
+            np.floor((p[i, 0] - x0) / radius)
+        )
+        cell[i] = c
+        start[c + 1] += 1
+    for c in range(w * h):
+        start[c + 1] += start[c]
+    order = np.empty(n, dtype=np.int64)
+    fill = start[:-1].copy()
+    for i in range(n):  # a counting sort: each cell's points in input order
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    # the max_nn nearest so far, by distance (a tie keeps the one met first)
+    near_i = np.empty(max_nn, dtype=np.int64)
+    near_d = np.empty(max_nn)
+    for i in range(n):
+        gx0 = cell[i] % w
+        gy0 = cell[i] // w
+        m = 0
+        for gy in range(max(gy0 - 1, 0), min(gy0 + 2, h)):
+            for gx in range(max(gx0 - 1, 0), min(gx0 + 2, w)):
+                c = gy * w + gx
+                for t in range(start[c], start[c + 1]):
+                    j = order[t]
+                    ddx = p[j, 0] - p[i, 0]
+                    ddy = p[j, 1] - p[i, 1]
+                    ddz = p[j, 2] - p[i, 2]
+                    d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                    if d2 > r2 or (m == max_nn and d2 >= near_d[m - 1]):
+                        continue
+                    q = m if m < max_nn else max_nn - 1
+                    while q > 0 and near_d[q - 1] > d2:
+                        near_d[q] = near_d[q - 1]
+                        near_i[q] = near_i[q - 1]
+                        q -= 1
+                    near_d[q] = d2
+                    near_i[q] = j
+                    if m < max_nn:
+                        m += 1
+        if m < 3:
+            continue
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = 0.0
+        for t in range(m):
+            j = near_i[t]
+            x, y, z = p[j, 0], p[j, 1], p[j, 2]
+            s0 += x
+            s1 += y
+            s2 += z
+            s3 += x * x
+            s4 += x * y
+            s5 += x * z
+            s6 += y * y
+            s7 += y * z
+            s8 += z * z
+        s0 /= m
+        s1 /= m
+        s2 /= m
+        s3 /= m
+        s4 /= m
+        s5 /= m
+        s6 /= m
+        s7 /= m
+        s8 /= m
+        nz = _smallest_eigenvector_abs_z(
+            s3 - s0 * s0, s4 - s0 * s1, s5 - s0 * s2, s6 - s1 * s1, s7 - s1 * s2, s8 - s2 * s2
+        )
+        out[i] = 1.0 if nz < 0.0 else nz
+    return out, True
+
+
+def normals_abs_z(points: FloatArray, radius_m: float, max_nn: int = 16) -> FloatArray:
+    """(N,) ``|n_z|`` of the (N, 3) ``points``' normals as Open3D's ``estimate_normals``
+    with ``KDTreeSearchParamHybrid(radius_m, max_nn)`` estimates them (`_normals_abs_z`;
+    Open3D itself for points spread over more than ``_MAX_NORMAL_CELLS`` grid cells)."""
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    nz, ok = _normals_abs_z(p, float(radius_m), int(max_nn), _MAX_NORMAL_CELLS)
+    if ok:
+        return np.asarray(nz, dtype=np.float64)
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
+    return np.abs(np.asarray(pc.normals)[:, 2])
+
 
 def remove_floor(
     points: FloatArray,
@@ -40,19 +206,19 @@ def remove_floor(
     floor_height_max_m: float,
     radius_m: float,
     voxel_m: float | None = None,
+    max_nn: int = 16,
 ) -> FloatArray:
     """Drop floor points: normal with ``|n_z| >= normal_min_z`` and ``z <= floor_height_max_m``.
 
-    Only points at floor height can be floor, so normals (Open3D, PCA of the neighbourhood)
-    are estimated on those alone: the floor's come out vertical, the foot of a wall's
+    Only points at floor height can be floor, so normals (PCA of the neighbourhood: the
+    ``max_nn`` nearest within the radius, as Open3D's hybrid search, compiled here) are
+    estimated on those alone: the floor's come out vertical, the foot of a wall's
     horizontal (its points spread along the wall and a few cm up, not across it).
 
     :param points: (N, 3) base or map frame with z up (z = height above the floor), m.
     :param voxel_m: downsample to this voxel size first (faster); ``None`` = no.
     :returns: (M, 3) remaining points (downsampled if ``voxel_m``).
     """
-    import open3d as o3d
-
     p = finite_points(points)
     if p.shape[0] == 0:
         return p
@@ -63,10 +229,10 @@ def remove_floor(
     low = p[:, 2] <= floor_height_max_m
     if low.sum() < 3:
         return p
-    pl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p[low]))
     radius = max(radius_m, 2.5 * voxel_m) if voxel_m else radius_m
-    pl.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=16))
-    nz = np.abs(np.asarray(pl.normals)[:, 2])
+    # Open3D's estimate_normals (a k-d tree, its bindings) took ~1.8 ms for the ~900 low
+    # points of a depth frame; the same neighbourhoods in a grid take a fraction of it
+    nz = normals_abs_z(p[low], radius, max_nn)
     keep = ~low
     keep[np.flatnonzero(low)[nz < normal_min_z]] = True
     return np.asarray(p[keep], dtype=np.float64)

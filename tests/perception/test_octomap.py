@@ -44,6 +44,32 @@ def test_floor_points_are_removed_by_normal() -> None:
     assert kept.shape[0] > 0.9 * wall.shape[0]
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_normals_are_open3ds(seed: int) -> None:
+    # the compiled neighbourhoods and plane fit against Open3D's estimate_normals: a noisy
+    # floor, a wall's foot, a corner, scattered points and a few isolated ones (< 3
+    # neighbours: Open3D's (0, 0, 1)); |n_z| to 1e-6 where the plane is well defined
+    import open3d as o3d
+
+    from perception.octomap3d import normals_abs_z
+
+    rng = np.random.default_rng(seed)
+    floor = _grid_pts(0.0, 2.0, -1.0, 1.0, 0.0, 0.0, step=0.1) + rng.normal(0, 0.005, (441, 3))
+    wall = _grid_pts(2.3, 2.3, -1.0, 1.0, 0.0, 0.1, step=0.05)
+    scattered = rng.uniform([-1.0, -2.0, -0.1], [0.0, -1.0, 0.1], (200, 3))
+    lonely = np.array([[5.0, 5.0, 0.0], [5.05, 5.0, 0.0], [-4.0, 3.0, 0.05]])
+    pts = np.vstack([floor, wall, scattered, lonely])
+    for radius, max_nn in ((0.25, 16), (0.15, 5), (0.4, 30)):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
+        ref = np.abs(np.asarray(pc.normals)[:, 2])
+        got = normals_abs_z(pts, radius, max_nn)
+        planar = slice(0, len(floor) + len(wall))
+        np.testing.assert_allclose(got[planar], ref[planar], atol=1e-6)
+        np.testing.assert_array_equal(got[-3:], ref[-3:])  # isolated: (0, 0, 1)
+        np.testing.assert_array_equal(got >= 0.85, ref >= 0.85)
+
+
 def test_underpass_is_free_and_low_beam_is_an_obstacle() -> None:
     om = OctoMap3D(resolution_m=0.1, z_min_m=0.08, z_max_m=0.5, max_range_m=4.5)
     cloud = _underpass_and_low_beam()
