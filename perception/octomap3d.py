@@ -115,11 +115,11 @@ def _normals_abs_z(p, radius, max_nn, max_cells):  # type: ignore[no-untyped-def
     cell = np.empty(n, dtype=np.int64)
     start = np.zeros(w * h + 1, dtype=np.int64)
     for i in range(n):
-        c = np.int64(np.floor((p[i, 1] - y0) / radius)) * w + np.int64(
+        k = np.int64(np.floor((p[i, 1] - y0) / radius)) * w + np.int64(
             np.floor((p[i, 0] - x0) / radius)
         )
-        cell[i] = c
-        start[c + 1] += 1
+        cell[i] = k
+        start[k + 1] += 1
     for c in range(w * h):
         start[c + 1] += start[c]
     order = np.empty(n, dtype=np.int64)
@@ -136,8 +136,8 @@ def _normals_abs_z(p, radius, max_nn, max_cells):  # type: ignore[no-untyped-def
         m = 0
         for gy in range(max(gy0 - 1, 0), min(gy0 + 2, h)):
             for gx in range(max(gx0 - 1, 0), min(gx0 + 2, w)):
-                c = gy * w + gx
-                for t in range(start[c], start[c + 1]):
+                q0 = gy * w + gx
+                for t in range(start[q0], start[q0 + 1]):
                     j = order[t]
                     ddx = p[j, 0] - p[i, 0]
                     ddy = p[j, 1] - p[i, 1]
@@ -197,7 +197,7 @@ def normals_abs_z(points: FloatArray, radius_m: float, max_nn: int = 16) -> Floa
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
-    return np.abs(np.asarray(pc.normals)[:, 2])
+    return np.asarray(np.abs(np.asarray(pc.normals)[:, 2]), dtype=np.float64)
 
 
 def remove_floor(
@@ -402,7 +402,7 @@ class OctoMap3D:
         """Height where `band_only` cuts rays: the middle of the first voxel layer wholly
         above the band (the band's voxels are those of points in ``[z_min_m, z_max_m]``,
         so the layer of ``z_max_m`` is one of them), m."""
-        return (np.floor(self.z_max_m / self.resolution_m) + 1.5) * self.resolution_m
+        return (math.floor(self.z_max_m / self.resolution_m) + 1.5) * self.resolution_m
 
     def _cut_above_band(self, points_map: FloatArray, origin: FloatArray) -> FloatArray:
         """(N, 3) ``points_map`` with each point above `band_top_m` moved back along its

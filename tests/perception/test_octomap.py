@@ -149,9 +149,7 @@ def test_band_only_keeps_the_full_maps_band() -> None:
         T = Pose2(0.3 * k, 0.1 * k, 0.05 * k)
         n_full = full.insert_cloud(T, T.inverse().transform_points(cloud), 0.4)
         assert cut.insert_cloud(T, T.inverse().transform_points(cloud), 0.4) == n_full
-        np.testing.assert_array_equal(
-            np.unique(cut._band, axis=0), np.unique(full._band, axis=0)
-        )
+        np.testing.assert_array_equal(np.unique(cut._band, axis=0), np.unique(full._band, axis=0))
     assert full.is_occupied(np.array([[3.05, 0.0, 1.55]]))[0] == 1  # the full map's wall top
     assert cut.is_occupied(np.array([[3.05, 0.0, 1.55]]))[0] == -1  # not kept
 
