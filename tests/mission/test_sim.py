@@ -253,3 +253,69 @@ def test_synchro_drive_arc_curvature() -> None:
     r2.step(21.0)
     dth = r2.ground_truth().theta - th0
     assert dth == pytest.approx(a_per_m * math.sin(phi + b_rad) * r2.distance_travelled_m, rel=1e-6)
+
+
+def _open3d_depth(robot: SimRobot, rays: np.ndarray) -> np.ndarray:
+    import open3d as o3d
+
+    scene = robot.world.raycasting_scene()
+    return np.asarray(scene.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy())
+
+
+@pytest.mark.parametrize("world", ["office", "catacomb"])
+def test_column_casting_is_open3ds(world: str) -> None:
+    # the depth rig by plan-view columns against Embree on the mission worlds' meshes:
+    # from 20 free poses, the same rays hit (within the rig's range), at distances within
+    # float32 rounding of Embree's (its triangles are float32: up to ~6e-5 m at 4.5 m)
+    robot = SimRobot(cfg(world=world, seed=3))
+    assert robot._columns_castable()
+    g = robot.world.grid
+    free = np.argwhere(robot.world.clearance_m() > 0.35)
+    rng = np.random.default_rng(1)
+    rays = np.zeros((robot._depth.n_rays, 6), dtype=np.float32)
+    max_z = float(robot._depth.max_z.max())
+    for _ in range(20):
+        xy = g.cell_to_world(free[rng.integers(len(free))][None])[0]
+        robot._depth.fill_rays(Pose2(xy[0], xy[1], rng.uniform(-math.pi, math.pi)), rays)
+        ref = _open3d_depth(robot, rays)
+        got = robot._cast_depth_columns(rays)
+        ref_in, got_in = ref <= max_z, got <= max_z
+        np.testing.assert_array_equal(got_in, ref_in)
+        np.testing.assert_allclose(got[got_in], ref[ref_in], rtol=0, atol=1e-4)
+
+
+def test_column_casting_geometry() -> None:
+    # one column of a level camera in the box world: rays going down meet the floor
+    # (t = height / drop), level ones the wall at x = 9.9 m, rising ones pass over the
+    # 2 m wall when above it there; off the grid nothing is hit
+    from mission.hardware.sim.raycast import cast_columns, column_groups
+
+    robot = SimRobot(quiet(cfg()), box_world())
+    ox, oz = 2.0, 0.4
+    dz = np.array([-0.2, -0.1, 0.0, 0.1, 0.25, 0.3])
+    rays = np.zeros((dz.size, 6), dtype=np.float32)
+    rays[:, 0], rays[:, 1], rays[:, 2], rays[:, 3], rays[:, 5] = ox, 3.0, oz, 1.0, dz
+    group, first = column_groups(rays[:, :3].astype(np.float64), rays[:, 3:].astype(np.float64))
+    assert first.tolist() == [0] and group.tolist() == [0] * dz.size
+    wall = robot.world.grid.data != FREE
+    t = cast_columns(rays, group, first, wall, 0.0, 0.0, 0.1, 2.0, 20.0, np.empty(dz.size, "f4"))
+    expect = [oz / 0.2, oz / 0.1, 9.9 - ox, 9.9 - ox, 9.9 - ox, math.inf]
+    # 0.4 + 0.25 * 7.9 = 2.375 > 2 m at the wall: over it; 0.4 + 0.1 * 7.9 = 1.19: a hit
+    expect[4] = math.inf
+    np.testing.assert_allclose(t, np.array(expect, dtype=np.float32), rtol=1e-6)
+    t_far = cast_columns(rays, group, first, wall, 0.0, 0.0, 0.1, 2.0, 5.0, np.empty(6, "f4"))
+    assert np.isinf(t_far[2:]).all() and t_far[0] == pytest.approx(2.0)  # beyond t_max
+
+
+def test_column_casting_falls_back_to_open3d() -> None:
+    # a pitched camera's rays share no plan-view ray; dynamic obstacles are not grid cells
+    pitched = cfg(world="office", seed=1)
+    cams = [c.model_copy(update={"pitch_rad": 0.2}) for c in pitched.sensors.depth_cameras]
+    pitched.sensors = pitched.sensors.model_copy(update={"depth_cameras": cams})
+    assert not SimRobot(pitched)._columns_castable()
+    robot = SimRobot(cfg(world="office", seed=1))
+    assert robot._columns_castable()
+    robot.add_obstacle(robot.world.start.x + 1.5, robot.world.start.y, 0.2)
+    assert not robot._columns_castable()
+    cloud, _, _ = robot.cast_sensors(True, False, False)
+    assert cloud is not None and len(cloud) > 1000

@@ -47,7 +47,7 @@ from mission.hardware.sim.world import (
     wall_clearance_m,
 )
 from perception.geometry import Pose2, Pose3, normalize_angle, rotation_rpy
-from perception.grid import OCCUPIED, GridMap
+from perception.grid import FREE, OCCUPIED, GridMap
 from perception.observation import ImuReading, Observation
 
 _EPS_S = 1e-9
@@ -90,6 +90,10 @@ class SimRobot:
     :param config: the whole configuration (robot, sensors, simulator, executive sections).
     :param world: the world; loaded from ``config.simulator.world``/``seed`` when ``None``.
     """
+
+    #: cast level depth cameras in a flat static world by plan-view columns
+    #: (`mission.hardware.sim.raycast`); False: every ray by Open3D (a comparison's peer)
+    column_casting: bool = True
 
     def __init__(self, config: AriadneConfig, world: World | None = None) -> None:
         self.config = config
@@ -138,6 +142,9 @@ class SimRobot:
             + (self._sonar.n_rays if self._sonar else 0)
         )
         self._ray_buf = np.zeros((n_max, 6), dtype=np.float32)
+        # plan-view column groups of the depth rays, () when they do not share any
+        self._columns: tuple[Any, ...] | None = None
+        self._wall_cells: Any = None
         self.terrain = world.terrain
         if self.terrain is not None:
             self._init_terrain()
@@ -589,10 +596,22 @@ class SimRobot:
             spans[key] = (n, n + m)
             n += m
         rays = self._ray_buf[:n]
-        scene = self._scene if self._scene is not None else self.world.raycasting_scene()
-        ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
-        t_hit = ans["t_hit"].numpy()
+        depth_hit = None
+        skip = 0  # rays Open3D does not cast (the depth rig's, first)
+        if "depth" in spans and self._columns_castable():
+            # the depth rays by plan-view columns (mission.hardware.sim.raycast), the others
+            # (lidar, sonar: few rays, the sonar reads normals) by Open3D
+            a, skip = spans.pop("depth")
+            depth_hit = self._cast_depth_columns(rays[a:skip])
         cloud = scan = sonar = None
+        ans: Any = None
+        t_hit = np.zeros(n, dtype=np.float32)
+        if spans:
+            scene = self._scene if self._scene is not None else self.world.raycasting_scene()
+            ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays[skip:]))
+            t_hit[skip:] = ans["t_hit"].numpy()
+        if depth_hit is not None:
+            cloud = self._depth.cloud_base(depth_hit, self._rng_sensor)
         if "depth" in spans:
             a, b = spans["depth"]
             cloud = self._depth.cloud_base(t_hit[a:b], self._rng_sensor)
@@ -601,9 +620,43 @@ class SimRobot:
             scan = self._lidar.scan(t_hit[a:b], self._rng_sensor)
         if "sonar" in spans and self._sonar is not None:
             a, b = spans["sonar"]
-            normals = ans["primitive_normals"].numpy()[a:b]
+            normals = ans["primitive_normals"].numpy()[a - skip : b - skip]
             sonar = self._sonar.scan(t_hit[a:b], normals, rays[a:b, 3:6], self._rng_sensor)
         return cloud, scan, sonar
+
+    def _columns_castable(self) -> bool:
+        """Whether the depth rays go by plan-view columns: a flat world without dynamic
+        obstacles (its walls are the grid's cells) and a rig whose rays share plan-view
+        rays (level cameras: a column a ray); else Open3D casts them."""
+        if self._columns is None:
+            from mission.hardware.sim.raycast import column_groups
+
+            group, first = column_groups(self._depth.origins_base, self._depth.dirs_base)
+            ok = self.column_casting and 8 * first.size <= group.size
+            self._columns = (group, first) if ok else ()
+            self._wall_cells = np.ascontiguousarray(self.world.grid.data != FREE)
+        return bool(self._columns) and self.terrain is None and self._scene is None
+
+    def _cast_depth_columns(self, rays: Any) -> Any:
+        """(N,) float32 hit distances of the depth rig's (N, 6) world-frame rays (as
+        Open3D's ``t_hit``; inf beyond the rig's farthest valid depth)."""
+        from mission.hardware.sim.raycast import cast_columns
+
+        assert self._columns  # _columns_castable() said so
+        group, first = self._columns
+        g = self.world.grid
+        return cast_columns(
+            rays,
+            group,
+            first,
+            self._wall_cells,
+            float(g.origin_xy[0]),
+            float(g.origin_xy[1]),
+            float(g.resolution_m),
+            float(self.world.wall_height_m),
+            float(self._depth.max_z.max()) + 1.0,  # farther is no reading (cloud_base)
+            np.empty(rays.shape[0], dtype=np.float32),
+        )
 
     # --- resume ----------------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
