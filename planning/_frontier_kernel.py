@@ -135,6 +135,53 @@ def free_next_to(data, occupied, unk):  # type: ignore[no-untyped-def]
     return out
 
 
+@njit(cache=True, nogil=True)
+def label_cells(mask):  # type: ignore[no-untyped-def]
+    """8-connected components of the (H, W) bool ``mask`` as ``scipy.ndimage.label`` with
+    a 3 x 3 structure numbers them (1..n in the raster order of each one's first cell):
+    ``(labels (H, W) int32, n, cells (K, 2) int64 row-major, cell_label (K,) int32)`` —
+    the label image, and the mask's cells (``np.argwhere(mask)``) with their labels
+    (``labels[mask]``), from flood fills instead of a labelling pass and two array scans
+    (frontier masks are sparse: the fills touch only their cells)."""
+    h, w = mask.shape
+    labels = np.zeros((h, w), dtype=np.int32)
+    k = 0
+    for r in range(h):
+        for c in range(w):
+            if mask[r, c]:
+                k += 1
+    cells = np.empty((k, 2), dtype=np.int64)
+    cell_label = np.empty(k, dtype=np.int32)
+    stack = np.empty(k, dtype=np.int64)
+    n = 0
+    i = 0
+    for r in range(h):
+        for c in range(w):
+            if not mask[r, c]:
+                continue
+            if labels[r, c] == 0:  # a new component's first cell in raster order
+                n += 1
+                labels[r, c] = n
+                top = 0
+                stack[top] = r * w + c
+                top += 1
+                while top > 0:
+                    top -= 1
+                    q = stack[top]
+                    qr, qc = q // w, q % w
+                    for nr in range(max(qr - 1, 0), min(qr + 2, h)):
+                        for nc in range(max(qc - 1, 0), min(qc + 2, w)):
+                            if mask[nr, nc] and labels[nr, nc] == 0:
+                                labels[nr, nc] = n
+                                stack[top] = nr * w + nc
+                                top += 1
+            cells[i, 0] = r
+            cells[i, 1] = c
+            cell_label[i] = labels[r, c]
+            i += 1
+    return labels, n, cells, cell_label
+
+
 _warm = False
 
 
@@ -149,4 +196,5 @@ def warmup() -> None:
     dijkstra_to_targets(c.ravel(), 5, 6, np.array([18], dtype=np.int64))
     g = np.zeros((3, 3), dtype=np.int8)
     free_next_to(g, 50, large_open_components(open_unknown_padded(g, 50), 2.0))
+    label_cells(np.zeros((3, 3), dtype=np.bool_))
     _warm = True

@@ -169,8 +169,6 @@ def frontier_goals(
 
     :raises PlanningInputError: mismatched grids, robot outside the map / not in free space.
     """
-    from scipy import ndimage
-
     cfg = config if config is not None else costmap.config
     if grid.shape != costmap.shape:
         raise PlanningInputError(
@@ -179,7 +177,9 @@ def frontier_goals(
     mask = frontier_mask(grid, cfg.occupied_threshold, cfg.frontier_min_unknown_area_m2)
     if not mask.any():
         return []
-    labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
+    # scipy.ndimage.label's 8-connected labels, np.argwhere(mask) and labels[mask] in one
+    # compiled pass (the same arrays; ~2x faster on the mission maps' sparse masks)
+    labels, n, cells, cell_label = fkernel.label_cells(mask)
     if distance_m is not None:
         reachable = np.isfinite(distance_m)
     else:
@@ -195,8 +195,6 @@ def frontier_goals(
     radius_cells = (costmap.inflated_radius_m + cfg.frontier_goal_reach_m) / res
     # the frontier cells grouped by label once: each group in row-major order (what an
     # argwhere of the label's own cells gives), centres in one vectorised pass
-    cells = np.argwhere(mask)
-    cell_label = labels[mask]
     order = np.argsort(cell_label, kind="stable")
     cells = cells[order]
     centres_all = grid.cell_to_world(cells)

@@ -159,6 +159,22 @@ def test_large_components_equal_the_bincount_lookup(p: float) -> None:
         assert 0 < got.sum() < unk.sum() or min_cells == 0.0
 
 
+@pytest.mark.parametrize("p", [0.0, 0.02, 0.3, 0.6, 1.0])
+def test_frontier_labels_equal_scipys(p: float) -> None:
+    """label_cells: scipy's 8-connected labels (the same numbers), argwhere and the
+    labels of the mask's cells, on sparse to full masks with borders and a thin diagonal."""
+    rng = np.random.default_rng(7)
+    mask = rng.random((90, 130)) < p
+    mask[5:60, 5:60] |= np.eye(55, dtype=bool)  # one component through corners only
+    mask[:, -1] |= p > 0.5
+    labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
+    got, got_n, cells, cell_label = fkernel.label_cells(mask)
+    assert got_n == n and got.dtype == labels.dtype
+    assert np.array_equal(got, labels)
+    assert np.array_equal(cells, np.argwhere(mask))
+    assert np.array_equal(cell_label, labels[mask])
+
+
 def test_clearance_probe_equals_the_costmaps_clearance_everywhere() -> None:
     """ClearanceProbe (a local search from one cell) gives Costmap.clearance_xy's value bit
     for bit: at every cell, in unknown cells, at the map's edges and corners, outside the
