@@ -177,6 +177,12 @@ class OccupancyGrid2D:
         # cell and only cells between them, so the union of those cells' boxes is exact
         # (to_gridmap's crop without a pass over the whole array); None while empty
         self._known: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
+        # the trinary rendering of the arrays (to_gridmap), re-rendered only in the box of
+        # the cells the insertions since touched (array (row, col) bounds, inclusive): a
+        # scan touches a few metres around the robot, the map grows to hundreds
+        self._render: NDArray[np.int8] = np.zeros((0, 0), dtype=np.int8)
+        self._render_of: tuple[Any, Any] | None = None  # the (logodds, mark) it renders
+        self._dirty: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
 
     # --- geometry -----------------------------------------------------------------------
     def _global_cells(self, xy: FloatArray) -> NDArray[np.int64]:
@@ -201,6 +207,15 @@ class OccupancyGrid2D:
             off = self._cell0 - new_lo
             L[off[0] : off[0] + h, off[1] : off[1] + w] = self.logodds
             M[off[0] : off[0] + h, off[1] : off[1] + w] = self._mark
+        if self._render_of is not None and self._render_of[0] is self.logodds:
+            # the rendering moves with the arrays (new cells: unmarked, unknown)
+            R = np.full(shape, UNKNOWN, dtype=np.int8)
+            if h and w:
+                R[off[0] : off[0] + h, off[1] : off[1] + w] = self._render
+            self._render = R
+            self._render_of = (L, M)
+            if self._dirty is not None:
+                self._dirty = (self._dirty[0] + off, self._dirty[1] + off)
         self.logodds, self._mark = L, M  # type: ignore[assignment]
         self._cell0 = new_lo.astype(np.int64)
 
@@ -263,6 +278,11 @@ class OccupancyGrid2D:
         )
         self._next_mark += 2 * len(scans) + 2
         self.scans_inserted += len(scans)
+        # every cell a beam touches lies in the box of its start and end cells
+        d_lo, d_hi = allc.min(axis=0) - self._cell0, allc.max(axis=0) - self._cell0
+        if self._dirty is not None:
+            d_lo, d_hi = np.minimum(d_lo, self._dirty[0]), np.maximum(d_hi, self._dirty[1])
+        self._dirty = (d_lo, d_hi)
 
     # --- output -------------------------------------------------------------------------
     def known_mask(self) -> NDArray[np.bool_]:
@@ -279,20 +299,32 @@ class OccupancyGrid2D:
         r1 = min(int(hi_r) + margin_cells + 1, self._mark.shape[0])
         c0 = max(int(lo_c) - margin_cells, 0)
         c1 = min(int(hi_c) + margin_cells + 1, self._mark.shape[1])
-        # the thresholds compared at the log-odds' own precision (float32), as numpy's
-        # comparison of the array with a Python float does
-        t = self.logodds.dtype.type
-        data = _trinary(
-            self.logodds[r0:r1, c0:c1],
-            self._mark[r0:r1, c0:c1],
-            t(self.free_threshold),
-            t(self.occupied_threshold),
-        )
+        data = self._rendered()[r0:r1, c0:c1].copy()
         origin = (
             float((self._cell0[1] + c0) * self.resolution_m),
             float((self._cell0[0] + r0) * self.resolution_m),
         )
         return GridMap(data, self.resolution_m, origin)
+
+    def _rendered(self) -> NDArray[np.int8]:
+        """The trinary rendering of the whole arrays, brought up to date: in the box the
+        insertions since touched, or everywhere when the arrays were replaced (cleared, or
+        set from outside). Each cell's value is its own log-odds' and mark's, so the box's
+        pass gives what a pass over everything would."""
+        L, M = self.logodds, self._mark
+        # the thresholds compared at the log-odds' own precision (float32), as numpy's
+        # comparison of the array with a Python float does
+        t = L.dtype.type
+        lo_t, hi_t = t(self.free_threshold), t(self.occupied_threshold)
+        if self._render_of is None or self._render_of[0] is not L or self._render_of[1] is not M:
+            self._render = _trinary(L, M, lo_t, hi_t)
+            self._render_of = (L, M)
+        elif self._dirty is not None:
+            lo, hi = self._dirty
+            r0, c0, r1, c1 = int(lo[0]), int(lo[1]), int(hi[0]) + 1, int(hi[1]) + 1
+            self._render[r0:r1, c0:c1] = _trinary(L[r0:r1, c0:c1], M[r0:r1, c0:c1], lo_t, hi_t)
+        self._dirty = None
+        return self._render
 
     def probability(self) -> FloatArray:
         """Occupancy probabilities of the whole array, ``1 - 1/(1+exp(L))``."""

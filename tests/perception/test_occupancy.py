@@ -177,3 +177,36 @@ def test_known_bounds_are_the_box_of_the_marked_cells(rng) -> None:
         assert g._known is not None
         np.testing.assert_array_equal(g._known[0], known.min(axis=0))
         np.testing.assert_array_equal(g._known[1], known.max(axis=0))
+
+
+def test_incremental_rendering_equals_a_full_one() -> None:
+    """to_gridmap after each insertion (the rendering kept and redone only where the scans
+    touched, through growth in every direction and a clear) equals a fresh grid's render
+    of the same arrays."""
+    import numpy as np
+
+    from perception.geometry import Pose2
+    from perception.observation import LaserScan
+    from perception.occupancy import OccupancyGrid2D
+
+    rng = np.random.default_rng(2)
+    g = OccupancyGrid2D(resolution_m=0.05, max_range_m=4.0)
+    angles = np.linspace(-np.pi, np.pi, 90, endpoint=False)
+    for k in range(40):
+        if k == 25:
+            g.clear()
+        pose = Pose2(*rng.uniform(-6.0, 6.0, 2), rng.uniform(-np.pi, np.pi))
+        ranges = rng.uniform(0.3, 5.0, angles.size)
+        ranges[rng.random(angles.size) < 0.1] = np.inf
+        g.insert_scan(pose, LaserScan(angles, ranges, 0.1, 4.5))
+        if k % 3 == 0:
+            continue  # several insertions between renders too
+        got = g.to_gridmap()
+        fresh = OccupancyGrid2D(resolution_m=0.05, max_range_m=4.0)
+        fresh.logodds, fresh._mark = g.logodds.copy(), g._mark.copy()
+        fresh._cell0, fresh._known = g._cell0.copy(), g._known
+        want = fresh.to_gridmap()
+        np.testing.assert_array_equal(got.data, want.data)
+        assert got.origin_xy == want.origin_xy
+        got.data[:] = 0  # the caller's copy: the kept rendering is not its array
+        np.testing.assert_array_equal(g.to_gridmap().data, want.data)
