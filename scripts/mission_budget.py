@@ -54,6 +54,10 @@ ENTRIES = [
     ("planning.safety", "LocalSafety.guard"),
     ("behaviors.maps", "clearance_for"),
     ("behaviors.exploration", "Explore._select_goal"),
+    ("perception.occupancy", "OccupancyGrid2D.to_gridmap"),
+    ("perception.octomap3d", "OctoMap3D.overlay"),
+    ("planning.frontiers", "frontier_goals"),
+    ("planning.costmap", "ClearanceProbe.from_grid"),
 ]
 
 
