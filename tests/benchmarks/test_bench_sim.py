@@ -1,6 +1,7 @@
 """Simulator speed: one depth frame of both cameras, and the real-time factor.
 
-Targets (issue 2): one frame of both 160x120 depth cameras within 10 ms; real-time factor
+Targets (issue 2): one frame of both 160x120 depth cameras within 10 ms (and its Open3D
+peer, every ray through Embree, side by side); real-time factor
 at least 30x with the lidar at 10 Hz and the depth cameras at 2 Hz (control ticks at 10 Hz).
 Run: ``.venv/bin/pytest tests/benchmarks/test_bench_sim.py --benchmark-enable -p no:xdist``.
 """
@@ -28,6 +29,17 @@ def test_bench_depth_frame(benchmark, office_robot_parts) -> None:
     cfg, world = office_robot_parts
     robot = SimRobot(cfg, world)
     assert [c.width_px * c.height_px for c in cfg.sensors.depth_cameras] == [19200, 19200]
+    cloud, _, _ = benchmark(robot.cast_sensors, True, False, False)
+    assert cloud is not None and len(cloud) > 10000
+
+
+def test_bench_depth_frame_open3d_peer(benchmark, office_robot_parts) -> None:
+    """The same frame with every ray through Open3D (Embree), as before the plan-view
+    columns (`mission.hardware.sim.raycast`): the peer of `test_bench_depth_frame`."""
+    cfg, world = office_robot_parts
+    robot = SimRobot(cfg, world)
+    robot.column_casting = False
+    assert not robot._columns_castable()
     cloud, _, _ = benchmark(robot.cast_sensors, True, False, False)
     assert cloud is not None and len(cloud) > 10000
 
