@@ -7,7 +7,8 @@ Depth-camera paper III-A/B:
   with clamping thresholds so the map can change again ("bounded occupancy values");
 - "we filter out points corresponding to the floor, prior to map updates. Therefore, we
   consider a point's normal from its local neighborhood": points whose normal is (nearly)
-  vertical and which lie at floor height are removed (Open3D normal estimation);
+  vertical and which lie at floor height are removed (Open3D's estimate_normals, computed
+  by a compiled pass);
 - "only obstacles within the vertical extent of the robot are hereby projected into the 2D
   obstacle map": occupied voxels with ``z`` in ``[floor_height_max_m, robot_height_m]``
   mark their column; an underpass above the robot stays free, a low beam is an obstacle.
