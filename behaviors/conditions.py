@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal
 
 from py_trees.common import Status
 from pydantic import Field
@@ -79,6 +79,80 @@ class MissionTimeExceeded(Condition[MissionTimeExceededParams]):
         if t >= limit:
             return self.succeed(f"{p.budget} budget spent: {t:.1f} s >= {limit:.1f} s")
         return self.fail(f"{limit - t:.1f} s of the {p.budget} budget left")
+
+
+class TurnBackDueParams(BehaviourParams):
+    margin: float = Field(
+        1.2,
+        ge=1.0,
+        description="the rewind estimate is multiplied by this (20 measured rewinds took"
+        " 0.86-1.13x the estimate; rewind.pace_s_per_m)",
+    )
+    reserve_s: float = Field(30.0, ge=0, description="time kept back on top of the estimate, s")
+    period_s: float = Field(
+        5.0, gt=0, description="re-estimate at most this often, s (mission time)"
+    )
+
+
+@register
+class TurnBackDue(Condition[TurnBackDueParams]):
+    """Is it time to turn back, so that a rewind home still fits the mission's time?
+
+    Reads ``world.rewind_keyframes()`` (the way back), ``mission`` (clock) and ``config``
+    (``executive.mission_time_limit_s``; ``rewind.pace_s_per_m`` / ``pace_s_per_rad``).
+    SUCCESS when the time since the start, plus the estimated rewind of the recorded
+    trajectory (`planning.rewind.estimate_rewind`) times ``margin``, plus ``reserve_s``,
+    reaches the mission's time limit; FAILURE before. Writes the event ``turn_back`` (the
+    estimate) when it first succeeds.
+
+    The rewind is the default tree's slowest way home (1.0-1.5x the exploration's time in
+    the measured missions, which revisit places) and its fallback whenever the map fails:
+    budgeting for it keeps every way home inside the limit. Put it next to
+    `MissionTimeExceeded` in the exploration's selector.
+    """
+
+    kind = "TurnBackDue"
+    Params = TurnBackDueParams
+    READS = ("world", "mission", "config")
+
+    def setup(self, **kwargs: Any) -> None:
+        self._next_s = -math.inf
+        self._estimate: Any = None
+        self._logged = False
+
+    def update(self) -> Status:
+        from planning.rewind import estimate_rewind
+
+        p = self.params
+        t = self.mission.elapsed_s()
+        limit = self.config.executive.mission_time_limit_s
+        left = limit - t
+        if getattr(self, "_estimate", None) is None or t >= self._next_s:
+            self._estimate = estimate_rewind(self.world.rewind_keyframes(), self.config.rewind)
+            needed = p.margin * self._estimate.duration_s + p.reserve_s
+            # the estimate grows by up to ~1 s a second of driving: near the turn-back a
+            # stale one would turn back late, so it is renewed every second there
+            close = left - needed < 4.0 * p.period_s
+            self._next_s = t + (min(1.0, p.period_s) if close else p.period_s)
+        est = self._estimate
+        needed = p.margin * est.duration_s + p.reserve_s
+        if needed >= left:
+            if not getattr(self, "_logged", False):
+                self._logged = True
+                self.mission.log(
+                    "turn_back",
+                    elapsed_s=round(t, 1),
+                    left_s=round(left, 1),
+                    needed_s=round(needed, 1),
+                    margin=p.margin,
+                    reserve_s=p.reserve_s,
+                    rewind=est.to_dict(),
+                )
+            return self.succeed(
+                f"turn back: a rewind of {est.waypoints} waypoints ({est.distance_m:.0f} m,"
+                f" {est.rotation_rad:.0f} rad of turns) needs {needed:.0f} s, {left:.0f} s left"
+            )
+        return self.fail(f"{left - needed:.0f} s of exploration left before turning back")
 
 
 class BatteryBelowParams(BehaviourParams):

@@ -100,6 +100,73 @@ class PathKeyframe:
 PATH_KEYFRAME_ID0 = 1_000_000
 
 
+def rewind_waypoint_indices(keyframes: Sequence[Any], config: RewindConfig) -> list[int]:
+    """Indices of the keyframes a rewind stops at (homing paper III-C: a pose every 1 m or
+    10 degrees), oldest first: the rewinder's waypoints p_0..p_n.
+
+    Keyframes with an ``attitude`` (roll, pitch on levels) are subsampled in 6D: 1 m along
+    a ramp, and 10 degrees of pitch at its foot and top.
+    """
+    poses = [kf.T_odom_base for kf in keyframes]
+    attitudes = [getattr(kf, "attitude", None) for kf in keyframes]
+    if any(a is not None for a in attitudes):
+        poses3 = [
+            Pose3.from_pose2(p, *(a if a is not None else (0.0, 0.0, 0.0)))
+            for p, a in zip(poses, attitudes, strict=True)
+        ]
+        return subsample_poses3(poses3, config.waypoint_distance_m, config.waypoint_angle_rad)
+    return subsample_poses(poses, config.waypoint_distance_m, config.waypoint_angle_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class RewindEstimate:
+    """How long rewinding a trajectory would take, before it starts.
+
+    :param duration_s: ``distance_m * pace_s_per_m + rotation_rad * pace_s_per_rad``, s.
+    :param waypoints: the rewind's waypoints (`rewind_waypoint_indices`).
+    :param distance_m: sum of the straight distances between consecutive waypoints, m
+        (plan view, odometry frame).
+    :param rotation_rad: sum of the absolute heading changes between them, rad.
+    """
+
+    duration_s: float
+    waypoints: int
+    distance_m: float
+    rotation_rad: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "duration_s": round(self.duration_s, 1),
+            "waypoints": self.waypoints,
+            "distance_m": round(self.distance_m, 2),
+            "rotation_rad": round(self.rotation_rad, 2),
+        }
+
+
+def estimate_rewind(keyframes: Sequence[Any], config: RewindConfig) -> RewindEstimate:
+    """Estimate the duration of rewinding ``keyframes`` (oldest first) to the first one.
+
+    A rewind's time goes into driving between its waypoints and into turning at them
+    (rotation waypoints, the alignment each waypoint waits for); measured rewinds take
+    ``pace_s_per_m`` per metre and ``pace_s_per_rad`` per radian between waypoints
+    (`RewindConfig`; `scripts/rewind_pace.py` fits them to a robot's recordings). Used to
+    end an exploration while a rewind home still fits the mission's time
+    (`behaviors.conditions.TurnBackDue`): the worst case of the default tree's homing.
+
+    :param keyframes: the recorded way back (``T_odom_base``: odometry frame, metres,
+        radians; optional ``attitude``), oldest first.
+    """
+    kept = rewind_waypoint_indices(keyframes, config)
+    if len(kept) < 2:
+        return RewindEstimate(0.0, len(kept), 0.0, 0.0)
+    xyt = np.array([[p.x, p.y, p.theta] for p in (keyframes[i].T_odom_base for i in kept)])
+    d = np.diff(xyt, axis=0)
+    distance = float(np.hypot(d[:, 0], d[:, 1]).sum())
+    rotation = float(np.abs(np.angle(np.exp(1j * d[:, 2]))).sum())
+    duration = distance * config.pace_s_per_m + rotation * config.pace_s_per_rad
+    return RewindEstimate(duration, len(kept), distance, rotation)
+
+
 def scan_strip(
     scan_xy: FloatArray,
     height_m: float,
@@ -504,20 +571,7 @@ class TrajectoryRewinder:
     def _build_plan(self) -> None:
         """Waypoints p_n..p_0 (III-C subsampling) split into drive and rotate legs."""
         poses = [kf.T_odom_base for kf in self._keyframes]
-        attitudes = [getattr(kf, "attitude", None) for kf in self._keyframes]
-        if any(a is not None for a in attitudes):
-            # a robot on levels: 1 m along the ramp, 10 deg of pitch at its foot and top
-            poses3 = [
-                Pose3.from_pose2(p, *(a if a is not None else (0.0, 0.0, 0.0)))
-                for p, a in zip(poses, attitudes, strict=True)
-            ]
-            kept = subsample_poses3(
-                poses3, self.config.waypoint_distance_m, self.config.waypoint_angle_rad
-            )
-        else:
-            kept = subsample_poses(
-                poses, self.config.waypoint_distance_m, self.config.waypoint_angle_rad
-            )
+        kept = rewind_waypoint_indices(self._keyframes, self.config)
         order = list(reversed(kept))  # p_n first
         self.waypoints: list[_Waypoint] = []
         self.legs: list[_Leg] = []

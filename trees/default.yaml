@@ -10,8 +10,8 @@ sequence:
   memory: true
   children:
     - failure_is_success:
-        # exploration ends on: budget spent, nothing left, battery low, Explore failing,
-        # or the monitor finding the map inconsistent (the parallel fails then)
+        # exploration ends on: budget spent, time to turn back, nothing left, battery low,
+        # Explore failing, or the monitor finding the map inconsistent (the parallel fails)
         name: exploration_phase
         child:
           parallel:
@@ -23,6 +23,9 @@ sequence:
                   memory: false
                   children:
                     - MissionTimeExceeded: {name: exploration_budget_spent, budget: explore}
+                    # turn back while a rewind home (the slowest way home, and the fallback
+                    # when the map fails) still fits the mission's time limit
+                    - TurnBackDue: {name: turn_back}
                     - ExplorationComplete: {}
                     - BatteryBelow: {name: battery_low, fraction: 0.4}
                     - Explore: {replan_period_s: 2.0}

@@ -18,7 +18,7 @@ from perception.geometry import Pose2, normalize_angle
 from perception.observation import LaserScan, Observation
 from planning.config import ControllerConfig, RewindConfig
 from planning.errors import PlanningInputError
-from planning.rewind import TrajectoryRewinder
+from planning.rewind import TrajectoryRewinder, estimate_rewind, rewind_waypoint_indices
 
 
 # --- fakes ----------------------------------------------------------------------------------
@@ -645,3 +645,24 @@ def test_a_rewind_commanding_nothing_short_of_p0_fails_stalled() -> None:
     assert rw.failed is not None and rw.failed.reason.value == "stalled"
     assert "rewind idle: no command towards waypoint" in rw.failed.message
     assert t == pytest.approx(5.0, abs=0.25)
+
+
+def test_the_estimate_counts_the_rewinders_own_waypoints() -> None:
+    """`estimate_rewind` sums over the waypoints the rewinder will stop at (III-C
+    subsampling): 4 m straight, a quarter turn on the spot in 0.2 rad steps, 2 m on."""
+    route = [Pose2(x, 0.0, 0.0) for x in np.arange(0, 4.01, 0.25)]
+    route += [Pose2(4.0, 0.0, min(0.2 * k, math.pi / 2)) for k in range(1, 9)]
+    route += [Pose2(4.0, y, math.pi / 2) for y in np.arange(0.25, 2.01, 0.25)]
+    kfs = [Keyframe(i, p, np.zeros((0, 3))) for i, p in enumerate(route)]
+    cfg = RewindConfig(use_icp=False)
+    rw = TrajectoryRewinder(kfs, cfg, RegistrationConfig(), ControllerConfig(), None)
+    kept = rewind_waypoint_indices(kfs, cfg)
+    assert [kfs[i].T_odom_base for i in reversed(kept)] == rw.waypoint_poses
+    est = estimate_rewind(kfs, cfg)
+    # 0..4 m and 5..6 m every metre, the turn's 7 steps of 0.2 rad (its last 0.17 rad, under
+    # 10 deg, is the 5 m waypoint's)
+    assert est.waypoints == len(kept) == 5 + 7 + 2
+    assert est.distance_m == pytest.approx(6.0, abs=1e-9)
+    assert est.rotation_rad == pytest.approx(math.pi / 2, abs=1e-9)
+    assert est.duration_s == pytest.approx(6.0 * 1.70 + math.pi / 2 * 3.14, abs=1e-9)
+    assert estimate_rewind(kfs[:1], cfg).duration_s == 0.0

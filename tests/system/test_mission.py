@@ -183,3 +183,50 @@ def test_ctrl_c_stops_the_robot_and_flushes_the_recording(tmp_path: Path) -> Non
     events = list(read_events(rec))
     assert events[-1]["event"] == "mission_ended" and events[-1]["outcome"] == "aborted"
     assert (rec / "map.pgm").is_file() and (rec / "graph.g2o").is_file()
+
+
+TURN_BACK_TREE = """
+sequence:
+  name: mission
+  memory: true
+  children:
+    - failure_is_success:
+        name: exploration_phase
+        child:
+          selector:
+            name: explore_until_done
+            memory: false
+            children:
+              - TurnBackDue: {name: turn_back}
+              - ExplorationComplete: {}
+              - Explore: {replan_period_s: 2.0}
+    - selector:
+        name: go_home
+        memory: true
+        children:
+          - IsHome: {name: already_home}
+          - RewindTrajectory: {}
+    - Stop: {}
+"""
+
+
+def test_turn_back_leaves_the_rewind_home_inside_the_time_limit(tmp_path: Path) -> None:
+    """A mission limit of 160 s and the 300 s exploration budget: the turn-back rule ends the
+    exploration while a rewind home (the slowest way home) still fits, and the rewind the
+    estimate was made for comes home before the limit."""
+    tree, cfg, rec = tmp_path / "t.yaml", tmp_path / "c.yaml", tmp_path / "rec"
+    tree.write_text(TURN_BACK_TREE)
+    cfg.write_text("executive:\n  mission_time_limit_s: 160\n")
+    r = run_mission(
+        RunOptions(world="office", seed=1, tree=str(tree), config_path=cfg, record_dir=rec)
+    )
+    assert r.outcome == "home" and r.homing_mode == "rewind", r.reason
+    assert r.final_distance_to_start_m is not None and r.final_distance_to_start_m <= 0.5
+    assert r.collisions == 0
+    (turn,) = [e for e in read_events(rec) if e["event"] == "turn_back"]
+    assert 40.0 < turn["elapsed_s"] < 160.0 - 30.0  # well before the 300 s budget
+    assert r.homing_started_s == pytest.approx(turn["elapsed_s"], abs=0.2)
+    rewind_s = r.mission_time_s - turn["elapsed_s"]
+    # the estimate with the default margin (1.2) covers the rewind, and is not far above it
+    assert turn["rewind"]["duration_s"] * 1.2 >= rewind_s >= 0.7 * turn["rewind"]["duration_s"]
+    assert r.mission_time_s < 160.0
