@@ -85,8 +85,8 @@ class TurnBackDueParams(BehaviourParams):
     margin: float = Field(
         1.2,
         ge=1.0,
-        description="the rewind estimate is multiplied by this (20 measured rewinds took"
-        " 0.86-1.13x the estimate; rewind.pace_s_per_m)",
+        description="the rewind estimate is multiplied by this (28 measured rewinds took"
+        " 0.96-1.08x the estimate; rewind.pace_drive_factor)",
     )
     reserve_s: float = Field(30.0, ge=0, description="time kept back on top of the estimate, s")
     period_s: float = Field(
@@ -99,7 +99,8 @@ class TurnBackDue(Condition[TurnBackDueParams]):
     """Is it time to turn back, so that a rewind home still fits the mission's time?
 
     Reads ``world.rewind_keyframes()`` (the way back), ``mission`` (clock) and ``config``
-    (``executive.mission_time_limit_s``; ``rewind.pace_s_per_m`` / ``pace_s_per_rad``).
+    (``executive.mission_time_limit_s``; ``rewind.pace_drive_factor`` /
+    ``pace_s_per_rad_in_place``; the top speed of ``controller`` and ``robot``).
     SUCCESS when the time since the start, plus the estimated rewind of the recorded
     trajectory (`planning.rewind.estimate_rewind`) times ``margin``, plus ``reserve_s``,
     reaches the mission's time limit; FAILURE before. Writes the event ``turn_back`` (the
@@ -128,9 +129,11 @@ class TurnBackDue(Condition[TurnBackDueParams]):
         limit = self.config.executive.mission_time_limit_s
         left = limit - t
         if getattr(self, "_estimate", None) is None or t >= self._next_s:
-            self._estimate = estimate_rewind(self.world.rewind_keyframes(), self.config.rewind)
+            cfg = self.config
+            v_max = min(cfg.controller.max_linear_mps, cfg.robot.max_linear_mps)
+            self._estimate = estimate_rewind(self.world.rewind_keyframes(), cfg.rewind, v_max)
             needed = p.margin * self._estimate.duration_s + p.reserve_s
-            # the estimate grows by up to ~1 s a second of driving: near the turn-back a
+            # the estimate grows by up to 1 s a second of driving: near the turn-back a
             # stale one would turn back late, so it is renewed every second there
             close = left - needed < 4.0 * p.period_s
             self._next_s = t + (min(1.0, p.period_s) if close else p.period_s)
@@ -150,7 +153,8 @@ class TurnBackDue(Condition[TurnBackDueParams]):
                 )
             return self.succeed(
                 f"turn back: a rewind of {est.waypoints} waypoints ({est.distance_m:.0f} m,"
-                f" {est.rotation_rad:.0f} rad of turns) needs {needed:.0f} s, {left:.0f} s left"
+                f" {est.turn_in_place_rad:.0f} rad of turns on the spot) needs {needed:.0f} s,"
+                f" {left:.0f} s left"
             )
         return self.fail(f"{left - needed:.0f} s of exploration left before turning back")
 

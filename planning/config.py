@@ -238,20 +238,22 @@ class RewindConfig(StrictModel):
     )
     home_attempts: int = Field(3, ge=1, description="re-approaches of p0 after a correction")
     max_duration_s: float = Field(1800.0, gt=0, description="give up (failed) after this")
-    pace_s_per_m: float = Field(
-        1.82,
-        ge=0,
-        description="how long a rewind takes per metre between its waypoints, s/m (with"
-        " pace_s_per_rad: the turn-back rule's estimate, `planning.rewind.estimate_rewind`)."
-        " Fitted to 20 simulated rewinds of 48-603 waypoints (office, catacomb, cave,"
-        " tunnels, levels): estimate / actual 0.89-1.16; `scripts/rewind_pace.py RECORDINGS`"
+    pace_drive_factor: float = Field(
+        1.0,
+        gt=0,
+        description="a rewind's time per metre between its waypoints, in units of 1 / the"
+        " top speed (min of controller and robot max_linear_mps): the turn-back rule's"
+        " estimate (`planning.rewind.estimate_rewind`). Fitted with pace_s_per_rad_in_place"
+        " to 28 simulated rewinds of 17-603 waypoints (office, catacomb, cave, tunnels,"
+        " levels): 1.00, estimate / actual 0.92-1.05; `scripts/rewind_pace.py RECORDINGS`"
         " fits a robot's own",
     )
-    pace_s_per_rad: float = Field(
-        2.56,
+    pace_s_per_rad_in_place: float = Field(
+        3.2,
         ge=0,
-        description="how long a rewind takes per radian of heading change between its"
-        " waypoints, s/rad (the turns in place, the alignment at each waypoint)",
+        description="a rewind's time per radian of its rotation waypoints (turns on the"
+        " spot, within rotation_only_m, each waiting for its alignment), s/rad; heading"
+        " changes while driving cost nothing extra (fitted: 0)",
     )
     idle_timeout_s: float = Field(
         20.0,

@@ -122,49 +122,68 @@ def rewind_waypoint_indices(keyframes: Sequence[Any], config: RewindConfig) -> l
 class RewindEstimate:
     """How long rewinding a trajectory would take, before it starts.
 
-    :param duration_s: ``distance_m * pace_s_per_m + rotation_rad * pace_s_per_rad``, s.
+    :param duration_s: ``distance_m * pace_drive_factor / v_max + turn_in_place_rad *
+        pace_s_per_rad_in_place``, s.
     :param waypoints: the rewind's waypoints (`rewind_waypoint_indices`).
     :param distance_m: sum of the straight distances between consecutive waypoints, m
         (plan view, odometry frame).
-    :param rotation_rad: sum of the absolute heading changes between them, rad.
+    :param turn_in_place_rad: sum of the absolute heading changes between consecutive
+        waypoints less than ``rotation_only_m`` apart (the rewinder's rotation legs), rad.
     """
 
     duration_s: float
     waypoints: int
     distance_m: float
-    rotation_rad: float
+    turn_in_place_rad: float
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "duration_s": round(self.duration_s, 1),
             "waypoints": self.waypoints,
             "distance_m": round(self.distance_m, 2),
-            "rotation_rad": round(self.rotation_rad, 2),
+            "turn_in_place_rad": round(self.turn_in_place_rad, 2),
         }
 
 
-def estimate_rewind(keyframes: Sequence[Any], config: RewindConfig) -> RewindEstimate:
+def rewind_pace_terms(waypoints_xyt: FloatArray, rotation_only_m: float) -> tuple[float, float]:
+    """``(distance_m, turn_in_place_rad)`` of waypoints p_0..p_n (or p_n..p_0): the two
+    quantities a rewind's duration follows (`estimate_rewind`; `scripts/rewind_pace.py`).
+
+    :param waypoints_xyt: (N, 3) x, y (m), heading (rad), odometry frame.
+    """
+    w = np.asarray(waypoints_xyt, dtype=float).reshape(-1, 3)
+    if len(w) < 2:
+        return 0.0, 0.0
+    d = np.diff(w, axis=0)
+    step = np.hypot(d[:, 0], d[:, 1])
+    turn = np.abs(np.angle(np.exp(1j * d[:, 2])))
+    return float(step.sum()), float(turn[step < rotation_only_m].sum())
+
+
+def estimate_rewind(
+    keyframes: Sequence[Any], config: RewindConfig, v_max_mps: float
+) -> RewindEstimate:
     """Estimate the duration of rewinding ``keyframes`` (oldest first) to the first one.
 
-    A rewind's time goes into driving between its waypoints and into turning at them
-    (rotation waypoints, the alignment each waypoint waits for); measured rewinds take
-    ``pace_s_per_m`` per metre and ``pace_s_per_rad`` per radian between waypoints
-    (`RewindConfig`; `scripts/rewind_pace.py` fits them to a robot's recordings). Used to
-    end an exploration while a rewind home still fits the mission's time
+    The rewinder drives between its waypoints at its top speed (``v_max_mps``, on the
+    recorded positions: the straight distance between waypoints times
+    ``pace_drive_factor``) and stops at each rotation waypoint to turn and align
+    (``pace_s_per_rad_in_place``); heading changes while driving cost no extra time. Both
+    paces are fitted to measured rewinds (`RewindConfig`; `scripts/rewind_pace.py` fits a
+    robot's). Used to end an exploration while a rewind home still fits the mission's time
     (`behaviors.conditions.TurnBackDue`): the worst case of the default tree's homing.
 
     :param keyframes: the recorded way back (``T_odom_base``: odometry frame, metres,
         radians; optional ``attitude``), oldest first.
+    :param v_max_mps: the rewind's top speed, m/s (min of the controller's and the
+        robot's ``max_linear_mps``).
     """
     kept = rewind_waypoint_indices(keyframes, config)
-    if len(kept) < 2:
-        return RewindEstimate(0.0, len(kept), 0.0, 0.0)
     xyt = np.array([[p.x, p.y, p.theta] for p in (keyframes[i].T_odom_base for i in kept)])
-    d = np.diff(xyt, axis=0)
-    distance = float(np.hypot(d[:, 0], d[:, 1]).sum())
-    rotation = float(np.abs(np.angle(np.exp(1j * d[:, 2]))).sum())
-    duration = distance * config.pace_s_per_m + rotation * config.pace_s_per_rad
-    return RewindEstimate(duration, len(kept), distance, rotation)
+    distance, turn = rewind_pace_terms(xyt.reshape(-1, 3), config.rotation_only_m)
+    duration = distance * config.pace_drive_factor / v_max_mps
+    duration += turn * config.pace_s_per_rad_in_place
+    return RewindEstimate(duration, len(kept), distance, turn)
 
 
 def scan_strip(

@@ -65,29 +65,31 @@ def test_mission_time_budgets(setup) -> None:
 
 def test_turn_back_when_a_rewind_no_longer_fits(setup) -> None:
     robot, world, mission = setup
-    # a 100 m straight out (a keyframe every 0.25 m) and a turn on the spot at its end:
-    # 101 waypoints 1 m apart, then 9 turns of 0.2 rad: 100 x 1.70 + 1.8 x 3.14 = 175.65 s
+    # a 100 m straight out (a keyframe every 0.25 m) and a turn on the spot at its end: 101
+    # waypoints 1 m apart, then 9 turns of 0.2 rad: 100 m / 0.4 m/s + 1.8 rad x 3.2 s/rad
     for i in range(401):
         p = Pose2(0.25 * i, 0.0, 0.0)
         world.keyframes.append(FakeKeyframe(i, 0.1 * i, p, p, None, None))
     for k in range(1, 10):
         p = Pose2(100.0, 0.0, 0.2 * k)
         world.keyframes.append(FakeKeyframe(400 + k, 40.0 + k, p, p, None, None))
-    leaf = TurnBackDue(margin=1.2, reserve_s=20.0, period_s=5.0)  # needs 230.78 s
+    leaf = TurnBackDue(margin=1.2, reserve_s=20.0, period_s=5.0)  # needs 326.912 s
     seen: list[tuple[str, dict]] = []
     mission.events = lambda event, fields: seen.append((event, fields))
-    robot.clock.t = 1800.0 - 232.0  # executive.mission_time_limit_s = 1800
+    robot.clock.t = 1800.0 - 328.0  # executive.mission_time_limit_s = 1800
     assert _tick(leaf) == Status.FAILURE
     assert leaf.feedback_message == "1 s of exploration left before turning back"
-    robot.clock.t = 1800.0 - 230.0
+    robot.clock.t = 1800.0 - 326.0
     assert _tick(leaf) == Status.SUCCESS
-    assert "110 waypoints (100 m, 2 rad of turns) needs 231 s, 230 s left" in leaf.feedback_message
+    assert "110 waypoints (100 m, 2 rad of turns on the spot) needs 327 s, 326 s left" in (
+        leaf.feedback_message
+    )
     (ev,) = [e for e in seen if e[0] == "turn_back"]  # logged once
     assert ev[1]["rewind"] == {
-        "duration_s": 175.7,
+        "duration_s": 255.8,
         "waypoints": 110,
         "distance_m": 100.0,
-        "rotation_rad": 1.8,
+        "turn_in_place_rad": 1.8,
     }
     assert _tick(leaf) == Status.SUCCESS
     assert len([e for e in seen if e[0] == "turn_back"]) == 1
@@ -100,7 +102,7 @@ def test_turn_back_reestimates_only_every_period(setup) -> None:
     leaf = TurnBackDue(margin=1.0, reserve_s=0.0, period_s=5.0)
     robot.clock.t = 100.0
     assert _tick(leaf) == Status.FAILURE  # nothing to rewind: 1700 s left
-    far = Pose2(500.0, 0.0, 0.0)  # 850 s of rewind appear at once
+    far = Pose2(340.0, 0.0, 0.0)  # 850 s of rewind (340 m at 0.4 m/s) appear at once
     world.keyframes.append(FakeKeyframe(1, 101.0, far, far, None, None))
     robot.clock.t = 104.9
     assert _tick(leaf) == Status.FAILURE  # the cached estimate (0 s)

@@ -658,11 +658,11 @@ def test_the_estimate_counts_the_rewinders_own_waypoints() -> None:
     rw = TrajectoryRewinder(kfs, cfg, RegistrationConfig(), ControllerConfig(), None)
     kept = rewind_waypoint_indices(kfs, cfg)
     assert [kfs[i].T_odom_base for i in reversed(kept)] == rw.waypoint_poses
-    est = estimate_rewind(kfs, cfg)
-    # 0..4 m and 5..6 m every metre, the turn's 7 steps of 0.2 rad (its last 0.17 rad, under
-    # 10 deg, is the 5 m waypoint's)
+    est = estimate_rewind(kfs, cfg, v_max_mps=0.4)
+    # 0..4 m and 5..6 m every metre, the turn's 7 steps of 0.2 rad on the spot (its last
+    # 0.17 rad, under 10 deg, is turned while driving to the 5 m waypoint: not counted)
     assert est.waypoints == len(kept) == 5 + 7 + 2
     assert est.distance_m == pytest.approx(6.0, abs=1e-9)
-    assert est.rotation_rad == pytest.approx(math.pi / 2, abs=1e-9)
-    assert est.duration_s == pytest.approx(6.0 * 1.70 + math.pi / 2 * 3.14, abs=1e-9)
-    assert estimate_rewind(kfs[:1], cfg).duration_s == 0.0
+    assert est.turn_in_place_rad == pytest.approx(1.4, abs=1e-9)
+    assert est.duration_s == pytest.approx(6.0 / 0.4 + 1.4 * 3.2, abs=1e-9)
+    assert estimate_rewind(kfs[:1], cfg, v_max_mps=0.4).duration_s == 0.0
