@@ -597,7 +597,9 @@ GENERATORS: dict[str, Callable[..., World]] = {
 #: default (`executive.explore_time_s`, 300 s, sized for one floor); used when neither the
 #: configuration nor ``--explore-time`` sets one, shown by ``ariadne world list``. A
 #: `levels` world is two floors, ~240 m^2 of corridors and rooms joined by one ramp, ~200 m
-#: of driving at 0.4 m/s to see both; 750 s leaves the way home by the rewind (which
-#: retraces the exploration, ~1.3 x its time) inside `executive.mission_time_limit_s`
-#: (1800 s). README, Worlds with height: what the campaign took
+#: of driving at 0.4 m/s to see both; the default tree's turn-back rule
+#: (`behaviors.conditions.TurnBackDue`) ends the exploration earlier when the way home by
+#: the rewind (which retraces the exploration, ~1.0-1.5 x its time) would not fit
+#: `executive.mission_time_limit_s` (1800 s). README, Worlds with height: what the
+#: campaign took
 EXPLORE_TIME_S: dict[str, float] = {"levels": 750.0}
