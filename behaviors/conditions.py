@@ -85,8 +85,8 @@ class TurnBackDueParams(BehaviourParams):
     margin: float = Field(
         1.2,
         ge=1.0,
-        description="the rewind estimate is multiplied by this (28 measured rewinds took"
-        " 0.96-1.08x the estimate; rewind.pace_drive_factor)",
+        description="the rewind estimate is multiplied by this (37 measured rewinds took"
+        " 0.96-1.09x the estimate; rewind.pace_drive_factor)",
     )
     reserve_s: float = Field(30.0, ge=0, description="time kept back on top of the estimate, s")
     period_s: float = Field(

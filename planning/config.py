@@ -244,7 +244,7 @@ class RewindConfig(StrictModel):
         description="a rewind's time per metre between its waypoints, in units of 1 / the"
         " top speed (min of controller and robot max_linear_mps): the turn-back rule's"
         " estimate (`planning.rewind.estimate_rewind`). Fitted with pace_s_per_rad_in_place"
-        " to 28 simulated rewinds of 17-603 waypoints (office, catacomb, cave, tunnels,"
+        " to 37 simulated rewinds of 17-603 waypoints (office, catacomb, cave, tunnels,"
         " levels): 1.00, estimate / actual 0.92-1.05; `scripts/rewind_pace.py RECORDINGS`"
         " fits a robot's own",
     )
