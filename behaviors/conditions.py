@@ -92,6 +92,18 @@ class TurnBackDueParams(BehaviourParams):
     period_s: float = Field(
         5.0, gt=0, description="re-estimate at most this often, s (mission time)"
     )
+    battery_reserve: float = Field(
+        0.1,
+        ge=0,
+        lt=1,
+        description="with a battery reading: the charge to arrive home with, fraction; the"
+        " battery's time left is the charge above it over the drain rate measured so far",
+    )
+    battery_min_s: float = Field(
+        60.0,
+        gt=0,
+        description="measure the drain rate over at least this long before trusting it, s",
+    )
 
 
 @register
@@ -105,6 +117,10 @@ class TurnBackDue(Condition[TurnBackDueParams]):
     trajectory (`planning.rewind.estimate_rewind`) times ``margin``, plus ``reserve_s``,
     reaches the mission's time limit; FAILURE before. Writes the event ``turn_back`` (the
     estimate) when it first succeeds.
+
+    With a battery reading (``mission.observation.extras["battery_fraction"]``) the time
+    left is also bounded by the battery: the charge above ``battery_reserve`` over the
+    mean drain rate since the first reading (once ``battery_min_s`` of it is measured).
 
     The rewind is the default tree's slowest way home (1.0-1.5x the exploration's time in
     the measured missions, which revisit places) and its fallback whenever the map fails:
@@ -120,6 +136,28 @@ class TurnBackDue(Condition[TurnBackDueParams]):
         self._next_s = -math.inf
         self._estimate: Any = None
         self._logged = False
+        self._battery0: tuple[float, float] | None = None
+
+    def _battery_left_s(self, t: float) -> float | None:
+        """Seconds until the battery reaches ``battery_reserve`` at the drain rate measured
+        since its first reading; None without a reading or before the rate is known."""
+        p = self.params
+        obs = self.mission.observation
+        level = None if obs is None else obs.extras.get("battery_fraction")
+        if level is None or not math.isfinite(float(level)):
+            return None
+        level = float(level)
+        first = getattr(self, "_battery0", None)
+        if first is None:
+            self._battery0 = (t, level)
+            return None
+        t0, level0 = first
+        if t - t0 < p.battery_min_s:
+            return None
+        rate = (level0 - level) / (t - t0)  # fraction per second
+        if rate <= 0.0:
+            return math.inf  # charging, or a reading that does not move
+        return max(0.0, (level - p.battery_reserve) / rate)
 
     def update(self) -> Status:
         from planning.rewind import estimate_rewind
@@ -128,6 +166,10 @@ class TurnBackDue(Condition[TurnBackDueParams]):
         t = self.mission.elapsed_s()
         limit = self.config.executive.mission_time_limit_s
         left = limit - t
+        battery_s = self._battery_left_s(t)
+        by = "the mission's time limit"
+        if battery_s is not None and battery_s < left:
+            left, by = battery_s, "the battery"
         if getattr(self, "_estimate", None) is None or t >= self._next_s:
             cfg = self.config
             v_max = min(cfg.controller.max_linear_mps, cfg.robot.max_linear_mps)
@@ -149,14 +191,15 @@ class TurnBackDue(Condition[TurnBackDueParams]):
                     needed_s=round(needed, 1),
                     margin=p.margin,
                     reserve_s=p.reserve_s,
+                    limited_by="battery" if by == "the battery" else "time limit",
                     rewind=est.to_dict(),
                 )
             return self.succeed(
                 f"turn back: a rewind of {est.waypoints} waypoints ({est.distance_m:.0f} m,"
                 f" {est.turn_in_place_rad:.0f} rad of turns on the spot) needs {needed:.0f} s,"
-                f" {left:.0f} s left"
+                f" {left:.0f} s left by {by}"
             )
-        return self.fail(f"{left - needed:.0f} s of exploration left before turning back")
+        return self.fail(f"{left - needed:.0f} s of exploration left before turning back (by {by})")
 
 
 class BatteryBelowParams(BehaviourParams):

@@ -78,10 +78,12 @@ def test_turn_back_when_a_rewind_no_longer_fits(setup) -> None:
     mission.events = lambda event, fields: seen.append((event, fields))
     robot.clock.t = 1800.0 - 328.0  # executive.mission_time_limit_s = 1800
     assert _tick(leaf) == Status.FAILURE
-    assert leaf.feedback_message == "1 s of exploration left before turning back"
+    assert leaf.feedback_message == (
+        "1 s of exploration left before turning back (by the mission's time limit)"
+    )
     robot.clock.t = 1800.0 - 326.0
     assert _tick(leaf) == Status.SUCCESS
-    assert "110 waypoints (100 m, 2 rad of turns on the spot) needs 327 s, 326 s left" in (
+    assert "110 waypoints (100 m, 2 rad of turns on the spot) needs 327 s, 326 s left by the" in (
         leaf.feedback_message
     )
     (ev,) = [e for e in seen if e[0] == "turn_back"]  # logged once
@@ -110,6 +112,33 @@ def test_turn_back_reestimates_only_every_period(setup) -> None:
     assert _tick(leaf) == Status.FAILURE  # re-estimated: 850 s needed, 1695 s left
     robot.clock.t = 1000.0
     assert _tick(leaf) == Status.SUCCESS  # 850 s needed, 800 s left
+
+
+def test_turn_back_by_the_battery_drain_measured(setup) -> None:
+    robot, world, mission = setup
+    p0, far = Pose2(), Pose2(40.0, 0.0, 0.0)  # 100 s of rewind (40 m at 0.4 m/s)
+    world.keyframes += [FakeKeyframe(0, 0.0, p0, p0, None, None)]
+    world.keyframes += [FakeKeyframe(1, 1.0, far, far, None, None)]
+    leaf = TurnBackDue(margin=1.0, reserve_s=0.0, battery_reserve=0.2, battery_min_s=60.0)
+
+    def at(t: float, charge: float) -> Status:
+        robot.clock.t = t
+        mission.observation = robot.read()
+        mission.observation.extras["battery_fraction"] = charge
+        return _tick(leaf)
+
+    assert at(0.0, 1.0) == Status.FAILURE  # the first reading: no rate yet
+    assert at(59.0, 0.9) == Status.FAILURE and "(by the mission's time limit)" in (
+        leaf.feedback_message
+    )
+    # 0.3 of the charge in 180 s: (0.7 - 0.2) / (0.3 / 180) = 300 s of battery left, then 0
+    assert at(180.0, 0.7) == Status.FAILURE
+    assert leaf.feedback_message == (
+        "200 s of exploration left before turning back (by the battery)"
+    )
+    assert at(240.0, 0.5) == Status.FAILURE  # 0.3 / (0.5 / 240) = 144 s left
+    assert at(300.0, 0.35) == Status.SUCCESS  # 0.15 / (0.65 / 300) = 69 s < the 100 s
+    assert "left by the battery" in leaf.feedback_message
 
 
 def test_battery_below(setup) -> None:

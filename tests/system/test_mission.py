@@ -230,3 +230,20 @@ def test_turn_back_leaves_the_rewind_home_inside_the_time_limit(tmp_path: Path) 
     # the estimate with the default margin (1.2) covers the rewind, and is not far above it
     assert turn["rewind"]["duration_s"] * 1.2 >= rewind_s >= 0.7 * turn["rewind"]["duration_s"]
     assert r.mission_time_s < 160.0
+
+
+def test_turn_back_by_the_battery_arrives_with_the_reserve(tmp_path: Path) -> None:
+    """A battery of 250 s (the simulator drains it linearly; the mission limit 1800 s): the
+    turn-back rule measures the drain and ends the exploration while the rewind home leaves
+    the reserve (10 %) in the battery."""
+    tree, cfg, rec = tmp_path / "t.yaml", tmp_path / "c.yaml", tmp_path / "rec"
+    tree.write_text(TURN_BACK_TREE)
+    cfg.write_text("executive:\n  battery_capacity_s: 250\n")
+    r = run_mission(
+        RunOptions(world="office", seed=1, tree=str(tree), config_path=cfg, record_dir=rec)
+    )
+    assert r.outcome == "home" and r.homing_mode == "rewind", r.reason
+    assert r.final_distance_to_start_m is not None and r.final_distance_to_start_m <= 0.5
+    (turn,) = [e for e in read_events(rec) if e["event"] == "turn_back"]
+    assert turn["limited_by"] == "battery"
+    assert 1.0 - r.mission_time_s / 250.0 >= 0.1  # the charge left at home
