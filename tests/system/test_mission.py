@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -210,13 +211,12 @@ sequence:
 """
 
 
-def test_turn_back_leaves_the_rewind_home_inside_the_time_limit(tmp_path: Path) -> None:
-    """A mission limit of 160 s and the 300 s exploration budget: the turn-back rule ends the
-    exploration while a rewind home (the slowest way home) still fits, and the rewind the
-    estimate was made for comes home before the limit."""
+def _turn_back_mission(tmp_path: Path, config: str) -> tuple[Any, dict[str, Any]]:
+    """Office seed 1 with TURN_BACK_TREE and ``config``: home by rewind, no collision; the
+    result and the ``turn_back`` event."""
     tree, cfg, rec = tmp_path / "t.yaml", tmp_path / "c.yaml", tmp_path / "rec"
     tree.write_text(TURN_BACK_TREE)
-    cfg.write_text("executive:\n  mission_time_limit_s: 160\n")
+    cfg.write_text(config)
     r = run_mission(
         RunOptions(world="office", seed=1, tree=str(tree), config_path=cfg, record_dir=rec)
     )
@@ -224,6 +224,14 @@ def test_turn_back_leaves_the_rewind_home_inside_the_time_limit(tmp_path: Path) 
     assert r.final_distance_to_start_m is not None and r.final_distance_to_start_m <= 0.5
     assert r.collisions == 0
     (turn,) = [e for e in read_events(rec) if e["event"] == "turn_back"]
+    return r, turn
+
+
+def test_turn_back_leaves_the_rewind_home_inside_the_time_limit(tmp_path: Path) -> None:
+    """A mission limit of 160 s and the 300 s exploration budget: the turn-back rule ends the
+    exploration while a rewind home (the slowest way home) still fits, and the rewind the
+    estimate was made for comes home before the limit."""
+    r, turn = _turn_back_mission(tmp_path, "executive:\n  mission_time_limit_s: 160\n")
     assert 40.0 < turn["elapsed_s"] < 160.0 - 30.0  # well before the 300 s budget
     assert r.homing_started_s == pytest.approx(turn["elapsed_s"], abs=0.2)
     rewind_s = r.mission_time_s - turn["elapsed_s"]
@@ -236,14 +244,6 @@ def test_turn_back_by_the_battery_arrives_with_the_reserve(tmp_path: Path) -> No
     """A battery of 250 s (the simulator drains it linearly; the mission limit 1800 s): the
     turn-back rule measures the drain and ends the exploration while the rewind home leaves
     the reserve (10 %) in the battery."""
-    tree, cfg, rec = tmp_path / "t.yaml", tmp_path / "c.yaml", tmp_path / "rec"
-    tree.write_text(TURN_BACK_TREE)
-    cfg.write_text("executive:\n  battery_capacity_s: 250\n")
-    r = run_mission(
-        RunOptions(world="office", seed=1, tree=str(tree), config_path=cfg, record_dir=rec)
-    )
-    assert r.outcome == "home" and r.homing_mode == "rewind", r.reason
-    assert r.final_distance_to_start_m is not None and r.final_distance_to_start_m <= 0.5
-    (turn,) = [e for e in read_events(rec) if e["event"] == "turn_back"]
+    r, turn = _turn_back_mission(tmp_path, "executive:\n  battery_capacity_s: 250\n")
     assert turn["limited_by"] == "battery"
     assert 1.0 - r.mission_time_s / 250.0 >= 0.1  # the charge left at home
