@@ -138,3 +138,21 @@ def drive(
         for i, (t, o) in enumerate(zip(truth, odom, strict=True))
     ]
     return truth, obs
+
+
+def ring_keyframes(laps: float, seed: int = 5) -> list[tuple[Pose2, np.ndarray]]:
+    """(raw odometry pose, scan points in the base frame) of every keyframe a world model
+    takes driving ``laps`` noisy laps of the ring (2D only: no OctoMap)."""
+    from perception.config import MappingConfig, SlamConfig
+    from perception.scan_matching import scan_points
+    from perception.world_model import WorldModel
+
+    _, obs = drive(np.random.default_rng(seed), laps=laps)
+    wm = WorldModel(mapping=MappingConfig(use_octomap=False), slam=SlamConfig())
+    out = []
+    for o in obs:
+        kf = wm.update(o)
+        if kf is not None:
+            assert kf.scan is not None
+            out.append((kf.T_odom_base, scan_points(kf.scan)))
+    return out

@@ -16,7 +16,7 @@ from perception.config import MappingConfig, SlamConfig
 from perception.geometry import Pose2
 from perception.slam import PoseGraphSlam
 from perception.world_model import WorldModel
-from tests.perception.synthetic_world import drive
+from tests.perception.synthetic_world import drive, ring_keyframes
 
 INDETERMINATE = (
     "\nIndeterminate linear system detected while working near variable\n20 (Symbol: 20).\n\n"
@@ -27,16 +27,7 @@ INDETERMINATE = (
 @pytest.fixture(scope="module")
 def keyframes() -> list[tuple[Pose2, np.ndarray]]:
     """(odometry, scan points) of the keyframes of one noisy lap of the ring world."""
-    from perception.scan_matching import scan_points
-
-    _, obs = drive(np.random.default_rng(5), laps=1.1)
-    wm = WorldModel(mapping=MappingConfig(use_octomap=False), slam=SlamConfig())
-    out = []
-    for o in obs:
-        kf = wm.update(o)
-        if kf is not None:
-            assert kf.scan is not None
-            out.append((kf.T_odom_base, scan_points(kf.scan)))
+    out = ring_keyframes(laps=1.1)
     assert len(out) > 80
     return out
 
