@@ -15,8 +15,10 @@ is then also published on ``/clock``):
 - ``sim_status_topic`` std_msgs/String JSON: sim time, command age, safety stops,
   collisions and true distance travelled (evaluation only), twice a second.
 Subscribes ``cmd_vel_topic`` geometry_msgs/Twist. When no Twist arrived for
-``ros2.cmd_timeout_s`` (wall time) the node itself commands zero velocity: that is what makes
-"killing the executive stops the robot" hold, since a killed process publishes nothing.
+``ros2.cmd_timeout_s`` (wall time, or simulated time / ``real_time_factor`` when the physics
+catches up on a backlog faster than the wall clock) the node itself commands zero velocity:
+that is what makes "killing the executive stops the robot" hold, since a killed process
+publishes nothing.
 
 Physics runs at ``real_time_factor`` x wall time in steps of ``simulator.dt_s``.
 """
@@ -170,8 +172,14 @@ class SimNode:
     # --- one physics step -------------------------------------------------------------------
     def _apply_command(self, now_mono: float) -> None:
         with self._lock:
-            cmd, last = self._cmd, self._cmd_wall
-        silent = None if last is None else now_mono - last
+            cmd, last, last_sim = self._cmd, self._cmd_wall, self._cmd_sim_s
+        wall_silent = None if last is None else now_mono - last
+        silent = wall_silent
+        if silent is not None and last_sim is not None:
+            # the robot's own clock counts too: catching up on a backlog (a busy machine)
+            # runs several steps in one burst of wall time, and the robot must not drive on
+            # a stale command for longer than the timeout of its (simulated) time
+            silent = max(silent, (self.sim_time_s - last_sim) / self.rtf)
         if last is not None and silent is not None and silent <= self._rc.cmd_timeout_s:
             if self._timed_out:
                 log.info("cmd_vel resumed")
@@ -185,7 +193,10 @@ class SimNode:
             event = {
                 "sim_time_s": self.sim_time_s,
                 "wall_mono_s": now_mono,
+                # the silence that stopped it: wall time, or the robot's simulated time
+                # when a catch-up burst ran ahead of the wall clock
                 "cmd_silent_s": float(silent if silent is not None else math.inf),
+                "wall_silent_s": float(wall_silent if wall_silent is not None else math.inf),
                 # simulated time the robot drove on the last command: what matters
                 # physically, also when this process was descheduled for a while
                 "sim_silent_s": (

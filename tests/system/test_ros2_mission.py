@@ -243,7 +243,7 @@ def test_mission_over_ros2_and_kill_stops_robot(ros_domain: int, tmp_path: Path)
         print(
             f"ROS 2 mission: {result['mission_time_s']:.1f} s, home within "
             f"{result['final_distance_to_start_m']:.2f} m; kill -> stop "
-            f"{t_stopped - t_kill:.2f} s (cmd_vel silent {stop['cmd_silent_s']:.2f} s wall, {stop['sim_silent_s']:.2f} s sim at the stop); "
+            f"{t_stopped - t_kill:.2f} s (cmd_vel silent {stop['wall_silent_s']:.2f} s wall, {stop['sim_silent_s']:.2f} s sim at the stop); "
             f"max gaps {', '.join(f'{k} {v:.2f} s' for k, v in gaps.items())}; counts {counts}"
         )
     finally:
