@@ -132,11 +132,12 @@ class TurnBackDue(Condition[TurnBackDueParams]):
     Params = TurnBackDueParams
     READS = ("world", "mission", "config")
 
-    def setup(self, **kwargs: Any) -> None:
-        self._next_s = -math.inf
-        self._estimate: Any = None
-        self._logged = False
-        self._battery0: tuple[float, float] | None = None
+    # per-instance state once assigned; these class defaults stand in until then, so the
+    # leaf also works unset-up (ticked alone in a test)
+    _next_s = -math.inf  # mission time of the next re-estimate, s
+    _estimate: Any = None  # the last `planning.rewind.RewindEstimate`
+    _logged = False
+    _battery0: tuple[float, float] | None = None  # (t s, charge) of the first reading
 
     def _battery_left_s(self, t: float) -> float | None:
         """Seconds until the battery reaches ``battery_reserve`` at the drain rate measured
@@ -147,11 +148,10 @@ class TurnBackDue(Condition[TurnBackDueParams]):
         if level is None or not math.isfinite(float(level)):
             return None
         level = float(level)
-        first = getattr(self, "_battery0", None)
-        if first is None:
+        if self._battery0 is None:
             self._battery0 = (t, level)
             return None
-        t0, level0 = first
+        t0, level0 = self._battery0
         if t - t0 < p.battery_min_s:
             return None
         rate = (level0 - level) / (t - t0)  # fraction per second
@@ -164,25 +164,26 @@ class TurnBackDue(Condition[TurnBackDueParams]):
 
         p = self.params
         t = self.mission.elapsed_s()
-        limit = self.config.executive.mission_time_limit_s
-        left = limit - t
+        left = self.config.executive.mission_time_limit_s - t
+        limited_by = "time limit"
         battery_s = self._battery_left_s(t)
-        by = "the mission's time limit"
         if battery_s is not None and battery_s < left:
-            left, by = battery_s, "the battery"
-        if getattr(self, "_estimate", None) is None or t >= self._next_s:
+            left, limited_by = battery_s, "battery"
+        refresh = self._estimate is None or t >= self._next_s
+        if refresh:
             cfg = self.config
             v_max = min(cfg.controller.max_linear_mps, cfg.robot.max_linear_mps)
             self._estimate = estimate_rewind(self.world.rewind_keyframes(), cfg.rewind, v_max)
-            needed = p.margin * self._estimate.duration_s + p.reserve_s
+        est = self._estimate
+        needed = p.margin * est.duration_s + p.reserve_s
+        if refresh:
             # the estimate grows by up to 1 s a second of driving: near the turn-back a
             # stale one would turn back late, so it is renewed every second there
             close = left - needed < 4.0 * p.period_s
             self._next_s = t + (min(1.0, p.period_s) if close else p.period_s)
-        est = self._estimate
-        needed = p.margin * est.duration_s + p.reserve_s
+        by = "the battery" if limited_by == "battery" else "the mission's time limit"
         if needed >= left:
-            if not getattr(self, "_logged", False):
+            if not self._logged:
                 self._logged = True
                 self.mission.log(
                     "turn_back",
@@ -191,7 +192,7 @@ class TurnBackDue(Condition[TurnBackDueParams]):
                     needed_s=round(needed, 1),
                     margin=p.margin,
                     reserve_s=p.reserve_s,
-                    limited_by="battery" if by == "the battery" else "time limit",
+                    limited_by=limited_by,
                     rewind=est.to_dict(),
                 )
             return self.succeed(
