@@ -161,6 +161,7 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
                 accepted=row.accepted,
                 partial=row.partial,
                 outcome=row.outcome.value,
+                kind=row.kind,
                 reason=row.reason,
                 fitness=round(row.fitness, 3),
                 rmse_m=round(row.rmse_m, 4) if math.isfinite(row.rmse_m) else None,

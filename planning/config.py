@@ -230,6 +230,73 @@ class RewindConfig(StrictModel):
         1.0, gt=0, description="consistency gate: corrected pose within this of the waypoint"
     )
     max_waypoint_offset_rad: float = Field(math.radians(30.0), gt=0)
+    shortcuts: bool = Field(
+        True,
+        description="skip the loops of the recorded trajectory (an exploration's"
+        " back-and-forths): at a waypoint whose alignment was accepted, align the same cloud"
+        " with a later waypoint's stored cloud recorded at nearly the same pose, and"
+        " continue from there when that alignment holds too (`TrajectoryRewinder`)",
+    )
+    shortcut_radius_m: float = Field(
+        0.5,
+        gt=0,
+        description="a later waypoint is a shortcut candidate within this of the one"
+        " reached (odometry poses, plan view)",
+    )
+    shortcut_max_heading_rad: float = Field(
+        math.radians(30.0),
+        gt=0,
+        description="... and recorded facing within this of it (the clouds see the same view)",
+    )
+    shortcut_max_height_m: float = Field(
+        0.3,
+        gt=0,
+        description="... and within this height of it (levels: never a floor above or below)",
+    )
+    shortcut_min_loop_m: float = Field(
+        3.0,
+        ge=0,
+        description="the loop skipped is at least this long (recorded driving, m): a shorter"
+        " one is not worth the extra alignment",
+    )
+    shortcut_max_loop_m: float = Field(
+        40.0,
+        gt=0,
+        description="... and at most this long: the odometry drifts over a loop (0.2-0.5 m"
+        " at 10-40 m in the simulated worlds), and the alignment that verifies the shortcut"
+        " starts from the odometry's guess",
+    )
+    shortcut_max_correction_m: float = Field(
+        0.6,
+        gt=0,
+        description="... and moves the estimate by at most this (the loop's drift plus the"
+        " offset from the later pose): from a guess off by less than half the spacing of"
+        " repeated structure (doors, pillars: ~1 m) ICP converges to the true place, not a"
+        " neighbouring look-alike",
+    )
+    shortcut_search_m: float = Field(
+        0.5,
+        gt=0,
+        description="a shortcut's alignment is also started this far ahead, behind and to"
+        " either side of the odometry's guess: the place is verified only if no start"
+        " converges elsewhere with nearly the same fitness",
+    )
+    shortcut_fitness_margin: float = Field(
+        0.03,
+        ge=0,
+        le=1,
+        description="... 'nearly': within this of the best start's fitness",
+    )
+    shortcut_min_fitness: float = Field(
+        0.8,
+        ge=0,
+        le=1,
+        description="a shortcut's alignment holds this share of the cloud at least (full"
+        " alignments only: a corridor's partial correction does not verify a place)",
+    )
+    shortcut_tries: int = Field(
+        2, ge=0, description="shortcut candidates tried per waypoint (farthest first)"
+    )
     home_cloud_wait_s: float = Field(
         2.0, ge=0, description="at p0, wait this long for a cloud to verify the arrival"
     )

@@ -446,6 +446,39 @@ class RewindIncident:
         }
 
 
+@dataclass(frozen=True, slots=True)
+class RewindShortcut:
+    """A loop of the recorded trajectory the rewind skipped (`TrajectoryRewinder`).
+
+    :param stamp_s: when, s.
+    :param from_waypoint: the waypoint reached (its alignment accepted).
+    :param to_waypoint: the later waypoint the same cloud was aligned with; the rewind
+        continues after it.
+    :param loop_m: recorded driving between the two keyframes, m.
+    :param fitness: the shortcut alignment's fitness [0, 1].
+    :param drift_m: how far the shortcut's alignment moved the estimate, m: the odometry's
+        drift over the loop plus the robot's offset from where the later cloud was taken.
+    """
+
+    stamp_s: float
+    from_waypoint: int
+    to_waypoint: int
+    loop_m: float
+    fitness: float
+    drift_m: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "t": round(self.stamp_s, 2),
+            "from_waypoint": self.from_waypoint,
+            "to_waypoint": self.to_waypoint,
+            "skipped": self.to_waypoint - self.from_waypoint - 1,
+            "loop_m": round(self.loop_m, 2),
+            "fitness": round(self.fitness, 3),
+            "drift_m": round(self.drift_m, 3),
+        }
+
+
 @dataclass(slots=True)
 class _Backoff:
     cause: RewindFailureReason
@@ -576,6 +609,8 @@ class TrajectoryRewinder:
             self._max_w,
         )
         self.incidents: list[RewindIncident] = []
+        self.shortcuts: list[RewindShortcut] = []
+        self._shortcut_tries = 0  # shortcut alignments tried (taken or not)
         self.guard_ticks: dict[str, int] = {a.value: 0 for a in GuardAction}
         self._trail: list[tuple[float, float]] = []  # positions driven, odometry frame
         self._retries = 0  # back-off-and-retry cycles towards the current waypoint
@@ -617,6 +652,20 @@ class TrajectoryRewinder:
             self.waypoints.append(_Waypoint(i, p, kind, len(self.legs) - 1))
             leg.waypoints.append(len(self.waypoints) - 1)
             prev_i = i
+        # for the shortcuts: each waypoint's pose, height and recorded driving so far
+        travel = np.concatenate(
+            [[0.0], np.cumsum([poses[k].distance_to(poses[k - 1]) for k in range(1, len(poses))])]
+        )
+        self._wp_xyt = np.array([[w.pose.x, w.pose.y, w.pose.theta] for w in self.waypoints])
+        self._wp_xyt = self._wp_xyt.reshape(-1, 3)
+        self._wp_z = np.array(
+            [
+                float((getattr(self._keyframes[w.keyframe_index], "attitude", None) or (0.0,))[0])
+                for w in self.waypoints
+            ]
+        )
+        self._wp_travel = travel[[w.keyframe_index for w in self.waypoints]]
+        self._travel = travel
         for leg in self.legs:
             if leg.kind == "drive":
                 # drop repeated vertices (keyframes taken without moving)
@@ -668,6 +717,9 @@ class TrajectoryRewinder:
             "failure": None if self.failed is None else self.failed.to_dict(),
             "distance_to_home_m": self.estimate().distance_to(self._keyframes[0].T_odom_base),
             "limited": sum(1 for s in self.report if s.limited),
+            "shortcuts": [c.to_dict() for c in self.shortcuts],
+            "shortcut_tries": self._shortcut_tries,
+            "skipped_waypoints": sum(c.to_waypoint - c.from_waypoint - 1 for c in self.shortcuts),
             "backoffs": len([i for i in self.incidents if i.retry > 0]),
             "incidents": [i.to_dict() for i in self.incidents],
             "min_clearance_m": (
@@ -1223,9 +1275,170 @@ class TrajectoryRewinder:
             self.report.append(step)
             self._pending = None
             self._last_attempt = None
-            self._realign = False
+            realign, self._realign = self._realign, False
+            if step.accepted and not realign:
+                self._try_shortcut(w, obs)
         else:
             self._last_attempt = step
+
+    # --- shortcuts: the loops of the recorded trajectory ---------------------------------
+    def _shortcut_candidates(self, w: int) -> list[int]:
+        """Later waypoints recorded at nearly waypoint ``w``'s pose, farthest along first.
+
+        An exploration drives back and forth (a frontier, then another across the map,
+        then back); its rewind would retrace every pass. A later waypoint (recorded
+        earlier) within ``shortcut_radius_m``, ``shortcut_max_heading_rad`` and
+        ``shortcut_max_height_m`` of ``w``, with ``shortcut_min_loop_m`` ..
+        ``shortcut_max_loop_m`` of recorded driving between them, is the same place seen
+        the same way; successive candidates lie at least ``shortcut_min_loop_m`` apart.
+        """
+        cfg = self.config
+        n = len(self.waypoints)
+        if not cfg.shortcuts or cfg.shortcut_tries == 0 or w + 2 >= n:
+            return []
+        p, later = self._wp_xyt[w], self._wp_xyt[w + 2 :]
+        near = np.hypot(later[:, 0] - p[0], later[:, 1] - p[1]) <= cfg.shortcut_radius_m
+        near &= np.abs(np.angle(np.exp(1j * (later[:, 2] - p[2])))) <= cfg.shortcut_max_heading_rad
+        near &= np.abs(self._wp_z[w + 2 :] - self._wp_z[w]) <= cfg.shortcut_max_height_m
+        loop = self._wp_travel[w] - self._wp_travel[w + 2 :]
+        near &= (loop >= cfg.shortcut_min_loop_m) & (loop <= cfg.shortcut_max_loop_m)
+        out: list[int] = []
+        for m in (np.flatnonzero(near)[::-1] + w + 2).tolist():
+            if out and self._wp_travel[m] - self._wp_travel[out[-1]] < cfg.shortcut_min_loop_m:
+                continue
+            out.append(m)
+            if len(out) >= cfg.shortcut_tries:
+                break
+        return out
+
+    def _try_shortcut(self, w: int, obs: Observation) -> None:
+        """Waypoint ``w``'s alignment was accepted: align the same observation with the
+        farthest shortcut candidate's stored cloud, and continue after it if that holds.
+
+        The alignment verifies the place (odometry alone drifts 0.2-0.5 m over a 10-40 m
+        loop) and sets the estimate in the later waypoint's frame, so the rest of the way
+        home follows that part of the recording with its own correction (eq. 2).
+        """
+        for m in self._shortcut_candidates(w):
+            self._shortcut_tries += 1
+            predicted = self.estimate()
+            step = self._attempt(m, obs, shortcut=True)
+            if not step.accepted:
+                logger.debug("rewind: shortcut %d -> %d not taken: %s", w, m, step.reason)
+                continue
+            loop = float(self._wp_travel[w] - self._wp_travel[m])
+            step.kind = "shortcut"
+            step.attempts = 1
+            step.reason = (
+                f"ok (shortcut from waypoint {w}: {m - w - 1} waypoints, {loop:.1f} m of the"
+                " recording skipped)"
+            )
+            self.report.append(step)
+            self.shortcuts.append(
+                RewindShortcut(
+                    obs.stamp_s, w, m, loop, step.fitness, predicted.distance_to(step.corrected)
+                )
+            )
+            logger.info("rewind: %s", step.reason)
+            self._jump_to(m)
+            step.clearance_m = self._way_clearance(self.estimate())
+            return
+
+    def _multistart(
+        self, align: Callable[[Pose2], RegistrationResult], guess: Pose2
+    ) -> tuple[RegistrationResult, str]:
+        """A shortcut's alignment from the odometry's guess and from guesses
+        ``shortcut_search_m`` ahead, behind and to either side of it: the best accepted
+        result, and why it is ambiguous ('' if it is not).
+
+        The guess is off by the loop's drift. Along a corridor, ICP from a wrong guess can
+        settle on the walls alone and still hold most of the cloud (a fake corridor, 0.8 m
+        of drift: fitness 0.86 at the guess, the true place 0.8 m away), so the place is
+        verified only when no start converges elsewhere with nearly the same fitness.
+        """
+        d = self.config.shortcut_search_m
+        starts = [guess] + [
+            guess @ Pose2(dx, dy, 0.0) for dx, dy in ((d, 0), (-d, 0), (0, d), (0, -d))
+        ]
+        results = [align(g) for g in starts]
+        held = [r for r in results if r.accepted]
+        if not held:
+            return results[0], ""
+        best = max(held, key=lambda r: r.fitness)
+        margin = self.config.shortcut_fitness_margin
+        rivals = [
+            r
+            for r in held
+            if r.delta.distance_to(best.delta) > 0.2 and r.fitness >= best.fitness - margin
+        ]
+        if not rivals:
+            return best, ""
+        far = max(r.delta.distance_to(best.delta) for r in rivals)
+        return best, (
+            f"shortcut: ambiguous ({len(rivals)} other alignment(s) up to {far:.2f} m away"
+            f" within {margin:.2f} of its fitness {best.fitness:.2f})"
+        )
+
+    def _shortcut_rejected(
+        self,
+        m: int,
+        res: RegistrationResult,
+        predicted: Pose2,
+        corrected: Pose2,
+        obs: Observation,
+    ) -> str:
+        """Why a shortcut alignment with waypoint ``m`` does not hold ('' if it does)."""
+        cfg = self.config
+        if res.fitness < cfg.shortcut_min_fitness:
+            return f"shortcut: fitness {res.fitness:.2f} below {cfg.shortcut_min_fitness:.2f}"
+        moved = predicted.distance_to(corrected)
+        if moved > cfg.shortcut_max_correction_m:
+            return (
+                f"shortcut: moves the estimate {moved:.2f} m (at most"
+                f" {cfg.shortcut_max_correction_m:.2f})"
+            )
+        if not self.config.safety.enabled:
+            return ""
+        # the way on from m was driven: with this alignment it must be clear of what the
+        # robot sees now, or the alignment is what is wrong
+        path = self._recorded_path_from(self.waypoints[m].keyframe_index)
+        clearance = self._safety.path_clearance(corrected, obs.T_odom_base, path)
+        required = self.footprint.radius_m + self.config.safety.correction_margin_m
+        if clearance < required:
+            return f"shortcut: the way on would pass {clearance:.2f} m from what is seen now"
+        return ""
+
+    def _recorded_path_from(self, keyframe_index: int) -> FloatArray:
+        """(K, 2) recorded positions from keyframe ``keyframe_index`` towards the start for
+        ``SafetyConfig.path_check_m``, odometry frame of the recording."""
+        reach = self._travel[keyframe_index] - self.config.safety.path_check_m
+        lo = int(np.searchsorted(self._travel, reach, side="left"))
+        idx = range(keyframe_index, max(lo, 0) - 1, -1)
+        return np.array(
+            [[self._keyframes[k].T_odom_base.x, self._keyframes[k].T_odom_base.y] for k in idx]
+        ).reshape(-1, 2)
+
+    def _jump_to(self, m: int) -> None:
+        """Continue the rewind after waypoint ``m`` from where the robot is (beside p_m)."""
+        self._wp = m + 1
+        self._retries = 0
+        if self._wp >= len(self.waypoints):
+            return  # p_0 itself: the home check follows
+        nxt = self.waypoints[self._wp]
+        leg = self.legs[nxt.leg]
+        self._leg = nxt.leg
+        self._leg_progress_idx = 0
+        self._follower.reset()
+        if leg.kind != "drive":
+            return
+        rest = leg.path_xy
+        if self.waypoints[m].leg == nxt.leg:  # m is on this leg: the leg from m on
+            rest = leg.path_xy[leg.cum_m > self.waypoints[m].arc_m + 1e-6]
+        if len(rest) == 0:
+            rest = leg.path_xy[-1:]
+        est = self.estimate()
+        self._set_leg_path(leg, np.vstack([est.translation[None, :], rest]))
+        self._follower.set_path(leg.path_xy, backwards=self.config.drive_backwards)
 
     def _tilts(self, keyframe_index: int, obs: Observation) -> tuple[FloatArray, FloatArray] | None:
         """(4, 4) roll-pitch rotations of the stored keyframe's base frame and of the current
@@ -1249,7 +1462,13 @@ class TrajectoryRewinder:
         self._last_attempt = None
         self._realign = False
 
-    def _attempt(self, w: int, obs: Observation) -> RewindStep:
+    def _attempt(self, w: int, obs: Observation, shortcut: bool = False) -> RewindStep:
+        """Align ``obs`` with waypoint ``w``'s stored cloud (scan); apply it when it holds.
+
+        ``shortcut``: the robot is not at ``w`` by the plan but beside it, at a waypoint
+        recorded earlier in the rewind (`_try_shortcut`): only a full alignment of at least
+        ``shortcut_min_fitness`` holds, and it must keep the way on from ``w`` clear.
+        """
         wp = self.waypoints[w]
         p_j = wp.pose
         predicted = self.estimate()
@@ -1274,23 +1493,35 @@ class TrajectoryRewinder:
         # initial guess: where odometry says c_t was taken, in the frame of p_j
         guess = p_j.inverse() @ predicted
         tilt: tuple[FloatArray, FloatArray] | None = None
+        align: Callable[[Pose2], RegistrationResult] | None = None
         if self._scan_only:
             stored = self._stored_scan(wp.keyframe_index)
             if stored is None:
                 step.reason = "no stored scan"
             elif obs.scan is not None:
-                res = register_scan(obs.scan.points(), stored, guess, self.registration)
+                scan_xy, scan_target_ = obs.scan.points(), stored
+
+                def align(g: Pose2) -> RegistrationResult:
+                    return register_scan(scan_xy, scan_target_, g, self.registration)
+
         else:
             source = self._source_cloud(obs)
             if target is not None and source is not None:
-                T_guess = se2_to_se3(guess)
                 tilt = self._tilts(wp.keyframe_index, obs)
-                if tilt is not None:
-                    # on levels both clouds are in tilted base frames: the planar guess
-                    # holds between the levelled frames (the same place, the same floor)
-                    G_j, G_t = tilt
-                    T_guess = np.linalg.inv(G_j) @ T_guess @ G_t
-                res = register(source, target, T_guess, self.registration)
+                cloud, cloud_target = source, target
+
+                def align(g: Pose2) -> RegistrationResult:
+                    T_guess = se2_to_se3(g)
+                    if tilt is not None:
+                        # on levels both clouds are in tilted base frames: the planar guess
+                        # holds between the levelled frames (the same place, the same floor)
+                        G_j, G_t = tilt
+                        T_guess = np.linalg.inv(G_j) @ T_guess @ G_t
+                    return register(cloud, cloud_target, T_guess, self.registration)
+
+        ambiguity = ""
+        if align is not None:
+            res, ambiguity = self._multistart(align, guess) if shortcut else (align(guess), "")
         if res is not None:
             step.fitness, step.rmse_m = res.fitness, res.inlier_rmse_m
             step.min_eigenvalue, step.icp_time_s = res.min_eigenvalue, res.time_s
@@ -1302,7 +1533,12 @@ class TrajectoryRewinder:
                 # the correction in the level plane, not along the tilted base frames
                 delta = se3_to_se2(tilt[0] @ res.T_target_source @ np.linalg.inv(tilt[1]))
             partial = False
-            if delta is None and self.config.accept_partial and res.partial_delta is not None:
+            if (
+                delta is None
+                and self.config.accept_partial
+                and res.partial_delta is not None
+                and not shortcut
+            ):
                 # A corridor constrains the lateral offset and the heading but not the
                 # position along its axis: correct what the clouds determine and keep
                 # odometry for the rest. Rejecting the whole alignment instead lets the
@@ -1322,6 +1558,11 @@ class TrajectoryRewinder:
                         f"inconsistent: {math.degrees(off_rad):.1f} deg from the expected pose"
                     )
                     step.outcome = StepOutcome.INCONSISTENT
+                elif shortcut and (
+                    reason := ambiguity
+                    or self._shortcut_rejected(w, res, predicted, corrected, obs)
+                ):
+                    step.reason = reason
                 else:
                     step.accepted = True
                     step.partial = partial
@@ -1329,7 +1570,7 @@ class TrajectoryRewinder:
                     if partial:
                         step.reason = f"ok (partial: {res.constrained_dofs} of 3 DOF constrained)"
                     correction = predicted.inverse() @ corrected
-                    if self.config.safety.enabled:
+                    if self.config.safety.enabled and not shortcut:
                         # issue 15: the path ahead was driven on the way out; where this
                         # correction would put it inside what the scan sees now, the
                         # correction is what is wrong: apply only what the clearance allows
@@ -1353,6 +1594,6 @@ class TrajectoryRewinder:
                     # keep the correction so later commands start from the corrected pose
                     self._T_est_odom = corrected @ obs.T_odom_base.inverse()
         step.clearance_m = self._way_clearance(self.estimate())
-        if not step.accepted:
+        if not step.accepted and not shortcut:
             logger.info("rewind: waypoint %d alignment rejected: %s", w, step.reason)
         return step

@@ -666,3 +666,91 @@ def test_the_estimate_counts_the_rewinders_own_waypoints() -> None:
     assert est.turn_in_place_rad == pytest.approx(1.4, abs=1e-9)
     assert est.duration_s == pytest.approx(6.0 / 0.4 + 1.4 * 3.2, abs=1e-9)
     assert estimate_rewind(kfs[:1], cfg, v_max_mps=0.4).duration_s == 0.0
+
+
+# --- shortcuts: the loops of the recorded trajectory ----------------------------------------
+def u_route() -> tuple[list[Pose2], int]:
+    """Out along the corridor (A, x 0 -> 6), back (B, 6 -> 1), out again (C, 1 -> 6): true
+    poses every 0.25 m, turns on the spot at both ends; and the index where B starts."""
+    a = [Pose2(x, 0.0, 0.0) for x in np.arange(0.0, 6.01, 0.25)]
+    turn1 = [Pose2(6.0, 0.0, t) for t in np.linspace(0.0, math.pi, 9)[1:]]
+    b = [Pose2(x, 0.0, math.pi) for x in np.arange(5.75, 0.99, -0.25)]
+    turn2 = [Pose2(1.0, 0.0, normalize_angle(t)) for t in np.linspace(math.pi, 2 * math.pi, 9)[1:]]
+    c = [Pose2(x, 0.0, 0.0) for x in np.arange(1.25, 6.01, 0.25)]
+    return a + turn1 + b + turn2 + c, len(a)
+
+
+def drifted(route: list[Pose2], start: int, drift_m: float) -> list[Pose2]:
+    """The route as odometry recorded it: exact up to ``start``, then off along +x by a
+    share of ``drift_m`` growing with the distance driven since (0.01 rad of heading too)."""
+    travel = np.concatenate(
+        [[0.0], np.cumsum([q.distance_to(p) for p, q in itertools.pairwise(route)])]
+    )
+    total = travel[-1] - travel[start]
+    out = []
+    for i, p in enumerate(route):
+        s = max(travel[i] - travel[start], 0.0) / total if i >= start else 0.0
+        out.append(Pose2(drift_m * s, 0.0, 0.01 * s) @ p)
+    return out
+
+
+def rewind_u(drift_m: float, shortcuts: bool = True):
+    """Rewind the U route recorded with ``drift_m`` of odometry drift over B and C; returns
+    the rewinder, the robot and the true pose at each shortcut step's stamp."""
+    rng = np.random.default_rng(11)
+    world = l_world(rng)
+    route, b0 = u_route()
+    odom = drifted(route, b0, drift_m)
+    sensor = FakeRobot(world, route[0], rng)
+    kfs = [
+        Keyframe(i, o, sensor.cloud(p)) for i, (p, o) in enumerate(zip(route, odom, strict=True))
+    ]
+    robot = FakeRobot(world, route[-1], np.random.default_rng(12))
+    robot.odom = odom[-1]
+    rw = make_cfg(kfs, shortcuts=shortcuts)
+    truth_at: dict[float, Pose2] = {}
+    while not (rw.done or rw.failed) and robot.t < 300.0:
+        obs = robot.read()
+        truth_at[round(obs.stamp_s, 3)] = robot.true
+        v, w = rw.step(obs, robot.dt)
+        robot.step(v, w)
+    at_shortcut = [truth_at[round(s.stamp_s, 3)] for s in rw.report if s.kind == "shortcut"]
+    return rw, robot, route, at_shortcut
+
+
+def test_a_rewind_skips_a_loop_it_verified_and_comes_home_sooner() -> None:
+    """B and C retrace A; with 0.3 m of drift over them the rewind aligns its first cloud
+    with C's last waypoint and with A's beside it, and drives A home: the same place,
+    checked by the second alignment (A's odometry is exact here, so the estimate after the
+    shortcut is the truth)."""
+    rw, robot, route, at = rewind_u(0.3)
+    assert rw.done and rw.failed is None
+    assert robot.true.distance_to(route[0]) <= rw.config.d_max_m
+    assert len(rw.shortcuts) == 1
+    cut = rw.shortcuts[0]
+    assert cut.from_waypoint <= 1 and cut.loop_m >= 9.0  # B and C (10 m) skipped
+    assert cut.to_waypoint - cut.from_waypoint - 1 >= 15
+    assert 0.15 <= cut.drift_m <= 0.45  # the drift it corrected, about 0.3 m
+    step = next(s for s in rw.report if s.kind == "shortcut")
+    assert step.accepted and not step.partial and step.fitness >= 0.8
+    assert step.corrected.distance_to(at[0]) <= 0.1  # the estimate is where the robot is
+    s = rw.summary()
+    assert s["skipped_waypoints"] == cut.to_waypoint - cut.from_waypoint - 1
+    assert s["steps"] == len(rw.waypoints) - s["skipped_waypoints"]
+    # the whole loop driven instead: home too, but it takes much longer
+    full, full_robot, _, _ = rewind_u(0.3, shortcuts=False)
+    assert full.done and not full.shortcuts and len(full.report) == len(full.waypoints)
+    assert robot.t < 0.6 * full_robot.t
+
+
+def test_a_shortcut_is_not_taken_where_odometry_drifted_too_far_to_verify_it() -> None:
+    """With 1.5 m of drift every candidate is ~1 m from where the odometry puts it: the
+    alignment that would confirm it has to move the estimate more than the 0.6 m a guess
+    may be off (pillars repeat every 1.1 m): no shortcut, and the rewind drives the loop."""
+    rw, robot, route, at = rewind_u(1.5)
+    assert rw.done and rw.failed is None
+    assert robot.true.distance_to(route[0]) <= rw.config.d_max_m
+    # whatever was taken put the estimate where the robot truly was
+    for step, true in zip([s for s in rw.report if s.kind == "shortcut"], at, strict=True):
+        assert step.corrected.distance_to(true) <= 0.1
+    assert rw.summary()["shortcut_tries"] >= 3
