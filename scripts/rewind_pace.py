@@ -10,7 +10,8 @@ tree, or missions that rewound), then
     .venv/bin/python scripts/rewind_pace.py runs/*/ [--json]
 
 Each recording's first rewind is read from its ``events.jsonl`` (``rewind_started``: the
-waypoints; ``rewind_step``: the time each was reached) up to its last reached waypoint, its
+waypoints; ``rewind_step``: the time each was reached, a shortcut's skipping the waypoints of
+the loop it cut) up to its last reached waypoint, its
 top speed and ``rotation_only_m`` from its ``config.yaml``; the two paces are fitted to the
 per-rewind totals by non-negative least squares of the relative error (what the rule's
 multiplicative margin has to cover). Put them in the configuration's ``rewind`` section.
@@ -73,7 +74,8 @@ def rewind_totals(rec: Path) -> dict[str, float] | None:
     if waypoints is None or len(reached) < 2:
         return None
     v, rotation_only_m = _settings(rec)
-    distance, turn = rewind_pace_terms(waypoints[: reached[-1] + 1], rotation_only_m)
+    # the waypoints driven to: a shortcut (RewindConfig.shortcuts) skips a loop's
+    distance, turn = rewind_pace_terms(waypoints[[0, *reached]], rotation_only_m)
     return {
         "duration_s": t_last - t0,
         "distance_m": distance,
