@@ -75,6 +75,7 @@ class TrialResult:
     backoffs: int = 0  # stalls / contacts that started a back-off and retry
     min_clearance_m: float | None = None  # true (ground truth) closest approach to a wall
     reasons: dict[str, int] = field(default_factory=dict)
+    shortcuts: list[dict[str, Any]] = field(default_factory=list)  # loops skipped
     report: list[dict[str, Any]] = field(default_factory=list)
     rewind_truth: list[list[float]] = field(default_factory=list)
     rewind_odom: list[list[float]] = field(default_factory=list)
@@ -155,8 +156,14 @@ def drive_forward(
     min_length_m: float = 30.0,
     max_length_m: float = 60.0,
     keyframe_dir: Path | None = None,
+    retrace_m: float = 0.0,
 ) -> Forward:
-    """Plan and drive the forward route, recording keyframes (raw odometry + clouds)."""
+    """Plan and drive the forward route, recording keyframes (raw odometry + clouds).
+
+    :param retrace_m: after the route, turn round, drive back this far along it, turn and
+        drive it to its end again (a loop in the recording, as an exploration's
+        back-and-forth makes one; 0: none), m.
+    """
     cfg = (config or AriadneConfig()).model_copy(deep=True)
     cfg.simulator.world = world_name
     cfg.simulator.seed = seed
@@ -166,8 +173,15 @@ def drive_forward(
     robot = SimRobot(cfg, world)
     T_start_world = world.start.inverse()
     route_start = T_start_world.transform_points(route)
+    legs = [route_start]
+    if retrace_m > 0.0:
+        step = np.hypot(*np.diff(route_start, axis=0).T)
+        back = np.concatenate([[0.0], np.cumsum(step[::-1])])  # from the end, m
+        tail = route_start[len(route_start) - 1 - int(np.searchsorted(back, retrace_m)) :]
+        legs += [tail[::-1].copy(), tail]
     follower = PathFollower(cfg.controller, cfg.robot)
-    follower.set_path(route_start, backwards=False)
+    follower.set_path(legs[0], backwards=False)
+    leg = 0
     # clouds stored as a mission stores them (compact at the registration voxel, unless
     # mapping.keyframe_cloud_voxel_m says otherwise)
     store = KeyframeStore(
@@ -178,7 +192,7 @@ def drive_forward(
     odom: list[Pose2] = []
     truth: list[Pose2] = []
     last_kf: Pose2 | None = None
-    length = float(np.hypot(*np.diff(route, axis=0).T).sum())
+    length = float(sum(np.hypot(*np.diff(p, axis=0).T).sum() for p in legs))
     t_limit = 4.0 * length / cfg.controller.max_linear_mps + 60.0
     final_wait = 0.0
     while robot.clock.now() < t_limit:
@@ -189,7 +203,10 @@ def drive_forward(
             obs.T_odom_base.distance_to(last_kf) >= mcfg.keyframe_distance_m
             or abs(obs.T_odom_base.theta - last_kf.theta) >= mcfg.keyframe_angle_rad
         )
-        if follower.done:
+        if follower.done and leg + 1 < len(legs):
+            leg += 1  # turn round and retrace (the follower turns in place first)
+            follower.set_path(legs[leg], backwards=False)
+        elif follower.done:
             # a last keyframe where the robot stopped (p_n), then hand over to the rewind
             if obs.cloud_base is not None and (
                 last_kf is None or not obs.T_odom_base.is_close(last_kf, 1e-3, 1e-3)
@@ -344,6 +361,7 @@ def rewind(
         backoffs=int(s["backoffs"]),
         min_clearance_m=min_clear,
         reasons=reasons,
+        shortcuts=list(s["shortcuts"]),
         report=[st.to_dict() for st in rw.report],
     )
     if keep_trajectories:

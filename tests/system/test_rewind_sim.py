@@ -114,3 +114,31 @@ def test_slip_burst_during_rewind_is_corrected_by_next_alignment() -> None:
     burst_max = max(corr(s) for s in after[:4])
     quiet_after = [s for s in quiet.report if s["accepted"] and s["stamp_s"] > t0 + 8]
     assert burst_max > max(corr(s) for s in quiet_after[:4])
+
+
+def test_a_rewind_skips_a_retraced_loop_it_verified_and_comes_home_sooner() -> None:
+    """The office route, then 10 m back along it and out again (an exploration's
+    back-and-forth): the rewind aligns a cloud with a waypoint near the route's end, aligns the same
+    cloud with the first pass's keyframe at that place (the shortcut: from five starts, full
+    and unambiguous), and rewinds the first pass home. The loop's 20 m are not driven."""
+    from mission.config import AriadneConfig
+
+    fwd = drive_forward("office", 1, retrace_m=10.0, **ROUTE)
+    assert fwd.collisions == 0
+    res = run_rewind(fwd, use_icp=True)
+    assert res.success, (res.failed, res.final_error_m, res.collisions)
+    assert res.final_error_m <= 0.3 and res.collisions == 0
+    assert res.deviation_m <= 0.07  # on the first pass's path all the way
+    [cut] = res.shortcuts
+    # near the route's end (its first waypoints: the first gets no cloud before the next)
+    assert cut["from_waypoint"] <= 5 and 15.0 <= cut["loop_m"] <= 22.0
+    assert cut["skipped"] >= 15 and cut["fitness"] >= 0.8 and cut["drift_m"] <= 0.6
+    step = next(s for s in res.report if s["kind"] == "shortcut")
+    assert step["accepted"] and not step["partial"]
+    # the loop driven instead: home as well, but later
+    cfg = AriadneConfig()
+    cfg.rewind.shortcuts = False
+    full = run_rewind(fwd, use_icp=True, config=cfg)
+    assert full.success and not full.shortcuts
+    assert full.steps >= res.steps + cut["skipped"]
+    assert res.rewind_time_s <= full.rewind_time_s - 30.0  # 20 m at 0.4 m/s + two turns
