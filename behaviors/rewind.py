@@ -21,6 +21,11 @@ class RewindParams(BehaviourParams):
     use_icp: bool | None = Field(
         None, description="correct each step by ICP (default rewind.use_icp); off = odometry only"
     )
+    shortcuts: bool | None = Field(
+        None,
+        description="skip the recording's loops where an alignment verifies the place"
+        " (default rewind.shortcuts); off = retrace every pass, as the paper's rewind",
+    )
     stuck_timeout_s: float = Field(
         30.0, gt=0, description="FAILURE when commanded to move but odometry moved < 5 cm, s"
     )
@@ -36,6 +41,9 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
     The rewinder subsamples the keyframe trajectory (1 m / 10 deg), drives backwards to
     each pose in reverse order and corrects the odometry by aligning the current cloud with
     the one recorded there (homing paper III-C, eq. 2); home within ``rewind.d_max_m``.
+    Where the recording loops back on itself (an exploration's back-and-forth) and the
+    current cloud also aligns with a later waypoint's, verified, it skips the loop
+    (``shortcuts``; `planning.rewind.TrajectoryRewinder`).
 
     Every command passes the rewinder's local safety layer (`planning.safety`): the
     current scan and depth clouds, the physical footprint, ICP corrections limited to what
@@ -116,8 +124,13 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
                 progress.keyframe_ids = [int(k.id) for k in keyframes if k.id < PATH_ID0]
         keyframes = self._remaining(list(keyframes))
         rewind_cfg = cfg.rewind
-        if p.use_icp is not None and p.use_icp != rewind_cfg.use_icp:
-            rewind_cfg = rewind_cfg.model_copy(update={"use_icp": p.use_icp})
+        overrides = {
+            k: v
+            for k, v in (("use_icp", p.use_icp), ("shortcuts", p.shortcuts))
+            if v is not None and v != getattr(rewind_cfg, k)
+        }
+        if overrides:
+            rewind_cfg = rewind_cfg.model_copy(update=overrides)
         self._rewinder = TrajectoryRewinder(
             keyframes,
             rewind_cfg,
