@@ -694,20 +694,31 @@ def drifted(route: list[Pose2], start: int, drift_m: float) -> list[Pose2]:
     return out
 
 
-def rewind_u(drift_m: float, shortcuts: bool = True):
-    """Rewind the U route recorded with ``drift_m`` of odometry drift over B and C; returns
-    the rewinder, the robot and the true pose at each shortcut step's stamp."""
+def rewind_u(drift_m: float, shortcuts: bool = True, lidar_only: bool = False):
+    """Rewind the U route recorded with ``drift_m`` of odometry drift over B and C (depth
+    clouds, or a 360 degree lidar alone); returns the rewinder, the robot, the route and the
+    true pose at each shortcut step's stamp."""
     rng = np.random.default_rng(11)
     world = l_world(rng)
     route, b0 = u_route()
     odom = drifted(route, b0, drift_m)
     sensor = FakeRobot(world, route[0], rng)
-    kfs = [
-        Keyframe(i, o, sensor.cloud(p)) for i, (p, o) in enumerate(zip(route, odom, strict=True))
-    ]
-    robot = FakeRobot(world, route[-1], np.random.default_rng(12))
+    if lidar_only:
+        kfs: list[Keyframe] = [
+            ScanKeyframe(i, o, np.zeros((0, 3)), fake_scan(world, p, rng))
+            for i, (p, o) in enumerate(zip(route, odom, strict=True))
+        ]
+        robot: FakeRobot = LidarOnlyRobot(world, route[-1], np.random.default_rng(12))
+        cfg = RewindConfig(shortcuts=shortcuts, scan_only=True, scan_height_m=SCAN_HEIGHT_M)
+        rw = TrajectoryRewinder(kfs, cfg, RegistrationConfig(), ControllerConfig(), None)
+    else:
+        kfs = [
+            Keyframe(i, o, sensor.cloud(p))
+            for i, (p, o) in enumerate(zip(route, odom, strict=True))
+        ]
+        robot = FakeRobot(world, route[-1], np.random.default_rng(12))
+        rw = make_cfg(kfs, shortcuts=shortcuts)
     robot.odom = odom[-1]
-    rw = make_cfg(kfs, shortcuts=shortcuts)
     truth_at: dict[float, Pose2] = {}
     while not (rw.done or rw.failed) and robot.t < 300.0:
         obs = robot.read()
@@ -754,3 +765,14 @@ def test_a_shortcut_is_not_taken_where_odometry_drifted_too_far_to_verify_it() -
     for step, true in zip([s for s in rw.report if s.kind == "shortcut"], at, strict=True):
         assert step.corrected.distance_to(true) <= 0.1
     assert rw.summary()["shortcut_tries"] >= 3
+
+
+def test_a_lidar_only_rewind_skips_the_loop_on_its_scans() -> None:
+    """No depth cameras: the shortcut is verified on the 360 degree scans alone, as every
+    waypoint's alignment is (``scan_only``)."""
+    rw, robot, route, at = rewind_u(0.3, lidar_only=True)
+    assert rw.done and rw.failed is None
+    assert robot.true.distance_to(route[0]) <= rw.config.d_max_m
+    assert len(rw.shortcuts) == 1 and rw.shortcuts[0].loop_m >= 9.0
+    step = next(s for s in rw.report if s.kind == "shortcut")
+    assert step.corrected.distance_to(at[0]) <= 0.1
