@@ -296,6 +296,277 @@ def _overlay_columns(data, cols, res, step, x0, y0, off_x, off_y, reach):  # typ
     return out
 
 
+# --- the band-only map's own voxels ------------------------------------------------------
+#: OctoMap's key offset (``tree_max_val`` of its 16-bit keys): key = floor(coord / res) + this
+_KEY_OFFSET = 32768
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _key_of(c, inv_res):  # type: ignore[no-untyped-def]
+    """OctoMap's ``coordToKey`` of one float32 coordinate (taken as double)."""
+    return np.int64(math.floor(inv_res * np.float64(c))) + _KEY_OFFSET
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _key_ok(k):  # type: ignore[no-untyped-def]
+    """``coordToKeyChecked``'s range test of a key."""
+    return 0 <= k < 2 * _KEY_OFFSET
+
+
+@njit(cache=True, nogil=True)
+def _grow(buf, need):  # type: ignore[no-untyped-def]
+    """``buf`` (K, 3) with room for ``need`` rows (doubled, rows kept)."""
+    if need <= buf.shape[0]:
+        return buf
+    out = np.empty((max(need, 2 * buf.shape[0]), 3), dtype=np.int64)
+    out[: buf.shape[0]] = buf
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _ray_keys(ox, oy, oz, ex, ey, ez, res, inv_res, out, n):  # type: ignore[no-untyped-def]
+    """OctoMap 1.10's ``computeRayKeys(origin, end, ray)`` (OcTreeBaseImpl.hxx) with the same
+    float operations: float32 points and direction, double voxel borders and steps.
+
+    Appends the keys of the voxels the ray passes (the origin's first, the end's not) to
+    ``out`` from row ``n``; returns ``(out, rows)`` (``out`` grown if needed). Nothing is
+    appended when either end is out of the tree's range or both share a voxel (OctoMap's
+    early returns)."""
+    k0x, k0y, k0z = _key_of(ox, inv_res), _key_of(oy, inv_res), _key_of(oz, inv_res)
+    k1x, k1y, k1z = _key_of(ex, inv_res), _key_of(ey, inv_res), _key_of(ez, inv_res)
+    if not (
+        _key_ok(k0x) and _key_ok(k0y) and _key_ok(k0z)
+        and _key_ok(k1x) and _key_ok(k1y) and _key_ok(k1z)
+    ):  # fmt: skip
+        return out, n
+    if k0x == k1x and k0y == k1y and k0z == k1z:
+        return out, n
+    # a ray steps once per voxel border it crosses, and may overshoot by one at the end
+    out = _grow(out, n + abs(k1x - k0x) + abs(k1y - k0y) + abs(k1z - k0z) + 4)
+    out[n, 0], out[n, 1], out[n, 2] = k0x, k0y, k0z
+    n += 1
+    dx, dy, dz = ex - ox, ey - oy, ez - oz  # float32
+    # Vector3::norm(): the float sum of the float squares, its square root in double
+    length = np.float32(math.sqrt(np.float64(dx * dx + dy * dy + dz * dz)))
+    dx, dy, dz = dx / length, dy / length, dz / length  # float32 (operator/=)
+    big = np.finfo(np.float64).max
+    sx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
+    sy = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
+    sz = 1 if dz > 0.0 else (-1 if dz < 0.0 else 0)
+    # the corner of the voxel in the ray's direction: keyToCoord + (float)(step * res / 2)
+    tx = dtx = ty = dty = tz = dtz = big
+    if sx != 0:
+        b = (np.float64(k0x - _KEY_OFFSET) + 0.5) * res + np.float64(np.float32(sx * res * 0.5))
+        tx = (b - np.float64(ox)) / np.float64(dx)
+        dtx = res / np.float64(abs(dx))
+    if sy != 0:
+        b = (np.float64(k0y - _KEY_OFFSET) + 0.5) * res + np.float64(np.float32(sy * res * 0.5))
+        ty = (b - np.float64(oy)) / np.float64(dy)
+        dty = res / np.float64(abs(dy))
+    if sz != 0:
+        b = (np.float64(k0z - _KEY_OFFSET) + 0.5) * res + np.float64(np.float32(sz * res * 0.5))
+        tz = (b - np.float64(oz)) / np.float64(dz)
+        dtz = res / np.float64(abs(dz))
+    kx, ky, kz = k0x, k0y, k0z
+    length64 = np.float64(length)
+    while True:
+        if tx < ty:
+            dim = 0 if tx < tz else 2
+        else:
+            dim = 1 if ty < tz else 2
+        if dim == 0:
+            kx += sx
+            tx += dtx
+        elif dim == 1:
+            ky += sy
+            ty += dty
+        else:
+            kz += sz
+            tz += dtz
+        if kx == k1x and ky == k1y and kz == k1z:
+            break
+        if min(min(tx, ty), tz) > length64:
+            break
+        if n >= out.shape[0]:
+            out = _grow(out, n + 16)
+        out[n, 0], out[n, 1], out[n, 2] = kx, ky, kz
+        n += 1
+    return out, n
+
+
+@njit(cache=True, nogil=True)
+def _cloud_update_keys(points, origin, res, max_range):  # type: ignore[no-untyped-def]
+    """``(free (F, 3), occupied (M, 3))`` voxel keys of OctoMap 1.10's ``computeUpdate`` for
+    the (N, 3) float32 ``points`` seen from the float32 ``origin`` with ``maxrange``
+    ``max_range`` (double; < 0: none), repeats and overlaps included (the caller makes
+    them sets, occupied first): a beam within range frees its voxels and hits its end's;
+    a longer one frees the voxels up to ``max_range`` along it."""
+    inv_res = 1.0 / res
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    free = np.empty((max(64, points.shape[0] * 48), 3), dtype=np.int64)
+    occ = np.empty((points.shape[0], 3), dtype=np.int64)
+    nf = 0
+    no = 0
+    fr = np.float32(max_range)
+    for i in range(points.shape[0]):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        dx, dy, dz = px - ox, py - oy, pz - oz
+        norm = math.sqrt(np.float64(dx * dx + dy * dy + dz * dz))
+        if max_range < 0.0 or norm <= max_range:
+            free, nf = _ray_keys(ox, oy, oz, px, py, pz, res, inv_res, free, nf)
+            kx, ky, kz = _key_of(px, inv_res), _key_of(py, inv_res), _key_of(pz, inv_res)
+            if _key_ok(kx) and _key_ok(ky) and _key_ok(kz):
+                occ[no, 0], occ[no, 1], occ[no, 2] = kx, ky, kz
+                no += 1
+        else:  # Vector3::normalized(): divided by (float) norm(), then scaled by (float)range
+            if norm > 0.0:
+                n32 = np.float32(norm)
+                dx, dy, dz = dx / n32, dy / n32, dz / n32
+            free, nf = _ray_keys(
+                ox, oy, oz, ox + dx * fr, oy + dy * fr, oz + dz * fr, res, inv_res, free, nf
+            )
+    return free[:nf], occ[:no]
+
+
+@njit(cache=True, nogil=True)
+def _apply_update(logodds, mark, lo, stamp, free, occ, miss, hit, lmin, lmax):  # type: ignore[no-untyped-def]
+    """OctoMap's ``insertPointCloud`` update of the dense float32 log-odds block ``logodds``
+    (NaN: unknown; voxel key - ``lo`` indexes it): every voxel of ``free`` not in ``occ``
+    once by ``miss``, every voxel of ``occ`` once by ``hit`` (a new voxel starts at 0),
+    clamped to ``[lmin, lmax]`` after each addition (``updateNodeLogOdds``; its early
+    return for a voxel already at the clamp leaves the same value). ``mark`` (same shape,
+    below ``3 * stamp + 1`` before the call) makes the key lists sets."""
+    occ_mark = 3 * stamp + 1
+    free_mark = occ_mark + 1
+    done_mark = occ_mark + 2
+    x0, y0, z0 = lo[0], lo[1], lo[2]
+    for i in range(occ.shape[0]):
+        mark[occ[i, 0] - x0, occ[i, 1] - y0, occ[i, 2] - z0] = occ_mark
+    for i in range(free.shape[0]):
+        a, b, c = free[i, 0] - x0, free[i, 1] - y0, free[i, 2] - z0
+        if mark[a, b, c] >= occ_mark:  # occupied wins (computeUpdate), or done already
+            continue
+        mark[a, b, c] = free_mark
+        v = logodds[a, b, c]
+        v = (np.float32(0.0) if np.isnan(v) else v) + miss
+        logodds[a, b, c] = lmin if v < lmin else (lmax if v > lmax else v)
+    for i in range(occ.shape[0]):
+        a, b, c = occ[i, 0] - x0, occ[i, 1] - y0, occ[i, 2] - z0
+        if mark[a, b, c] != occ_mark:
+            continue
+        mark[a, b, c] = done_mark
+        v = logodds[a, b, c]
+        v = (np.float32(0.0) if np.isnan(v) else v) + hit
+        logodds[a, b, c] = lmin if v < lmin else (lmax if v > lmax else v)
+
+
+@njit(cache=True, nogil=True)
+def _labels_at(logodds, lo, points, inv_res, threshold):  # type: ignore[no-untyped-def]
+    """(N,) int32 labels of the voxels holding the (N, 3) float32 ``points`` (pyoctomap's
+    ``getLabels``: 1 occupied, log-odds >= ``threshold``; 0 free; -1 unknown)."""
+    out = np.full(points.shape[0], -1, dtype=np.int32)
+    nx, ny, nz = logodds.shape
+    for i in range(points.shape[0]):
+        a = _key_of(points[i, 0], inv_res) - lo[0]
+        b = _key_of(points[i, 1], inv_res) - lo[1]
+        c = _key_of(points[i, 2], inv_res) - lo[2]
+        if 0 <= a < nx and 0 <= b < ny and 0 <= c < nz:
+            v = logodds[a, b, c]
+            if not np.isnan(v):
+                out[i] = 1 if v >= threshold else 0
+    return out
+
+
+class BandVoxels:
+    """The voxels of a band-only OctoMap (`OctoMap3D` ``band_only``) in a dense block of
+    float32 log-odds, updated exactly as OctoMap 1.10's ``insertPointCloud`` updates its
+    leaves (``lazy_eval``: no pruning, so every voxel is a leaf of its own).
+
+    A band-only map holds a few voxel layers (the rays end one layer above the band), so a
+    dense block over the explored area is small (``8 B`` a voxel with its set marks: an
+    office's 40 m x 30 m, 8 layers, ~8 MB) and a voxel is an index, not a walk down a
+    16-level tree: a keyframe's update takes a fraction of OctoMap's, and the band's
+    labels are read without pyoctomap's per-point Python loop.
+
+    :param resolution_m: voxel size, m.
+    :param prob_hit, prob_miss, clamp_min, clamp_max: as OctoMap's setters take them.
+    """
+
+    #: voxels added around the block when it grows (x, y; z), so growth is rare
+    _MARGIN = (64, 2)
+
+    def __init__(
+        self,
+        resolution_m: float,
+        prob_hit: float,
+        prob_miss: float,
+        clamp_min: float,
+        clamp_max: float,
+    ) -> None:
+        self.resolution_m = float(resolution_m)
+
+        def logodds(p: float) -> np.float32:  # octomap::logodds: (float) log(p / (1 - p))
+            return np.float32(math.log(p / (1.0 - p)))
+
+        self._hit, self._miss = logodds(prob_hit), logodds(prob_miss)
+        self._lmin, self._lmax = logodds(clamp_min), logodds(clamp_max)
+        self._lo = np.zeros(3, dtype=np.int64)
+        #: (X, Y, Z) log-odds of the voxels with keys ``lo + index`` (NaN: unknown)
+        self.logodds: NDArray[np.float32] = np.full((0, 0, 0), np.nan, dtype=np.float32)
+        self._mark: NDArray[np.int32] = np.zeros((0, 0, 0), dtype=np.int32)
+        self._stamp = 0
+
+    def _cover(self, kmin: NDArray[np.int64], kmax: NDArray[np.int64]) -> None:
+        """Grow the block to hold keys ``kmin..kmax`` (inclusive, (3,) each)."""
+        shape = np.array(self.logodds.shape, dtype=np.int64)
+        hi = self._lo + shape - 1
+        if shape.all() and (kmin >= self._lo).all() and (kmax <= hi).all():
+            return
+        margin = np.array([self._MARGIN[0], self._MARGIN[0], self._MARGIN[1]])
+        lo = np.minimum(self._lo, kmin - margin) if shape.all() else kmin - margin
+        top = np.maximum(hi, kmax + margin) if shape.all() else kmax + margin
+        new_shape = tuple(int(v) for v in top - lo + 1)
+        logodds = np.full(new_shape, np.nan, dtype=np.float32)
+        mark = np.zeros(new_shape, dtype=np.int32)
+        if shape.all():
+            a = self._lo - lo
+            sl = tuple(slice(int(a[i]), int(a[i] + shape[i])) for i in range(3))
+            logodds[sl] = self.logodds
+            mark[sl] = self._mark
+        self._lo, self.logodds, self._mark = lo, logodds, mark
+
+    def insert(self, points_map: FloatArray, origin: FloatArray, max_range_m: float) -> None:
+        """``insertPointCloud(points, origin, max_range_m, lazy_eval=True)`` as pyoctomap
+        calls it: (N, 3) map-frame points and the origin rounded to float32."""
+        pts = np.ascontiguousarray(points_map, dtype=np.float32)
+        o = np.ascontiguousarray(origin, dtype=np.float32)
+        free, occ = _cloud_update_keys(pts, o, self.resolution_m, float(max_range_m))
+        if free.shape[0] == 0 and occ.shape[0] == 0:
+            return
+        keys = np.vstack([free, occ])
+        self._cover(keys.min(axis=0), keys.max(axis=0))
+        self._stamp += 1
+        _apply_update(
+            self.logodds, self._mark, self._lo, self._stamp, free, occ,
+            self._miss, self._hit, self._lmin, self._lmax,
+        )  # fmt: skip
+
+    def labels(self, points_map: FloatArray) -> NDArray[np.int32]:
+        """(N,) labels of the voxels at (N, 3) map points, as pyoctomap's ``getLabels``:
+        1 occupied (log-odds >= 0, OctoMap's default threshold 0.5), 0 free, -1 unknown."""
+        pts = np.ascontiguousarray(np.atleast_2d(points_map), dtype=np.float32)
+        return _labels_at(self.logodds, self._lo, pts, 1.0 / self.resolution_m, np.float32(0.0))  # type: ignore[no-any-return]
+
+    def known(self) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+        """``(keys (K, 3), log-odds (K,))`` of every voxel the map holds (OctoMap keys)."""
+        idx = np.argwhere(~np.isnan(self.logodds))
+        return idx + self._lo, self.logodds[tuple(idx.T)]
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.logodds.nbytes + self._mark.nbytes)
+
+
 class OctoMap3D:
     """An OctoMap in the map frame with a 2D projection of the robot's height band.
 
@@ -329,23 +600,49 @@ class OctoMap3D:
         normal_radius_m: float = 0.15,
         band_only: bool = False,
     ) -> None:
-        import pyoctomap
-
         self.resolution_m = float(resolution_m)
-        self.tree = pyoctomap.OcTree(self.resolution_m)
-        self.tree.setProbHit(prob_hit)
-        self.tree.setProbMiss(prob_miss)
-        self.tree.setClampingThresMin(clamp_min)
-        self.tree.setClampingThresMax(clamp_max)
+        self.band_only = bool(band_only)
+        self._params = (prob_hit, prob_miss, clamp_min, clamp_max)
+        # band-only: the map's few voxel layers in a dense block, updated as OctoMap does
+        # (`BandVoxels`); else the OctoMap itself
+        self._voxels: BandVoxels | None = None
+        self._tree: Any = None
+        if self.band_only:
+            self._voxels = BandVoxels(self.resolution_m, *self._params)
+        else:
+            self._tree = self._new_tree()
         self.max_range_m = float(max_range_m)
         self.z_min_m, self.z_max_m = float(z_min_m), float(z_max_m)
         self.floor_normal_min_z = float(floor_normal_min_z)
         self.normal_radius_m = float(normal_radius_m)
-        self.band_only = bool(band_only)
         # in-band voxels believed occupied, (M, 3) voxel indices
         self._band = np.zeros((0, 3), dtype=np.int64)
         self._dirty_inner = False
         self.clouds_inserted = 0
+
+    def _new_tree(self) -> Any:
+        import pyoctomap
+
+        tree = pyoctomap.OcTree(self.resolution_m)
+        prob_hit, prob_miss, clamp_min, clamp_max = self._params
+        tree.setProbHit(prob_hit)
+        tree.setProbMiss(prob_miss)
+        tree.setClampingThresMin(clamp_min)
+        tree.setClampingThresMax(clamp_max)
+        return tree
+
+    @property
+    def tree(self) -> Any:
+        """The ``pyoctomap.OcTree``; of a band-only map, one built from its voxels (their
+        log-odds as leaves: the tree OctoMap's own insertions would have made)."""
+        if self._voxels is None:
+            return self._tree
+        tree = self._new_tree()
+        keys, values = self._voxels.known()
+        centres = (keys - _KEY_OFFSET + 0.5) * self.resolution_m
+        for c, v in zip(centres, values, strict=True):
+            tree.updateNode(c, float(v), True)  # a new leaf at 0 plus v (within the clamps)
+        return tree
 
     @classmethod
     def from_config(cls, mapping: MappingConfig) -> OctoMap3D:
@@ -389,11 +686,14 @@ class OctoMap3D:
         origin = np.array([T_map_base.x, T_map_base.y, sensor_height_m])
         if self.band_only:
             pm = self._cut_above_band(pm, origin)
-        # lazy: inner nodes are refreshed in :meth:`update_inner` (leaf queries do not need them)
-        self.tree.insertPointCloud(
-            pm, origin, max_range=self.max_range_m + self.resolution_m, lazy_eval=True
-        )
-        self._dirty_inner = True
+        max_range = self.max_range_m + self.resolution_m
+        if self._voxels is not None:
+            self._voxels.insert(pm, origin, max_range)
+        else:
+            # lazy: inner nodes are refreshed in :meth:`update_inner` (leaf queries do not
+            # need them)
+            self._tree.insertPointCloud(pm, origin, max_range=max_range, lazy_eval=True)
+            self._dirty_inner = True
         self.clouds_inserted += 1
         self._update_projection(pm, origin)
         return int(pm.shape[0])
@@ -438,13 +738,13 @@ class OctoMap3D:
         cand = unique_rows(np.vstack([cur, old[inside]]))
         if cand.shape[0] == 0:
             return
-        labels = self.tree.getLabels(np.ascontiguousarray((cand + 0.5) * res))
+        labels = self.is_occupied((cand + 0.5) * res)
         self._band = np.vstack([old[~inside], cand[np.asarray(labels) == 1]])
 
     def update_inner(self) -> None:
         """Refresh the inner nodes after lazy insertions (before writing or pruning)."""
         if self._dirty_inner:
-            self.tree.updateInnerOccupancy()
+            self._tree.updateInnerOccupancy()
             self._dirty_inner = False
 
     def obstacle_cells_xy(self) -> FloatArray:
@@ -470,9 +770,10 @@ class OctoMap3D:
 
     def is_occupied(self, xyz: FloatArray) -> np.ndarray:
         """(N,) int labels of the voxels at (N, 3) map points: 1 occupied, 0 free, -1 unknown."""
-        labels: NDArray[Any] = self.tree.getLabels(
-            np.ascontiguousarray(np.atleast_2d(xyz), dtype=np.float64)
-        )
+        pts = np.ascontiguousarray(np.atleast_2d(xyz), dtype=np.float64)
+        if self._voxels is not None:
+            return self._voxels.labels(pts)
+        labels: NDArray[Any] = self._tree.getLabels(pts)
         return labels
 
     def overlay(self, grid: GridMap) -> GridMap:
@@ -507,9 +808,16 @@ class OctoMap3D:
         return GridMap(data, grid.resolution_m, grid.origin_xy)
 
     def memory_bytes(self) -> int:
-        return int(self.tree.memoryUsage())
+        if self._voxels is not None:
+            return self._voxels.nbytes
+        return int(self._tree.memoryUsage())
 
     def write(self, path: str | Path) -> None:
         """Write the tree as an OctoMap binary ``.bt`` file."""
+        if self._voxels is not None:
+            tree = self.tree
+            tree.updateInnerOccupancy()
+            tree.writeBinary(str(path).encode())
+            return
         self.update_inner()
-        self.tree.writeBinary(str(path).encode())
+        self._tree.writeBinary(str(path).encode())
