@@ -396,11 +396,11 @@ def _ray_keys(ox, oy, oz, ex, ey, ez, res, inv_res, out, n):  # type: ignore[no-
 
 @njit(cache=True, nogil=True)
 def _cloud_update_keys(points, origin, res, max_range):  # type: ignore[no-untyped-def]
-    """``(free (F, 3), occupied (M, 3))`` voxel keys of OctoMap 1.10's ``computeUpdate`` for
+    """``(free (F, 3), occupied (M, 3), kmin (3,), kmax (3,))`` voxel keys of OctoMap 1.10's ``computeUpdate`` for
     the (N, 3) float32 ``points`` seen from the float32 ``origin`` with ``maxrange``
     ``max_range`` (double; < 0: none), repeats and overlaps included (the caller makes
-    them sets, occupied first): a beam within range frees its voxels and hits its end's;
-    a longer one frees the voxels up to ``max_range`` along it."""
+    them sets, occupied first), and their bounding box: a beam within range frees its
+    voxels and hits its end's; a longer one frees the voxels up to ``max_range`` along it."""
     inv_res = 1.0 / res
     ox, oy, oz = origin[0], origin[1], origin[2]
     free = np.empty((max(64, points.shape[0] * 48), 3), dtype=np.int64)
@@ -425,7 +425,18 @@ def _cloud_update_keys(points, origin, res, max_range):  # type: ignore[no-untyp
             free, nf = _ray_keys(
                 ox, oy, oz, ox + dx * fr, oy + dy * fr, oz + dz * fr, res, inv_res, free, nf
             )
-    return free[:nf], occ[:no]
+    # the keys' bounding box (the block must cover it before the update)
+    kmin = np.full(3, 2 * _KEY_OFFSET, dtype=np.int64)
+    kmax = np.full(3, -1, dtype=np.int64)
+    for keys, m in ((free, nf), (occ, no)):
+        for i in range(m):
+            for j in range(3):
+                k = keys[i, j]
+                if k < kmin[j]:
+                    kmin[j] = k
+                if k > kmax[j]:
+                    kmax[j] = k
+    return free[:nf], occ[:no], kmin, kmax
 
 
 @njit(cache=True, nogil=True)
@@ -477,6 +488,83 @@ def _labels_at(logodds, lo, points, inv_res, threshold):  # type: ignore[no-unty
     return out
 
 
+@njit(cache=True, nogil=True)
+def _reproject_band(points, ox, oy, old, res, z_min, z_max, logodds, lo):  # type: ignore[no-untyped-def]
+    """`OctoMap3D._update_projection` of a band-only map in one pass, the same rows in the
+    same order: the band ``old`` (M, 3) voxel indices without those inside the box of the
+    (N, 3) ``points`` and the origin ``(ox, oy)`` (one voxel around), then, sorted as
+    `unique_rows` sorts, the voxels of the in-band points and of those dropped that the
+    block (`BandVoxels`) holds occupied."""
+    n = points.shape[0]
+    bx0, by0 = ox, oy
+    bx1, by1 = ox, oy
+    px0, py0 = np.inf, np.inf
+    px1, py1 = -np.inf, -np.inf
+    for i in range(n):  # np.minimum(points.min(axis=0), origin) - res, as numpy does it
+        px0 = min(px0, points[i, 0])
+        py0 = min(py0, points[i, 1])
+        px1 = max(px1, points[i, 0])
+        py1 = max(py1, points[i, 1])
+    bx0, by0 = min(px0, ox) - res, min(py0, oy) - res
+    bx1, by1 = max(px1, ox) + res, max(py1, oy) + res
+    cand = np.empty((n + old.shape[0], 3), dtype=np.int64)
+    m = 0
+    for i in range(n):
+        z = points[i, 2]
+        if z >= z_min and z <= z_max:
+            for j in range(3):
+                cand[m, j] = np.int64(np.floor(points[i, j] / res))
+            m += 1
+    inside = np.zeros(old.shape[0], dtype=np.bool_)
+    for i in range(old.shape[0]):
+        cx = (old[i, 0] + 0.5) * res
+        cy = (old[i, 1] + 0.5) * res
+        if cx >= bx0 and cy >= by0 and cx <= bx1 and cy <= by1:
+            inside[i] = True
+            cand[m] = old[i]
+            m += 1
+    if m == 0:
+        return old
+    # unique_rows: one int64 key per row, sorted
+    kmin = cand[0].copy()
+    kmax = cand[0].copy()
+    for i in range(1, m):
+        for j in range(3):
+            kmin[j] = min(kmin[j], cand[i, j])
+            kmax[j] = max(kmax[j], cand[i, j])
+    span = kmax - kmin + 1
+    key = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        key[i] = ((cand[i, 0] - kmin[0]) * span[1] + (cand[i, 1] - kmin[1])) * span[2] + (
+            cand[i, 2] - kmin[2]
+        )
+    order = np.argsort(key)
+    out = np.empty((old.shape[0] + m, 3), dtype=np.int64)
+    k = 0
+    for i in range(old.shape[0]):
+        if not inside[i]:
+            out[k] = old[i]
+            k += 1
+    inv_res = 1.0 / res
+    nx, ny, nz = logodds.shape
+    last = -1
+    for t in range(m):
+        i = order[t]
+        if t > 0 and key[i] == last:
+            continue
+        last = key[i]
+        # the voxel's label at its centre, as getLabels reads it (float32 coordinates)
+        a = _key_of(np.float32((cand[i, 0] + 0.5) * res), inv_res) - lo[0]
+        b = _key_of(np.float32((cand[i, 1] + 0.5) * res), inv_res) - lo[1]
+        c = _key_of(np.float32((cand[i, 2] + 0.5) * res), inv_res) - lo[2]
+        if 0 <= a < nx and 0 <= b < ny and 0 <= c < nz:
+            v = logodds[a, b, c]
+            if not np.isnan(v) and v >= 0.0:
+                out[k] = cand[i]
+                k += 1
+    return out[:k].copy()
+
+
 class BandVoxels:
     """The voxels of a band-only OctoMap (`OctoMap3D` ``band_only``) in a dense block of
     float32 log-odds, updated exactly as OctoMap 1.10's ``insertPointCloud`` updates its
@@ -510,7 +598,8 @@ class BandVoxels:
 
         self._hit, self._miss = logodds(prob_hit), logodds(prob_miss)
         self._lmin, self._lmax = logodds(clamp_min), logodds(clamp_max)
-        self._lo = np.zeros(3, dtype=np.int64)
+        #: OctoMap key of the block's voxel (0, 0, 0)
+        self.lo = np.zeros(3, dtype=np.int64)
         #: (X, Y, Z) log-odds of the voxels with keys ``lo + index`` (NaN: unknown)
         self.logodds: NDArray[np.float32] = np.full((0, 0, 0), np.nan, dtype=np.float32)
         self._mark: NDArray[np.int32] = np.zeros((0, 0, 0), dtype=np.int32)
@@ -518,36 +607,36 @@ class BandVoxels:
 
     def _cover(self, kmin: NDArray[np.int64], kmax: NDArray[np.int64]) -> None:
         """Grow the block to hold keys ``kmin..kmax`` (inclusive, (3,) each)."""
-        shape = np.array(self.logodds.shape, dtype=np.int64)
-        hi = self._lo + shape - 1
-        if shape.all() and (kmin >= self._lo).all() and (kmax <= hi).all():
-            return
+        lo0, sh = self.lo, self.logodds.shape
+        if all(lo0[i] <= kmin[i] and kmax[i] < lo0[i] + sh[i] for i in range(3)):
+            return  # (the common case, in plain Python: cheaper than numpy's reductions)
+        shape = np.array(sh, dtype=np.int64)
+        hi = self.lo + shape - 1
         margin = np.array([self._MARGIN[0], self._MARGIN[0], self._MARGIN[1]])
-        lo = np.minimum(self._lo, kmin - margin) if shape.all() else kmin - margin
+        lo = np.minimum(self.lo, kmin - margin) if shape.all() else kmin - margin
         top = np.maximum(hi, kmax + margin) if shape.all() else kmax + margin
         new_shape = tuple(int(v) for v in top - lo + 1)
         logodds = np.full(new_shape, np.nan, dtype=np.float32)
         mark = np.zeros(new_shape, dtype=np.int32)
         if shape.all():
-            a = self._lo - lo
+            a = self.lo - lo
             sl = tuple(slice(int(a[i]), int(a[i] + shape[i])) for i in range(3))
             logodds[sl] = self.logodds
             mark[sl] = self._mark
-        self._lo, self.logodds, self._mark = lo, logodds, mark
+        self.lo, self.logodds, self._mark = lo, logodds, mark
 
     def insert(self, points_map: FloatArray, origin: FloatArray, max_range_m: float) -> None:
         """``insertPointCloud(points, origin, max_range_m, lazy_eval=True)`` as pyoctomap
         calls it: (N, 3) map-frame points and the origin rounded to float32."""
         pts = np.ascontiguousarray(points_map, dtype=np.float32)
         o = np.ascontiguousarray(origin, dtype=np.float32)
-        free, occ = _cloud_update_keys(pts, o, self.resolution_m, float(max_range_m))
+        free, occ, kmin, kmax = _cloud_update_keys(pts, o, self.resolution_m, float(max_range_m))
         if free.shape[0] == 0 and occ.shape[0] == 0:
             return
-        keys = np.vstack([free, occ])
-        self._cover(keys.min(axis=0), keys.max(axis=0))
+        self._cover(kmin, kmax)
         self._stamp += 1
         _apply_update(
-            self.logodds, self._mark, self._lo, self._stamp, free, occ,
+            self.logodds, self._mark, self.lo, self._stamp, free, occ,
             self._miss, self._hit, self._lmin, self._lmax,
         )  # fmt: skip
 
@@ -555,12 +644,12 @@ class BandVoxels:
         """(N,) labels of the voxels at (N, 3) map points, as pyoctomap's ``getLabels``:
         1 occupied (log-odds >= 0, OctoMap's default threshold 0.5), 0 free, -1 unknown."""
         pts = np.ascontiguousarray(np.atleast_2d(points_map), dtype=np.float32)
-        return _labels_at(self.logodds, self._lo, pts, 1.0 / self.resolution_m, np.float32(0.0))  # type: ignore[no-any-return]
+        return _labels_at(self.logodds, self.lo, pts, 1.0 / self.resolution_m, np.float32(0.0))  # type: ignore[no-any-return]
 
     def known(self) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
         """``(keys (K, 3), log-odds (K,))`` of every voxel the map holds (OctoMap keys)."""
         idx = np.argwhere(~np.isnan(self.logodds))
-        return idx + self._lo, self.logodds[tuple(idx.T)]
+        return idx + self.lo, self.logodds[tuple(idx.T)]
 
     @property
     def nbytes(self) -> int:
@@ -726,6 +815,13 @@ class OctoMap3D:
 
     def _update_projection(self, points_map: FloatArray, origin: FloatArray) -> None:
         res = self.resolution_m
+        if self._voxels is not None:  # the same in one compiled pass
+            v = self._voxels
+            self._band = _reproject_band(
+                np.ascontiguousarray(points_map), float(origin[0]), float(origin[1]),
+                self._band, res, self.z_min_m, self.z_max_m, v.logodds, v.lo,
+            )  # fmt: skip
+            return
         band = (points_map[:, 2] >= self.z_min_m) & (points_map[:, 2] <= self.z_max_m)
         cur = self._voxel(points_map[band])
         old = self._band
