@@ -301,25 +301,26 @@ def _overlay_columns(data, cols, res, step, x0, y0, off_x, off_y, reach):  # typ
 _KEY_OFFSET = 32768
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _key_of(c, inv_res):  # type: ignore[no-untyped-def]
     """OctoMap's ``coordToKey`` of one float32 coordinate (taken as double)."""
     return np.int64(math.floor(inv_res * np.float64(c))) + _KEY_OFFSET
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _key_ok(k):  # type: ignore[no-untyped-def]
     """``coordToKeyChecked``'s range test of a key."""
     return 0 <= k < 2 * _KEY_OFFSET
 
 
 @njit(cache=True, nogil=True)
-def _grow(buf, need):  # type: ignore[no-untyped-def]
-    """``buf`` (K, 3) with room for ``need`` rows (doubled, rows kept)."""
-    if need <= buf.shape[0]:
-        return buf
-    out = np.empty((max(need, 2 * buf.shape[0]), 3), dtype=np.int64)
-    out[: buf.shape[0]] = buf
+def _grown(buf, rows):  # type: ignore[no-untyped-def]
+    """A copy of ``buf`` (K, 3) with room for ``rows`` rows (explicit loops: numba compiles
+    them in a fraction of the time a slice assignment takes)."""
+    out = np.empty((rows, 3), dtype=np.int64)
+    for i in range(buf.shape[0]):
+        for j in range(3):
+            out[i, j] = buf[i, j]
     return out
 
 
@@ -328,28 +329,28 @@ def _ray_keys(ox, oy, oz, ex, ey, ez, res, inv_res, out, n):  # type: ignore[no-
     """OctoMap 1.10's ``computeRayKeys(origin, end, ray)`` (OcTreeBaseImpl.hxx) with the same
     float operations: float32 points and direction, double voxel borders and steps.
 
-    Appends the keys of the voxels the ray passes (the origin's first, the end's not) to
-    ``out`` from row ``n``; returns ``(out, rows)`` (``out`` grown if needed). Nothing is
-    appended when either end is out of the tree's range or both share a voxel (OctoMap's
-    early returns)."""
+    Writes the keys of the voxels the ray passes (the origin's first, the end's not) to
+    ``out`` from row ``n``; returns the new row count, or -1 when ``out`` has no room for
+    them (the caller grows it and casts the ray again). Nothing is written when either end
+    is out of the tree's range or both share a voxel (OctoMap's early returns)."""
     k0x, k0y, k0z = _key_of(ox, inv_res), _key_of(oy, inv_res), _key_of(oz, inv_res)
     k1x, k1y, k1z = _key_of(ex, inv_res), _key_of(ey, inv_res), _key_of(ez, inv_res)
     if not (
         _key_ok(k0x) and _key_ok(k0y) and _key_ok(k0z)
         and _key_ok(k1x) and _key_ok(k1y) and _key_ok(k1z)
     ):  # fmt: skip
-        return out, n
+        return n
     if k0x == k1x and k0y == k1y and k0z == k1z:
-        return out, n
-    # a ray steps once per voxel border it crosses, and may overshoot by one at the end
-    out = _grow(out, n + abs(k1x - k0x) + abs(k1y - k0y) + abs(k1z - k0z) + 4)
+        return n
+    if n >= out.shape[0]:
+        return -1
     out[n, 0], out[n, 1], out[n, 2] = k0x, k0y, k0z
     n += 1
     dx, dy, dz = ex - ox, ey - oy, ez - oz  # float32
     # Vector3::norm(): the float sum of the float squares, its square root in double
     length = np.float32(math.sqrt(np.float64(dx * dx + dy * dy + dz * dz)))
     dx, dy, dz = dx / length, dy / length, dz / length  # float32 (operator/=)
-    big = np.finfo(np.float64).max
+    big = math.inf  # OctoMap's DBL_MAX: never stepped, never below a finite tMax either
     sx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
     sy = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
     sz = 1 if dz > 0.0 else (-1 if dz < 0.0 else 0)
@@ -388,10 +389,10 @@ def _ray_keys(ox, oy, oz, ex, ey, ez, res, inv_res, out, n):  # type: ignore[no-
         if min(min(tx, ty), tz) > length64:
             break
         if n >= out.shape[0]:
-            out = _grow(out, n + 16)
+            return -1
         out[n, 0], out[n, 1], out[n, 2] = kx, ky, kz
         n += 1
-    return out, n
+    return n
 
 
 @njit(cache=True, nogil=True)
@@ -412,31 +413,41 @@ def _cloud_update_keys(points, origin, res, max_range):  # type: ignore[no-untyp
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         dx, dy, dz = px - ox, py - oy, pz - oz
         norm = math.sqrt(np.float64(dx * dx + dy * dy + dz * dz))
-        if max_range < 0.0 or norm <= max_range:
-            free, nf = _ray_keys(ox, oy, oz, px, py, pz, res, inv_res, free, nf)
+        within = max_range < 0.0 or norm <= max_range
+        if not within:  # Vector3::normalized(): divided by (float) norm(), scaled by (float)range
+            if norm > 0.0:
+                n32 = np.float32(norm)
+                dx, dy, dz = dx / n32, dy / n32, dz / n32
+            px, py, pz = ox + dx * fr, oy + dy * fr, oz + dz * fr
+        while True:  # a ray steps once per voxel border it crosses (a few more at its end)
+            m = _ray_keys(ox, oy, oz, px, py, pz, res, inv_res, free, nf)
+            if m >= 0:
+                nf = m
+                break
+            free = _grown(free, 2 * free.shape[0])
+        if within:
             kx, ky, kz = _key_of(px, inv_res), _key_of(py, inv_res), _key_of(pz, inv_res)
             if _key_ok(kx) and _key_ok(ky) and _key_ok(kz):
                 occ[no, 0], occ[no, 1], occ[no, 2] = kx, ky, kz
                 no += 1
-        else:  # Vector3::normalized(): divided by (float) norm(), then scaled by (float)range
-            if norm > 0.0:
-                n32 = np.float32(norm)
-                dx, dy, dz = dx / n32, dy / n32, dz / n32
-            free, nf = _ray_keys(
-                ox, oy, oz, ox + dx * fr, oy + dy * fr, oz + dz * fr, res, inv_res, free, nf
-            )
     # the keys' bounding box (the block must cover it before the update)
     kmin = np.full(3, 2 * _KEY_OFFSET, dtype=np.int64)
     kmax = np.full(3, -1, dtype=np.int64)
-    for keys, m in ((free, nf), (occ, no)):
-        for i in range(m):
-            for j in range(3):
-                k = keys[i, j]
-                if k < kmin[j]:
-                    kmin[j] = k
-                if k > kmax[j]:
-                    kmax[j] = k
+    _extend_box(free, nf, kmin, kmax)
+    _extend_box(occ, no, kmin, kmax)
     return free[:nf], occ[:no], kmin, kmax
+
+
+@njit(cache=True, nogil=True)
+def _extend_box(keys, m, kmin, kmax):  # type: ignore[no-untyped-def]
+    """Grow the box ``kmin..kmax`` (3,) in place to hold rows ``0..m`` of ``keys``."""
+    for i in range(m):
+        for j in range(3):
+            k = keys[i, j]
+            if k < kmin[j]:
+                kmin[j] = k
+            if k > kmax[j]:
+                kmax[j] = k
 
 
 @njit(cache=True, nogil=True)
@@ -489,22 +500,20 @@ def _labels_at(logodds, lo, points, inv_res, threshold):  # type: ignore[no-unty
 
 
 @njit(cache=True, nogil=True)
-def _reproject_band(points, ox, oy, old, res, z_min, z_max, logodds, lo):  # type: ignore[no-untyped-def]
-    """`OctoMap3D._update_projection` of a band-only map in one pass, the same rows in the
-    same order: the band ``old`` (M, 3) voxel indices without those inside the box of the
-    (N, 3) ``points`` and the origin ``(ox, oy)`` (one voxel around), then, sorted as
-    `unique_rows` sorts, the voxels of the in-band points and of those dropped that the
-    block (`BandVoxels`) holds occupied."""
+def _band_candidates(points, ox, oy, old, res, z_min, z_max):  # type: ignore[no-untyped-def]
+    """``(cand (K, 3), inside (M,))`` of `OctoMap3D._update_projection`, as its numpy
+    operations give them: the voxel indices of the in-band (N, 3) ``points``, then those of
+    the band ``old`` inside the box of the points and the origin ``(ox, oy)`` (one voxel
+    around), and which of ``old`` those are."""
     n = points.shape[0]
-    bx0, by0 = ox, oy
-    bx1, by1 = ox, oy
     px0, py0 = np.inf, np.inf
     px1, py1 = -np.inf, -np.inf
-    for i in range(n):  # np.minimum(points.min(axis=0), origin) - res, as numpy does it
+    for i in range(n):
         px0 = min(px0, points[i, 0])
         py0 = min(py0, points[i, 1])
         px1 = max(px1, points[i, 0])
         py1 = max(py1, points[i, 1])
+    # np.minimum(points.min(axis=0), origin) - res, and the maximum's + res
     bx0, by0 = min(px0, ox) - res, min(py0, oy) - res
     bx1, by1 = max(px1, ox) + res, max(py1, oy) + res
     cand = np.empty((n + old.shape[0], 3), dtype=np.int64)
@@ -521,48 +530,27 @@ def _reproject_band(points, ox, oy, old, res, z_min, z_max, logodds, lo):  # typ
         cy = (old[i, 1] + 0.5) * res
         if cx >= bx0 and cy >= by0 and cx <= bx1 and cy <= by1:
             inside[i] = True
-            cand[m] = old[i]
+            for j in range(3):
+                cand[m, j] = old[i, j]
             m += 1
-    if m == 0:
-        return old
-    # unique_rows: one int64 key per row, sorted
-    kmin = cand[0].copy()
-    kmax = cand[0].copy()
-    for i in range(1, m):
-        for j in range(3):
-            kmin[j] = min(kmin[j], cand[i, j])
-            kmax[j] = max(kmax[j], cand[i, j])
-    span = kmax - kmin + 1
-    key = np.empty(m, dtype=np.int64)
-    for i in range(m):
-        key[i] = ((cand[i, 0] - kmin[0]) * span[1] + (cand[i, 1] - kmin[1])) * span[2] + (
-            cand[i, 2] - kmin[2]
-        )
-    order = np.argsort(key)
-    out = np.empty((old.shape[0] + m, 3), dtype=np.int64)
-    k = 0
-    for i in range(old.shape[0]):
-        if not inside[i]:
-            out[k] = old[i]
-            k += 1
+    return cand[:m], inside
+
+
+@njit(cache=True, nogil=True)
+def _occupied_rows(cand, logodds, lo, res):  # type: ignore[no-untyped-def]
+    """(K,) bool: the voxels ``cand`` (K, 3) that the block (`BandVoxels`) holds occupied,
+    each read at its centre in float32 as pyoctomap's ``getLabels`` reads it."""
     inv_res = 1.0 / res
     nx, ny, nz = logodds.shape
-    last = -1
-    for t in range(m):
-        i = order[t]
-        if t > 0 and key[i] == last:
-            continue
-        last = key[i]
-        # the voxel's label at its centre, as getLabels reads it (float32 coordinates)
+    out = np.zeros(cand.shape[0], dtype=np.bool_)
+    for i in range(cand.shape[0]):
         a = _key_of(np.float32((cand[i, 0] + 0.5) * res), inv_res) - lo[0]
         b = _key_of(np.float32((cand[i, 1] + 0.5) * res), inv_res) - lo[1]
         c = _key_of(np.float32((cand[i, 2] + 0.5) * res), inv_res) - lo[2]
         if 0 <= a < nx and 0 <= b < ny and 0 <= c < nz:
             v = logodds[a, b, c]
-            if not np.isnan(v) and v >= 0.0:
-                out[k] = cand[i]
-                k += 1
-    return out[:k].copy()
+            out[i] = not np.isnan(v) and v >= 0.0
+    return out
 
 
 class BandVoxels:
@@ -815,12 +803,17 @@ class OctoMap3D:
 
     def _update_projection(self, points_map: FloatArray, origin: FloatArray) -> None:
         res = self.resolution_m
-        if self._voxels is not None:  # the same in one compiled pass
-            v = self._voxels
-            self._band = _reproject_band(
+        if self._voxels is not None:  # the same rows, in compiled passes
+            old = self._band
+            cand, inside = _band_candidates(
                 np.ascontiguousarray(points_map), float(origin[0]), float(origin[1]),
-                self._band, res, self.z_min_m, self.z_max_m, v.logodds, v.lo,
+                old, res, self.z_min_m, self.z_max_m,
             )  # fmt: skip
+            if cand.shape[0] == 0:
+                return
+            cand = unique_rows(cand)
+            occ = _occupied_rows(cand, self._voxels.logodds, self._voxels.lo, res)
+            self._band = np.vstack([old[~inside], cand[occ]])
             return
         band = (points_map[:, 2] >= self.z_min_m) & (points_map[:, 2] <= self.z_max_m)
         cur = self._voxel(points_map[band])

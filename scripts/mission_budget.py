@@ -58,6 +58,17 @@ ENTRIES = [
     ("perception.octomap3d", "OctoMap3D.overlay"),
     ("planning.frontiers", "frontier_goals"),
     ("planning.costmap", "ClearanceProbe.from_grid"),
+    ("planning.costmap", "Costmap.from_grid"),
+    ("planning.frontiers", "frontier_mask"),
+    ("planning.frontiers", "reachable_mask"),
+    ("planning.frontiers", "nearest_candidates"),
+    ("planning.frontiers", "score_frontiers"),
+    ("planning.astar", "plan"),
+    ("perception.keyframes", "compact_cloud"),
+    ("perception.keyframes", "write_pcd"),
+    ("perception.occupancy", "OccupancyGrid2D.insert_scan"),
+    ("mission.hardware.sim.robot", "SimRobot.step"),
+    ("behaviors.drive", "drive"),
 ]
 
 
@@ -85,11 +96,15 @@ def _wrap(acc: dict[str, float], module: str, qualname: str) -> None:
             acc[qualname] = acc.get(qualname, 0.0) + _clock() - c0
 
     setattr(owner, name, timed)
-    if module == "behaviors.maps":  # imported by name into the leaves' modules
-        for user in ("behaviors.exploration", "behaviors.homing"):
-            mod = importlib.import_module(user)
-            if getattr(mod, name, None) is fn:
-                setattr(mod, name, timed)
+    # functions imported by name into their users' modules are timed there too
+    users = {
+        "behaviors.maps": ("behaviors.exploration", "behaviors.homing"),
+        "behaviors.drive": ("behaviors.exploration", "behaviors.homing"),
+    }
+    for user in users.get(module, ()):
+        mod = importlib.import_module(user)
+        if getattr(mod, name, None) is fn:
+            setattr(mod, name, timed)
 
 
 def main() -> None:
