@@ -396,15 +396,16 @@ def _ray_keys(ox, oy, oz, ex, ey, ez, res, inv_res, out, n):  # type: ignore[no-
 
 
 @njit(cache=True, nogil=True)
-def _cloud_update_keys(points, origin, res, max_range):  # type: ignore[no-untyped-def]
-    """``(free (F, 3), occupied (M, 3), kmin (3,), kmax (3,))`` voxel keys of OctoMap 1.10's ``computeUpdate`` for
-    the (N, 3) float32 ``points`` seen from the float32 ``origin`` with ``maxrange``
-    ``max_range`` (double; < 0: none), repeats and overlaps included (the caller makes
-    them sets, occupied first), and their bounding box: a beam within range frees its
-    voxels and hits its end's; a longer one frees the voxels up to ``max_range`` along it."""
+def _cloud_update_keys(points, origin, res, max_range, free):  # type: ignore[no-untyped-def]
+    """``(free (F, 3), occupied (M, 3), kmin (3,), kmax (3,), buffer)``: the voxel keys of
+    OctoMap 1.10's ``computeUpdate`` for the (N, 3) float32 ``points`` seen from the
+    float32 ``origin`` with ``maxrange`` ``max_range`` (double; < 0: none), repeats and
+    overlaps included (the caller makes them sets, occupied first), and their bounding box:
+    a beam within range frees its voxels and hits its end's; a longer one frees the voxels
+    up to ``max_range`` along it. ``free`` (K, 3) int64 is the buffer the free keys are
+    written to (grown when short: the one returned; ``free`` rows are a view of it)."""
     inv_res = 1.0 / res
     ox, oy, oz = origin[0], origin[1], origin[2]
-    free = np.empty((max(64, points.shape[0] * 48), 3), dtype=np.int64)
     occ = np.empty((points.shape[0], 3), dtype=np.int64)
     nf = 0
     no = 0
@@ -435,7 +436,7 @@ def _cloud_update_keys(points, origin, res, max_range):  # type: ignore[no-untyp
     kmax = np.full(3, -1, dtype=np.int64)
     _extend_box(free, nf, kmin, kmax)
     _extend_box(occ, no, kmin, kmax)
-    return free[:nf], occ[:no], kmin, kmax
+    return free[:nf], occ[:no], kmin, kmax, free
 
 
 @njit(cache=True, nogil=True)
@@ -592,6 +593,7 @@ class BandVoxels:
         self.logodds: NDArray[np.float32] = np.full((0, 0, 0), np.nan, dtype=np.float32)
         self._mark: NDArray[np.int32] = np.zeros((0, 0, 0), dtype=np.int32)
         self._stamp = 0
+        self._buffer = np.empty((1 << 16, 3), dtype=np.int64)
 
     def _cover(self, kmin: NDArray[np.int64], kmax: NDArray[np.int64]) -> None:
         """Grow the block to hold keys ``kmin..kmax`` (inclusive, (3,) each)."""
@@ -618,7 +620,11 @@ class BandVoxels:
         calls it: (N, 3) map-frame points and the origin rounded to float32."""
         pts = np.ascontiguousarray(points_map, dtype=np.float32)
         o = np.ascontiguousarray(origin, dtype=np.float32)
-        free, occ, kmin, kmax = _cloud_update_keys(pts, o, self.resolution_m, float(max_range_m))
+        # the free keys' buffer is kept between clouds (a fresh one a cloud cost its page
+        # faults: a few MB written once)
+        free, occ, kmin, kmax, self._buffer = _cloud_update_keys(
+            pts, o, self.resolution_m, float(max_range_m), self._buffer
+        )
         if free.shape[0] == 0 and occ.shape[0] == 0:
             return
         self._cover(kmin, kmax)
