@@ -40,3 +40,95 @@ def nearest_distances(points, queries, upper_m):  # type: ignore[no-untyped-def]
                 best = d
         out[k] = math.sqrt(best) if best < ub2 else np.inf
     return out
+
+
+@njit(cache=True, nogil=True)
+def scan_xy(ranges, cos_a, sin_a, range_min, range_max):  # type: ignore[no-untyped-def]
+    """(M, 2) ``LaserScan.points()`` from the ranges and the cosines and sines of the beams'
+    bearings: ``r * cos(a), r * sin(a)`` of the finite ranges in ``[range_min, range_max)``."""
+    n = ranges.shape[0]
+    out = np.empty((n, 2))
+    m = 0
+    for i in range(n):
+        r = ranges[i]
+        if np.isfinite(r) and r >= range_min and r < range_max:
+            out[m, 0] = r * cos_a[i]
+            out[m, 1] = r * sin_a[i]
+            m += 1
+    return out[:m]
+
+
+@njit(cache=True, nogil=True)
+def band_xy(cloud, min_height, max_height):  # type: ignore[no-untyped-def]
+    """(M, 2) x, y of the (N, 3) ``cloud``'s points with ``min_height <= z <= max_height``."""
+    n = cloud.shape[0]
+    out = np.empty((n, 2))
+    m = 0
+    for i in range(n):
+        z = cloud[i, 2]
+        if z >= min_height and z <= max_height:
+            out[m, 0] = cloud[i, 0]
+            out[m, 1] = cloud[i, 1]
+            m += 1
+    return out[:m]
+
+
+@njit(cache=True, nogil=True)
+def thin_to_odom(xy, range_m, voxel_m, c, s, tx, ty, max_cells):  # type: ignore[no-untyped-def]
+    """``(points (K, 2), ok)``: the base-frame points ``xy`` (M, 2) within ``range_m`` of the
+    base, thinned as `perception.scan_matching.voxel_thin` thins them (the mean of each
+    ``voxel_m`` cell, summed in point order, cells in the order of their row-major keys)
+    and moved to the odometry frame as `perception.geometry.Pose2.transform_points` moves
+    them (``c, s`` the cosine and sine of the pose's heading, ``tx, ty`` its position);
+    the same floating-point operations, so the same points. The cells are sorted by a
+    counting sort (stable, as voxel_thin's argsort); ``ok`` False (nothing computed) when
+    the cells' box exceeds ``max_cells``."""
+    n = xy.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        if math.hypot(xy[i, 0], xy[i, 1]) <= range_m:
+            keep[m] = i
+            m += 1
+    if m == 0:
+        return np.empty((0, 2)), True
+    kx = np.empty(m, dtype=np.int64)
+    ky = np.empty(m, dtype=np.int64)
+    for j in range(m):
+        kx[j] = np.int64(np.floor(xy[keep[j], 0] / voxel_m))
+        ky[j] = np.int64(np.floor(xy[keep[j], 1] / voxel_m))
+    x0, x1, y0, y1 = kx.min(), kx.max(), ky.min(), ky.max()
+    span = y1 - y0 + 1
+    cells = (x1 - x0 + 1) * span
+    if cells > max_cells:
+        return np.empty((0, 2)), False
+    count = np.zeros(cells + 1, dtype=np.int64)
+    flat = np.empty(m, dtype=np.int64)
+    for j in range(m):
+        flat[j] = (kx[j] - x0) * span + (ky[j] - y0)
+        count[flat[j] + 1] += 1
+    for k in range(cells):
+        count[k + 1] += count[k]
+    order = np.empty(m, dtype=np.int64)
+    for j in range(m):  # stable: each cell's points in their order
+        order[count[flat[j]]] = j
+        count[flat[j]] += 1
+    out = np.empty((m, 2))
+    k = 0
+    j = 0
+    while j < m:
+        key = flat[order[j]]
+        sx = 0.0
+        sy = 0.0
+        cnt = 0
+        while j < m and flat[order[j]] == key:
+            sx += xy[keep[order[j]], 0]
+            sy += xy[keep[order[j]], 1]
+            cnt += 1
+            j += 1
+        px = sx / cnt
+        py = sy / cnt
+        out[k, 0] = c * px - s * py + tx
+        out[k, 1] = s * px + c * py + ty
+        k += 1
+    return out[:k].copy(), True

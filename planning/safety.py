@@ -52,6 +52,8 @@ _NEAR_M = 0.25  # a correction's check of the approach starts this far from the 
 # queries x points above which `clearance` builds a KD-tree (kept until the points change)
 # instead of the brute-force pass: ~0.1 ms to build one for ~500 points, ~5 ns a pair
 _BRUTE_FORCE_PAIRS = 200_000
+#: cells of the thinning's counting sort beyond which numpy's sort thins (observe)
+_THIN_MAX_CELLS = 1 << 22
 
 
 class GuardAction(enum.StrEnum):
@@ -141,28 +143,36 @@ class LocalSafety:
         self._now = -math.inf
         self._last_v = 0.0
         self.min_clearance_m = math.inf  # smallest clearance at the robot seen so far
+        # the lidar's bearings and their cosines and sines (observe)
+        self._bearings: tuple[FloatArray, FloatArray, FloatArray] | None = None
 
     # --- sensor data --------------------------------------------------------------------
     def observe(self, obs: Observation) -> None:
         """Take the scan and the depth cloud of ``obs`` (base frame), if it has any."""
-        from perception.scan_matching import voxel_thin  # numba: imported when first used
+        from planning import _safety_kernel as k  # numba: imported when first used
 
         cfg = self.config
         self._now = obs.stamp_s
         pose = obs.T_odom_base
         if obs.scan is not None:
-            xy = obs.scan.points()
-            xy = xy[np.hypot(xy[:, 0], xy[:, 1]) <= cfg.range_m]
-            self._scan = (obs.stamp_s, pose.transform_points(voxel_thin(xy, cfg.voxel_m)))
+            scan = obs.scan
+            a = scan.angles_rad
+            if self._bearings is None or not np.array_equal(self._bearings[0], a):
+                # a lidar's bearings are the same every scan: their cosines and sines once
+                # (numpy's, elementwise the values `LaserScan.points` computes)
+                self._bearings = (a.copy(), np.cos(a), np.sin(a))
+            xy = k.scan_xy(
+                np.ascontiguousarray(scan.ranges_m, dtype=np.float64),
+                self._bearings[1], self._bearings[2], scan.range_min_m, scan.range_max_m,
+            )  # fmt: skip
+            self._scan = (obs.stamp_s, self._thin_to_odom(xy, pose))
             self._dirty = True
         if obs.cloud_base is not None:
             c = np.asarray(obs.cloud_base, dtype=np.float64).reshape(-1, 3)
             # no separate finiteness pass (half the cost of a cloud): a NaN or infinite z
             # fails the band, a NaN or infinite x or y the range (hypot is inf or NaN)
-            band = (c[:, 2] >= cfg.min_height_m) & (c[:, 2] <= cfg.max_height_m)
-            xy = c[band, :2]
-            xy = xy[np.hypot(xy[:, 0], xy[:, 1]) <= cfg.range_m]
-            self._clouds.append((obs.stamp_s, pose.transform_points(voxel_thin(xy, cfg.voxel_m))))
+            xy = k.band_xy(c, cfg.min_height_m, cfg.max_height_m)
+            self._clouds.append((obs.stamp_s, self._thin_to_odom(xy, pose)))
             self._dirty = True
         while self._clouds and obs.stamp_s - self._clouds[0][0] > cfg.cloud_memory_s:
             # the newest cloud stays (as the scan does) until a newer one replaces it
@@ -170,6 +180,23 @@ class LocalSafety:
                 break
             self._clouds.popleft()
             self._dirty = True
+
+    def _thin_to_odom(self, xy: FloatArray, pose: Pose2) -> FloatArray:
+        """(K, 2) the base-frame points ``xy`` (M, 2) within ``range_m``, thinned to one per
+        ``voxel_m`` cell (`voxel_thin`), in the odometry frame at ``pose``: one compiled
+        pass with the same floating-point operations (numpy's path for a huge box)."""
+        from perception.scan_matching import voxel_thin
+        from planning import _safety_kernel as k
+
+        cfg = self.config
+        c, s = math.cos(pose.theta), math.sin(pose.theta)  # as Pose2.transform_points
+        out, ok = k.thin_to_odom(
+            xy, cfg.range_m, cfg.voxel_m, c, s, pose.x, pose.y, _THIN_MAX_CELLS
+        )  # fmt: skip
+        if ok:
+            return np.asarray(out)
+        xy = xy[np.hypot(xy[:, 0], xy[:, 1]) <= cfg.range_m]
+        return pose.transform_points(voxel_thin(xy, cfg.voxel_m))
 
     @property
     def has_data(self) -> bool:
