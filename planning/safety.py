@@ -107,6 +107,11 @@ class CorrectionLimit:
         return self.fraction < 1.0
 
 
+def _arc_samples(length_m: float) -> int:
+    """Samples of an arc of ``length_m`` (`LocalSafety._arc`)."""
+    return max(math.ceil(length_m / _DS_M), 1)
+
+
 def _scale(pose: Pose2, fraction: float) -> Pose2:
     """``fraction`` of a small body-frame motion (linear in x, y and heading)."""
     return Pose2(fraction * pose.x, fraction * pose.y, fraction * pose.theta)
@@ -315,8 +320,8 @@ class LocalSafety:
     # --- commands -----------------------------------------------------------------------
     def _arc(self, odom: Pose2, v: float, w: float, length_m: float) -> FloatArray:
         """(K, 2) positions along the unicycle arc of (v, w) every ``_DS_M`` up to
-        ``length_m`` of travel, odometry frame (excluding the start)."""
-        n = max(math.ceil(length_m / _DS_M), 1)
+        ``length_m`` of travel, odometry frame (excluding the start); K = `_arc_samples`."""
+        n = _arc_samples(length_m)
         ds = math.copysign(_DS_M, v)
         kappa = w / abs(v) if abs(v) > 1e-9 else 0.0
         s = ds * np.arange(1, n + 1)
@@ -332,8 +337,11 @@ class LocalSafety:
 
     def _free_m(self, odom: Pose2, v: float, w: float, length_m: float, floor_m: float) -> float:
         """Free travel along the arc before the clearance drops below ``floor_m``, m."""
-        pts = self._arc(odom, v, w, length_m)
-        d = self.clearance(pts)
+        return self._free_of(self.clearance(self._arc(odom, v, w, length_m)), length_m, floor_m)
+
+    @staticmethod
+    def _free_of(d: FloatArray, length_m: float, floor_m: float) -> float:
+        """:meth:`_free_m` from the clearances ``d`` of the arc's samples."""
         bad = np.flatnonzero(d < floor_m)
         if len(bad) == 0:
             return length_m
@@ -359,7 +367,9 @@ class LocalSafety:
         speed = max(abs(v), abs(self._last_v))
         stop_m = speed * cfg.reaction_s + speed**2 / (2.0 * self.a_max) + cfg.stop_margin_m
         look = max(cfg.lookahead_m, stop_m)
-        free = self._free_m(odom, v, w, look, floor)
+        arc = self._arc(odom, v, w, look)
+        d_arc = self.clearance(arc)
+        free = self._free_of(d_arc, look, floor)
         action = GuardAction.PASSED
         out_w = w
         needed = cfg.stop_margin_m + _DS_M
@@ -376,8 +386,14 @@ class LocalSafety:
                 return GuardResult(0.0, w, GuardAction.BLOCKED, d0, free)
             out_w, free, action = best[2], -best[1], GuardAction.STEERED
         # speed: the footprint's limit at the clearance nearby, and stop before contact
-        near = self._arc(odom, v, out_w, min(look, 0.3))
-        d_near = min(d0, float(np.min(self.clearance(near))))
+        near_m = min(look, 0.3)
+        if out_w == w:
+            # the near arc's samples are the first of the commanded arc's (the same
+            # elementwise operations on the same travel values): their clearances too
+            d_near = min(d0, float(np.min(d_arc[: _arc_samples(near_m)])))
+        else:
+            near = self._arc(odom, v, out_w, near_m)
+            d_near = min(d0, float(np.min(self.clearance(near))))
         limit = fp.speed_limit(max(d_near, fp.radius_m), self.v_max)
         # the highest speed u that stops within the free distance after the reaction time:
         # u t_r + u^2 / (2 a) + stop_margin <= free
