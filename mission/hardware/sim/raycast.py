@@ -86,7 +86,6 @@ def _plan_view_hit(wall, x0, y0, res, px, py, dx, dy, t_max):  # type: ignore[no
             return max(ex, ey), max(ex, ey)
 
 
-@njit(cache=True, nogil=True)
 def cast_columns(  # type: ignore[no-untyped-def]
     rays, group, first, wall, x0, y0, res, height, t_max, out
 ):
@@ -98,27 +97,44 @@ def cast_columns(  # type: ignore[no-untyped-def]
     :param group: (N,) each ray's plan-view group (`column_groups`); ``first`` (G,) a
         ray of each group, whose origin and x, y direction all the group's rays share.
     """
-    ng = first.shape[0]
+    r = np.asarray(rays)
+    return cast_groups(
+        np.ascontiguousarray(r[first]),
+        np.ascontiguousarray(r[:, 2]),
+        np.ascontiguousarray(r[:, 5]),
+        group, wall, x0, y0, res, height, t_max, out,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def cast_groups(  # type: ignore[no-untyped-def]
+    group_rays, oz_all, dz_all, group, wall, x0, y0, res, height, t_max, out
+):
+    """:func:`cast_columns` from what it reads of the rays: ``group_rays`` (G, 6) float32,
+    a ray of each plan-view group (its origin and x, y direction), and every ray's origin
+    height ``oz_all`` and vertical direction ``dz_all`` (N,) float32. A rig whose rays'
+    heights and vertical directions do not change with the robot's pose (a flat world)
+    fills G rays a frame instead of N."""
+    ng = group_rays.shape[0]
     t_wall = np.empty(ng)
     t_out = np.empty(ng)
     for g in range(ng):
-        i = first[g]
         t_wall[g], t_out[g] = _plan_view_hit(
             wall,
             x0,
             y0,
             res,
-            np.float64(rays[i, 0]),
-            np.float64(rays[i, 1]),
-            np.float64(rays[i, 3]),
-            np.float64(rays[i, 4]),
+            np.float64(group_rays[g, 0]),
+            np.float64(group_rays[g, 1]),
+            np.float64(group_rays[g, 3]),
+            np.float64(group_rays[g, 4]),
             t_max,
         )
-    for i in range(rays.shape[0]):
+    for i in range(oz_all.shape[0]):
         g = group[i]
         tw = t_wall[g]
-        oz = np.float64(rays[i, 2])
-        dz = np.float64(rays[i, 5])
+        oz = np.float64(oz_all[i])
+        dz = np.float64(dz_all[i])
         t = np.inf
         if dz < 0.0:
             tf = -oz / dz

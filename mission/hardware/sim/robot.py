@@ -144,6 +144,8 @@ class SimRobot:
         self._ray_buf = np.zeros((n_max, 6), dtype=np.float32)
         # plan-view column groups of the depth rays, () when they do not share any
         self._columns: tuple[Any, ...] | None = None
+        self._depth_z: tuple[Any, Any] | None = None  # the depth rays' (oz, dz), float32
+        self._group_buf: Any = None  # a ray of each column, world frame (_cast_depth_at)
         self._wall_cells: Any = None
         self.terrain = world.terrain
         if self.terrain is not None:
@@ -587,9 +589,14 @@ class SimRobot:
             z, roll, pitch = self._att
             R = rotation_rpy(roll, pitch, pose.theta)
             t = np.array([pose.x, pose.y, z])
+        # the depth rays by plan-view columns (mission.hardware.sim.raycast), the others
+        # (lidar, sonar: few rays, the sonar reads normals) by Open3D
+        by_columns = want_depth and R is None and self._columns_castable()
         for key, sensor in parts:
             m = sensor.n_rays
-            if R is not None and t is not None:
+            if by_columns and key == "depth":
+                pass  # only a ray of each column is filled (_cast_depth_at)
+            elif R is not None and t is not None:
                 sensor.fill_rays_3d(R, t, self._ray_buf[n : n + m])
             else:
                 sensor.fill_rays(pose, self._ray_buf[n : n + m])
@@ -598,11 +605,9 @@ class SimRobot:
         rays = self._ray_buf[:n]
         depth_hit = None
         skip = 0  # rays Open3D does not cast (the depth rig's, first)
-        if "depth" in spans and self._columns_castable():
-            # the depth rays by plan-view columns (mission.hardware.sim.raycast), the others
-            # (lidar, sonar: few rays, the sonar reads normals) by Open3D
+        if by_columns:
             a, skip = spans.pop("depth")
-            depth_hit = self._cast_depth_columns(rays[a:skip])
+            depth_hit = self._cast_depth_at(pose)
         cloud = scan = sonar = None
         ans: Any = None
         t_hit = np.zeros(n, dtype=np.float32)
@@ -636,6 +641,34 @@ class SimRobot:
             self._columns = (group, first) if ok else ()
             self._wall_cells = np.ascontiguousarray(self.world.grid.data != FREE)
         return bool(self._columns) and self.terrain is None and self._scene is None
+
+    def _cast_depth_at(self, pose: Pose2) -> Any:
+        """`_cast_depth_columns` of the depth rig's rays at the planar world pose ``pose``,
+        filling only a ray of each column (the rays' heights and vertical directions are
+        the rig's own in a flat world): the same rays, the same distances."""
+        from mission.hardware.sim.raycast import cast_groups
+
+        assert self._columns  # _columns_castable() said so
+        group, first = self._columns
+        if self._depth_z is None:
+            self._depth_z = self._depth.z_columns()
+        oz, dz = self._depth_z
+        if self._group_buf is None:
+            self._group_buf = np.zeros((first.shape[0], 6), dtype=np.float32)
+        g = self.world.grid
+        return cast_groups(
+            self._depth.fill_rows(pose, first, self._group_buf),
+            oz,
+            dz,
+            group,
+            self._wall_cells,
+            float(g.origin_xy[0]),
+            float(g.origin_xy[1]),
+            float(g.resolution_m),
+            float(self.world.wall_height_m),
+            float(self._depth.max_z.max()) + 1.0,  # farther is no reading (cloud_base)
+            np.empty(group.shape[0], dtype=np.float32),
+        )
 
     def _cast_depth_columns(self, rays: Any) -> Any:
         """(N,) float32 hit distances of the depth rig's (N, 6) world-frame rays (as

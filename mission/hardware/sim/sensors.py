@@ -54,6 +54,9 @@ class RaySensor:
     origins_base: FloatArray
     dirs_base: FloatArray
     _dx32: NDArray[np.float32] | None = None
+    _dz32: NDArray[np.float32] | None = None
+    #: the sensor of the rows last filled by `fill_rows` (keyed by the rows array)
+    _rows_cache: dict[int, tuple[NDArray[np.int64], RaySensor]] | None = None
 
     @property
     def n_rays(self) -> int:
@@ -85,6 +88,30 @@ class RaySensor:
             return out
         return rays_in_world(self.origins_base, self.dirs_base, pose_world, out)
 
+    def fill_rows(
+        self, pose_world: Pose2, rows: NDArray[np.int64], out: NDArray[np.float32]
+    ) -> NDArray[np.float32]:
+        """Fill ``out`` (K, 6) float32 with rays ``rows`` (K,) of :meth:`fill_rays` (the same
+        float32 values, computed for those rays alone)."""
+        key = id(rows)
+        sub = self._rows_cache.get(key) if self._rows_cache is not None else None
+        if sub is None or sub[0] is not rows:
+            sub = (rows, _SubRays(self.origins_base[rows], self.dirs_base[rows]))
+            self._rows_cache = {key: sub}
+        return sub[1].fill_rays(pose_world, out)
+
+    def z_columns(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """``(oz (N,), dz (N,))`` float32: every ray's origin height and vertical direction
+        as :meth:`fill_rays` writes them (the same at every planar pose)."""
+        if self._dx32 is None:
+            self.fill_rays(Pose2(0.0, 0.0, 0.0), np.empty((self.n_rays, 6), dtype=np.float32))
+        if self._origin_common:
+            oz = np.full(self.n_rays, np.float32(self.origins_base[0][2]), dtype=np.float32)
+        else:
+            oz = self.origins_base[:, 2].astype(np.float32)
+        assert self._dz32 is not None
+        return oz, self._dz32
+
     def fill_rays_3d(
         self, R_world_base: FloatArray, t_world_base: FloatArray, out: NDArray[np.float32]
     ) -> NDArray[np.float32]:
@@ -96,6 +123,14 @@ class RaySensor:
         out[:, :3] = self.origins_base @ R.T + np.asarray(t_world_base, dtype=np.float64)
         out[:, 3:] = self.dirs_base @ R.T
         return out
+
+
+class _SubRays(RaySensor):
+    """Some rays of a sensor (`RaySensor.fill_rows`)."""
+
+    def __init__(self, origins_base: FloatArray, dirs_base: FloatArray) -> None:
+        self.origins_base = np.ascontiguousarray(origins_base)
+        self.dirs_base = np.ascontiguousarray(dirs_base)
 
 
 def rays_in_world(
