@@ -59,7 +59,11 @@ def open_unknown_padded(data, occupied):  # type: ignore[no-untyped-def]
     and pad of the numpy expression (the same cells)."""
     h, w = data.shape
     out = np.ones((h + 2, w + 2), dtype=np.bool_)
-    out[1:-1, 1:-1] = data < 0
+    for r in range(h):  # (a loop: numba's slice assignment of a comparison cost a temporary)
+        row = data[r]
+        dst = out[r + 1]
+        for c in range(w):
+            dst[c + 1] = row[c] < 0
     for r in range(h):
         row = data[r]
         for c in range(w):
