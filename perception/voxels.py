@@ -41,12 +41,14 @@ def _voxel_means(points, voxel_m, max_cells, f32):  # type: ignore[no-untyped-de
                 amin[j] = i
         lo[j] = m - voxel_m * 0.5
     shape = np.zeros(3, dtype=np.int64)
+    cell = np.empty((n, 3), dtype=np.int64)  # each point's voxel, computed once
     for i in range(n):
         for j in range(3):
             x = np.float64(np.float32(points[i, j])) if f32 else points[i, j]
-            k = np.int64(np.floor((x - lo[j]) / voxel_m)) + 1
-            if k > shape[j]:
-                shape[j] = k
+            k = np.int64(np.floor((x - lo[j]) / voxel_m))
+            cell[i, j] = k
+            if k + 1 > shape[j]:
+                shape[j] = k + 1
     ny, nz = shape[1], shape[2]
     if shape[0] * ny * nz > max_cells:
         e = np.empty((0, 3))
@@ -55,10 +57,7 @@ def _voxel_means(points, voxel_m, max_cells, f32):  # type: ignore[no-untyped-de
     keys = np.empty(n, dtype=np.int64)
     m = 0
     for i in range(n):
-        key = 0
-        for j in range(3):
-            x = np.float64(np.float32(points[i, j])) if f32 else points[i, j]
-            key = key * shape[j] + np.int64(np.floor((x - lo[j]) / voxel_m))
+        key = (cell[i, 0] * shape[1] + cell[i, 1]) * shape[2] + cell[i, 2]
         keys[i] = key
         if slot[key] < 0:
             slot[key] = m
