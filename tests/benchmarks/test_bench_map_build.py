@@ -14,6 +14,14 @@ only that the build is right (a speed target is a figure, not a test).
 
 In the normal suite (``--benchmark-disable``) each log's first 1,200 lines are built instead
 (a few seconds), so the benchmark's code path stays tested.
+
+Start-up is not per-scan cost: before the timed build, the log's first 1,200 lines are built
+once, untimed, so the compiled kernels (numba's cache: ICP, the correlative search, the
+occupancy tracing) are loaded. Timed cold, their loading fell inside the first tenth and
+made it look more expensive than the scans are (ACES: the ICP kernels loaded at scan 130,
+40 ms, the correlative search's at scan 272, 12 ms, against ~450 ms for the tenth's 737
+scans; FR079: 45 ms at scan 19 and 13 ms at scan 161, against ~550 ms), which flattered the
+last/first ratio by ~10 %.
 """
 
 from __future__ import annotations
@@ -37,10 +45,14 @@ def test_bench_map_build(benchmark, data_dir: Path, tmp_path: Path, name: str) -
 
     log = data_dir / "carmen" / name
     full = not benchmark.disabled
-    if not full:
-        head = bz2.decompress(log.read_bytes()).decode("ascii", "replace").splitlines()
-        log = tmp_path / name.replace(".bz2", "")
-        log.write_text("\n".join(head[:SUITE_LINES]) + "\n")
+    lines = bz2.decompress(log.read_bytes()).decode("ascii", "replace").splitlines()
+    head = tmp_path / name.replace(".bz2", "")
+    head.write_text("\n".join(lines[:SUITE_LINES]) + "\n")
+    if full:
+        # start-up (the compiled kernels' loading) out of the first tenth (module docstring)
+        build_map_from_log(head, tmp_path / "warmup")
+    else:
+        log = head
     marks: list[tuple[int, float]] = []  # (scans done, CPU s) at each tenth of the log
     stamps: dict[str, float] = {}
 
