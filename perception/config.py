@@ -198,6 +198,13 @@ class SlamConfig(StrictModel):
     revisit_min_fitness: float = Field(
         0.9, gt=0, le=1, description="fraction of the scan on the held map to skip a keyframe"
     )
+    revisit_retry_m: float = Field(
+        1.0,
+        ge=0,
+        description="after a localization in a held place failed, none is tried again until"
+        " the robot is this far from where it failed (a keyframe is made meanwhile; FR079:"
+        " 199 of 213 attempts within 1 m of a failed one failed too); 0: every keyframe",
+    )
     revisit_check_radius_m: float = Field(
         4.0, gt=0, description="older nodes within this are the map the scan must not contradict"
     )

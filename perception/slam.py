@@ -209,6 +209,8 @@ class PoseGraphSlam:
         self._rejected: dict[tuple[int, int], Pose2] = {}
         # candidate node j -> (keyframe k, estimate T_j_k) of its newest rejected search
         self._searched: dict[int, tuple[int, Pose2]] = {}
+        # where the last localization in a held place failed (`localize`), None after one held
+        self._revisit_failed: Pose2 | None = None
 
     # --- read access --------------------------------------------------------------------
     def __len__(self) -> int:
@@ -491,7 +493,9 @@ class PoseGraphSlam:
         within ``revisit_check_radius_m`` mapped (`seen_through`: a bent map, e.g. after a
         wrong loop closure, is re-observed by new keyframes, where the consistency test
         can see it). Then no keyframe is needed: the caller keeps the pose and makes the
-        next keyframe, if any, a child of the node returned.
+        next keyframe, if any, a child of the node returned. After a failed attempt none is
+        tried within ``revisit_retry_m`` of where it failed (``retry`` in
+        ``revisit_rejections``): a budget per distance travelled, not per keyframe.
 
         :param points_base: (M, 2) scan endpoints, base frame, m.
         :param pred: the predicted map pose of the base.
@@ -513,6 +517,14 @@ class PoseGraphSlam:
             return None
         near = self._nodes_near(pred, cfg.revisit_radius_m, last, z_m)
         if not near:  # new ground (or only the trail just driven)
+            return None
+        failed = self._revisit_failed
+        if failed is not None and failed.distance_to(pred) < cfg.revisit_retry_m:
+            # A scan that did not fit the held map (people, clutter the map lacks, a view
+            # it never had) is followed by scans of nearly the same view: not tried again
+            # until the robot has moved on (the budget per distance, issue 16).
+            r = self.stats.revisit_rejections
+            r["retry"] = r.get("retry", 0) + 1
             return None
         pts = np.asarray(points_base, dtype=np.float64).reshape(-1, 2)
         pts = voxel_thin(pts[np.isfinite(pts).all(axis=1)], cfg.scan_voxel_m)
@@ -537,8 +549,10 @@ class PoseGraphSlam:
         if reason:
             r = self.stats.revisit_rejections
             r[reason] = r.get(reason, 0) + 1
+            self._revisit_failed = pred
             return None
         assert T is not None
+        self._revisit_failed = None
         self.stats.revisits += 1
         j = near[0]
         return j, self.pose(j).between(T)
