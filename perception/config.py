@@ -270,6 +270,15 @@ class SlamConfig(StrictModel):
         " (the nearest relative to their drift radius first; the others by ICP from the"
         " estimate)",
     )
+    loop_closure_retry_fitness: float = Field(
+        0.35,
+        ge=0,
+        le=1,
+        description="a loop-closure verification that held less than this fraction of the"
+        " scan is not repeated for the pairs sharing most of its local maps (the next"
+        " keyframes' candidates near the same node) while their estimate stands; 0: always"
+        " verified",
+    )
     loop_closure_max_accepted: int = Field(
         1,
         ge=1,

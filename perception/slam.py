@@ -89,7 +89,8 @@ class SlamStats:
     loop_closures_tried: int = 0
     loop_closures_accepted: int = 0
     loop_closures_rejected: int = 0
-    loop_closures_skipped: int = 0  # pairs rejected before, their estimate not moved since
+    # pairs rejected before, their estimate not moved since (or near one that held little)
+    loop_closures_skipped: int = 0
     loop_closures_unsearched: int = 0  # verified by ICP alone: the place just searched
     # of those, by the per-keyframe search budget (`loop_closure_max_searches`)
     loop_closures_over_budget: int = 0
@@ -211,6 +212,9 @@ class PoseGraphSlam:
         self._searched: dict[int, tuple[int, Pose2]] = {}
         # where the last localization in a held place failed (`localize`), None after one held
         self._revisit_failed: Pose2 | None = None
+        # candidate node j -> [(keyframe k, estimate T_j_k, fitness)] of its verifications
+        # online that held little (`_failed_nearby`)
+        self._failed: dict[int, list[tuple[int, Pose2, float]]] = {}
 
     # --- read access --------------------------------------------------------------------
     def __len__(self) -> int:
@@ -700,7 +704,7 @@ class PoseGraphSlam:
                 break
             Tj = self.pose(j)
             init = Tj.between(Tk)
-            if self._rejected_at(j, k, init):
+            if self._rejected_at(j, k, init) or (not global_pass and self._failed_nearby(j, k)):
                 self.stats.loop_closures_skipped += 1
                 continue
             confirmed = self._confirmed(j, k, self._ties if ties is None else ties)
@@ -730,6 +734,8 @@ class PoseGraphSlam:
             searches += int(searched)
             if reason:
                 self._rejected[(j, k)] = init
+                if reason == "fitness" and res is not None and not global_pass:
+                    self._failed.setdefault(j, []).append((k, init, res.fitness))
                 if searched:
                     self._searched[j] = (k, init)
                 self.stats.loop_closures_rejected += 1
@@ -774,6 +780,36 @@ class PoseGraphSlam:
             d = rec[1].between(self.pose(j2).between(self.pose(rec[0])))
             if math.hypot(d.x, d.y) < _SEARCH_STEP_M and abs(d.theta) < _SEARCH_STEP_RAD:
                 return True
+        return False
+
+    def _failed_nearby(self, j: int, k: int) -> bool:
+        """Did a verification of a pair sharing most of ``(j, k)``'s local maps find them
+        barely overlapping, at the estimate that still stands?
+
+        The budget per place (issue 16): a verification of ``(j2, k2)`` holding less than
+        ``loop_closure_retry_fitness`` of ``k2``'s local map (its keyframes
+        ``k2 - w .. k2``) on ``j2``'s is not repeated for ``j`` within ``w // 2`` nodes of
+        ``j2`` from the next keyframes ``k2 < k < k2 + w`` (``w = loop_closure_window``):
+        their local maps share most of their scans with those that barely overlapped, and
+        with the relative estimate ``T_j2_k2`` unmoved by the search's finest step (as
+        `_searched_recently`) ICP starts where it failed. Most candidates in a building
+        revisited many times are such pairs: another pass behind a wall or seen from the
+        other side (FR079: 1,601 of 1,921 online verifications failed for fitness, median
+        0.24; of the 992 that this rule skips, 9 had been accepted, those places closed from
+        the keyframes after). The place is verified again once the robot has moved on by a
+        local map, or the estimate has moved.
+        """
+        cfg = self.config
+        if cfg.loop_closure_retry_fitness <= 0:
+            return False
+        h, w = cfg.loop_closure_window // 2, cfg.loop_closure_window
+        for j2 in range(j - h, j + h + 1):
+            for k2, init2, fitness in self._failed.get(j2, ()):
+                if not 0 < k - k2 < w or fitness >= cfg.loop_closure_retry_fitness:
+                    continue
+                d = init2.between(self.pose(j2).between(self.pose(k2)))
+                if math.hypot(d.x, d.y) < _SEARCH_STEP_M and abs(d.theta) < _SEARCH_STEP_RAD:
+                    return True
         return False
 
     def _confirmed(self, j: int, k: int, ties: dict[int, list[tuple[int, Pose2]]]) -> bool:

@@ -6,6 +6,7 @@ whose answer is known; the graph and the estimate must stay as good (ground trut
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -60,3 +61,35 @@ def test_a_failed_localization_is_not_retried_until_the_robot_moved_on(
     assert abs(len(wm.keyframes) - len(wm0.keyframes)) <= 2
     assert mean_m < 0.01 and max_m < 0.05
     assert mean_m <= mean0_m + 0.002 and max_m <= max0_m + 0.01
+
+
+@pytest.mark.slow
+def test_a_place_pair_that_barely_overlapped_is_not_verified_again(
+    data_dir: Path, tmp_path: Path
+) -> None:
+    """ACES (Kümmerle et al. 2009 data), the first 8,000 log lines (3,993 scans, 752
+    keyframes, the start of its revisits): with the budget the online pass skips the
+    verifications of pairs next to one that held less than 35 % of the scan (measured 64 ->
+    49 rejected) and closes the same loops (21), at the same relative-pose error against
+    the published relations (0.0317 m both)."""
+    from perception.evaluation import relative_pose_error
+    from perception.offline_slam import build_map_from_log
+    from perception.trajectory_io import read_relations, read_tum
+    from tests.perception.test_slam import _log_head
+
+    carmen = data_dir / "carmen"
+    head = _log_head(carmen / "aces.clf.bz2", 8000, tmp_path)
+    rels = read_relations(carmen / "aces.relations")
+    out = {}
+    for fitness in (0.0, SlamConfig().loop_closure_retry_fitness):
+        built = build_map_from_log(
+            head, tmp_path / str(fitness), slam=SlamConfig(loop_closure_retry_fitness=fitness)
+        )
+        rpe = relative_pose_error(read_tum(tmp_path / str(fitness) / "trajectory.tum"), rels)
+        assert rpe.relations_used > 500
+        out[fitness] = (built, rpe.translational_error_mean_m)
+    (every, every_m), (budget, budget_m) = out.values()
+    assert budget.loop_closures_rejected <= every.loop_closures_rejected - 10
+    assert budget.loop_closures_accepted >= every.loop_closures_accepted - 1
+    assert budget.keyframes == every.keyframes
+    assert every_m <= 0.04 and budget_m <= every_m + 0.002
