@@ -21,6 +21,15 @@ false`` or an older build).
 
     .venv/bin/python scripts/map_build_eval.py --out runs/carmen [--only aces|fr079]
     .venv/bin/python scripts/map_build_eval.py --relation-steps   # the relations' 5 cm grid
+    .venv/bin/python scripts/map_build_eval.py --perturb aces,fr079,mit-csail  # generality
+
+``--perturb`` (issue 16's generality: logs we do not have) builds perturbed versions of the
+logs in process and prints RPE and the consistency verdict of each: every other beam
+(``half_beams``: 181 of 361), a 135 degree field of view cut from the log's 180
+(``fov135``), odometry with extra noise (``odom_noise``: 2 cm/sqrt(m), 0.02 rad/sqrt(m) and
+0.02 rad/m of heading bias on each step, seed 7) and half the scan rate (``half_rate``:
+every other scan; only the relations whose stamps remain are scored). FR079's relations
+come from the corrected log, as above (a build of the log first: ``--only fr079``).
 """
 
 from __future__ import annotations
@@ -204,6 +213,78 @@ def transient_filter_check(directory: Path) -> dict:
     }
 
 
+PERTURBATIONS = ("half_beams", "fov135", "odom_noise", "half_rate")
+
+
+def perturbed_build(name: str, kind: str, relations: Path, out: Path) -> dict[str, Any]:
+    """Map build of ``DATA/name.clf.bz2`` perturbed by ``kind`` (module docstring): RPE
+    against ``relations`` and the consistency test, as `OfflineSlam` (map build) runs them."""
+    import math
+    import time
+
+    from perception.config import ConsistencyConfig, MappingConfig, SlamConfig
+    from perception.evaluation import relative_pose_error
+    from perception.geometry import Pose2
+    from perception.logs import read_carmen
+    from perception.observation import LaserScan, Observation
+    from perception.offline_slam import OfflineSlam, log_stamps
+    from perception.trajectory_io import read_relations, read_tum
+
+    path = DATA / f"{name}.clf.bz2"
+    recs = read_carmen(path).scans
+    stamps, _ = log_stamps(path, recs)
+    rng = np.random.default_rng(7)
+    run = OfflineSlam(out, MappingConfig(use_octomap=False), SlamConfig())
+    t0 = time.process_time()
+    odo: Pose2 | None = None
+    prev: Pose2 | None = None
+    for i in range(0, len(recs), 2 if kind == "half_rate" else 1):
+        r = recs[i]
+        scan, pose = r.scan, r.pose
+        if kind == "half_beams":
+            scan = LaserScan(
+                scan.angles_rad[::2].copy(), scan.ranges_m[::2].copy(),
+                scan.range_min_m, scan.range_max_m,
+            )  # fmt: skip
+        elif kind == "fov135":
+            keep = np.abs(scan.angles_rad) <= math.radians(67.5)
+            scan = LaserScan(
+                scan.angles_rad[keep].copy(), scan.ranges_m[keep].copy(),
+                scan.range_min_m, scan.range_max_m,
+            )  # fmt: skip
+        elif kind == "odom_noise":
+            if prev is None or odo is None:
+                odo = pose
+            else:
+                d = prev.between(pose)
+                dist = math.hypot(d.x, d.y)
+                s = max(dist, 1e-3) ** 0.5
+                odo = odo @ Pose2(
+                    d.x + rng.normal(0, 0.02 * s),
+                    d.y + rng.normal(0, 0.02 * s),
+                    d.theta + rng.normal(0, 0.02 * s) + 0.02 * dist,
+                )
+            prev, pose = pose, odo
+        run.add(Observation(r.stamp_s, pose, scan=scan), float(stamps[i]))
+    run.finish()
+    run.write(final=True)
+    checked = run.consistency(ConsistencyConfig())
+    rpe = relative_pose_error(read_tum(out / "trajectory.tum"), read_relations(relations))
+    return {
+        "log": name,
+        "perturbation": kind,
+        "rpe_m": round(rpe.translational_error_mean_m, 4),
+        "relations_used": rpe.relations_used,
+        "consistent": checked.consistent,
+        "pairs_failed": checked.pairs_failed,
+        "pairs_tested": checked.pairs_tested,
+        "inconsistent_scans": checked.inconsistent_scans,
+        "keyframes": len(run.world.keyframes),
+        "loop_closures": run.world.slam.stats.loop_closures_accepted,
+        "cpu_s": round(time.process_time() - t0, 1),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "carmen")
@@ -214,8 +295,28 @@ def main() -> None:
         action="store_true",
         help="only: the published relations against the logs' odometry (relation_steps)",
     )
+    ap.add_argument(
+        "--perturb",
+        metavar="LOGS",
+        help="only: perturbed builds of these logs (comma-separated: aces, fr079, mit-csail)",
+    )
     args = ap.parse_args()
     report: dict[str, dict[str, Any]] = {}
+    if args.perturb:
+        rows = []
+        for name in args.perturb.split(","):
+            rel = DATA / f"{name}.relations"
+            if name == "fr079":
+                rel = args.out / "fr079" / "fr079.relations"
+                if not rel.exists():
+                    sys.exit(f"{rel} missing: run --only fr079 --out {args.out} first")
+            for kind in PERTURBATIONS:
+                row = perturbed_build(name, kind, rel, args.out / "perturbed" / f"{name}_{kind}")
+                print(json.dumps(row), flush=True)
+                rows.append(row)
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "perturbed.json").write_text(json.dumps(rows, indent=1))
+        return
     if args.relation_steps:
         for name in ("mit-csail", "aces"):
             report[name] = relation_steps(DATA / f"{name}.clf.bz2", DATA / f"{name}.relations")
