@@ -20,8 +20,10 @@ once, untimed, so the compiled kernels (numba's cache: ICP, the correlative sear
 occupancy tracing) are loaded. Timed cold, their loading fell inside the first tenth and
 made it look more expensive than the scans are (ACES: the ICP kernels loaded at scan 130,
 40 ms, the correlative search's at scan 272, 12 ms, against ~450 ms for the tenth's 737
-scans; FR079: 45 ms at scan 19 and 13 ms at scan 161, against ~550 ms), which flattered the
-last/first ratio by ~10 %.
+scans; FR079: 45 ms at scan 19 and 13 ms at scan 161, against ~550 ms), and with the other
+first uses (imports, allocations) more: main's SLAM at 8581cee, one back-to-back run, ACES's
+first tenth 0.71 ms per scan cold against 0.42 warm (last/first 1.41 against 3.33), FR079's
+1.21 against 0.82 (1.81 against 2.45).
 """
 
 from __future__ import annotations
