@@ -106,6 +106,14 @@ class MappingConfig(StrictModel):
         description="rays to points above the robot's height band end one voxel layer above it:"
         " the flat world's 2D obstacles read the band alone (issue 19 speed)",
     )
+    octomap_band_block_max_mb: float = Field(
+        256.0,
+        gt=0,
+        description="a band-only map keeps its voxels in a dense block over the explored"
+        " area (8 B a voxel: 40 m x 30 m at 0.1 m ~8 MB); a block that would grow past this"
+        " hands its voxels to OctoMap's sparse tree, which the map continues in (the same"
+        " voxels; slower insertion): a mine hundreds of metres across stays within memory",
+    )
     levels: Literal["auto", "on", "off"] = Field(
         "auto",
         description="multi-level mapping (3D map projected at the robot's level, 6D keyframes);"

@@ -19,6 +19,7 @@ points, and the previously occupied in-band voxels within sensor range, are re-q
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -37,6 +38,8 @@ if TYPE_CHECKING:
 
 #: grid cells of the normals' neighbour search beyond which Open3D's k-d tree is used
 _MAX_NORMAL_CELLS = 1 << 22
+
+logger = logging.getLogger(__name__)
 
 
 @njit(cache=True, nogil=True)
@@ -571,6 +574,8 @@ class BandVoxels:
 
     #: voxels added around the block when it grows (x, y; z), so growth is rare
     _MARGIN = (64, 2)
+    #: bytes a voxel of the block takes (float32 log-odds, int32 set mark)
+    _VOXEL_BYTES = 8
 
     def __init__(
         self,
@@ -595,17 +600,29 @@ class BandVoxels:
         self._stamp = 0
         self._buffer = np.empty((1 << 16, 3), dtype=np.int64)
 
-    def _cover(self, kmin: NDArray[np.int64], kmax: NDArray[np.int64]) -> None:
-        """Grow the block to hold keys ``kmin..kmax`` (inclusive, (3,) each)."""
+    def _grown(
+        self, kmin: NDArray[np.int64], kmax: NDArray[np.int64]
+    ) -> tuple[NDArray[np.int64], tuple[int, int, int]] | None:
+        """``(lo, shape)`` of the block grown to hold keys ``kmin..kmax`` (inclusive, (3,)
+        each), None when it holds them already."""
         lo0, sh = self.lo, self.logodds.shape
         if all(lo0[i] <= kmin[i] and kmax[i] < lo0[i] + sh[i] for i in range(3)):
-            return  # (the common case, in plain Python: cheaper than numpy's reductions)
+            return None  # (the common case, in plain Python: cheaper than numpy's reductions)
         shape = np.array(sh, dtype=np.int64)
         hi = self.lo + shape - 1
         margin = np.array([self._MARGIN[0], self._MARGIN[0], self._MARGIN[1]])
         lo = np.minimum(self.lo, kmin - margin) if shape.all() else kmin - margin
         top = np.maximum(hi, kmax + margin) if shape.all() else kmax + margin
-        new_shape = tuple(int(v) for v in top - lo + 1)
+        a, b, c = (int(v) for v in top - lo + 1)
+        return lo, (a, b, c)
+
+    def _cover(self, kmin: NDArray[np.int64], kmax: NDArray[np.int64]) -> None:
+        """Grow the block to hold keys ``kmin..kmax`` (inclusive, (3,) each)."""
+        grown = self._grown(kmin, kmax)
+        if grown is None:
+            return
+        lo, new_shape = grown
+        shape = np.array(self.logodds.shape, dtype=np.int64)
         logodds = np.full(new_shape, np.nan, dtype=np.float32)
         mark = np.zeros(new_shape, dtype=np.int32)
         if shape.all():
@@ -615,9 +632,20 @@ class BandVoxels:
             mark[sl] = self._mark
         self.lo, self.logodds, self._mark = lo, logodds, mark
 
-    def insert(self, points_map: FloatArray, origin: FloatArray, max_range_m: float) -> None:
+    def insert(
+        self,
+        points_map: FloatArray,
+        origin: FloatArray,
+        max_range_m: float,
+        max_bytes: int | None = None,
+    ) -> bool:
         """``insertPointCloud(points, origin, max_range_m, lazy_eval=True)`` as pyoctomap
-        calls it: (N, 3) map-frame points and the origin rounded to float32."""
+        calls it: (N, 3) map-frame points and the origin rounded to float32.
+
+        :param max_bytes: the block may not grow past this (None: no bound).
+        :returns: False, with nothing inserted, when holding the cloud would take the block
+            past ``max_bytes``.
+        """
         pts = np.ascontiguousarray(points_map, dtype=np.float32)
         o = np.ascontiguousarray(origin, dtype=np.float32)
         # the free keys' buffer is kept between clouds (a fresh one a cloud cost its page
@@ -626,13 +654,18 @@ class BandVoxels:
             pts, o, self.resolution_m, float(max_range_m), self._buffer
         )
         if free.shape[0] == 0 and occ.shape[0] == 0:
-            return
+            return True
+        if max_bytes is not None:
+            grown = self._grown(kmin, kmax)
+            if grown is not None and math.prod(grown[1]) * self._VOXEL_BYTES > max_bytes:
+                return False
         self._cover(kmin, kmax)
         self._stamp += 1
         _apply_update(
             self.logodds, self._mark, self.lo, self._stamp, free, occ,
             self._miss, self._hit, self._lmin, self._lmax,
         )  # fmt: skip
+        return True
 
     def labels(self, points_map: FloatArray) -> NDArray[np.int32]:
         """(N,) labels of the voxels at (N, 3) map points, as pyoctomap's ``getLabels``:
@@ -682,9 +715,11 @@ class OctoMap3D:
         floor_normal_min_z: float = 0.85,
         normal_radius_m: float = 0.15,
         band_only: bool = False,
+        band_block_max_mb: float | None = None,
     ) -> None:
         self.resolution_m = float(resolution_m)
         self.band_only = bool(band_only)
+        self._block_max_bytes = None if band_block_max_mb is None else int(band_block_max_mb * 1e6)
         self._params = (prob_hit, prob_miss, clamp_min, clamp_max)
         # band-only: the map's few voxel layers in a dense block, updated as OctoMap does
         # (`BandVoxels`); else the OctoMap itself
@@ -741,6 +776,7 @@ class OctoMap3D:
             mapping.floor_normal_min_z,
             mapping.normal_radius_m,
             mapping.octomap_band_only,
+            mapping.octomap_band_block_max_mb,
         )
 
     def _voxel(self, p: FloatArray) -> np.ndarray:
@@ -770,9 +806,11 @@ class OctoMap3D:
         if self.band_only:
             pm = self._cut_above_band(pm, origin)
         max_range = self.max_range_m + self.resolution_m
-        if self._voxels is not None:
-            self._voxels.insert(pm, origin, max_range)
-        else:
+        if self._voxels is not None and not self._voxels.insert(
+            pm, origin, max_range, self._block_max_bytes
+        ):
+            self._to_tree()
+        if self._voxels is None:
             # lazy: inner nodes are refreshed in :meth:`update_inner` (leaf queries do not
             # need them)
             self._tree.insertPointCloud(pm, origin, max_range=max_range, lazy_eval=True)
@@ -780,6 +818,20 @@ class OctoMap3D:
         self.clouds_inserted += 1
         self._update_projection(pm, origin)
         return int(pm.shape[0])
+
+    def _to_tree(self) -> None:
+        """Hand a band-only map's voxels to an OctoMap tree and go on in it (the block
+        would outgrow ``band_block_max_mb``): the same leaves, so the same map."""
+        assert self._voxels is not None
+        logger.warning(
+            "octomap: the band's dense block would outgrow %.0f MB (%d voxels held); the"
+            " map continues in OctoMap's sparse tree",
+            (self._block_max_bytes or 0) / 1e6,
+            int(np.count_nonzero(~np.isnan(self._voxels.logodds))),
+        )
+        self._tree = self.tree
+        self._dirty_inner = True
+        self._voxels = None
 
     @property
     def band_top_m(self) -> float:

@@ -101,3 +101,29 @@ def test_band_only_map_gives_its_tree_and_memory() -> None:
         [1, 0, -1],
     )
     assert om.memory_bytes() > 0
+
+
+def test_a_block_that_would_outgrow_its_bound_hands_over_to_octomaps_tree(caplog) -> None:
+    """A robot driving 40 m down a gallery: with a 0.05 MB bound the block cannot hold it and
+    the map continues in OctoMap's tree; the band, its projection and every voxel are the
+    unbounded block's."""
+    rng = np.random.default_rng(5)
+    maps = {
+        mb: OctoMap3D(resolution_m=0.1, band_only=True, band_block_max_mb=mb) for mb in (None, 0.05)
+    }
+    for x in np.arange(0.0, 40.0, 1.0):
+        walls = np.array(
+            [[dx, side, z] for dx in np.arange(0.0, 3.0, 0.05) for side in (-0.9, 0.9)
+             for z in (0.15, 0.3, 0.45)]
+        )  # fmt: skip
+        cloud = walls + rng.normal(0, 0.01, walls.shape)
+        for om in maps.values():
+            om.insert_cloud(Pose2(x, 0.0, 0.0), cloud, 0.4)
+    free, bounded = maps[None], maps[0.05]
+    assert free._voxels is not None and bounded._voxels is None  # handed over on the way
+    assert "sparse tree" in caplog.text
+    np.testing.assert_array_equal(free.obstacle_cells_xy(), bounded.obstacle_cells_xy())
+    keys, values = free._voxels.known()
+    want = {tuple(int(v) for v in k): v for k, v in zip(keys, values, strict=True)}
+    assert _leaves(bounded.tree, 0.1) == want
+    assert bounded.memory_bytes() < free.memory_bytes()
