@@ -655,18 +655,12 @@ class SimRobot:
         oz, dz = self._depth_z
         if self._group_buf is None:
             self._group_buf = np.zeros((first.shape[0], 6), dtype=np.float32)
-        g = self.world.grid
         return cast_groups(
             self._depth.fill_rows(pose, first, self._group_buf),
             oz,
             dz,
             group,
-            self._wall_cells,
-            float(g.origin_xy[0]),
-            float(g.origin_xy[1]),
-            float(g.resolution_m),
-            float(self.world.wall_height_m),
-            float(self._depth.max_z.max()) + 1.0,  # farther is no reading (cloud_base)
+            *self._wall_grid_args(),
             np.empty(group.shape[0], dtype=np.float32),
         )
 
@@ -677,18 +671,21 @@ class SimRobot:
 
         assert self._columns  # _columns_castable() said so
         group, first = self._columns
-        g = self.world.grid
         return cast_columns(
-            rays,
-            group,
-            first,
+            rays, group, first, *self._wall_grid_args(), np.empty(rays.shape[0], dtype=np.float32)
+        )
+
+    def _wall_grid_args(self) -> tuple[Any, float, float, float, float, float]:
+        """The column casters' world arguments: wall cells, grid origin x, y and resolution
+        (m), wall height (m), and the depth beyond which nothing reads (m)."""
+        g = self.world.grid
+        return (
             self._wall_cells,
             float(g.origin_xy[0]),
             float(g.origin_xy[1]),
             float(g.resolution_m),
             float(self.world.wall_height_m),
             float(self._depth.max_z.max()) + 1.0,  # farther is no reading (cloud_base)
-            np.empty(rays.shape[0], dtype=np.float32),
         )
 
     # --- resume ----------------------------------------------------------------------------
