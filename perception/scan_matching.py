@@ -52,11 +52,11 @@ def voxel_thin(points: FloatArray, voxel_m: float) -> FloatArray:
     flat = (keys[:, 0] - keys[:, 0].min()) * (int(keys[:, 1].max() - keys[:, 1].min()) + 1) + (
         keys[:, 1] - keys[:, 1].min()
     )
-    return _cell_means(pts, flat, np.argsort(flat, kind="stable"))
+    return cell_means(pts, flat, np.argsort(flat, kind="stable"))
 
 
 @njit(cache=True)
-def _cell_means(points: np.ndarray, flat: np.ndarray, order: np.ndarray) -> np.ndarray:
+def cell_means(points: np.ndarray, flat: np.ndarray, order: np.ndarray) -> np.ndarray:
     """Mean of the points of each cell, cells in ``flat`` key order (``order`` a stable
     argsort of ``flat``), each mean summed in point order."""
     n = order.size

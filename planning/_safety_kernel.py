@@ -15,6 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
+from perception.scan_matching import cell_means
+
 
 @njit(cache=True, nogil=True)
 def nearest_distances(points, queries, upper_m):  # type: ignore[no-untyped-def]
@@ -92,11 +94,15 @@ def thin_to_odom(xy, range_m, voxel_m, c, s, tx, ty, max_cells):  # type: ignore
             m += 1
     if m == 0:
         return np.empty((0, 2)), True
+    pts = np.empty((m, 2))
+    for j in range(m):
+        pts[j, 0] = xy[keep[j], 0]
+        pts[j, 1] = xy[keep[j], 1]
     kx = np.empty(m, dtype=np.int64)
     ky = np.empty(m, dtype=np.int64)
     for j in range(m):
-        kx[j] = np.int64(np.floor(xy[keep[j], 0] / voxel_m))
-        ky[j] = np.int64(np.floor(xy[keep[j], 1] / voxel_m))
+        kx[j] = np.int64(np.floor(pts[j, 0] / voxel_m))
+        ky[j] = np.int64(np.floor(pts[j, 1] / voxel_m))
     x0, x1, y0, y1 = kx.min(), kx.max(), ky.min(), ky.max()
     span = y1 - y0 + 1
     cells = (x1 - x0 + 1) * span
@@ -113,22 +119,10 @@ def thin_to_odom(xy, range_m, voxel_m, c, s, tx, ty, max_cells):  # type: ignore
     for j in range(m):  # stable: each cell's points in their order
         order[count[flat[j]]] = j
         count[flat[j]] += 1
-    out = np.empty((m, 2))
-    k = 0
-    j = 0
-    while j < m:
-        key = flat[order[j]]
-        sx = 0.0
-        sy = 0.0
-        cnt = 0
-        while j < m and flat[order[j]] == key:
-            sx += xy[keep[order[j]], 0]
-            sy += xy[keep[order[j]], 1]
-            cnt += 1
-            j += 1
-        px = sx / cnt
-        py = sy / cnt
+    means = cell_means(pts, flat, order)
+    out = np.empty_like(means)
+    for k in range(means.shape[0]):
+        px, py = means[k, 0], means[k, 1]
         out[k, 0] = c * px - s * py + tx
         out[k, 1] = s * px + c * py + ty
-        k += 1
-    return out[:k].copy(), True
+    return out, True
