@@ -35,6 +35,13 @@ def absolute_key(key: str) -> str:
     return key if key.startswith("/") else "/" + key
 
 
+def commands_robot(cls: type[AriadneBehaviour[Any]]) -> bool:
+    """Does the leaf class give motion commands? Every leaf that uses the ``robot`` key does
+    (it is the motion interface, `behaviors.interfaces.Robot`; observations come through
+    ``mission``)."""
+    return "robot" in cls.READS or "robot" in cls.WRITES
+
+
 class AriadneBehaviour(py_trees.behaviour.Behaviour, Generic[P]):
     """A registered, parameterised leaf; ``AriadneBehaviour[XParams]`` types ``self.params``.
 

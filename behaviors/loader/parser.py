@@ -17,7 +17,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from behaviors import registry
-from behaviors.base import BLACKBOARD_KEYS, AriadneBehaviour
+from behaviors.base import BLACKBOARD_KEYS, AriadneBehaviour, absolute_key, commands_robot
 from behaviors.loader.specs import (
     COMPOSITES,
     DECORATORS,
@@ -79,6 +79,8 @@ def _python(node: yaml.Node) -> Any:
 class _Parser:
     def __init__(self) -> None:
         self.problems: list[TreeProblem] = []
+        #: legal trees that probably do not do what their author meant (`validate_tree`)
+        self.warnings: list[TreeProblem] = []
 
     # marks
     def error(self, source: str, node: yaml.Node | yaml.Mark | None, message: str) -> None:
@@ -86,6 +88,10 @@ class _Parser:
         line = mark.line + 1 if mark is not None else 1
         col = mark.column + 1 if mark is not None else 1
         self.problems.append(TreeProblem(source, line, col, message))
+
+    def warn(self, source: str, node: yaml.Node, message: str) -> None:
+        mark = node.start_mark
+        self.warnings.append(TreeProblem(source, mark.line + 1, mark.column + 1, message))
 
     # files
     def compose(self, source: str, text: str | None = None) -> yaml.Node | None:
@@ -330,7 +336,44 @@ class _Parser:
                 )
                 return None
         name = getattr(fields, "name", None) or kind
+        if isinstance(fields, ParallelFields):
+            assert isinstance(children_node, yaml.SequenceNode)  # `_children` checked it
+            self._check_parallel_drivers(source, key, name, children, children_node.value)
         return NodeSpec(kind, "composite", name, fields, children, source=source)
+
+    def _check_parallel_drivers(
+        self,
+        source: str,
+        key: yaml.Node,
+        name: str,
+        children: Sequence[NodeSpec],
+        child_nodes: Sequence[yaml.Node],
+    ) -> None:
+        """Warn when two children of a parallel hold leaves that command the same robot.
+
+        A parallel ticks every child every tick, so both branches' leaves send velocities
+        and the one ticked last wins each tick: the robot follows neither plan (an Explore
+        beside a BackUp jerks between the two). Legal (a Wait beside an Explore only stops
+        the robot once), hence a warning, not a problem.
+        """
+        first: dict[str, tuple[int, list[str]]] = {}
+        for i, child in enumerate(children):
+            for robot_key, leaves in _robot_commanders(child).items():
+                if robot_key not in first:
+                    first[robot_key] = (i, leaves)
+                    continue
+                j, other = first[robot_key]
+                line_j = child_nodes[j].start_mark.line + 1
+                line_i = child_nodes[i].start_mark.line + 1
+                self.warn(
+                    source,
+                    key,
+                    f"parallel {name!r}: children {children[j].name!r} (line {line_j}) and "
+                    f"{child.name!r} (line {line_i}) both command the robot ({other[0]}; "
+                    f"{leaves[0]}): every child is ticked each tick, so the one ticked last "
+                    "overrides the other; drive from one branch (the others under a selector "
+                    "or sequence)",
+                )
 
     def _decorator(
         self,
@@ -467,14 +510,36 @@ class _Parser:
         return NodeSpec(kind, "behaviour", name, params, [], remap, source=source)
 
 
-def validate_tree(name_or_path: str | Path) -> tuple[NodeSpec | None, list[TreeProblem]]:
-    """Parse and validate a tree file; returns the spec (None if invalid) and all problems."""
+def _robot_commanders(spec: NodeSpec) -> dict[str, list[str]]:
+    """The leaves of ``spec`` that command a robot, by the robot's blackboard location."""
+    known = registry.behaviours()
+    out: dict[str, list[str]] = {}
+    for node in spec.walk():
+        cls = known.get(node.kind) if node.category == "behaviour" else None
+        if cls is None or not commands_robot(cls):
+            continue
+        where = absolute_key(node.remap.get("robot", "robot"))
+        label = node.kind if node.name == node.kind else f"{node.kind} {node.name!r}"
+        out.setdefault(where, []).append(label)
+    return out
+
+
+def validate_tree(
+    name_or_path: str | Path, warnings: list[TreeProblem] | None = None
+) -> tuple[NodeSpec | None, list[TreeProblem]]:
+    """Parse and validate a tree file; returns the spec (None if invalid) and all problems.
+
+    :param warnings: when given, legal constructs that probably misbehave are appended to it
+        (two branches of a parallel commanding one robot).
+    """
     parser = _Parser()
     try:
         path = resolve_tree(name_or_path)
     except InputError as exc:
         return None, [TreeProblem(str(name_or_path), 1, 1, str(exc))]
     spec = parser.parse_file(path, ())
+    if warnings is not None:
+        warnings.extend(parser.warnings)
     if parser.problems:
         return None, parser.problems
     return spec, []

@@ -16,9 +16,12 @@ def register(app: typer.Typer) -> None:
         file: Annotated[str, typer.Argument(help="Tree file or shipped tree name.")],
     ) -> None:
         """Check a tree file; print every problem as file:line:column (exit 2 if any)."""
-        from behaviors.loader import validate_tree
+        from behaviors.loader import TreeProblem, validate_tree
 
-        spec, problems = validate_tree(file)
+        warnings: list[TreeProblem] = []
+        spec, problems = validate_tree(file, warnings)
+        for w in warnings:
+            typer.echo(f"{w.file}:{w.line}:{w.column}: warning: {w.message}", err=True)
         if problems:
             for p in problems:
                 typer.echo(str(p), err=True)

@@ -11,6 +11,7 @@ import yaml
 
 from behaviors.loader import (
     TreeError,
+    TreeProblem,
     build,
     expanded_yaml,
     load_tree,
@@ -174,3 +175,46 @@ def test_schema_agrees_on_shipped_trees() -> None:
         assert not errors, (name, [e.message for e in errors[:3]])
     bad = yaml.safe_load(MALFORMED.replace("      name: misplaced\n", ""))
     assert list(validator.iter_errors(bad))
+
+
+TWO_DRIVERS = """\
+sequence:
+  children:
+    - parallel:
+        name: both_drive
+        policy: success_on_one
+        children:
+          - Explore: {}
+          - selector:
+              name: backing
+              children:
+                - IsHome: {}
+                - BackUp: {name: back_off}
+          - CheckPathConsistency: {}
+    - parallel:
+        name: two_robots
+        children:
+          - Explore: {}
+          - RewindTrajectory: {remap: {robot: /second_robot}}
+"""
+
+
+def test_two_branches_of_a_parallel_commanding_one_robot_are_warned(tmp_path: Path) -> None:
+    """Legal (so a problem would refuse trees that work), but the robot would follow neither
+    branch: a warning at the parallel's line naming both children and a leaf of each; a
+    second robot (remapped ``robot``) and a monitoring branch are no conflict."""
+    f = tmp_path / "drivers.yaml"
+    f.write_text(TWO_DRIVERS)
+    warnings: list[TreeProblem] = []
+    spec, problems = validate_tree(f, warnings)
+    assert spec is not None and problems == []
+    assert len(warnings) == 1, "\n".join(map(str, warnings))
+    w = warnings[0]
+    assert (w.line, w.column) == (3, 7)
+    assert "'both_drive'" in w.message
+    assert "'Explore' (line 7)" in w.message and "'backing' (line 8)" in w.message
+    assert "BackUp 'back_off'" in w.message
+    for name in shipped_trees():
+        shipped: list[TreeProblem] = []
+        validate_tree(name, shipped)
+        assert shipped == [], name

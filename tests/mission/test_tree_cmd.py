@@ -36,6 +36,16 @@ def test_validate_shipped_tree(capsys) -> None:
     assert "default: ok" in capsys.readouterr().out
 
 
+def test_validate_warns_of_two_drivers_in_a_parallel_and_still_exits_0(capsys, tmp_path) -> None:
+    f = tmp_path / "drivers.yaml"
+    f.write_text("parallel:\n  children:\n    - Explore: {}\n    - Spin: {angle_rad: 1.0}\n")
+    assert main(["tree", "validate", str(f)]) == 0
+    out = capsys.readouterr()
+    assert f"{f}: ok (3 nodes)" in out.out
+    (line,) = out.err.strip().splitlines()
+    assert line.startswith(f"{f}:1:1: warning: parallel 'parallel': children 'Explore' (line 3)")
+
+
 def test_run_with_malformed_tree_exits_2_before_anything_moves(capsys, tmp_path: Path) -> None:
     f = tmp_path / "bad.yaml"
     f.write_text(BAD)
