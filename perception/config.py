@@ -293,6 +293,14 @@ class SlamConfig(StrictModel):
         description="loop closures accepted per keyframe, at most: the candidates left are"
         " tried again from the next keyframes",
     )
+    loop_closure_batch_keyframes: int = Field(
+        10,
+        ge=0,
+        description="loop closures the estimate already satisfies (to 0.1 m, 2 deg) wait, with"
+        " the keyframes after them, for one iSAM2 update within this many keyframes (an"
+        " update holding a closure re-eliminates the loop; Kaess et al. 2012); 0: each"
+        " closure's keyframe is updated at once",
+    )
     max_update_jump_m: float = Field(
         25.0,
         gt=0,

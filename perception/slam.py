@@ -108,6 +108,19 @@ class SlamStats:
     optimisation_time_s: float = 0.0
     front_end_time_s: float = 0.0
     rejection_reasons: dict[str, int] = field(default_factory=dict)
+    # Work done, deterministic (issue 16: the per-scan cost as counts, not only as CPU time,
+    # which a shared machine makes noisy): registrations run (ICP of a scan match, a
+    # localization or a loop-closure verification; correlative searches), iSAM2 updates
+    # and what they cost the Bayes tree (`gtsam.ISAM2Result`: variables relinearized and
+    # re-eliminated, Kaess et al. 2012 sec. 4-5), whole-estimate reads
+    icp_runs: int = 0
+    correlative_searches: int = 0
+    isam2_updates: int = 0
+    isam2_relinearized: int = 0
+    isam2_reeliminated: int = 0
+    estimate_reads_full: int = 0
+    #: keyframes whose update waited for the next one (loop-closure batching, `_may_defer`)
+    updates_deferred: int = 0
 
 
 def seen_through(
@@ -352,12 +365,55 @@ class PoseGraphSlam:
         closed = False
         if cfg.loop_closure and cfg.frontend == "graph_slam" and k % cfg.loop_closure_every == 0:
             closed = self._try_loop_closures(k)
-        if self._poison_next and k > 0:
+        poisoned = self._poison_next and k > 0
+        if poisoned:
             self._poison_next = False
             self._add_poisoned_loop_closure(k)
             closed = True
-        self._optimize(extra_iterations=2 if closed else 0)
+        if not poisoned and self._may_defer(k):
+            # the new node at its edge's prediction, which is what the leaf update of
+            # iSAM2 gives it (`_leaf_update`); the pending factors go in with the next update
+            self.stats.updates_deferred += 1
+            self.version += 1
+        else:
+            pending = any("loop_closure" in e.kind for e in self.edges[self._n_committed :])
+            self._optimize(extra_iterations=2 if closed or pending else 0)
         return k
+
+    def _may_defer(self, k: int) -> bool:
+        """May keyframe ``k``'s update wait, batched with the next ones'?
+
+        Loop-closure batching (issue 16): an iSAM2 update holding a loop closure
+        re-eliminates the cliques on the paths from both of its nodes to the root of the
+        Bayes tree, i.e. the whole loop, and reads the whole estimate (Kaess et al. 2012,
+        iSAM2, sec. 4: the cost of an update is that of the variables it marks, not of the
+        factors it adds); k closures added in one update cost about one. In a place
+        revisited, most closures accepted are ones the estimate already satisfies, each
+        next to one accepted a keyframe or two before (ACES: 35-55 a late tenth of the log
+        against 9 in the first). Such a closure moves the estimate by less than the search's
+        finest step (0.1 m, 2 degrees, as `_confirmed`), so the decisions of the next
+        keyframes (candidates, ICP starts, held places) can be made on the estimate without
+        it. They wait while every pending closure is so satisfied, for at most
+        ``loop_closure_batch_keyframes`` keyframes; one that is not (the first closure of
+        a return, the estimate metres off) goes in at once with those waiting, as do any
+        pending factors when the graph is read by `optimize_batch`, the global passes or
+        a fault injection (they call `_optimize`). Incremental updates without closures are
+        not deferred (a leaf update costs the new node only)."""
+        n = self.config.loop_closure_batch_keyframes
+        if n <= 0 or self._isam is None or self._isam_stale or self._n_good == 0:
+            return False
+        if k - self._n_good + 1 >= n:  # the oldest node waiting: n keyframes are enough
+            return False
+        closures = 0
+        for e in self.edges[self._n_committed :]:
+            if e.kind == "loop_closure":
+                d = e.delta.between(self.pose(e.i).between(self.pose(e.j)))
+                if math.hypot(d.x, d.y) >= _SEARCH_STEP_M or abs(d.theta) >= _SEARCH_STEP_RAD:
+                    return False
+                closures += 1
+            elif e.kind not in ("scan_match", "odometry"):
+                return False
+        return closures > 0
 
     def _odometry_edge(
         self, k: int, j: int, prev: Pose2, pred: Pose2, d_odom: Pose2, pts: FloatArray
@@ -380,6 +436,7 @@ class PoseGraphSlam:
                 def match(
                     start: Pose2, reach_m: float, reach_rad: float
                 ) -> tuple[MatchResult, bool]:
+                    self.stats.icp_runs += 1
                     res = icp_2d(
                         pts,
                         target,
@@ -427,6 +484,7 @@ class PoseGraphSlam:
                         cfg.scan_match_search_theta_rad
                         + cfg.scan_match_search_turn_factor * abs(d_odom.theta)
                     )
+                    self.stats.correlative_searches += 1
                     start, best, second, runner_up = correlative_search_runner_up(
                         pts, tgt_pts, pred, window, window_rad
                     )
@@ -600,6 +658,7 @@ class PoseGraphSlam:
         cfg = self.config
         if tgt.shape[0] < 20:
             return None, "too_few_points"
+        self.stats.icp_runs += 1
         res = icp_2d(
             pts,
             target if target is not None else MatchTarget.build(tgt),
@@ -902,6 +961,7 @@ class PoseGraphSlam:
         target = target if target is not None else MatchTarget.build(tgt)
 
         def run(start: Pose2) -> MatchResult:
+            self.stats.icp_runs += 1
             return loop_closure_icp(src, target, start, cfg)
 
         res = run(init)
@@ -913,6 +973,7 @@ class PoseGraphSlam:
         best = second = 0.0
         can_search = cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0
         if not good and search and can_search:
+            self.stats.correlative_searches += 1
             start, best, second = correlative_search_peaks(
                 src, tgt, init, window_m, cfg.loop_closure_search_theta_rad
             )
@@ -1041,8 +1102,9 @@ class PoseGraphSlam:
         if self._isam is None:
             return self._lm(initial)
         isam = self._new_isam()
-        isam.update(self._graph(), self._values(initial))
-        isam.update()
+        self._isam_update(isam, self._graph(), self._values(initial))
+        self._isam_update(isam)
+        self.stats.estimate_reads_full += 1
         poses = gtsam.utilities.extractPose2(isam.calculateEstimate()).reshape(-1, 3)
         self._check_estimate(poses, initial)
         self._isam = isam
@@ -1086,9 +1148,9 @@ class PoseGraphSlam:
                     self._commit(self._solve_from_scratch(self._poses))
             elif self._isam is not None:
                 new = self._graph(self._n_committed, with_prior=self._n_good == 0)
-                res = self._isam.update(new, self._values(self._poses, self._n_good))
+                res = self._isam_update(self._isam, new, self._values(self._poses, self._n_good))
                 for _ in range(extra_iterations):
-                    self._isam.update()
+                    self._isam_update(self._isam)
                 if extra_iterations == 0 and self._leaf_update(res):
                     # only the new node moved: read its pose, not the whole estimate
                     # (calculateEstimate and its conversion are O(nodes) per keyframe)
@@ -1099,6 +1161,7 @@ class PoseGraphSlam:
                         raise SolverFailure("non-finite estimate (NaN)")
                     self.stats.estimate_reads_leaf += 1
                 else:
+                    self.stats.estimate_reads_full += 1
                     est = gtsam.utilities.extractPose2(self._isam.calculateEstimate())
                     poses = np.asarray(est).reshape(-1, 3)
                     self._check_estimate(poses, self._poses)
@@ -1110,6 +1173,17 @@ class PoseGraphSlam:
         except (RuntimeError, SolverFailure) as exc:
             self._contain(exc)
         self.stats.optimisation_time_s += time.perf_counter() - t0
+
+    def _isam_update(self, isam: Any, graph: Any = None, values: Any = None) -> Any:
+        """``isam.update(graph, values)`` (no arguments: one more relinearization and
+        elimination step on what it holds), its work counted (`SlamStats`); returns the
+        ``gtsam.ISAM2Result``."""
+        res = isam.update() if graph is None else isam.update(graph, values)
+        st = self.stats
+        st.isam2_updates += 1
+        st.isam2_relinearized += int(res.getVariablesRelinearized())
+        st.isam2_reeliminated += int(res.getVariablesReeliminated())
+        return res
 
     def _leaf_update(self, result: Any) -> bool:
         """Did the iSAM2 update ``result`` (a ``gtsam.ISAM2Result``) add one new node as a

@@ -66,9 +66,12 @@ def test_a_weak_icp_match_is_checked_by_the_search(data_dir: Path, tmp_path: Pat
     import numpy as np
 
     from perception.evaluation import match_stamps
+    from perception.g2o_io import read_g2o
+    from perception.geometry import Pose2
     from perception.keyframes import KeyframeStore
     from perception.logs import read_carmen
     from perception.offline_slam import build_map_from_log
+    from perception.world_model import read_parents
 
     carmen = data_dir / "carmen"
     with bz2.open(carmen / "fr079.clf.bz2", "rt") as fh:
@@ -82,8 +85,23 @@ def test_a_weak_icp_match_is_checked_by_the_search(data_dir: Path, tmp_path: Pat
     ci = match_stamps(cor.stamps(), stamps, 0.06)
     a, b = (int(np.argmin(np.abs(stamps - t))) for t in (579.843416, 580.560315))
     assert ci[a] >= 0 and ci[b] >= 0
-    slam = kfs[a].T_map_base.between(kfs[b].T_map_base)
     truth = cor.scans[ci[a]].pose.between(cor.scans[ci[b]].pose)
     assert math.degrees(truth.theta) == pytest.approx(10.49, abs=0.01)
-    # measured 10.33 deg (before: 3.87)
-    assert math.degrees(slam.theta) == pytest.approx(math.degrees(truth.theta), abs=1.0)
+    # The front end's own answer, which no later loop closure changes: the scan-match
+    # edges of graph.g2o from keyframe a to b (each keyframe from its parent). Measured
+    # 10.33 deg; the local minimum ICP stopped in turned 3.87 deg, the odometry 2.1.
+    g = read_g2o(tmp_path / "map" / "graph.g2o")
+    parents = read_parents(tmp_path / "map" / "keyframes")
+    edges: dict[tuple[int, int], Pose2] = {}
+    for e in g.edges:
+        edges.setdefault((e.i, e.j), e.delta)  # a keyframe's own edge comes before closures
+    front, n = Pose2.identity(), int(kfs[b].id)
+    while n != int(kfs[a].id):
+        p = parents[n][0] if n in parents else n - 1
+        front, n = edges[(p, n)] @ front, p
+    assert math.degrees(front.theta) == pytest.approx(math.degrees(truth.theta), abs=1.0)
+    # The optimised map keeps the turn: the loop closures of the rest of the part may pull
+    # it by a degree or so (which closures are taken: 10.33 deg, 8.99 with at most two
+    # verifications a keyframe), not back to the local minimum's 3.87.
+    slam = kfs[a].T_map_base.between(kfs[b].T_map_base)
+    assert math.degrees(slam.theta) == pytest.approx(math.degrees(truth.theta), abs=2.5)
