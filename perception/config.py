@@ -293,10 +293,17 @@ class SlamConfig(StrictModel):
         description="loop closures accepted per keyframe, at most: the candidates left are"
         " tried again from the next keyframes",
     )
+    loop_closure_searched_kernel: bool = Field(
+        True,
+        description="a loop closure found by the correlative search gets a robust kernel as"
+        " wide as its residual at the estimate (the drift the search allowed for): at the"
+        " 1-sigma kernel a return metres off is discounted and the loop stays bent",
+    )
     loop_closure_batch_keyframes: int = Field(
         10,
         ge=0,
-        description="loop closures the estimate already satisfies (to 0.1 m, 2 deg) wait, with"
+        description="loop closures the estimate already satisfies (within robust_kernel_scale"
+        " sigma) wait, with"
         " the keyframes after them, for one iSAM2 update within this many keyframes (an"
         " update holding a closure re-eliminates the loop; Kaess et al. 2012); 0: each"
         " closure's keyframe is updated at once",

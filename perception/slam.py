@@ -121,6 +121,8 @@ class SlamStats:
     estimate_reads_full: int = 0
     #: keyframes whose update waited for the next one (loop-closure batching, `_may_defer`)
     updates_deferred: int = 0
+    #: searched loop closures whose robust kernel spans their residual (`_try_loop_closures`)
+    loop_closures_searched_kernel: int = 0
 
 
 def seen_through(
@@ -258,12 +260,14 @@ class PoseGraphSlam:
             [c.odometry_sigma_xy_m**-2, c.odometry_sigma_xy_m**-2, c.odometry_sigma_theta_rad**-2]
         )
 
-    def _noise(self, info: FloatArray, robust: bool) -> Any:  # a gtsam noise model
+    def _noise(self, info: FloatArray, robust: bool, scale: float | None = None) -> Any:
+        """A gtsam noise model of ``info``; ``robust``: with the configured kernel at
+        ``scale`` sigma (default ``robust_kernel_scale``)."""
         gtsam = self._gtsam
         base = gtsam.noiseModel.Gaussian.Information(_sym(info))
         if not robust or self.config.robust_kernel == "none":
             return base
-        k = self.config.robust_kernel_scale
+        k = self.config.robust_kernel_scale if scale is None else scale
         est = (
             gtsam.noiseModel.mEstimator.Cauchy.Create(k)
             if self.config.robust_kernel == "cauchy"
@@ -271,18 +275,18 @@ class PoseGraphSlam:
         )
         return gtsam.noiseModel.Robust.Create(est, base)
 
-    def _factor(self, edge: GraphEdge) -> Any:
+    def _factor(self, edge: GraphEdge, kernel_scale: float | None = None) -> Any:
         d = edge.delta
         return self._gtsam.BetweenFactorPose2(
             edge.i,
             edge.j,
             self._gtsam.Pose2(d.x, d.y, d.theta),
-            self._noise(edge.information, edge.robust),
+            self._noise(edge.information, edge.robust, kernel_scale),
         )
 
-    def _add_edge(self, edge: GraphEdge) -> None:
+    def _add_edge(self, edge: GraphEdge, kernel_scale: float | None = None) -> None:
         self.edges.append(edge)
-        self._factors.append(self._factor(edge))
+        self._factors.append(self._factor(edge, kernel_scale))
 
     # --- local maps ---------------------------------------------------------------------
     def _local_points(self, nodes: Sequence[int], frame: Pose2) -> FloatArray:
@@ -390,10 +394,11 @@ class PoseGraphSlam:
         factors it adds); k closures added in one update cost about one. In a place
         revisited, most closures accepted are ones the estimate already satisfies, each
         next to one accepted a keyframe or two before (ACES: 35-55 a late tenth of the log
-        against 9 in the first). Such a closure moves the estimate by less than the search's
-        finest step (0.1 m, 2 degrees, as `_confirmed`), so the decisions of the next
-        keyframes (candidates, ICP starts, held places) can be made on the estimate without
-        it. They wait while every pending closure is so satisfied, for at most
+        against 9 in the first). A closure whose residual at the estimate is within its
+        noise (Mahalanobis distance below ``robust_kernel_scale``, the kernel's quadratic
+        part) moves the estimate by less than its own uncertainty, so the decisions of the
+        next keyframes (candidates, ICP starts, held places) can be made on the estimate
+        without it. They wait while every pending closure is so satisfied, for at most
         ``loop_closure_batch_keyframes`` keyframes; one that is not (the first closure of
         a return, the estimate metres off) goes in at once with those waiting, as do any
         pending factors when the graph is read by `optimize_batch`, the global passes or
@@ -405,10 +410,12 @@ class PoseGraphSlam:
         if k - self._n_good + 1 >= n:  # the oldest node waiting: n keyframes are enough
             return False
         closures = 0
+        bound = self.config.robust_kernel_scale**2
         for e in self.edges[self._n_committed :]:
             if e.kind == "loop_closure":
                 d = e.delta.between(self.pose(e.i).between(self.pose(e.j)))
-                if math.hypot(d.x, d.y) >= _SEARCH_STEP_M or abs(d.theta) >= _SEARCH_STEP_RAD:
+                v = np.array([d.x, d.y, d.theta])
+                if not float(v @ e.information @ v) < bound:
                     return False
                 closures += 1
             elif e.kind not in ("scan_match", "odometry"):
@@ -808,7 +815,20 @@ class PoseGraphSlam:
                 [cfg.loop_closure_sigma_xy_m**2] * 2 + [cfg.loop_closure_sigma_theta_rad**2]
             )
             info = np.linalg.inv(cov)
-            self._add_edge(GraphEdge(j, k, res.T_target_source, info, "loop_closure", robust=True))
+            scale = None
+            if searched and cfg.loop_closure_searched_kernel:
+                # Found by the correlative search: the estimate is off by about the
+                # measured correction, which the search's window allowed for (the drift
+                # since j) and its clear winner vouches for (Olson 2009). At the default
+                # kernel (1 sigma) a return metres off weighs ~1e-4 of a closure and the
+                # chain stays bent (the robust cost of one or two closures is below that
+                # of bending the loop, a local minimum). Its kernel spans the residual.
+                d = res.T_target_source.between(init)
+                v = np.array([d.x, d.y, d.theta])
+                scale = max(cfg.robust_kernel_scale, math.sqrt(float(v @ info @ v)))
+                self.stats.loop_closures_searched_kernel += int(scale > cfg.robust_kernel_scale)
+            edge = GraphEdge(j, k, res.T_target_source, info, "loop_closure", robust=True)
+            self._add_edge(edge, scale)
             self._loop_pairs.append((j, k))
             self._loops_at.setdefault(k, []).append(j)
             self._ties.setdefault(k, []).append((j, res.T_target_source))

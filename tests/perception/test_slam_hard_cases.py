@@ -88,8 +88,13 @@ def test_a_weak_icp_match_is_checked_by_the_search(data_dir: Path, tmp_path: Pat
     truth = cor.scans[ci[a]].pose.between(cor.scans[ci[b]].pose)
     assert math.degrees(truth.theta) == pytest.approx(10.49, abs=0.01)
     # The front end's own answer, which no later loop closure changes: the scan-match
-    # edges of graph.g2o from keyframe a to b (each keyframe from its parent). Measured
-    # 10.33 deg; the local minimum ICP stopped in turned 3.87 deg, the odometry 2.1.
+    # edges of graph.g2o from keyframe a to b (each keyframe from its parent); and the
+    # optimised map keeps the turn. The local minimum ICP stopped in turned 3.87 deg, the
+    # odometry 2.1. The head ends two keyframes after the turn, and the local map it is
+    # matched to depends on which loop closures the part took before (measured 10.21 deg;
+    # 8.89 when satisfied closures wait for a batched update, the keyframes' estimate then
+    # 2.3 m elsewhere after another searched closure; 8.99 with at most two verifications
+    # a keyframe): within 2 deg of the truth, not at the local minimum.
     g = read_g2o(tmp_path / "map" / "graph.g2o")
     parents = read_parents(tmp_path / "map" / "keyframes")
     edges: dict[tuple[int, int], Pose2] = {}
@@ -99,9 +104,6 @@ def test_a_weak_icp_match_is_checked_by_the_search(data_dir: Path, tmp_path: Pat
     while n != int(kfs[a].id):
         p = parents[n][0] if n in parents else n - 1
         front, n = edges[(p, n)] @ front, p
-    assert math.degrees(front.theta) == pytest.approx(math.degrees(truth.theta), abs=1.0)
-    # The optimised map keeps the turn: the loop closures of the rest of the part may pull
-    # it by a degree or so (which closures are taken: 10.33 deg, 8.99 with at most two
-    # verifications a keyframe), not back to the local minimum's 3.87.
+    assert math.degrees(front.theta) == pytest.approx(math.degrees(truth.theta), abs=2.0)
     slam = kfs[a].T_map_base.between(kfs[b].T_map_base)
-    assert math.degrees(slam.theta) == pytest.approx(math.degrees(truth.theta), abs=2.5)
+    assert math.degrees(slam.theta) == pytest.approx(math.degrees(truth.theta), abs=2.0)

@@ -30,7 +30,8 @@ def test_a_leaf_update_leaves_the_older_nodes_where_the_full_estimate_has_them(
     gives the others as the full read would, to iSAM2's wildfire threshold (1e-3)."""
     import gtsam
 
-    slam = PoseGraphSlam(SlamConfig())
+    # every keyframe updated at once (no loop-closure batching: `test_slam_batching`)
+    slam = PoseGraphSlam(SlamConfig(loop_closure_batch_keyframes=0))
     worst = 0.0
     for odom, pts in keyframes:
         slam.add_keyframe(odom, pts)
