@@ -293,12 +293,6 @@ class SlamConfig(StrictModel):
         description="loop closures accepted per keyframe, at most: the candidates left are"
         " tried again from the next keyframes",
     )
-    loop_closure_searched_kernel: bool = Field(
-        True,
-        description="a loop closure found by the correlative search gets a robust kernel as"
-        " wide as its residual at the estimate (the drift the search allowed for): at the"
-        " 1-sigma kernel a return metres off is discounted and the loop stays bent",
-    )
     loop_closure_batch_keyframes: int = Field(
         10,
         ge=0,

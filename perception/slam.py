@@ -121,8 +121,6 @@ class SlamStats:
     estimate_reads_full: int = 0
     #: keyframes whose update waited for the next one (loop-closure batching, `_may_defer`)
     updates_deferred: int = 0
-    #: searched loop closures whose robust kernel spans their residual (`_try_loop_closures`)
-    loop_closures_searched_kernel: int = 0
 
 
 def seen_through(
@@ -260,14 +258,12 @@ class PoseGraphSlam:
             [c.odometry_sigma_xy_m**-2, c.odometry_sigma_xy_m**-2, c.odometry_sigma_theta_rad**-2]
         )
 
-    def _noise(self, info: FloatArray, robust: bool, scale: float | None = None) -> Any:
-        """A gtsam noise model of ``info``; ``robust``: with the configured kernel at
-        ``scale`` sigma (default ``robust_kernel_scale``)."""
+    def _noise(self, info: FloatArray, robust: bool) -> Any:  # a gtsam noise model
         gtsam = self._gtsam
         base = gtsam.noiseModel.Gaussian.Information(_sym(info))
         if not robust or self.config.robust_kernel == "none":
             return base
-        k = self.config.robust_kernel_scale if scale is None else scale
+        k = self.config.robust_kernel_scale
         est = (
             gtsam.noiseModel.mEstimator.Cauchy.Create(k)
             if self.config.robust_kernel == "cauchy"
@@ -275,18 +271,18 @@ class PoseGraphSlam:
         )
         return gtsam.noiseModel.Robust.Create(est, base)
 
-    def _factor(self, edge: GraphEdge, kernel_scale: float | None = None) -> Any:
+    def _factor(self, edge: GraphEdge) -> Any:
         d = edge.delta
         return self._gtsam.BetweenFactorPose2(
             edge.i,
             edge.j,
             self._gtsam.Pose2(d.x, d.y, d.theta),
-            self._noise(edge.information, edge.robust, kernel_scale),
+            self._noise(edge.information, edge.robust),
         )
 
-    def _add_edge(self, edge: GraphEdge, kernel_scale: float | None = None) -> None:
+    def _add_edge(self, edge: GraphEdge) -> None:
         self.edges.append(edge)
-        self._factors.append(self._factor(edge, kernel_scale))
+        self._factors.append(self._factor(edge))
 
     # --- local maps ---------------------------------------------------------------------
     def _local_points(self, nodes: Sequence[int], frame: Pose2) -> FloatArray:
@@ -815,20 +811,7 @@ class PoseGraphSlam:
                 [cfg.loop_closure_sigma_xy_m**2] * 2 + [cfg.loop_closure_sigma_theta_rad**2]
             )
             info = np.linalg.inv(cov)
-            scale = None
-            if searched and cfg.loop_closure_searched_kernel:
-                # Found by the correlative search: the estimate is off by about the
-                # measured correction, which the search's window allowed for (the drift
-                # since j) and its clear winner vouches for (Olson 2009). At the default
-                # kernel (1 sigma) a return metres off weighs ~1e-4 of a closure and the
-                # chain stays bent (the robust cost of one or two closures is below that
-                # of bending the loop, a local minimum). Its kernel spans the residual.
-                d = res.T_target_source.between(init)
-                v = np.array([d.x, d.y, d.theta])
-                scale = max(cfg.robust_kernel_scale, math.sqrt(float(v @ info @ v)))
-                self.stats.loop_closures_searched_kernel += int(scale > cfg.robust_kernel_scale)
-            edge = GraphEdge(j, k, res.T_target_source, info, "loop_closure", robust=True)
-            self._add_edge(edge, scale)
+            self._add_edge(GraphEdge(j, k, res.T_target_source, info, "loop_closure", robust=True))
             self._loop_pairs.append((j, k))
             self._loops_at.setdefault(k, []).append(j)
             self._ties.setdefault(k, []).append((j, res.T_target_source))
