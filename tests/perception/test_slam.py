@@ -130,16 +130,24 @@ def _log_head(log: Path, lines: int, tmp_path: Path) -> Path:
 
 
 @pytest.mark.slow
-def test_aces_first_940_s_build_is_consistent(data_dir: Path, tmp_path: Path) -> None:
-    """ACES (Kümmerle et al. 2009 data), the first 9,500 log lines (~940 s, 880 keyframes).
+def test_aces_first_1030_s_build_is_consistent_and_closes_the_return(
+    data_dir: Path, tmp_path: Path
+) -> None:
+    """ACES (Kümmerle et al. 2009 data), the first 10,500 log lines (~1,030 s, 1,000 keyframes).
 
     They hold both turns on the spot where the odometry heading is ~10 degrees off, ICP from
     the odometry prediction fell into a local minimum and the plain-odometry edge bent the
     map (keyframes 421-422 and 804-806 were inconsistent before the correlative retry), and
-    the loop back to the start (~4 m of drift). The full log (scripts/map_build_eval.py, ~45 s
-    CPU) is left to the acceptance run; its one remaining inconsistent keyframe (1209) sees
-    two people standing in the hall at t = 1212-1218 s, and fails the same pairs at the
-    published corrected poses.
+    the loop back to the start (~4 m of drift, keyframes ~740-830). The full log
+    (scripts/map_build_eval.py, ~45 s CPU) is left to the acceptance run.
+
+    The part ran to 9,500 lines (~940 s) before: 50 keyframes after the return, where one
+    searched closure or two had been found, each discounted by the robust kernel at 4 m of
+    residual, so whether the loop closed hung on whether the second search's winner passed
+    the ambiguity test (a change to which closures are taken earlier left it 3.6 m open:
+    63 keyframes inconsistent). With the return driven on for 100 keyframes more it closes
+    from the closures found along it (that change too: 0 of 15,272 pairs failed). The
+    return is checked against the published relations that span it (> 300 s apart).
     """
     from perception.config import ConsistencyConfig
     from perception.consistency import check_consistency
@@ -149,22 +157,28 @@ def test_aces_first_940_s_build_is_consistent(data_dir: Path, tmp_path: Path) ->
     from perception.trajectory_io import read_relations, read_tum
 
     carmen = data_dir / "carmen"
-    built = build_map_from_log(_log_head(carmen / "aces.clf.bz2", 9500, tmp_path), tmp_path / "map")
-    assert built.keyframes > 850 and built.scan_matches_rejected <= 3
+    built = build_map_from_log(
+        _log_head(carmen / "aces.clf.bz2", 10_500, tmp_path), tmp_path / "map"
+    )
+    assert built.keyframes > 950 and built.scan_matches_rejected <= 3
     # the map: keyframe scans at their SLAM poses; Consist's 8 m range for laser logs
     d = load_scan_dataset(tmp_path / "map")
     res = check_consistency(
         d.poses_map, d.scans, d.poses_odom, ConsistencyConfig(max_range_m=8.0), ids=d.ids
     )
-    assert res.scans > 450 and res.pairs_tested > 10_000
+    assert res.scans > 500 and res.pairs_tested > 12_000
     assert res.consistent, f"inconsistent keyframes {res.inconsistent_scans}"
-    assert res.pairs_failed <= 0.001 * res.pairs_tested  # measured 2 of 12,374
+    assert res.pairs_failed <= 0.001 * res.pairs_tested  # measured 0 of 15,244
     # and the trajectory is at graph-SLAM accuracy where relations fall inside the part
-    rpe = relative_pose_error(
-        read_tum(tmp_path / "map" / "trajectory.tum"), read_relations(carmen / "aces.relations")
-    )
-    assert rpe.relations_used > 500
-    assert rpe.translational_error_mean_m <= 0.06
+    tr = read_tum(tmp_path / "map" / "trajectory.tum")
+    rels = read_relations(carmen / "aces.relations")
+    rpe = relative_pose_error(tr, rels)
+    assert rpe.relations_used > 800
+    assert rpe.translational_error_mean_m <= 0.06  # measured 0.0352
+    # the return to the start: measured 0.080 m (left open: 4.3 m)
+    back = [r for r in rels if r.stamp2_s - r.stamp1_s > 300 and r.stamp2_s <= tr.stamps_s[-1]]
+    assert len(back) == 24
+    assert relative_pose_error(tr, back).translational_error_mean_m <= 0.3
 
 
 @pytest.mark.slow
