@@ -376,9 +376,24 @@ class PoseGraphSlam:
             self.stats.updates_deferred += 1
             self.version += 1
         else:
-            pending = any("loop_closure" in e.kind for e in self.edges[self._n_committed :])
-            self._optimize(extra_iterations=2 if closed or pending else 0)
+            # Gauss-Newton steps beyond the update's one for a closure that pulls the estimate
+            # (a return metres off); one the estimate satisfies within its noise is already
+            # linearized near its solution (Kaess et al. 2012, sec. 5: relinearization is
+            # needed where the estimate moved)
+            pulled = poisoned or any(
+                "loop_closure" in e.kind and not self._within_noise(e)
+                for e in self.edges[self._n_committed :]
+            )
+            self._optimize(extra_iterations=2 if pulled else 0)
         return k
+
+    def _within_noise(self, e: GraphEdge) -> bool:
+        """Does the estimate satisfy the constraint ``e`` within its noise (Mahalanobis
+        distance of its residual below ``robust_kernel_scale``, the quadratic part of the
+        robust kernel)?"""
+        d = e.delta.between(self.pose(e.i).between(self.pose(e.j)))
+        v = np.array([d.x, d.y, d.theta])
+        return bool(float(v @ e.information @ v) < self.config.robust_kernel_scale**2)
 
     def _may_defer(self, k: int) -> bool:
         """May keyframe ``k``'s update wait, batched with the next ones'?
@@ -406,12 +421,9 @@ class PoseGraphSlam:
         if k - self._n_good + 1 >= n:  # the oldest node waiting: n keyframes are enough
             return False
         closures = 0
-        bound = self.config.robust_kernel_scale**2
         for e in self.edges[self._n_committed :]:
             if e.kind == "loop_closure":
-                d = e.delta.between(self.pose(e.i).between(self.pose(e.j)))
-                v = np.array([d.x, d.y, d.theta])
-                if not float(v @ e.information @ v) < bound:
+                if not self._within_noise(e):
                     return False
                 closures += 1
             elif e.kind not in ("scan_match", "odometry"):
