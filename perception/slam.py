@@ -94,6 +94,8 @@ class SlamStats:
     loop_closures_unsearched: int = 0  # verified by ICP alone: the place just searched
     # of those, by the per-keyframe search budget (`loop_closure_max_searches`)
     loop_closures_over_budget: int = 0
+    # of those, as the pass is registered to the map by a closure just accepted (`_registered`)
+    loop_closures_registered: int = 0
     loop_closures_redundant: int = 0  # global pass: pairs a satisfied closure already ties
     loop_closures_deferred: int = 0  # candidates left after `loop_closure_max_accepted`
     estimate_reads_leaf: int = 0  # updates that read the new node's pose only (`_optimize`)
@@ -768,6 +770,7 @@ class PoseGraphSlam:
         accepted = 0
         global_pass = ties is not None
         searches = 0
+        registered: bool | None = None  # `_registered(k)`, asked when a search is due
         for n_tried, j in enumerate(chosen):
             if accepted >= cfg.loop_closure_max_accepted:
                 # The budget's other half: one closure ties the place, and the candidates
@@ -794,6 +797,11 @@ class PoseGraphSlam:
             tgt, target = self._loop_target(j)
             window = max(cfg.loop_closure_search_xy_m, float(radius[j]) - cfg.loop_closure_radius_m)
             search = not self._searched_recently(j, k) and not confirmed
+            if search and registered is None:
+                registered = not global_pass and self._registered(k)
+            if search and registered:
+                search = False
+                self.stats.loop_closures_registered += 1
             if search and searches >= cfg.loop_closure_max_searches:
                 # The budget: the candidates come nearest first relative to their drift
                 # radius, and where a search closes a loop it is nearly always this
@@ -830,6 +838,28 @@ class PoseGraphSlam:
             self.stats.loop_closures_accepted += 1
             accepted += 1
         return accepted > 0
+
+    def _registered(self, k: int) -> bool:
+        """Is keyframe ``k``'s pass registered to the map: a loop closure accepted in the
+        last ``loop_closure_window`` keyframes (its local map) that the estimate satisfies
+        within its noise (`_within_noise`)?
+
+        Then the estimate around ``k`` is as good as the map's there, and a candidate ICP
+        from the estimate cannot align is another pass the map holds apart from the one
+        just closed (behind a wall, seen from the other side), not drift a window would
+        find: no correlative search for it online (the global passes search at the final
+        estimate). FR079: 153 of 347 online searches came within 4 keyframes of an
+        accepted closure, none closed a loop. A closure the estimate does not satisfy yet
+        (the first of a return metres off, which the robust kernel discounts) leaves the
+        searches on: ACES's return to the start closes from them.
+        """
+        w = self.config.loop_closure_window
+        for e in reversed(self.edges):
+            if e.kind == "loop_closure" and k - w <= e.j <= k and self._within_noise(e):
+                return True
+            if e.kind in ("scan_match", "odometry") and e.j < k - w:
+                return False  # sequential edges come in node order: older from here on
+        return False
 
     def _searched_recently(self, j: int, k: int) -> bool:
         """Was the place of candidate ``j`` searched, and rejected, from just before ``k``?
