@@ -364,14 +364,12 @@ class PoseGraphSlam:
         self._poses = np.vstack([self._poses, pose.as_array()[None]])
         self.stats.keyframes = k + 1
         self.stats.front_end_time_s += time.perf_counter() - t0
-        closed = False
         if cfg.loop_closure and cfg.frontend == "graph_slam" and k % cfg.loop_closure_every == 0:
-            closed = self._try_loop_closures(k)
+            self._try_loop_closures(k)
         poisoned = self._poison_next and k > 0
         if poisoned:
             self._poison_next = False
             self._add_poisoned_loop_closure(k)
-            closed = True
         if not poisoned and self._may_defer(k):
             # the new node at its edge's prediction, which is what the leaf update of
             # iSAM2 gives it (`_leaf_update`); the pending factors go in with the next update

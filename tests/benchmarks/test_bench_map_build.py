@@ -151,7 +151,9 @@ def test_bench_map_build(
         )
         if "stamp_s" in rec
     )
-    kf_by_tenth = [sum(1 for t in kf_stamps if t <= scan_stamps[n1 - 1]) for (n1, _, _) in marks[1:]]
+    kf_by_tenth = [
+        sum(1 for t in kf_stamps if t <= scan_stamps[n1 - 1]) for (n1, _, _) in marks[1:]
+    ]
     assert 0 < kf_by_tenth[-1] <= res.keyframes
     info = benchmark.extra_info
     info["rounds"] = rounds
