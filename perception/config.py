@@ -297,10 +297,9 @@ class SlamConfig(StrictModel):
         10,
         ge=0,
         description="loop closures the estimate already satisfies (within robust_kernel_scale"
-        " sigma) wait, with"
-        " the keyframes after them, for one iSAM2 update within this many keyframes (an"
-        " update holding a closure re-eliminates the loop; Kaess et al. 2012); 0: each"
-        " closure's keyframe is updated at once",
+        " sigma) wait, with the keyframes after them, for one iSAM2 update within this many"
+        " keyframes (an update holding a closure re-eliminates the loop; Kaess et al. 2012);"
+        " 0: each closure's keyframe is updated at once",
     )
     max_update_jump_m: float = Field(
         25.0,

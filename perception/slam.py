@@ -414,7 +414,12 @@ class PoseGraphSlam:
         a return, the estimate metres off) goes in at once with those waiting, as do any
         pending factors when the graph is read by `optimize_batch`, the global passes or
         a fault injection (they call `_optimize`). Incremental updates without closures are
-        not deferred (a leaf update costs the new node only)."""
+        not deferred (a leaf update costs the new node only). A looser bound (0.1 m and
+        2 degrees, the search's step) deferred closures still pulling the estimate by a
+        degree or two, and a bag and the log of the same data then took different closures
+        (ACES's first 1,000 lines: 203 against 85 transient points). Missions see it too:
+        the pose lacks the waiting closures, each within its noise, for at most that many
+        keyframes."""
         n = self.config.loop_closure_batch_keyframes
         if n <= 0 or self._isam is None or self._isam_stale or self._n_good == 0:
             return False
