@@ -16,7 +16,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from perception.geometry import Pose2, normalize_angle, project_on_segments
+from perception.geometry import Pose2, normalize_angle
+from planning._follow_kernel import project_window
 from planning.config import ControllerConfig, RobotLimits
 from planning.errors import PlanningInputError
 from planning.footprint import Footprint
@@ -24,6 +25,17 @@ from planning.footprint import Footprint
 __all__ = ["PathFollower"]
 
 _MIN_SPEED_MPS = 0.05  # creep speed near the goal, so the follower never stalls
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` of floats, without a numpy call per command: the
+    same value, signed zeros and NaN included (a test compares them)."""
+    x = float(x)
+    if x < lo:
+        x = float(lo)
+    if x > hi:
+        x = float(hi)
+    return x
 
 
 class PathFollower:
@@ -127,11 +139,11 @@ class PathFollower:
         c = self.config
         dt = max(float(dt_s), 1e-3)
         p = self._path
-        xy = np.array([pose.x, pose.y])
+        x, y = float(pose.x), float(pose.y)
         heading = normalize_angle(pose.theta + (math.pi if self.backwards else 0.0))
-        s_proj = self._project(xy)
+        s_proj = self._project(x, y)
         goal = p[-1]
-        d_goal = float(np.hypot(*(goal - xy)))
+        d_goal = float(np.hypot(goal[0] - x, goal[1] - y))
         self.remaining_m = max(float(self._s[-1]) - s_proj, 0.0)
         # Done inside the tolerance once the ramp has slowed the robot to creep speed (or
         # it is well inside / past the end), so the final stop is a small velocity step.
@@ -148,9 +160,9 @@ class PathFollower:
             return self._apply(0.0, c.heading_gain * err, dt)
 
         target = self._point_at(s_proj + c.lookahead_m) if d_goal > c.lookahead_m else goal
-        to_t = target - xy
-        l_d = max(float(np.hypot(*to_t)), 1e-6)
-        alpha = normalize_angle(math.atan2(to_t[1], to_t[0]) - heading)
+        tx, ty = float(target[0] - x), float(target[1] - y)
+        l_d = max(float(np.hypot(tx, ty)), 1e-6)
+        alpha = normalize_angle(math.atan2(ty, tx) - heading)
         # Hysteresis: enter turn-in-place above turn_in_place_rad, leave below the exit angle.
         if abs(alpha) > c.turn_in_place_rad:
             self._turning = True
@@ -181,27 +193,29 @@ class PathFollower:
         return 0.0, 0.0
 
     def _apply(self, v: float, w: float, dt: float) -> tuple[float, float]:
-        v = float(np.clip(v, -self.v_max, self.v_max))
-        w = float(np.clip(w, -self.w_max, self.w_max))
+        v = _clip(v, -self.v_max, self.v_max)
+        w = _clip(w, -self.w_max, self.w_max)
         dv, dw = self.a_max * dt, self.aw_max * dt
-        self._v = float(np.clip(v, self._v - dv, self._v + dv))
-        self._w = float(np.clip(w, self._w - dw, self._w + dw))
+        self._v = _clip(v, self._v - dv, self._v + dv)
+        self._w = _clip(w, self._w - dw, self._w + dw)
         return self._v, self._w
 
-    def _project(self, xy: NDArray[np.float64]) -> float:
+    def _project(self, x: float, y: float) -> float:
         """Arc length of the robot's projection on the path; progress never goes back."""
         p, s = self._path, self._s
         assert p is not None
         if len(p) == 1:
-            self.cross_track_m = float(np.hypot(*(p[0] - xy)))
+            self.cross_track_m = float(np.hypot(p[0, 0] - x, p[0, 1] - y))
             return 0.0
-        # search the segments within a window ahead of the current one
-        hi = int(np.searchsorted(s, s[self._seg] + 3.0 * self.config.lookahead_m + 1.0))
-        hi = min(max(hi, self._seg + 1), len(p) - 1)
-        near = project_on_segments(xy, p[self._seg : hi], p[self._seg + 1 : hi + 1])
-        self._seg += int(near.segment[0])
-        self.cross_track_m = float(near.distance_m[0])
-        return float(s[self._seg] + near.along_m[0])
+        # search the segments within a window ahead of the current one (the compiled
+        # project_on_segments of that window: the same values, without its temporaries)
+        seg = self._seg
+        hi = int(np.searchsorted(s, s[seg] + 3.0 * self.config.lookahead_m + 1.0))
+        hi = min(max(hi, seg + 1), len(p) - 1)
+        k, d, along = project_window(p, seg, hi, x, y)
+        self._seg = seg = seg + int(k)
+        self.cross_track_m = float(d)
+        return float(s[seg] + along)
 
     def _point_at(self, s_query: float) -> NDArray[np.float64]:
         p, s = self._path, self._s

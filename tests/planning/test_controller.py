@@ -88,3 +88,44 @@ def test_no_path_and_bad_path() -> None:
     assert f.compute(Pose2(), 0.1) == (0.0, 0.0)
     with pytest.raises(Exception, match="shape"):
         f.set_path(np.zeros((0, 2)))
+
+
+def test_window_projection_equals_project_on_segments_bit_for_bit() -> None:
+    """The follower's compiled projection (`planning._follow_kernel.project_window`) gives
+    `project_on_segments`'s values exactly, on random paths and points (degenerate
+    segments, points past the ends and exactly on vertices included)."""
+    from perception.geometry import project_on_segments
+    from planning._follow_kernel import project_window
+
+    rng = np.random.default_rng(19)
+    for trial in range(400):
+        n = int(rng.integers(2, 40))
+        path = np.cumsum(rng.normal(0.0, 0.3, (n, 2)), axis=0) + rng.uniform(-50, 50, 2)
+        if trial % 5 == 0:  # repeated points: zero-length segments
+            path[rng.integers(1, n)] = path[rng.integers(0, n - 1)]
+        lo = int(rng.integers(0, n - 1))
+        hi = int(rng.integers(lo + 1, n))
+        if trial % 7 == 0:
+            q = path[int(rng.integers(lo, hi + 1))].copy()  # on a vertex: ties
+        else:
+            q = path[lo] + rng.normal(0.0, 2.0, 2)
+        ref = project_on_segments(q, path[lo:hi], path[lo + 1 : hi + 1])
+        k, d, along = project_window(path, lo, hi, float(q[0]), float(q[1]))
+        assert k == int(ref.segment[0])
+        assert d == float(ref.distance_m[0])  # exact: the same operations in the same order
+        assert along == float(ref.along_m[0])
+
+
+def test_follower_clip_matches_numpy() -> None:
+    """The follower's scalar clip is ``np.clip`` of floats (signed zeros and NaN too)."""
+    from planning.controller import _clip
+
+    vals = [-2.0, -1.0, -0.0, 0.0, 0.3, 1.0, 5.0, math.nan, math.inf, -math.inf]
+    bounds = [(-1.0, 1.0), (0.0, 1.0), (-0.0, 0.0), (0.0, -0.0), (0.0, 0.0), (-0.0, -0.0)]
+    for x in vals:
+        for lo, hi in [*bounds, (0.5, 0.25)]:
+            ref = float(np.clip(x, lo, hi))
+            got = _clip(x, lo, hi)
+            assert (math.isnan(ref) and math.isnan(got)) or (
+                got == ref and math.copysign(1.0, got) == math.copysign(1.0, ref)
+            ), (x, lo, hi, got, ref)
