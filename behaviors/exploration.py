@@ -144,6 +144,8 @@ class Explore(AriadneBehaviour[ExploreParams]):
         along = None
         if levels and self._follower.path_xy is not None and not self._follower.done:
             along = float(self._follower.remaining_m)
+        # on levels _other_levels reads every frontier; flat worlds only the goal chosen
+        self._explorer.near_goal_only = not levels
         goal = self._explorer.next_goal(
             grid, costmap, origin, now, (home.x, home.y), goal_path_m=along,
             receding_progress=levels,

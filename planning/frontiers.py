@@ -160,12 +160,155 @@ def frontier_goals(
     robot_xy: ArrayLike,
     config: PlanningConfig | None = None,
     distance_m: NDArray[np.float64] | None = None,
+    near: tuple[tuple[float, float], float] | None = None,
 ) -> list[Frontier]:
     """Frontiers of ``grid`` with their goals, in label order, *not yet scored*.
 
     ``distance_m`` and ``cost`` are NaN until :func:`score_frontiers` fills them (the path
     distances need a Dijkstra pass, the goals only reachability: a flood fill). Splitting
     the two lets `FrontierExplorer` skip the Dijkstra pass while it follows its frontier.
+
+    :param near: ``((x, y), radius_m)``: only the frontiers that can have a cell or their
+        goal within ``radius_m`` of ``(x, y)`` (map frame, m), with the goals the full
+        search gives them: their goal candidates are searched in a window around them
+        instead of the whole map (`FrontierExplorer` following its frontier).
+    :raises PlanningInputError: mismatched grids, robot outside the map / not in free space.
+    """
+    search = _search(grid, costmap, robot_xy, config, distance_m)
+    return [] if search is None else search.goals(near)
+
+
+@dataclass(slots=True)
+class _Search:
+    """The map-wide part of :func:`frontier_goals` (mask, labels, reachability), from
+    which the goals of all frontiers or of those near a point follow (:meth:`goals`)."""
+
+    grid: GridMap
+    costmap: Costmap
+    cfg: PlanningConfig
+    mask: NDArray[np.bool_]
+    labels: NDArray[np.int32]
+    n: int
+    #: the frontier cells grouped by label (each group row-major), their centres, and
+    #: where each label's group starts in them (label l: ``starts[l - 1]:starts[l]``)
+    cells: NDArray[np.int64]
+    centres: NDArray[np.float64]
+    starts: NDArray[np.int64]
+    reachable: NDArray[np.bool_]
+
+    def goals(self, near: tuple[tuple[float, float], float] | None = None) -> list[Frontier]:
+        """The frontiers (all, or those near a point: :func:`frontier_goals`) with goals."""
+        grid, costmap, cfg, n = self.grid, self.costmap, self.cfg, self.n
+        cells, centres_all, starts = self.cells, self.centres, self.starts
+        res = grid.resolution_m
+        # For every cell, the nearest frontier cell (and how far it is): goal candidates are
+        # reachable cells close to a frontier, assigned to that frontier's label. (planning._edt:
+        # exact like scipy's distance_transform_edt with indices — the same nearest cells on the
+        # mission maps — resolved only within the search radius, several times faster.)
+        # A frontier at the far end of a tunnel lies beyond a stretch the map shows narrower
+        # than it is (walls seen at grazing angles): its goal is the reachable cell nearest to
+        # it within frontier_goal_reach_m, and driving there maps that stretch.
+        radius_cells = (costmap.inflated_radius_m + cfg.frontier_goal_reach_m) / res
+        wanted: NDArray[np.bool_] | None = None
+        if near is not None:
+            # a goal lies within the radius of a cell of its frontier: a frontier with no
+            # cell within radius + near_m (and two cells of slack) of the point has neither
+            (px, py), near_m = near
+            reach_m = near_m + radius_cells * res + 2.0 * res
+            close = np.hypot(centres_all[:, 0] - px, centres_all[:, 1] - py) <= reach_m
+            wanted = np.zeros(n + 1, dtype=bool)
+            lab_of = np.repeat(np.arange(1, n + 1), np.diff(starts))
+            wanted[lab_of[close]] = True
+        # each kept frontier's middle cell: the goal is the candidate nearest to it
+        middle = np.full((n + 1, 2), -1, dtype=np.int64)
+        kept: list[tuple[int, int, int, NDArray[np.float64], NDArray[np.float64]]] = []
+        for lab in range(1, n + 1):
+            a, b = int(starts[lab - 1]), int(starts[lab])
+            if b == a or (b - a) * res < cfg.frontier_min_size_m:
+                continue
+            if wanted is not None and not wanted[lab]:
+                continue
+            centres = centres_all[a:b]
+            centroid = centres.mean(axis=0)
+            k = int(np.argmin(np.hypot(*(centres - centroid).T)))
+            middle[lab] = cells[a + k]
+            kept.append((lab, a, b, centroid, centres[k]))
+        if not kept:
+            return []
+        # Goals keep out of the footprint's safety margin where the frontier allows (a goal in
+        # the margin is still a goal: a pocket narrower than the margin is explored too):
+        # cand_clear says which candidates are clear of it. Only the candidates that can be
+        # the nearest to their frontier's middle cell come back (planning._edt).
+        h, w = self.mask.shape
+        r0, c0, r1, c1 = 0, 0, h, w
+        if wanted is not None:
+            # the kept frontiers' candidates lie within the radius of their cells, and the
+            # frontier cells nearest to those candidates within the radius of them: a
+            # window of the kept cells' box grown by twice the radius holds every feature
+            # and candidate the whole map's search would weigh for them (the same nearest
+            # cells, ties included: the window's rows and columns keep their order)
+            sel = np.concatenate([cells[a:b] for _, a, b, _, _ in kept])
+            grow = 2 * (int(math.floor(radius_cells)) + 1)
+            r0 = max(int(sel[:, 0].min()) - grow, 0)
+            c0 = max(int(sel[:, 1].min()) - grow, 0)
+            r1 = min(int(sel[:, 0].max()) + grow + 1, h)
+            c1 = min(int(sel[:, 1].max()) + grow + 1, w)
+            middle[[lab for lab, _, _, _, _ in kept]] -= (r0, c0)
+        cand_rc, cand_label, cand_clear = nearest_candidates(
+            self.mask[r0:r1, c0:c1],
+            radius_cells,
+            self.reachable[r0:r1, c0:c1],
+            self.labels[r0:r1, c0:c1],
+            costmap.distance_m[r0:r1, c0:c1],
+            costmap.inflated_radius_m,
+            middle,
+        )
+        if r0 or c0:
+            cand_rc = cand_rc + (r0, c0)
+        # candidates grouped by label once (a stable sort keeps each group in row-major order,
+        # as a boolean selection would), instead of a pass over all candidates per frontier
+        by_label = np.argsort(cand_label, kind="stable")
+        bounds = np.searchsorted(cand_label[by_label], np.arange(1, n + 2))
+        frontiers: list[Frontier] = []
+        for lab, a, b, centroid, mid in kept:
+            local = cells[a:b]
+            centres = centres_all[a:b]
+            sel = by_label[bounds[lab - 1] : bounds[lab]]  # this frontier's candidates
+            clear = sel[cand_clear[sel]]
+            if clear.size:
+                sel = clear
+            goal: tuple[float, float] | None = None
+            goal_cell: tuple[int, int] | None = None
+            if sel.size:
+                rc = cand_rc[sel]
+                pts = grid.cell_to_world(rc)
+                k = int(np.argmin(np.hypot(*(pts - mid).T)))
+                goal = (float(pts[k, 0]), float(pts[k, 1]))
+                goal_cell = (int(rc[k, 0]), int(rc[k, 1]))
+            frontiers.append(
+                Frontier(
+                    cells=local,
+                    cells_xy=centres,
+                    size_m=len(local) * res,
+                    centroid_xy=(float(centroid[0]), float(centroid[1])),
+                    middle_xy=(float(mid[0]), float(mid[1])),
+                    goal_xy=goal,
+                    distance_m=math.nan if goal is not None else math.inf,
+                    cost=math.nan if goal is not None else math.inf,
+                    goal_cell=goal_cell,
+                )
+            )
+        return frontiers
+
+
+def _search(
+    grid: GridMap,
+    costmap: Costmap,
+    robot_xy: ArrayLike,
+    config: PlanningConfig | None = None,
+    distance_m: NDArray[np.float64] | None = None,
+) -> _Search | None:
+    """The map-wide part of :func:`frontier_goals`; None when the map has no frontier cell.
 
     :raises PlanningInputError: mismatched grids, robot outside the map / not in free space.
     """
@@ -176,7 +319,7 @@ def frontier_goals(
         )
     mask = frontier_mask(grid, cfg.occupied_threshold, cfg.frontier_min_unknown_area_m2)
     if not mask.any():
-        return []
+        return None
     # scipy.ndimage.label's 8-connected labels, np.argwhere(mask) and labels[mask] in one
     # compiled pass (the same arrays; ~2x faster on the mission maps' sparse masks)
     labels, n, cells, cell_label = fkernel.label_cells(mask)
@@ -184,80 +327,13 @@ def frontier_goals(
         reachable = np.isfinite(distance_m)
     else:
         reachable = reachable_mask(costmap, robot_xy)
-    res = grid.resolution_m
-    # For every cell, the nearest frontier cell (and how far it is): goal candidates are
-    # reachable cells close to a frontier, assigned to that frontier's label. (planning._edt:
-    # exact like scipy's distance_transform_edt with indices — the same nearest cells on the
-    # mission maps — resolved only within the search radius, several times faster.)
-    # A frontier at the far end of a tunnel lies beyond a stretch the map shows narrower
-    # than it is (walls seen at grazing angles): its goal is the reachable cell nearest to
-    # it within frontier_goal_reach_m, and driving there maps that stretch.
-    radius_cells = (costmap.inflated_radius_m + cfg.frontier_goal_reach_m) / res
     # the frontier cells grouped by label once: each group in row-major order (what an
     # argwhere of the label's own cells gives), centres in one vectorised pass
     order = np.argsort(cell_label, kind="stable")
     cells = cells[order]
     centres_all = grid.cell_to_world(cells)
     starts = np.searchsorted(cell_label[order], np.arange(1, n + 2))
-    # each kept frontier's middle cell: the goal is the candidate nearest to it
-    middle = np.full((n + 1, 2), -1, dtype=np.int64)
-    kept: list[tuple[int, int, int, NDArray[np.float64], NDArray[np.float64]]] = []
-    for lab in range(1, n + 1):
-        a, b = int(starts[lab - 1]), int(starts[lab])
-        if b == a or (b - a) * res < cfg.frontier_min_size_m:
-            continue
-        centres = centres_all[a:b]
-        centroid = centres.mean(axis=0)
-        k = int(np.argmin(np.hypot(*(centres - centroid).T)))
-        middle[lab] = cells[a + k]
-        kept.append((lab, a, b, centroid, centres[k]))
-    # Goals keep out of the footprint's safety margin where the frontier allows (a goal in
-    # the margin is still a goal: a pocket narrower than the margin is explored too):
-    # cand_clear says which candidates are clear of it. Only the candidates that can be
-    # the nearest to their frontier's middle cell come back (planning._edt).
-    cand_rc, cand_label, cand_clear = nearest_candidates(
-        mask,
-        radius_cells,
-        reachable,
-        labels,
-        costmap.distance_m,
-        costmap.inflated_radius_m,
-        middle,
-    )
-    # candidates grouped by label once (a stable sort keeps each group in row-major order,
-    # as a boolean selection would), instead of a pass over all candidates per frontier
-    by_label = np.argsort(cand_label, kind="stable")
-    bounds = np.searchsorted(cand_label[by_label], np.arange(1, n + 2))
-    frontiers: list[Frontier] = []
-    for lab, a, b, centroid, mid in kept:
-        local = cells[a:b]
-        centres = centres_all[a:b]
-        sel = by_label[bounds[lab - 1] : bounds[lab]]  # this frontier's candidates
-        clear = sel[cand_clear[sel]]
-        if clear.size:
-            sel = clear
-        goal: tuple[float, float] | None = None
-        goal_cell: tuple[int, int] | None = None
-        if sel.size:
-            rc = cand_rc[sel]
-            pts = grid.cell_to_world(rc)
-            k = int(np.argmin(np.hypot(*(pts - mid).T)))
-            goal = (float(pts[k, 0]), float(pts[k, 1]))
-            goal_cell = (int(rc[k, 0]), int(rc[k, 1]))
-        frontiers.append(
-            Frontier(
-                cells=local,
-                cells_xy=centres,
-                size_m=len(local) * res,
-                centroid_xy=(float(centroid[0]), float(centroid[1])),
-                middle_xy=(float(mid[0]), float(mid[1])),
-                goal_xy=goal,
-                distance_m=math.nan if goal is not None else math.inf,
-                cost=math.nan if goal is not None else math.inf,
-                goal_cell=goal_cell,
-            )
-        )
-    return frontiers
+    return _Search(grid, costmap, cfg, mask, labels, n, cells, centres_all, starts, reachable)
 
 
 def approach_goals(
@@ -409,6 +485,10 @@ class FrontierExplorer:
     feedback: str = "not started"
     frontiers: list[Frontier] = field(default_factory=list)
     goals_chosen: int = 0
+    #: while a goal is followed, search goals only near it (``frontiers`` then holds the
+    #: frontiers near the goal, not all of them): the same goals chosen, at a fraction of
+    #: the cost; off for a caller that reads every frontier (worlds with height)
+    near_goal_only: bool = False
     _goal: _Goal | None = None
 
     @property
@@ -448,6 +528,21 @@ class FrontierExplorer:
         return math.dist(g.xy, g.mark_goal_xy) >= min_m and (
             math.dist(_xy(robot_xy), g.mark_robot_xy) >= min_m
         )
+
+    def _follow(
+        self, same: list[Frontier], costmap: Costmap, xy: NDArray[np.float64]
+    ) -> tuple[float, float]:
+        """Keep following the current goal's frontier: the goal of the cheapest of
+        ``same`` (the usable frontiers near the goal, label order)."""
+        assert self._goal is not None
+        if len(same) > 1:  # the cheapest of them: only these need path distances
+            score_frontiers(same, costmap, xy, self.config)
+            same.sort(key=lambda f: f.cost)  # stable: label order on ties, as before
+        g = same[0].goal_xy
+        assert g is not None
+        self._goal.xy = g
+        self.feedback = f"exploring frontier at ({g[0]:.1f}, {g[1]:.1f})"
+        return g
 
     def next_goal(
         self,
@@ -503,10 +598,28 @@ class FrontierExplorer:
                 self._blacklist(self._goal.xy, "no progress")
         try:
             # Goals first, path distances only where a decision needs them (below).
-            frontiers = frontier_goals(grid, costmap, xy, cfg)
+            search = _search(grid, costmap, xy, cfg)
         except (PlanningInputError, PlanningError) as exc:
             self.feedback = f"cannot search frontiers: {exc}"
             return self.goal_xy
+        if search is not None and self._goal is not None and self.near_goal_only:
+            # Following a frontier (below: kept while any of it remains near the goal) needs
+            # the goals of the frontiers near the goal only, which a window around them
+            # gives as the whole map's search does; the whole map only when none is left.
+            near = search.goals((self._goal.xy, _SAME_FRONTIER_M))
+            same = [
+                f
+                for f in near
+                if f.reachable
+                and not self._is_blacklisted(f)
+                and _near(f, self._goal.xy, _SAME_FRONTIER_M)
+            ]
+            if same:
+                self.frontiers = near
+                self.complete = False
+                self.stuck = False
+                return self._follow(same, costmap, xy)
+        frontiers = [] if search is None else search.goals()
         self.frontiers = frontiers
         usable = [f for f in frontiers if f.reachable and not self._is_blacklisted(f)]
         region: NDArray[np.bool_] | None = None
@@ -563,14 +676,7 @@ class FrontierExplorer:
             # cleared is blacklisted after the timeout instead of being revisited forever.
             same = [f for f in usable if _near(f, self._goal.xy, _SAME_FRONTIER_M)]
             if same:
-                if len(same) > 1:  # the cheapest of them: only these need path distances
-                    score_frontiers(same, costmap, xy, cfg)
-                    same.sort(key=lambda f: f.cost)  # stable: label order on ties, as before
-                g = same[0].goal_xy
-                assert g is not None
-                self._goal.xy = g
-                self.feedback = f"exploring frontier at ({g[0]:.1f}, {g[1]:.1f})"
-                return g
+                return self._follow(same, costmap, xy)
         score_frontiers(usable, costmap, xy, cfg)
         usable.sort(key=lambda f: f.cost)
         best = usable[0]

@@ -177,3 +177,101 @@ def test_frontier_mask_equals_its_definition_on_random_grids() -> None:
         for occupied, area in ((50, 0.0), (50, 0.01), (30, 0.05), (100, 0.0)):
             want = _frontier_mask_numpy(grid, occupied, area)
             assert np.array_equal(frontier_mask(grid, occupied, area), want)
+
+
+def _random_explored_map(seed: int, shape: tuple[int, int] = (160, 220)) -> GridMap:
+    """Rooms of random walls and pillars, with unknown blobs and an unknown margin: many
+    frontiers of all sizes, some beside walls, some far from everything reachable."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    data = np.zeros(shape, dtype=np.int8)
+    for _ in range(25):  # walls and pillars
+        r, c = int(rng.integers(0, h)), int(rng.integers(0, w))
+        if rng.random() < 0.5:
+            data[r : r + int(rng.integers(1, 3)), c : c + int(rng.integers(5, 60))] = 100
+        else:
+            data[r : r + int(rng.integers(2, 8)), c : c + int(rng.integers(2, 8))] = 100
+    blobs = ndimage.gaussian_filter(rng.random(shape), 6.0)
+    data[blobs > np.quantile(blobs, 0.7)] = -1
+    data[: int(rng.integers(3, 20)), :] = -1
+    data[:, w - int(rng.integers(3, 30)) :] = -1
+    return GridMap(data, RES, (float(rng.uniform(-5, 5)), float(rng.uniform(-5, 5))))
+
+
+def test_goals_near_a_point_equal_the_whole_maps() -> None:
+    """frontier_goals(near=...) (the goal candidates searched in a window around the
+    frontiers that can be near the point) gives those frontiers exactly the goals of the
+    whole map's search, and leaves out none that is near the point."""
+    from planning.frontiers import _SAME_FRONTIER_M, _near, frontier_goals
+
+    checked = far = 0
+    for seed in range(12):
+        grid = _random_explored_map(seed)
+        cfg = PlanningConfig()
+        # a wide robot on half the maps: goals far from their frontiers, beside walls
+        cm = Costmap.from_grid(grid, 0.2 if seed % 2 else 0.45, cfg)
+        free = np.argwhere(cm.traversable)
+        robot = grid.cell_to_world(free[len(free) // 2 : len(free) // 2 + 1])[0]
+        full = frontier_goals(grid, cm, robot, cfg)
+        by_first = {(int(f.cells[0, 0]), int(f.cells[0, 1])): f for f in full}
+        rng = np.random.default_rng(seed)
+        points = [f.goal_xy for f in full if f.goal_xy is not None]
+        points += [f.middle_xy for f in full]
+        lo = np.asarray(grid.origin_xy)
+        points += [tuple(lo + rng.uniform(0, 1, 2) * np.array([11.0, 8.0])) for _ in range(10)]
+        for p in points:
+            xy = (float(p[0]), float(p[1]))
+            near = frontier_goals(grid, cm, robot, cfg, near=(xy, _SAME_FRONTIER_M))
+            for f in near:
+                g = by_first[(int(f.cells[0, 0]), int(f.cells[0, 1]))]
+                assert np.array_equal(f.cells, g.cells)
+                assert f.goal_xy == g.goal_xy and f.goal_cell == g.goal_cell
+                assert f.middle_xy == g.middle_xy and f.centroid_xy == g.centroid_xy
+                assert f.size_m == g.size_m
+            got = {(int(f.cells[0, 0]), int(f.cells[0, 1])) for f in near}
+            want = {k for k, f in by_first.items() if _near(f, xy, _SAME_FRONTIER_M)}
+            assert want <= got
+            checked += len(want)
+        for f in full:  # goals that are not next to their frontier (the window matters)
+            if f.goal_xy is not None:
+                d = np.hypot(*(f.cells_xy - np.asarray(f.goal_xy)).T).min()
+                far += bool(d > 0.3)
+    assert checked > 50 and far >= 3
+
+
+def test_explorer_near_goal_only_chooses_the_same_goals() -> None:
+    """FrontierExplorer with near_goal_only (the windowed search while it follows a goal)
+    chooses the same goals, with the same feedback and flags, as the whole map's search,
+    over a sequence of maps that reveal more of the world around a moving robot."""
+    for seed in range(4):
+        grid0 = _random_explored_map(seed + 20)
+        cfg = PlanningConfig()
+        a, b = FrontierExplorer(cfg), FrontierExplorer(cfg, near_goal_only=True)
+        rng = np.random.default_rng(seed)
+        data = grid0.data.copy()
+        cm = Costmap.from_grid(GridMap(data, RES, grid0.origin_xy), 0.2, cfg)
+        free = np.argwhere(cm.traversable)
+        robot = grid0.cell_to_world(free[len(free) // 3 : len(free) // 3 + 1])[0]
+        kept = 0
+        for step in range(14):
+            grid = GridMap(data.copy(), RES, grid0.origin_xy)
+            cm = Costmap.from_grid(grid, 0.2, cfg)
+            ga = a.next_goal(grid, cm, robot, 2.0 * step, (0.0, 0.0))
+            had = b.goal_xy is not None
+            gb = b.next_goal(grid, cm, robot, 2.0 * step, (0.0, 0.0))
+            assert ga == gb
+            assert (a.feedback, a.complete, a.stuck, a.goals_chosen) == (
+                b.feedback, b.complete, b.stuck, b.goals_chosen,
+            )  # fmt: skip
+            kept += had and gb is not None and a.goals_chosen == b.goals_chosen
+            if ga is None:
+                break
+            # drive part of the way to the goal and reveal the unknown around the robot
+            robot = robot + 0.5 * (np.asarray(ga) - robot)
+            rc = grid.world_to_cell(robot[None])[0]
+            r0, c0 = max(rc[0] - 25, 0), max(rc[1] - 25, 0)
+            win = data[r0 : rc[0] + 25, c0 : rc[1] + 25]
+            win[win < 0] = np.where(rng.random(win[win < 0].shape) < 0.03, 100, 0)
+        assert kept >= 2
