@@ -201,34 +201,108 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
                 d = last - r
                 if d * d < f[r, c]:
                     f[r, c] = d * d
-    # rows whose column pass changed (all when columns were added: their new cells)
-    rowflag = np.zeros(h, dtype=np.bool_)
+    # rows whose column pass changed (all when columns were added: their new cells);
+    # rowflag 1: only lowered (features added nearer), 2: raised somewhere (recomputed)
+    rowflag = np.zeros(h, dtype=np.int8)
     if not same_cols:
-        rowflag[:] = True
+        rowflag[:] = 2
     else:
         for r in range(h):
             ro = r - r0
             if not (0 <= ro < h0):
-                rowflag[r] = True
+                rowflag[r] = 2
                 continue
             for c in range(w):
                 if colflag[c]:
                     x = old_col[ro, c]
-                    if (big if x == big0 else x) != f[r, c]:
-                        rowflag[r] = True
+                    x = big if x == big0 else x
+                    if f[r, c] > x:
+                        rowflag[r] = 2
                         break
+                    if f[r, c] < x:
+                        rowflag[r] = 1
     out = np.empty((h, w), dtype=np.float64)
     v = np.empty(w, dtype=np.int64)
     z = np.empty(w + 1, dtype=np.float64)
     sites = np.arange(w)
     for r in range(h):
-        if rowflag[r]:
+        if rowflag[r] == 2:
             _row_pass(f, r, out, v, z, sites)
-        else:
-            ro = r - r0
+            continue
+        ro = r - r0
+        for c in range(w):
+            out[r, c] = old_sq[ro, c]
+        if rowflag[r] == 1:  # the lowered columns' parabolas under the old row
             for c in range(w):
-                out[r, c] = old_sq[ro, c]
+                if colflag[c]:
+                    x = old_col[ro, c]
+                    if f[r, c] < (big if x == big0 else x):
+                        _lower_row(out[r], c, f[r, c])
     return out, f
+
+
+@njit(cache=True, nogil=True)
+def _lower_row(row, c, fc):  # type: ignore[no-untyped-def]
+    """``row[q] = min(row[q], (q - c)^2 + fc)`` for every column ``q`` of a row of squared
+    distances (a lower envelope of parabolas ``(q - c')^2 + f[c']``): exactly what the row
+    pass gives once column ``c``'s value drops to ``fc`` (the minimum of the old parabolas
+    and the new one is the new envelope; every value an integer, held exactly).
+
+    Touches only where the new parabola wins and the way there: ``D(q) = (q - c)^2 + fc -
+    row[q]`` is the maximum of the differences to the row's parabolas, each linear in q,
+    so D is convex and ``D < 0`` an interval. From ``c`` the walk goes downhill (at most
+    one side descends) until D turns negative or stops falling."""
+    w = row.shape[0]
+    d_c = fc - row[c]
+    q = c
+    if d_c >= 0.0:
+        step = 0
+        if c + 1 < w and (1.0 + fc - row[c + 1]) < d_c:
+            step = 1
+        elif c - 1 >= 0 and (1.0 + fc - row[c - 1]) < d_c:
+            step = -1
+        if step == 0:
+            return
+        d_prev = d_c
+        q = c + step
+        while True:
+            dq = q - c
+            d = dq * dq + fc - row[q]
+            if d < 0.0:
+                break
+            if d >= d_prev:
+                return  # the minimum of D is not negative: the new parabola never wins
+            d_prev = d
+            q += step
+            if q < 0 or q >= w:
+                return
+        # the interval starts at q and runs on in the walk's direction
+        while 0 <= q < w:
+            dq = q - c
+            val = dq * dq + fc
+            if val >= row[q]:
+                break
+            row[q] = val
+            q += step
+        return
+    # the new parabola wins at c: the interval around it
+    row[c] = fc
+    q = c + 1
+    while q < w:
+        dq = q - c
+        val = dq * dq + fc
+        if val >= row[q]:
+            break
+        row[q] = val
+        q += 1
+    q = c - 1
+    while q >= 0:
+        dq = q - c
+        val = dq * dq + fc
+        if val >= row[q]:
+            break
+        row[q] = val
+        q -= 1
 
 
 def edt_sq_with_columns(

@@ -277,3 +277,52 @@ def test_padded_cost_written_with_the_costmap_equals_the_padding_of_its_cost() -
     assert lazy.dtype == cm.padded_cost().dtype == np.float32
     assert np.array_equal(cm.padded_cost(), lazy)
     assert np.isinf(lazy[[0, -1], :]).all() and np.isinf(lazy[:, [0, -1]]).all()
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5, 6])
+def test_repair_where_obstacles_only_appear_equals_the_full_transform(seed: int) -> None:
+    # rows whose column pass only fell (obstacles added, none removed: a keyframe's new
+    # walls) are updated under the old row, not recomputed (planning._edt._lower_row):
+    # the same squared distances as the full transform, in open space (a lone obstacle's
+    # parabola wins far along the row) and next to walls, chained over many steps
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(20, 70)), int(rng.integers(20, 90))
+    feature = np.zeros((h, w), bool)
+    feature[int(rng.integers(0, h)), int(rng.integers(0, w))] = True
+    sq, col = edt_sq_with_columns(feature)
+    for step in range(25):
+        grown = feature.copy()
+        k = int(rng.integers(1, 6))
+        grown[rng.integers(0, h, k), rng.integers(0, w, k)] = True  # a few new obstacles
+        if step % 4 == 3:  # a short wall
+            r, c = int(rng.integers(0, h)), int(rng.integers(0, w - 5))
+            grown[r, c : c + 5] = True
+        if step % 7 == 6:  # now and then one vanishes too (a raised row: recomputed)
+            on = np.argwhere(grown)
+            if len(on) > 1:
+                grown[tuple(on[int(rng.integers(0, len(on)))])] = False
+        sq, col = edt_sq_with_columns(grown, (feature, sq, col), (0, 0))
+        full_sq, full_col = edt_sq_with_columns(grown)
+        assert np.array_equal(sq, full_sq)
+        assert np.array_equal(col, full_col)
+        feature = grown
+
+
+def test_lower_row_is_the_minimum_with_the_new_parabola() -> None:
+    """_lower_row: ``min(row, (q - c)^2 + fc)`` exactly, on rows that are lower envelopes
+    of random parabolas (where the new one wins on one side of c only, both, or nowhere)."""
+    from planning._edt import _lower_row
+
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        w = int(rng.integers(1, 60))
+        q = np.arange(w, dtype=np.float64)
+        sites = rng.integers(0, w, int(rng.integers(1, 5)))
+        heights = rng.integers(0, 400, sites.size).astype(np.float64)
+        row = np.min((q[None, :] - sites[:, None]) ** 2 + heights[:, None], axis=0)
+        c = int(rng.integers(0, w))
+        fc = float(rng.integers(0, 400))
+        want = np.minimum(row, (q - c) ** 2 + fc)
+        got = row.copy()
+        _lower_row(got, c, fc)
+        assert np.array_equal(got, want)
