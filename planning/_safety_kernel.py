@@ -108,17 +108,23 @@ def thin_to_odom(xy, range_m, voxel_m, c, s, tx, ty, max_cells):  # type: ignore
     cells = (x1 - x0 + 1) * span
     if cells > max_cells:
         return np.empty((0, 2)), False
-    count = np.zeros(cells + 1, dtype=np.int64)
     flat = np.empty(m, dtype=np.int64)
     for j in range(m):
         flat[j] = (kx[j] - x0) * span + (ky[j] - y0)
-        count[flat[j] + 1] += 1
-    for k in range(cells):
-        count[k + 1] += count[k]
-    order = np.empty(m, dtype=np.int64)
-    for j in range(m):  # stable: each cell's points in their order
-        order[count[flat[j]]] = j
-        count[flat[j]] += 1
+    if cells > 16 * m:
+        # few points in a large box (a scan: ~360 points over ~20,000 cells): a stable
+        # merge sort of the keys, not a pass over every cell; the same order
+        order = np.argsort(flat, kind="mergesort")
+    else:
+        count = np.zeros(cells + 1, dtype=np.int64)
+        for j in range(m):
+            count[flat[j] + 1] += 1
+        for k in range(cells):
+            count[k + 1] += count[k]
+        order = np.empty(m, dtype=np.int64)
+        for j in range(m):  # stable: each cell's points in their order
+            order[count[flat[j]]] = j
+            count[flat[j]] += 1
     means = cell_means(pts, flat, order)
     out = np.empty_like(means)
     for k in range(means.shape[0]):

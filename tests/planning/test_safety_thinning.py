@@ -18,8 +18,12 @@ from planning import _safety_kernel as k
 @pytest.mark.parametrize("seed", range(5))
 def test_thin_to_odom_is_voxel_thin_then_transform(seed: int) -> None:
     rng = np.random.default_rng(seed)
-    for n in (0, 1, 7, 2500):
+    # (a scan's few hundred points in a box of ~20,000 cells are sorted by a merge sort,
+    # thousands by a counting sort: both stable, the same order)
+    for n in (0, 1, 7, 360, 2500):
         xy = rng.normal(0.0, 2.0, (n, 2))
+        if n == 360:
+            xy[:200] = rng.normal(1.0, 0.05, (200, 2))  # many points a cell
         xy[: n // 5] = np.round(xy[: n // 5] / 0.04) * 0.04  # points on cell borders
         pose = Pose2(*rng.normal(0.0, 5.0, 3))
         near = xy[np.hypot(xy[:, 0], xy[:, 1]) <= 3.0]
