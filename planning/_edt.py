@@ -162,6 +162,13 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
     colflag = np.zeros(w, dtype=np.bool_)
     if not same_rows:
         colflag[:] = True
+    elif same_cols:  # the same cells (r0 = c0 = 0): rows compared as they lie
+        for r in range(h):
+            new_r = feature[r]
+            old_r = old_feature[r]
+            for c in range(w):
+                if new_r[c] != old_r[c]:
+                    colflag[c] = True
     else:
         for r in range(h):
             for c in range(w):
@@ -169,8 +176,17 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
                 old = 0 <= co < w0 and old_feature[r, co]
                 if feature[r, c] != old:
                     colflag[c] = True
+    nchg = 0
+    chg = np.empty(w, dtype=np.int64)  # the changed columns, in order
+    for c in range(w):
+        if colflag[c]:
+            chg[nchg] = c
+            nchg += 1
     f = np.empty((h, w), dtype=np.float64)
-    if same_rows:  # unchanged columns: the old pass (a new column without features: none)
+    if same_rows and same_cols:  # the old pass row by row (the same sentinel: big0 = big)
+        for r in range(h):
+            f[r, :] = old_col[r, :]
+    elif same_rows:  # unchanged columns: the old pass (a new column without features: none)
         for r in range(h):
             for c in range(w):
                 if colflag[c]:
@@ -181,24 +197,29 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
                     f[r, c] = big if x == big0 else x
                 else:
                     f[r, c] = big
-    for c in range(w):  # the changed columns' pass, as `_column_pass` does it
-        if not colflag[c]:
-            continue
-        last = -1
-        for r in range(h):
+    # the changed columns' pass, as `_column_pass` does it (swept row by row: the columns
+    # side by side in memory, not one strided column after another)
+    last = np.full(nchg, -1, dtype=np.int64)
+    for r in range(h):
+        for j in range(nchg):
+            c = chg[j]
             if feature[r, c]:
-                last = r
-            if last >= 0:
-                d = r - last
+                last[j] = r
+            lc = last[j]
+            if lc >= 0:
+                d = r - lc
                 f[r, c] = d * d
             else:
                 f[r, c] = big
-        last = -1
-        for r in range(h - 1, -1, -1):
+    last[:] = -1
+    for r in range(h - 1, -1, -1):
+        for j in range(nchg):
+            c = chg[j]
             if feature[r, c]:
-                last = r
-            if last >= 0:
-                d = last - r
+                last[j] = r
+            lc = last[j]
+            if lc >= 0:
+                d = lc - r
                 if d * d < f[r, c]:
                     f[r, c] = d * d
     # rows whose column pass changed (all when columns were added: their new cells);
@@ -212,15 +233,15 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
             if not (0 <= ro < h0):
                 rowflag[r] = 2
                 continue
-            for c in range(w):
-                if colflag[c]:
-                    x = old_col[ro, c]
-                    x = big if x == big0 else x
-                    if f[r, c] > x:
-                        rowflag[r] = 2
-                        break
-                    if f[r, c] < x:
-                        rowflag[r] = 1
+            for j in range(nchg):
+                c = chg[j]
+                x = old_col[ro, c]
+                x = big if x == big0 else x
+                if f[r, c] > x:
+                    rowflag[r] = 2
+                    break
+                if f[r, c] < x:
+                    rowflag[r] = 1
     out = np.empty((h, w), dtype=np.float64)
     v = np.empty(w, dtype=np.int64)
     z = np.empty(w + 1, dtype=np.float64)
@@ -230,14 +251,13 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
             _row_pass(f, r, out, v, z, sites)
             continue
         ro = r - r0
-        for c in range(w):
-            out[r, c] = old_sq[ro, c]
+        out[r, :] = old_sq[ro, :]
         if rowflag[r] == 1:  # the lowered columns' parabolas under the old row
-            for c in range(w):
-                if colflag[c]:
-                    x = old_col[ro, c]
-                    if f[r, c] < (big if x == big0 else x):
-                        _lower_row(out[r], c, f[r, c])
+            for j in range(nchg):
+                c = chg[j]
+                x = old_col[ro, c]
+                if f[r, c] < (big if x == big0 else x):
+                    _lower_row(out[r], c, f[r, c])
     return out, f
 
 
