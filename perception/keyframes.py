@@ -214,12 +214,25 @@ def read_pcd(path: Path) -> FloatArray:
     return finite_points(pc.point.positions.numpy().astype(np.float64))
 
 
-def _scan_to_json(scan: LaserScan) -> dict[str, Any]:
+def _ranges_list(r: FloatArray) -> list[float | None]:
+    """``[float(v) if math.isfinite(v) else None for v in r.tolist()]``, the non-finite
+    entries found by numpy instead of a test per beam."""
+    out: list[float | None] = r.tolist()
+    for i in np.flatnonzero(~np.isfinite(r)).tolist():
+        out[i] = None
+    return out
+
+
+def _scan_to_json(scan: LaserScan, angles: bool = True) -> dict[str, Any]:
+    """The scan's JSON object (``angles``: with its ``angles_rad`` list, else its key's
+    place kept with None, for :func:`_record_tail` to fill in)."""
     r = np.round(np.asarray(scan.ranges_m, dtype=np.float64), 4)
     rec: dict[str, Any] = {
-        "angles_rad": np.round(np.asarray(scan.angles_rad, dtype=np.float64), 6).tolist(),
+        "angles_rad": (
+            np.round(np.asarray(scan.angles_rad, dtype=np.float64), 6).tolist() if angles else None
+        ),
         # JSON has no inf/NaN: a missing return is null ...
-        "ranges_m": [float(v) if math.isfinite(v) else None for v in r.tolist()],
+        "ranges_m": _ranges_list(r),
         "range_min_m": float(scan.range_min_m),
         "range_max_m": float(scan.range_max_m),
     }
@@ -294,21 +307,52 @@ def _record_head(kf: Keyframe) -> str:
     return head[:-1] + ', "slam": '
 
 
+#: stand-ins for the bearings' JSON in a record being encoded (`_record_tail`): strings
+#: no scan, path or number encodes to (a NUL is escaped), replaced by the cached text
+_ANGLES_MARK = ("\x00angles0\x00", "\x00angles1\x00")
+#: the JSON text of bearings met before (raw float64 bytes -> text): a sensor's bearings are
+#: the same every scan, and they are half of a keyframe record's encoding
+_angles_text: dict[bytes, str] = {}
+
+
+def _angles_json(angles_rad: Any) -> str:
+    """``json.dumps`` of :func:`_scan_to_json`'s ``angles_rad`` list, cached by value."""
+    a = np.asarray(angles_rad, dtype=np.float64)
+    key = a.tobytes()
+    text = _angles_text.get(key)
+    if text is None:
+        text = json.dumps(np.round(a, 6).tolist(), allow_nan=False)
+        if len(_angles_text) >= 16:  # a few sensors' bearings; never grows without bound
+            _angles_text.clear()
+        _angles_text[key] = text
+    return text
+
+
 def _record_tail(kf: Keyframe, base: Path) -> str:
     """``, "scan": {..}, "cloud": .., "virtual_scan": {..}}``: what never changes.
 
     ``_record_head + _slam_json + _record_tail`` is byte-identical to
-    ``json.dumps(_record(kf, base))`` (same keys, order and separators as before)."""
+    ``json.dumps(_record(kf, base))`` (same keys, order and separators as before; the
+    bearings' text comes from :func:`_angles_json`, a test compares the bytes)."""
+    scan = _scan_to_json(kf.scan, angles=False)
+    scan["angles_rad"] = _ANGLES_MARK[0]
     rec: dict[str, Any] = {
-        "scan": _scan_to_json(kf.scan),
+        "scan": scan,
         "cloud": None if kf.cloud_path is None else os.path.relpath(kf.cloud_path, base),
     }
     rec.update(_cloud_format(kf))
     if kf.virtual_scan is not None:
-        rec["virtual_scan"] = _scan_to_json(kf.virtual_scan)
+        vscan = _scan_to_json(kf.virtual_scan, angles=False)
+        vscan["angles_rad"] = _ANGLES_MARK[1]
+        rec["virtual_scan"] = vscan
     if kf.attitude is not None:
         rec["attitude"] = list(kf.attitude)
-    return ", " + json.dumps(rec, allow_nan=False)[1:]
+    text = json.dumps(rec, allow_nan=False)
+    text = text.replace(json.dumps(_ANGLES_MARK[0]), _angles_json(kf.scan.angles_rad), 1)
+    if kf.virtual_scan is not None:
+        vtext = _angles_json(kf.virtual_scan.angles_rad)
+        text = text.replace(json.dumps(_ANGLES_MARK[1]), vtext, 1)
+    return ", " + text[1:]
 
 
 def _pose_line(kf: Keyframe) -> str:

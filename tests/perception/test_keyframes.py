@@ -409,3 +409,29 @@ def test_attitude_completes_the_pose_to_6d_and_survives_the_index(tmp_path) -> N
     assert "attitude" not in lines[0] and lines[1]["attitude"] == [1.3, 0.01, -0.26]
     back = KeyframeStore.open(tmp_path)
     assert back[1].attitude == (1.3, 0.01, -0.26) and back[0].attitude is None
+
+
+def test_records_are_the_legacy_bytes_with_cached_bearings(tmp_path: Path, rng) -> None:
+    """A keyframe's record (its bearings' JSON text cached by value, the non-finite ranges
+    found by numpy) is byte for byte json.dumps of `_record`: bearings repeated and new,
+    no returns (null) and invalid beams (listed), with and without a virtual scan,
+    attitude and cloud."""
+    store = KeyframeStore(tmp_path / "keyframes", cloud_voxel_m=0.05)
+    lidar = np.linspace(-math.pi, math.pi, 360, endpoint=False) + 1e-7 / 3
+    bins = np.linspace(-0.7, 0.7, 180)
+    for i in range(12):
+        angles = lidar if i % 3 else rng.uniform(-3, 3, 50)  # repeated, and one-off bearings
+        r = rng.uniform(0.2, 8.0, angles.size)
+        r[rng.random(angles.size) < 0.2] = np.inf
+        if i % 4 == 1:
+            r[rng.integers(0, angles.size, 3)] = np.nan
+        scan = LaserScan(angles.copy(), r, 0.1, 10.0)
+        vr = rng.uniform(0.5, 4.5, bins.size)
+        vr[: i % 5] = np.inf
+        vscan = LaserScan(bins.copy(), vr, 0.5, 4.5) if i % 2 else None
+        cloud = rng.normal(size=(200, 3)) if i % 3 != 2 else None
+        att = (0.1 * i, 0.01, -0.02) if i % 5 == 0 else None
+        pose = Pose2(*rng.normal(size=3))
+        store.add(0.5 * i, pose, pose, scan, cloud, vscan, attitude=att)
+    assert "".join(line + "\n" for line in _lines(store)) == _legacy_text(store)
+    assert len(KeyframeStore.open(tmp_path / "keyframes")) == 12
