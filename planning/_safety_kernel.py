@@ -132,3 +132,27 @@ def thin_to_odom(xy, range_m, voxel_m, c, s, tx, ty, max_cells):  # type: ignore
         out[k, 0] = c * px - s * py + tx
         out[k, 1] = s * px + c * py + ty
     return out, True
+
+
+@njit(cache=True, nogil=True)
+def arc_clearances(points, n, ds, kappa, sign, c, s, tx, ty, upper_m):  # type: ignore[no-untyped-def]
+    """(n,) `nearest_distances` of the ``n`` samples of a unicycle arc, without the arc's
+    numpy temporaries: sample ``i`` has travel ``ds * (i + 1)`` and heading change
+    ``kappa * |travel|`` and lies at ``(travel, 0)`` (straight, ``|kappa| < 1e-9``) or at
+    ``sign * (sin, 1 - cos) / kappa`` in the pose's frame, moved to the odometry frame by
+    the pose's ``c, s`` (cosine and sine of its heading) and ``tx, ty``: the operations of
+    `planning.safety.LocalSafety._arc` and `Pose2.transform_points`, in their order."""
+    q = np.empty((n, 2))
+    straight = abs(kappa) < 1e-9
+    for i in range(n):
+        t = ds * np.float64(i + 1)
+        if straight:
+            x = t
+            y = 0.0
+        else:
+            th = kappa * abs(t)
+            x = sign * np.sin(th) / kappa
+            y = sign * (1.0 - np.cos(th)) / kappa
+        q[i, 0] = c * x - s * y + tx
+        q[i, 1] = s * x + c * y + ty
+    return nearest_distances(points, q, upper_m)

@@ -335,9 +335,35 @@ class LocalSafety:
             y = sign * (1.0 - np.cos(th)) / kappa
         return odom.transform_points(np.column_stack([x, y]))
 
+    def _arc_clearance(self, odom: Pose2, v: float, w: float, length_m: float) -> FloatArray:
+        """``clearance(_arc(odom, v, w, length_m))``: for the few samples of a tick against
+        the layer's points one compiled pass (`planning._safety_kernel.arc_clearances`,
+        the same numbers), else through the arc's points."""
+        self._refresh()
+        pts = self._points
+        n = _arc_samples(length_m)
+        if len(pts) == 0 or n * len(pts) > _BRUTE_FORCE_PAIRS:
+            return self.clearance(self._arc(odom, v, w, length_m))
+        from planning._safety_kernel import arc_clearances  # numba: on first use
+
+        return np.asarray(
+            arc_clearances(
+                pts,
+                n,
+                math.copysign(_DS_M, v),
+                w / abs(v) if abs(v) > 1e-9 else 0.0,
+                math.copysign(1.0, v),
+                math.cos(odom.theta),
+                math.sin(odom.theta),
+                odom.x,
+                odom.y,
+                float(self.config.range_m),
+            )
+        )
+
     def _free_m(self, odom: Pose2, v: float, w: float, length_m: float, floor_m: float) -> float:
         """Free travel along the arc before the clearance drops below ``floor_m``, m."""
-        return self._free_of(self.clearance(self._arc(odom, v, w, length_m)), length_m, floor_m)
+        return self._free_of(self._arc_clearance(odom, v, w, length_m), length_m, floor_m)
 
     @staticmethod
     def _free_of(d: FloatArray, length_m: float, floor_m: float) -> float:
@@ -367,8 +393,7 @@ class LocalSafety:
         speed = max(abs(v), abs(self._last_v))
         stop_m = speed * cfg.reaction_s + speed**2 / (2.0 * self.a_max) + cfg.stop_margin_m
         look = max(cfg.lookahead_m, stop_m)
-        arc = self._arc(odom, v, w, look)
-        d_arc = self.clearance(arc)
+        d_arc = self._arc_clearance(odom, v, w, look)
         free = self._free_of(d_arc, look, floor)
         action = GuardAction.PASSED
         out_w = w
@@ -392,8 +417,7 @@ class LocalSafety:
             # elementwise operations on the same travel values): their clearances too
             d_near = min(d0, float(np.min(d_arc[: _arc_samples(near_m)])))
         else:
-            near = self._arc(odom, v, out_w, near_m)
-            d_near = min(d0, float(np.min(self.clearance(near))))
+            d_near = min(d0, float(np.min(self._arc_clearance(odom, v, out_w, near_m))))
         limit = fp.speed_limit(max(d_near, fp.radius_m), self.v_max)
         # the highest speed u that stops within the free distance after the reaction time:
         # u t_r + u^2 / (2 a) + stop_margin <= free

@@ -51,3 +51,27 @@ def test_scan_and_band_points_are_numpys() -> None:
     view = cloud[::3]  # a strided view, as the drive guard passes it
     band = (view[:, 2] >= 0.05) & (view[:, 2] <= 0.6)
     np.testing.assert_array_equal(k.band_xy(view, 0.05, 0.6), view[band, :2])
+
+
+def test_arc_clearances_are_the_arcs_points_clearances() -> None:
+    """`arc_clearances` (the guard's arcs sampled and measured in one compiled pass) gives
+    `LocalSafety.clearance` of `LocalSafety._arc`'s points bit for bit: forwards and
+    backwards, straight (|kappa| < 1e-9), turning both ways, any pose."""
+    from planning.config import SafetyConfig
+    from planning.footprint import Footprint
+    from planning.safety import LocalSafety
+
+    rng = np.random.default_rng(3)
+    layer = LocalSafety(Footprint(0.3, 0.1), SafetyConfig(), 0.5, 0.5, 1.0)
+    for trial in range(300):
+        layer._points = rng.uniform(-4.0, 4.0, (int(rng.integers(1, 600)), 2))
+        layer._dirty = False
+        odom = Pose2(*rng.normal(0.0, 1.5, 3))
+        v = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.01, 0.6))
+        w = 0.0 if trial % 5 == 0 else float(rng.uniform(-1.5, 1.5))
+        if trial % 7 == 0:
+            w = 1e-12  # straight within the kernel's tolerance
+        length = float(rng.uniform(0.02, 2.5))
+        want = layer.clearance(layer._arc(odom, v, w, length))
+        got = layer._arc_clearance(odom, v, w, length)
+        np.testing.assert_array_equal(got, want)
