@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from perception.errors import DataError
 from perception.geometry import FloatArray, Pose2, Pose3
@@ -214,7 +215,7 @@ def read_pcd(path: Path) -> FloatArray:
     return finite_points(pc.point.positions.numpy().astype(np.float64))
 
 
-def _ranges_list(r: FloatArray) -> list[float | None]:
+def _ranges_list(r: NDArray[Any]) -> list[float | None]:
     """``[float(v) if math.isfinite(v) else None for v in r.tolist()]``, the non-finite
     entries found by numpy instead of a test per beam."""
     out: list[float | None] = r.tolist()

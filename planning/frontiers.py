@@ -248,7 +248,7 @@ class _Search:
             # and candidate the whole map's search would weigh for them (the same nearest
             # cells, ties included: the window's rows and columns keep their order)
             sel = np.concatenate([cells[a:b] for _, a, b, _, _ in kept])
-            grow = 2 * (int(math.floor(radius_cells)) + 1)
+            grow = 2 * (math.floor(radius_cells) + 1)
             r0 = max(int(sel[:, 0].min()) - grow, 0)
             c0 = max(int(sel[:, 1].min()) - grow, 0)
             r1 = min(int(sel[:, 0].max()) + grow + 1, h)
@@ -264,7 +264,7 @@ class _Search:
             middle,
         )
         if r0 or c0:
-            cand_rc = cand_rc + (r0, c0)
+            cand_rc = cand_rc + np.array([r0, c0], dtype=np.int64)
         # candidates grouped by label once (a stable sort keeps each group in row-major order,
         # as a boolean selection would), instead of a pass over all candidates per frontier
         by_label = np.argsort(cand_label, kind="stable")
