@@ -57,6 +57,8 @@ ENTRIES = [
     ("perception.occupancy", "OccupancyGrid2D.to_gridmap"),
     ("perception.octomap3d", "OctoMap3D.overlay"),
     ("planning.frontiers", "frontier_goals"),
+    ("planning.frontiers", "_search"),
+    ("planning.frontiers", "_Search.goals"),
     ("planning.costmap", "ClearanceProbe.from_grid"),
     ("planning.costmap", "Costmap.from_grid"),
     ("planning.frontiers", "frontier_mask"),
