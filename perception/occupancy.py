@@ -236,6 +236,47 @@ class OccupancyGrid2D:
         end = np.column_stack([T_map_base.x + c * xb - s * yb, T_map_base.y + s * xb + c * yb])
         return end, hit
 
+    def _beams_of_many(
+        self, poses: Sequence[Pose2], scans: Sequence[LaserScan]
+    ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray, NDArray[np.int64]] | None:
+        """``(ends (M, 2), hits (M,), starts (M, 2), scan index (M,))`` of all beams of
+        ``scans`` at ``poses``: :meth:`_beams` of each, concatenated in scan order, in one
+        pass over the (S, B) ranges when every scan has the same bearings (a rebuild's
+        hundreds of lidar scans); the same elementwise operations, so the same beams. None
+        when the bearings differ (the caller goes scan by scan)."""
+        a = np.asarray(scans[0].angles_rad, dtype=np.float64)
+        for scan in scans[1:]:
+            b = scan.angles_rad
+            if b is not a and not (b.shape == a.shape and np.array_equal(b, a)):
+                return None
+        if not all(np.asarray(sc.ranges_m).shape == a.shape for sc in scans):
+            return None
+        R = np.stack([np.asarray(sc.ranges_m, dtype=np.float64) for sc in scans])
+        rmin = np.array([float(sc.range_min_m) for sc in scans])[:, None]
+        rmax = np.array([float(sc.range_max_m) for sc in scans])[:, None]
+        # _beams' masks, elementwise over every scan at once
+        keep = ~np.isnan(R) & np.isfinite(a)[None, :]
+        no_return = ~np.isfinite(R) | (R >= rmax)
+        keep &= no_return | (R >= rmin)
+        hit = ~no_return & (R <= self.max_range_m)
+        cut = np.minimum(self.max_range_m, rmax)  # min(max_range_m, float(range_max_m))
+        rr = np.where(hit, R, cut)
+        th = np.array([p.theta for p in poses])
+        c = np.array([math.cos(t) for t in th])[:, None]
+        s = np.array([math.sin(t) for t in th])[:, None]
+        px = np.array([p.x for p in poses])
+        py = np.array([p.y for p in poses])
+        with np.errstate(invalid="ignore"):  # a non-finite bearing's beams are not kept
+            ca, sa = np.cos(a), np.sin(a)
+        xb, yb = rr * ca[None, :], rr * sa[None, :]
+        ex = px[:, None] + c * xb - s * yb
+        ey = py[:, None] + s * xb + c * yb
+        counts = keep.sum(axis=1)
+        end = np.column_stack([ex[keep], ey[keep]])
+        starts = np.repeat(np.column_stack([px, py]), counts, axis=0)
+        sid = np.repeat(np.arange(len(scans), dtype=np.int64), counts)
+        return end, hit[keep], starts, sid
+
     def insert_scan(self, T_map_base: Pose2, scan: LaserScan) -> None:
         """Ray-trace one scan taken at ``T_map_base`` (scan in the base frame)."""
         self.insert_scans([T_map_base], [scan])
@@ -244,19 +285,28 @@ class OccupancyGrid2D:
         """Ray-trace many scans in one compiled call (used for rebuilds after a loop closure)."""
         if len(poses) != len(scans):
             raise ValueError(f"{len(poses)} poses but {len(scans)} scans")
-        ends, hits, starts, sid = [], [], [], []
-        for i, (pose, scan) in enumerate(zip(poses, scans, strict=True)):
-            e, h = self._beams(pose, scan)
-            if e.shape[0] == 0:
-                continue
-            ends.append(e)
-            hits.append(h)
-            starts.append(np.repeat([[pose.x, pose.y]], e.shape[0], axis=0))
-            sid.append(np.full(e.shape[0], i, dtype=np.int64))
-        if not ends:
+        beams = self._beams_of_many(poses, scans) if len(scans) > 1 else None
+        if beams is None:
+            ends, hits, starts, sid = [], [], [], []
+            for i, (pose, scan) in enumerate(zip(poses, scans, strict=True)):
+                e, h = self._beams(pose, scan)
+                if e.shape[0] == 0:
+                    continue
+                ends.append(e)
+                hits.append(h)
+                starts.append(np.repeat([[pose.x, pose.y]], e.shape[0], axis=0))
+                sid.append(np.full(e.shape[0], i, dtype=np.int64))
+            if not ends:
+                return
+            beams = (
+                np.concatenate(ends), np.concatenate(hits), np.concatenate(starts),
+                np.concatenate(sid),
+            )  # fmt: skip
+        end_xy, hit_all, start_xy, sid_all = beams
+        if end_xy.shape[0] == 0:
             return
-        end_g = self._global_cells(np.concatenate(ends))
-        start_g = self._global_cells(np.concatenate(starts))
+        end_g = self._global_cells(end_xy)
+        start_g = self._global_cells(start_xy)
         allc = np.concatenate([end_g, start_g])
         lo, hi = allc.min(axis=0), allc.max(axis=0)
         self._ensure(lo, hi)
@@ -268,8 +318,8 @@ class OccupancyGrid2D:
             self._mark,
             start_g - self._cell0,
             end_g - self._cell0,
-            np.concatenate(hits),
-            np.concatenate(sid),
+            hit_all,
+            sid_all,
             self._next_mark,
             self.l_hit,
             self.l_miss,

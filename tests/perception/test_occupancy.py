@@ -210,3 +210,44 @@ def test_incremental_rendering_equals_a_full_one() -> None:
         assert got.origin_xy == want.origin_xy
         got.data[:] = 0  # the caller's copy: the kept rendering is not its array
         np.testing.assert_array_equal(g.to_gridmap().data, want.data)
+
+
+def test_many_scans_with_shared_bearings_trace_the_same_beams(rng) -> None:
+    """insert_scans of many scans with the same bearings (a rebuild) computes all beams in
+    one pass: the same log-odds and marks, bit for bit, as scan by scan; NaN, no-return,
+    too-near and beyond-range beams, range limits differing per scan, and scans whose
+    bearings differ (scan by scan again) included."""
+    a = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    poses, scans = [], []
+    for i in range(40):
+        r = rng.uniform(0.02, 12.0, a.size)
+        r[rng.random(a.size) < 0.1] = np.inf
+        r[rng.random(a.size) < 0.05] = np.nan
+        poses.append(Pose2(*rng.normal(0.0, 2.0, 3)))
+        scans.append(LaserScan(a.copy(), r, 0.05 + 0.05 * (i % 3), 8.0 + (i % 4)))
+    for batch in (scans, [*scans[:5], LaserScan(a[::2].copy(), np.ones(180), 0.1, 8.0)]):
+        n = len(batch)
+        many, one = OccupancyGrid2D(0.05), OccupancyGrid2D(0.05)
+        many.insert_scans(poses[:n], batch)
+        for p, s in zip(poses[:n], batch, strict=True):  # one scan at a time: _beams
+            one.insert_scans([p], [s])
+        # the arrays grow in chunks (differently call by call): compare them cell by cell
+        # in global cells, over the one-at-a-time grid's extent (the batch's is larger)
+        r0, c0 = (one._cell0 - many._cell0).tolist()
+        h, w = one.logodds.shape
+        assert np.array_equal(many.logodds[r0 : r0 + h, c0 : c0 + w], one.logodds)
+        assert np.array_equal(many._mark[r0 : r0 + h, c0 : c0 + w] != 0, one._mark != 0)
+        assert many.logodds.sum() == one.logodds.sum()  # nothing outside that extent
+        ga, gb = many.to_gridmap(), one.to_gridmap()
+        assert ga.origin_xy == gb.origin_xy and np.array_equal(ga.data, gb.data)
+    # the batch's beams themselves (marks differ scan by scan: compare the batch path's
+    # beams with _beams' concatenation)
+    grid = OccupancyGrid2D(0.05)
+    end, hit, start, sid = grid._beams_of_many(poses, scans)
+    k = 0
+    for i, (p, s) in enumerate(zip(poses, scans, strict=True)):
+        e, h = grid._beams(p, s)
+        assert np.array_equal(end[k : k + len(e)], e) and np.array_equal(hit[k : k + len(e)], h)
+        assert (sid[k : k + len(e)] == i).all() and (start[k : k + len(e)] == (p.x, p.y)).all()
+        k += len(e)
+    assert k == len(end)
