@@ -39,6 +39,8 @@ ENTRIES = [
     ("perception.world_model", "WorldModel.rebuild_maps"),
     ("mission.hardware.sim.robot", "SimRobot.read"),
     ("mission.executive", "Executive._snapshot"),
+    ("mission.executive", "Executive._write_state"),
+    ("mission.recording", "Recorder.write_state"),
     ("py_trees.behaviour", "Behaviour.tick_once"),
     ("behaviors.exploration", "Explore.update"),
     ("behaviors.maps", "costmap_for"),
