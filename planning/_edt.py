@@ -462,7 +462,19 @@ def clearance_and_cost_of(
 
 @njit(cache=True, nogil=True)
 def _candidates_within(  # type: ignore[no-untyped-def]
-    feature, radius, allowed, labels, clearance, min_clearance, target_r, target_c, reduce
+    feature,
+    radius,
+    allowed,
+    labels,
+    clearance,
+    min_clearance,
+    target_r,
+    target_c,
+    reduce,
+    r_lo,
+    r_hi,
+    c_lo,
+    c_hi,
 ):
     # As _edt_sq with indices, but only distances <= radius are resolved: a parabola whose
     # column distance exceeds radius^2 can never give such a value, so each row's envelope
@@ -519,7 +531,9 @@ def _candidates_within(  # type: ignore[no-untyped-def]
     act = np.empty(w, dtype=np.int64)
     v = np.empty(w, dtype=np.int64)
     z = np.empty(w + 1, dtype=np.float64)
-    for r in range(h):
+    # only cells in rows r_lo:r_hi and columns c_lo:c_hi are emitted (a window's inner
+    # part; the features around it are all weighed); the pointers catch up at r_lo
+    for r in range(r_lo, r_hi):
         m = 0
         for j in range(nfc):
             c = fcols[j]
@@ -547,8 +561,8 @@ def _candidates_within(  # type: ignore[no-untyped-def]
             continue
         _lower_envelope(fr, act, m, v, z)
         k = 0
-        q0 = max(act[0] - reach, 0)
-        q1 = min(act[m - 1] + reach + 1, w)
+        q0 = max(act[0] - reach, c_lo)
+        q1 = min(act[m - 1] + reach + 1, c_hi)
         for q in range(q0, q1):
             while z[k + 1] < q:
                 k += 1
@@ -621,6 +635,7 @@ def nearest_candidates(
     clearance: NDArray[np.float64],
     min_clearance: float,
     target_rc: NDArray[np.int64],
+    inner: tuple[int, int, int, int] | None = None,
 ) -> tuple[NDArray[np.int64], NDArray[np.integer], NDArray[np.bool_]]:
     """:func:`candidates_within`, reduced per label to those nearest to its target cell.
 
@@ -635,8 +650,13 @@ def nearest_candidates(
     (~100k on an office map) is what makes this several times faster.
 
     :param target_rc: (L + 1, 2) int, row 0 unused (labels start at 1).
+    :param inner: ``(row_lo, row_hi, col_lo, col_hi)``: only candidates in these rows and
+        columns (half-open) are emitted, each with the nearest of *all* the feature cells
+        (a window's inside; its margin holds the features the inside weighs). None: all.
     """
-    return _candidates(feature, radius_cells, allowed, labels, clearance, min_clearance, target_rc)
+    return _candidates(
+        feature, radius_cells, allowed, labels, clearance, min_clearance, target_rc, inner
+    )
 
 
 def _candidates(
@@ -647,11 +667,14 @@ def _candidates(
     clearance: NDArray[np.float64],
     min_clearance: float,
     target_rc: NDArray[np.int64] | None,
+    inner: tuple[int, int, int, int] | None = None,
 ) -> tuple[NDArray[np.int64], NDArray[np.integer], NDArray[np.bool_]]:
     """The kernel's call for :func:`candidates_within` (``target_rc`` None) and
     :func:`nearest_candidates`."""
     t = np.empty((0, 2), dtype=np.int64) if target_rc is None else target_rc
     t = np.ascontiguousarray(t, dtype=np.int64).reshape(-1, 2)
+    h, w = np.shape(feature)
+    r_lo, r_hi, c_lo, c_hi = (0, h, 0, w) if inner is None else inner
     r, c, lab, clear = _candidates_within(
         np.ascontiguousarray(feature, dtype=np.bool_),
         float(radius_cells),
@@ -662,6 +685,10 @@ def _candidates(
         np.ascontiguousarray(t[:, 0]),
         np.ascontiguousarray(t[:, 1]),
         target_rc is not None,
+        max(int(r_lo), 0),
+        min(int(r_hi), h),
+        max(int(c_lo), 0),
+        min(int(c_hi), w),
     )
     return np.column_stack([r, c]), lab, clear
 

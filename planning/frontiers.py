@@ -241,6 +241,7 @@ class _Search:
         # the nearest to their frontier's middle cell come back (planning._edt).
         h, w = self.mask.shape
         r0, c0, r1, c1 = 0, 0, h, w
+        inner: tuple[int, int, int, int] | None = None
         if wanted is not None:
             # the kept frontiers' candidates lie within the radius of their cells, and the
             # frontier cells nearest to those candidates within the radius of them: a
@@ -248,12 +249,15 @@ class _Search:
             # and candidate the whole map's search would weigh for them (the same nearest
             # cells, ties included: the window's rows and columns keep their order)
             sel = np.concatenate([cells[a:b] for _, a, b, _, _ in kept])
-            grow = 2 * (math.floor(radius_cells) + 1)
-            r0 = max(int(sel[:, 0].min()) - grow, 0)
-            c0 = max(int(sel[:, 1].min()) - grow, 0)
-            r1 = min(int(sel[:, 0].max()) + grow + 1, h)
-            c1 = min(int(sel[:, 1].max()) + grow + 1, w)
+            grow = math.floor(radius_cells) + 1
+            lo_r, lo_c = int(sel[:, 0].min()), int(sel[:, 1].min())
+            hi_r, hi_c = int(sel[:, 0].max()) + 1, int(sel[:, 1].max()) + 1
+            r0, c0 = max(lo_r - 2 * grow, 0), max(lo_c - 2 * grow, 0)
+            r1, c1 = min(hi_r + 2 * grow, h), min(hi_c + 2 * grow, w)
             middle[[lab for lab, _, _, _, _ in kept]] -= (r0, c0)
+            # candidates only where the kept frontiers' can lie (within the radius of
+            # their cells), each weighed against every feature of the window
+            inner = (lo_r - grow - r0, hi_r + grow - r0, lo_c - grow - c0, hi_c + grow - c0)
         cand_rc, cand_label, cand_clear = nearest_candidates(
             self.mask[r0:r1, c0:c1],
             radius_cells,
@@ -262,6 +266,7 @@ class _Search:
             costmap.distance_m[r0:r1, c0:c1],
             costmap.inflated_radius_m,
             middle,
+            inner,
         )
         if r0 or c0:
             cand_rc = cand_rc + np.array([r0, c0], dtype=np.int64)
