@@ -123,6 +123,15 @@ class SlamStats:
     estimate_reads_full: int = 0
     #: keyframes whose update waited for the next one (loop-closure batching, `_may_defer`)
     updates_deferred: int = 0
+    # What one registration costs (issue 16: does an ICP run cost more late, its local maps
+    # grown by revisits?): iterations summed over every ICP run, and the points registered
+    # by the loop-closure verifications (source: k's local map; target: j's, `_loop_target`)
+    # and by the localizations in held places (target: the place's map, `_held_target`),
+    # summed; per run, divide by ``loop_closures_tried`` or ``revisit_tries``
+    icp_iterations: int = 0
+    loop_source_points: int = 0
+    loop_target_points: int = 0
+    held_target_points: int = 0
 
 
 def seen_through(
@@ -467,6 +476,7 @@ class PoseGraphSlam:
                         cfg.scan_match_point_sigma_m,
                         prior=(pred, prior_info),
                     )
+                    self.stats.icp_iterations += res.iterations
                     corr = pred.between(res.T_target_source)
                     ok = (
                         res.fitness >= cfg.scan_match_min_fitness
@@ -688,6 +698,8 @@ class PoseGraphSlam:
             cfg.scan_match_inlier_m,
             cfg.scan_match_point_sigma_m,
         )
+        self.stats.icp_iterations += res.iterations
+        self.stats.held_target_points += tgt.shape[0]
         T = res.T_target_source
         if res.fitness < cfg.revisit_min_fitness:
             return None, "fitness"
@@ -1006,11 +1018,15 @@ class PoseGraphSlam:
         cfg = self.config
         if src.shape[0] < 20 or tgt.shape[0] < 20:
             return None, "too_few_points", False
+        self.stats.loop_source_points += src.shape[0]
+        self.stats.loop_target_points += tgt.shape[0]
         target = target if target is not None else MatchTarget.build(tgt)
 
         def run(start: Pose2) -> MatchResult:
             self.stats.icp_runs += 1
-            return loop_closure_icp(src, target, start, cfg)
+            res = loop_closure_icp(src, target, start, cfg)
+            self.stats.icp_iterations += res.iterations
+            return res
 
         res = run(init)
         good = (

@@ -33,7 +33,10 @@ reported too). The claim does not rest on timing alone: every tenth also reports
 **work counts** (`perception.slam.SlamStats`: ICP runs, correlative searches, iSAM2 updates and
 the variables they relinearized and re-eliminated, whole-estimate reads, loop closures
 tried and accepted, localization attempts in held places, keyframes), which are the same in
-every round (asserted: the build is deterministic).
+every round (asserted: the build is deterministic), and what one registration costs by
+tenth (``per_run_by_tenth``: ICP iterations per run, points of the local maps a loop-closure
+verification registers, of the held place a localization registers against): whether a
+late ICP run costs more than an early one, or there are only more of them.
 """
 
 from __future__ import annotations
@@ -64,6 +67,10 @@ WORK = (
     "isam2_reeliminated",
     "estimate_reads_full",
     "updates_deferred",
+    "icp_iterations",
+    "loop_source_points",
+    "loop_target_points",
+    "held_target_points",
 )
 
 
@@ -170,4 +177,15 @@ def test_bench_map_build(
     info["last_over_first_tenth_median"] = round(median[-1] / median[0], 2) if median else None
     info["last_over_first_tenth_rounds"] = [round(t[-1] / t[0], 2) for t in rounds_tenths]
     info["work_by_tenth"] = {k: [w[k] for w in rounds_work[0]] for k in WORK}
+    # one registration's size by tenth: does a late ICP run register more (larger local maps)?
+    per = {
+        "loop_target_points": "loop_closures_tried",
+        "loop_source_points": "loop_closures_tried",
+        "held_target_points": "revisit_tries",
+        "icp_iterations": "icp_runs",
+    }
+    info["per_run_by_tenth"] = {
+        f"{k}/{n}": [round(w[k] / w[n], 1) if w[n] else None for w in rounds_work[0]]
+        for k, n in per.items()
+    }
     print(name, json.dumps(dict(info)))
