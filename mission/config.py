@@ -212,8 +212,11 @@ class TelemetryConfig(StrictModel):
     map_period_s: float = Field(
         1.0, gt=0, description="send the 2D map to the observers at most this often, mission s"
     )
+    # 0.2 m: at 0.1 m the clouds were 11.3 of mission.rrd's 15.5 MB on the demo mission,
+    # and the recording 4.7 MB a simulated minute against issue 19's 4 MB (the keyframe
+    # store keeps the rewind's own clouds; these are for looking at and for the ROS topic)
     cloud_voxel_m: float = Field(
-        0.1, gt=0, description="keyframe clouds shown (viewer, /ariadne/keyframes) at this voxel, m"
+        0.2, gt=0, description="keyframe clouds shown (viewer, /ariadne/keyframes) at this voxel, m"
     )
     record_rrd: bool = Field(True, description="write mission.rrd (Rerun) into every recording")
 

@@ -112,7 +112,7 @@ def mission_observers(
                 rrd,
                 spawn=view and not view_connect,
                 connect_url=view_connect,
-                cloud_voxel_m=config.telemetry.cloud_voxel_m if config is not None else 0.1,
+                cloud_voxel_m=config.telemetry.cloud_voxel_m if config is not None else 0.2,
             )
         )
     if kind == "ros2":

@@ -243,7 +243,7 @@ class RerunLogger(BaseObserver):
         *,
         spawn: bool = False,
         connect_url: str | None = None,
-        cloud_voxel_m: float = 0.1,
+        cloud_voxel_m: float = 0.2,
         batch_period_s: float | None = None,
         map_period_s: float | None = None,
         stream: Any = None,
@@ -494,7 +494,9 @@ class RerunLogger(BaseObserver):
         parts: list[Any] = [_transform(p)]
         if e.cloud_base is not None and len(e.cloud_base):
             pts = downsample_cloud(e.cloud_base, self.cloud_voxel_m, e.cloud_voxel_m)
-            parts.append(rr.Points3D(pts, colors=_height_colors(pts), radii=0.025))
+            # a quarter of the voxel: the points read as surfaces, with gaps between them
+            radius = 0.25 * self.cloud_voxel_m
+            parts.append(rr.Points3D(pts, colors=_height_colors(pts), radii=radius))
         self.rec.log(f"world/keyframes/{e.id:05d}", *parts)
 
     def _keyframe_poses(self, e: KeyframePoses) -> None:

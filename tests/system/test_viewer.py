@@ -27,11 +27,13 @@ import numpy as np
 import pytest
 
 from mission.cli import main
+from mission.config import AriadneConfig
+from mission.telemetry import downsample_cloud
 from mission.runner import RunOptions, run_mission
 from mission.viewer.rerun_observer import FILE_MAP_PERIOD_S
 from mission.viewer.web import rerun_cli
 from perception.grid import read_map_server
-from perception.keyframes import read_pcd
+from perception.keyframes import KeyframeStore, read_pcd
 from perception.trajectory_io import read_tum
 from tests.system.cli import run_command
 
@@ -142,18 +144,24 @@ def _check_rrd(rrd: Path, directory: Path, ticks: int, live: bool) -> None:
     map_t = sorted(_times(chunks["/world/map"]))
     assert len(map_t) >= 3 and np.all(np.diff(map_t[:-1]) >= FILE_MAP_PERIOD_S - 1e-6)
     # each keyframe's cloud is the one its PCD holds (stored compact at the registration
-    # voxel, the display's voxel: shown as stored, live from memory and rebuilt from disk)
+    # voxel) at the display's voxel (`telemetry.cloud_voxel_m`, coarser): live from memory
+    # and rebuilt from disk alike
+    display_m = AriadneConfig().telemetry.cloud_voxel_m
+    stored = {int(k.id): float(k.cloud_voxel_m) for k in KeyframeStore.open(directory / "keyframes")}
     kf_paths = sorted(p for p in paths if p.startswith("/world/keyframes/"))
     with_cloud = 0
     for p in kf_paths:
         shown = _column(chunks[p], "Points3D:positions")
-        pcd = directory / "keyframes" / f"{int(p.rsplit('/', 1)[1]):06d}.pcd"
+        kf_id = int(p.rsplit("/", 1)[1])
+        pcd = directory / "keyframes" / f"{kf_id:06d}.pcd"
         assert bool(shown) == pcd.is_file(), p
         if shown:
             with_cloud += 1
             got = np.asarray(shown[-1], dtype=float).reshape(-1, 3)
-            want = read_pcd(pcd)
+            full = read_pcd(pcd)
+            want = downsample_cloud(full, display_m, at_voxel_m=stored[kf_id])
             assert len(got) == len(want) > 0, p
+            assert len(got) < len(full), p  # the display's voxel is coarser than the store's
             order = np.lexsort(got.T), np.lexsort(want.T)
             np.testing.assert_allclose(got[order[0]], want[order[1]], atol=1e-4)
     assert with_cloud >= 0.9 * len(kf_paths) > 0
