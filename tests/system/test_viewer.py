@@ -28,8 +28,8 @@ import pytest
 
 from mission.cli import main
 from mission.config import AriadneConfig
-from mission.telemetry import downsample_cloud
 from mission.runner import RunOptions, run_mission
+from mission.telemetry import downsample_cloud
 from mission.viewer.rerun_observer import FILE_MAP_PERIOD_S
 from mission.viewer.web import rerun_cli
 from perception.grid import read_map_server
@@ -147,7 +147,9 @@ def _check_rrd(rrd: Path, directory: Path, ticks: int, live: bool) -> None:
     # voxel) at the display's voxel (`telemetry.cloud_voxel_m`, coarser): live from memory
     # and rebuilt from disk alike
     display_m = AriadneConfig().telemetry.cloud_voxel_m
-    stored = {int(k.id): float(k.cloud_voxel_m) for k in KeyframeStore.open(directory / "keyframes")}
+    stored = {
+        int(k.id): float(k.cloud_voxel_m) for k in KeyframeStore.open(directory / "keyframes")
+    }
     kf_paths = sorted(p for p in paths if p.startswith("/world/keyframes/"))
     with_cloud = 0
     for p in kf_paths:
