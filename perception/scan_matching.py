@@ -19,14 +19,17 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
-from scipy.spatial import cKDTree
 
 from perception.config import SlamConfig
 from perception.geometry import FloatArray, Pose2
 from perception.observation import LaserScan
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: the rotation step of the fine pass of `correlative_search_peaks`, rad
 FINE_THETA_STEP_RAD = math.radians(0.5)
@@ -313,6 +316,10 @@ class MatchTarget:
         SLAM's loop-closure targets (one per candidate, most used once) do not build one
         (~20 % of `build`)."""
         if self._tree is None:
+            # imported here: scipy.spatial costs ~0.2 s of every process's start-up, and
+            # only the rewind's registration (after the exploration) builds the tree
+            from scipy.spatial import cKDTree
+
             self._tree = cKDTree(self.points)
         return self._tree
 

@@ -319,3 +319,22 @@ def test_column_casting_falls_back_to_open3d() -> None:
     assert not robot._columns_castable()
     cloud, _, _ = robot.cast_sensors(True, False, False)
     assert cloud is not None and len(cloud) > 1000
+
+
+def test_world_transforms_equal_scipys_exactly() -> None:
+    """The simulator's wall clearance and the generators' line widening use the planner's
+    exact distance transform instead of scipy.ndimage's (whose import cost ~0.3 s of every
+    start-up): the same float64 values, so every generated world is the same."""
+    from scipy import ndimage
+
+    from mission.hardware.sim.world import wall_clearance_m
+    from planning._edt import distance_cells
+
+    rng = np.random.default_rng(5)
+    for density in (0.002, 0.05, 0.4):
+        walls = rng.random((83, 121)) < density
+        padded = np.pad(~walls, 1, constant_values=False)
+        want = np.maximum(ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * 0.05 - 0.025, 0.0)
+        np.testing.assert_array_equal(wall_clearance_m(walls, 0.05), want)
+        np.testing.assert_array_equal(distance_cells(walls), ndimage.distance_transform_edt(~walls))
+    assert np.isinf(wall_clearance_m(np.zeros((4, 5), dtype=bool), 0.05)).all()

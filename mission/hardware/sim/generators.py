@@ -65,11 +65,13 @@ class Carver:
 
     def finish(self) -> NDArray[np.int8]:
         """Grid data (H, W) int8: 0 free, 100 wall, with a solid one-cell border."""
-        from scipy import ndimage
+        from planning._edt import distance_cells  # = distance_transform_edt(~mask) exactly
 
         free = self.free.copy()
         for key, mask in self._lines.items():
-            d = ndimage.distance_transform_edt(~mask) * self.res
+            if not mask.any():
+                continue  # no line of this width: nothing to widen
+            d = distance_cells(mask) * self.res
             free |= d <= key / 200.0
         free[0, :] = free[-1, :] = False
         free[:, 0] = free[:, -1] = False

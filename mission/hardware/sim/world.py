@@ -108,14 +108,16 @@ class World:
 
 def wall_clearance_m(walls: NDArray[np.bool_], resolution_m: float) -> NDArray[np.float64]:
     """Distance from cell centres to the nearest wall cell edge (0 inside walls), metres."""
-    from scipy import ndimage
+    # the planner's exact transform (scipy.ndimage.distance_transform_edt bit for bit),
+    # which a mission loads anyway: importing scipy.ndimage cost ~0.3 s of start-up
+    from planning._edt import distance_cells
 
     if not walls.any():
         return np.full(walls.shape, np.inf)
     # EDT between cell centres; the wall's face is half a cell nearer than its centre.
     # The grid border counts as wall (pad) so the robot can never leave the map.
     padded = np.pad(~walls, 1, constant_values=False)
-    d = ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * resolution_m
+    d = distance_cells(~padded)[1:-1, 1:-1] * resolution_m
     return np.asarray(np.maximum(d - 0.5 * resolution_m, 0.0), dtype=np.float64)
 
 
