@@ -40,6 +40,7 @@ import gzip
 import logging
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -441,9 +442,25 @@ def read_carmen(path: str | Path) -> CarmenLog:
     records, nonfinite = _to_records(raws, geometry, str(p))
     if reasons:
         log.warning("%s: skipped %d malformed lines %s", p, sum(reasons.values()), dict(reasons))
+    _warn_time_order(p, records)
     return CarmenLog(
         p, records, odometry, sum(reasons.values()), dict(reasons), nonfinite, odom_lines
     )
+
+
+def _warn_time_order(path: Path, records: Sequence[LaserRecord]) -> None:
+    """Say so when laser lines go back in time (two logs concatenated, lines reordered by
+    an edit): they are still read in file order, which is what the odometry chain follows,
+    but a user should know the timestamps and the relations' pairing may not agree."""
+    stamps = np.array([r.stamp_s for r in records], dtype=np.float64)
+    back = np.flatnonzero(np.diff(stamps) < 0)
+    if back.size:
+        i = int(back[0]) + 1
+        log.warning(
+            "%s: %d laser line(s) earlier than the one before (first at line %d: %.3f s after "
+            "%.3f s); read in file order",
+            path, back.size, records[i].line, stamps[i], stamps[i - 1],
+        )  # fmt: skip
 
 
 def read_g2o_scans(path: str | Path) -> CarmenLog:

@@ -194,3 +194,20 @@ def test_real_logs(data_dir: Path) -> None:
     assert scan.range_max_m == pytest.approx(50.0)  # the PLS saturation marker
     # corrected logs repeat the corrected pose in the odom fields
     assert corrected.scans[5].pose == corrected.scans[5].odom_pose
+
+
+def test_laser_lines_back_in_time_are_warned_and_read_in_file_order(tmp_path: Path, caplog) -> None:
+    path = tmp_path / "reordered.log"
+    path.write_text(
+        _flaser([1.0] * 4, t=10.0) + _flaser([2.0] * 4, t=12.0) + _flaser([3.0] * 4, t=11.0)
+    )
+    log = read_carmen(path)
+    np.testing.assert_array_equal(log.stamps(), [10.0, 12.0, 11.0])  # file order kept
+    assert "1 laser line(s) earlier than the one before (first at line 3: 11.000 s after" in (
+        caplog.text
+    )
+    caplog.clear()
+    in_order = tmp_path / "ordered.log"
+    in_order.write_text(_flaser([1.0] * 4, t=10.0) + _flaser([2.0] * 4, t=10.0))
+    read_carmen(in_order)  # equal stamps are not "earlier"
+    assert "earlier than the one before" not in caplog.text
