@@ -21,14 +21,7 @@ from typing import Any
 import numpy as np
 
 from behaviors.context import ConsistencyRecord, MissionContext, RewindProgress
-from behaviors.loader import (
-    NodeSpec,
-    TreeError,
-    TreeProblem,
-    expanded_yaml,
-    tree_from_text,
-    validate_tree,
-)
+from behaviors.loader import NodeSpec, TreeProblem, expanded_yaml, load_tree_spec, tree_from_text
 from mission.config import AriadneConfig, dump_config, load_config, overrides
 from mission.errors import MissionError
 from mission.executive import Executive, MissionResult, Progress, default_record_dir
@@ -150,9 +143,7 @@ def run_mission(options: RunOptions) -> MissionResult:
     config = effective_config(options)
     tree_warnings: list[TreeProblem] = []
     # every tree problem, before anything moves
-    spec, problems = validate_tree(config.executive.tree, tree_warnings)
-    if spec is None:
-        raise TreeError(problems)
+    spec = load_tree_spec(config.executive.tree, tree_warnings)
     for w in tree_warnings:
         log.warning("%s:%d:%d: warning: %s", w.file, w.line, w.column, w.message)
     faults = parse_faults(config)

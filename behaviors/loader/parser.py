@@ -545,9 +545,11 @@ def validate_tree(
     return spec, []
 
 
-def load_tree_spec(name_or_path: str | Path) -> NodeSpec:
-    """The validated tree. :raises TreeError: listing every problem of the file(s)."""
-    spec, problems = validate_tree(name_or_path)
+def load_tree_spec(name_or_path: str | Path, warnings: list[TreeProblem] | None = None) -> NodeSpec:
+    """The validated tree (``warnings``: as :func:`validate_tree`).
+
+    :raises TreeError: listing every problem of the file(s)."""
+    spec, problems = validate_tree(name_or_path, warnings)
     if spec is None:
         raise TreeError(problems)
     return spec

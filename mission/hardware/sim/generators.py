@@ -68,9 +68,7 @@ class Carver:
         from planning._edt import distance_cells  # = distance_transform_edt(~mask) exactly
 
         free = self.free.copy()
-        for key, mask in self._lines.items():
-            if not mask.any():
-                continue  # no line of this width: nothing to widen
+        for key, mask in self._lines.items():  # each holds a drawn line's cells
             d = distance_cells(mask) * self.res
             free |= d <= key / 200.0
         free[0, :] = free[-1, :] = False
