@@ -136,3 +136,53 @@ def test_png_map_server_world(tmp_path: Path) -> None:
     assert w.grid.shape == (20, 30) and w.grid.resolution_m == 0.2
     assert w.free_mask().sum() == 16 * 26
     assert w.start_clearance_m() > 1.0
+
+
+def test_free_space_to_the_image_edge_ends_in_a_visible_wall(tmp_path: Path) -> None:
+    """A map cropped tight (free cells on the image's edge, as in many map_server maps)
+    gets a wall one cell beyond the edge that the sensors see; the clearance was already
+    treating the edge as wall, so before this the robot met a wall no sensor showed."""
+    data = np.full((30, 50), FREE, dtype=np.int8)  # 5.0 x 3.0 m at 0.1 m, free to the edge
+    data[10:20, 20:30] = OCCUPIED  # a pillar
+    y, _ = write_map_server(GridMap(data, 0.1, (-1.0, -0.5)), tmp_path / "m.yaml", {})
+    w = load_world(str(y), 0)
+    assert w.grid.shape == (32, 52)
+    assert w.grid.origin_xy == pytest.approx((-1.1, -0.6))
+    assert w.free_mask().sum() == (data == FREE).sum()  # the same free cells, same places
+    probe = np.array([[-0.95, -0.45], [3.95, 2.45], [1.5, 1.0]])  # corners, the pillar
+    rc = w.grid.world_to_cell(probe)
+    assert w.grid.data[rc[:, 0], rc[:, 1]].tolist() == [FREE, FREE, OCCUPIED]
+    # rays from (0, 1) towards -x, +y and -y meet the walls at the old image's edges
+    import open3d as o3d
+
+    rays = np.array(
+        [[0.0, 1.0, 0.5, -1, 0, 0], [0.0, 1.0, 0.5, 0, 1, 0], [0.0, 1.0, 0.5, 0, -1, 0]],
+        dtype=np.float32,
+    )
+    t = w.raycasting_scene().cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    assert t == pytest.approx([1.0, 1.5, 1.5], abs=1e-4)
+    # a map whose edge is already wall is loaded as drawn
+    data[[0, -1], :] = OCCUPIED
+    data[:, [0, -1]] = OCCUPIED
+    y, _ = write_map_server(GridMap(data, 0.1, (-1.0, -0.5)), tmp_path / "walled.yaml", {})
+    assert load_world(str(y), 0).grid.shape == (30, 50)
+
+
+def test_levels_file_free_to_the_edge_ends_in_rock(tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    img = np.full((20, 30), 254, dtype=np.uint8)  # all free, 3.0 x 2.0 m at 0.1 m
+    mpimg.imsave(tmp_path / "lower.png", img, cmap="gray", vmin=0, vmax=255)
+    (tmp_path / "w.yaml").write_text(
+        "resolution: 0.1\norigin: [0, 0, 0]\nstart: [1.5, 1.0, 0.0]\n"
+        "levels:\n  - image: lower.png\n    floor_m: 0.0\n    headroom_m: 2.0\n"
+    )
+    w = load_world(str(tmp_path / "w.yaml"), 0)
+    assert w.grid.shape == (22, 32) and w.grid.origin_xy == pytest.approx((-0.1, -0.1))
+    assert w.free_mask().sum() == 20 * 30
+    assert w.start_clearance_m() == pytest.approx(1.0, abs=0.06)  # the edge, 1.0 m away
+    import open3d as o3d
+
+    ray = np.array([[1.5, 1.0, 0.5, 1, 0, 0]], dtype=np.float32)
+    t = w.raycasting_scene().cast_rays(o3d.core.Tensor(ray))["t_hit"].numpy()
+    assert t[0] == pytest.approx(1.5, abs=0.06)

@@ -158,6 +158,19 @@ def read_levels_world(yp: Path, meta: dict) -> Any:
     assert shape is not None
     for i, d in enumerate(meta.get("ramps") or []):
         _apply_ramp(yp, i, d, levels, res, (ox, oy))
+    if any(lv.free[[0, -1], :].any() or lv.free[:, [0, -1]].any() for lv in levels):
+        # free space to the images' edge ends in rock one cell beyond it, which the sensors
+        # see (as `world.load_map_server_world`): the grid grows by a cell on each side
+        levels = [
+            Level(
+                lv.name,
+                np.pad(lv.free, 1, constant_values=False),
+                np.pad(lv.floor_m, 1, mode="edge"),
+                np.pad(lv.headroom_m, 1, mode="edge"),
+            )
+            for lv in levels
+        ]
+        ox, oy = ox - res, oy - res
     try:
         terrain = Terrain(levels, res, (ox, oy))
     except WorldError as exc:

@@ -374,7 +374,9 @@ def load_world(
 
 
 def load_map_server_world(yaml_path: str | Path, wall_height_m: float | None = None) -> World:
-    """A world from a ROS map_server YAML (+ PGM/PNG); unknown cells count as walls.
+    """A world from a ROS map_server YAML (+ PGM/PNG); unknown cells count as walls, and
+    free cells on the image's edge get a wall one cell beyond it (the grid grows by a cell
+    on each side, its origin moves by one cell: world coordinates are unchanged).
 
     Extra keys: ``wall_height_m`` (float > 0, default 2 m), ``start: [x, y, theta]``
     (world frame; default: the free cell farthest from any wall, facing +x) and
@@ -401,7 +403,16 @@ def load_map_server_world(yaml_path: str | Path, wall_height_m: float | None = N
     except DataError as exc:
         raise WorldError(str(exc)) from None
     data = np.where(grid.data == FREE, FREE, OCCUPIED).astype(np.int8)
-    grid = GridMap(data, grid.resolution_m, grid.origin_xy)
+    origin = grid.origin_xy
+    if (data[[0, -1], :] == FREE).any() or (data[:, [0, -1]] == FREE).any():
+        # Free space that runs to the image's edge (a map cropped tight, a building's open
+        # side) ends in a wall one cell beyond it: the clearance already treats the border
+        # as wall, and a wall the sensors could not see was one the robot drove into (the
+        # lidar saw open space, frontiers lay past the edge: collisions at the border).
+        data = np.pad(data, 1, constant_values=OCCUPIED)
+        r = grid.resolution_m
+        origin = (grid.origin_xy[0] - r, grid.origin_xy[1] - r)
+    grid = GridMap(data, grid.resolution_m, origin)
     height = meta.get("wall_height_m", DEFAULT_WALL_HEIGHT_M)
     if wall_height_m is not None:
         height = wall_height_m
