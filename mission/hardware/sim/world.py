@@ -410,8 +410,8 @@ def load_map_server_world(yaml_path: str | Path, wall_height_m: float | None = N
         # as wall, and a wall the sensors could not see was one the robot drove into (the
         # lidar saw open space, frontiers lay past the edge: collisions at the border).
         data = np.pad(data, 1, constant_values=OCCUPIED)
-        r = grid.resolution_m
-        origin = (grid.origin_xy[0] - r, grid.origin_xy[1] - r)
+        res = grid.resolution_m
+        origin = (grid.origin_xy[0] - res, grid.origin_xy[1] - res)
     grid = GridMap(data, grid.resolution_m, origin)
     height = meta.get("wall_height_m", DEFAULT_WALL_HEIGHT_M)
     if wall_height_m is not None:
