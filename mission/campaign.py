@@ -403,6 +403,17 @@ def fault_detected(row: dict[str, Any]) -> bool:
     return any(c.get("consistent") is False for c in checks)
 
 
+def fault_applied(row: dict[str, Any]) -> bool:
+    """Was a fault mission's fault applied? A mission that ended before the fault's time
+    (``applied_at_s`` null in every entry of its ``faults``) had nothing to detect: it is
+    counted apart, not as a miss. Rows without ``faults`` (older campaigns) count as applied.
+    """
+    faults = row.get("faults")
+    if not isinstance(faults, list) or not faults:
+        return True
+    return any(isinstance(f, dict) and f.get("applied_at_s") is not None for f in faults)
+
+
 def false_alarm(row: dict[str, Any]) -> bool:
     """Did a mission call its map inconsistent before any fault was applied?"""
     if isinstance(row.get("false_alarm"), bool):
@@ -438,7 +449,8 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             mode = r.get("homing_mode") or "none"
             modes[mode] = modes.get(mode, 0) + 1
         deviations = rewind_deviations(rs)
-        detected = sum(map(fault_detected, faulty))
+        applied = [r for r in faulty if fault_applied(r)]
+        detected = sum(map(fault_detected, applied))
         alarms = sum(map(false_alarm, clean))
         trees[tree] = {
             "missions": n,
@@ -447,8 +459,10 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "home_rate_ci95": [lo, hi],
             "homing_modes": modes,
             "fault_missions": len(faulty),
+            # missions that ended before their fault's time: nothing to detect
+            "faults_not_applied": len(faulty) - len(applied),
             "fault_detected": detected,
-            "fault_detection_rate": detected / len(faulty) if faulty else None,
+            "fault_detection_rate": detected / len(applied) if applied else None,
             "clean_missions": len(clean),
             "false_alarms": alarms,
             "false_alarm_rate": alarms / len(clean) if clean else None,

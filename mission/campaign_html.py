@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+from mission.campaign import fault_applied
 from mission.campaign_report import (
     FailureCard,
     Figure,
@@ -120,6 +121,19 @@ def _num(v: Any, fmt: str = ".2f", unit: str = "") -> str:
 
 def _ratio(k: int, n: int) -> str:
     return "–" if n == 0 else f"{k}/{n} ({_pct(k / n)})"
+
+
+def _detected_cell(s: dict[str, Any]) -> str:
+    """Faults detected of those applied, and how many fault missions ended before theirs."""
+    skipped = int(s.get("faults_not_applied", 0))
+    applied = int(s["fault_missions"]) - skipped
+    note = (
+        f' <span class="ci" title="these missions ended before the fault\'s time">'
+        f"{skipped} not applied</span>"
+        if skipped
+        else ""
+    )
+    return f'<td class="n">{_ratio(int(s.get("fault_detected", 0)), applied)}{note}</td>'
 
 
 def seed_ranges(seeds: Iterable[int]) -> str:
@@ -233,7 +247,7 @@ def _tree_table(summary: dict[str, Any], labels: dict[str, str]) -> list[str]:
             f'<td class="n">{n}</td>',
             _ci_cell(k, n, lo, hi),
             f"<td>{esc(modes)}</td>",
-            f'<td class="n">{_ratio(int(s.get("fault_detected", 0)), int(s["fault_missions"]))}</td>',
+            _detected_cell(s),
             f'<td class="n">{_ratio(int(s.get("false_alarms", 0)), int(s.get("clean_missions", 0)))}</td>',
             f'<td class="n">{coll}'
             + (
@@ -398,7 +412,11 @@ def _facts(card: FailureCard) -> list[tuple[str, str]]:
         facts.append(("consistency checks", f"{len(checks)}, {bad} inconsistent"))
     if r.get("fault", "none") != "none":
         det = r.get("fault_detected")
-        facts.append(("fault detected", "–" if det is None else ("yes" if det else "no")))
+        if not fault_applied(r):
+            end = _num(r.get("mission_time_s"), ".1f", "s")
+            facts.append(("fault detected", f"– (not applied: the mission ended at {end})"))
+        else:
+            facts.append(("fault detected", "–" if det is None else ("yes" if det else "no")))
     rw = r.get("rewind")
     if isinstance(rw, dict):
         dev = rw.get("mean_deviation_m")

@@ -228,7 +228,8 @@ def register(app: typer.Typer) -> None:
                 tree,
                 f"{s['home']}/{s['missions']} ({pct(lo)}-{pct(hi)})",
                 " ".join(f"{k}:{v}" for k, v in sorted(s["homing_modes"].items())),
-                pct(s["fault_detection_rate"]),
+                pct(s["fault_detection_rate"])
+                + (f" ({s['faults_not_applied']} n/a)" if s.get("faults_not_applied") else ""),
                 pct(s["false_alarm_rate"]),
                 str(s["collisions"]),
                 num(s["final_distance_median_m"]),
@@ -240,6 +241,12 @@ def register(app: typer.Typer) -> None:
 
         # Wide enough for every column even when printing into a pipe or a CI log.
         Console(width=max(shutil.get_terminal_size((150, 24)).columns, 150)).print(table)
+        skipped = sum(int(s.get("faults_not_applied", 0)) for s in summary["trees"].values())
+        if skipped:
+            typer.echo(
+                f"fault det.: of the missions whose fault was applied; {skipped} (n/a) ended"
+                " before their fault's time"
+            )
         typer.echo(f"results: {summary['results']}")
         if summary.get("report"):
             typer.echo(f"report: {summary['report']}")

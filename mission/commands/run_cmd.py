@@ -56,6 +56,17 @@ def _summary(result: Any) -> str:
             f"collisions: {result.collisions}, distance travelled: "
             f"{result.distance_travelled_m or 0.0:.1f} m, keyframes: {result.keyframes}"
         )
+    for f in getattr(result, "faults", None) or []:
+        at = f.get("applied_at_s")
+        what = f"fault {f.get('kind')} at {f.get('time_s', 0.0):.1f} s: "
+        if at is None:
+            what += f"not applied (the mission ended at {result.mission_time_s:.1f} s)"
+        else:
+            det = result.fault_detected
+            what += f"applied at {at:.1f} s, " + (
+                "detected" if det else "not detected by a consistency check"
+            )
+        lines.append(what)
     n_bad = sum(not c["consistent"] for c in result.consistency_checks)
     lines.append(f"consistency checks: {len(result.consistency_checks)} ({n_bad} inconsistent)")
     if result.rewind is not None:

@@ -130,3 +130,26 @@ def test_forked_missions_are_fresh_processes_with_the_same_results(tmp_path: Pat
         spec, CampaignSettings(extra_args=["--no-such-option"]), str(tmp_path / "d")
     )
     assert crashed["status"] == "crashed" and "no-such-option" in crashed["error"]
+
+
+def test_a_fault_never_applied_is_not_a_missed_detection() -> None:
+    """A mission that ended before its fault's time had nothing to detect (cave missions
+    with 60 s of exploration end at 75-127 s; a fault at 150 s never fires): counted apart."""
+    fault = "false-loop-closure@150:1.0"
+
+    def row(seed: int, applied_at: float | None, detected: bool) -> dict:
+        spec = {"kind": "false-loop-closure", "time_s": 150.0, "value": 1.0}
+        return {
+            "tree": "default", "world": "cave", "seed": seed, "fault": fault,
+            "outcome": "home", "faults": [{**spec, "applied_at_s": applied_at}],
+            "fault_detected": detected, "false_alarm": False,
+        }  # fmt: skip
+
+    rows = [row(1, 150.1, True), row(2, 150.1, False), row(3, None, False), row(4, None, False)]
+    s = summarize(rows)["trees"]["default"]
+    assert s["fault_missions"] == 4 and s["faults_not_applied"] == 2
+    assert s["fault_detected"] == 1 and s["fault_detection_rate"] == 0.5  # of the 2 applied
+    # older results without the faults list count as applied, as before
+    old = [{k: v for k, v in r.items() if k != "faults"} for r in rows]
+    s = summarize(old)["trees"]["default"]
+    assert s["faults_not_applied"] == 0 and s["fault_detection_rate"] == 0.25
