@@ -490,7 +490,10 @@ def register(app: typer.Typer) -> None:
         if report.path_length_m is not None:
             typer.echo(f"path: {report.path_length_m:.1f} m")
         if res.unusable_scans:
-            typer.echo(f"unusable scans skipped: {len(res.unusable_scans)}")
+            typer.echo(
+                f"unusable scans skipped: {len(res.unusable_scans)} (fewer than 2 returns in"
+                " range, or a non-finite pose)"
+            )
         if report.skipped_lines:
             typer.echo(f"malformed lines skipped: {report.skip_reasons}")
         if plot is not None:

@@ -174,7 +174,15 @@ def check_consistency(
     usable_set = set(usable)
     unusable = [id_list[k] for k in range(n) if k not in usable_set]
     if unusable:
-        log.warning("consistency: %d unusable scans skipped", len(unusable))
+        # not a fault of the data: a scan in open space with nothing in range has no
+        # polygon to test (a mission's periodic check met the same ones every 20 s, each
+        # time a warning); the result lists them (`unusable_scans`), `ariadne check` says so
+        log.info(
+            "consistency: %d of %d scans skipped (fewer than 2 returns in range, or a"
+            " non-finite pose)",
+            len(unusable),
+            n,
+        )
     if usable:
         keep = subsample_indices(
             pm[usable], config.subsample_distance_m, config.subsample_angle_rad
