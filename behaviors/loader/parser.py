@@ -33,9 +33,23 @@ from behaviors.loader.specs import (
 from perception.errors import InputError
 
 
+def _shipped_root() -> Any:
+    """The shipped ``trees`` package's folder: beside ``behaviors`` (a source checkout, an
+    editable or a wheel install alike), else wherever ``import trees`` finds it.
+
+    Not ``resources.files("trees")`` first: a user's own ``trees/`` folder in the
+    directory Python starts in (a script's folder, the working directory of ``python -m``)
+    is a namespace package that shadows an editable install's, and the shipped trees
+    (``include: explore_only``) were then not found."""
+    here = Path(__file__).resolve().parents[2] / "trees"
+    if (here / "__init__.py").is_file() and (here / "default.yaml").is_file():
+        return here
+    return resources.files("trees")
+
+
 def shipped_trees() -> dict[str, Path]:
     """Trees shipped in the ``trees`` package: name -> file."""
-    root = resources.files("trees")
+    root = _shipped_root()
     out = {}
     for entry in root.iterdir():
         if entry.name.endswith(".yaml"):

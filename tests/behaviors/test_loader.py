@@ -218,3 +218,26 @@ def test_two_branches_of_a_parallel_commanding_one_robot_are_warned(tmp_path: Pa
         shipped: list[TreeProblem] = []
         validate_tree(name, shipped)
         assert shipped == [], name
+
+
+def test_a_users_trees_folder_does_not_hide_the_shipped_trees(tmp_path: Path) -> None:
+    """Python started in a folder with the user's own ``trees/`` (a script's folder, the
+    working directory of ``python -m``): the shipped trees are still found, so a user's
+    tree including ``explore_only`` loads."""
+    import subprocess
+    import sys
+
+    (tmp_path / "trees").mkdir()
+    (tmp_path / "trees" / "mine.yaml").write_text(
+        "sequence:\n  name: mine\n  children:\n    - include: explore_only\n    - Stop: {}\n"
+    )
+    code = (
+        "from behaviors.loader.parser import shipped_trees, load_tree_spec\n"
+        "print(sorted(shipped_trees()))\n"
+        "load_tree_spec('trees/mine.yaml')\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "'default'" in out.stdout and "'explore_only'" in out.stdout
