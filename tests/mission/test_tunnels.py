@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -144,3 +145,31 @@ def test_map_server_copy_of_a_tight_world(tmp_path: Path) -> None:
     m = load_world(str(yml), 0)
     assert np.array_equal(m.grid.data == FREE, w.free_mask())
     assert m.start == s and m.grid.origin_xy == w.grid.origin_xy
+
+
+def test_a_slow_robot_keeps_after_a_receding_frontier(tmp_path: Path) -> None:
+    """A robot at 0.2 m/s (0.6 rad/s) driving up a gallery after its frontier: the goal
+    point recedes ahead of it, the straight-line distance never shrinks by the progress
+    step, and the frontier was blacklisted 44.5 s in while the robot drove after it; with
+    no other frontier the exploration ended "complete" after 16 m. Receding counts as
+    progress now, on flat worlds too: the robot explores on to the budget's end."""
+    from mission.runner import RunOptions, run_mission
+
+    cfg = tmp_path / "slow.yaml"
+    cfg.write_text("robot:\n  max_linear_mps: 0.2\n  max_angular_radps: 0.6\n")
+    r = run_mission(
+        RunOptions(
+            world="tunnels", seed=7, tree="explore_only", explore_time_s=60.0,
+            config_path=cfg, record_dir=tmp_path / "rec",
+        )
+    )  # fmt: skip
+    statuses = [
+        e
+        for e in map(json.loads, (tmp_path / "rec" / "events.jsonl").open())
+        if e.get("event") == "status" and e.get("node") == "Explore"
+    ]
+    ended = [e for e in statuses if e["status"] != "RUNNING" and e["status"] != "INVALID"]
+    # the budget ends it (INVALID: pre-empted at 60 s), not a "complete" at 44.5 s
+    assert not ended, ended
+    # 60 s at 0.2 m/s is at most 12 m; the blacklisted run had stopped at 9 m
+    assert r.distance_travelled_m is not None and r.distance_travelled_m > 10.0
