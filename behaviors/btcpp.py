@@ -944,10 +944,16 @@ class ImportedTree:
     file_ids: dict[str, str]
 
 
-def import_xml(source: str | Path, text: bytes | str | None = None) -> ImportedTree:
+def import_xml(
+    source: str | Path,
+    text: bytes | str | None = None,
+    warnings: list[TreeProblem] | None = None,
+) -> ImportedTree:
     """Read and validate a BT.CPP v4 XML tree.
 
     :param source: the file (read unless ``text`` is given); named in every problem.
+    :param warnings: when given, the loader's warnings are appended to it (as
+        `behaviors.loader.parser.validate_tree`'s).
     :raises TreeError: every problem as ``file:line:column: message``.
     """
     src = str(source)
@@ -1035,6 +1041,8 @@ def import_xml(source: str | Path, text: bytes | str | None = None) -> ImportedT
         spec = parser.parse_node(nodes[tid], src, Path(src).parent, (p.resolve(),), {})
         if spec is not None:
             specs[tid] = spec
+    if warnings is not None:
+        warnings.extend(dict.fromkeys(parser.warnings))
     if parser.problems or conv.problems:
         # an included tree's problems surface once per include: report each once
         unique = dict.fromkeys([*conv.problems, *parser.problems])

@@ -538,6 +538,18 @@ def _robot_commanders(spec: NodeSpec) -> dict[str, list[str]]:
     return out
 
 
+def _is_xml(path: Path) -> bool:
+    """Is the tree file XML: a ``.xml`` name, or a first character ``<``?"""
+    if path.suffix.lower() == ".xml":
+        return True
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(256)
+    except OSError:
+        return False  # reported by the YAML reader, with the reason
+    return head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"<")
+
+
 def validate_tree(
     name_or_path: str | Path, warnings: list[TreeProblem] | None = None
 ) -> tuple[NodeSpec | None, list[TreeProblem]]:
@@ -551,6 +563,15 @@ def validate_tree(
         path = resolve_tree(name_or_path)
     except InputError as exc:
         return None, [TreeProblem(str(name_or_path), 1, 1, str(exc))]
+    if _is_xml(path):
+        # a BehaviorTree.CPP v4 document (Groot2, Nav2) runs as it is: the importer is
+        # this loader run on the XML's positions (was: "invalid YAML" at its first tag)
+        from behaviors.btcpp import import_xml
+
+        try:
+            return import_xml(path, warnings=warnings).spec, []
+        except TreeError as exc:
+            return None, exc.problems
     spec = parser.parse_file(path, ())
     if warnings is not None:
         warnings.extend(parser.warnings)

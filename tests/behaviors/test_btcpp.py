@@ -305,3 +305,25 @@ def test_to_yaml_writes_the_shipped_style() -> None:
     assert "child: {include: explore_only}" in text
     assert "- IsHome: {name: already_home}" in text
     assert "- RewindTrajectory: {}" in text
+
+
+def test_an_xml_tree_runs_as_it_is(tmp_path: Path) -> None:
+    """``ariadne run --tree mine.xml`` / ``tree validate mine.xml``: a BT.CPP document is
+    loaded through the importer wherever a tree file is named (it was read as YAML: "invalid
+    YAML: mapping values are not allowed here" at its first tag)."""
+    from behaviors.loader.parser import validate_tree
+
+    xml = export_xml(load_tree_spec("paper"))
+    f = tmp_path / "paper.xml"
+    f.write_text(xml)
+    assert spec_data(load_tree_spec(f)) == spec_data(load_tree_spec("paper"))
+    g = tmp_path / "tree_without_suffix"  # by its content too
+    g.write_text(xml)
+    assert spec_data(load_tree_spec(g)) == spec_data(load_tree_spec("paper"))
+    bad = tmp_path / "bad.xml"
+    bad.write_text(xml.replace('ID="IsHome"', 'ID="IsHomeX"', 1))  # the tree's, not the model's
+    spec, problems = validate_tree(bad)
+    assert spec is None and len(problems) == 1
+    line = next(i for i, t in enumerate(xml.splitlines(), 1) if 'ID="IsHome"' in t)
+    assert (problems[0].line, problems[0].file) == (line, str(bad))
+    assert "unknown node kind or behaviour 'IsHomeX'" in problems[0].message
