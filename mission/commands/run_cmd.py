@@ -195,6 +195,9 @@ def register(app: typer.Typer) -> None:
         ] = None,
     ) -> None:
         """Run a mission: explore, check the map, come home (by map or by rewind)."""
+        from perception import numba_blas
+
+        numba_blas.install()  # before the first kernel: numba's BLAS check, not scipy.linalg
         from mission.runner import RunOptions, run_mission
 
         observers = []
