@@ -298,16 +298,63 @@ def _icp_statistics(
     return n_in, r2, info
 
 
+@njit(cache=True)
+def _overlap_count(
+    src: np.ndarray, tpts: np.ndarray, origin: np.ndarray, cell: float, nx: int, ny: int,
+    start: np.ndarray, order: np.ndarray, x: np.ndarray, gate: float,
+) -> int:  # fmt: skip
+    """How many ``src`` points, moved by the pose ``x = [x, y, theta]``, have a target
+    point within ``gate`` m (<= the grid's cell)."""
+    c, s = math.cos(x[2]), math.sin(x[2])
+    n = 0
+    for i in range(src.shape[0]):
+        px = c * src[i, 0] - s * src[i, 1] + x[0]
+        py = s * src[i, 0] + c * src[i, 1] + x[1]
+        if _nearest(px, py, tpts, origin, cell, nx, ny, start, order, gate * gate) >= 0:
+            n += 1
+    return n
+
+
 @dataclass(slots=True)
 class MatchTarget:
-    """Target points (N, 2) with unit normals (N, 2) and their neighbour structures."""
+    """Target points (N, 2) with unit normals (N, 2) and their neighbour structures.
+
+    The normals (PCA of the ``k`` nearest neighbours, `build`) are computed on first use of
+    :attr:`normals`: a loop-closure candidate that :meth:`overlap` already rules out
+    (`perception.slam`) never needs them."""
 
     points: FloatArray
-    normals: FloatArray
+    _normals: FloatArray | None = None
     #: bucket grid for :func:`icp_2d`'s nearest-neighbour search (`_BucketGrid`), built on
     #: first use with cells as large as the widest correspondence gate asked for
     grid: _BucketGrid | None = None
     _tree: cKDTree | None = None
+    #: neighbours of a point's normal (PCA)
+    _k: int = 6
+
+    @property
+    def normals(self) -> FloatArray:
+        """(N, 2) unit normals: the smallest eigenvector of the scatter of each point's
+        ``k`` nearest neighbours (itself included)."""
+        if self._normals is None:
+            pts = self.points
+            n = pts.shape[0]
+            if n < 3:
+                self._normals = np.tile([1.0, 0.0], (n, 1))
+                return self._normals
+            grid = self.grid
+            if grid is None or grid.cell_m != _KNN_CELL_M:
+                grid = _BucketGrid.build(pts, _KNN_CELL_M)
+            cov = _knn_covariances(
+                pts, grid.origin, grid.cell_m, grid.nx, grid.ny, grid.start, grid.order,
+                min(self._k, n),
+            )  # fmt: skip
+            cxx, cyy, cxy = cov[:, 0], cov[:, 1], cov[:, 2]
+            # angle of the principal axis; the normal is perpendicular to it (NumPy's arctan2,
+            # sin and cos, as before the neighbours were found in the grid: the same bits)
+            phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
+            self._normals = np.column_stack([-np.sin(phi), np.cos(phi)])
+        return self._normals
 
     @property
     def tree(self) -> cKDTree:
@@ -330,26 +377,34 @@ class MatchTarget:
             self.grid = _BucketGrid.build(self.points, gate_m)
         return self.grid
 
+    def overlap(self, source: FloatArray, pose: Pose2, gate_m: float) -> float:
+        """Fraction of ``source`` (M, 2, source frame, m) that ``pose`` (``T_target_source``)
+        puts within ``gate_m`` m of a target point (0 for an empty source): one
+        nearest-neighbour pass on the bucket grid, the cost of one ICP iteration without
+        its normal equations."""
+        src = np.ascontiguousarray(source, dtype=np.float64).reshape(-1, 2)
+        if src.shape[0] == 0 or self.points.shape[0] == 0:
+            return 0.0
+        g = self.bucket_grid(gate_m)
+        tpts = np.ascontiguousarray(self.points, dtype=np.float64)
+        n = _overlap_count(
+            src, tpts, g.origin, g.cell_m, g.nx, g.ny, g.start, g.order, pose.as_array(), gate_m
+        )
+        return n / src.shape[0]
+
     @classmethod
-    def build(cls, points: FloatArray, k: int = 6) -> MatchTarget:
-        """Normals by PCA of the ``k`` nearest neighbours (smallest eigenvector).
+    def build(cls, points: FloatArray, k: int = 6, lazy: bool = False) -> MatchTarget:
+        """Normals by PCA of the ``k`` nearest neighbours (smallest eigenvector); with
+        ``lazy``, on first use of :attr:`normals` (the same values).
 
         The neighbours come from the bucket grid ICP uses (`_knn_covariances`, cells of
         the default correspondence gate), which is kept for it."""
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
-        n = pts.shape[0]
-        if n < 3:
-            return cls(pts, np.tile([1.0, 0.0], (n, 1)))
-        grid = _BucketGrid.build(pts, _KNN_CELL_M)
-        cov = _knn_covariances(
-            pts, grid.origin, grid.cell_m, grid.nx, grid.ny, grid.start, grid.order, min(k, n)
-        )
-        cxx, cyy, cxy = cov[:, 0], cov[:, 1], cov[:, 2]
-        # angle of the principal axis; the normal is perpendicular to it (NumPy's arctan2,
-        # sin and cos, as before the neighbours were found in the grid: the same bits)
-        phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
-        normals = np.column_stack([-np.sin(phi), np.cos(phi)])
-        return cls(pts, normals, grid)
+        grid = _BucketGrid.build(pts, _KNN_CELL_M) if pts.shape[0] >= 3 else None
+        target = cls(pts, None, grid, None, k)
+        if not lazy:
+            target.normals  # noqa: B018 (computed now)
+        return target
 
 
 #: cell of the bucket grid `MatchTarget.build` finds neighbours in and leaves for ICP, m (the

@@ -38,7 +38,7 @@ import logging
 import math
 import re
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,6 +91,8 @@ class SlamStats:
     loop_closures_rejected: int = 0
     # pairs rejected before, their estimate not moved since (or near one that held little)
     loop_closures_skipped: int = 0
+    # verifications whose ICP from the estimate the pre-check ruled out (`_verify`)
+    loop_closures_prechecked: int = 0
     loop_closures_unsearched: int = 0  # verified by ICP alone: the place just searched
     # of those, by the per-keyframe search budget (`loop_closure_max_searches`)
     loop_closures_over_budget: int = 0
@@ -206,6 +208,8 @@ class PoseGraphSlam:
         self._loops_at: dict[int, list[int]] = {}  # the same, k -> [j, ...]
         # the same with their measurements, k -> [(j, T_j_k), ...] (`_confirmed`)
         self._ties: dict[int, list[tuple[int, Pose2]]] = {}
+        # and their edges, k -> [edge, ...] (`_estimate_stands`)
+        self._closures_at: dict[int, list[GraphEdge]] = {}
         # The graph is kept as Python objects: edges [0, _n_committed) are in the solver,
         # the rest are pending until the next successful update (they can still be dropped
         # or replaced when the update fails, see `_contain`).
@@ -237,8 +241,10 @@ class PoseGraphSlam:
         # where the last localization in a held place failed (`localize`), None after one held
         self._revisit_failed: Pose2 | None = None
         # candidate node j -> [(keyframe k, estimate T_j_k, fitness)] of its verifications
-        # online that held little (`_failed_nearby`)
+        # online that failed for fitness (`_failed_nearby`), the last loop_closure_window
+        # keyframes' only (`_record_failed`), and their (k, j) in the order recorded
         self._failed: dict[int, list[tuple[int, Pose2, float]]] = {}
+        self._failed_order: deque[tuple[int, int]] = deque()
 
     # --- read access --------------------------------------------------------------------
     def __len__(self) -> int:
@@ -786,6 +792,7 @@ class PoseGraphSlam:
         global_pass = ties is not None
         searches = 0
         registered: bool | None = None  # `_registered(k)`, asked when a search is due
+        stands: bool | None = None  # `_estimate_stands(k)`, asked at the first verification
         for n_tried, j in enumerate(chosen):
             if accepted >= cfg.loop_closure_max_accepted:
                 # The budget's other half: one closure ties the place, and the candidates
@@ -827,12 +834,16 @@ class PoseGraphSlam:
                 search = False
                 self.stats.loop_closures_over_budget += 1
             self.stats.loop_closures_unsearched += int(not search)
-            res, reason, searched = self._verify(src, tgt, init, window, target, search)
+            if stands is None:
+                stands = self._estimate_stands(k)
+            res, reason, searched, fitness = self._verify(
+                src, tgt, init, window, target, search, precheck=stands
+            )
             searches += int(searched)
             if reason:
                 self._rejected[(j, k)] = init
-                if reason == "fitness" and res is not None and not global_pass:
-                    self._failed.setdefault(j, []).append((k, init, res.fitness))
+                if reason == "fitness" and fitness is not None and not global_pass:
+                    self._record_failed(j, k, init, fitness)
                 if searched:
                     self._searched[j] = (k, init)
                 self.stats.loop_closures_rejected += 1
@@ -850,6 +861,7 @@ class PoseGraphSlam:
             self._loop_pairs.append((j, k))
             self._loops_at.setdefault(k, []).append(j)
             self._ties.setdefault(k, []).append((j, res.T_target_source))
+            self._closures_at.setdefault(k, []).append(self.edges[-1])
             self.stats.loop_closures_accepted += 1
             accepted += 1
         return accepted > 0
@@ -876,6 +888,36 @@ class PoseGraphSlam:
                 return False  # sequential edges come in node order: older from here on
         return False
 
+    def _estimate_stands(self, k: int) -> bool:
+        """Is keyframe ``k``'s estimate within the pre-check's reach of the map (`_verify`):
+        a loop closure the estimate satisfies within its noise (`_within_noise`) ties a
+        node at most ``(scan_match_max_correspondence_m - scan_match_inlier_m) /
+        loop_closure_drift_fraction`` of path before ``k`` (0.2 m / 0.03 = 6.7 m) to the
+        map?
+
+        The drift model that grows the candidate radius (``loop_closure_drift_fraction``
+        of the path travelled) then puts ``k`` within the gate less the inlier distance of
+        where the map has it, the margin the pre-check's bound needs. A pass that left the
+        map behind for longer, or whose newest closure the estimate does not satisfy yet
+        (the first of a return metres off), is verified in full: ACES's return to the
+        start closes from ICP runs that held 0.15-0.22 within the gate at the estimate and
+        corrected it by 0.9-1.3 m.
+        """
+        cfg = self.config
+        if cfg.loop_closure_drift_fraction <= 0:
+            return False
+        reach = (
+            cfg.scan_match_max_correspondence_m - cfg.scan_match_inlier_m
+        ) / cfg.loop_closure_drift_fraction
+        pl = self._path_length
+        n = k
+        while n >= 0 and pl[k] - pl[n] <= reach:
+            for e in self._closures_at.get(n, ()):
+                if self._within_noise(e):
+                    return True
+            n -= 1
+        return False
+
     def _searched_recently(self, j: int, k: int) -> bool:
         """Was the place of candidate ``j`` searched, and rejected, from just before ``k``?
 
@@ -900,6 +942,22 @@ class PoseGraphSlam:
             if math.hypot(d.x, d.y) < _SEARCH_STEP_M and abs(d.theta) < _SEARCH_STEP_RAD:
                 return True
         return False
+
+    def _record_failed(self, j: int, k: int, init: Pose2, fitness: float) -> None:
+        """Record that the online verification of ``(j, k)`` from ``init`` failed for
+        fitness, holding ``fitness`` (`_failed_nearby`), and forget the records no later
+        keyframe reads: those of keyframes ``loop_closure_window`` or more before ``k``
+        (online keyframes come in order), so the records stay bounded by the window."""
+        self._failed.setdefault(j, []).append((k, init, fitness))
+        self._failed_order.append((k, j))
+        w = self.config.loop_closure_window
+        while self._failed_order and self._failed_order[0][0] <= k - w:
+            k2, j2 = self._failed_order.popleft()
+            recs = [r for r in self._failed.get(j2, ()) if r[0] != k2]
+            if recs:
+                self._failed[j2] = recs
+            else:
+                self._failed.pop(j2, None)
 
     def _failed_nearby(self, j: int, k: int) -> bool:
         """Did a verification of a pair sharing most of ``(j, k)``'s local maps find them
@@ -995,7 +1053,8 @@ class PoseGraphSlam:
             self._targets.move_to_end(j)
             return hit[1], hit[2]
         tgt = self._local_points(nodes, self.pose(j))
-        target = MatchTarget.build(tgt) if tgt.shape[0] >= 20 else None
+        # normals on first use: a pair the pre-check rules out never needs them (`_verify`)
+        target = MatchTarget.build(tgt, lazy=True) if tgt.shape[0] >= 20 else None
         self._targets[j] = (poses.copy(), tgt, target)
         self._targets.move_to_end(j)
         if len(self._targets) > _TARGET_CACHE:
@@ -1010,17 +1069,51 @@ class PoseGraphSlam:
         window_m: float,
         target: MatchTarget | None = None,
         search: bool = True,
-    ) -> tuple[MatchResult | None, str, bool]:
+        precheck: bool = False,
+    ) -> tuple[MatchResult | None, str, bool, float | None]:
         """Register ``src`` (frame k) to ``tgt`` (frame j) from ``init``: the result, ''
-        if accepted (else why not), and whether a correlative search ran. ``target``:
-        ``tgt``'s match target when the caller has it; ``search``: a correlative search
-        when ICP from ``init`` fails (`_searched_recently`)."""
+        if accepted (else why not), whether a correlative search ran, and the fitness the
+        verification held (at most, when the pre-check below ruled it out: then no
+        result). ``target``: ``tgt``'s match target when the caller has it; ``search``: a
+        correlative search when ICP from ``init`` fails (`_searched_recently`).
+
+        **Pre-check.** ICP from ``init`` is not run when fewer than
+        ``loop_closure_min_fitness`` of ``src``'s points lie within its correspondence
+        gate (``scan_match_max_correspondence_m``, its first iteration's) of a ``tgt``
+        point at ``init``: the verification would fail for fitness (a search, when due,
+        runs as after a failed ICP). Why: fitness counts the points within
+        ``scan_match_inlier_m`` of ``tgt`` at ICP's solution; where the solution moves no
+        point by more than the gate less that distance (0.2 m) from ``init``, each of
+        them lay within the gate at ``init``, so the fraction within it bounds the
+        fitness. A pair verified by ICP alone is one whose estimate stands (the pass
+        registered to the map, a closure tying the places, a search just run): FR079's
+        318 accepted online unsearched verifications corrected ``init`` by 0.16 m and 3.9
+        degrees at most, and none held less than 0.52 within the gate at ``init``
+        (ACES, FR079, MIT CSAIL: the same closures accepted with and without the
+        pre-check). Most candidates of a building revisited many times are another pass
+        behind a wall or seen from the other side, which hold 0.1-0.4 there. One pass of
+        nearest neighbours on the bucket grid, against ICP's ~12 iterations and the
+        target's normals (`MatchTarget.build` lazy), which a ruled-out pair never needs.
+        """
         cfg = self.config
         if src.shape[0] < 20 or tgt.shape[0] < 20:
-            return None, "too_few_points", False
+            return None, "too_few_points", False, None
         self.stats.loop_source_points += src.shape[0]
         self.stats.loop_target_points += tgt.shape[0]
-        target = target if target is not None else MatchTarget.build(tgt)
+        target = target if target is not None else MatchTarget.build(tgt, lazy=True)
+        can_search = cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0
+        # The pre-check (docstring): ICP from the estimate cannot hold enough
+        bound = target.overlap(src, init, cfg.scan_match_max_correspondence_m) if precheck else 1.0
+        # below the retry fitness too: the verification would be recorded as holding little
+        # either way (`_failed_nearby`), so the next keyframes decide as after a full one
+        floor = cfg.loop_closure_min_fitness
+        if cfg.loop_closure_retry_fitness > 0:
+            floor = min(floor, cfg.loop_closure_retry_fitness)
+        ruled_out = precheck and bound < floor
+        if ruled_out:
+            self.stats.loop_closures_prechecked += 1
+            if not (search and can_search):
+                return None, "fitness", False, bound
 
         def run(start: Pose2) -> MatchResult:
             self.stats.icp_runs += 1
@@ -1028,14 +1121,15 @@ class PoseGraphSlam:
             self.stats.icp_iterations += res.iterations
             return res
 
-        res = run(init)
-        good = (
-            res.fitness >= cfg.loop_closure_min_fitness
-            and res.rmse_m <= cfg.loop_closure_max_rmse_m
-        )
+        good = False
+        if not ruled_out:
+            res = run(init)
+            good = (
+                res.fitness >= cfg.loop_closure_min_fitness
+                and res.rmse_m <= cfg.loop_closure_max_rmse_m
+            )
         searched = False
         best = second = 0.0
-        can_search = cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0
         if not good and search and can_search:
             self.stats.correlative_searches += 1
             start, best, second = correlative_search_peaks(
@@ -1047,22 +1141,22 @@ class PoseGraphSlam:
         # a wide search finds more look-alikes: demand more overlap from its result
         wide = searched and window_m > cfg.loop_closure_search_xy_m + 1e-9
         if res.fitness < cfg.loop_closure_min_fitness + (0.1 if wide else 0.0):
-            return res, "fitness", searched
+            return res, "fitness", searched, res.fitness
         if res.rmse_m > cfg.loop_closure_max_rmse_m:
-            return res, "rmse", searched
+            return res, "rmse", searched, res.fitness
         if res.min_eigenvalue < cfg.loop_closure_min_eigenvalue:
-            return res, "degenerate", searched
+            return res, "degenerate", searched, res.fitness
         # best vs second-best peak of the correlative search (Olson 2009): a wide window
         # over repetitive structure has look-alike peaks; only a clear winner is trusted
         if wide and best > 0 and second / best > cfg.loop_closure_max_ambiguity:
-            return res, "ambiguous", searched
+            return res, "ambiguous", searched, res.fitness
         reach = window_m if searched else cfg.loop_closure_search_xy_m
         if (
             math.hypot(corr.x, corr.y) > reach + 0.3
             or abs(corr.theta) > cfg.loop_closure_search_theta_rad + 0.1
         ):
-            return res, "too_far", searched
-        return res, "", searched
+            return res, "too_far", searched, res.fitness
+        return res, "", searched, res.fitness
 
     # --- fault injection ----------------------------------------------------------------
     def inject_false_loop_closure(self, offset_m: float) -> GraphEdge:
@@ -1321,6 +1415,8 @@ class PoseGraphSlam:
                 del self.edges[i], self._factors[i]
                 tied = self._ties.get(e.j, [])
                 tied[:] = [t for t in tied if t[0] != e.i]
+                closures = self._closures_at.get(e.j, [])
+                closures[:] = [c for c in closures if c is not e]
                 self.stats.loop_closures_dropped += 1
             else:
                 rec["action"] = "replaced by odometry"
