@@ -331,6 +331,8 @@ class MatchTarget:
     _tree: cKDTree | None = None
     #: neighbours of a point's normal (PCA)
     _k: int = 6
+    #: bucket grid of :meth:`overlap` for gates wider than ``grid``'s cells
+    _wide: _BucketGrid | None = None
 
     @property
     def normals(self) -> FloatArray:
@@ -385,7 +387,12 @@ class MatchTarget:
         src = np.ascontiguousarray(source, dtype=np.float64).reshape(-1, 2)
         if src.shape[0] == 0 or self.points.shape[0] == 0:
             return 0.0
-        g = self.bucket_grid(gate_m)
+        g = self.grid
+        if g is None or g.cell_m < gate_m:
+            # a wider gate than ICP's: its own grid, ICP's is left as it is
+            if self._wide is None or self._wide.cell_m < gate_m:
+                self._wide = _BucketGrid.build(self.points, gate_m)
+            g = self._wide
         tpts = np.ascontiguousarray(self.points, dtype=np.float64)
         n = _overlap_count(
             src, tpts, g.origin, g.cell_m, g.nx, g.ny, g.start, g.order, pose.as_array(), gate_m

@@ -792,7 +792,8 @@ class PoseGraphSlam:
         global_pass = ties is not None
         searches = 0
         registered: bool | None = None  # `_registered(k)`, asked when a search is due
-        stands: bool | None = None  # `_estimate_stands(k)`, asked at the first verification
+        gate: float | None = None  # `_precheck_gate(k)`, asked at the first verification
+        gated = False
         for n_tried, j in enumerate(chosen):
             if accepted >= cfg.loop_closure_max_accepted:
                 # The budget's other half: one closure ties the place, and the candidates
@@ -834,10 +835,10 @@ class PoseGraphSlam:
                 search = False
                 self.stats.loop_closures_over_budget += 1
             self.stats.loop_closures_unsearched += int(not search)
-            if stands is None:
-                stands = self._estimate_stands(k)
+            if not gated:
+                gate, gated = self._precheck_gate(k), True
             res, reason, searched, fitness = self._verify(
-                src, tgt, init, window, target, search, precheck=stands
+                src, tgt, init, window, target, search, precheck_m=gate
             )
             searches += int(searched)
             if reason:
@@ -888,35 +889,37 @@ class PoseGraphSlam:
                 return False  # sequential edges come in node order: older from here on
         return False
 
-    def _estimate_stands(self, k: int) -> bool:
-        """Is keyframe ``k``'s estimate within the pre-check's reach of the map (`_verify`):
-        a loop closure the estimate satisfies within its noise (`_within_noise`) ties a
-        node at most ``(scan_match_max_correspondence_m - scan_match_inlier_m) /
-        loop_closure_drift_fraction`` of path before ``k`` (0.2 m / 0.03 = 6.7 m) to the
-        map?
+    def _precheck_gate(self, k: int) -> float | None:
+        """The gate of the pre-check for keyframe ``k``'s candidates (`_verify`), m, or
+        ``None`` (no pre-check): ``scan_match_inlier_m`` plus the drift expected since
+        ``k``'s pass was last tied to the map, at least ICP's correspondence gate
+        (``scan_match_max_correspondence_m``), at most ``loop_closure_search_xy_m``.
 
-        The drift model that grows the candidate radius (``loop_closure_drift_fraction``
-        of the path travelled) then puts ``k`` within the gate less the inlier distance of
-        where the map has it, the margin the pre-check's bound needs. A pass that left the
-        map behind for longer, or whose newest closure the estimate does not satisfy yet
-        (the first of a return metres off), is verified in full: ACES's return to the
-        start closes from ICP runs that held 0.15-0.22 within the gate at the estimate and
-        corrected it by 0.9-1.3 m.
+        The drift is ``loop_closure_drift_fraction`` (the model that grows the candidate
+        radius) of the path from the newest node a loop closure ties that the estimate
+        satisfies within its noise (`_within_noise`) to ``k``: where the map holds the
+        pass, ICP from the estimate moves ``k``'s points by about that much, and the
+        fraction of them within the gate bounds what they hold within the inlier
+        distance after it. A pass that left the map behind for longer than the search
+        window's worth of drift (1.0 m / 0.03 = 30 m), or whose newest closure the
+        estimate does not satisfy yet (the first of a return metres off), is verified in
+        full: ACES's return to the start closes from ICP runs that corrected the estimate
+        by 0.9-1.3 m, holding 0.15-0.22 of the points within 0.3 m at the estimate.
         """
         cfg = self.config
         if cfg.loop_closure_drift_fraction <= 0:
-            return False
-        reach = (
-            cfg.scan_match_max_correspondence_m - cfg.scan_match_inlier_m
-        ) / cfg.loop_closure_drift_fraction
+            return None
+        lo, hi = cfg.scan_match_max_correspondence_m, cfg.loop_closure_search_xy_m
+        reach = (hi - cfg.scan_match_inlier_m) / cfg.loop_closure_drift_fraction
         pl = self._path_length
         n = k
         while n >= 0 and pl[k] - pl[n] <= reach:
             for e in self._closures_at.get(n, ()):
                 if self._within_noise(e):
-                    return True
+                    drift = cfg.loop_closure_drift_fraction * float(pl[k] - pl[n])
+                    return max(lo, min(hi, cfg.scan_match_inlier_m + drift))
             n -= 1
-        return False
+        return None
 
     def _searched_recently(self, j: int, k: int) -> bool:
         """Was the place of candidate ``j`` searched, and rejected, from just before ``k``?
@@ -1069,7 +1072,7 @@ class PoseGraphSlam:
         window_m: float,
         target: MatchTarget | None = None,
         search: bool = True,
-        precheck: bool = False,
+        precheck_m: float | None = None,
     ) -> tuple[MatchResult | None, str, bool, float | None]:
         """Register ``src`` (frame k) to ``tgt`` (frame j) from ``init``: the result, ''
         if accepted (else why not), whether a correlative search ran, and the fitness the
@@ -1103,13 +1106,13 @@ class PoseGraphSlam:
         target = target if target is not None else MatchTarget.build(tgt, lazy=True)
         can_search = cfg.loop_closure_search_xy_m > 0 or cfg.loop_closure_search_theta_rad > 0
         # The pre-check (docstring): ICP from the estimate cannot hold enough
-        bound = target.overlap(src, init, cfg.scan_match_max_correspondence_m) if precheck else 1.0
+        bound = 1.0 if precheck_m is None else target.overlap(src, init, precheck_m)
         # below the retry fitness too: the verification would be recorded as holding little
         # either way (`_failed_nearby`), so the next keyframes decide as after a full one
         floor = cfg.loop_closure_min_fitness
         if cfg.loop_closure_retry_fitness > 0:
             floor = min(floor, cfg.loop_closure_retry_fitness)
-        ruled_out = precheck and bound < floor
+        ruled_out = bound < floor
         if ruled_out:
             self.stats.loop_closures_prechecked += 1
             if not (search and can_search):

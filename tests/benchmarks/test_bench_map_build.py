@@ -61,6 +61,7 @@ WORK = (
     "correlative_searches",
     "loop_closures_tried",
     "loop_closures_accepted",
+    "loop_closures_prechecked",
     "revisit_tries",
     "isam2_updates",
     "isam2_relinearized",
