@@ -164,6 +164,16 @@ def seen_through(
     return int(np.count_nonzero(through))
 
 
+def _between(A: FloatArray, B: FloatArray) -> FloatArray:
+    """Row-wise ``Pose2(A).between(Pose2(B))`` of (N, 3) poses ``[x, y, theta]``, theta
+    wrapped to [-pi, pi)."""
+    c, s = np.cos(A[:, 2]), np.sin(A[:, 2])
+    dx, dy = B[:, 0] - A[:, 0], B[:, 1] - A[:, 1]
+    dth = (B[:, 2] - A[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+    out: FloatArray = np.column_stack([c * dx + s * dy, -s * dx + c * dy, dth])
+    return out
+
+
 def _rotate_information(info: FloatArray, theta: float) -> FloatArray:
     """Information of ``(x, y, theta)`` in the map frame -> in a frame rotated by ``theta``.
 
@@ -208,8 +218,12 @@ class PoseGraphSlam:
         self._loops_at: dict[int, list[int]] = {}  # the same, k -> [j, ...]
         # the same with their measurements, k -> [(j, T_j_k), ...] (`_confirmed`)
         self._ties: dict[int, list[tuple[int, Pose2]]] = {}
-        # and their edges, k -> [edge, ...] (`_estimate_stands`)
-        self._closures_at: dict[int, list[GraphEdge]] = {}
+        # and their edges, in the order accepted, with their nodes (M, 2), measurements
+        # (M, 3) and information (M, 3, 3) as arrays (`_tie_lengths`; capacity doubled)
+        self._closures: list[GraphEdge] = []
+        self._closure_ij = np.zeros((0, 2), dtype=np.int64)
+        self._closure_delta = np.zeros((0, 3))
+        self._closure_info = np.zeros((0, 3, 3))
         # The graph is kept as Python objects: edges [0, _n_committed) are in the solver,
         # the rest are pending until the next successful update (they can still be dropped
         # or replaced when the update fails, see `_contain`).
@@ -792,8 +806,8 @@ class PoseGraphSlam:
         global_pass = ties is not None
         searches = 0
         registered: bool | None = None  # `_registered(k)`, asked when a search is due
-        gate: float | None = None  # `_precheck_gate(k)`, asked at the first verification
-        gated = False
+        # `_tie_lengths(k, chosen)`, computed at the first verification
+        ties_m: dict[int, float] | None = None
         for n_tried, j in enumerate(chosen):
             if accepted >= cfg.loop_closure_max_accepted:
                 # The budget's other half: one closure ties the place, and the candidates
@@ -835,10 +849,10 @@ class PoseGraphSlam:
                 search = False
                 self.stats.loop_closures_over_budget += 1
             self.stats.loop_closures_unsearched += int(not search)
-            if not gated:
-                gate, gated = self._precheck_gate(k), True
+            if ties_m is None:
+                ties_m = self._tie_lengths(k, chosen)
             res, reason, searched, fitness = self._verify(
-                src, tgt, init, window, target, search, precheck_m=gate
+                src, tgt, init, window, target, search, precheck_m=self._precheck_gate(ties_m[j])
             )
             searches += int(searched)
             if reason:
@@ -862,7 +876,7 @@ class PoseGraphSlam:
             self._loop_pairs.append((j, k))
             self._loops_at.setdefault(k, []).append(j)
             self._ties.setdefault(k, []).append((j, res.T_target_source))
-            self._closures_at.setdefault(k, []).append(self.edges[-1])
+            self._append_closure(self.edges[-1])
             self.stats.loop_closures_accepted += 1
             accepted += 1
         return accepted > 0
@@ -889,37 +903,74 @@ class PoseGraphSlam:
                 return False  # sequential edges come in node order: older from here on
         return False
 
-    def _precheck_gate(self, k: int) -> float | None:
-        """The gate of the pre-check for keyframe ``k``'s candidates (`_verify`), m, or
-        ``None`` (no pre-check): ``scan_match_inlier_m`` plus the drift expected since
-        ``k``'s pass was last tied to the map, at least ICP's correspondence gate
-        (``scan_match_max_correspondence_m``), at most ``loop_closure_search_xy_m``.
+    def _append_closure(self, e: GraphEdge) -> None:
+        """Keep the loop closure ``e`` for `_tie_lengths` (its rows of the arrays)."""
+        n = len(self._closures)
+        if n == self._closure_ij.shape[0]:  # full: double the capacity
+            cap = max(64, 2 * n)
+            self._closure_ij = np.resize(self._closure_ij, (cap, 2))
+            self._closure_delta = np.resize(self._closure_delta, (cap, 3))
+            self._closure_info = np.resize(self._closure_info, (cap, 3, 3))
+        self._closure_ij[n] = (e.i, e.j)
+        self._closure_delta[n] = e.delta.as_array()
+        self._closure_info[n] = e.information
+        self._closures.append(e)
 
-        The drift is ``loop_closure_drift_fraction`` (the model that grows the candidate
-        radius) of the path from the newest node a loop closure ties that the estimate
-        satisfies within its noise (`_within_noise`) to ``k``: where the map holds the
-        pass, ICP from the estimate moves ``k``'s points by about that much, and the
-        fraction of them within the gate bounds what they hold within the inlier
-        distance after it. A pass that left the map behind for longer than the search
-        window's worth of drift (1.0 m / 0.03 = 30 m), or whose newest closure the
-        estimate does not satisfy yet (the first of a return metres off), is verified in
-        full: ACES's return to the start closes from ICP runs that corrected the estimate
-        by 0.9-1.3 m, holding 0.15-0.22 of the points within 0.3 m at the estimate.
+    def _tie_lengths(self, k: int, nodes: Sequence[int]) -> dict[int, float]:
+        """For each of ``nodes``: the shortest path (m, odometry path length) from it to
+        ``k`` along the pose graph's sequential chain and at most one loop closure that
+        the estimate satisfies within its noise (`_within_noise`), or the chain alone.
+
+        The relative estimate of two nodes is as good as the constraints that tie them:
+        the closure measures the relative pose of its two nodes (to its noise), and each
+        metre of scan-matched chain on either side of it drifts by
+        ``loop_closure_drift_fraction`` (the model that grows the candidate radius). A
+        path through several closures can be shorter; this one is an upper bound of the
+        graph distance (conservative for `_precheck_gate`).
+        """
+        pl = self._path_length
+        js = np.asarray(nodes, dtype=np.int64)
+        best = np.abs(pl[k] - pl[js])  # the chain alone
+        n = len(self._closures)
+        if n and js.size:
+            e_i, e_j = self._closure_ij[:n, 0], self._closure_ij[:n, 1]
+            # residual of each closure at the estimate, `_within_noise` vectorised
+            r = _between(self._closure_delta[:n], _between(self._poses[e_i], self._poses[e_j]))
+            m2 = np.einsum("na,nab,nb->n", r, self._closure_info[:n], r)
+            ok = m2 < self.config.robust_kernel_scale**2
+            a, b = pl[e_i[ok]], pl[e_j[ok]]
+            if a.size:
+                pj, pk = pl[js][:, None], pl[k]
+                via = np.minimum(
+                    np.abs(pj - a) + np.abs(pk - b), np.abs(pj - b) + np.abs(pk - a)
+                ).min(axis=1)
+                best = np.minimum(best, via)
+        return {int(j): float(d) for j, d in zip(js.tolist(), best.tolist(), strict=True)}
+
+    def _precheck_gate(self, tie_m: float) -> float | None:
+        """The gate of the pre-check (`_verify`), m, for a pair that constraints tie along
+        ``tie_m`` of path (`_tie_lengths`), or ``None`` (no pre-check):
+        ``scan_match_inlier_m`` plus the drift of that path
+        (``loop_closure_drift_fraction``), at least ICP's correspondence gate
+        (``scan_match_max_correspondence_m``); no pre-check where that exceeds
+        ``loop_closure_search_xy_m`` (1.0 m: 30 m of path at 0.03).
+
+        Where the pair's relative estimate is off by at most that drift, ICP from it moves
+        ``k``'s points by about that much, and the fraction of them within the gate bounds
+        what they hold within the inlier distance after it. A pair no satisfied closure
+        ties within that path is verified in full: ACES's return to the start closes from
+        ICP runs that corrected the estimate by 0.9-1.3 m, holding 0.15-0.22 of the points
+        within 0.3 m at the estimate, and from searches of places the estimate had 0.1 of
+        the points on (a closure satisfied 2.3 m back had tied the pass to another part of
+        the map).
         """
         cfg = self.config
         if cfg.loop_closure_drift_fraction <= 0:
             return None
-        lo, hi = cfg.scan_match_max_correspondence_m, cfg.loop_closure_search_xy_m
-        reach = (hi - cfg.scan_match_inlier_m) / cfg.loop_closure_drift_fraction
-        pl = self._path_length
-        n = k
-        while n >= 0 and pl[k] - pl[n] <= reach:
-            for e in self._closures_at.get(n, ()):
-                if self._within_noise(e):
-                    drift = cfg.loop_closure_drift_fraction * float(pl[k] - pl[n])
-                    return max(lo, min(hi, cfg.scan_match_inlier_m + drift))
-            n -= 1
-        return None
+        gate = cfg.scan_match_inlier_m + cfg.loop_closure_drift_fraction * tie_m
+        if gate > cfg.loop_closure_search_xy_m:
+            return None
+        return max(cfg.scan_match_max_correspondence_m, gate)
 
     def _searched_recently(self, j: int, k: int) -> bool:
         """Was the place of candidate ``j`` searched, and rejected, from just before ``k``?
@@ -1418,8 +1469,10 @@ class PoseGraphSlam:
                 del self.edges[i], self._factors[i]
                 tied = self._ties.get(e.j, [])
                 tied[:] = [t for t in tied if t[0] != e.i]
-                closures = self._closures_at.get(e.j, [])
-                closures[:] = [c for c in closures if c is not e]
+                kept = [c for c in self._closures if c is not e]
+                self._closures = []
+                for c in kept:
+                    self._append_closure(c)
                 self.stats.loop_closures_dropped += 1
             else:
                 rec["action"] = "replaced by odometry"
