@@ -34,6 +34,7 @@ adding incorrect constraints)", homing paper IV).
 
 from __future__ import annotations
 
+import heapq
 import logging
 import math
 import re
@@ -45,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from perception.config import SlamConfig
 from perception.errors import PerceptionError
@@ -162,6 +164,36 @@ def seen_through(
     close = (b - a[lo] <= gap) & (a[hi] - b <= gap)  # beams on both sides, no gap between
     through = close & (r[lo] > q + margin_m) & (r[hi] > q + margin_m)
     return int(np.count_nonzero(through))
+
+
+@njit(cache=True)
+def _graph_distances(
+    path_m: np.ndarray, ptr: np.ndarray, to: np.ndarray, src: int, reach: float
+) -> np.ndarray:
+    """Dijkstra from node ``src`` over a pose graph's nodes ``0 .. N-1``: consecutive nodes
+    joined by the difference of their odometry path lengths ``path_m`` (N,), m; the loop
+    closures (adjacency lists ``to[ptr[n]:ptr[n + 1]]``) by 0. Returns (N,) distances, m,
+    ``inf`` beyond ``reach`` (not explored)."""
+    n = path_m.size
+    dist = np.full(n, np.inf)
+    dist[src] = 0.0
+    heap = [(0.0, src)]
+    while heap:
+        d, a = heapq.heappop(heap)
+        if d > dist[a]:
+            continue
+        for b in (a - 1, a + 1):
+            if 0 <= b < n:
+                nd = d + abs(path_m[b] - path_m[a])
+                if nd < dist[b] and nd <= reach:
+                    dist[b] = nd
+                    heapq.heappush(heap, (nd, b))
+        for q in range(ptr[a], ptr[a + 1]):
+            b = to[q]
+            if d < dist[b]:
+                dist[b] = d
+                heapq.heappush(heap, (d, b))
+    return dist
 
 
 def _between(A: FloatArray, B: FloatArray) -> FloatArray:
@@ -850,7 +882,7 @@ class PoseGraphSlam:
                 self.stats.loop_closures_over_budget += 1
             self.stats.loop_closures_unsearched += int(not search)
             if ties_m is None:
-                ties_m = self._tie_lengths(k, chosen)
+                ties_m = self._tie_lengths(k, chosen, self._precheck_reach())
             res, reason, searched, fitness = self._verify(
                 src, tgt, init, window, target, search, precheck_m=self._precheck_gate(ties_m[j])
             )
@@ -916,36 +948,47 @@ class PoseGraphSlam:
         self._closure_info[n] = e.information
         self._closures.append(e)
 
-    def _tie_lengths(self, k: int, nodes: Sequence[int]) -> dict[int, float]:
-        """For each of ``nodes``: the shortest path (m, odometry path length) from it to
-        ``k`` along the pose graph's sequential chain and at most one loop closure that
-        the estimate satisfies within its noise (`_within_noise`), or the chain alone.
+    def _tie_lengths(self, k: int, nodes: Sequence[int], reach_m: float) -> dict[int, float]:
+        """For each of ``nodes``: the length (m of odometry path) of the shortest path from
+        ``k`` to it in the pose graph, its sequential chain weighing the path travelled
+        between consecutive nodes and each loop closure the estimate satisfies within
+        its noise (`_within_noise`) nothing; ``inf`` beyond ``reach_m``.
 
         The relative estimate of two nodes is as good as the constraints that tie them:
-        the closure measures the relative pose of its two nodes (to its noise), and each
-        metre of scan-matched chain on either side of it drifts by
-        ``loop_closure_drift_fraction`` (the model that grows the candidate radius). A
-        path through several closures can be shorter; this one is an upper bound of the
-        graph distance (conservative for `_precheck_gate`).
+        a closure measures the relative pose of its two nodes (to its noise), and each
+        metre of scan-matched chain drifts by ``loop_closure_drift_fraction`` (the model
+        that grows the candidate radius), so the drift of the pair is at most that
+        fraction of this length (`_precheck_gate`). Dijkstra from ``k``, bounded by
+        ``reach_m`` (`_graph_distances`).
         """
-        pl = self._path_length
         js = np.asarray(nodes, dtype=np.int64)
-        best = np.abs(pl[k] - pl[js])  # the chain alone
         n = len(self._closures)
-        if n and js.size:
+        ends = np.zeros((0, 2), dtype=np.int64)
+        if n:
             e_i, e_j = self._closure_ij[:n, 0], self._closure_ij[:n, 1]
             # residual of each closure at the estimate, `_within_noise` vectorised
             r = _between(self._closure_delta[:n], _between(self._poses[e_i], self._poses[e_j]))
             m2 = np.einsum("na,nab,nb->n", r, self._closure_info[:n], r)
-            ok = m2 < self.config.robust_kernel_scale**2
-            a, b = pl[e_i[ok]], pl[e_j[ok]]
-            if a.size:
-                pj, pk = pl[js][:, None], pl[k]
-                via = np.minimum(
-                    np.abs(pj - a) + np.abs(pk - b), np.abs(pj - b) + np.abs(pk - a)
-                ).min(axis=1)
-                best = np.minimum(best, via)
-        return {int(j): float(d) for j, d in zip(js.tolist(), best.tolist(), strict=True)}
+            ends = self._closure_ij[:n][m2 < self.config.robust_kernel_scale**2]
+        # closures as adjacency lists (CSR), both directions
+        u = np.concatenate([ends[:, 0], ends[:, 1]])
+        v = np.concatenate([ends[:, 1], ends[:, 0]])
+        order = np.argsort(u, kind="stable")
+        ptr = np.searchsorted(u[order], np.arange(len(self) + 1)).astype(np.int64)
+        dist = _graph_distances(
+            np.ascontiguousarray(self._path_length[: len(self)]), ptr,
+            np.ascontiguousarray(v[order]), int(k), float(reach_m),
+        )  # fmt: skip
+        return {int(j): float(dist[j]) for j in js.tolist()}
+
+    def _precheck_reach(self) -> float:
+        """The longest tie (m of path) a pre-check gate is made for (`_precheck_gate`)."""
+        cfg = self.config
+        if cfg.loop_closure_drift_fraction <= 0:
+            return 0.0
+        return (
+            cfg.loop_closure_search_xy_m - cfg.scan_match_inlier_m
+        ) / cfg.loop_closure_drift_fraction
 
     def _precheck_gate(self, tie_m: float) -> float | None:
         """The gate of the pre-check (`_verify`), m, for a pair that constraints tie along
