@@ -120,7 +120,7 @@ def test_bench_map_build(
         if done == total:
             stamps["feed1"] = time.process_time()
 
-    results = []
+    results: list[offline_slam.MapBuildResult] = []
     rounds_tenths: list[list[float]] = []
     rounds_work: list[list[dict[str, int]]] = []
     totals: list[tuple[float, float]] = []  # (total CPU s, feed CPU s) per round
