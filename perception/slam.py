@@ -24,7 +24,9 @@ of the graph" (homing paper IV). Here, per keyframe k:
    The search is for a pair the estimate may have metres off: not where a satisfied closure
    already ties the two places, at most ``loop_closure_max_searches`` per keyframe; a
    keyframe stops at ``loop_closure_max_accepted`` closures (its other candidates come
-   again from the next keyframes).
+   again from the next keyframes). Before ICP, a pre-check rules out a pair whose local
+   maps overlap too little at the estimate, within a gate grown with the drift of the path
+   that ties the pair in the graph (`PoseGraphSlam._verify`).
 3. **Optimisation**: iSAM2 incrementally (or batch Levenberg-Marquardt on loop closures).
 
 :meth:`PoseGraphSlam.inject_false_loop_closure` adds a wrong constraint on purpose, as the
@@ -1174,23 +1176,24 @@ class PoseGraphSlam:
         result). ``target``: ``tgt``'s match target when the caller has it; ``search``: a
         correlative search when ICP from ``init`` fails (`_searched_recently`).
 
-        **Pre-check.** ICP from ``init`` is not run when fewer than
-        ``loop_closure_min_fitness`` of ``src``'s points lie within its correspondence
-        gate (``scan_match_max_correspondence_m``, its first iteration's) of a ``tgt``
-        point at ``init``: the verification would fail for fitness (a search, when due,
-        runs as after a failed ICP). Why: fitness counts the points within
+        **Pre-check** (issue 16: the verifications of pairs no closure ties, most of a
+        long loopy log's, homing paper IV's hypotheses "verified" by registration): given
+        ``precheck_m``, the gate `_precheck_gate` makes from the drift of the path that
+        ties the pair in the graph, ICP from ``init`` is not run when fewer than
+        ``loop_closure_min_fitness`` and ``loop_closure_retry_fitness`` of ``src``'s
+        points lie within the gate of a ``tgt`` point at ``init``: it would fail for
+        fitness and be recorded as holding little (`_failed_nearby`); a search, when due,
+        runs as after a failed ICP. Why: fitness counts the points within
         ``scan_match_inlier_m`` of ``tgt`` at ICP's solution; where the solution moves no
-        point by more than the gate less that distance (0.2 m) from ``init``, each of
-        them lay within the gate at ``init``, so the fraction within it bounds the
-        fitness. A pair verified by ICP alone is one whose estimate stands (the pass
-        registered to the map, a closure tying the places, a search just run): FR079's
-        318 accepted online unsearched verifications corrected ``init`` by 0.16 m and 3.9
-        degrees at most, and none held less than 0.52 within the gate at ``init``
-        (ACES, FR079, MIT CSAIL: the same closures accepted with and without the
-        pre-check). Most candidates of a building revisited many times are another pass
-        behind a wall or seen from the other side, which hold 0.1-0.4 there. One pass of
-        nearest neighbours on the bucket grid, against ICP's ~12 iterations and the
-        target's normals (`MatchTarget.build` lazy), which a ruled-out pair never needs.
+        point by more than the gate less that distance (the pair's drift, at least 0.2
+        m) from ``init``, each of them lay within the gate at ``init``, so the fraction
+        within it bounds the fitness. One pass of nearest neighbours on the bucket grid,
+        against ICP's ~12 iterations and the target's normals (`MatchTarget.build` lazy),
+        which a ruled-out pair never needs. ACES, FR079 and MIT CSAIL build the same
+        trajectory and graph to the bit with and without it (FR079: 295 of 1,290 online
+        verifications and 650 of 1,456 in the global passes without ICP); a gate of 0.3
+        m for every pair would have ruled out ACES's return to the start (ICP from 0.15 of
+        the points within 0.3 m, corrected by 1.3 m), whose tie is the whole loop.
         """
         cfg = self.config
         if src.shape[0] < 20 or tgt.shape[0] < 20:
