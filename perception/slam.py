@@ -170,20 +170,31 @@ def seen_through(
 
 @njit(cache=True)
 def _graph_distances(
-    path_m: np.ndarray, ptr: np.ndarray, to: np.ndarray, src: int, reach: float
-) -> np.ndarray:
+    path_m: np.ndarray, ptr: np.ndarray, to: np.ndarray, src: int, reach: float,
+    targets: np.ndarray,
+) -> np.ndarray:  # fmt: skip
     """Dijkstra from node ``src`` over a pose graph's nodes ``0 .. N-1``: consecutive nodes
     joined by the difference of their odometry path lengths ``path_m`` (N,), m; the loop
     closures (adjacency lists ``to[ptr[n]:ptr[n + 1]]``) by 0. Returns (N,) distances, m,
-    ``inf`` beyond ``reach`` (not explored)."""
+    exact for the nodes ``targets`` (the search stops once they are all settled; no
+    target: every node), ``inf`` beyond ``reach`` (not explored)."""
     n = path_m.size
     dist = np.full(n, np.inf)
     dist[src] = 0.0
+    wanted = np.zeros(n, dtype=np.bool_)
+    for t in targets:
+        wanted[t] = True
+    left = int(wanted.sum())
     heap = [(0.0, src)]
     while heap:
         d, a = heapq.heappop(heap)
         if d > dist[a]:
             continue
+        if wanted[a]:
+            wanted[a] = False
+            left -= 1
+            if left == 0:
+                break
         for b in (a - 1, a + 1):
             if 0 <= b < n:
                 nd = d + abs(path_m[b] - path_m[a])
@@ -198,14 +209,47 @@ def _graph_distances(
     return dist
 
 
-def _between(A: FloatArray, B: FloatArray) -> FloatArray:
-    """Row-wise ``Pose2(A).between(Pose2(B))`` of (N, 3) poses ``[x, y, theta]``, theta
-    wrapped to [-pi, pi)."""
-    c, s = np.cos(A[:, 2]), np.sin(A[:, 2])
-    dx, dy = B[:, 0] - A[:, 0], B[:, 1] - A[:, 1]
-    dth = (B[:, 2] - A[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
-    out: FloatArray = np.column_stack([c * dx + s * dy, -s * dx + c * dy, dth])
-    return out
+@njit(cache=True)
+def _tie_distances(
+    poses: np.ndarray, path_m: np.ndarray, ij: np.ndarray, delta: np.ndarray,
+    info: np.ndarray, src: int, reach: float, scale2: float, targets: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """`_graph_distances` from ``src`` over the loop closures ``ij`` (M, 2) whose residual
+    at the estimate ``poses`` (N, 3), against their measurements ``delta`` (M, 3), has a
+    Mahalanobis norm (``info`` (M, 3, 3)) squared below ``scale2`` (`_within_noise`)."""
+    n, m = path_m.size, ij.shape[0]
+    ok = np.zeros(m, dtype=np.bool_)
+    deg = np.zeros(n + 1, dtype=np.int64)
+    r = np.empty(3)
+    for e in range(m):
+        a, b = ij[e, 0], ij[e, 1]
+        c, s = math.cos(poses[a, 2]), math.sin(poses[a, 2])
+        dx, dy = poses[b, 0] - poses[a, 0], poses[b, 1] - poses[a, 1]
+        ex, ey = c * dx + s * dy, -s * dx + c * dy
+        eth = (poses[b, 2] - poses[a, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        c, s = math.cos(delta[e, 2]), math.sin(delta[e, 2])
+        dx, dy = ex - delta[e, 0], ey - delta[e, 1]
+        r[0], r[1] = c * dx + s * dy, -s * dx + c * dy
+        r[2] = (eth - delta[e, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        q = 0.0
+        for u in range(3):
+            for v in range(3):
+                q += r[u] * info[e, u, v] * r[v]
+        if q < scale2:
+            ok[e] = True
+            deg[a + 1] += 1
+            deg[b + 1] += 1
+    ptr = np.cumsum(deg)
+    fill = ptr[:-1].copy()
+    to = np.empty(ptr[-1], dtype=np.int64)
+    for e in range(m):
+        if ok[e]:
+            a, b = ij[e, 0], ij[e, 1]
+            to[fill[a]] = b
+            fill[a] += 1
+            to[fill[b]] = a
+            fill[b] += 1
+    return _graph_distances(path_m, ptr, to, src, reach, targets)
 
 
 def _rotate_information(info: FloatArray, theta: float) -> FloatArray:
@@ -961,27 +1005,15 @@ class PoseGraphSlam:
         metre of scan-matched chain drifts by ``loop_closure_drift_fraction`` (the model
         that grows the candidate radius), so the drift of the pair is at most that
         fraction of this length (`_precheck_gate`). Dijkstra from ``k``, bounded by
-        ``reach_m`` (`_graph_distances`).
+        ``reach_m`` (`_tie_distances`, which also tests the closures in one pass).
         """
-        js = np.asarray(nodes, dtype=np.int64)
         n = len(self._closures)
-        ends = np.zeros((0, 2), dtype=np.int64)
-        if n:
-            e_i, e_j = self._closure_ij[:n, 0], self._closure_ij[:n, 1]
-            # residual of each closure at the estimate, `_within_noise` vectorised
-            r = _between(self._closure_delta[:n], _between(self._poses[e_i], self._poses[e_j]))
-            m2 = np.einsum("na,nab,nb->n", r, self._closure_info[:n], r)
-            ends = self._closure_ij[:n][m2 < self.config.robust_kernel_scale**2]
-        # closures as adjacency lists (CSR), both directions
-        u = np.concatenate([ends[:, 0], ends[:, 1]])
-        v = np.concatenate([ends[:, 1], ends[:, 0]])
-        order = np.argsort(u, kind="stable")
-        ptr = np.searchsorted(u[order], np.arange(len(self) + 1)).astype(np.int64)
-        dist = _graph_distances(
-            np.ascontiguousarray(self._path_length[: len(self)]), ptr,
-            np.ascontiguousarray(v[order]), int(k), float(reach_m),
+        dist = _tie_distances(
+            self._poses, np.ascontiguousarray(self._path_length[: len(self)]),
+            self._closure_ij[:n], self._closure_delta[:n], self._closure_info[:n], int(k),
+            float(reach_m), self.config.robust_kernel_scale**2, np.asarray(nodes, dtype=np.int64),
         )  # fmt: skip
-        return {int(j): float(dist[j]) for j in js.tolist()}
+        return {int(j): float(dist[j]) for j in nodes}
 
     def _precheck_reach(self) -> float:
         """The longest tie (m of path) a pre-check gate is made for (`_precheck_gate`)."""

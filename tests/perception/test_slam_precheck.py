@@ -47,10 +47,14 @@ def test_graph_distances_take_the_closures() -> None:
     u, v = np.array([0, 8]), np.array([8, 0])
     order = np.argsort(u, kind="stable")
     ptr = np.searchsorted(u[order], np.arange(11)).astype(np.int64)
-    d = _graph_distances(path, ptr, v[order].astype(np.int64), 9, 5.0)
+    to, every = v[order].astype(np.int64), np.zeros(0, dtype=np.int64)
+    d = _graph_distances(path, ptr, to, 9, 5.0, every)
     np.testing.assert_array_equal(d, [1, 2, 3, 4, 5, 4, 3, 2, 1, 0])
-    d = _graph_distances(path, ptr, v[order].astype(np.int64), 9, 2.5)
+    d = _graph_distances(path, ptr, to, 9, 2.5, every)
     assert d[0] == 1 and d[1] == 2 and np.isinf(d[3]) and np.isinf(d[5])
+    # stopped once the targets are settled: theirs exact, the rest at most an upper bound
+    d = _graph_distances(path, ptr, to, 9, 5.0, np.array([0, 1]))
+    assert d[0] == 1 and d[1] == 2
 
 
 #: FR079's first lines: its first loops, where passes behind walls are candidates
