@@ -33,7 +33,12 @@ class PlanningConfig(StrictModel):
         description="a start in collision (or cut off from the goal) backs out along the"
         " recorded trajectory at most this far before planning on (planning.retreat)",
     )
-    frontier_min_size_m: float = Field(0.75, ge=0, description="explore_lite's default")
+    frontier_min_size_m: float = Field(
+        0.75,
+        ge=0,
+        description="smaller frontiers are not explored (explore_lite's default), nor any"
+        " narrower than the robot's width (planning.frontiers.min_frontier_size_m)",
+    )
     frontier_distance_weight: float = Field(1.0, ge=0)
     frontier_size_weight: float = Field(0.5, ge=0)
     frontier_progress_timeout_s: float = Field(20.0, gt=0)

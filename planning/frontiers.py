@@ -2,10 +2,10 @@
 
 A *frontier cell* is a known-free cell with a 4-neighbour in unknown space (outside the map
 counts as unknown); frontier cells are grouped by 8-connectivity, groups smaller than
-``frontier_min_size_m`` are dropped. Two filters keep the robot from chasing map noise:
-unknown cells touching an obstacle (the uncertain fringe of walls) and enclosed unknown
-pockets smaller than ``frontier_min_unknown_area_m2`` (speckle between rays) are not
-unknown space to explore. Each group gets a goal: the reachable traversable
+``frontier_min_size_m`` or the robot's width are dropped. Two filters keep the robot from
+chasing map noise: unknown cells touching an obstacle (the uncertain fringe of walls) and
+enclosed unknown pockets smaller than ``frontier_min_unknown_area_m2`` (speckle between
+rays) are not unknown space to explore. Each group gets a goal: the reachable traversable
 cell, within ``frontier_goal_reach_m`` of the group, nearest to the group's middle cell. The cost is
 explore_lite's ``distance_weight * path_distance - size_weight * size`` (the path distance
 comes from one Dijkstra pass from the robot over the costmap, so "reachable" is exact).
@@ -154,6 +154,17 @@ def find_frontiers(
     return frontiers
 
 
+def min_frontier_size_m(config: PlanningConfig, robot_radius_m: float) -> float:
+    """The smallest frontier explored, m: ``frontier_min_size_m`` (explore_lite's 0.75 m),
+    but never more than the robot's width (twice ``robot_radius_m``).
+
+    A frontier across a gallery is the gallery's width less the fringe of unknown cells
+    along its walls (`frontier_mask`): in 0.8 m galleries, 0.6-0.7 m for a 0.6 m robot that
+    fits through them, and every frontier at a gallery's open end was dropped (tunnels of
+    0.8 m, seed 3: exploration "complete" after 9 m, 0 frontiers left)."""
+    return min(config.frontier_min_size_m, 2.0 * robot_radius_m)
+
+
 def frontier_goals(
     grid: GridMap,
     costmap: Costmap,
@@ -222,9 +233,10 @@ class _Search:
         # each kept frontier's middle cell: the goal is the candidate nearest to it
         middle = np.full((n + 1, 2), -1, dtype=np.int64)
         kept: list[tuple[int, int, int, NDArray[np.float64], NDArray[np.float64]]] = []
+        min_size_m = min_frontier_size_m(cfg, costmap.robot_radius_m)
         for lab in range(1, n + 1):
             a, b = int(starts[lab - 1]), int(starts[lab])
-            if b == a or (b - a) * res < cfg.frontier_min_size_m:
+            if b == a or (b - a) * res < min_size_m:
                 continue
             if wanted is not None and not wanted[lab]:
                 continue

@@ -8,7 +8,12 @@ import pytest
 from perception.grid import GridMap
 from planning.config import PlanningConfig
 from planning.costmap import Costmap
-from planning.frontiers import FrontierExplorer, find_frontiers, frontier_mask
+from planning.frontiers import (
+    FrontierExplorer,
+    find_frontiers,
+    frontier_mask,
+    min_frontier_size_m,
+)
 
 RES = 0.05
 
@@ -275,3 +280,22 @@ def test_explorer_near_goal_only_chooses_the_same_goals() -> None:
             win = data[r0 : rc[0] + 25, c0 : rc[1] + 25]
             win[win < 0] = np.where(rng.random(win[win < 0].shape) < 0.03, 100, 0)
         assert kept >= 2
+
+
+def test_a_gallery_narrower_than_the_min_size_still_has_its_frontier() -> None:
+    """A 0.8 m gallery open at its end: its frontier is the width less the cells by the
+    walls (0.7 m), under explore_lite's 0.75 m; a 0.6 m robot fits through, so it counts
+    (it was dropped, and exploration of 0.8 m tunnels ended "complete" at the first bend)."""
+    data = np.full((40, 120), 100, dtype=np.int8)  # 2 m x 6 m of rock
+    data[12:28, 1:80] = 0  # a 0.8 m gallery (16 cells), 4 m long ...
+    data[12:28, 80:119] = -1  # ... running on into unknown
+    grid = GridMap(data, RES)
+    cfg = PlanningConfig()
+    assert cfg.frontier_min_size_m == 0.75
+    cm = Costmap.from_grid(grid, 0.3, cfg)
+    fr = find_frontiers(grid, cm, (0.5, 1.0), cfg)
+    assert len(fr) == 1 and fr[0].reachable
+    assert fr[0].size_m == pytest.approx(14 * RES)  # below 0.75, above the robot's 0.6
+    assert fr[0].middle_xy[0] == pytest.approx(79.5 * RES)
+    # a robot as wide as the gallery: the configured minimum holds
+    assert min_frontier_size_m(cfg, 0.4) == 0.75 and min_frontier_size_m(cfg, 0.3) == 0.6
