@@ -4,6 +4,10 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
+# Bytecode of Ariadne's own modules, kept current before each run: with
+# PYTHONDONTWRITEBYTECODE set (as on this project's machines) Python never caches it, and
+# every mission compiled ~27k lines at start-up (~0.3 s CPU); 0.2 s when nothing changed.
+PYC = @$(BIN)/python -m compileall -q behaviors mission perception planning trees >/dev/null
 
 .PHONY: setup demo test check lint types bench clean
 
@@ -13,9 +17,11 @@ $(STAMP): pyproject.toml scripts/setup.sh scripts/build_ros2_interfaces.sh
 setup: $(STAMP)
 
 demo: $(STAMP)
+	$(PYC)
 	$(BIN)/ariadne run --world office --seed 1
 
 test: $(STAMP)
+	$(PYC)
 	$(BIN)/python -m pytest -n $(JOBS) --dist loadgroup -q
 
 lint: $(STAMP)
@@ -28,6 +34,7 @@ types: $(STAMP)
 check: lint types test
 
 bench: $(STAMP)
+	$(PYC)
 	$(BIN)/python -m pytest tests/benchmarks --benchmark-enable --benchmark-only -p no:xdist -q
 
 clean:
