@@ -295,9 +295,10 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
         by odometry, 2 m from it in truth; every alignment of the rewind then failed and it
         was blocked 21 m from home). The current scan is aligned with that keyframe's, from
         the odometry guess (`register_scan`, the rewind's guards): only a full alignment
-        (3 DOF) within ``join_m`` confirms the join. Otherwise the whole trajectory is
-        rewound, the way home included, whose newest keyframes are where the robot is.
-        Without a scan on both sides the odometry distance alone decides, as before.
+        (3 DOF) within ``join_m`` confirms the join, and its measured pose seeds the
+        rewinder's odometry correction. Otherwise the whole trajectory is rewound, the way
+        home included, whose newest keyframes are where the robot is. Without a scan on both
+        sides the odometry distance alone decides, as before.
         """
         j, d = self._nearest(outbound)
         if d > join_m:
@@ -316,6 +317,13 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
         )
         offset = res.delta.distance_to(Pose2()) if res.accepted else math.inf
         joined = res.accepted and offset <= join_m
+        if joined and self.mission.rewind_progress.correction is None:
+            # the rewind starts where the scans put the robot, not where odometry drifted
+            # to during the map return (0.48 m by odometry, 0.22 m measured: from the
+            # odometry's guess in a 0.8 m gallery every alignment failed, RMSE 0.08-0.15 m,
+            # and the way on was blocked): T_est_odom = (keyframe @ measured) @ odometry^-1
+            c = kf.T_odom_base @ res.delta @ obs.T_odom_base.inverse()
+            self.mission.rewind_progress.correction = (c.x, c.y, c.theta)
         self.mission.log(
             "rewind_join",
             keyframe=int(kf.id),

@@ -49,6 +49,7 @@ def test_a_join_near_by_odometry_is_confirmed_by_the_scan_or_refused() -> None:
     assert ev["joined"] and ev["keyframe"] == 3 and ev["measured_distance_m"] <= 0.12
 
     # odometry says "at the keyframe at x = 3 m", the robot is truly 2 m further: refused
+    mission.rewind_progress.correction = None  # another mission's rewind: not seeded
     robot.pose = Pose2(5.0, 0.1, 0.0)
     mission.observation = replace(robot.read(), T_odom_base=Pose2(3.0, 0.0, 0.0))
     assert not leaf._joins(outbound, 0.5)
@@ -60,3 +61,30 @@ def test_a_join_near_by_odometry_is_confirmed_by_the_scan_or_refused() -> None:
     n = len(events)
     assert not leaf._joins(outbound, 0.5)
     assert len(events) == n
+
+
+def test_a_join_seeds_the_rewind_with_the_measured_pose() -> None:
+    """The join measures where the robot is against the keyframe: the rewind starts from
+    that pose, not from odometry that drifted during the map return (0.8 m tunnels seed 10
+    with the false closure: 0.48 m by odometry, 0.22 m measured; from the odometry's guess
+    every alignment failed and the way on was blocked 7.3 m from home)."""
+    robot = FakeRobot(Pose2(), walls=gallery())
+    world = FakeWorld(robot)
+    for x in (0.0, 1.0, 2.0, 3.0, 4.0, 5.0):
+        robot.pose = Pose2(x, 0.0, 0.0)
+        robot._next_cloud = 0.0
+        world.update(robot.read())
+    outbound = list(world.keyframes)
+    mission = install_blackboard(robot, world, default_config())
+    mission.events = lambda kind, fields: None
+    leaf = RewindTrajectory()
+    truth = Pose2(3.05, 0.06, 0.03)  # the outbound odometry frame: keyframes are exact here
+    robot.pose = truth
+    odom = Pose2(3.2, -0.15, -0.02)  # drifted by the map return
+    mission.observation = replace(robot.read(), T_odom_base=odom)
+    assert leaf._joins(outbound, 0.5)
+    c = mission.rewind_progress.correction
+    assert c is not None
+    est = Pose2(*c) @ odom  # where the rewind believes it starts
+    assert est.distance_to(truth) < 0.03 and abs(est.theta - truth.theta) < 0.01
+    assert odom.distance_to(truth) > 0.2  # what it believed before
