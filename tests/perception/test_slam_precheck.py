@@ -42,7 +42,7 @@ def test_lazy_normals_are_the_eager_ones(rng: np.random.Generator) -> None:
 
 def test_graph_distances_take_the_closures() -> None:
     """Ten nodes 1 m apart, a closure 0 <-> 8: from node 9, node 0 is 1 m away (via 8), node
-    4 is 4 m (via 8 and 0, or the chain: 5 m); beyond the reach, inf."""
+    3 is 4 m (via 8 and 0; the chain: 6 m), node 4 5 m either way; beyond the reach, inf."""
     path = np.arange(10, dtype=np.float64)
     u, v = np.array([0, 8]), np.array([8, 0])
     order = np.argsort(u, kind="stable")
