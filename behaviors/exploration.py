@@ -139,20 +139,16 @@ class Explore(AriadneBehaviour[ExploreParams]):
                 float(self.world.pose3().z),
                 None if proj is None else proj.floor_at,
             )
-        # on levels progress counts along the path (to another level it winds round); on
-        # every world a frontier receding down a corridor ahead of the robot is progress:
-        # its goal stays a few metres ahead, and a robot slower than the progress timeout
-        # assumes (0.2 m/s in a 1 m gallery) had it blacklisted while driving after it,
-        # ending the exploration "complete" 16 m in
+        # on levels progress counts along the path (to another level it winds round); a
+        # frontier receding ahead of the robot is progress everywhere (`next_goal`)
         along = None
         if levels and self._follower.path_xy is not None and not self._follower.done:
             along = float(self._follower.remaining_m)
         # on levels _other_levels reads every frontier; flat worlds only the goal chosen
         self._explorer.near_goal_only = not levels
         goal = self._explorer.next_goal(
-            grid, costmap, origin, now, (home.x, home.y), goal_path_m=along,
-            receding_progress=True,
-        )  # fmt: skip
+            grid, costmap, origin, now, (home.x, home.y), goal_path_m=along
+        )
         if levels:
             goal = self._other_levels(goal, costmap, origin, now)
         if goal is None:

@@ -569,14 +569,19 @@ class FrontierExplorer:
         now_s: float,
         home_xy: ArrayLike | None = None,
         goal_path_m: float | None = None,
-        receding_progress: bool = False,
     ) -> tuple[float, float] | None:
         """The frontier goal to pursue now (map frame, m), or None.
 
         Blacklists the current goal when it was reached (its frontier survived) or when the
         robot got no closer by ``frontier_progress_min_m`` within
         ``frontier_progress_timeout_s``. With no goal left, sets ``complete`` or ``stuck``
-        (class docstring; without ``home_xy`` never ``stuck``).
+        (class docstring; without ``home_xy`` never ``stuck``). The committed frontier's goal
+        point moving on while the robot drives after it counts as progress (both by
+        ``frontier_progress_min_m``; as explore_lite resets its progress clock on a new
+        goal): down a corridor the frontier recedes as fast as the robot advances, and its
+        goal, a constant distance ahead, would be blacklisted at whatever junction it had
+        reached when the timeout ran out (a 0.2 m/s robot in a 1 m gallery: exploration
+        "complete" after 16 m).
 
         :param robot_xy: where reachability is measured from: the robot, or where backing
             out of a collision on the map would take it (`planning.retreat`).
@@ -584,12 +589,6 @@ class FrontierExplorer:
             m, when progress is to be measured along it (a way to another level winds
             round, down a ramp, while the straight-line distance grows); None: the
             straight-line distance.
-        :param receding_progress: the committed frontier's goal point moving on while the
-            robot drives after it counts as progress (both by ``frontier_progress_min_m``;
-            as explore_lite resets its progress clock on a new goal): down a corridor the
-            frontier recedes as fast as the robot advances, and its goal, a constant
-            distance ahead, would be blacklisted at whatever junction it had reached when
-            the timeout ran out (worlds with height; flat worlds without, as before).
         """
         cfg = self.config
         xy = np.asarray(robot_xy, dtype=np.float64).reshape(2)
@@ -607,7 +606,7 @@ class FrontierExplorer:
                 self._goal.best_distance_m = d
                 self._goal.last_progress_s = now_s
                 self._goal.mark_goal_xy, self._goal.mark_robot_xy = self._goal.xy, _xy(xy)
-            elif receding_progress and self._receded(xy, cfg.frontier_progress_min_m):
+            elif self._receded(xy, cfg.frontier_progress_min_m):
                 self._goal.best_distance_m = d
                 self._goal.last_progress_s = now_s
                 self._goal.mark_goal_xy, self._goal.mark_robot_xy = self._goal.xy, _xy(xy)

@@ -125,7 +125,7 @@ def read_levels_world(yp: Path, meta: dict) -> Any:
 
     :raises WorldError: one line naming the file and the key (unknown keys included).
     """
-    from mission.hardware.sim.world import DEFAULT_WALL_HEIGHT_M, World
+    from mission.hardware.sim.world import DEFAULT_WALL_HEIGHT_M, World, free_on_edge
 
     _unknown_keys(yp, "top level", meta, TOP_KEYS)
     res = _number(yp, "resolution", meta.get("resolution"), positive=True)
@@ -158,7 +158,7 @@ def read_levels_world(yp: Path, meta: dict) -> Any:
     assert shape is not None
     for i, d in enumerate(meta.get("ramps") or []):
         _apply_ramp(yp, i, d, levels, res, (ox, oy))
-    if any(lv.free[[0, -1], :].any() or lv.free[:, [0, -1]].any() for lv in levels):
+    if any(free_on_edge(lv.free) for lv in levels):
         # free space to the images' edge ends in rock one cell beyond it, which the sensors
         # see (as `world.load_map_server_world`): the grid grows by a cell on each side
         levels = [

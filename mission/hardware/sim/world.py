@@ -106,6 +106,12 @@ class World:
         return float(self.clearance_m()[rc[0, 0], rc[0, 1]])
 
 
+def free_on_edge(free: NDArray[np.bool_]) -> bool:
+    """Does free space (H, W) reach the grid's outer rows or columns? A map file's world
+    then gets a wall one cell beyond its edge (`load_map_server_world`, `levels_file`)."""
+    return bool(free[[0, -1], :].any() or free[:, [0, -1]].any())
+
+
 def wall_clearance_m(walls: NDArray[np.bool_], resolution_m: float) -> NDArray[np.float64]:
     """Distance from cell centres to the nearest wall cell edge (0 inside walls), metres."""
     # the planner's exact transform (scipy.ndimage.distance_transform_edt bit for bit),
@@ -404,7 +410,7 @@ def load_map_server_world(yaml_path: str | Path, wall_height_m: float | None = N
         raise WorldError(str(exc)) from None
     data = np.where(grid.data == FREE, FREE, OCCUPIED).astype(np.int8)
     origin = grid.origin_xy
-    if (data[[0, -1], :] == FREE).any() or (data[:, [0, -1]] == FREE).any():
+    if free_on_edge(data == FREE):
         # Free space that runs to the image's edge (a map cropped tight, a building's open
         # side) ends in a wall one cell beyond it: the clearance already treats the border
         # as wall, and a wall the sensors could not see was one the robot drove into (the
