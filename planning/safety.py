@@ -273,7 +273,13 @@ class LocalSafety:
         :param path_est: (K, 2) the path ahead, estimate frame (what the robot will follow).
         :param steps: fractions tried: ``1, (steps-1)/steps, ..., 0``.
         :returns: the first fraction (from 1 down) whose path keeps ``radius +
-            correction_margin_m``; if none does, the fraction with the largest clearance.
+            correction_margin_m``. If none does (a gallery barely wider than the robot:
+            the path driven on the way out had less), the first fraction whose clearance
+            is within ``voxel_m`` of the largest: the points are thinned to one per
+            ``voxel_m`` cell, so smaller differences are below what the scan resolves, and
+            ranking fractions by them rejected right corrections (0.8 m galleries: 0.31 m
+            with all of a correction against 0.32 m with none of it applied none, and the
+            estimate drifted into the wall).
         """
         required = self.footprint.radius_m + self.config.correction_margin_m
         fractions = np.linspace(1.0, 0.0, steps + 1)
@@ -290,7 +296,8 @@ class LocalSafety:
                 best = i
                 break
         else:
-            best = int(np.argmax(clear))  # first maximum: the largest such fraction
+            resolved = max(clear) - self.config.voxel_m
+            best = next(i for i, c in enumerate(clear) if c >= resolved)
         f = float(fractions[best])
         return CorrectionLimit(f, _scale(correction, f), clear[best], clear[0], clear[-1])
 
