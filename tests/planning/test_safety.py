@@ -151,6 +151,29 @@ def test_limit_correction_keeps_the_path_clear_of_the_wall() -> None:
     assert not small.limited and small.applied == Pose2(0.0, 0.08, 0.02)
 
 
+def test_in_a_gallery_narrower_than_the_margin_allows_only_resolved_differences_limit() -> None:
+    """A 0.66 m gallery (walls at y = +-0.33): the centred path keeps 0.33 m, under radius +
+    correction margin (0.35 m), so no fraction of any correction meets the margin. A 2 cm
+    correction costs 2 cm of clearance, less than the 4 cm cells the points are thinned to:
+    all of it is applied (ranking by such differences applied none, and the estimate drifted
+    to the wall over many waypoints in 0.8 m galleries). An 8 cm one costs 8 cm: it is
+    limited to the largest share within 4 cm of the best clearance, 0.5 of it."""
+    gallery = [((-5.0, 0.33), (5.0, 0.33)), ((-5.0, -0.33), (5.0, -0.33))]
+    odom = Pose2()
+    s = seen(odom, walls=gallery)
+    assert s.config.voxel_m == pytest.approx(0.04)
+    path = np.column_stack([np.linspace(0.5, 1.5, 21), np.zeros(21)])
+    small = s.limit_correction(Pose2(), Pose2(0.0, 0.02, 0.0), odom, path)
+    assert small.clearance_none_m == pytest.approx(0.33, abs=0.01)
+    assert small.clearance_full_m == pytest.approx(0.31, abs=0.01)
+    assert not small.limited and small.applied == Pose2(0.0, 0.02, 0.0)
+    big = s.limit_correction(Pose2(), Pose2(0.0, 0.08, 0.0), odom, path)
+    assert big.clearance_full_m == pytest.approx(0.25, abs=0.01)
+    assert big.fraction == pytest.approx(0.5, abs=0.1)
+    assert big.clearance_m >= big.clearance_none_m - 0.04 - 1e-9
+    assert big.applied.y == pytest.approx(0.08 * big.fraction)
+
+
 def test_a_heading_correction_that_swings_the_path_into_the_wall_is_limited() -> None:
     odom = Pose2()
     s = seen(odom)
