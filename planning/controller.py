@@ -121,7 +121,11 @@ class PathFollower:
 
     # --- control ------------------------------------------------------------------------
     def compute(
-        self, pose: Pose2, dt_s: float, clearance_m: float | None = None
+        self,
+        pose: Pose2,
+        dt_s: float,
+        clearance_m: float | None = None,
+        lookahead_m: float | None = None,
     ) -> tuple[float, float]:
         """Velocity command (v m/s, w rad/s) for the robot at ``pose`` (path frame).
 
@@ -132,6 +136,9 @@ class PathFollower:
             it limits the speed inside the safety margin. A clearance the footprint calls a
             collision (the map moved under the robot, which stands there regardless, e.g.
             backing out along its trajectory) gets the slowest margin speed.
+        :param lookahead_m: pursue a point this far along the path instead of the
+            configured ``lookahead_m`` (a shorter one follows the path's corners more
+            tightly, cutting less of them), m.
         """
         if self._path is None or self.done:
             self._v = self._w = 0.0
@@ -159,7 +166,8 @@ class PathFollower:
             self.feedback = f"aligning final heading ({math.degrees(err):.0f} deg)"
             return self._apply(0.0, c.heading_gain * err, dt)
 
-        target = self._point_at(s_proj + c.lookahead_m) if d_goal > c.lookahead_m else goal
+        la = c.lookahead_m if lookahead_m is None else float(lookahead_m)
+        target = self._point_at(s_proj + la) if d_goal > la else goal
         tx, ty = float(target[0] - x), float(target[1] - y)
         l_d = max(float(np.hypot(tx, ty)), 1e-6)
         alpha = normalize_angle(math.atan2(ty, tx) - heading)

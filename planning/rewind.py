@@ -67,6 +67,10 @@ from planning.safety import GuardAction, LocalSafety
 logger = logging.getLogger(__name__)
 
 _SCAN_MAX_AGE_S = 0.5  # an older scan is not moved by odometry into a cloud's frame
+# `_tighten`: blocked this long halves pure pursuit's look-ahead, at most this many times
+# (0.5 m -> 0.125 m: two of the safety layer's 5 cm arc samples beyond the first)
+_TIGHTEN_S = 1.0
+_TIGHTEN_LEVELS = 2
 
 
 class KeyframeLike(Protocol):
@@ -279,7 +283,9 @@ class FollowerLike(Protocol):
 
     def set_path(self, path_xy: FloatArray, backwards: bool = False) -> None: ...
 
-    def compute(self, pose: Pose2, dt_s: float) -> tuple[float, float]: ...
+    def compute(
+        self, pose: Pose2, dt_s: float, *, lookahead_m: float | None = None
+    ) -> tuple[float, float]: ...
 
     @property
     def done(self) -> bool: ...
@@ -480,6 +486,16 @@ class RewindShortcut:
 
 
 @dataclass(slots=True)
+class _Tight:
+    """`TrajectoryRewinder._tighten`'s state: the waypoint it is for, the look-ahead's
+    halvings and when blocking towards that waypoint was first seen, s."""
+
+    waypoint: int = -1
+    level: int = 0
+    since: float = 0.0
+
+
+@dataclass(slots=True)
 class _Backoff:
     cause: RewindFailureReason
     started_s: float
@@ -618,6 +634,8 @@ class TrajectoryRewinder:
         self._still: tuple[float, Pose2] | None = None  # (since, odometry) while not moving
         self._idle_since: float | None = None  # own command zero short of p0, since
         self._blocked_since: float | None = None
+        # pure pursuit's look-ahead halvings while the way is blocked (`_tighten`)
+        self._tight = _Tight()
         self._bumper = False
         self._realign = False  # the pending alignment is a re-alignment after a back-off
 
@@ -849,6 +867,7 @@ class TrajectoryRewinder:
         if contact and cfg.enabled:
             cause, detail = RewindFailureReason.CONTACT, "contact reported by the robot"
         if g.action == GuardAction.BLOCKED and abs(v) > 1e-9:
+            self._tighten()
             if self._blocked_since is None:
                 self._blocked_since = self._now
             elif self._now - self._blocked_since >= cfg.stall_timeout_s and cause is None:
@@ -1016,7 +1035,7 @@ class TrajectoryRewinder:
                 s0 = _project(leg.path_xy, leg.cum_m, est.translation, lo, lo + 40)
             else:
                 s0 = 0.0
-            look = getattr(getattr(self._follower, "config", None), "lookahead_m", 0.5)
+            look = self._lookahead_m
             s = np.arange(s0 + float(look), s0 + cfg.path_check_m + 1e-9, 0.05)
             s = s[s <= leg.cum_m[-1]]
             if len(s) == 0:
@@ -1142,8 +1161,33 @@ class TrajectoryRewinder:
             err = normalize_angle(wp.pose.theta - est.theta)
             w = float(np.clip(self.config.rotation_gain * err, -self._max_w, self._max_w))
             return 0.0, w
-        v, w = self._follower.compute(est, dt_s)
+        if self._tight.waypoint == self._wp and self._tight.level > 0:
+            base = self._lookahead_m
+            v, w = self._follower.compute(est, dt_s, lookahead_m=base / 2**self._tight.level)
+        else:
+            v, w = self._follower.compute(est, dt_s)
         return float(v), float(w)
+
+    @property
+    def _lookahead_m(self) -> float:
+        """The follower's configured look-ahead, m (0.5 for a follower without one)."""
+        return float(getattr(getattr(self._follower, "config", None), "lookahead_m", 0.5))
+
+    def _tighten(self) -> None:
+        """The commanded arc is blocked: pursue a nearer point of the path.
+
+        Pure pursuit aims at the point ``lookahead_m`` along the path, so at a corner it
+        drives the chord, inside the path that was driven. With a gallery barely wider than
+        the robot the chord meets the wall: the safety layer holds the translation, the
+        follower (aligned with its chord) asks for no turn, and the robot stood until the
+        stall timeout, backed off and came back to the same stand-off (0.8 m galleries, a
+        0.6 m robot). Each ``_TIGHTEN_S`` of blocking halves the look-ahead (at most
+        ``_TIGHTEN_LEVELS`` times), so the aim walks back onto the path driven on the way
+        out; the next waypoint reached restores it."""
+        t = self._tight
+        if t.waypoint != self._wp:
+            t.waypoint, t.level, t.since = self._wp, 0, self._now
+        t.level = min(int((self._now - t.since) / _TIGHTEN_S), _TIGHTEN_LEVELS)
 
     def _home_command(self, est: Pose2, dt_s: float) -> tuple[float, float]:
         """After p_0: wait for the verifying cloud, then stop or re-approach."""
