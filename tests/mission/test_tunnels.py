@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -173,3 +174,37 @@ def test_a_slow_robot_keeps_after_a_receding_frontier(tmp_path: Path) -> None:
     assert not ended, ended
     # 60 s at 0.2 m/s is at most 12 m; the blacklisted run had stopped at 9 m
     assert r.distance_travelled_m is not None and r.distance_travelled_m > 10.0
+
+
+@pytest.mark.slow
+def test_a_rewind_round_a_bend_of_a_gallery_barely_wider_than_the_robot(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """0.8 m galleries, a 0.6 m robot, a false loop closure at 50 s: the map is broken, the
+    robot rewinds. At a bend the outbound run turned in place at, the rewind turns back by
+    whole 0.5 rad rotation waypoints and starts the next drive 0.5 rad off the path's
+    tangent; pure pursuit's 0.5 m chord then cuts the bend into the contact margin, the
+    safety layer holds the translation and the follower, aligned with its chord, asks for
+    no turn. Without a nearer aim it stood there 4 s at a time: 3 back-offs and then
+    failed 5.7 m from home (or got past at the first retry, as chance placed it). With
+    the look-ahead halved while blocked it drives round: home, no incident."""
+    from mission.runner import RunOptions, run_mission
+
+    def run(tag: str) -> Any:
+        return run_mission(
+            RunOptions(
+                world="tunnels:width=0.8", seed=11, explore_time_s=120.0,
+                faults=["false-loop-closure@50:1.0"], record_dir=tmp_path / tag,
+            )
+        )  # fmt: skip
+
+    r = run("tight")
+    assert r.outcome == "home" and r.homing_mode == "rewind", r.reason
+    assert r.final_distance_to_start_m is not None and r.final_distance_to_start_m <= 0.3
+    assert r.collisions == 0
+    assert r.rewind is not None and r.rewind["incidents"] == []
+    monkeypatch.setattr("planning.rewind._TIGHTEN_LEVELS", 0)
+    r0 = run("chord")
+    assert r0.rewind is not None
+    blocked = [i for i in r0.rewind["incidents"] if i["cause"] == "blocked"]
+    assert blocked, "the bend no longer needs a nearer aim: the test is moot"
