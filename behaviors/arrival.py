@@ -66,6 +66,11 @@ class VerifyArrival(AriadneBehaviour[VerifyArrivalParams]):
     READS = ("robot", "world", "config")
     WRITES = ("mission",)
 
+    def warm_up_after_start(self) -> None:
+        from planning.rewind import warmup  # the scan match's KD-trees (scipy.spatial)
+
+        warmup.start()
+
     def initialise(self) -> None:
         p = self.params
         self._phase = "turn" if p.turn else "settle"

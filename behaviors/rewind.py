@@ -72,6 +72,11 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
     READS = ("robot", "world", "config")
     WRITES = ("mission",)
 
+    def warm_up_after_start(self) -> None:
+        from planning.rewind import warmup
+
+        warmup.start()
+
     def initialise(self) -> None:
         from planning.footprint import Footprint
         from planning.rewind import TrajectoryRewinder
@@ -138,6 +143,7 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
             cfg.controller,
             cfg.robot,
             footprint=Footprint.of(cfg),
+            submit=self._submit_alignment,
         )
         if progress.correction is not None:
             # resumed mission: keep the odometry correction the rewinder had reached
@@ -359,7 +365,17 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
             self._moving_since = now
         return now - self._moving_since > self.params.stuck_timeout_s
 
+    def _submit_alignment(self, what: str, fn: Any) -> Any:
+        """The rewinder's registrations as this leaf's jobs: on a robot off the tick thread
+        (the tick keeps commanding the robot, guarded, while ICP runs); in lock-step with the
+        simulator at submission, due ``executive.lockstep_job_ticks`` later."""
+        return self.submit_job(what, lambda token: fn())
+
     def terminate(self, new_status: Status) -> None:
+        rewinder = getattr(self, "_rewinder", None)
+        if rewinder is not None:
+            rewinder.cancel_jobs()
+        super().terminate(new_status)
         self.stop_robot()
 
 

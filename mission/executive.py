@@ -675,6 +675,7 @@ class Executive:
                 status = self.tick()
                 if self._startup_s is None:
                     self._startup_s = process_age_s()
+                    self._warm_up_after_start()
                 t = self.mission.elapsed_s()
                 if t >= next_state:
                     self._write_state()
@@ -708,6 +709,18 @@ class Executive:
             self._shutdown()
             self._run_cpu_s = time.thread_time() - cpu0
         return self.result(time.perf_counter() - wall0)
+
+    def _warm_up_after_start(self) -> None:
+        """Leaves' deferred loads (`AriadneBehaviour.warm_up_after_start`), begun after the
+        first tick so that they delay neither it nor a later one (a rewind's first tick
+        imported scipy.spatial: 0.3-0.8 s with the robot uncommanded)."""
+        for node in self._nodes:
+            warm = getattr(node, "warm_up_after_start", None)
+            if callable(warm):
+                try:
+                    warm()
+                except Exception as exc:  # a load that fails is retried at first use
+                    log.warning("%s: warm-up failed: %s", node.name, exc)
 
     def _failure_reason(self) -> str:
         """The last failing leaf (tree order) that says why, or "tree failed"."""

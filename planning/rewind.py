@@ -40,7 +40,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -58,6 +58,7 @@ from perception.registration import (
     scan_target,
 )
 from perception.scan_matching import MatchTarget
+from perception.warmup import Warmup
 from planning.config import ControllerConfig, RewindConfig, RobotLimits
 from planning.errors import PlanningInputError
 from planning.footprint import Footprint
@@ -67,6 +68,18 @@ from planning.safety import GuardAction, LocalSafety
 logger = logging.getLogger(__name__)
 
 _SCAN_MAX_AGE_S = 0.5  # an older scan is not moved by odometry into a cloud's frame
+
+
+def _load_imports() -> None:
+    # the alignments' KD-trees (`scan_strip`, `perception.scan_matching`): importing
+    # scipy.spatial takes 0.3-0.8 s, which the first alignment's tick waited for
+    import scipy.spatial  # noqa: F401
+
+
+#: the rewind's and the arrival check's heavy imports, loaded on a thread after the
+#: mission's first tick (`behaviors.base.AriadneBehaviour.warm_up_after_start`)
+warmup = Warmup(_load_imports)
+
 # `_tighten`: blocked this long halves pure pursuit's look-ahead, at most this many times
 # (0.5 m -> 0.125 m: two of the safety layer's 5 cm arc samples beyond the first)
 _TIGHTEN_S = 1.0
@@ -291,6 +304,21 @@ class FollowerLike(Protocol):
     def done(self) -> bool: ...
 
     def reset(self) -> None: ...
+
+
+class JobLike(Protocol):
+    """A submitted computation (`behaviors.jobs.Job`): polled with ``done``, then read."""
+
+    def done(self) -> bool: ...
+
+    def result(self) -> Any: ...
+
+
+#: ``submit(name, fn)``: run ``fn()`` as a job (`behaviors.jobs.JobRunner.submit`)
+Submit = Callable[[str, Callable[[], Any]], JobLike]
+#: an alignment in steps (`TrajectoryRewinder._try_align_steps`): yields registrations to
+#: compute, is sent their results
+_AlignSteps = Generator[Callable[[], Any], Any, None]
 
 
 class RewindFailureReason(enum.StrEnum):
@@ -553,6 +581,10 @@ class TrajectoryRewinder:
         pass a fake.
     :param footprint: the robot's footprint for the local safety layer (default: a disc of
         ``robot_limits.radius_m``, else 0.3 m, with the default margins).
+    :param submit: runs the alignments' registrations as jobs (the mission's job runner):
+        on a robot off the tick thread, which keeps commanding (and the safety layer
+        guarding) while ICP runs, 50-300 ms a waypoint; the result is applied at the
+        observation's odometry pose when it is there. None: computed inside the tick.
     :raises PlanningInputError: fewer than one keyframe.
     """
 
@@ -565,6 +597,7 @@ class TrajectoryRewinder:
         robot_limits: RobotLimits | None,
         follower_factory: Callable[[], FollowerLike] | None = None,
         footprint: Footprint | None = None,
+        submit: Submit | None = None,
     ) -> None:
         if len(keyframes) == 0:
             raise PlanningInputError("rewind: no keyframes recorded, nothing to rewind")
@@ -636,6 +669,9 @@ class TrajectoryRewinder:
         self._blocked_since: float | None = None
         # pure pursuit's look-ahead halvings while the way is blocked (`_tighten`)
         self._tight = _Tight()
+        self._submit = submit
+        # an alignment waiting for its registration job: its steps and the job
+        self._inflight: tuple[_AlignSteps, JobLike] | None = None
         self._bumper = False
         self._realign = False  # the pending alignment is a re-alignment after a back-off
 
@@ -822,7 +858,15 @@ class TrajectoryRewinder:
             self._start_at_p_n = False
             self._arrive(0)  # aligned against p_n's cloud from here: ICP absorbs the offset
         self._update_arrivals(est)
-        if self._pending is not None and self._align_due(obs):
+        if self._inflight is not None:
+            # one alignment at a time: the next cloud waits for this one's result
+            if self._resume_align():
+                est = self.estimate()
+                if self._wp >= len(self.waypoints):
+                    self._check_home(est)
+                    if self.done:
+                        return 0.0, 0.0
+        elif self._pending is not None and self._align_due(obs):
             self._try_align(self._pending, obs)
             est = self.estimate()
             if self._wp >= len(self.waypoints):
@@ -1305,9 +1349,58 @@ class TrajectoryRewinder:
         return np.vstack([np.asarray(cloud, dtype=np.float64).reshape(-1, 3), self._strip(xy)])
 
     def _try_align(self, w: int, obs: Observation) -> None:
-        """Align the cloud of ``obs`` for pending waypoint ``w``; retry later if rejected."""
+        """Align the cloud of ``obs`` for pending waypoint ``w``; retry later if rejected.
+
+        With ``submit`` the registrations run as jobs: what is not done within this tick
+        resumes in a later one (`_resume_align`)."""
+        self._run_align(self._try_align_steps(w, obs), None)
+
+    def _run_align(self, steps: _AlignSteps, value: Any) -> None:
+        """Advance an alignment: send ``value`` (None to start), compute or submit each
+        registration it asks for; keep it in flight at the first job not done yet."""
+        try:
+            request = steps.send(value)
+            while True:
+                if self._submit is None:
+                    value = request()
+                else:
+                    job = self._submit("rewind alignment", request)
+                    if not job.done():
+                        self._inflight = (steps, job)
+                        return
+                    value = job.result()
+                request = steps.send(value)
+        except StopIteration:
+            self._inflight = None
+
+    def _resume_align(self) -> bool:
+        """The alignment in flight goes on if its job is done; True when it did."""
+        assert self._inflight is not None
+        steps, job = self._inflight
+        if not job.done():
+            return False
+        self._inflight = None
+        self._run_align(steps, job.result())
+        return True
+
+    def cancel_jobs(self) -> None:
+        """Forget an alignment in flight (the rewind is pre-empted; its result is dropped)."""
+        if self._inflight is not None:
+            self._inflight[0].close()
+            self._inflight = None
+
+    def _try_align_steps(self, w: int, obs: Observation) -> _AlignSteps:
+        """`_try_align` as steps (see `_run_align`)."""
         attempts = 1 + (self._last_attempt.attempts if self._last_attempt is not None else 0)
-        step = self._attempt(w, obs)
+        step = yield from self._attempt_steps(w, obs)
+        if self._pending != w:
+            # the robot arrived at the next waypoint while this ran (a job, on a robot):
+            # the correction is applied (it holds at the observation's odometry pose);
+            # the next waypoint's alignment comes with the next cloud
+            if step.accepted:
+                step.attempts = attempts
+                self.report.append(step)
+            return
         step.attempts = attempts
         if self._realign:
             step.kind = "realign"
@@ -1321,7 +1414,7 @@ class TrajectoryRewinder:
             self._last_attempt = None
             realign, self._realign = self._realign, False
             if step.accepted and not realign:
-                self._try_shortcut(w, obs)
+                yield from self._try_shortcut_steps(w, obs)
         else:
             self._last_attempt = step
 
@@ -1355,7 +1448,7 @@ class TrajectoryRewinder:
                 break
         return out
 
-    def _try_shortcut(self, w: int, obs: Observation) -> None:
+    def _try_shortcut_steps(self, w: int, obs: Observation) -> _AlignSteps:
         """Waypoint ``w``'s alignment was accepted: align the same observation with the
         farthest shortcut candidate's stored cloud, and continue after it if that holds.
 
@@ -1365,8 +1458,8 @@ class TrajectoryRewinder:
         """
         for m in self._shortcut_candidates(w):
             self._shortcut_tries += 1
-            predicted = self.estimate()
-            step = self._attempt(m, obs, shortcut=True)
+            predicted = self._T_est_odom @ obs.T_odom_base
+            step = yield from self._attempt_steps(m, obs, shortcut=True)
             if not step.accepted:
                 logger.debug("rewind: shortcut %d -> %d not taken: %s", w, m, step.reason)
                 continue
@@ -1506,8 +1599,12 @@ class TrajectoryRewinder:
         self._last_attempt = None
         self._realign = False
 
-    def _attempt(self, w: int, obs: Observation, shortcut: bool = False) -> RewindStep:
+    def _attempt_steps(
+        self, w: int, obs: Observation, shortcut: bool = False
+    ) -> Generator[Callable[[], Any], Any, RewindStep]:
         """Align ``obs`` with waypoint ``w``'s stored cloud (scan); apply it when it holds.
+        Yields the registration to compute (a function of snapshots: the clouds, the
+        guess), is sent its ``(result, ambiguity)``; returns the step.
 
         ``shortcut``: the robot is not at ``w`` by the plan but beside it, at a waypoint
         recorded earlier in the rewind (`_try_shortcut`): only a full alignment of at least
@@ -1515,7 +1612,8 @@ class TrajectoryRewinder:
         """
         wp = self.waypoints[w]
         p_j = wp.pose
-        predicted = self.estimate()
+        # the estimate when ``obs`` was taken (now, unless this waits for a job)
+        predicted = self._T_est_odom @ obs.T_odom_base
         target = None if self._scan_only else self._stored_cloud(wp.keyframe_index)
         step = RewindStep(
             waypoint=w,
@@ -1565,7 +1663,11 @@ class TrajectoryRewinder:
 
         ambiguity = ""
         if align is not None:
-            res, ambiguity = self._multistart(align, guess) if shortcut else (align(guess), "")
+            a = align
+            if shortcut:
+                res, ambiguity = yield lambda: self._multistart(a, guess)
+            else:
+                res, ambiguity = yield lambda: (a(guess), "")
         if res is not None:
             step.fitness, step.rmse_m = res.fitness, res.inlier_rmse_m
             step.min_eigenvalue, step.icp_time_s = res.min_eigenvalue, res.time_s

@@ -224,3 +224,40 @@ def test_small_corrections_pass_untouched(dy: float) -> None:
     assert rows and not any(r.limited for r in rows)
     assert any(abs(r.correction.y - dy) <= 0.02 for r in rows)
     assert math.isfinite(rows[0].clearance_m)
+
+
+def test_alignments_as_jobs_leave_the_tick_to_command_and_apply_when_due() -> None:
+    """On a robot the rewind's registrations run as jobs off the tick thread (50-300 ms of
+    ICP a waypoint; 51 ms p99 tree ticks in a simulated office rewind against 17 ms with
+    them on a worker). In lock-step with a 3-tick delay the result comes 3 ticks after the
+    cloud, the robot driving on meanwhile: each correction still holds at the cloud's
+    odometry pose, so the rewind comes home as with the result inside the tick."""
+    from behaviors.jobs import JobRunner
+    from behaviors.testing import tick_once
+
+    runs = {}
+    for delay in (0, 3):
+        robot, _, mission, _ = setup()
+        mission.jobs = JobRunner("lockstep", delay_ticks=delay)
+        leaf = RewindTrajectory()
+        leaf.setup()
+        in_flight = 0
+        for _ in range(4000):
+            mission.jobs.advance()
+            tick_once(leaf, robot, mission)
+            rw = getattr(leaf, "_rewinder", None)
+            in_flight += rw is not None and rw._inflight is not None
+            if leaf.status not in (Status.RUNNING, Status.INVALID):
+                break
+        assert leaf.status == Status.SUCCESS, leaf.feedback_message
+        runs[delay] = (robot, leaf._rewinder, in_flight, mission.jobs.submitted)
+    robot0, rw0, flight0, jobs0 = runs[0]
+    robot3, rw3, flight3, jobs3 = runs[3]
+    assert flight0 == 0 and jobs0 >= len(rw0.report)  # every registration a job, due at once
+    accepted = [r for r in rw3.report if r.accepted]
+    # each alignment waited its 3 ticks (one job a waypoint here, no shortcut candidates)
+    assert flight3 >= 3 * len(accepted) and jobs3 >= len(accepted)
+    assert len(accepted) >= 0.8 * len(rw3.report)
+    assert robot3.pose.distance_to(Pose2()) <= 0.3
+    assert abs(robot3.pose.distance_to(Pose2()) - robot0.pose.distance_to(Pose2())) <= 0.1
+    assert robot3.collisions == 0 and robot3.min_clearance_m >= robot3.radius_m + 0.02

@@ -186,3 +186,25 @@ def test_collisions_are_recorded_where_the_robot_stopped(tmp_path: Path) -> None
     assert result.collisions == 1 and len(hits) == 1
     assert hits[0]["count"] == 1 and (hits[0]["x"], hits[0]["y"]) == (0.5, 0.2)
     assert hits[0]["t"] == pytest.approx(1.0, abs=0.11)  # seen at the tick after the step
+
+
+def test_leaves_warm_up_after_the_first_tick_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`warm_up_after_start` runs once per leaf, after the first tick (not in setup, which
+    delays it); a warm-up that raises is logged and the mission goes on."""
+    from behaviors.base import AriadneBehaviour
+
+    calls: list[tuple[str, int]] = []
+    ex, _, _ = _executive(tmp_path)
+
+    def warm(self: AriadneBehaviour) -> None:
+        calls.append((self.name, ex.ticks))
+        if self.name == "turn":
+            raise RuntimeError("no such library")
+
+    monkeypatch.setattr(AriadneBehaviour, "warm_up_after_start", warm)
+    result = ex.run()
+    assert result.outcome == "home"
+    # every leaf of the tree (Wait, Spin, Stop), once, with the first tick done
+    assert sorted(calls) == [("Stop", 1), ("pause", 1), ("turn", 1)]
