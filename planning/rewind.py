@@ -81,7 +81,7 @@ def _load_imports() -> None:
 warmup = Warmup(_load_imports)
 
 # `_tighten`: blocked this long halves pure pursuit's look-ahead, at most this many times
-# (0.5 m -> 0.125 m: two of the safety layer's 5 cm arc samples beyond the first)
+# (0.5 m -> 0.125 m: still a few of the safety layer's 5 cm arc samples ahead)
 _TIGHTEN_S = 1.0
 _TIGHTEN_LEVELS = 2
 
