@@ -10,13 +10,22 @@ Known errors (`AriadneError`) print as one line on stderr and exit with code 2 f
 
 from __future__ import annotations
 
+import gc
 import importlib
 import sys
 from typing import Annotated
 
-import typer
+# Start-up builds ~180,000 long-lived objects (modules, pydantic and numba tables): at the
+# default threshold (a young collection every 700 net allocations) the collector runs ~365
+# times before a mission's first tick, twice over the whole heap, for 0.12-0.18 s of CPU
+# and next to no garbage; at 50,000 far fewer. Set before the first import of weight
+# (typer's is the first). A mission loop allocates little (the demo: 46 young collections
+# at the default), so its garbage is still collected.
+gc.set_threshold(50_000, 10, 10)
 
-from mission import __version__
+import typer  # noqa: E402
+
+from mission import __version__  # noqa: E402
 
 app = typer.Typer(
     name="ariadne",

@@ -5,14 +5,55 @@ tick can take seconds in a fresh checkout). Loading them in ``setup()`` delays t
 tick of the whole mission, so `Warmup.start` loads them on a daemon thread while the
 mission starts, and the first real use waits for that thread (`Warmup.__call__`). The
 kernels are the same either way: results do not depend on when they were loaded.
+
+A mission's first tick loads dozens of kernels of its own (sensors, mapping, frontiers): a
+background load at the same time holds numba's compiler lock (one at a time, process-wide)
+and the GIL against it, and the first tick took 0.7-1.3 s instead of ~0.55 s. So the
+world model holds background loads (:func:`hold`) from its creation until the mission loop
+is past its first tick (:func:`release`); a caller that needs the kernels before (``Warmup()``)
+loads them at once, and a hold nobody releases lapses after ``HOLD_TIMEOUT_S``.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 
-__all__ = ["Warmup"]
+__all__ = ["HOLD_TIMEOUT_S", "Warmup", "hold", "release"]
+
+#: a :func:`hold` lapses after this long (s, wall clock) even if nobody releases it
+HOLD_TIMEOUT_S = 5.0
+
+_gate = threading.Condition()
+_held_until: float | None = None  # time.monotonic() when the hold lapses; None: open
+
+
+def hold(timeout_s: float = HOLD_TIMEOUT_S) -> None:
+    """Delay the loads :meth:`Warmup.start` begins (now and until :func:`release`, at most
+    ``timeout_s``): a thread started meanwhile waits before loading anything."""
+    global _held_until
+    with _gate:
+        _held_until = time.monotonic() + timeout_s
+
+
+def release() -> None:
+    """End a :func:`hold`: the waiting background loads begin (no-op when none is held)."""
+    global _held_until
+    with _gate:
+        if _held_until is not None:
+            _held_until = None
+            _gate.notify_all()
+
+
+def _wait_for_gate(wanted: Callable[[], bool]) -> None:
+    """Return once no hold is in force (released or lapsed) or ``wanted()`` is true."""
+    with _gate:
+        while _held_until is not None and not wanted():
+            left = _held_until - time.monotonic()
+            if left <= 0:
+                break
+            _gate.wait(left)
 
 
 class Warmup:
@@ -29,13 +70,16 @@ class Warmup:
         self._thread: threading.Thread | None = None
         self._done = False
         self._error: BaseException | None = None
+        self._wanted = False  # a caller waits for the load: a hold no longer applies
 
     @property
     def done(self) -> bool:
         return self._done
 
-    def _run(self) -> None:
+    def _run(self, background: bool = False) -> None:
         try:
+            if background:
+                _wait_for_gate(lambda: self._wanted)
             self._load()
         except BaseException as exc:  # re-raised to whoever waits for it
             self._error = exc
@@ -55,7 +99,9 @@ class Warmup:
         with self._lock:
             if self._done or self._thread is not None:
                 return
-            self._thread = threading.Thread(target=self._run, name="warmup", daemon=True)
+            self._thread = threading.Thread(
+                target=self._run, args=(True,), name="warmup", daemon=True
+            )
             self._thread.start()
 
     def __call__(self) -> None:
@@ -66,6 +112,9 @@ class Warmup:
                 if thread is None and not self._done:
                     self._run()
             if thread is not None:
+                with _gate:  # a held load begins now: someone needs it
+                    self._wanted = True
+                    _gate.notify_all()
                 thread.join()
         if self._error is not None:
             raise self._error

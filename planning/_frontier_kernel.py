@@ -79,48 +79,55 @@ def large_open_components(unk, min_cells):  # type: ignore[no-untyped-def]
     """(H, W) bool: the cells of the 4-connected components of ``unk`` with at least
     ``min_cells`` cells, and all of the one at ``[0, 0]`` (the padded outside of the map,
     which must be set): the components of ``scipy.ndimage.label(unk)`` kept by their
-    ``np.bincount`` size, without the labels. The outside is flooded first and most unknown cells are in it (stopping at
-    nothing), the enclosed pockets one flood each, sized and kept or dropped."""
+    ``np.bincount`` size, without the labels. The outside is flooded first and most unknown
+    cells are in it (kept whatever its size: marked as it is flooded), the enclosed pockets
+    one flood each, sized and kept or dropped. The floods run on a copy inside a ring of
+    ``False`` cells: neighbours are index offsets, without a cell's row and column (two
+    integer divisions a cell) for the edge tests; a component is the same set either way."""
     h, w = unk.shape
-    n = h * w
-    flat = unk.ravel()
-    out = np.zeros(n, dtype=np.bool_)
-    seen = np.zeros(n, dtype=np.bool_)
-    stack = np.empty(n, dtype=np.int64)
-    members = np.empty(n, dtype=np.int64)
-    for start in range(n):
-        if not flat[start] or seen[start]:
-            continue
-        seen[start] = True
-        top = 0
-        stack[0] = start
-        m = 0
-        while top >= 0:
-            i = stack[top]
-            top -= 1
-            members[m] = i
-            m += 1
-            r, c = i // w, i % w
-            if r > 0 and flat[i - w] and not seen[i - w]:
-                seen[i - w] = True
-                top += 1
-                stack[top] = i - w
-            if r < h - 1 and flat[i + w] and not seen[i + w]:
-                seen[i + w] = True
-                top += 1
-                stack[top] = i + w
-            if c > 0 and flat[i - 1] and not seen[i - 1]:
-                seen[i - 1] = True
-                top += 1
-                stack[top] = i - 1
-            if c < w - 1 and flat[i + 1] and not seen[i + 1]:
-                seen[i + 1] = True
-                top += 1
-                stack[top] = i + 1
-        if start == 0 or m >= min_cells:
-            for j in range(m):
-                out[members[j]] = True
-    return out.reshape(h, w)
+    wp = w + 2
+    flat = np.zeros((h + 2) * wp, dtype=np.bool_)  # unk inside a ring of False
+    for r in range(h):
+        row = unk[r]
+        base = (r + 1) * wp + 1
+        for c in range(w):
+            flat[base + c] = row[c]
+    seen = np.zeros((h + 2) * wp, dtype=np.bool_)
+    keep = np.zeros((h + 2) * wp, dtype=np.bool_)
+    stack = np.empty(h * w, dtype=np.int64)
+    members = np.empty(h * w, dtype=np.int64)
+    for r0 in range(h):
+        for c0 in range(w):
+            start = (r0 + 1) * wp + c0 + 1
+            if not flat[start] or seen[start]:
+                continue
+            seen[start] = True
+            top = 0
+            stack[0] = start
+            m = 0
+            kept = (r0 == 0 and c0 == 0) or min_cells <= 1  # kept whatever its size
+            while top >= 0:
+                i = stack[top]
+                top -= 1
+                if kept:
+                    keep[i] = True
+                else:
+                    members[m] = i
+                m += 1
+                for v in (i - wp, i + wp, i - 1, i + 1):
+                    if flat[v] and not seen[v]:
+                        seen[v] = True
+                        top += 1
+                        stack[top] = v
+            if not kept and m >= min_cells:
+                for j in range(m):
+                    keep[members[j]] = True
+    out = np.empty((h, w), dtype=np.bool_)
+    for r in range(h):
+        base = (r + 1) * wp + 1
+        for c in range(w):
+            out[r, c] = keep[base + c]
+    return out
 
 
 @njit(cache=True, nogil=True)

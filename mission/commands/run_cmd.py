@@ -199,12 +199,8 @@ def register(app: typer.Typer) -> None:
 
         from perception import numba_blas
 
-        # Start-up builds ~180,000 long-lived objects (modules, pydantic and numba tables):
-        # at the default threshold (a young collection every 700 net allocations) the
-        # collector runs 365 times before the first tick, twice over the whole heap, for
-        # 0.12-0.18 s of CPU and next to no garbage; at 50,000, 120 times (most before this
-        # command runs) for 0.07-0.12 s. The mission loop allocates little (the demo: 46
-        # young collections at the default), so its garbage is still collected.
+        # (mission.cli sets this before its own imports; again here for a caller of this
+        # function that imported it some other way)
         gc.set_threshold(50_000, 10, 10)
         numba_blas.install()  # before the first kernel: numba's BLAS check, not scipy.linalg
         from mission.runner import RunOptions, run_mission

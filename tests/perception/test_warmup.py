@@ -44,3 +44,32 @@ def test_on_demand_load_and_errors_are_reraised() -> None:
         bad()
     with pytest.raises(RuntimeError, match="no cache"):
         bad()
+
+
+def test_a_hold_delays_background_loads_until_released_or_wanted() -> None:
+    from perception import warmup
+
+    calls: list[str] = []
+    try:
+        warmup.hold(30.0)
+        w = Warmup(lambda: calls.append("a"))
+        w.start()
+        w._thread.join(0.2)  # type: ignore[union-attr]
+        assert not w.done and calls == []  # held
+        warmup.release()
+        w()
+        assert calls == ["a"]
+
+        warmup.hold(30.0)
+        v = Warmup(lambda: calls.append("b"))
+        v.start()
+        v()  # someone needs the kernels now: the held load begins at once
+        assert calls == ["a", "b"]
+
+        warmup.hold(0.1)  # nobody releases: the hold lapses
+        u = Warmup(lambda: calls.append("c"))
+        u.start()
+        u._thread.join(10.0)  # type: ignore[union-attr]
+        assert u.done and calls == ["a", "b", "c"]
+    finally:
+        warmup.release()
