@@ -262,6 +262,78 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
 
 
 @njit(cache=True, nogil=True)
+def _edt_sq_repair_inplace(feature, old_feature, f, out):  # type: ignore[no-untyped-def]
+    """`_edt_sq_repair` of a grid of the same shape and cells as ``old_feature``, written
+    over the old column pass ``f`` and squared transform ``out`` (both (H, W) float64,
+    updated in place): the same steps and values, without copying the unchanged columns
+    and rows (two whole-grid copies a map version). The changed columns' old pass is kept
+    aside first, for the rows' comparison with the new one."""
+    h, w = feature.shape
+    big = 4.0 * (h * h + w * w) + 1.0
+    colflag = np.zeros(w, dtype=np.bool_)
+    for r in range(h):
+        new_r = feature[r]
+        old_r = old_feature[r]
+        for c in range(w):
+            if new_r[c] != old_r[c]:
+                colflag[c] = True
+    nchg = 0
+    chg = np.empty(w, dtype=np.int64)
+    for c in range(w):
+        if colflag[c]:
+            chg[nchg] = c
+            nchg += 1
+    if nchg == 0:
+        return
+    old = np.empty((h, nchg), dtype=np.float64)  # the changed columns' old pass
+    for r in range(h):
+        for j in range(nchg):
+            old[r, j] = f[r, chg[j]]
+    last = np.full(nchg, -1, dtype=np.int64)
+    for r in range(h):
+        for j in range(nchg):
+            c = chg[j]
+            if feature[r, c]:
+                last[j] = r
+            lc = last[j]
+            if lc >= 0:
+                d = r - lc
+                f[r, c] = d * d
+            else:
+                f[r, c] = big
+    last[:] = -1
+    for r in range(h - 1, -1, -1):
+        for j in range(nchg):
+            c = chg[j]
+            if feature[r, c]:
+                last[j] = r
+            lc = last[j]
+            if lc >= 0:
+                d = lc - r
+                if d * d < f[r, c]:
+                    f[r, c] = d * d
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
+    sites = np.arange(w)
+    for r in range(h):
+        flag = 0  # 1: only lowered (features added nearer), 2: raised somewhere
+        for j in range(nchg):
+            x = f[r, chg[j]]
+            if x > old[r, j]:
+                flag = 2
+                break
+            if x < old[r, j]:
+                flag = 1
+        if flag == 2:
+            _row_pass(f, r, out, v, z, sites)
+        elif flag == 1:  # the lowered columns' parabolas under the old row
+            for j in range(nchg):
+                c = chg[j]
+                if f[r, c] < old[r, j]:
+                    _lower_row(out[r], c, f[r, c])
+
+
+@njit(cache=True, nogil=True)
 def _lower_row(row, c, fc):  # type: ignore[no-untyped-def]
     """``row[q] = min(row[q], (q - c)^2 + fc)`` for every column ``q`` of a row of squared
     distances (a lower envelope of parabolas ``(q - c')^2 + f[c']``): exactly what the row
@@ -329,13 +401,16 @@ def edt_sq_with_columns(
     feature: NDArray[np.bool_],
     previous: tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]] | None = None,
     offset: tuple[int, int] = (0, 0),
+    inplace: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``(squared distance in cells^2, column pass)`` of every cell to the nearest
     ``feature`` cell (which must exist), both (H, W) float64: ``distance_cells(feature)**2``
     exactly. With ``previous = (old_feature, old_sq, old_col)`` of a grid whose cell
     ``(0, 0)`` is cell ``offset`` (row, col) of this one and which lies inside it, only
     what the changed cells can change is computed again (`_edt_sq_repair`); the values
-    are the same either way.
+    are the same either way. With ``inplace`` (the caller gives up ``old_sq`` and
+    ``old_col``) a grid of the same shape and cells is repaired over them
+    (`_edt_sq_repair_inplace`: no whole-grid copies) and they are returned.
     """
     feat = np.ascontiguousarray(feature, dtype=np.bool_)
     if previous is None:
@@ -347,6 +422,22 @@ def edt_sq_with_columns(
     r0, c0 = int(offset[0]), int(offset[1])
     if not (0 <= r0 and r0 + h0 <= h and 0 <= c0 and c0 + w0 <= w):
         raise ValueError(f"previous grid {h0} x {w0} at {offset} is not inside {h} x {w}")
+    if (
+        inplace
+        and (h0, w0) == (h, w)
+        and (r0, c0) == (0, 0)
+        and all(
+            a.dtype == np.float64
+            and a.flags.c_contiguous
+            and a.flags.writeable
+            and a.shape == (h, w)
+            for a in (old_sq, old_col)
+        )
+    ):
+        _edt_sq_repair_inplace(
+            feat, np.ascontiguousarray(old_feature, dtype=np.bool_), old_col, old_sq
+        )
+        return old_sq, old_col
     sq, col = _edt_sq_repair(
         feat,
         np.ascontiguousarray(old_feature, dtype=np.bool_),

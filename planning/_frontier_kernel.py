@@ -19,25 +19,53 @@ def reachable_padded(cost, width, start):  # type: ignore[no-untyped-def]
 
     4-connectivity is exact for the 8-connected search: a diagonal move needs both
     orthogonal neighbours traversable, so it can always be replaced by two straight moves.
+    Filled a row span at a time (each span of the component once, the rows above and below
+    it scanned for the spans they touch): the component is the same set as a cell-by-cell
+    flood's, in sequential sweeps instead of a push and pop per cell. The ``inf`` border
+    ends every span and keeps the scans inside the grid.
     """
     n_cells = cost.shape[0]
     seen = np.zeros(n_cells, dtype=np.bool_)
     if cost[start] == np.inf:
         return seen
-    stack = np.empty(n_cells, dtype=np.int64)
-    stack[0] = start
-    seen[start] = True
-    n = 1
-    offsets = np.array([1, -1, width, -width], dtype=np.int64)
-    while n > 0:
-        n -= 1
-        u = stack[n]
-        for k in range(4):
-            v = u + offsets[k]
-            if not seen[v] and cost[v] != np.inf:
-                seen[v] = True
-                stack[n] = v
-                n += 1
+    # the spans to scan around (a span is followed by a cell it cannot hold: at most
+    # n_cells / 2 of them, each pushed once)
+    lo = np.empty(n_cells // 2 + 1, dtype=np.int64)
+    hi = np.empty(n_cells // 2 + 1, dtype=np.int64)
+    a = start
+    while cost[a - 1] != np.inf and not seen[a - 1]:
+        a -= 1
+    b = start
+    while cost[b + 1] != np.inf and not seen[b + 1]:
+        b += 1
+    for k in range(a, b + 1):
+        seen[k] = True
+    lo[0] = a
+    hi[0] = b
+    top = 1
+    while top > 0:
+        top -= 1
+        first = lo[top]
+        last = hi[top]
+        for nb in (-width, width):
+            i = first + nb
+            end = last + nb
+            while i <= end:
+                if cost[i] != np.inf and not seen[i]:
+                    a = i
+                    while cost[a - 1] != np.inf and not seen[a - 1]:
+                        a -= 1
+                    b = i
+                    while cost[b + 1] != np.inf and not seen[b + 1]:
+                        b += 1
+                    for k in range(a, b + 1):
+                        seen[k] = True
+                    lo[top] = a
+                    hi[top] = b
+                    top += 1
+                    i = b + 2  # b + 1 cannot be filled
+                else:
+                    i += 1
     return seen
 
 

@@ -15,6 +15,7 @@ Cells follow `perception.grid.GridMap`: ``[row, col]`` with row 0 at the lowest 
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -108,7 +109,8 @@ class Costmap:
     _padded_cost: NDArray[np.float32] | None = field(default=None, repr=False)
     #: the obstacles' squared distance transform (cells^2) and its column pass, kept by
     #: the common path of :meth:`from_grid` so that the next map's costmap can repair them
-    #: (``previous``) instead of transforming the whole grid again
+    #: (``previous``) instead of transforming the whole grid again; that costmap takes them
+    #: over (None here afterwards: one repair per source)
     _edt_sq: NDArray[np.float64] | None = field(default=None, repr=False)
     _edt_col: NDArray[np.float64] | None = field(default=None, repr=False)
 
@@ -161,11 +163,13 @@ class Costmap:
             space = (
                 known_free | (grid.unknown() & ~obstacle) if cfg.unknown_traversable else known_free
             )
-            repair = _repair_source(previous, grid)
+            repair = _take_repair_source(previous, grid)
             if repair is None:
                 sq, col = edt_sq_with_columns(obstacle)
             else:
-                sq, col = edt_sq_with_columns(obstacle, *repair)
+                # the arrays are this costmap's now: a grid of the same cells is repaired
+                # over them (no whole-grid copies), a grown one into new arrays
+                sq, col = edt_sq_with_columns(obstacle, *repair, inplace=True)
             distance_m, traversable, cost, padded = clearance_and_cost_of(sq, res, fp, space)
             return cls(
                 grid, float(robot_radius_m), cfg, obstacle, distance_m, traversable, cost,
@@ -287,6 +291,29 @@ class Costmap:
             p[1:-1, 1:-1] = self.cost
             self._padded_cost = p
         return self._padded_cost
+
+
+#: taking a costmap's transform over (`_take_repair_source`) is one step for any thread
+_TAKE_LOCK = threading.Lock()
+
+
+def _take_repair_source(
+    previous: Costmap | None, grid: GridMap
+) -> (
+    tuple[tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]], tuple[int, int]]
+    | None
+):
+    """:func:`_repair_source`, the transform arrays taken from ``previous`` (its
+    ``_edt_sq`` / ``_edt_col`` set to None): the new costmap repairs them, in place when
+    the grid has the same cells, and owns them. A costmap is the source of one repair
+    (the next map version's); a second costmap built from it computes its transform in
+    full, with the same values. Its own layers (``distance_m``, ``cost``, ...) are not
+    touched."""
+    with _TAKE_LOCK:
+        repair = _repair_source(previous, grid)
+        if repair is not None and previous is not None:
+            previous._edt_sq = previous._edt_col = None
+    return repair
 
 
 def _repair_source(
