@@ -265,9 +265,13 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
 def _edt_sq_repair_inplace(feature, old_feature, f, out):  # type: ignore[no-untyped-def]
     """`_edt_sq_repair` of a grid of the same shape and cells as ``old_feature``, written
     over the old column pass ``f`` and squared transform ``out`` (both (H, W) float64,
-    updated in place): the same steps and values, without copying the unchanged columns
-    and rows (two whole-grid copies a map version). The changed columns' old pass is kept
-    aside first, for the rows' comparison with the new one."""
+    updated in place): the same values, without copying the unchanged columns and rows
+    (two whole-grid copies a map version). The changed columns' old pass is kept aside
+    first, for the rows' comparison with the new one. A row where a column's pass rose is
+    computed again only when that column's old parabola touched the row (`_attains`): a
+    wall cell cleared in a column raises its pass down the whole column, but far from it
+    the row rests on nearer obstacles in other columns (the demo: ~200 of 485 rows raised
+    per repair, a few touched)."""
     h, w = feature.shape
     big = 4.0 * (h * h + w * w) + 1.0
     colflag = np.zeros(w, dtype=np.bool_)
@@ -316,13 +320,17 @@ def _edt_sq_repair_inplace(feature, old_feature, f, out):  # type: ignore[no-unt
     z = np.empty(w + 1, dtype=np.float64)
     sites = np.arange(w)
     for r in range(h):
-        flag = 0  # 1: only lowered (features added nearer), 2: raised somewhere
+        # 1: lowered columns only (or raised ones whose old parabola lay above the old
+        # row everywhere, which cannot change it), 2: a raised column the row's values
+        # rest on somewhere (the row computed again)
+        flag = 0
         for j in range(nchg):
             x = f[r, chg[j]]
             if x > old[r, j]:
-                flag = 2
-                break
-            if x < old[r, j]:
+                if _attains(out[r], chg[j], old[r, j]):
+                    flag = 2
+                    break
+            elif x < old[r, j]:
                 flag = 1
         if flag == 2:
             _row_pass(f, r, out, v, z, sites)
@@ -331,6 +339,41 @@ def _edt_sq_repair_inplace(feature, old_feature, f, out):  # type: ignore[no-unt
                 c = chg[j]
                 if f[r, c] < old[r, j]:
                     _lower_row(out[r], c, f[r, c])
+
+
+@njit(cache=True, nogil=True)
+def _attains(row, c, fc):  # type: ignore[no-untyped-def]
+    """Whether column ``c``'s parabola ``(q - c)^2 + fc`` meets the row of squared
+    distances ``row`` (their lower envelope, that parabola among them) at some column q.
+
+    If it does not, the row is the envelope of the other columns' parabolas alone, and
+    raising ``fc`` leaves it as it is: the new envelope of the row is the old one with
+    the lowered columns' new parabolas (`_lower_row`) and nothing else. ``D(q) = (q - c)^2
+    + fc - row[q] >= 0`` is the maximum of the differences to the row's parabolas, each
+    linear in q, so D is convex: walked downhill from ``c`` to its minimum, which is 0
+    where the parabola meets the row (every value an integer, held exactly)."""
+    w = row.shape[0]
+    d = fc - row[c]
+    if d <= 0.0:
+        return True
+    step = 0
+    if c + 1 < w and (1.0 + fc - row[c + 1]) < d:
+        step = 1
+    elif c - 1 >= 0 and (1.0 + fc - row[c - 1]) < d:
+        step = -1
+    if step == 0:
+        return False  # the minimum is at c, above 0
+    q = c + step
+    while 0 <= q < w:
+        dq = q - c
+        dn = dq * dq + fc - row[q]
+        if dn <= 0.0:
+            return True
+        if dn >= d:
+            return False
+        d = dn
+        q += step
+    return False
 
 
 @njit(cache=True, nogil=True)

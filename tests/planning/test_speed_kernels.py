@@ -78,12 +78,13 @@ def test_reachable_padded_is_the_start_cells_component() -> None:
 
 def test_transform_repaired_in_place_equals_the_full_one() -> None:
     """`edt_sq_with_columns(..., inplace=True)` on grids of the same cells, edited in
-    patches (obstacles appearing and vanishing, a grid emptied to one far cell, an
-    unchanged grid), chained: each repaired transform and column pass is the full one."""
+    patches (obstacles appearing and vanishing, only cleared, a grid emptied to one far
+    cell, an unchanged grid), chained: each repaired transform and column pass is the
+    full one (rows whose raised columns never touched them kept, the others redone)."""
     from planning._edt import edt_sq_with_columns
 
     rng = np.random.default_rng(17)
-    for trial in range(12):
+    for trial in range(60):
         h, w = (int(v) for v in rng.integers(1, (50, 60)))
         feature = rng.random((h, w)) < 0.03 * (trial % 4)
         feature[int(rng.integers(0, h)), int(rng.integers(0, w))] = True
@@ -93,6 +94,9 @@ def test_transform_repaired_in_place_equals_the_full_one() -> None:
             ph, pw = min(h, int(rng.integers(1, 9))), min(w, int(rng.integers(1, 9)))
             r, c = int(rng.integers(0, h - ph + 1)), int(rng.integers(0, w - pw + 1))
             new[r : r + ph, c : c + pw] = rng.random((ph, pw)) < rng.random()
+            if step % 3 == 1:  # obstacles only cleared (passes raised, rows kept or redone)
+                new = feature.copy()
+                new[r : r + ph, c : c + pw] = False
             if step == 4:
                 new[:] = False
                 new[-1, -1] = True
