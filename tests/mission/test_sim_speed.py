@@ -52,3 +52,32 @@ def test_column_groups_match_unique_on_shuffled_duplicates() -> None:
 def test_column_groups_of_no_rays() -> None:
     group, first = column_groups(np.zeros((0, 3)), np.zeros((0, 3)))
     assert group.shape == (0,) and first.shape == (0,)
+
+
+def test_lidar_ranges_equal_the_numpy_expression() -> None:
+    """`Lidar.scan`'s compiled ranges: ``t_hit + noise * sigma``, inf where not finite or
+    outside [min, max), as the numpy expression it replaced gives them, bit for bit (no
+    hits, ranges at and around both limits, the configured lidar's draws)."""
+    from mission.hardware.sim.sensors import Lidar, _lidar_ranges
+
+    cfg = AriadneConfig().sensors.lidar
+    rng = np.random.default_rng(29)
+    for k in range(200):
+        n = int(rng.integers(0, 800))
+        t = (rng.random(n) * (cfg.max_range_m + 1.0)).astype(np.float32)
+        t[rng.random(n) < 0.2] = np.inf
+        if n > 4:
+            t[:4] = np.array([cfg.min_range_m, cfg.max_range_m, 0.0, np.nan], dtype=np.float32)
+        noise = rng.standard_normal(n)
+        sigma = cfg.noise_sigma_m if k % 2 else 0.0
+        r = t.astype(np.float64)
+        r = r + noise * sigma
+        with np.errstate(invalid="ignore"):
+            r[~np.isfinite(r) | (r >= cfg.max_range_m) | (r < cfg.min_range_m)] = np.inf
+        got = _lidar_ranges(t, noise, sigma, cfg.min_range_m, cfg.max_range_m)
+        assert np.array_equal(got.view(np.uint64), r.view(np.uint64))
+    lidar = Lidar(cfg)
+    t = np.full(lidar.n_rays, 2.5, dtype=np.float32)
+    a, b = lidar.scan(t, np.random.default_rng(1)), np.random.default_rng(1)
+    want = t.astype(np.float64) + b.standard_normal(t.size) * cfg.noise_sigma_m
+    assert np.array_equal(a.ranges_m, want)

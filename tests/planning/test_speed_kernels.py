@@ -144,3 +144,33 @@ def test_costmaps_repaired_over_their_sources_equal_fresh_ones() -> None:
             assert np.array_equal(getattr(nxt, name), getattr(fresh, name)), name
             assert np.array_equal(getattr(again, name), getattr(fresh, name)), name
         cm = nxt
+
+
+def test_costmap_free_space_in_the_cost_pass_equals_the_numpy_masks() -> None:
+    """The common path of `Costmap.from_grid` takes its free space from the grid's values
+    in the cost pass: every layer equals the one from the numpy masks (known free, or
+    unknown where traversable) through the space-taking pass, on random grids of every
+    value (-1, 0..100) and both settings of ``unknown_traversable``."""
+    from perception.grid import GridMap
+    from planning._edt import _edt_sq, clearance_and_cost_of
+    from planning.config import PlanningConfig
+    from planning.costmap import Costmap
+    from planning.footprint import Footprint
+
+    rng = np.random.default_rng(23)
+    for k in range(40):
+        h, w = (int(v) for v in rng.integers(1, (40, 50)))
+        data = rng.integers(-1, 101, size=(h, w)).astype(np.int8)
+        data[rng.random((h, w)) < 0.5] = -1
+        data[0, 0] = 100  # an obstacle: the common path
+        cfg = PlanningConfig(unknown_traversable=bool(k % 2), unknown_cost_factor=1.0)
+        cm = Costmap.from_grid(GridMap(data, 0.05, (0.3, -0.2)), 0.2, cfg)
+        obstacle = data >= cfg.occupied_threshold
+        known_free = (data >= 0) & ~obstacle
+        space = known_free | ((data < 0) & ~obstacle) if cfg.unknown_traversable else known_free
+        sq, _, _ = _edt_sq(obstacle, False)
+        want = clearance_and_cost_of(sq, 0.05, Footprint.from_config(0.2, cfg), space)
+        for name, a in zip(
+            ("distance_m", "traversable", "cost", "_padded_cost"), want, strict=True
+        ):
+            assert np.array_equal(getattr(cm, name), np.asarray(a)), name

@@ -48,6 +48,20 @@ def _depth_points(t_hit, idx, noise, coeff, dirs, origin):  # type: ignore[no-un
     return pts
 
 
+@njit(cache=True)
+def _lidar_ranges(t_hit, noise, sigma, range_min, range_max):  # type: ignore[no-untyped-def]
+    # The lidar's ranges in one pass, the numpy expression's operations per beam (so the
+    # same values): t_hit + noise * sigma, inf where not finite or outside [min, max).
+    n = t_hit.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        r = np.float64(t_hit[i]) + noise[i] * sigma
+        if not np.isfinite(r) or r >= range_max or r < range_min:
+            r = np.inf
+        out[i] = r
+    return out
+
+
 class RaySensor:
     """Rays fixed in the base frame: ``origins_base`` (N, 3) and ``dirs_base`` (N, 3)."""
 
@@ -226,10 +240,10 @@ class Lidar(RaySensor):
         self.origins_base = np.tile([0.0, 0.0, cfg.height_m], (n, 1))
 
     def scan(self, t_hit: NDArray[np.float32], rng: np.random.Generator) -> LaserScan:
-        r = t_hit.astype(np.float64)
-        r = r + rng.standard_normal(r.size) * self.cfg.noise_sigma_m
-        r[~np.isfinite(r) | (r >= self.cfg.max_range_m) | (r < self.cfg.min_range_m)] = np.inf
-        return LaserScan(self.angles_rad.copy(), r, self.cfg.min_range_m, self.cfg.max_range_m)
+        cfg = self.cfg
+        noise = rng.standard_normal(t_hit.size)  # the same draws as ever
+        r = _lidar_ranges(t_hit, noise, cfg.noise_sigma_m, cfg.min_range_m, cfg.max_range_m)
+        return LaserScan(self.angles_rad.copy(), r, cfg.min_range_m, cfg.max_range_m)
 
 
 class SonarRing(RaySensor):
