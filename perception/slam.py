@@ -53,7 +53,7 @@ from numba import njit
 from perception.config import SlamConfig
 from perception.errors import PerceptionError
 from perception.g2o_io import GraphEdge, PoseGraph2D, write_g2o
-from perception.geometry import FloatArray, Pose2
+from perception.geometry import FloatArray, Pose2, normalize_angle
 from perception.scan_matching import (
     FINE_THETA_STEP_RAD,
     MatchResult,
@@ -402,13 +402,24 @@ class PoseGraphSlam:
         # Every node's points moved by its pose in one pass over the stacked points: the
         # same operations per point as `Pose2.transform_points` node by node (the same
         # bits), without a Python call and three temporaries per node (revisit checks
-        # gather 60 nodes).
-        Ts = [inv @ self.pose(n) for n in nodes]
+        # gather 60 nodes). The poses ``inv @ self.pose(n)`` are composed here on floats,
+        # the same operations in the same order as `Pose2.__matmul__` and the heading
+        # normalised as `Pose2` does (the same bits), without a `Pose2` per node: that
+        # was half of this method's cost late in a long log (FR079: 3,643 of the last
+        # tenth's 4,670 `pose` calls), where a revisit's map gathers 60 nodes.
+        ci, si, ith = math.cos(inv.theta), math.sin(inv.theta), inv.theta
+        c_l, s_l, x_l, y_l = [], [], [], []
+        for x, y, th in self._poses[np.asarray(nodes, dtype=np.int64)].tolist():
+            t = normalize_angle(ith + normalize_angle(th))
+            c_l.append(math.cos(t))
+            s_l.append(math.sin(t))
+            x_l.append(inv.x + ci * x - si * y)
+            y_l.append(inv.y + si * x + ci * y)
         counts = [self._points[n].shape[0] for n in nodes]
-        c = np.repeat([math.cos(T.theta) for T in Ts], counts)
-        s = np.repeat([math.sin(T.theta) for T in Ts], counts)
-        tx = np.repeat([T.x for T in Ts], counts)
-        ty = np.repeat([T.y for T in Ts], counts)
+        c = np.repeat(c_l, counts)
+        s = np.repeat(s_l, counts)
+        tx = np.repeat(x_l, counts)
+        ty = np.repeat(y_l, counts)
         p = np.concatenate([self._points[n] for n in nodes]).astype(np.float64)
         out = np.empty_like(p)
         out[:, 0] = c * p[:, 0] - s * p[:, 1] + tx
