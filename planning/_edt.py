@@ -140,6 +140,38 @@ def _edt_sq_col(feature):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
+def _changed_column_pass(f, feature, chg, nchg, big):  # type: ignore[no-untyped-def]
+    """`_column_pass` for the columns ``chg[:nchg]`` (int64 indices) of ``f`` (H, W) in place:
+    the squared vertical distance to the nearest ``feature`` cell of the column, ``big``
+    where it has none. Swept row by row (the columns side by side in memory, not one
+    strided column after another)."""
+    h = f.shape[0]
+    last = np.full(nchg, -1, dtype=np.int64)
+    for r in range(h):
+        for j in range(nchg):
+            c = chg[j]
+            if feature[r, c]:
+                last[j] = r
+            lc = last[j]
+            if lc >= 0:
+                d = r - lc
+                f[r, c] = d * d
+            else:
+                f[r, c] = big
+    last[:] = -1
+    for r in range(h - 1, -1, -1):
+        for j in range(nchg):
+            c = chg[j]
+            if feature[r, c]:
+                last[j] = r
+            lc = last[j]
+            if lc >= 0:
+                d = lc - r
+                if d * d < f[r, c]:
+                    f[r, c] = d * d
+
+
+@njit(cache=True, nogil=True)
 def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: ignore[no-untyped-def]
     """`_edt_sq_col` of ``feature`` (H, W) from the one of ``old_feature`` (H0, W0), which
     covers rows ``r0:r0 + H0`` and columns ``c0:c0 + W0`` of the new grid (the same cells,
@@ -197,31 +229,8 @@ def _edt_sq_repair(feature, old_feature, old_col, old_sq, r0, c0):  # type: igno
                     f[r, c] = big if x == big0 else x
                 else:
                     f[r, c] = big
-    # the changed columns' pass, as `_column_pass` does it (swept row by row: the columns
-    # side by side in memory, not one strided column after another)
-    last = np.full(nchg, -1, dtype=np.int64)
-    for r in range(h):
-        for j in range(nchg):
-            c = chg[j]
-            if feature[r, c]:
-                last[j] = r
-            lc = last[j]
-            if lc >= 0:
-                d = r - lc
-                f[r, c] = d * d
-            else:
-                f[r, c] = big
-    last[:] = -1
-    for r in range(h - 1, -1, -1):
-        for j in range(nchg):
-            c = chg[j]
-            if feature[r, c]:
-                last[j] = r
-            lc = last[j]
-            if lc >= 0:
-                d = lc - r
-                if d * d < f[r, c]:
-                    f[r, c] = d * d
+    # the changed columns' pass, as `_column_pass` does it
+    _changed_column_pass(f, feature, chg, nchg, big)
     # rows whose column pass changed (all when columns were added: their new cells);
     # rowflag 1: only lowered (features added nearer), 2: raised somewhere (recomputed)
     rowflag = np.zeros(h, dtype=np.int8)
@@ -293,29 +302,7 @@ def _edt_sq_repair_inplace(feature, old_feature, f, out):  # type: ignore[no-unt
     for r in range(h):
         for j in range(nchg):
             old[r, j] = f[r, chg[j]]
-    last = np.full(nchg, -1, dtype=np.int64)
-    for r in range(h):
-        for j in range(nchg):
-            c = chg[j]
-            if feature[r, c]:
-                last[j] = r
-            lc = last[j]
-            if lc >= 0:
-                d = r - lc
-                f[r, c] = d * d
-            else:
-                f[r, c] = big
-    last[:] = -1
-    for r in range(h - 1, -1, -1):
-        for j in range(nchg):
-            c = chg[j]
-            if feature[r, c]:
-                last[j] = r
-            lc = last[j]
-            if lc >= 0:
-                d = lc - r
-                if d * d < f[r, c]:
-                    f[r, c] = d * d
+    _changed_column_pass(f, feature, chg, nchg, big)
     v = np.empty(w, dtype=np.int64)
     z = np.empty(w + 1, dtype=np.float64)
     sites = np.arange(w)
