@@ -14,6 +14,21 @@ from planning._astar_kernel import dijkstra_until
 
 
 @njit(cache=True, nogil=True)
+def _claim_span(cost, seen, i):  # type: ignore[no-untyped-def]
+    """The run ``a..b`` of finite-cost cells not yet ``seen`` through cell ``i`` (flat
+    padded indices, one row: the ``inf`` border ends it), marked seen; ``(a, b)``."""
+    a = i
+    while cost[a - 1] != np.inf and not seen[a - 1]:
+        a -= 1
+    b = i
+    while cost[b + 1] != np.inf and not seen[b + 1]:
+        b += 1
+    for k in range(a, b + 1):
+        seen[k] = True
+    return a, b
+
+
+@njit(cache=True, nogil=True)
 def reachable_padded(cost, width, start):  # type: ignore[no-untyped-def]
     """(n_cells,) bool: cells connected to ``start`` through finite-cost cells.
 
@@ -32,14 +47,7 @@ def reachable_padded(cost, width, start):  # type: ignore[no-untyped-def]
     # n_cells / 2 of them, each pushed once)
     lo = np.empty(n_cells // 2 + 1, dtype=np.int64)
     hi = np.empty(n_cells // 2 + 1, dtype=np.int64)
-    a = start
-    while cost[a - 1] != np.inf and not seen[a - 1]:
-        a -= 1
-    b = start
-    while cost[b + 1] != np.inf and not seen[b + 1]:
-        b += 1
-    for k in range(a, b + 1):
-        seen[k] = True
+    a, b = _claim_span(cost, seen, start)
     lo[0] = a
     hi[0] = b
     top = 1
@@ -52,14 +60,7 @@ def reachable_padded(cost, width, start):  # type: ignore[no-untyped-def]
             end = last + nb
             while i <= end:
                 if cost[i] != np.inf and not seen[i]:
-                    a = i
-                    while cost[a - 1] != np.inf and not seen[a - 1]:
-                        a -= 1
-                    b = i
-                    while cost[b + 1] != np.inf and not seen[b + 1]:
-                        b += 1
-                    for k in range(a, b + 1):
-                        seen[k] = True
+                    a, b = _claim_span(cost, seen, i)
                     lo[top] = a
                     hi[top] = b
                     top += 1
