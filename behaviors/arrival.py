@@ -66,7 +66,7 @@ class VerifyArrival(AriadneBehaviour[VerifyArrivalParams]):
     READS = ("robot", "world", "config")
     WRITES = ("mission",)
 
-    def warm_up_after_start(self) -> None:
+    def setup(self, **kwargs: Any) -> None:
         from planning.rewind import warmup  # the scan match's KD-trees (scipy.spatial)
 
         warmup.start()

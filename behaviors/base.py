@@ -123,12 +123,6 @@ class AriadneBehaviour(py_trees.behaviour.Behaviour, Generic[P]):
         self.feedback_message = message
         return Status.RUNNING
 
-    def warm_up_after_start(self) -> None:
-        """Called once, after the mission's first tick: begin loading (on a thread) what
-        this leaf's first use would otherwise load inside a tick. ``setup()`` runs before
-        the first tick and delays it; this runs while the mission goes on. Default:
-        nothing."""
-
     # --- jobs (behaviors.jobs): long work off the tick thread --------------------------
     def submit_job(self, what: str, fn: Callable[[CancelToken], T]) -> Job[T]:
         """Submit ``fn(token)`` to the mission's job runner (cancelling this leaf's previous

@@ -72,9 +72,10 @@ class RewindTrajectory(AriadneBehaviour[RewindParams]):
     READS = ("robot", "world", "config")
     WRITES = ("mission",)
 
-    def warm_up_after_start(self) -> None:
+    def setup(self, **kwargs: Any) -> None:
         from planning.rewind import warmup
 
+        # the first alignment's imports load in the background (after the first tick)
         warmup.start()
 
     def initialise(self) -> None:

@@ -59,6 +59,7 @@ from mission.telemetry import (
     flagged_scans,
     tree_nodes,
 )
+from perception import warmup
 from perception.geometry import Pose2
 from perception.keyframes import finite_points
 
@@ -657,6 +658,9 @@ class Executive:
         cfg = self.config.executive
         wall0 = time.perf_counter()
         cpu0 = time.thread_time()
+        # the leaves' background loads (`perception.warmup`, begun in their setup()) wait
+        # until the first tick is done: it loads dozens of kernels of its own
+        warmup.hold()
         self.root.setup_with_descendants()
         if self._fresh:
             # the mission (and its exploration budget) starts when the tree is ready: on a
@@ -675,7 +679,7 @@ class Executive:
                 status = self.tick()
                 if self._startup_s is None:
                     self._startup_s = process_age_s()
-                    self._warm_up_after_start()
+                    warmup.release()
                 t = self.mission.elapsed_s()
                 if t >= next_state:
                     self._write_state()
@@ -706,21 +710,10 @@ class Executive:
             raise
         finally:
             _stop_request = None
+            warmup.release()  # a run that ended in its first tick
             self._shutdown()
             self._run_cpu_s = time.thread_time() - cpu0
         return self.result(time.perf_counter() - wall0)
-
-    def _warm_up_after_start(self) -> None:
-        """Leaves' deferred loads (`AriadneBehaviour.warm_up_after_start`), begun after the
-        first tick so that they delay neither it nor a later one (a rewind's first tick
-        imported scipy.spatial: 0.3-0.8 s with the robot uncommanded)."""
-        for node in self._nodes:
-            warm = getattr(node, "warm_up_after_start", None)
-            if callable(warm):
-                try:
-                    warm()
-                except Exception as exc:  # a load that fails is retried at first use
-                    log.warning("%s: warm-up failed: %s", node.name, exc)
 
     def _failure_reason(self) -> str:
         """The last failing leaf (tree order) that says why, or "tree failed"."""

@@ -9,8 +9,8 @@ kernels are the same either way: results do not depend on when they were loaded.
 A mission's first tick loads dozens of kernels of its own (sensors, mapping, frontiers): a
 background load at the same time holds numba's compiler lock (one at a time, process-wide)
 and the GIL against it, and the first tick took 0.7-1.3 s instead of ~0.55 s. So the
-world model holds background loads (:func:`hold`) from its creation until the mission loop
-is past its first tick (:func:`release`); a caller that needs the kernels before (``Warmup()``)
+executive holds background loads (:func:`hold`) from the behaviours' ``setup()`` until its
+first tick is done (:func:`release`); a caller that needs the kernels before (``Warmup()``)
 loads them at once, and a hold nobody releases lapses after ``HOLD_TIMEOUT_S``.
 """
 

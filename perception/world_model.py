@@ -189,12 +189,6 @@ class WorldModel:
         self._stamp = 0.0
         self._seen_cloud = False
         self._due_since: float | None = None
-        # background kernel loads (behaviour setups: homing's) wait until the mission loop
-        # is past its first tick, which loads its own kernels (perception.warmup.hold)
-        from perception import warmup as _warmup
-
-        _warmup.hold()
-        self._updates = 0
         self._grid_poses = np.zeros((0, 3))  # poses the occupancy grid was rendered with
         self._grid_cache: tuple[int, GridMap] | None = None
         self._obstacle_cache: tuple[int, GridMap] | None = None
@@ -342,12 +336,6 @@ class WorldModel:
 
     def update(self, obs: Observation) -> Keyframe | None:
         """Integrate one observation; returns the new keyframe, or ``None`` (most ticks)."""
-        if self._updates < 2:
-            self._updates += 1
-            if self._updates == 2:  # the first tick is done: held kernel loads may begin
-                from perception import warmup as _warmup
-
-                _warmup.release()
         self._take(obs)
         if not self._keyframe_due(obs.T_odom_base):
             self._due_since = None

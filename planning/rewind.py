@@ -76,8 +76,8 @@ def _load_imports() -> None:
     import scipy.spatial  # noqa: F401
 
 
-#: the rewind's and the arrival check's heavy imports, loaded on a thread after the
-#: mission's first tick (`behaviors.base.AriadneBehaviour.warm_up_after_start`)
+#: the rewind's and the arrival check's heavy imports, loaded on a thread (the leaves'
+#: setup(); the executive holds it until its first tick is done: `perception.warmup.hold`)
 warmup = Warmup(_load_imports)
 
 # `_tighten`: blocked this long halves pure pursuit's look-ahead, at most this many times

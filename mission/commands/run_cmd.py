@@ -195,13 +195,8 @@ def register(app: typer.Typer) -> None:
         ] = None,
     ) -> None:
         """Run a mission: explore, check the map, come home (by map or by rewind)."""
-        import gc
-
         from perception import numba_blas
 
-        # (mission.cli sets this before its own imports; again here for a caller of this
-        # function that imported it some other way)
-        gc.set_threshold(50_000, 10, 10)
         numba_blas.install()  # before the first kernel: numba's BLAS check, not scipy.linalg
         from mission.runner import RunOptions, run_mission
 

@@ -191,20 +191,34 @@ def test_collisions_are_recorded_where_the_robot_stopped(tmp_path: Path) -> None
 def test_leaves_warm_up_after_the_first_tick_once(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """`warm_up_after_start` runs once per leaf, after the first tick (not in setup, which
-    delays it); a warm-up that raises is logged and the mission goes on."""
+    """A leaf's background load begun in ``setup()`` (`perception.warmup.Warmup.start`) is
+    held until the first tick is done (the executive's `perception.warmup.hold`), runs once
+    per leaf, and one that raises does not stop the mission."""
     from behaviors.base import AriadneBehaviour
+    from perception.warmup import Warmup
 
     calls: list[tuple[str, int]] = []
+    loads: list[Warmup] = []
     ex, _, _ = _executive(tmp_path)
 
-    def warm(self: AriadneBehaviour) -> None:
-        calls.append((self.name, ex.ticks))
-        if self.name == "turn":
-            raise RuntimeError("no such library")
+    def setup(self: AriadneBehaviour, **kwargs: object) -> None:
+        def load(name: str = self.name) -> None:
+            calls.append((name, ex.ticks))
+            if name == "turn":
+                raise RuntimeError("no such library")
 
-    monkeypatch.setattr(AriadneBehaviour, "warm_up_after_start", warm)
+        w = Warmup(load)
+        loads.append(w)
+        w.start()
+
+    monkeypatch.setattr(AriadneBehaviour, "setup", setup)
     result = ex.run()
     assert result.outcome == "home"
+    for w in loads:  # wait for the background loads (the one that raised re-raises)
+        try:
+            w()
+        except RuntimeError:
+            pass
     # every leaf of the tree (Wait, Spin, Stop), once, with the first tick done
-    assert sorted(calls) == [("Stop", 1), ("pause", 1), ("turn", 1)]
+    assert len(calls) == 3 and all(ticks >= 1 for _, ticks in calls)
+    assert sorted(name for name, _ in calls) == ["Stop", "pause", "turn"]
